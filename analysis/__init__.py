@@ -1,0 +1,1 @@
+"""racebound analysis package."""

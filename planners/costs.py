@@ -1,0 +1,152 @@
+"""Cost structures: from candidate trajectory arrays to the objective tensor C (g, n, m).
+
+Every structure shares one signature, so other simulators can reuse them with plain
+arrays. Objectives are ordered by priority: progress, bounds, proximity.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .config import CostParams
+from .errors import InvalidGameError, UnknownNameError
+from .geometry import min_pair_distances
+
+FloatArray = NDArray[np.float64]
+
+#: Signature of a cost structure:
+#: ``(own (n,T,2), opp (m,T,2), own_progress (n,), opp_progress (m,), params,
+#: distances (n,m) or None) -> C (g, n, m)``.
+CostFunction = Callable[
+    [FloatArray, FloatArray, FloatArray, FloatArray, CostParams, "FloatArray | None"], FloatArray
+]
+
+
+@dataclass(frozen=True)
+class CostStructure:
+    """A named cost structure: its objective names (feature prefixes) and its function."""
+
+    name: str
+    objectives: tuple[str, ...]
+    function: CostFunction
+    description: str = ""
+
+    @property
+    def g(self) -> int:
+        return len(self.objectives)
+
+    def evaluate(self, own: FloatArray, opp: FloatArray, own_progress: FloatArray,
+                 opp_progress: FloatArray, params: CostParams | None = None,
+                 distances: FloatArray | None = None) -> FloatArray:
+        """Objective tensor of the player owning ``own`` (rows) against ``opp`` (columns).
+
+        ``own_progress``/``opp_progress`` are the total angles (rad) at the end of each
+        candidate; ``distances`` may pass precomputed :func:`min_pair_distances` (exact
+        below ``params.proximity_range``).
+        """
+        params = params or CostParams()
+        own, opp = _check_points(own, "own"), _check_points(opp, "opp")
+        own_progress = _check_vector(own_progress, own.shape[0], "own_progress")
+        opp_progress = _check_vector(opp_progress, opp.shape[0], "opp_progress")
+        if distances is not None and distances.shape != (own.shape[0], opp.shape[0]):
+            raise InvalidGameError(f"distances must have shape {(own.shape[0], opp.shape[0])}")
+        return self.function(own, opp, own_progress, opp_progress, params, distances)
+
+    def evaluate_both(self, a: FloatArray, b: FloatArray, a_progress: FloatArray,
+                      b_progress: FloatArray, params: CostParams | None = None
+                      ) -> tuple[FloatArray, FloatArray]:
+        """Tensors of both players, sharing one distance computation: (C_a, C_b)."""
+        params = params or CostParams()
+        dist = min_pair_distances(a, b, params.proximity_range)
+        ca = self.evaluate(a, b, a_progress, b_progress, params, dist)
+        cb = self.evaluate(b, a, b_progress, a_progress, params, dist.T)
+        return ca, cb
+
+
+def _check_points(points: FloatArray, name: str) -> FloatArray:
+    arr = np.asarray(points, dtype=np.float64)
+    if arr.ndim != 3 or arr.shape[2] != 2 or arr.shape[0] < 1 or arr.shape[1] < 1:
+        raise InvalidGameError(f"{name} must have shape (candidates, T, 2), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise InvalidGameError(f"{name} contains non-finite values")
+    return arr
+
+
+def _check_vector(values: FloatArray, size: int, name: str) -> FloatArray:
+    arr = np.asarray(values, dtype=np.float64)
+    if arr.shape != (size,) or not np.isfinite(arr).all():
+        raise InvalidGameError(f"{name} must be {size} finite values, got shape {arr.shape}")
+    return arr
+
+
+def progress_cost(own_progress: FloatArray, opp_progress: FloatArray) -> FloatArray:
+    """C1(k, l) = Theta_opp(l) - Theta_own(k) (rad; positive means behind)."""
+    return opp_progress[None, :] - own_progress[:, None]
+
+
+def _distances(own: FloatArray, opp: FloatArray, params: CostParams,
+               distances: FloatArray | None) -> FloatArray:
+    if distances is None:
+        return min_pair_distances(own, opp, params.proximity_range)
+    return distances
+
+
+def _radial(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
+            params: CostParams, distances: FloatArray | None) -> FloatArray:
+    n, m = own.shape[0], opp.shape[0]
+    out = np.empty((3, n, m))
+    out[0] = progress_cost(own_progress, opp_progress)
+    radius = np.sqrt(np.einsum("ktj,ktj->kt", own, own))
+    worst = np.abs(radius - params.r_center).max(axis=1)  # the cost is monotone in d
+    if params.squared:
+        worst = worst**2
+    out[1] = (1.0 - np.exp(-((2.0 * worst / params.s_b) ** 2)))[:, None]
+    d = _distances(own, opp, params, distances)
+    inside = d < params.s_c
+    dd = d**2 if params.squared else d
+    out[2] = np.where(inside, np.exp(-2.0 * np.where(inside, dd, 0.0) / params.s_c), 0.0)
+    return out
+
+
+def _linear(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
+            params: CostParams, distances: FloatArray | None) -> FloatArray:
+    n, m = own.shape[0], opp.shape[0]
+    out = np.empty((3, n, m))
+    out[0] = progress_cost(own_progress, opp_progress)
+    radius = np.sqrt(np.einsum("ktj,ktj->kt", own, own))
+    outside = np.maximum(np.maximum(params.r_inner - radius, radius - params.r_outer), 0.0)
+    out[1] = outside.max(axis=1)[:, None]
+    d = _distances(own, opp, params, distances)
+    out[2] = np.where(d < params.tau, params.q - np.minimum(d, params.tau), 0.0)
+    return out
+
+
+COST_STRUCTURES: dict[str, CostStructure] = {
+    "radial": CostStructure(
+        "radial", ("Prog", "Bound", "Prox"), _radial,
+        "radial-basis bounds and proximity (the paper's default, as the authors' code evaluates)"),
+    "linear": CostStructure(
+        "linear", ("Prog", "Bound", "Prox"), _linear,
+        "distance outside the track and linear proximity penalty (the paper's first set)"),
+}
+
+
+def get_cost_structure(name: str | CostStructure) -> CostStructure:
+    """Look up a registered structure by name (or pass one through)."""
+    if isinstance(name, CostStructure):
+        return name
+    try:
+        return COST_STRUCTURES[name]
+    except KeyError:
+        raise UnknownNameError("cost structure", name, tuple(COST_STRUCTURES)) from None
+
+
+def register_cost_structure(structure: CostStructure) -> None:
+    """Add a user-defined structure (any number of objectives) to the registry."""
+    if structure.g < 1:
+        raise InvalidGameError("a cost structure needs at least one objective")
+    COST_STRUCTURES[structure.name] = structure

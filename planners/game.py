@@ -1,0 +1,63 @@
+"""Bimatrix-game primitives: security policies and weighted composites."""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import InvalidGameError
+
+FloatArray = NDArray[np.float64]
+
+
+def security_policy(matrix: FloatArray) -> int:
+    """Row minimising the worst case over columns: ``argmin_k max_l D(k, l)``.
+
+    Ties go to the lowest row index (exact comparison, as ``np.argmin`` does).
+    """
+    d = np.asarray(matrix, dtype=np.float64)
+    if d.ndim != 2 or d.size == 0:
+        raise InvalidGameError(f"a game matrix must be 2-D and non-empty, got shape {d.shape}")
+    return int(np.argmin(d.max(axis=1)))
+
+
+def column_security_policy(matrix: FloatArray) -> int:
+    """Security policy of the column player of a matrix written in the row player's
+    orientation: ``argmin_l max_k D(k, l)`` (lowest index on ties)."""
+    return security_policy(np.asarray(matrix, dtype=np.float64).T)
+
+
+def validate_weights(weights: Sequence[float]) -> tuple[float, ...]:
+    """Weights must be a non-empty sequence of finite, non-negative numbers."""
+    try:
+        values = tuple(float(w) for w in weights)
+    except (TypeError, ValueError):
+        raise InvalidGameError(f"weights must be numbers, got {weights!r}") from None
+    if not values:
+        raise InvalidGameError("weights must not be empty")
+    if not all(np.isfinite(values)):
+        raise InvalidGameError(f"weights must be finite, got {values}")
+    if any(w < 0 for w in values):
+        raise InvalidGameError(f"weights must be non-negative, got {values}")
+    return values
+
+
+def check_costs(costs: FloatArray, g: int | None = None) -> FloatArray:
+    """Validate an objective tensor of shape (g, n, m) with finite entries."""
+    c = np.asarray(costs, dtype=np.float64)
+    if c.ndim != 3 or 0 in c.shape:
+        raise InvalidGameError(f"costs must have shape (g, n, m), got {c.shape}")
+    if g is not None and c.shape[0] != g:
+        raise InvalidGameError(f"{g} weights given for {c.shape[0]} objectives")
+    if not np.isfinite(c).all():
+        raise InvalidGameError("costs contain non-finite values")
+    return c
+
+
+def weighted_sum(costs: FloatArray, weights: Sequence[float]) -> FloatArray:
+    """Scalar composite ``D = sum_h theta^h C^h`` of a (g, n, m) tensor."""
+    w = np.asarray(weights, dtype=np.float64)
+    c = check_costs(costs, w.size)
+    return np.tensordot(w, c, axes=1)

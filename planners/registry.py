@@ -1,0 +1,49 @@
+"""Planners by name, so simulators, servers and CLIs can select them from strings."""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any, Callable, Sequence
+
+from .base import Planner
+from .errors import UnknownNameError
+
+PlannerFactory = Callable[..., Planner]
+
+# name -> "module:attribute"; modules are imported on first use so that choosing the
+# scalar planner never pays for importing cvxpy.
+_FACTORIES: dict[str, str | PlannerFactory] = {
+    "scalar": "planners.scalar:ScalarPlanner",
+    "vector": "planners.vector:VectorCostPlanner",
+}
+
+#: Solvers each planner accepts (first is the default).
+SOLVERS: dict[str, tuple[str, ...]] = {"scalar": ("none",), "vector": ("fast", "cvxpy")}
+
+
+def planner_names() -> tuple[str, ...]:
+    return tuple(_FACTORIES)
+
+
+def register_planner(name: str, factory: PlannerFactory, solvers: tuple[str, ...] = ("none",)
+                     ) -> None:
+    """Register a user planner factory ``factory(weights, **options) -> Planner``."""
+    _FACTORIES[name] = factory
+    SOLVERS[name] = solvers
+
+
+def make_planner(name: str, weights: Sequence[float], **options: Any) -> Planner:
+    """Build a registered planner; ``options`` go to its constructor (e.g. ``solver``)."""
+    try:
+        target = _FACTORIES[name]
+    except KeyError:
+        raise UnknownNameError("planner", name, planner_names()) from None
+    if isinstance(target, str):
+        module, attr = target.split(":")
+        target = getattr(importlib.import_module(module), attr)
+    solver = options.get("solver")
+    if solver is not None and solver not in SOLVERS.get(name, ()):
+        raise UnknownNameError(f"solver for planner {name!r}", solver, SOLVERS.get(name, ()))
+    if name == "scalar":
+        options.pop("solver", None)
+    return target(weights, **options)

@@ -1,0 +1,1 @@
+"""racebound sembas_client package."""

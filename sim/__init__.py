@@ -1,0 +1,1 @@
+"""racebound sim package."""
