@@ -6,9 +6,11 @@ arrays. Objectives are ordered by priority: progress, bounds, proximity.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Callable
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 
@@ -61,9 +63,12 @@ class CostStructure:
                       ) -> tuple[FloatArray, FloatArray]:
         """Tensors of both players, sharing one distance computation: (C_a, C_b)."""
         params = params or CostParams()
+        a, b = _check_points(a, "a"), _check_points(b, "b")
+        a_progress = _check_vector(a_progress, a.shape[0], "a_progress")
+        b_progress = _check_vector(b_progress, b.shape[0], "b_progress")
         dist = min_pair_distances(a, b, params.proximity_range)
-        ca = self.evaluate(a, b, a_progress, b_progress, params, dist)
-        cb = self.evaluate(b, a, b_progress, a_progress, params, dist.T)
+        ca = self.function(a, b, a_progress, b_progress, params, dist)
+        cb = self.function(b, a, b_progress, a_progress, params, np.ascontiguousarray(dist.T))
         return ca, cb
 
 
@@ -95,34 +100,61 @@ def _distances(own: FloatArray, opp: FloatArray, params: CostParams,
     return distances
 
 
+@numba.njit(cache=True)
+def _radial_kernel(own: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
+                   dist: FloatArray, r_center: float, s_b: float, s_c: float, squared: bool
+                   ) -> FloatArray:
+    n, t, m = own.shape[0], own.shape[1], opp_progress.shape[0]
+    out = np.empty((3, n, m))
+    for k in range(n):
+        worst = 0.0  # the bounds cost is monotone in the distance to the centerline
+        for i in range(t):
+            worst = max(worst, abs(math.sqrt(own[k, i, 0] ** 2 + own[k, i, 1] ** 2) - r_center))
+        if squared:
+            worst = worst * worst
+        bound = 1.0 - math.exp(-((2.0 * worst / s_b) ** 2))
+        for l in range(m):
+            out[0, k, l] = opp_progress[l] - own_progress[k]
+            out[1, k, l] = bound
+            d = dist[k, l]
+            if d < s_c:
+                out[2, k, l] = math.exp(-2.0 * (d * d if squared else d) / s_c)
+            else:
+                out[2, k, l] = 0.0
+    return out
+
+
+@numba.njit(cache=True)
+def _linear_kernel(own: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
+                   dist: FloatArray, r_inner: float, r_outer: float, tau: float, q: float
+                   ) -> FloatArray:
+    n, t, m = own.shape[0], own.shape[1], opp_progress.shape[0]
+    out = np.empty((3, n, m))
+    for k in range(n):
+        worst = 0.0
+        for i in range(t):
+            r = math.sqrt(own[k, i, 0] ** 2 + own[k, i, 1] ** 2)
+            worst = max(worst, r_inner - r, r - r_outer)
+        for l in range(m):
+            out[0, k, l] = opp_progress[l] - own_progress[k]
+            out[1, k, l] = worst
+            d = dist[k, l]
+            out[2, k, l] = q - d if d < tau else 0.0
+    return out
+
+
 def _radial(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
             params: CostParams, distances: FloatArray | None) -> FloatArray:
-    n, m = own.shape[0], opp.shape[0]
-    out = np.empty((3, n, m))
-    out[0] = progress_cost(own_progress, opp_progress)
-    radius = np.sqrt(np.einsum("ktj,ktj->kt", own, own))
-    worst = np.abs(radius - params.r_center).max(axis=1)  # the cost is monotone in d
-    if params.squared:
-        worst = worst**2
-    out[1] = (1.0 - np.exp(-((2.0 * worst / params.s_b) ** 2)))[:, None]
     d = _distances(own, opp, params, distances)
-    inside = d < params.s_c
-    dd = d**2 if params.squared else d
-    out[2] = np.where(inside, np.exp(-2.0 * np.where(inside, dd, 0.0) / params.s_c), 0.0)
-    return out
+    return _radial_kernel(own, own_progress, opp_progress, d, params.r_center, params.s_b,
+                          params.s_c, params.squared)
 
 
 def _linear(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
             params: CostParams, distances: FloatArray | None) -> FloatArray:
-    n, m = own.shape[0], opp.shape[0]
-    out = np.empty((3, n, m))
-    out[0] = progress_cost(own_progress, opp_progress)
-    radius = np.sqrt(np.einsum("ktj,ktj->kt", own, own))
-    outside = np.maximum(np.maximum(params.r_inner - radius, radius - params.r_outer), 0.0)
-    out[1] = outside.max(axis=1)[:, None]
     d = _distances(own, opp, params, distances)
-    out[2] = np.where(d < params.tau, params.q - np.minimum(d, params.tau), 0.0)
-    return out
+    return _linear_kernel(own, own_progress, opp_progress, d, params.r_inner, params.r_outer,
+                          params.tau, params.q)
 
 
 COST_STRUCTURES: dict[str, CostStructure] = {

@@ -60,4 +60,4 @@ def weighted_sum(costs: FloatArray, weights: Sequence[float]) -> FloatArray:
     """Scalar composite ``D = sum_h theta^h C^h`` of a (g, n, m) tensor."""
     w = np.asarray(weights, dtype=np.float64)
     c = check_costs(costs, w.size)
-    return np.tensordot(w, c, axes=1)
+    return (w @ c.reshape(w.size, -1)).reshape(c.shape[1:])

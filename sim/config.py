@@ -1,0 +1,102 @@
+"""Every constant of the race model in one frozen object (SI units, radians unless noted)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+from dataclasses import asdict, dataclass, field, replace
+from typing import Any
+
+from planners import CostParams
+
+from .errors import ConfigError
+
+
+@dataclass(frozen=True)
+class VehicleParams:
+    """Geometry of one car.
+
+    Attributes:
+        length: footprint length along the heading (m).
+        width: footprint width (m).
+        l_r: distance from the centre of mass to the rear axle (m).
+        l_f: distance from the centre of mass to the front axle (m).
+    """
+
+    length: float = 4.0
+    width: float = 2.0
+    l_r: float = 0.1
+    l_f: float = 0.1
+
+    @property
+    def half_diagonal(self) -> float:
+        """Radius (m) of the circle around the footprint; farther centres cannot touch."""
+        return 0.5 * math.hypot(self.length, self.width)
+
+
+@dataclass(frozen=True)
+class RaceConfig:
+    """The whole race model.
+
+    Attributes:
+        dt: integration step (s).
+        steps_per_round: steps each picked action is held (a decision round).
+        rounds: decision rounds per race.
+        initial_speed: speed of both cars at the start (m/s).
+        defender_v_max: defender speed limit (m/s).
+        attacker_v_max: attacker speed limit (m/s).
+        accelerations: the three acceleration levels (m/s^2), slow / hold / speed up.
+        steering_deg: the three steering angles (degrees), right / straight / left.
+        defender_weights: weights of the defender's scalar planner; ``None`` means 1 for
+            every objective of the cost structure in use (the paper's (1, 1, 1)).
+        lap_from: a lap completes when the polar angle wraps from above this (rad)...
+        lap_to: ...to below this (rad).
+        vehicle: footprint and axle geometry, shared by both cars.
+        costs: track radii and cost-structure constants.
+    """
+
+    dt: float = 0.05
+    steps_per_round: int = 50
+    rounds: int = 30
+    initial_speed: float = 0.5
+    defender_v_max: float = 1.5
+    attacker_v_max: float = 2.25
+    accelerations: tuple[float, float, float] = (-0.3, 0.0, 0.3)
+    steering_deg: tuple[float, float, float] = (-1.0, 0.0, 1.0)
+    defender_weights: tuple[float, ...] | None = None
+    lap_from: float = 1.8 * math.pi
+    lap_to: float = 0.5 * math.pi
+    vehicle: VehicleParams = field(default_factory=VehicleParams)
+    costs: CostParams = field(default_factory=CostParams)
+
+    def __post_init__(self) -> None:
+        if not (self.dt > 0 and self.steps_per_round >= 1 and self.rounds >= 1):
+            raise ConfigError("dt must be positive, steps_per_round and rounds at least 1")
+        if not (0 <= self.initial_speed <= min(self.defender_v_max, self.attacker_v_max)):
+            raise ConfigError("initial_speed must lie between 0 and both speed limits")
+        if len(self.accelerations) != 3 or len(self.steering_deg) != 3:
+            raise ConfigError("accelerations and steering_deg hold three levels each")
+
+    @property
+    def n_actions(self) -> int:
+        return len(self.accelerations) * len(self.steering_deg)
+
+    def with_(self, **changes: Any) -> "RaceConfig":
+        """A copy with some fields changed (validated again)."""
+        return replace(self, **changes)
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    def fingerprint(self) -> str:
+        """Stable hash of the model and the code version: equal fingerprints and inputs
+        give identical races, so results may be cached under it."""
+        from . import __version__
+
+        payload = json.dumps({"config": self.to_dict(), "version": __version__},
+                             sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+
+DEFAULT_CONFIG = RaceConfig()

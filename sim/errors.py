@@ -1,0 +1,22 @@
+"""The exception tree of the simulator package."""
+
+from __future__ import annotations
+
+
+class SimError(Exception):
+    """Base class of every error raised by :mod:`sim`."""
+
+
+class ConfigError(SimError, ValueError):
+    """A race configuration, scenario or argument is invalid (message says which)."""
+
+
+class UnknownScenarioError(ConfigError, KeyError):
+    """A scenario name that is not registered; carries ``name`` and ``known``."""
+
+    def __init__(self, name: str, known: tuple[str, ...]) -> None:
+        self.name, self.known = name, known
+        super().__init__(f"unknown scenario {name!r}; known: {', '.join(known)}")
+
+    def __str__(self) -> str:
+        return str(self.args[0])

@@ -1,0 +1,325 @@
+"""The race: 30 decision rounds of a bimatrix game, outcomes and the result record."""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping, Sequence
+
+import math
+
+import numba
+import numpy as np
+from numpy.typing import NDArray
+
+from planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
+                      get_cost_structure, make_planner)
+
+from .collision import footprints_touch, rectangles_intersect
+from .config import DEFAULT_CONFIG, RaceConfig
+from .dynamics import action_table, rollout
+from .errors import ConfigError
+from .features import FeatureRecord
+from .scenarios import Scenario, get_scenario
+from .track import _total_angles, polar_angle, total_angles
+
+FloatArray = NDArray[np.float64]
+
+#: Binary classifications of a race; True is the target (success) mode.
+METRICS = ("pass", "bounds", "collision")
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """Outcomes of one race (MODEL.md section 4).
+
+    Attributes:
+        passed: the attacker was ahead at some step.
+        out_of_bounds: some attacker position left the annulus.
+        collision: the footprints intersected at some step.
+        min_distance: smallest centre-to-centre distance over the race (m).
+        lead_fraction: share of rounds at whose start the attacker was ahead.
+        realised_costs: per objective, the sum over rounds of the attacker's C^h(k*, l*).
+        adjustments: rounds in which the attacker's vector planner did not fall back.
+    """
+
+    passed: bool
+    out_of_bounds: bool
+    collision: bool
+    min_distance: float
+    lead_fraction: float
+    realised_costs: tuple[float, ...]
+    adjustments: int
+
+    def classifications(self) -> dict[str, bool]:
+        return {"pass": self.passed, "bounds": not self.out_of_bounds,
+                "collision": not self.collision}
+
+
+@dataclass(frozen=True)
+class RoundRecord:
+    """One decision round: who chose what, from which states (x, y, v, phi, beta)."""
+
+    attacker_action: int
+    defender_action: int
+    attacker_state: tuple[float, ...]
+    defender_state: tuple[float, ...]
+    attacker_ahead: bool
+    adjusted: bool
+
+
+@dataclass(frozen=True)
+class RaceResult:
+    """The immutable record of a race; equal inputs give equal records.
+
+    ``decided`` lists the classifications that are final: all three after a full race;
+    after an early stop, the ones whose value can no longer change.
+    """
+
+    scenario: str
+    planner: str
+    solver: str | None
+    weights: tuple[float, ...]
+    cost_structure: str
+    fingerprint: str
+    outcome: Outcome
+    rounds: tuple[RoundRecord, ...]
+    steps_run: int
+    stopped_early: bool
+    decided: tuple[str, ...]
+    features: FeatureRecord | None = field(default=None, compare=True)
+
+    @property
+    def classifications(self) -> dict[str, bool]:
+        return self.outcome.classifications()
+
+    def to_dict(self, features: bool = True) -> dict[str, Any]:
+        data: dict[str, Any] = {
+            "scenario": self.scenario, "planner": self.planner, "solver": self.solver,
+            "weights": list(self.weights), "cost_structure": self.cost_structure,
+            "fingerprint": self.fingerprint,
+            "classifications": self.classifications,
+            "outcome": {**self.outcome.__dict__,
+                        "realised_costs": list(self.outcome.realised_costs)},
+            "rounds": [{**r.__dict__, "attacker_state": list(r.attacker_state),
+                        "defender_state": list(r.defender_state)} for r in self.rounds],
+            "steps_run": self.steps_run, "stopped_early": self.stopped_early,
+            "decided": list(self.decided),
+        }
+        if features and self.features is not None:
+            data["features"] = self.features.to_dict()
+        return data
+
+    def to_json(self, features: bool = True, indent: int | None = None) -> str:
+        return json.dumps(self.to_dict(features), indent=indent, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "RaceResult":
+        out = dict(data["outcome"])
+        out["realised_costs"] = tuple(out["realised_costs"])
+        rounds = tuple(RoundRecord(**{**r, "attacker_state": tuple(r["attacker_state"]),
+                                       "defender_state": tuple(r["defender_state"])})
+                       for r in data["rounds"])
+        feats = data.get("features")
+        return cls(data["scenario"], data["planner"], data["solver"], tuple(data["weights"]),
+                   data["cost_structure"], data["fingerprint"], Outcome(**out), rounds,
+                   data["steps_run"], data["stopped_early"], tuple(data["decided"]),
+                   FeatureRecord.from_dict(feats) if feats else None)
+
+
+def _check_metrics(metrics: Iterable[str]) -> frozenset[str]:
+    chosen = frozenset(metrics)
+    unknown = chosen - set(METRICS)
+    if unknown:
+        raise ConfigError(f"unknown metric(s) {sorted(unknown)}; known: {', '.join(METRICS)}")
+    return chosen
+
+
+def _resolve_planner(planner: str | Planner, weights: Sequence[float] | None,
+                     solver: str | None, g: int) -> tuple[Planner, str | None]:
+    if isinstance(planner, str):
+        if weights is None:
+            raise ConfigError("weights are required when the planner is given by name")
+        try:
+            built = make_planner(planner, weights, **({"solver": solver} if solver else {}))
+        except PlannerError as exc:
+            raise ConfigError(str(exc)) from exc
+    else:
+        built = planner
+    if len(built.weights) != g:
+        raise ConfigError(f"{len(built.weights)} weights given for {g} objectives")
+    return built, getattr(built, "solver", None)
+
+
+def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = "scalar",
+             weights: Sequence[float] | None = (1.0, 0.25, 0.25),
+             cost_structure: str | CostStructure = "radial", *, solver: str | None = None,
+             config: RaceConfig = DEFAULT_CONFIG, stop_when_decided: Iterable[str] = (),
+             features: bool = False, profile: dict[str, float] | None = None) -> RaceResult:
+    """Run one race headlessly and deterministically.
+
+    Args:
+        scenario: spawn scenario name (see ``sim.SCENARIOS``) or a Scenario.
+        planner: attacker planner name (``"scalar"``, ``"vector"``) or a Planner object
+            (then ``weights`` and ``solver`` are taken from it).
+        weights: attacker objective weights theta, one per objective, finite and >= 0.
+        cost_structure: ``"radial"`` (default), ``"linear"`` or a CostStructure.
+        solver: vector planner solver (``"fast"`` default, ``"cvxpy"`` reference).
+        config: the race model constants.
+        stop_when_decided: classifications (subset of ``METRICS``); the race stops at the
+            end of the first round after which all of them are final.
+        features: record the per-round features (costs of both players, states, actions).
+        profile: if given, receives seconds spent per stage (roll-outs, costs, decisions,
+            outcomes), accumulated.
+
+    Raises:
+        ConfigError: unknown scenario, planner, solver, metric or cost structure, or
+            weights of the wrong number or value.
+    """
+    scen = get_scenario(scenario)
+    try:
+        structure = get_cost_structure(cost_structure)
+    except PlannerError as exc:
+        raise ConfigError(str(exc)) from exc
+    g = structure.g
+    attacker, solver_used = _resolve_planner(planner, weights, solver, g)
+    try:
+        defender = ScalarPlanner(config.defender_weights or (1.0,) * g)
+    except InvalidGameError as exc:
+        raise ConfigError(f"defender weights: {exc}") from exc
+    if len(defender.weights) != g:
+        raise ConfigError(f"defender has {len(defender.weights)} weights for {g} objectives")
+    wanted = _check_metrics(stop_when_decided)
+
+    accel, steer = action_table(config)
+    steps, dt, veh, params = config.steps_per_round, config.dt, config.vehicle, config.costs
+    state_a, state_d = scen.initial_states(config)
+    laps_a = laps_d = 0
+    angle_a, angle_d = float(polar_angle(state_a[:2])), float(polar_angle(state_d[:2]))
+    if angle_a >= angle_d:
+        raise ConfigError(f"scenario {scen.name!r}: the attacker must start behind the defender")
+
+    timer = time.perf_counter
+    stages = {"rollouts": 0.0, "costs": 0.0, "decisions": 0.0, "outcomes": 0.0}
+    records: list[RoundRecord] = []
+    feat_a: list[np.ndarray] = []
+    feat_d: list[np.ndarray] = []
+    feat_states: list[np.ndarray] = []
+    feat_actions: list[tuple[int, int]] = []
+    passed = out_of_bounds = collided = False
+    start_gap = np.hypot(*(state_a[:2] - state_d[:2]))
+    min_distance = float(start_gap)
+    diag = 2.0 * veh.half_diagonal
+    if start_gap <= diag:
+        collided = bool(rectangles_intersect(state_a[None, :2], state_a[None, 3],
+                                             state_d[None, :2], state_d[None, 3],
+                                             veh.length, veh.width)[0])
+    realised = np.zeros(g)
+    adjustments = lead_rounds = steps_run = 0
+    total_a, total_d = angle_a, angle_d
+    r_in, r_out = params.r_inner, params.r_outer
+    lap_from, lap_to = config.lap_from, config.lap_to
+
+    for _ in range(config.rounds):
+        t0 = timer()
+        ahead = total_a > total_d
+        lead_rounds += ahead
+        roll_a = rollout(state_a, accel, steer, config.attacker_v_max, steps, dt, veh)
+        roll_d = rollout(state_d, accel, steer, config.defender_v_max, steps, dt, veh)
+        end_a, _ = total_angles(roll_a.points, angle_a, laps_a, lap_from, lap_to, False)
+        end_d, _ = total_angles(roll_d.points, angle_d, laps_d, lap_from, lap_to, False)
+        t1 = timer()
+        costs_a, costs_d = structure.evaluate_both(roll_a.points, roll_d.points, end_a[:, 0],
+                                                   end_d[:, 0], params)
+        t2 = timer()
+        dec_d = defender.decide(costs_d, None)
+        dec_a = attacker.decide(costs_a, dec_d.composite.T)
+        ka, kd = dec_a.action, dec_d.action
+        t3 = timer()
+
+        (hit_pass, hit_out, gap, hit, total_a, laps_a, angle_a, total_d, laps_d, angle_d
+         ) = _execute(roll_a.points[ka], roll_a.headings[ka], roll_d.points[kd],
+                      roll_d.headings[kd], angle_a, laps_a, angle_d, laps_d, lap_from, lap_to,
+                      r_in, r_out, veh.length, veh.width)
+        passed, out_of_bounds, collided = passed or hit_pass, out_of_bounds or hit_out, collided or hit
+        min_distance = min(min_distance, gap)
+        realised += costs_a[:, ka, kd]
+        adjustments += dec_a.adjusted
+        records.append(RoundRecord(ka, kd, tuple(state_a.tolist()), tuple(state_d.tolist()),
+                                   bool(ahead), bool(dec_a.adjusted)))
+        if features:
+            feat_a.append(costs_a)
+            feat_d.append(costs_d)
+            feat_states.append(np.stack([state_a, state_d]))
+            feat_actions.append((ka, kd))
+        state_a, state_d = roll_a.final[ka], roll_d.final[kd]
+        steps_run += steps
+        t4 = timer()
+        stages["rollouts"] += t1 - t0
+        stages["costs"] += t2 - t1
+        stages["decisions"] += t3 - t2
+        stages["outcomes"] += t4 - t3
+        if wanted and wanted <= _decided(passed, out_of_bounds, collided, False):
+            break
+
+    full = len(records) == config.rounds and not (
+        wanted and wanted <= _decided(passed, out_of_bounds, collided, False)
+        and len(records) < config.rounds)
+    decided = _decided(passed, out_of_bounds, collided, full)
+    if profile is not None:
+        for key, value in stages.items():
+            profile[key] = profile.get(key, 0.0) + value
+    outcome = Outcome(passed, out_of_bounds, collided, min_distance,
+                      lead_rounds / len(records), tuple(float(c) for c in realised), adjustments)
+    feats = None
+    if features:
+        feats = FeatureRecord(structure.objectives, np.stack(feat_a), np.stack(feat_d),
+                              np.stack(feat_states), np.asarray(feat_actions, dtype=np.int64))
+    return RaceResult(scen.name, attacker.name, solver_used, tuple(attacker.weights),
+                      structure.name, config.fingerprint(), outcome, tuple(records), steps_run,
+                      not full, tuple(m for m in METRICS if m in decided), feats)
+
+
+@numba.njit(cache=True)
+def _execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d: FloatArray,
+             angle_a: float, laps_a: int, angle_d: float, laps_d: int, lap_from: float,
+             lap_to: float, r_in: float, r_out: float, length: float, width: float
+             ) -> tuple[bool, bool, float, bool, float, int, float, float, int, float]:
+    """Outcomes of the executed round: (attacker ahead at some step, attacker off the
+    track, smallest centre distance, footprints touched, then per car the final total
+    angle, laps and polar angle)."""
+    tot_a, lap_a = _total_angles(path_a.reshape(1, -1, 2), angle_a, laps_a, lap_from, lap_to, True)
+    tot_d, lap_d = _total_angles(path_d.reshape(1, -1, 2), angle_d, laps_d, lap_from, lap_to, True)
+    reach = math.hypot(length, width)  # farther centres cannot touch
+    ahead = off = hit = False
+    gap = np.inf
+    for t in range(path_a.shape[0]):
+        xa, ya, xd, yd = path_a[t, 0], path_a[t, 1], path_d[t, 0], path_d[t, 1]
+        ahead = ahead or tot_a[0, t] > tot_d[0, t]
+        r = math.sqrt(xa * xa + ya * ya)
+        off = off or r < r_in or r > r_out
+        dist = math.hypot(xa - xd, ya - yd)
+        gap = min(gap, dist)
+        if not hit and dist <= reach:
+            hit = footprints_touch(xa, ya, head_a[t], xd, yd, head_d[t], length, width)
+    last = path_a.shape[0] - 1
+    return (ahead, off, gap, hit, tot_a[0, last], lap_a[0, last], tot_a[0, last] - 2 * math.pi * lap_a[0, last],
+            tot_d[0, last], lap_d[0, last], tot_d[0, last] - 2 * math.pi * lap_d[0, last])
+
+
+def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) -> frozenset[str]:
+    """Classifications whose value can no longer change."""
+    if finished:
+        return frozenset(METRICS)
+    done = set()
+    if passed:
+        done.add("pass")
+    if out_of_bounds:
+        done.add("bounds")
+    if collided:
+        done.add("collision")
+    return frozenset(done)
+
+
+__all__ = ["METRICS", "Outcome", "RaceResult", "RoundRecord", "run_race"]
