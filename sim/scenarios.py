@@ -23,12 +23,16 @@ class Scenario:
         attacker_xy: attacker start position (m).
         defender_xy: defender start position (m); the paper always uses (0, 32.5).
         description: one line for listings.
+        attacker_heading: heading override (rad); ``None`` heads along the track.
+        defender_heading: likewise for the defender.
     """
 
     name: str
     attacker_xy: tuple[float, float]
     defender_xy: tuple[float, float] = (0.0, 32.5)
     description: str = ""
+    attacker_heading: float | None = None
+    defender_heading: float | None = None
 
     @classmethod
     def from_offsets(cls, name: str, arc_behind: float, lateral: float = 0.0,
@@ -44,16 +48,19 @@ class Scenario:
     def initial_states(self, config: RaceConfig) -> tuple[FloatArray, FloatArray]:
         """(attacker, defender) states ``(x, y, v, phi, beta)`` at the start."""
         states = []
-        for x, y in (self.attacker_xy, self.defender_xy):
-            if not (math.isfinite(x) and math.isfinite(y)):
-                raise ConfigError(f"scenario {self.name!r} has a non-finite position")
-            heading = math.atan2(y, x) + math.pi / 2
+        for (x, y), override in ((self.attacker_xy, self.attacker_heading),
+                                 (self.defender_xy, self.defender_heading)):
+            if not all(math.isfinite(v) for v in (x, y, override or 0.0)):
+                raise ConfigError(f"scenario {self.name!r} has a non-finite position or heading")
+            heading = math.atan2(y, x) + math.pi / 2 if override is None else override
             states.append(np.array([x, y, config.initial_speed, heading, 0.0]))
         return states[0], states[1]
 
     def to_dict(self) -> dict[str, object]:
         return {"name": self.name, "attacker_xy": list(self.attacker_xy),
-                "defender_xy": list(self.defender_xy), "description": self.description}
+                "defender_xy": list(self.defender_xy), "description": self.description,
+                "attacker_heading": self.attacker_heading,
+                "defender_heading": self.defender_heading}
 
 
 SCENARIOS: dict[str, Scenario] = {

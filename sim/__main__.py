@@ -1,0 +1,7 @@
+"""``python -m sim`` is ``racebound race``."""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

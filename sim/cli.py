@@ -1,0 +1,108 @@
+"""``racebound race`` (also ``python -m sim``): run one race and print its outcomes."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from typing import Any
+
+from planners import COST_STRUCTURES, SOLVERS, planner_names
+
+from .errors import ConfigError
+from .race import METRICS, run_race
+from .scenarios import SCENARIOS
+
+
+def parse_weights(text: str) -> tuple[float, ...]:
+    """``"1,0.25,0.25"`` -> (1.0, 0.25, 0.25); finite and non-negative, else a clear error."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"weights must be comma-separated numbers, got {text!r}") from None
+    if any(not math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"weights must be finite, got {text!r}")
+    if any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"weights must be non-negative, got {text!r}")
+    return values
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser("race", help="run one race and print its outcomes",
+                       description="Run one race headlessly and print its outcomes.")
+    add_arguments(p)
+    p.set_defaults(func=command)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--scenario", default="inside_edge", help="spawn scenario (see --list)")
+    p.add_argument("--planner", default="scalar", help="attacker planner (see --list)")
+    p.add_argument("--weights", type=parse_weights, default=(1.0, 0.25, 0.25),
+                   help="attacker weights theta, comma-separated (default 1,0.25,0.25)")
+    p.add_argument("--cost-structure", default="radial", help="cost structure (see --list)")
+    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    p.add_argument("--stop-when", default="", metavar="METRICS",
+                   help="stop once these classifications are decided, e.g. pass,bounds")
+    p.add_argument("--features", action="store_true", help="include per-round features")
+    p.add_argument("--json", action="store_true", help="print the JSON record")
+    p.add_argument("--list", action="store_true",
+                   help="list scenarios, planners, solvers and cost structures")
+
+
+def command(args: argparse.Namespace) -> int:
+    from analysis.cli import UsageError
+
+    if args.list:
+        print("scenarios:")
+        for s in SCENARIOS.values():
+            print(f"  {s.name:<14} {s.description}")
+        print("planners:")
+        for name in planner_names():
+            print(f"  {name:<14} solvers: {', '.join(SOLVERS.get(name, ()))}")
+        print("cost structures:")
+        for c in COST_STRUCTURES.values():
+            print(f"  {c.name:<14} {', '.join(c.objectives)}: {c.description}")
+        print(f"metrics: {', '.join(METRICS)}")
+        return 0
+    stop = [m.strip() for m in args.stop_when.split(",") if m.strip()]
+    start = time.perf_counter()
+    try:
+        result = run_race(args.scenario, args.planner, args.weights, args.cost_structure,
+                          solver=args.solver, stop_when_decided=stop, features=args.features)
+    except ConfigError as exc:
+        raise UsageError(str(exc)) from None
+    elapsed = time.perf_counter() - start
+    if args.json:
+        print(result.to_json(features=args.features))
+        return 0
+    o = result.outcome
+    print(f"race {result.scenario} | planner {result.planner}"
+          f"{' (' + result.solver + ')' if result.solver else ''} | weights "
+          f"{','.join(f'{w:g}' for w in result.weights)} | costs {result.cost_structure}")
+    print(f"  pass        {'yes' if o.passed else 'no'}")
+    print(f"  on track    {'yes' if not o.out_of_bounds else 'no (out of bounds)'}")
+    print(f"  collision   {'yes' if o.collision else 'no'}")
+    print(f"  min distance {o.min_distance:.2f} m | in lead {100 * o.lead_fraction:.1f} % of rounds")
+    print("  realised    " + ", ".join(f"{n} {c:.3f}" for n, c in
+                                      zip(COST_STRUCTURES[result.cost_structure].objectives
+                                          if result.cost_structure in COST_STRUCTURES else
+                                          range(len(o.realised_costs)), o.realised_costs)))
+    if result.planner != "scalar":
+        print(f"  adjustments {o.adjustments} of {len(result.rounds)} rounds")
+    print(f"  rounds {len(result.rounds)}{' (stopped early)' if result.stopped_early else ''}"
+          f" | {elapsed * 1e3:.1f} ms")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    from analysis.cli import main as racebound_main
+
+    return racebound_main(["race", *(sys.argv[1:] if argv is None else argv)])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,55 @@
+"""``racebound race``: happy path and each bad-argument case, as a user runs it."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+
+def racebound(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
+                          text=True, timeout=120)
+
+
+def test_race_summary_and_json():
+    out = racebound("race", "--scenario", "inside_edge", "--planner", "scalar",
+                    "--weights", "1,0.25,0.25")
+    assert out.returncode == 0, out.stderr
+    assert "pass" in out.stdout and "min distance" in out.stdout and "ms" in out.stdout
+    js = racebound("race", "--scenario", "close_tail", "--weights", "1,0.25,0.25", "--json")
+    record = json.loads(js.stdout)
+    assert record["scenario"] == "close_tail" and set(record["classifications"]) == {
+        "pass", "bounds", "collision"}
+
+
+def test_python_m_sim_runs_a_race():
+    out = subprocess.run([sys.executable, "-m", "sim", "--json", "--cost-structure", "linear"],
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0 and json.loads(out.stdout)["cost_structure"] == "linear"
+
+
+def test_list():
+    out = racebound("race", "--list")
+    assert out.returncode == 0
+    for word in ("inside_edge", "far_tail", "scalar", "vector", "radial", "linear"):
+        assert word in out.stdout
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--scenario", "moon"], "unknown scenario 'moon'"),
+    (["--weights", "1,0.25"], "2 weights given for 3 objectives"),
+    (["--weights", "1,-0.25,0.25"], "non-negative"),
+    (["--weights", "1,nan,0.25"], "finite"),
+    (["--weights", "1,inf,0.25"], "finite"),
+    (["--weights", "a,b,c"], "comma-separated numbers"),
+    (["--planner", "random"], "unknown planner"),
+    (["--cost-structure", "cubic"], "unknown cost structure"),
+    (["--stop-when", "speed"], "unknown metric"),
+])
+def test_bad_arguments_give_one_line_and_exit_2(args, message):
+    out = racebound("race", *args)
+    assert out.returncode == 2
+    assert message in out.stderr
+    assert "Traceback" not in out.stderr
+    assert out.stderr.strip().splitlines()[-1].startswith("racebound race: error:")
