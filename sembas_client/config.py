@@ -1,0 +1,134 @@
+"""Explorer configuration: a frozen, validated record of every method parameter."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+from .errors import ConfigError
+
+AdhererKind = Literal["binary", "constant"]
+SamplerKind = Literal["uniform", "sobol", "halton"]
+
+
+@dataclass(frozen=True)
+class ExplorerConfig:
+    """Parameters of one exploration; defaults are the paper's.
+
+    All distances are in normalised [0, 1]^N units, angles in radians.
+    """
+
+    dims: int = 3
+    """N, the number of dimensions of the search space (>= 2)."""
+    jump_distance: float = 0.07
+    """d: adherence step length and surface-search tolerance."""
+    margin_factor: float = 0.8
+    """A path is skipped when its target lies within margin_factor * d of a boundary point."""
+    adherer: AdhererKind = "binary"
+    binary_initial_angle: float = math.pi / 2
+    binary_iterations: int = 3
+    """Rotate-and-sample steps after the adherer's first sample (so 1 + iterations samples)."""
+    constant_delta_angle: float = math.pi / 36
+    constant_max_rotation: float = math.pi
+    boundary_points: int = 250
+    """Target number of boundary halfspaces (the root included)."""
+    max_global_samples: int = 500
+    global_sampler: SamplerKind = "uniform"
+    global_batch: int = 1
+    """Global-search requests handed out at once (>1 lets a driver classify in parallel;
+    surplus samples of the last batch are recorded but unused)."""
+    global_initial_points: tuple[tuple[float, ...], ...] = ()
+    """Points sampled first in global search (e.g. a known target), then random ones."""
+    surface_max_samples: int = 100
+    refine_surface: bool = True
+    parallel_paths: int = 1
+    """Adherence paths in flight at once (1 = the paper's serial mesh exploration)."""
+    max_samples: int | None = None
+    """Optional cap on classified samples; the exploration ends DONE when reached."""
+    volume_samples: int = 1000
+    volume_neighbours: int = 1
+    """k: a point is predicted target when behind all its k nearest halfspaces."""
+    seed: int = 42
+
+    def __post_init__(self) -> None:
+        def need(ok: bool, name: str, reason: str) -> None:
+            if not ok:
+                raise ConfigError(name, getattr(self, name), reason)
+
+        def is_int(name: str) -> bool:
+            v = getattr(self, name)
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        def is_num(name: str) -> bool:
+            v = getattr(self, name)
+            return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+        for name in ("dims", "binary_iterations", "boundary_points", "max_global_samples",
+                     "global_batch", "surface_max_samples", "parallel_paths",
+                     "volume_samples", "volume_neighbours", "seed"):
+            need(is_int(name), name, "must be an integer")
+        for name in ("jump_distance", "margin_factor", "binary_initial_angle",
+                     "constant_delta_angle", "constant_max_rotation"):
+            need(is_num(name), name, "must be a finite number")
+        need(self.dims >= 2, "dims", "the method needs at least 2 dimensions")
+        need(0 < self.jump_distance < 1, "jump_distance", "must be in (0, 1)")
+        need(0 < self.margin_factor <= 1, "margin_factor", "must be in (0, 1]")
+        need(self.adherer in ("binary", "constant"), "adherer", "must be 'binary' or 'constant'")
+        need(0 < self.binary_initial_angle <= math.pi, "binary_initial_angle",
+             "must be in (0, pi]")
+        need(self.binary_iterations >= 1, "binary_iterations", "must be >= 1")
+        need(0 < self.constant_delta_angle <= math.pi, "constant_delta_angle",
+             "must be in (0, pi]")
+        need(self.constant_max_rotation >= self.constant_delta_angle, "constant_max_rotation",
+             "must be >= constant_delta_angle")
+        need(self.boundary_points >= 1, "boundary_points", "must be >= 1")
+        need(self.max_global_samples >= 1, "max_global_samples", "must be >= 1")
+        need(self.global_sampler in ("uniform", "sobol", "halton"), "global_sampler",
+             "must be 'uniform', 'sobol' or 'halton'")
+        need(self.global_batch >= 1, "global_batch", "must be >= 1")
+        need(self.surface_max_samples >= 0, "surface_max_samples", "must be >= 0")
+        need(isinstance(self.refine_surface, bool), "refine_surface", "must be a bool")
+        need(self.parallel_paths >= 1, "parallel_paths", "must be >= 1")
+        need(self.max_samples is None or (isinstance(self.max_samples, int)
+                                          and self.max_samples >= 1),
+             "max_samples", "must be None or an integer >= 1")
+        need(self.volume_samples >= 1, "volume_samples", "must be >= 1")
+        need(self.volume_neighbours >= 1, "volume_neighbours", "must be >= 1")
+        need(self.seed >= 0, "seed", "must be >= 0")
+        try:
+            points = tuple(tuple(float(c) for c in p) for p in self.global_initial_points)
+        except (TypeError, ValueError):
+            raise ConfigError("global_initial_points", self.global_initial_points,
+                              "must be a sequence of points") from None
+        for p in points:
+            need(len(p) == self.dims and all(0.0 <= c <= 1.0 for c in p),
+                 "global_initial_points", f"every point must have {self.dims} coordinates "
+                 "in [0, 1]")
+        object.__setattr__(self, "global_initial_points", points)
+
+    @property
+    def margin(self) -> float:
+        """Skip distance: margin_factor * jump_distance."""
+        return self.margin_factor * self.jump_distance
+
+    def to_json(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["global_initial_points"] = [list(p) for p in self.global_initial_points]
+        return data
+
+    @classmethod
+    def from_json(cls, data: Any) -> "ExplorerConfig":
+        """Build from `to_json()` output; unknown keys are an error (they would be
+        silently ignored parameters)."""
+        if not isinstance(data, dict):
+            raise ConfigError("config", data, "must be a JSON object")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ConfigError("config", unknown, "unknown configuration keys")
+        kwargs = dict(data)
+        if "global_initial_points" in kwargs:
+            kwargs["global_initial_points"] = tuple(
+                tuple(p) for p in kwargs["global_initial_points"])
+        return cls(**kwargs)

@@ -1,0 +1,98 @@
+"""The exploration record: everything one exploration produced, as a typed value."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from .config import ExplorerConfig
+from .domain import Domain
+from .errors import FormatError
+from .structs import Halfspace, Sample, Stage, as_point
+
+if TYPE_CHECKING:
+    from .explorer import Explorer
+
+RECORD_FORMAT = "racebound.sembas_client.exploration"
+RECORD_VERSION = 1
+
+
+@dataclass(frozen=True, eq=False)
+class ExplorationRecord:
+    """Config, domain, every sample with its stage, the boundary, the volume estimate
+    and sample counts. Points are normalised; `domain` maps them to weights."""
+
+    config: ExplorerConfig
+    domain: Domain
+    phase: str
+    done_reason: str | None
+    samples: tuple[Sample, ...]
+    boundary: tuple[Halfspace, ...]
+    samples_per_boundary_point: tuple[int, ...]
+    samples_per_stage: Mapping[str, int]
+    volume: float
+    paths: Mapping[str, int] = field(default_factory=dict)
+    state: Mapping[str, Any] | None = None
+    """The explorer state (for resume) when the exploration had not finished."""
+
+    @classmethod
+    def from_explorer(cls, explorer: "Explorer") -> "ExplorationRecord":
+        status = explorer.status()
+        return cls(
+            config=explorer.config, domain=explorer.domain, phase=status.phase.value,
+            done_reason=status.done_reason.value if status.done_reason else None,
+            samples=tuple(explorer.samples), boundary=tuple(explorer.boundary),
+            samples_per_boundary_point=tuple(explorer.samples_per_boundary_point),
+            samples_per_stage=dict(status.samples_per_stage), volume=explorer.volume(),
+            paths={"lost": status.paths_lost, "out_of_domain": status.paths_out_of_domain,
+                   "skipped": status.paths_skipped},
+            state=None if explorer.done else explorer.to_state())
+
+    @property
+    def sample_count(self) -> int:
+        return len(self.samples)
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "format": RECORD_FORMAT, "version": RECORD_VERSION,
+            "config": self.config.to_json(), "domain": self.domain.to_json(),
+            "phase": self.phase, "done_reason": self.done_reason, "volume": self.volume,
+            "samples_per_stage": dict(self.samples_per_stage),
+            "samples_per_boundary_point": list(self.samples_per_boundary_point),
+            "paths": dict(self.paths),
+            "boundary": [h.to_json() for h in self.boundary],
+            "samples": [{"id": s.id, "point": [float(c) for c in s.point], "cls": s.cls,
+                         "stage": s.stage.value, "used": s.used} for s in self.samples],
+            "state": self.state,
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, source: str | None = None) -> "ExplorationRecord":
+        def fail(where: str, reason: str) -> FormatError:
+            return FormatError(where, reason, source)
+
+        if not isinstance(data, dict) or data.get("format") != RECORD_FORMAT:
+            raise fail("top level", f"not an exploration record (format {RECORD_FORMAT!r})")
+        if data.get("version") != RECORD_VERSION:
+            raise fail("version", f"unsupported version {data.get('version')!r}")
+        try:
+            config = ExplorerConfig.from_json(data["config"])
+            domain = Domain.from_json(data["domain"])
+        except KeyError as exc:
+            raise fail(str(exc), "missing") from None
+        except ValueError as exc:
+            raise fail("config/domain", str(exc)) from None
+        try:
+            boundary = tuple(Halfspace(h["b"], h["n"]) for h in data["boundary"])
+            samples = tuple(Sample(int(s["id"]), as_point(s["point"], config.dims),
+                                   bool(s["cls"]), Stage(s["stage"]), bool(s.get("used", True)))
+                            for s in data["samples"])
+            return cls(config, domain, str(data["phase"]), data.get("done_reason"), samples,
+                       boundary, tuple(int(c) for c in data["samples_per_boundary_point"]),
+                       {str(k): int(v) for k, v in data["samples_per_stage"].items()},
+                       float(data["volume"]), dict(data.get("paths", {})), data.get("state"))
+        except KeyError as exc:
+            raise fail(str(exc), "missing") from None
+        except (TypeError, ValueError, AttributeError) as exc:
+            raise fail("samples/boundary", str(exc)) from None

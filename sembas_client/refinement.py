@@ -1,0 +1,55 @@
+"""Surface refinement: improve the root's surface vector from its neighbours."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .adherers import Adherer, AdhererFactory
+from .geometry import cardinal_directions, normalize
+from .structs import Halfspace
+
+
+class SurfaceRefinement:
+    """Adheres from the root toward each of its 2(N-1) cardinal directions and
+    replaces the root's surface vector by the normalised mean of the neighbours'
+    (kept unchanged when every neighbour was lost). The neighbours themselves are
+    discarded; the caller runs the adherers and reports each outcome."""
+
+    def __init__(self, root: Halfspace, jump_distance: float, factory: AdhererFactory) -> None:
+        self.root = root
+        self._directions = [jump_distance * v for v in cardinal_directions(root.n)]
+        self._factory = factory
+        self._next = 0
+        self._found: dict[int, Halfspace] = {}
+        self._finished = 0
+
+    @property
+    def path_count(self) -> int:
+        return len(self._directions)
+
+    def next_adherer(self) -> tuple[int, Adherer] | None:
+        """The next (index, adherer) to run, or None when all were started."""
+        if self._next >= len(self._directions):
+            return None
+        i = self._next
+        self._next += 1
+        return i, self._factory.adhere_from(self.root, self._directions[i])
+
+    def record(self, index: int, found: Halfspace | None) -> None:
+        """Report the outcome of path `index` (None: lost or out of domain)."""
+        if found is not None:
+            self._found[index] = found
+        self._finished += 1
+
+    @property
+    def done(self) -> bool:
+        return self._finished == len(self._directions)
+
+    def refined(self) -> Halfspace:
+        if not self._found:
+            return self.root
+        mean = np.mean([self._found[i].n for i in sorted(self._found)], axis=0)
+        try:
+            return Halfspace(self.root.b, normalize(mean))
+        except ValueError:
+            return self.root
