@@ -1,0 +1,133 @@
+"""Reference solver: the cost-adjustment program exactly as written, in cvxpy with OSQP.
+
+This is the direct formulation of MODEL.md section 3, step 3 (2nm unknowns E and phi),
+kept as the oracle the fast solver of :mod:`planners.adjust_fast` is tested against.
+One parameterised (DPP) problem is built per shape (n, m) and cached; every solve only
+assigns parameters, so cvxpy compiles once and OSQP re-uses its setup.
+
+The exact-potential families are imposed between consecutive rows (resp. columns); the
+difference between any two rows is a sum of consecutive differences, so this is the same
+feasible set as "for all i, i'" without redundant rows in the constraint matrix (which
+would only slow OSQP down and make its polishing step ill-posed).
+
+OSQP (first-order ADMM) solves the feasible programs to ~1e-10 in a few hundred
+iterations, but when Theorem 2 fails only by a tie (the target row of D2 equals its pinned
+entry elsewhere, so the program misses feasibility by exactly eps = 1e-6) it often cannot
+certify infeasibility within any reasonable iteration budget. Its status is always
+checked: when it is inconclusive (iteration limit, "inaccurate" statuses, solver error)
+the same parameterised program is handed to Clarabel, an interior-point method whose
+infeasibility certificates are reliable at this scale, and that verdict is returned
+(``Adjustment.solver`` says which solver decided).
+
+cvxpy is imported on first use only: importing it costs about a second.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from .adjustment import INFEASIBLE, OPTIMAL, Adjustment, FloatArray
+from .errors import InvalidGameError
+
+#: OSQP settings of every reference solve (tight: the solution is compared with the exact
+#: solver to 1e-7 on the constraints). The iteration cap bounds the time spent before
+#: handing an undecided program to Clarabel; feasible programs need well under 1000.
+OSQP_OPTIONS: dict[str, Any] = {
+    "eps_abs": 1e-10,
+    "eps_rel": 1e-10,
+    "max_iter": 4000,
+    "polishing": True,
+}
+
+#: Clarabel settings for the arbitration solve (its defaults give ~1e-9 accuracy here).
+CLARABEL_OPTIONS: dict[str, Any] = {}
+
+
+@dataclass(frozen=True)
+class _Program:
+    osqp: Any  # cp.Problem solved by OSQP
+    clarabel: Any  # the same objective and constraints, a separate compilation cache
+    E: Any
+    phi: Any
+    progress: Any
+    opponent_composite: Any
+    pin: Any
+    lower: Any
+
+
+@lru_cache(maxsize=128)
+def _program(n: int, m: int) -> _Program:
+    import cvxpy as cp
+
+    E = cp.Variable((n, m), name="E")
+    phi = cp.Variable((n, m), name="phi")
+    c1 = cp.Parameter((n, m), name="C1")
+    d2 = cp.Parameter((n, m), name="D2")
+    pin = cp.Parameter((n, m), nonneg=True, name="pin")  # one-hot at (r, sigma)
+    lower = cp.Parameter((n, m), name="lower")  # 0 at (r, sigma), eps elsewhere
+    constraints = [cp.sum(cp.multiply(pin, phi)) == 0, phi >= lower]
+    if n > 1:
+        adjusted = c1 + E
+        constraints.append(adjusted[1:, :] - adjusted[:-1, :] == phi[1:, :] - phi[:-1, :])
+    if m > 1:
+        constraints.append(d2[:, 1:] - d2[:, :-1] == phi[:, 1:] - phi[:, :-1])
+    objective = cp.Minimize(cp.sum_squares(E))
+    osqp_problem = cp.Problem(objective, constraints)
+    clarabel_problem = cp.Problem(objective, constraints)
+    if not osqp_problem.is_dcp(dpp=True):  # pragma: no cover - a construction error
+        raise AssertionError("the reference program must be DPP")
+    return _Program(osqp_problem, clarabel_problem, E, phi, c1, d2, pin, lower)
+
+
+def _run(problem: Any, solver: str, options: dict[str, Any]) -> str:
+    import cvxpy as cp
+
+    try:
+        problem.solve(solver=solver, **options)
+    except cp.error.SolverError:
+        return "solver_error"
+    return str(problem.status)
+
+
+def solve_adjustment_cvxpy(progress: FloatArray, opponent_composite: FloatArray, row: int,
+                           column: int, eps: float = 1e-6) -> Adjustment:
+    """Solve the program for target ``(row, column)`` with cvxpy (OSQP, Clarabel to arbitrate).
+
+    Returns ``status="infeasible"`` when a solver certifies infeasibility, ``"optimal"``
+    with E, phi and ``||E||_F`` on success, and the last solver's status otherwise; never
+    raises for a numerical outcome.
+    """
+    c1 = np.asarray(progress, dtype=np.float64)
+    d2 = np.asarray(opponent_composite, dtype=np.float64)
+    if c1.ndim != 2 or c1.shape != d2.shape or c1.size == 0:
+        raise InvalidGameError(f"need equal non-empty (n, m) matrices, got {c1.shape}, {d2.shape}")
+    n, m = c1.shape
+    if not (0 <= row < n and 0 <= column < m):
+        raise InvalidGameError(f"target {(row, column)} out of range for {(n, m)}")
+    import cvxpy as cp
+
+    prog = _program(n, m)
+    pin = np.zeros((n, m))
+    pin[row, column] = 1.0
+    prog.progress.value = c1
+    prog.opponent_composite.value = d2
+    prog.pin.value = pin
+    prog.lower.value = eps * (1.0 - pin)
+    solver = "osqp"
+    status = _run(prog.osqp, cp.OSQP, dict(OSQP_OPTIONS, warm_start=True))
+    if status not in (cp.OPTIMAL, cp.INFEASIBLE):
+        solver = "clarabel"
+        status = _run(prog.clarabel, cp.CLARABEL, CLARABEL_OPTIONS)
+    if status == cp.INFEASIBLE:
+        return Adjustment(False, INFEASIBLE, solver=solver)
+    if status != cp.OPTIMAL or prog.E.value is None:
+        return Adjustment(False, status, solver=solver)
+    E = np.array(prog.E.value, dtype=np.float64)
+    phi = np.array(prog.phi.value, dtype=np.float64)
+    k = (phi - d2).mean(axis=1)
+    a = ((c1 + E) - phi).mean(axis=0)
+    return Adjustment(True, OPTIMAL, E, phi, k, a, float(np.linalg.norm(E)), solver)
