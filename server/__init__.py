@@ -1,1 +1,14 @@
-"""racebound server package."""
+"""The racebound validation server: websocket protocol, process pool, durable sample log.
+
+Public API: :func:`running_server` / :class:`RaceServer` (start a server), :class:`Limits`
+(every bound), :func:`open_store` / :class:`SampleStore` (the sample log), the protocol
+models in :mod:`server.protocol`, and :class:`server.client.Client` (a small async client).
+"""
+
+from .app import RaceServer, running_server
+from .errors import LimitsError, ProtocolError, ServerError, StoreError
+from .limits import DEFAULT_LIMITS, Limits
+from .store import Sample, SampleStore, SQLiteStore, open_store
+
+__all__ = ["DEFAULT_LIMITS", "Limits", "LimitsError", "ProtocolError", "RaceServer", "SQLiteStore",
+           "Sample", "SampleStore", "ServerError", "StoreError", "open_store", "running_server"]

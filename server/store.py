@@ -1,0 +1,314 @@
+"""The sample log: every answered ``run`` is one row, committed before its result is sent.
+
+:class:`SampleStore` is the interface the server needs (record a batch atomically, look
+up a cached answer, count, read back, export). :class:`SQLStore` holds all SQL, written
+to run unchanged on SQLite and PostgreSQL (only ``?``-placeholders are rewritten and
+column types mapped); :class:`SQLiteStore` holds every SQLite specific (WAL, pragmas,
+integrity check). :func:`open_store` picks the backend from a path or URL.
+
+Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arrays())``
+(float64, lossless, ~25 kB per full race); :func:`decode_features` reverses it and the
+export turns them into columns with the paper's names.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import sqlite3
+import threading
+import uuid
+from abc import ABC, abstractmethod
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Iterator, Sequence
+
+import numpy as np
+
+from .errors import StoreError
+
+FEATURES_FORMAT = "npz-f8"
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One logged sample (one row). Times are UTC seconds since the epoch.
+
+    ``cached_from`` is the id of the row whose race answered this request from the log
+    (then ``features`` is None here and read from that row); None for a race that ran.
+    """
+
+    id: str
+    created_at: float
+    cache_key: str
+    fingerprint: str
+    client: str
+    request_id: str
+    exploration: str | None
+    phase: str | None
+    scenario: str
+    planner: str
+    solver: str | None
+    cost_structure: str
+    weights: tuple[float, ...]
+    metrics: tuple[str, ...]
+    features_requested: bool
+    cls_pass: bool
+    cls_bounds: bool
+    cls_collision: bool
+    decided: tuple[str, ...]
+    stopped_early: bool
+    passed: bool
+    out_of_bounds: bool
+    collision: bool
+    min_distance: float
+    lead_fraction: float
+    realised_costs: tuple[float, ...]
+    adjustments: int
+    duration_ms: float
+    cached_from: str | None = None
+    features: bytes | None = None
+
+    @staticmethod
+    def new_id() -> str:
+        return uuid.uuid4().hex
+
+
+def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
+              cost_structure: str, weights: Sequence[float], metrics: Sequence[str],
+              features: bool) -> str:
+    """Hash of everything that determines a race's answer; weights compared exactly
+    (``float.hex``), metrics in canonical order."""
+    payload = json.dumps({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
+                          "c": cost_structure, "w": [float(w).hex() for w in weights],
+                          "m": sorted(metrics), "x": bool(features)},
+                         sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(payload.encode()).hexdigest()
+
+
+def encode_features(arrays: dict[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, **arrays)
+    return buf.getvalue()
+
+
+def decode_features(blob: bytes) -> Any:
+    """Bytes from :func:`encode_features` -> a ``sim.FeatureRecord``."""
+    from sim import FeatureRecord
+
+    with np.load(io.BytesIO(blob), allow_pickle=False) as arrays:
+        return FeatureRecord.from_arrays({k: arrays[k] for k in arrays.files})
+
+
+# Column name -> portable type; JSON-encoded tuples are stored as TEXT.
+_COLUMNS: dict[str, str] = {
+    "id": "TEXT PRIMARY KEY", "created_at": "DOUBLE", "cache_key": "TEXT NOT NULL",
+    "fingerprint": "TEXT NOT NULL", "client": "TEXT", "request_id": "TEXT",
+    "exploration": "TEXT", "phase": "TEXT", "scenario": "TEXT NOT NULL",
+    "planner": "TEXT NOT NULL", "solver": "TEXT", "cost_structure": "TEXT NOT NULL",
+    "weights": "TEXT NOT NULL", "metrics": "TEXT NOT NULL", "features_requested": "BOOL",
+    "cls_pass": "BOOL", "cls_bounds": "BOOL", "cls_collision": "BOOL", "decided": "TEXT",
+    "stopped_early": "BOOL", "passed": "BOOL", "out_of_bounds": "BOOL", "collision": "BOOL",
+    "min_distance": "DOUBLE", "lead_fraction": "DOUBLE", "realised_costs": "TEXT",
+    "adjustments": "INTEGER", "duration_ms": "DOUBLE", "cached_from": "TEXT",
+    "features": "BLOB",
+}
+_JSON_TUPLES = ("weights", "metrics", "decided", "realised_costs")
+_BOOLS = tuple(name for name, t in _COLUMNS.items() if t == "BOOL")
+_NAMES = tuple(f.name for f in fields(Sample))
+assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
+
+
+def _to_row(s: Sample) -> tuple[Any, ...]:
+    d = asdict(s)
+    for k in _JSON_TUPLES:
+        d[k] = json.dumps(list(d[k]))
+    for k in _BOOLS:
+        d[k] = int(d[k])
+    return tuple(d[n] for n in _NAMES)
+
+
+def _from_row(row: Sequence[Any]) -> Sample:
+    d = dict(zip(_NAMES, row))
+    for k in _JSON_TUPLES:
+        d[k] = tuple(json.loads(d[k]))
+    for k in _BOOLS:
+        d[k] = bool(d[k])
+    if d["features"] is not None:
+        d["features"] = bytes(d["features"])
+    return Sample(**d)
+
+
+class SampleStore(ABC):
+    """What the server and the export need from a sample log. Implementations must make
+    :meth:`record` durable (committed) before returning, and be safe to call from one
+    thread at a time (the server uses a single store thread)."""
+
+    url: str
+
+    @abstractmethod
+    def record(self, samples: Sequence[Sample]) -> None:
+        """Insert the samples in one transaction and commit it."""
+
+    @abstractmethod
+    def lookup(self, key: str) -> Sample | None:
+        """The latest row that ran a race (not itself cached) with this cache key."""
+
+    @abstractmethod
+    def get(self, sample_id: str) -> Sample | None: ...
+
+    @abstractmethod
+    def count(self) -> int: ...
+
+    @abstractmethod
+    def samples(self, exploration: str | None = None) -> Iterator[Sample]:
+        """Every row in insertion order; cached rows carry their origin's features."""
+
+    @abstractmethod
+    def close(self) -> None: ...
+
+    def __enter__(self) -> "SampleStore":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+class SQLStore(SampleStore):
+    """The portable SQL for a DB-API connection; subclasses connect and map types."""
+
+    placeholder = "?"
+    types = {"DOUBLE": "DOUBLE PRECISION", "BOOL": "INTEGER", "BLOB": "BLOB"}
+
+    def __init__(self, conn: Any, url: str) -> None:
+        self._conn, self.url = conn, url
+        self._lock = threading.Lock()  # DB-API connections are not safe across threads
+        cols = ", ".join(f"{n} {self._type(t)}" for n, t in _COLUMNS.items())
+        with self._lock:
+            cur = self._conn.cursor()
+            cur.execute(f"CREATE TABLE IF NOT EXISTS samples ({cols})")
+            cur.execute("CREATE INDEX IF NOT EXISTS samples_cache_key ON samples (cache_key)")
+            cur.execute("CREATE INDEX IF NOT EXISTS samples_exploration "
+                        "ON samples (exploration)")
+            self._conn.commit()
+        marks = ", ".join([self.placeholder] * len(_NAMES))
+        self._insert = f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
+        self._select = ", ".join(f"s.{n}" for n in _NAMES if n != "features")
+
+    def _type(self, portable: str) -> str:
+        for key, real in self.types.items():
+            portable = portable.replace(key, real) if portable.startswith(key) else portable
+        return portable
+
+    def _sql(self, text: str) -> str:
+        return text.replace("?", self.placeholder)
+
+    def record(self, samples: Sequence[Sample]) -> None:
+        if not samples:
+            return
+        rows = [_to_row(s) for s in samples]
+        with self._lock:
+            try:
+                cur = self._conn.cursor()
+                cur.executemany(self._insert, rows)
+                self._conn.commit()
+            except Exception as exc:
+                self._conn.rollback()
+                raise StoreError(f"cannot record {len(rows)} sample(s): {exc}") from exc
+
+    def _query(self, sql: str, args: Sequence[Any] = ()) -> list[Any]:
+        with self._lock:
+            cur = self._conn.cursor()
+            cur.execute(self._sql(sql), tuple(args))
+            return list(cur.fetchall())
+
+    def _features_sql(self) -> str:
+        return (f"SELECT {self._select}, COALESCE(s.features, o.features) FROM samples s "
+                "LEFT JOIN samples o ON s.cached_from = o.id")
+
+    def lookup(self, key: str) -> Sample | None:
+        rows = self._query(f"SELECT {self._select}, s.features FROM samples s "
+                           "WHERE s.cache_key = ? AND s.cached_from IS NULL "
+                           "ORDER BY s.created_at DESC LIMIT 1", (key,))
+        return _from_row(rows[0]) if rows else None
+
+    def get(self, sample_id: str) -> Sample | None:
+        rows = self._query(self._features_sql() + " WHERE s.id = ?", (sample_id,))
+        return _from_row(rows[0]) if rows else None
+
+    def count(self) -> int:
+        return int(self._query("SELECT COUNT(*) FROM samples")[0][0])
+
+    def samples(self, exploration: str | None = None) -> Iterator[Sample]:
+        where, args = ("", ()) if exploration is None else (" WHERE s.exploration = ?",
+                                                            (exploration,))
+        for row in self._query(self._features_sql() + where + " ORDER BY s.created_at, s.id",
+                               args):
+            yield _from_row(row)
+
+    def close(self) -> None:
+        with self._lock:
+            self._conn.close()
+
+
+class SQLiteStore(SQLStore):
+    """SQLite in WAL mode with ``synchronous=FULL``: a committed row survives a killed
+    process (and a power cut); readers never block the writer."""
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            conn = sqlite3.connect(self.path, check_same_thread=False, timeout=30.0,
+                                   isolation_level="DEFERRED")
+            conn.execute("PRAGMA journal_mode=WAL")
+            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute("PRAGMA busy_timeout=30000")
+        except (OSError, sqlite3.Error) as exc:
+            raise StoreError(f"cannot open SQLite store {str(path)!r}: {exc}") from exc
+        super().__init__(conn, f"sqlite:///{self.path}")
+
+    def integrity_check(self) -> str:
+        """``"ok"`` or SQLite's description of the damage."""
+        return "; ".join(str(r[0]) for r in self._query("PRAGMA integrity_check"))
+
+    def close(self) -> None:
+        with self._lock:
+            try:
+                self._conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            except sqlite3.Error:
+                pass  # another process may hold the database; the WAL stays valid
+            self._conn.close()
+
+
+def default_store_path() -> Path:
+    """``$RACEBOUND_DATA_DIR/samples.sqlite``, else under ``$XDG_DATA_HOME/racebound``."""
+    base = os.environ.get("RACEBOUND_DATA_DIR")
+    if base is None:
+        xdg = os.environ.get("XDG_DATA_HOME") or os.path.join(Path.home(), ".local", "share")
+        base = os.path.join(xdg, "racebound")
+    return Path(base) / "samples.sqlite"
+
+
+def open_store(url_or_path: str | os.PathLike[str] | None = None) -> SampleStore:
+    """Open a sample log: a file path or ``sqlite:///path`` -> :class:`SQLiteStore`;
+    ``postgresql://...`` -> the PostgreSQL backend (same guarantees)."""
+    target = str(url_or_path) if url_or_path is not None else str(default_store_path())
+    if target.startswith(("postgresql://", "postgres://")):
+        try:
+            from .store_pg import PostgresStore  # type: ignore[import-not-found]
+        except ImportError:
+            raise StoreError("the PostgreSQL store backend is not available yet") from None
+        return PostgresStore(target)  # type: ignore[no-any-return]
+    if target.startswith("sqlite:///"):
+        target = target[len("sqlite:///"):]
+    elif "://" in target:
+        raise StoreError(f"unsupported store URL {target!r}; use a path, sqlite:/// or "
+                         "postgresql://")
+    return SQLiteStore(target)
+
+
+__all__ = ["FEATURES_FORMAT", "SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
+           "decode_features", "default_store_path", "encode_features", "open_store"]

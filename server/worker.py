@@ -1,0 +1,100 @@
+"""What runs inside a pool process: warm-up and one race, returned as plain data.
+
+Kept free of asyncio and of the server's state so it pickles cheaply and can be reused
+by any pool (the benchmark calls :func:`run_spec` in-process to measure the bare race).
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+import time
+from typing import Any
+
+from .store import encode_features
+
+#: Short race used to compile/load the numba kernels in each worker before serving.
+WARM_UP = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
+           "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": ["pass"],
+           "features": True}
+
+
+class RaceTimeout(Exception):
+    """The race exceeded its wall-clock limit inside the worker."""
+
+
+class RaceRejected(Exception):
+    """The simulator refused the inputs (a ConfigError); the message is safe to send."""
+
+
+_barrier: Any = None
+
+
+def initialize(barrier: Any = None) -> None:
+    """Pool initializer: ignore SIGINT and SIGTERM (the parent owns shutdown and ends the
+    pool itself), run the warm-up race so numba kernels are loaded, and keep ``barrier``
+    (a multiprocessing Barrier, which may only be passed at process start) for
+    :func:`ready`."""
+    global _barrier
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _barrier = barrier
+    run_spec(WARM_UP, timeout_s=None)
+
+
+def ready(timeout_s: float) -> int:
+    """Block until every worker of the pool is here (each waiting call holds its process,
+    so N calls occupy N distinct warmed-up workers); returns this worker's pid."""
+    if _barrier is not None:
+        _barrier.wait(timeout_s)
+    return os.getpid()
+
+
+def _on_alarm(signum: int, frame: Any) -> None:
+    raise RaceTimeout()
+
+
+def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
+    """Run the race described by a ``RaceSpec.to_dict()``.
+
+    Returns classifications, decided, stopped_early, outcome, fingerprint, duration_ms
+    and (when requested) compressed features. Raises RaceRejected or RaceTimeout; any
+    other exception is a bug the caller logs and reports as ``race_failed``.
+    """
+    from sim import ConfigError, run_race
+
+    use_alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
+    if use_alarm:
+        previous = signal.signal(signal.SIGALRM, _on_alarm)
+        signal.setitimer(signal.ITIMER_REAL, float(timeout_s))  # type: ignore[arg-type]
+    start = time.perf_counter()
+    try:
+        result = run_race(spec["scenario"], spec["planner"], spec["weights"],
+                          spec["cost_structure"], solver=spec["solver"],
+                          stop_when_decided=spec["metrics"], features=spec["features"])
+    except ConfigError as exc:
+        raise RaceRejected(str(exc)) from None
+    finally:
+        if use_alarm:
+            signal.setitimer(signal.ITIMER_REAL, 0.0)
+            signal.signal(signal.SIGALRM, previous)
+    duration_ms = (time.perf_counter() - start) * 1e3
+    o = result.outcome
+    return {
+        "classifications": result.classifications,
+        "decided": list(result.decided),
+        "stopped_early": result.stopped_early,
+        "outcome": {"passed": o.passed, "out_of_bounds": o.out_of_bounds,
+                    "collision": o.collision, "min_distance": float(o.min_distance),
+                    "lead_fraction": float(o.lead_fraction),
+                    "realised_costs": [float(c) for c in o.realised_costs],
+                    "adjustments": int(o.adjustments)},
+        "fingerprint": result.fingerprint,
+        "solver": result.solver,
+        "duration_ms": duration_ms,
+        "features": (encode_features(result.features.to_arrays())
+                     if result.features is not None else None),
+    }
+
+
+__all__ = ["RaceRejected", "RaceTimeout", "WARM_UP", "initialize", "ready", "run_spec"]
