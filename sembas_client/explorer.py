@@ -370,6 +370,8 @@ class Explorer:
         if isinstance(state, FoundBoundary):
             self._task_ended(task, state.halfspace, None)
             return
+        if not self._can_issue():
+            return  # budget spent: the task stays idle and _schedule ends the exploration
         try:
             point = task.machine.sample_next()
         except OutOfDomain as exc:
