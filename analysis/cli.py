@@ -14,6 +14,9 @@ from typing import Sequence
 
 COMMAND_MODULES = (
     "sim.cli",
+    "server.cli",
+    "analysis.commands",
+    "analysis.explore",
 )
 
 

@@ -1,0 +1,124 @@
+"""``racebound grid`` and ``racebound report``: the analysis subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+from .errors import AnalysisError
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}"
+                                         ) from None
+    if not values or any(not math.isfinite(v) or v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected finite numbers >= 0, got {text!r}")
+    return values
+
+
+def _names(text: str) -> tuple[str, ...]:
+    names = tuple(v.strip() for v in text.split(",") if v.strip())
+    if not names:
+        raise argparse.ArgumentTypeError("expected at least one name")
+    return names
+
+
+def _positive(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    return value
+
+
+def register(sub: Any) -> None:
+    g = sub.add_parser(
+        "grid", help="run the paper's grid search into a resumable run directory",
+        description="Run every weight combination x scenario x planner (the paper's grid: "
+                    "125 x 4 x 2) in parallel into RUN_DIR, skipping races already there, "
+                    "and print Table I beside the paper's figures.")
+    g.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    g.add_argument("--size", type=_positive, default=5,
+                   help="values per weight axis (default 5: theta1 linspace(0.001, 1), "
+                        "theta2, theta3 linspace(0, 1))")
+    for i in (1, 2, 3):
+        g.add_argument(f"--theta{i}", type=_floats, default=None, metavar="LIST",
+                       help=f"explicit theta{i} values, comma-separated (overrides --size)")
+    g.add_argument("--scenarios", type=_names, default=None, metavar="LIST",
+                   help="spawn scenarios (default: all four)")
+    g.add_argument("--planners", type=_names, default=None, metavar="LIST",
+                   help="attacker planners (default: scalar,vector)")
+    g.add_argument("--cost-structure", default="radial")
+    g.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
+    g.add_argument("--workers", type=_positive, default=None,
+                   help="local worker processes (default: CPU count)")
+    g.add_argument("--chunk", type=_positive, default=100,
+                   help="races per committed Parquet part (default 100)")
+    g.add_argument("--limit", type=_positive, default=None,
+                   help="run at most this many new races now (resume later)")
+    g.add_argument("--no-features", action="store_true",
+                   help="skip the per-round features table (faster, no explanations)")
+    g.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    g.set_defaults(func=grid_command)
+
+
+def grid_spec_from_args(args: argparse.Namespace) -> Any:
+    from .grid import PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
+
+    base = GridSpec.paper(args.size, scenarios=args.scenarios or PAPER_SCENARIOS,
+                          planners=args.planners or PAPER_PLANNERS,
+                          cost_structure=args.cost_structure, solver=args.solver)
+    thetas = list(base.thetas)
+    for i in range(3):
+        given = getattr(args, f"theta{i + 1}")
+        if given is not None:
+            if i >= len(thetas):
+                raise AnalysisError(f"--theta{i + 1} given but the cost structure has "
+                                    f"{len(thetas)} objectives")
+            thetas[i] = given
+    return GridSpec(tuple(thetas), base.scenarios, base.planners, base.cost_structure,
+                    base.solver)
+
+
+def _check_planners(planners: Sequence[str], solver: str | None, g: int) -> None:
+    from planners import PlannerError, make_planner
+
+    for name in planners:
+        try:
+            make_planner(name, (1.0,) * g, **({"solver": solver} if solver and
+                                               name != "scalar" else {}))
+        except PlannerError as exc:
+            raise AnalysisError(str(exc)) from None
+        except ImportError as exc:
+            raise AnalysisError(f"planner {name!r} is not available: {exc}") from None
+
+
+def grid_command(args: argparse.Namespace) -> int:
+    from .cli import UsageError
+    from .grid import load_races, run_grid
+    from .tables import table_one
+
+    try:
+        spec = grid_spec_from_args(args)
+        _check_planners(spec.planners, spec.solver, len(spec.thetas))
+        done = run_grid(args.run_dir, spec, features=not args.no_features,
+                        workers=args.workers, chunk_size=args.chunk, limit=args.limit,
+                        progress=not args.no_progress)
+        races = load_races(args.run_dir)
+    except AnalysisError as exc:
+        raise UsageError(str(exc)) from None
+    rate = done.ran / done.elapsed_s if done.elapsed_s > 0 else 0.0
+    print(f"grid {args.run_dir}: {done.ran} races run ({rate:.1f}/s, {done.elapsed_s:.1f} s, "
+          f"{done.workers} worker{'s' if done.workers != 1 else ''}), {done.skipped} already "
+          f"there, {done.total} in this grid, {len(races)} in the run directory"
+          + (" -- interrupted; run again to resume" if done.interrupted else ""))
+    print()
+    print(table_one(races).to_text())
+    return 130 if done.interrupted else 0

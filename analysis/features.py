@@ -1,0 +1,100 @@
+"""Feature matrices for the surrogates, read from a run directory's features table.
+
+Per-round rows (action target) come straight from the long table; race-level rows
+(pass, out of bounds, minimum distance) are the same numbers reshaped to one row per
+race, with the paper's full names ``{column}_{round}`` (MODEL.md section 5).
+"""
+
+from __future__ import annotations
+
+import re
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from .errors import AnalysisError
+from .grid import FEATURE_ID_COLUMNS
+from .rundir import RunDir
+
+#: Paper feature name: objective or state, player, indices, round.
+FEATURE_NAME = re.compile(
+    r"^(?:(?P<obj>[A-Z][A-Za-z]*?)(?P<player>[12])_(?P<n>\d+)_(?P<m>\d+)"
+    r"|State(?P<splayer>[12])_(?P<field>x|y|v|phi|beta))(?:_(?P<round>\d+))?$")
+
+
+@dataclass(frozen=True)
+class FeatureMatrix:
+    """Rows of features with their names; ``keys`` are the race keys of the rows and
+    ``rounds`` (per-round matrices only) the 1-based round of each row."""
+
+    X: np.ndarray
+    names: tuple[str, ...]
+    keys: np.ndarray
+    rounds: np.ndarray | None = None
+    actions: np.ndarray | None = None
+
+
+def per_round_columns(run: RunDir) -> tuple[str, ...]:
+    return tuple(c for c in run.schema("features").names if c not in FEATURE_ID_COLUMNS)
+
+
+def round_features(run: RunDir, keys: Sequence[str] | None = None) -> FeatureMatrix:
+    """One row per (race, round): per-round feature names, the attacker's action."""
+    frame = run.read("features", keys=keys)
+    columns = [c for c in frame.columns if c not in FEATURE_ID_COLUMNS]
+    return FeatureMatrix(frame[columns].to_numpy(np.float32), tuple(columns),
+                         frame["key"].to_numpy(), frame["round"].to_numpy(np.int64),
+                         frame["attacker_action"].to_numpy(np.int64))
+
+
+def wide_features(run: RunDir, keys: Sequence[str] | None = None) -> FeatureMatrix:
+    """One row per race (every round side by side, the paper's ~15k names), for races
+    that all ran the same number of rounds; rows follow ``keys`` when given."""
+    long = round_features(run, keys)
+    order = np.lexsort((long.rounds, long.keys))
+    race_keys, starts, counts = np.unique(long.keys[order], return_index=True,
+                                          return_counts=True)
+    if len(set(counts.tolist())) > 1:
+        raise AnalysisError("races ran different numbers of rounds; a wide matrix needs "
+                            "full races (run the grid without early stopping)")
+    rounds = int(counts[0]) if len(counts) else 0
+    X = long.X[order].reshape(len(race_keys), rounds * long.X.shape[1])
+    names = wide_names(long.names, rounds)
+    if keys is not None:
+        index = {k: i for i, k in enumerate(race_keys)}
+        missing = [k for k in keys if k not in index]
+        if missing:
+            raise AnalysisError(f"{len(missing)} race(s) have no features, e.g. {missing[0]}")
+        pick = np.array([index[k] for k in keys], dtype=np.int64)
+        X, race_keys = X[pick], race_keys[pick]
+    return FeatureMatrix(X, names, race_keys)
+
+
+def wide_names(columns: Sequence[str], rounds: int) -> tuple[str, ...]:
+    """``{column}_{r}`` for r = 1..rounds, round-major (the order of a reshaped table and
+    of :meth:`sim.FeatureRecord.names`)."""
+    return tuple(f"{c}_{r}" for r in range(1, rounds + 1) for c in columns)
+
+
+def parse_feature_name(name: str) -> dict[str, object] | None:
+    """The parts of a paper feature name, or ``None`` for other names (e.g. weights).
+
+    Returns ``{"kind": "cost", "objective", "player", "n", "m", "round"}`` (1-based
+    indices; ``round`` None when the name has no round suffix) or
+    ``{"kind": "state", "player", "field", "round"}``.
+    """
+    match = FEATURE_NAME.match(name)
+    if not match:
+        return None
+    rnd = int(match["round"]) if match["round"] else None
+    if match["field"]:
+        return {"kind": "state", "player": int(match["splayer"]), "field": match["field"],
+                "round": rnd}
+    return {"kind": "cost", "objective": match["obj"], "player": int(match["player"]),
+            "n": int(match["n"]), "m": int(match["m"]), "round": rnd}
+
+
+def races_frame(run: RunDir) -> pd.DataFrame:
+    return run.read("races")

@@ -1,0 +1,366 @@
+"""The paper's grid search: every weight combination x scenario x planner, run in
+parallel into a resumable run directory (MODEL.md section 6).
+
+Tables written (see :mod:`analysis.rundir`):
+
+* ``races``: one row per race: ``key``, inputs (scenario, planner, solver,
+  cost_structure, ``theta1..theta{g}``), classifications (``success_pass``,
+  ``success_bounds``, ``success_collision``; True = success), outcomes (``passed``,
+  ``out_of_bounds``, ``collision``, ``min_distance`` in m, ``lead_fraction``,
+  ``realised_{Objective}`` (realised cost per objective), ``adjustments``), ``rounds``, the model
+  ``fingerprint`` and ``elapsed_ms`` (wall time of the race in its worker).
+* ``features``: one row per (race, round), long format: ``key``, ``scenario``,
+  ``planner``, ``round`` (1-based), ``attacker_action`` and ``defender_action``
+  (0-based), then one float32 column per per-round feature named as the paper names it
+  without the round suffix (``Prog1_3_4``, ``State1_v``, ...). The paper's full name is
+  column + ``_{round}``; :func:`analysis.features.wide_features` builds the
+  one-row-per-race matrix with those names.
+
+Why long: 30 x 496 columns is what the action surrogate learns from directly, Parquet
+and pandas handle 500 columns far better than 15,000 (schema and per-column overhead),
+and the wide matrix is one reshape away for the race-level targets. float32 because the
+tree ensembles threshold in float32 anyway and it halves memory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import os
+import time
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
+from dataclasses import asdict, dataclass, field
+from typing import Any, Callable, Iterable, Iterator, Sequence
+
+import numpy as np
+import pyarrow as pa
+
+import sim
+from sim import DEFAULT_CONFIG, RaceResult, run_race
+from planners import get_cost_structure
+
+from .errors import AnalysisError, RunDirError
+from .progress import Progress
+from .rundir import RunDir
+
+#: The paper's weight axes (MODEL.md section 6).
+PAPER_THETA1 = tuple(float(v) for v in np.linspace(0.001, 1.0, 5))
+PAPER_THETA23 = tuple(float(v) for v in np.linspace(0.0, 1.0, 5))
+PAPER_SCENARIOS = ("close_tail", "far_tail", "outside_edge", "inside_edge")
+PAPER_PLANNERS = ("scalar", "vector")
+
+#: Integer columns of the features table that are not features.
+FEATURE_ID_COLUMNS = ("key", "scenario", "planner", "round", "attacker_action",
+                      "defender_action")
+
+
+@dataclass(frozen=True)
+class RaceTask:
+    """The inputs of one race; ``key`` identifies it across runs of the same model."""
+
+    scenario: str
+    planner: str
+    weights: tuple[float, ...]
+    cost_structure: str = "radial"
+    solver: str | None = None
+
+    def key(self, fingerprint: str) -> str:
+        payload = json.dumps([self.scenario, self.planner, self.solver, self.cost_structure,
+                              [float(w) for w in self.weights], fingerprint],
+                             separators=(",", ":"))
+        return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
+@dataclass(frozen=True)
+class GridSpec:
+    """Which races a grid holds: the product of the weight axes, scenarios and planners.
+
+    Attributes:
+        thetas: one tuple of values per objective weight (theta^1, theta^2, ...).
+        scenarios: spawn scenario names.
+        planners: attacker planner names.
+        cost_structure: cost structure name (its objective count must match ``thetas``).
+        solver: vector planner solver (``None``: the planner's default).
+    """
+
+    thetas: tuple[tuple[float, ...], ...] = (PAPER_THETA1, PAPER_THETA23, PAPER_THETA23)
+    scenarios: tuple[str, ...] = PAPER_SCENARIOS
+    planners: tuple[str, ...] = PAPER_PLANNERS
+    cost_structure: str = "radial"
+    solver: str | None = None
+
+    def __post_init__(self) -> None:
+        if not self.thetas or any(not axis for axis in self.thetas):
+            raise AnalysisError("every weight axis needs at least one value")
+        for axis in self.thetas:
+            if any(not math.isfinite(v) or v < 0 for v in axis):
+                raise AnalysisError(f"weights must be finite and >= 0, got {axis}")
+        if not self.scenarios or not self.planners:
+            raise AnalysisError("a grid needs at least one scenario and one planner")
+        unknown = [s for s in self.scenarios if s not in sim.SCENARIOS]
+        if unknown:
+            raise AnalysisError(f"unknown scenario {', '.join(map(repr, unknown))}; known: "
+                                f"{', '.join(sim.SCENARIOS)}")
+        try:
+            g = get_cost_structure(self.cost_structure).g
+        except Exception as exc:  # planners raises its own tree; report it as ours
+            raise AnalysisError(str(exc)) from None
+        if g != len(self.thetas):
+            raise AnalysisError(f"cost structure {self.cost_structure!r} has {g} objectives "
+                                f"but {len(self.thetas)} weight axes were given")
+
+    @classmethod
+    def paper(cls, size: int = 5, **changes: Any) -> "GridSpec":
+        """The paper's grid with ``size`` values per weight axis (5: 125 combinations)."""
+        theta1 = tuple(float(v) for v in np.linspace(0.001, 1.0, size))
+        theta23 = tuple(float(v) for v in np.linspace(0.0, 1.0, size))
+        return cls(thetas=(theta1, theta23, theta23), **changes)
+
+    def weights(self) -> list[tuple[float, ...]]:
+        return [tuple(w) for w in itertools.product(*self.thetas)]
+
+    def tasks(self) -> list[RaceTask]:
+        """Every race, planner-major so partial runs still compare both planners late."""
+        return [RaceTask(s, p, w, self.cost_structure,
+                         self.solver if p != "scalar" else None)
+                for p in self.planners for s in self.scenarios for w in self.weights()]
+
+    def to_dict(self) -> dict[str, Any]:
+        data = asdict(self)
+        data["thetas"] = [list(a) for a in self.thetas]
+        return data
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "GridSpec":
+        return cls(thetas=tuple(tuple(float(v) for v in a) for a in data["thetas"]),
+                   scenarios=tuple(data["scenarios"]), planners=tuple(data["planners"]),
+                   cost_structure=data.get("cost_structure", "radial"),
+                   solver=data.get("solver"))
+
+
+@dataclass
+class RaceRow:
+    """A finished race as it travels from a worker: its races-table row and, when
+    features were recorded, its (R, F) float32 per-round matrix and (R, 2) actions."""
+
+    row: dict[str, Any]
+    features: np.ndarray | None = None
+    actions: np.ndarray | None = None
+
+
+def result_row(task: RaceTask, key: str, result: RaceResult, elapsed_ms: float
+               ) -> dict[str, Any]:
+    """The races-table row of one race."""
+    o = result.outcome
+    objectives = get_cost_structure(result.cost_structure).objectives
+    row: dict[str, Any] = {
+        "key": key, "scenario": result.scenario, "planner": result.planner,
+        "solver": result.solver or "", "cost_structure": result.cost_structure,
+    }
+    for i, w in enumerate(result.weights, start=1):
+        row[f"theta{i}"] = float(w)
+    cls = result.classifications
+    row.update({f"success_{m}": bool(cls[m]) for m in sim.METRICS})
+    row.update({"passed": o.passed, "out_of_bounds": o.out_of_bounds,
+                "collision": o.collision, "min_distance": o.min_distance,
+                "lead_fraction": o.lead_fraction})
+    row.update({f"realised_{name}": float(c) for name, c in zip(objectives, o.realised_costs)})
+    row.update({"adjustments": int(o.adjustments), "rounds": len(result.rounds),
+                "fingerprint": result.fingerprint, "elapsed_ms": float(elapsed_ms)})
+    return row
+
+
+def run_one(task: RaceTask, fingerprint: str, features: bool = True) -> RaceRow:
+    """Run one race of a grid (in any process) and package it for the tables."""
+    start = time.perf_counter()
+    result = run_race(task.scenario, task.planner, task.weights, task.cost_structure,
+                      solver=task.solver, features=features)
+    elapsed = (time.perf_counter() - start) * 1e3
+    out = RaceRow(result_row(task, task.key(fingerprint), result, elapsed))
+    if features and result.features is not None:
+        _, matrix = result.features.round_table()
+        out.features = matrix.astype(np.float32)
+        out.actions = result.features.actions.astype(np.int16)
+    return out
+
+
+def run_batch(tasks: Sequence[RaceTask], fingerprint: str, features: bool) -> list[RaceRow]:
+    return [run_one(t, fingerprint, features) for t in tasks]
+
+
+def warm_worker(planners: Sequence[str], cost_structure: str) -> None:
+    """Load every numba kernel (from the disk cache) and planner module once per
+    worker, so the first real races are not charged for it."""
+    short = DEFAULT_CONFIG.with_(rounds=1)
+    g = get_cost_structure(cost_structure).g
+    for planner in planners:
+        run_race("close_tail", planner, (1.0,) * g, cost_structure, config=short,
+                 features=True)
+
+
+def feature_columns(objectives: Sequence[str], n: int = 9, m: int = 9) -> tuple[str, ...]:
+    """Per-round feature columns (paper names without the round suffix), in
+    :meth:`sim.FeatureRecord.round_table` order."""
+    return tuple(name.rsplit("_", 1)[0] for name in sim.feature_names(tuple(objectives), 1, n, m))
+
+
+def races_table(rows: Sequence[RaceRow]) -> pa.Table:
+    return pa.Table.from_pylist([r.row for r in rows])
+
+
+def features_table(rows: Sequence[RaceRow], columns: Sequence[str]) -> pa.Table | None:
+    with_features = [r for r in rows if r.features is not None]
+    if not with_features:
+        return None
+    matrix = np.concatenate([r.features for r in with_features])  # type: ignore[misc]
+    actions = np.concatenate([r.actions for r in with_features])  # type: ignore[misc]
+    if matrix.shape[1] != len(columns):
+        raise AnalysisError(f"{matrix.shape[1]} features per round, expected {len(columns)}")
+    counts = [len(r.features) for r in with_features]  # type: ignore[arg-type]
+    rep = lambda field: pa.array(np.repeat([r.row[field] for r in with_features], counts))  # noqa: E731
+    arrays = [rep("key"), pa.array(np.repeat([r.row["scenario"] for r in with_features], counts)
+                                   ).dictionary_encode(),
+              pa.array(np.repeat([r.row["planner"] for r in with_features], counts)
+                       ).dictionary_encode(),
+              pa.array(np.concatenate([np.arange(1, c + 1, dtype=np.int16) for c in counts])),
+              pa.array(actions[:, 0]), pa.array(actions[:, 1])]
+    arrays += [pa.array(matrix[:, j]) for j in range(matrix.shape[1])]
+    return pa.Table.from_arrays(arrays, names=[*FEATURE_ID_COLUMNS, *columns])
+
+
+@dataclass
+class GridRun:
+    """What one invocation did."""
+
+    total: int
+    skipped: int
+    ran: int = 0
+    elapsed_s: float = 0.0
+    interrupted: bool = False
+    workers: int = 1
+    errors: list[str] = field(default_factory=list)
+
+
+#: ``runner(tasks, fingerprint, features) -> iterator of finished RaceRow`` in any order.
+Runner = Callable[[Sequence[RaceTask], str, bool], Iterator[RaceRow]]
+
+
+def local_runner(workers: int | None = None, batch_size: int = 8,
+                 planners: Sequence[str] = PAPER_PLANNERS, cost_structure: str = "radial"
+                 ) -> tuple[Runner, int]:
+    """A runner over a local process pool of ``workers`` (default: the CPU count;
+    1 runs in this process). Each worker is warmed before it takes races."""
+    count = workers or os.cpu_count() or 1
+
+    def run(tasks: Sequence[RaceTask], fingerprint: str, features: bool) -> Iterator[RaceRow]:
+        if count <= 1:
+            for task in tasks:
+                yield run_one(task, fingerprint, features)
+            return
+        batches = [tasks[i:i + batch_size] for i in range(0, len(tasks), batch_size)]
+        pool: Executor = ProcessPoolExecutor(count, initializer=warm_worker,
+                                             initargs=(tuple(planners), cost_structure))
+        try:
+            pending: set[Future[list[RaceRow]]] = set()
+            queue = iter(batches)
+            # keep two batches per worker in flight: enough to hide the hand-off,
+            # few enough that an interruption loses little
+            for batch in itertools.islice(queue, 2 * count):
+                pending.add(pool.submit(run_batch, batch, fingerprint, features))
+            while pending:
+                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for future in done:
+                    yield from future.result()
+                    nxt = next(queue, None)
+                    if nxt is not None:
+                        pending.add(pool.submit(run_batch, nxt, fingerprint, features))
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+
+    return run, count
+
+
+def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool = True,
+             workers: int | None = None, runner: Runner | None = None,
+             chunk_size: int = 100, limit: int | None = None, progress: bool = True
+             ) -> GridRun:
+    """Run every race of ``spec`` not already in ``run_dir``; commit every
+    ``chunk_size`` races, so an interruption (Ctrl-C, kill) loses at most one chunk.
+
+    Args:
+        run_dir: the run directory (created if missing).
+        features: also write the per-round features table.
+        workers: local processes (default: CPU count); ignored when ``runner`` is given.
+        runner: how races are run (default: :func:`local_runner`).
+        chunk_size: races per committed Parquet part.
+        limit: run at most this many new races this time.
+        progress: draw a progress line on stderr.
+
+    Raises:
+        RunDirError: the directory is locked, or holds races of another model version.
+    """
+    run = RunDir.open(run_dir)
+    fingerprint = DEFAULT_CONFIG.fingerprint()
+    objectives = get_cost_structure(spec.cost_structure).objectives
+    columns = feature_columns(objectives)
+    with run.lock():
+        run.clean()
+        manifest = run.manifest()
+        if manifest.get("fingerprint", fingerprint) != fingerprint:
+            raise RunDirError(f"{run.path} holds races of model {manifest['fingerprint']}, "
+                              f"this is model {fingerprint}; use a new run directory")
+        if run.has("races") and manifest.get("features", features) != features:
+            raise RunDirError(f"{run.path} was run {'with' if manifest['features'] else 'without'}"
+                              " features; keep the same choice when resuming")
+        specs = [GridSpec.from_dict(s) for s in manifest.get("specs", [])]
+        if spec not in specs:
+            specs.append(spec)
+        run.write_manifest({"fingerprint": fingerprint, "features": features,
+                            "specs": [s.to_dict() for s in specs],
+                            "objectives": list(objectives),
+                            "sim_version": sim.__version__})
+        done = run.completed_keys()
+        all_tasks = spec.tasks()
+        todo = [t for t in all_tasks if t.key(fingerprint) not in done]
+        if limit is not None:
+            todo = todo[:max(limit, 0)]
+        report = GridRun(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
+        if runner is None:
+            runner, report.workers = local_runner(workers, planners=spec.planners,
+                                                  cost_structure=spec.cost_structure)
+        bar = Progress(len(all_tasks), "grid", enabled=progress, initial=report.skipped)
+        buffer: list[RaceRow] = []
+        start = time.perf_counter()
+
+        def commit() -> None:
+            if buffer:
+                run.write_chunk(races_table(buffer), features_table(buffer, columns)
+                                if features else None)
+                report.ran += len(buffer)
+                buffer.clear()
+
+        try:
+            for row in runner(todo, fingerprint, features):
+                buffer.append(row)
+                bar.update()
+                if len(buffer) >= chunk_size:
+                    commit()
+        except KeyboardInterrupt:
+            report.interrupted = True
+        finally:
+            commit()
+            report.elapsed_s = time.perf_counter() - start
+            bar.close()
+    return report
+
+
+def load_races(run_dir: str | os.PathLike[str]) -> "Any":
+    """The races table of a run directory as a pandas DataFrame."""
+    return RunDir.open(run_dir, create=False).read("races")
+
+
+def iter_chunks(items: Sequence[Any], size: int) -> Iterable[Sequence[Any]]:
+    for i in range(0, len(items), size):
+        yield items[i:i + size]

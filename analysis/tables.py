@@ -1,0 +1,142 @@
+"""Result tables (ours beside the paper's) as plain data rendered to text, markdown, HTML."""
+
+from __future__ import annotations
+
+import html
+import math
+from dataclasses import dataclass, field
+from typing import Any, Mapping, Sequence
+
+import pandas as pd
+
+from . import paper
+
+#: Readable labels of the paper's objective prefixes.
+OBJECTIVE_LABELS = {"Prog": "progress", "Bound": "bounds", "Prox": "proximity"}
+
+
+@dataclass(frozen=True)
+class Table:
+    """A titled table of already formatted cells, with notes printed under it."""
+
+    title: str
+    columns: tuple[str, ...]
+    rows: tuple[tuple[str, ...], ...]
+    notes: tuple[str, ...] = field(default_factory=tuple)
+
+    def to_text(self) -> str:
+        widths = [max(len(c), *(len(r[i]) for r in self.rows)) if self.rows else len(c)
+                  for i, c in enumerate(self.columns)]
+        line = lambda cells: "  ".join(  # noqa: E731
+            (c.ljust(w) if i == 0 else c.rjust(w)) for i, (c, w) in enumerate(zip(cells, widths)))
+        out = [self.title, line(self.columns), "  ".join("-" * w for w in widths)]
+        out += [line(r) for r in self.rows]
+        out += [f"  note: {n}" for n in self.notes]
+        return "\n".join(out)
+
+    def to_markdown(self) -> str:
+        out = [f"### {self.title}", "", "| " + " | ".join(self.columns) + " |",
+               "| " + " | ".join("---" for _ in self.columns) + " |"]
+        out += ["| " + " | ".join(r) + " |" for r in self.rows]
+        if self.notes:
+            out += [""] + [f"- {n}" for n in self.notes]
+        return "\n".join(out)
+
+    def to_html(self) -> str:
+        head = "".join(f"<th>{html.escape(c)}</th>" for c in self.columns)
+        body = "".join("<tr>" + "".join(f"<td>{html.escape(c)}</td>" for c in r) + "</tr>"
+                       for r in self.rows)
+        notes = "".join(f"<li>{html.escape(n)}</li>" for n in self.notes)
+        return (f"<h3>{html.escape(self.title)}</h3><table><thead><tr>{head}</tr></thead>"
+                f"<tbody>{body}</tbody></table>" + (f"<ul class='notes'>{notes}</ul>"
+                                                    if notes else ""))
+
+
+def fmt(value: Any, digits: int = 2) -> str:
+    """A cell: integers as such, floats to ``digits`` places, missing as an en dash."""
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "–"
+    if isinstance(value, str):
+        return value
+    if isinstance(value, (bool,)):
+        return "yes" if value else "no"
+    if float(value).is_integer() and not isinstance(value, float):
+        return str(int(value))
+    return f"{float(value):.{digits}f}"
+
+
+def table_one_values(races: pd.DataFrame) -> dict[str, dict[str, float]]:
+    """Table I figures per planner from a races table: metric label -> planner -> value.
+
+    Counts are totals; costs are the mean over races of each objective's realised cost
+    (sum over rounds of C^h(k*, l*)); the lead proportion is a percentage of rounds.
+    """
+    out: dict[str, dict[str, float]] = {}
+    cost_cols = [c for c in races.columns if c.startswith("realised_")]
+    for planner, group in races.groupby("planner", sort=False, observed=True):
+        name = str(planner)
+        vals: dict[str, float] = {
+            "races": int(len(group)),
+            "passes": int(group["passed"].sum()),
+            "out of bounds": int(group["out_of_bounds"].sum()),
+            "collisions": int(group["collision"].sum()),
+            "average minimum distance (m)": float(group["min_distance"].mean()),
+        }
+        for col in cost_cols:
+            label = OBJECTIVE_LABELS.get(col[9:], col[9:])
+            vals[f"average {label} cost"] = float(group[col].mean())
+        vals["proportion in lead (%)"] = 100.0 * float(group["lead_fraction"].mean())
+        vals["adjusted rounds (%)"] = 100.0 * float(
+            (group["adjustments"] / group["rounds"]).mean())
+        vals["mean wall time per race (ms)"] = float(group["elapsed_ms"].mean())
+        for metric, v in vals.items():
+            out.setdefault(metric, {})[name] = v
+    return out
+
+
+def table_one(races: pd.DataFrame) -> Table:
+    """Table I: attacker racing performance over the grid, ours beside the paper's."""
+    values = table_one_values(races)
+    planners = list(dict.fromkeys(races["planner"].astype(str)))
+    columns = ["metric"]
+    for p in planners:
+        columns += [f"{p} ours", f"{p} paper"]
+    rows = []
+    paper_rows = dict(paper.TABLE_I)
+    paper_rows["races"] = {p: paper.TABLE_I_RACES_PER_PLANNER for p in ("scalar", "vector")}
+    for metric, per_planner in values.items():
+        row = [metric]
+        for p in planners:
+            ref: Any = paper_rows.get(metric, {}).get(p)
+            if metric == "mean wall time per race (ms)":
+                ref = paper.TABLE_I["time complexity"].get(p)
+            digits = 1 if metric == "mean wall time per race (ms)" else 2
+            row += [fmt(per_planner.get(p), digits), fmt(ref, digits)]
+        rows.append(tuple(row))
+    notes = [
+        "Collisions are checked at every simulation step here, so our count is evidence "
+        "either way; the authors' grid never moved the collision footprints, so their 0 "
+        "is not.",
+        "Our model follows the paper's mathematics where the authors' code differs "
+        "(e.g. the defender's matrix is transposed for the vector planner, MODEL.md "
+        "section 3), so figures may differ; nothing is tuned to match.",
+        "The paper gives time complexity; we give measured wall time per race.",
+    ]
+    counts = values.get("races", {})
+    if any(v != paper.TABLE_I_RACES_PER_PLANNER for v in counts.values()):
+        notes.insert(0, "Counts are over " + ", ".join(f"{int(v)} {p}" for p, v in counts.items())
+                     + f" races (the paper: {paper.TABLE_I_RACES_PER_PLANNER} per planner).")
+    return Table("Table I: attacker racing performance (grid search)", tuple(columns),
+                 tuple(rows), tuple(notes))
+
+
+def beside(title: str, keys: Sequence[tuple[str, ...]], key_names: Sequence[str],
+           ours: Mapping[tuple[str, ...], float | None],
+           theirs: Mapping[Any, float], digits: int = 3, notes: Sequence[str] = ()
+           ) -> Table:
+    """A long-form comparison table: one row per key, ``ours`` and ``paper`` columns."""
+    rows = []
+    for key in keys:
+        ref = theirs.get(key if len(key) > 1 else key[0])
+        rows.append((*key, fmt(ours.get(key), digits), fmt(ref, digits)))
+    return Table(title, (*key_names, "ours", "paper"), tuple(rows), tuple(notes))

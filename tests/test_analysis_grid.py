@@ -1,0 +1,246 @@
+"""The grid search: its spec, tables, resumption after interruption, Table I, the CLI."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pytest
+
+import sim
+from analysis.errors import AnalysisError, RunDirError
+from analysis.features import parse_feature_name, round_features, wide_features
+from analysis.grid import (GridSpec, RaceTask, feature_columns, load_races, run_grid,
+                           run_one)
+from analysis.rundir import RunDir
+from analysis.tables import table_one, table_one_values
+
+FP = sim.DEFAULT_CONFIG.fingerprint()
+SMALL = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",))
+
+
+def racebound(*args: str, **kw) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
+                          text=True, timeout=240, **kw)
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("grid") / "run"
+    report = run_grid(path, SMALL, workers=1, chunk_size=5, progress=False)
+    return path, report
+
+
+def test_paper_grid_is_125_weights_by_4_scenarios_by_2_planners():
+    spec = GridSpec.paper()
+    weights = spec.weights()
+    assert len(weights) == 125 and len(set(weights)) == 125
+    assert spec.thetas[0] == tuple(np.linspace(0.001, 1, 5))
+    assert spec.thetas[1] == spec.thetas[2] == tuple(np.linspace(0, 1, 5))
+    tasks = spec.tasks()
+    assert len(tasks) == 1000 and len({t.key(FP) for t in tasks}) == 1000
+    assert sum(t.planner == "scalar" for t in tasks) == 500
+
+
+def test_race_key_depends_on_every_input_and_the_model():
+    base = RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25))
+    variants = [RaceTask("far_tail", "scalar", (1.0, 0.25, 0.25)),
+                RaceTask("close_tail", "vector", (1.0, 0.25, 0.25)),
+                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.5)),
+                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), "linear"),
+                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), solver="cvxpy")]
+    keys = {base.key(FP)} | {v.key(FP) for v in variants} | {base.key("other-model")}
+    assert len(keys) == 7
+    assert base.key(FP) == RaceTask("close_tail", "scalar", (1, 0.25, 0.25)).key(FP)
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    ({"thetas": ((1.0,), (0.5,))}, "3 objectives but 2 weight axes"),
+    ({"scenarios": ("moon",)}, "unknown scenario"),
+    ({"thetas": ((1.0,), (-0.5,), (0.5,))}, ">= 0"),
+    ({"planners": ()}, "at least one"),
+])
+def test_bad_grid_specs_are_refused(kwargs, message):
+    with pytest.raises(AnalysisError, match=message):
+        GridSpec(**kwargs)
+
+
+def test_reduced_grid_writes_one_row_per_race_and_round(small_run):
+    path, report = small_run
+    assert (report.total, report.ran, report.skipped) == (16, 16, 0)
+    run = RunDir(path)
+    races = run.read("races")
+    assert len(races) == 16 and races["key"].is_unique
+    assert set(races["scenario"]) == {"close_tail", "inside_edge"}
+    assert (races["success_bounds"] == ~races["out_of_bounds"]).all()
+    assert (races["success_collision"] == ~races["collision"]).all()
+    assert (races["success_pass"] == races["passed"]).all()
+    feats = run.read("features")
+    assert len(feats) == 16 * 30
+    assert feats.groupby("key").size().eq(30).all()
+    assert set(feats["key"]) == set(races["key"])
+    assert len(run.parts("races")) == 4  # chunks of 5: 5, 5, 5, 1
+
+
+def test_stored_races_equal_a_direct_run(small_run):
+    path, _ = small_run
+    races = load_races(path)
+    row = races.iloc[7]
+    weights = tuple(row[f"theta{i}"] for i in (1, 2, 3))
+    direct = sim.run_race(row["scenario"], row["planner"], weights, features=True)
+    o = direct.outcome
+    assert (row["passed"], row["out_of_bounds"], row["collision"]) == (
+        o.passed, o.out_of_bounds, o.collision)
+    assert row["min_distance"] == o.min_distance
+    assert row["realised_Prog"] == o.realised_costs[0]
+    stored = round_features(RunDir(path), keys=[row["key"]])
+    names, table = direct.features.round_table()
+    assert stored.names == names
+    np.testing.assert_array_equal(stored.X, table.astype(np.float32))
+    np.testing.assert_array_equal(stored.actions, direct.features.actions[:, 0])
+
+
+def test_feature_names_follow_model_md_section_5(small_run):
+    path, _ = small_run
+    wide = wide_features(RunDir(path))
+    assert wide.X.shape == (16, 14880) and len(wide.names) == 14880
+    assert wide.names == sim.run_race("close_tail", features=True).features.names()
+    pattern = re.compile(r"^((Prog|Bound|Prox)[12]_[1-9]_[1-9]|State[12]_(x|y|v|phi|beta))"
+                         r"_([1-9]|[12][0-9]|30)$")
+    assert all(pattern.match(n) for n in wide.names)
+    assert "Prox2_9_1_30" in wide.names and "State1_v_1" in wide.names
+    assert parse_feature_name("Bound1_2_7_13") == {
+        "kind": "cost", "objective": "Bound", "player": 1, "n": 2, "m": 7, "round": 13}
+    assert parse_feature_name("State2_beta_4")["field"] == "beta"
+    assert parse_feature_name("theta1") is None
+
+
+def test_parallel_workers_give_the_same_races_as_one_process(small_run, tmp_path):
+    path, _ = small_run
+    spec = GridSpec.paper(2, scenarios=("close_tail",), planners=("scalar",))
+    run_grid(tmp_path / "par", spec, workers=2, chunk_size=3, progress=False)
+    par = load_races(tmp_path / "par").drop(columns="elapsed_ms").set_index("key").sort_index()
+    one = load_races(path).drop(columns="elapsed_ms").set_index("key").loc[par.index]
+    pd.testing.assert_frame_equal(par, one)
+    a = round_features(RunDir(tmp_path / "par"))
+    b = round_features(RunDir(path), keys=list(par.index))
+    order_a, order_b = np.lexsort((a.rounds, a.keys)), np.lexsort((b.rounds, b.keys))
+    np.testing.assert_array_equal(a.X[order_a], b.X[order_b])
+
+
+def test_resume_after_a_limit_adds_nothing_twice(tmp_path):
+    spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",))
+    first = run_grid(tmp_path, spec, workers=1, chunk_size=3, limit=5, progress=False)
+    assert (first.ran, first.skipped) == (5, 3)
+    second = run_grid(tmp_path, spec, workers=1, chunk_size=3, progress=False)
+    assert (second.ran, second.skipped) == (3, 5)
+    third = run_grid(tmp_path, spec, workers=1, progress=False)
+    assert third.ran == 0
+    races = load_races(tmp_path)
+    assert len(races) == 8 and races["key"].is_unique
+    assert len(RunDir(tmp_path).read("features")) == 8 * 30
+
+
+def test_a_killed_run_resumes_without_duplicates(tmp_path):
+    args = [sys.executable, "-m", "analysis", "grid", str(tmp_path), "--size", "2",
+            "--planners", "scalar", "--chunk", "2", "--workers", "2", "--no-progress"]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    races_dir = tmp_path / "races"
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and proc.poll() is None:
+        if races_dir.is_dir() and len(list(races_dir.glob("part-*.parquet"))) >= 2:
+            break
+        time.sleep(0.02)
+    os.killpg(proc.pid, signal.SIGKILL)  # the whole group: the grid and its workers
+    proc.wait()
+    before = len(load_races(tmp_path))
+    assert 4 <= before < 32, "the kill should land mid-run"
+    # a half-written chunk, as a kill between the two renames would leave it
+    run = RunDir(tmp_path)
+    orphan = run.next_part()
+    (tmp_path / "features" / f"part-{orphan:05d}.parquet").write_bytes(b"partial")
+    out = racebound("grid", str(tmp_path), "--size", "2", "--planners", "scalar",
+                    "--workers", "1", "--no-progress")
+    assert out.returncode == 0, out.stderr
+    assert f"{32 - before} races run" in out.stdout and f"{before} already there" in out.stdout
+    races = load_races(tmp_path)
+    assert len(races) == 32 and races["key"].is_unique
+    feats = run.read("features", columns=["key", "round"])
+    assert len(feats) == 32 * 30 and not feats.duplicated().any()
+    assert set(run.parts("features")) <= set(run.parts("races"))
+
+
+def test_run_dir_of_another_model_is_refused(tmp_path):
+    RunDir.open(tmp_path).write_manifest({"fingerprint": "0123456789abcdef"})
+    with pytest.raises(RunDirError, match="another|model 0123456789abcdef"):
+        run_grid(tmp_path, SMALL, workers=1, progress=False)
+
+
+def test_lock_refuses_a_live_owner_and_takes_over_a_dead_one(tmp_path):
+    run = RunDir.open(tmp_path)
+    (tmp_path / ".lock").write_text(str(os.getppid()))
+    with pytest.raises(RunDirError, match="in use"):
+        with run.lock():
+            pass
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    (tmp_path / ".lock").write_text(str(dead.pid))
+    with run.lock():
+        assert (tmp_path / ".lock").read_text() == str(os.getpid())
+    assert not (tmp_path / ".lock").exists()
+
+
+def test_table_one_values_on_known_races():
+    races = pd.DataFrame({
+        "planner": ["scalar", "scalar", "vector"], "passed": [True, False, True],
+        "out_of_bounds": [True, True, False], "collision": [False, True, False],
+        "min_distance": [1.0, 3.0, 5.0], "realised_Prog": [2.0, 4.0, -1.0],
+        "realised_Bound": [0.0, 1.0, 2.0], "realised_Prox": [0.5, 0.5, 0.0],
+        "lead_fraction": [0.2, 0.4, 1.0], "adjustments": [0, 0, 15], "rounds": [30, 30, 30],
+        "elapsed_ms": [5.0, 7.0, 20.0]})
+    v = table_one_values(races)
+    assert v["passes"] == {"scalar": 1, "vector": 1}
+    assert v["out of bounds"] == {"scalar": 2, "vector": 0}
+    assert v["collisions"] == {"scalar": 1, "vector": 0}
+    assert v["average minimum distance (m)"]["scalar"] == 2.0
+    assert v["average progress cost"] == {"scalar": 3.0, "vector": -1.0}
+    assert v["proportion in lead (%)"]["scalar"] == pytest.approx(30.0)
+    assert v["adjusted rounds (%)"]["vector"] == 50.0
+    text = table_one(races).to_text()
+    assert "318" in text and "448" in text  # the paper's passes beside ours
+    assert "3 races" not in text and "2 scalar, 1 vector races" in text
+
+
+def test_grid_command_prints_table_one_and_resumes(tmp_path):
+    args = ("grid", str(tmp_path), "--theta1", "0.001,1", "--theta2", "0.5", "--theta3",
+            "0,1", "--scenarios", "close_tail", "--planners", "scalar", "--workers", "1")
+    out = racebound(*args)
+    assert out.returncode == 0, out.stderr
+    assert "4 races run" in out.stdout and "Table I" in out.stdout
+    assert re.search(r"passes\s+\d+\s+318", out.stdout)
+    assert "grid 4/4" in out.stderr  # the progress line
+    again = racebound(*args, "--no-progress")
+    assert "0 races run" in again.stdout and "4 already there" in again.stdout
+    assert again.stderr == ""
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--theta1", "a,b"], "comma-separated numbers"),
+    (["--theta2", "-1"], ">= 0"),
+    (["--scenarios", "moon"], "unknown scenario 'moon'"),
+    (["--planners", "random"], "unknown planner 'random'"),
+    (["--size", "0"], "at least 1"),
+])
+def test_grid_bad_arguments_exit_2_with_one_line(tmp_path, args, message):
+    out = racebound("grid", str(tmp_path / "r"), "--planners", "scalar", *args)
+    assert out.returncode == 2 and message in out.stderr
+    assert "Traceback" not in out.stderr
