@@ -21,3 +21,17 @@ __all__ = [
     "register_cost_structure", "register_planner", "security_policy", "validate_weights",
     "weighted_sum",
 ]
+
+# Vector-cost planner (issue 3). cvxpy is imported only when the reference solver runs.
+from .adjust_cvxpy import solve_adjustment_cvxpy  # noqa: E402
+from .adjust_fast import FastAdjuster, solve_adjustment_fast  # noqa: E402
+from .adjustment import Adjustment, constraint_violation  # noqa: E402
+from .vector import VECTOR_SOLVERS, VectorCostPlanner  # noqa: E402
+from .vector_sets import (moderate_set, opponent_security_policy, pareto_set,  # noqa: E402
+                          theorem2_feasible, worst_case_set)
+
+__all__ += [
+    "Adjustment", "FastAdjuster", "VECTOR_SOLVERS", "VectorCostPlanner", "constraint_violation",
+    "moderate_set", "opponent_security_policy", "pareto_set", "solve_adjustment_cvxpy",
+    "solve_adjustment_fast", "theorem2_feasible", "worst_case_set",
+]

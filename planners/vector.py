@@ -1,0 +1,155 @@
+"""The vector-cost planner: the paper's Algorithm 1 over the moderate set, any g >= 1."""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from .adjust_fast import FastAdjuster
+from .adjustment import Adjustment
+from .base import Decision, FloatArray
+from .errors import InvalidGameError, UnknownNameError
+from .game import check_costs, security_policy, validate_weights, weighted_sum
+from .vector_sets import moderate_set, opponent_security_policy
+
+VECTOR_SOLVERS = ("fast", "cvxpy")
+
+
+def _tolerant_security_policy(matrix: FloatArray, tolerance: float) -> int:
+    """Lowest row whose worst case is within ``tolerance`` of the best worst case."""
+    worst = matrix.max(axis=1)
+    return int(np.argmax(worst <= worst.min() + tolerance))
+
+
+class VectorCostPlanner:
+    """Algorithm 1 of the paper (MODEL.md section 3) for the ego (row) player.
+
+    Each round: the opponent's security column ``sigma_s`` of D2; the moderate set on
+    that column; for each moderate row ``r`` passing Theorem 2, the minimum-norm
+    adjustment E making ``(r, sigma_s)`` the unique minimum of an exact potential; keep
+    the smallest ``||E||_F`` among those whose security policy of ``theta^1 C^1 + E`` is
+    ``r`` and act on it. Otherwise fall back to the scalar weighted-sum security policy.
+
+    Design decisions:
+
+    * Weights act on the objectives: the method works on ``theta^h C^h``. Positive
+      weights do not change the Pareto or worst-case sets, so their effect there is that
+      an objective with ``theta^h = 0`` is removed from both sets (it would otherwise make
+      every row "worst" on a constant-zero objective). ``theta^1`` scales the progress
+      matrix that E adjusts, so the composite is ``theta^1 C^1 + E``. With every weight 0
+      there are no objectives left: no row is dominated or worst, all rows are moderate.
+    * The fallback (no opponent composite, empty moderate set, no candidate feasible or
+      accepted) is the scalar planner with the same weights.
+    * Comparisons of numerical solutions use a relative tolerance ``tie_tolerance``
+      (times ``max(1, scale)``): a candidate is accepted when no lower row's worst case
+      is within tolerance of (or below) its own and no higher row's is below it by more
+      than the tolerance, and a later candidate displaces the best only when its norm is
+      smaller by more than the tolerance (ties go to the lowest row). The exact solver is
+      accurate to rounding and the reference to ~1e-9, so this makes both solvers decide
+      alike on exact ties (e.g. duplicate rows), which are common with integer costs.
+
+    Args:
+        weights: ``(theta^1, ..., theta^g)``, finite and non-negative.
+        solver: ``"fast"`` (exact closed form, default) or ``"cvxpy"`` (the reference
+            formulation; imports cvxpy on first use).
+        eps: margin of the potential's unique minimum (> 0).
+        tie_tolerance: relative tolerance of the comparisons above (>= 0).
+    """
+
+    name = "vector"
+
+    def __init__(self, weights: Sequence[float], solver: str = "fast", eps: float = 1e-6,
+                 tie_tolerance: float = 1e-7) -> None:
+        self.weights = validate_weights(weights)
+        if solver not in VECTOR_SOLVERS:
+            raise UnknownNameError("solver for planner 'vector'", solver, VECTOR_SOLVERS)
+        if not (math.isfinite(eps) and eps > 0.0):
+            raise InvalidGameError(f"eps must be positive and finite, got {eps}")
+        if not (math.isfinite(tie_tolerance) and tie_tolerance >= 0.0):
+            raise InvalidGameError(f"tie_tolerance must be finite and >= 0, got {tie_tolerance}")
+        self.solver, self.eps, self.tie_tolerance = solver, float(eps), float(tie_tolerance)
+        self._w = np.asarray(self.weights, dtype=np.float64)
+        self._active = self._w > 0.0
+
+    def __repr__(self) -> str:
+        return (f"VectorCostPlanner(weights={self.weights}, solver={self.solver!r}, "
+                f"eps={self.eps})")
+
+    def _fallback(self, scalar: FloatArray, info: dict[str, Any], reason: str) -> Decision:
+        info.update(fell_back=True, fallback_reason=reason, chosen=None, chosen_norm=None)
+        return Decision(security_policy(scalar), scalar, False, info)
+
+    def _solver(self, progress: FloatArray, d2: FloatArray
+                ) -> tuple[Callable[[int, int], bool], Callable[[int, int], Adjustment]]:
+        """(Theorem-2 test, solve) for one decision, sharing what targets have in common."""
+        fast = FastAdjuster(progress, d2, self.eps)
+        if self.solver == "fast":
+            return fast.feasible, fast.solve
+        from .adjust_cvxpy import solve_adjustment_cvxpy
+
+        eps = self.eps
+        return fast.feasible, lambda r, s: solve_adjustment_cvxpy(progress, d2, r, s, eps)
+
+    def decide(self, costs: FloatArray, opponent_composite: FloatArray | None = None
+               ) -> Decision:
+        """Decide one round; see the class docstring. ``costs`` is (g, n, m), the
+        opponent composite (n, m) is D2 already in this player's orientation."""
+        c = check_costs(costs, self._w.size)
+        weighted = c * self._w[:, None, None]
+        scalar = weighted_sum(c, self.weights)  # exactly the scalar planner's composite
+        info: dict[str, Any] = {"sigma_s": None, "candidates": [], "tried": [], "feasible": [],
+                                "norms": [], "accepted": []}
+        if opponent_composite is None:
+            return self._fallback(scalar, info, "no_opponent_composite")
+        d2 = np.asarray(opponent_composite, dtype=np.float64)
+        if d2.shape != scalar.shape:
+            raise InvalidGameError(
+                f"opponent composite must have shape {scalar.shape}, got {d2.shape}")
+        if not np.isfinite(d2).all():
+            raise InvalidGameError("opponent composite contains non-finite values")
+
+        sigma = opponent_security_policy(d2)
+        info["sigma_s"] = sigma
+        if self._active.any():
+            candidates = moderate_set(weighted[self._active], sigma)
+        else:
+            candidates = tuple(range(scalar.shape[0]))
+        info["candidates"] = list(candidates)
+        if not candidates:
+            return self._fallback(scalar, info, "empty_moderate_set")
+
+        progress = weighted[0]
+        feasible, solve = self._solver(progress, d2)
+        best: Adjustment | None = None
+        best_row, best_norm = -1, math.inf
+        for r in candidates:
+            if not feasible(r, sigma):
+                continue  # Theorem 2: no adjustment exists
+            info["tried"].append(r)
+            adjustment = solve(r, sigma)
+            if not adjustment.feasible:
+                continue
+            assert adjustment.E is not None and adjustment.norm is not None
+            info["feasible"].append(r)
+            info["norms"].append(adjustment.norm)
+            adjusted = progress + adjustment.E
+            tol = self.tie_tolerance * max(1.0, float(np.abs(adjusted).max()))
+            if _tolerant_security_policy(adjusted, tol) != r:
+                continue
+            info["accepted"].append(r)
+            if best is None or adjustment.norm < best_norm - self.tie_tolerance * max(1.0,
+                                                                                     best_norm):
+                best, best_row, best_norm = adjustment, r, adjustment.norm
+        if best is None:
+            reason = "no_accepted_candidate" if info["feasible"] else "no_feasible_candidate"
+            return self._fallback(scalar, info, reason)
+
+        assert best.E is not None
+        composite = progress + best.E
+        tol = self.tie_tolerance * max(1.0, float(np.abs(composite).max()))
+        action = _tolerant_security_policy(composite, tol)  # == best_row by acceptance
+        info.update(fell_back=False, fallback_reason=None, chosen=best_row,
+                    chosen_norm=float(best_norm))
+        return Decision(action, composite, True, info)
