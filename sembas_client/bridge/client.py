@@ -160,6 +160,8 @@ async def _session(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
                 return Ended(EndReason.TIMEOUT, f"SEMBAS sent nothing for "
                              f"{limits.read_timeout_s} s after {protocol.requests} requests")
             pending.extend(protocol.receive_data(data) if data else protocol.receive_eof())
+            if data:
+                await flush()  # e.g. CONT, which comes with no event of its own
     except (ConnectionError, OSError) as exc:
         return Ended(EndReason.CONNECTION_CLOSED, f"connection lost: {exc!r}")
 
