@@ -4,33 +4,109 @@ Knows only the wire protocols and an abstract classifier; the core does no I/O
 (file writing lives in :mod:`sembas_client.io`, sockets in :mod:`sembas_client.bridge`).
 """
 
-from .adherers import (Adherer, AdhererFactory, BinarySearchAdherer, BinarySearchAdhererFactory,
-                       ConstantAdherer, ConstantAdhererFactory)
+from .adherers import (
+                       Adherer,
+                       AdhererFactory,
+                       BinarySearchAdherer,
+                       BinarySearchAdhererFactory,
+                       ConstantAdherer,
+                       ConstantAdhererFactory,
+)
 from .config import ExplorerConfig
 from .domain import Domain
 from .driver import Classifier, classify_function, in_weight_units, run
-from .errors import (BoundaryLost, ConfigError, DuplicateTellError, ExplorationError,
-                     FormatError, InvalidClassError, OutOfDomain, RequestError, SembasError,
-                     StateError, UnknownRequestError)
+from .errors import (
+                       BoundaryLost,
+                       ConfigError,
+                       DuplicateTellError,
+                       ExplorationError,
+                       FormatError,
+                       InvalidClassError,
+                       OutOfDomain,
+                       RequestError,
+                       SembasError,
+                       StateError,
+                       UnknownRequestError,
+)
 from .explorer import DoneReason, Explorer, ExplorerStatus
-from .formats import (SampleLogBlock, SembasResult, parse_sample_log, parse_sembas_result,
-                      to_sample_log, to_sembas_result)
+from .formats import (
+                       SampleLogBlock,
+                       SembasResult,
+                       parse_sample_log,
+                       parse_sembas_result,
+                       to_sample_log,
+                       to_sembas_result,
+)
 from .record import ExplorationRecord
-from .structs import (BoundaryPair, FoundBoundary, Halfspace, OutOfMode, Phase, Request,
-                      Sample, Searching, Stage, WithinMode)
-from .volume import (Envelope, EnvelopeComparison, compare_envelopes, estimate_volume,
-                     intersection_volume, union_volume)
+from .structs import (
+                       BoundaryPair,
+                       FoundBoundary,
+                       Halfspace,
+                       OutOfMode,
+                       Phase,
+                       Request,
+                       Sample,
+                       Searching,
+                       Stage,
+                       WithinMode,
+)
+from .volume import (
+                       Envelope,
+                       EnvelopeComparison,
+                       compare_envelopes,
+                       estimate_volume,
+                       intersection_volume,
+                       union_volume,
+)
 
 __all__ = [
-    "Adherer", "AdhererFactory", "BinarySearchAdherer", "BinarySearchAdhererFactory",
-    "BoundaryLost", "BoundaryPair", "Classifier", "ConfigError", "ConstantAdherer",
-    "ConstantAdhererFactory", "DoneReason", "Domain", "DuplicateTellError", "Envelope",
-    "EnvelopeComparison", "ExplorationError", "ExplorationRecord", "Explorer",
-    "ExplorerConfig", "ExplorerStatus", "FormatError", "FoundBoundary", "Halfspace",
-    "InvalidClassError", "OutOfDomain", "OutOfMode", "Phase", "Request", "RequestError",
-    "Sample", "SampleLogBlock", "Searching", "SembasError", "SembasResult", "Stage",
-    "StateError", "UnknownRequestError", "WithinMode", "classify_function",
-    "compare_envelopes", "estimate_volume", "in_weight_units", "intersection_volume",
-    "parse_sample_log", "parse_sembas_result", "run", "to_sample_log", "to_sembas_result",
-    "union_volume",
+                       "Adherer",
+                       "AdhererFactory",
+                       "BinarySearchAdherer",
+                       "BinarySearchAdhererFactory",
+                       "BoundaryLost",
+                       "BoundaryPair",
+                       "Classifier",
+                       "ConfigError",
+                       "ConstantAdherer",
+                       "ConstantAdhererFactory",
+                       "Domain",
+                       "DoneReason",
+                       "DuplicateTellError",
+                       "Envelope",
+                       "EnvelopeComparison",
+                       "ExplorationError",
+                       "ExplorationRecord",
+                       "Explorer",
+                       "ExplorerConfig",
+                       "ExplorerStatus",
+                       "FormatError",
+                       "FoundBoundary",
+                       "Halfspace",
+                       "InvalidClassError",
+                       "OutOfDomain",
+                       "OutOfMode",
+                       "Phase",
+                       "Request",
+                       "RequestError",
+                       "Sample",
+                       "SampleLogBlock",
+                       "Searching",
+                       "SembasError",
+                       "SembasResult",
+                       "Stage",
+                       "StateError",
+                       "UnknownRequestError",
+                       "WithinMode",
+                       "classify_function",
+                       "compare_envelopes",
+                       "estimate_volume",
+                       "in_weight_units",
+                       "intersection_volume",
+                       "parse_sample_log",
+                       "parse_sembas_result",
+                       "run",
+                       "to_sample_log",
+                       "to_sembas_result",
+                       "union_volume",
 ]

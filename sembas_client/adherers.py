@@ -16,8 +16,15 @@ import numpy as np
 from .config import ExplorerConfig
 from .errors import BoundaryLost, OutOfDomain
 from .geometry import Span, in_unit_box, normalize
-from .structs import (SEARCHING, FloatArray, FoundBoundary, Halfspace, Searching,
-                      StageState, as_point)
+from .structs import (
+    SEARCHING,
+    FloatArray,
+    FoundBoundary,
+    Halfspace,
+    Searching,
+    StageState,
+    as_point,
+)
 
 
 class Adherer(Protocol):

@@ -25,7 +25,7 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     return parser
 
 
-def add_cli(subparsers: "argparse._SubParsersAction[argparse.ArgumentParser]") -> None:
+def add_cli(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     """Register ``synthetic`` (explore a synthetic shape) on a host CLI."""
     configure_parser(subparsers.add_parser(
         "synthetic", help="explore the boundary of a synthetic shape (demo)"))

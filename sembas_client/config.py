@@ -118,7 +118,7 @@ class ExplorerConfig:
         return data
 
     @classmethod
-    def from_json(cls, data: Any) -> "ExplorerConfig":
+    def from_json(cls, data: Any) -> ExplorerConfig:
         """Build from `to_json()` output; unknown keys are an error (they would be
         silently ignored parameters)."""
         if not isinstance(data, dict):

@@ -38,16 +38,16 @@ class Domain:
         object.__setattr__(self, "names", names)
 
     @classmethod
-    def paper(cls) -> "Domain":
+    def paper(cls) -> Domain:
         """The paper's weight bounds: theta1 in [0.001, 1], theta2, theta3 in [0, 1]."""
         return cls((0.001, 0.0, 0.0), (1.0, 1.0, 1.0), ("theta1", "theta2", "theta3"))
 
     @classmethod
-    def unit(cls, dims: int) -> "Domain":
+    def unit(cls, dims: int) -> Domain:
         return cls((0.0,) * dims, (1.0,) * dims)
 
     @classmethod
-    def default_for(cls, dims: int) -> "Domain":
+    def default_for(cls, dims: int) -> Domain:
         """The paper's domain in 3-D, the unit box otherwise."""
         return cls.paper() if dims == 3 else cls.unit(dims)
 
@@ -83,7 +83,7 @@ class Domain:
         return {"lower": list(self.lower), "upper": list(self.upper), "names": list(self.names)}
 
     @classmethod
-    def from_json(cls, data: Any) -> "Domain":
+    def from_json(cls, data: Any) -> Domain:
         if not isinstance(data, dict) or "lower" not in data or "upper" not in data:
             raise ConfigError("domain", data, "must be an object with 'lower' and 'upper'")
         return cls(tuple(data["lower"]), tuple(data["upper"]), tuple(data.get("names", ())))

@@ -31,13 +31,19 @@ import numpy as np
 from .adherers import Adherer, AdhererFactory, adherer_factory_for
 from .config import ExplorerConfig
 from .domain import Domain
-from .errors import (BoundaryLost, DuplicateTellError, ExplorationError, InvalidClassError,
-                     OutOfDomain, StateError, UnknownRequestError)
+from .errors import (
+    BoundaryLost,
+    DuplicateTellError,
+    ExplorationError,
+    InvalidClassError,
+    OutOfDomain,
+    StateError,
+    UnknownRequestError,
+)
 from .global_search import GlobalSearch
 from .mesh import MeshExplorer, Path
 from .refinement import SurfaceRefinement
-from .structs import (FloatArray, FoundBoundary, Halfspace, Phase, Request, Sample, Stage,
-                      as_point)
+from .structs import FloatArray, FoundBoundary, Halfspace, Phase, Request, Sample, Stage, as_point
 from .surface_search import BisectionSurfaceSearch
 from .volume import Envelope, estimate_volume
 
@@ -79,7 +85,7 @@ class ExplorerStatus:
 class _Task:
     """A sequential stage (bisection or an adherer) with at most one request out."""
 
-    __slots__ = ("stage", "machine", "key", "samples")
+    __slots__ = ("key", "machine", "samples", "stage")
 
     def __init__(self, stage: Stage, machine: Adherer | BisectionSurfaceSearch,
                  key: int | Path | None) -> None:
@@ -93,7 +99,7 @@ _GS = "global_search"
 
 
 class _Entry:
-    __slots__ = ("request", "owner", "asked", "cls")
+    __slots__ = ("asked", "cls", "owner", "request")
 
     def __init__(self, request: Request, owner: _Task | str | None) -> None:
         self.request = request
@@ -247,7 +253,7 @@ class Explorer:
 
     @classmethod
     def from_state(cls, state: Any, adherer_factory: AdhererFactory | None = None
-                   ) -> "Explorer":
+                   ) -> Explorer:
         """Rebuild an explorer by deterministically replaying the recorded samples.
         Raises StateError if the state is malformed or the replay diverges (a
         recorded sample is never re-requested, or at a different point)."""
@@ -471,4 +477,4 @@ def _coerce_class(cls: object) -> bool:
     raise InvalidClassError(cls)
 
 
-__all__ = ["DoneReason", "Explorer", "ExplorerStatus", "STATE_FORMAT", "as_point"]
+__all__ = ["STATE_FORMAT", "DoneReason", "Explorer", "ExplorerStatus", "as_point"]

@@ -122,7 +122,7 @@ def to_sample_log(records: Sequence[ExplorationRecord],
     for i, rec in enumerate(records):
         desc = descriptions[i] if descriptions is not None else f"exploration {i}"
         pts = [s.point for s in rec.samples]
-        weights = rec.domain.to_weights(np.array(pts)) if pts else []
+        weights: Any = rec.domain.to_weights(np.array(pts)) if pts else []
         blocks.append(sample_log_block(desc, weights, [s.cls for s in rec.samples],
                                        [s.stage.phase.label for s in rec.samples]))
     return blocks

@@ -9,8 +9,14 @@ from pathlib import Path
 from typing import Any
 
 from .errors import FormatError
-from .formats import (SampleLogBlock, SembasResult, parse_sample_log, parse_sembas_result,
-                      to_sample_log, to_sembas_result)
+from .formats import (
+    SampleLogBlock,
+    SembasResult,
+    parse_sample_log,
+    parse_sembas_result,
+    to_sample_log,
+    to_sembas_result,
+)
 from .record import ExplorationRecord
 
 PathLike = str | os.PathLike[str]

@@ -37,7 +37,7 @@ class ExplorationRecord:
     """The explorer state (for resume) when the exploration had not finished."""
 
     @classmethod
-    def from_explorer(cls, explorer: "Explorer") -> "ExplorationRecord":
+    def from_explorer(cls, explorer: Explorer) -> ExplorationRecord:
         status = explorer.status()
         return cls(
             config=explorer.config, domain=explorer.domain, phase=status.phase.value,
@@ -68,7 +68,7 @@ class ExplorationRecord:
         }
 
     @classmethod
-    def from_json(cls, data: Any, source: str | None = None) -> "ExplorationRecord":
+    def from_json(cls, data: Any, source: str | None = None) -> ExplorationRecord:
         def fail(where: str, reason: str) -> FormatError:
             return FormatError(where, reason, source)
 

@@ -5,8 +5,15 @@ from __future__ import annotations
 import numpy as np
 
 from .geometry import normalize
-from .structs import (SEARCHING, BoundaryPair, FloatArray, FoundBoundary, Halfspace,
-                      StageState, as_point)
+from .structs import (
+    SEARCHING,
+    BoundaryPair,
+    FloatArray,
+    FoundBoundary,
+    Halfspace,
+    StageState,
+    as_point,
+)
 
 
 class BisectionSurfaceSearch:

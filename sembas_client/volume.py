@@ -36,7 +36,7 @@ class Envelope:
 
     @classmethod
     def from_halfspaces(cls, halfspaces: Sequence[Halfspace], dims: int,
-                        empty_is_target: bool = False, neighbours: int = 1) -> "Envelope":
+                        empty_is_target: bool = False, neighbours: int = 1) -> Envelope:
         if halfspaces:
             b = np.array([h.b for h in halfspaces])
             n = np.array([h.n for h in halfspaces])
@@ -99,7 +99,7 @@ def compare_envelopes(a: Envelope, b: Envelope, samples: int = 1000, seed: int =
                       domain_volume: float = 1.0) -> EnvelopeComparison:
     pts = _shared_points([a, b], samples, seed)
     in_a, in_b = a.predict(pts), b.predict(pts)
-    share = lambda mask: float(np.mean(mask)) * domain_volume  # noqa: E731
+    share = lambda mask: float(np.mean(mask)) * domain_volume
     return EnvelopeComparison(share(in_a & in_b), share(in_a & ~in_b), share(~in_a & in_b),
                               share(~in_a & ~in_b))
 

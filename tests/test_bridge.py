@@ -9,9 +9,18 @@ import struct
 import numpy as np
 import pytest
 
-from sembas_client.bridge import (Accepted, BridgeLimits, BridgeMode, Ended, EndReason,
-                                  PhaseChanged, RequestReceived, SembasProtocol, encode_request,
-                                  run_bridge)
+from sembas_client.bridge import (
+    Accepted,
+    BridgeLimits,
+    BridgeMode,
+    Ended,
+    EndReason,
+    PhaseChanged,
+    RequestReceived,
+    SembasProtocol,
+    encode_request,
+    run_bridge,
+)
 from sembas_client.formats import parse_sample_log
 
 DIMS = 3

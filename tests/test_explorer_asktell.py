@@ -9,9 +9,19 @@ import random
 import numpy as np
 import pytest
 
-from sembas_client import (ConfigError, Domain, DuplicateTellError, ExplorationRecord, Explorer,
-                           ExplorerConfig, InvalidClassError, Phase, StateError,
-                           UnknownRequestError, run)
+from sembas_client import (
+    ConfigError,
+    Domain,
+    DuplicateTellError,
+    ExplorationRecord,
+    Explorer,
+    ExplorerConfig,
+    InvalidClassError,
+    Phase,
+    StateError,
+    UnknownRequestError,
+    run,
+)
 from sembas_client.io import load_record, load_state, save_record, save_state
 from sembas_client.shapes import Sphere
 

@@ -8,10 +8,23 @@ import os
 import numpy as np
 import pytest
 
-from sembas_client import (ExplorerConfig, FormatError, parse_sample_log, parse_sembas_result,
-                           run, to_sample_log, to_sembas_result)
-from sembas_client.io import (export_sample_log, export_sembas_result, import_sample_log,
-                              import_sembas_result, load_record, write_json_atomic)
+from sembas_client import (
+    ExplorerConfig,
+    FormatError,
+    parse_sample_log,
+    parse_sembas_result,
+    run,
+    to_sample_log,
+    to_sembas_result,
+)
+from sembas_client.io import (
+    export_sample_log,
+    export_sembas_result,
+    import_sample_log,
+    import_sembas_result,
+    load_record,
+    write_json_atomic,
+)
 from sembas_client.shapes import Sphere
 
 

@@ -9,14 +9,24 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sembas_client import (BinarySearchAdherer, BoundaryLost, ConstantAdherer, Envelope,
-                           FoundBoundary, Halfspace, OutOfDomain, Searching, compare_envelopes,
-                           estimate_volume, intersection_volume, union_volume)
-from sembas_client.geometry import (Span, basis_aligned_with, cardinal_directions,
-                                    rotation_matrix)
+from sembas_client import (
+    BinarySearchAdherer,
+    BoundaryLost,
+    ConstantAdherer,
+    Envelope,
+    FoundBoundary,
+    Halfspace,
+    OutOfDomain,
+    Searching,
+    compare_envelopes,
+    estimate_volume,
+    intersection_volume,
+    union_volume,
+)
+from sembas_client.adherers import BinarySearchAdhererFactory
+from sembas_client.geometry import Span, basis_aligned_with, cardinal_directions, rotation_matrix
 from sembas_client.global_search import GlobalSearch, global_sample_points
 from sembas_client.mesh import MeshExplorer
-from sembas_client.adherers import BinarySearchAdhererFactory
 from sembas_client.structs import BoundaryPair, OutOfMode, WithinMode
 from sembas_client.surface_search import BisectionSurfaceSearch
 

@@ -18,8 +18,16 @@ import numpy as np
 from ..domain import Domain
 from ..io import write_json_atomic
 from ..structs import FloatArray
-from .protocol import (Accepted, BridgeMode, Ended, EndReason, Event, PhaseChanged,
-                       RequestReceived, SembasProtocol)
+from .protocol import (
+    Accepted,
+    BridgeMode,
+    Ended,
+    EndReason,
+    Event,
+    PhaseChanged,
+    RequestReceived,
+    SembasProtocol,
+)
 from .record import BridgeRecord, BridgeRecorder
 
 log = logging.getLogger(__name__)
@@ -93,14 +101,15 @@ async def run_bridge(host: str, port: int, dims: int, classifier: BridgeClassifi
     writer: asyncio.StreamWriter | None = None
     try:
         try:
-            reader, writer = await asyncio.wait_for(asyncio.open_connection(host, port),
-                                                    limits.connect_timeout_s)
-        except (OSError, asyncio.TimeoutError) as exc:
+            reader, connected = await asyncio.wait_for(asyncio.open_connection(host, port),
+                                                       limits.connect_timeout_s)
+            writer = connected
+        except (TimeoutError, OSError) as exc:
             ended = Ended(EndReason.CONNECT_FAILED,
                           f"cannot connect to SEMBAS at {host}:{port}: {exc or 'timeout'}")
         else:
             try:
-                ended = await _session(reader, writer, protocol, recorder, classify, limits,
+                ended = await _session(reader, connected, protocol, recorder, classify, limits,
                                        on_event)
             except Exception as exc:  # a bug of ours must still end with a saved record
                 log.debug("bridge session failed", exc_info=True)
@@ -156,7 +165,7 @@ async def _session(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
                 await flush()
             try:
                 data = await asyncio.wait_for(reader.read(65536), limits.read_timeout_s)
-            except asyncio.TimeoutError:
+            except TimeoutError:
                 return Ended(EndReason.TIMEOUT, f"SEMBAS sent nothing for "
                              f"{limits.read_timeout_s} s after {protocol.requests} requests")
             pending.extend(protocol.receive_data(data) if data else protocol.receive_eof())
@@ -177,7 +186,7 @@ def _as_async(classifier: BridgeClassifier, timeout: float | None
                 result: Any = await asyncio.wait_for(classifier(point), timeout)  # type: ignore[arg-type]
             else:
                 result = await asyncio.wait_for(asyncio.to_thread(classifier, point), timeout)
-        except asyncio.TimeoutError:
+        except TimeoutError:
             raise _ClassifierFailed(f"classifier took longer than {timeout} s") from None
         except Exception as exc:  # the classifier is foreign code: report, never crash
             log.debug("classifier raised", exc_info=True)
