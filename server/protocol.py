@@ -357,7 +357,7 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     # Order-independent and duplicate-free, so equal requests share one cache key.
     metrics = tuple(m for m in ("pass", "bounds", "collision") if m in req.metrics)
     return RaceSpec(req.scenario, req.planner, solver, structure,
-                    tuple(float(w) for w in req.weights), metrics, req.features)
+                    tuple(float(w) + 0.0 for w in req.weights), metrics, req.features)  # -0.0 -> 0.0
 
 
 def encode(message: Message) -> str:

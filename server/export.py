@@ -1,0 +1,78 @@
+"""The sample log as a pandas table: one row per sample, features as named columns."""
+
+from __future__ import annotations
+
+import json
+from typing import IO, Any
+
+import numpy as np
+import pandas as pd
+
+from .store import SampleStore, decode_features
+
+#: Columns of the exported table before any feature columns.
+BASE_COLUMNS = (
+    "sample_id", "created_at", "client", "request_id", "exploration", "phase", "scenario",
+    "planner", "solver", "cost_structure", "weights", "metrics", "pass", "bounds",
+    "collision", "decided", "stopped_early", "passed", "out_of_bounds", "collided",
+    "min_distance", "lead_fraction", "realised_costs", "adjustments", "duration_ms",
+    "cached", "cached_from", "fingerprint")
+
+
+def samples_frame(store: SampleStore, features: bool = False,
+                  exploration: str | None = None) -> pd.DataFrame:
+    """The log as a DataFrame. Weights are also split into ``w1..wg`` columns; with
+    ``features`` each recorded feature is a float column named as in the paper
+    (``Prog1_1_1_1`` ...), NaN where a sample has no such feature (early stop, or
+    features not recorded)."""
+    rows: list[dict[str, Any]] = []
+    feature_blocks: list[tuple[int, tuple[str, ...], np.ndarray]] = []
+    for i, s in enumerate(store.samples(exploration)):
+        row = {"sample_id": s.id, "created_at": pd.Timestamp(s.created_at, unit="s", tz="UTC"),
+               "client": s.client, "request_id": s.request_id, "exploration": s.exploration,
+               "phase": s.phase, "scenario": s.scenario, "planner": s.planner,
+               "solver": s.solver, "cost_structure": s.cost_structure,
+               "weights": json.dumps(list(s.weights)), "metrics": ",".join(s.metrics),
+               "pass": s.cls_pass, "bounds": s.cls_bounds, "collision": s.cls_collision,
+               "decided": ",".join(s.decided), "stopped_early": s.stopped_early,
+               "passed": s.passed, "out_of_bounds": s.out_of_bounds, "collided": s.collision,
+               "min_distance": s.min_distance, "lead_fraction": s.lead_fraction,
+               "realised_costs": json.dumps(list(s.realised_costs)),
+               "adjustments": s.adjustments, "duration_ms": s.duration_ms,
+               "cached": s.cached_from is not None, "cached_from": s.cached_from,
+               "fingerprint": s.fingerprint}
+        for j, w in enumerate(s.weights, 1):
+            row[f"w{j}"] = w
+        rows.append(row)
+        if features and s.features is not None:
+            rec = decode_features(s.features)
+            feature_blocks.append((i, rec.names(), rec.flat()))
+    frame = pd.DataFrame(rows, columns=None if rows else list(BASE_COLUMNS))
+    if not features or not feature_blocks:
+        return frame
+    # Group rows by their feature name tuple (same rounds run) to build dense blocks.
+    groups: dict[tuple[str, ...], list[tuple[int, np.ndarray]]] = {}
+    for i, names, values in feature_blocks:
+        groups.setdefault(names, []).append((i, values))
+    parts = []
+    for names, members in sorted(groups.items(), key=lambda kv: -len(kv[0])):
+        index = [i for i, _ in members]
+        parts.append(pd.DataFrame(np.stack([v for _, v in members]), index=index,
+                                  columns=list(names)))
+    feats = pd.concat(parts, axis=0, sort=False).reindex(range(len(frame)))
+    return pd.concat([frame, feats], axis=1)
+
+
+def export_table(frame: pd.DataFrame, fmt: str, out: str | IO[str]) -> None:
+    """Write ``frame`` as parquet (path only), csv or jsonl (path or text stream)."""
+    if fmt == "parquet":
+        frame.to_parquet(out, index=False)
+    elif fmt == "csv":
+        frame.to_csv(out, index=False)
+    elif fmt == "jsonl":
+        frame.to_json(out, orient="records", lines=True, date_format="iso")
+    else:
+        raise ValueError(f"unknown format {fmt!r}")
+
+
+__all__ = ["BASE_COLUMNS", "export_table", "samples_frame"]

@@ -1,0 +1,114 @@
+"""Helpers for the server tests: a real server on a loopback port, run in a background
+thread with its own event loop (so tests stay plain functions using ``asyncio.run``),
+and a ``racebound serve`` subprocess whose URL is read from its JSON log."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable, Coroutine
+
+from server import Limits, running_server
+from server.app import RaceServer
+
+#: The short per-race workload of the suite: scalar planner, stop once "pass" is decided.
+FAST = {"scenario": "inside_edge", "planner": "scalar", "metrics": ["pass"]}
+
+
+def run_msg(rid: str, weights: list[float] | None = None, **fields: Any) -> dict[str, Any]:
+    return {"type": "run", "id": rid, **FAST, "weights": [1.0, 0.25, 0.25] if weights is None else weights, **fields}
+
+
+class ServerThread:
+    """``with ServerThread(store_path, ...) as st: st.url`` — a running server."""
+
+    def __init__(self, store: Any, **options: Any) -> None:
+        self.store, self.options = store, options
+        self.srv: RaceServer | None = None
+        self._loop = asyncio.new_event_loop()
+        self._stop: asyncio.Event | None = None
+        self._started = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._main, daemon=True)
+
+    def _main(self) -> None:
+        asyncio.set_event_loop(self._loop)
+        self._loop.run_until_complete(self._serve())
+
+    async def _serve(self) -> None:
+        self._stop = asyncio.Event()
+        try:
+            async with running_server(self.store, **self.options) as srv:
+                self.srv = srv
+                self._started.set()
+                await self._stop.wait()
+        except BaseException as exc:  # surfaced to the test thread
+            self._error = exc
+            self._started.set()
+
+    def __enter__(self) -> "ServerThread":
+        self._thread.start()
+        if not self._started.wait(120):
+            raise TimeoutError("server did not start within 120 s")
+        if self._error is not None:
+            raise self._error
+        return self
+
+    def call(self, fn: Callable[[], Coroutine[Any, Any, Any]], timeout: float = 30) -> Any:
+        """Run a coroutine function on the server's loop (to inspect or drive it)."""
+        return asyncio.run_coroutine_threadsafe(fn(), self._loop).result(timeout)
+
+    def stop(self, timeout: float = 60) -> None:
+        if self._thread.is_alive() and self._stop is not None:
+            self._loop.call_soon_threadsafe(self._stop.set)
+            self._thread.join(timeout)
+            assert not self._thread.is_alive(), "server did not stop"
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+    @property
+    def url(self) -> str:
+        assert self.srv is not None
+        return self.srv.url
+
+
+def start_subprocess(store: Path, *extra: str, env: dict[str, str] | None = None,
+                     timeout: float = 120) -> tuple[subprocess.Popen[bytes], dict[str, Any], Path]:
+    """Start ``python -m server`` on a free port; returns (process, listening log line,
+    log path). Waits (bounded) for the ``server_listening`` line."""
+    log = store.with_suffix(".log")
+    fh = open(log, "wb")
+    proc = subprocess.Popen([sys.executable, "-m", "server", "--port", "0", "--store",
+                             str(store), *extra], stdout=subprocess.DEVNULL, stderr=fh,
+                            env={**os.environ, **(env or {})}, cwd=str(store.parent))
+    fh.close()
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        for line in log.read_text().splitlines():
+            if '"server_listening"' in line:
+                return proc, json.loads(line), log
+        if proc.poll() is not None:
+            raise RuntimeError(f"server exited {proc.returncode}: {log.read_text()[-2000:]}")
+        time.sleep(0.05)  # polling a log file for readiness, bounded by the deadline
+    proc.kill()
+    raise TimeoutError("server subprocess did not report listening")
+
+
+def log_events(log: Path) -> list[dict[str, Any]]:
+    out = []
+    for line in log.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            pass
+    return out
+
+
+SMALL = Limits(max_in_flight_per_connection=8, max_in_flight_total=64)

@@ -1,0 +1,171 @@
+"""Round trips over a real loopback socket: describe, run, cached rerun, stats, ping,
+pipelining, features in the log, exploration labels."""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import json
+from pathlib import Path
+from typing import Any, Iterator
+
+import pytest
+import websockets
+from websockets.asyncio.client import connect
+
+from server import open_store
+from server.client import Client
+from server.protocol import DescribeReply, ResultMessage, StatsReply
+from server.store import decode_features
+from server_support import SMALL, ServerThread, run_msg
+
+pytestmark = pytest.mark.timeout(120)
+HAVE_VECTOR = importlib.util.find_spec("planners.vector") is not None
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+    path = tmp_path_factory.mktemp("roundtrip") / "samples.sqlite"
+    with ServerThread(path, limits=SMALL, workers=2) as st:
+        st.path = path  # type: ignore[attr-defined]
+        yield st
+
+
+def go(coro: Any) -> Any:
+    return asyncio.run(asyncio.wait_for(coro, 60))
+
+
+def test_describe_declares_catalogue_bounds_and_limits(server: ServerThread) -> None:
+    async def main() -> dict[str, Any]:
+        async with Client(server.url) as c:
+            return await c.describe()
+    reply = go(main())
+    DescribeReply.model_validate_json(json.dumps(reply))
+    assert reply["protocol"] == 1 and reply["weight_bounds"] == [0.0, 100.0]
+    assert "inside_edge" in reply["scenarios"] and "scalar" in reply["planners"]
+    assert reply["planners"]["vector"]["solvers"] == ["fast", "cvxpy"]
+    assert reply["cost_structures"]["radial"]["g"] == 3
+    assert reply["limits"]["max_in_flight_per_connection"] == 8
+    assert "busy" in reply["error_codes"]
+
+
+def test_run_then_identical_run_is_cached_and_both_are_logged(server: ServerThread) -> None:
+    async def main() -> list[dict[str, Any]]:
+        async with Client(server.url) as c:
+            first = await c.run([1.0, 0.3, 0.2], id="a", metrics=["pass"], exploration="rt",
+                                phase="surface")
+            second = await c.run([1.0, 0.3, 0.2], id="b", metrics=["pass"], exploration="rt",
+                                 phase="explore")
+            fresh = await c.run([1.0, 0.3, 0.2], id="c", metrics=["pass"], no_cache=True)
+            return [first, second, fresh]
+    first, second, fresh = go(main())
+    for r in (first, second, fresh):
+        ResultMessage.model_validate_json(json.dumps(r))
+    assert (first["cached"], second["cached"], fresh["cached"]) == (False, True, False)
+    assert second["cached_from"] == first["sample_id"] != second["sample_id"]
+    assert first["classifications"] == second["classifications"] == fresh["classifications"]
+    assert first["outcome"] == fresh["outcome"] and first["decided"] == ["pass"]
+    store = open_store(server.path)  # type: ignore[attr-defined]
+    try:
+        a, b = store.get(first["sample_id"]), store.get(second["sample_id"])
+        assert a is not None and b is not None
+        assert (a.exploration, a.phase, b.phase) == ("rt", "surface", "explore")
+        assert a.weights == (1.0, 0.3, 0.2) and b.cached_from == a.id
+        assert a.fingerprint == first["fingerprint"]
+    finally:
+        store.close()
+
+
+def test_different_metrics_or_weights_are_not_cached(server: ServerThread) -> None:
+    async def main() -> list[dict[str, Any]]:
+        async with Client(server.url) as c:
+            base = await c.run([2.0, 0.5, 0.5], metrics=["pass"])
+            other_metrics = await c.run([2.0, 0.5, 0.5], metrics=["pass", "bounds"])
+            nudged = await c.run([2.0, 0.5, 0.5 + 2 ** -50], metrics=["pass"])
+            return [base, other_metrics, nudged]
+    assert [r["cached"] for r in go(main())] == [False, False, False]
+
+
+def test_full_race_with_features_is_stored_compactly_with_paper_names(server: ServerThread
+                                                                       ) -> None:
+    async def main() -> dict[str, Any]:
+        async with Client(server.url) as c:
+            return await c.run([1.0, 0.25, 0.25], metrics=[], features=True)
+    reply = go(main())
+    assert reply["decided"] == ["pass", "bounds", "collision"] and not reply["stopped_early"]
+    store = open_store(server.path)  # type: ignore[attr-defined]
+    try:
+        sample = store.get(reply["sample_id"])
+        assert sample is not None and sample.features is not None
+        assert len(sample.features) < 60_000
+        rec = decode_features(sample.features)
+        assert rec.names()[0] == "Prog1_1_1_1" and len(rec.flat()) == 14_880
+    finally:
+        store.close()
+
+
+def test_pipelined_requests_are_answered_once_each_with_their_ids(server: ServerThread) -> None:
+    async def main() -> list[dict[str, Any]]:
+        async with connect(server.url) as ws:
+            ids = [f"p{i}" for i in range(8)]
+            for i, rid in enumerate(ids):
+                # a full race first, short ones after: answers may overtake
+                await ws.send(json.dumps(run_msg(rid, [1.0, 0.1 + i / 10, 0.3],
+                                                 metrics=[] if i == 0 else ["pass"])))
+            await ws.send(json.dumps({"type": "ping", "id": "ping"}))
+            return [json.loads(await ws.recv()) for _ in range(len(ids) + 1)]
+    replies = go(main())
+    got = sorted(r["id"] for r in replies)
+    assert got == sorted([f"p{i}" for i in range(8)] + ["ping"])
+    assert all(r["type"] == "result" for r in replies if r["id"] != "ping")
+    assert [r["type"] for r in replies if r["id"] == "ping"] == ["pong"]
+
+
+def test_stats_count_requests_results_and_cache_hits(server: ServerThread) -> None:
+    async def main() -> tuple[dict[str, Any], dict[str, Any]]:
+        async with Client(server.url) as c:
+            before = await c.stats()
+            await c.run([3.0, 0.25, 0.25])
+            await c.run([3.0, 0.25, 0.25])
+            return before, await c.stats()
+    before, after = go(main())
+    StatsReply.model_validate_json(json.dumps(after))
+    assert after["results"] - before["results"] == 2
+    assert after["cached_results"] - before["cached_results"] == 1
+    assert after["connections"] >= 1 and after["workers"] == 2 and after["in_flight"] == 0
+
+
+def test_ping_pong_and_health_endpoint(server: ServerThread) -> None:
+    import urllib.request
+
+    async def main() -> dict[str, Any]:
+        async with Client(server.url) as c:
+            return await c.ping()
+    assert go(main())["type"] == "pong"
+    assert server.srv is not None
+    with urllib.request.urlopen(server.srv.health_url, timeout=5) as resp:
+        body = json.loads(resp.read())
+    assert resp.status == 200 and body["status"] == "ok" and body["workers"] == 2
+
+
+def test_wrong_path_is_404(server: ServerThread) -> None:
+    async def main() -> None:
+        with pytest.raises(websockets.exceptions.InvalidStatus) as info:
+            async with connect(server.url.replace("/v1", "/v2")):
+                pass
+        assert info.value.response.status_code == 404
+    go(main())
+
+
+@pytest.mark.skipif(not HAVE_VECTOR, reason="planners.vector has not landed yet")
+@pytest.mark.parametrize("solver", [None, "fast"])
+def test_vector_planner_round_trip(server: ServerThread, solver: str | None) -> None:
+    async def main() -> list[dict[str, Any]]:
+        async with Client(server.url) as c:
+            extra = {"solver": solver} if solver else {}
+            first = await c.run([1.0, 0.25, 0.25], planner="vector", metrics=["pass"], **extra)
+            again = await c.run([1.0, 0.25, 0.25], planner="vector", metrics=["pass"], **extra)
+            return [first, again]
+    first, again = go(main())
+    assert first["type"] == "result", first
+    assert again["cached"] and again["classifications"] == first["classifications"]
