@@ -1,0 +1,414 @@
+"""Boundary explorations of the simulator: the one place that joins the explorer to servers.
+
+``sembas_client`` knows the wire protocol and an abstract classifier; ``server`` runs races.
+This module composes them: it starts an embedded validation server when no ``--server``
+is given, runs explorations through :func:`sembas_client.remote.explore_remote`, and
+writes each exploration's files. ``racebound explore`` (the main job) and ``racebound
+bridge`` (the real Rust SEMBAS driving our simulator) are its commands.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import time
+from collections.abc import AsyncIterator, Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from sembas_client.config import ExplorerConfig
+from sembas_client.domain import Domain
+from sembas_client.explorer import Explorer
+from sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
+                              save_state)
+from sembas_client.record import ExplorationRecord
+from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
+
+from .progress import Progress as ProgressLine
+
+METRIC_LABELS = {"pass": "pass_test", "bounds": "bounds_test", "collision": "collision_test"}
+
+
+@dataclass(frozen=True)
+class ExplorationSpec:
+    """What to explore: one scenario x planner x outcome, and the method's parameters."""
+
+    scenario: str = "inside_edge"
+    planner: str = "vector"
+    metric: str = "pass"
+    solver: str | None = None
+    cost_structure: str = "radial"
+    config: ExplorerConfig = field(default_factory=ExplorerConfig)
+    domain: Domain = field(default_factory=Domain.paper)
+    features: bool = True
+
+    @property
+    def name(self) -> str:
+        solver = f"-{self.solver}" if self.solver else ""
+        return f"{self.scenario}-{self.planner}{solver}-{self.metric}"
+
+    def request_fields(self) -> dict[str, Any]:
+        fields: dict[str, Any] = {"scenario": self.scenario, "planner": self.planner,
+                                  "cost_structure": self.cost_structure,
+                                  "metrics": [self.metric], "features": self.features}
+        if self.solver:
+            fields["solver"] = self.solver
+        return fields
+
+    def description(self) -> str:
+        """The authors' sample-log description line for this exploration."""
+        return (f"Is Vector Cost: {int(self.planner == 'vector')}, Metric: "
+                f"<{METRIC_LABELS[self.metric]}>, Scenario: {self.scenario}")
+
+
+@dataclass(frozen=True)
+class ExplorationFiles:
+    record: Path
+    sembas_result: Path
+    sample_log: Path
+    state: Path | None
+
+
+def exploration_files(out_dir: Path, name: str) -> dict[str, Path]:
+    return {"record": out_dir / f"{name}.exploration.json",
+            "sembas_result": out_dir / f"{name}.sembas.json",
+            "sample_log": out_dir / f"{name}.samples.json",
+            "state": out_dir / f"{name}.state.json"}
+
+
+def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationRecord,
+                      extra: Mapping[str, Any] | None = None) -> ExplorationFiles:
+    """Write the record (ours), SEMBAS's result JSON and the authors' sample log; keep a
+    resumable state file only while the exploration is unfinished."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    paths = exploration_files(out_dir, spec.name)
+    save_record(paths["record"], record)
+    export_sembas_result(paths["sembas_result"], record)
+    export_sample_log(paths["sample_log"], [record], [spec.description()])
+    meta = {"spec": {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
+                     "solver": spec.solver, "cost_structure": spec.cost_structure,
+                     "name": spec.name}, **(extra or {})}
+    from sembas_client.io import write_json_atomic
+
+    write_json_atomic(out_dir / f"{spec.name}.meta.json", meta)
+    state = None
+    if record.state is not None:
+        state = save_state(paths["state"], dict(record.state))
+    elif paths["state"].exists():
+        paths["state"].unlink()
+    return ExplorationFiles(paths["record"], paths["sembas_result"], paths["sample_log"], state)
+
+
+def load_or_new_explorer(out_dir: Path, spec: ExplorationSpec) -> Explorer:
+    """Resume from the saved state when there is one; otherwise a fresh explorer."""
+    state_path = exploration_files(out_dir, spec.name)["state"]
+    if state_path.exists():
+        return Explorer.from_state(load_state(state_path))
+    return Explorer(spec.config, spec.domain)
+
+
+@contextlib.asynccontextmanager
+async def server_urls(urls: Sequence[str], store: Path, workers: int | None,
+                      token: str | None = None) -> AsyncIterator[list[str]]:
+    """The given server URLs, or one embedded server (real websocket on loopback)."""
+    if urls:
+        yield list(urls)
+        return
+    from server import logs
+    from server.app import running_server
+
+    # The embedded server's structured log goes beside its store, not onto the terminal.
+    with open(store.with_name("server.log"), "a", encoding="utf-8") as log_file:
+        handler = logs.configure(stream=log_file)
+        try:
+            async with running_server(store=str(store), workers=workers, host="127.0.0.1",
+                                      port=0, token=token) as srv:
+                yield [srv.url]
+        finally:
+            logs.logger.removeHandler(handler)
+
+
+async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
+                       urls: Sequence[str] = (), workers: int | None = None,
+                       token: str | None = None, window: int = 8,
+                       samples_budget: int | None = None,
+                       on_progress: Callable[[Progress], None] | None = None,
+                       ) -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
+    """Run several explorations concurrently and write their files (resumable)."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    remote = [RemoteExploration(s.name, load_or_new_explorer(out_dir, s), s.request_fields(),
+                                s.metric) for s in specs]
+    async with server_urls(urls, out_dir / "samples.sqlite", workers, token) as live:
+        try:
+            result = await explore_remote(remote, live, token=token, window=window,
+                                          samples_budget=samples_budget,
+                                          on_progress=on_progress)
+        finally:  # whatever happened, keep what was learned
+            for spec, ex in zip(specs, remote):
+                write_exploration(out_dir, spec, ExplorationRecord.from_explorer(ex.explorer),
+                                  {"per_server": ex.per_server, "error": ex.error,
+                                   "servers": list(live)})
+    files = {s.name: ExplorationFiles(**{k: (v if v.exists() else None) if k == "state" else v
+                                          for k, v in exploration_files(out_dir, s.name).items()})
+             for s in specs}
+    return result, files
+
+
+class ExploreProgress(ProgressLine):
+    """Progress line: boundary points toward the target, with phase and samples."""
+
+    def __init__(self, spec: ExplorationSpec, **kwargs: Any) -> None:
+        super().__init__(spec.config.boundary_points, spec.name, **kwargs)
+        self.phase, self.samples = "GS", 0
+
+    def __call__(self, p: Progress) -> None:
+        self.phase, self.samples = p.status.phase.label, p.total_samples
+        self.done = p.status.boundary_points
+        self.update(0)
+
+    def line(self) -> str:
+        elapsed = time.perf_counter() - self._start
+        return (f"{self.label} | phase {self.phase} | samples {self.samples} | boundary "
+                f"points {self.done}/{self.total} | {elapsed:.1f} s")
+
+
+def default_out_dir(spec: ExplorationSpec) -> Path:
+    return Path("runs") / f"explore-{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def summary(spec: ExplorationSpec, record: ExplorationRecord, files: ExplorationFiles,
+            elapsed: float, result: RemoteResult) -> str:
+    lines = [f"exploration {spec.name} ({record.done_reason or record.phase})",
+             f"  success volume  {record.volume:.3f}",
+             f"  boundary points {len(record.boundary)}",
+             f"  samples         {record.sample_count} "
+             f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)})",
+             f"  elapsed         {elapsed:.1f} s"]
+    for s in result.servers:
+        lines.append(f"  server {s.url}: {s.answered} answered, {s.retried} retried")
+    err = result.errors.get(spec.name)
+    if err:
+        lines.append(f"  error           {err}")
+    lines.append("  wrote:")
+    for path in (files.record, files.sembas_result, files.sample_log, files.state):
+        if path is not None:
+            lines.append(f"    {path}")
+    return "\n".join(lines)
+
+
+def _env_token() -> str | None:
+    return os.environ.get("RACEBOUND_TOKEN") or None
+
+
+def json_dump(data: Any) -> str:
+    return json.dumps(data, indent=2, sort_keys=True)
+
+
+def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], workers: int | None,
+                quiet: bool = False, samples_budget: int | None = None) -> tuple[
+                    ExplorationRecord, ExplorationFiles, RemoteResult, float]:
+    """Synchronous entry for the CLI and tests."""
+    bar = ExploreProgress(spec, enabled=not quiet)
+    start = time.perf_counter()
+    result, files = asyncio.run(explore_many([spec], out_dir, urls=urls, workers=workers,
+                                             token=_env_token(), on_progress=bar,
+                                             samples_budget=samples_budget))
+    bar.close()
+    return result.records[spec.name], files[spec.name], result, time.perf_counter() - start
+
+
+# ---------------------------------------------------------------------------- CLI
+
+
+def add_spec_arguments(p: Any) -> None:
+    """Options selecting what to explore and the method's budgets (paper defaults)."""
+    import argparse
+
+    d = ExplorerConfig()
+    p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
+    p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
+    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    p.add_argument("--metric", default="pass", choices=("pass", "bounds", "collision"),
+                   help="the outcome whose success mode is explored")
+    p.add_argument("--cost-structure", default="radial", help="radial or linear")
+    p.add_argument("--max-gs", type=int, default=d.max_global_samples,
+                   help="global-search samples at most (default %(default)s)")
+    p.add_argument("--boundary-points", type=int, default=d.boundary_points,
+                   help="boundary points to find (default %(default)s)")
+    p.add_argument("--jump-distance", type=float, default=d.jump_distance,
+                   help="adherence step d in normalised units (default %(default)s)")
+    p.add_argument("--max-samples", type=int, default=None,
+                   help="stop after this many classifications (resumable)")
+    p.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
+    p.add_argument("--sampler", default=d.global_sampler, choices=("uniform", "sobol", "halton"),
+                   help="global-search sampler")
+    p.add_argument("--no-features", action="store_true",
+                   help="do not log per-round features with the samples")
+    p.add_argument("--server", action="append", default=[], metavar="URL",
+                   help="use running servers (repeatable) instead of an embedded one")
+    p.add_argument("--workers", type=int, default=None,
+                   help="race processes of the embedded server (default: cores)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+    _ = argparse
+
+
+def spec_from_args(args: Any) -> ExplorationSpec:
+    from sembas_client.errors import SembasError
+
+    from .cli import UsageError
+
+    try:
+        config = ExplorerConfig(max_global_samples=args.max_gs,
+                                boundary_points=args.boundary_points,
+                                jump_distance=args.jump_distance, seed=args.seed,
+                                global_sampler=args.sampler, max_samples=args.max_samples)
+    except (SembasError, ValueError) as exc:
+        raise UsageError(str(exc)) from None
+    return ExplorationSpec(args.scenario, args.planner, args.metric, args.solver,
+                           args.cost_structure, config, features=not args.no_features)
+
+
+def check_spec(spec: ExplorationSpec) -> None:
+    """Reject unknown names before any server starts (one clear line)."""
+    import planners
+    import sim
+
+    from .cli import UsageError
+
+    if spec.scenario not in sim.SCENARIOS:
+        raise UsageError(f"unknown scenario {spec.scenario!r}; known: {', '.join(sim.SCENARIOS)}")
+    if spec.planner not in planners.planner_names():
+        raise UsageError(f"unknown planner {spec.planner!r}; known: "
+                         f"{', '.join(planners.planner_names())}")
+    solvers = planners.SOLVERS.get(spec.planner, ())
+    if spec.solver is not None and spec.solver not in solvers:
+        raise UsageError(f"unknown solver {spec.solver!r} for planner {spec.planner!r}; "
+                         f"known: {', '.join(solvers)}")
+    if spec.cost_structure not in planners.COST_STRUCTURES:
+        raise UsageError(f"unknown cost structure {spec.cost_structure!r}; known: "
+                         f"{', '.join(planners.COST_STRUCTURES)}")
+    if planners.COST_STRUCTURES[spec.cost_structure].g != spec.domain.dims:
+        raise UsageError(f"cost structure {spec.cost_structure!r} has "
+                         f"{planners.COST_STRUCTURES[spec.cost_structure].g} objectives; the "
+                         f"weight domain has {spec.domain.dims}")
+
+
+def explore_command(args: Any) -> int:
+    from sembas_client.remote import RemoteError
+
+    from .cli import UsageError
+
+    spec = spec_from_args(args)
+    check_spec(spec)
+    out_dir = Path(args.out) if args.out else default_out_dir(spec)
+    try:
+        record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
+                                                     quiet=args.quiet)
+    except RemoteError as exc:
+        raise UsageError(str(exc)) from None
+    print(summary(spec, record, files, elapsed, result))
+    return 1 if result.errors else 0
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "explore", help="explore the success boundary in weight space (the main job)",
+        description="Explore the boundary of one outcome's success mode over the attacker's "
+                    "weight space with the SEMBAS method, through an embedded validation "
+                    "server (or --server URLs). Defaults: the paper's case (inside_edge, "
+                    "vector planner, pass) and parameters. Re-running with the same --out "
+                    "resumes an unfinished exploration.")
+    add_spec_arguments(p)
+    p.add_argument("--out", default=None, help="output directory (default runs/explore-...)")
+    p.set_defaults(func=explore_command)
+    register_bridge(sub)
+
+
+# ------------------------------------------------------------------------- bridge
+
+
+def in_process_classifier(spec: ExplorationSpec) -> Callable[[Any], bool]:
+    """Classify normalised points by running races here (no server)."""
+    import sim
+
+    def classify(point: Any) -> bool:
+        weights = tuple(float(w) for w in spec.domain.to_weights(point))
+        race = sim.run_race(spec.scenario, spec.planner, weights, spec.cost_structure,
+                            solver=spec.solver, stop_when_decided=[spec.metric])
+        return race.classifications[spec.metric]
+
+    return classify
+
+
+def bridge_command(args: Any) -> int:
+    from sembas_client.bridge import BridgeLimits, PhaseChanged, run_bridge
+    from sembas_client.remote import RemoteClassifier
+
+    from .cli import UsageError
+
+    spec = spec_from_args(args)
+    check_spec(spec)
+    out_dir = Path(args.out) if args.out else Path("runs") / (
+        f"bridge-{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    record_path = out_dir / f"{spec.name}.bridge.json"
+    remote = None
+    if args.server:
+        remote = RemoteClassifier(args.server[0], spec.request_fields(), spec.metric,
+                                  spec.domain, token=_env_token())
+        remote.exploration = f"bridge-{spec.name}"
+        classifier: Any = remote
+    else:
+        classifier = in_process_classifier(spec)
+    count = 0
+
+    def on_event(event: Any) -> None:
+        nonlocal count
+        if isinstance(event, PhaseChanged) and remote is not None:
+            remote.phase = event.phase
+        if type(event).__name__ == "RequestReceived":
+            count += 1
+            if not args.quiet and count % 50 == 0:
+                print(f"bridge: {count} samples", flush=True)
+
+    async def session() -> Any:
+        try:
+            return await run_bridge(args.host, args.port, spec.domain.dims, classifier,
+                                    args.mode, domain=spec.domain, record_path=record_path,
+                                    description=spec.description(),
+                                    limits=BridgeLimits(read_timeout_s=args.read_timeout),
+                                    on_event=on_event)
+        finally:
+            if remote is not None:
+                await remote.close()
+
+    try:
+        result = asyncio.run(session())
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    explorations = getattr(result.record, "explorations", ())
+    print(f"bridge ended: {result.reason.value}: {result.message}")
+    print(f"  samples {count}, explorations {len(explorations)}")
+    print(f"  wrote {result.record_path}")
+    return 0 if result.clean_end else 1
+
+
+def register_bridge(sub: Any) -> None:
+    p = sub.add_parser(
+        "bridge", help="let the Rust SEMBAS explore the simulator over its TCP protocol",
+        description="Connect to a running Rust SEMBAS (its remote classifier listener) as the "
+                    "function under test: map each normalised request to weights, evaluate "
+                    "it (in-process, or through --server URL), answer the class byte, and "
+                    "record every sample with its phase.")
+    add_spec_arguments(p)
+    p.add_argument("--host", default="127.0.0.1", help="SEMBAS address (default %(default)s)")
+    p.add_argument("--port", type=int, default=2000, help="SEMBAS port (default %(default)s)")
+    p.add_argument("--mode", default="plain", choices=("plain", "phased"),
+                   help="plain RemoteClassifier or phased SembasSession protocol")
+    p.add_argument("--read-timeout", type=float, default=120.0,
+                   help="longest silence from SEMBAS, seconds (default %(default)s)")
+    p.add_argument("--out", default=None, help="output directory (default runs/bridge-...)")
+    p.set_defaults(func=bridge_command)
