@@ -36,6 +36,10 @@ from .logs import log_event
 from .store import Sample, SampleStore, cache_key, open_store
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
+# websockets' own messages (handshake failures...) go through the JSON log; its routine
+# "connection open" lines are left out, the server logs its own structured events.
+_WEBSOCKETS_LOGGER = logging.getLogger("racebound.server.websockets")
+_WEBSOCKETS_LOGGER.setLevel(logging.WARNING)
 
 
 class AsyncStore:
@@ -182,8 +186,8 @@ class RaceServer:
                 self._handle, self.host, self._requested_port,
                 process_request=self._process_request, max_size=lim.max_frame_bytes,
                 ping_interval=lim.ping_interval_s, ping_timeout=lim.ping_timeout_s,
-                close_timeout=5.0, compression=None, max_queue=64,
-                logger=logging.getLogger("racebound.server.websockets"))
+                close_timeout=min(5.0, lim.shutdown_timeout_s), compression=None,
+                max_queue=64, logger=_WEBSOCKETS_LOGGER)
         except BaseException:
             self._pool.shutdown(wait=False, cancel_futures=True)
             raise
@@ -204,8 +208,8 @@ class RaceServer:
         log_event("server_stopping", in_flight=self._in_flight,
                   connections=len(self._connections))
         deadline = t0 + self.limits.shutdown_timeout_s
-        if self._server is not None:
-            self._server.close(close_connections=False)  # stop listening now
+        # Keep listening while draining: /healthz answers 503 "stopping" and new
+        # handshakes are refused with 503, so orchestrators see the state.
         try:
             await asyncio.wait_for(self._idle.wait(), self.limits.shutdown_timeout_s)
         except asyncio.TimeoutError:
@@ -214,13 +218,18 @@ class RaceServer:
         for conn in list(self._connections):
             for task in conn.tasks.values():
                 cancelled += task.cancel()
-        closing = [conn.ws.close(1001, "server shutting down") for conn in self._connections]
-        remaining = max(0.5, deadline - time.perf_counter())
-        with contextlib.suppress(asyncio.TimeoutError):
-            await asyncio.wait_for(asyncio.gather(*closing, return_exceptions=True), remaining)
         if self._server is not None:
-            with contextlib.suppress(asyncio.TimeoutError):
-                await asyncio.wait_for(self._server.wait_closed(), 2.0)
+            self._server.close(close_connections=True, code=1001, reason="server shutting down")
+            try:
+                await asyncio.wait_for(asyncio.shield(self._server.wait_closed()),
+                                       max(1.0, deadline - time.perf_counter()))
+            except asyncio.TimeoutError:
+                # A peer that does not read never completes the closing handshake;
+                # drop its TCP connection rather than overrun the shutdown bound.
+                for conn in list(self._connections):
+                    conn.ws.transport.abort()
+                with contextlib.suppress(asyncio.TimeoutError):
+                    await asyncio.wait_for(self._server.wait_closed(), 1.0)
         if self._pool is not None:
             await self._stop_pool(self._pool)
         await self.store.close()

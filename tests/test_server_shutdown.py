@@ -1,0 +1,149 @@
+"""Graceful shutdown (SIGTERM, SIGINT, in-process) and the health endpoint."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import signal
+import sqlite3
+import time
+import urllib.error
+import urllib.request
+from pathlib import Path
+from typing import Any
+
+import pytest
+import websockets
+from websockets.asyncio.client import connect
+
+from server import Limits, running_server
+from server_support import log_events, run_msg, start_subprocess
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def health(url: str) -> tuple[int, dict[str, Any]]:
+    try:
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            return resp.status, json.loads(resp.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_signal_drains_in_flight_work_and_exits_cleanly(tmp_path: Path, sig: int) -> None:
+    store = tmp_path / "graceful.sqlite"
+    proc, listening, log = start_subprocess(store, "--workers", "1",
+                                            "--shutdown-timeout", "20")
+    status, body = health(listening["health"])
+    assert (status, body["status"]) == (200, "ok")
+
+    async def main() -> tuple[list[dict[str, Any]], int | None]:
+        async with connect(listening["url"]) as ws:
+            n = 12  # full races with features, queued behind one worker
+            for i in range(n):
+                await ws.send(json.dumps(run_msg(f"g{i}", [1.0, 0.02 * i, 0.3], metrics=[],
+                                                 features=True)))
+            first = json.loads(await ws.recv())  # work is flowing
+            proc.send_signal(sig)
+            replies = [first]
+            try:
+                while True:
+                    replies.append(json.loads(await asyncio.wait_for(ws.recv(), 30)))
+            except websockets.exceptions.ConnectionClosed as exc:
+                return replies, exc.rcvd.code if exc.rcvd else None
+    started = time.monotonic()
+    replies, close_code = asyncio.run(asyncio.wait_for(main(), 60))
+    assert proc.wait(30) == 0
+    elapsed = time.monotonic() - started
+    assert elapsed < 25
+    assert close_code == 1001
+    # every request accepted before the signal was finished and answered
+    assert sorted(r["id"] for r in replies) == sorted(f"g{i}" for i in range(12))
+    assert {r["type"] for r in replies} == {"result"}
+    db = sqlite3.connect(store)
+    try:
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+        assert db.execute("SELECT COUNT(*) FROM samples").fetchone()[0] == 12
+    finally:
+        db.close()
+    events = [e["event"] for e in log_events(log)]
+    assert "server_stopping" in events and events[-1] == "server_stopped"
+    assert events.count("sample") == 12 and "connection_open" in events
+    assert "Traceback" not in log.read_text()
+    assert not store.with_name(store.name + "-wal").exists() or \
+        store.with_name(store.name + "-wal").stat().st_size == 0
+
+
+def test_in_process_shutdown_refuses_new_work_and_reports_stopping(tmp_path: Path) -> None:
+    limits = Limits(shutdown_timeout_s=20, max_in_flight_per_connection=16)
+
+    async def main() -> None:
+        async with running_server(tmp_path / "s.sqlite", limits=limits, workers=1) as srv:
+            loop = asyncio.get_running_loop()
+            assert (await loop.run_in_executor(None, health, srv.health_url))[0] == 200
+            async with connect(srv.url) as ws:
+                for i in range(6):
+                    await ws.send(json.dumps(run_msg(f"s{i}", [1.0, 0.05 * i, 0.2],
+                                                     metrics=[], features=True)))
+                first = json.loads(await ws.recv())
+                stopping = asyncio.create_task(srv.shutdown())
+                for _ in range(100):  # bounded wait for the state flip (no sleeps as sync)
+                    if not srv.ready:
+                        break
+                    await asyncio.sleep(0)
+                assert not srv.ready
+                status, body = await loop.run_in_executor(None, health, srv.health_url)
+                assert (status, body["status"]) == (503, "stopping")
+                with pytest.raises(websockets.exceptions.InvalidStatus) as info:
+                    async with connect(srv.url):
+                        pass
+                assert info.value.response.status_code == 503
+                await ws.send(json.dumps(run_msg("late", [1.0, 0.5, 0.5])))
+                replies = [first]
+                with pytest.raises(websockets.exceptions.ConnectionClosed):
+                    while True:
+                        replies.append(json.loads(await asyncio.wait_for(ws.recv(), 30)))
+                await stopping
+            late = [r for r in replies if r["id"] == "late"]
+            assert late and late[0]["code"] == "shutting_down"
+            assert sorted(r["id"] for r in replies if r["type"] == "result") == \
+                [f"s{i}" for i in range(6)]
+    asyncio.run(asyncio.wait_for(main(), 90))
+
+
+def test_shutdown_timeout_cancels_what_cannot_finish(tmp_path: Path) -> None:
+    limits = Limits(shutdown_timeout_s=0.2, max_in_flight_per_connection=32)
+
+    async def main() -> float:
+        async with running_server(tmp_path / "s.sqlite", limits=limits, workers=1) as srv:
+            async with connect(srv.url, close_timeout=1) as ws:
+                for i in range(30):
+                    await ws.send(json.dumps(run_msg(f"t{i}", [1.0, 0.01 * i, 0.2],
+                                                     metrics=[], features=True)))
+                await ws.recv()
+                t0 = time.monotonic()
+                await srv.shutdown()
+                return time.monotonic() - t0
+    assert asyncio.run(asyncio.wait_for(main(), 60)) < 5.0
+
+
+def test_health_while_starting_is_503_then_200(tmp_path: Path) -> None:
+    from server.app import RaceServer
+    from server.store import open_store
+
+    async def main() -> None:
+        srv = RaceServer(open_store(tmp_path / "h.sqlite"), workers=1, port=0)
+        await srv.start()
+        try:
+            status, body = await asyncio.get_running_loop().run_in_executor(
+                None, health, srv.health_url)
+            assert (status, body["status"], body["workers"]) == (200, "ok", 1)
+            srv._ready = False  # as during start-up, before the pool is warm
+            status, body = await asyncio.get_running_loop().run_in_executor(
+                None, health, srv.health_url)
+            assert (status, body["status"]) == (503, "starting")
+            srv._ready = True
+        finally:
+            await srv.shutdown()
+    asyncio.run(asyncio.wait_for(main(), 60))
