@@ -114,7 +114,13 @@ class _Scheduler:
         self.budget = samples_budget
         self.issued = 0
         self.changed = asyncio.Event()
+        self.loads: dict[int, int] = {}  # in-flight requests per live connection
         self._turn = 0
+
+    def may_take(self, slot: int) -> bool:
+        """Spread work: a connection takes more only if no live one has less in flight."""
+        mine = self.loads.get(slot, 0)
+        return all(mine <= load for other, load in self.loads.items() if other != slot)
 
     def next(self) -> tuple[RemoteExploration, Request] | None:
         while self.retry:
@@ -242,6 +248,7 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                 report["last_error"] = f"connection lost: {exc!r}"
                 failures += 1
             finally:
+                sched.loads.pop(slot, None)
                 for item in pending.values():  # move unanswered work to other servers
                     sched.retry.append(item)
                     report["retried"] += 1
@@ -258,12 +265,17 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                     report: dict[str, Any]) -> int:
         while True:
             while len(pending) < window:
+                sched.loads[slot] = len(pending)
+                if not sched.may_take(slot):
+                    sched.poke()  # let a less loaded connection take it
+                    break
                 item = sched.next()
                 if item is None:
                     break
                 seq += 1
                 wire_id = f"s{slot}-{seq}"
                 pending[wire_id] = item
+                sched.loads[slot] = len(pending)
                 await ws.send(_run_message(item[0], item[1], wire_id))
             if not pending:
                 if sched.all_finished(0):
@@ -279,6 +291,7 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
             except (TypeError, ValueError):
                 raise _Dropped(f"{url} sent a frame that is not JSON") from None
             item = pending.pop(str(reply.get("id")), None)
+            sched.loads[slot] = len(pending)
             if item is None:
                 continue  # not ours (e.g. an error without id about a frame); ignore
             ex, req = item
