@@ -67,6 +67,7 @@ def register(sub: Any) -> None:
                    help="skip the per-round features table (faster, no explanations)")
     g.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
     g.set_defaults(func=grid_command)
+    register_report(sub)
 
 
 def grid_spec_from_args(args: argparse.Namespace) -> Any:
@@ -122,3 +123,40 @@ def grid_command(args: argparse.Namespace) -> int:
     print()
     print(table_one(races).to_text())
     return 130 if done.interrupted else 0
+
+
+def register_report(sub: Any) -> None:
+    r = sub.add_parser(
+        "report", help="write an HTML report and a markdown summary",
+        description="Write report.html (self-contained, figures embedded) and report.md "
+                    "from a run directory and/or imported files: the authors' sample-log "
+                    "JSON, SEMBAS result JSON, or racebound exploration records.")
+    r.add_argument("inputs", nargs="+", metavar="RUN_DIR_OR_JSON", type=Path)
+    r.add_argument("--out", type=Path, default=None,
+                   help="output directory (default: the first input directory, or the "
+                        "current directory for files)")
+    r.add_argument("--title", default="racebound report")
+    r.add_argument("--no-explain", action="store_true",
+                   help="do not fit surrogates when a run has no stored explanations")
+    r.add_argument("--edge-cases", type=int, default=2,
+                   help="edge-case pairs replayed per exploration (default 2; 0: none)")
+    r.add_argument("--quiet", action="store_true")
+    r.set_defaults(func=report_command)
+
+
+def report_command(args: argparse.Namespace) -> int:
+    import sys
+
+    from .cli import UsageError
+    from .report import build_report
+
+    out = args.out or (args.inputs[0] if args.inputs[0].is_dir() else Path("."))
+    log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
+    try:
+        html_path, md_path, rep = build_report(args.inputs, out, title=args.title,
+                                               explain=not args.no_explain,
+                                               edge_cases=args.edge_cases, log=log)
+    except AnalysisError as exc:
+        raise UsageError(str(exc)) from None
+    print(f"report: {html_path} ({len(rep.figures)} figures), {md_path}")
+    return 0

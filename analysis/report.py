@@ -1,0 +1,363 @@
+"""``racebound report``: one self-contained HTML file and a markdown summary from a run
+directory (grid, explanations, explorations) and/or foreign files (the authors' sample
+log, SEMBAS result JSON, our exploration records).
+
+The HTML embeds every figure as a base64 PNG, so it can be mailed or archived alone.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+import pandas as pd
+
+from . import paper
+from .boundary import (ExplorationView, edge_pairs, replay, view_from_record,
+                       view_from_sample_log, view_from_sembas_result)
+from .errors import AnalysisError, ImportFormatError
+from .explain import (Explanation, SurrogateSettings, entropy_values, explain_run,
+                      load_explanations, save_explanations)
+from .rundir import RunDir
+from .tables import Table, beside, fmt, table_one
+
+CAMPAIGN_DIR = "campaign"
+METRIC_ORDER = ("pass", "bounds", "collision")
+
+DEVIATIONS = (
+    "Our model follows the paper's mathematics where the authors' code differs "
+    "(MODEL.md): the vector planner receives the defender's composite matrix transposed "
+    "into the attacker's orientation (the authors' code passes it untransposed), and "
+    "collisions are checked at every simulation step (the authors' grid never moved the "
+    "collision footprints), so our collision counts are evidence, zero or not.",
+    "SHAP entropy depends on the surrogate (here bounded random forests, max_features="
+    "sqrt, which spread importance over correlated cost entries and so raise entropy) "
+    "and on the feature set (496 per-round features for the action target), so it is "
+    "comparable between our planners more than with the paper's figures.",
+)
+
+
+@dataclass
+class Report:
+    """HTML and markdown built side by side."""
+
+    title: str
+    html_parts: list[str] = field(default_factory=list)
+    md_parts: list[str] = field(default_factory=list)
+    figures: list[str] = field(default_factory=list)
+
+    def heading(self, text: str, level: int = 2) -> None:
+        self.html_parts.append(f"<h{level}>{html.escape(text)}</h{level}>")
+        self.md_parts.append(f"{'#' * level} {text}")
+
+    def text(self, text: str) -> None:
+        self.html_parts.append(f"<p>{html.escape(text)}</p>")
+        self.md_parts.append(text)
+
+    def table(self, table: Table) -> None:
+        self.html_parts.append(table.to_html())
+        self.md_parts.append(table.to_markdown())
+
+    def figure(self, caption: str, png_bytes: bytes) -> None:
+        data = base64.b64encode(png_bytes).decode()
+        n = len(self.figures) + 1
+        self.figures.append(caption)
+        self.html_parts.append(
+            f"<figure id='fig{n}'><img alt='{html.escape(caption, quote=True)}' "
+            f"src='data:image/png;base64,{data}'/><figcaption>Figure {n}: "
+            f"{html.escape(caption)}</figcaption></figure>")
+        self.md_parts.append(f"*Figure {n}: {caption} (in the HTML report)*")
+
+    def to_html(self) -> str:
+        style = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;padding:0 1em}"
+                 "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #bbb;"
+                 "padding:2px 8px;text-align:right}td:first-child{text-align:left}"
+                 "img{max-width:100%}figure{margin:1em 0}.notes{font-size:90%;color:#444}")
+        return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>"
+                f"{html.escape(self.title)}</title><style>{style}</style></head><body>"
+                f"<h1>{html.escape(self.title)}</h1>" + "\n".join(self.html_parts)
+                + "</body></html>\n")
+
+    def to_markdown(self) -> str:
+        return f"# {self.title}\n\n" + "\n\n".join(self.md_parts) + "\n"
+
+
+# ------------------------------------------------------------------ inputs
+
+@dataclass
+class Inputs:
+    run_dirs: list[RunDir] = field(default_factory=list)
+    views: list[ExplorationView] = field(default_factory=list)
+
+
+def load_json_views(path: Path) -> list[ExplorationView]:
+    """Views from one JSON file in any format we import (detected from its shape)."""
+    from sembas_client.errors import FormatError
+    from sembas_client.formats import parse_sample_log, parse_sembas_result
+    from sembas_client.record import RECORD_FORMAT, ExplorationRecord
+
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ImportFormatError(f"{path}: not readable JSON ({exc})") from None
+    stem = path.stem
+    try:
+        if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
+            meta = data.get("race", {}) if isinstance(data.get("race"), dict) else {}
+            return [view_from_record(ExplorationRecord.from_json(data, str(path)), stem,
+                                     scenario=meta.get("scenario"),
+                                     planner=meta.get("planner"), metric=meta.get("metric"))]
+        if isinstance(data, dict) and "boundary" in data and "requests" not in data:
+            return [view_from_sembas_result(parse_sembas_result(data, str(path)), stem)]
+        if isinstance(data, (list, dict)):
+            blocks = parse_sample_log(data, str(path))
+            views = []
+            for i, b in enumerate(blocks):
+                v = view_from_sample_log(b, f"{stem} #{i + 1}")
+                label = " ".join(x for x in (v.scenario, v.planner, v.metric) if x)
+                views.append(view_from_sample_log(b, f"{stem} #{i + 1}" + (
+                    f" ({label})" if label else "")))
+            return views
+    except FormatError as exc:
+        raise ImportFormatError(f"{path}: {exc}") from None
+    raise ImportFormatError(f"{path}: neither a sample log, a SEMBAS result nor an "
+                            "exploration record")
+
+
+def campaign_views(run: RunDir) -> list[ExplorationView]:
+    folder = run.path / CAMPAIGN_DIR
+    views: list[ExplorationView] = []
+    if folder.is_dir():
+        for file in sorted(folder.glob("*.json")):
+            views.extend(load_json_views(file))
+    return views
+
+
+def gather(paths: Sequence[str | os.PathLike[str]]) -> Inputs:
+    inputs = Inputs()
+    for raw in paths:
+        path = Path(raw)
+        if path.is_dir():
+            run = RunDir(path)
+            inputs.run_dirs.append(run)
+            inputs.views.extend(campaign_views(run))
+        elif path.is_file():
+            inputs.views.extend(load_json_views(path))
+        else:
+            raise AnalysisError(f"{path} does not exist")
+    return inputs
+
+
+# ------------------------------------------------------------------ sections
+
+def _grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
+                   log: Callable[[str], None]) -> tuple[pd.DataFrame | None,
+                                                        list[Explanation]]:
+    from . import figures
+
+    if not run.has("races"):
+        return None, []
+    races = run.read("races")
+    rep.heading(f"Grid search: {run.path}")
+    rep.table(table_one(races))
+    stored = load_explanations(run.path)
+    exps: list[Explanation] = []
+    if stored and stored[1]["races"] == len(races):
+        exps = stored[0]
+    elif explain and run.has("features"):
+        start = time.perf_counter()
+        exps = explain_run(run.path, settings=settings, log=log)
+        save_explanations(run.path, exps, settings, len(races))
+        log(f"explanations: {time.perf_counter() - start:.1f} s")
+    if not exps:
+        return races, []
+    rep.heading("Explanations (SHAP on surrogate models)")
+    ent = entropy_values(exps, "action")
+    keys = sorted(ent, key=lambda k: (k[0], k[1]))
+    rep.table(beside("SHAP feature-importance entropy, target: the attacker's action (nats)",
+                     [(p, f"experiment {x}") for p, x in keys], ("planner", "experiment"),
+                     {(p, f"experiment {x}"): ent[(p, x)] for p, x in keys},
+                     {(p, f"experiment {x}"): v for (p, x), v in paper.ENTROPY.items()},
+                     notes=("Experiment 1: centerline spawns (close_tail, far_tail); "
+                            "experiment 2: all four spawns.", DEVIATIONS[1])))
+    rows = []
+    for e in exps:
+        top = ", ".join(n for n, _ in e.top(5))
+        rows.append((e.planner, e.target, str(e.experiment),
+                     "skipped" if e.skipped else f"{e.score_name} {e.score:.3f}",
+                     fmt(e.baseline, 3) if not e.skipped else "–",
+                     f"{e.n_train}/{e.n_test}", fmt(e.entropy, 3),
+                     e.skipped or top))
+    rep.table(Table("Surrogates: held-out score and top features",
+                    ("planner", "target", "exp", "held-out score", "baseline",
+                     "train/test rows", "entropy (nats)", "top 5 features"), tuple(rows),
+                    ("Baseline: the majority class share of the held-out rows "
+                     "(classification) or 0 (R^2 of a constant).",
+                     "Paper: " + " ".join(paper.FINDINGS))))
+    for e in exps:
+        if e.skipped:
+            continue
+        if e.experiment == 2 or e.target == "action":
+            rep.figure(f"top features, {e.planner} / {e.target}, experiment {e.experiment}",
+                       figures.top_features(e))
+        if e.experiment == 2:
+            rep.figure(f"9x9 cost-entry importance (log scale), {e.planner} / {e.target}",
+                       figures.heatmaps(e))
+    for target in dict.fromkeys(e.target for e in exps):
+        group = [e for e in exps if e.target == target and not e.skipped and e.by_round]
+        if group:
+            rep.figure(f"importance by round, target {target}", figures.by_round(group))
+    return races, exps
+
+
+def _overlay(view: ExplorationView, races: pd.DataFrame | None
+             ) -> tuple[np.ndarray, np.ndarray] | None:
+    if races is None or not view.replayable:
+        return None
+    sub = races[(races["scenario"].astype(str) == view.scenario)
+                & (races["planner"].astype(str) == view.planner)]
+    if sub.empty:
+        return None
+    cols = sorted(c for c in sub.columns if c.startswith("theta"))
+    if len(cols) != view.domain.dims:
+        return None
+    pts = view.domain.from_weights(sub[cols].to_numpy(float))
+    return pts, sub[f"success_{view.metric}"].to_numpy(bool)
+
+
+def _exploration_sections(rep: Report, views: Sequence[ExplorationView],
+                          races: pd.DataFrame | None, edge_cases: int,
+                          log: Callable[[str], None]) -> None:
+    from . import figures
+
+    if not views:
+        return
+    rep.heading("Boundary explorations")
+    rows = []
+    for v in views:
+        gs = v.global_search_share()
+        phases = {p: v.phases.count(p) for p in dict.fromkeys(v.phases)}
+        rows.append((v.name, v.source, v.scenario or "?", v.planner or "?", v.metric or "?",
+                     str(len(v.points)), " ".join(f"{k}:{n}" for k, n in phases.items()) or "–",
+                     str(int(v.classes.sum())) if len(v.classes) else "–",
+                     str(len(v.boundary_points)), fmt(v.volume_reported, 3),
+                     fmt(v.volume_from_boundary(), 3), fmt(v.volume_from_samples(), 3),
+                     f"{gs[0]:.3f} (n={gs[1]})" if gs else "–"))
+    rep.table(Table("What each exploration contains",
+                    ("exploration", "source", "scenario", "planner", "metric", "samples",
+                     "by phase", "successes", "boundary pts", "volume stated",
+                     "volume from boundary", "volume from samples (1-NN)",
+                     "success share of GS samples"), tuple(rows),
+                    ("Volume from boundary: the SEMBAS estimate re-computed from the "
+                     "halfspaces (1000 seeded points, k = 1). From samples: share of 1000 "
+                     "uniform points whose nearest classified sample is a success. GS "
+                     "samples are uniform draws, so their success share is an unbiased but "
+                     "small-sample estimate.",
+                     "Sample logs have no surface vectors: their boundary points are the "
+                     "boundary-exploration successes.")))
+    _table_two(rep, views)
+    for v in views:
+        rep.figure(f"boundary view: {v.name}", figures.boundary_view(v, _overlay(v, races)))
+        if not v.replayable or edge_cases <= 0:
+            continue
+        for k, pair in enumerate(edge_pairs(v.points, v.classes, edge_cases), start=1):
+            ok, bad = replay(v, pair.success), replay(v, pair.failure)
+            metric = v.metric or "pass"
+            agree = ok.classification(metric) and not bad.classification(metric)
+            rep.figure(f"edge case {k} of {v.name}: samples {pair.distance:.4f} apart "
+                       f"(normalised){'' if agree else '; replay disagrees with the log'}",
+                       figures.edge_case(f"{v.name}: edge case {k}", ok, bad, metric))
+            log(f"edge case {k} of {v.name} replayed")
+
+
+def _table_two(rep: Report, views: Sequence[ExplorationView]) -> None:
+    known = [v for v in views if v.scenario and v.planner and v.metric]
+    if not known:
+        return
+    ours: dict[tuple[str, ...], float | None] = {}
+    for v in known:
+        vol = v.volume_reported
+        if vol is None:
+            vol = v.volume_from_boundary()
+        if vol is None:
+            vol = v.volume_from_samples()
+        ours[(v.scenario, v.metric, v.planner)] = vol  # type: ignore[index]
+    keys = sorted(ours, key=lambda k: (k[0], METRIC_ORDER.index(k[1])
+                                       if k[1] in METRIC_ORDER else 9, k[2]))
+    rep.table(beside("Table II: estimated success volume", keys,
+                     ("scenario", "outcome", "planner"), ours, paper.TABLE_II,
+                     notes=("1.0 means no failure region's boundary was found.",
+                            DEVIATIONS[0])))
+    comparison = envelope_comparison(known)
+    if comparison:
+        rows = tuple((s, m, fmt(b, 3), fmt(a, 3), fmt(c, 3)) for (s, m), (b, a, c)
+                     in sorted(comparison.items()))
+        rep.table(Table("Envelope comparison of the two planners (share of weight space)",
+                        ("scenario", "outcome", "both succeed", "only scalar", "only vector"),
+                        rows))
+
+
+def envelope_comparison(views: Sequence[ExplorationView]
+                        ) -> dict[tuple[str, str], tuple[float, float, float]]:
+    """(scenario, metric) -> (both, only scalar, only vector) success volumes, for pairs of
+    scalar and vector explorations with halfspaces (or a no-boundary verdict)."""
+    from sembas_client.structs import Halfspace
+    from sembas_client.volume import Envelope, compare_envelopes
+
+    def envelope(v: ExplorationView) -> Envelope | None:
+        if len(v.surface):
+            hs = [Halfspace(b, n) for b, n in zip(v.boundary_points, v.surface)]
+            return Envelope.from_halfspaces(hs, v.dims)
+        if v.volume_reported in (0.0, 1.0) and not len(v.boundary_points):
+            return Envelope.from_halfspaces([], v.dims, empty_is_target=v.volume_reported == 1.0)
+        return None
+
+    index = {(v.scenario, v.metric, v.planner): v for v in views}
+    out = {}
+    for (scen, metric, planner), v in index.items():
+        if planner != "scalar" or (scen, metric, "vector") not in index:
+            continue
+        a, b = envelope(v), envelope(index[(scen, metric, "vector")])
+        if a is None or b is None:
+            continue
+        cmp = compare_envelopes(a, b)
+        out[(str(scen), str(metric))] = (float(cmp.both), float(cmp.only_a), float(cmp.only_b))
+    return out
+
+
+def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str],
+                 *, title: str = "racebound report", explain: bool = True,
+                 settings: SurrogateSettings = SurrogateSettings(), edge_cases: int = 2,
+                 log: Callable[[str], None] | None = None) -> tuple[Path, Path, Report]:
+    """Write ``report.html`` and ``report.md`` into ``out_dir``; returns their paths and
+    the report (its figure captions)."""
+    say = log or (lambda _m: None)
+    inputs = gather(paths)
+    rep = Report(title)
+    rep.text("Generated by racebound. Paper figures are from Toaz et al. (2025) and are "
+             "shown for comparison only.")
+    races = None
+    for run in inputs.run_dirs:
+        got, _ = _grid_sections(rep, run, explain=explain, settings=settings, log=say)
+        races = got if got is not None else races
+    _exploration_sections(rep, inputs.views, races, edge_cases, say)
+    if not rep.figures and not inputs.run_dirs and not inputs.views:
+        raise AnalysisError("nothing to report")
+    rep.heading("How our model differs from the authors' code")
+    for note in DEVIATIONS:
+        rep.text(note)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    html_path, md_path = out / "report.html", out / "report.md"
+    for path, text in ((html_path, rep.to_html()), (md_path, rep.to_markdown())):
+        tmp = path.with_suffix(path.suffix + ".tmp")
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    return html_path, md_path, rep
