@@ -17,7 +17,9 @@ certify infeasibility within any reasonable iteration budget. Its status is alwa
 checked: when it is inconclusive (iteration limit, "inaccurate" statuses, solver error)
 the same parameterised program is handed to Clarabel, an interior-point method whose
 infeasibility certificates are reliable at this scale, and that verdict is returned
-(``Adjustment.solver`` says which solver decided).
+(``Adjustment.solver`` says which solver decided). No solver's "optimal" is taken on
+trust: the returned (E, phi) must satisfy every constraint to ``VERIFY_TOLERANCE``,
+otherwise the status is "optimal_unverified" and the next solver is asked.
 
 cvxpy is imported on first use only: importing it costs about a second.
 """
@@ -26,11 +28,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import lru_cache
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
-from .adjustment import INFEASIBLE, OPTIMAL, Adjustment, FloatArray
+from .adjustment import INFEASIBLE, OPTIMAL, Adjustment, FloatArray, constraint_violation
 from .errors import InvalidGameError
 
 #: OSQP settings of every reference solve (tight: the solution is compared with the exact
@@ -43,8 +45,21 @@ OSQP_OPTIONS: dict[str, Any] = {
     "polishing": True,
 }
 
-#: Clarabel settings for the arbitration solve (its defaults give ~1e-9 accuracy here).
-CLARABEL_OPTIONS: dict[str, Any] = {}
+#: Clarabel settings for the arbitration solves, tried in turn until one is conclusive:
+#: its defaults give ~1e-9 accuracy here, but on a few tiny degenerate programs they stop
+#: with "insufficient progress", which a stronger static regularisation cures.
+_CLARABEL_TIGHT = {"tol_feas": 1e-10, "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10,
+                   "tol_infeas_abs": 1e-10, "tol_infeas_rel": 1e-10, "max_iter": 400}
+CLARABEL_ATTEMPTS: tuple[dict[str, Any], ...] = (
+    _CLARABEL_TIGHT,
+    dict(_CLARABEL_TIGHT, static_regularization_constant=1e-7),
+)
+
+#: A solver's "optimal" is only believed when the returned (E, phi) satisfies every
+#: constraint to this tolerance (relative to the data's scale). It is far below the
+#: program's margin eps = 1e-6, so a program missing feasibility by eps (a tie) cannot
+#: pass, and far above the accuracy of a converged solve (~1e-10).
+VERIFY_TOLERANCE = 1e-8
 
 
 @dataclass(frozen=True)
@@ -83,14 +98,19 @@ def _program(n: int, m: int) -> _Program:
     return _Program(osqp_problem, clarabel_problem, E, phi, c1, d2, pin, lower)
 
 
-def _run(problem: Any, solver: str, options: dict[str, Any]) -> str:
+def _run(prog: _Program, problem: Any, solver: str, options: dict[str, Any],
+         verify: Callable[[FloatArray, FloatArray], bool]) -> str:
     import cvxpy as cp
 
     try:
         problem.solve(solver=solver, **options)
     except cp.error.SolverError:
         return "solver_error"
-    return str(problem.status)
+    status = str(problem.status)
+    if status == cp.OPTIMAL and (prog.E.value is None or prog.phi.value is None
+                                 or not verify(prog.E.value, prog.phi.value)):
+        return "optimal_unverified"
+    return status
 
 
 def solve_adjustment_cvxpy(progress: FloatArray, opponent_composite: FloatArray, row: int,
@@ -117,11 +137,18 @@ def solve_adjustment_cvxpy(progress: FloatArray, opponent_composite: FloatArray,
     prog.opponent_composite.value = d2
     prog.pin.value = pin
     prog.lower.value = eps * (1.0 - pin)
+    scale = max(1.0, float(np.abs(c1).max()), float(np.abs(d2).max()))
+
+    def verify(E: FloatArray, phi: FloatArray) -> bool:
+        return constraint_violation(c1, d2, row, column, eps, E, phi) <= VERIFY_TOLERANCE * scale
+
     solver = "osqp"
-    status = _run(prog.osqp, cp.OSQP, dict(OSQP_OPTIONS, warm_start=True))
-    if status not in (cp.OPTIMAL, cp.INFEASIBLE):
+    status = _run(prog, prog.osqp, cp.OSQP, dict(OSQP_OPTIONS, warm_start=True), verify)
+    for options in CLARABEL_ATTEMPTS:
+        if status in (cp.OPTIMAL, cp.INFEASIBLE):
+            break
         solver = "clarabel"
-        status = _run(prog.clarabel, cp.CLARABEL, CLARABEL_OPTIONS)
+        status = _run(prog, prog.clarabel, cp.CLARABEL, options, verify)
     if status == cp.INFEASIBLE:
         return Adjustment(False, INFEASIBLE, solver=solver)
     if status != cp.OPTIMAL or prog.E.value is None:
