@@ -1,17 +1,23 @@
 """Boundary-explorer benchmark: sphere in 3-D and 10-D with the paper's defaults.
 
 Prints samples per boundary point, explorer overhead per sample (microseconds,
-excluding classification time) and volume error. ``real_simulator_wall_time`` is
-the hook for the full default exploration of the real simulator (to be filled in
-by whoever composes sembas_client with sim/ and server/).
+excluding classification time) and volume error; then the wall time of one full
+default exploration of the real simulator (the main job: inside_edge, vector
+planner, pass, through an embedded server), median of ``--sim-repeats`` runs, and
+the same exploration classified in-process by the synchronous driver.
 
     python bench/explore.py
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
+
+# bench/server.py would shadow the server package for scripts run from bench/.
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 import numpy as np
 
@@ -62,11 +68,27 @@ def bench_sphere(dims: int, repeats: int = 5) -> dict[str, float]:
     }
 
 
-def real_simulator_wall_time() -> float | None:
-    """Hook: wall time (s) of one full default exploration of the real simulator
-    (inside_edge, vector planner, pass). Not measured here: sembas_client must not
-    import sim/; the main-job integration fills this in."""
-    return None
+def real_simulator_wall_time(repeats: int = 3) -> tuple[float, float, int]:
+    """Median wall time (s) of the full default exploration through an embedded server,
+    the in-process synchronous-driver time, and the samples it took."""
+    import asyncio
+    import statistics
+    import tempfile
+
+    from analysis.explore import ExplorationSpec, explore_many, in_process_classifier
+
+    spec = ExplorationSpec()
+    walls = []
+    for _ in range(repeats):
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.perf_counter()
+            result, _ = asyncio.run(explore_many([spec], Path(tmp)))
+            walls.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    record = run(in_process_classifier(spec), spec.config, domain=spec.domain)
+    local = time.perf_counter() - t0
+    assert record.sample_count == result.records[spec.name].sample_count
+    return statistics.median(walls), local, record.sample_count
 
 
 def main() -> None:
@@ -80,10 +102,10 @@ def main() -> None:
               f"volume {r['volume']:.4g} vs {r['exact']:.4g} "
               f"(abs error {r['abs_error']:.3g}, rel error {100 * r['rel_error']:.1f}%; "
               f"same boundary with 200k volume samples: {r['model_volume_200k']:.4g})")
-    wall = real_simulator_wall_time()
-    print("real simulator, default exploration: "
-          + (f"{wall:.1f} s" if wall is not None else "not measured here (hook "
-             "real_simulator_wall_time)"))
+    wall, local, samples = real_simulator_wall_time()
+    print(f"real simulator, default exploration (inside_edge, vector, pass; {samples} samples): "
+          f"{wall:.1f} s through an embedded server (median of 3, incl. start-up), "
+          f"{local:.1f} s in-process; {1e3 * wall / samples:.1f} ms per sample")
 
 
 if __name__ == "__main__":
