@@ -185,17 +185,27 @@ class SQLStore(SampleStore):
     def __init__(self, conn: Any, url: str) -> None:
         self._conn, self.url = conn, url
         self._lock = threading.Lock()  # DB-API connections are not safe across threads
-        cols = ", ".join(f"{n} {self._type(t)}" for n, t in _COLUMNS.items())
         with self._lock:
             cur = self._conn.cursor()
-            cur.execute(f"CREATE TABLE IF NOT EXISTS samples ({cols})")
-            cur.execute("CREATE INDEX IF NOT EXISTS samples_cache_key ON samples (cache_key)")
-            cur.execute("CREATE INDEX IF NOT EXISTS samples_exploration "
-                        "ON samples (exploration)")
+            self._create_schema(cur)
             self._conn.commit()
         marks = ", ".join([self.placeholder] * len(_NAMES))
         self._insert = f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
         self._select = ", ".join(f"s.{n}" for n in _NAMES if n != "features")
+
+    def schema_statements(self) -> list[str]:
+        """The portable DDL, idempotent (``IF NOT EXISTS``), in this dialect's types."""
+        cols = ", ".join(f"{n} {self._type(t)}" for n, t in _COLUMNS.items())
+        return [f"CREATE TABLE IF NOT EXISTS samples ({cols})",
+                "CREATE INDEX IF NOT EXISTS samples_cache_key ON samples (cache_key)",
+                "CREATE INDEX IF NOT EXISTS samples_exploration ON samples (exploration)"]
+
+    def _create_schema(self, cur: Any) -> None:
+        """Run :meth:`schema_statements` in the open transaction (committed by the
+        caller). Backends where concurrent ``IF NOT EXISTS`` can still collide serialise
+        this with a lock first."""
+        for statement in self.schema_statements():
+            cur.execute(statement)
 
     def _type(self, portable: str) -> str:
         for key, real in self.types.items():
@@ -254,17 +264,25 @@ class SQLStore(SampleStore):
 
 
 class SQLiteStore(SQLStore):
-    """SQLite in WAL mode with ``synchronous=FULL``: a committed row survives a killed
-    process (and a power cut); readers never block the writer."""
+    """SQLite in WAL mode; readers never block the writer.
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    ``synchronous="NORMAL"`` (default): a committed row survives the process being
+    killed (the WAL is written before commit returns) but the last commits may be lost
+    on an OS crash or power cut; ``"FULL"`` also fsyncs the WAL at every commit
+    (survives power loss; costs ~0.5-1 ms per commit here, amortised by group commit).
+    """
+
+    def __init__(self, path: str | os.PathLike[str], synchronous: str = "NORMAL") -> None:
+        if synchronous.upper() not in ("NORMAL", "FULL"):
+            raise StoreError(f"synchronous must be NORMAL or FULL, got {synchronous!r}")
+        synchronous = synchronous.upper()
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             conn = sqlite3.connect(self.path, check_same_thread=False, timeout=30.0,
                                    isolation_level="DEFERRED")
             conn.execute("PRAGMA journal_mode=WAL")
-            conn.execute("PRAGMA synchronous=FULL")
+            conn.execute(f"PRAGMA synchronous={synchronous}")
             conn.execute("PRAGMA busy_timeout=30000")
         except (OSError, sqlite3.Error) as exc:
             raise StoreError(f"cannot open SQLite store {str(path)!r}: {exc}") from exc
@@ -293,21 +311,28 @@ def default_store_path() -> Path:
 
 
 def open_store(url_or_path: str | os.PathLike[str] | None = None) -> SampleStore:
-    """Open a sample log: a file path or ``sqlite:///path`` -> :class:`SQLiteStore`;
-    ``postgresql://...`` -> the PostgreSQL backend (same guarantees)."""
+    """Open a sample log: a file path or ``sqlite:///path[?synchronous=full]`` ->
+    :class:`SQLiteStore`; ``postgresql://...`` -> the PostgreSQL backend (same
+    guarantees)."""
     target = str(url_or_path) if url_or_path is not None else str(default_store_path())
     if target.startswith(("postgresql://", "postgres://")):
         try:
-            from .store_pg import PostgresStore  # type: ignore[import-not-found]
-        except ImportError:
-            raise StoreError("the PostgreSQL store backend is not available yet") from None
-        return PostgresStore(target)  # type: ignore[no-any-return]
+            from .store_pg import PostgresStore
+        except ImportError as exc:  # psycopg missing or broken
+            raise StoreError(f"the PostgreSQL store needs psycopg 3: {exc}") from None
+        return PostgresStore(target)
+    synchronous = "NORMAL"
     if target.startswith("sqlite:///"):
-        target = target[len("sqlite:///"):]
+        target, _, query = target[len("sqlite:///"):].partition("?")
+        for part in filter(None, query.split("&")):
+            name, _, value = part.partition("=")
+            if name != "synchronous":
+                raise StoreError(f"unknown SQLite store option {name!r}")
+            synchronous = value
     elif "://" in target:
         raise StoreError(f"unsupported store URL {target!r}; use a path, sqlite:/// or "
                          "postgresql://")
-    return SQLiteStore(target)
+    return SQLiteStore(target, synchronous)
 
 
 __all__ = ["FEATURES_FORMAT", "SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",

@@ -17,15 +17,18 @@ from server import open_store
 from server.client import Client
 from server.protocol import DescribeReply, ResultMessage, StatsReply
 from server.store import decode_features
+from pg_support import BACKENDS, store_target
 from server_support import SMALL, ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 HAVE_VECTOR = importlib.util.find_spec("planners.vector") is not None
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    path = tmp_path_factory.mktemp("roundtrip") / "samples.sqlite"
+@pytest.fixture(scope="module", params=BACKENDS)
+def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+           ) -> Iterator[ServerThread]:
+    """One server per store backend (SQLite file, real PostgreSQL database)."""
+    path = store_target(request.param, request, tmp_path_factory.mktemp("roundtrip"))
     with ServerThread(path, limits=SMALL, workers=2) as st:
         st.path = path  # type: ignore[attr-defined]
         yield st

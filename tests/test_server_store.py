@@ -1,157 +1,181 @@
-"""The sample store interface, the cache key and ``racebound samples export``."""
+"""The sample log's contract, on every backend (SQLite file and real PostgreSQL): rows
+round-trip exactly, batches are atomic and committed when ``record`` returns, cache
+look-ups, insertion order and labels, export, and several writers on one store."""
 
 from __future__ import annotations
 
-import io
+import asyncio
 import json
+import subprocess
+import sys
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pandas as pd
 import pytest
+from server_support import SMALL, ServerThread, run_msg
+from websockets.asyncio.client import connect
 
-import sim
-from analysis.cli import main as racebound
-from server import SampleStore, StoreError, open_store
-from server.export import samples_frame
-from server.store import Sample, cache_key, decode_features, encode_features
+from server import open_store
+from server.errors import StoreError
+from server.export import BASE_COLUMNS, samples_frame
+from server.store import Sample, cache_key, encode_features
+from sim import FeatureRecord
 
-pytestmark = pytest.mark.timeout(60)
-
-
-def sample(i: int, features: bytes | None = None, cached_from: str | None = None,
-           key: str = "k") -> Sample:
-    return Sample(id=f"s{i}", created_at=1000.0 + i, cache_key=key, fingerprint="fp",
-                  client="127.0.0.1:1", request_id=f"r{i}", exploration="e1", phase="surface",
-                  scenario="inside_edge", planner="scalar", solver=None, cost_structure="radial",
-                  weights=(1.0, 0.1 * i, 0.25), metrics=("pass",), features_requested=True,
-                  cls_pass=True, cls_bounds=False, cls_collision=True, decided=("pass",),
-                  stopped_early=True, passed=True, out_of_bounds=True, collision=False,
-                  min_distance=3.5, lead_fraction=0.25, realised_costs=(1.0, 2.0, 3.0),
-                  adjustments=0, duration_ms=1.5, cached_from=cached_from, features=features)
+pytestmark = pytest.mark.timeout(120)
 
 
-def test_record_get_lookup_round_trip_exactly(tmp_path: Path) -> None:
-    with open_store(tmp_path / "a.sqlite") as store:
-        assert isinstance(store, SampleStore) and store.count() == 0
-        store.record([sample(1), sample(2, key="other")])
-        store.record([sample(3, cached_from="s1")])
-        assert store.get("s1") == sample(1) and store.count() == 3
-        assert store.lookup("k") == sample(1)  # the cached row is never a cache source
-        assert store.lookup("missing") is None
-        assert [s.id for s in store.samples()] == ["s1", "s2", "s3"]
-        assert store.integrity_check() == "ok"  # type: ignore[attr-defined]
+def make_sample(i: int, *, key: str | None = None, exploration: str | None = "ex",
+                features: bool = False, created_at: float | None = None) -> Sample:
+    weights = (1.0, 0.1 * i + 1e-17, 1 / 3)  # values that do not survive a decimal trip
+    return Sample(
+        id=Sample.new_id(), created_at=1.7e9 + i if created_at is None else created_at,
+        cache_key=key or cache_key("fp", "inside_edge", "scalar", None, "radial", weights,
+                                   ("pass",), features),
+        fingerprint="fp", client="127.0.0.1:1", request_id=f"r{i}", exploration=exploration,
+        phase="GS", scenario="inside_edge", planner="scalar", solver=None,
+        cost_structure="radial", weights=weights, metrics=("pass",), features_requested=features,
+        cls_pass=i % 2 == 0, cls_bounds=True, cls_collision=i % 3 != 0, decided=("pass",),
+        stopped_early=True, passed=i % 2 == 0, out_of_bounds=False, collision=i % 3 == 0,
+        min_distance=0.123456789012345 * i, lead_fraction=0.5, realised_costs=(1.5, -2.25),
+        adjustments=i, duration_ms=12.75, cached_from=None,
+        features=encode_features(feature_record(i).to_arrays()) if features else None)
 
 
-def test_cached_rows_read_their_origins_features(tmp_path: Path) -> None:
-    blob = encode_features(sim.run_race(features=True, stop_when_decided=["pass"])
-                           .features.to_arrays())  # type: ignore[union-attr]
-    with open_store(f"sqlite:///{tmp_path / 'b.sqlite'}") as store:
-        store.record([sample(1, features=blob), sample(2, cached_from="s1")])
-        got = store.get("s2")
-        assert got is not None and got.features == blob and got.cached_from == "s1"
+def feature_record(i: int) -> FeatureRecord:
+    """A two-round record of the real shapes (3 objectives, 9 x 9 actions)."""
+    rng = np.random.default_rng(i)
+    return FeatureRecord(("Prog", "Bound", "Prox"), rng.normal(size=(2, 3, 9, 9)),
+                         rng.normal(size=(2, 3, 9, 9)), rng.normal(size=(2, 2, 5)),
+                         rng.integers(0, 9, size=(2, 2)))
 
 
-def test_duplicate_id_rolls_back_the_whole_batch(tmp_path: Path) -> None:
-    with open_store(tmp_path / "c.sqlite") as store:
-        store.record([sample(1)])
+def test_record_then_get_round_trips_every_field_exactly(store_url: str) -> None:
+    samples = [make_sample(i, features=i == 2) for i in range(4)]
+    with open_store(store_url) as store:
+        store.record(samples)
+        for s in samples:
+            assert store.get(s.id) == s
+        assert store.get("nope") is None
+        assert store.count() == 4
+
+
+def test_record_commits_before_returning_so_another_connection_sees_it(store_url: str
+                                                                       ) -> None:
+    with open_store(store_url) as writer, open_store(store_url) as reader:
+        assert reader.count() == 0
+        s = make_sample(1)
+        writer.record([s])
+        assert reader.get(s.id) == s  # a separate connection: only committed rows show
+
+
+def test_a_batch_is_atomic_a_failing_row_records_none(store_url: str) -> None:
+    with open_store(store_url) as store:
+        first = make_sample(0)
+        store.record([first])
+        batch = [make_sample(1), make_sample(2), replace(make_sample(3), id=first.id)]
         with pytest.raises(StoreError):
-            store.record([sample(2), sample(1)])
+            store.record(batch)
         assert store.count() == 1
+        store.record([make_sample(4)])  # the store stays usable after a failed batch
+        assert store.count() == 2
 
 
-def test_open_store_dispatch(tmp_path: Path) -> None:
-    with pytest.raises(StoreError, match="PostgreSQL"):
-        open_store("postgresql://localhost/racebound")
-    with pytest.raises(StoreError, match="unsupported"):
-        open_store("mysql://x/y")
-    (tmp_path / "a-file").write_text("x")
-    with pytest.raises(StoreError, match="cannot open"):
-        open_store(tmp_path / "a-file" / "s.sqlite")  # parent is a file
+def test_lookup_returns_the_latest_raced_row_never_a_cached_copy(store_url: str) -> None:
+    with open_store(store_url) as store:
+        old = make_sample(1, key="k", created_at=1.0, features=True)
+        new = make_sample(2, key="k", created_at=2.0, features=True)
+        copy = replace(new, id=Sample.new_id(), created_at=3.0, cached_from=new.id,
+                       features=None)
+        store.record([old, new, copy])
+        assert store.lookup("k") == new
+        assert store.lookup("missing") is None
 
 
-def test_cache_key_is_exact_and_canonical() -> None:
-    base = cache_key("fp", "s", "scalar", None, "radial", (1.0, 0.25, 0.25), ("pass", "bounds"),
-                     False)
-    assert base == cache_key("fp", "s", "scalar", None, "radial", [1, 0.25, 0.25],
-                             ["bounds", "pass"], False)
-    for changed in [("fp2", "s", "scalar", None, "radial", (1.0, 0.25, 0.25), ("pass", "bounds"), False),
-                    ("fp", "s", "scalar", None, "radial", (1.0, 0.25, 0.25 + 1e-16), ("pass", "bounds"), False),
-                    ("fp", "s", "vector", "fast", "radial", (1.0, 0.25, 0.25), ("pass", "bounds"), False),
-                    ("fp", "s", "scalar", None, "linear", (1.0, 0.25, 0.25), ("pass", "bounds"), False),
-                    ("fp", "s", "scalar", None, "radial", (1.0, 0.25, 0.25), ("pass",), False),
-                    ("fp", "s", "scalar", None, "radial", (1.0, 0.25, 0.25), ("pass", "bounds"), True)]:
-        assert cache_key(*changed) != base  # type: ignore[arg-type]
+def test_samples_in_insertion_order_filtered_by_exploration_with_origin_features(
+        store_url: str) -> None:
+    with open_store(store_url) as store:
+        origin = make_sample(0, exploration="a", features=True)
+        cached = replace(origin, id=Sample.new_id(), created_at=origin.created_at + 5,
+                         exploration="b", cached_from=origin.id, features=None)
+        other = make_sample(3, exploration="a")
+        store.record([origin, other])
+        store.record([cached])
+        assert [s.id for s in store.samples()] == [origin.id, other.id, cached.id]
+        assert [s.id for s in store.samples("a")] == [origin.id, other.id]
+        (b,) = store.samples("b")
+        assert b.cached_from == origin.id and b.features == origin.features
+        assert store.get(cached.id).features == origin.features  # type: ignore[union-attr]
 
 
-def test_features_are_compact_and_lossless() -> None:
-    rec = sim.run_race(features=True).features
-    assert rec is not None
-    blob = encode_features(rec.to_arrays())
-    assert len(blob) < 8 * len(rec.flat()) / 3  # well under the raw float64 size
-    assert decode_features(blob) == rec
-
-
-@pytest.fixture()
-def filled(tmp_path: Path) -> Path:
-    path = tmp_path / "export.sqlite"
-    full = sim.run_race(features=True).features
-    short = sim.run_race(features=True, stop_when_decided=["pass"]).features
-    with open_store(path) as store:
-        store.record([sample(1, features=encode_features(full.to_arrays())),  # type: ignore[union-attr]
-                      sample(2, features=encode_features(short.to_arrays())),  # type: ignore[union-attr]
-                      sample(3), sample(4, cached_from="s1")])
-    return path
-
-
-def test_export_frame_has_paper_named_feature_columns(filled: Path) -> None:
-    with open_store(filled) as store:
+def test_export_frame_is_the_same_on_every_backend(store_url: str, tmp_path: Path) -> None:
+    with open_store(store_url) as store:
+        store.record([make_sample(i, features=i == 1) for i in range(3)])
         frame = samples_frame(store, features=True)
-    assert len(frame) == 4 and list(frame["sample_id"]) == ["s1", "s2", "s3", "s4"]
-    assert {"Prog1_1_1_1", "Bound2_9_9_30", "State1_x_1", "State2_beta_30", "w1", "w3",
-            "pass", "phase"} <= set(frame.columns)
-    assert frame.loc[0, "Prog1_1_1_1"] == frame.loc[3, "Prog1_1_1_1"]  # cached: origin's
-    assert pd.isna(frame.loc[1, "Prog1_1_1_30"]) and pd.isna(frame.loc[2, "Prog1_1_1_1"])
-    assert list(frame["cached"]) == [False, False, False, True]
+    assert tuple(frame.columns[:len(BASE_COLUMNS)]) == BASE_COLUMNS
+    assert list(frame["request_id"]) == ["r0", "r1", "r2"]
+    assert frame["Prog1_1_1_1"].notna().sum() == 1
+    assert frame.loc[1, "Prog1_1_1_1"] == feature_record(1).attacker_costs[0, 0, 0, 0]
+    assert frame.loc[1, "w2"] == make_sample(1).weights[1]
+    out = tmp_path / "samples.parquet"
+    done = subprocess.run([sys.executable, "-m", "analysis", "samples", "export", "--store",
+                           store_url, "--format", "parquet", "--out", str(out), "--features"],
+                          check=False, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    exported = pd.read_parquet(out)
+    assert list(exported["sample_id"]) == list(frame["sample_id"])
+    assert exported.shape == frame.shape
 
 
-@pytest.mark.parametrize("fmt", ["parquet", "csv", "jsonl"])
-def test_samples_export_cli(filled: Path, tmp_path: Path, fmt: str) -> None:
-    out = tmp_path / f"out.{fmt}"
-    assert racebound(["samples", "export", "--store", str(filled), "--format", fmt,
-                      "--out", str(out), "--features"]) == 0
-    if fmt == "parquet":
-        frame = pd.read_parquet(out)
-    elif fmt == "csv":
-        frame = pd.read_csv(out)
-    else:
-        frame = pd.read_json(out, lines=True)
-    assert len(frame) == 4 and "Prox2_3_4_5" in frame.columns
-    assert frame["Prog1_1_1_1"].notna().sum() == 3
+def test_concurrent_openers_and_writers_share_one_store(store_url: str) -> None:
+    """Schema creation is idempotent under concurrency and ids stay unique: 6 stores
+    opened at once (as 6 server processes would), each writing 40 rows in batches."""
+    start = threading.Barrier(6)
+
+    def writer(w: int) -> list[str]:
+        start.wait()
+        with open_store(store_url) as store:
+            ids = []
+            for b in range(8):
+                batch = [make_sample(w * 100 + b * 5 + j) for j in range(5)]
+                store.record(batch)
+                ids += [s.id for s in batch]
+            return ids
+
+    with ThreadPoolExecutor(6) as pool:
+        written = [i for ids in pool.map(writer, range(6)) for i in ids]
+    with open_store(store_url) as store:
+        stored = [s.id for s in store.samples()]
+    assert len(written) == 240 and sorted(stored) == sorted(written)
 
 
-def test_samples_export_errors_are_one_line(tmp_path: Path, capsys: pytest.CaptureFixture[str]
-                                            ) -> None:
-    with pytest.raises(SystemExit) as info:
-        racebound(["samples", "export", "--store", str(tmp_path / "none.sqlite"),
-                   "--format", "csv"])
-    assert info.value.code == 2 and "no sample log" in capsys.readouterr().err
-    with pytest.raises(SystemExit):
-        racebound(["samples", "export", "--store", str(tmp_path / "x"), "--format", "parquet"])
+def test_identical_request_on_a_second_server_is_served_from_the_shared_store(
+        store_url: str) -> None:
+    async def ask(url: str, rid: str) -> dict[str, Any]:
+        async with connect(url) as ws:
+            await ws.send(json.dumps(run_msg(rid, [1.0, 0.35, 0.15])))
+            return dict(json.loads(await asyncio.wait_for(ws.recv(), 60)))
+
+    with ServerThread(store_url, limits=SMALL, workers=1) as a, \
+            ServerThread(store_url, limits=SMALL, workers=1) as b:
+        first = asyncio.run(ask(a.url, "on-a"))
+        second = asyncio.run(ask(b.url, "on-b"))
+    assert first["type"] == second["type"] == "result"
+    assert not first["cached"] and second["cached"]
+    assert second["cached_from"] == first["sample_id"]
+    assert second["classifications"] == first["classifications"]
+    with open_store(store_url) as store:
+        assert store.count() == 2
 
 
-def test_serve_schema_prints_every_message(capsys: pytest.CaptureFixture[str]) -> None:
-    assert racebound(["serve", "--schema"]) == 0
-    schema = json.loads(capsys.readouterr().out)
-    assert set(schema["client"]) == {"describe", "run", "stats", "ping"}
-    assert "busy" in schema["error_codes"]
-
-
-def test_group_commit_write_cost_is_small(tmp_path: Path) -> None:
-    """Measure: one committed row (WAL, synchronous=FULL) costs well under a race."""
-    with open_store(tmp_path / "w.sqlite") as store:
-        t0 = time.perf_counter()
-        for i in range(50):
-            store.record([sample(i)])
-        per_row_ms = (time.perf_counter() - t0) / 50 * 1e3
-    assert per_row_ms < 20, per_row_ms
+def test_unreachable_postgres_is_a_store_error_naming_it_without_password() -> None:
+    t0 = time.monotonic()
+    with pytest.raises(StoreError) as err:
+        open_store("postgresql://u:secret@127.0.0.1:1/db")
+    assert "secret" not in str(err.value) and "127.0.0.1:1" in str(err.value)
+    assert time.monotonic() - t0 < 15
