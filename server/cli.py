@@ -21,13 +21,17 @@ def register(sub: Any) -> None:
     p = sub.add_parser("serve", help="run the websocket validation server",
                        description="Serve races over websockets (protocol v1 at /v1, health "
                                    "at /healthz). Stops gracefully on SIGTERM/SIGINT.")
-    p.add_argument("--host", default="127.0.0.1", help="listen address (default loopback)")
-    p.add_argument("--port", type=int, default=8765, help="listen port; 0 = any free port")
-    p.add_argument("--workers", type=int, default=None,
-                   help="race processes (default: CPU count)")
-    p.add_argument("--store", default=None, metavar="PATH",
-                   help="sample log: SQLite file path or postgresql:// URL "
-                        "(default: $RACEBOUND_DATA_DIR/samples.sqlite)")
+    # Every option a container sets has an environment fallback (docs/farm.md).
+    env = os.environ.get
+    p.add_argument("--host", default=env("RACEBOUND_HOST", "127.0.0.1"),
+                   help="listen address (default $RACEBOUND_HOST, else loopback)")
+    p.add_argument("--port", type=int, default=env("RACEBOUND_PORT", "8765"),
+                   help="listen port; 0 = any free port (default $RACEBOUND_PORT, else 8765)")
+    p.add_argument("--workers", type=int, default=env("RACEBOUND_WORKERS") or None,
+                   help="race processes (default $RACEBOUND_WORKERS, else CPU count)")
+    p.add_argument("--store", default=env("RACEBOUND_STORE") or None, metavar="PATH",
+                   help="sample log: SQLite file path or postgresql:// URL (default "
+                        "$RACEBOUND_STORE, else $RACEBOUND_DATA_DIR/samples.sqlite)")
     p.add_argument("--token", default=None,
                    help=f"shared token required at the handshake (default: ${'RACEBOUND_TOKEN'})")
     p.add_argument("--max-in-flight", type=int, default=None,
