@@ -52,6 +52,10 @@ def test_32_clients_x_50_requests(tmp_path: Any) -> None:
 
         async def residue() -> tuple[int, int, int]:
             assert st.srv is not None
+            for _ in range(500):  # closing handshakes may still be finishing: bounded poll
+                if not st.srv._connections:
+                    break
+                await asyncio.sleep(0.01)
             return (st.srv._in_flight, len(st.srv._connections),
                     sum(len(c.tasks) for c in st.srv._connections))
         assert st.call(residue) == (0, 0, 0)

@@ -1,0 +1,174 @@
+"""Server throughput and latency against a local ``racebound serve`` subprocess.
+
+For 1, 4 and 16 concurrent clients (each keeps one request outstanding) prints
+samples/s and latency percentiles, beside the bare in-process race time, so the
+server's own overhead (protocol, validation, IPC to the pool, logging, SQLite commit)
+is visible; repeats for each ``--workers`` value to show scaling.
+
+    python bench/server.py [--requests 400] [--workers 1 2] [--workload full|short]
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from websockets.asyncio.client import connect
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+WORKLOADS = {"full": [], "short": ["pass"]}
+
+
+def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
+    from server.worker import run_spec
+
+    spec = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
+            "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": metrics,
+            "features": False}
+    run_spec(spec, None)
+    times = []
+    for i in range(n):
+        spec["weights"] = [1.0, 0.25 + 1e-3 * (i % 50), 0.25]
+        t0 = time.perf_counter()
+        run_spec(spec, None)
+        times.append((time.perf_counter() - t0) * 1e3)
+    return np.asarray(times)
+
+
+def store_commit_ms(n: int = 200) -> float:
+    from server.store import Sample, open_store
+
+    with tempfile.TemporaryDirectory() as d, open_store(Path(d) / "w.sqlite") as store:
+        t0 = time.perf_counter()
+        for i in range(n):
+            store.record([Sample(
+                id=Sample.new_id(), created_at=time.time(), cache_key="k", fingerprint="f",
+                client="c", request_id=str(i), exploration=None, phase=None,
+                scenario="inside_edge", planner="scalar", solver=None, cost_structure="radial",
+                weights=(1.0, 0.25, 0.25), metrics=(), features_requested=False, cls_pass=True,
+                cls_bounds=True, cls_collision=True, decided=("pass",), stopped_early=False,
+                passed=True, out_of_bounds=False, collision=False, min_distance=1.0,
+                lead_fraction=0.5, realised_costs=(1.0, 1.0, 1.0), adjustments=0,
+                duration_ms=1.0)])
+        return (time.perf_counter() - t0) / n * 1e3
+
+
+def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], str]:
+    log = store.with_suffix(".log")
+    with open(log, "wb") as fh:
+        proc = subprocess.Popen([sys.executable, "-m", "server", "--port", "0", "--workers",
+                                 str(workers), "--store", str(store), "--log-level", "WARNING"],
+                                stderr=fh, stdout=subprocess.DEVNULL, cwd=ROOT)
+    # WARNING level hides the listening line; ask the log at INFO is noisy, so poll health
+    # on the port printed by a tiny INFO-free handshake: read it from /proc instead.
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        port = _listening_port(proc.pid)
+        if port:
+            return proc, f"ws://127.0.0.1:{port}/v1"
+        if proc.poll() is not None:
+            raise RuntimeError(log.read_text())
+        time.sleep(0.05)
+    raise TimeoutError("server did not start")
+
+
+def _listening_port(pid: int) -> int | None:
+    """The TCP port ``pid`` listens on (Linux /proc), once the server is ready."""
+    try:
+        inodes = {os.readlink(f"/proc/{pid}/fd/{fd}")[8:-1]
+                  for fd in os.listdir(f"/proc/{pid}/fd")
+                  if os.readlink(f"/proc/{pid}/fd/{fd}").startswith("socket:")}
+        for line in Path("/proc/net/tcp").read_text().splitlines()[1:]:
+            parts = line.split()
+            if parts[3] == "0A" and parts[9] in inodes:  # 0A = LISTEN
+                return int(parts[1].split(":")[1], 16)
+    except OSError:
+        return None
+    return None
+
+
+async def client(url: str, n: int, c: int, metrics: list[str]) -> tuple[list[float], list[float]]:
+    lat, race = [], []
+    async with connect(url, compression=None) as ws:
+        for i in range(n):
+            msg = {"type": "run", "id": f"{c}-{i}", "scenario": "inside_edge",
+                   "planner": "scalar", "weights": [1.0, 0.25 + 1e-3 * (i % 50), 0.25 + 1e-4 * c],
+                   "metrics": metrics, "no_cache": True}
+            t0 = time.perf_counter()
+            await ws.send(json.dumps(msg))
+            reply = json.loads(await ws.recv())
+            lat.append((time.perf_counter() - t0) * 1e3)
+            assert reply["type"] == "result", reply
+            race.append(reply["elapsed_ms"])
+    return lat, race
+
+
+async def measure(url: str, clients: int, total: int, metrics: list[str]) -> dict[str, float]:
+    await asyncio.gather(*(client(url, 5, 900 + c, metrics) for c in range(clients)))  # warm
+    per = max(1, total // clients)
+    t0 = time.perf_counter()
+    out = await asyncio.gather(*(client(url, per, c, metrics) for c in range(clients)))
+    wall = time.perf_counter() - t0
+    lat = np.concatenate([o[0] for o in out])
+    race = np.concatenate([o[1] for o in out])
+    return {"clients": clients, "n": len(lat), "rate": len(lat) / wall,
+            "p50": float(np.percentile(lat, 50)), "p90": float(np.percentile(lat, 90)),
+            "p99": float(np.percentile(lat, 99)), "race_p50": float(np.median(race))}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--requests", type=int, default=400, help="per client-count setting")
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--clients", type=int, nargs="+", default=[1, 4, 16])
+    ap.add_argument("--workload", choices=WORKLOADS, default="full")
+    args = ap.parse_args()
+    metrics = WORKLOADS[args.workload]
+    bare = in_process_race_ms(metrics, 300)
+    bare_p50 = float(np.median(bare))
+    print(f"workload: scalar planner, inside_edge, "
+          f"{'full 30-round race' if not metrics else 'stop when pass decided'}, no_cache")
+    print(f"cores: {os.cpu_count()}  in-process race: median {bare_p50:.2f} ms, "
+          f"mean {bare.mean():.2f} ms (1 core: {1e3 / bare.mean():.0f} races/s)")
+    print(f"SQLite commit (WAL, synchronous=FULL), one row per transaction: "
+          f"{store_commit_ms():.3f} ms")
+    rates: dict[int, dict[int, float]] = {}
+    for workers in args.workers:
+        with tempfile.TemporaryDirectory() as d:
+            proc, url = start_server(workers, Path(d) / "bench.sqlite")
+            try:
+                print(f"\n--workers {workers}")
+                print(f"{'clients':>7} {'samples/s':>10} {'p50 ms':>8} {'p90 ms':>8} "
+                      f"{'p99 ms':>8} {'worker race p50':>16} {'overhead p50':>13}")
+                for clients in args.clients:
+                    r = asyncio.run(measure(url, clients, args.requests, metrics))
+                    rates.setdefault(workers, {})[clients] = r["rate"]
+                    over = r["p50"] - r["race_p50"]
+                    print(f"{clients:>7} {r['rate']:>10.1f} {r['p50']:>8.2f} {r['p90']:>8.2f} "
+                          f"{r['p99']:>8.2f} {r['race_p50']:>13.2f} ms {over:>6.2f} ms "
+                          f"({100 * over / bare_p50:.0f}%)")
+            finally:
+                proc.terminate()
+                proc.wait(30)
+    if len(rates) > 1:
+        lo, hi = min(rates), max(rates)
+        print("\nscaling samples/s --workers " + f"{hi} / {lo}: " + ", ".join(
+            f"{c} clients x{rates[hi][c] / rates[lo][c]:.2f}" for c in args.clients))
+    print("overhead = client round-trip p50 - race time measured inside the worker p50, "
+          "as % of the in-process race median")
+
+
+if __name__ == "__main__":
+    main()
