@@ -201,7 +201,7 @@ def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int) -> np.n
     mask = races["planner"].astype(str) == planner
     if scen is not None:
         mask &= races["scenario"].astype(str).isin(scen)
-    return races.loc[mask, "key"].to_numpy()
+    return np.sort(races.loc[mask, "key"].to_numpy().astype(str))  # order-independent fits
 
 
 def race_level_matrix(wide: FeatureMatrix, races: pd.DataFrame, keys: np.ndarray

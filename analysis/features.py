@@ -41,8 +41,10 @@ def per_round_columns(run: RunDir) -> tuple[str, ...]:
 
 
 def round_features(run: RunDir, keys: Sequence[str] | None = None) -> FeatureMatrix:
-    """One row per (race, round): per-round feature names, the attacker's action."""
-    frame = run.read("features", keys=keys)
+    """One row per (race, round), sorted by race key then round, so that anything fitted
+    on it does not depend on the order in which parallel workers finished."""
+    frame = run.read("features", keys=keys).sort_values(["key", "round"], kind="stable",
+                                                        ignore_index=True)
     columns = [c for c in frame.columns if c not in FEATURE_ID_COLUMNS]
     return FeatureMatrix(frame[columns].to_numpy(np.float32), tuple(columns),
                          frame["key"].to_numpy(), frame["round"].to_numpy(np.int64),

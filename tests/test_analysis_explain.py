@@ -141,3 +141,24 @@ def test_explanations_round_trip_through_the_run_dir(explained):
         np.testing.assert_array_equal(a.importance, b.importance)
         assert a.by_round == b.by_round and a.skipped == b.skipped
     assert isinstance(loaded[0], Explanation)
+
+
+def test_explanations_do_not_depend_on_worker_completion_order(explained, tmp_path):
+    """The same races committed in another order explain identically."""
+    from analysis.rundir import RunDir
+
+    path, exps = explained
+    src = RunDir(path)
+    races, feats = src.read("races"), src.read("features")
+    import pyarrow as pa
+
+    dst = RunDir.open(tmp_path)
+    for keys in (races["key"][::-1].tolist()[:8], races["key"][::-1].tolist()[8:]):
+        dst.write_chunk(pa.Table.from_pandas(races[races["key"].isin(keys)].iloc[::-1],
+                                             preserve_index=False),
+                        pa.Table.from_pandas(feats[feats["key"].isin(keys)].iloc[::-1],
+                                             preserve_index=False))
+    again = explain_run(tmp_path, settings=FAST)
+    for a, b in zip(exps, again):
+        np.testing.assert_array_equal(a.importance, b.importance)
+        assert a.score == b.score or (math.isnan(a.score) and math.isnan(b.score))
