@@ -142,7 +142,7 @@ def main() -> None:
           f"{'full 30-round race' if not metrics else 'stop when pass decided'}, no_cache")
     print(f"cores: {os.cpu_count()}  in-process race: median {bare_p50:.2f} ms, "
           f"mean {bare.mean():.2f} ms (1 core: {1e3 / bare.mean():.0f} races/s)")
-    print(f"SQLite commit (WAL, synchronous=FULL), one row per transaction: "
+    print(f"SQLite commit (WAL, synchronous=NORMAL), one row per transaction: "
           f"{store_commit_ms():.3f} ms")
     rates: dict[int, dict[int, float]] = {}
     for workers in args.workers:
@@ -166,7 +166,7 @@ def main() -> None:
         lo, hi = min(rates), max(rates)
         print("\nscaling samples/s --workers " + f"{hi} / {lo}: " + ", ".join(
             f"{c} clients x{rates[hi][c] / rates[lo][c]:.2f}" for c in args.clients))
-    print("overhead = client round-trip p50 - race time measured inside the worker p50, "
+    print("overhead = client round-trip p50 - race time measured inside the worker p50 (includes queueing when clients > workers), "
           "as % of the in-process race median")
 
 
