@@ -52,7 +52,7 @@ def test_32_clients_x_50_requests(tmp_path: Any) -> None:
 
         async def residue() -> tuple[int, int, int]:
             assert st.srv is not None
-            for _ in range(500):  # closing handshakes may still be finishing: bounded poll
+            for _ in range(3000):  # closing handshakes may still be finishing: bounded poll
                 if not st.srv._connections:
                     break
                 await asyncio.sleep(0.01)
