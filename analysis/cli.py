@@ -17,6 +17,8 @@ COMMAND_MODULES = (
     "server.cli",
     "analysis.commands",
     "analysis.explore",
+    "analysis.campaign",
+    "analysis.farm",
 )
 
 

@@ -136,21 +136,38 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
                        token: str | None = None, window: int = 8,
                        samples_budget: int | None = None,
                        on_progress: Callable[[Progress], None] | None = None,
+                       checkpoint_s: float | None = None,
                        ) -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
-    """Run several explorations concurrently and write their files (resumable)."""
+    """Run several explorations concurrently and write their files (resumable: files are
+    written at the end, whatever happened, and every ``checkpoint_s`` seconds)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     remote = [RemoteExploration(s.name, load_or_new_explorer(out_dir, s), s.request_fields(),
                                 s.metric) for s in specs]
-    async with server_urls(urls, out_dir / "samples.sqlite", workers, token) as live:
+    live: list[str] = []
+
+    def save_all() -> None:
+        for spec, ex in zip(specs, remote):
+            write_exploration(out_dir, spec, ExplorationRecord.from_explorer(ex.explorer),
+                              {"per_server": ex.per_server, "error": ex.error,
+                               "servers": list(live)})
+
+    last = time.monotonic()
+
+    def progress(p: Progress) -> None:
+        nonlocal last
+        if on_progress is not None:
+            on_progress(p)
+        if checkpoint_s is not None and time.monotonic() - last >= checkpoint_s:
+            last = time.monotonic()
+            save_all()
+
+    async with server_urls(urls, out_dir / "samples.sqlite", workers, token) as urls_now:
+        live.extend(urls_now)
         try:
             result = await explore_remote(remote, live, token=token, window=window,
-                                          samples_budget=samples_budget,
-                                          on_progress=on_progress)
+                                          samples_budget=samples_budget, on_progress=progress)
         finally:  # whatever happened, keep what was learned
-            for spec, ex in zip(specs, remote):
-                write_exploration(out_dir, spec, ExplorationRecord.from_explorer(ex.explorer),
-                                  {"per_server": ex.per_server, "error": ex.error,
-                                   "servers": list(live)})
+            save_all()
     files = {s.name: ExplorationFiles(**{k: (v if v.exists() else None) if k == "state" else v
                                           for k, v in exploration_files(out_dir, s.name).items()})
              for s in specs}
@@ -223,16 +240,16 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
 # ---------------------------------------------------------------------------- CLI
 
 
-def add_spec_arguments(p: Any) -> None:
-    """Options selecting what to explore and the method's budgets (paper defaults)."""
-    import argparse
-
+def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
+    """Options selecting what to explore and the method's budgets (paper defaults);
+    without ``choose_case`` the scenario, planner and metric are left to the caller."""
     d = ExplorerConfig()
-    p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
-    p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
+    if choose_case:
+        p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
+        p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
+        p.add_argument("--metric", default="pass", choices=("pass", "bounds", "collision"),
+                       help="the outcome whose success mode is explored")
     p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
-    p.add_argument("--metric", default="pass", choices=("pass", "bounds", "collision"),
-                   help="the outcome whose success mode is explored")
     p.add_argument("--cost-structure", default="radial", help="radial or linear")
     p.add_argument("--max-gs", type=int, default=d.max_global_samples,
                    help="global-search samples at most (default %(default)s)")
@@ -252,7 +269,6 @@ def add_spec_arguments(p: Any) -> None:
     p.add_argument("--workers", type=int, default=None,
                    help="race processes of the embedded server (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
-    _ = argparse
 
 
 def spec_from_args(args: Any) -> ExplorationSpec:
@@ -267,8 +283,10 @@ def spec_from_args(args: Any) -> ExplorationSpec:
                                 global_sampler=args.sampler, max_samples=args.max_samples)
     except (SembasError, ValueError) as exc:
         raise UsageError(str(exc)) from None
-    return ExplorationSpec(args.scenario, args.planner, args.metric, args.solver,
-                           args.cost_structure, config, features=not args.no_features)
+    return ExplorationSpec(getattr(args, "scenario", "inside_edge"),
+                           getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
+                           args.solver, args.cost_structure, config,
+                           features=not args.no_features)
 
 
 def check_spec(spec: ExplorationSpec) -> None:

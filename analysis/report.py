@@ -278,9 +278,15 @@ def _exploration_sections(rep: Report, views: Sequence[ExplorationView],
 
 
 def _table_two(rep: Report, views: Sequence[ExplorationView]) -> None:
+    for table in table_two(views):
+        rep.table(table)
+
+
+def table_two(views: Sequence[ExplorationView]) -> list[Table]:
+    """Table II (ours beside the paper's) and the planners' envelope comparison."""
     known = [v for v in views if v.scenario and v.planner and v.metric]
     if not known:
-        return
+        return []
     ours: dict[tuple[str, ...], float | None] = {}
     for v in known:
         vol = v.volume_reported
@@ -291,17 +297,18 @@ def _table_two(rep: Report, views: Sequence[ExplorationView]) -> None:
         ours[(v.scenario, v.metric, v.planner)] = vol  # type: ignore[index]
     keys = sorted(ours, key=lambda k: (k[0], METRIC_ORDER.index(k[1])
                                        if k[1] in METRIC_ORDER else 9, k[2]))
-    rep.table(beside("Table II: estimated success volume", keys,
+    tables = [beside("Table II: estimated success volume", keys,
                      ("scenario", "outcome", "planner"), ours, paper.TABLE_II,
                      notes=("1.0 means no failure region's boundary was found.",
-                            DEVIATIONS[0])))
+                            DEVIATIONS[0]))]
     comparison = envelope_comparison(known)
     if comparison:
         rows = tuple((s, m, fmt(b, 3), fmt(a, 3), fmt(c, 3)) for (s, m), (b, a, c)
                      in sorted(comparison.items()))
-        rep.table(Table("Envelope comparison of the two planners (share of weight space)",
-                        ("scenario", "outcome", "both succeed", "only scalar", "only vector"),
-                        rows))
+        tables.append(Table("Envelope comparison of the two planners (share of weight space)",
+                            ("scenario", "outcome", "both succeed", "only scalar",
+                             "only vector"), rows))
+    return tables
 
 
 def envelope_comparison(views: Sequence[ExplorationView]

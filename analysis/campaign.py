@@ -1,0 +1,168 @@
+"""``racebound campaign``: the paper's 24 boundary explorations, several at a time.
+
+Every (scenario, planner, outcome) exploration runs concurrently through one embedded
+validation server (or the given ``--server`` URLs): their requests share one queue, so
+all race workers stay busy. The run directory keeps, under ``campaign/``:
+
+- ``{scenario}__{planner}__{metric}.json``: the finished exploration record, with a
+  ``race`` field naming what was explored (what ``racebound report`` reads);
+- ``explorations/``: every exploration's files (our record, SEMBAS's result JSON, the
+  authors' sample log, a resumable state while unfinished), the embedded server's
+  SQLite sample log (with per-round features) and its JSON log.
+
+Resuming: finished explorations are kept, unfinished ones continue from their saved
+state (checkpointed during the run), and races the sample log already holds are
+answered from it, so a re-run after an interruption adds nothing twice.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import itertools
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any, Sequence
+
+import sim
+from sembas_client.io import load_record, write_json_atomic
+from sembas_client.remote import Progress as RemoteProgress
+from sembas_client.remote import RemoteError
+
+from .explore import ExplorationSpec, exploration_files, explore_many
+from .progress import Progress
+from .report import campaign_views, table_two
+from .rundir import RunDir
+
+CAMPAIGN_DIR = "campaign"
+PLANNERS = ("scalar", "vector")
+METRICS = ("pass", "bounds", "collision")
+
+
+def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: Sequence[str],
+                   template: ExplorationSpec) -> list[ExplorationSpec]:
+    return [replace(template, scenario=s, planner=p, metric=m)
+            for s, p, m in itertools.product(scenarios, planners, metrics)]
+
+
+def result_path(run_dir: Path, spec: ExplorationSpec) -> Path:
+    return run_dir / CAMPAIGN_DIR / f"{spec.scenario}__{spec.planner}__{spec.metric}.json"
+
+
+def finished(run_dir: Path, spec: ExplorationSpec) -> bool:
+    path = result_path(run_dir, spec)
+    if not path.exists():
+        return False
+    return load_record(path).state is None
+
+
+def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
+    """Copy a finished exploration's record into campaign/ with its ``race`` labels."""
+    files = exploration_files(run_dir / CAMPAIGN_DIR / "explorations", spec.name)
+    if not files["record"].exists():
+        return None
+    record = load_record(files["record"])
+    if record.state is not None:
+        return None
+    data = record.to_json()
+    data["race"] = {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
+                    "solver": spec.solver, "cost_structure": spec.cost_structure}
+    return write_json_atomic(result_path(run_dir, spec), data)
+
+
+def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Sequence[str] = (),
+                 workers: int | None = None, window: int = 16, quiet: bool = False,
+                 samples_budget: int | None = None) -> dict[str, Any]:
+    """Run the explorations that are not finished yet; returns a summary dict."""
+    todo = [s for s in specs if not finished(run_dir, s)]
+    out_dir = run_dir / CAMPAIGN_DIR / "explorations"
+    bar = Progress(len(todo), "campaign explorations", enabled=not quiet)
+    counted: set[str] = set()
+    started = time.perf_counter()
+
+    def on_progress(p: RemoteProgress) -> None:
+        if p.status.phase.value == "done" and p.name not in counted:
+            counted.add(p.name)
+            bar.update(1)
+        else:
+            bar.update(0)
+
+    result = None
+    if todo:
+        result, _ = asyncio.run(explore_many(todo, out_dir, urls=urls, workers=workers,
+                                             window=window, samples_budget=samples_budget,
+                                             on_progress=on_progress, checkpoint_s=10.0))
+    bar.close()
+    for s in specs:
+        publish(run_dir, s)
+    return {"ran": [s.name for s in todo], "skipped": len(specs) - len(todo),
+            "elapsed_s": time.perf_counter() - started,
+            "servers": [] if result is None else [
+                (r.url, r.answered, r.retried) for r in result.servers],
+            "errors": {} if result is None else dict(result.errors)}
+
+
+def campaign_tables_text(run_dir: Path) -> str:
+    views = campaign_views(RunDir(run_dir))
+    return "\n\n".join(t.to_text() for t in table_two(views))
+
+
+def _names(text: str, known: Sequence[str], what: str) -> list[str]:
+    from .cli import UsageError
+
+    chosen = [x.strip() for x in text.split(",") if x.strip()]
+    bad = [x for x in chosen if x not in known]
+    if bad or not chosen:
+        raise UsageError(f"unknown {what} {', '.join(map(repr, bad)) or '(none given)'}; "
+                         f"known: {', '.join(known)}")
+    return chosen
+
+
+def campaign_command(args: argparse.Namespace) -> int:
+    from .cli import UsageError
+    from .explore import check_spec, spec_from_args
+
+    template = spec_from_args(args)
+    check_spec(template)
+    specs = campaign_specs(_names(args.scenarios, tuple(sim.SCENARIOS), "scenario"),
+                           _names(args.planners, PLANNERS, "planner"),
+                           _names(args.metrics, METRICS, "metric"), template)
+    for s in specs:
+        check_spec(s)
+    run_dir = Path(args.run_dir)
+    RunDir.open(run_dir)
+    try:
+        summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
+                               window=args.window, quiet=args.quiet)
+    except RemoteError as exc:
+        raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
+    print(f"campaign: {len(summary['ran'])} exploration(s) run, {summary['skipped']} already "
+          f"finished, {summary['elapsed_s']:.1f} s")
+    for url, answered, retried in summary["servers"]:
+        print(f"  server {url}: {answered} samples answered, {retried} retried")
+    for name, err in summary["errors"].items():
+        print(f"  error in {name}: {err}")
+    print()
+    print(campaign_tables_text(run_dir))
+    print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
+    return 1 if summary["errors"] else 0
+
+
+def register(sub: Any) -> None:
+    from .explore import add_spec_arguments
+
+    p = sub.add_parser(
+        "campaign", help="the paper's 24 explorations (scenario x planner x outcome)",
+        description="Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
+                    "outcomes) concurrently through an embedded server or --server URLs, "
+                    "resumably, then print Table II beside the paper's and the envelope "
+                    "comparison of the two planners.")
+    p.add_argument("run_dir", help="run directory (shared with racebound grid/report)")
+    p.add_argument("--scenarios", default=",".join(sim.SCENARIOS))
+    p.add_argument("--planners", default=",".join(PLANNERS))
+    p.add_argument("--metrics", default=",".join(METRICS))
+    p.add_argument("--window", type=int, default=16,
+                   help="requests in flight per server connection (default %(default)s)")
+    add_spec_arguments(p, choose_case=False)
+    p.set_defaults(func=campaign_command)
