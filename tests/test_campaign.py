@@ -1,0 +1,68 @@
+"""racebound campaign end to end: tables, resume without duplicates, bad arguments."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from analysis.campaign import CAMPAIGN_DIR, campaign_specs, run_campaign, campaign_tables_text
+from analysis.explore import ExplorationSpec
+from sembas_client.config import ExplorerConfig
+from sembas_client.io import load_record
+from server.store import open_store
+
+pytestmark = pytest.mark.timeout(300)
+
+TEMPLATE = ExplorationSpec(config=ExplorerConfig(boundary_points=6, max_global_samples=60),
+                           features=False)
+SPECS = campaign_specs(["close_tail", "inside_edge"], ["scalar", "vector"], ["pass"], TEMPLATE)
+
+
+def logged(run_dir: Path) -> list:
+    with open_store(run_dir / CAMPAIGN_DIR / "explorations" / "samples.sqlite") as store:
+        return [s for s in store.samples() if not s.cached_from]
+
+
+def test_reduced_campaign_tables_and_resume(tmp_path):
+    # Interrupted after 40 samples: states are kept, nothing is published yet.
+    first = run_campaign(tmp_path, SPECS, workers=2, quiet=True, samples_budget=40)
+    assert len(first["ran"]) == 4
+    assert not list((tmp_path / CAMPAIGN_DIR).glob("*.json"))
+    # Resumed: completes; every (exploration, point) was raced exactly once.
+    second = run_campaign(tmp_path, SPECS, workers=2, quiet=True)
+    assert len(second["ran"]) == 4 and not second["errors"]
+    published = sorted(p.name for p in (tmp_path / CAMPAIGN_DIR).glob("*.json"))
+    assert published == sorted(f"{s.scenario}__{s.planner}__pass.json" for s in SPECS)
+    total = 0
+    for spec in SPECS:
+        record = load_record(tmp_path / CAMPAIGN_DIR / f"{spec.scenario}__{spec.planner}__pass.json")
+        assert record.state is None and 0.0 <= record.volume <= 1.0
+        total += record.sample_count
+    rows = logged(tmp_path)
+    keys = [(s.exploration, tuple(s.weights)) for s in rows]
+    assert len(keys) == len(set(keys))  # nothing raced twice
+    assert len(rows) <= total
+    # A third run finds everything finished and runs nothing.
+    third = run_campaign(tmp_path, SPECS, workers=1, quiet=True)
+    assert third["ran"] == [] and third["skipped"] == 4
+    text = campaign_tables_text(tmp_path)
+    assert "Table II" in text and "Envelope comparison" in text
+    table = text.split("Envelope comparison")[0]
+    assert sum(line.split()[1:3] in (["pass", "scalar"], ["pass", "vector"])
+               for line in table.splitlines()) == 4
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--scenarios", "moon"], "unknown scenario 'moon'"),
+    (["--planners", "scalar,psychic"], "unknown planner 'psychic'"),
+    (["--metrics", "speed"], "unknown metric 'speed'"),
+    (["--boundary-points", "0"], "boundary_points"),
+])
+def test_campaign_bad_arguments_exit_2(tmp_path, args, message):
+    out = subprocess.run([sys.executable, "-m", "analysis", "campaign", str(tmp_path / "r"),
+                          *args, "--quiet"], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr
