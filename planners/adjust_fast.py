@@ -53,24 +53,27 @@ class FastAdjuster:
                  "_col_mean", "_t_over_m", "_lb", "_order", "_breaks", "_lb_sum")
 
     def __init__(self, progress: FloatArray, opponent_composite: FloatArray,
-                 eps: float = 1e-6) -> None:
-        c1 = np.array(progress, dtype=np.float64)
-        d2 = np.array(opponent_composite, dtype=np.float64)
-        if c1.ndim != 2 or c1.shape != d2.shape or c1.size == 0:
-            raise InvalidGameError(
-                f"progress and opponent composite must be equal non-empty (n, m) matrices, "
-                f"got {c1.shape} and {d2.shape}")
-        if not (np.isfinite(c1).all() and np.isfinite(d2).all()):
-            raise InvalidGameError("matrices contain non-finite values")
-        if not eps > 0.0:
-            raise InvalidGameError(f"eps must be positive, got {eps}")
+                 eps: float = 1e-6, *, _trusted: bool = False) -> None:
+        if _trusted:  # the caller validated finite float64 (n, m) arrays it will not mutate
+            c1, d2 = progress, opponent_composite
+        else:
+            c1 = np.array(progress, dtype=np.float64)
+            d2 = np.array(opponent_composite, dtype=np.float64)
+            if c1.ndim != 2 or c1.shape != d2.shape or c1.size == 0:
+                raise InvalidGameError(
+                    f"progress and opponent composite must be equal non-empty (n, m) "
+                    f"matrices, got {c1.shape} and {d2.shape}")
+            if not (np.isfinite(c1).all() and np.isfinite(d2).all()):
+                raise InvalidGameError("matrices contain non-finite values")
+            if not eps > 0.0:
+                raise InvalidGameError(f"eps must be positive, got {eps}")
         self.progress, self.opponent_composite, self.eps = c1, d2, float(eps)
         self.n, self.m = c1.shape
         residual = d2 - c1
         self._residual = residual
         self._col_mean = residual.mean(axis=0)
         row_sums = residual.sum(axis=1)
-        self._t_over_m = (row_sums - row_sums.mean()) / self.m
+        self._t_over_m = (row_sums - row_sums.sum() / self.n) / self.m
         self._lb = self.eps - d2.min(axis=1)
         breaks = self._lb + self._t_over_m
         order = np.argsort(breaks, kind="stable")
@@ -111,11 +114,15 @@ class FastAdjuster:
             raise InvalidGameError(f"target {(row, column)} out of range for {(self.n, self.m)}")
         if not self.feasible(row, column):
             return Adjustment(False, INFEASIBLE, solver="fast")
+        return self.solve_feasible(row, column)
+
+    def solve_feasible(self, row: int, column: int) -> Adjustment:
+        """:meth:`solve` for a target the caller has checked with :meth:`feasible`."""
         k_row = -float(self.opponent_composite[row, column])
         kbar = self._mean_offset(row, k_row)
         k = np.maximum(self._lb, kbar - self._t_over_m)
         k[row] = k_row
-        a = -(self._col_mean + k.mean())
+        a = -(self._col_mean + k.sum() / self.n)
         E = self._residual + k[:, None] + a
         norm = math.sqrt(float(np.vdot(E, E)))
         phi = self.opponent_composite + k[:, None]

@@ -11,8 +11,8 @@ from .adjust_fast import FastAdjuster
 from .adjustment import Adjustment
 from .base import Decision, FloatArray
 from .errors import InvalidGameError, UnknownNameError
-from .game import check_costs, security_policy, validate_weights, weighted_sum
-from .vector_sets import moderate_set, opponent_security_policy
+from .game import check_costs, security_policy, validate_weights
+from .vector_sets import moderate_rows, opponent_security_policy
 
 VECTOR_SOLVERS = ("fast", "cvxpy")
 
@@ -72,6 +72,7 @@ class VectorCostPlanner:
         self.solver, self.eps, self.tie_tolerance = solver, float(eps), float(tie_tolerance)
         self._w = np.asarray(self.weights, dtype=np.float64)
         self._active = self._w > 0.0
+        self._any_active = bool(self._active.any())
 
     def __repr__(self) -> str:
         return (f"VectorCostPlanner(weights={self.weights}, solver={self.solver!r}, "
@@ -84,9 +85,9 @@ class VectorCostPlanner:
     def _solver(self, progress: FloatArray, d2: FloatArray
                 ) -> tuple[Callable[[int, int], bool], Callable[[int, int], Adjustment]]:
         """(Theorem-2 test, solve) for one decision, sharing what targets have in common."""
-        fast = FastAdjuster(progress, d2, self.eps)
+        fast = FastAdjuster(progress, d2, self.eps, _trusted=True)
         if self.solver == "fast":
-            return fast.feasible, fast.solve
+            return fast.feasible, fast.solve_feasible
         from .adjust_cvxpy import solve_adjustment_cvxpy
 
         eps = self.eps
@@ -97,13 +98,12 @@ class VectorCostPlanner:
         """Decide one round; see the class docstring. ``costs`` is (g, n, m), the
         opponent composite (n, m) is D2 already in this player's orientation."""
         c = check_costs(costs, self._w.size)
-        weighted = c * self._w[:, None, None]
-        scalar = weighted_sum(c, self.weights)  # exactly the scalar planner's composite
+        scalar = np.tensordot(self._w, c, axes=1)  # exactly the scalar planner's composite
         info: dict[str, Any] = {"sigma_s": None, "candidates": [], "tried": [], "feasible": [],
                                 "norms": [], "accepted": []}
         if opponent_composite is None:
             return self._fallback(scalar, info, "no_opponent_composite")
-        d2 = np.asarray(opponent_composite, dtype=np.float64)
+        d2 = np.array(opponent_composite, dtype=np.float64)  # a private copy: see _trusted
         if d2.shape != scalar.shape:
             raise InvalidGameError(
                 f"opponent composite must have shape {scalar.shape}, got {d2.shape}")
@@ -112,15 +112,16 @@ class VectorCostPlanner:
 
         sigma = opponent_security_policy(d2)
         info["sigma_s"] = sigma
-        if self._active.any():
-            candidates = moderate_set(weighted[self._active], sigma)
+        if self._any_active:  # the sets only need the weighted outcomes on column sigma
+            outcomes = c[self._active, :, sigma] * self._w[self._active, None]
+            candidates = moderate_rows(outcomes)
         else:
-            candidates = tuple(range(scalar.shape[0]))
-        info["candidates"] = list(candidates)
+            candidates = list(range(scalar.shape[0]))
+        info["candidates"] = candidates
         if not candidates:
             return self._fallback(scalar, info, "empty_moderate_set")
 
-        progress = weighted[0]
+        progress = c[0] * self._w[0]
         feasible, solve = self._solver(progress, d2)
         best: Adjustment | None = None
         best_row, best_norm = -1, math.inf

@@ -26,6 +26,18 @@ def column_outcomes(costs: FloatArray, column: int) -> FloatArray:
     return c[:, :, column]
 
 
+def moderate_rows(outcomes: FloatArray) -> list[int]:
+    """Moderate rows of a (g, n) outcome array (Pareto minus worst-case, ascending).
+
+    The unchecked core of :func:`moderate_set` for callers holding one column already.
+    """
+    no_worse = (outcomes[:, :, None] <= outcomes[:, None, :]).all(axis=0)
+    better = (outcomes[:, :, None] < outcomes[:, None, :]).any(axis=0)
+    keep = ~(no_worse & better).any(axis=0)
+    keep &= ~(outcomes == outcomes.max(axis=1, keepdims=True)).any(axis=0)
+    return np.flatnonzero(keep).tolist()
+
+
 def pareto_set(costs: FloatArray, column: int) -> tuple[int, ...]:
     """Rows whose outcome vector on ``column`` no other row Pareto-dominates (ascending).
 

@@ -224,8 +224,11 @@ def test_accepted_adjustments_satisfy_theorems_1_and_2(
         return
     r = info["chosen"]
     assert decision.action == r and r in info["accepted"]
-    assert info["chosen_norm"] == min(info["norms"][info["feasible"].index(q)]
-                                      for q in info["accepted"])
+    norms = {q: info["norms"][info["feasible"].index(q)] for q in info["accepted"]}
+    smallest = min(norms.values())  # ties within the planner's tolerance go to a lower row
+    assert info["chosen_norm"] == norms[r] <= smallest + planner.tie_tolerance * max(1, smallest)
+    assert all(norms[q] > smallest + planner.tie_tolerance * max(1, smallest)
+               for q in info["accepted"] if q < r)
     progress = weights[0] * costs[0]
     sol = FastAdjuster(progress, d2, planner.eps).solve(r, sigma)
     assert sol.feasible and sol.phi is not None and sol.E is not None
