@@ -8,7 +8,9 @@ per-decision setup amortised, and one-off including it) and with the cvxpy refer
 (parameterised problem compiled beforehand), with the ratio; and the median time of one
 full ``VectorCostPlanner.decide`` for both solvers, on plain random games and on games
 where every moderate candidate passes Theorem 2 (so every candidate is solved). Each
-figure is the median over games of the per-game median over ``--repeats`` repeats.
+figure is the median over games of the per-game median over ``--repeats`` repeats (solve
+figures average 100-200 back-to-back calls per repeat; decisions time single calls for
+both solvers, so their ratio compares like with like).
 Targets (issue 3): <= 50 us per candidate solve, <= 0.5 ms per full decision.
 """
 
@@ -108,7 +110,7 @@ def main() -> None:
         batch = games(rng, args.games, all_feasible)
         fast_t, ref_t, solved, adjusted = [], [], [], 0
         for costs, d2 in batch:
-            fast_t.append(timed(lambda: fast_planner.decide(costs, d2), args.repeats, 20))
+            fast_t.append(timed(lambda: fast_planner.decide(costs, d2), args.repeats, 1))
             ref_t.append(timed(lambda: ref_planner.decide(costs, d2), args.repeats, 1))
             decision = fast_planner.decide(costs, d2)
             solved.append(len(decision.info["tried"]))
