@@ -93,7 +93,7 @@ def _program(n: int, m: int) -> _Program:
     objective = cp.Minimize(cp.sum_squares(E))
     osqp_problem = cp.Problem(objective, constraints)
     clarabel_problem = cp.Problem(objective, constraints)
-    if not osqp_problem.is_dcp(dpp=True):  # pragma: no cover - a construction error
+    if not osqp_problem.is_dcp(dpp=True):  # type: ignore[call-arg]  # (decorated signature)
         raise AssertionError("the reference program must be DPP")
     return _Program(osqp_problem, clarabel_problem, E, phi, c1, d2, pin, lower)
 
