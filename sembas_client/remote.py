@@ -232,11 +232,13 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                                        open_timeout=connect_timeout_s)
             except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
                 failures += 1
+                report["alive"] = False
                 report["last_error"] = f"connect: {exc}"
                 if isinstance(exc, InvalidURI) or failures > reconnects:
                     break
                 await asyncio.sleep(min(0.2 * 2**failures, 2.0))
                 continue
+            report["alive"] = True
             pending: dict[str, tuple[RemoteExploration, Request]] = {}
             try:
                 async with ws:
@@ -246,6 +248,7 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                         return
             except (ConnectionClosed, OSError, TimeoutError, _Dropped) as exc:
                 report["last_error"] = f"connection lost: {exc!r}"
+                report["alive"] = False
                 failures += 1
             finally:
                 sched.loads.pop(slot, None)
@@ -258,7 +261,8 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                 break
             report["reconnects"] += 1
             await asyncio.sleep(min(0.2 * 2**failures, 2.0))
-        report["alive"] = sched.all_finished(0)
+        # "alive" is the state of the last attempt: True only if the server was still
+        # reachable, not merely because the other servers finished the work.
 
     async def _pump(ws: ClientConnection, url: str, slot: int, seq: int,
                     pending: dict[str, tuple[RemoteExploration, Request]],
