@@ -6,6 +6,7 @@ import math
 from typing import Any, Callable, Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .adjust_fast import FastAdjuster
 from .adjustment import Adjustment
@@ -21,6 +22,22 @@ def _tolerant_security_policy(matrix: FloatArray, tolerance: float) -> int:
     """Lowest row whose worst case is within ``tolerance`` of the best worst case."""
     worst = matrix.max(axis=1)
     return int(np.argmax(worst <= worst.min() + tolerance))
+
+
+def distinct_columns(costs: FloatArray, opponent: FloatArray
+                     ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """Columns equal in the opponent matrix and in every objective are duplicates.
+
+    Returns ``keep`` (first occurrences, ascending) and ``position`` with
+    ``keep[position[j]]`` the kept twin of column ``j``.
+    """
+    m = opponent.shape[1]
+    stacked = np.concatenate([opponent[None], costs]).transpose(2, 0, 1).reshape(m, -1)
+    _, first, inverse = np.unique(stacked, axis=0, return_index=True, return_inverse=True)
+    order = np.argsort(first)
+    rank = np.empty_like(order)
+    rank[order] = np.arange(order.size)
+    return first[order], rank[np.asarray(inverse).reshape(-1)]
 
 
 class VectorCostPlanner:
@@ -40,6 +57,12 @@ class VectorCostPlanner:
       every row "worst" on a constant-zero objective). ``theta^1`` scales the progress
       matrix that E adjusts, so the composite is ``theta^1 C^1 + E``. With every weight 0
       there are no objectives left: no row is dominated or worst, all rows are moderate.
+    * Opponent actions that are indistinguishable (equal columns in D2 and in every
+      objective, e.g. holding and accelerating once the opponent is at its speed limit)
+      are one outcome: the method runs on the game with the duplicates merged (lowest
+      index kept) and the adjusted composite copies each twin's column back. Read
+      literally, Theorem 2 would otherwise fail whenever sigma_s has a twin, since the
+      potential could never have a *unique* minimum between two identical outcomes.
     * The fallback (no opponent composite, empty moderate set, no candidate feasible or
       accepted) is the scalar planner with the same weights.
     * Comparisons of numerical solutions use a relative tolerance ``tie_tolerance``
@@ -110,8 +133,13 @@ class VectorCostPlanner:
         if not np.isfinite(d2).all():
             raise InvalidGameError("opponent composite contains non-finite values")
 
+        keep, position = distinct_columns(c, d2)
+        merged = keep.size < d2.shape[1]
+        if merged:  # identical opponent actions are one outcome (see the class docstring)
+            c, d2 = c[:, :, keep], d2[:, keep]
+        info["merged_columns"] = int(position.size - keep.size)
         sigma = opponent_security_policy(d2)
-        info["sigma_s"] = sigma
+        info["sigma_s"] = int(keep[sigma])
         if self._any_active:  # the sets only need the weighted outcomes on column sigma
             outcomes = c[self._active, :, sigma] * self._w[self._active, None]
             candidates = moderate_rows(outcomes)
@@ -151,6 +179,8 @@ class VectorCostPlanner:
         composite = progress + best.E
         tol = self.tie_tolerance * max(1.0, float(np.abs(composite).max()))
         action = _tolerant_security_policy(composite, tol)  # == best_row by acceptance
+        if merged:  # duplicate columns take their twin's entries; row maxima are unchanged
+            composite = composite[:, position]
         info.update(fell_back=False, fallback_reason=None, chosen=best_row,
                     chosen_norm=float(best_norm))
         return Decision(action, composite, True, info)

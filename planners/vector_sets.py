@@ -34,8 +34,21 @@ def moderate_rows(outcomes: FloatArray) -> list[int]:
     no_worse = (outcomes[:, :, None] <= outcomes[:, None, :]).all(axis=0)
     better = (outcomes[:, :, None] < outcomes[:, None, :]).any(axis=0)
     keep = ~(no_worse & better).any(axis=0)
-    keep &= ~(outcomes == outcomes.max(axis=1, keepdims=True)).any(axis=0)
+    keep &= ~_worst_mask(outcomes)
     return np.flatnonzero(keep).tolist()
+
+
+def _worst_mask(outcomes: FloatArray) -> NDArray[np.bool_]:
+    """Rows at some objective's maximum, ignoring objectives constant over the rows.
+
+    An objective on which every row scores the same singles out no worst case: read
+    literally, "rows attaining the maximum" would then be every row, and e.g. a zero
+    proximity column (cars far apart, most of a race) would empty the moderate set and
+    switch the method off. Equality is exact, as the maximum itself is.
+    """
+    top = outcomes.max(axis=1, keepdims=True)
+    varies = top > outcomes.min(axis=1, keepdims=True)
+    return ((outcomes == top) & varies).any(axis=0)
 
 
 def pareto_set(costs: FloatArray, column: int) -> tuple[int, ...]:
@@ -56,11 +69,11 @@ def pareto_set(costs: FloatArray, column: int) -> tuple[int, ...]:
 def worst_case_set(costs: FloatArray, column: int) -> tuple[int, ...]:
     """Rows attaining ``max_k C^h(k, column)`` for at least one objective h (ascending).
 
-    Every row tied at an objective's maximum belongs to the set.
+    Every row tied at an objective's maximum belongs to the set, except on objectives
+    that are constant over the rows: those single out no worst case (see _worst_mask).
     """
     out = column_outcomes(costs, column)
-    worst = (out == out.max(axis=1, keepdims=True)).any(axis=0)
-    return tuple(int(k) for k in np.flatnonzero(worst))
+    return tuple(int(k) for k in np.flatnonzero(_worst_mask(out)))
 
 
 def moderate_set(costs: FloatArray, column: int) -> tuple[int, ...]:

@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
+from planners.vector import distinct_columns
 from planners import (Decision, FastAdjuster, InvalidGameError, Planner, ScalarPlanner,
                       UnknownNameError, VectorCostPlanner, constraint_violation, make_planner,
                       moderate_set, opponent_security_policy, solve_adjustment_cvxpy,
@@ -211,8 +212,12 @@ def test_accepted_adjustments_satisfy_theorems_1_and_2(
     info = decision.info
     json.dumps(dict(info))  # JSON-safe
     scalar = ScalarPlanner(weights).decide(costs)
-    sigma = info["sigma_s"]
-    assert sigma == opponent_security_policy(d2)
+    # The method runs on the game with identical opponent actions merged.
+    keep, position = distinct_columns(costs, d2)
+    full_costs = costs
+    costs, d2 = costs[:, :, keep], d2[:, keep]
+    sigma = opponent_security_policy(d2)
+    assert info["sigma_s"] == keep[sigma] and info["merged_columns"] == len(position) - len(keep)
     assert set(info["tried"]) == {r for r in info["candidates"]
                                   if theorem2_feasible(d2, r, sigma, planner.eps)}
     assert set(info["accepted"]) <= set(info["feasible"]) <= set(info["tried"])
@@ -234,7 +239,8 @@ def test_accepted_adjustments_satisfy_theorems_1_and_2(
     assert sol.feasible and sol.phi is not None and sol.E is not None
     others = np.delete(sol.phi.ravel(), r * d2.shape[1] + sigma)
     assert abs(sol.phi[r, sigma]) <= 1e-12 and others.min() >= planner.eps - 1e-12
-    np.testing.assert_allclose(decision.composite, progress + sol.E, atol=1e-12)
+    np.testing.assert_allclose(decision.composite, (progress + sol.E)[:, position], atol=1e-12)
+    assert decision.composite.shape == full_costs.shape[1:]
     worst = decision.composite.max(axis=1)
     tol = 1e-9 * max(1.0, float(np.abs(decision.composite).max()))
     assert worst[r] <= worst.min() + tol and (worst[:r] > worst[r] + tol).all()
@@ -269,9 +275,11 @@ def test_planner_adjusts_on_a_hand_made_game() -> None:
 def test_zero_weight_removes_an_objective_from_the_sets() -> None:
     c1 = np.array([[0.0, 5.0, 5.0], [1.0, 6.0, 6.0], [2.0, 0.0, 0.0]])
     c2 = np.array([[3.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    zeros = np.zeros_like(c1)  # with weight 1 it makes every row worst on column 0
+    c3 = np.array([[1.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    # sigma_s = 0; on column 0, c1 and c2 make rows 2 and 0 worst, and c3 (with weight 1)
+    # also row 1, emptying the moderate set
     d2 = np.array([[2.0, 0.0, 3.0], [0.0, 1.0, 1.0], [1.0, 3.0, 0.0]])
-    costs = np.stack([c1, c2, zeros])
+    costs = np.stack([c1, c2, c3])
     with_zero_objective = VectorCostPlanner((1.0, 1.0, 1.0)).decide(costs, d2)
     assert with_zero_objective.info["fallback_reason"] == "empty_moderate_set"
     dropped = VectorCostPlanner((1.0, 1.0, 0.0)).decide(costs, d2)
@@ -286,8 +294,8 @@ def test_planner_works_for_tiny_games(shape: tuple[int, int]) -> None:
         d2 = rng.integers(-2, 3, size=shape).astype(float)
         fast, ref = decide_both((1.0,) * g, costs, d2)
         assert 0 <= fast.action < shape[0] and fast.action == ref.action
-        if shape[0] == 1:  # the only row is also the worst: nothing moderate
-            assert fast.info["fallback_reason"] == "empty_moderate_set"
+        if shape[0] == 1:  # one row: constant objectives single out no worst row
+            assert fast.action == 0 and fast.info["candidates"] == [0]
 
 
 def test_planner_is_registered_and_validates_inputs() -> None:
@@ -302,3 +310,21 @@ def test_planner_is_registered_and_validates_inputs() -> None:
         VectorCostPlanner((1.0, 1.0)).decide(np.zeros((2, 3, 3)), np.zeros((3, 4)))
     with pytest.raises(InvalidGameError):
         VectorCostPlanner((1.0,)).decide(np.zeros((2, 3, 3)), np.zeros((3, 3)))
+
+
+def test_identical_opponent_actions_are_one_outcome() -> None:
+    rng = np.random.default_rng(7)
+    for _ in range(40):
+        costs = rng.normal(size=(3, 5, 4))
+        d2 = rng.normal(size=(5, 4))
+        twin = rng.integers(0, 4)
+        costs_dup = np.concatenate([costs, costs[:, :, twin:twin + 1]], axis=2)
+        d2_dup = np.concatenate([d2, d2[:, twin:twin + 1]], axis=1)
+        for solver in ("fast", "cvxpy"):
+            planner = VectorCostPlanner((1.0, 0.5, 0.5), solver=solver)
+            plain, dup = planner.decide(costs, d2), planner.decide(costs_dup, d2_dup)
+            assert dup.info["merged_columns"] == 1
+            assert (dup.action, dup.adjusted) == (plain.action, plain.adjusted)
+            if plain.adjusted:
+                np.testing.assert_allclose(dup.composite[:, :4], plain.composite, atol=1e-7)
+                np.testing.assert_allclose(dup.composite[:, 4], dup.composite[:, twin])

@@ -41,11 +41,15 @@ def test_single_objective_sets_are_the_column_extremes_with_ties() -> None:
     assert moderate_set(costs, 1) == (1, 3)
 
 
-def test_constant_column_has_every_row_worst_so_no_moderate_row() -> None:
+def test_constant_objectives_single_out_no_worst_row() -> None:
     costs = tensor_with_column([[1, 0], [1, 0], [1, 0]])
     assert pareto_set(costs, 1) == (0, 1, 2)
-    assert worst_case_set(costs, 1) == (0, 1, 2)
-    assert moderate_set(costs, 1) == ()
+    assert worst_case_set(costs, 1) == ()
+    assert moderate_set(costs, 1) == (0, 1, 2)
+    # a constant proximity column (cars far apart) leaves the other objectives in charge
+    costs = tensor_with_column([[0, 2, 0], [1, 1, 0], [2, 0, 0], [2, 2, 0]])
+    assert worst_case_set(costs, 1) == (0, 2, 3)
+    assert moderate_set(costs, 1) == (1,)
 
 
 def test_a_row_can_be_pareto_and_worst_at_once() -> None:
@@ -81,7 +85,7 @@ def test_sets_match_their_definitions(costs: np.ndarray, column: int) -> None:
     out = costs[:, :, column]
     assert pareto_set(costs, column) == naive_pareto(out)
     worst = tuple(k for k in range(out.shape[1])
-                  if any(out[h, k] == out[h].max() for h in range(out.shape[0])))
+                  if any(out[h, k] == out[h].max() > out[h].min() for h in range(out.shape[0])))
     assert worst_case_set(costs, column) == worst
     assert moderate_set(costs, column) == tuple(k for k in naive_pareto(out) if k not in worst)
     # The Pareto set is never empty: a lexicographic minimum is always undominated.
