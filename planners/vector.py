@@ -32,12 +32,18 @@ def distinct_columns(costs: FloatArray, opponent: FloatArray
     ``keep[position[j]]`` the kept twin of column ``j``.
     """
     m = opponent.shape[1]
-    stacked = np.concatenate([opponent[None], costs]).transpose(2, 0, 1).reshape(m, -1)
-    _, first, inverse = np.unique(stacked, axis=0, return_index=True, return_inverse=True)
-    order = np.argsort(first)
-    rank = np.empty_like(order)
-    rank[order] = np.arange(order.size)
-    return first[order], rank[np.asarray(inverse).reshape(-1)]
+    # + 0.0 turns -0.0 into 0.0 so that bytes compare as the numbers do
+    stacked = np.ascontiguousarray(
+        np.concatenate([opponent[None], costs]).transpose(2, 0, 1).reshape(m, -1) + 0.0)
+    seen: dict[bytes, int] = {}
+    keep: list[int] = []
+    position = np.empty(m, dtype=np.intp)
+    for j in range(m):
+        slot = seen.setdefault(stacked[j].tobytes(), len(keep))
+        if slot == len(keep):
+            keep.append(j)
+        position[j] = slot
+    return np.asarray(keep, dtype=np.intp), position
 
 
 class VectorCostPlanner:
