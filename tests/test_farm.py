@@ -137,6 +137,8 @@ def test_campaign_spreads_over_three_servers_and_survives_one_killed(
     assert lines[-1].startswith("farm: stopped (exit codes [0, -9, 0])"), lines
 
 
+#: The subcommand the compose ``campaign`` service runs (test_farm_compose checks it).
+FARM_CAMPAIGN = ("farm", "campaign")
 #: What the compose ``campaign`` service runs, minus discovery, with tiny budgets.
 TINY_CAMPAIGN = ("--scenarios inside_edge --planners scalar --metrics pass,bounds "
                  "--boundary-points 6 --max-gs 30 --max-samples 60 --no-features --quiet")
@@ -157,7 +159,7 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
         assert dsn.startswith("postgresql://")
         run_dir = tmp_path / "results" / "campaign"
         servers = [a for u in running.urls for a in ("--server", u)]
-        done = subprocess.run([sys.executable, "-m", "analysis", "farm", "campaign",
+        done = subprocess.run([sys.executable, "-m", "analysis", *FARM_CAMPAIGN,
                                str(run_dir), *servers, "--campaign-args", TINY_CAMPAIGN],
                               capture_output=True, text=True, timeout=120, check=False)
         assert done.returncode == 0, done.stdout + done.stderr

@@ -1,0 +1,47 @@
+# The racebound application image: validation server, explorer, campaign and report.
+# Used by docker-compose.yml for the `server` replicas and the `campaign` job.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    # numba's compiled kernels: built once below, readable by any (non-root) user
+    NUMBA_CACHE_DIR=/opt/racebound/numba-cache \
+    MPLCONFIGDIR=/tmp/matplotlib \
+    HOME=/home/racebound
+
+WORKDIR /opt/racebound/src
+# Dependencies first, so code edits do not re-install them.
+COPY pyproject.toml README.md ./
+RUN mkdir -p planners sim server sembas_client analysis \
+ && for p in planners sim server sembas_client analysis; do touch $p/__init__.py; done \
+ && pip install . \
+ && pip uninstall -y racebound
+COPY planners planners
+COPY sim sim
+COPY server server
+COPY sembas_client sembas_client
+COPY analysis analysis
+RUN pip install --no-deps . \
+ && python -c "import sim; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial')" \
+ && chmod -R a+rwX /opt/racebound/numba-cache
+
+# An unprivileged user; compose may also run the image as the host's uid (see docs/farm.md).
+RUN useradd --create-home --home-dir /home/racebound --uid 10001 --user-group racebound \
+ && mkdir -p /home/racebound/data /results \
+ && chown racebound:racebound /home/racebound/data /results \
+ && chmod a+rwx /home/racebound /home/racebound/data
+USER racebound
+WORKDIR /home/racebound
+
+# `racebound serve` reads these (docs/farm.md); the store defaults to SQLite in the data dir.
+ENV RACEBOUND_HOST=0.0.0.0 \
+    RACEBOUND_PORT=8765 \
+    RACEBOUND_DATA_DIR=/home/racebound/data
+EXPOSE 8765
+# slim has no curl: the health check is Python's urllib (503 while starting or stopping).
+HEALTHCHECK --interval=10s --timeout=5s --start-period=120s --retries=3 \
+  CMD ["python", "-c", "import os, sys, urllib.request as u; sys.exit(u.urlopen(f\"http://127.0.0.1:{os.environ.get('RACEBOUND_PORT', '8765')}/healthz\", timeout=4).status != 200)"]
+STOPSIGNAL SIGTERM
+CMD ["racebound", "serve"]

@@ -1,0 +1,108 @@
+"""docker-compose.yml and the Dockerfile, validated: ``docker compose config`` where a
+Docker engine with compose exists, and everywhere a structural check of the parsed file
+(services, health checks, volumes, commands). The commands compose runs are parsed by
+racebound's own parser and must be the ones the farm tests run."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+
+from analysis.cli import build_parser
+from analysis.farm import Farm
+from test_farm import FARM_CAMPAIGN
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@pytest.fixture(scope="module")
+def compose() -> dict[str, Any]:
+    return dict(yaml.safe_load((ROOT / "docker-compose.yml").read_text()))
+
+
+def _has_compose() -> bool:
+    try:
+        return subprocess.run(["docker", "compose", "version"], capture_output=True,
+                              timeout=20, check=False).returncode == 0
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+
+
+@pytest.mark.skipif(not _has_compose(), reason="no docker compose here; the structural "
+                                                "checks below still run")
+def test_docker_compose_config_accepts_the_file() -> None:
+    done = subprocess.run(["docker", "compose", "-f", str(ROOT / "docker-compose.yml"),
+                           "config", "--quiet"], capture_output=True, text=True, timeout=60,
+                          check=False)
+    assert done.returncode == 0, done.stderr
+
+
+def test_store_is_postgres_with_a_named_volume_and_pg_isready(compose: dict[str, Any]) -> None:
+    store = compose["services"]["store"]
+    assert store["image"].startswith("postgres:")
+    (mount,) = store["volumes"]
+    volume, target = mount.split(":")[:2]
+    assert target == "/var/lib/postgresql/data" and volume in compose["volumes"]
+    assert "pg_isready" in " ".join(store["healthcheck"]["test"])
+
+
+def test_server_scales_without_host_ports_and_checks_healthz_with_python(
+        compose: dict[str, Any]) -> None:
+    server = compose["services"]["server"]
+    assert "ports" not in server, "published ports break --scale server=N"
+    assert server["build"] == "." and isinstance(server["deploy"]["replicas"], int)
+    assert server["deploy"]["replicas"] >= 2
+    check = server["healthcheck"]["test"]
+    assert check[:2] == ["CMD", "python"] and "/healthz" in check[-1]
+    assert "curl" not in " ".join(check)  # python:3.11-slim has no curl
+    args = build_parser().parse_args(server["command"][1:])
+    assert server["command"][0] == "racebound" and args.command == "serve"
+    assert args.host == "0.0.0.0" and f":{args.port}/healthz" in check[-1]
+    assert server["expose"] == [str(args.port)]
+    assert server["environment"]["RACEBOUND_STORE"].startswith("postgresql://")
+    assert "@store:5432/" in server["environment"]["RACEBOUND_STORE"]
+    assert server["depends_on"]["store"]["condition"] == "service_healthy"
+    # the farm starts the same subcommand with the same options (host, port, store)
+    farm_argv = Farm(1, store="x.sqlite").serve_command(0)
+    assert farm_argv[farm_argv.index("serve")] == args.command
+    assert {a for a in server["command"] if a.startswith("--")} <= set(farm_argv)
+
+
+def test_campaign_runs_the_farm_campaign_over_every_replica_into_results(
+        compose: dict[str, Any]) -> None:
+    campaign = compose["services"]["campaign"]
+    assert campaign["depends_on"]["server"]["condition"] == "service_healthy"
+    assert "./results:/results" in campaign["volumes"]
+    command = campaign["command"]
+    assert command[0] == "racebound" and tuple(command[1:3]) == FARM_CAMPAIGN
+    args = build_parser().parse_args(command[1:])
+    assert args.run_dir.startswith("/results/")
+    host, port = args.server_dns.split(":")
+    server_args = build_parser().parse_args(compose["services"]["server"]["command"][1:])
+    assert host == "server" and int(port) == server_args.port
+
+
+def test_dockerfile_builds_a_slim_non_root_image_that_serves(compose: dict[str, Any]) -> None:
+    text = (ROOT / "Dockerfile").read_text()
+    assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
+    assert re.search(r"^RUN pip install", text, re.M)
+    user = re.findall(r"^USER (\S+)$", text, re.M)
+    assert user and user[-1] not in ("root", "0")
+    assert re.search(r"^HEALTHCHECK .*\n?.*healthz", text, re.M)
+    assert 'CMD ["racebound", "serve"]' in text
+    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
+        assert f"COPY {package} {package}" in text
+
+
+def test_every_compose_variable_is_documented(compose: dict[str, Any]) -> None:
+    used = set(re.findall(r"\$\{([A-Z_]+)", (ROOT / "docker-compose.yml").read_text()))
+    docs = (ROOT / "docs" / "farm.md").read_text()
+    assert used and not [v for v in sorted(used) if f"`{v}`" not in docs]
+    for var in ("RACEBOUND_STORE", "RACEBOUND_HOST", "RACEBOUND_PORT", "RACEBOUND_WORKERS"):
+        assert f"`{var}`" in docs
