@@ -24,11 +24,11 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from analysis.explore import ExplorationSpec  # noqa: E402
-from analysis.farm import Farm  # noqa: E402
-from sembas_client.config import ExplorerConfig  # noqa: E402
-from sembas_client.explorer import Explorer  # noqa: E402
-from sembas_client.remote import RemoteExploration, explore_remote  # noqa: E402
+from analysis.explore import ExplorationSpec
+from analysis.farm import Farm
+from sembas_client.config import ExplorerConfig
+from sembas_client.explorer import Explorer
+from sembas_client.remote import RemoteExploration, explore_remote
 
 SCENARIOS = ("inside_edge", "outside_edge", "close_tail", "far_tail")
 
