@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import signal
@@ -12,14 +11,12 @@ import time
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
 import pytest
 
 import sim
 from analysis.errors import AnalysisError, RunDirError
 from analysis.features import parse_feature_name, round_features, wide_features
-from analysis.grid import (GridSpec, RaceTask, feature_columns, load_races, run_grid,
-                           run_one)
+from analysis.grid import (GridSpec, RaceTask, load_races, run_grid)
 from analysis.rundir import RunDir
 from analysis.tables import table_one, table_one_values
 
