@@ -208,14 +208,18 @@ def up_command(args: argparse.Namespace) -> int:
                 host=args.host, run_dir=Path(args.dir) if args.dir else None,
                 token=os.environ.get("RACEBOUND_TOKEN") or None)
     stop = threading.Event()
+    ready = False
 
     def on_signal(signum: int, _frame: Any) -> None:
+        if not ready:  # interrupt a start-up wait; start() stops what it started
+            raise KeyboardInterrupt
         stop.set()
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         print(f"farm: starting {args.servers} server(s) in {farm.run_dir}", flush=True)
         urls = farm.start()
+        ready = True
         for server in farm.servers:
             print(f"farm: server {server.index} {server.url} pid {server.process.pid} "
                   f"(log {server.log_path})",

@@ -40,7 +40,7 @@ class PostgresStore(SQLStore):
     """
 
     placeholder = "%s"
-    types: ClassVar[dict[str, str]] = {"DOUBLE": "DOUBLE PRECISION", "BOOL": "INTEGER", "BLOB": "BYTEA"}
+    types = {"DOUBLE": "DOUBLE PRECISION", "BOOL": "INTEGER", "BLOB": "BYTEA"}
 
     def __init__(self, dsn: str, *, connect_timeout_s: float = 10.0) -> None:
         self.dsn = dsn

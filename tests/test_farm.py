@@ -72,8 +72,11 @@ def farm(pg_dsn: str, tmp_path: Path) -> Iterator[RunningFarm]:
         yield running
     finally:
         if running.process.poll() is None:
-            running.process.kill()
-            running.process.wait(30)
+            try:  # SIGTERM: a SIGKILLed farm would orphan its servers
+                running.stop()
+            except subprocess.TimeoutExpired:
+                running.process.kill()
+                running.process.wait(30)
 
 
 def campaign(urls: list[str], kill: tuple[int, int] | None = None) -> RemoteResult:
