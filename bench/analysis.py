@@ -1,9 +1,10 @@
-"""Analysis benchmarks: the full paper grid (1,000 races) and the SHAP step on its
-full feature table, with peak memory.
+"""Analysis benchmarks: the full paper grid (1,000 races), the SHAP step on its full
+feature table with peak memory, and the full 24-exploration campaign.
 
-Usage: python bench/analysis.py [--workers 2] [--keep DIR]
+Usage: python bench/analysis.py [--workers 2] [--keep DIR] [--no-campaign]
 
-Targets (issue 6, on the 2-core machine): grid <= 1 min, SHAP <= 3 min and <= 4 GB.
+Targets (issue 6, on the 2-core machine): grid <= 1 min, SHAP <= 3 min and <= 4 GB,
+campaign <= 10 min.
 The authors' code needs roughly 20 minutes of compute for the grid.
 
 The grid is timed end to end (pool start, worker warm-up, races, Parquet writes). The
@@ -55,6 +56,7 @@ def main() -> int:
                              "it 2-4x; the time printed is then not the real one)")
     parser.add_argument("--keep", type=Path, default=None,
                         help="write the grid here and keep it (default: a temporary dir)")
+    parser.add_argument("--no-campaign", action="store_true", help="skip the campaign")
     args = parser.parse_args()
     from analysis.grid import GridSpec, run_grid
 
@@ -83,7 +85,21 @@ def main() -> int:
               f"{'OK' if peak_gb <= 4 else 'OVER'}")
         print("action-target entropy (nats): " + ", ".join(
             f"{k} {v:.3f}" for k, v in shap["entropy"].items()))
-        print("campaign: not benchmarked here (racebound campaign is not built yet)")
+        if not args.no_campaign:
+            from analysis.campaign import campaign_specs, run_campaign
+            from analysis.explore import ExplorationSpec
+
+            specs = campaign_specs(["close_tail", "far_tail", "outside_edge", "inside_edge"],
+                                   ["scalar", "vector"], ["pass", "bounds", "collision"],
+                                   ExplorationSpec())
+            start = time.perf_counter()
+            summary = run_campaign(folder, specs, workers=args.workers, quiet=True)
+            camp_s = time.perf_counter() - start
+            answered = sum(a for _, a, _ in summary["servers"])
+            print(f"campaign: {len(summary['ran'])} explorations, {answered} samples in "
+                  f"{camp_s:.1f} s through one embedded server with {args.workers} workers "
+                  f"= {answered / camp_s:.0f} samples/s (target <= 600 s) "
+                  f"{'OK' if camp_s <= 600 else 'OVER'}")
     finally:
         if args.keep is None:
             shutil.rmtree(folder, ignore_errors=True)
