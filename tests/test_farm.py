@@ -5,6 +5,7 @@ completes it with the same boundaries and volumes as an undisturbed run."""
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import signal
 import subprocess
@@ -16,11 +17,13 @@ from pathlib import Path
 import numpy as np
 import psycopg
 import pytest
+import yaml
 
 from analysis.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.explorer import Explorer
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
+from server.pg_local import free_port
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -160,8 +163,14 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
         store_line = next(line for line in running.lines if line.startswith("farm: store "))
         dsn = store_line.split()[2]
         assert dsn.startswith("postgresql://")
+        ports = [u.rsplit(":", 1)[1].split("/")[0] for u in running.urls]
+        for port in ports:  # the compose and Dockerfile health checks, verbatim
+            assert health_check(port, compose=True) == 0
+            assert health_check(port, compose=False) == 0
+        assert health_check(str(free_port()), compose=True) != 0
         run_dir = tmp_path / "results" / "campaign"
-        servers = [a for u in running.urls for a in ("--server", u)]
+        # one server found through DNS, as compose finds its replicas, one by URL
+        servers = ["--server-dns", f"localhost:{ports[0]}", "--server", running.urls[1]]
         done = subprocess.run([sys.executable, "-m", "analysis", *FARM_CAMPAIGN,
                                str(run_dir), *servers, "--campaign-args", TINY_CAMPAIGN],
                               capture_output=True, text=True, timeout=120, check=False)
@@ -177,6 +186,22 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
     finally:
         code, lines = running.stop()
     assert code == 0 and lines[-1] == "farm: stopped (exit codes [0, 0])", lines
+
+
+def health_check(port: str, *, compose: bool) -> int:
+    """Run the server health check of docker-compose.yml (port rewritten) or of the
+    Dockerfile (port from RACEBOUND_PORT) against a local server; its exit code."""
+    root = Path(__file__).resolve().parents[1]
+    if compose:
+        test = yaml.safe_load((root / "docker-compose.yml").read_text())[
+            "services"]["server"]["healthcheck"]["test"]
+        argv = [sys.executable, *test[2:-1], test[-1].replace(":8765/", f":{port}/")]
+    else:
+        line = (root / "Dockerfile").read_text().split("HEALTHCHECK", 1)[1].split(
+            "CMD ", 1)[1].splitlines()[0]
+        argv = [sys.executable, *json.loads(line)[1:]]
+    return subprocess.run(argv, env={**os.environ, "RACEBOUND_PORT": port},
+                          capture_output=True, timeout=30, check=False).returncode
 
 
 def test_server_dns_gives_one_url_per_address() -> None:
