@@ -33,10 +33,13 @@ METRIC_ORDER = ("pass", "bounds", "collision")
 
 DEVIATIONS = (
     "Our model follows the paper's mathematics where the authors' code differs "
-    "(MODEL.md): the vector planner receives the defender's composite matrix transposed "
-    "into the attacker's orientation (the authors' code passes it untransposed), and "
-    "collisions are checked at every simulation step (the authors' grid never moved the "
-    "collision footprints), so our collision counts are evidence, zero or not.",
+    "(docs/model.md): the vector planner receives the defender's composite matrix "
+    "transposed into the attacker's orientation (the authors' code passes it "
+    "untransposed); collisions are checked at every simulation step (the authors' grid "
+    "never moved the collision footprints), so our collision counts are evidence, zero or "
+    "not; and in the vector method an objective constant over the candidates marks no "
+    "row as worst, and identical opponent actions count as one (read literally, both "
+    "rules switch the method off in most rounds of this game).",
     "SHAP entropy depends on the surrogate (here bounded random forests, max_features="
     "sqrt, which spread importance over correlated cost entries and so raise entropy) "
     "and on the feature set (496 per-round features for the action target), so it is "
