@@ -119,7 +119,7 @@ def table_one(races: pd.DataFrame) -> Table:
         "is not.",
         "Our model follows the paper's mathematics where the authors' code differs "
         "(e.g. the defender's matrix is transposed for the vector planner, docs/model.md "
-        "section 3), so figures may differ; nothing is tuned to match.",
+        "\"Planners\"), so figures may differ; nothing is tuned to match.",
         "The paper gives time complexity; we give measured wall time per race.",
     ]
     counts = values.get("races", {})
