@@ -140,6 +140,9 @@ def register_report(sub: Any) -> None:
                    help="do not fit surrogates when a run has no stored explanations")
     r.add_argument("--edge-cases", type=int, default=2,
                    help="edge-case pairs replayed per exploration (default 2; 0: none)")
+    r.add_argument("--store", action="append", default=[], metavar="PATH_OR_DSN",
+                   help="also explain the exploration samples in this sample log "
+                        "(repeatable; a run directory's campaign log is found by itself)")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=report_command)
 
@@ -155,7 +158,8 @@ def report_command(args: argparse.Namespace) -> int:
     try:
         html_path, md_path, rep = build_report(args.inputs, out, title=args.title,
                                                explain=not args.no_explain,
-                                               edge_cases=args.edge_cases, log=log)
+                                               edge_cases=args.edge_cases,
+                                               stores=args.store, log=log)
     except AnalysisError as exc:
         raise UsageError(str(exc)) from None
     print(f"report: {html_path} ({len(rep.figures)} figures), {md_path}")

@@ -26,12 +26,12 @@ def png(fig: plt.Figure) -> bytes:
     return buf.getvalue()
 
 
-def top_features(exp: Explanation, k: int = 15) -> bytes:
+def top_features(exp: Explanation, k: int = 15, title: str | None = None) -> bytes:
     top = exp.top(k)[::-1]
     fig, ax = plt.subplots(figsize=(6, 0.28 * len(top) + 1))
     ax.barh([n for n, _ in top], [v for _, v in top], color="#3b75af")
     ax.set_xlabel("mean |SHAP|")
-    ax.set_title(f"{exp.planner} / {exp.target} (experiment {exp.experiment})")
+    ax.set_title(title or f"{exp.planner} / {exp.target} (experiment {exp.experiment})")
     return png(fig)
 
 

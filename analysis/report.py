@@ -285,6 +285,47 @@ def _table_two(rep: Report, views: Sequence[ExplorationView]) -> None:
         rep.table(table)
 
 
+def _boundary_sample_sections(rep: Report, store: str, log: Callable[[str], None]) -> None:
+    from . import figures
+    from .boundary_explain import explain_store
+
+    try:
+        found = explain_store(store)
+    except Exception as exc:  # a store we cannot read is reported, not fatal
+        rep.heading("Boundary samples explained")
+        rep.text(f"The sample log {store} could not be read: {exc}")
+        return
+    if not found:
+        return
+    rep.heading("Boundary samples explained")
+    rep.text(f"From the sample log {store}: for each exploration, the samples of its "
+             "boundary stages (surface search and boundary exploration), classified by the "
+             "exploration's own outcome. One surrogate sees only the weights; the other "
+             "also sees the per-round features of the rounds every sample ran.")
+    rows = []
+    for b in found:
+        w, f = b.weights, b.features
+        rows.append((b.exploration, b.metric, str(b.samples), str(b.successes),
+                     "skipped: " + w.skipped if w.skipped else f"{w.score:.3f}",
+                     ", ".join(n for n, _ in w.top(3)),
+                     "–" if f is None else ("skipped" if f.skipped else f"{f.score:.3f}"),
+                     str(b.rounds), "–" if f is None or f.skipped else
+                     ", ".join(n for n, _ in f.top(5))))
+    rep.table(Table("What separates success from failure near each boundary",
+                    ("exploration", "outcome", "samples", "successes",
+                     "accuracy (weights)", "weights by importance",
+                     "accuracy (+ features)", "rounds", "top features"), tuple(rows),
+                    ("Accuracy on held-out samples; the boundary samples sit on both sides "
+                     "of the boundary within one jump distance, so this is the hard case.",)))
+    for b in found:
+        f = b.features if b.features is not None and not b.features.skipped else None
+        if f is not None:
+            rep.figure(f"boundary samples of {b.exploration}: top features",
+                       figures.top_features(f, title=f"{b.exploration}: {b.metric} near "
+                                                     "the boundary"))
+        log(f"boundary samples of {b.exploration} explained")
+
+
 def table_two(views: Sequence[ExplorationView]) -> list[Table]:
     """Table II (ours beside the paper's) and the planners' envelope comparison."""
     known = [v for v in views if v.scenario and v.planner and v.metric]
@@ -345,9 +386,12 @@ def envelope_comparison(views: Sequence[ExplorationView]
 def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str],
                  *, title: str = "racebound report", explain: bool = True,
                  settings: SurrogateSettings = SurrogateSettings(), edge_cases: int = 2,
+                 stores: Sequence[str | os.PathLike[str]] = (),
                  log: Callable[[str], None] | None = None) -> tuple[Path, Path, Report]:
     """Write ``report.html`` and ``report.md`` into ``out_dir``; returns their paths and
-    the report (its figure captions)."""
+    the report (its figure captions). ``stores`` are sample logs (SQLite paths or
+    PostgreSQL DSNs) whose exploration samples are explained; a run directory's campaign
+    store is found by itself."""
     say = log or (lambda _m: None)
     inputs = gather(paths)
     rep = Report(title)
@@ -358,7 +402,14 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
         got, _ = _grid_sections(rep, run, explain=explain, settings=settings, log=say)
         races = got if got is not None else races
     _exploration_sections(rep, inputs.views, races, edge_cases, say)
-    if not rep.figures and not inputs.run_dirs and not inputs.views:
+    sample_stores = [str(p) for p in stores] + [
+        str(run.path / CAMPAIGN_DIR / "explorations" / "samples.sqlite")
+        for run in inputs.run_dirs
+        if (run.path / CAMPAIGN_DIR / "explorations" / "samples.sqlite").exists()]
+    if explain:
+        for store in sample_stores:
+            _boundary_sample_sections(rep, store, say)
+    if not rep.figures and not inputs.run_dirs and not inputs.views and not sample_stores:
         raise AnalysisError("nothing to report")
     rep.heading("How our model differs from the authors' code")
     for note in DEVIATIONS:
