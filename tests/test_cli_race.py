@@ -53,3 +53,12 @@ def test_bad_arguments_give_one_line_and_exit_2(args, message):
     assert message in out.stderr
     assert "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines()[-1].startswith("racebound race: error:")
+
+
+def test_vector_planner_with_reference_solver_from_the_cli():
+    out = racebound("race", "--scenario", "close_tail", "--planner", "vector", "--solver",
+                    "cvxpy", "--stop-when", "pass")
+    assert out.returncode == 0, out.stderr
+    assert "(cvxpy)" in out.stdout and "adjustments" in out.stdout
+    bad = racebound("race", "--planner", "vector", "--solver", "gurobi")
+    assert bad.returncode == 2 and "unknown solver" in bad.stderr

@@ -132,3 +132,20 @@ def test_attacker_must_start_behind():
     ahead = Scenario("ahead", (-5.0, 32.1))
     with pytest.raises(ConfigError, match="behind"):
         run_race(ahead)
+
+
+def test_vector_race_is_deterministic_and_counts_adjustments():
+    a = run_race("inside_edge", "vector", (1, 0.25, 0.25), features=True)
+    b = run_race("inside_edge", "vector", (1, 0.25, 0.25), features=True)
+    assert a.to_json() == b.to_json() and a.planner == "vector" and a.solver == "fast"
+    assert a.outcome.adjustments == sum(r.adjusted for r in a.rounds) > 0
+
+
+def test_vector_race_with_the_reference_solver_takes_the_same_actions():
+    fast = run_race("close_tail", "vector", (1, 0.25, 0.25), stop_when_decided=["pass"])
+    ref = run_race("close_tail", "vector", (1, 0.25, 0.25), solver="cvxpy",
+                   stop_when_decided=["pass"])
+    assert ref.solver == "cvxpy"
+    assert [(r.attacker_action, r.adjusted) for r in fast.rounds] == [
+        (r.attacker_action, r.adjusted) for r in ref.rounds]
+    assert fast.outcome == ref.outcome
