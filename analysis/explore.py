@@ -168,9 +168,12 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
                                           samples_budget=samples_budget, on_progress=progress)
         finally:  # whatever happened, keep what was learned
             save_all()
-    files = {s.name: ExplorationFiles(**{k: (v if v.exists() else None) if k == "state" else v
-                                          for k, v in exploration_files(out_dir, s.name).items()})
-             for s in specs}
+    files = {}
+    for s in specs:
+        paths = exploration_files(out_dir, s.name)
+        files[s.name] = ExplorationFiles(paths["record"], paths["sembas_result"],
+                                         paths["sample_log"],
+                                         paths["state"] if paths["state"].exists() else None)
     return result, files
 
 
