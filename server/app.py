@@ -1,8 +1,10 @@
-"""The asyncio transport: websocket connections, the process pool and the store thread.
+"""The asyncio transport: websocket connections, the worker pool and the store thread.
 
 Glue only: frames go to :mod:`server.protocol` for parsing and validation, races go to
-:mod:`server.worker` in a process pool, rows go to a :class:`~server.store.SampleStore`
-on one store thread. Every bound comes from the frozen :class:`~server.limits.Limits`.
+:mod:`server.worker` processes of a :class:`~server.pool.WorkerPool` (driven from the
+event loop, no executor threads), rows go to a :class:`~server.store.SampleStore` on one
+store thread (SQLite cache look-ups read through a second connection on the loop).
+Every bound comes from the frozen :class:`~server.limits.Limits`.
 """
 
 from __future__ import annotations
@@ -12,13 +14,13 @@ import contextlib
 import hmac
 import json
 import logging
-import multiprocessing
 import os
 import signal
+import sqlite3
 import sys
+import threading
 import time
-from concurrent.futures import Executor, ProcessPoolExecutor, ThreadPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from http import HTTPStatus
 from typing import Any, AsyncIterator, Callable
@@ -33,7 +35,8 @@ from . import worker
 from .errors import ProtocolError, ServerError
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import log_event
-from .store import Sample, SampleStore, cache_key, open_store
+from .pool import WorkerCrashed, WorkerError, WorkerPool
+from .store import _NAMES, Sample, SampleStore, SQLiteStore, SQLStore, cache_key, open_store
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
@@ -46,16 +49,30 @@ class AsyncStore:
     """Runs store calls on one dedicated thread, so the event loop never blocks on
     SQLite. Concurrent :meth:`record` calls are group-committed: whatever queued while
     a commit ran goes into the next transaction, and each caller resumes only after its
-    row is committed."""
+    row is committed.
+
+    On SQLite, :meth:`lookup` reads through a second, read-only connection on the loop
+    itself (WAL readers never wait for the writer; an indexed look-up takes tens of
+    microseconds, less than a thread hand-off); should that reader ever be busy, the
+    look-up goes to the store thread as on other backends."""
 
     def __init__(self, store: SampleStore) -> None:
         self.store = store
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="racebound-store")
         self._pending: list[tuple[Sample, asyncio.Future[None]]] = []
         self._flusher: asyncio.Task[None] | None = None
+        self._reader = _sqlite_reader(store)
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self._thread, fn, *args)
+
+    async def lookup(self, key: str) -> Sample | None:
+        if self._reader is not None:
+            try:
+                return self._reader.lookup(key)
+            except sqlite3.Error:
+                pass  # busy (e.g. WAL recovery by another process): use the store thread
+        return await self.call(self.store.lookup, key)
 
     async def record(self, sample: Sample) -> None:
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
@@ -84,8 +101,37 @@ class AsyncStore:
     async def close(self) -> None:
         if self._flusher is not None:
             await self._flusher
+        if self._reader is not None:
+            reader, self._reader = self._reader, None
+            with contextlib.suppress(sqlite3.Error):
+                reader.close()
         await self.call(self.store.close)
         self._thread.shutdown(wait=True)
+
+
+def _sqlite_reader(store: SampleStore) -> SQLStore | None:
+    """A read-only second connection to a file-backed SQLite store, or None."""
+    if type(store) is not SQLiteStore or str(store.path) in ("", ":memory:"):
+        return None
+    try:
+        conn = sqlite3.connect(store.path, check_same_thread=False, timeout=0.0,
+                               isolation_level=None)
+        conn.execute("PRAGMA query_only=ON")
+        return _Reader(conn, store.url)
+    except sqlite3.Error:
+        return None
+
+
+class _Reader(SQLStore):
+    """:class:`SQLStore`'s queries on a read-only connection (no schema creation)."""
+
+    def __init__(self, conn: Any, url: str) -> None:
+        self._conn, self.url = conn, url
+        self._lock = threading.Lock()
+        self._select = ", ".join(f"s.{n}" for n in _NAMES if n != "features")
+
+    def record(self, samples: Any) -> None:
+        raise sqlite3.OperationalError("read-only connection")
 
 
 @dataclass(eq=False)
@@ -126,7 +172,7 @@ class RaceServer:
 
         self.fingerprint = DEFAULT_CONFIG.fingerprint()
         self.version = __version__
-        self._pool: ProcessPoolExecutor | None = None
+        self._pool: WorkerPool | None = None
         self._server: Server | None = None
         self._connections: set[_Connection] = set()
         self._in_flight = 0
@@ -159,28 +205,13 @@ class RaceServer:
     def ready(self) -> bool:
         return self._ready and not self._closing
 
-    def _new_pool(self) -> ProcessPoolExecutor:
-        ctx = multiprocessing.get_context(self._mp_context)
-        if self._mp_context == "forkserver":
-            ctx.set_forkserver_preload(["server.warm"])
-        barrier = ctx.Barrier(self.workers)
-        return ProcessPoolExecutor(self.workers, mp_context=ctx, initializer=worker.initialize,
-                                   initargs=(barrier,))
-
-    async def _warm_pool(self, pool: ProcessPoolExecutor, timeout_s: float = 300.0) -> None:
-        loop = asyncio.get_running_loop()
-        jobs = [loop.run_in_executor(pool, worker.ready, timeout_s) for _ in range(self.workers)]
-        pids = await asyncio.wait_for(asyncio.gather(*jobs), timeout_s)
-        log_event("workers_ready", workers=self.workers, pids=sorted(pids),
-                  context=self._mp_context)
-
     async def start(self) -> None:
         """Start the pool (warmed up), then listen; :attr:`ready` turns True at the end."""
         t0 = time.perf_counter()
         self._stored_at_start = await self.store.call(self.store.store.count)
-        self._pool = self._new_pool()
+        self._pool = WorkerPool(self.workers, self._mp_context)
         try:
-            await self._warm_pool(self._pool)
+            await self._pool.start()
             lim = self.limits
             self._server = await serve(
                 self._handle, self.host, self._requested_port,
@@ -189,7 +220,7 @@ class RaceServer:
                 close_timeout=min(5.0, lim.shutdown_timeout_s), compression=None,
                 max_queue=64, logger=_WEBSOCKETS_LOGGER)
         except BaseException:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            await self._pool.close()
             raise
         self._ready = True
         log_event("server_listening", url=self.url, health=self.health_url, workers=self.workers,
@@ -231,21 +262,11 @@ class RaceServer:
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(self._server.wait_closed(), 1.0)
         if self._pool is not None:
-            await self._stop_pool(self._pool)
+            await self._pool.close()  # a worker stuck in a race is killed after 2 s
         await self.store.close()
         log_event("server_stopped", cancelled=cancelled,
                   shutdown_s=round(time.perf_counter() - t0, 3))
         self._closed.set()
-
-    async def _stop_pool(self, pool: ProcessPoolExecutor) -> None:
-        processes = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        loop = asyncio.get_running_loop()
-        for proc in processes:  # a worker stuck in a race is ended after a short grace
-            await loop.run_in_executor(None, proc.join, 2.0)
-            if proc.is_alive():
-                proc.kill()
-                await loop.run_in_executor(None, proc.join, 2.0)
 
     async def serve_until_signal(self) -> None:
         """Run until SIGTERM or SIGINT, then shut down gracefully."""
@@ -381,30 +402,27 @@ class RaceServer:
 
     async def _race(self, spec: P.RaceSpec, rid: str) -> dict[str, Any]:
         assert self._pool is not None
-        loop = asyncio.get_running_loop()
-        pool = self._pool
         limit = self.limits.race_timeout_s
         try:
-            fut = loop.run_in_executor(pool, worker.run_spec, spec.to_dict(), limit)
-            # The worker enforces the limit itself; this is the backstop if it cannot.
-            return await asyncio.wait_for(fut, limit + 5.0)
+            # The worker enforces the limit itself; the pool kills a worker silent for
+            # longer (backstop) and replaces a worker that dies.
+            return await self._pool.submit(spec.to_dict(), limit)
         except worker.RaceRejected as exc:
             raise ProtocolError("race_failed", str(exc), rid) from None
-        except (worker.RaceTimeout, asyncio.TimeoutError):
+        except worker.RaceTimeout:
             raise ProtocolError("timeout", f"the race exceeded {limit:g} s", rid) from None
-        except BrokenProcessPool:
+        except WorkerCrashed:
             log_event("worker_crashed", level=logging.ERROR, id=rid)
-            if self._pool is pool and not self._closing:
-                self._pool = self._new_pool()
-                pool.shutdown(wait=False, cancel_futures=True)
             raise ProtocolError("race_failed", "a race worker crashed; retry", rid) from None
+        except WorkerError as exc:
+            raise RuntimeError(f"race raised in the worker:\n{exc}") from None
 
     async def _run(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
         key = cache_key(self.fingerprint, spec.scenario, spec.planner, spec.solver,
                         spec.cost_structure, spec.weights, spec.metrics, spec.features)
         try:
-            hit = None if req.no_cache else await self.store.call(self.store.store.lookup, key)
+            hit = None if req.no_cache else await self.store.lookup(key)
             if hit is not None:
                 sample = _cached_sample(hit, conn.client, req)
                 origin = hit.id

@@ -21,7 +21,7 @@ import sqlite3
 import threading
 import uuid
 from abc import ABC, abstractmethod
-from dataclasses import asdict, dataclass, fields
+from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any, Iterator, Sequence
 
@@ -122,7 +122,8 @@ assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree
 
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
-    d = asdict(s)
+    # Field by field: dataclasses.asdict deep-copies every value (features included).
+    d = {n: getattr(s, n) for n in _NAMES}
     for k in _JSON_TUPLES:
         d[k] = json.dumps(list(d[k]))
     for k in _BOOLS:

@@ -1,4 +1,4 @@
-"""What runs inside a pool process: warm-up and one race, returned as plain data.
+"""What runs inside a worker process: warm-up and one race, returned as plain data.
 
 Kept free of asyncio and of the server's state so it pickles cheaply and can be reused
 by any pool (the benchmark calls :func:`run_spec` in-process to measure the bare race).
@@ -7,9 +7,13 @@ by any pool (the benchmark calls :func:`run_spec` in-process to measure the bare
 from __future__ import annotations
 
 import os
+import pickle
 import signal
+import socket
+import struct
 import threading
 import time
+import traceback
 from typing import Any
 
 from .store import encode_features
@@ -50,7 +54,12 @@ def ready(timeout_s: float) -> int:
     return os.getpid()
 
 
+_alarm_fired = False
+
+
 def _on_alarm(signum: int, frame: Any) -> None:
+    global _alarm_fired
+    _alarm_fired = True
     raise RaceTimeout()
 
 
@@ -63,7 +72,9 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
     """
     from sim import ConfigError, run_race
 
+    global _alarm_fired
     use_alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
+    _alarm_fired = False
     if use_alarm:
         previous = signal.signal(signal.SIGALRM, _on_alarm)
         signal.setitimer(signal.ITIMER_REAL, float(timeout_s))  # type: ignore[arg-type]
@@ -74,6 +85,10 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
                           stop_when_decided=spec["metrics"], features=spec["features"])
     except ConfigError as exc:
         raise RaceRejected(str(exc)) from None
+    except Exception:
+        if _alarm_fired:  # RaceTimeout raised inside compiled code surfaces as another error
+            raise RaceTimeout() from None
+        raise
     finally:
         if use_alarm:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
@@ -97,4 +112,60 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
     }
 
 
-__all__ = ["RaceRejected", "RaceTimeout", "WARM_UP", "initialize", "ready", "run_spec"]
+#: Frame header on a worker socket: payload length, then the pickled payload.
+FRAME = struct.Struct("!I")
+
+
+def _send(sock: socket.socket, obj: Any) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    sock.sendall(FRAME.pack(len(data)) + data)
+
+
+def _recv_exactly(sock: socket.socket, n: int) -> bytes | None:
+    buf = bytearray(n)
+    view, got = memoryview(buf), 0
+    while got < n:
+        k = sock.recv_into(view[got:])
+        if k == 0:
+            return None
+        got += k
+    return bytes(buf)
+
+
+def serve(sock: socket.socket) -> None:
+    """Main of a server worker process, connected to the server by ``sock`` (one end of
+    a socketpair): ignore SIGINT (the parent owns shutdown), run the warm-up race, send
+    ``("ready", pid)``, then answer one request at a time until the server closes its
+    end (EOF; the process then exits).
+
+    A request is ``(RaceSpec.to_dict(), timeout_s)``; the reply is ``("ok", run_spec
+    output)``, ``("rejected", message)``, ``("timeout", None)`` or ``("error",
+    traceback text)``, each one length-prefixed pickled frame (:data:`FRAME`).
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    run_spec(WARM_UP, timeout_s=None)
+    _send(sock, ("ready", os.getpid()))
+    while True:
+        header = _recv_exactly(sock, FRAME.size)
+        if header is None:
+            return
+        body = _recv_exactly(sock, FRAME.unpack(header)[0])
+        if body is None:
+            return
+        spec, timeout_s = pickle.loads(body)
+        try:
+            reply: tuple[str, Any] = ("ok", run_spec(spec, timeout_s))
+        except RaceRejected as exc:
+            reply = ("rejected", str(exc))
+        except RaceTimeout:
+            reply = ("timeout", None)
+        except Exception:
+            reply = ("error", traceback.format_exc())
+        try:
+            _send(sock, reply)
+        except OSError:  # the server is gone
+            return
+
+
+__all__ = ["FRAME", "RaceRejected", "RaceTimeout", "WARM_UP", "initialize", "ready", "run_spec",
+           "serve"]

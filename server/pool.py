@@ -1,0 +1,312 @@
+"""The race worker pool: N processes, each connected to the server by a socketpair that
+the event loop itself reads and writes (asyncio transports), so dispatching a race and
+receiving its answer costs no thread hand-off in the server process (a
+``ProcessPoolExecutor`` needs a manager thread and a feeder thread per request, and the
+GIL hand-offs between them and the loop cost more than the IPC itself).
+
+Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
+runs one race at a time (the rest wait in a FIFO queue, bounded by the server's in-flight
+limits); a race over its limit is stopped by the worker itself (``timeout``) and, as a
+backstop, a worker silent for ``limit + 5 s`` is killed; a worker that dies (crash,
+kill -9) is detected by EOF on its socket or its process sentinel, the race it was
+running fails with :class:`WorkerCrashed`, and a replacement is started.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import logging
+import multiprocessing
+import pickle
+import socket
+import time
+from typing import Any
+
+from . import worker
+from .logs import log_event
+
+_FRAME = worker.FRAME
+#: Extra time past the race limit before the parent gives up on a silent worker.
+BACKSTOP_S = 5.0
+
+
+class WorkerCrashed(Exception):
+    """The worker process running the race died."""
+
+
+class WorkerError(Exception):
+    """The race raised an unexpected exception in the worker; the message is its
+    traceback (for the log, never for clients)."""
+
+
+class _Job:
+    __slots__ = ("frame", "future", "timeout_s", "timer")
+
+    def __init__(self, frame: bytes, future: asyncio.Future[dict[str, Any]],
+                 timeout_s: float) -> None:
+        self.frame, self.future, self.timeout_s = frame, future, timeout_s
+        self.timer: asyncio.TimerHandle | None = None
+
+
+class _Worker(asyncio.Protocol):
+    """One worker process and the parent's end of its socket."""
+
+    def __init__(self, pool: "WorkerPool", proc: Any) -> None:
+        self.pool, self.proc = pool, proc
+        self.pid: int | None = proc.pid
+        self.transport: asyncio.Transport | None = None
+        self.job: _Job | None = None
+        self.alive = True
+        self.ready: asyncio.Future[int] = pool._loop.create_future()
+        self._buf = bytearray()
+
+    # asyncio.Protocol
+    def connection_made(self, transport: asyncio.BaseTransport) -> None:
+        self.transport = transport  # type: ignore[assignment]
+
+    def data_received(self, data: bytes) -> None:
+        buf = self._buf
+        buf += data
+        while len(buf) >= _FRAME.size:
+            (n,) = _FRAME.unpack_from(buf)
+            end = _FRAME.size + n
+            if len(buf) < end:
+                break
+            msg = pickle.loads(bytes(buf[_FRAME.size:end]))
+            del buf[:end]
+            self.pool._on_message(self, msg)
+
+    def eof_received(self) -> bool | None:
+        return None  # close the transport -> connection_lost
+
+    def connection_lost(self, exc: Exception | None) -> None:
+        self.pool._on_lost(self)
+
+
+class WorkerPool:
+    """``size`` warmed-up race processes fed from one FIFO queue, all on the loop."""
+
+    def __init__(self, size: int, mp_context: str, ready_timeout_s: float = 300.0) -> None:
+        self.size, self.context_name = size, mp_context
+        self.ready_timeout_s = ready_timeout_s
+        self._ctx = multiprocessing.get_context(mp_context)
+        if mp_context == "forkserver":
+            self._ctx.set_forkserver_preload(["server.warm"])
+        self._loop = asyncio.get_running_loop()
+        self._workers: set[_Worker] = set()
+        self._idle: list[_Worker] = []
+        self._queue: collections.deque[_Job] = collections.deque()
+        self._closing = False
+        self._started = False
+        self._respawns: set[asyncio.Task[None]] = set()
+
+    # --- lifecycle -----------------------------------------------------------------
+
+    async def _spawn(self) -> _Worker:
+        parent, child = socket.socketpair()
+        try:
+            proc = self._ctx.Process(target=worker.serve, args=(child,), daemon=True,
+                                     name="racebound-worker")
+            # start() talks to the forkserver (or forks+execs): keep it off the loop.
+            await self._loop.run_in_executor(None, proc.start)
+        except BaseException:
+            parent.close()
+            raise
+        finally:
+            child.close()  # only the worker holds its end: its death is EOF here
+        w = _Worker(self, proc)
+        self._workers.add(w)
+        try:
+            await self._loop.connect_accepted_socket(lambda: w, parent)
+        except BaseException:
+            parent.close()
+            self._workers.discard(w)
+            proc.kill()
+            raise
+        # The sentinel turns readable when the process exits, however it exits.
+        self._loop.add_reader(proc.sentinel, self._on_exit, w)
+        return w
+
+    async def start(self) -> None:
+        """Start the workers and return once every one has warmed up (or raise)."""
+        t0 = time.perf_counter()
+        try:
+            workers = [await self._spawn() for _ in range(self.size)]
+            pids = await asyncio.wait_for(asyncio.gather(*(w.ready for w in workers)),
+                                          self.ready_timeout_s)
+        except BaseException:
+            await self.close()
+            raise
+        self._started = True
+        log_event("workers_ready", workers=self.size, pids=sorted(pids),
+                  context=self.context_name, startup_s=round(time.perf_counter() - t0, 3))
+
+    async def close(self, grace_s: float = 2.0) -> None:
+        """Cancel queued races, tell every worker to exit (EOF), give a worker still in
+        a race ``grace_s``, then kill it."""
+        self._closing = True
+        for task in list(self._respawns):
+            task.cancel()
+        while self._queue:
+            self._queue.popleft().future.cancel()
+        workers = list(self._workers)
+        for w in workers:
+            if w.transport is not None:
+                w.transport.close()
+        for w in workers:
+            await self._loop.run_in_executor(None, w.proc.join, grace_s)
+            if w.proc.is_alive():
+                w.proc.kill()
+                await self._loop.run_in_executor(None, w.proc.join, grace_s)
+            self._forget(w)
+
+    # --- work ----------------------------------------------------------------------
+
+    def submit(self, spec: dict[str, Any], timeout_s: float) -> asyncio.Future[dict[str, Any]]:
+        """Queue one race; the future gets ``run_spec``'s output or raises
+        ``worker.RaceRejected``, ``worker.RaceTimeout``, :class:`WorkerCrashed` or
+        :class:`WorkerError`. Cancelling it before dispatch drops the race."""
+        fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
+        if self._closing:
+            fut.set_exception(WorkerCrashed("the pool is closed"))
+            return fut
+        data = pickle.dumps((spec, timeout_s), protocol=pickle.HIGHEST_PROTOCOL)
+        self._queue.append(_Job(_FRAME.pack(len(data)) + data, fut, timeout_s))
+        self._pump()
+        return fut
+
+    def _pump(self) -> None:
+        queue, idle = self._queue, self._idle
+        while queue and idle:
+            job = queue.popleft()
+            if job.future.done():  # cancelled while queued
+                continue
+            w = idle.pop()
+            w.job = job
+            assert w.transport is not None
+            w.transport.write(job.frame)
+            job.timer = self._loop.call_later(job.timeout_s + BACKSTOP_S, self._expire, w, job)
+
+    def _on_message(self, w: _Worker, msg: tuple[str, Any]) -> None:
+        kind, value = msg
+        if kind == "ready":
+            w.pid = value
+            if not w.ready.done():
+                w.ready.set_result(value)
+            if w.alive:
+                self._idle.append(w)
+                self._pump()
+            return
+        job, w.job = w.job, None
+        if job is not None:
+            if job.timer is not None:
+                job.timer.cancel()
+            fut = job.future
+            if not fut.done():
+                if kind == "ok":
+                    fut.set_result(value)
+                elif kind == "rejected":
+                    fut.set_exception(worker.RaceRejected(value))
+                elif kind == "timeout":
+                    fut.set_exception(worker.RaceTimeout())
+                else:
+                    fut.set_exception(WorkerError(value))
+        if w.alive:
+            self._idle.append(w)
+            self._pump()
+
+    def _expire(self, w: _Worker, job: _Job) -> None:
+        """Backstop: the worker did not answer within limit + BACKSTOP_S; kill it."""
+        if w.job is not job:
+            return
+        log_event("worker_unresponsive", level=logging.ERROR, pid=w.pid,
+                  limit_s=job.timeout_s)
+        w.job = None
+        if not job.future.done():
+            job.future.set_exception(worker.RaceTimeout())
+        with contextlib.suppress(Exception):
+            w.proc.kill()
+        self._on_lost(w)
+
+    def _on_exit(self, w: _Worker) -> None:
+        self._on_lost(w)
+
+    def _on_lost(self, w: _Worker) -> None:
+        """The worker is gone (EOF, exited or killed): fail its race, replace it."""
+        if not w.alive:
+            return
+        w.alive = False
+        with contextlib.suppress(ValueError):
+            self._idle.remove(w)
+        job, w.job = w.job, None
+        if job is not None:
+            if job.timer is not None:
+                job.timer.cancel()
+            if not job.future.done():
+                job.future.set_exception(WorkerCrashed(f"worker {w.pid} died"))
+        warmed = w.ready.done() and not w.ready.cancelled() and w.ready.exception() is None
+        if not w.ready.done():
+            w.ready.set_exception(WorkerCrashed(f"worker {w.pid} died while warming up"))
+        self._forget(w)
+        if self._closing:
+            return  # close() joins (and if need be kills) every worker
+        with contextlib.suppress(Exception):
+            w.proc.kill()  # no-op if it already exited
+        # Reap it off the loop (it has exited or was just killed).
+        self._loop.run_in_executor(None, w.proc.join, 5.0)
+        if self._started:
+            log_event("worker_lost", level=logging.ERROR, pid=w.pid,
+                      exitcode=w.proc.exitcode, replacing=True)
+            self._schedule_replace(warming_failed=not warmed)
+
+    def _forget(self, w: _Worker) -> None:
+        self._workers.discard(w)
+        with contextlib.suppress(Exception):
+            self._loop.remove_reader(w.proc.sentinel)
+        if w.transport is not None:
+            w.transport.close()
+
+    async def _replace(self, warming_failed: bool) -> None:
+        if warming_failed:
+            await asyncio.sleep(1.0)  # a worker that cannot warm up: do not spin
+        try:
+            w = await self._spawn()
+        except asyncio.CancelledError:
+            raise
+        except Exception:
+            log_event("worker_replace_failed", level=logging.ERROR, exc_info=True)
+            self._schedule_replace(warming_failed=True)
+            return
+        try:
+            pid = await asyncio.wait_for(asyncio.shield(w.ready), self.ready_timeout_s)
+        except asyncio.CancelledError:
+            raise
+        except Exception:  # died (already replaced by _on_lost) or never got ready
+            if w.alive:
+                with contextlib.suppress(Exception):
+                    w.proc.kill()
+                self._on_lost(w)  # schedules the next attempt
+            return
+        log_event("worker_replaced", pid=pid)
+
+    def _schedule_replace(self, warming_failed: bool) -> None:
+        if self._closing:
+            return
+        task = asyncio.ensure_future(self._replace(warming_failed))
+        self._respawns.add(task)
+        task.add_done_callback(self._respawns.discard)
+
+    # --- introspection -------------------------------------------------------------
+
+    @property
+    def pids(self) -> list[int]:
+        return sorted(w.pid for w in self._workers if w.pid is not None)
+
+    @property
+    def processes(self) -> list[Any]:
+        return [w.proc for w in self._workers]
+
+
+__all__ = ["BACKSTOP_S", "WorkerCrashed", "WorkerError", "WorkerPool"]

@@ -1,0 +1,85 @@
+"""The worker pool: a killed worker fails only its own race and is replaced; the per-race
+limit answers ``timeout``; a stopped server leaves no worker behind."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from websockets.asyncio.client import connect
+
+from server import Limits
+from server_support import ServerThread, run_msg
+
+pytestmark = pytest.mark.timeout(120)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead too
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
+    with ServerThread(tmp_path / "w.sqlite", workers=1) as st:
+        assert st.srv is not None and st.srv._pool is not None
+        [victim] = st.srv._pool.pids
+
+        async def main() -> list[dict[str, Any]]:
+            async with connect(st.url) as ws:
+                # full races with features: long enough to kill the worker mid-race
+                for i in range(3):
+                    await ws.send(json.dumps(run_msg(f"k{i}", [1.0, 0.03 * i, 0.3],
+                                                     metrics=[], features=True,
+                                                     no_cache=True)))
+                await asyncio.sleep(0.002)
+                os.kill(victim, signal.SIGKILL)
+                replies = [json.loads(await asyncio.wait_for(ws.recv(), 60)) for _ in range(3)]
+                await ws.send(json.dumps(run_msg("after", [1.0, 0.5, 0.5], no_cache=True)))
+                replies.append(json.loads(await asyncio.wait_for(ws.recv(), 60)))
+                return replies
+        replies = asyncio.run(asyncio.wait_for(main(), 90))
+        by_id = {r["id"]: r for r in replies}
+        assert set(by_id) == {"k0", "k1", "k2", "after"}
+        failed = [r for r in replies if r["type"] == "error"]
+        # the race on the killed worker failed; the queued ones ran on the replacement
+        assert len(failed) == 1 and all(r["code"] == "race_failed" for r in failed)
+        assert by_id["after"]["type"] == "result"
+        pids = st.srv._pool.pids
+        assert len(pids) == 1 and pids != [victim]
+    assert not _alive(victim)
+    deadline = time.monotonic() + 10
+    while _alive(pids[0]) and time.monotonic() < deadline:
+        time.sleep(0.05)  # bounded wait for the stopped pool's worker to be reaped
+    assert not _alive(pids[0])
+
+
+def test_race_over_its_limit_is_answered_timeout(tmp_path: Path) -> None:
+    with ServerThread(tmp_path / "t.sqlite", workers=1,
+                      limits=Limits(race_timeout_s=0.0005)) as st:
+        async def main() -> dict[str, Any]:
+            async with connect(st.url) as ws:
+                await ws.send(json.dumps(run_msg("slow", metrics=[], features=True,
+                                                 no_cache=True)))
+                return json.loads(await asyncio.wait_for(ws.recv(), 30))
+        reply = asyncio.run(main())
+        assert (reply["type"], reply["code"]) == ("error", "timeout")
+
+        async def after() -> dict[str, Any]:  # the worker is still serving
+            async with connect(st.url) as ws:
+                await ws.send(json.dumps(run_msg("again", metrics=[], features=True,
+                                                 no_cache=True)))
+                return json.loads(await asyncio.wait_for(ws.recv(), 30))
+        assert asyncio.run(after())["code"] == "timeout"
