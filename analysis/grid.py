@@ -336,10 +336,13 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
 
         def commit() -> None:
             if buffer:
-                run.write_chunk(races_table(buffer), features_table(buffer, columns)
-                                if features else None)
-                report.ran += len(buffer)
+                rows = buffer[:]
+                # emptied first: a Ctrl-C landing inside the write must not make the
+                # ``finally`` below write these rows a second time
                 buffer.clear()
+                run.write_chunk(races_table(rows), features_table(rows, columns)
+                                if features else None)
+                report.ran += len(rows)
 
         try:
             for row in runner(todo, fingerprint, features):
@@ -351,6 +354,8 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
             report.interrupted = True
         finally:
             commit()
+            # counted from what landed: exact even if an interrupt split a commit
+            report.ran = len(run.completed_keys() - done)
             report.elapsed_s = time.perf_counter() - start
             bar.close()
     return report

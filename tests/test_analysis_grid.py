@@ -241,3 +241,26 @@ def test_grid_bad_arguments_exit_2_with_one_line(tmp_path, args, message):
     out = racebound("grid", str(tmp_path / "r"), "--planners", "scalar", *args)
     assert out.returncode == 2 and message in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_an_interrupt_during_a_chunk_write_commits_it_once(tmp_path, monkeypatch):
+    spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",))
+    real = RunDir.write_chunk
+    calls = []
+
+    def write_then_interrupt(self, races, features=None):
+        seq = real(self, races, features)
+        calls.append(seq)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # Ctrl-C just after the second chunk landed
+        return seq
+
+    monkeypatch.setattr(RunDir, "write_chunk", write_then_interrupt)
+    report = run_grid(tmp_path, spec, workers=1, chunk_size=3, progress=False)
+    assert report.interrupted and report.ran == 6
+    races = load_races(tmp_path)
+    assert len(races) == 6 and races["key"].is_unique
+    monkeypatch.undo()
+    again = run_grid(tmp_path, spec, workers=1, chunk_size=3, progress=False)
+    assert (again.ran, again.skipped) == (2, 6)
+    assert load_races(tmp_path)["key"].is_unique
