@@ -59,6 +59,16 @@ def register(sub: Any) -> None:
     g.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
     g.add_argument("--workers", type=_positive, default=None,
                    help="local worker processes (default: CPU count)")
+    g.add_argument("--server", action="append", default=[], metavar="URL",
+                   help="run the races through this running validation server instead of "
+                        "the local pool (repeatable: work is spread over all of them, and a "
+                        "dropped server's races are retried on the others; token: "
+                        "$RACEBOUND_TOKEN)")
+    g.add_argument("--store", default=None, metavar="PATH_OR_DSN",
+                   help="with --server: the sample store those servers log to (SQLite path "
+                        "or postgresql:// DSN); the features table is read from it")
+    g.add_argument("--window", type=_positive, default=8,
+                   help="with --server: run requests in flight per server (default 8)")
     g.add_argument("--chunk", type=_positive, default=100,
                    help="races per committed Parquet part (default 100)")
     g.add_argument("--limit", type=_positive, default=None,
@@ -102,27 +112,71 @@ def _check_planners(planners: Sequence[str], solver: str | None, g: int) -> None
 
 
 def grid_command(args: argparse.Namespace) -> int:
+    import sys
+
     from .cli import UsageError
     from .grid import load_races, run_grid
     from .tables import table_one
 
+    runner = None
+    features = not args.no_features
     try:
         spec = grid_spec_from_args(args)
         _check_planners(spec.planners, spec.solver, len(spec.thetas))
-        done = run_grid(args.run_dir, spec, features=not args.no_features,
-                        workers=args.workers, chunk_size=args.chunk, limit=args.limit,
+        if args.server:
+            runner, features = _server_runner(args, spec, features)
+        elif args.store is not None:
+            raise AnalysisError("--store is for --server runs (the local pool writes the "
+                                "features itself)")
+        done = run_grid(args.run_dir, spec, features=features, workers=args.workers,
+                        runner=runner, chunk_size=args.chunk, limit=args.limit,
                         progress=not args.no_progress)
         races = load_races(args.run_dir)
     except AnalysisError as exc:
         raise UsageError(str(exc)) from None
     rate = done.ran / done.elapsed_s if done.elapsed_s > 0 else 0.0
+    how = (f"{len(args.server)} server{'s' if len(args.server) != 1 else ''}" if runner
+           else f"{done.workers} worker{'s' if done.workers != 1 else ''}")
     print(f"grid {args.run_dir}: {done.ran} races run ({rate:.1f}/s, {done.elapsed_s:.1f} s, "
-          f"{done.workers} worker{'s' if done.workers != 1 else ''}), {done.skipped} already "
+          f"{how}), {done.skipped} already "
           f"there, {done.total} in this grid, {len(races)} in the run directory"
           + (" -- interrupted; run again to resume" if done.interrupted else ""))
+    if runner is not None:
+        for r in runner.reports.values():
+            print(f"  server {r.url}: {r.answered} answered, {r.retried} retried"
+                  + ("" if r.alive else f" (lost: {r.last_error})"))
+        if runner.errors:
+            print(f"racebound grid: {len(runner.errors)} race(s) failed on the servers and were"
+                  f" not written (run again to retry); first: {runner.errors[0]}",
+                  file=sys.stderr)
     print()
     print(table_one(races).to_text())
-    return 130 if done.interrupted else 0
+    if done.interrupted:
+        return 130
+    return 1 if runner is not None and runner.errors else 0
+
+
+def _server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple[Any, bool]:
+    """The runner for ``--server``, checked against every server before anything is
+    written; and whether the features table can be written (it needs ``--store``)."""
+    import sys
+
+    from sim import DEFAULT_CONFIG
+
+    from .grid_server import ServerRunner
+
+    if args.workers is not None:
+        raise AnalysisError("--workers is for the local pool; the servers have their own")
+    runner = ServerRunner(args.server, args.store, window=args.window,
+                          log_features=features)
+    runner.check_store()
+    runner.probe(spec.tasks(), DEFAULT_CONFIG.fingerprint())
+    if features and args.store is None:
+        print("racebound grid: writing the races table only: the features table is read from "
+              "the servers' sample store, give --store PATH_OR_DSN (the store they log to)",
+              file=sys.stderr)
+        features = False
+    return runner, features
 
 
 def register_report(sub: Any) -> None:

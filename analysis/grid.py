@@ -32,7 +32,7 @@ import os
 import time
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -150,26 +150,45 @@ class RaceRow:
     actions: np.ndarray | None = None
 
 
+def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
+             cost_structure: str, weights: Sequence[float], classifications: Mapping[str, bool],
+             outcome: sim.Outcome, rounds: int, fingerprint: str, elapsed_ms: float
+             ) -> dict[str, Any]:
+    """The races-table row of one race, from plain values (a local ``RaceResult`` or a
+    server's ``result`` message: both paths build their rows here)."""
+    o = outcome
+    objectives = get_cost_structure(cost_structure).objectives
+    row: dict[str, Any] = {
+        "key": key, "scenario": scenario, "planner": planner,
+        "solver": solver or "", "cost_structure": cost_structure,
+    }
+    for i, w in enumerate(weights, start=1):
+        row[f"theta{i}"] = float(w)
+    row.update({f"success_{m}": bool(classifications[m]) for m in sim.METRICS})
+    row.update({"passed": bool(o.passed), "out_of_bounds": bool(o.out_of_bounds),
+                "collision": bool(o.collision), "min_distance": float(o.min_distance),
+                "lead_fraction": float(o.lead_fraction)})
+    row.update({f"realised_{name}": float(c) for name, c in zip(objectives, o.realised_costs)})
+    row.update({"adjustments": int(o.adjustments), "rounds": int(rounds),
+                "fingerprint": fingerprint, "elapsed_ms": float(elapsed_ms)})
+    return row
+
+
 def result_row(task: RaceTask, key: str, result: RaceResult, elapsed_ms: float
                ) -> dict[str, Any]:
-    """The races-table row of one race."""
-    o = result.outcome
-    objectives = get_cost_structure(result.cost_structure).objectives
-    row: dict[str, Any] = {
-        "key": key, "scenario": result.scenario, "planner": result.planner,
-        "solver": result.solver or "", "cost_structure": result.cost_structure,
-    }
-    for i, w in enumerate(result.weights, start=1):
-        row[f"theta{i}"] = float(w)
-    cls = result.classifications
-    row.update({f"success_{m}": bool(cls[m]) for m in sim.METRICS})
-    row.update({"passed": o.passed, "out_of_bounds": o.out_of_bounds,
-                "collision": o.collision, "min_distance": o.min_distance,
-                "lead_fraction": o.lead_fraction})
-    row.update({f"realised_{name}": float(c) for name, c in zip(objectives, o.realised_costs)})
-    row.update({"adjustments": int(o.adjustments), "rounds": len(result.rounds),
-                "fingerprint": result.fingerprint, "elapsed_ms": float(elapsed_ms)})
-    return row
+    """The races-table row of one race run here."""
+    return race_row(key, scenario=result.scenario, planner=result.planner,
+                    solver=result.solver, cost_structure=result.cost_structure,
+                    weights=result.weights, classifications=result.classifications,
+                    outcome=result.outcome, rounds=len(result.rounds),
+                    fingerprint=result.fingerprint, elapsed_ms=elapsed_ms)
+
+
+def race_features(record: "sim.FeatureRecord") -> tuple[np.ndarray, np.ndarray]:
+    """A race's (R, F) float32 per-round feature matrix and (R, 2) int16 actions, as the
+    features table stores them."""
+    _, matrix = record.round_table()
+    return matrix.astype(np.float32), record.actions.astype(np.int16)
 
 
 def run_one(task: RaceTask, fingerprint: str, features: bool = True) -> RaceRow:
@@ -180,9 +199,7 @@ def run_one(task: RaceTask, fingerprint: str, features: bool = True) -> RaceRow:
     elapsed = (time.perf_counter() - start) * 1e3
     out = RaceRow(result_row(task, task.key(fingerprint), result, elapsed))
     if features and result.features is not None:
-        _, matrix = result.features.round_table()
-        out.features = matrix.astype(np.float32)
-        out.actions = result.features.actions.astype(np.int16)
+        out.features, out.actions = race_features(result.features)
     return out
 
 
