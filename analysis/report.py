@@ -40,8 +40,10 @@ DEVIATIONS = (
     "not; and in the vector method an objective constant over the candidates marks no "
     "row as worst, and identical opponent actions count as one (read literally, both "
     "rules switch the method off in most rounds of this game).",
-    "SHAP entropy depends on the surrogate (here bounded random forests, max_features="
-    "sqrt, which spread importance over correlated cost entries and so raise entropy) "
+    "SHAP entropy depends on the surrogate (here bounded random forests trying 30 % of "
+    "the features per split; forests spread importance over correlated cost entries, "
+    "which raises entropy: on the paper grid, sqrt(features) per split gave ~5.5 nats, "
+    "30 % ~4.6, all features ~3.9) "
     "and on the feature set (496 per-round features for the action target), so it is "
     "comparable between our planners more than with the paper's figures.",
 )
