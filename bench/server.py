@@ -63,6 +63,54 @@ def store_commit_ms(n: int = 200) -> float:
         return (time.perf_counter() - t0) / n * 1e3
 
 
+def own_work_us(n: int = 300) -> dict[str, float]:
+    """The server's own per-request work, no sockets or processes: parse and validate the
+    frame, build the cache key, sample and result frame, format the log line, commit the
+    row (SQLite, one transaction each). Median microseconds per part."""
+    import io
+    import logging
+
+    from server import protocol as P
+    from server.app import _new_sample, _result_frame
+    from server.limits import DEFAULT_LIMITS
+    from server.logs import JsonFormatter
+    from server.store import cache_key, open_store
+    from server.worker import run_spec
+
+    catalog = P.Catalog.from_registries()
+    spec_dict = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
+                 "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": [],
+                 "features": False}
+    out = run_spec(spec_dict, None)
+    handler = logging.StreamHandler(io.StringIO())
+    handler.setFormatter(JsonFormatter())
+    parts: dict[str, list[float]] = {"parse+validate": [], "sample+frame": [], "log": [],
+                                     "commit": []}
+    with tempfile.TemporaryDirectory() as d, open_store(Path(d) / "own.sqlite") as store:
+        for i in range(n):
+            frame = json.dumps({"type": "run", "id": f"r{i}", "scenario": "inside_edge",
+                                "planner": "scalar", "weights": [1.0, 0.25 + 1e-4 * i, 0.25],
+                                "exploration": "bench", "phase": "BE"})
+            t0 = time.perf_counter()
+            req = P.parse_message(frame, DEFAULT_LIMITS)
+            spec = P.check_run(req, catalog, DEFAULT_LIMITS)  # type: ignore[arg-type]
+            t1 = time.perf_counter()
+            key = cache_key("f", spec.scenario, spec.planner, spec.solver, spec.cost_structure,
+                            spec.weights, spec.metrics, spec.features)
+            sample = _new_sample(key, "f", "c", req, spec, out)  # type: ignore[arg-type]
+            _result_frame(req.id, sample, False)  # type: ignore[union-attr]
+            t2 = time.perf_counter()
+            handler.emit(logging.LogRecord("racebound.server", logging.INFO, __file__, 0,
+                                           "sample", None, None))
+            t3 = time.perf_counter()
+            store.record([sample])
+            t4 = time.perf_counter()
+            for name, a, b in (("parse+validate", t0, t1), ("sample+frame", t1, t2),
+                               ("log", t2, t3), ("commit", t3, t4)):
+                parts[name].append((b - a) * 1e6)
+    return {k: float(np.median(v)) for k, v in parts.items()}
+
+
 def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], str]:
     log = store.with_suffix(".log")
     with open(log, "wb") as fh:
@@ -142,6 +190,12 @@ def main() -> None:
           f"mean {bare.mean():.2f} ms (1 core: {1e3 / bare.mean():.0f} races/s)")
     print(f"SQLite commit (WAL, synchronous=NORMAL), one row per transaction: "
           f"{store_commit_ms():.3f} ms")
+    own = own_work_us()
+    total = sum(own.values())
+    print("server's own work per request, no sockets (median us): " + ", ".join(
+        f"{k} {v:.0f}" for k, v in own.items()) + f"; total {total:.0f} us = "
+        f"{100 * total / (1e3 * bare_p50):.1f}% of the race (the rest of the round-trip "
+        "overhead below is websocket transport, the event loop and worker IPC)")
     rates: dict[int, dict[int, float]] = {}
     for workers in args.workers:
         with tempfile.TemporaryDirectory() as d:
