@@ -55,6 +55,7 @@ def wide_features(run: RunDir, keys: Sequence[str] | None = None) -> FeatureMatr
     """One row per race (every round side by side, the paper's ~15k names), for races
     that all ran the same number of rounds; rows follow ``keys`` when given."""
     long = round_features(run, keys)
+    assert long.rounds is not None
     order = np.lexsort((long.rounds, long.keys))
     race_keys, starts, counts = np.unique(long.keys[order], return_index=True,
                                           return_counts=True)

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import io
-from typing import Sequence
+from typing import Any, Sequence
 
 import matplotlib
 
@@ -114,21 +114,21 @@ def _scatter(ax: plt.Axes, view: ExplorationView,
         for cls, colour in ((True, "#2ca02c"), (False, "#d62728")):
             pts = view.points[view.classes == cls][:, sel]
             if len(pts):
-                ax.scatter(*pts.T, s=5, c=colour, alpha=0.35,
+                ax.scatter(*pts.T, s=5, c=colour, alpha=0.35,  # type: ignore[misc]
                            label="success" if cls else "failure")
     if overlay is not None and len(overlay[0]):
-        pts, cls = overlay
-        ax.scatter(*pts[:, sel].T, s=18, marker="s", facecolors="none",
-                   edgecolors=np.where(cls, "#2ca02c", "#d62728"), linewidths=0.7,
-                   label="grid")
+        pts, outcome = overlay
+        edges = [("#2ca02c" if ok else "#d62728") for ok in outcome]
+        ax.scatter(*pts[:, sel].T, s=18, marker="s", facecolors="none",  # type: ignore[misc]
+                   edgecolors=edges, linewidths=0.7, label="grid")
     if len(view.boundary_points):
         b = view.boundary_points[:, sel]
-        ax.scatter(*b.T, s=8, c="#1f3b73", label="boundary")
+        ax.scatter(*b.T, s=8, c="#1f3b73", label="boundary")  # type: ignore[misc]
         if len(view.surface):
             n = view.surface[:, sel] * 0.05
-            ax.quiver(*b.T, *n.T, color="#1f3b73", linewidth=0.5,
-                      **({} if len(sel) == 3 else {"angles": "xy", "scale_units": "xy",
-                                                    "scale": 1, "width": 0.003}))
+            style: dict[str, Any] = ({} if len(sel) == 3 else {
+                "angles": "xy", "scale_units": "xy", "scale": 1, "width": 0.003})
+            ax.quiver(*b.T, *n.T, color="#1f3b73", linewidth=0.5, **style)
     if len(sel) == 2:
         ax.legend(fontsize=6, loc="upper right")
 

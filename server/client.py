@@ -55,7 +55,8 @@ class Client:
         try:
             async for frame in self.ws:
                 msg = json.loads(frame)
-                fut = self._waiting.pop(msg.get("id"), None) if isinstance(msg, dict) else None
+                fut = (self._waiting.pop(str(msg.get("id")), None) if isinstance(msg, dict)
+                       else None)
                 if fut is not None and not fut.done():
                     fut.set_result(msg)
                 else:

@@ -107,8 +107,8 @@ class WorkerPool:
     async def _spawn(self) -> _Worker:
         parent, child = socket.socketpair()
         try:
-            proc = self._ctx.Process(target=worker.serve, args=(child,), daemon=True,
-                                     name="racebound-worker")
+            proc = self._ctx.Process(  # type: ignore[attr-defined]
+                target=worker.serve, args=(child,), daemon=True, name="racebound-worker")
             # start() talks to the forkserver (or forks+execs): keep it off the loop.
             await self._loop.run_in_executor(None, proc.start)
         except BaseException:

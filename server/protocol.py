@@ -376,7 +376,8 @@ def json_schemas() -> dict[str, Any]:
               "stats": StatsReply, "pong": Pong}
     return {"protocol": PROTOCOL_VERSION, "path": PATH,
             "client": client,
-            "server": {name: m.model_json_schema(by_alias=True) for name, m in server.items()},
+            "server": {name: m.model_json_schema(by_alias=True)  # type: ignore[attr-defined]
+                       for name, m in server.items()},
             "error_codes": ERROR_CODES,
             "close_codes": {str(k): v for k, v in CLOSE_CODES.items()}}
 

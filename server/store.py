@@ -90,7 +90,7 @@ def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
 
 def encode_features(arrays: dict[str, np.ndarray]) -> bytes:
     buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
+    np.savez_compressed(buf, **arrays)  # type: ignore[arg-type]  # numpy's stub
     return buf.getvalue()
 
 
