@@ -165,7 +165,7 @@ def fit_and_explain(X: np.ndarray, y: np.ndarray, kind: str, *,
     if len(X) != len(y) or len(X) < 8:
         raise AnalysisError(f"need at least 8 rows with targets, got {len(X)}")
     if kind == "classification" and len(np.unique(y)) < 2:
-        raise AnalysisError(f"the target has a single class ({y[0]!r}) in these races")
+        raise AnalysisError(f"the target has a single class ({y.tolist()[0]!r}) in these races")
     if kind == "regression" and np.ptp(y.astype(float)) == 0:
         raise AnalysisError("the target is constant in these races")
     rng = np.random.default_rng(settings.seed)
