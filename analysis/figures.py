@@ -104,6 +104,7 @@ def boundary_view(view: ExplorationView, overlay: tuple[np.ndarray, np.ndarray] 
         ax3.set_ylabel(names[1])
         ax3.set_zlabel(names[2])
     fig.suptitle(view.name)
+    fig.subplots_adjust(wspace=0.32)  # room for each projection's y label
     return png(fig)
 
 
