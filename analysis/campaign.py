@@ -30,6 +30,7 @@ from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
 from sembas_client.remote import RemoteError
 
+from .errors import AnalysisError
 from .explore import ExplorationSpec, exploration_files, explore_many
 from .progress import Progress
 from .report import campaign_views, table_two
@@ -131,7 +132,10 @@ def campaign_command(args: argparse.Namespace) -> int:
     for s in specs:
         check_spec(s)
     run_dir = Path(args.run_dir)
-    RunDir.open(run_dir)
+    try:
+        RunDir.open(run_dir)
+    except AnalysisError as exc:
+        raise UsageError(str(exc)) from None
     try:
         summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
                                window=args.window, quiet=args.quiet)
@@ -150,7 +154,7 @@ def campaign_command(args: argparse.Namespace) -> int:
 
 
 def register(sub: Any) -> None:
-    from .explore import add_spec_arguments
+    from .explore import add_spec_arguments, positive_int
 
     p = sub.add_parser(
         "campaign", help="the paper's 24 explorations (scenario x planner x outcome)",
@@ -162,7 +166,7 @@ def register(sub: Any) -> None:
     p.add_argument("--scenarios", default=",".join(sim.SCENARIOS))
     p.add_argument("--planners", default=",".join(PLANNERS))
     p.add_argument("--metrics", default=",".join(METRICS))
-    p.add_argument("--window", type=int, default=16,
+    p.add_argument("--window", type=positive_int, default=16,
                    help="requests in flight per server connection (default %(default)s)")
     add_spec_arguments(p, choose_case=False)
     p.set_defaults(func=campaign_command)

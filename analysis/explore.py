@@ -243,6 +243,19 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
 # ---------------------------------------------------------------------------- CLI
 
 
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    import argparse
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    return value
+
+
 def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
     """Options selecting what to explore and the method's budgets (paper defaults);
     without ``choose_case`` the scenario, planner and metric are left to the caller."""
@@ -260,7 +273,7 @@ def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
                    help="boundary points to find (default %(default)s)")
     p.add_argument("--jump-distance", type=float, default=d.jump_distance,
                    help="adherence step d in normalised units (default %(default)s)")
-    p.add_argument("--max-samples", type=int, default=None,
+    p.add_argument("--max-samples", type=positive_int, default=None,
                    help="stop after this many classifications (resumable)")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
     p.add_argument("--sampler", default=d.global_sampler, choices=("uniform", "sobol", "halton"),
@@ -269,7 +282,7 @@ def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
                    help="do not log per-round features with the samples")
     p.add_argument("--server", action="append", default=[], metavar="URL",
                    help="use running servers (repeatable) instead of an embedded one")
-    p.add_argument("--workers", type=int, default=None,
+    p.add_argument("--workers", type=positive_int, default=None,
                    help="race processes of the embedded server (default: cores)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 

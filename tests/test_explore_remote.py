@@ -125,6 +125,8 @@ def test_explore_command_small_run(tmp_path):
     (["--planner", "vector", "--solver", "magic"], "unknown solver"),
     (["--jump-distance", "-1"], "jump_distance"),
     (["--server", "ws://127.0.0.1:9/v1", "--planner", "scalar"], "unreachable"),
+    (["--workers", "0"], "expected at least 1"),
+    (["--max-samples", "many"], "expected a whole number"),
 ])
 def test_explore_bad_arguments_exit_2(tmp_path, args, message):
     out = racebound("explore", *args, "--out", "run", "--quiet", cwd=tmp_path)
