@@ -154,7 +154,8 @@ def campaign_command(args: argparse.Namespace) -> int:
 
 
 def register(sub: Any) -> None:
-    from .explore import add_spec_arguments, positive_int
+    from .cli import positive_int
+    from .explore import add_spec_arguments
 
     p = sub.add_parser(
         "campaign", help="the paper's 24 explorations (scenario x planner x outcome)",

@@ -7,6 +7,7 @@ import math
 from pathlib import Path
 from typing import Any, Sequence
 
+from .cli import positive_int
 from .errors import AnalysisError
 
 
@@ -28,16 +29,6 @@ def _names(text: str) -> tuple[str, ...]:
     return names
 
 
-def _positive(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
-    return value
-
-
 def register(sub: Any) -> None:
     g = sub.add_parser(
         "grid", help="run the paper's grid search into a resumable run directory",
@@ -45,7 +36,7 @@ def register(sub: Any) -> None:
                     "125 x 4 x 2) in parallel into RUN_DIR, skipping races already there, "
                     "and print Table I beside the paper's figures.")
     g.add_argument("run_dir", metavar="RUN_DIR", type=Path)
-    g.add_argument("--size", type=_positive, default=5,
+    g.add_argument("--size", type=positive_int, default=5,
                    help="values per weight axis (default 5: theta1 linspace(0.001, 1), "
                         "theta2, theta3 linspace(0, 1))")
     for i in (1, 2, 3):
@@ -57,7 +48,7 @@ def register(sub: Any) -> None:
                    help="attacker planners (default: scalar,vector)")
     g.add_argument("--cost-structure", default="radial")
     g.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
-    g.add_argument("--workers", type=_positive, default=None,
+    g.add_argument("--workers", type=positive_int, default=None,
                    help="local worker processes (default: CPU count)")
     g.add_argument("--server", action="append", default=[], metavar="URL",
                    help="run the races through this running validation server instead of "
@@ -67,11 +58,11 @@ def register(sub: Any) -> None:
     g.add_argument("--store", default=None, metavar="PATH_OR_DSN",
                    help="with --server: the sample store those servers log to (SQLite path "
                         "or postgresql:// DSN); the features table is read from it")
-    g.add_argument("--window", type=_positive, default=8,
+    g.add_argument("--window", type=positive_int, default=8,
                    help="with --server: run requests in flight per server (default 8)")
-    g.add_argument("--chunk", type=_positive, default=100,
+    g.add_argument("--chunk", type=positive_int, default=100,
                    help="races per committed Parquet part (default 100)")
-    g.add_argument("--limit", type=_positive, default=None,
+    g.add_argument("--limit", type=positive_int, default=None,
                    help="run at most this many new races now (resume later)")
     g.add_argument("--no-features", action="store_true",
                    help="skip the per-round features table (faster, no explanations)")

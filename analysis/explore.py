@@ -243,22 +243,11 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
 # ---------------------------------------------------------------------------- CLI
 
 
-def positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1."""
-    import argparse
-
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
-    return value
-
-
 def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
     """Options selecting what to explore and the method's budgets (paper defaults);
     without ``choose_case`` the scenario, planner and metric are left to the caller."""
+    from .cli import positive_int
+
     d = ExplorerConfig()
     if choose_case:
         p.add_argument("--scenario", default="inside_edge", help="spawn scenario")

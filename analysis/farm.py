@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Self
 
-from .cli import UsageError
+from .cli import UsageError, positive_int
 
 #: The command that runs a racebound subcommand with this interpreter (the same code
 #: as the ``racebound`` script, without depending on the script being on PATH).
@@ -311,13 +311,6 @@ def campaign_command(args: argparse.Namespace) -> int:
     return 0
 
 
-def _positive(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
-    return value
-
-
 def register(sub: Any) -> None:
     farm = sub.add_parser("farm", help="many servers on one shared store (local or compose)",
                           description="Run the test farm's topology as local processes, or "
@@ -329,7 +322,7 @@ def register(sub: Any) -> None:
                          description="Start N `racebound serve` processes on loopback sharing "
                                      "one sample store, wait for each /healthz, print their "
                                      "URLs, and stop everything cleanly on Ctrl-C/SIGTERM.")
-    up.add_argument("--servers", type=_positive, default=int(env("RACEBOUND_SERVERS", "2")),
+    up.add_argument("--servers", type=positive_int, default=int(env("RACEBOUND_SERVERS", "2")),
                     help="server processes (default $RACEBOUND_SERVERS, else 2)")
     up.add_argument("--store", default=env("RACEBOUND_STORE") or None, metavar="DSN",
                     help="shared store: postgresql:// URL or SQLite path (default "
@@ -339,7 +332,7 @@ def register(sub: Any) -> None:
                          "binaries; removed on stop)")
     up.add_argument("--base-port", type=int, default=int(env("RACEBOUND_BASE_PORT", "0")),
                     help="server i listens on BASE+i; 0 = free ports (default)")
-    up.add_argument("--workers-per-server", type=_positive, default=None,
+    up.add_argument("--workers-per-server", type=positive_int, default=None,
                     help="race processes per server (default: CPU count each)")
     up.add_argument("--host", default="127.0.0.1", help="listen address (default loopback)")
     up.add_argument("--dir", default=None, help="logs, urls.txt and the default SQLite store "
@@ -356,7 +349,7 @@ def register(sub: Any) -> None:
     c.add_argument("--server-dns", default=env("RACEBOUND_SERVER_DNS") or None,
                    metavar="HOST:PORT", help="resolve HOST to all its addresses "
                                              "(default $RACEBOUND_SERVER_DNS)")
-    c.add_argument("--expect", type=_positive, default=int(env("RACEBOUND_EXPECT_SERVERS", "1")),
+    c.add_argument("--expect", type=positive_int, default=int(env("RACEBOUND_EXPECT_SERVERS", "1")),
                    help="wait for at least this many healthy servers (default "
                         "$RACEBOUND_EXPECT_SERVERS, else 1)")
     c.add_argument("--wait", type=float, default=120.0, metavar="S",
