@@ -213,8 +213,10 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
     if err:
         lines.append(f"  error           {err}")
     lines.append("  wrote:")
-    for path in (files.record, files.sembas_result, files.sample_log, files.state):
-        if path is not None:
+    folder = files.record.parent
+    for path in (files.record, files.sembas_result, files.sample_log, files.state,
+                 folder / "samples.sqlite", folder / "server.log"):
+        if path is not None and path.exists():
             lines.append(f"    {path}")
     return "\n".join(lines)
 
