@@ -51,8 +51,15 @@ class _RotatingAdherer:
         self._v = np.asarray(v, dtype=np.float64)
         self._span = Span(pivot.n, self._v)
         self._pending: FloatArray | None = None
+        self._next_v = self._v
         self.samples = 0
         self.state: StageState = SEARCHING
+
+    def sample_next(self) -> FloatArray:
+        """The next point to classify (b + the current displacement)."""
+        if not isinstance(self.state, Searching):
+            raise RuntimeError("adherer is finished")
+        return self._propose(self._next_v)
 
     def _propose(self, v: FloatArray) -> FloatArray:
         p = self._b + v
@@ -90,12 +97,6 @@ class BinarySearchAdherer(_RotatingAdherer):
         self._steps_left = iterations
         self._last_target: FloatArray | None = None
         self._seen_non_target = False
-        self._next_v = self._v
-
-    def sample_next(self) -> FloatArray:
-        if not isinstance(self.state, Searching):
-            raise RuntimeError("adherer is finished")
-        return self._propose(self._next_v)
 
     def observe(self, cls: bool) -> StageState:
         p = self._take_pending()
@@ -129,12 +130,6 @@ class ConstantAdherer(_RotatingAdherer):
         self._rotated = 0.0
         self._step: float | None = None
         self._prev: tuple[FloatArray, bool] | None = None
-        self._next_v = self._v
-
-    def sample_next(self) -> FloatArray:
-        if not isinstance(self.state, Searching):
-            raise RuntimeError("adherer is finished")
-        return self._propose(self._next_v)
 
     def observe(self, cls: bool) -> StageState:
         p = self._take_pending()
