@@ -112,3 +112,44 @@ def log_events(log: Path) -> list[dict[str, Any]]:
 
 
 SMALL = Limits(max_in_flight_per_connection=8, max_in_flight_total=64)
+
+
+def stream_then_kill(url: str, proc: "subprocess.Popen[bytes]", kill_after: int,
+                     window: int = 8) -> list[dict[str, Any]]:
+    """Keep ``window`` runs in flight (short and full races, some logging features) and
+    SIGKILL ``proc`` once ``kill_after`` results arrived, requests still in flight.
+    Returns every result received before the connection died."""
+    import signal
+
+    import websockets
+    from websockets.asyncio.client import connect
+
+    received: list[dict[str, Any]] = []
+
+    async def stream() -> None:
+        async with connect(url) as ws:
+            sent = 0
+            try:
+                while True:
+                    while sent - len(received) < window:
+                        await ws.send(json.dumps(run_msg(
+                            f"k{sent}", [1.0, 0.01 * (sent % 97), 0.3],
+                            metrics=["pass"] if sent % 3 else [], features=sent % 5 == 0,
+                            no_cache=True)))
+                        sent += 1
+                    msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
+                    assert msg["type"] == "result", msg
+                    received.append(msg)
+                    if len(received) == kill_after:
+                        os.kill(proc.pid, signal.SIGKILL)
+            except (websockets.exceptions.ConnectionClosed, OSError):
+                pass
+
+    try:
+        asyncio.run(asyncio.wait_for(stream(), 90))
+    finally:
+        proc.kill()
+        proc.wait(10)
+    assert proc.returncode == -signal.SIGKILL
+    assert len(received) >= kill_after
+    return received

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import signal
 import subprocess
 import sys
@@ -16,8 +15,7 @@ from typing import IO, Any
 
 import psycopg
 import pytest
-import websockets
-from server_support import run_msg
+from server_support import run_msg, stream_then_kill
 from websockets.asyncio.client import connect
 
 pytestmark = pytest.mark.timeout(120)
@@ -51,34 +49,7 @@ def start_server(dsn: str, log: Path) -> tuple[subprocess.Popen[bytes], str]:
 def test_kill_9_mid_stream_loses_no_acknowledged_sample_in_postgres(pg_dsn: str,
                                                                     tmp_path: Path) -> None:
     proc, url = start_server(pg_dsn, tmp_path / "server.log")
-    received: list[dict[str, Any]] = []
-
-    async def stream() -> None:
-        async with connect(url) as ws:
-            sent = 0
-            try:
-                while True:
-                    while sent - len(received) < 8:
-                        await ws.send(json.dumps(run_msg(
-                            f"k{sent}", [1.0, 0.01 * (sent % 97), 0.3],
-                            metrics=["pass"] if sent % 3 else [], features=sent % 5 == 0,
-                            no_cache=True)))
-                        sent += 1
-                    msg = json.loads(await asyncio.wait_for(ws.recv(), 30))
-                    assert msg["type"] == "result", msg
-                    received.append(msg)
-                    if len(received) == 120:
-                        os.kill(proc.pid, signal.SIGKILL)  # with requests in flight
-            except (websockets.exceptions.ConnectionClosed, OSError):
-                pass
-
-    try:
-        asyncio.run(asyncio.wait_for(stream(), 90))
-    finally:
-        proc.kill()
-        proc.wait(10)
-    assert proc.returncode == -signal.SIGKILL
-    assert len(received) >= 120
+    received = stream_then_kill(url, proc, kill_after=120)
     with psycopg.connect(pg_dsn) as db:
         stored = dict(db.execute("SELECT id, request_id FROM samples").fetchall())
         # the killed session's transaction (if any) was rolled back, not left dangling
