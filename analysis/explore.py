@@ -199,9 +199,20 @@ def default_out_dir(spec: ExplorationSpec) -> Path:
     return Path("runs") / f"explore-{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+#: What each way an exploration ends means, for the summary line.
+DONE_REASONS = {
+    "boundary_complete": "the target number of boundary points was found",
+    "boundary_saturated": "the reachable boundary is covered (no path left to explore)",
+    "all_target": "every global-search sample succeeded: no failure region found",
+    "no_target": "no global-search sample succeeded: no success region found",
+    "sample_budget": "stopped at the sample budget",
+}
+
+
 def summary(spec: ExplorationSpec, record: ExplorationRecord, files: ExplorationFiles,
             elapsed: float, result: RemoteResult) -> str:
-    lines = [f"exploration {spec.name} ({record.done_reason or record.phase})",
+    reason = DONE_REASONS.get(record.done_reason or "", record.done_reason or record.phase)
+    lines = [f"exploration {spec.name}: {reason}",
              f"  success volume  {record.volume:.3f}",
              f"  boundary points {len(record.boundary)}",
              f"  samples         {record.sample_count} "
