@@ -10,6 +10,7 @@ Every bound comes from the frozen :class:`~server.limits.Limits`.
 from __future__ import annotations
 
 import asyncio
+import collections
 import contextlib
 import hmac
 import json
@@ -32,11 +33,11 @@ from websockets.http11 import Request, Response
 
 from . import protocol as P
 from . import worker
-from .errors import ProtocolError, ServerError
+from .errors import ProtocolError, ServerError, StoreUnavailable
 from .limits import DEFAULT_LIMITS, Limits
-from .logs import log_event
+from .logs import ConciseRateLimit, log_event
 from .pool import WorkerCrashed, WorkerError, WorkerPool
-from .store import _NAMES, Sample, SampleStore, SQLiteStore, SQLStore, cache_key, open_store
+from .store import _NAMES, Sample, SampleStore, SQLiteStore, SQLStore, open_store
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
@@ -78,7 +79,8 @@ class AsyncStore:
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._pending.append((sample, fut))
         if self._flusher is None:
-            self._flusher = asyncio.create_task(self._flush())
+            self._flusher = asyncio.create_task(self._flush(), name="store flush")
+            self._flusher.add_done_callback(_log_task_failure)
         await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
 
     async def _flush(self) -> None:
@@ -138,8 +140,14 @@ class _Reader(SQLStore):
 class _Connection:
     ws: ServerConnection
     client: str
+    address: str
     tasks: dict[str, asyncio.Task[None]] = field(default_factory=dict)
     requests: int = 0
+    last_active: float = field(default_factory=time.monotonic)
+    evicted: bool = False
+
+
+StoreOpener = Callable[[], SampleStore]
 
 
 class RaceServer:
@@ -147,7 +155,10 @@ class RaceServer:
     ``shutdown``); ``serve_until_signal`` is the CLI's loop.
 
     Args:
-        store: an open sample store (the server closes it at shutdown).
+        store: an open sample store, or a function opening one; the server closes it at
+            shutdown. A function that raises :class:`~server.errors.StoreUnavailable`
+            is retried with backoff for up to ``limits.store_wait_s`` while the server
+            already listens (``/healthz`` answers 503 ``starting`` meanwhile).
         limits: every enforced bound.
         workers: race processes (default: CPU count).
         host, port: where to listen; port 0 picks a free port (see :attr:`port`).
@@ -156,7 +167,7 @@ class RaceServer:
         mp_context: ``"forkserver"`` (default on Linux), ``"spawn"``.
     """
 
-    def __init__(self, store: SampleStore, *, limits: Limits = DEFAULT_LIMITS,
+    def __init__(self, store: SampleStore | StoreOpener, *, limits: Limits = DEFAULT_LIMITS,
                  workers: int | None = None, host: str = "127.0.0.1", port: int = 8765,
                  token: str | None = None, mp_context: str | None = None,
                  catalog: P.Catalog | None = None) -> None:
@@ -166,7 +177,11 @@ class RaceServer:
             raise ServerError("workers must be >= 1")
         self.token = token or None
         self.catalog = catalog or P.Catalog.from_registries()
-        self.store = AsyncStore(store)
+        if isinstance(store, SampleStore):
+            self._store: AsyncStore | None = AsyncStore(store)
+            self._opener: StoreOpener | None = None
+        else:
+            self._store, self._opener = None, store
         self._mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
         from sim import DEFAULT_CONFIG, __version__
 
@@ -175,17 +190,30 @@ class RaceServer:
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
         self._connections: set[_Connection] = set()
+        # Handshakes admitted by _process_request whose handler has not started yet.
+        self._admitting: dict[ServerConnection, tuple[str, float]] = {}
         self._in_flight = 0
         self._idle = asyncio.Event()
         self._idle.set()
+        self._stage = "created"
         self._ready = False
         self._closing = False
         self._closed = asyncio.Event()
         self._started = time.monotonic()
-        self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0}
+        self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0,
+                         "internal_errors": 0}
         self._stored_at_start = 0
+        self._background: set[asyncio.Task[Any]] = set()
+        self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
+        self._previous_handler: Any = None
+        self._loop: asyncio.AbstractEventLoop | None = None
 
     # --- lifecycle ----------------------------------------------------------------
+
+    @property
+    def store(self) -> AsyncStore:
+        assert self._store is not None, "the store is not open yet"
+        return self._store
 
     @property
     def port(self) -> int:
@@ -206,26 +234,114 @@ class RaceServer:
         return self._ready and not self._closing
 
     async def start(self) -> None:
-        """Start the pool (warmed up), then listen; :attr:`ready` turns True at the end."""
+        """Listen first (``/healthz`` answers 503 ``starting``, handshakes 503), then
+        reach the store (waiting for it if need be), start the pool and warm it up;
+        :attr:`ready` turns True at the end and ``server_listening`` is logged."""
         t0 = time.perf_counter()
-        self._stored_at_start = await self.store.call(self.store.store.count)
-        self._pool = WorkerPool(self.workers, self._mp_context)
+        self._loop = loop = asyncio.get_running_loop()
+        self._previous_handler = loop.get_exception_handler()
+        loop.set_exception_handler(self._loop_exception)
+        _WEBSOCKETS_LOGGER.addFilter(self._log_filter)
+        lim = self.limits
         try:
-            await self._pool.start()
-            lim = self.limits
+            self._stage = "listening"
             self._server = await serve(
                 self._handle, self.host, self._requested_port,
                 process_request=self._process_request, max_size=lim.max_frame_bytes,
                 ping_interval=lim.ping_interval_s, ping_timeout=lim.ping_timeout_s,
-                close_timeout=min(5.0, lim.shutdown_timeout_s), compression=None,
-                max_queue=64, logger=_WEBSOCKETS_LOGGER)
+                open_timeout=lim.handshake_timeout_s, close_timeout=lim.close_timeout_s,
+                compression=None, max_queue=lim.max_queue_frames, logger=_WEBSOCKETS_LOGGER)
+            log_event("server_starting", url=self.url, health=self.health_url,
+                      reachable_by=reachability(self.host, self.port),
+                      auth="token" if self.token is not None else "none")
+            if self.token is None and not is_loopback(self.host):
+                log_event("server_exposed", level=logging.WARNING,
+                          message=f"no token: {reachability(self.host, self.port)} can run "
+                                  "races and write the sample log (--insecure)")
+            self._stage = "store"
+            await self._open_store()
+            self._stored_at_start = await self.store.call(self.store.store.count)
+            self._stage = "workers"
+            self._pool = WorkerPool(self.workers, self._mp_context,
+                                    ready_timeout_s=lim.worker_start_timeout_s,
+                                    backstop_s=lim.worker_backstop_s,
+                                    exit_grace_s=lim.worker_exit_grace_s)
+            await self._pool.start()
         except BaseException:
-            await self._pool.close()
+            await self._abort_start()
             raise
+        self._stage = "ready"
         self._ready = True
         log_event("server_listening", url=self.url, health=self.health_url, workers=self.workers,
                   store=self.store.store.url, auth=self.token is not None,
                   fingerprint=self.fingerprint, startup_s=round(time.perf_counter() - t0, 3))
+
+    async def _open_store(self) -> None:
+        """Open the store through the opener, retrying an unreachable one with
+        exponential backoff (0.25 s doubling, at most 5 s apart) for up to
+        ``limits.store_wait_s``; any other store error is final at once."""
+        if self._store is not None:
+            return
+        assert self._opener is not None
+        loop = asyncio.get_running_loop()
+        deadline = time.monotonic() + self.limits.store_wait_s
+        delay, attempt = 0.25, 0
+        while True:
+            attempt += 1
+            try:
+                opened = await loop.run_in_executor(None, self._opener)
+            except StoreUnavailable as exc:
+                remaining = deadline - time.monotonic()
+                if remaining <= 0:
+                    raise StoreUnavailable(
+                        f"{exc} (still unreachable after {self.limits.store_wait_s:g} s, "
+                        f"{attempt} attempts; limit store_wait_s)") from None
+                pause = min(delay, remaining)
+                log_event("store_waiting", level=logging.WARNING, attempt=attempt,
+                          retry_in_s=round(pause, 3), error=str(exc))
+                await asyncio.sleep(pause)
+                delay = min(delay * 2, 5.0)
+                continue
+            self._store = AsyncStore(opened)
+            if attempt > 1:
+                log_event("store_reached", attempts=attempt, store=opened.url)
+            return
+
+    async def _abort_start(self) -> None:
+        self._closing = True
+        if self._server is not None:
+            self._server.close(close_connections=True)
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._server.wait_closed(), self.limits.close_timeout_s)
+        if self._pool is not None:
+            with contextlib.suppress(Exception):
+                await self._pool.close()
+        if self._store is not None:
+            with contextlib.suppress(Exception):
+                await self._store.close()
+        self._restore_loop()
+        self._closed.set()
+
+    def _restore_loop(self) -> None:
+        _WEBSOCKETS_LOGGER.removeFilter(self._log_filter)
+        if self._loop is not None:
+            self._loop.set_exception_handler(self._previous_handler)
+            self._loop = None
+
+    def _loop_exception(self, loop: asyncio.AbstractEventLoop, context: dict[str, Any]) -> None:
+        """Whatever asyncio would print (an exception nobody retrieved...) goes to the
+        JSON log with its traceback instead."""
+        exc = context.get("exception")
+        log_event("loop_error", level=logging.ERROR, message=str(context.get("message")),
+                  exc_info=(type(exc), exc, exc.__traceback__) if exc is not None else False)
+
+    def _spawn(self, coro: Any, name: str) -> asyncio.Task[Any]:
+        """A background task whose failure is logged with its traceback, never dropped."""
+        task = asyncio.create_task(coro, name=name)
+        self._background.add(task)
+        task.add_done_callback(self._background.discard)
+        task.add_done_callback(_log_task_failure)
+        return task
 
     async def shutdown(self) -> None:
         """Graceful stop: refuse new connections and runs, let in-flight races finish for
@@ -262,40 +378,81 @@ class RaceServer:
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(self._server.wait_closed(), 1.0)
         if self._pool is not None:
-            await self._pool.close()  # a worker stuck in a race is killed after 2 s
-        await self.store.close()
+            await self._pool.close()  # a worker stuck in a race is killed after the grace
+        for task in list(self._background):
+            task.cancel()
+        if self._background:
+            await asyncio.gather(*self._background, return_exceptions=True)
+        if self._store is not None:
+            await self._store.close()
         log_event("server_stopped", cancelled=cancelled,
                   shutdown_s=round(time.perf_counter() - t0, 3))
+        self._restore_loop()
         self._closed.set()
 
-    async def serve_until_signal(self) -> None:
-        """Run until SIGTERM or SIGINT, then shut down gracefully."""
+    async def serve_until_signal(self, *, start: bool = False) -> None:
+        """Run until SIGTERM or SIGINT, then shut down gracefully. With ``start``, start
+        first; a signal during start-up (e.g. while waiting for the store) stops it
+        cleanly."""
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
             loop.add_signal_handler(sig, stop.set)
         try:
+            if start:
+                starting = asyncio.create_task(self.start())
+                stopping = asyncio.create_task(stop.wait())
+                await asyncio.wait({starting, stopping}, return_when=asyncio.FIRST_COMPLETED)
+                stopping.cancel()
+                if not starting.done():
+                    starting.cancel()
+                    with contextlib.suppress(asyncio.CancelledError):
+                        await starting
+                    log_event("server_stopped", during="start-up")
+                    return
+                starting.result()
             await stop.wait()
         finally:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 loop.remove_signal_handler(sig)
         await self.shutdown()
 
-    # --- HTTP: health, path, token, connection limit --------------------------------
+    # --- HTTP: health, path, token, connection limits -------------------------------
 
     def _http(self, conn: ServerConnection, status: HTTPStatus, body: dict[str, Any]) -> Response:
         response = conn.respond(status, json.dumps(body) + "\n")
+        del response.headers["Content-Type"]  # respond() set text/plain
         response.headers["Content-Type"] = "application/json"
         return response
 
     def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
-        path = request.path.split("?", 1)[0]
+        try:
+            return self._route(conn, request)
+        except Exception:
+            self.counters["internal_errors"] += 1
+            log_event("internal_error", level=logging.ERROR, exc_info=True, where="handshake",
+                      client=_peer(conn))
+            return self._http(conn, HTTPStatus.INTERNAL_SERVER_ERROR,
+                              {"error": "internal_error",
+                               "message": "the server failed handling the handshake"})
+
+    def _route(self, conn: ServerConnection, request: Request) -> Response | None:
+        path, has_query, _ = request.path.partition("?")
+        if has_query:
+            return self._http(conn, HTTPStatus.BAD_REQUEST,
+                              {"error": "bad_request",
+                               "message": "no endpoint takes a query string; use "
+                                          f"{P.PATH} or /healthz"})
         if path == "/healthz":
             status = HTTPStatus.OK if self.ready else HTTPStatus.SERVICE_UNAVAILABLE
-            return self._http(conn, status, {
-                "status": "ok" if self.ready else ("stopping" if self._closing else "starting"),
-                "workers": self.workers, "connections": len(self._connections),
-                "in_flight": self._in_flight, "protocol": P.PROTOCOL_VERSION})
+            state = "ok" if self.ready else ("stopping" if self._closing else "starting")
+            body = {"status": state, "workers": self.workers,
+                    "connections": len(self._connections), "in_flight": self._in_flight,
+                    "protocol": P.PROTOCOL_VERSION}
+            if state == "starting":
+                body["waiting_for"] = {"store": "store", "workers": "workers"}.get(
+                    self._stage, "start-up")
+            return self._http(conn, status, body)
         if path != P.PATH:
             return self._http(conn, HTTPStatus.NOT_FOUND,
                               {"error": "not_found", "message": f"websocket path is {P.PATH}"})
@@ -308,34 +465,97 @@ class RaceServer:
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
                               {"error": "shutting_down" if self._closing else "starting",
                                "message": "not accepting connections"})
-        if len(self._connections) >= self.limits.max_connections:
-            log_event("connection_rejected", level=logging.WARNING, reason="max_connections",
+        refusal = self._room_for(_host(conn))
+        if refusal is not None:
+            log_event("connection_rejected", level=logging.WARNING, reason=refusal[0],
                       client=_peer(conn))
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "busy", "message": "too many connections"})
+                              {"error": "busy", "message": refusal[1]})
+        self._admitting[conn] = (_host(conn), time.monotonic())
         return None
+
+    def _room_for(self, address: str) -> tuple[str, str] | None:
+        """None if a connection from ``address`` may open now (evicting an idle one if
+        that makes room), else (reason, message) for the 503."""
+        lim, now = self.limits, time.monotonic()
+        for ws, (_, since) in list(self._admitting.items()):  # handshakes that never ran
+            if now - since > 2 * lim.handshake_timeout_s + lim.close_timeout_s:
+                del self._admitting[ws]
+        live = [c for c in self._connections if not c.evicted]
+        per_address = collections.Counter(c.address for c in live)
+        per_address.update(a for a, _ in self._admitting.values())
+        total = len(live) + len(self._admitting)
+        mine = per_address[address]
+        if mine >= lim.max_connections_per_address:
+            reason = ("max_connections_per_address",
+                      f"too many connections from {address} (limit "
+                      f"{lim.max_connections_per_address})")
+            victim = self._evictable(live, per_address, address)
+        elif total >= lim.max_connections or (
+                mine > 0 and total >= lim.max_connections - lim.reserved_connections):
+            reason = ("max_connections", f"too many connections (limit {lim.max_connections}"
+                                         f", {lim.reserved_connections} kept for new clients)")
+            victim = self._evictable(live, per_address, None)
+        else:
+            return None
+        if victim is None:
+            return reason
+        victim.evicted = True
+        log_event("connection_evicted", client=victim.client, reason=reason[0],
+                  idle_s=round(now - victim.last_active, 3))
+        self._spawn(victim.ws.close(1000, "idle; closed to make room for a new client"),
+                    "evict")
+        return None
+
+    def _evictable(self, live: list[_Connection], per_address: collections.Counter[str],
+                   address: str | None) -> _Connection | None:
+        """The idle connection to close for room: no work pending, silent for at least
+        ``evict_idle_after_s``; from ``address`` if given, else from the address
+        holding the most connections, the longest idle first."""
+        now, age = time.monotonic(), self.limits.evict_idle_after_s
+        candidates = [c for c in live if not c.tasks and now - c.last_active >= age
+                      and (address is None or c.address == address)]
+        if not candidates:
+            return None
+        return max(candidates, key=lambda c: (per_address[c.address], now - c.last_active))
 
     # --- websocket ---------------------------------------------------------------
 
     async def _handle(self, ws: ServerConnection) -> None:
-        conn = _Connection(ws, _peer(ws))
+        self._admitting.pop(ws, None)
+        conn = _Connection(ws, _peer(ws), _host(ws))
         self._connections.add(conn)
         log_event("connection_open", client=conn.client, connections=len(self._connections))
         reason = "closed by client"
+        idle_s = self.limits.idle_timeout_s
         try:
             while True:
+                wait = idle_s - (time.monotonic() - conn.last_active)
                 try:
-                    frame = await asyncio.wait_for(ws.recv(), self.limits.idle_timeout_s)
+                    if wait <= 0:
+                        raise asyncio.TimeoutError
+                    frame = await asyncio.wait_for(ws.recv(), wait)
                 except asyncio.TimeoutError:
                     if conn.tasks:
+                        conn.last_active = time.monotonic()
                         continue
                     reason = "idle"
                     await ws.close(1000, "idle")
                     break
+                conn.last_active = time.monotonic()
                 await self._dispatch(conn, frame)
         except ConnectionClosed as exc:
             if exc.rcvd is None and exc.sent is not None:
                 reason = f"closed by server ({exc.sent.code})"
+            elif conn.evicted:
+                reason = "evicted"
+        except Exception:
+            reason = "internal error"
+            self.counters["internal_errors"] += 1
+            log_event("internal_error", level=logging.ERROR, exc_info=True, where="connection",
+                      client=conn.client)
+            with contextlib.suppress(Exception):
+                await ws.close(1011, "internal error")
         finally:
             self._connections.discard(conn)
             pending = list(conn.tasks.values())
@@ -348,19 +568,43 @@ class RaceServer:
                       connections=len(self._connections))
 
     async def _send(self, conn: _Connection, text: str) -> None:
+        """Send one frame; a connection already closed is not an error (the client left).
+        Anything else (e.g. text that cannot be encoded) raises."""
         with contextlib.suppress(ConnectionClosed):
             await conn.ws.send(text)
+            conn.last_active = time.monotonic()
 
     async def _refuse(self, conn: _Connection, exc: ProtocolError) -> None:
+        """Answer ``exc`` as an error frame. Never raises: if even that frame cannot be
+        sent, the failure is logged and the connection closed (1011), so the client
+        sees its requests end rather than wait forever."""
         self.counters["errors"] += 1
         log_event("request_refused", client=conn.client, id=exc.request_id, code=exc.code)
-        await self._send(conn, P.error_frame(exc))
+        try:
+            await self._send(conn, P.error_frame(exc))
+        except Exception:
+            self.counters["internal_errors"] += 1
+            log_event("internal_error", level=logging.ERROR, exc_info=True,
+                      where="error reply", client=conn.client, id=exc.request_id)
+            with contextlib.suppress(Exception):
+                await conn.ws.close(1011, "the server could not send a reply")
+
+    async def _internal_error(self, conn: _Connection, rid: str | None, where: str) -> None:
+        """Log the exception being handled with its traceback, answer ``internal_error``."""
+        self.counters["internal_errors"] += 1
+        log_event("internal_error", level=logging.ERROR, exc_info=True, where=where,
+                  client=conn.client, id=rid)
+        await self._refuse(conn, ProtocolError(
+            "internal_error", "the server failed while handling this request (logged); "
+                              "retry once", rid))
 
     async def _dispatch(self, conn: _Connection, frame: str | bytes) -> None:
         conn.requests += 1
         self.counters["requests"] += 1
+        rid: str | None = None
         try:
             msg = P.parse_message(frame, self.limits)
+            rid = msg.id
             if isinstance(msg, P.RunRequest):
                 self._admit(conn, msg)
             elif isinstance(msg, P.DescribeRequest):
@@ -371,6 +615,8 @@ class RaceServer:
                 await self._send(conn, P.encode(P.Pong(id=msg.id)))
         except ProtocolError as exc:
             await self._refuse(conn, exc)
+        except Exception:
+            await self._internal_error(conn, rid, "dispatch")
 
     def _admit(self, conn: _Connection, req: P.RunRequest) -> None:
         """Validate and start a run, or raise the ProtocolError that refuses it."""
@@ -389,24 +635,25 @@ class RaceServer:
                                         f"(limit {lim.max_in_flight_total})", req.id)
         self._in_flight += 1
         self._idle.clear()
-        task = asyncio.create_task(self._run(conn, req, spec))
+        task = asyncio.create_task(self._run(conn, req, spec), name=f"run {req.id}")
         conn.tasks[req.id] = task
 
-        def done(_: asyncio.Task[None]) -> None:
+        def done(t: asyncio.Task[None]) -> None:
             conn.tasks.pop(req.id, None)
             self._in_flight -= 1
             if self._in_flight == 0:
                 self._idle.set()
+            _log_task_failure(t)
 
         task.add_done_callback(done)
 
-    async def _race(self, spec: P.RaceSpec, rid: str) -> dict[str, Any]:
+    async def _race(self, spec: P.RaceSpec, rid: str, owner: Any) -> dict[str, Any]:
         assert self._pool is not None
         limit = self.limits.race_timeout_s
         try:
             # The worker enforces the limit itself; the pool kills a worker silent for
             # longer (backstop) and replaces a worker that dies.
-            return await self._pool.submit(spec.to_dict(), limit)
+            return await self._pool.submit(spec.to_dict(), limit, owner)
         except worker.RaceRejected as exc:
             raise ProtocolError("race_failed", str(exc), rid) from None
         except worker.RaceTimeout:
@@ -415,36 +662,43 @@ class RaceServer:
             log_event("worker_crashed", level=logging.ERROR, id=rid)
             raise ProtocolError("race_failed", "a race worker crashed; retry", rid) from None
         except WorkerError as exc:
-            raise RuntimeError(f"race raised in the worker:\n{exc}") from None
+            self.counters["internal_errors"] += 1
+            log_event("internal_error", level=logging.ERROR, where="worker", id=rid,
+                      exc=str(exc))
+            raise ProtocolError("internal_error", "the race raised unexpectedly in its worker "
+                                                  "(logged); retry once", rid) from None
 
     async def _run(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
-        t0 = time.perf_counter()
-        key = cache_key(self.fingerprint, spec.scenario, spec.planner, spec.solver,
-                        spec.cost_structure, spec.weights, spec.metrics, spec.features)
+        """Answer one run: a result, or an error frame; never silence."""
         try:
-            hit = None if req.no_cache else await self.store.lookup(key)
-            if hit is not None:
-                sample = _cached_sample(hit, conn.client, req)
-                origin = hit.id
-            else:
-                out = await self._race(spec, req.id)
-                sample = _new_sample(key, self.fingerprint, conn.client, req, spec, out)
-                origin = None
-            # Commit first: a result the client receives is always in the log.
-            await self.store.record(sample)
-        except ProtocolError as exc:
-            await self._refuse(conn, exc)
-            return
+            await self._answer(conn, req, spec)
         except asyncio.CancelledError:
             raise
+        except ProtocolError as exc:
+            await self._refuse(conn, exc)
         except Exception:
-            log_event("race_failed", level=logging.ERROR, exc_info=True, client=conn.client,
-                      id=req.id)
-            await self._refuse(conn, ProtocolError("race_failed", "internal error", req.id))
-            return
+            await self._internal_error(conn, req.id, "run")
+
+    async def _answer(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
+        t0 = time.perf_counter()
+        key = spec.cache_key(self.fingerprint)
+        hit = None if req.no_cache else await self.store.lookup(key)
+        if hit is not None:
+            sample = _cached_sample(hit, conn.client, req)
+            origin = hit.id
+        else:
+            out = await self._race(spec, req.id, conn)
+            sample = _new_sample(key, self.fingerprint, conn.client, req, spec, out)
+            origin = None
+        # The frame is built (and so checked) before the commit, and the commit comes
+        # before the send: a result the client receives is always in the log, and a row
+        # whose answer cannot be written is never logged.
+        frame = _result_frame(req.id, sample, origin is not None)
+        frame.encode("utf-8")
+        await self.store.record(sample)
         self.counters["results"] += 1
         self.counters["cached_results"] += origin is not None
-        await self._send(conn, _result_frame(req.id, sample, origin is not None))
+        await self._send(conn, frame)
         log_event("sample", id=sample.id, client=conn.client, request_id=req.id,
                   exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
                   planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
@@ -490,6 +744,37 @@ class RaceServer:
                             samples_stored=self._stored_at_start + self.counters["results"])
 
 
+def is_loopback(host: str) -> bool:
+    """True if ``host`` only accepts connections from this machine."""
+    import ipaddress
+
+    if host.lower() in ("localhost", "localhost.", "ip6-localhost"):
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False  # a host name: it may resolve to any interface
+
+
+def reachability(host: str, port: int) -> str:
+    """Who can open a connection to ``host:port``, in words."""
+    if is_loopback(host):
+        return f"only processes on this machine (loopback {host}:{port})"
+    if host in ("", "0.0.0.0", "::", "[::]"):
+        return (f"any host that can reach this machine on port {port} (every network "
+                "interface)")
+    return f"any host that can reach {host}:{port}"
+
+
+def _log_task_failure(task: "asyncio.Task[Any]") -> None:
+    if task.cancelled():
+        return
+    exc = task.exception()
+    if exc is not None:
+        log_event("task_failed", level=logging.ERROR, task=task.get_name(),
+                  exc_info=(type(exc), exc, exc.__traceback__))
+
+
 def _peer(conn: ServerConnection) -> str:
     try:
         host, port = conn.remote_address[:2]
@@ -498,11 +783,26 @@ def _peer(conn: ServerConnection) -> str:
         return "unknown"
 
 
+def _host(conn: ServerConnection) -> str:
+    try:
+        return str(conn.remote_address[0])
+    except Exception:
+        return "unknown"
+
+
 def _token_ok(headers: Headers, token: str) -> bool:
-    value = headers.get("Authorization", "")
-    scheme, _, given = value.partition(" ")
-    return scheme.lower() == "bearer" and hmac.compare_digest(given.strip().encode(),
-                                                              token.encode())
+    """Exactly one ``Authorization: Bearer <token>`` header with the right token.
+    Header values arrive as ASCII with undecodable bytes as surrogates; they are
+    compared as the raw bytes, so any value is just a wrong token, never an error."""
+    try:
+        values = headers.get_all("Authorization")
+        if len(values) != 1:
+            return False
+        scheme, _, given = values[0].partition(" ")
+        raw = given.strip().encode("utf-8", "surrogateescape")
+        return scheme.lower() == "bearer" and hmac.compare_digest(raw, token.encode("utf-8"))
+    except Exception:
+        return False
 
 
 def _new_sample(key: str, fingerprint: str, client: str, req: P.RunRequest, spec: P.RaceSpec,
@@ -575,4 +875,5 @@ async def running_server(store: SampleStore | str | os.PathLike[str] | None = No
         await srv.shutdown()
 
 
-__all__ = ["AsyncStore", "RaceServer", "TOKEN_ENV", "running_server"]
+__all__ = ["AsyncStore", "RaceServer", "TOKEN_ENV", "is_loopback", "reachability",
+           "running_server"]

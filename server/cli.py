@@ -34,12 +34,21 @@ def register(sub: Any) -> None:
                         "$RACEBOUND_STORE, else $RACEBOUND_DATA_DIR/samples.sqlite)")
     p.add_argument("--token", default=None,
                    help=f"shared token required at the handshake (default: ${'RACEBOUND_TOKEN'})")
+    p.add_argument("--insecure", action="store_true",
+                   default=env("RACEBOUND_INSECURE", "") not in ("", "0"),
+                   help="allow listening beyond loopback without a token (anyone who can "
+                        "reach the port can run races); default $RACEBOUND_INSECURE")
     p.add_argument("--max-in-flight", type=int, default=None,
                    help="run requests in flight server-wide")
     p.add_argument("--max-in-flight-per-connection", type=int, default=None)
     p.add_argument("--max-connections", type=int, default=None)
     p.add_argument("--race-timeout", type=float, default=None, metavar="S")
     p.add_argument("--shutdown-timeout", type=float, default=None, metavar="S")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="close a connection silent and without work for this long")
+    p.add_argument("--store-wait", type=float, default=env("RACEBOUND_STORE_WAIT") or None,
+                   metavar="S", help="at start-up, keep trying to reach the store for this "
+                                     "long (default $RACEBOUND_STORE_WAIT, else 120)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--schema", action="store_true",
                    help="print the JSON Schema of every message and exit")
@@ -69,8 +78,13 @@ def _limits(args: argparse.Namespace) -> Limits:
         ("max_in_flight_per_connection", args.max_in_flight_per_connection),
         ("max_connections", args.max_connections),
         ("race_timeout_s", args.race_timeout),
-        ("shutdown_timeout_s", args.shutdown_timeout)) if value is not None}
+        ("shutdown_timeout_s", args.shutdown_timeout),
+        ("idle_timeout_s", args.idle_timeout),
+        ("store_wait_s", _seconds(args.store_wait))) if value is not None}
     merged = {**DEFAULT_LIMITS.to_dict(), **changes}
+    if "max_connections" in changes:  # keep the reserve a fraction of a small limit
+        merged["reserved_connections"] = min(merged["reserved_connections"],
+                                             max(0, changes["max_connections"] // 8))
     if ("max_in_flight_per_connection" in changes and "max_in_flight_total" not in changes):
         merged["max_in_flight_total"] = max(merged["max_in_flight_total"],
                                             merged["max_in_flight_per_connection"])
@@ -78,6 +92,17 @@ def _limits(args: argparse.Namespace) -> Limits:
         return Limits(**merged)
     except ServerError as exc:
         raise UsageError(str(exc)) from None
+
+
+def _seconds(value: Any) -> float | None:
+    from analysis.cli import UsageError
+
+    if value is None:
+        return None
+    try:
+        return float(value)
+    except ValueError:
+        raise UsageError(f"expected a number of seconds, got {value!r}") from None
 
 
 def serve_command(args: argparse.Namespace) -> int:
@@ -94,25 +119,31 @@ def serve_command(args: argparse.Namespace) -> int:
         raise UsageError("--port must be in 0..65535")
     limits = _limits(args)
     from . import logs
-    from .app import TOKEN_ENV, RaceServer
+    from .app import TOKEN_ENV, RaceServer, is_loopback, reachability
     from .store import open_store
 
     logs.configure(getattr(logging, args.log_level))
     token = args.token or os.environ.get(TOKEN_ENV) or None
-    try:
-        store = open_store(args.store)
-    except ServerError as exc:
-        raise UsageError(str(exc)) from None
+    if token is None and not is_loopback(args.host) and not args.insecure:
+        raise UsageError(f"--host {args.host} listens beyond loopback without a token: "
+                         f"{reachability(args.host, args.port)} could run races and write "
+                         f"the sample log. Set a token (--token or ${TOKEN_ENV}) or pass "
+                         "--insecure ($RACEBOUND_INSECURE=1) to allow it.")
+    target = args.store
+
+    def opener() -> Any:
+        return open_store(target)
 
     async def main() -> None:
-        server = RaceServer(store, limits=limits, workers=args.workers, host=args.host,
+        server = RaceServer(opener, limits=limits, workers=args.workers, host=args.host,
                             port=args.port, token=token)
         try:
-            await server.start()
+            await server.serve_until_signal(start=True)
         except OSError as exc:
-            store.close()
-            raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}")
-        await server.serve_until_signal()
+            raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}"
+                             ) from None
+        except ServerError as exc:  # e.g. the store refused, or never became reachable
+            raise UsageError(str(exc)) from None
 
     asyncio.run(main())
     return 0

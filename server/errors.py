@@ -21,6 +21,11 @@ class StoreError(ServerError):
     """The sample store cannot be opened, written or read."""
 
 
+class StoreUnavailable(StoreError):
+    """The store's server cannot be reached (yet): connection refused, timed out, not
+    accepting connections. Worth retrying, unlike other store errors."""
+
+
 class ProtocolError(ServerError):
     """A request the server refuses; sent to the client as an ``error`` message.
 
@@ -35,4 +40,4 @@ class ProtocolError(ServerError):
         self.code, self.message, self.request_id = code, message, request_id
 
 
-__all__ = ["LimitsError", "ProtocolError", "ServerError", "StoreError"]
+__all__ = ["LimitsError", "ProtocolError", "ServerError", "StoreError", "StoreUnavailable"]

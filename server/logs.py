@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import logging
 import sys
+import time
 from typing import Any
 
 LOGGER_NAME = "racebound.server"
@@ -26,10 +27,47 @@ class JsonFormatter(logging.Formatter):
         return json.dumps(data, default=str, separators=(",", ":"))
 
 
-def log_event(event: str, level: int = logging.INFO, exc_info: bool = False,
+def log_event(event: str, level: int = logging.INFO, exc_info: Any = False,
               **fields: Any) -> None:
+    """One structured line; ``exc_info`` as for :mod:`logging` (True = the exception
+    being handled, or an ``(type, value, traceback)`` tuple)."""
     if logger.isEnabledFor(level):
         logger.log(level, event, extra={"fields": fields}, exc_info=exc_info)
+
+
+class ConciseRateLimit(logging.Filter):
+    """For a third-party logger (websockets): every record becomes one short line (an
+    exception is reduced to its type and message, no traceback) and at most ``per_s``
+    lines a second pass; the rest are counted, and the next line that passes says how
+    many were suppressed. Meant for noise a client can cause at will, such as TCP
+    connections closed before their handshake."""
+
+    def __init__(self, per_s: float) -> None:
+        super().__init__()
+        self.per_s = per_s
+        self._tokens = per_s
+        self._last = time.monotonic()
+        self.suppressed = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        now = time.monotonic()
+        self._tokens = min(self.per_s, self._tokens + (now - self._last) * self.per_s)
+        self._last = now
+        if self._tokens < 1.0:
+            self.suppressed += 1
+            return False
+        self._tokens -= 1.0
+        fields: dict[str, Any] = {"source": record.name}
+        if record.exc_info and record.exc_info[1] is not None:
+            exc = record.exc_info[1]
+            fields["error"] = f"{type(exc).__name__}: {str(exc)[:200]}"
+        record.exc_info = None
+        record.exc_text = None
+        if self.suppressed:
+            fields["suppressed"], self.suppressed = self.suppressed, 0
+        record.msg, record.args = record.getMessage()[:200], None
+        record.fields = fields
+        return True
 
 
 def configure(level: int = logging.INFO, stream: Any = None) -> logging.Handler:
@@ -44,4 +82,5 @@ def configure(level: int = logging.INFO, stream: Any = None) -> logging.Handler:
 
 
 
-__all__ = ["JsonFormatter", "LOGGER_NAME", "configure", "log_event", "logger"]
+__all__ = ["ConciseRateLimit", "JsonFormatter", "LOGGER_NAME", "configure", "log_event",
+           "logger"]

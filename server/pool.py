@@ -5,11 +5,16 @@ receiving its answer costs no thread hand-off in the server process (a
 GIL hand-offs between them and the loop cost more than the IPC itself).
 
 Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
-runs one race at a time (the rest wait in a FIFO queue, bounded by the server's in-flight
-limits); a race over its limit is stopped by the worker itself (``timeout``) and, as a
-backstop, a worker silent for ``limit + 5 s`` is killed; a worker that dies (crash,
-kill -9) is detected by EOF on its socket or its process sentinel, the race it was
-running fails with :class:`WorkerCrashed`, and a replacement is started.
+runs one race at a time; waiting races are dispatched fairly across their owners (the
+server's connections, see :class:`FairQueue`): a free worker takes the next race of the
+owner with the fewest races running, FIFO within an owner, so a client with one request
+is never queued behind another client's hundreds; a race over its limit is stopped by
+the worker itself (``timeout``) and, as a backstop, a worker silent for ``limit +
+backstop_s`` is killed; a worker that dies (crash, kill -9) is detected by EOF on its
+socket or its process sentinel, the race it was running fails with
+:class:`WorkerCrashed`, and a replacement is started. Workers ignore SIGINT and SIGTERM
+(a signal to the whole process group reaches them too): the server owns shutdown and
+ends them itself once in-flight races are done.
 """
 
 from __future__ import annotations
@@ -22,14 +27,73 @@ import multiprocessing
 import pickle
 import socket
 import time
-from typing import Any
+from typing import Any, Generic, Hashable, TypeVar
 
 from . import worker
 from .logs import log_event
 
 _FRAME = worker.FRAME
-#: Extra time past the race limit before the parent gives up on a silent worker.
+#: Default extra time past the race limit before the parent gives up on a silent worker
+#: (the server passes ``Limits.worker_backstop_s``).
 BACKSTOP_S = 5.0
+T = TypeVar("T")
+
+
+class FairQueue(Generic[T]):
+    """Waiting items of several owners, no I/O: :meth:`pop` returns the oldest item of
+    the owner with the fewest items running (popped and not yet :meth:`finished`), ties
+    going to the owner whose turn is oldest. One owner's backlog therefore never delays
+    another owner's first item by more than one race per busy worker."""
+
+    def __init__(self) -> None:
+        self._waiting: dict[Hashable, collections.deque[T]] = {}
+        self._running: collections.Counter[Hashable] = collections.Counter()
+        self._turn: dict[Hashable, int] = {}
+        self._clock = 0
+        self._size = 0
+
+    def __len__(self) -> int:
+        return self._size
+
+    def push(self, owner: Hashable, item: T) -> None:
+        queue = self._waiting.get(owner)
+        if queue is None:
+            queue = self._waiting[owner] = collections.deque()
+            if owner not in self._turn:
+                self._clock += 1
+                self._turn[owner] = self._clock
+        queue.append(item)
+        self._size += 1
+
+    def pop(self) -> tuple[Hashable, T] | None:
+        """The next ``(owner, item)`` to run (counted as running), or None if empty."""
+        if not self._waiting:
+            return None
+        owner = min(self._waiting, key=lambda o: (self._running[o], self._turn[o]))
+        queue = self._waiting[owner]
+        item = queue.popleft()
+        if not queue:
+            del self._waiting[owner]
+        self._size -= 1
+        self._running[owner] += 1
+        self._clock += 1
+        self._turn[owner] = self._clock
+        return owner, item
+
+    def finished(self, owner: Hashable) -> None:
+        """An item of ``owner`` returned by :meth:`pop` is done (or was dropped)."""
+        self._running[owner] -= 1
+        if self._running[owner] <= 0:
+            del self._running[owner]
+            if owner not in self._waiting:
+                self._turn.pop(owner, None)
+
+    def drain(self) -> list[T]:
+        """Remove and return every waiting item (oldest owner first)."""
+        items = [item for queue in self._waiting.values() for item in queue]
+        self._waiting.clear()
+        self._size = 0
+        return items
 
 
 class WorkerCrashed(Exception):
@@ -42,12 +106,13 @@ class WorkerError(Exception):
 
 
 class _Job:
-    __slots__ = ("frame", "future", "timeout_s", "timer")
+    __slots__ = ("frame", "future", "timeout_s", "timer", "owner")
 
     def __init__(self, frame: bytes, future: asyncio.Future[dict[str, Any]],
-                 timeout_s: float) -> None:
+                 timeout_s: float, owner: Hashable) -> None:
         self.frame, self.future, self.timeout_s = frame, future, timeout_s
         self.timer: asyncio.TimerHandle | None = None
+        self.owner = owner
 
 
 class _Worker(asyncio.Protocol):
@@ -86,18 +151,26 @@ class _Worker(asyncio.Protocol):
 
 
 class WorkerPool:
-    """``size`` warmed-up race processes fed from one FIFO queue, all on the loop."""
+    """``size`` warmed-up race processes fed from one :class:`FairQueue`, all on the loop.
 
-    def __init__(self, size: int, mp_context: str, ready_timeout_s: float = 300.0) -> None:
+    Args:
+        ready_timeout_s: a worker must warm up within this.
+        backstop_s: a worker silent for ``race limit + backstop_s`` is killed.
+        exit_grace_s: at :meth:`close`, a worker still in a race after this is killed.
+    """
+
+    def __init__(self, size: int, mp_context: str, ready_timeout_s: float = 300.0,
+                 backstop_s: float = BACKSTOP_S, exit_grace_s: float = 2.0) -> None:
         self.size, self.context_name = size, mp_context
-        self.ready_timeout_s = ready_timeout_s
+        self.ready_timeout_s, self.backstop_s = ready_timeout_s, backstop_s
+        self.exit_grace_s = exit_grace_s
         self._ctx = multiprocessing.get_context(mp_context)
         if mp_context == "forkserver":
             self._ctx.set_forkserver_preload(["server.warm"])
         self._loop = asyncio.get_running_loop()
         self._workers: set[_Worker] = set()
         self._idle: list[_Worker] = []
-        self._queue: collections.deque[_Job] = collections.deque()
+        self._queue: FairQueue[_Job] = FairQueue()
         self._closing = False
         self._started = False
         self._respawns: set[asyncio.Task[None]] = set()
@@ -143,14 +216,15 @@ class WorkerPool:
         log_event("workers_ready", workers=self.size, pids=sorted(pids),
                   context=self.context_name, startup_s=round(time.perf_counter() - t0, 3))
 
-    async def close(self, grace_s: float = 2.0) -> None:
+    async def close(self, grace_s: float | None = None) -> None:
         """Cancel queued races, tell every worker to exit (EOF), give a worker still in
-        a race ``grace_s``, then kill it."""
+        a race ``grace_s`` (default ``exit_grace_s``), then kill it."""
+        grace_s = self.exit_grace_s if grace_s is None else grace_s
         self._closing = True
         for task in list(self._respawns):
             task.cancel()
-        while self._queue:
-            self._queue.popleft().future.cancel()
+        for job in self._queue.drain():
+            job.future.cancel()
         workers = list(self._workers)
         for w in workers:
             if w.transport is not None:
@@ -164,30 +238,42 @@ class WorkerPool:
 
     # --- work ----------------------------------------------------------------------
 
-    def submit(self, spec: dict[str, Any], timeout_s: float) -> asyncio.Future[dict[str, Any]]:
-        """Queue one race; the future gets ``run_spec``'s output or raises
-        ``worker.RaceRejected``, ``worker.RaceTimeout``, :class:`WorkerCrashed` or
-        :class:`WorkerError`. Cancelling it before dispatch drops the race."""
+    def submit(self, spec: dict[str, Any], timeout_s: float,
+               owner: Hashable = None) -> asyncio.Future[dict[str, Any]]:
+        """Queue one race for ``owner`` (fair share between owners); the future gets
+        ``run_spec``'s output or raises ``worker.RaceRejected``, ``worker.RaceTimeout``,
+        :class:`WorkerCrashed` or :class:`WorkerError`. Cancelling it before dispatch
+        drops the race."""
         fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
         if self._closing:
             fut.set_exception(WorkerCrashed("the pool is closed"))
             return fut
         data = pickle.dumps((spec, timeout_s), protocol=pickle.HIGHEST_PROTOCOL)
-        self._queue.append(_Job(_FRAME.pack(len(data)) + data, fut, timeout_s))
+        self._queue.push(owner, _Job(_FRAME.pack(len(data)) + data, fut, timeout_s, owner))
         self._pump()
         return fut
 
     def _pump(self) -> None:
         queue, idle = self._queue, self._idle
-        while queue and idle:
-            job = queue.popleft()
+        while idle:
+            nxt = queue.pop()
+            if nxt is None:
+                return
+            job = nxt[1]
             if job.future.done():  # cancelled while queued
+                queue.finished(job.owner)
                 continue
             w = idle.pop()
             w.job = job
             assert w.transport is not None
             w.transport.write(job.frame)
-            job.timer = self._loop.call_later(job.timeout_s + BACKSTOP_S, self._expire, w, job)
+            job.timer = self._loop.call_later(job.timeout_s + self.backstop_s, self._expire,
+                                              w, job)
+
+    def _finish(self, job: _Job) -> None:
+        if job.timer is not None:
+            job.timer.cancel()
+        self._queue.finished(job.owner)
 
     def _on_message(self, w: _Worker, msg: tuple[str, Any]) -> None:
         kind, value = msg
@@ -201,8 +287,7 @@ class WorkerPool:
             return
         job, w.job = w.job, None
         if job is not None:
-            if job.timer is not None:
-                job.timer.cancel()
+            self._finish(job)
             fut = job.future
             if not fut.done():
                 if kind == "ok":
@@ -218,12 +303,13 @@ class WorkerPool:
             self._pump()
 
     def _expire(self, w: _Worker, job: _Job) -> None:
-        """Backstop: the worker did not answer within limit + BACKSTOP_S; kill it."""
+        """Backstop: the worker did not answer within limit + backstop_s; kill it."""
         if w.job is not job:
             return
         log_event("worker_unresponsive", level=logging.ERROR, pid=w.pid,
                   limit_s=job.timeout_s)
         w.job = None
+        self._queue.finished(job.owner)
         if not job.future.done():
             job.future.set_exception(worker.RaceTimeout())
         with contextlib.suppress(Exception):
@@ -242,8 +328,7 @@ class WorkerPool:
             self._idle.remove(w)
         job, w.job = w.job, None
         if job is not None:
-            if job.timer is not None:
-                job.timer.cancel()
+            self._finish(job)
             if not job.future.done():
                 job.future.set_exception(WorkerCrashed(f"worker {w.pid} died"))
         warmed = w.ready.done() and not w.ready.cancelled() and w.ready.exception() is None
@@ -255,7 +340,8 @@ class WorkerPool:
         with contextlib.suppress(Exception):
             w.proc.kill()  # no-op if it already exited
         # Reap it off the loop (it has exited or was just killed).
-        self._loop.run_in_executor(None, w.proc.join, 5.0)
+        reap = self._loop.run_in_executor(None, w.proc.join, 5.0)
+        reap.add_done_callback(_retrieve)
         if self._started:
             log_event("worker_lost", level=logging.ERROR, pid=w.pid,
                       exitcode=w.proc.exitcode, replacing=True)
@@ -297,6 +383,7 @@ class WorkerPool:
         task = asyncio.ensure_future(self._replace(warming_failed))
         self._respawns.add(task)
         task.add_done_callback(self._respawns.discard)
+        task.add_done_callback(_retrieve)
 
     # --- introspection -------------------------------------------------------------
 
@@ -309,4 +396,12 @@ class WorkerPool:
         return [w.proc for w in self._workers]
 
 
-__all__ = ["BACKSTOP_S", "WorkerCrashed", "WorkerError", "WorkerPool"]
+def _retrieve(fut: "asyncio.Future[Any]") -> None:
+    """Done callback of a fire-and-forget future: its failure is logged, never dropped."""
+    exc = None if fut.cancelled() else fut.exception()
+    if exc is not None:
+        log_event("background_failed", level=logging.ERROR,
+                  exc_info=(type(exc), exc, exc.__traceback__))
+
+
+__all__ = ["BACKSTOP_S", "FairQueue", "WorkerCrashed", "WorkerError", "WorkerPool"]

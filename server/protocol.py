@@ -29,11 +29,13 @@ MAX_LABEL_CHARS = 128
 
 #: Every error code the server sends, with its meaning. Codes are stable API.
 ERROR_CODES: dict[str, str] = {
-    "invalid_json": "the text frame is not a JSON object (or has NaN/Infinity)",
+    "invalid_json": "the text frame is not a JSON object (or has NaN/Infinity, or nests "
+                    "deeper than max_json_depth)",
     "binary_frame": "binary frames are not accepted; send JSON text",
     "too_big": "the frame is longer than max_message_bytes",
     "unknown_type": "the message 'type' is missing or not a known client message",
-    "invalid_message": "a field is missing, extra, of the wrong type or out of range",
+    "invalid_message": "a field is missing, extra, of the wrong type or out of range, or a "
+                       "string is not valid Unicode (lone surrogate, NUL)",
     "unknown_scenario": "the scenario is not offered (see describe)",
     "unknown_planner": "the planner is not offered (see describe)",
     "unknown_solver": "the solver is not offered for this planner",
@@ -45,7 +47,10 @@ ERROR_CODES: dict[str, str] = {
     "timeout": "the race exceeded the per-race time limit",
     "race_failed": "the race could not be run (the message says why, without internals)",
     "shutting_down": "the server is shutting down and accepts no new work",
+    "internal_error": "the server failed unexpectedly while handling this request (logged "
+                      "with its traceback); retry once, then give up on that request",
     "unauthorized": "missing or wrong token (HTTP 401 at the handshake, no frame)",
+    "bad_request": "malformed handshake request, e.g. a query string (HTTP 400, no frame)",
 }
 
 #: Websocket close codes the server uses.
@@ -53,7 +58,7 @@ CLOSE_CODES: dict[int, str] = {
     1000: "normal closure, also after idle_timeout_s without traffic",
     1001: "server shutting down",
     1009: "frame larger than max_frame_bytes",
-    1011: "keep-alive ping timed out or internal error",
+    1011: "keep-alive ping timed out, or the server could not send a reply",
 }
 
 Identifier = Annotated[str, StringConstraints(min_length=1, max_length=MAX_ID_CHARS)]
@@ -230,16 +235,53 @@ def _request_id(payload: Any) -> str | None:
     return None
 
 
+def _check_structure(payload: Any, max_depth: int) -> None:
+    """Iteratively (no recursion, whatever the input): nesting at most ``max_depth``
+    deep, and every string (keys included) valid Unicode that can be sent back and
+    stored: no lone surrogates (``"\\ud800"`` decodes to one), no NUL."""
+    stack: list[tuple[Any, int]] = [(payload, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, str):
+            _check_text(value)
+        elif isinstance(value, (dict, list)):
+            if depth > max_depth:
+                raise ProtocolError("invalid_json", f"JSON nested deeper than {max_depth} "
+                                                    "levels (max_json_depth)")
+            if isinstance(value, dict):
+                for k, v in value.items():
+                    _check_text(k)
+                    stack.append((v, depth + 1))
+            else:
+                stack.extend((v, depth + 1) for v in value)
+
+
+def _check_text(text: str) -> None:
+    if "\x00" in text:
+        raise ProtocolError("invalid_message", "strings must not contain NUL (\\u0000)")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ProtocolError("invalid_message", "strings must be valid Unicode (a lone "
+                                               "surrogate such as \\ud800 is not)") from None
+
+
 def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
     """One received frame -> a typed client message.
 
     Raises:
         ProtocolError: ``binary_frame``, ``too_big``, ``invalid_json``, ``unknown_type``
-            or ``invalid_message``; ``request_id`` is set when the id could be read.
+            or ``invalid_message``; ``request_id`` is set when the id could be read (a
+            valid string, so it can be echoed).
     """
     if isinstance(frame, (bytes, bytearray, memoryview)):
         raise ProtocolError("binary_frame", "binary frames are not accepted; send JSON text")
-    size = len(frame.encode("utf-8")) if len(frame) * 4 > limits.max_message_bytes else len(frame)
+    if not isinstance(frame, str):
+        raise ProtocolError("invalid_json", "a frame must be JSON text")
+    try:
+        size = len(frame.encode("utf-8", "surrogatepass"))
+    except UnicodeError:  # not reachable from a websocket (UTF-8 is checked on receipt)
+        raise ProtocolError("invalid_json", "the frame is not valid UTF-8 text") from None
     if size > limits.max_message_bytes:
         raise ProtocolError("too_big", f"frame of {size} bytes exceeds max_message_bytes "
                                        f"{limits.max_message_bytes}")
@@ -247,6 +289,11 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         payload = json.loads(frame, parse_constant=_reject_constant)
     except ValueError as exc:  # JSONDecodeError is a ValueError
         raise ProtocolError("invalid_json", f"not valid JSON: {exc}") from None
+    except RecursionError:  # the C decoder's own depth guard
+        raise ProtocolError("invalid_json", f"JSON nested deeper than "
+                                            f"{limits.max_json_depth} levels (max_json_depth)"
+                            ) from None
+    _check_structure(payload, limits.max_json_depth)
     rid = _request_id(payload)
     if not isinstance(payload, dict):
         raise ProtocolError("invalid_json", "a message must be a JSON object")
@@ -259,6 +306,8 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         return model.model_validate(payload)  # type: ignore[return-value]
     except ValidationError as exc:
         raise ProtocolError("invalid_message", _summarise(exc), rid) from None
+    except RecursionError:
+        raise ProtocolError("invalid_json", "JSON nested too deeply", rid) from None
 
 
 def _summarise(exc: ValidationError) -> str:
@@ -315,6 +364,14 @@ class RaceSpec:
                 "cost_structure": self.cost_structure, "weights": list(self.weights),
                 "metrics": list(self.metrics), "features": self.features}
 
+    def cache_key(self, fingerprint: str) -> str:
+        """The sample log's key for this race under ``fingerprint`` (see
+        :func:`server.store.cache_key`): equal specs, equal keys."""
+        from .store import cache_key
+
+        return cache_key(fingerprint, self.scenario, self.planner, self.solver,
+                         self.cost_structure, self.weights, self.metrics, self.features)
+
 
 def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     """Apply the catalogue and weight bounds to a run request.
@@ -366,7 +423,13 @@ def encode(message: Message) -> str:
 
 
 def error_frame(exc: ProtocolError) -> str:
-    return encode(ErrorMessage(id=exc.request_id, code=exc.code, message=exc.message))
+    """The error frame for ``exc``; an id or message that cannot be encoded (never from
+    :func:`parse_message`) is replaced, so an error frame can always be sent."""
+    try:
+        return encode(ErrorMessage(id=exc.request_id, code=exc.code, message=exc.message))
+    except Exception:
+        message = exc.message.encode("utf-8", "replace").decode("utf-8")
+        return encode(ErrorMessage(id=None, code=exc.code, message=message))
 
 
 def json_schemas() -> dict[str, Any]:

@@ -79,11 +79,12 @@ class Sample:
 def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
               cost_structure: str, weights: Sequence[float], metrics: Sequence[str],
               features: bool) -> str:
-    """Hash of everything that determines a race's answer; weights compared exactly
-    (``float.hex``), metrics in canonical order."""
+    """Hash of everything that determines a race's answer, canonical: weights that
+    compare equal give one key (``-0.0`` is ``0.0``; ints are their float; then exact
+    ``float.hex``), metrics as a set, the features flag as a bool."""
     payload = json.dumps({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
-                          "c": cost_structure, "w": [float(w).hex() for w in weights],
-                          "m": sorted(metrics), "x": bool(features)},
+                          "c": cost_structure, "w": [(float(w) + 0.0).hex() for w in weights],
+                          "m": sorted(set(metrics)), "x": bool(features)},
                          sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import psycopg
 
-from .errors import StoreError
+from .errors import StoreError, StoreUnavailable
 from .store import Sample, SQLStore, _to_row
 
 #: Any 64-bit constant: the advisory lock that serialises schema creation across
@@ -48,14 +48,35 @@ class PostgresStore(SQLStore):
         super().__init__(self._connect(), redact(dsn))
 
     def _connect(self) -> psycopg.Connection[Any]:
+        """Connect; :class:`StoreUnavailable` if the server cannot be reached (worth
+        retrying), :class:`StoreError` if the database is unusable (not UTF-8)."""
         try:
             conn = psycopg.connect(self.dsn, connect_timeout=max(1, round(self._connect_timeout_s)),
                                    application_name="racebound-server")
+        except psycopg.OperationalError as exc:  # refused, timed out, starting up...
+            raise StoreUnavailable(f"cannot open PostgreSQL store {redact(self.dsn)!r}: "
+                                   f"{str(exc).strip()}") from exc
+        except psycopg.Error as exc:  # e.g. a malformed DSN: retrying cannot help
+            raise StoreError(f"cannot open PostgreSQL store {redact(self.dsn)!r}: "
+                             f"{str(exc).strip()}") from exc
+        try:
+            row = conn.execute("SHOW server_encoding").fetchone()
+            encoding = str(row[0]) if row else "unknown"
+            if encoding.upper() not in ("UTF8", "UTF-8"):
+                conn.close()
+                db = conn.info.dbname
+                raise StoreError(
+                    f"PostgreSQL database {db!r} ({redact(self.dsn)}) has encoding {encoding}; "
+                    "the sample log needs UTF8 (ids and labels are any Unicode, and text "
+                    "must read back as sent). Create it with: CREATE DATABASE "
+                    f"\"{db}\" ENCODING 'UTF8' TEMPLATE template0")
+            conn.execute("SET client_encoding = 'UTF8'")
             conn.execute("SET synchronous_commit = on")
             conn.commit()
         except psycopg.Error as exc:
-            raise StoreError(f"cannot open PostgreSQL store {redact(self.dsn)!r}: "
-                             f"{str(exc).strip()}") from exc
+            conn.close()
+            raise StoreUnavailable(f"cannot set up the PostgreSQL store {redact(self.dsn)!r}: "
+                                   f"{str(exc).strip()}") from exc
         return conn
 
     def _create_schema(self, cur: Any) -> None:

@@ -1,7 +1,15 @@
 """Importing this module runs one short race, so the numba kernels are compiled (or
 loaded from the disk cache) in the importing process. The server names it as the
-forkserver preload: every pool worker is then forked with the kernels already loaded."""
+forkserver preload: every pool worker is then forked with the kernels already loaded.
+
+It also makes the forkserver ignore SIGTERM (and so every worker it forks, from its
+first instruction): a SIGTERM to the server's whole process group must reach only the
+server, which drains and then ends its workers; the forkserver exits by itself when the
+server process goes away."""
+
+import signal
 
 from .worker import WARM_UP, run_spec
 
+signal.signal(signal.SIGTERM, signal.SIG_IGN)
 run_spec(WARM_UP, timeout_s=None)

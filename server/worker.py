@@ -42,6 +42,7 @@ def initialize(barrier: Any = None) -> None:
     :func:`ready`."""
     global _barrier
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     _barrier = barrier
     run_spec(WARM_UP, timeout_s=None)
 
@@ -134,7 +135,9 @@ def _recv_exactly(sock: socket.socket, n: int) -> bytes | None:
 
 def serve(sock: socket.socket) -> None:
     """Main of a server worker process, connected to the server by ``sock`` (one end of
-    a socketpair): ignore SIGINT (the parent owns shutdown), run the warm-up race, send
+    a socketpair): ignore SIGINT and SIGTERM (the parent owns shutdown: a signal sent to
+    the whole process group, as systemd or ``timeout`` do, must not kill races the
+    server is draining; the server ends its workers itself), run the warm-up race, send
     ``("ready", pid)``, then answer one request at a time until the server closes its
     end (EOF; the process then exits).
 
@@ -143,6 +146,7 @@ def serve(sock: socket.socket) -> None:
     traceback text)``, each one length-prefixed pickled frame (:data:`FRAME`).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     run_spec(WARM_UP, timeout_s=None)
     _send(sock, ("ready", os.getpid()))
     while True:
