@@ -848,8 +848,8 @@ def _result_frame(rid: str, s: Sample, cached: bool) -> str:
 
 
 @contextlib.asynccontextmanager
-async def running_server(store: SampleStore | str | os.PathLike[str] | None = None, *,
-                         limits: Limits = DEFAULT_LIMITS, workers: int | None = None,
+async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[str] | None = None,
+                         *, limits: Limits = DEFAULT_LIMITS, workers: int | None = None,
                          host: str = "127.0.0.1", port: int = 0, token: str | None = None,
                          mp_context: str | None = None) -> AsyncIterator[RaceServer]:
     """Start a real server (pool warmed up, listening on ``host:port``; port 0 = a free
@@ -858,17 +858,22 @@ async def running_server(store: SampleStore | str | os.PathLike[str] | None = No
         async with running_server("samples.sqlite", workers=2) as srv:
             ...connect to srv.url...
 
-    ``store`` may be an open :class:`SampleStore` or a path/URL for :func:`open_store`;
-    either way it is closed at the end.
+    ``store`` may be an open :class:`SampleStore`, a function opening one (retried while
+    the store is unreachable, see :class:`RaceServer`) or a path/URL for
+    :func:`open_store`; either way it is closed at the end.
     """
-    opened = store if isinstance(store, SampleStore) else open_store(store)
-    srv = RaceServer(opened, limits=limits, workers=workers, host=host, port=port, token=token,
-                     mp_context=mp_context)
+    if isinstance(store, SampleStore) or callable(store):
+        target: SampleStore | StoreOpener = store
+    else:
+        target = open_store(store)
     try:
-        await srv.start()
+        srv = RaceServer(target, limits=limits, workers=workers, host=host, port=port,
+                         token=token, mp_context=mp_context)
     except BaseException:
-        opened.close()
+        if isinstance(target, SampleStore):
+            target.close()
         raise
+    await srv.start()  # on failure, start() itself closes what it opened (the store too)
     try:
         yield srv
     finally:

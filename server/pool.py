@@ -41,9 +41,10 @@ T = TypeVar("T")
 
 class FairQueue(Generic[T]):
     """Waiting items of several owners, no I/O: :meth:`pop` returns the oldest item of
-    the owner with the fewest items running (popped and not yet :meth:`finished`), ties
-    going to the owner whose turn is oldest. One owner's backlog therefore never delays
-    another owner's first item by more than one race per busy worker."""
+    the owner with the fewest items running (popped and not yet :meth:`finished`); among
+    those, an owner with nothing running or waiting before (a newcomer) goes first, then
+    the owner served least recently. So the next free worker takes a newcomer's item,
+    whatever backlog others have queued."""
 
     def __init__(self) -> None:
         self._waiting: dict[Hashable, collections.deque[T]] = {}
@@ -59,9 +60,7 @@ class FairQueue(Generic[T]):
         queue = self._waiting.get(owner)
         if queue is None:
             queue = self._waiting[owner] = collections.deque()
-            if owner not in self._turn:
-                self._clock += 1
-                self._turn[owner] = self._clock
+            self._turn.setdefault(owner, 0)  # a newcomer: before anyone already served
         queue.append(item)
         self._size += 1
 

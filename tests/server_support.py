@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import subprocess
 import sys
@@ -79,26 +80,70 @@ class ServerThread:
         return self.srv.url
 
 
-def start_subprocess(store: Path, *extra: str, env: dict[str, str] | None = None,
-                     timeout: float = 120) -> tuple[subprocess.Popen[bytes], dict[str, Any], Path]:
-    """Start ``python -m server`` on a free port; returns (process, listening log line,
-    log path). Waits (bounded) for the ``server_listening`` line."""
-    log = store.with_suffix(".log")
+def start_subprocess(store: Path | str, *extra: str, env: dict[str, str] | None = None,
+                     timeout: float = 120, log: Path | None = None, until: str = "server_listening",
+                     new_session: bool = False
+                     ) -> tuple[subprocess.Popen[bytes], dict[str, Any], Path]:
+    """Start ``python -m server`` on a free port; returns (process, the ``until`` log
+    line, log path). Waits (bounded) for that line (default: ``server_listening``, i.e.
+    ready; ``server_starting`` = listening, not ready yet). ``store`` may be a SQLite
+    path or a URL (then give ``log``). ``new_session`` puts the server in its own
+    process group (its pid is the group id)."""
+    if log is None:
+        assert isinstance(store, Path)
+        log = store.with_suffix(".log")
     fh = open(log, "wb")
     proc = subprocess.Popen([sys.executable, "-m", "server", "--port", "0", "--store",
                              str(store), *extra], stdout=subprocess.DEVNULL, stderr=fh,
-                            env={**os.environ, **(env or {})}, cwd=str(store.parent))
+                            env={**os.environ, **(env or {})}, cwd=str(log.parent),
+                            start_new_session=new_session)
     fh.close()
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         for line in log.read_text().splitlines():
-            if '"server_listening"' in line:
+            if f'"{until}"' in line:
                 return proc, json.loads(line), log
         if proc.poll() is not None:
             raise RuntimeError(f"server exited {proc.returncode}: {log.read_text()[-2000:]}")
         time.sleep(0.05)  # polling a log file for readiness, bounded by the deadline
     proc.kill()
     raise TimeoutError("server subprocess did not report listening")
+
+
+class LogCapture(logging.Handler):
+    """``with LogCapture() as logs:`` every record of the server's logger (websockets'
+    included) as the JSON line the server would write, in ``logs.lines``."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.DEBUG)
+        from server.logs import JsonFormatter
+
+        self.setFormatter(JsonFormatter())
+        self.lines: list[str] = []
+        self._lock2 = threading.Lock()
+
+    def emit(self, record: logging.LogRecord) -> None:
+        line = self.format(record)
+        with self._lock2:
+            self.lines.append(line)
+
+    def events(self) -> list[dict[str, Any]]:
+        with self._lock2:
+            return [json.loads(line) for line in self.lines]
+
+    def __enter__(self) -> "LogCapture":
+        from server.logs import logger
+
+        self._level = logger.level
+        logger.setLevel(logging.INFO)
+        logger.addHandler(self)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        from server.logs import logger
+
+        logger.removeHandler(self)
+        logger.setLevel(self._level)
 
 
 def log_events(log: Path) -> list[dict[str, Any]]:
