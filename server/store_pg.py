@@ -61,10 +61,12 @@ class PostgresStore(SQLStore):
                              f"{str(exc).strip()}") from exc
         try:
             row = conn.execute("SHOW server_encoding").fetchone()
-            encoding = str(row[0]) if row else "unknown"
+            value = row[0] if row else b"unknown"
+            # a SQL_ASCII database hands text back as bytes
+            encoding = value.decode("ascii", "replace") if isinstance(value, bytes) else str(value)
             if encoding.upper() not in ("UTF8", "UTF-8"):
-                conn.close()
                 db = conn.info.dbname
+                conn.close()
                 raise StoreError(
                     f"PostgreSQL database {db!r} ({redact(self.dsn)}) has encoding {encoding}; "
                     "the sample log needs UTF8 (ids and labels are any Unicode, and text "
