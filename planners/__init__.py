@@ -6,19 +6,21 @@ This package imports nothing else of racebound; inputs are plain numpy arrays.
 from .base import Decision, Planner
 from .config import CostParams
 from .costs import (COST_STRUCTURES, CostStructure, get_cost_structure, progress_cost,
-                    register_cost_structure)
+                    register_cost_structure, round_objectives)
 from .errors import InvalidGameError, PlannerError, SolverError, UnknownNameError
 from .game import (column_security_policy, security_policy, validate_weights, weighted_sum)
 from .geometry import brute_force_min_pair_distances, min_pair_distances
-from .registry import SOLVERS, make_planner, planner_names, register_planner
+from .registry import (SOLVERS, VECTOR_METHODS, make_planner, make_vector_planner, planner_names,
+                       register_planner)
 from .scalar import ScalarPlanner
 
 __all__ = [
     "COST_STRUCTURES", "CostParams", "CostStructure", "Decision", "InvalidGameError", "Planner",
-    "PlannerError", "SOLVERS", "ScalarPlanner", "SolverError", "UnknownNameError",
+    "PlannerError", "SOLVERS", "VECTOR_METHODS", "ScalarPlanner", "SolverError", "UnknownNameError",
     "brute_force_min_pair_distances", "column_security_policy", "get_cost_structure",
-    "make_planner", "min_pair_distances", "planner_names", "progress_cost",
-    "register_cost_structure", "register_planner", "security_policy", "validate_weights",
+    "make_planner", "make_vector_planner", "min_pair_distances", "planner_names", "progress_cost",
+    "register_cost_structure", "register_planner", "round_objectives", "security_policy",
+    "validate_weights",
     "weighted_sum",
 ]
 
@@ -27,11 +29,14 @@ from .adjust_cvxpy import solve_adjustment_cvxpy  # noqa: E402
 from .adjust_fast import FastAdjuster, solve_adjustment_fast  # noqa: E402
 from .adjustment import Adjustment, constraint_violation  # noqa: E402
 from .vector import VECTOR_SOLVERS, VectorCostPlanner  # noqa: E402
+from .vector_authors import (AuthorsVectorPlanner, authors_candidates,  # noqa: E402
+                             whole_matrix_worst_rows)
 from .vector_sets import (moderate_set, opponent_security_policy, pareto_set,  # noqa: E402
                           theorem2_feasible, worst_case_set)
 
 __all__ += [
-    "Adjustment", "FastAdjuster", "VECTOR_SOLVERS", "VectorCostPlanner", "constraint_violation",
+    "Adjustment", "AuthorsVectorPlanner", "FastAdjuster", "authors_candidates",
+    "whole_matrix_worst_rows", "VECTOR_SOLVERS", "VectorCostPlanner", "constraint_violation",
     "moderate_set", "opponent_security_policy", "pareto_set", "solve_adjustment_cvxpy",
     "solve_adjustment_fast", "theorem2_feasible", "worst_case_set",
 ]

@@ -59,14 +59,23 @@ class CostStructure:
         return self.function(own, opp, own_progress, opp_progress, params, distances)
 
     def evaluate_both(self, a: FloatArray, b: FloatArray, a_progress: FloatArray,
-                      b_progress: FloatArray, params: CostParams | None = None
-                      ) -> tuple[FloatArray, FloatArray]:
-        """Tensors of both players, sharing one distance computation: (C_a, C_b)."""
+                      b_progress: FloatArray, params: CostParams | None = None,
+                      distances: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:
+        """Tensors of both players, sharing one distance computation: (C_a, C_b).
+
+        ``distances`` (n_a, n_b) may pass candidate distances measured elsewhere (e.g. on
+        rounded points); they must be exact below ``params.proximity_range``.
+        """
         params = params or CostParams()
         a, b = _check_points(a, "a"), _check_points(b, "b")
         a_progress = _check_vector(a_progress, a.shape[0], "a_progress")
         b_progress = _check_vector(b_progress, b.shape[0], "b_progress")
-        dist = min_pair_distances(a, b, params.proximity_range)
+        if distances is None:
+            dist = min_pair_distances(a, b, params.proximity_range)
+        elif distances.shape != (a.shape[0], b.shape[0]):
+            raise InvalidGameError(f"distances must have shape {(a.shape[0], b.shape[0])}")
+        else:
+            dist = np.ascontiguousarray(distances, dtype=np.float64)
         ca = self.function(a, b, a_progress, b_progress, params, dist)
         cb = self.function(b, a, b_progress, a_progress, params, np.ascontiguousarray(dist.T))
         return ca, cb
@@ -165,6 +174,15 @@ COST_STRUCTURES: dict[str, CostStructure] = {
         "linear", ("Prog", "Bound", "Prox"), _linear,
         "distance outside the track and linear proximity penalty (the paper's first set)"),
 }
+
+
+def round_objectives(costs: FloatArray, rounding: tuple[tuple[int, int], ...]) -> FloatArray:
+    """Round objectives of a (g, n, m) tensor in place: ``(objective index, decimals)``
+    pairs, numpy's round-half-to-even (the authors round progress and proximity to 5
+    decimals, which turns near-ties into exact ties). Returns the tensor."""
+    for h, decimals in rounding:
+        np.round(costs[h], decimals, out=costs[h])
+    return costs
 
 
 def get_cost_structure(name: str | CostStructure) -> CostStructure:

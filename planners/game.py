@@ -56,8 +56,20 @@ def check_costs(costs: FloatArray, g: int | None = None) -> FloatArray:
     return c
 
 
-def weighted_sum(costs: FloatArray, weights: Sequence[float]) -> FloatArray:
-    """Scalar composite ``D = sum_h theta^h C^h`` of a (g, n, m) tensor."""
+def weighted_sum(costs: FloatArray, weights: Sequence[float], left_to_right: bool = False
+                 ) -> FloatArray:
+    """Scalar composite ``D = sum_h theta^h C^h`` of a (g, n, m) tensor.
+
+    With ``left_to_right`` the terms are added in priority order,
+    ``((theta^1 C^1 + theta^2 C^2) + theta^3 C^3) + ...``, as the authors' code writes
+    the sum; the default lets BLAS order the products (a last-bit difference that can
+    break exact ties differently).
+    """
     w = np.asarray(weights, dtype=np.float64)
     c = check_costs(costs, w.size)
+    if left_to_right:
+        total = w[0] * c[0]
+        for h in range(1, w.size):
+            total = total + w[h] * c[h]
+        return total
     return (w @ c.reshape(w.size, -1)).reshape(c.shape[1:])

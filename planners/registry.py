@@ -14,8 +14,26 @@ PlannerFactory = Callable[..., Planner]
 # scalar planner never pays for importing cvxpy.
 _FACTORIES: dict[str, str | PlannerFactory] = {
     "scalar": "planners.scalar:ScalarPlanner",
-    "vector": "planners.vector:VectorCostPlanner",
+    "vector": "planners.registry:make_vector_planner",
 }
+
+#: Variants of the vector-cost method: ``corrected`` (the paper's mathematics) and
+#: ``authors`` (the authors' code, decision for decision).
+VECTOR_METHODS = ("corrected", "authors")
+
+
+def make_vector_planner(weights: Sequence[float], solver: str = "fast",
+                        method: str = "corrected", **options: Any) -> Planner:
+    """The vector-cost planner of one method (see :data:`VECTOR_METHODS`)."""
+    if method == "corrected":
+        from .vector import VectorCostPlanner
+
+        return VectorCostPlanner(weights, solver=solver, **options)
+    if method == "authors":
+        from .vector_authors import AuthorsVectorPlanner
+
+        return AuthorsVectorPlanner(weights, solver=solver, **options)
+    raise UnknownNameError("vector method", method, VECTOR_METHODS)
 
 #: Solvers each planner accepts (first is the default).
 SOLVERS: dict[str, tuple[str, ...]] = {"scalar": ("none",), "vector": ("fast", "cvxpy")}

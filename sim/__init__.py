@@ -7,13 +7,17 @@ scenarios, collision tests, feature records) is importable for reuse.
 __version__ = "0.1.0"
 
 from .config import DEFAULT_CONFIG, RaceConfig, VehicleParams
-from .errors import ConfigError, SimError, UnknownScenarioError
+from .errors import ConfigError, SimError, UnknownRulesError, UnknownScenarioError
 from .features import FeatureRecord, feature_names
 from .race import METRICS, Outcome, RaceResult, RoundRecord, run_race
+from .rules import (DEFAULT_RULES, RULE_SETS, CostNumerics, RuleSet, rule_descriptions,
+                    rule_set)
 from .scenarios import CENTERLINE_SCENARIOS, SCENARIOS, Scenario, get_scenario, register_scenario
 
 __all__ = [
-    "CENTERLINE_SCENARIOS", "ConfigError", "DEFAULT_CONFIG", "FeatureRecord", "METRICS",
+    "CENTERLINE_SCENARIOS", "ConfigError", "CostNumerics", "DEFAULT_CONFIG", "DEFAULT_RULES",
+    "FeatureRecord", "METRICS", "RULE_SETS", "RuleSet", "UnknownRulesError",
+    "rule_descriptions", "rule_set",
     "Outcome", "RaceConfig", "RaceResult", "RoundRecord", "SCENARIOS", "Scenario", "SimError",
     "UnknownScenarioError", "VehicleParams", "feature_names", "get_scenario",
     "register_scenario", "run_race",

@@ -11,6 +11,7 @@ from typing import Any
 from planners import CostParams
 
 from .errors import ConfigError
+from .rules import DEFAULT_RULES, RuleSet, rule_set
 
 
 @dataclass(frozen=True)
@@ -89,12 +90,13 @@ class RaceConfig:
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
 
-    def fingerprint(self) -> str:
-        """Stable hash of the model and the code version: equal fingerprints and inputs
-        give identical races, so results may be cached under it."""
+    def fingerprint(self, rules: "str | RuleSet" = DEFAULT_RULES) -> str:
+        """Stable hash of the model, the rule set and the code version: equal
+        fingerprints and inputs give identical races, so results may be cached under it."""
         from . import __version__
 
-        payload = json.dumps({"config": self.to_dict(), "version": __version__},
+        payload = json.dumps({"config": self.to_dict(), "version": __version__,
+                              "rules": rule_set(rules).to_dict()},
                              sort_keys=True, separators=(",", ":"))
         return hashlib.sha256(payload.encode()).hexdigest()[:16]
 

@@ -20,3 +20,14 @@ class UnknownScenarioError(ConfigError, KeyError):
 
     def __str__(self) -> str:
         return str(self.args[0])
+
+
+class UnknownRulesError(ConfigError, KeyError):
+    """A rule-set name that is not defined; carries ``name`` and ``known``."""
+
+    def __init__(self, name: str, known: tuple[str, ...]) -> None:
+        self.name, self.known = name, known
+        super().__init__(f"unknown rule set {name!r}; known: {', '.join(known)}")
+
+    def __str__(self) -> str:
+        return str(self.args[0])

@@ -14,15 +14,16 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
-                      get_cost_structure, make_planner)
+                      get_cost_structure, make_planner, min_pair_distances, round_objectives)
 
 from .collision import footprints_touch, rectangles_intersect
 from .config import DEFAULT_CONFIG, RaceConfig
 from .dynamics import action_table, rollout
 from .errors import ConfigError
 from .features import FeatureRecord
+from .rules import DEFAULT_RULES, RuleSet, rule_set
 from .scenarios import Scenario, get_scenario
-from .track import _total_angles, polar_angle, total_angles
+from .track import _total_angles, angle_span_progress, polar_angle, total_angles
 
 FloatArray = NDArray[np.float64]
 
@@ -59,7 +60,15 @@ class Outcome:
 
 @dataclass(frozen=True)
 class RoundRecord:
-    """One decision round: who chose what, from which states (x, y, v, phi, beta)."""
+    """One decision round: who chose what, from which states (x, y, v, phi, beta).
+
+    ``attacker_ahead`` is the lead at the round's start under the rule set's accounting.
+    ``counters`` are (passes, rounds with the attacker off the track, collision onsets)
+    as they stand right after this round's decision and first integration step, the
+    moment the authors' code updates them: passes under the rule set's accounting,
+    off-track rounds among rounds 1..r-1, onsets (a step touching after one that did
+    not) up to this round's first step.
+    """
 
     attacker_action: int
     defender_action: int
@@ -67,6 +76,7 @@ class RoundRecord:
     defender_state: tuple[float, ...]
     attacker_ahead: bool
     adjusted: bool
+    counters: tuple[int, int, int] = (0, 0, 0)
 
 
 @dataclass(frozen=True)
@@ -89,6 +99,7 @@ class RaceResult:
     stopped_early: bool
     decided: tuple[str, ...]
     features: FeatureRecord | None = field(default=None, compare=True)
+    rules: str = DEFAULT_RULES
 
     @property
     def classifications(self) -> dict[str, bool]:
@@ -98,12 +109,14 @@ class RaceResult:
         data: dict[str, Any] = {
             "scenario": self.scenario, "planner": self.planner, "solver": self.solver,
             "weights": list(self.weights), "cost_structure": self.cost_structure,
+            "rules": self.rules,
             "fingerprint": self.fingerprint,
             "classifications": self.classifications,
             "outcome": {**self.outcome.__dict__,
                         "realised_costs": list(self.outcome.realised_costs)},
             "rounds": [{**r.__dict__, "attacker_state": list(r.attacker_state),
-                        "defender_state": list(r.defender_state)} for r in self.rounds],
+                        "defender_state": list(r.defender_state),
+                        "counters": list(r.counters)} for r in self.rounds],
             "steps_run": self.steps_run, "stopped_early": self.stopped_early,
             "decided": list(self.decided),
         }
@@ -119,13 +132,16 @@ class RaceResult:
         out = dict(data["outcome"])
         out["realised_costs"] = tuple(out["realised_costs"])
         rounds = tuple(RoundRecord(**{**r, "attacker_state": tuple(r["attacker_state"]),
-                                       "defender_state": tuple(r["defender_state"])})
+                                       "defender_state": tuple(r["defender_state"]),
+                                       "counters": tuple(r.get("counters", (0, 0, 0)))})
                        for r in data["rounds"])
         feats = data.get("features")
+        # records written before rule sets existed followed today's "corrected" model
         return cls(data["scenario"], data["planner"], data["solver"], tuple(data["weights"]),
                    data["cost_structure"], data["fingerprint"], Outcome(**out), rounds,
                    data["steps_run"], data["stopped_early"], tuple(data["decided"]),
-                   FeatureRecord.from_dict(feats) if feats else None)
+                   FeatureRecord.from_dict(feats) if feats else None,
+                   data.get("rules", "corrected"))
 
 
 def _check_metrics(metrics: Iterable[str]) -> frozenset[str]:
@@ -137,12 +153,15 @@ def _check_metrics(metrics: Iterable[str]) -> frozenset[str]:
 
 
 def _resolve_planner(planner: str | Planner, weights: Sequence[float] | None,
-                     solver: str | None, g: int) -> tuple[Planner, str | None]:
+                     solver: str | None, g: int, rules: RuleSet) -> tuple[Planner, str | None]:
     if isinstance(planner, str):
         if weights is None:
             raise ConfigError("weights are required when the planner is given by name")
+        options = rules.planner_options(planner)
+        if solver:
+            options["solver"] = solver
         try:
-            built = make_planner(planner, weights, **({"solver": solver} if solver else {}))
+            built = make_planner(planner, weights, **options)
         except PlannerError as exc:
             raise ConfigError(str(exc)) from exc
     else:
@@ -155,17 +174,21 @@ def _resolve_planner(planner: str | Planner, weights: Sequence[float] | None,
 def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = "scalar",
              weights: Sequence[float] | None = (1.0, 0.25, 0.25),
              cost_structure: str | CostStructure = "radial", *, solver: str | None = None,
-             config: RaceConfig = DEFAULT_CONFIG, stop_when_decided: Iterable[str] = (),
-             features: bool = False, profile: dict[str, float] | None = None) -> RaceResult:
+             rules: str | RuleSet = DEFAULT_RULES, config: RaceConfig = DEFAULT_CONFIG,
+             stop_when_decided: Iterable[str] = (), features: bool = False,
+             profile: dict[str, float] | None = None) -> RaceResult:
     """Run one race headlessly and deterministically.
 
     Args:
         scenario: spawn scenario name (see ``sim.SCENARIOS``) or a Scenario.
         planner: attacker planner name (``"scalar"``, ``"vector"``) or a Planner object
-            (then ``weights`` and ``solver`` are taken from it).
+            (then ``weights`` and ``solver`` are taken from it, and the rule set's planner
+            options do not apply to it).
         weights: attacker objective weights theta, one per objective, finite and >= 0.
         cost_structure: ``"radial"`` (default), ``"linear"`` or a CostStructure.
         solver: vector planner solver (``"fast"`` default, ``"cvxpy"`` reference).
+        rules: rule set name (``sim.RULE_SETS``: ``"authors"``, the default, or
+            ``"corrected"``) or a RuleSet: cost numerics, vector method, accounting.
         config: the race model constants.
         stop_when_decided: classifications (subset of ``METRICS``); the race stops at the
             end of the first round after which all of them are final.
@@ -174,23 +197,30 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
             outcomes), accumulated.
 
     Raises:
-        ConfigError: unknown scenario, planner, solver, metric or cost structure, or
-            weights of the wrong number or value.
+        ConfigError: unknown scenario, planner, solver, metric, rule set or cost
+            structure, or weights of the wrong number or value.
     """
     scen = get_scenario(scenario)
+    rs = rule_set(rules)
     try:
         structure = get_cost_structure(cost_structure)
     except PlannerError as exc:
         raise ConfigError(str(exc)) from exc
     g = structure.g
-    attacker, solver_used = _resolve_planner(planner, weights, solver, g)
+    attacker, solver_used = _resolve_planner(planner, weights, solver, g, rs)
     try:
-        defender = ScalarPlanner(config.defender_weights or (1.0,) * g)
+        defender = ScalarPlanner(config.defender_weights or (1.0,) * g,
+                                 left_to_right=rs.costs.left_to_right)
     except InvalidGameError as exc:
         raise ConfigError(f"defender weights: {exc}") from exc
     if len(defender.weights) != g:
         raise ConfigError(f"defender has {len(defender.weights)} weights for {g} objectives")
     wanted = _check_metrics(stop_when_decided)
+    numerics = rs.costs
+    rounding = tuple((structure.objectives.index(name), decimals)
+                     for name, decimals in numerics.objective_decimals
+                     if name in structure.objectives)
+    at_decisions = rs.accounting == "decision_points"
 
     accel, steer = action_table(config)
     steps, dt, veh, params = config.steps_per_round, config.dt, config.vehicle, config.costs
@@ -215,39 +245,81 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         collided = bool(rectangles_intersect(state_a[None, :2], state_a[None, 3],
                                              state_d[None, :2], state_d[None, 3],
                                              veh.length, veh.width)[0])
+    touching = collided
+    passes, off_rounds, onsets = 0, 0, int(collided)
+    was_ahead = True  # the authors' "previous" lead before round 1 counts as ahead
+    ahead_step = False  # the attacker starts behind (checked above)
     realised = np.zeros(g)
     adjustments = lead_rounds = steps_run = 0
     total_a, total_d = angle_a, angle_d
     r_in, r_out = params.r_inner, params.r_outer
     lap_from, lap_to = config.lap_from, config.lap_to
 
-    for _ in range(config.rounds):
+    for index in range(config.rounds):
         t0 = timer()
-        ahead = total_a > total_d
-        lead_rounds += ahead
+        last_round = index == config.rounds - 1
+        if at_decisions:  # the authors measure angles from the unrounded state
+            angle_a = float(polar_angle(state_a[:2]))
+            angle_d = float(polar_angle(state_d[:2]))
         roll_a = rollout(state_a, accel, steer, config.attacker_v_max, steps, dt, veh)
         roll_d = rollout(state_d, accel, steer, config.defender_v_max, steps, dt, veh)
-        end_a, _ = total_angles(roll_a.points, angle_a, laps_a, lap_from, lap_to, False)
-        end_d, _ = total_angles(roll_d.points, angle_d, laps_d, lap_from, lap_to, False)
+        dist = None
+        if numerics.point_decimals is None:
+            pts_a, pts_d = roll_a.points, roll_d.points
+        else:
+            pts_a = np.round(roll_a.points, numerics.point_decimals)
+            pts_d = np.round(roll_d.points, numerics.point_decimals)
+            dist = min_pair_distances(pts_a, pts_d, params.proximity_range)
+        if numerics.progress == "angle_span":
+            end_a = angle_span_progress(pts_a, angle_a, laps_a)
+            end_d = angle_span_progress(pts_d, angle_d, laps_d)
+        else:
+            end_a = total_angles(pts_a, angle_a, laps_a, lap_from, lap_to, False)[0][:, 0]
+            end_d = total_angles(pts_d, angle_d, laps_d, lap_from, lap_to, False)[0][:, 0]
         t1 = timer()
-        costs_a, costs_d = structure.evaluate_both(roll_a.points, roll_d.points, end_a[:, 0],
-                                                   end_d[:, 0], params)
+        costs_a, costs_d = structure.evaluate_both(roll_a.points, roll_d.points, end_a, end_d,
+                                                   params, dist)
+        if rounding:
+            round_objectives(costs_a, rounding)
+            round_objectives(costs_d, rounding)
         t2 = timer()
         dec_d = defender.decide(costs_d, None)
         dec_a = attacker.decide(costs_a, dec_d.composite.T)
         ka, kd = dec_a.action, dec_d.action
         t3 = timer()
 
-        (hit_pass, hit_out, gap, hit, total_a, laps_a, angle_a, total_d, laps_d, angle_d
-         ) = _execute(roll_a.points[ka], roll_a.headings[ka], roll_d.points[kd],
-                      roll_d.headings[kd], angle_a, laps_a, angle_d, laps_d, lap_from, lap_to,
-                      r_in, r_out, veh.length, veh.width)
-        passed, out_of_bounds, collided = passed or hit_pass, out_of_bounds or hit_out, collided or hit
+        start_angle_a, start_laps_a = angle_a, laps_a
+        lead_now = total_a > total_d
+        (hit_pass, hit_out, gap, hit, step_passes, pass_first, ahead_step, step_onsets,
+         onset_first, touching, total_a, laps_a, angle_a, total_d, laps_d, angle_d,
+         d_first_angle, d_first_laps) = _execute(
+            roll_a.points[ka], roll_a.headings[ka], roll_d.points[kd], roll_d.headings[kd],
+            angle_a, laps_a, angle_d, laps_d, ahead_step, touching, lap_from, lap_to,
+            r_in, r_out, veh.length, veh.width)
+        counted = not (at_decisions and last_round)  # the authors never count round R
+        if at_decisions:
+            lead_now = ((start_angle_a > d_first_angle and start_laps_a >= d_first_laps)
+                        or start_laps_a > d_first_laps)
+            passes += lead_now and not was_ahead
+            was_ahead = lead_now
+            passed = passes > 0
+            round_passes = passes
+        else:
+            round_passes = passes + pass_first
+            passes += step_passes
+            passed = passed or hit_pass
+        counters = (int(round_passes), off_rounds, onsets + int(onset_first))
+        onsets += step_onsets
+        if counted:
+            off_rounds += hit_out
+            out_of_bounds = out_of_bounds or hit_out
+            realised += costs_a[:, ka, kd]
+        collided = collided or hit
+        lead_rounds += lead_now
         min_distance = min(min_distance, gap)
-        realised += costs_a[:, ka, kd]
         adjustments += dec_a.adjusted
         records.append(RoundRecord(ka, kd, tuple(state_a.tolist()), tuple(state_d.tolist()),
-                                   bool(ahead), bool(dec_a.adjusted)))
+                                   bool(lead_now), bool(dec_a.adjusted), counters))
         if features:
             feat_a.append(costs_a)
             feat_d.append(costs_d)
@@ -263,9 +335,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         if wanted and wanted <= _decided(passed, out_of_bounds, collided, False):
             break
 
-    full = len(records) == config.rounds and not (
-        wanted and wanted <= _decided(passed, out_of_bounds, collided, False)
-        and len(records) < config.rounds)
+    full = len(records) == config.rounds
     decided = _decided(passed, out_of_bounds, collided, full)
     if profile is not None:
         for key, value in stages.items():
@@ -277,35 +347,59 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         feats = FeatureRecord(structure.objectives, np.stack(feat_a), np.stack(feat_d),
                               np.stack(feat_states), np.asarray(feat_actions, dtype=np.int64))
     return RaceResult(scen.name, attacker.name, solver_used, tuple(attacker.weights),
-                      structure.name, config.fingerprint(), outcome, tuple(records), steps_run,
-                      not full, tuple(m for m in METRICS if m in decided), feats)
+                      structure.name, config.fingerprint(rs), outcome, tuple(records),
+                      steps_run, not full, tuple(m for m in METRICS if m in decided), feats,
+                      rs.name)
 
 
 @numba.njit(cache=True)
 def _execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d: FloatArray,
-             angle_a: float, laps_a: int, angle_d: float, laps_d: int, lap_from: float,
-             lap_to: float, r_in: float, r_out: float, length: float, width: float
-             ) -> tuple[bool, bool, float, bool, float, int, float, float, int, float]:
-    """Outcomes of the executed round: (attacker ahead at some step, attacker off the
-    track, smallest centre distance, footprints touched, then per car the final total
-    angle, laps and polar angle)."""
+             angle_a: float, laps_a: int, angle_d: float, laps_d: int, ahead_before: bool,
+             touching_before: bool, lap_from: float, lap_to: float, r_in: float, r_out: float,
+             length: float, width: float
+             ) -> tuple[bool, bool, float, bool, int, bool, bool, int, bool, bool,
+                        float, int, float, float, int, float, float, int]:
+    """Outcomes of the executed round, step by step.
+
+    Returns (attacker ahead at some step, attacker off the track at some step, smallest
+    centre distance, footprints touched at some step, behind-to-ahead changes, whether
+    the first step was one, ahead at the last step, collision onsets, whether the first
+    step was one, touching at the last step, then per car the final total angle, laps and
+    polar angle, and the defender's polar angle and laps after the first step).
+    """
     tot_a, lap_a = _total_angles(path_a.reshape(1, -1, 2), angle_a, laps_a, lap_from, lap_to, True)
     tot_d, lap_d = _total_angles(path_d.reshape(1, -1, 2), angle_d, laps_d, lap_from, lap_to, True)
     reach = math.hypot(length, width)  # farther centres cannot touch
-    ahead = off = hit = False
+    ahead_any = off = hit = False
+    ahead, touching = ahead_before, touching_before
+    changes = onsets = 0
+    change_first = onset_first = False
     gap = np.inf
     for t in range(path_a.shape[0]):
         xa, ya, xd, yd = path_a[t, 0], path_a[t, 1], path_d[t, 0], path_d[t, 1]
-        ahead = ahead or tot_a[0, t] > tot_d[0, t]
+        now = tot_a[0, t] > tot_d[0, t]
+        if now and not ahead:
+            changes += 1
+            change_first = change_first or t == 0
+        ahead = now
+        ahead_any = ahead_any or now
         r = math.sqrt(xa * xa + ya * ya)
         off = off or r < r_in or r > r_out
         dist = math.hypot(xa - xd, ya - yd)
         gap = min(gap, dist)
-        if not hit and dist <= reach:
-            hit = footprints_touch(xa, ya, head_a[t], xd, yd, head_d[t], length, width)
+        touch = dist <= reach and footprints_touch(xa, ya, head_a[t], xd, yd, head_d[t],
+                                                   length, width)
+        if touch and not touching:
+            onsets += 1
+            onset_first = onset_first or t == 0
+        touching = touch
+        hit = hit or touch
     last = path_a.shape[0] - 1
-    return (ahead, off, gap, hit, tot_a[0, last], lap_a[0, last], tot_a[0, last] - 2 * math.pi * lap_a[0, last],
-            tot_d[0, last], lap_d[0, last], tot_d[0, last] - 2 * math.pi * lap_d[0, last])
+    first_angle_d = math.atan2(path_d[0, 1], path_d[0, 0]) % (2 * math.pi)
+    return (ahead_any, off, gap, hit, changes, change_first, ahead, onsets, onset_first,
+            touching, tot_a[0, last], lap_a[0, last],
+            tot_a[0, last] - 2 * math.pi * lap_a[0, last], tot_d[0, last], lap_d[0, last],
+            tot_d[0, last] - 2 * math.pi * lap_d[0, last], first_angle_d, lap_d[0, 0])
 
 
 def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) -> frozenset[str]:

@@ -62,6 +62,20 @@ def total_angles(points: FloatArray, start_angle: float, start_laps: int,
                          int(start_laps), float(lap_from), float(lap_to), bool(every_step))
 
 
+def angle_span_progress(points: FloatArray, start_angle: float, start_laps: int) -> FloatArray:
+    """Progress of K candidates (K, T, 2) as the authors' code measures it (rad), (K,).
+
+    ``start_angle + wrap(angle(p_T) - angle(p_1)) + 2 pi * start_laps``: the polar angle
+    at the round's start plus the wrapped angle from the candidate's first to its last
+    point (wrap into [-pi, pi)), plus the laps completed before the round. Unlike the
+    total angle at the last point, it leaves out the first step's progress.
+    """
+    first = np.mod(np.arctan2(points[:, 0, 1], points[:, 0, 0]), TWO_PI)
+    last = np.mod(np.arctan2(points[:, -1, 1], points[:, -1, 0]), TWO_PI)
+    span = np.mod(last - first + math.pi, TWO_PI) - math.pi
+    return start_angle + span + TWO_PI * start_laps
+
+
 def reference_total_angles(points: FloatArray, start_angle: float, start_laps: int,
                            lap_from: float, lap_to: float) -> FloatArray:
     """The lap rule applied literally at every step (the reference for tests)."""

@@ -99,11 +99,14 @@ def test_features_have_paper_names_and_values():
     np.testing.assert_allclose(f.defender_costs[:, 0], -np.swapaxes(f.attacker_costs[:, 0], 1, 2))
 
 
-def test_realised_costs_and_lead_fraction():
-    r = run_race("inside_edge", "scalar", (1, 0.25, 0.25), features=True)
+@pytest.mark.parametrize("rules,counted", [("corrected", 30), ("authors", 29)])
+def test_realised_costs_and_lead_fraction(rules, counted):
+    """Realised costs sum the executed pairs of every round (corrected) or of rounds
+    1-29, as the authors' table sums decision points 2-30 (authors)."""
+    r = run_race("inside_edge", "scalar", (1, 0.25, 0.25), features=True, rules=rules)
     f = r.features
-    idx = np.arange(30)
-    expected = f.attacker_costs[idx, :, f.actions[:, 0], f.actions[:, 1]].sum(axis=0)
+    idx = np.arange(counted)
+    expected = f.attacker_costs[idx, :, f.actions[idx, 0], f.actions[idx, 1]].sum(axis=0)
     np.testing.assert_allclose(r.outcome.realised_costs, expected)
     assert r.outcome.lead_fraction == sum(x.attacker_ahead for x in r.rounds) / 30
 
@@ -122,6 +125,7 @@ def test_linear_structure_races():
     ({"cost_structure": "cubic"}, "unknown cost structure"),
     ({"stop_when_decided": ["speed"]}, "unknown metric"),
     ({"planner": "scalar", "solver": "cvxpy"}, "unknown solver"),
+    ({"rules": "mine"}, "unknown rule set 'mine'; known: authors, corrected"),
 ])
 def test_bad_arguments_raise_config_error(kwargs, message):
     with pytest.raises(ConfigError, match=message):
@@ -141,11 +145,25 @@ def test_vector_race_is_deterministic_and_counts_adjustments():
     assert a.outcome.adjustments == sum(r.adjusted for r in a.rounds) > 0
 
 
-def test_vector_race_with_the_reference_solver_takes_the_same_actions():
-    fast = run_race("close_tail", "vector", (1, 0.25, 0.25), stop_when_decided=["pass"])
+#: Hold and accelerate at the speed limit drive the same motion.
+TWINS = {3: 6, 6: 3, 4: 7, 7: 4, 5: 8, 8: 5}
+
+
+@pytest.mark.parametrize("rules", ["corrected", "authors"])
+def test_vector_race_with_the_reference_solver_takes_the_same_actions(rules):
+    """Same actions with either solver; under `authors` (exact norm comparisons) up to the
+    twins whose adjustments have equal norms, which drive the same motion."""
+    fast = run_race("close_tail", "vector", (1, 0.25, 0.25), stop_when_decided=["pass"],
+                    rules=rules)
     ref = run_race("close_tail", "vector", (1, 0.25, 0.25), solver="cvxpy",
-                   stop_when_decided=["pass"])
+                   stop_when_decided=["pass"], rules=rules)
     assert ref.solver == "cvxpy"
-    assert [(r.attacker_action, r.adjusted) for r in fast.rounds] == [
-        (r.attacker_action, r.adjusted) for r in ref.rounds]
+    assert fast.outcome.adjustments > 0
+    for f, r in zip(fast.rounds, ref.rounds, strict=True):
+        assert f.adjusted == r.adjusted
+        if rules == "corrected":
+            assert f.attacker_action == r.attacker_action
+        else:
+            assert r.attacker_action in (f.attacker_action, TWINS.get(f.attacker_action))
+        assert f.attacker_state == r.attacker_state
     assert fast.outcome == ref.outcome
