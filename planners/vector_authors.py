@@ -54,7 +54,8 @@ def pareto_rows(outcomes: FloatArray) -> NDArray[np.bool_]:
     objective, better in one), (n,)."""
     no_worse = (outcomes[:, :, None] <= outcomes[:, None, :]).all(axis=0)
     better = (outcomes[:, :, None] < outcomes[:, None, :]).any(axis=0)
-    return ~(no_worse & better).any(axis=0)
+    undominated: NDArray[np.bool_] = np.logical_not((no_worse & better).any(axis=0))
+    return undominated
 
 
 def authors_candidates(costs: FloatArray, column: int) -> list[int]:
