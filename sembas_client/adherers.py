@@ -81,20 +81,17 @@ class _RotatingAdherer:
 
 
 class BinarySearchAdherer(_RotatingAdherer):
-    """Sample b + v; then `iterations` times rotate v by +angle after a target sample
-    (toward the non-target side) or -angle after a non-target one, sample, halve the
-    angle. The newest target sample becomes the boundary point, with surface vector
-    normalize(R(pi/2)(t - b)). 1 + iterations samples per path.
-
-    Note: the Rust crate's `n_iter` counts the first sample too, so its n_iter=k
-    corresponds to iterations=k-1 here; SEMBAS.md's wording (3 rotate-and-sample
-    steps) is followed."""
+    """Sample b + v; then rotate v by +angle after a target sample (toward the
+    non-target side) or -angle after a non-target one, sample, halve the angle, until
+    `samples` samples were taken (the first included, as the Rust crate's `n_iter`
+    counts them). The newest target sample becomes the boundary point, with surface
+    vector normalize(R(pi/2)(t - b))."""
 
     def __init__(self, pivot: Halfspace, v: FloatArray, initial_angle: float = math.pi / 2,
-                 iterations: int = 3) -> None:
+                 samples: int = 3) -> None:
         super().__init__(pivot, v)
         self._angle = initial_angle
-        self._steps_left = iterations
+        self._steps_left = samples - 1
         self._last_target: FloatArray | None = None
         self._seen_non_target = False
 
@@ -149,12 +146,12 @@ class ConstantAdherer(_RotatingAdherer):
 
 
 class BinarySearchAdhererFactory:
-    def __init__(self, initial_angle: float = math.pi / 2, iterations: int = 3) -> None:
+    def __init__(self, initial_angle: float = math.pi / 2, samples: int = 3) -> None:
         self.initial_angle = initial_angle
-        self.iterations = iterations
+        self.samples = samples
 
     def adhere_from(self, pivot: Halfspace, v: FloatArray) -> BinarySearchAdherer:
-        return BinarySearchAdherer(pivot, v, self.initial_angle, self.iterations)
+        return BinarySearchAdherer(pivot, v, self.initial_angle, self.samples)
 
 
 class ConstantAdhererFactory:
@@ -168,5 +165,5 @@ class ConstantAdhererFactory:
 
 def adherer_factory_for(config: ExplorerConfig) -> AdhererFactory:
     if config.adherer == "binary":
-        return BinarySearchAdhererFactory(config.binary_initial_angle, config.binary_iterations)
+        return BinarySearchAdhererFactory(config.binary_initial_angle, config.binary_samples)
     return ConstantAdhererFactory(config.constant_delta_angle, config.constant_max_rotation)

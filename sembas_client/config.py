@@ -27,8 +27,10 @@ class ExplorerConfig:
     """A path is skipped when its target lies within margin_factor * d of a boundary point."""
     adherer: AdhererKind = "binary"
     binary_initial_angle: float = math.pi / 2
-    binary_iterations: int = 3
-    """Rotate-and-sample steps after the adherer's first sample (so 1 + iterations samples)."""
+    binary_samples: int = 3
+    """Samples per binary-search adherence path, the first one included: the Rust crate's
+    ``n_iter`` (3, as the authors' recorded runs confirm: 3.0-3.3 boundary-exploration
+    samples per boundary point). racebound's first releases took 1 + 3 (``4``)."""
     constant_delta_angle: float = math.pi / 36
     constant_max_rotation: float = math.pi
     boundary_points: int = 250
@@ -64,7 +66,7 @@ class ExplorerConfig:
             v = getattr(self, name)
             return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
-        for name in ("dims", "binary_iterations", "boundary_points", "max_global_samples",
+        for name in ("dims", "binary_samples", "boundary_points", "max_global_samples",
                      "global_batch", "surface_max_samples", "parallel_paths",
                      "volume_samples", "volume_neighbours", "seed"):
             need(is_int(name), name, "must be an integer")
@@ -77,7 +79,8 @@ class ExplorerConfig:
         need(self.adherer in ("binary", "constant"), "adherer", "must be 'binary' or 'constant'")
         need(0 < self.binary_initial_angle <= math.pi, "binary_initial_angle",
              "must be in (0, pi]")
-        need(self.binary_iterations >= 1, "binary_iterations", "must be >= 1")
+        need(self.binary_samples >= 2, "binary_samples",
+             "must be >= 2 (a first sample and at least one rotation)")
         need(0 < self.constant_delta_angle <= math.pi, "constant_delta_angle",
              "must be in (0, pi]")
         need(self.constant_max_rotation >= self.constant_delta_angle, "constant_max_rotation",
@@ -123,11 +126,16 @@ class ExplorerConfig:
         silently ignored parameters)."""
         if not isinstance(data, dict):
             raise ConfigError("config", data, "must be a JSON object")
-        known = {f.name for f in fields(cls)}
+        known = {f.name for f in fields(cls)} | {"binary_iterations"}
         unknown = sorted(set(data) - known)
         if unknown:
             raise ConfigError("config", unknown, "unknown configuration keys")
         kwargs = dict(data)
+        if "binary_iterations" in kwargs and "binary_samples" not in kwargs:
+            # records written before the Rust count was adopted: rotations after the first
+            # sample, so a resumed exploration keeps the count it started with
+            iterations = kwargs.pop("binary_iterations")
+            kwargs["binary_samples"] = iterations + 1 if isinstance(iterations, int) else iterations
         if "global_initial_points" in kwargs:
             kwargs["global_initial_points"] = tuple(
                 tuple(p) for p in kwargs["global_initial_points"])

@@ -22,6 +22,7 @@ from sembas_client import (
     UnknownRequestError,
     run,
 )
+from sembas_client.errors import ConfigError as SembasConfigError
 from sembas_client.io import load_record, load_state, save_record, save_state
 from sembas_client.shapes import Sphere
 
@@ -175,12 +176,33 @@ def test_record_round_trips_through_json(tmp_path):
 
 def test_config_defaults_are_the_papers():
     c = ExplorerConfig()
-    assert (c.dims, c.jump_distance, c.adherer, c.binary_iterations, c.boundary_points,
+    assert (c.dims, c.jump_distance, c.adherer, c.binary_samples, c.boundary_points,
             c.max_global_samples, c.volume_samples, c.volume_neighbours, c.seed) == \
         (3, 0.07, "binary", 3, 250, 500, 1000, 1, 42)
     assert c.margin == pytest.approx(0.056)
     assert c.binary_initial_angle == pytest.approx(math.pi / 2)
     assert ExplorerConfig.from_json(c.to_json()) == c
+
+
+def test_binary_adherer_takes_n_iter_samples_in_all_and_reads_old_records():
+    """The Rust crate's n_iter = 3 counts the first sample; records written with the
+    earlier count (rotations after the first sample) resume with their own count."""
+    from sembas_client.adherers import BinarySearchAdherer
+    from sembas_client.structs import Halfspace
+
+    pivot = Halfspace(np.array([0.5, 0.5, 0.5]), np.array([1.0, 0.0, 0.0]))
+    for samples in (2, 3, 5):
+        adherer = BinarySearchAdherer(pivot, np.array([0.0, 0.07, 0.0]), samples=samples)
+        taken = 0
+        while not hasattr(adherer.state, "halfspace"):
+            point = adherer.sample_next()
+            taken += 1
+            adherer.observe(bool(point[0] < 0.5 + 0.01))
+        assert taken == samples
+    legacy = {k: v for k, v in ExplorerConfig().to_json().items() if k != "binary_samples"}
+    assert ExplorerConfig.from_json({**legacy, "binary_iterations": 3}).binary_samples == 4
+    with pytest.raises(SembasConfigError, match="binary_samples"):
+        ExplorerConfig(binary_samples=1)
 
 
 @pytest.mark.parametrize("kwargs, field", [

@@ -121,15 +121,20 @@ def run_adherer(adherer, classify):
     return adherer
 
 
-def test_binary_adherer_finds_the_plane_with_four_samples():
+@pytest.mark.parametrize("samples,last_angle", [(3, math.pi / 4), (4, math.pi / 8)])
+def test_binary_adherer_finds_the_plane_in_its_sample_count(samples, last_angle):
+    """n_iter samples in all (the Rust count; 3 by default): the last rotation halves the
+    angle samples - 1 times, which bounds the distance to the plane and the normal's
+    error."""
     pivot = Halfspace(np.array([0.5, 0.5]), np.array([1.0, 0.0]))
-    adherer = run_adherer(BinarySearchAdherer(pivot, np.array([0.0, 0.07])),
+    adherer = run_adherer(BinarySearchAdherer(pivot, np.array([0.0, 0.07]), samples=samples),
                           half_space_classifier)
-    assert adherer.samples == 4
+    assert adherer.samples == samples
     assert isinstance(adherer.state, FoundBoundary)
     hs = adherer.state.halfspace
-    assert 0.5 - hs.b[0] <= 0.07 * math.sin(math.pi / 8) + 1e-12
-    assert math.degrees(math.acos(hs.n[0])) < 23
+    assert 0.5 - hs.b[0] <= 0.07 * math.sin(last_angle) + 1e-12
+    assert math.degrees(math.acos(hs.n[0])) < math.degrees(last_angle) + 0.5
+    assert BinarySearchAdherer(pivot, np.array([0.0, 0.07])).samples == 0  # nothing taken yet
 
 
 def test_binary_adherer_loses_a_boundary_it_cannot_see():
