@@ -37,7 +37,7 @@ from .errors import ProtocolError, ServerError, StoreUnavailable
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import ConciseRateLimit, log_event
 from .pool import WorkerCrashed, WorkerError, WorkerPool
-from .store import _NAMES, Sample, SampleStore, SQLiteStore, SQLStore, open_store
+from .store import _READ_NAMES, Sample, SampleStore, SQLiteStore, SQLStore, open_store
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
@@ -130,7 +130,7 @@ class _Reader(SQLStore):
     def __init__(self, conn: Any, url: str) -> None:
         self._conn, self.url = conn, url
         self._lock = threading.Lock()
-        self._select = ", ".join(f"s.{n}" for n in _NAMES if n != "features")
+        self._select = ", ".join(f"s.{n}" for n in _READ_NAMES[:-1])
 
     def record(self, samples: Any) -> None:
         raise sqlite3.OperationalError("read-only connection")
@@ -185,7 +185,10 @@ class RaceServer:
         self._mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
         from sim import DEFAULT_CONFIG, __version__
 
-        self.fingerprint = DEFAULT_CONFIG.fingerprint()
+        # One model fingerprint per rule set (a race's answer depends on both).
+        self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name)
+                             for name in self.catalog.rules}
+        self.fingerprint = self.fingerprints.get(P.DEFAULT_RULES) or DEFAULT_CONFIG.fingerprint()
         self.version = __version__
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
@@ -681,14 +684,15 @@ class RaceServer:
 
     async def _answer(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
-        key = spec.cache_key(self.fingerprint)
+        fingerprint = self.fingerprints[spec.rules]
+        key = spec.cache_key(fingerprint)
         hit = None if req.no_cache else await self.store.lookup(key)
         if hit is not None:
             sample = _cached_sample(hit, conn.client, req)
             origin = hit.id
         else:
             out = await self._race(spec, req.id, conn)
-            sample = _new_sample(key, self.fingerprint, conn.client, req, spec, out)
+            sample = _new_sample(key, fingerprint, conn.client, req, spec, out)
             origin = None
         # The frame is built (and so checked) before the commit, and the commit comes
         # before the send: a result the client receives is always in the log, and a row
@@ -702,7 +706,7 @@ class RaceServer:
         log_event("sample", id=sample.id, client=conn.client, request_id=req.id,
                   exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
                   planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
-                  weights=list(spec.weights), metrics=list(spec.metrics),
+                  rules=spec.rules, weights=list(spec.weights), metrics=list(spec.metrics),
                   classifications={"pass": sample.cls_pass, "bounds": sample.cls_bounds,
                                    "collision": sample.cls_collision},
                   cached_from=origin, race_ms=round(sample.duration_ms, 3),
@@ -724,14 +728,14 @@ class RaceServer:
         return P.DescribeReply(
             id=rid, protocol=P.PROTOCOL_VERSION, server_version=self.version,
             fingerprint=self.fingerprint, scenarios=dict(self.catalog.scenarios),
-            planners=planners, cost_structures=structures, metrics=["pass", "bounds",
-                                                                    "collision"],
+            planners=planners, cost_structures=structures, rules=dict(self.catalog.rules),
+            metrics=["pass", "bounds", "collision"],
             weight_bounds=(lim.weight_min, lim.weight_max),
             defaults={"scenario": ("inside_edge" if "inside_edge" in self.catalog.scenarios
                                     else next(iter(self.catalog.scenarios))),
                       "planner": "scalar",
                       "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
-                      "metrics": [], "features": False},
+                      "metrics": [], "features": False, "rules": P.DEFAULT_RULES},
             limits=lim.to_dict(), error_codes=P.ERROR_CODES)
 
     def stats(self, rid: str | None = None) -> P.StatsReply:
@@ -819,7 +823,7 @@ def _new_sample(key: str, fingerprint: str, client: str, req: P.RunRequest, spec
         collision=o["collision"], min_distance=o["min_distance"],
         lead_fraction=o["lead_fraction"], realised_costs=tuple(o["realised_costs"]),
         adjustments=o["adjustments"], duration_ms=out["duration_ms"], cached_from=None,
-        features=out["features"])
+        features=out["features"], rules=spec.rules)
 
 
 def _cached_sample(hit: Sample, client: str, req: P.RunRequest) -> Sample:
@@ -844,6 +848,7 @@ def _result_frame(rid: str, s: Sample, cached: bool) -> str:
                     "realised_costs": list(s.realised_costs), "adjustments": s.adjustments},
         "elapsed_ms": round(s.duration_ms, 4), "cached": cached,
         "sample_id": s.id, "cached_from": s.cached_from, "fingerprint": s.fingerprint,
+        "rules": s.rules,
     }, separators=(",", ":"))
 
 

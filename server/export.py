@@ -13,7 +13,7 @@ from .store import SampleStore, decode_features
 #: Columns of the exported table before any feature columns.
 BASE_COLUMNS = (
     "sample_id", "created_at", "client", "request_id", "exploration", "phase", "scenario",
-    "planner", "solver", "cost_structure", "weights", "metrics", "pass", "bounds",
+    "planner", "solver", "cost_structure", "rules", "weights", "metrics", "pass", "bounds",
     "collision", "decided", "stopped_early", "passed", "out_of_bounds", "collided",
     "min_distance", "lead_fraction", "realised_costs", "adjustments", "duration_ms",
     "cached", "cached_from", "fingerprint")
@@ -31,7 +31,7 @@ def samples_frame(store: SampleStore, features: bool = False,
         row = {"sample_id": s.id, "created_at": pd.Timestamp(s.created_at, unit="s", tz="UTC"),
                "client": s.client, "request_id": s.request_id, "exploration": s.exploration,
                "phase": s.phase, "scenario": s.scenario, "planner": s.planner,
-               "solver": s.solver, "cost_structure": s.cost_structure,
+               "solver": s.solver, "cost_structure": s.cost_structure, "rules": s.rules,
                "weights": json.dumps(list(s.weights)), "metrics": ",".join(s.metrics),
                "pass": s.cls_pass, "bounds": s.cls_bounds, "collision": s.cls_collision,
                "decided": ",".join(s.decided), "stopped_early": s.stopped_early,

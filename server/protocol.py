@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import Annotated, Any, Literal, Mapping, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
@@ -26,6 +27,8 @@ PATH = f"/v{PROTOCOL_VERSION}"
 #: Longest accepted request id and label (exploration, phase), in characters.
 MAX_ID_CHARS = 128
 MAX_LABEL_CHARS = 128
+#: Rule set of a ``run`` that names none (``sim.DEFAULT_RULES``; a test keeps them equal).
+DEFAULT_RULES = "authors"
 
 #: Every error code the server sends, with its meaning. Codes are stable API.
 ERROR_CODES: dict[str, str] = {
@@ -41,6 +44,7 @@ ERROR_CODES: dict[str, str] = {
     "unknown_solver": "the solver is not offered for this planner",
     "unknown_cost_structure": "the cost structure is not offered",
     "unknown_metric": "a metric is not one of pass, bounds, collision",
+    "unknown_rules": "the rule set is not offered (see describe: authors, corrected)",
     "invalid_weights": "wrong number of weights for the cost structure, or out of bounds",
     "duplicate_id": "a request with this id is still in flight on this connection",
     "busy": "too many requests in flight (on this connection or server-wide); retry later",
@@ -101,6 +105,8 @@ class RunRequest(Message):
     exploration: Label | None = Field(None, description="exploration id, for the log")
     phase: Label | None = Field(None, description="exploration phase label, for the log")
     no_cache: bool = Field(False, description="run the race even if the log has the answer")
+    rules: Name = Field(DEFAULT_RULES, description="rule set the race follows (describe lists "
+                                                   "them): authors (default) or corrected")
 
 
 class StatsRequest(Message):
@@ -161,7 +167,8 @@ class ResultMessage(Message):
     cached: bool
     sample_id: str = Field(description="id of this answer's row in the sample log")
     cached_from: str | None = Field(None, description="row whose race answered it, if cached")
-    fingerprint: str
+    fingerprint: str = Field(description="model, rule set and code version of the race")
+    rules: str = Field(description="rule set the race followed")
 
 
 class ErrorMessage(Message):
@@ -191,6 +198,7 @@ class DescribeReply(Message):
     scenarios: dict[str, str]
     planners: dict[str, PlannerInfo]
     cost_structures: dict[str, CostStructureInfo]
+    rules: dict[str, str] = Field(description="rule set name -> one-line description")
     metrics: list[str]
     weight_bounds: tuple[float, float]
     defaults: dict[str, Any]
@@ -221,6 +229,13 @@ ServerMessage = Union[ResultMessage, ErrorMessage, DescribeReply, StatsReply, Po
 
 
 # --- parsing ----------------------------------------------------------------------
+
+
+def rule_descriptions() -> dict[str, str]:
+    """The simulator's rule sets: name -> one-line description (``sim.RULE_SETS``)."""
+    from sim import RULE_SETS
+
+    return {name: r.description for name, r in RULE_SETS.items()}
 
 
 def _reject_constant(name: str) -> float:
@@ -329,12 +344,14 @@ class Catalog:
         solvers: planner -> accepted solvers (first = default).
         cost_structures: name -> (objective names, description).
         default_cost_structure: used when a request names none.
+        rules: rule set name -> one-line description.
     """
 
     scenarios: Mapping[str, str]
     solvers: Mapping[str, tuple[str, ...]]
     cost_structures: Mapping[str, tuple[tuple[str, ...], str]]
     default_cost_structure: str = "radial"
+    rules: Mapping[str, str] = dataclass_field(default_factory=lambda: rule_descriptions())
 
     @classmethod
     def from_registries(cls) -> "Catalog":
@@ -344,7 +361,7 @@ class Catalog:
         return cls({s.name: s.description for s in SCENARIOS.values()},
                    {p: tuple(SOLVERS.get(p, ())) for p in planner_names()},
                    {c.name: (tuple(c.objectives), c.description)
-                    for c in COST_STRUCTURES.values()})
+                    for c in COST_STRUCTURES.values()}, rules=rule_descriptions())
 
 
 @dataclass(frozen=True)
@@ -358,11 +375,13 @@ class RaceSpec:
     weights: tuple[float, ...]
     metrics: tuple[str, ...]
     features: bool
+    rules: str = DEFAULT_RULES
 
     def to_dict(self) -> dict[str, Any]:
         return {"scenario": self.scenario, "planner": self.planner, "solver": self.solver,
                 "cost_structure": self.cost_structure, "weights": list(self.weights),
-                "metrics": list(self.metrics), "features": self.features}
+                "metrics": list(self.metrics), "features": self.features,
+                "rules": self.rules}
 
     def cache_key(self, fingerprint: str) -> str:
         """The sample log's key for this race under ``fingerprint`` (see
@@ -370,7 +389,8 @@ class RaceSpec:
         from .store import cache_key
 
         return cache_key(fingerprint, self.scenario, self.planner, self.solver,
-                         self.cost_structure, self.weights, self.metrics, self.features)
+                         self.cost_structure, self.weights, self.metrics, self.features,
+                         self.rules)
 
 
 def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
@@ -378,9 +398,13 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
 
     Raises:
         ProtocolError: ``unknown_scenario``, ``unknown_planner``, ``unknown_solver``,
-            ``unknown_cost_structure`` or ``invalid_weights``.
+            ``unknown_cost_structure``, ``unknown_rules`` or ``invalid_weights``.
     """
     rid = req.id
+    if req.rules not in catalog.rules:
+        known = "; ".join(f"{name} ({desc})" for name, desc in catalog.rules.items())
+        raise ProtocolError("unknown_rules", f"unknown rule set {req.rules!r}; known: {known}",
+                            rid)
     if req.scenario not in catalog.scenarios:
         raise ProtocolError("unknown_scenario", f"unknown scenario {req.scenario!r}; known: "
                                                 f"{', '.join(catalog.scenarios)}", rid)
@@ -414,7 +438,8 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     # Order-independent and duplicate-free, so equal requests share one cache key.
     metrics = tuple(m for m in ("pass", "bounds", "collision") if m in req.metrics)
     return RaceSpec(req.scenario, req.planner, solver, structure,
-                    tuple(float(w) + 0.0 for w in req.weights), metrics, req.features)  # -0.0 -> 0.0
+                    tuple(float(w) + 0.0 for w in req.weights), metrics,  # -0.0 -> 0.0
+                    req.features, req.rules)
 
 
 def encode(message: Message) -> str:
@@ -442,6 +467,7 @@ def json_schemas() -> dict[str, Any]:
             "server": {name: m.model_json_schema(by_alias=True)  # type: ignore[attr-defined]
                        for name, m in server.items()},
             "error_codes": ERROR_CODES,
+            "rules": rule_descriptions(), "default_rules": DEFAULT_RULES,
             "close_codes": {str(k): v for k, v in CLOSE_CODES.items()}}
 
 

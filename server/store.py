@@ -38,6 +38,8 @@ class Sample:
 
     ``cached_from`` is the id of the row whose race answered this request from the log
     (then ``features`` is None here and read from that row); None for a race that ran.
+    ``rules`` is the rule set the race followed; rows written before rule sets existed
+    read as ``"corrected"`` (today's name for the model they ran).
     """
 
     id: str
@@ -70,6 +72,7 @@ class Sample:
     duration_ms: float
     cached_from: str | None = None
     features: bytes | None = None
+    rules: str = "authors"
 
     @staticmethod
     def new_id() -> str:
@@ -78,13 +81,14 @@ class Sample:
 
 def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
               cost_structure: str, weights: Sequence[float], metrics: Sequence[str],
-              features: bool) -> str:
+              features: bool, rules: str = "authors") -> str:
     """Hash of everything that determines a race's answer, canonical: weights that
     compare equal give one key (``-0.0`` is ``0.0``; ints are their float; then exact
-    ``float.hex``), metrics as a set, the features flag as a bool."""
+    ``float.hex``), metrics as a set, the features flag as a bool; the rule set is part
+    of it (an identical request under other rules is never the same answer)."""
     payload = json.dumps({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
                           "c": cost_structure, "w": [(float(w) + 0.0).hex() for w in weights],
-                          "m": sorted(set(metrics)), "x": bool(features)},
+                          "m": sorted(set(metrics)), "x": bool(features), "r": str(rules)},
                          sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()
 
@@ -103,6 +107,9 @@ def decode_features(blob: bytes) -> Any:
         return FeatureRecord.from_arrays({k: arrays[k] for k in arrays.files})
 
 
+#: The rule-set column; added to stores written before rule sets existed, whose rows ran
+#: today's "corrected" model.
+_RULES_COLUMN = "TEXT NOT NULL DEFAULT 'corrected'"
 # Column name -> portable type; JSON-encoded tuples are stored as TEXT.
 _COLUMNS: dict[str, str] = {
     "id": "TEXT PRIMARY KEY", "created_at": "DOUBLE", "cache_key": "TEXT NOT NULL",
@@ -114,12 +121,15 @@ _COLUMNS: dict[str, str] = {
     "stopped_early": "BOOL", "passed": "BOOL", "out_of_bounds": "BOOL", "collision": "BOOL",
     "min_distance": "DOUBLE", "lead_fraction": "DOUBLE", "realised_costs": "TEXT",
     "adjustments": "INTEGER", "duration_ms": "DOUBLE", "cached_from": "TEXT",
-    "features": "BLOB",
+    "features": "BLOB", "rules": _RULES_COLUMN,
 }
 _JSON_TUPLES = ("weights", "metrics", "decided", "realised_costs")
 _BOOLS = tuple(name for name, t in _COLUMNS.items() if t == "BOOL")
 _NAMES = tuple(f.name for f in fields(Sample))
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
+#: Order of the columns every SELECT reads: the features blob last, because queries
+#: choose where it comes from (the row itself, or its origin for a cached row).
+_READ_NAMES = tuple(n for n in _NAMES if n != "features") + ("features",)
 
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
@@ -133,7 +143,7 @@ def _to_row(s: Sample) -> tuple[Any, ...]:
 
 
 def _from_row(row: Sequence[Any]) -> Sample:
-    d = dict(zip(_NAMES, row))
+    d = dict(zip(_READ_NAMES, row))
     for k in _JSON_TUPLES:
         d[k] = tuple(json.loads(d[k]))
     for k in _BOOLS:
@@ -193,7 +203,7 @@ class SQLStore(SampleStore):
             self._conn.commit()
         marks = ", ".join([self.placeholder] * len(_NAMES))
         self._insert = f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
-        self._select = ", ".join(f"s.{n}" for n in _NAMES if n != "features")
+        self._select = ", ".join(f"s.{n}" for n in _READ_NAMES[:-1])
 
     def schema_statements(self) -> list[str]:
         """The portable DDL, idempotent (``IF NOT EXISTS``), in this dialect's types."""
@@ -204,10 +214,16 @@ class SQLStore(SampleStore):
 
     def _create_schema(self, cur: Any) -> None:
         """Run :meth:`schema_statements` in the open transaction (committed by the
-        caller). Backends where concurrent ``IF NOT EXISTS`` can still collide serialise
-        this with a lock first."""
+        caller), then migrate an older table (adds the ``rules`` column; its rows read
+        as ``"corrected"``). Backends where concurrent ``IF NOT EXISTS`` can still
+        collide serialise this with a lock first."""
         for statement in self.schema_statements():
             cur.execute(statement)
+        cur.execute("SELECT * FROM samples WHERE 1 = 0")
+        present = {str(d[0]).lower() for d in cur.description}
+        cur.fetchall()
+        if "rules" not in present:
+            cur.execute(f"ALTER TABLE samples ADD COLUMN rules {_RULES_COLUMN}")
 
     def _type(self, portable: str) -> str:
         for key, real in self.types.items():

@@ -81,9 +81,11 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
         signal.setitimer(signal.ITIMER_REAL, float(timeout_s))  # type: ignore[arg-type]
     start = time.perf_counter()
     try:
+        rules = {"rules": spec["rules"]} if spec.get("rules") is not None else {}
         result = run_race(spec["scenario"], spec["planner"], spec["weights"],
                           spec["cost_structure"], solver=spec["solver"],
-                          stop_when_decided=spec["metrics"], features=spec["features"])
+                          stop_when_decided=spec["metrics"], features=spec["features"],
+                          **rules)
     except ConfigError as exc:
         raise RaceRejected(str(exc)) from None
     except Exception:
@@ -107,6 +109,7 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
                     "adjustments": int(o.adjustments)},
         "fingerprint": result.fingerprint,
         "solver": result.solver,
+        "rules": result.rules,
         "duration_ms": duration_ms,
         "features": (encode_features(result.features.to_arrays())
                      if result.features is not None else None),

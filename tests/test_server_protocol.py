@@ -120,7 +120,7 @@ def test_result_message_validates_the_wire_shape() -> None:
                          "min_distance": 1.0, "lead_fraction": 0.5, "realised_costs": [1.0],
                          "adjustments": 0},
              "elapsed_ms": 1.0, "cached": False, "sample_id": "s", "cached_from": None,
-             "fingerprint": "f"}
+             "fingerprint": "f", "rules": "authors"}
     ResultMessage.model_validate(frame)
 
 
@@ -138,3 +138,53 @@ def test_limits_reject_nonsense(changes: dict[str, object]) -> None:
 def test_limits_are_frozen() -> None:
     with pytest.raises(Exception):
         LIMITS.max_connections = 3  # type: ignore[misc]
+
+
+# --- rule sets ---------------------------------------------------------------------
+
+def test_rules_default_to_the_simulators_default_and_are_validated() -> None:
+    import sim
+    from server import protocol as P
+
+    assert P.DEFAULT_RULES == sim.DEFAULT_RULES
+    assert set(CATALOG.rules) == set(sim.RULE_SETS)
+    spec = check_run(parse_message(run(), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
+    assert spec.rules == "authors" and spec.to_dict()["rules"] == "authors"
+    spec = check_run(parse_message(run(rules="corrected"), LIMITS), CATALOG,  # type: ignore[arg-type]
+                     LIMITS)
+    assert spec.rules == "corrected"
+
+
+@pytest.mark.parametrize("value, code", [
+    ("paper", "unknown_rules"), ("Authors", "unknown_rules"), ("authors ", "unknown_rules"),
+    ("", "invalid_message"), (None, "invalid_message"), (1, "invalid_message"),
+    (["authors"], "invalid_message"), ("x" * 65, "invalid_message")])
+def test_bad_rules_are_clear_errors(value: object, code: str) -> None:
+    with pytest.raises(ProtocolError) as info:
+        check_run(parse_message(run(rules=value), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
+    assert info.value.code == code and info.value.request_id == "r1"
+    if code == "unknown_rules":
+        msg = info.value.message
+        assert "authors" in msg and "corrected" in msg and repr(value) in msg
+        import sim
+        assert all(r.description in msg for r in sim.RULE_SETS.values())
+
+
+def test_rules_are_part_of_the_cache_key() -> None:
+    a = check_run(parse_message(run(), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
+    b = check_run(parse_message(run(rules="corrected"), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
+    assert a.cache_key("fp") != b.cache_key("fp")
+    assert a.cache_key("fp") == check_run(parse_message(run(rules="authors"), LIMITS),  # type: ignore[arg-type]
+                                          CATALOG, LIMITS).cache_key("fp")
+
+
+def test_schema_lists_rule_sets_with_descriptions() -> None:
+    import sim
+
+    schemas = json_schemas()
+    assert schemas["rules"] == {n: r.description for n, r in sim.RULE_SETS.items()}
+    assert schemas["default_rules"] == "authors"
+    props = schemas["client"]["run"]["properties"]
+    assert props["rules"]["default"] == "authors"
+    assert "unknown_rules" in schemas["error_codes"]
+    assert "rules" in schemas["server"]["result"]["required"]
