@@ -117,13 +117,20 @@ def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], st
         proc = subprocess.Popen([sys.executable, "-m", "server", "--port", "0", "--workers",
                                  str(workers), "--store", str(store), "--log-level", "WARNING"],
                                 stderr=fh, stdout=subprocess.DEVNULL, cwd=ROOT)
-    # WARNING level hides the listening line; ask the log at INFO is noisy, so poll health
-    # on the port printed by a tiny INFO-free handshake: read it from /proc instead.
+    # WARNING level hides the listening line (INFO is noisy): find the port in /proc, then
+    # poll /healthz until it says ready (the server listens before its pool is warm).
+    import urllib.error
+    import urllib.request
+
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         port = _listening_port(proc.pid)
         if port:
-            return proc, f"ws://127.0.0.1:{port}/v1"
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{port}/healthz", timeout=5):
+                    return proc, f"ws://127.0.0.1:{port}/v1"
+            except (urllib.error.URLError, OSError):
+                pass  # 503 starting (HTTPError is a URLError), or not accepting yet
         if proc.poll() is not None:
             raise RuntimeError(log.read_text())
         time.sleep(0.05)
@@ -131,7 +138,7 @@ def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], st
 
 
 def _listening_port(pid: int) -> int | None:
-    """The TCP port ``pid`` listens on (Linux /proc), once the server is ready."""
+    """The TCP port ``pid`` listens on (Linux /proc)."""
     try:
         inodes = {os.readlink(f"/proc/{pid}/fd/{fd}")[8:-1]
                   for fd in os.listdir(f"/proc/{pid}/fd")
