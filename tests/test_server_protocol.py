@@ -188,3 +188,18 @@ def test_schema_lists_rule_sets_with_descriptions() -> None:
     assert props["rules"]["default"] == "authors"
     assert "unknown_rules" in schemas["error_codes"]
     assert "rules" in schemas["server"]["result"]["required"]
+
+
+def test_docs_list_every_limit_with_its_default() -> None:
+    import re
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "protocol.md").read_text()
+    rows = dict(re.findall(r"^\| `(\w+)` \| ([^|]+) \|", doc, flags=re.M))
+    defaults = Limits().to_dict()
+    for name, value in defaults.items():
+        if name in ("weight_min", "weight_max"):
+            assert f"| {defaults['weight_min']}, {defaults['weight_max']} |" in doc
+            continue
+        assert name in rows, f"docs/protocol.md does not list Limits.{name}"
+        assert rows[name].strip() == str(value), (name, rows[name], value)
