@@ -40,6 +40,9 @@ services:
       <<: *store-dsn
       RACEBOUND_WORKERS: ${RACEBOUND_WORKERS_PER_SERVER:-2}
       RACEBOUND_TOKEN: ${RACEBOUND_TOKEN:-}
+      # Without a token, anyone who can reach the compose network (no host port is
+      # published) can run races: say so explicitly, or set RACEBOUND_TOKEN.
+      RACEBOUND_INSECURE: ${RACEBOUND_INSECURE:-1}
     expose:
       - "8765"
     depends_on:

@@ -77,6 +77,9 @@ class AsyncStore:
 
     async def record(self, sample: Sample) -> None:
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        # A caller cancelled while waiting (its client left) never reads the outcome:
+        # retrieve it here so a failed commit is never an unretrieved exception.
+        fut.add_done_callback(lambda f: f.cancelled() or f.exception())
         self._pending.append((sample, fut))
         if self._flusher is None:
             self._flusher = asyncio.create_task(self._flush(), name="store flush")

@@ -29,6 +29,7 @@ class Client:
         self._unmatched: asyncio.Queue[dict[str, Any]] = asyncio.Queue()
         self._reader: asyncio.Task[None] | None = None
         self._ids = itertools.count(1)
+        self._sending: set[asyncio.Future[None]] = set()
 
     async def __aenter__(self) -> "Client":
         headers = {"Authorization": f"Bearer {self.token}"} if self.token else None
@@ -81,12 +82,15 @@ class Client:
         async def send() -> None:
             try:
                 await self.ws.send(json.dumps(msg))
-            except ConnectionClosed as exc:
+            except Exception as exc:  # closed, or a message that cannot be encoded
                 if not fut.done():
                     self._waiting.pop(msg["id"], None)
-                    fut.set_exception(ConnectionError(str(exc)))
+                    fut.set_exception(exc if not isinstance(exc, ConnectionClosed)
+                                      else ConnectionError(str(exc)))
 
-        asyncio.ensure_future(send())
+        task = asyncio.ensure_future(send())
+        self._sending.add(task)
+        task.add_done_callback(self._sending.discard)
         return fut
 
     async def call(self, message: dict[str, Any]) -> dict[str, Any]:
