@@ -6,9 +6,10 @@ models in :mod:`server.protocol`, and :class:`server.client.Client` (a small asy
 """
 
 from .app import RaceServer, running_server
-from .errors import LimitsError, ProtocolError, ServerError, StoreError
+from .errors import LimitsError, ProtocolError, ServerError, StoreError, StoreUnavailable
 from .limits import DEFAULT_LIMITS, Limits
 from .store import Sample, SampleStore, SQLiteStore, open_store
 
 __all__ = ["DEFAULT_LIMITS", "Limits", "LimitsError", "ProtocolError", "RaceServer", "SQLiteStore",
-           "Sample", "SampleStore", "ServerError", "StoreError", "open_store", "running_server"]
+           "Sample", "SampleStore", "ServerError", "StoreError", "StoreUnavailable", "open_store",
+           "running_server"]

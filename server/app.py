@@ -269,7 +269,7 @@ class RaceServer:
             self._stored_at_start = await self.store.call(self.store.store.count)
             self._stage = "workers"
             self._pool = WorkerPool(self.workers, self._mp_context,
-                                    ready_timeout_s=lim.worker_start_timeout_s,
+                                    ready_timeout_s=lim.pool_start_timeout_s,
                                     backstop_s=lim.worker_backstop_s,
                                     exit_grace_s=lim.worker_exit_grace_s)
             await self._pool.start()

@@ -48,7 +48,7 @@ class Limits:
             ``timeout`` error.
         worker_backstop_s: extra time past ``race_timeout_s`` after which a silent
             worker is killed and replaced.
-        worker_start_timeout_s: a worker must warm up within this (start-up and
+        pool_start_timeout_s: a worker must warm up within this (start-up and
             replacements).
         worker_exit_grace_s: at shutdown, a worker still in a race after this is killed.
         store_wait_s: at start-up, how long to keep trying to reach the sample store
@@ -78,7 +78,7 @@ class Limits:
     close_timeout_s: float = 5.0
     race_timeout_s: float = 30.0
     worker_backstop_s: float = 5.0
-    worker_start_timeout_s: float = 300.0
+    pool_start_timeout_s: float = 300.0
     worker_exit_grace_s: float = 2.0
     store_wait_s: float = 120.0
     shutdown_timeout_s: float = 10.0

@@ -225,6 +225,38 @@ def test_http_answers_have_exactly_one_json_content_type(
     alive(server)
 
 
+MALFORMED_HTTP: dict[str, tuple[bytes, set[int]]] = {
+    "non_ascii_path": (b"GET /v\xff\xfe1 HTTP/1.1\r\nHost: x\r\n\r\n", {404}),
+    "non_ascii_health_query": (b"GET /healthz?\xe9 HTTP/1.1\r\nHost: x\r\n\r\n", {400}),
+    "no_upgrade_with_token": (b"GET /v1 HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer "
+                              + TOKEN.encode() + b"\r\n\r\n", {400, 426}),
+    "header_without_colon": (b"GET /healthz HTTP/1.1\r\nHost: x\r\nbroken\r\n\r\n",
+                             {0, 400}),
+    "many_headers": (b"GET /healthz HTTP/1.1\r\n" + b"".join(b"X-%d: y\r\n" % i
+                                                             for i in range(300)) + b"\r\n",
+                     {0, 400}),
+    "non_ascii_header_name": (b"GET /healthz HTTP/1.1\r\nHost: x\r\nX-\xe9: 1\r\n\r\n",
+                              {0, 400}),
+    "post_healthz": (b"POST /healthz HTTP/1.1\r\nHost: x\r\nContent-Length: 3\r\n\r\nabc",
+                     {0, 400, 405}),
+}
+
+
+@pytest.mark.parametrize("name", list(MALFORMED_HTTP))
+def test_malformed_http_gets_a_status_or_is_dropped_never_a_traceback(
+        server: ServerThread, logs: LogCapture, name: str) -> None:
+    assert server.srv is not None
+    request, allowed = MALFORMED_HTTP[name]
+    try:
+        status, _, _ = asyncio.run(http_raw(server.srv.port, request))
+    except (IndexError, ValueError, ConnectionError):
+        status = 0  # dropped without an HTTP answer
+    assert status in allowed, status
+    alive(server)
+    no_tracebacks_except_internal(logs)
+    assert not [e for e in logs.events() if e["event"] == "internal_error"]
+
+
 def test_query_string_on_the_websocket_path_is_refused_with_400(server: ServerThread) -> None:
     import websockets
 
