@@ -48,6 +48,10 @@ def register(sub: Any) -> None:
                    help="attacker planners (default: scalar,vector)")
     g.add_argument("--cost-structure", default="radial")
     g.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
+    g.add_argument("--rules", type=_names, default=None, metavar="LIST",
+                   help="rule sets, comma-separated (default: authors,corrected, so Table I "
+                        "shows both beside the paper; --rules authors for the authors' "
+                        "code only)")
     g.add_argument("--workers", type=positive_int, default=None,
                    help="local worker processes (default: CPU count)")
     g.add_argument("--server", action="append", default=[], metavar="URL",
@@ -72,11 +76,12 @@ def register(sub: Any) -> None:
 
 
 def grid_spec_from_args(args: argparse.Namespace) -> Any:
-    from .grid import PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
+    from .grid import ALL_RULES, PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
 
     base = GridSpec.paper(args.size, scenarios=args.scenarios or PAPER_SCENARIOS,
                           planners=args.planners or PAPER_PLANNERS,
-                          cost_structure=args.cost_structure, solver=args.solver)
+                          cost_structure=args.cost_structure, solver=args.solver,
+                          rules=args.rules or ALL_RULES)
     thetas = list(base.thetas)
     for i in range(3):
         given = getattr(args, f"theta{i + 1}")
@@ -86,7 +91,7 @@ def grid_spec_from_args(args: argparse.Namespace) -> Any:
                                     f"{len(thetas)} objectives")
             thetas[i] = given
     return GridSpec(tuple(thetas), base.scenarios, base.planners, base.cost_structure,
-                    base.solver)
+                    base.solver, base.rules)
 
 
 def _check_planners(planners: Sequence[str], solver: str | None, g: int) -> None:
@@ -152,8 +157,7 @@ def _server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple
     written; and whether the features table can be written (it needs ``--store``)."""
     import sys
 
-    from sim import DEFAULT_CONFIG
-
+    from .grid import model_fingerprints
     from .grid_server import ServerRunner
 
     if args.workers is not None:
@@ -161,7 +165,7 @@ def _server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple
     runner = ServerRunner(args.server, args.store, window=args.window,
                           log_features=features)
     runner.check_store()
-    runner.probe(spec.tasks(), DEFAULT_CONFIG.fingerprint())
+    runner.probe(spec.tasks(), model_fingerprints())
     if features and args.store is None:
         print("racebound grid: writing the races table only: the features table is read from "
               "the servers' sample store, give --store PATH_OR_DSN (the store they log to)",

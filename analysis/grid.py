@@ -7,10 +7,11 @@ Tables written (see :mod:`analysis.rundir`):
   cost_structure, ``theta1..theta{g}``), classifications (``success_pass``,
   ``success_bounds``, ``success_collision``; True = success), outcomes (``passed``,
   ``out_of_bounds``, ``collision``, ``min_distance`` in m, ``lead_fraction``,
-  ``realised_{Objective}`` (realised cost per objective), ``adjustments``), ``rounds``, the model
-  ``fingerprint`` and ``elapsed_ms`` (wall time of the race in its worker).
+  ``realised_{Objective}`` (realised cost per objective), ``adjustments``), ``rounds``, the
+  ``rules`` (rule set), the model ``fingerprint`` and ``elapsed_ms`` (wall time of the race
+  in its worker).
 * ``features``: one row per (race, round), long format: ``key``, ``scenario``,
-  ``planner``, ``round`` (1-based), ``attacker_action`` and ``defender_action``
+  ``planner``, ``rules``, ``round`` (1-based), ``attacker_action`` and ``defender_action``
   (0-based), then one float32 column per per-round feature named as the paper names it
   without the round suffix (``Prog1_3_4``, ``State1_v``, ...). The paper's full name is
   column + ``_{round}``; :func:`analysis.features.wide_features` builds the
@@ -52,8 +53,19 @@ PAPER_SCENARIOS = ("close_tail", "far_tail", "outside_edge", "inside_edge")
 PAPER_PLANNERS = ("scalar", "vector")
 
 #: Integer columns of the features table that are not features.
-FEATURE_ID_COLUMNS = ("key", "scenario", "planner", "round", "attacker_action",
+FEATURE_ID_COLUMNS = ("key", "scenario", "planner", "rules", "round", "attacker_action",
                       "defender_action")
+
+#: Rule sets a grid runs unless told otherwise: all of them, so tables show both.
+ALL_RULES = tuple(sim.RULE_SETS)
+
+#: Rule set -> model fingerprint of this code (task keys and run directories use them).
+Fingerprints = Mapping[str, str]
+
+
+def model_fingerprints() -> dict[str, str]:
+    """The fingerprint of every rule set under the default configuration."""
+    return {name: DEFAULT_CONFIG.fingerprint(name) for name in sim.RULE_SETS}
 
 
 @dataclass(frozen=True)
@@ -65,11 +77,13 @@ class RaceTask:
     weights: tuple[float, ...]
     cost_structure: str = "radial"
     solver: str | None = None
+    rules: str = sim.DEFAULT_RULES
 
-    def key(self, fingerprint: str) -> str:
+    def key(self, fingerprints: Fingerprints) -> str:
+        """Stable id of this race under the fingerprint of its rule set."""
         payload = json.dumps([self.scenario, self.planner, self.solver, self.cost_structure,
-                              [float(w) for w in self.weights], fingerprint],
-                             separators=(",", ":"))
+                              [float(w) for w in self.weights], fingerprints[self.rules],
+                              self.rules], separators=(",", ":"))
         return hashlib.sha256(payload.encode()).hexdigest()[:20]
 
 
@@ -83,6 +97,7 @@ class GridSpec:
         planners: attacker planner names.
         cost_structure: cost structure name (its objective count must match ``thetas``).
         solver: vector planner solver (``None``: the planner's default).
+        rules: rule sets (``sim.RULE_SETS``); every race runs under each.
     """
 
     thetas: tuple[tuple[float, ...], ...] = (PAPER_THETA1, PAPER_THETA23, PAPER_THETA23)
@@ -90,6 +105,7 @@ class GridSpec:
     planners: tuple[str, ...] = PAPER_PLANNERS
     cost_structure: str = "radial"
     solver: str | None = None
+    rules: tuple[str, ...] = ALL_RULES
 
     def __post_init__(self) -> None:
         if not self.thetas or any(not axis for axis in self.thetas):
@@ -97,8 +113,12 @@ class GridSpec:
         for axis in self.thetas:
             if any(not math.isfinite(v) or v < 0 for v in axis):
                 raise AnalysisError(f"weights must be finite and >= 0, got {axis}")
-        if not self.scenarios or not self.planners:
-            raise AnalysisError("a grid needs at least one scenario and one planner")
+        if not self.scenarios or not self.planners or not self.rules:
+            raise AnalysisError("a grid needs at least one scenario, planner and rule set")
+        unknown_rules = [r for r in self.rules if r not in sim.RULE_SETS]
+        if unknown_rules:
+            raise AnalysisError(f"unknown rule set {', '.join(map(repr, unknown_rules))}; "
+                                f"known: {', '.join(sim.RULE_SETS)}")
         unknown = [s for s in self.scenarios if s not in sim.SCENARIOS]
         if unknown:
             raise AnalysisError(f"unknown scenario {', '.join(map(repr, unknown))}; known: "
@@ -122,14 +142,17 @@ class GridSpec:
         return [tuple(w) for w in itertools.product(*self.thetas)]
 
     def tasks(self) -> list[RaceTask]:
-        """Every race, planner-major so partial runs still compare both planners late."""
+        """Every race, rule-set-major then planner-major, so a partial run still holds
+        whole tables of the first rule set."""
         return [RaceTask(s, p, w, self.cost_structure,
-                         self.solver if p != "scalar" else None)
-                for p in self.planners for s in self.scenarios for w in self.weights()]
+                         self.solver if p != "scalar" else None, r)
+                for r in self.rules for p in self.planners for s in self.scenarios
+                for w in self.weights()]
 
     def to_dict(self) -> dict[str, Any]:
         data = asdict(self)
         data["thetas"] = [list(a) for a in self.thetas]
+        data["rules"] = list(self.rules)
         return data
 
     @classmethod
@@ -137,7 +160,9 @@ class GridSpec:
         return cls(thetas=tuple(tuple(float(v) for v in a) for a in data["thetas"]),
                    scenarios=tuple(data["scenarios"]), planners=tuple(data["planners"]),
                    cost_structure=data.get("cost_structure", "radial"),
-                   solver=data.get("solver"))
+                   solver=data.get("solver"),
+                   # run directories written before rule sets followed today's "corrected"
+                   rules=tuple(data.get("rules", ("corrected",))))
 
 
 @dataclass
@@ -152,8 +177,8 @@ class RaceRow:
 
 def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
              cost_structure: str, weights: Sequence[float], classifications: Mapping[str, bool],
-             outcome: sim.Outcome, rounds: int, fingerprint: str, elapsed_ms: float
-             ) -> dict[str, Any]:
+             outcome: sim.Outcome, rounds: int, fingerprint: str, elapsed_ms: float,
+             rules: str) -> dict[str, Any]:
     """The races-table row of one race, from plain values (a local ``RaceResult`` or a
     server's ``result`` message: both paths build their rows here)."""
     o = outcome
@@ -169,7 +194,7 @@ def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
                 "collision": bool(o.collision), "min_distance": float(o.min_distance),
                 "lead_fraction": float(o.lead_fraction)})
     row.update({f"realised_{name}": float(c) for name, c in zip(objectives, o.realised_costs)})
-    row.update({"adjustments": int(o.adjustments), "rounds": int(rounds),
+    row.update({"adjustments": int(o.adjustments), "rounds": int(rounds), "rules": rules,
                 "fingerprint": fingerprint, "elapsed_ms": float(elapsed_ms)})
     return row
 
@@ -181,7 +206,7 @@ def result_row(task: RaceTask, key: str, result: RaceResult, elapsed_ms: float
                     solver=result.solver, cost_structure=result.cost_structure,
                     weights=result.weights, classifications=result.classifications,
                     outcome=result.outcome, rounds=len(result.rounds),
-                    fingerprint=result.fingerprint, elapsed_ms=elapsed_ms)
+                    fingerprint=result.fingerprint, elapsed_ms=elapsed_ms, rules=result.rules)
 
 
 def race_features(record: "sim.FeatureRecord") -> tuple[np.ndarray, np.ndarray]:
@@ -191,20 +216,21 @@ def race_features(record: "sim.FeatureRecord") -> tuple[np.ndarray, np.ndarray]:
     return matrix.astype(np.float32), record.actions.astype(np.int16)
 
 
-def run_one(task: RaceTask, fingerprint: str, features: bool = True) -> RaceRow:
+def run_one(task: RaceTask, fingerprints: Fingerprints, features: bool = True) -> RaceRow:
     """Run one race of a grid (in any process) and package it for the tables."""
     start = time.perf_counter()
     result = run_race(task.scenario, task.planner, task.weights, task.cost_structure,
-                      solver=task.solver, features=features)
+                      solver=task.solver, rules=task.rules, features=features)
     elapsed = (time.perf_counter() - start) * 1e3
-    out = RaceRow(result_row(task, task.key(fingerprint), result, elapsed))
+    out = RaceRow(result_row(task, task.key(fingerprints), result, elapsed))
     if features and result.features is not None:
         out.features, out.actions = race_features(result.features)
     return out
 
 
-def run_batch(tasks: Sequence[RaceTask], fingerprint: str, features: bool) -> list[RaceRow]:
-    return [run_one(t, fingerprint, features) for t in tasks]
+def run_batch(tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
+              ) -> list[RaceRow]:
+    return [run_one(t, fingerprints, features) for t in tasks]
 
 
 def warm_worker(planners: Sequence[str], cost_structure: str) -> None:
@@ -213,8 +239,9 @@ def warm_worker(planners: Sequence[str], cost_structure: str) -> None:
     short = DEFAULT_CONFIG.with_(rounds=1)
     g = get_cost_structure(cost_structure).g
     for planner in planners:
-        run_race("close_tail", planner, (1.0,) * g, cost_structure, config=short,
-                 features=True)
+        for rules in sim.RULE_SETS:
+            run_race("close_tail", planner, (1.0,) * g, cost_structure, config=short,
+                     features=True, rules=rules)
 
 
 def feature_columns(objectives: Sequence[str], n: int = 9, m: int = 9) -> tuple[str, ...]:
@@ -241,6 +268,8 @@ def features_table(rows: Sequence[RaceRow], columns: Sequence[str]) -> pa.Table 
                                    ).dictionary_encode(),
               pa.array(np.repeat([r.row["planner"] for r in with_features], counts)
                        ).dictionary_encode(),
+              pa.array(np.repeat([r.row["rules"] for r in with_features], counts)
+                       ).dictionary_encode(),
               pa.array(np.concatenate([np.arange(1, c + 1, dtype=np.int16) for c in counts])),
               pa.array(actions[:, 0]), pa.array(actions[:, 1])]
     arrays += [pa.array(matrix[:, j]) for j in range(matrix.shape[1])]
@@ -260,8 +289,8 @@ class GridRun:
     errors: list[str] = field(default_factory=list)
 
 
-#: ``runner(tasks, fingerprint, features) -> iterator of finished RaceRow`` in any order.
-Runner = Callable[[Sequence[RaceTask], str, bool], Iterator[RaceRow]]
+#: ``runner(tasks, fingerprints, features) -> iterator of finished RaceRow`` in any order.
+Runner = Callable[[Sequence[RaceTask], Fingerprints, bool], Iterator[RaceRow]]
 
 
 def local_runner(workers: int | None = None, batch_size: int = 8,
@@ -271,10 +300,11 @@ def local_runner(workers: int | None = None, batch_size: int = 8,
     1 runs in this process). Each worker is warmed before it takes races."""
     count = workers or os.cpu_count() or 1
 
-    def run(tasks: Sequence[RaceTask], fingerprint: str, features: bool) -> Iterator[RaceRow]:
+    def run(tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
+            ) -> Iterator[RaceRow]:
         if count <= 1:
             for task in tasks:
-                yield run_one(task, fingerprint, features)
+                yield run_one(task, fingerprints, features)
             return
         batches = [tasks[i:i + batch_size] for i in range(0, len(tasks), batch_size)]
         pool: Executor = ProcessPoolExecutor(count, initializer=warm_worker,
@@ -285,14 +315,14 @@ def local_runner(workers: int | None = None, batch_size: int = 8,
             # keep two batches per worker in flight: enough to hide the hand-off,
             # few enough that an interruption loses little
             for batch in itertools.islice(queue, 2 * count):
-                pending.add(pool.submit(run_batch, batch, fingerprint, features))
+                pending.add(pool.submit(run_batch, batch, fingerprints, features))
             while pending:
                 done, pending = wait(pending, return_when=FIRST_COMPLETED)
                 for future in done:
                     yield from future.result()
                     nxt = next(queue, None)
                     if nxt is not None:
-                        pending.add(pool.submit(run_batch, nxt, fingerprint, features))
+                        pending.add(pool.submit(run_batch, nxt, fingerprints, features))
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
 
@@ -319,28 +349,33 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
         RunDirError: the directory is locked, or holds races of another model version.
     """
     run = RunDir.open(run_dir)
-    fingerprint = DEFAULT_CONFIG.fingerprint()
+    fingerprints = model_fingerprints()
     objectives = get_cost_structure(spec.cost_structure).objectives
     columns = feature_columns(objectives)
     with run.lock():
         run.clean()
         manifest = run.manifest()
-        if manifest.get("fingerprint", fingerprint) != fingerprint:
-            raise RunDirError(f"{run.path} holds races of model {manifest['fingerprint']}, "
-                              f"this is model {fingerprint}; use a new run directory")
+        if "fingerprint" in manifest and "fingerprints" not in manifest:
+            raise RunDirError(f"{run.path} holds races of model {manifest['fingerprint']} "
+                              "written before rule sets existed; use a new run directory")
+        stale = {r: fp for r, fp in manifest.get("fingerprints", {}).items()
+                 if fingerprints.get(r) != fp}
+        if stale:
+            raise RunDirError(f"{run.path} holds races of another model version (rule sets "
+                              f"{', '.join(sorted(stale))}); use a new run directory")
         if run.has("races") and manifest.get("features", features) != features:
             raise RunDirError(f"{run.path} was run {'with' if manifest['features'] else 'without'}"
                               " features; keep the same choice when resuming")
         specs = [GridSpec.from_dict(s) for s in manifest.get("specs", [])]
         if spec not in specs:
             specs.append(spec)
-        run.write_manifest({"fingerprint": fingerprint, "features": features,
+        run.write_manifest({"fingerprints": fingerprints, "features": features,
                             "specs": [s.to_dict() for s in specs],
                             "objectives": list(objectives),
                             "sim_version": sim.__version__})
         done = run.completed_keys()
         all_tasks = spec.tasks()
-        todo = [t for t in all_tasks if t.key(fingerprint) not in done]
+        todo = [t for t in all_tasks if t.key(fingerprints) not in done]
         if limit is not None:
             todo = todo[:max(limit, 0)]
         report = GridRun(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
@@ -362,7 +397,7 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
                 report.ran += len(rows)
 
         try:
-            for row in runner(todo, fingerprint, features):
+            for row in runner(todo, fingerprints, features):
                 buffer.append(row)
                 bar.update()
                 if len(buffer) >= chunk_size:

@@ -47,7 +47,7 @@ from urllib.parse import urlsplit
 import sim
 
 from .errors import AnalysisError
-from .grid import RaceRow, RaceTask, race_features, race_row
+from .grid import Fingerprints, RaceRow, RaceTask, race_features, race_row
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
 #: Label stored with every grid sample in the servers' log (``phase``). No
@@ -87,7 +87,7 @@ class ServerInfo:
     """What a server's ``describe`` answer says that the grid needs."""
 
     url: str
-    fingerprint: str
+    fingerprints: Mapping[str, str]  # rule set -> model fingerprint
     scenarios: frozenset[str]
     solvers: Mapping[str, tuple[tuple[str, ...], str | None]]  # planner -> (offered, default)
     cost_structures: Mapping[str, int]  # name -> g
@@ -97,7 +97,10 @@ class ServerInfo:
     @classmethod
     def from_describe(cls, url: str, msg: Mapping[str, Any]) -> "ServerInfo":
         try:
-            return cls(url, str(msg["fingerprint"]), frozenset(msg["scenarios"]),
+            # servers from before rule sets describe one fingerprint: the corrected model
+            fingerprints = ({str(k): str(v) for k, v in msg["fingerprints"].items()}
+                            if "fingerprints" in msg else {"corrected": str(msg["fingerprint"])})
+            return cls(url, fingerprints, frozenset(msg["scenarios"]),
                        {name: (tuple(p["solvers"]), p["default_solver"])
                         for name, p in msg["planners"].items()},
                        {name: int(c["g"]) for name, c in msg["cost_structures"].items()},
@@ -112,11 +115,17 @@ class ServerInfo:
         return task.solver or self.solvers[task.planner][1]
 
 
-def check_server(info: ServerInfo, tasks: Sequence[RaceTask], fingerprint: str) -> None:
+def check_server(info: ServerInfo, tasks: Sequence[RaceTask], fingerprints: Fingerprints
+                 ) -> None:
     """Refuse a server that would run other races than the local pool would."""
-    if info.fingerprint != fingerprint:
-        raise ServerError(f"{info.url} runs model {info.fingerprint}, this is model "
-                          f"{fingerprint}; its races would not match this run directory")
+    for rules in sorted({t.rules for t in tasks}):
+        theirs = info.fingerprints.get(rules)
+        if theirs is None:
+            raise ServerError(f"{info.url} does not offer rule set {rules!r}")
+        if theirs != fingerprints[rules]:
+            raise ServerError(f"{info.url} runs model {theirs} under rule set {rules!r}, "
+                              f"this is model {fingerprints[rules]}; its races would not "
+                              "match this run directory")
     lo, hi = info.weight_bounds
     for task in {(t.scenario, t.planner, t.solver, t.cost_structure): t for t in tasks}.values():
         if task.scenario not in info.scenarios:
@@ -141,19 +150,21 @@ def run_message(task: RaceTask, wire_id: str, features: bool) -> dict[str, Any]:
     message: dict[str, Any] = {
         "type": "run", "id": wire_id, "scenario": task.scenario, "planner": task.planner,
         "weights": [float(w) for w in task.weights], "cost_structure": task.cost_structure,
-        "metrics": [], "features": bool(features), "phase": PHASE}
+        "metrics": [], "features": bool(features), "phase": PHASE, "rules": task.rules}
     if task.solver is not None:
         message["solver"] = task.solver
     return message
 
 
 def reply_row(task: RaceTask, key: str, reply: Mapping[str, Any], solver: str | None,
-              fingerprint: str, rounds: int = sim.DEFAULT_CONFIG.rounds) -> dict[str, Any]:
+              fingerprints: Fingerprints, rounds: int = sim.DEFAULT_CONFIG.rounds
+              ) -> dict[str, Any]:
     """The races-table row of one ``result`` message (see the module notes for the
     columns a result message does not carry)."""
+    fingerprint = fingerprints[task.rules]
     if reply.get("fingerprint") != fingerprint:
         raise ServerError(f"a server answered with model {reply.get('fingerprint')}, this "
-                          f"is model {fingerprint}")
+                          f"is model {fingerprint} (rule set {task.rules!r})")
     if reply.get("stopped_early"):
         raise ServerError("a server stopped a full grid race early")
     o = reply["outcome"]
@@ -163,7 +174,7 @@ def reply_row(task: RaceTask, key: str, reply: Mapping[str, Any], solver: str | 
                     cost_structure=task.cost_structure, weights=task.weights,
                     classifications=reply["classifications"], outcome=outcome,
                     rounds=rounds, fingerprint=reply["fingerprint"],
-                    elapsed_ms=reply["elapsed_ms"])
+                    elapsed_ms=reply["elapsed_ms"], rules=task.rules)
 
 
 class Dispatch:
@@ -312,11 +323,11 @@ class ServerRunner:
 
     # -- checks before a run -----------------------------------------------------
 
-    def probe(self, tasks: Sequence[RaceTask], fingerprint: str) -> list[ServerInfo]:
+    def probe(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints) -> list[ServerInfo]:
         """Connect to every server and check it runs our model and offers the grid's
         scenarios, planners, solvers and cost structure; one-line ServerError if not."""
         async def one(url: str) -> ServerInfo:
-            ws, info = await self._open(url, tasks, fingerprint)
+            ws, info = await self._open(url, tasks, fingerprints)
             await ws.close()
             return info
 
@@ -333,7 +344,7 @@ class ServerRunner:
             raise ServerError(f"--store {self.store}: no such sample store (give the one the "
                               "servers log to)")
 
-    async def _open(self, url: str, tasks: Sequence[RaceTask], fingerprint: str
+    async def _open(self, url: str, tasks: Sequence[RaceTask], fingerprints: Fingerprints
                     ) -> tuple[Any, ServerInfo]:
         from websockets.asyncio.client import connect
         from websockets.exceptions import InvalidHandshake, InvalidURI
@@ -361,7 +372,7 @@ class ServerRunner:
             raise ServerError(f"{url} is not a racebound validation server")
         info = ServerInfo.from_describe(url, reply)
         try:
-            check_server(info, tasks, fingerprint)
+            check_server(info, tasks, fingerprints)
         except ServerError:
             await ws.close()
             raise
@@ -369,7 +380,7 @@ class ServerRunner:
 
     # -- the Runner --------------------------------------------------------------
 
-    def __call__(self, tasks: Sequence[RaceTask], fingerprint: str, features: bool
+    def __call__(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
                  ) -> Iterator[RaceRow]:
         if features and self.store is None:
             raise ServerError("the features table is read from the servers' sample store; "
@@ -388,7 +399,7 @@ class ServerRunner:
                 raise ServerError(f"--store {self.store}: {exc}") from None
         answers: queue.Queue[Any] = queue.Queue()
         loop = asyncio.new_event_loop()
-        driver = loop.create_task(self._drive(tasks, fingerprint,
+        driver = loop.create_task(self._drive(tasks, fingerprints,
                                               features or self.log_features, answers))
         failure: list[BaseException] = []
 
@@ -411,10 +422,10 @@ class ServerRunner:
                     break
                 index, reply, info = item
                 task = tasks[index]
-                key = task.key(fingerprint)
+                key = task.key(fingerprints)
                 if store is None:
                     yield RaceRow(reply_row(task, key, reply, info.solver_for(task),
-                                            fingerprint))
+                                            fingerprints))
                     continue
                 sample = store.get(reply["sample_id"])
                 if sample is None:
@@ -423,7 +434,7 @@ class ServerRunner:
                                       "those servers log to")
                 if sample.features is None:
                     raise ServerError(f"sample {sample.id} in {self.store} has no features")
-                out = RaceRow(reply_row(task, key, reply, sample.solver, fingerprint))
+                out = RaceRow(reply_row(task, key, reply, sample.solver, fingerprints))
                 out.features, out.actions = race_features(decode_features(sample.features))
                 if len(out.features) != out.row["rounds"]:
                     raise ServerError(f"sample {sample.id} logged {len(out.features)} rounds, "
@@ -445,7 +456,7 @@ class ServerRunner:
 
     # -- the event loop side -----------------------------------------------------
 
-    async def _drive(self, tasks: Sequence[RaceTask], fingerprint: str, features: bool,
+    async def _drive(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool,
                      answers: "queue.Queue[Any]") -> None:
         from websockets.exceptions import ConnectionClosed
 
@@ -473,7 +484,7 @@ class ServerRunner:
             failures, seq = 0, 0
             while not dispatch.finished:
                 try:
-                    ws, info = await self._open(url, tasks, fingerprint)
+                    ws, info = await self._open(url, tasks, fingerprints)
                 except ServerError as exc:
                     report.alive, report.last_error = False, str(exc)
                     failures += 1

@@ -65,16 +65,43 @@ def fmt(value: Any, digits: int = 2) -> str:
     return f"{float(value):.{digits}f}"
 
 
-def table_one_values(races: pd.DataFrame) -> dict[str, dict[str, float]]:
-    """Table I figures per planner from a races table: metric label -> planner -> value.
+def _rules_of(races: pd.DataFrame) -> pd.Series:
+    """The rule set of every row (tables written before rule sets: ``corrected``)."""
+    if "rules" in races.columns:
+        return races["rules"].astype(str)
+    return pd.Series("corrected", index=races.index)
+
+
+def rule_sets_in(frame: pd.DataFrame) -> list[str]:
+    """Rule sets present, in catalogue order (authors first), then any others."""
+    import sim
+
+    present = set(_rules_of(frame))
+    return [r for r in sim.RULE_SETS if r in present] + sorted(present - set(sim.RULE_SETS))
+
+
+def departure_notes(rule_sets: Sequence[str]) -> list[str]:
+    """One note per way ``corrected`` departs from ``authors``, when both are shown."""
+    import sim
+
+    if not {"authors", "corrected"} <= set(rule_sets):
+        return []
+    return [f"corrected differs: {line}." for line in sim.RULE_SETS["corrected"].departures]
+
+
+def table_one_values(races: pd.DataFrame) -> dict[str, dict[tuple[str, str], float]]:
+    """Table I figures per (planner, rule set) from a races table: metric label ->
+    (planner, rules) -> value.
 
     Counts are totals; costs are the mean over races of each objective's realised cost
-    (sum over rounds of C^h(k*, l*)); the lead proportion is a percentage of rounds.
+    (its rule set's accounting); the lead proportion is a percentage of rounds.
     """
-    out: dict[str, dict[str, float]] = {}
+    out: dict[str, dict[tuple[str, str], float]] = {}
     cost_cols = [c for c in races.columns if c.startswith("realised_")]
-    for planner, group in races.groupby("planner", sort=False, observed=True):
-        name = str(planner)
+    frame = races.assign(_rules=_rules_of(races))
+    for (planner, rules), group in frame.groupby(["planner", "_rules"], sort=False,
+                                                  observed=True):
+        key = (str(planner), str(rules))
         vals: dict[str, float] = {
             "races": int(len(group)),
             "passes": int(group["passed"].sum()),
@@ -90,42 +117,48 @@ def table_one_values(races: pd.DataFrame) -> dict[str, dict[str, float]]:
             (group["adjustments"] / group["rounds"]).mean())
         vals["mean wall time per race (ms)"] = float(group["elapsed_ms"].mean())
         for metric, v in vals.items():
-            out.setdefault(metric, {})[name] = v
+            out.setdefault(metric, {})[key] = v
     return out
 
 
 def table_one(races: pd.DataFrame) -> Table:
-    """Table I: attacker racing performance over the grid, ours beside the paper's."""
+    """Table I: attacker racing performance over the grid: per planner, the paper's
+    figure beside each rule set's (authors first)."""
     values = table_one_values(races)
     planners = list(dict.fromkeys(races["planner"].astype(str)))
+    rule_sets = rule_sets_in(races)
     columns = ["metric"]
     for p in planners:
-        columns += [f"{p} ours", f"{p} paper"]
+        columns += [f"{p} paper", *(f"{p} {r}" for r in rule_sets)]
     rows = []
     paper_rows = dict(paper.TABLE_I)
     paper_rows["races"] = {p: paper.TABLE_I_RACES_PER_PLANNER for p in ("scalar", "vector")}
-    for metric, per_planner in values.items():
+    for metric, cells in values.items():
         row = [metric]
+        digits = 1 if metric == "mean wall time per race (ms)" else 2
         for p in planners:
             ref: Any = paper_rows.get(metric, {}).get(p)
             if metric == "mean wall time per race (ms)":
                 ref = paper.TABLE_I["time complexity"].get(p)
-            digits = 1 if metric == "mean wall time per race (ms)" else 2
-            row += [fmt(per_planner.get(p), digits), fmt(ref, digits)]
+            row.append(fmt(ref, digits))
+            row += [fmt(cells.get((p, r)), digits) for r in rule_sets]
         rows.append(tuple(row))
     notes = [
-        "Collisions are checked at every simulation step here, so our count is evidence "
-        "either way; the authors' grid never moved the collision footprints, so their 0 "
-        "is not.",
-        "Our model follows the paper's mathematics where the authors' code differs "
-        "(e.g. the defender's matrix is transposed for the vector planner, docs/model.md "
-        "\"Planners\"), so figures may differ; nothing is tuned to match.",
+        "authors reproduces the authors' code decision for decision (the rules behind the "
+        "paper's figures); corrected follows the paper's mathematics (docs/model.md, "
+        "\"Rule sets\"). Nothing is tuned to match.",
+        *departure_notes(rule_sets),
+        "Collisions are checked at every simulation step in both rule sets (as the authors' "
+        "exploration code does); the authors' grid never moved the collision footprints, so "
+        "the paper's 0 is not evidence.",
+        "The authors' race table has no minimum distance; both columns give racebound's.",
         "The paper gives time complexity; we give measured wall time per race.",
     ]
     counts = values.get("races", {})
     if any(v != paper.TABLE_I_RACES_PER_PLANNER for v in counts.values()):
-        notes.insert(0, "Counts are over " + ", ".join(f"{int(v)} {p}" for p, v in counts.items())
-                     + f" races (the paper: {paper.TABLE_I_RACES_PER_PLANNER} per planner).")
+        notes.insert(0, "Counts are over " + ", ".join(
+            f"{int(v)} {p} ({r})" for (p, r), v in counts.items())
+            + f" races (the paper: {paper.TABLE_I_RACES_PER_PLANNER} per planner).")
     return Table("Table I: attacker racing performance (grid search)", tuple(columns),
                  tuple(rows), tuple(notes))
 

@@ -168,9 +168,12 @@ class RaceServer:
         self.catalog = catalog or P.Catalog.from_registries()
         self.store = AsyncStore(store)
         self._mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
-        from sim import DEFAULT_CONFIG, __version__
+        from sim import DEFAULT_CONFIG, DEFAULT_RULES, __version__
 
-        self.fingerprint = DEFAULT_CONFIG.fingerprint()
+        #: model fingerprint per offered rule set (races are cached under their own)
+        self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name) for name in self.catalog.rules}
+        self.fingerprint = self.fingerprints.get(DEFAULT_RULES,
+                                                 next(iter(self.fingerprints.values())))
         self.version = __version__
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
@@ -419,8 +422,10 @@ class RaceServer:
 
     async def _run(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
-        key = cache_key(self.fingerprint, spec.scenario, spec.planner, spec.solver,
-                        spec.cost_structure, spec.weights, spec.metrics, spec.features)
+        fingerprint = self.fingerprints[spec.rules]
+        key = cache_key(fingerprint, spec.scenario, spec.planner, spec.solver,
+                        spec.cost_structure, spec.weights, spec.metrics, spec.features,
+                        spec.rules)
         try:
             hit = None if req.no_cache else await self.store.lookup(key)
             if hit is not None:
@@ -428,7 +433,7 @@ class RaceServer:
                 origin = hit.id
             else:
                 out = await self._race(spec, req.id)
-                sample = _new_sample(key, self.fingerprint, conn.client, req, spec, out)
+                sample = _new_sample(key, fingerprint, conn.client, req, spec, out)
                 origin = None
             # Commit first: a result the client receives is always in the log.
             await self.store.record(sample)
@@ -448,6 +453,7 @@ class RaceServer:
         log_event("sample", id=sample.id, client=conn.client, request_id=req.id,
                   exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
                   planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
+                  rules=spec.rules,
                   weights=list(spec.weights), metrics=list(spec.metrics),
                   classifications={"pass": sample.cls_pass, "bounds": sample.cls_bounds,
                                    "collision": sample.cls_collision},
@@ -469,7 +475,8 @@ class RaceServer:
         g = len(self.catalog.cost_structures[default_cs][0])
         return P.DescribeReply(
             id=rid, protocol=P.PROTOCOL_VERSION, server_version=self.version,
-            fingerprint=self.fingerprint, scenarios=dict(self.catalog.scenarios),
+            fingerprint=self.fingerprint, fingerprints=dict(self.fingerprints),
+            rules=dict(self.catalog.rules), scenarios=dict(self.catalog.scenarios),
             planners=planners, cost_structures=structures, metrics=["pass", "bounds",
                                                                     "collision"],
             weight_bounds=(lim.weight_min, lim.weight_max),
@@ -477,7 +484,8 @@ class RaceServer:
                                     else next(iter(self.catalog.scenarios))),
                       "planner": "scalar",
                       "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
-                      "metrics": [], "features": False},
+                      "metrics": [], "features": False,
+                      "rules": next(iter(self.catalog.rules))},
             limits=lim.to_dict(), error_codes=P.ERROR_CODES)
 
     def stats(self, rid: str | None = None) -> P.StatsReply:
@@ -519,7 +527,7 @@ def _new_sample(key: str, fingerprint: str, client: str, req: P.RunRequest, spec
         collision=o["collision"], min_distance=o["min_distance"],
         lead_fraction=o["lead_fraction"], realised_costs=tuple(o["realised_costs"]),
         adjustments=o["adjustments"], duration_ms=out["duration_ms"], cached_from=None,
-        features=out["features"])
+        features=out["features"], rules=spec.rules)
 
 
 def _cached_sample(hit: Sample, client: str, req: P.RunRequest) -> Sample:
@@ -544,6 +552,7 @@ def _result_frame(rid: str, s: Sample, cached: bool) -> str:
                     "realised_costs": list(s.realised_costs), "adjustments": s.adjustments},
         "elapsed_ms": round(s.duration_ms, 4), "cached": cached,
         "sample_id": s.id, "cached_from": s.cached_from, "fingerprint": s.fingerprint,
+        "rules": s.rules,
     }, separators=(",", ":"))
 
 

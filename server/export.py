@@ -16,7 +16,7 @@ BASE_COLUMNS = (
     "planner", "solver", "cost_structure", "weights", "metrics", "pass", "bounds",
     "collision", "decided", "stopped_early", "passed", "out_of_bounds", "collided",
     "min_distance", "lead_fraction", "realised_costs", "adjustments", "duration_ms",
-    "cached", "cached_from", "fingerprint")
+    "cached", "cached_from", "fingerprint", "rules")
 
 
 def samples_frame(store: SampleStore, features: bool = False,
@@ -40,7 +40,7 @@ def samples_frame(store: SampleStore, features: bool = False,
                "realised_costs": json.dumps(list(s.realised_costs)),
                "adjustments": s.adjustments, "duration_ms": s.duration_ms,
                "cached": s.cached_from is not None, "cached_from": s.cached_from,
-               "fingerprint": s.fingerprint}
+               "fingerprint": s.fingerprint, "rules": s.rules}
         for j, w in enumerate(s.weights, 1):
             row[f"w{j}"] = w
         rows.append(row)

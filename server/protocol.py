@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal, Mapping, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
@@ -39,6 +39,7 @@ ERROR_CODES: dict[str, str] = {
     "unknown_solver": "the solver is not offered for this planner",
     "unknown_cost_structure": "the cost structure is not offered",
     "unknown_metric": "a metric is not one of pass, bounds, collision",
+    "unknown_rules": "the rule set is not offered (see describe)",
     "invalid_weights": "wrong number of weights for the cost structure, or out of bounds",
     "duplicate_id": "a request with this id is still in flight on this connection",
     "busy": "too many requests in flight (on this connection or server-wide); retry later",
@@ -96,6 +97,8 @@ class RunRequest(Message):
     exploration: Label | None = Field(None, description="exploration id, for the log")
     phase: Label | None = Field(None, description="exploration phase label, for the log")
     no_cache: bool = Field(False, description="run the race even if the log has the answer")
+    rules: Name = Field("authors", description="rule set: 'authors' (the authors' code, "
+                                               "the default) or 'corrected' (see describe)")
 
 
 class StatsRequest(Message):
@@ -156,7 +159,8 @@ class ResultMessage(Message):
     cached: bool
     sample_id: str = Field(description="id of this answer's row in the sample log")
     cached_from: str | None = Field(None, description="row whose race answered it, if cached")
-    fingerprint: str
+    fingerprint: str = Field(description="model fingerprint of the race's rule set")
+    rules: str = Field(description="the rule set the race followed")
 
 
 class ErrorMessage(Message):
@@ -182,7 +186,10 @@ class DescribeReply(Message):
     id: str | None = None
     protocol: int
     server_version: str
-    fingerprint: str
+    fingerprint: str = Field(description="model fingerprint of the default rule set")
+    fingerprints: dict[str, str] = Field(description="rule set -> model fingerprint")
+    rules: dict[str, str] = Field(description="rule set -> one-line description; the "
+                                              "first is the default")
     scenarios: dict[str, str]
     planners: dict[str, PlannerInfo]
     cost_structures: dict[str, CostStructureInfo]
@@ -286,16 +293,18 @@ class Catalog:
     solvers: Mapping[str, tuple[str, ...]]
     cost_structures: Mapping[str, tuple[tuple[str, ...], str]]
     default_cost_structure: str = "radial"
+    rules: Mapping[str, str] = field(default_factory=lambda: {"authors": "", "corrected": ""})
 
     @classmethod
     def from_registries(cls) -> "Catalog":
         from planners import COST_STRUCTURES, SOLVERS, planner_names
-        from sim import SCENARIOS
+        from sim import SCENARIOS, rule_descriptions
 
         return cls({s.name: s.description for s in SCENARIOS.values()},
                    {p: tuple(SOLVERS.get(p, ())) for p in planner_names()},
                    {c.name: (tuple(c.objectives), c.description)
-                    for c in COST_STRUCTURES.values()})
+                    for c in COST_STRUCTURES.values()},
+                   rules=dict(rule_descriptions()))
 
 
 @dataclass(frozen=True)
@@ -309,11 +318,13 @@ class RaceSpec:
     weights: tuple[float, ...]
     metrics: tuple[str, ...]
     features: bool
+    rules: str = "authors"
 
     def to_dict(self) -> dict[str, Any]:
         return {"scenario": self.scenario, "planner": self.planner, "solver": self.solver,
                 "cost_structure": self.cost_structure, "weights": list(self.weights),
-                "metrics": list(self.metrics), "features": self.features}
+                "metrics": list(self.metrics), "features": self.features,
+                "rules": self.rules}
 
 
 def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
@@ -321,9 +332,12 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
 
     Raises:
         ProtocolError: ``unknown_scenario``, ``unknown_planner``, ``unknown_solver``,
-            ``unknown_cost_structure`` or ``invalid_weights``.
+            ``unknown_cost_structure``, ``unknown_rules`` or ``invalid_weights``.
     """
     rid = req.id
+    if req.rules not in catalog.rules:
+        raise ProtocolError("unknown_rules", f"unknown rule set {req.rules!r}; known: "
+                                             f"{', '.join(catalog.rules)}", rid)
     if req.scenario not in catalog.scenarios:
         raise ProtocolError("unknown_scenario", f"unknown scenario {req.scenario!r}; known: "
                                                 f"{', '.join(catalog.scenarios)}", rid)
@@ -357,7 +371,8 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     # Order-independent and duplicate-free, so equal requests share one cache key.
     metrics = tuple(m for m in ("pass", "bounds", "collision") if m in req.metrics)
     return RaceSpec(req.scenario, req.planner, solver, structure,
-                    tuple(float(w) + 0.0 for w in req.weights), metrics, req.features)  # -0.0 -> 0.0
+                    tuple(float(w) + 0.0 for w in req.weights), metrics, req.features,  # -0.0 -> 0.0
+                    req.rules)
 
 
 def encode(message: Message) -> str:

@@ -70,6 +70,7 @@ class Sample:
     duration_ms: float
     cached_from: str | None = None
     features: bytes | None = None
+    rules: str = "authors"
 
     @staticmethod
     def new_id() -> str:
@@ -78,12 +79,14 @@ class Sample:
 
 def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
               cost_structure: str, weights: Sequence[float], metrics: Sequence[str],
-              features: bool) -> str:
+              features: bool, rules: str) -> str:
     """Hash of everything that determines a race's answer; weights compared exactly
-    (``float.hex``), metrics in canonical order."""
+    (``float.hex``), metrics in canonical order. ``fingerprint`` is the model's under
+    ``rules``; the rule set is in the key too, so no request is ever answered by a race
+    of another rule set."""
     payload = json.dumps({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
                           "c": cost_structure, "w": [float(w).hex() for w in weights],
-                          "m": sorted(metrics), "x": bool(features)},
+                          "m": sorted(metrics), "x": bool(features), "r": rules},
                          sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()
 
@@ -114,11 +117,18 @@ _COLUMNS: dict[str, str] = {
     "min_distance": "DOUBLE", "lead_fraction": "DOUBLE", "realised_costs": "TEXT",
     "adjustments": "INTEGER", "duration_ms": "DOUBLE", "cached_from": "TEXT",
     "features": "BLOB",
+    # added with rule sets: rows of older stores followed today's "corrected" model
+    "rules": "TEXT NOT NULL DEFAULT 'corrected'",
 }
+
+#: Columns added after the first schema: (name, DDL type); older stores gain them on open.
+_ADDED_COLUMNS = (("rules", _COLUMNS["rules"]),)
 _JSON_TUPLES = ("weights", "metrics", "decided", "realised_costs")
 _BOOLS = tuple(name for name, t in _COLUMNS.items() if t == "BOOL")
 _NAMES = tuple(f.name for f in fields(Sample))
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
+#: Column order of every SELECT: the features blob last (it may come from a join).
+_SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
 
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
@@ -132,7 +142,7 @@ def _to_row(s: Sample) -> tuple[Any, ...]:
 
 
 def _from_row(row: Sequence[Any]) -> Sample:
-    d = dict(zip(_NAMES, row))
+    d = dict(zip(_SELECTED, row))
     for k in _JSON_TUPLES:
         d[k] = tuple(json.loads(d[k]))
     for k in _BOOLS:
@@ -192,7 +202,7 @@ class SQLStore(SampleStore):
             self._conn.commit()
         marks = ", ".join([self.placeholder] * len(_NAMES))
         self._insert = f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
-        self._select = ", ".join(f"s.{n}" for n in _NAMES if n != "features")
+        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
 
     def schema_statements(self) -> list[str]:
         """The portable DDL, idempotent (``IF NOT EXISTS``), in this dialect's types."""
@@ -207,6 +217,11 @@ class SQLStore(SampleStore):
         this with a lock first."""
         for statement in self.schema_statements():
             cur.execute(statement)
+        cur.execute("SELECT * FROM samples LIMIT 0")
+        present = {column[0] for column in cur.description}
+        for name, portable in _ADDED_COLUMNS:
+            if name not in present:
+                cur.execute(f"ALTER TABLE samples ADD COLUMN {name} {self._type(portable)}")
 
     def _type(self, portable: str) -> str:
         for key, real in self.types.items():

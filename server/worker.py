@@ -82,6 +82,7 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
     try:
         result = run_race(spec["scenario"], spec["planner"], spec["weights"],
                           spec["cost_structure"], solver=spec["solver"],
+                          rules=spec.get("rules", "authors"),
                           stop_when_decided=spec["metrics"], features=spec["features"])
     except ConfigError as exc:
         raise RaceRejected(str(exc)) from None
@@ -105,6 +106,7 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
                     "realised_costs": [float(c) for c in o.realised_costs],
                     "adjustments": int(o.adjustments)},
         "fingerprint": result.fingerprint,
+        "rules": result.rules,
         "solver": result.solver,
         "duration_ms": duration_ms,
         "features": (encode_features(result.features.to_arrays())

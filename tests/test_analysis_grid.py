@@ -20,8 +20,9 @@ from analysis.grid import (GridSpec, RaceTask, load_races, run_grid)
 from analysis.rundir import RunDir
 from analysis.tables import table_one, table_one_values
 
-FP = sim.DEFAULT_CONFIG.fingerprint()
-SMALL = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",))
+FP = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
+SMALL = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",),
+                       rules=("authors",))
 
 
 def racebound(*args: str, **kw) -> subprocess.CompletedProcess[str]:
@@ -43,8 +44,11 @@ def test_paper_grid_is_125_weights_by_4_scenarios_by_2_planners():
     assert spec.thetas[0] == tuple(np.linspace(0.001, 1, 5))
     assert spec.thetas[1] == spec.thetas[2] == tuple(np.linspace(0, 1, 5))
     tasks = spec.tasks()
-    assert len(tasks) == 1000 and len({t.key(FP) for t in tasks}) == 1000
-    assert sum(t.planner == "scalar" for t in tasks) == 500
+    # both rule sets by default: 1000 races each
+    assert spec.rules == ("authors", "corrected")
+    assert len(tasks) == 2000 and len({t.key(FP) for t in tasks}) == 2000
+    assert sum(t.planner == "scalar" and t.rules == "authors" for t in tasks) == 500
+    assert len(GridSpec.paper(rules=("authors",)).tasks()) == 1000
 
 
 def test_race_key_depends_on_every_input_and_the_model():
@@ -53,9 +57,11 @@ def test_race_key_depends_on_every_input_and_the_model():
                 RaceTask("close_tail", "vector", (1.0, 0.25, 0.25)),
                 RaceTask("close_tail", "scalar", (1.0, 0.25, 0.5)),
                 RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), "linear"),
-                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), solver="cvxpy")]
-    keys = {base.key(FP)} | {v.key(FP) for v in variants} | {base.key("other-model")}
-    assert len(keys) == 7
+                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), solver="cvxpy"),
+                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), rules="corrected")]
+    other_model = {r: "other-model" for r in FP}
+    keys = {base.key(FP)} | {v.key(FP) for v in variants} | {base.key(other_model)}
+    assert len(keys) == 8
     assert base.key(FP) == RaceTask("close_tail", "scalar", (1, 0.25, 0.25)).key(FP)
 
 
@@ -64,6 +70,8 @@ def test_race_key_depends_on_every_input_and_the_model():
     ({"scenarios": ("moon",)}, "unknown scenario"),
     ({"thetas": ((1.0,), (-0.5,), (0.5,))}, ">= 0"),
     ({"planners": ()}, "at least one"),
+    ({"rules": ("mine",)}, "unknown rule set 'mine'; known: authors, corrected"),
+    ({"rules": ()}, "at least one"),
 ])
 def test_bad_grid_specs_are_refused(kwargs, message):
     with pytest.raises(AnalysisError, match=message):
@@ -122,7 +130,7 @@ def test_feature_names_follow_model_md_section_5(small_run):
 
 def test_parallel_workers_give_the_same_races_as_one_process(small_run, tmp_path):
     path, _ = small_run
-    spec = GridSpec.paper(2, scenarios=("close_tail",), planners=("scalar",))
+    spec = GridSpec.paper(2, scenarios=("close_tail",), planners=("scalar",), rules=("authors",))
     run_grid(tmp_path / "par", spec, workers=2, chunk_size=3, progress=False)
     par = load_races(tmp_path / "par").drop(columns="elapsed_ms").set_index("key").sort_index()
     one = load_races(path).drop(columns="elapsed_ms").set_index("key").loc[par.index]
@@ -134,7 +142,7 @@ def test_parallel_workers_give_the_same_races_as_one_process(small_run, tmp_path
 
 
 def test_resume_after_a_limit_adds_nothing_twice(tmp_path):
-    spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",))
+    spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",), rules=("authors",))
     first = run_grid(tmp_path, spec, workers=1, chunk_size=3, limit=5, progress=False)
     assert (first.ran, first.skipped) == (5, 3)
     second = run_grid(tmp_path, spec, workers=1, chunk_size=3, progress=False)
@@ -148,7 +156,8 @@ def test_resume_after_a_limit_adds_nothing_twice(tmp_path):
 
 def test_a_killed_run_resumes_without_duplicates(tmp_path):
     args = [sys.executable, "-m", "analysis", "grid", str(tmp_path), "--size", "2",
-            "--planners", "scalar", "--chunk", "2", "--workers", "2", "--no-progress"]
+            "--planners", "scalar", "--rules", "authors", "--chunk", "2", "--workers", "2",
+            "--no-progress"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
     races_dir = tmp_path / "races"
@@ -166,7 +175,7 @@ def test_a_killed_run_resumes_without_duplicates(tmp_path):
     orphan = run.next_part()
     (tmp_path / "features" / f"part-{orphan:05d}.parquet").write_bytes(b"partial")
     out = racebound("grid", str(tmp_path), "--size", "2", "--planners", "scalar",
-                    "--workers", "1", "--no-progress")
+                    "--rules", "authors", "--workers", "1", "--no-progress")
     assert out.returncode == 0, out.stderr
     assert f"{32 - before} races run" in out.stdout and f"{before} already there" in out.stdout
     races = load_races(tmp_path)
@@ -177,8 +186,14 @@ def test_a_killed_run_resumes_without_duplicates(tmp_path):
 
 
 def test_run_dir_of_another_model_is_refused(tmp_path):
+    RunDir.open(tmp_path).write_manifest({"fingerprints": {"authors": "0123456789abcdef"}})
+    with pytest.raises(RunDirError, match="another model version \\(rule sets authors\\)"):
+        run_grid(tmp_path, SMALL, workers=1, progress=False)
+
+
+def test_run_dir_from_before_rule_sets_is_refused(tmp_path):
     RunDir.open(tmp_path).write_manifest({"fingerprint": "0123456789abcdef"})
-    with pytest.raises(RunDirError, match="another|model 0123456789abcdef"):
+    with pytest.raises(RunDirError, match="model 0123456789abcdef written before rule sets"):
         run_grid(tmp_path, SMALL, workers=1, progress=False)
 
 
@@ -203,18 +218,39 @@ def test_table_one_values_on_known_races():
         "min_distance": [1.0, 3.0, 5.0], "realised_Prog": [2.0, 4.0, -1.0],
         "realised_Bound": [0.0, 1.0, 2.0], "realised_Prox": [0.5, 0.5, 0.0],
         "lead_fraction": [0.2, 0.4, 1.0], "adjustments": [0, 0, 15], "rounds": [30, 30, 30],
-        "elapsed_ms": [5.0, 7.0, 20.0]})
+        "elapsed_ms": [5.0, 7.0, 20.0], "rules": ["authors", "authors", "authors"]})
+    s, v_ = ("scalar", "authors"), ("vector", "authors")
     v = table_one_values(races)
-    assert v["passes"] == {"scalar": 1, "vector": 1}
-    assert v["out of bounds"] == {"scalar": 2, "vector": 0}
-    assert v["collisions"] == {"scalar": 1, "vector": 0}
-    assert v["average minimum distance (m)"]["scalar"] == 2.0
-    assert v["average progress cost"] == {"scalar": 3.0, "vector": -1.0}
-    assert v["proportion in lead (%)"]["scalar"] == pytest.approx(30.0)
-    assert v["adjusted rounds (%)"]["vector"] == 50.0
-    text = table_one(races).to_text()
+    assert v["passes"] == {s: 1, v_: 1}
+    assert v["out of bounds"] == {s: 2, v_: 0}
+    assert v["collisions"] == {s: 1, v_: 0}
+    assert v["average minimum distance (m)"][s] == 2.0
+    assert v["average progress cost"] == {s: 3.0, v_: -1.0}
+    assert v["proportion in lead (%)"][s] == pytest.approx(30.0)
+    assert v["adjusted rounds (%)"][v_] == 50.0
+    table = table_one(races)
+    text = table.to_text()
     assert "318" in text and "448" in text  # the paper's passes beside ours
-    assert "3 races" not in text and "2 scalar, 1 vector races" in text
+    assert table.columns == ("metric", "scalar paper", "scalar authors", "vector paper",
+                             "vector authors")
+    assert "2 scalar (authors), 1 vector (authors) races" in text
+    assert "corrected differs" not in text  # only one rule set shown
+
+
+def test_table_one_sets_both_rule_sets_beside_the_paper_with_the_departures():
+    base = {"planner": ["scalar"] * 2, "passed": [True, False], "out_of_bounds": [False] * 2,
+            "collision": [False] * 2, "min_distance": [1.0, 2.0], "realised_Prog": [1.0, 3.0],
+            "lead_fraction": [0.5, 0.5], "adjustments": [0, 0], "rounds": [30, 30],
+            "elapsed_ms": [1.0, 1.0]}
+    races = pd.DataFrame({**base, "rules": ["corrected", "authors"]})
+    table = table_one(races)
+    assert table.columns == ("metric", "scalar paper", "scalar authors", "scalar corrected")
+    passes = dict((r[0], r[1:]) for r in table.rows)["passes"]
+    assert passes == ("318", "0", "1")
+    departures = [n for n in table.notes if n.startswith("corrected differs")]
+    assert len(departures) == len(sim.RULE_SETS["corrected"].departures) >= 5
+    old = table_one(pd.DataFrame(base))  # a table from before rule sets: corrected
+    assert old.columns == ("metric", "scalar paper", "scalar corrected")
 
 
 def test_grid_command_prints_table_one_and_resumes(tmp_path):
@@ -222,11 +258,14 @@ def test_grid_command_prints_table_one_and_resumes(tmp_path):
             "0,1", "--scenarios", "close_tail", "--planners", "scalar", "--workers", "1")
     out = racebound(*args)
     assert out.returncode == 0, out.stderr
-    assert "4 races run" in out.stdout and "Table I" in out.stdout
-    assert re.search(r"passes\s+\d+\s+318", out.stdout)
-    assert "grid 4/4" in out.stderr  # the progress line
+    # both rule sets by default, each beside the paper
+    assert "8 races run" in out.stdout and "Table I" in out.stdout
+    assert re.search(r"passes\s+318\s+\d+\s+\d+", out.stdout)
+    assert "scalar authors" in out.stdout and "scalar corrected" in out.stdout
+    assert "corrected differs" in out.stdout
+    assert "grid 8/8" in out.stderr  # the progress line
     again = racebound(*args, "--no-progress")
-    assert "0 races run" in again.stdout and "4 already there" in again.stdout
+    assert "0 races run" in again.stdout and "8 already there" in again.stdout
     assert again.stderr == ""
 
 
@@ -236,6 +275,7 @@ def test_grid_command_prints_table_one_and_resumes(tmp_path):
     (["--scenarios", "moon"], "unknown scenario 'moon'"),
     (["--planners", "random"], "unknown planner 'random'"),
     (["--size", "0"], "at least 1"),
+    (["--rules", "mine"], "unknown rule set 'mine'; known: authors, corrected"),
 ])
 def test_grid_bad_arguments_exit_2_with_one_line(tmp_path, args, message):
     out = racebound("grid", str(tmp_path / "r"), "--planners", "scalar", *args)
@@ -244,7 +284,7 @@ def test_grid_bad_arguments_exit_2_with_one_line(tmp_path, args, message):
 
 
 def test_an_interrupt_during_a_chunk_write_commits_it_once(tmp_path, monkeypatch):
-    spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",))
+    spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",), rules=("authors",))
     real = RunDir.write_chunk
     calls = []
 

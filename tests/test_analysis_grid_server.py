@@ -27,10 +27,10 @@ from server_support import start_subprocess
 
 pytestmark = pytest.mark.timeout(60)
 
-FP = sim.DEFAULT_CONFIG.fingerprint()
-#: 2 x 2 x 2 weights x 2 scenarios x both planners = 32 races.
-SPEC = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"))
-GRID_ARGS = ("--size", "2", "--scenarios", "close_tail,inside_edge")
+FP = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
+#: 2 x 2 x 2 weights x 1 scenario x both planners x both rule sets = 32 races.
+SPEC = GridSpec.paper(2, scenarios=("inside_edge",))
+GRID_ARGS = ("--size", "2", "--scenarios", "inside_edge")
 TIMING = ["elapsed_ms"]
 
 
@@ -257,7 +257,8 @@ def test_dispatch_retries_dropped_races_first_and_counts_each_once():
 
 
 def _describe(**changes):
-    msg = {"fingerprint": FP, "scenarios": {s: "" for s in sim.SCENARIOS},
+    msg = {"fingerprint": FP["authors"], "fingerprints": FP,
+           "scenarios": {s: "" for s in sim.SCENARIOS},
            "planners": {"scalar": {"solvers": [], "default_solver": None},
                         "vector": {"solvers": ["fast", "cvxpy"], "default_solver": "fast"}},
            "cost_structures": {"radial": {"g": 3}}, "weight_bounds": [0, 100],
@@ -269,8 +270,17 @@ def _describe(**changes):
 def test_servers_of_another_model_or_catalogue_are_refused():
     tasks = SPEC.tasks()
     check_server(_describe(), tasks, FP)
-    with pytest.raises(ServerError, match="runs model 0000"):
-        check_server(_describe(fingerprint="0000"), tasks, FP)
+    with pytest.raises(ServerError, match="runs model 0000 under rule set 'corrected'"):
+        check_server(_describe(fingerprints={**FP, "corrected": "0000"}), tasks, FP)
+    with pytest.raises(ServerError, match="does not offer rule set 'authors'"):
+        check_server(_describe(fingerprints={"corrected": FP["corrected"]}), tasks, FP)
+    # a server from before rule sets describes one fingerprint: the corrected model
+    old = {k: v for k, v in _describe().__dict__.items()}
+    assert ServerInfo.from_describe("ws://x/v1", {
+        "fingerprint": "f0", "scenarios": {}, "planners": {}, "cost_structures": {},
+        "weight_bounds": [0, 1], "limits": {"max_in_flight_per_connection": 1}}
+    ).fingerprints == {"corrected": "f0"}
+    assert old["fingerprints"] == FP
     with pytest.raises(ServerError, match="scenario 'inside_edge'"):
         check_server(_describe(scenarios={"close_tail": ""}), tasks, FP)
     with pytest.raises(ServerError, match=r"weights in \[0, 0.5\]"):
@@ -282,7 +292,7 @@ def test_a_result_message_fills_every_column_the_local_path_writes():
     result = sim.run_race(task.scenario, task.planner, task.weights)
     o = result.outcome
     reply = {"type": "result", "id": "x", "classifications": result.classifications,
-             "stopped_early": False, "fingerprint": FP, "elapsed_ms": 3.0,
+             "stopped_early": False, "fingerprint": FP["authors"], "elapsed_ms": 3.0,
              "outcome": {"passed": o.passed, "out_of_bounds": o.out_of_bounds,
                          "collision": o.collision, "min_distance": o.min_distance,
                          "lead_fraction": o.lead_fraction,
@@ -294,6 +304,7 @@ def test_a_result_message_fills_every_column_the_local_path_writes():
     message = run_message(task, "g0-1", True)
     assert message["metrics"] == [] and message["features"] is True
     assert "solver" not in message and "exploration" not in message
+    assert message["rules"] == "authors"
 
 
 def test_a_postgresql_store_gives_the_same_tables(pg_dsn, local, tmp_path):
@@ -301,13 +312,14 @@ def test_a_postgresql_store_gives_the_same_tables(pg_dsn, local, tmp_path):
     proc, info, _ = start_subprocess(tmp_path / "server.sqlite", "--workers", "1",
                                      "--store", pg_dsn)
     try:
-        spec = GridSpec(((0.001, 1.0), (0.0,), (0.0,)), ("close_tail",))  # 4 local races
+        # 2 weights x 2 planners x 2 rule sets: 8 of the local grid's races
+        spec = GridSpec(((0.001, 1.0), (0.0,), (0.0,)), ("inside_edge",))
         report = run_grid(tmp_path / "run", spec, runner=ServerRunner([info["url"]], pg_dsn),
                           progress=False)
     finally:
         proc.terminate()
         proc.wait(30)
-    assert report.ran == 4
+    assert report.ran == 8
     ours = races_of(tmp_path / "run")
     pd.testing.assert_frame_equal(ours, races_of(local).query("key in @ours.key")
                                   .reset_index(drop=True))

@@ -120,7 +120,7 @@ def test_result_message_validates_the_wire_shape() -> None:
                          "min_distance": 1.0, "lead_fraction": 0.5, "realised_costs": [1.0],
                          "adjustments": 0},
              "elapsed_ms": 1.0, "cached": False, "sample_id": "s", "cached_from": None,
-             "fingerprint": "f"}
+             "fingerprint": "f", "rules": "authors"}
     ResultMessage.model_validate(frame)
 
 

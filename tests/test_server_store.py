@@ -36,7 +36,7 @@ def make_sample(i: int, *, key: str | None = None, exploration: str | None = "ex
     return Sample(
         id=Sample.new_id(), created_at=1.7e9 + i if created_at is None else created_at,
         cache_key=key or cache_key("fp", "inside_edge", "scalar", None, "radial", weights,
-                                   ("pass",), features),
+                                   ("pass",), features, "authors"),
         fingerprint="fp", client="127.0.0.1:1", request_id=f"r{i}", exploration=exploration,
         phase="GS", scenario="inside_edge", planner="scalar", solver=None,
         cost_structure="radial", weights=weights, metrics=("pass",), features_requested=features,
