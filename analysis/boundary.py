@@ -32,6 +32,9 @@ class ExplorationView:
         name: label for reports.
         source: where it came from ("record", "sembas-result", "sample-log").
         scenario, planner, metric: the race it explored, when known (needed to replay).
+        rules: the rule set its races followed, when known (replays use it; ``None``:
+            data from elsewhere, replayed under ``corrected``, today's model before rule
+            sets existed).
         domain: normalised space -> weights.
         points: (S, N) classified samples (empty for a bare SEMBAS result).
         classes: (S,) True = target (success) mode.
@@ -54,6 +57,7 @@ class ExplorationView:
     planner: str | None = None
     metric: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+    rules: str | None = None
 
     @property
     def dims(self) -> int:
@@ -118,7 +122,8 @@ def parse_description(text: str) -> tuple[str | None, str | None, str | None]:
 
 
 def view_from_record(record: ExplorationRecord, name: str, *, scenario: str | None = None,
-                     planner: str | None = None, metric: str | None = None) -> ExplorationView:
+                     planner: str | None = None, metric: str | None = None,
+                     rules: str | None = None) -> ExplorationView:
     pts = np.array([s.point for s in record.samples]) if record.samples else \
         np.empty((0, record.domain.dims))
     return ExplorationView(
@@ -128,7 +133,8 @@ def view_from_record(record: ExplorationRecord, name: str, *, scenario: str | No
         _stack([h.b for h in record.boundary], record.domain.dims),
         _stack([h.n for h in record.boundary], record.domain.dims),
         float(record.volume), scenario, planner, metric,
-        {"done_reason": record.done_reason, "samples_per_stage": dict(record.samples_per_stage)})
+        {"done_reason": record.done_reason, "samples_per_stage": dict(record.samples_per_stage)},
+        rules)
 
 
 def view_from_sembas_result(result: SembasResult, name: str, domain: Domain | None = None
@@ -236,7 +242,8 @@ def replay(view: ExplorationView, point: np.ndarray, cost_structure: str = "radi
     if not view.replayable:
         raise ValueError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
     weights = tuple(float(w) for w in view.domain.to_weights(np.asarray(point)))
-    result = sim.run_race(view.scenario, view.planner, weights, cost_structure)  # type: ignore[arg-type]
+    result = sim.run_race(view.scenario, view.planner, weights, cost_structure,  # type: ignore[arg-type]
+                          rules=view.rules or "corrected")
     a, d = executed_paths(result)
     return Replay(weights, result, a, d)
 

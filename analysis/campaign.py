@@ -4,8 +4,8 @@ Every (scenario, planner, outcome) exploration runs concurrently through one emb
 validation server (or the given ``--server`` URLs): their requests share one queue, so
 all race workers stay busy. The run directory keeps, under ``campaign/``:
 
-- ``{scenario}__{planner}__{metric}.json``: the finished exploration record, with a
-  ``race`` field naming what was explored (what ``racebound report`` reads);
+- ``{scenario}__{planner}__{metric}__{rules}.json``: the finished exploration record,
+  with a ``race`` field naming what was explored (what ``racebound report`` reads);
 - ``explorations/``: every exploration's files (our record, SEMBAS's result JSON, the
   authors' sample log, a resumable state while unfinished), the embedded server's
   SQLite sample log (with per-round features) and its JSON log.
@@ -42,13 +42,16 @@ METRICS = ("pass", "bounds", "collision")
 
 
 def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: Sequence[str],
-                   template: ExplorationSpec) -> list[ExplorationSpec]:
-    return [replace(template, scenario=s, planner=p, metric=m)
-            for s, p, m in itertools.product(scenarios, planners, metrics)]
+                   template: ExplorationSpec, rules: Sequence[str] = ("authors",)
+                   ) -> list[ExplorationSpec]:
+    """Every exploration, rule-set-major so a partial campaign holds whole tables."""
+    return [replace(template, scenario=s, planner=p, metric=m, rules=r)
+            for r, s, p, m in itertools.product(rules, scenarios, planners, metrics)]
 
 
 def result_path(run_dir: Path, spec: ExplorationSpec) -> Path:
-    return run_dir / CAMPAIGN_DIR / f"{spec.scenario}__{spec.planner}__{spec.metric}.json"
+    return run_dir / CAMPAIGN_DIR / (f"{spec.scenario}__{spec.planner}__{spec.metric}"
+                                     f"__{spec.rules}.json")
 
 
 def finished(run_dir: Path, spec: ExplorationSpec) -> bool:
@@ -68,7 +71,8 @@ def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
         return None
     data = record.to_json()
     data["race"] = {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
-                    "solver": spec.solver, "cost_structure": spec.cost_structure}
+                    "solver": spec.solver, "cost_structure": spec.cost_structure,
+                    "rules": spec.rules}
     return write_json_atomic(result_path(run_dir, spec), data)
 
 
@@ -128,7 +132,8 @@ def campaign_command(args: argparse.Namespace) -> int:
     check_spec(template)
     specs = campaign_specs(_names(args.scenarios, tuple(sim.SCENARIOS), "scenario"),
                            _names(args.planners, PLANNERS, "planner"),
-                           _names(args.metrics, METRICS, "metric"), template)
+                           _names(args.metrics, METRICS, "metric"), template,
+                           _names(args.rule_sets, tuple(sim.RULE_SETS), "rule set"))
     for s in specs:
         check_spec(s)
     run_dir = Path(args.run_dir)
@@ -160,13 +165,17 @@ def register(sub: Any) -> None:
     p = sub.add_parser(
         "campaign", help="the paper's 24 explorations (scenario x planner x outcome)",
         description="Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
-                    "outcomes) concurrently through an embedded server or --server URLs, "
-                    "resumably, then print Table II beside the paper's and the envelope "
-                    "comparison of the two planners.")
+                    "outcomes, under both rule sets by default: 48) concurrently through an "
+                    "embedded server or --server URLs, resumably, then print Table II "
+                    "(paper | authors | corrected) and the envelope comparison of the two "
+                    "planners.")
     p.add_argument("run_dir", help="run directory (shared with racebound grid/report)")
     p.add_argument("--scenarios", default=",".join(sim.SCENARIOS))
     p.add_argument("--planners", default=",".join(PLANNERS))
     p.add_argument("--metrics", default=",".join(METRICS))
+    p.add_argument("--rules", dest="rule_sets", default=",".join(sim.RULE_SETS),
+                   metavar="LIST", help="rule sets, comma-separated (default: %(default)s; "
+                                        "--rules authors for the authors' code only)")
     p.add_argument("--window", type=positive_int, default=16,
                    help="requests in flight per server connection (default %(default)s)")
     add_spec_arguments(p, choose_case=False)

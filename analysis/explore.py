@@ -44,16 +44,20 @@ class ExplorationSpec:
     config: ExplorerConfig = field(default_factory=ExplorerConfig)
     domain: Domain = field(default_factory=Domain.paper)
     features: bool = True
+    rules: str = "authors"
 
     @property
     def name(self) -> str:
+        """File and log name; the rule set is part of it, so explorations of one case
+        under both rule sets live side by side and never resume each other."""
         solver = f"-{self.solver}" if self.solver else ""
-        return f"{self.scenario}-{self.planner}{solver}-{self.metric}"
+        return f"{self.scenario}-{self.planner}{solver}-{self.metric}-{self.rules}"
 
     def request_fields(self) -> dict[str, Any]:
         fields: dict[str, Any] = {"scenario": self.scenario, "planner": self.planner,
                                   "cost_structure": self.cost_structure,
-                                  "metrics": [self.metric], "features": self.features}
+                                  "metrics": [self.metric], "features": self.features,
+                                  "rules": self.rules}
         if self.solver:
             fields["solver"] = self.solver
         return fields
@@ -90,7 +94,7 @@ def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationR
     export_sample_log(paths["sample_log"], [record], [spec.description()])
     meta = {"spec": {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
                      "solver": spec.solver, "cost_structure": spec.cost_structure,
-                     "name": spec.name}, **(extra or {})}
+                     "rules": spec.rules, "name": spec.name}, **(extra or {})}
     from sembas_client.io import write_json_atomic
 
     write_json_atomic(out_dir / f"{spec.name}.meta.json", meta)
@@ -268,6 +272,10 @@ def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
         p.add_argument("--metric", default="pass", choices=("pass", "bounds", "collision"),
                        help="the outcome whose success mode is explored")
     p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    if choose_case:
+        p.add_argument("--rules", default="authors",
+                       help="rule set: authors (the authors' code, the paper's figures; "
+                            "default) or corrected (the paper's mathematics)")
     p.add_argument("--cost-structure", default="radial", help="radial or linear")
     p.add_argument("--max-gs", type=int, default=d.max_global_samples,
                    help="global-search samples at most (default %(default)s)")
@@ -304,7 +312,8 @@ def spec_from_args(args: Any) -> ExplorationSpec:
     return ExplorationSpec(getattr(args, "scenario", "inside_edge"),
                            getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
                            args.solver, args.cost_structure, config,
-                           features=not args.no_features)
+                           features=not args.no_features,
+                           rules=getattr(args, "rules", "authors"))
 
 
 def check_spec(spec: ExplorationSpec) -> None:
@@ -323,6 +332,8 @@ def check_spec(spec: ExplorationSpec) -> None:
     if spec.solver is not None and spec.solver not in solvers:
         raise UsageError(f"unknown solver {spec.solver!r} for planner {spec.planner!r}; "
                          f"known: {', '.join(solvers)}")
+    if spec.rules not in sim.RULE_SETS:
+        raise UsageError(f"unknown rule set {spec.rules!r}; known: {', '.join(sim.RULE_SETS)}")
     if spec.cost_structure not in planners.COST_STRUCTURES:
         raise UsageError(f"unknown cost structure {spec.cost_structure!r}; known: "
                          f"{', '.join(planners.COST_STRUCTURES)}")
@@ -373,7 +384,8 @@ def in_process_classifier(spec: ExplorationSpec) -> Callable[[Any], bool]:
     def classify(point: Any) -> bool:
         weights = tuple(float(w) for w in spec.domain.to_weights(point))
         race = sim.run_race(spec.scenario, spec.planner, weights, spec.cost_structure,
-                            solver=spec.solver, stop_when_decided=[spec.metric])
+                            solver=spec.solver, rules=spec.rules,
+                            stop_when_decided=[spec.metric])
         return race.classifications[spec.metric]
 
     return classify

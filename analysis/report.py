@@ -19,6 +19,8 @@ from typing import Callable, Sequence
 import numpy as np
 import pandas as pd
 
+import sim
+
 from . import paper
 from .boundary import (ExplorationView, edge_pairs, replay, view_from_record,
                        view_from_sample_log, view_from_sembas_result)
@@ -32,14 +34,13 @@ CAMPAIGN_DIR = "campaign"
 METRIC_ORDER = ("pass", "bounds", "collision")
 
 DEVIATIONS = (
-    "Our model follows the paper's mathematics where the authors' code differs "
-    "(docs/model.md): the vector planner receives the defender's composite matrix "
-    "transposed into the attacker's orientation (the authors' code passes it "
-    "untransposed); collisions are checked at every simulation step (the authors' grid "
-    "never moved the collision footprints), so our collision counts are evidence, zero or "
-    "not; and in the vector method an objective constant over the candidates marks no "
-    "row as worst, and identical opponent actions count as one (read literally, both "
-    "rules switch the method off in most rounds of this game).",
+    "Two rule sets stand side by side: authors reproduces the authors' code decision for "
+    "decision (its 32 recorded reference races match round by round: states, actions, "
+    "adjustments, counters and classes), so its figures are the ones comparable with the "
+    "paper's; corrected follows the paper's mathematics where the code departs from it "
+    "(docs/model.md, \"Rule sets\"): the departures are listed under each table. "
+    "Collisions are checked at every simulation step in both (the authors' grid never moved "
+    "the collision footprints, so the paper's 0 collisions is not evidence).",
     "SHAP entropy depends on the surrogate (here bounded random forests trying 30 % of "
     "the features per split; forests spread importance over correlated cost entries, "
     "which raises entropy: on the paper grid, sqrt(features) per split gave ~5.5 nats, "
@@ -116,9 +117,12 @@ def load_json_views(path: Path) -> list[ExplorationView]:
     try:
         if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
             meta = data.get("race", {}) if isinstance(data.get("race"), dict) else {}
+            # our records from before rule sets followed today's "corrected" model
+            rules = meta.get("rules", "corrected" if meta else None)
             return [view_from_record(ExplorationRecord.from_json(data, str(path)), stem,
                                      scenario=meta.get("scenario"),
-                                     planner=meta.get("planner"), metric=meta.get("metric"))]
+                                     planner=meta.get("planner"), metric=meta.get("metric"),
+                                     rules=rules)]
         if isinstance(data, dict) and "boundary" in data and "requests" not in data:
             return [view_from_sembas_result(parse_sembas_result(data, str(path)), stem)]
         if isinstance(data, (list, dict)):
@@ -328,39 +332,70 @@ def _boundary_sample_sections(rep: Report, store: str, log: Callable[[str], None
         log(f"boundary samples of {b.exploration} explained")
 
 
+#: Column label of explorations whose rule set is unknown (imported from elsewhere).
+IMPORTED = "imported"
+
+
+def _volume(v: ExplorationView) -> float | None:
+    vol = v.volume_reported
+    if vol is None:
+        vol = v.volume_from_boundary()
+    if vol is None:
+        vol = v.volume_from_samples()
+    return vol
+
+
 def table_two(views: Sequence[ExplorationView]) -> list[Table]:
-    """Table II (ours beside the paper's) and the planners' envelope comparison."""
+    """Table II (the paper's figure beside each rule set's) and the planners' envelope
+    comparison per rule set; a note names explorations a sample cap cut short."""
+    from .tables import departure_notes
+
     known = [v for v in views if v.scenario and v.planner and v.metric]
     if not known:
         return []
-    ours: dict[tuple[str, ...], float | None] = {}
+    truncated = [v.name for v in known if v.extra.get("done_reason") == "sample_budget"]
+    order = [r for r in sim.RULE_SETS if any(v.rules == r for v in known)]
+    order += sorted({v.rules for v in known if v.rules and v.rules not in sim.RULE_SETS})
+    if any(v.rules is None for v in known):
+        order.append(IMPORTED)
+    ours: dict[tuple[str, str, str], dict[str, float | None]] = {}
     for v in known:
-        vol = v.volume_reported
-        if vol is None:
-            vol = v.volume_from_boundary()
-        if vol is None:
-            vol = v.volume_from_samples()
-        ours[(v.scenario, v.metric, v.planner)] = vol  # type: ignore[index]
+        key = (str(v.scenario), str(v.metric), str(v.planner))
+        ours.setdefault(key, {})[v.rules or IMPORTED] = _volume(v)
     keys = sorted(ours, key=lambda k: (k[0], METRIC_ORDER.index(k[1])
                                        if k[1] in METRIC_ORDER else 9, k[2]))
-    tables = [beside("Table II: estimated success volume", keys,
-                     ("scenario", "outcome", "planner"), ours, paper.TABLE_II,
-                     notes=("1.0 means no failure region's boundary was found.",
-                            DEVIATIONS[0]))]
+    rows = tuple((*key, fmt(paper.TABLE_II.get(key), 3),
+                  *(fmt(ours[key].get(r), 3) for r in order)) for key in keys)
+    notes = ["1.0 means no failure region's boundary was found.",
+             "authors reproduces the authors' code decision for decision; corrected follows "
+             "the paper's mathematics (docs/model.md, \"Rule sets\"). Nothing is tuned.",
+             *departure_notes(order)]
+    if IMPORTED in order:
+        notes.append("imported: explorations read from files that do not say which rule set "
+                     "produced them.")
+    if truncated:
+        notes.append(f"{len(truncated)} exploration(s) were cut short by a sample cap "
+                     f"(--max-samples), so their volumes are provisional: "
+                     f"{', '.join(sorted(truncated)[:4])}{' ...' if len(truncated) > 4 else ''}")
+    tables = [Table("Table II: estimated success volume",
+                    ("scenario", "outcome", "planner", "paper", *order), rows, tuple(notes))]
     comparison = envelope_comparison(known)
     if comparison:
-        rows = tuple((s, m, fmt(b, 3), fmt(a, 3), fmt(c, 3)) for (s, m), (b, a, c)
-                     in sorted(comparison.items()))
+        rows = tuple((s, m, r, fmt(b, 3), fmt(a, 3), fmt(c, 3)) for (s, m, r), (b, a, c)
+                     in sorted(comparison.items(),
+                               key=lambda kv: (kv[0][0], kv[0][1], order.index(kv[0][2])
+                                               if kv[0][2] in order else 99)))
         tables.append(Table("Envelope comparison of the two planners (share of weight space)",
-                            ("scenario", "outcome", "both succeed", "only scalar",
+                            ("scenario", "outcome", "rules", "both succeed", "only scalar",
                              "only vector"), rows))
     return tables
 
 
 def envelope_comparison(views: Sequence[ExplorationView]
-                        ) -> dict[tuple[str, str], tuple[float, float, float]]:
-    """(scenario, metric) -> (both, only scalar, only vector) success volumes, for pairs of
-    scalar and vector explorations with halfspaces (or a no-boundary verdict)."""
+                        ) -> dict[tuple[str, str, str], tuple[float, float, float]]:
+    """(scenario, metric, rules) -> (both, only scalar, only vector) success volumes, for
+    pairs of scalar and vector explorations of one rule set with halfspaces (or a
+    no-boundary verdict)."""
     from sembas_client.structs import Halfspace
     from sembas_client.volume import Envelope, compare_envelopes
 
@@ -372,16 +407,17 @@ def envelope_comparison(views: Sequence[ExplorationView]
             return Envelope.from_halfspaces([], v.dims, empty_is_target=v.volume_reported == 1.0)
         return None
 
-    index = {(v.scenario, v.metric, v.planner): v for v in views}
+    index = {(v.scenario, v.metric, v.planner, v.rules or IMPORTED): v for v in views}
     out = {}
-    for (scen, metric, planner), v in index.items():
-        if planner != "scalar" or (scen, metric, "vector") not in index:
+    for (scen, metric, planner, rules), v in index.items():
+        if planner != "scalar" or (scen, metric, "vector", rules) not in index:
             continue
-        a, b = envelope(v), envelope(index[(scen, metric, "vector")])
+        a, b = envelope(v), envelope(index[(scen, metric, "vector", rules)])
         if a is None or b is None:
             continue
         cmp = compare_envelopes(a, b)
-        out[(str(scen), str(metric))] = (float(cmp.both), float(cmp.only_a), float(cmp.only_b))
+        out[(str(scen), str(metric), str(rules))] = (float(cmp.both), float(cmp.only_a),
+                                                     float(cmp.only_b))
     return out
 
 
@@ -413,7 +449,7 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
             _boundary_sample_sections(rep, store, say)
     if not rep.figures and not inputs.run_dirs and not inputs.views and not sample_stores:
         raise AnalysisError("nothing to report")
-    rep.heading("How our model differs from the authors' code")
+    rep.heading("The two rule sets")
     for note in DEVIATIONS:
         rep.text(note)
     out = Path(out_dir)

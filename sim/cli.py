@@ -12,6 +12,7 @@ from planners import COST_STRUCTURES, SOLVERS, planner_names
 
 from .errors import ConfigError
 from .race import METRICS, run_race
+from .rules import DEFAULT_RULES, RULE_SETS
 from .scenarios import SCENARIOS
 
 
@@ -44,6 +45,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="attacker weights theta, comma-separated (default 1,0.25,0.25)")
     p.add_argument("--cost-structure", default="radial", help="cost structure (see --list)")
     p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    p.add_argument("--rules", default=DEFAULT_RULES,
+                   help="rule set: authors (the authors' code; default) or corrected (the "
+                        "paper's mathematics); see --list")
     p.add_argument("--stop-when", default="", metavar="METRICS",
                    help="stop once these classifications are decided, e.g. pass,bounds")
     p.add_argument("--features", action="store_true", help="include per-round features")
@@ -65,13 +69,17 @@ def command(args: argparse.Namespace) -> int:
         print("cost structures:")
         for c in COST_STRUCTURES.values():
             print(f"  {c.name:<14} {', '.join(c.objectives)}: {c.description}")
+        print("rule sets:")
+        for r in RULE_SETS.values():
+            print(f"  {r.name:<14} {r.description}")
         print(f"metrics: {', '.join(METRICS)}")
         return 0
     stop = [m.strip() for m in args.stop_when.split(",") if m.strip()]
     start = time.perf_counter()
     try:
         result = run_race(args.scenario, args.planner, args.weights, args.cost_structure,
-                          solver=args.solver, stop_when_decided=stop, features=args.features)
+                          solver=args.solver, rules=args.rules, stop_when_decided=stop,
+                          features=args.features)
     except ConfigError as exc:
         raise UsageError(str(exc)) from None
     elapsed = time.perf_counter() - start
@@ -81,7 +89,8 @@ def command(args: argparse.Namespace) -> int:
     o = result.outcome
     print(f"race {result.scenario} | planner {result.planner}"
           f"{' (' + result.solver + ')' if result.solver else ''} | weights "
-          f"{','.join(f'{w:g}' for w in result.weights)} | costs {result.cost_structure}")
+          f"{','.join(f'{w:g}' for w in result.weights)} | costs {result.cost_structure}"
+          f" | rules {result.rules}")
     print(f"  pass        {'yes' if o.passed else 'no'}")
     print(f"  on track    {'yes' if not o.out_of_bounds else 'no (out of bounds)'}")
     print(f"  collision   {'yes' if o.collision else 'no'}")

@@ -21,7 +21,8 @@ pytestmark = pytest.mark.timeout(300)
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     out = tmp_path_factory.mktemp("explore")
-    spec = ExplorationSpec("close_tail", "scalar", "bounds",
+    # a case whose boundary the 80 global samples find under either rule set
+    spec = ExplorationSpec("inside_edge", "scalar", "pass",
                            config=ExplorerConfig(boundary_points=20, max_global_samples=80))
     result, _ = asyncio.run(explore_many([spec], out, workers=2))
     return out / "samples.sqlite", spec, result.records[spec.name]
@@ -30,7 +31,7 @@ def store(tmp_path_factory):
 def test_boundary_samples_of_a_real_exploration_are_explained(store):
     path, spec, record = store
     [found] = explain_store(path)
-    assert found.exploration == spec.name and found.metric == "bounds"
+    assert found.exploration == spec.name and found.metric == "pass"
     boundary = [s for s in record.samples if s.stage.value != "global_search"]
     assert found.samples == len({tuple(s.point) for s in boundary})
     assert found.successes == len({tuple(s.point) for s in boundary if s.cls})

@@ -18,7 +18,8 @@ pytestmark = pytest.mark.timeout(300)
 
 TEMPLATE = ExplorationSpec(config=ExplorerConfig(boundary_points=6, max_global_samples=60),
                            features=False)
-SPECS = campaign_specs(["close_tail", "inside_edge"], ["scalar", "vector"], ["pass"], TEMPLATE)
+SPECS = campaign_specs(["close_tail", "inside_edge"], ["scalar", "vector"], ["pass"], TEMPLATE,
+                       ["authors", "corrected"])
 
 
 def logged(run_dir: Path) -> list:
@@ -29,16 +30,17 @@ def logged(run_dir: Path) -> list:
 def test_reduced_campaign_tables_and_resume(tmp_path):
     # Interrupted after 40 samples: states are kept, nothing is published yet.
     first = run_campaign(tmp_path, SPECS, workers=2, quiet=True, samples_budget=40)
-    assert len(first["ran"]) == 4
+    assert len(first["ran"]) == 8
     assert not list((tmp_path / CAMPAIGN_DIR).glob("*.json"))
     # Resumed: completes; every (exploration, point) was raced exactly once.
     second = run_campaign(tmp_path, SPECS, workers=2, quiet=True)
-    assert len(second["ran"]) == 4 and not second["errors"]
+    assert len(second["ran"]) == 8 and not second["errors"]
     published = sorted(p.name for p in (tmp_path / CAMPAIGN_DIR).glob("*.json"))
-    assert published == sorted(f"{s.scenario}__{s.planner}__pass.json" for s in SPECS)
+    assert published == sorted(f"{s.scenario}__{s.planner}__pass__{s.rules}.json" for s in SPECS)
     total = 0
     for spec in SPECS:
-        record = load_record(tmp_path / CAMPAIGN_DIR / f"{spec.scenario}__{spec.planner}__pass.json")
+        record = load_record(tmp_path / CAMPAIGN_DIR /
+                             f"{spec.scenario}__{spec.planner}__pass__{spec.rules}.json")
         assert record.state is None and 0.0 <= record.volume <= 1.0
         total += record.sample_count
     rows = logged(tmp_path)
@@ -47,18 +49,24 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
     assert len(rows) <= total
     # A third run finds everything finished and runs nothing.
     third = run_campaign(tmp_path, SPECS, workers=1, quiet=True)
-    assert third["ran"] == [] and third["skipped"] == 4
+    assert third["ran"] == [] and third["skipped"] == 8
     text = campaign_tables_text(tmp_path)
     assert "Table II" in text and "Envelope comparison" in text
-    table = text.split("Envelope comparison")[0]
-    assert sum(line.split()[1:3] in (["pass", "scalar"], ["pass", "vector"])
-               for line in table.splitlines()) == 4
+    table, envelope = text.split("Envelope comparison")
+    rows = [line.split() for line in table.splitlines()]
+    # one row per scenario x planner, with paper | authors | corrected volumes
+    assert rows[1] == ["scenario", "outcome", "planner", "paper", "authors", "corrected"]
+    assert sum(r[1:3] in (["pass", "scalar"], ["pass", "vector"]) for r in rows) == 4
+    assert "corrected differs" in table
+    assert sum(" authors " in line or " corrected " in line
+               for line in envelope.splitlines()) == 4  # 2 scenarios x 2 rule sets
 
 
 @pytest.mark.parametrize("args,message", [
     (["--scenarios", "moon"], "unknown scenario 'moon'"),
     (["--planners", "scalar,psychic"], "unknown planner 'psychic'"),
     (["--metrics", "speed"], "unknown metric 'speed'"),
+    (["--rules", "mine"], "unknown rule set 'mine'; known: authors, corrected"),
     (["--boundary-points", "0"], "boundary_points"),
     (["--window", "0"], "expected at least 1"),
 ])

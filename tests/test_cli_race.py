@@ -32,8 +32,20 @@ def test_python_m_sim_runs_a_race():
 def test_list():
     out = racebound("race", "--list")
     assert out.returncode == 0
-    for word in ("inside_edge", "far_tail", "scalar", "vector", "radial", "linear"):
+    for word in ("inside_edge", "far_tail", "scalar", "vector", "radial", "linear",
+                 "authors", "corrected"):
         assert word in out.stdout
+
+
+def test_rules_select_the_model_and_default_to_the_authors():
+    runs = {rules: json.loads(racebound("race", "--planner", "vector", "--json",
+                                        *(("--rules", rules) if rules else ())).stdout)
+            for rules in ("", "authors", "corrected")}
+    assert runs[""]["rules"] == "authors" and runs["corrected"]["rules"] == "corrected"
+    assert runs[""] == runs["authors"]
+    assert runs["corrected"]["outcome"]["adjustments"] > runs["authors"]["outcome"]["adjustments"]
+    text = racebound("race", "--rules", "corrected").stdout
+    assert "rules corrected" in text.splitlines()[0]
 
 
 @pytest.mark.parametrize("args,message", [
@@ -46,6 +58,7 @@ def test_list():
     (["--planner", "random"], "unknown planner"),
     (["--cost-structure", "cubic"], "unknown cost structure"),
     (["--stop-when", "speed"], "unknown metric"),
+    (["--rules", "mine"], "unknown rule set 'mine'; known: authors, corrected"),
 ])
 def test_bad_arguments_give_one_line_and_exit_2(args, message):
     out = racebound("race", *args)

@@ -113,9 +113,9 @@ def test_explore_command_small_run(tmp_path):
     assert out.returncode == 0, out.stderr
     assert "success volume" in out.stdout and "boundary points 8" in out.stdout
     for suffix in ("exploration", "sembas", "samples"):
-        path = tmp_path / "run" / f"inside_edge-scalar-pass.{suffix}.json"
+        path = tmp_path / "run" / f"inside_edge-scalar-pass-authors.{suffix}.json"
         assert path.exists() and str(path.name) in out.stdout
-    sembas = json.loads((tmp_path / "run" / "inside_edge-scalar-pass.sembas.json").read_text())
+    sembas = json.loads((tmp_path / "run" / "inside_edge-scalar-pass-authors.sembas.json").read_text())
     assert len(sembas["boundary"]["boundary_points"]) == 8
 
 
