@@ -37,7 +37,7 @@ from .errors import ProtocolError, ServerError, StoreUnavailable
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import ConciseRateLimit, log_event
 from .pool import WorkerCrashed, WorkerError, WorkerPool
-from .store import _READ_NAMES, Sample, SampleStore, SQLiteStore, SQLStore, open_store
+from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore, open_store
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
@@ -133,7 +133,7 @@ class _Reader(SQLStore):
     def __init__(self, conn: Any, url: str) -> None:
         self._conn, self.url = conn, url
         self._lock = threading.Lock()
-        self._select = ", ".join(f"s.{n}" for n in _READ_NAMES[:-1])
+        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
 
     def record(self, samples: Any) -> None:
         raise sqlite3.OperationalError("read-only connection")
@@ -186,12 +186,12 @@ class RaceServer:
         else:
             self._store, self._opener = None, store
         self._mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
-        from sim import DEFAULT_CONFIG, __version__
+        from sim import DEFAULT_CONFIG, DEFAULT_RULES, __version__
 
-        # One model fingerprint per rule set (a race's answer depends on both).
-        self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name)
-                             for name in self.catalog.rules}
-        self.fingerprint = self.fingerprints.get(P.DEFAULT_RULES) or DEFAULT_CONFIG.fingerprint()
+        #: model fingerprint per offered rule set (races are cached under their own)
+        self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name) for name in self.catalog.rules}
+        self.fingerprint = self.fingerprints.get(DEFAULT_RULES,
+                                                 next(iter(self.fingerprints.values())))
         self.version = __version__
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
@@ -730,9 +730,10 @@ class RaceServer:
         g = len(self.catalog.cost_structures[default_cs][0])
         return P.DescribeReply(
             id=rid, protocol=P.PROTOCOL_VERSION, server_version=self.version,
-            fingerprint=self.fingerprint, scenarios=dict(self.catalog.scenarios),
-            planners=planners, cost_structures=structures, rules=dict(self.catalog.rules),
-            metrics=["pass", "bounds", "collision"],
+            fingerprint=self.fingerprint, fingerprints=dict(self.fingerprints),
+            rules=dict(self.catalog.rules), scenarios=dict(self.catalog.scenarios),
+            planners=planners, cost_structures=structures, metrics=["pass", "bounds",
+                                                                    "collision"],
             weight_bounds=(lim.weight_min, lim.weight_max),
             defaults={"scenario": ("inside_edge" if "inside_edge" in self.catalog.scenarios
                                     else next(iter(self.catalog.scenarios))),

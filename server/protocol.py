@@ -194,11 +194,13 @@ class DescribeReply(Message):
     id: str | None = None
     protocol: int
     server_version: str
-    fingerprint: str
+    fingerprint: str = Field(description="model fingerprint of the default rule set")
+    fingerprints: dict[str, str] = Field(description="rule set -> model fingerprint")
+    rules: dict[str, str] = Field(description="rule set -> one-line description; the "
+                                              "first is the default")
     scenarios: dict[str, str]
     planners: dict[str, PlannerInfo]
     cost_structures: dict[str, CostStructureInfo]
-    rules: dict[str, str] = Field(description="rule set name -> one-line description")
     metrics: list[str]
     weight_bounds: tuple[float, float]
     defaults: dict[str, Any]
@@ -356,7 +358,7 @@ class Catalog:
     @classmethod
     def from_registries(cls) -> "Catalog":
         from planners import COST_STRUCTURES, SOLVERS, planner_names
-        from sim import SCENARIOS
+        from sim import SCENARIOS, rule_descriptions
 
         return cls({s.name: s.description for s in SCENARIOS.values()},
                    {p: tuple(SOLVERS.get(p, ())) for p in planner_names()},
@@ -402,9 +404,10 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     """
     rid = req.id
     if req.rules not in catalog.rules:
-        known = "; ".join(f"{name} ({desc})" for name, desc in catalog.rules.items())
-        raise ProtocolError("unknown_rules", f"unknown rule set {req.rules!r}; known: {known}",
-                            rid)
+        described = "; ".join(f"{name}: {desc}" for name, desc in catalog.rules.items() if desc)
+        raise ProtocolError("unknown_rules", f"unknown rule set {req.rules!r}; known: "
+                                             f"{', '.join(catalog.rules)}"
+                                             + (f" ({described})" if described else ""), rid)
     if req.scenario not in catalog.scenarios:
         raise ProtocolError("unknown_scenario", f"unknown scenario {req.scenario!r}; known: "
                                                 f"{', '.join(catalog.scenarios)}", rid)

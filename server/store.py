@@ -107,9 +107,6 @@ def decode_features(blob: bytes) -> Any:
         return FeatureRecord.from_arrays({k: arrays[k] for k in arrays.files})
 
 
-#: The rule-set column; added to stores written before rule sets existed, whose rows ran
-#: today's "corrected" model.
-_RULES_COLUMN = "TEXT NOT NULL DEFAULT 'corrected'"
 # Column name -> portable type; JSON-encoded tuples are stored as TEXT.
 _COLUMNS: dict[str, str] = {
     "id": "TEXT PRIMARY KEY", "created_at": "DOUBLE", "cache_key": "TEXT NOT NULL",
@@ -121,15 +118,19 @@ _COLUMNS: dict[str, str] = {
     "stopped_early": "BOOL", "passed": "BOOL", "out_of_bounds": "BOOL", "collision": "BOOL",
     "min_distance": "DOUBLE", "lead_fraction": "DOUBLE", "realised_costs": "TEXT",
     "adjustments": "INTEGER", "duration_ms": "DOUBLE", "cached_from": "TEXT",
-    "features": "BLOB", "rules": _RULES_COLUMN,
+    "features": "BLOB",
+    # added with rule sets: rows of older stores followed today's "corrected" model
+    "rules": "TEXT NOT NULL DEFAULT 'corrected'",
 }
+
+#: Columns added after the first schema: (name, DDL type); older stores gain them on open.
+_ADDED_COLUMNS = (("rules", _COLUMNS["rules"]),)
 _JSON_TUPLES = ("weights", "metrics", "decided", "realised_costs")
 _BOOLS = tuple(name for name, t in _COLUMNS.items() if t == "BOOL")
 _NAMES = tuple(f.name for f in fields(Sample))
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
-#: Order of the columns every SELECT reads: the features blob last, because queries
-#: choose where it comes from (the row itself, or its origin for a cached row).
-_READ_NAMES = tuple(n for n in _NAMES if n != "features") + ("features",)
+#: Column order of every SELECT: the features blob last (it may come from a join).
+_SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
 
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
@@ -143,7 +144,7 @@ def _to_row(s: Sample) -> tuple[Any, ...]:
 
 
 def _from_row(row: Sequence[Any]) -> Sample:
-    d = dict(zip(_READ_NAMES, row))
+    d = dict(zip(_SELECTED, row))
     for k in _JSON_TUPLES:
         d[k] = tuple(json.loads(d[k]))
     for k in _BOOLS:
@@ -203,7 +204,7 @@ class SQLStore(SampleStore):
             self._conn.commit()
         marks = ", ".join([self.placeholder] * len(_NAMES))
         self._insert = f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
-        self._select = ", ".join(f"s.{n}" for n in _READ_NAMES[:-1])
+        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
 
     def schema_statements(self) -> list[str]:
         """The portable DDL, idempotent (``IF NOT EXISTS``), in this dialect's types."""
@@ -219,11 +220,11 @@ class SQLStore(SampleStore):
         collide serialise this with a lock first."""
         for statement in self.schema_statements():
             cur.execute(statement)
-        cur.execute("SELECT * FROM samples WHERE 1 = 0")
-        present = {str(d[0]).lower() for d in cur.description}
-        cur.fetchall()
-        if "rules" not in present:
-            cur.execute(f"ALTER TABLE samples ADD COLUMN rules {_RULES_COLUMN}")
+        cur.execute("SELECT * FROM samples LIMIT 0")
+        present = {column[0] for column in cur.description}
+        for name, portable in _ADDED_COLUMNS:
+            if name not in present:
+                cur.execute(f"ALTER TABLE samples ADD COLUMN {name} {self._type(portable)}")
 
     def _type(self, portable: str) -> str:
         for key, real in self.types.items():
