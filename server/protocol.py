@@ -310,8 +310,16 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         raise ProtocolError("invalid_json", f"JSON nested deeper than "
                                             f"{limits.max_json_depth} levels (max_json_depth)"
                             ) from None
-    _check_structure(payload, limits.max_json_depth)
     rid = _request_id(payload)
+    if rid is not None:  # echo the id only if it can be sent back and stored
+        try:
+            _check_text(rid)
+        except ProtocolError:
+            rid = None
+    try:
+        _check_structure(payload, limits.max_json_depth)
+    except ProtocolError as exc:
+        raise ProtocolError(exc.code, exc.message, rid) from None
     if not isinstance(payload, dict):
         raise ProtocolError("invalid_json", "a message must be a JSON object")
     kind = payload.get("type")

@@ -116,7 +116,9 @@ def test_deep_nesting_is_invalid_json_and_spares_runs_in_flight(
                                                    120))
     assert len(others) == 1
     err = others[0]
-    assert (err["type"], err["code"], err["id"]) == ("error", "invalid_json", None), err
+    # the id is echoed when it could be read (the frame parsed) and is valid
+    rid = "deep" if name in ("weights_50", "labels_20") else None
+    assert (err["type"], err["code"], err["id"]) == ("error", "invalid_json", rid), err
     assert "deeper than" in err["message"]
     alive(server)
     no_tracebacks_except_internal(logs)
@@ -144,6 +146,10 @@ BAD_TEXT: dict[str, str] = {
 }
 
 
+ECHOED = {"exploration": "lbl", "phase": "lbl2", "scenario": "scn", "key": "k",
+          "type_value": "t", "nul_in_label": "nul"}
+
+
 @pytest.mark.parametrize("name", list(BAD_TEXT))
 def test_invalid_unicode_is_invalid_message_with_null_id(
         server: ServerThread, logs: LogCapture, name: str) -> None:
@@ -151,7 +157,9 @@ def test_invalid_unicode_is_invalid_message_with_null_id(
         with_runs_in_flight(server.url, BAD_TEXT[name], n=4), 120))
     assert len(others) == 1
     err = others[0]
-    assert (err["type"], err["code"], err["id"]) == ("error", "invalid_message", None), err
+    # an invalid id is never echoed (null); a valid id beside another bad string is
+    rid = ECHOED.get(name)
+    assert (err["type"], err["code"], err["id"]) == ("error", "invalid_message", rid), err
     alive(server)
     no_tracebacks_except_internal(logs)
 
