@@ -211,6 +211,7 @@ class RaceServer:
         self._stored_at_start = 0
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
+        self._log_budget: dict[str, tuple[float, float, int]] = {}
         self._previous_handler: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
 
@@ -463,8 +464,8 @@ class RaceServer:
             return self._http(conn, HTTPStatus.NOT_FOUND,
                               {"error": "not_found", "message": f"websocket path is {P.PATH}"})
         if self.token is not None and not _token_ok(request.headers, self.token):
-            log_event("connection_rejected", level=logging.WARNING, reason="unauthorized",
-                      client=_peer(conn))
+            self._log_limited("connection_rejected", level=logging.WARNING,
+                              reason="unauthorized", client=_peer(conn))
             return self._http(conn, HTTPStatus.UNAUTHORIZED,
                               {"error": "unauthorized", "message": "missing or wrong token"})
         if self._closing or not self._ready:
@@ -473,12 +474,28 @@ class RaceServer:
                                "message": "not accepting connections"})
         refusal = self._room_for(_host(conn))
         if refusal is not None:
-            log_event("connection_rejected", level=logging.WARNING, reason=refusal[0],
-                      client=_peer(conn))
+            self._log_limited("connection_rejected", level=logging.WARNING,
+                              reason=refusal[0], client=_peer(conn))
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
                               {"error": "busy", "message": refusal[1]})
         self._admitting[conn] = (_host(conn), time.monotonic())
         return None
+
+    def _log_limited(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
+        """Log lines a client can cause at will (refused or evicted connections): at most
+        ``limits.log_lines_per_s`` a second per event; the next line that passes says
+        how many were left out (``suppressed``)."""
+        now = time.monotonic()
+        rate = self.limits.log_lines_per_s
+        tokens, last, suppressed = self._log_budget.get(event, (rate, now, 0))
+        tokens = min(rate, tokens + (now - last) * rate)
+        if tokens < 1.0:
+            self._log_budget[event] = (tokens, now, suppressed + 1)
+            return
+        if suppressed:
+            fields["suppressed"] = suppressed
+        self._log_budget[event] = (tokens - 1.0, now, 0)
+        log_event(event, level=level, **fields)
 
     def _room_for(self, address: str) -> tuple[str, str] | None:
         """None if a connection from ``address`` may open now (evicting an idle one if
@@ -507,8 +524,8 @@ class RaceServer:
         if victim is None:
             return reason
         victim.evicted = True
-        log_event("connection_evicted", client=victim.client, reason=reason[0],
-                  idle_s=round(now - victim.last_active, 3))
+        self._log_limited("connection_evicted", client=victim.client, reason=reason[0],
+                          idle_s=round(now - victim.last_active, 3))
         self._spawn(victim.ws.close(1000, "idle; closed to make room for a new client"),
                     "evict")
         return None

@@ -55,8 +55,9 @@ class Limits:
             (with backoff, ``/healthz`` answering 503 meanwhile) before giving up.
         shutdown_timeout_s: graceful shutdown lets in-flight races finish for at most
             this long, then cancels them.
-        log_lines_per_s: rate limit of the one-line log notes about connections that
-            fail before their handshake (extra lines are counted, not written).
+        log_lines_per_s: rate limit of the log lines a client can cause at will
+            (connections failing before their handshake, refused or evicted
+            connections), per kind; extra lines are counted, not written.
         weight_min: smallest accepted weight (declared in ``describe``).
         weight_max: largest accepted weight (declared in ``describe``).
     """

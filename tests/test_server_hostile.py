@@ -430,3 +430,26 @@ def test_cache_key_is_canonical_for_values_that_compare_equal(
     assert cache_key("fp", "inside_edge", "scalar", None, "radial", ws, metrics, False) == \
         cache_key("fp", "inside_edge", "scalar", None, "radial", other, shuffled + shuffled[:1],
                   False)
+
+
+def test_refused_handshakes_are_logged_at_a_bounded_rate(server: ServerThread,
+                                                         logs: LogCapture) -> None:
+    import time
+
+    assert server.srv is not None
+    port = server.srv.port
+    before = len(logs.lines)
+
+    async def main() -> list[int]:
+        return [(await http_raw(port, upgrade("/v1", b"Authorization: Bearer wrong")))[0]
+                for _ in range(200)]
+    statuses = asyncio.run(asyncio.wait_for(main(), 120))
+    assert statuses == [401] * 200
+    time.sleep(1.1)  # a rate limit refills with wall time
+    assert asyncio.run(http_raw(port, upgrade("/v1", b"Authorization: Bearer wrong")))[0] == 401
+    rejected = [json.loads(line) for line in logs.lines[before:]
+                if '"connection_rejected"' in line]
+    assert 2 <= len(rejected) < 150, len(rejected)
+    # every refusal is accounted for: written, or counted in the next written line
+    assert sum(1 + e.get("suppressed", 0) for e in rejected) == 201
+    alive(server)
