@@ -108,9 +108,30 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
             "errors": {} if result is None else dict(result.errors)}
 
 
+def checks_path(run_dir: Path) -> Path:
+    return run_dir / CAMPAIGN_DIR / "checks" / "volume.json"
+
+
+def run_checks(run_dir: Path, specs: Sequence[ExplorationSpec], samples: int,
+               workers: int | None = None) -> int:
+    """Add uniform volume checks (:mod:`analysis.volume_check`) for the specs that have
+    none of this size yet; returns how many were run."""
+    from .volume_check import check_key, check_volumes, load_checks, save_checks
+
+    known = load_checks(checks_path(run_dir))
+    todo = [s for s in specs if check_key(s) not in known
+            or known[check_key(s)].samples != samples]
+    if todo:
+        known.update(check_volumes(todo, samples, workers=workers))
+        save_checks(checks_path(run_dir), known)
+    return len(todo)
+
+
 def campaign_tables_text(run_dir: Path) -> str:
+    from .volume_check import load_checks
+
     views = campaign_views(RunDir(run_dir))
-    return "\n\n".join(t.to_text() for t in table_two(views))
+    return "\n\n".join(t.to_text() for t in table_two(views, load_checks(checks_path(run_dir))))
 
 
 def _names(text: str, known: Sequence[str], what: str) -> list[str]:
@@ -148,6 +169,11 @@ def campaign_command(args: argparse.Namespace) -> int:
         raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
     print(f"campaign: {len(summary['ran'])} exploration(s) run, {summary['skipped']} already "
           f"finished, {summary['elapsed_s']:.1f} s")
+    if args.check_volume:
+        t0 = time.perf_counter()
+        checked = run_checks(run_dir, specs, args.check_volume, args.workers)
+        print(f"  uniform volume checks: {checked} run ({args.check_volume} races each, "
+              f"{time.perf_counter() - t0:.1f} s)")
     for url, answered, retried in summary["servers"]:
         print(f"  server {url}: {answered} samples answered, {retried} retried")
     for name, err in summary["errors"].items():
@@ -176,6 +202,9 @@ def register(sub: Any) -> None:
     p.add_argument("--rules", dest="rule_sets", default=",".join(sim.RULE_SETS),
                    metavar="LIST", help="rule sets, comma-separated (default: %(default)s; "
                                         "--rules authors for the authors' code only)")
+    p.add_argument("--check-volume", type=positive_int, default=None, metavar="N",
+                   help="also race N seeded uniform weight vectors per exploration and show "
+                        "their success share beside SEMBAS's volume estimate (e.g. 300)")
     p.add_argument("--window", type=positive_int, default=16,
                    help="requests in flight per server connection (default %(default)s)")
     add_spec_arguments(p, choose_case=False)

@@ -14,7 +14,7 @@ import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -243,7 +243,9 @@ def _overlay(view: ExplorationView, races: pd.DataFrame | None
 
 def _exploration_sections(rep: Report, views: Sequence[ExplorationView],
                           races: pd.DataFrame | None, edge_cases: int,
-                          log: Callable[[str], None]) -> None:
+                          log: Callable[[str], None],
+                          checks: Mapping[tuple[str, str, str, str], Any] | None = None
+                          ) -> None:
     from . import figures
 
     if not views:
@@ -271,7 +273,7 @@ def _exploration_sections(rep: Report, views: Sequence[ExplorationView],
                      "small-sample estimate.",
                      "Sample logs have no surface vectors: their boundary points are the "
                      "boundary-exploration successes.")))
-    _table_two(rep, views)
+    _table_two(rep, views, checks)
     for v in views:
         rep.figure(f"boundary view: {v.name}", figures.boundary_view(v, _overlay(v, races)))
         if not v.replayable or edge_cases <= 0:
@@ -286,8 +288,9 @@ def _exploration_sections(rep: Report, views: Sequence[ExplorationView],
             log(f"edge case {k} of {v.name} replayed")
 
 
-def _table_two(rep: Report, views: Sequence[ExplorationView]) -> None:
-    for table in table_two(views):
+def _table_two(rep: Report, views: Sequence[ExplorationView],
+               checks: Mapping[tuple[str, str, str, str], Any] | None = None) -> None:
+    for table in table_two(views, checks):
         rep.table(table)
 
 
@@ -345,11 +348,15 @@ def _volume(v: ExplorationView) -> float | None:
     return vol
 
 
-def table_two(views: Sequence[ExplorationView]) -> list[Table]:
+def table_two(views: Sequence[ExplorationView],
+              checks: Mapping[tuple[str, str, str, str], Any] | None = None) -> list[Table]:
     """Table II (the paper's figure beside each rule set's) and the planners' envelope
-    comparison per rule set; a note names explorations a sample cap cut short."""
+    comparison per rule set; a note names explorations a sample cap cut short.
+    ``checks`` (:mod:`analysis.volume_check`, by (scenario, metric, planner, rules)) add
+    a column per rule set with the directly measured success share."""
     from .tables import departure_notes
 
+    checks = checks or {}
     known = [v for v in views if v.scenario and v.planner and v.metric]
     if not known:
         return []
@@ -364,8 +371,15 @@ def table_two(views: Sequence[ExplorationView]) -> list[Table]:
         ours.setdefault(key, {})[v.rules or IMPORTED] = _volume(v)
     keys = sorted(ours, key=lambda k: (k[0], METRIC_ORDER.index(k[1])
                                        if k[1] in METRIC_ORDER else 9, k[2]))
+    checked = [r for r in order if any(k[3] == r for k in checks)]
+
+    def check_cell(key: tuple[str, str, str], rules: str) -> str:
+        found = checks.get((*key, rules))
+        return found.label() if found is not None else "–"
+
     rows = tuple((*key, fmt(paper.TABLE_II.get(key), 3),
-                  *(fmt(ours[key].get(r), 3) for r in order)) for key in keys)
+                  *(fmt(ours[key].get(r), 3) for r in order),
+                  *(check_cell(key, r) for r in checked)) for key in keys)
     notes = ["1.0 means no failure region's boundary was found.",
              "authors reproduces the authors' code decision for decision; corrected follows "
              "the paper's mathematics (docs/model.md, \"Rule sets\"). Nothing is tuned.",
@@ -377,8 +391,15 @@ def table_two(views: Sequence[ExplorationView]) -> list[Table]:
         notes.append(f"{len(truncated)} exploration(s) were cut short by a sample cap "
                      f"(--max-samples), so their volumes are provisional: "
                      f"{', '.join(sorted(truncated)[:4])}{' ...' if len(truncated) > 4 else ''}")
+    if checked:
+        n = max(c.samples for c in checks.values())
+        notes.append(f"uniform check: the success share of {n} seeded uniform weight vectors "
+                     "raced directly, with its 95 % Wilson interval (racebound campaign "
+                     "--check-volume); where it disagrees with the SEMBAS estimate, the "
+                     "explored boundary misses part of the failure region (or over-reaches).")
     tables = [Table("Table II: estimated success volume",
-                    ("scenario", "outcome", "planner", "paper", *order), rows, tuple(notes))]
+                    ("scenario", "outcome", "planner", "paper", *order,
+                     *(f"{r} uniform check" for r in checked)), rows, tuple(notes))]
     comparison = envelope_comparison(known)
     if comparison:
         rows = tuple((s, m, r, fmt(b, 3), fmt(a, 3), fmt(c, 3)) for (s, m, r), (b, a, c)
@@ -439,7 +460,12 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
     for run in inputs.run_dirs:
         got, _ = _grid_sections(rep, run, explain=explain, settings=settings, log=say)
         races = got if got is not None else races
-    _exploration_sections(rep, inputs.views, races, edge_cases, say)
+    from .volume_check import load_checks
+
+    checks: dict[tuple[str, str, str, str], Any] = {}
+    for run in inputs.run_dirs:
+        checks.update(load_checks(run.path / CAMPAIGN_DIR / "checks" / "volume.json"))
+    _exploration_sections(rep, inputs.views, races, edge_cases, say, checks)
     sample_stores = [str(p) for p in stores] + [
         str(run.path / CAMPAIGN_DIR / "explorations" / "samples.sqlite")
         for run in inputs.run_dirs
