@@ -226,13 +226,15 @@ class Dispatch:
         if index is not None:
             self.queue.appendleft(index)
 
-    def refused(self, slot: int, wire_id: str, message: str) -> bool:
-        """The race failed on a server; retry it (True) unless it failed too often."""
+    def refused(self, slot: int, wire_id: str, message: str, max_attempts: int | None = None
+                ) -> bool:
+        """The race failed on a server; retry it (True) unless it failed ``max_attempts``
+        times (default: the dispatcher's)."""
         index = self.in_flight.get(slot, {}).pop(wire_id, None)
         if index is None:
             return False
         self.attempts[index] += 1
-        if self.attempts[index] >= self.max_attempts:
+        if self.attempts[index] >= (max_attempts or self.max_attempts):
             self.failed[index] = message
             return False
         self.queue.append(index)
@@ -551,9 +553,11 @@ class ServerRunner:
                     if code == "shutting_down":
                         raise _Dropped(f"{info.url} is shutting down")
                     await asyncio.sleep(self.busy_pause_s)  # back-off, not synchronisation
-                elif kind == "error" and code in ("race_failed", "timeout"):
+                elif kind == "error" and code in ("race_failed", "timeout", "internal_error"):
                     message = f"{info.url}: {code}: {reply.get('message')}"
-                    if dispatch.refused(slot, wire_id, message):
+                    # a server's own failure is retried once, then that race is failed
+                    limit = 2 if code == "internal_error" else None
+                    if dispatch.refused(slot, wire_id, message, limit):
                         report.retried += 1
                     else:
                         self.errors.append(message)

@@ -326,3 +326,13 @@ def test_a_postgresql_store_gives_the_same_tables(pg_dsn, local, tmp_path):
     theirs = features_of(local).query("key in @ours.key").reset_index(drop=True)
     pd.testing.assert_frame_equal(features_of(tmp_path / "run"), theirs,
                                   check_categorical=False)
+
+
+def test_an_internal_error_is_retried_once_then_that_race_fails():
+    d = Dispatch(2, max_attempts=3)
+    assert d.take(0, "a0") == 0
+    assert d.refused(0, "a0", "internal_error", 2)  # first: retried
+    assert d.take(0, "a1") == 1 and d.take(0, "a2") == 0
+    assert not d.refused(0, "a2", "internal_error", 2)  # second: that race fails
+    assert d.answered(0, "a1") == 1
+    assert d.finished and d.failed == {0: "internal_error"}
