@@ -20,6 +20,7 @@ COMMAND_MODULES = (
     "analysis.explore",
     "analysis.campaign",
     "analysis.farm",
+    "analysis.view.cli",
 )
 
 

@@ -1,0 +1,115 @@
+"""``racebound view``: the live viewer's command."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import sys
+from pathlib import Path
+from typing import Any
+from urllib.parse import quote
+
+
+def register(sub: Any) -> None:
+    p = sub.add_parser(
+        "view", help="look at explorations in a browser while they run, replay any sample",
+        description="Serve a local web page over a sample store (SQLite or PostgreSQL, "
+                    "opened read-only) that updates while explorations write to it: per "
+                    "exploration a rotatable 3D view of the weight space with boundary "
+                    "points and surface normals, the 2D projections, the running volume "
+                    "estimate and samples by phase; click a sample to replay its race "
+                    "beside its nearest sample of the other class. /compare shows the "
+                    "planners' envelopes and rule sets side by side. Works offline.")
+    p.add_argument("run_dir", metavar="RUN_DIR", nargs="?", type=Path, default=None,
+                   help="an explore --out or campaign directory: its sample store and "
+                        "exploration records (boundary halfspaces)")
+    p.add_argument("--store", default=None, metavar="PATH_OR_DSN",
+                   help="the sample store (SQLite path or postgresql:// DSN; default: the "
+                        "RUN_DIR's, else $RACEBOUND_STORE, else the server's default store)")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="listen address (default loopback; any other needs a token)")
+    p.add_argument("--port", type=int, default=8050, help="listen port; 0 = any free port "
+                                                          "(default %(default)s)")
+    p.add_argument("--token", default=None,
+                   help="token the page must present (default $RACEBOUND_TOKEN); required "
+                        "when --host is not a loopback address")
+    p.add_argument("--exploration", default=None, metavar="ID",
+                   help="open the page on this exploration")
+    p.add_argument("--sample", default=None, metavar="ID",
+                   help="open the page on this sample's replay")
+    p.add_argument("--verbose", action="store_true", help="log every request on stderr")
+    p.set_defaults(func=view_command)
+
+
+def view_command(args: argparse.Namespace) -> int:
+    from server.app import TOKEN_ENV
+
+    from ..cli import UsageError
+    from .app import Viewer
+    from .errors import ViewError
+    from .source import default_store
+    from .transport import ViewServer, is_loopback
+
+    if not 0 <= args.port <= 65535:
+        raise UsageError("--port must be in 0..65535")
+    token = args.token or os.environ.get(TOKEN_ENV) or None
+    if not is_loopback(args.host) and token is None:
+        raise UsageError(f"--host {args.host} is reachable from other machines: give "
+                         f"--token TOKEN or set ${TOKEN_ENV} (as for racebound serve)")
+    run_dir = args.run_dir
+    if run_dir is not None and not run_dir.is_dir():
+        raise UsageError(f"{run_dir} is not a directory" if run_dir.exists()
+                         else f"no run directory {run_dir}")
+    wait = False
+    if args.store is not None:
+        store = args.store
+    elif run_dir is not None:
+        store, wait = str(default_store(run_dir)), True
+    else:
+        from server.store import default_store_path
+
+        store = os.environ.get("RACEBOUND_STORE") or str(default_store_path())
+    try:
+        viewer = Viewer(store, run_dir, token=token, wait_for_store=wait)
+        if args.exploration is not None:
+            viewer.model.find(args.exploration)
+        if args.sample is not None:
+            viewer.sample(args.sample)
+    except ViewError as exc:
+        raise UsageError(str(exc)) from None
+    try:
+        server = ViewServer(viewer, args.host, args.port, verbose=args.verbose)
+    except OSError as exc:
+        viewer.close()
+        raise UsageError(f"cannot listen on {args.host}:{args.port}: "
+                         f"{exc.strerror or exc}") from None
+    query = []
+    if token is not None:
+        query.append(f"token={quote(token)}")
+    if args.exploration:
+        query.append(f"exploration={quote(args.exploration)}")
+    if args.sample:
+        query.append(f"sample={quote(args.sample)}")
+    url = server.url + ("?" + "&".join(query) if query else "")
+    print(f"racebound view: {url}", flush=True)
+    print(f"  store {viewer.store_url} (read-only), {len(viewer.model.table)} samples, "
+          f"{len(viewer.model.group_keys())} explorations" + (
+              f", {len(viewer.model.records)} exploration records" if run_dir else ""),
+          flush=True)
+    if viewer.store_error is not None:
+        print(f"racebound view: {viewer.store_error}; the page will show it once an "
+              "exploration writes it", file=sys.stderr, flush=True)
+
+    def stop(*_: Any) -> None:
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, stop)
+    try:
+        server.serve_forever(poll_interval=0.2)
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
+        viewer.close()
+    return 0

@@ -1,0 +1,480 @@
+"""The viewer's data layer: samples grouped into explorations, and everything the pages
+show, as plain data (no I/O; :mod:`.source` feeds it rows).
+
+An exploration here is every row with the same exploration label, scenario, planner,
+metric (the first of the row's metrics: the one the exploration classified) and rule set.
+Rows arrive incrementally; per-exploration arrays and estimates are cached by row count,
+so an update costs the new rows plus one exploration's view. Large explorations are
+downsampled for drawing (a stable subset chosen by sample id); counts and estimates use
+every sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from . import figures
+from .errors import BadRequest, UnknownExploration
+from .source import RULES_WHEN_ABSENT, RecordFile, Rows
+
+#: Most samples drawn per exploration view (3D and 2D); the rest are counted, not drawn.
+MAX_DRAWN = 6000
+#: Most boundary points drawn with normals.
+MAX_BOUNDARY = 1500
+FILTERS = ("scenario", "planner", "metric", "rules")
+PHASE_ORDER = ("GS", "SS", "BE")
+NO_LABEL = "(no exploration label)"
+
+
+@dataclass
+class Group:
+    """One exploration's rows (indices into the table) and caches keyed by row count."""
+
+    key: tuple[str, str, str, str, str]
+    rows: list[int] = field(default_factory=list)
+    cache: dict[str, tuple[int, Any]] = field(default_factory=dict)
+
+    @property
+    def name(self) -> str:
+        return self.key[0]
+
+    @property
+    def scenario(self) -> str:
+        return self.key[1]
+
+    @property
+    def planner(self) -> str:
+        return self.key[2]
+
+    @property
+    def metric(self) -> str:
+        return self.key[3]
+
+    @property
+    def rules(self) -> str:
+        return self.key[4]
+
+    def cached(self, what: str, build: Any) -> Any:
+        hit = self.cache.get(what)
+        if hit is not None and hit[0] == len(self.rows):
+            return hit[1]
+        value = build()
+        self.cache[what] = (len(self.rows), value)
+        return value
+
+
+class SampleTable:
+    """Light columns of every row seen so far, appended by :meth:`add`."""
+
+    def __init__(self) -> None:
+        self.ids: list[str] = []
+        self.index: dict[str, int] = {}
+        self.weights: list[tuple[float, ...]] = []
+        self.cls: list[bool] = []
+        self.phase: list[str] = []
+        self.created: list[float] = []
+        self.group_of: list[Group] = []
+        self.groups: dict[tuple[str, str, str, str, str], Group] = {}
+        self.version = 0
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def add(self, batch: Rows) -> int:
+        """Append rows (already-seen ids are skipped); returns how many were new."""
+        cols = {name: i for i, name in enumerate(batch.columns)}
+        has_rules = "rules" in cols
+        added = 0
+        for row in batch.rows:
+            sid = row[cols["id"]]
+            if sid in self.index:
+                continue
+            metrics = row[cols["metrics"]]
+            metric = str(metrics[0]) if metrics else "pass"
+            rules = (row[cols["rules"]] if has_rules else None) or RULES_WHEN_ABSENT
+            key = (row[cols["exploration"]] or NO_LABEL, str(row[cols["scenario"]]),
+                   str(row[cols["planner"]]), metric, str(rules))
+            group = self.groups.get(key)
+            if group is None:
+                group = self.groups[key] = Group(key)
+            self.index[sid] = len(self.ids)
+            group.rows.append(len(self.ids))
+            self.ids.append(sid)
+            self.weights.append(tuple(float(w) for w in row[cols["weights"]]))
+            column = f"cls_{metric}" if f"cls_{metric}" in cols else "cls_pass"
+            self.cls.append(bool(row[cols[column]]))
+            self.phase.append(str(row[cols["phase"]] or "–"))
+            self.created.append(float(row[cols["created_at"]] or 0.0))
+            self.group_of.append(group)
+            added += 1
+        if added:
+            self.version += 1
+        return added
+
+
+@dataclass(frozen=True)
+class Arrays:
+    ids: list[str]
+    points: np.ndarray  # (S, N) weights
+    classes: np.ndarray  # (S,) bool
+    phases: list[str]
+    draw_key: np.ndarray  # (S,) uniform in [0, 1), stable per sample id
+
+
+def _draw_key(sample_id: str) -> float:
+    try:
+        return int(sample_id[:8], 16) / 16 ** 8
+    except ValueError:
+        import zlib
+
+        return zlib.crc32(sample_id.encode()) / 2 ** 32
+
+
+class ViewModel:
+    """Everything the pages show, computed from a :class:`SampleTable` and the records
+    of a run directory."""
+
+    def __init__(self) -> None:
+        self.table = SampleTable()
+        self.records: dict[str, RecordFile] = {}
+
+    # ----------------------------------------------------------------- explorations
+
+    def group_keys(self) -> dict[str, Group]:
+        """Stable ids: the exploration label when it names one group, else the label with
+        the rule set, scenario, planner and metric that tell them apart."""
+        by_name: dict[str, list[Group]] = {}
+        for g in self.table.groups.values():
+            by_name.setdefault(g.name, []).append(g)
+        out = {}
+        for name, groups in by_name.items():
+            for g in groups:
+                out[name if len(groups) == 1 else
+                    f"{name} [{g.rules}, {g.scenario}, {g.planner}, {g.metric}]"] = g
+        return out
+
+    def find(self, exploration: str) -> tuple[str, Group]:
+        keys = self.group_keys()
+        if exploration in keys:
+            return exploration, keys[exploration]
+        known = sorted(keys)
+        shown = ", ".join(known[:8]) + (f" and {len(known) - 8} more" if len(known) > 8 else "")
+        raise UnknownExploration(f"no exploration {exploration!r} in the store"
+                                 + (f" (known: {shown})" if known else " (it has no samples)"))
+
+    def arrays(self, group: Group) -> Arrays:
+        def build() -> Arrays:
+            t = self.table
+            rows = group.rows
+            dims = max((len(t.weights[i]) for i in rows), default=3)
+            pts = np.array([t.weights[i] for i in rows if len(t.weights[i]) == dims],
+                           dtype=float).reshape(-1, dims)
+            keep = [i for i in rows if len(t.weights[i]) == dims]
+            ids = [t.ids[i] for i in keep]
+            return Arrays(ids, pts, np.array([t.cls[i] for i in keep], dtype=bool),
+                          [t.phase[i] for i in keep],
+                          np.array([_draw_key(s) for s in ids], dtype=float))
+        return group.cached("arrays", build)  # type: ignore[no-any-return]
+
+    def summaries(self, filters: Mapping[str, str] | None = None) -> list[dict[str, Any]]:
+        wanted = _filters(filters)
+        out = []
+        for key, g in sorted(self.group_keys().items()):
+            if any(getattr(g, f) != v for f, v in wanted.items()):
+                continue
+            succ = sum(self.table.cls[i] for i in g.rows)
+            record = self.records.get(g.name)
+            out.append({"id": key, "exploration": g.name, "scenario": g.scenario,
+                        "planner": g.planner, "metric": g.metric, "rules": g.rules,
+                        "samples": len(g.rows), "successes": int(succ),
+                        "phases": self.phase_counts(g),
+                        "volume": record.record.volume if record else None,
+                        "done": (record.record.done_reason if record else None)})
+        return out
+
+    def filter_options(self) -> dict[str, list[str]]:
+        return {f: sorted({getattr(g, f) for g in self.table.groups.values()})
+                for f in FILTERS}
+
+    def phase_counts(self, group: Group) -> dict[str, tuple[int, int]]:
+        def build() -> dict[str, tuple[int, int]]:
+            t = self.table
+            counts: dict[str, list[int]] = {}
+            for i in group.rows:
+                c = counts.setdefault(t.phase[i], [0, 0])
+                c[0 if t.cls[i] else 1] += 1
+            order = [p for p in PHASE_ORDER if p in counts] + sorted(
+                p for p in counts if p not in PHASE_ORDER)
+            return {p: (counts[p][0], counts[p][1]) for p in order}
+        return group.cached("phases", build)  # type: ignore[no-any-return]
+
+    # ----------------------------------------------------------------- one exploration
+
+    def boundary(self, group: Group, arr: Arrays) -> figures.BoundarySet | None:
+        """Halfspaces from the exploration's record when the run directory has it; else
+        estimated from the samples: boundary-exploration successes, each with the unit
+        vector toward its nearest failure as the normal."""
+        rec = self.records.get(group.name)
+        if rec is not None and len(rec.record.boundary):
+            dom = rec.record.domain
+            b = np.array([h.b for h in rec.record.boundary], dtype=float)
+            n = np.array([h.n for h in rec.record.boundary], dtype=float)
+            scale = np.subtract(dom.upper, dom.lower)
+            nw = n / scale  # a normal maps with the inverse scaling of points
+            nw /= np.linalg.norm(nw, axis=1, keepdims=True).clip(1e-12)
+            return figures.BoundarySet(dom.to_weights(b)[:MAX_BOUNDARY], nw[:MAX_BOUNDARY],
+                                       False)
+        if rec is not None and not len(arr.points):
+            return None
+        return group.cached("estimated_boundary", lambda: _estimated_boundary(arr))
+
+    def volume(self, group: Group) -> dict[str, Any]:
+        arr = self.arrays(group)
+        rec = self.records.get(group.name)
+
+        def build() -> dict[str, Any]:
+            gs = np.array([p == "GS" for p in arr.phases], dtype=bool)
+            gs_share = float(arr.classes[gs].mean()) if gs.any() else None
+            return {"knn": _knn_volume(arr.points, arr.classes, self._domain_box(arr)),
+                    "gs_share": gs_share, "gs_samples": int(gs.sum())}
+        values = dict(group.cached("volume", build))
+        values["stated"] = float(rec.record.volume) if rec is not None else None
+        values["stated_phase"] = rec.record.phase if rec is not None else None
+        return values
+
+    def running_volume(self, group: Group) -> dict[str, tuple[list[int], list[float]]]:
+        """GS success share as global-search samples came in, and the 1-NN volume of the
+        samples so far at up to ~40 sample counts (multiples of a power of two, so the
+        values computed at earlier updates are reused)."""
+        arr = self.arrays(group)
+        n = len(arr.ids)
+        memo: dict[int, float] = group.cache.setdefault("knn_memo", (0, {}))[1]
+        step = 2 ** max(0, math.ceil(math.log2(max(n, 1) / 40)))
+        counts = list(range(step, n + 1, step)) or ([n] if n else [])
+        if counts and counts[-1] != n:
+            counts.append(n)
+        box = self._domain_box(arr)
+        knn = []
+        for c in counts:
+            if c not in memo:
+                memo[c] = _knn_volume(arr.points[:c], arr.classes[:c], box, probes=500) or 0.0
+            knn.append(memo[c])
+        gs = np.flatnonzero(np.array([p == "GS" for p in arr.phases], dtype=bool))
+        series: dict[str, tuple[list[int], list[float]]] = {}
+        if len(gs):
+            share = np.cumsum(arr.classes[gs]) / np.arange(1, len(gs) + 1)
+            pick = np.unique(np.linspace(0, len(gs) - 1, min(len(gs), 60)).astype(int))
+            series["GS success share"] = ((gs[pick] + 1).tolist(), share[pick].round(4).tolist())
+        if counts:
+            series["1-NN volume of the samples so far"] = (counts, [round(v, 4) for v in knn])
+        return series
+
+    def _domain_box(self, arr: Arrays) -> tuple[np.ndarray, np.ndarray]:
+        dims = arr.points.shape[1] if arr.points.ndim == 2 else 3
+        if dims == 3:
+            return np.array([0.001, 0.0, 0.0]), np.ones(3)
+        if len(arr.points):
+            return arr.points.min(axis=0), np.maximum(arr.points.max(axis=0),
+                                                      arr.points.min(axis=0) + 1e-9)
+        return np.zeros(dims), np.ones(dims)
+
+    def exploration(self, exploration: str, highlight: str | None = None,
+                    max_drawn: int = MAX_DRAWN) -> dict[str, Any]:
+        """The page's view of one exploration: figures, counts and estimates."""
+        key, group = self.find(exploration)
+        arr = self.arrays(group)
+        total = len(arr.ids)
+        drawn = np.ones(total, dtype=bool)
+        if total > max_drawn:
+            # A stable subset: a sample once drawn stays drawn until the cap tightens.
+            drawn = arr.draw_key < max_drawn / total
+        if highlight and highlight in self.table.index:
+            drawn[[i for i, s in enumerate(arr.ids) if s == highlight]] = True
+        idx = np.flatnonzero(drawn)
+        shown = figures.PointSet(arr.points[idx], arr.classes[idx],
+                                 [arr.phases[i] for i in idx], [arr.ids[i] for i in idx])
+        bnd = self.boundary(group, arr)
+        title = f"{group.name}: {group.scenario}, {group.planner}, {group.metric}, " \
+                f"rules {group.rules}"
+        figs: dict[str, Any] = {}
+        dims = arr.points.shape[1] if arr.points.ndim == 2 and total else 3
+        if dims >= 3:
+            figs["space3d"] = figures.weight_space_3d(shown, bnd)
+        figs["projections"] = figures.projections_2d(shown, bnd)
+        figs["phases"] = figures.phase_counts(self.phase_counts(group))
+        vol = self.volume(group)
+        figs["volume"] = figures.running_volume(self.running_volume(group), vol["stated"])
+        rec = self.records.get(group.name)
+        return {
+            "id": key, "title": title, "exploration": group.name, "scenario": group.scenario,
+            "planner": group.planner, "metric": group.metric, "rules": group.rules,
+            "samples": total, "drawn": int(len(idx)), "successes": int(arr.classes.sum()),
+            "phases": self.phase_counts(group), "volume": vol,
+            "boundary_points": 0 if bnd is None else int(len(bnd.points)),
+            "boundary_source": ("none" if bnd is None else "estimated from samples"
+                                if bnd.estimated else f"exploration record {rec.path.name}"
+                                if rec else "record"),
+            "record": None if rec is None else {
+                "path": str(rec.path), "phase": rec.record.phase,
+                "done_reason": rec.record.done_reason,
+                "samples": rec.record.sample_count},
+            "downsampled": total > len(idx), "figures": figs}
+
+    # ----------------------------------------------------------------- one sample
+
+    def nearest_other(self, sample_id: str) -> tuple[str, float] | None:
+        """The nearest sample of the other class in the same exploration (distance in
+        the domain-normalised weight space), or None when there is none."""
+        i = self.table.index[sample_id]
+        group = self.table.group_of[i]
+        arr = self.arrays(group)
+        lo, hi = self._domain_box(arr)
+        mine = self.table.cls[i]
+        other = np.flatnonzero(arr.classes != mine)
+        if not len(other) or len(self.table.weights[i]) != arr.points.shape[1]:
+            return None
+        tree = group.cached(f"tree_{not mine}",
+                            lambda: cKDTree((arr.points[other] - lo) / (hi - lo)))
+        dist, j = tree.query((np.asarray(self.table.weights[i]) - lo) / (hi - lo), k=1)
+        return arr.ids[int(other[int(j)])], float(dist)
+
+    def group_id_of(self, sample_id: str) -> str:
+        group = self.table.group_of[self.table.index[sample_id]]
+        return next(k for k, g in self.group_keys().items() if g is group)
+
+    # ----------------------------------------------------------------- comparisons
+
+    def compare(self, filters: Mapping[str, str] | None = None) -> dict[str, Any]:
+        """Planners' envelopes (scalar vs vector per scenario, metric, rule set), rule
+        sets side by side (per scenario, planner, metric), and every exploration's
+        volume beside the paper's Table II."""
+        from .. import paper
+
+        wanted = _filters(filters)
+        groups = [g for g in self.table.groups.values()
+                  if all(getattr(g, f) == v for f, v in wanted.items())]
+        vols = {g.key: self._best_volume(g) for g in groups}
+        table = [{"exploration": g.name, "scenario": g.scenario, "planner": g.planner,
+                  "metric": g.metric, "rules": g.rules, "samples": len(g.rows),
+                  "volume": vols[g.key][0], "source": vols[g.key][1],
+                  "paper": paper.TABLE_II.get((g.scenario, g.metric, g.planner))}
+                 for g in sorted(groups, key=lambda g: g.key[1:] + g.key[:1])]
+        envelopes, env_figs = [], []
+        by_case: dict[tuple[str, str, str], dict[str, Group]] = {}
+        for g in groups:
+            by_case.setdefault((g.scenario, g.metric, g.rules), {}).setdefault(g.planner, g)
+        for (scen, metric, rules), planners in sorted(by_case.items()):
+            if "scalar" not in planners or "vector" not in planners:
+                continue
+            probes, inside, how = self._envelope_membership(
+                [planners["scalar"], planners["vector"]])
+            a, b = inside
+            cat = np.where(a & b, 0, np.where(a & ~b, 1, np.where(~a & b, 2, 3)))
+            shares = [float(np.mean(cat == k)) for k in range(4)]
+            envelopes.append({"scenario": scen, "metric": metric, "rules": rules,
+                              "both": shares[0], "only_scalar": shares[1],
+                              "only_vector": shares[2], "neither": shares[3], "method": how})
+            env_figs.append(figures.envelope_categories(
+                probes, cat, ("both succeed", "only scalar", "only vector", "neither"),
+                (figures.SUCCESS, "#ff7f0e", "#1f77b4", "#cccccc"),
+                f"{scen}, {metric}, rules {rules}: where each planner succeeds"))
+        rules_rows = []
+        by_rules: dict[tuple[str, str, str], dict[str, float | None]] = {}
+        for g in groups:
+            by_rules.setdefault((g.scenario, g.planner, g.metric), {})[g.rules] = vols[g.key][0]
+        all_rules = sorted({g.rules for g in groups})
+        for (scen, planner, metric), per in sorted(by_rules.items()):
+            rules_rows.append({"scenario": scen, "planner": planner, "metric": metric,
+                               "volumes": {r: per.get(r) for r in all_rules}})
+        figs = {"envelopes": env_figs}
+        if rules_rows:
+            labels = [f"{r['scenario']} {r['planner']} {r['metric']}" for r in rules_rows]
+            figs["rules"] = [figures.grouped_bars(
+                labels, {r: [row["volumes"][r] for row in rules_rows] for r in all_rules},
+                "success volume by rule set", "success volume")]
+        return {"explorations": table, "envelopes": envelopes, "rules": all_rules,
+                "by_rules": rules_rows, "figures": figs}
+
+    def _best_volume(self, group: Group) -> tuple[float | None, str]:
+        rec = self.records.get(group.name)
+        if rec is not None:
+            return float(rec.record.volume), "SEMBAS estimate (record)"
+        v = self.volume(group)
+        if v["knn"] is not None:
+            return float(v["knn"]), "1-NN over the samples"
+        return None, "–"
+
+    def _envelope_membership(self, groups: Sequence[Group], probes: int = 2000
+                             ) -> tuple[np.ndarray, list[np.ndarray], str]:
+        from sembas_client.structs import Halfspace
+        from sembas_client.volume import Envelope, volume_points
+
+        box_lo, box_hi = np.array([0.001, 0.0, 0.0]), np.ones(3)
+        unit = volume_points(3, probes, 42)
+        pts = box_lo + unit * (box_hi - box_lo)
+        inside, methods = [], []
+        for g in groups:
+            rec = self.records.get(g.name)
+            if rec is not None and (len(rec.record.boundary) or rec.record.volume in (0.0, 1.0)):
+                hs = [Halfspace(h.b, h.n) for h in rec.record.boundary]
+                env = Envelope.from_halfspaces(hs, 3, empty_is_target=rec.record.volume == 1.0)
+                inside.append(env.predict(rec.record.domain.from_weights(pts)))
+                methods.append("halfspaces")
+            else:
+                arr = self.arrays(g)
+                inside.append(_knn_predict(arr.points, arr.classes, pts, (box_lo, box_hi)))
+                methods.append("1-NN")
+        return pts, inside, " / ".join(dict.fromkeys(methods))
+
+
+def _filters(filters: Mapping[str, str] | None) -> dict[str, str]:
+    wanted = {k: v for k, v in (filters or {}).items() if v}
+    bad = [k for k in wanted if k not in FILTERS]
+    if bad:
+        raise BadRequest(f"unknown filter {bad[0]!r}; filters: {', '.join(FILTERS)}")
+    return wanted
+
+
+def _knn_predict(points: np.ndarray, classes: np.ndarray, probes: np.ndarray,
+                 box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    if not len(points):
+        return np.zeros(len(probes), dtype=bool)
+    if classes.all() or not classes.any():
+        return np.full(len(probes), bool(classes.all()))
+    lo, hi = box
+    _, idx = cKDTree((points - lo) / (hi - lo)).query((probes - lo) / (hi - lo), k=1)
+    return np.asarray(classes[idx], dtype=bool)
+
+
+def _knn_volume(points: np.ndarray, classes: np.ndarray, box: tuple[np.ndarray, np.ndarray],
+                probes: int = 1000) -> float | None:
+    """Share of seeded uniform points whose nearest sample is a success."""
+    from sembas_client.volume import volume_points
+
+    if not len(points) or points.ndim != 2:
+        return None
+    lo, hi = box
+    pts = lo + volume_points(points.shape[1], probes, 42) * (hi - lo)
+    return float(_knn_predict(points, classes, pts, box).mean())
+
+
+def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
+    be = np.array([p == "BE" for p in arr.phases], dtype=bool)
+    succ = np.flatnonzero(be & arr.classes)
+    fail = np.flatnonzero(~arr.classes)
+    if not len(succ) or not len(fail):
+        return None
+    succ = succ[:MAX_BOUNDARY]
+    _, j = cKDTree(arr.points[fail]).query(arr.points[succ], k=1)
+    normals = arr.points[fail[np.asarray(j)]] - arr.points[succ]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True).clip(1e-12)
+    return figures.BoundarySet(arr.points[succ], normals, True)
+
+
+def distinct(values: Iterable[str]) -> list[str]:
+    return sorted(set(values))
