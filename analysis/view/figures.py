@@ -8,7 +8,7 @@ sample id as ``customdata`` so a click on a point can ask for its replay.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -59,8 +59,8 @@ def weight_space_3d(samples: PointSet, boundary: BoundarySet | None, *, title: s
     for mask_value, colour, label in ((True, SUCCESS, "success"), (False, FAILURE, "failure")):
         mask = samples.classes == mask_value
         pts = samples.points[mask]
-        ids = [samples.ids[i] for i in np.flatnonzero(mask)]
-        phases = [samples.phases[i] for i in np.flatnonzero(mask)]
+        ids = [samples.ids[int(i)] for i in np.flatnonzero(mask)]
+        phases = [samples.phases[int(i)] for i in np.flatnonzero(mask)]
         data.append({
             "type": "scatter3d", "mode": "markers", "name": f"{label} ({len(pts)})",
             "x": _col(pts, 0), "y": _col(pts, 1), "z": _col(pts, 2), "customdata": ids,
@@ -112,7 +112,7 @@ def projections_2d(samples: PointSet, boundary: BoundarySet | None, *, title: st
         for value, colour, label in ((True, SUCCESS, "success"), (False, FAILURE, "failure")):
             mask = samples.classes == value
             pts = samples.points[mask]
-            ids = [samples.ids[q] for q in np.flatnonzero(mask)]
+            ids = [samples.ids[int(q)] for q in np.flatnonzero(mask)]
             data.append({"type": "scattergl", "mode": "markers", "name": label,
                          "legendgroup": label, "showlegend": k == 1,
                          "x": _col(pts, i), "y": _col(pts, j), "customdata": ids,
@@ -149,7 +149,7 @@ def phase_counts(counts: dict[str, tuple[int, int]], title: str = "samples by ph
                    "legend": {"orientation": "h", "y": -0.2}}}
 
 
-def running_volume(series: dict[str, tuple[Sequence[int], Sequence[float]]],
+def running_volume(series: Mapping[str, tuple[Sequence[int], Sequence[float]]],
                    stated: float | None) -> dict[str, Any]:
     """Volume estimates against the number of samples taken so far."""
     data: list[dict[str, Any]] = [

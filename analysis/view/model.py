@@ -383,7 +383,7 @@ class ViewModel:
                 probes, cat, ("both succeed", "only scalar", "only vector", "neither"),
                 (figures.SUCCESS, "#ff7f0e", "#1f77b4", "#cccccc"),
                 f"{scen}, {metric}, rules {rules}: where each planner succeeds"))
-        rules_rows = []
+        rules_rows: list[dict[str, Any]] = []
         by_rules: dict[tuple[str, str, str], dict[str, float | None]] = {}
         for g in groups:
             by_rules.setdefault((g.scenario, g.planner, g.metric), {})[g.rules] = vols[g.key][0]

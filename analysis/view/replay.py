@@ -115,17 +115,20 @@ def trace_race(result: sim.RaceResult, config: sim.RaceConfig = sim.DEFAULT_CONF
         ahead = np.flatnonzero(tot_a > tot_d)
         if len(ahead):
             i = int(ahead[0])
-            events.append(Event("passed", int(step_round[i]), *att[i], SUCCESS, "star"))
+            events.append(Event("passed", int(step_round[i]), float(att[i, 0]),
+                                float(att[i, 1]), SUCCESS, "star"))
     if out.out_of_bounds:
         r = np.hypot(att[:, 0], att[:, 1])
         off = np.flatnonzero((r < r_in) | (r > r_out))
         if len(off):
             i = int(off[0])
-            events.append(Event("left the track", int(step_round[i]), *att[i], FAILURE, "x"))
+            events.append(Event("left the track", int(step_round[i]), float(att[i, 0]),
+                                float(att[i, 1]), FAILURE, "x"))
     if out.collision:
         reach = float(np.hypot(config.vehicle.length, config.vehicle.width))
         near = np.flatnonzero(np.hypot(*(att - dfd).T) <= reach)
-        for i in near:
+        for k in near:
+            i = int(k)
             if footprints_touch(float(att[i, 0]), float(att[i, 1]), float(ha[i]),
                                 float(dfd[i, 0]), float(dfd[i, 1]), float(hd[i]),
                                 config.vehicle.length, config.vehicle.width):

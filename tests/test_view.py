@@ -1,0 +1,312 @@
+"""racebound view without a browser: the data layer over real SQLite and PostgreSQL
+stores, the read-only guarantee, replays of real explorations, bad input on the API and
+the command line, and the HTTP transport's token rule (real sockets on loopback)."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import sqlite3
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from analysis.view.app import Viewer
+from analysis.view.errors import StoreUnavailable
+from analysis.view.model import MAX_DRAWN
+from analysis.view.source import open_source
+from analysis.view.synthetic import synthetic_samples
+from analysis.view.transport import ViewServer, is_loopback
+from server.store import SQLiteStore, open_store
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _get(viewer: Viewer, path: str, **query: str) -> tuple[int, dict]:
+    r = viewer.handle(path, query, {})
+    return r.status, json.loads(r.body)
+
+
+def _run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=REPO)
+
+
+@pytest.fixture(scope="module")
+def explored(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A real (small) exploration of the scalar planner, raced by an embedded server."""
+    out = tmp_path_factory.mktemp("view") / "run"
+    done = _run("explore", "--planner", "scalar", "--max-gs", "40", "--boundary-points", "12",
+                "--out", str(out), "--quiet", "--workers", "2", timeout=240)
+    assert done.returncode == 0, done.stderr
+    return out
+
+
+# ------------------------------------------------------------------ data layer
+
+def test_viewer_follows_a_store_being_written_on_both_backends(store_url: str) -> None:
+    with open_store(store_url) as store:
+        store.record(list(synthetic_samples(500, seed=1)))
+        viewer = Viewer(store_url)
+        status, ov = _get(viewer, "/api/overview")
+        assert status == 200 and ov["samples"] == 500 and ov["store"]["ok"]
+        [ex] = ov["explorations"]
+        assert ex["samples"] == 500 and ex["rules"] == "corrected"
+        store.record(list(synthetic_samples(120, seed=2, start=2e9)))
+        viewer.refresh(force=True)
+        status, ov = _get(viewer, "/api/overview")
+        assert ov["samples"] == 620 and ov["explorations"][0]["samples"] == 620
+        status, view = _get(viewer, "/api/exploration", id=ex["id"])
+        assert status == 200 and view["samples"] == 620
+        assert sum(s + f for s, f in view["phases"].values()) == 620
+        drawn = sum(len(t["x"]) for t in view["figures"]["space3d"]["data"][:2])
+        assert drawn == 620 and not view["downsampled"]
+        viewer.close()
+
+
+def test_the_viewer_cannot_write_the_store(store_url: str, tmp_path: Path) -> None:
+    with open_store(store_url) as store:
+        store.record(list(synthetic_samples(50)))
+    before = (hashlib.sha256(Path(store_url).read_bytes()).hexdigest()
+              if "://" not in store_url else None)
+    viewer = Viewer(store_url)
+    _get(viewer, "/api/overview")
+    source = viewer._source
+    assert source is not None
+    if source.backend == "sqlite":
+        with pytest.raises(sqlite3.OperationalError, match="readonly"):
+            source._conn.execute("DELETE FROM samples")  # type: ignore[attr-defined]
+    else:
+        import psycopg
+
+        with pytest.raises(psycopg.errors.ReadOnlySqlTransaction):
+            source._conn.execute("DELETE FROM samples")  # type: ignore[attr-defined]
+        source._conn.rollback()  # type: ignore[attr-defined]
+    viewer.close()
+    with open_store(store_url) as store:
+        assert store.count() == 50
+    if before is not None:
+        assert hashlib.sha256(Path(store_url).read_bytes()).hexdigest() == before
+
+
+def test_large_explorations_are_downsampled_for_drawing_only(tmp_path: Path) -> None:
+    path = tmp_path / "big.sqlite"
+    with SQLiteStore(path) as store:
+        store.record(list(synthetic_samples(3 * MAX_DRAWN)))
+    viewer = Viewer(str(path))
+    _, view = _get(viewer, "/api/exploration", id="synthetic-scalar-pass")
+    drawn = sum(len(t["x"]) for t in view["figures"]["space3d"]["data"][:2])
+    assert view["downsampled"] and view["samples"] == 3 * MAX_DRAWN
+    assert drawn == view["drawn"] and 0.8 * MAX_DRAWN < drawn < 1.2 * MAX_DRAWN
+    assert view["successes"] == sum(s for s, _ in view["phases"].values())
+    # The estimate uses every sample: the synthetic boundary is a known plane.
+    from sembas_client.volume import volume_points
+
+    probe = np.array([0.001, 0, 0]) + volume_points(3, 20000, 1) * np.array([0.999, 1, 1])
+    truth = float(np.mean(probe[:, 0] + 0.5 * probe[:, 1] - probe[:, 2] > 0.2))
+    assert abs(view["volume"]["knn"] - truth) < 0.05
+
+
+def test_bad_stores_are_refused_with_a_clear_reason(tmp_path: Path) -> None:
+    junk = tmp_path / "junk.sqlite"
+    junk.write_text("not a database " * 100)
+    other = tmp_path / "other.sqlite"
+    with sqlite3.connect(other) as conn:
+        conn.execute("CREATE TABLE things (a)")
+    partial = tmp_path / "partial.sqlite"
+    with sqlite3.connect(partial) as conn:
+        conn.execute("CREATE TABLE samples (id TEXT, weights TEXT)")
+    cases = {tmp_path / "missing.sqlite": "no sample store at",
+             junk: "is not a SQLite database", other: "not a racebound sample store",
+             partial: "lacks created_at", tmp_path: "is not a file"}
+    for target, message in cases.items():
+        with pytest.raises(StoreUnavailable, match=message):
+            Viewer(str(target))
+    with pytest.raises(StoreUnavailable, match="unsupported store URL"):
+        open_source("mysql://somewhere/db")
+    assert not (tmp_path / "missing.sqlite").exists()
+    assert junk.read_text() == "not a database " * 100
+
+
+def test_a_run_directory_without_a_store_yet_is_waited_for(tmp_path: Path) -> None:
+    viewer = Viewer(str(tmp_path / "samples.sqlite"), tmp_path, wait_for_store=True)
+    _, ov = _get(viewer, "/api/overview")
+    assert not ov["store"]["ok"] and "no sample store at" in ov["store"]["message"]
+    status, err = _get(viewer, "/api/sample", id="abc")
+    assert status == 503 and err["error"] == "bad_store"
+    with SQLiteStore(tmp_path / "samples.sqlite") as store:
+        store.record(list(synthetic_samples(30)))
+    viewer.refresh(force=True)
+    _, ov = _get(viewer, "/api/overview")
+    assert ov["store"]["ok"] and ov["samples"] == 30
+    viewer.close()
+
+
+def test_rule_sets_are_read_when_the_store_has_them_and_compared(tmp_path: Path) -> None:
+    path = tmp_path / "rules.sqlite"
+    with SQLiteStore(path) as store:
+        store.record(list(synthetic_samples(400, "a-scalar", planner="scalar", seed=1)))
+        store.record(list(synthetic_samples(400, "a-vector", planner="vector", seed=2)))
+        store.record(list(synthetic_samples(400, "b-scalar", planner="scalar", seed=3)))
+    with sqlite3.connect(path) as conn:  # a store from after rule sets landed
+        conn.execute("ALTER TABLE samples ADD COLUMN rules TEXT")
+        conn.execute("UPDATE samples SET rules = 'authors' WHERE exploration != 'b-scalar'")
+    viewer = Viewer(str(path))
+    _, ov = _get(viewer, "/api/overview")
+    assert ov["store"]["rules_column"] and ov["rules_note"] is None
+    # A NULL rule set reads as the rule set before rule sets.
+    assert {e["id"]: e["rules"] for e in ov["explorations"]} == {
+        "a-scalar": "authors", "a-vector": "authors", "b-scalar": "corrected"}
+    _, ov = _get(viewer, "/api/overview", rules="authors")
+    assert sorted(e["id"] for e in ov["explorations"]) == ["a-scalar", "a-vector"]
+    _, cmp = _get(viewer, "/api/compare")
+    [env] = cmp["envelopes"]
+    assert env["rules"] == "authors" and env["method"] == "1-NN"
+    assert abs(env["both"] + env["only_scalar"] + env["only_vector"] + env["neither"] - 1) < 1e-9
+    assert env["both"] > 0.4 and env["only_scalar"] < 0.1  # the same plane, sampled twice
+    [row] = [r for r in cmp["by_rules"] if r["planner"] == "scalar"]
+    assert row["volumes"]["authors"] is not None and row["volumes"]["corrected"] is not None
+    assert len(cmp["figures"]["envelopes"]) == 1 and cmp["figures"]["rules"]
+    status, none = _get(viewer, "/api/compare", rules="nope")
+    assert status == 200 and none["explorations"] == [] and none["envelopes"] == []
+    viewer.close()
+
+
+# ------------------------------------------------------------------ real explorations
+
+def test_replays_agree_with_the_log_and_pair_with_the_nearest_other_class(explored: Path
+                                                                          ) -> None:
+    viewer = Viewer(str(explored / "samples.sqlite"), explored)
+    _, ov = _get(viewer, "/api/overview")
+    [ex] = ov["explorations"]
+    _, view = _get(viewer, "/api/exploration", id=ex["id"])
+    assert view["boundary_source"].startswith("exploration record")
+    record = json.loads((explored / f"{ex['id']}.exploration.json").read_text())
+    assert view["boundary_points"] == len(record["boundary"])
+    cones = [t for t in view["figures"]["space3d"]["data"] if t["type"] == "cone"]
+    [cone] = cones
+    lengths = np.linalg.norm(np.array([cone["u"], cone["v"], cone["w"]]), axis=0)
+    assert np.allclose(lengths, lengths[0], rtol=1e-3)
+    assert view["volume"]["stated"] == pytest.approx(record["volume"])
+
+    table = viewer.model.table
+    ids = np.array(table.ids)
+    cls = np.array(table.cls)
+    pts = np.array(table.weights)
+    for sid in (ids[cls][0], ids[~cls][-1]):
+        status, s = _get(viewer, "/api/sample", id=str(sid))
+        assert status == 200, s
+        this, other = s["this"], s["other"]
+        assert this["agrees"] and this["same_model"] and other["agrees"]
+        assert this["class"] != other["class"] and s["exploration"] == ex["id"]
+        assert len(this["rounds"]) == 30
+        # The nearest sample of the other class, by brute force.
+        mine = cls[table.index[str(sid)]]
+        scale = np.array([0.999, 1.0, 1.0])
+        d = np.linalg.norm((pts[cls != mine] - pts[table.index[str(sid)]]) / scale, axis=1)
+        assert s["distance"] == pytest.approx(d.min(), rel=1e-6)
+        assert other["id"] == ids[cls != mine][int(np.argmin(d))]
+        labels = {e["label"] for e in this["events"]}
+        assert ("passed" in labels) == this["outcome"]["passed"]
+        assert ("left the track" in labels) == this["outcome"]["out_of_bounds"]
+        assert s["differences"] and s["divergence"] is not None
+        assert len(this["figure"]["frames"]) == 30
+    status, err = _get(viewer, "/api/sample", id="0" * 32)
+    assert status == 404 and err["error"] == "unknown_sample" and "0" * 32 in err["message"]
+    status, err = _get(viewer, "/api/exploration", id="nope")
+    assert status == 404 and err["error"] == "unknown_exploration"
+    assert ex["id"] in err["message"]
+    viewer.close()
+
+
+def test_without_a_record_the_boundary_is_estimated_from_the_samples(explored: Path) -> None:
+    viewer = Viewer(str(explored / "samples.sqlite"))
+    _, ov = _get(viewer, "/api/overview")
+    _, view = _get(viewer, "/api/exploration", id=ov["explorations"][0]["id"])
+    assert view["boundary_source"] == "estimated from samples"
+    assert view["boundary_points"] > 0 and view["volume"]["stated"] is None
+    viewer.close()
+
+
+# ------------------------------------------------------------------ command line
+
+def test_view_command_reports_bad_input_in_one_line(explored: Path, tmp_path: Path) -> None:
+    junk = tmp_path / "junk.sqlite"
+    junk.write_bytes(b"\x00garbage" * 64)
+    store = str(explored / "samples.sqlite")
+    cases = [
+        (["--store", str(tmp_path / "none.sqlite")], "no sample store at"),
+        (["--store", str(junk)], "is not a SQLite database"),
+        ([str(tmp_path / "no-such-dir")], "no run directory"),
+        (["--store", store, "--exploration", "nope"], "no exploration 'nope'"),
+        (["--store", store, "--sample", "feedface"], "no sample 'feedface'"),
+        (["--store", store, "--host", "0.0.0.0"], "--token TOKEN or set $RACEBOUND_TOKEN"),
+        (["--store", store, "--port", "70000"], "--port must be in 0..65535"),
+    ]
+    env = {k: v for k, v in os.environ.items() if k != "RACEBOUND_TOKEN"}
+    for args, message in cases:
+        done = subprocess.run([sys.executable, "-m", "analysis", "view", *args],
+                              capture_output=True, text=True, timeout=60, cwd=REPO, env=env)
+        assert done.returncode == 2, (args, done.stderr)
+        assert message in done.stderr and "Traceback" not in done.stderr, done.stderr
+        assert len(done.stderr.strip().splitlines()) == 1, done.stderr
+    assert not (tmp_path / "none.sqlite").exists()
+
+
+def test_view_command_serves_the_page_until_terminated(explored: Path) -> None:
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "view", str(explored),
+                             "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, cwd=REPO)
+    try:
+        assert proc.stdout is not None
+        first = proc.stdout.readline()
+        assert first.startswith("racebound view: http://127.0.0.1:"), first
+        url = first.split(": ", 1)[1].strip()
+        with urllib.request.urlopen(url + "api/overview", timeout=30) as r:
+            assert json.load(r)["records"] == 1
+    finally:
+        proc.terminate()
+        assert proc.wait(timeout=30) == 0
+
+
+# ------------------------------------------------------------------ transport
+
+def test_http_transport_token_rule_and_offline_assets(explored: Path) -> None:
+    assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
+    viewer = Viewer(str(explored / "samples.sqlite"), explored, token="s3cret")
+    server = ViewServer(viewer, "127.0.0.1", 0).start_background()
+    base = server.url
+    try:
+        with pytest.raises(urllib.error.HTTPError) as denied:
+            urllib.request.urlopen(base, timeout=10)
+        assert denied.value.code == 401 and json.load(denied.value)["error"] == "unauthorized"
+        with urllib.request.urlopen(base + "?token=s3cret", timeout=10) as r:
+            page = r.read().decode()
+            cookie = r.headers["Set-Cookie"].split(";")[0]
+        assert "/static/plotly.min.js" in page and "https://" not in page
+        req = urllib.request.Request(base + "api/overview", headers={"Cookie": cookie})
+        with urllib.request.urlopen(req, timeout=10) as r:
+            assert json.load(r)["samples"] > 0
+        req = urllib.request.Request(base + "static/plotly.min.js",
+                                     headers={"Authorization": "Bearer s3cret"})
+        with urllib.request.urlopen(req, timeout=30) as r:
+            js = r.read()
+        assert len(js) > 1_000_000 and b"plotly.js" in js[:2000]
+        req = urllib.request.Request(base + "api/overview", data=b"{}",
+                                     headers={"Authorization": "Bearer s3cret"})
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(req, timeout=10)
+        assert refused.value.code == 405
+        req = urllib.request.Request(base + "nowhere", headers={"Authorization": "Bearer s3cret"})
+        with pytest.raises(urllib.error.HTTPError) as missing:
+            urllib.request.urlopen(req, timeout=10)
+        assert missing.value.code == 404 and json.load(missing.value)["error"] == "not_found"
+    finally:
+        server.stop()
