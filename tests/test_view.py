@@ -189,10 +189,10 @@ def test_replays_agree_with_the_log_and_pair_with_the_nearest_other_class(explor
     assert view["boundary_source"].startswith("exploration record")
     record = json.loads((explored / f"{ex['id']}.exploration.json").read_text())
     assert view["boundary_points"] == len(record["boundary"])
-    cones = [t for t in view["figures"]["space3d"]["data"] if t["type"] == "cone"]
-    [cone] = cones
+    [cone] = [t for t in view["figures"]["space3d"]["data"] if t["type"] == "cone"]
+    assert len(cone["u"]) == len(record["boundary"])
     lengths = np.linalg.norm(np.array([cone["u"], cone["v"], cone["w"]]), axis=0)
-    assert np.allclose(lengths, lengths[0], rtol=1e-3)
+    assert np.allclose(lengths, 1.0, atol=1e-4)  # unit normals, in weight units
     assert view["volume"]["stated"] == pytest.approx(record["volume"])
 
     table = viewer.model.table

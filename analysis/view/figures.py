@@ -76,13 +76,22 @@ def weight_space_3d(samples: PointSet, boundary: BoundarySet | None, *, title: s
             "text": ["boundary point"] * len(b), "hovertemplate": _hover(names),
             "marker": {"size": 3.5, "color": BOUNDARY, "symbol": "diamond"}})
         if len(n) == len(b):
+            tips = b + n * normal_length
+            seg = np.full((3 * len(b), 3), np.nan)
+            seg[0::3], seg[1::3] = b, tips
             data.append({
-                "type": "cone", "name": "surface normals", "showlegend": True,
-                "x": _col(b, 0), "y": _col(b, 1), "z": _col(b, 2),
-                "u": _col(n * normal_length, 0), "v": _col(n * normal_length, 1),
-                "w": _col(n * normal_length, 2), "anchor": "tail", "sizemode": "absolute",
-                "sizeref": 0.8, "showscale": False, "hoverinfo": "skip",
-                "colorscale": [[0, NORMAL], [1, NORMAL]], "opacity": 0.8})
+                "type": "scatter3d", "mode": "lines", "name": "surface normals",
+                "legendgroup": "normals", "x": _col(seg, 0), "y": _col(seg, 1),
+                "z": _col(seg, 2), "hoverinfo": "skip", "connectgaps": False,
+                "line": {"color": NORMAL, "width": 3}})
+            # Small arrowheads at the tips: the normals point from success to failure.
+            data.append({
+                "type": "cone", "name": "surface normals", "legendgroup": "normals",
+                "showlegend": False, "x": _col(tips, 0), "y": _col(tips, 1),
+                "z": _col(tips, 2), "u": _col(n, 0), "v": _col(n, 1), "w": _col(n, 2),
+                "anchor": "tip", "sizemode": "absolute", "sizeref": normal_length * 0.35,
+                "showscale": False, "hoverinfo": "skip",
+                "colorscale": [[0, NORMAL], [1, NORMAL]]})
     axis = {"range": [0, 1], "backgroundcolor": "#f6f6f6"}
     layout = {
         "title": {"text": title, "font": {"size": 14}, "x": 0.01, "xanchor": "left"}, "uirevision": uirevision,
@@ -260,7 +269,10 @@ def grouped_bars(groups: Sequence[str], series: dict[str, Sequence[float | None]
                        "margin": {"l": 50, "r": 10, "t": 40, "b": 80}, "uirevision": "keep"}}
 
 
-def _col(arr: np.ndarray, i: int, digits: int = 5) -> list[float]:
+def _col(arr: np.ndarray, i: int, digits: int = 5) -> list[float | None]:
     if arr.ndim != 2 or arr.shape[0] == 0 or i >= arr.shape[1]:
         return []
-    return np.round(arr[:, i].astype(float), digits).tolist()
+    values = np.round(arr[:, i].astype(float), digits)
+    if np.isnan(values).any():  # gaps between line segments: JSON null
+        return [None if v != v else v for v in values.tolist()]
+    return values.tolist()  # type: ignore[no-any-return]

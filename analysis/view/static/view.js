@@ -9,7 +9,7 @@
     filters: Object.fromEntries(FILTERS.map(f => [f, params.get(f) || ""])),
     exploration: params.get("exploration") || null,
     sample: params.get("sample") || null,
-    shownSamples: -1, shownVersion: -1, compareVersion: -1, busy: false,
+    shownSamples: -1, shownVersion: -1, compareVersion: -1, busy: false, drawing: false,
   };
   window.racebound = state; // for tests and the curious
 
@@ -195,9 +195,11 @@
     if (!state.exploration) return;
     const mine = ov.explorations.find(e => e.id === state.exploration);
     if (!mine && ov.samples && !ov.explorations.length) return;
+    if (state.drawing) return;  // the counts above stay live while plots redraw
     if (!mine || mine.samples !== state.shownSamples || ov.version !== state.shownVersion) {
-      await loadExploration();
-      state.shownVersion = ov.version;
+      state.drawing = true;
+      loadExploration().then(() => { state.shownVersion = ov.version; setError("view", null); })
+        .catch(e => setError("view", e.message)).finally(() => { state.drawing = false; });
     }
   }
 
@@ -244,11 +246,13 @@
     try {
       const ov = await getJSON(`/api/overview?${query()}`);
       renderFilters(ov.options); renderHeader(ov);
-      try {
-        if (document.body.dataset.page === "compare") await tickCompare(ov);
-        else await tickExplorations(ov);
-        setError("view", null);
-      } catch (e) { setError("view", e.message); }
+      if (document.body.dataset.page === "compare") {
+        if (!state.drawing) {
+          state.drawing = true;
+          tickCompare(ov).then(() => setError("view", null))
+            .catch(e => setError("view", e.message)).finally(() => { state.drawing = false; });
+        }
+      } else await tickExplorations(ov);
       $("live").textContent = ov.store.ok ? "● live" : "○ waiting for the store";
     } catch (e) {
       setError("store", e.message); $("live").textContent = "○ " + (e.code || "error");
