@@ -150,3 +150,28 @@ def edge_case(title: str, success: Replay, failure: Replay, metric: str) -> byte
         ax.legend(fontsize=7, loc="lower left")
     fig.suptitle(title, fontsize=9)
     return png(fig)
+
+
+def boundary_view_3d(view: ExplorationView, max_drawn: int = 6000) -> dict[str, Any]:
+    """The viewer's rotatable 3D view of one exploration (plotly figure dict), in weight
+    units: samples by class, boundary points and surface normals. At most ``max_drawn``
+    samples are drawn (an even subset), so a report of a huge log stays small."""
+    from .view.figures import BoundarySet, PointSet, weight_space_3d
+
+    dom = view.domain
+    pts = dom.to_weights(view.points) if len(view.points) else np.empty((0, view.dims))
+    keep = np.arange(len(pts))
+    if len(keep) > max_drawn:
+        keep = np.linspace(0, len(pts) - 1, max_drawn).astype(int)
+    phases = [view.phases[i] if i < len(view.phases) else "?" for i in keep]
+    samples = PointSet(pts[keep], view.classes[keep], phases, [None] * len(keep))
+    boundary = None
+    if len(view.boundary_points):
+        b = dom.to_weights(view.boundary_points)
+        if len(view.surface) == len(view.boundary_points):
+            n = view.surface / np.subtract(dom.upper, dom.lower)
+            n = n / np.linalg.norm(n, axis=1, keepdims=True).clip(1e-12)
+        else:
+            n = np.empty((0, view.dims))
+        boundary = BoundarySet(b, n, estimated=False)
+    return weight_space_3d(samples, boundary, title=view.name, uirevision=view.name)

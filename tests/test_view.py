@@ -310,3 +310,23 @@ def test_http_transport_token_rule_and_offline_assets(explored: Path) -> None:
         assert missing.value.code == 404 and json.load(missing.value)["error"] == "not_found"
     finally:
         server.stop()
+
+
+# ------------------------------------------------------------------ static report
+
+def test_the_report_embeds_the_interactive_3d_view_self_contained(explored: Path,
+                                                                   tmp_path: Path) -> None:
+    from analysis.report import build_report
+
+    record = next(explored.glob("*.exploration.json"))
+    html_path, _, rep = build_report([record], tmp_path, edge_cases=0, explain=False)
+    page = html_path.read_text()
+    assert len(rep.interactive) == 1 and "Plotly.newPlot('iview1'" in page
+    assert "<script src" not in page and "plotly.js" in page[:200_000]
+    spec = page.split("<div id='iview1'", 1)[1].split("var f=", 1)[1].split(
+        ";Plotly.newPlot", 1)[0]
+    fig = json.loads(spec.replace("<\\/", "</"))
+    kinds = [t["type"] for t in fig["data"]]
+    assert kinds.count("scatter3d") == 4 and "cone" in kinds  # classes, boundary, normals
+    boundary = json.loads(record.read_text())["boundary"]
+    assert len(fig["data"][2]["x"]) == len(boundary)

@@ -41,13 +41,9 @@ def _axis_names(dims: int) -> tuple[str, ...]:
     return AXES if dims == 3 else tuple(f"θ{i + 1}" for i in range(dims))
 
 
-def _hover(names: Sequence[str]) -> str:
+def _hover(names: Sequence[str], extra: str = "%{text}") -> str:
     coords = "<br>".join(f"{n} %{{{c}:.4f}}" for n, c in zip(names, "xyz"))
-    return coords + "<br>%{text}<extra>%{fullData.name}</extra>"
-
-
-def _label(phase: str | None, sample_id: str | None) -> str:
-    return f"phase {phase or '?'}" + (f"<br>sample {sample_id[:12]}" if sample_id else "")
+    return f"{coords}<br>{extra}<extra>%{{fullData.name}}</extra>"
 
 
 def weight_space_3d(samples: PointSet, boundary: BoundarySet | None, *, title: str = "",
@@ -64,8 +60,8 @@ def weight_space_3d(samples: PointSet, boundary: BoundarySet | None, *, title: s
         data.append({
             "type": "scatter3d", "mode": "markers", "name": f"{label} ({len(pts)})",
             "x": _col(pts, 0), "y": _col(pts, 1), "z": _col(pts, 2), "customdata": ids,
-            "text": [_label(p, i) for p, i in zip(phases, ids)],
-            "hovertemplate": _hover(names),
+            "text": phases, "hovertemplate": _hover(names, "phase %{text}" + (
+                "<br>%{customdata}" if any(ids) else "")),
             "marker": {"size": 3, "color": colour, "opacity": 0.8}})
     if boundary is not None and len(boundary.points):
         b, n = boundary.points, boundary.normals

@@ -11,7 +11,6 @@ every sample.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
@@ -89,27 +88,33 @@ class SampleTable:
         """Append rows (already-seen ids are skipped); returns how many were new."""
         cols = {name: i for i, name in enumerate(batch.columns)}
         has_rules = "rules" in cols
+        c_id, c_metrics, c_exp, c_scen, c_plan = (cols["id"], cols["metrics"],
+                                                  cols["exploration"], cols["scenario"],
+                                                  cols["planner"])
+        c_w, c_phase, c_created = cols["weights"], cols["phase"], cols["created_at"]
+        c_rules = cols.get("rules")
         added = 0
         for row in batch.rows:
-            sid = row[cols["id"]]
+            sid = row[c_id]
             if sid in self.index:
                 continue
-            metrics = row[cols["metrics"]]
+            metrics = row[c_metrics]
             metric = str(metrics[0]) if metrics else "pass"
-            rules = (row[cols["rules"]] if has_rules else None) or RULES_WHEN_ABSENT
-            key = (row[cols["exploration"]] or NO_LABEL, str(row[cols["scenario"]]),
-                   str(row[cols["planner"]]), metric, str(rules))
+            rules = (row[c_rules] if has_rules and c_rules is not None else None
+                     ) or RULES_WHEN_ABSENT
+            key = (row[c_exp] or NO_LABEL, str(row[c_scen]), str(row[c_plan]), metric,
+                   str(rules))
             group = self.groups.get(key)
             if group is None:
                 group = self.groups[key] = Group(key)
+            column = cols.get(f"cls_{metric}", cols["cls_pass"])
             self.index[sid] = len(self.ids)
             group.rows.append(len(self.ids))
             self.ids.append(sid)
-            self.weights.append(tuple(float(w) for w in row[cols["weights"]]))
-            column = f"cls_{metric}" if f"cls_{metric}" in cols else "cls_pass"
-            self.cls.append(bool(row[cols[column]]))
-            self.phase.append(str(row[cols["phase"]] or "–"))
-            self.created.append(float(row[cols["created_at"]] or 0.0))
+            self.weights.append(row[c_w])
+            self.cls.append(bool(row[column]))
+            self.phase.append(str(row[c_phase] or "–"))
+            self.created.append(float(row[c_created] or 0.0))
             self.group_of.append(group)
             added += 1
         if added:
@@ -168,18 +173,40 @@ class ViewModel:
                                  + (f" (known: {shown})" if known else " (it has no samples)"))
 
     def arrays(self, group: Group) -> Arrays:
-        def build() -> Arrays:
-            t = self.table
-            rows = group.rows
-            dims = max((len(t.weights[i]) for i in rows), default=3)
-            pts = np.array([t.weights[i] for i in rows if len(t.weights[i]) == dims],
-                           dtype=float).reshape(-1, dims)
-            keep = [i for i in rows if len(t.weights[i]) == dims]
-            ids = [t.ids[i] for i in keep]
-            return Arrays(ids, pts, np.array([t.cls[i] for i in keep], dtype=bool),
-                          [t.phase[i] for i in keep],
-                          np.array([_draw_key(s) for s in ids], dtype=float))
-        return group.cached("arrays", build)  # type: ignore[no-any-return]
+        """The group's samples as arrays, extended by the rows added since the last call
+        (rows whose weights have another length than the group's first are left out)."""
+        hit = group.cache.get("arrays")
+        seen, old = hit if hit is not None else (0, None)
+        if old is not None and seen == len(group.rows):
+            return old  # type: ignore[no-any-return]
+        t = self.table
+        tail = group.rows[seen:]
+        dims = old.points.shape[1] if old is not None else (
+            len(t.weights[tail[0]]) if tail else 3)
+        keep = [i for i in tail if len(t.weights[i]) == dims]
+        ids = [t.ids[i] for i in keep]
+        pts = np.array([t.weights[i] for i in keep], dtype=float).reshape(-1, dims)
+        cls = np.array([t.cls[i] for i in keep], dtype=bool)
+        keys = np.array([_draw_key(sid) for sid in ids], dtype=float)
+        phases = [t.phase[i] for i in keep]
+        if old is not None:
+            ids, phases = old.ids + ids, old.phases + phases
+            pts = np.concatenate([old.points, pts])
+            cls = np.concatenate([old.classes, cls])
+            keys = np.concatenate([old.draw_key, keys])
+        arr = Arrays(ids, pts, cls, phases, keys)
+        group.cache["arrays"] = (len(group.rows), arr)
+        return arr
+
+    def running_knn(self, group: Group) -> "RunningKnn":
+        """The group's 1-NN volume, brought up to date with its new samples."""
+        arr = self.arrays(group)
+        hit = group.cache.get("running_knn")
+        state: RunningKnn = hit[1] if hit is not None else RunningKnn(
+            *self._domain_box(arr))
+        state.extend(arr.points, arr.classes)
+        group.cache["running_knn"] = (len(group.rows), state)
+        return state
 
     def summaries(self, filters: Mapping[str, str] | None = None) -> list[dict[str, Any]]:
         wanted = _filters(filters)
@@ -240,8 +267,8 @@ class ViewModel:
         def build() -> dict[str, Any]:
             gs = np.array([p == "GS" for p in arr.phases], dtype=bool)
             gs_share = float(arr.classes[gs].mean()) if gs.any() else None
-            return {"knn": _knn_volume(arr.points, arr.classes, self._domain_box(arr)),
-                    "gs_share": gs_share, "gs_samples": int(gs.sum())}
+            return {"knn": self.running_knn(group).value, "gs_share": gs_share,
+                    "gs_samples": int(gs.sum())}
         values = dict(group.cached("volume", build))
         values["stated"] = float(rec.record.volume) if rec is not None else None
         values["stated_phase"] = rec.record.phase if rec is not None else None
@@ -249,21 +276,9 @@ class ViewModel:
 
     def running_volume(self, group: Group) -> dict[str, tuple[list[int], list[float]]]:
         """GS success share as global-search samples came in, and the 1-NN volume of the
-        samples so far at up to ~40 sample counts (multiples of a power of two, so the
-        values computed at earlier updates are reused)."""
+        samples so far (kept up to date incrementally, at most ~60 points drawn)."""
         arr = self.arrays(group)
-        n = len(arr.ids)
-        memo: dict[int, float] = group.cache.setdefault("knn_memo", (0, {}))[1]
-        step = 2 ** max(0, math.ceil(math.log2(max(n, 1) / 40)))
-        counts = list(range(step, n + 1, step)) or ([n] if n else [])
-        if counts and counts[-1] != n:
-            counts.append(n)
-        box = self._domain_box(arr)
-        knn = []
-        for c in counts:
-            if c not in memo:
-                memo[c] = _knn_volume(arr.points[:c], arr.classes[:c], box, probes=500) or 0.0
-            knn.append(memo[c])
+        counts, values = self.running_knn(group).series(60)
         gs = np.flatnonzero(np.array([p == "GS" for p in arr.phases], dtype=bool))
         series: dict[str, tuple[list[int], list[float]]] = {}
         if len(gs):
@@ -271,7 +286,7 @@ class ViewModel:
             pick = np.unique(np.linspace(0, len(gs) - 1, min(len(gs), 60)).astype(int))
             series["GS success share"] = ((gs[pick] + 1).tolist(), share[pick].round(4).tolist())
         if counts:
-            series["1-NN volume of the samples so far"] = (counts, [round(v, 4) for v in knn])
+            series["1-NN volume of the samples so far"] = (counts, values)
         return series
 
     def _domain_box(self, arr: Arrays) -> tuple[np.ndarray, np.ndarray]:
@@ -432,6 +447,53 @@ class ViewModel:
         return pts, inside, " / ".join(dict.fromkeys(methods))
 
 
+class RunningKnn:
+    """The 1-NN success volume of a growing sample set, updated incrementally: for fixed
+    seeded probe points it keeps the nearest sample's distance and class, so adding k
+    samples costs probes x k distances, and the value after every CHUNK samples is kept
+    for the running chart. Equal to a 1-NN classifier fitted on the samples so far."""
+
+    CHUNK = 64
+
+    def __init__(self, lo: np.ndarray, hi: np.ndarray, probes: int = 1000) -> None:
+        from sembas_client.volume import volume_points
+
+        self.lo, self.scale = lo, hi - lo
+        self.probes = volume_points(len(lo), probes, 42)  # normalised
+        self.best = np.full(probes, np.inf)
+        self.best_cls = np.zeros(probes, dtype=bool)
+        self.seen = 0
+        self.history: list[tuple[int, float]] = []
+
+    @property
+    def value(self) -> float | None:
+        return float(self.best_cls.mean()) if self.seen else None
+
+    def extend(self, points: np.ndarray, classes: np.ndarray) -> None:
+        while self.seen < len(points):
+            pending = len(points) - self.seen
+            # Many pending samples (a first load): bigger chunks, still ~64 chart points.
+            size = self.CHUNK * max(1, pending // (64 * self.CHUNK))
+            end = min(len(points), (self.seen // size + 1) * size)
+            chunk = (points[self.seen:end] - self.lo) / self.scale
+            dist, j = cKDTree(chunk).query(self.probes, k=1)
+            closer = dist < self.best
+            self.best[closer] = dist[closer]
+            self.best_cls[closer] = classes[self.seen:end][np.asarray(j)[closer]]
+            self.seen = end
+            if end % self.CHUNK == 0:
+                self.history.append((end, float(self.best_cls.mean())))
+
+    def series(self, points: int) -> tuple[list[int], list[float]]:
+        pairs = list(self.history)
+        if self.seen and (not pairs or pairs[-1][0] != self.seen):
+            pairs.append((self.seen, float(self.best_cls.mean())))
+        if len(pairs) > points:
+            pick = np.unique(np.linspace(0, len(pairs) - 1, points).astype(int))
+            pairs = [pairs[i] for i in pick]
+        return [c for c, _ in pairs], [round(v, 4) for _, v in pairs]
+
+
 def _filters(filters: Mapping[str, str] | None) -> dict[str, str]:
     wanted = {k: v for k, v in (filters or {}).items() if v}
     bad = [k for k in wanted if k not in FILTERS]
@@ -469,7 +531,8 @@ def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
     fail = np.flatnonzero(~arr.classes)
     if not len(succ) or not len(fail):
         return None
-    succ = succ[:MAX_BOUNDARY]
+    if len(succ) > MAX_BOUNDARY:  # a stable subset, as for the samples drawn
+        succ = succ[np.argsort(arr.draw_key[succ], kind="stable")[:MAX_BOUNDARY]]
     _, j = cKDTree(arr.points[fail]).query(arr.points[succ], k=1)
     normals = arr.points[fail[np.asarray(j)]] - arr.points[succ]
     normals /= np.linalg.norm(normals, axis=1, keepdims=True).clip(1e-12)

@@ -79,12 +79,24 @@ def open_source(target: str | os.PathLike[str]) -> StoreSource:
     return SQLiteSource(Path(text))
 
 
-def _decode(columns: Sequence[str], raw: Sequence[Any]) -> tuple[Any, ...]:
-    out = list(raw)
-    for name in ("weights", "metrics"):
-        i = columns.index(name)
-        out[i] = tuple(json.loads(out[i])) if out[i] else ()
-    return tuple(out)
+def _decode_all(columns: Sequence[str], raw: Sequence[Sequence[Any]]) -> list[tuple[Any, ...]]:
+    """Rows with their JSON ``weights`` and ``metrics`` decoded: the weights of all rows
+    in one ``json.loads`` (per-row calls dominate reading 100,000 rows), metrics memoised
+    (an exploration repeats one list)."""
+    if not raw:
+        return []
+    wi, mi = columns.index("weights"), columns.index("metrics")
+    weights = json.loads("[" + ",".join(r[wi] or "[]" for r in raw) + "]")
+    memo: dict[str, tuple[Any, ...]] = {}
+    out = []
+    for r, w in zip(raw, weights):
+        row = list(r)
+        m = row[mi] or "[]"
+        if m not in memo:
+            memo[m] = tuple(json.loads(m))
+        row[wi], row[mi] = tuple(w), memo[m]
+        out.append(tuple(row))
+    return out
 
 
 def _check_columns(found: set[str], where: str) -> tuple[str, ...]:
@@ -134,7 +146,7 @@ class SQLiteSource(StoreSource):
                           "ORDER BY rowid", (self._last_rowid,))
         if raw:
             self._last_rowid = int(raw[-1][0])
-        return Rows(self.columns, [_decode(self.columns, r[1:]) for r in raw])
+        return Rows(self.columns, _decode_all(self.columns, [r[1:] for r in raw]))
 
     def fetch_sample(self, sample_id: str) -> dict[str, Any] | None:
         rows = self._query("SELECT s.*, o.features FROM samples s LEFT JOIN samples o "
@@ -215,7 +227,7 @@ class PostgresSource(StoreSource):
             self._since = latest if self._since is None else max(self._since, latest)
         elif self._since is None:
             self._since = 0.0
-        return Rows(self.columns, [_decode(self.columns, r) for r in fresh])
+        return Rows(self.columns, _decode_all(self.columns, fresh))
 
     def fetch_sample(self, sample_id: str) -> dict[str, Any] | None:
         rows = self._query("SELECT s.*, o.features AS origin_features FROM samples s LEFT JOIN "

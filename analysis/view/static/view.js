@@ -3,7 +3,7 @@
 "use strict";
 (function () {
   const FILTERS = ["scenario", "planner", "metric", "rules"];
-  const POLL_MS = 1000;
+  const POLL_MS = 500;
   const params = new URLSearchParams(location.search);
   const state = {
     filters: Object.fromEntries(FILTERS.map(f => [f, params.get(f) || ""])),
@@ -132,6 +132,8 @@
     await Promise.all(["space3d", "projections", "phases", "volume"].map(
       id => draw(id, ex.figures[id], stamp)));
     attachClicks("space3d"); attachClicks("projections");
+    // Time from navigation start to the first complete drawing (bench/view.py reads it).
+    if (state.firstPaintMs === undefined) state.firstPaintMs = performance.now();
     state.shownSamples = ex.samples;
     document.body.dataset.samples = String(ex.samples);
   }
