@@ -57,7 +57,7 @@ def test_viewer_follows_a_store_being_written_on_both_backends(store_url: str) -
         status, ov = _get(viewer, "/api/overview")
         assert status == 200 and ov["samples"] == 500 and ov["store"]["ok"]
         [ex] = ov["explorations"]
-        assert ex["samples"] == 500 and ex["rules"] == "corrected"
+        assert ex["samples"] == 500 and ex["rules"] == "authors"
         store.record(list(synthetic_samples(120, seed=2, start=2e9)))
         viewer.refresh(force=True)
         status, ov = _get(viewer, "/api/overview")
@@ -153,14 +153,11 @@ def test_rule_sets_are_read_when_the_store_has_them_and_compared(tmp_path: Path)
     with SQLiteStore(path) as store:
         store.record(list(synthetic_samples(400, "a-scalar", planner="scalar", seed=1)))
         store.record(list(synthetic_samples(400, "a-vector", planner="vector", seed=2)))
-        store.record(list(synthetic_samples(400, "b-scalar", planner="scalar", seed=3)))
-    with sqlite3.connect(path) as conn:  # a store from after rule sets landed
-        conn.execute("ALTER TABLE samples ADD COLUMN rules TEXT")
-        conn.execute("UPDATE samples SET rules = 'authors' WHERE exploration != 'b-scalar'")
+        store.record(list(synthetic_samples(400, "b-scalar", planner="scalar", seed=3,
+                                            rules="corrected")))
     viewer = Viewer(str(path))
     _, ov = _get(viewer, "/api/overview")
     assert ov["store"]["rules_column"] and ov["rules_note"] is None
-    # A NULL rule set reads as the rule set before rule sets.
     assert {e["id"]: e["rules"] for e in ov["explorations"]} == {
         "a-scalar": "authors", "a-vector": "authors", "b-scalar": "corrected"}
     _, ov = _get(viewer, "/api/overview", rules="authors")
@@ -175,6 +172,19 @@ def test_rule_sets_are_read_when_the_store_has_them_and_compared(tmp_path: Path)
     assert len(cmp["figures"]["envelopes"]) == 1 and cmp["figures"]["rules"]
     status, none = _get(viewer, "/api/compare", rules="nope")
     assert status == 200 and none["explorations"] == [] and none["envelopes"] == []
+    viewer.close()
+
+
+def test_a_store_from_before_rule_sets_reads_as_corrected(tmp_path: Path) -> None:
+    path = tmp_path / "old.sqlite"
+    with SQLiteStore(path) as store:
+        store.record(list(synthetic_samples(100)))
+    with sqlite3.connect(path) as conn:  # the schema before the rules column
+        conn.execute("ALTER TABLE samples DROP COLUMN rules")
+    viewer = Viewer(str(path))
+    _, ov = _get(viewer, "/api/overview")
+    assert not ov["store"]["rules_column"] and "'corrected'" in ov["rules_note"]
+    assert [e["rules"] for e in ov["explorations"]] == ["corrected"]
     viewer.close()
 
 

@@ -186,6 +186,16 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
         wait_for("the rule-set chart", lambda: painted(browser, "rules-0"))
         check_not_blank(browser, "rules-0", shots, "compare-rules")
         browser.save_screenshot(str(shots / "compare.png"))
+        # The static report's interactive 3D view, opened from the file (no server).
+        from analysis.report import build_report
+
+        html_path, _, _ = build_report(list(run.glob("*.exploration.json")), tmp_path / "rep",
+                                       edge_cases=0, explain=False)
+        browser.get(html_path.resolve().as_uri())
+        wait_for("the report's 3D view", lambda: browser.execute_script(
+            "const d = document.getElementById('iview1'); return !!(d && d._fullLayout && d.querySelector('canvas'))"))
+        time.sleep(1.0)
+        check_not_blank(browser, "iview1", shots, "report-3d")
     finally:
         if explore is not None and explore.poll() is None:
             explore.terminate()

@@ -18,7 +18,7 @@ SPLIT = 0.2
 def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
                       scenario: str = "inside_edge", planner: str = "scalar",
                       metric: str = "pass", seed: int = 0, start: float | None = None,
-                      ) -> Iterator[Sample]:
+                      rules: str = "authors") -> Iterator[Sample]:
     """``count`` rows: 5 % GS (uniform), 5 % SS, the rest BE within 0.05 of the plane."""
     rng = np.random.default_rng(seed)
     t0 = time.time() if start is None else start
@@ -36,7 +36,7 @@ def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
         yield Sample(
             id=Sample.new_id(), created_at=t0 + k * 1e-3,
             cache_key=cache_key("synthetic", scenario, planner, None, "radial", weights,
-                                [metric], False),
+                                [metric], False, rules),
             fingerprint="synthetic", client="bench", request_id=str(k),
             exploration=exploration, phase=phase, scenario=scenario, planner=planner,
             solver=None, cost_structure="radial", weights=weights, metrics=(metric,),
@@ -45,4 +45,4 @@ def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
             cls_collision=ok if metric == "collision" else True, decided=(metric,),
             stopped_early=True, passed=ok, out_of_bounds=False, collision=False,
             min_distance=1.0, lead_fraction=0.5, realised_costs=(0.0, 0.0, 0.0),
-            adjustments=0, duration_ms=1.0)
+            adjustments=0, duration_ms=1.0, rules=rules)
