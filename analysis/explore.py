@@ -240,6 +240,11 @@ def json_dump(data: Any) -> str:
     return json.dumps(data, indent=2, sort_keys=True)
 
 
+#: Seconds between record checkpoints of a running ``racebound explore``: a crash loses
+#: at most this much, and ``racebound view`` shows the boundary halfspaces while it runs.
+EXPLORE_CHECKPOINT_S = 5.0
+
+
 def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], workers: int | None,
                 quiet: bool = False, samples_budget: int | None = None) -> tuple[
                     ExplorationRecord, ExplorationFiles, RemoteResult, float]:
@@ -248,7 +253,8 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
     start = time.perf_counter()
     result, files = asyncio.run(explore_many([spec], out_dir, urls=urls, workers=workers,
                                              token=_env_token(), on_progress=bar,
-                                             samples_budget=samples_budget))
+                                             samples_budget=samples_budget,
+                                             checkpoint_s=EXPLORE_CHECKPOINT_S))
     bar.close()
     return result.records[spec.name], files[spec.name], result, time.perf_counter() - start
 

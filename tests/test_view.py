@@ -175,6 +175,22 @@ def test_rule_sets_are_read_when_the_store_has_them_and_compared(tmp_path: Path)
     viewer.close()
 
 
+def test_a_sample_is_replayed_from_a_postgresql_store(pg_dsn: str) -> None:
+    with open_store(pg_dsn) as store:
+        store.record(list(synthetic_samples(200, seed=4)))
+    viewer = Viewer(pg_dsn)
+    sid = viewer.model.table.ids[150]
+    status, s = _get(viewer, "/api/sample", id=sid)
+    assert status == 200, s
+    # Synthetic rows were never raced: the replay runs the real race at those weights
+    # and says the model is not the one that logged them.
+    assert s["this"]["id"] == sid and not s["this"]["same_model"]
+    assert s["other"]["class"] != s["this"]["class"] and len(s["this"]["rounds"]) == 30
+    status, err = _get(viewer, "/api/sample", id="nope")
+    assert status == 404 and err["error"] == "unknown_sample"
+    viewer.close()
+
+
 def test_a_store_from_before_rule_sets_reads_as_corrected(tmp_path: Path) -> None:
     path = tmp_path / "old.sqlite"
     with SQLiteStore(path) as store:

@@ -87,6 +87,7 @@ def check_not_blank(driver: Any, element_id: str, shots: Path, name: str) -> Non
     from matplotlib.image import imread
 
     element = driver.find_element("id", element_id)
+    driver.execute_script("arguments[0].scrollIntoView({block: 'center'})", element)
     png = element.screenshot_as_png
     (shots / f"{name}.png").write_bytes(png)
     pixels = imread(io.BytesIO(png), format="png")[..., :3]

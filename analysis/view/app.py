@@ -230,7 +230,8 @@ class Viewer:
     def exploration(self, exploration: str, highlight: str | None = None) -> dict[str, Any]:
         self.refresh()
         with self._lock:
-            self._require_store() if not len(self.model.table) else None
+            if not len(self.model.table):
+                self._require_store()  # an unreadable store says so, not "unknown"
             return self.model.exploration(exploration, highlight)
 
     def compare(self, filters: Mapping[str, str]) -> dict[str, Any]:

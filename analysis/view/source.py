@@ -198,6 +198,10 @@ class PostgresSource(StoreSource):
         return conn
 
     def _query(self, sql: str, args: Sequence[Any]) -> list[Any]:
+        return self._query_named(sql, args)[0]
+
+    def _query_named(self, sql: str, args: Sequence[Any]) -> tuple[list[Any], list[str]]:
+        """Rows and column names of one read-only transaction."""
         psycopg = self._psycopg
         with self._lock:
             try:
@@ -205,10 +209,10 @@ class PostgresSource(StoreSource):
                     self._conn = self._connect()
                 cur = self._conn.cursor()
                 cur.execute(sql, tuple(args))
-                self._description = [d[0] for d in cur.description or ()]
+                names = [d[0] for d in cur.description or ()]
                 rows = list(cur.fetchall())
                 self._conn.rollback()  # end the read-only transaction
-                return rows
+                return rows, names
             except psycopg.Error as exc:
                 if not self._conn.broken:
                     self._conn.rollback()
@@ -230,11 +234,12 @@ class PostgresSource(StoreSource):
         return Rows(self.columns, _decode_all(self.columns, fresh))
 
     def fetch_sample(self, sample_id: str) -> dict[str, Any] | None:
-        rows = self._query("SELECT s.*, o.features AS origin_features FROM samples s LEFT JOIN "
-                           "samples o ON s.cached_from = o.id WHERE s.id = %s", (sample_id,))
+        rows, names = self._query_named(
+            "SELECT s.*, o.features AS origin_features FROM samples s LEFT JOIN samples o "
+            "ON s.cached_from = o.id WHERE s.id = %s", (sample_id,))
         if not rows:
             return None
-        row = dict(zip(self._description, rows[0]))
+        row = dict(zip(names, rows[0]))
         if row.get("features") is None:
             row["features"] = row.get("origin_features")
         row.pop("origin_features", None)
