@@ -38,6 +38,8 @@ class Sample:
 
     ``cached_from`` is the id of the row whose race answered this request from the log
     (then ``features`` is None here and read from that row); None for a race that ran.
+    ``rules`` is the rule set the race followed; rows written before rule sets existed
+    read as ``"corrected"`` (today's name for the model they ran).
     """
 
     id: str
@@ -79,14 +81,14 @@ class Sample:
 
 def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
               cost_structure: str, weights: Sequence[float], metrics: Sequence[str],
-              features: bool, rules: str) -> str:
-    """Hash of everything that determines a race's answer; weights compared exactly
-    (``float.hex``), metrics in canonical order. ``fingerprint`` is the model's under
-    ``rules``; the rule set is in the key too, so no request is ever answered by a race
-    of another rule set."""
+              features: bool, rules: str = "authors") -> str:
+    """Hash of everything that determines a race's answer, canonical: weights that
+    compare equal give one key (``-0.0`` is ``0.0``; ints are their float; then exact
+    ``float.hex``), metrics as a set, the features flag as a bool; the rule set is part
+    of it (an identical request under other rules is never the same answer)."""
     payload = json.dumps({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
-                          "c": cost_structure, "w": [float(w).hex() for w in weights],
-                          "m": sorted(metrics), "x": bool(features), "r": rules},
+                          "c": cost_structure, "w": [(float(w) + 0.0).hex() for w in weights],
+                          "m": sorted(set(metrics)), "x": bool(features), "r": str(rules)},
                          sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()
 
@@ -213,8 +215,9 @@ class SQLStore(SampleStore):
 
     def _create_schema(self, cur: Any) -> None:
         """Run :meth:`schema_statements` in the open transaction (committed by the
-        caller). Backends where concurrent ``IF NOT EXISTS`` can still collide serialise
-        this with a lock first."""
+        caller), then migrate an older table (adds the ``rules`` column; its rows read
+        as ``"corrected"``). Backends where concurrent ``IF NOT EXISTS`` can still
+        collide serialise this with a lock first."""
         for statement in self.schema_statements():
             cur.execute(statement)
         cur.execute("SELECT * FROM samples LIMIT 0")
