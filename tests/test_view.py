@@ -272,10 +272,11 @@ def test_view_command_reports_bad_input_in_one_line(explored: Path, tmp_path: Pa
         ([str(tmp_path / "no-such-dir")], "no run directory"),
         (["--store", store, "--exploration", "nope"], "no exploration 'nope'"),
         (["--store", store, "--sample", "feedface"], "no sample 'feedface'"),
-        (["--store", store, "--host", "0.0.0.0"], "--token TOKEN or set $RACEBOUND_TOKEN"),
+        (["--store", store, "--host", "0.0.0.0"], "--token TOKEN or $RACEBOUND_TOKEN"),
         (["--store", store, "--port", "70000"], "--port must be in 0..65535"),
     ]
-    env = {k: v for k, v in os.environ.items() if k != "RACEBOUND_TOKEN"}
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("RACEBOUND_TOKEN", "RACEBOUND_INSECURE")}
     for args, message in cases:
         done = subprocess.run([sys.executable, "-m", "analysis", "view", *args],
                               capture_output=True, text=True, timeout=60, cwd=REPO, env=env)

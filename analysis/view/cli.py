@@ -34,6 +34,10 @@ def register(sub: Any) -> None:
     p.add_argument("--token", default=None,
                    help="token the page must present (default $RACEBOUND_TOKEN); required "
                         "when --host is not a loopback address")
+    p.add_argument("--insecure", action="store_true",
+                   default=os.environ.get("RACEBOUND_INSECURE", "") not in ("", "0"),
+                   help="allow listening beyond loopback without a token (anyone who can "
+                        "reach the port can read the samples); default $RACEBOUND_INSECURE")
     p.add_argument("--exploration", default=None, metavar="ID",
                    help="open the page on this exploration")
     p.add_argument("--sample", default=None, metavar="ID",
@@ -43,7 +47,7 @@ def register(sub: Any) -> None:
 
 
 def view_command(args: argparse.Namespace) -> int:
-    from server.app import TOKEN_ENV
+    from server.app import TOKEN_ENV, reachability
 
     from ..cli import UsageError
     from .app import Viewer
@@ -54,9 +58,12 @@ def view_command(args: argparse.Namespace) -> int:
     if not 0 <= args.port <= 65535:
         raise UsageError("--port must be in 0..65535")
     token = args.token or os.environ.get(TOKEN_ENV) or None
-    if not is_loopback(args.host) and token is None:
-        raise UsageError(f"--host {args.host} is reachable from other machines: give "
-                         f"--token TOKEN or set ${TOKEN_ENV} (as for racebound serve)")
+    if token is None and not is_loopback(args.host) and not args.insecure:
+        # The rule of racebound serve: beyond loopback, a token or an explicit --insecure.
+        raise UsageError(f"--host {args.host} listens beyond loopback without a token: "
+                         f"{reachability(args.host, args.port)} could read the sample log. "
+                         f"Set a token (--token TOKEN or ${TOKEN_ENV}) or pass --insecure "
+                         "($RACEBOUND_INSECURE=1) to allow it.")
     run_dir = args.run_dir
     if run_dir is not None and not run_dir.is_dir():
         raise UsageError(f"{run_dir} is not a directory" if run_dir.exists()

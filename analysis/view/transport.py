@@ -3,7 +3,6 @@
 
 from __future__ import annotations
 
-import ipaddress
 import socket
 import sys
 import threading
@@ -11,17 +10,11 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import parse_qsl, urlsplit
 
+from server.app import is_loopback  # one loopback rule for serve and view
+
 from .app import Response, Viewer
 
-
-def is_loopback(host: str) -> bool:
-    """True for addresses only this machine can reach (``localhost`` included)."""
-    if host == "localhost":
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False
+__all__ = ["ViewServer", "is_loopback"]
 
 
 class _Handler(BaseHTTPRequestHandler):
