@@ -130,3 +130,18 @@ def importance_by_group(names: Sequence[str], importance: np.ndarray,
 def max_entropy(features: int) -> float:
     """ln(F): the entropy of importance spread evenly over ``features`` features."""
     return math.log(features) if features > 0 else 0.0
+
+
+def authors_aggregation(names: Sequence[str], mean_abs: np.ndarray, *, drop_last: bool
+                        ) -> tuple[tuple[str, ...], np.ndarray]:
+    """The authors' aggregation of mean |SHAP| (AUTHORS_RULES.md section 5): with
+    ``drop_last`` the last feature column is left out (their slip), the rest kept in
+    order. Entropy then comes from :func:`shannon_entropy` of what is returned."""
+    values = np.asarray(mean_abs, dtype=float)
+    if values.ndim != 1 or len(values) != len(names):
+        raise ValueError(f"{len(names)} names for importances of shape {values.shape}")
+    if drop_last:
+        if len(names) < 2:
+            raise ValueError("dropping the last column needs at least two features")
+        return tuple(names[:-1]), values[:-1].copy()
+    return tuple(names), values.copy()
