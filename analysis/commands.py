@@ -192,6 +192,12 @@ def register_report(sub: Any) -> None:
     r.add_argument("--store", action="append", default=[], metavar="PATH_OR_DSN",
                    help="also explain the exploration samples in this sample log "
                         "(repeatable; a run directory's campaign log is found by itself)")
+    r.add_argument("--selection", choices=("fast", "exact"), default="fast",
+                   help="model selection of the authors' surrogate pipeline: fast (default: "
+                        "decision tree vs XGBoost, 3-fold CV on a 1,000-row sample, SHAP on "
+                        "1,500 rows; fits the report's 3-minute budget) or exact (the "
+                        "authors' four models, 10-fold CV and SHAP on every row; hours on 2 "
+                        "cores)")
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=report_command)
 
@@ -201,6 +207,7 @@ def report_command(args: argparse.Namespace) -> int:
 
     from .cli import UsageError
     from .report import build_report
+    from .surrogates import get_protocol
 
     out = args.out or (args.inputs[0] if args.inputs[0].is_dir() else Path("."))
     log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
@@ -208,7 +215,8 @@ def report_command(args: argparse.Namespace) -> int:
         html_path, md_path, rep = build_report(args.inputs, out, title=args.title,
                                                explain=not args.no_explain,
                                                edge_cases=args.edge_cases,
-                                               stores=args.store, log=log)
+                                               stores=args.store, log=log,
+                                               protocol=get_protocol(args.selection))
     except AnalysisError as exc:
         raise UsageError(str(exc)) from None
     print(f"report: {html_path} ({len(rep.figures)} figures), {md_path}")

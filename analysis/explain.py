@@ -27,6 +27,7 @@ import sim
 from . import importance as imp
 from .errors import AnalysisError
 from .features import FeatureMatrix, round_features, wide_features
+from .progress import Progress
 from .rundir import RunDir
 
 #: target -> (level, kind, description). "round" targets learn from per-round rows.
@@ -58,6 +59,8 @@ class SurrogateSettings:
         max_explain_rows: rows whose SHAP values are computed (seeded subsample).
         seed: seed of every split, subsample and forest.
         n_jobs: processes for fitting (None: CPU count).
+        model: ``"forest"`` (random forest) or ``"tree"`` (one decision tree with the
+            same depth, leaf and feature bounds; compared in ``bench/surrogates.py``).
         max_features: features tried per split. 0.3 measured better than "sqrt" here
             (action accuracy 0.90 vs 0.87 on the paper grid) and spreads importance less
             over correlated cost entries; None (all) is 5-10x slower for +0.01.
@@ -72,6 +75,7 @@ class SurrogateSettings:
     seed: int = 0
     n_jobs: int | None = None
     max_features: float | str | None = 0.3
+    model: str = "forest"
 
 
 @dataclass
@@ -98,6 +102,7 @@ class Explanation:
     by_round: dict[int, float]
     seconds: float
     skipped: str | None = None
+    rules: str = "corrected"  # explanations stored before rule sets: today's model
 
     @property
     def entropy(self) -> float | None:
@@ -159,6 +164,7 @@ def fit_and_explain(X: np.ndarray, y: np.ndarray, kind: str, *,
     import shap
     from sklearn.ensemble import RandomForestClassifier, RandomForestRegressor
     from sklearn.model_selection import GroupShuffleSplit
+    from sklearn.tree import DecisionTreeClassifier, DecisionTreeRegressor
 
     X = np.asarray(X, dtype=np.float32)
     y = np.asarray(y)
@@ -177,11 +183,17 @@ def fit_and_explain(X: np.ndarray, y: np.ndarray, kind: str, *,
     common = dict(n_estimators=settings.n_estimators, max_depth=settings.max_depth,
                   min_samples_leaf=settings.min_samples_leaf, max_features=settings.max_features,
                   random_state=settings.seed, n_jobs=settings.n_jobs or os.cpu_count())
+    if settings.model not in ("forest", "tree"):
+        raise AnalysisError(f"unknown surrogate model {settings.model!r} (forest, tree)")
+    if settings.model == "tree":
+        common = {k: v for k, v in common.items() if k not in ("n_estimators", "n_jobs")}
     if kind == "classification":
-        model: Any = RandomForestClassifier(**common)
+        model: Any = (RandomForestClassifier(**common) if settings.model == "forest"
+                      else DecisionTreeClassifier(**common))
         score_name = "accuracy"
     elif kind == "regression":
-        model = RandomForestRegressor(**common)
+        model = (RandomForestRegressor(**common) if settings.model == "forest"
+                 else DecisionTreeRegressor(**common))
         score_name = "R^2"
     else:
         raise AnalysisError(f"unknown surrogate kind {kind!r}")
@@ -200,9 +212,12 @@ def fit_and_explain(X: np.ndarray, y: np.ndarray, kind: str, *,
                imp.mean_abs_shap(values), imp.row_abs_shap(values), rows, model)
 
 
-def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int) -> np.ndarray:
+def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int,
+                     rules: str | None = None) -> np.ndarray:
     scen = EXPERIMENTS[experiment]
     mask = races["planner"].astype(str) == planner
+    if rules is not None:
+        mask &= race_rules(races) == rules
     if scen is not None:
         mask &= races["scenario"].astype(str).isin(scen)
     return np.sort(races.loc[mask, "key"].to_numpy().astype(str))  # order-independent fits
@@ -219,12 +234,21 @@ def race_level_matrix(wide: FeatureMatrix, races: pd.DataFrame, keys: np.ndarray
     return X, (*theta_cols, *wide.names), sub
 
 
+def race_rules(races: pd.DataFrame) -> pd.Series:
+    """Each race's rule set (``corrected`` for runs made before rule sets existed)."""
+    if "rules" in races.columns:
+        return races["rules"].astype(str)
+    return pd.Series(["corrected"] * len(races), index=races.index)
+
+
 def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | None = None,
                 targets: Sequence[str] = tuple(TARGETS),
                 settings: SurrogateSettings = SurrogateSettings(),
-                log: Callable[[str], None] | None = None) -> list[Explanation]:
-    """Fit and explain every (planner, target) of a grid run; the action target also for
-    experiment 1 (centerline spawns), every target for experiment 2 (all spawns)."""
+                log: Callable[[str], None] | None = None,
+                progress: bool = False) -> list[Explanation]:
+    """Fit and explain every (rule set, planner, target) of a grid run; the action target
+    also for experiment 1 (centerline spawns), every target for experiment 2 (all
+    spawns). ``progress`` draws a bar over the fits on stderr."""
     run = RunDir.open(run_dir, create=False)
     races = run.read("races")
     if not run.has("features"):
@@ -238,46 +262,55 @@ def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | No
     per_round = round_features(run)
     wide = wide_features(run) if any(TARGETS[t][0] == "race" for t in targets) else None
     out: list[Explanation] = []
-    for planner in planners:
-        for target in targets:
+    rule_sets = sorted(set(race_rules(races)), key=lambda r: (r != "authors", r))
+    jobs = [(rules, planner, target, experiment) for rules in rule_sets for planner in planners
+            for target in targets
+            for experiment in ((1, 2) if TARGETS[target][0] == "round" else (2,))]
+    bar = Progress(len(jobs), "race-level surrogates", enabled=progress)
+    try:
+        for rules, planner, target, experiment in jobs:
             level, kind, _ = TARGETS[target]
-            for experiment in ((1, 2) if level == "round" else (2,)):
-                keys = _experiment_keys(races, planner, experiment)
-                start = time.perf_counter()
-                if level == "round":
-                    mask = np.isin(per_round.keys, keys)
-                    X, y = per_round.X[mask], per_round.actions[mask]  # type: ignore[index]
-                    names, groups, rounds = per_round.names, per_round.keys[mask], \
-                        per_round.rounds[mask]  # type: ignore[index]
-                else:
-                    assert wide is not None
-                    X, names, sub = race_level_matrix(wide, races, keys)
-                    column = {"pass": "passed", "out_of_bounds": "out_of_bounds",
-                              "min_distance": "min_distance"}[target]
-                    y = sub[column].to_numpy()
-                    groups, rounds = None, None
-                try:
-                    fit = fit_and_explain(X, y, kind, groups=groups, settings=settings)
-                except AnalysisError as exc:
-                    out.append(Explanation(planner, target, experiment, kind, "", float("nan"),
-                                           float("nan"), 0, 0, 0, tuple(names),
-                                           np.zeros(len(names)), {},
-                                           time.perf_counter() - start, str(exc)))
-                    say(f"explain {planner} {target} exp{experiment}: skipped ({exc})")
-                    continue
-                if rounds is not None:
-                    by_round = imp.importance_by_row_round(fit.row_importance,
-                                                           rounds[fit.explained_rows])
-                else:
-                    by_round = imp.importance_by_round(names, fit.importance)
-                exp = Explanation(planner, target, experiment, kind, fit.score_name, fit.score,
-                                  fit.baseline, fit.n_train, fit.n_test,
-                                  len(fit.explained_rows), tuple(names), fit.importance,
-                                  by_round, time.perf_counter() - start)
-                out.append(exp)
-                say(f"explain {planner} {target} exp{experiment}: {fit.score_name} "
-                    f"{fit.score:.3f} (baseline {fit.baseline:.3f}), entropy "
-                    f"{exp.entropy:.3f} nats, {exp.seconds:.1f} s")
+            keys = _experiment_keys(races, planner, experiment, rules)
+            bar.update(0)
+            start = time.perf_counter()
+            if level == "round":
+                mask = np.isin(per_round.keys, keys)
+                X, y = per_round.X[mask], per_round.actions[mask]  # type: ignore[index]
+                names, groups, rounds = per_round.names, per_round.keys[mask], \
+                    per_round.rounds[mask]  # type: ignore[index]
+            else:
+                assert wide is not None
+                X, names, sub = race_level_matrix(wide, races, keys)
+                column = {"pass": "passed", "out_of_bounds": "out_of_bounds",
+                          "min_distance": "min_distance"}[target]
+                y = sub[column].to_numpy()
+                groups, rounds = None, None
+            try:
+                fit = fit_and_explain(X, y, kind, groups=groups, settings=settings)
+            except AnalysisError as exc:
+                out.append(Explanation(planner, target, experiment, kind, "", float("nan"),
+                                       float("nan"), 0, 0, 0, tuple(names),
+                                       np.zeros(len(names)), {},
+                                       time.perf_counter() - start, str(exc), rules))
+                say(f"explain {rules} {planner} {target} exp{experiment}: skipped ({exc})")
+                bar.update()
+                continue
+            if rounds is not None:
+                by_round = imp.importance_by_row_round(fit.row_importance,
+                                                       rounds[fit.explained_rows])
+            else:
+                by_round = imp.importance_by_round(names, fit.importance)
+            exp = Explanation(planner, target, experiment, kind, fit.score_name, fit.score,
+                              fit.baseline, fit.n_train, fit.n_test,
+                              len(fit.explained_rows), tuple(names), fit.importance,
+                              by_round, time.perf_counter() - start, rules=rules)
+            out.append(exp)
+            bar.update()
+            say(f"explain {rules} {planner} {target} exp{experiment}: {fit.score_name} "
+                f"{fit.score:.3f} (baseline {fit.baseline:.3f}), entropy "
+                f"{exp.entropy:.3f} nats, {exp.seconds:.1f} s")
+    finally:
+        bar.close()
     return out
 
 

@@ -25,10 +25,12 @@ from . import paper
 from .boundary import (ExplorationView, edge_pairs, replay, view_from_record,
                        view_from_sample_log, view_from_sembas_result)
 from .errors import AnalysisError, ImportFormatError
-from .explain import (Explanation, SurrogateSettings, entropy_values, explain_run,
+from .explain import (Explanation, SurrogateSettings, explain_run,
                       load_explanations, save_explanations)
+from .progress import Progress
 from .rundir import RunDir
-from .tables import Table, beside, fmt, table_one
+from .surrogates import FAST, PipelineResult, SelectionProtocol
+from .tables import Table, fmt, table_one
 
 CAMPAIGN_DIR = "campaign"
 METRIC_ORDER = ("pass", "bounds", "collision")
@@ -41,12 +43,11 @@ DEVIATIONS = (
     "(docs/model.md, \"Rule sets\"): the departures are listed under each table. "
     "Collisions are checked at every simulation step in both (the authors' grid never moved "
     "the collision footprints, so the paper's 0 collisions is not evidence).",
-    "SHAP entropy depends on the surrogate (here bounded random forests trying 30 % of "
-    "the features per split; forests spread importance over correlated cost entries, "
-    "which raises entropy: on the paper grid, sqrt(features) per split gave ~5.5 nats, "
-    "30 % ~4.6, all features ~3.9) "
-    "and on the feature set (496 per-round features for the action target), so it is "
-    "comparable between our planners more than with the paper's figures.",
+    "SHAP entropy depends on the surrogate and on how it is explained: the report shows "
+    "the authors' pipeline as published (SHAP on unscaled inputs of a model trained on "
+    "z-scored ones), the same model explained on its own inputs, and racebound's "
+    "surrogate, each with its validated accuracy (docs/results.md, \"SHAP "
+    "feature-importance entropy\").",
 )
 
 
@@ -167,8 +168,8 @@ def gather(paths: Sequence[str | os.PathLike[str]]) -> Inputs:
 # ------------------------------------------------------------------ sections
 
 def _grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
-                   log: Callable[[str], None]) -> tuple[pd.DataFrame | None,
-                                                        list[Explanation]]:
+                   protocol: SelectionProtocol, log: Callable[[str], None]
+                   ) -> tuple[pd.DataFrame | None, list[PipelineResult]]:
     from . import figures
 
     if not run.has("races"):
@@ -176,54 +177,141 @@ def _grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surroga
     races = run.read("races")
     rep.heading(f"Grid search: {run.path}")
     rep.table(table_one(races))
+    results = _action_sections(rep, run, races, explain=explain, protocol=protocol, log=log)
     stored = load_explanations(run.path)
     exps: list[Explanation] = []
     if stored and stored[1]["races"] == len(races):
-        exps = stored[0]
+        exps = [e for e in stored[0] if e.target in RACE_TARGETS]
     elif explain and run.has("features"):
         start = time.perf_counter()
-        exps = explain_run(run.path, settings=settings, log=log)
+        exps = explain_run(run.path, targets=RACE_TARGETS, settings=settings, log=log,
+                           progress=True)
         save_explanations(run.path, exps, settings, len(races))
-        log(f"explanations: {time.perf_counter() - start:.1f} s")
+        log(f"race-level explanations: {time.perf_counter() - start:.1f} s")
     if not exps:
-        return races, []
-    rep.heading("Explanations (SHAP on surrogate models)")
-    ent = entropy_values(exps, "action")
-    keys = sorted(ent, key=lambda k: (k[0], k[1]))
-    rep.table(beside("SHAP feature-importance entropy, target: the attacker's action (nats)",
-                     [(p, f"experiment {x}") for p, x in keys], ("planner", "experiment"),
-                     {(p, f"experiment {x}"): ent[(p, x)] for p, x in keys},
-                     {(p, f"experiment {x}"): v for (p, x), v in paper.ENTROPY.items()},
-                     notes=("Experiment 1: centerline spawns (close_tail, far_tail); "
-                            "experiment 2: all four spawns.", DEVIATIONS[1])))
+        return races, results
+    rep.heading("Explanations of race outcomes (SHAP on surrogate models)")
     rows = []
     for e in exps:
         top = ", ".join(n for n, _ in e.top(5))
-        rows.append((e.planner, e.target, str(e.experiment),
+        rows.append((e.rules, e.planner, e.target, str(e.experiment),
                      "skipped" if e.skipped else f"{e.score_name} {e.score:.3f}",
                      fmt(e.baseline, 3) if not e.skipped else "–",
                      f"{e.n_train}/{e.n_test}", fmt(e.entropy, 3),
                      e.skipped or top))
-    rep.table(Table("Surrogates: held-out score and top features",
-                    ("planner", "target", "exp", "held-out score", "baseline",
+    rep.table(Table("Race-level surrogates: held-out score and top features",
+                    ("rule set", "planner", "target", "exp", "held-out score", "baseline",
                      "train/test rows", "entropy (nats)", "top 5 features"), tuple(rows),
                     ("Baseline: the majority class share of the held-out rows "
-                     "(classification) or 0 (R^2 of a constant).",
+                     "(classification) or 0 (R^2 of a constant). Features: the weights and "
+                     "every per-round feature of every round, racebound's names "
+                     "(1 = attacker).",
                      "Paper: " + " ".join(paper.FINDINGS))))
-    for e in exps:
-        if e.skipped:
-            continue
-        if e.experiment == 2 or e.target == "action":
-            rep.figure(f"top features, {e.planner} / {e.target}, experiment {e.experiment}",
-                       figures.top_features(e))
-        if e.experiment == 2:
-            rep.figure(f"9x9 cost-entry importance (log scale), {e.planner} / {e.target}",
-                       figures.heatmaps(e))
+    drawn = [e for e in exps if not e.skipped]
+    bar = Progress(2 * len(drawn) + 1, "race-level figures")
+    for e in drawn:
+        rep.figure(f"top features, {e.rules} / {e.planner} / {e.target}, experiment "
+                   f"{e.experiment}", figures.top_features(e))
+        bar.update()
+        rep.figure(f"9x9 cost-entry importance (log scale), {e.rules} / {e.planner} / "
+                   f"{e.target}", figures.heatmaps(e))
+        bar.update()
     for target in dict.fromkeys(e.target for e in exps):
         group = [e for e in exps if e.target == target and not e.skipped and e.by_round]
         if group:
             rep.figure(f"importance by round, target {target}", figures.by_round(group))
-    return races, exps
+    bar.update()
+    bar.close()
+    return races, results
+
+
+#: Race-level targets explained by :func:`analysis.explain.explain_run` in the report (the
+#: action target is the surrogate pipelines' job).
+RACE_TARGETS = ("pass", "out_of_bounds", "min_distance")
+
+
+def _action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: bool,
+                     protocol: SelectionProtocol, log: Callable[[str], None]
+                     ) -> list[PipelineResult]:
+    """The attacker's action explained by every surrogate pipeline, per rule set, planner
+    and experiment: entropy beside each surrogate's validated accuracy."""
+    from dataclasses import asdict
+
+    from . import figures
+    from .surrogates import PIPELINES, as_explanation
+    from .surrogates.run import explain_tables, load_results, round_data, save_results
+
+    if not run.has("features"):
+        return []
+    meta = {"races": len(races), "protocol": asdict(protocol), "pipelines": list(PIPELINES),
+            "version": 1}
+    results = load_results(run.path, meta)
+    if results is None:
+        if not explain:
+            return []
+        start = time.perf_counter()
+        results = explain_tables(round_data(run.path), list(PIPELINES.values()),
+                                 protocol=protocol, log=log)
+        save_results(run.path, results, meta)
+        log(f"surrogate pipelines: {time.perf_counter() - start:.1f} s")
+    rep.heading("Explanations of the attacker's action: three surrogate pipelines")
+    rep.text("Each pipeline explains the attacker's chosen action per round. as-published "
+             "is the authors' pipeline (AUTHORS_RULES.md section 5): the authors' feature "
+             "table (their 1 = defender, 2 = attacker; states in screen pixels), regression "
+             "on the action index, z-scored inputs, model selection by cross-validated "
+             "RMSE, then tree SHAP evaluated on the raw, unscaled rows the model never saw "
+             "and the last column dropped. as-published-fixed explains the same model on "
+             "the z-scored inputs it was trained on, every column kept. racebound is "
+             "racebound's own surrogate: a classifier on racebound's features, scored on "
+             "held-out races. Selection: " + protocol.describe() + ".")
+    rows = []
+    for r in results:
+        paper_value = (paper.ENTROPY.get((r.planner, r.experiment))
+                       if r.pipeline == "as-published" and r.rules == "authors" else None)
+        rows.append((r.rules, r.planner, str(r.experiment), r.pipeline,
+                     r.skipped and "skipped" or r.model,
+                     "–" if r.skipped else f"{r.score_name} {r.cv_score:.3f}",
+                     fmt(r.explained_r2, 3), fmt(r.entropy, 3), fmt(paper_value, 3)))
+    rep.table(Table("SHAP feature-importance entropy, target: the attacker's action (nats)",
+                    ("rule set", "planner", "experiment", "pipeline", "model",
+                     "validated score", "R^2 on the inputs SHAP explained", "entropy (nats)",
+                     "paper (nats)"), tuple(rows),
+                    ("Experiment 1: centerline spawns (close_tail, far_tail); experiment 2: "
+                     "all four spawns.",
+                     "Validated score: for the authors' model the cross-validated R^2 of the "
+                     "selected regressor (rows of a race may fall in different folds, as in "
+                     "the authors' shuffled folds); for racebound the accuracy on held-out "
+                     "races. R^2 on the inputs SHAP explained: the fitted model scored on the "
+                     "very rows SHAP was given (raw rows for as-published).",
+                     "The paper's figure stands beside the as-published rows of the authors "
+                     "rule set only: that is the one comparable reading.")))
+    top_rows = tuple((r.rules, r.planner, str(r.experiment), r.pipeline,
+                      r.skipped or ", ".join(n for n, _ in r.top(5)),
+                      r.dropped or "–") for r in results)
+    rep.table(Table("Top 5 features per pipeline (by mean |SHAP|; each named by its car)",
+                    ("rule set", "planner", "experiment", "pipeline", "top 5 features",
+                     "column dropped"), top_rows))
+    for name in PIPELINES:
+        mine = [r for r in results if r.pipeline == name and not r.skipped]
+        if mine:
+            rep.text(f"Top features, {name}: " + "; ".join(
+                f"{r.rules}/{r.planner}/exp{r.experiment}: "
+                + ", ".join(n for n, _ in r.top(3)) for r in mine) + ".")
+    drawn = [r for r in results if not r.skipped and r.experiment == 2]
+    bar = Progress(len(drawn) + 1, "action figures")
+    for r in drawn:
+        rep.figure(f"top features, {r.pipeline}, {r.rules} / {r.planner}, experiment 2",
+                   figures.top_features(as_explanation(r), title=(
+                       f"{r.pipeline}: {r.rules} / {r.planner} (experiment 2)")))
+        bar.update()
+    group = [as_explanation(r) for r in results
+             if r.pipeline == "racebound" and not r.skipped and r.by_round]
+    if group:
+        rep.figure("importance by round, target action (racebound pipeline)",
+                   figures.by_round(group))
+    bar.update()
+    bar.close()
+    return results
 
 
 def _overlay(view: ExplorationView, races: pd.DataFrame | None
@@ -425,11 +513,13 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
                  *, title: str = "racebound report", explain: bool = True,
                  settings: SurrogateSettings = SurrogateSettings(), edge_cases: int = 2,
                  stores: Sequence[str | os.PathLike[str]] = (),
-                 log: Callable[[str], None] | None = None) -> tuple[Path, Path, Report]:
+                 log: Callable[[str], None] | None = None,
+                 protocol: SelectionProtocol = FAST) -> tuple[Path, Path, Report]:
     """Write ``report.html`` and ``report.md`` into ``out_dir``; returns their paths and
     the report (its figure captions). ``stores`` are sample logs (SQLite paths or
     PostgreSQL DSNs) whose exploration samples are explained; a run directory's campaign
-    store is found by itself."""
+    store is found by itself. ``protocol`` is the authors' pipeline's model selection
+    (``FAST`` by default, ``EXACT`` for the authors' own)."""
     say = log or (lambda _m: None)
     inputs = gather(paths)
     rep = Report(title)
@@ -437,7 +527,8 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
              "shown for comparison only.")
     races = None
     for run in inputs.run_dirs:
-        got, _ = _grid_sections(rep, run, explain=explain, settings=settings, log=say)
+        got, _ = _grid_sections(rep, run, explain=explain, settings=settings,
+                                protocol=protocol, log=say)
         races = got if got is not None else races
     _exploration_sections(rep, inputs.views, races, edge_cases, say)
     sample_stores = [str(p) for p in stores] + [

@@ -194,3 +194,16 @@ def r2_score(y: np.ndarray, pred: np.ndarray) -> float:
     y, pred = np.asarray(y, dtype=float), np.asarray(pred, dtype=float)
     ss = float(((y - y.mean()) ** 2).sum())
     return 1.0 - float(((y - pred) ** 2).sum()) / ss if ss > 0 else float("nan")
+
+
+def as_explanation(res: PipelineResult) -> Any:
+    """The result as an :class:`analysis.explain.Explanation` of the action target (for
+    the report's figures); features are named with their car."""
+    from ..explain import Explanation
+
+    labels = tuple(res.label(i) for i in range(len(res.names)))
+    return Explanation(res.planner, "action", res.experiment,
+                       "regression" if res.score_name == "R^2" else "classification",
+                       res.score_name, res.cv_score, float("nan"), res.n_rows, 0,
+                       res.n_explained, labels, res.importance, res.by_round,
+                       sum(res.seconds.values()), res.skipped, res.rules)

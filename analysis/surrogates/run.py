@@ -11,9 +11,8 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
-import pandas as pd
-
 from ..errors import AnalysisError
+from ..explain import race_rules
 from ..progress import Progress
 from ..rundir import RunDir
 from .base import FitCache, PipelineResult, RoundData, SelectionProtocol, SurrogatePipeline
@@ -21,16 +20,7 @@ from .base import FitCache, PipelineResult, RoundData, SelectionProtocol, Surrog
 #: Experiment number -> scenarios (None: all). MODEL.md section 6.
 EXPERIMENT_SCENARIOS: dict[int, tuple[str, ...] | None] = {
     1: ("close_tail", "far_tail"), 2: None}
-#: The rule set of races recorded before rule sets existed (today's model).
-LEGACY_RULES = "corrected"
 RESULTS_FILE = "surrogates.json"
-
-
-def race_rules(races: pd.DataFrame) -> pd.Series:
-    """Each race's rule set (``corrected`` for runs made before rule sets existed)."""
-    if "rules" in races.columns:
-        return races["rules"].astype(str)
-    return pd.Series([LEGACY_RULES] * len(races), index=races.index)
 
 
 def round_data(run_dir: str | os.PathLike[str]) -> list[RoundData]:

@@ -1,0 +1,77 @@
+"""Evidence for racebound's own action surrogate: candidate models compared on the
+accuracy of their action predictions on held-out races and on how stable their SHAP
+entropy is over seeds (a seed moves the train/test split, the forest's bootstrap and
+the rows explained). Also prints the authors' pipeline's entropy over seeds.
+
+Usage: python bench/surrogates.py RUN_DIR [--seeds 0,1,2] [--rules authors]
+
+RUN_DIR is a grid run with features (``racebound grid RUN_DIR``). Prints, per candidate
+and table, the median seconds, the accuracy (mean and spread over seeds) and the entropy
+(mean and standard deviation over seeds).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
+    sys.path.pop(0)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("run_dir", type=Path)
+    parser.add_argument("--seeds", default="0,1,2")
+    parser.add_argument("--rules", default=None, help="only this rule set")
+    parser.add_argument("--experiments", default="2")
+    args = parser.parse_args()
+    from analysis.explain import SurrogateSettings
+    from analysis.surrogates import FAST, AsPublishedFixed, RaceboundDefault
+    from analysis.surrogates.run import round_data
+
+    seeds = [int(s) for s in args.seeds.split(",")]
+    base = SurrogateSettings()
+    candidates = {
+        "forest 60x8, 30% features (default)": base,
+        "forest 60x8, 30% features, 6k rows": replace(base, max_train_rows=6_000),
+        "forest 60x8, sqrt features": replace(base, max_features="sqrt"),
+        "tree depth 8": replace(base, model="tree", max_features=None),
+        "tree unbounded": replace(base, model="tree", max_features=None, max_depth=None),
+    }
+    experiments = {int(x) for x in args.experiments.split(",")}
+    tables = [t for t in round_data(args.run_dir) if t.experiment in experiments
+              and (args.rules is None or t.rules == args.rules)]
+    print(f"{len(tables)} tables, seeds {seeds}")
+    for name, settings in candidates.items():
+        pipe = RaceboundDefault(settings)
+        for data in tables:
+            acc, ent, secs = [], [], []
+            for seed in seeds:
+                start = time.perf_counter()
+                res = pipe.explain(data, seed=seed)
+                secs.append(time.perf_counter() - start)
+                acc.append(res.cv_score)
+                ent.append(res.entropy or float("nan"))
+            print(f"{name:40s} {data.label:24s} accuracy {statistics.mean(acc):.3f} "
+                  f"(range {min(acc):.3f}-{max(acc):.3f}), entropy {statistics.mean(ent):.3f}"
+                  f" +- {statistics.pstdev(ent):.3f} nats, {statistics.median(secs):.1f} s")
+    fixed = AsPublishedFixed()
+    for data in tables:
+        ent, r2 = [], []
+        for seed in seeds:
+            res = fixed.explain(data, seed=791 + seed, protocol=FAST)
+            ent.append(res.entropy or float("nan"))
+            r2.append(res.cv_score)
+        print(f"{'authors model (fixed reading), fast':40s} {data.label:24s} CV R^2 "
+              f"{statistics.mean(r2):.3f}, entropy {statistics.mean(ent):.3f} +- "
+              f"{statistics.pstdev(ent):.3f} nats")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
