@@ -7,7 +7,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from analysis import importance as imp
@@ -16,7 +15,6 @@ from analysis.features import (AUTHORS_CENTRE_PX, RoundTable, authors_feature_na
                                authors_round_table)
 from analysis.surrogates import PIPELINES, SelectionProtocol
 from analysis.surrogates.as_published import select_and_fit, tree_shap, zscore
-from analysis.surrogates.base import RoundData
 
 QUICK = SelectionProtocol("quick", 3, None, None, ("dt",))
 
