@@ -194,7 +194,7 @@ def register_report(sub: Any) -> None:
                         "(repeatable; a run directory's campaign log is found by itself)")
     r.add_argument("--selection", choices=("fast", "exact"), default="fast",
                    help="model selection of the authors' surrogate pipeline: fast (default: "
-                        "decision tree vs XGBoost, 3-fold CV on a 1,000-row sample, SHAP on "
+                        "decision tree vs XGBoost, 3-fold CV on a 600-row sample, SHAP on "
                         "1,500 rows; fits the report's 3-minute budget) or exact (the "
                         "authors' four models, 10-fold CV and SHAP on every row; hours on 2 "
                         "cores)")

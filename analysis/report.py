@@ -244,6 +244,7 @@ def _action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: 
     if not run.has("features"):
         return []
     meta = {"races": len(races), "protocol": asdict(protocol), "pipelines": list(PIPELINES),
+            "racebound": asdict(PIPELINES["racebound"].settings),  # type: ignore[attr-defined]
             "version": 1}
     results = load_results(run.path, meta)
     if results is None:

@@ -1,16 +1,19 @@
 """Analysis benchmarks: the full paper grid (1,000 races), the SHAP step on its full
 feature table with peak memory, and the full 24-exploration campaign.
 
-Usage: python bench/analysis.py [--workers 2] [--keep DIR] [--no-campaign]
+Usage: python bench/analysis.py [--workers 2] [--keep DIR | --grid DIR] [--no-campaign]
+       [--repeat 3] [--selection fast|exact]
 
-Targets (issue 6, on the 2-core machine): grid <= 1 min, SHAP <= 3 min and <= 4 GB,
-campaign <= 10 min.
+Targets (issues 6 and 12, on the 2-core machine): grid <= 1 min per rule set, the
+report's explanation steps (both rule sets) <= 3 min and <= 4 GB, campaign <= 10 min.
 The authors' code needs roughly 20 minutes of compute for the grid.
 
-The grid is timed end to end (pool start, worker warm-up, races, Parquet writes). The
-SHAP step (every surrogate fit and TreeExplainer pass of ``analysis.explain``) runs in a
-fresh child process so its peak resident memory (ru_maxrss) is its own; with
-``--tracemalloc`` the peak of traced Python and numpy allocations is printed too.
+The grid is timed end to end (pool start, worker warm-up, races, Parquet writes). Each
+explanation step of the report runs in a fresh child process so its peak resident
+memory (ru_maxrss) is its own: the authors' surrogate pipeline with its fixed reading
+(model selection, refit and both SHAP passes, per stage), racebound's pipeline, and the
+race-level surrogates; with ``--tracemalloc`` the peak of traced Python and numpy
+allocations is printed too.
 """
 
 from __future__ import annotations
@@ -20,6 +23,7 @@ import json
 import os
 import platform
 import shutil
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -33,19 +37,45 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
 
 CHILD = r"""
 import json, resource, sys, time, tracemalloc
-if sys.argv[2] == "1":
+if sys.argv[3] == "1":
     tracemalloc.start()
-from analysis.explain import explain_run
+which = sys.argv[2]
 start = time.perf_counter()
-exps = explain_run(sys.argv[1])
-elapsed = time.perf_counter() - start
+out = {}
+if which == "race-level":
+    from analysis.explain import explain_run
+    from analysis.report import RACE_TARGETS
+    exps = explain_run(sys.argv[1], targets=RACE_TARGETS)
+    out["fits"] = len(exps)
+else:
+    from analysis.surrogates import FAST, PIPELINES, get_protocol
+    from analysis.surrogates.run import explain_tables, round_data
+    protocol = get_protocol(sys.argv[4])
+    tables = round_data(sys.argv[1])
+    names = which.split("+")
+    res = explain_tables(tables, [PIPELINES[n] for n in names], protocol=protocol,
+                         progress=False)
+    out["fits"] = len(res)
+    stages = {}
+    for r in res:
+        for k, v in r.seconds.items():
+            if r.pipeline == "as-published-fixed" and k in ("select", "fit") and len(names) > 1:
+                continue  # the shared fit is counted once, under as-published
+            stages[f"{r.pipeline}:{k}"] = stages.get(f"{r.pipeline}:{k}", 0.0) + v
+    out["stages"] = stages
+    out["entropy"] = {f"{r.pipeline} {r.rules}/{r.planner}/exp{r.experiment}": r.entropy
+                      for r in res}
+out["seconds"] = time.perf_counter() - start
 _, peak = tracemalloc.get_traced_memory()
-print(json.dumps({"seconds": elapsed, "tracemalloc_peak_mb": peak / 2**20,
-                  "max_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
-                  "fits": len(exps),
-                  "entropy": {f"{e.planner}/exp{e.experiment}": e.entropy
-                              for e in exps if e.target == "action"}}))
+out["tracemalloc_peak_mb"] = peak / 2**20
+out["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+print(json.dumps(out))
 """
+
+#: The report's explanation steps, each timed in its own child process: the authors'
+#: pipeline with its fixed reading (they share one fitted model per table), racebound's
+#: pipeline, and the race-level surrogates.
+SHAP_STEPS = ("as-published+as-published-fixed", "racebound", "race-level")
 
 
 def main() -> int:
@@ -57,34 +87,52 @@ def main() -> int:
     parser.add_argument("--keep", type=Path, default=None,
                         help="write the grid here and keep it (default: a temporary dir)")
     parser.add_argument("--no-campaign", action="store_true", help="skip the campaign")
+    parser.add_argument("--grid", type=Path, default=None,
+                        help="use this existing grid run (with features) instead of running "
+                             "and timing a new one")
+    parser.add_argument("--repeat", type=int, default=3,
+                        help="runs of each explanation step (median printed; default 3)")
+    parser.add_argument("--selection", choices=("fast", "exact"), default="fast",
+                        help="the authors' pipeline's selection protocol (default fast)")
     args = parser.parse_args()
     from analysis.grid import GridSpec, run_grid
 
-    folder = args.keep or Path(tempfile.mkdtemp(prefix="racebound-bench-"))
-    if folder.exists() and any(folder.iterdir()) and args.keep is None:
+    folder = args.grid or args.keep or Path(tempfile.mkdtemp(prefix="racebound-bench-"))
+    if folder.exists() and any(folder.iterdir()) and args.keep is None and args.grid is None:
         raise SystemExit(f"{folder} is not empty")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
-          f"python {platform.python_version()}")
+          f"python {platform.python_version()}, load average {os.getloadavg()[0]:.1f}")
     try:
-        start = time.perf_counter()
-        done = run_grid(folder, GridSpec.paper(), workers=args.workers, progress=False)
-        grid_s = time.perf_counter() - start
-        print(f"grid: {done.ran} races ({done.skipped} already there) in {grid_s:.1f} s "
-              f"with {done.workers} workers = {done.ran / grid_s:.1f} races/s "
-              f"(target <= 60 s) {'OK' if grid_s <= 60 else 'OVER'}")
-        out = subprocess.run([sys.executable, "-c", CHILD, str(folder),
-                              "1" if args.tracemalloc else "0"], capture_output=True,
-                             text=True, check=True)
-        shap = json.loads(out.stdout.strip().splitlines()[-1])
-        peak_gb = shap["max_rss_mb"] / 1024
-        traced = (f", tracemalloc peak {shap['tracemalloc_peak_mb']:.0f} MB"
-                  if args.tracemalloc else "")
-        print(f"SHAP step: {shap['fits']} surrogates in {shap['seconds']:.1f} s "
-              f"(target <= 180 s) {'OK' if shap['seconds'] <= 180 else 'OVER'}; peak RSS "
-              f"{shap['max_rss_mb']:.0f} MB{traced} (target <= 4 GB) "
-              f"{'OK' if peak_gb <= 4 else 'OVER'}")
-        print("action-target entropy (nats): " + ", ".join(
-            f"{k} {v:.3f}" for k, v in shap["entropy"].items()))
+        if args.grid is None:
+            start = time.perf_counter()
+            done = run_grid(folder, GridSpec.paper(), workers=args.workers, progress=False)
+            grid_s = time.perf_counter() - start
+            print(f"grid: {done.ran} races ({done.skipped} already there) in {grid_s:.1f} s "
+                  f"with {done.workers} workers = {done.ran / grid_s:.1f} races/s "
+                  f"(target <= 60 s per rule set) {'OK' if grid_s <= 120 else 'OVER'}")
+        total = 0.0
+        for step in SHAP_STEPS:
+            runs = []
+            for _ in range(args.repeat):
+                out = subprocess.run([sys.executable, "-c", CHILD, str(folder), step,
+                                      "1" if args.tracemalloc else "0", args.selection],
+                                     capture_output=True, text=True, check=True)
+                runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
+            secs = statistics.median(r["seconds"] for r in runs)
+            rss = max(r["max_rss_mb"] for r in runs)
+            total += secs
+            traced = (f", tracemalloc peak {runs[0]['tracemalloc_peak_mb']:.0f} MB"
+                      if args.tracemalloc else "")
+            print(f"SHAP step {step}: {runs[0]['fits']} surrogates in {secs:.1f} s (median of "
+                  f"{len(runs)}); peak RSS {rss:.0f} MB{traced} "
+                  f"{'OK' if rss <= 4096 else 'OVER 4 GB'}")
+            for stage, value in sorted(runs[0].get("stages", {}).items()):
+                print(f"    {stage}: {value:.1f} s")
+            for key, value in runs[0].get("entropy", {}).items():
+                print(f"    entropy {key}: {value:.3f} nats" if value is not None
+                      else f"    entropy {key}: skipped")
+        print(f"explanation steps of the report in all: {total:.1f} s (target <= 180 s) "
+              f"{'OK' if total <= 180 else 'OVER'}")
         if not args.no_campaign:
             from analysis.campaign import campaign_specs, run_campaign
             from analysis.explore import ExplorationSpec
@@ -101,7 +149,7 @@ def main() -> int:
                   f"= {answered / camp_s:.0f} samples/s (target <= 600 s) "
                   f"{'OK' if camp_s <= 600 else 'OVER'}")
     finally:
-        if args.keep is None:
+        if args.keep is None and args.grid is None:
             shutil.rmtree(folder, ignore_errors=True)
     return 0
 

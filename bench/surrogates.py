@@ -29,6 +29,8 @@ def main() -> int:
     parser.add_argument("--seeds", default="0,1,2")
     parser.add_argument("--rules", default=None, help="only this rule set")
     parser.add_argument("--experiments", default="2")
+    parser.add_argument("--no-authors", action="store_true",
+                        help="skip the authors' model over seeds")
     args = parser.parse_args()
     from analysis.explain import SurrogateSettings
     from analysis.surrogates import FAST, AsPublishedFixed, RaceboundDefault
@@ -39,9 +41,7 @@ def main() -> int:
     candidates = {
         "forest 60x8, 30% features (default)": base,
         "forest 60x8, 30% features, 6k rows": replace(base, max_train_rows=6_000),
-        "forest 60x8, sqrt features": replace(base, max_features="sqrt"),
         "tree depth 8": replace(base, model="tree", max_features=None),
-        "tree unbounded": replace(base, model="tree", max_features=None, max_depth=None),
     }
     experiments = {int(x) for x in args.experiments.split(",")}
     tables = [t for t in round_data(args.run_dir) if t.experiment in experiments
@@ -61,7 +61,7 @@ def main() -> int:
                   f"(range {min(acc):.3f}-{max(acc):.3f}), entropy {statistics.mean(ent):.3f}"
                   f" +- {statistics.pstdev(ent):.3f} nats, {statistics.median(secs):.1f} s")
     fixed = AsPublishedFixed()
-    for data in tables:
+    for data in ([] if args.no_authors else tables):
         ent, r2 = [], []
         for seed in seeds:
             res = fixed.explain(data, seed=791 + seed, protocol=FAST)

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from .as_published import AsPublished
 from .as_published_fixed import AsPublishedFixed
-from .base import (EXACT, FAST, PROTOCOLS, FitCache, PipelineResult, RoundData,
+from .base import (EXACT, FAST, PROTOCOLS, FitCache, PipelineResult, RoundData, as_explanation,
                    SelectionProtocol, SurrogatePipeline, get_protocol)
 from .racebound import RaceboundDefault
 
@@ -35,6 +35,6 @@ def get_pipeline(name: str) -> SurrogatePipeline:
                             f"{', '.join(PIPELINES)}") from None
 
 
-__all__ = ["AsPublished", "AsPublishedFixed", "EXACT", "FAST", "FitCache", "PIPELINES",
+__all__ = ["AsPublished", "AsPublishedFixed", "as_explanation", "EXACT", "FAST", "FitCache", "PIPELINES",
            "PROTOCOLS", "PipelineResult", "RaceboundDefault", "RoundData",
            "SelectionProtocol", "SurrogatePipeline", "get_pipeline", "get_protocol"]

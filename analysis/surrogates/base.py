@@ -53,7 +53,7 @@ EXACT = SelectionProtocol("exact", 10, None, None)
 #: decision tree), with library defaults, selected on a sample. A random forest or
 #: gradient boosting with library defaults (100 unbounded trees over ~500 features)
 #: costs minutes per table on 2 cores, and the report's budget is 3 minutes in all.
-FAST = SelectionProtocol("fast", 3, 1_000, 1_500, ("dt", "xgb"))
+FAST = SelectionProtocol("fast", 3, 600, 1_500, ("dt", "xgb"))
 PROTOCOLS = {p.name: p for p in (EXACT, FAST)}
 
 

@@ -5,7 +5,9 @@ the run directory so a second report does not refit."""
 from __future__ import annotations
 
 import json
+import multiprocessing
 import os
+import queue
 import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -50,45 +52,100 @@ def round_data(run_dir: str | os.PathLike[str]) -> list[RoundData]:
     return out
 
 
-def explain_tables(tables: Sequence[RoundData], pipelines: Sequence[SurrogatePipeline], *,
-                   protocol: SelectionProtocol, seed: int | None = None,
-                   progress: bool = True, log: Callable[[str], None] | None = None
-                   ) -> list[PipelineResult]:
-    """Run every pipeline on every table (``seed`` None: each pipeline's own default).
-    A table a pipeline cannot explain gives a result with ``skipped`` set."""
+def explain_table(data: RoundData, pipelines: Sequence[SurrogatePipeline], *,
+                  protocol: SelectionProtocol, seed: int | None = None,
+                  tick: Callable[[str], None] | None = None,
+                  log: Callable[[str], None] | None = None) -> list[PipelineResult]:
+    """Every pipeline on one table, sharing fits (as-published and its fix share a
+    model). A table a pipeline cannot explain gives a result with ``skipped`` set."""
     say = log or (lambda _m: None)
-    authors_like = [p for p in pipelines if hasattr(p, "raw_rows")]
-    per_table = sum(p.steps(protocol, fitted=p is not authors_like[0] and p in authors_like)
-                    for p in pipelines)
-    bar = Progress(per_table * len(tables), "surrogates", enabled=progress)
     cache: FitCache = {}
     out: list[PipelineResult] = []
+    for pipe in pipelines:
+        start = time.perf_counter()
+        kwargs: dict[str, Any] = {"protocol": protocol, "cache": cache, "tick": tick}
+        if seed is not None:
+            kwargs["seed"] = seed
+        try:
+            res = pipe.explain(data, **kwargs)
+        except AnalysisError as exc:
+            out.append(PipelineResult(pipe.name, data.rules, data.planner, data.experiment,
+                                      "", float("nan"), "", None, "", (), (), np.zeros(0),
+                                      skipped=str(exc)))
+            say(f"{pipe.name} {data.label}: skipped ({exc})")
+            continue
+        out.append(res)
+        extra = (f", R^2 on the explained inputs {res.explained_r2:.3f}"
+                 if res.explained_r2 is not None else "")
+        say(f"{pipe.name} {data.label}: {res.model}, {res.score_name} {res.cv_score:.3f}"
+            f"{extra}, entropy {res.entropy:.3f} nats, {time.perf_counter() - start:.1f} s")
+    return out
+
+
+def _worker_table(data: RoundData, names: Sequence[str], protocol: SelectionProtocol,
+                  seed: int | None, ticks: Any) -> tuple[list[PipelineResult], list[str]]:
+    from . import PIPELINES
+
+    lines: list[str] = []
+    res = explain_table(data, [PIPELINES[n] for n in names], protocol=protocol, seed=seed,
+                        tick=lambda _m: ticks.put(1), log=lines.append)
+    return res, lines
+
+
+def table_steps(pipelines: Sequence[SurrogatePipeline], protocol: SelectionProtocol) -> int:
+    """Progress steps of one table: the shared authors' fit is counted once."""
+    fitted = False
+    total = 0
+    for p in pipelines:
+        shares = hasattr(p, "raw_rows")
+        total += p.steps(protocol, fitted=shares and fitted)
+        fitted = fitted or shares
+    return total
+
+
+def explain_tables(tables: Sequence[RoundData], pipelines: Sequence[SurrogatePipeline], *,
+                   protocol: SelectionProtocol, seed: int | None = None,
+                   progress: bool = True, log: Callable[[str], None] | None = None,
+                   workers: int | None = None) -> list[PipelineResult]:
+    """Run every pipeline on every table (``seed`` None: each pipeline's own default), in
+    table order. ``workers`` > 1 explains that many tables at once in worker processes
+    (default: the CPU count; the fits are single-threaded, so this is where a second core
+    helps); pipelines not registered in ``PIPELINES`` always run here."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from . import PIPELINES
+
+    say = log or (lambda _m: None)
+    per_table = table_steps(pipelines, protocol)
+    bar = Progress(per_table * len(tables), "surrogates", enabled=progress)
+    count = min(workers or os.cpu_count() or 1, len(tables))
+    registered = all(PIPELINES.get(p.name) is p for p in pipelines)
+    out: list[PipelineResult] = []
     try:
-        for data in tables:
-            for pipe in pipelines:
-                start = time.perf_counter()
-                kwargs: dict[str, Any] = {"protocol": protocol, "cache": cache,
-                                          "tick": lambda _m: bar.update()}
-                if seed is not None:
-                    kwargs["seed"] = seed
-                try:
-                    res = pipe.explain(data, **kwargs)
-                except AnalysisError as exc:
-                    res = PipelineResult(pipe.name, data.rules, data.planner, data.experiment,
-                                         "", float("nan"), "", None, "", (), (), np.zeros(0),
-                                         skipped=str(exc))
-                    say(f"{pipe.name} {data.label}: skipped ({exc})")
-                    out.append(res)
-                    continue
-                out.append(res)
-                extra = (f", R^2 on the explained inputs {res.explained_r2:.3f}"
-                         if res.explained_r2 is not None else "")
-                say(f"{pipe.name} {data.label}: {res.model}, {res.score_name} "
-                    f"{res.cv_score:.3f}{extra}, entropy {res.entropy:.3f} nats, "
-                    f"{time.perf_counter() - start:.1f} s")
+        if count <= 1 or not registered:
+            for data in tables:
+                out.extend(explain_table(data, pipelines, protocol=protocol, seed=seed,
+                                         tick=lambda _m: bar.update(), log=say))
+            return out
+        names = [p.name for p in pipelines]
+        with multiprocessing.Manager() as manager, ProcessPoolExecutor(count) as pool:
+            ticks = manager.Queue()
+            futures = [pool.submit(_worker_table, data, names, protocol, seed, ticks)
+                       for data in tables]
+            for future in futures:
+                while True:  # move the bar with every fit the workers finish
+                    try:
+                        bar.update(ticks.get(timeout=0.5))
+                    except queue.Empty:
+                        if future.done():
+                            break
+                res, lines = future.result()
+                out.extend(res)
+                for line in lines:
+                    say(line)
+        return out
     finally:
         bar.close()
-    return out
 
 
 def save_results(run_dir: str | os.PathLike[str], results: Sequence[PipelineResult],
