@@ -31,6 +31,10 @@ def main() -> int:
     parser.add_argument("--experiments", default="2")
     parser.add_argument("--no-authors", action="store_true",
                         help="skip the authors' model over seeds")
+    parser.add_argument("--tree-only", action="store_true",
+                        help="also run the authors' pipeline with the decision tree as the "
+                             "only candidate (the model their selection picked for scalar "
+                             "experiment 1)")
     args = parser.parse_args()
     from analysis.explain import SurrogateSettings
     from analysis.surrogates import FAST, AsPublishedFixed, RaceboundDefault
@@ -70,6 +74,19 @@ def main() -> int:
         print(f"{'authors model (fixed reading), fast':40s} {data.label:24s} CV R^2 "
               f"{statistics.mean(r2):.3f}, entropy {statistics.mean(ent):.3f} +- "
               f"{statistics.pstdev(ent):.3f} nats")
+    if args.tree_only:
+        from analysis.surrogates import AsPublished, SelectionProtocol
+
+        tree = SelectionProtocol("tree only", 3, 600, 1_500, ("dt",))
+        for data in round_data(args.run_dir):
+            if args.rules is not None and data.rules != args.rules:
+                continue
+            cache: dict = {}
+            pub = AsPublished().explain(data, protocol=tree, cache=cache)
+            fix = AsPublishedFixed().explain(data, protocol=tree, cache=cache)
+            print(f"{'authors pipeline, decision tree':40s} {data.label:24s} CV R^2 "
+                  f"{pub.cv_score:.3f}, entropy as published {pub.entropy:.3f} "
+                  f"(R^2 on raw rows {pub.explained_r2:.3f}), fixed {fix.entropy:.3f} nats")
     return 0
 
 

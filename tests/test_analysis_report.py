@@ -94,23 +94,37 @@ def exploration(tmp_path_factory):
 
 
 def test_report_from_a_small_run(tmp_path):
+    from analysis.surrogates import SelectionProtocol
+
+    small = SelectionProtocol("small", 2, 200, 150, ("dt", "xgb"))
     spec = GridSpec.paper(2, scenarios=("close_tail", "far_tail"), planners=("scalar",))
     run_grid(tmp_path, spec, workers=1, progress=False)
-    html_path, md_path, rep = build_report([tmp_path], tmp_path, settings=FAST)
+    html_path, md_path, rep = build_report([tmp_path], tmp_path, settings=FAST,
+                                           protocol=small)
     page = parse(html_path)
-    # 5 explanations (action x2 experiments, 3 race targets): 5 top-feature charts,
-    # 4 heatmaps (experiment 2), one by-round chart per target
-    assert_figures_embedded(page, 5 + 4 + 4)
+    # action: one top-feature chart per pipeline and rule set (experiment 2) and one
+    # by-round chart; race targets: top features and heatmap per explanation, by round
+    # per target
+    action = [c for c in rep.figures if "target action" in c or "experiment 2" in c
+              and any(p in c for p in ("as-published", "racebound,"))]
+    assert len(action) == 3 * 2 + 1
+    assert_figures_embedded(page, len(rep.figures))
     text = html_path.read_text()
-    for needle in ("Table I", "318", "entropy", "1.233", "1.409", "State1_v", "transposed"):
-        assert needle in text
+    for needle in ("Table I", "318", "entropy", "1.233", "1.409", "State1_v", "transposed",
+                   "as-published-fixed", "R^2 on the inputs SHAP explained",
+                   "(defender)", "(attacker)", "protocol &#x27;small&#x27;"):
+        assert needle in text, needle
     md = md_path.read_text()
-    assert "| passes |" in md and "Table I" in md and "experiment 1" in md
-    assert md.count("*Figure") == 13
+    assert "| passes |" in md and "Table I" in md and "Top features, as-published:" in md
+    entropy_rows = [line for line in md.splitlines()
+                    if line.startswith("| authors | scalar |") and "as-published |" in line]
+    assert len(entropy_rows) == 2 and "1.233" in entropy_rows[0] + entropy_rows[1]
+    assert md.count("*Figure") == len(rep.figures)
     assert (tmp_path / "explain" / "explanations.json").exists()
+    assert (tmp_path / "explain" / "surrogates.json").exists()
     # a second report reuses the stored explanations
-    again = build_report([tmp_path], tmp_path / "again", explain=False)[2]
-    assert len(again.figures) == 13
+    again = build_report([tmp_path], tmp_path / "again", explain=False, protocol=small)[2]
+    assert len(again.figures) == len(rep.figures)
 
 
 @pytest.mark.parametrize("name,figures,needles", [
