@@ -117,7 +117,8 @@ def test_report_from_a_small_run(tmp_path):
     md = md_path.read_text()
     assert "| passes |" in md and "Table I" in md and "Top features, as-published:" in md
     entropy_rows = [line for line in md.splitlines()
-                    if line.startswith("| authors | scalar |") and "as-published |" in line]
+                    if line.startswith("| authors | scalar |") and "as-published |" in line
+                    and "| R^2 " in line]
     assert len(entropy_rows) == 2 and "1.233" in entropy_rows[0] + entropy_rows[1]
     assert md.count("*Figure") == len(rep.figures)
     assert (tmp_path / "explain" / "explanations.json").exists()

@@ -128,7 +128,11 @@ def explain_tables(tables: Sequence[RoundData], pipelines: Sequence[SurrogatePip
                                          tick=lambda _m: bar.update(), log=say))
             return out
         names = [p.name for p in pipelines]
-        with multiprocessing.Manager() as manager, ProcessPoolExecutor(count) as pool:
+        # spawned, not forked: a fork of a process whose OpenMP threads (XGBoost,
+        # scikit-learn) have run can hang in the child (seen under pytest)
+        context = multiprocessing.get_context("spawn")
+        with context.Manager() as manager, ProcessPoolExecutor(
+                count, mp_context=context) as pool:
             ticks = manager.Queue()
             futures = [pool.submit(_worker_table, data, names, protocol, seed, ticks)
                        for data in tables]
