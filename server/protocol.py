@@ -12,7 +12,8 @@ from __future__ import annotations
 
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from dataclasses import field as dataclass_field
 from typing import Annotated, Any, Literal, Mapping, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
@@ -26,27 +27,34 @@ PATH = f"/v{PROTOCOL_VERSION}"
 #: Longest accepted request id and label (exploration, phase), in characters.
 MAX_ID_CHARS = 128
 MAX_LABEL_CHARS = 128
+#: Rule set of a ``run`` that names none (``sim.DEFAULT_RULES``; a test keeps them equal).
+DEFAULT_RULES = "authors"
 
 #: Every error code the server sends, with its meaning. Codes are stable API.
 ERROR_CODES: dict[str, str] = {
-    "invalid_json": "the text frame is not a JSON object (or has NaN/Infinity)",
+    "invalid_json": "the text frame is not a JSON object (or has NaN/Infinity, or nests "
+                    "deeper than max_json_depth)",
     "binary_frame": "binary frames are not accepted; send JSON text",
     "too_big": "the frame is longer than max_message_bytes",
     "unknown_type": "the message 'type' is missing or not a known client message",
-    "invalid_message": "a field is missing, extra, of the wrong type or out of range",
+    "invalid_message": "a field is missing, extra, of the wrong type or out of range, or a "
+                       "string is not valid Unicode (lone surrogate, NUL)",
     "unknown_scenario": "the scenario is not offered (see describe)",
     "unknown_planner": "the planner is not offered (see describe)",
     "unknown_solver": "the solver is not offered for this planner",
     "unknown_cost_structure": "the cost structure is not offered",
     "unknown_metric": "a metric is not one of pass, bounds, collision",
-    "unknown_rules": "the rule set is not offered (see describe)",
+    "unknown_rules": "the rule set is not offered (see describe: authors, corrected)",
     "invalid_weights": "wrong number of weights for the cost structure, or out of bounds",
     "duplicate_id": "a request with this id is still in flight on this connection",
     "busy": "too many requests in flight (on this connection or server-wide); retry later",
     "timeout": "the race exceeded the per-race time limit",
     "race_failed": "the race could not be run (the message says why, without internals)",
     "shutting_down": "the server is shutting down and accepts no new work",
+    "internal_error": "the server failed unexpectedly while handling this request (logged "
+                      "with its traceback); retry once, then give up on that request",
     "unauthorized": "missing or wrong token (HTTP 401 at the handshake, no frame)",
+    "bad_request": "malformed handshake request, e.g. a query string (HTTP 400, no frame)",
 }
 
 #: Websocket close codes the server uses.
@@ -54,7 +62,7 @@ CLOSE_CODES: dict[int, str] = {
     1000: "normal closure, also after idle_timeout_s without traffic",
     1001: "server shutting down",
     1009: "frame larger than max_frame_bytes",
-    1011: "keep-alive ping timed out or internal error",
+    1011: "keep-alive ping timed out, or the server could not send a reply",
 }
 
 Identifier = Annotated[str, StringConstraints(min_length=1, max_length=MAX_ID_CHARS)]
@@ -97,8 +105,8 @@ class RunRequest(Message):
     exploration: Label | None = Field(None, description="exploration id, for the log")
     phase: Label | None = Field(None, description="exploration phase label, for the log")
     no_cache: bool = Field(False, description="run the race even if the log has the answer")
-    rules: Name = Field("authors", description="rule set: 'authors' (the authors' code, "
-                                               "the default) or 'corrected' (see describe)")
+    rules: Name = Field(DEFAULT_RULES, description="rule set the race follows (describe lists "
+                                                   "them): authors (default) or corrected")
 
 
 class StatsRequest(Message):
@@ -159,8 +167,8 @@ class ResultMessage(Message):
     cached: bool
     sample_id: str = Field(description="id of this answer's row in the sample log")
     cached_from: str | None = Field(None, description="row whose race answered it, if cached")
-    fingerprint: str = Field(description="model fingerprint of the race's rule set")
-    rules: str = Field(description="the rule set the race followed")
+    fingerprint: str = Field(description="model, rule set and code version of the race")
+    rules: str = Field(description="rule set the race followed")
 
 
 class ErrorMessage(Message):
@@ -225,6 +233,13 @@ ServerMessage = Union[ResultMessage, ErrorMessage, DescribeReply, StatsReply, Po
 # --- parsing ----------------------------------------------------------------------
 
 
+def rule_descriptions() -> dict[str, str]:
+    """The simulator's rule sets: name -> one-line description (``sim.RULE_SETS``)."""
+    from sim import RULE_SETS
+
+    return {name: r.description for name, r in RULE_SETS.items()}
+
+
 def _reject_constant(name: str) -> float:
     raise ValueError(f"non-finite number {name} is not allowed")
 
@@ -237,16 +252,53 @@ def _request_id(payload: Any) -> str | None:
     return None
 
 
+def _check_structure(payload: Any, max_depth: int) -> None:
+    """Iteratively (no recursion, whatever the input): nesting at most ``max_depth``
+    deep, and every string (keys included) valid Unicode that can be sent back and
+    stored: no lone surrogates (``"\\ud800"`` decodes to one), no NUL."""
+    stack: list[tuple[Any, int]] = [(payload, 1)]
+    while stack:
+        value, depth = stack.pop()
+        if isinstance(value, str):
+            _check_text(value)
+        elif isinstance(value, (dict, list)):
+            if depth > max_depth:
+                raise ProtocolError("invalid_json", f"JSON nested deeper than {max_depth} "
+                                                    "levels (max_json_depth)")
+            if isinstance(value, dict):
+                for k, v in value.items():
+                    _check_text(k)
+                    stack.append((v, depth + 1))
+            else:
+                stack.extend((v, depth + 1) for v in value)
+
+
+def _check_text(text: str) -> None:
+    if "\x00" in text:
+        raise ProtocolError("invalid_message", "strings must not contain NUL (\\u0000)")
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        raise ProtocolError("invalid_message", "strings must be valid Unicode (a lone "
+                                               "surrogate such as \\ud800 is not)") from None
+
+
 def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
     """One received frame -> a typed client message.
 
     Raises:
         ProtocolError: ``binary_frame``, ``too_big``, ``invalid_json``, ``unknown_type``
-            or ``invalid_message``; ``request_id`` is set when the id could be read.
+            or ``invalid_message``; ``request_id`` is set when the id could be read (a
+            valid string, so it can be echoed).
     """
     if isinstance(frame, (bytes, bytearray, memoryview)):
         raise ProtocolError("binary_frame", "binary frames are not accepted; send JSON text")
-    size = len(frame.encode("utf-8")) if len(frame) * 4 > limits.max_message_bytes else len(frame)
+    if not isinstance(frame, str):
+        raise ProtocolError("invalid_json", "a frame must be JSON text")
+    try:
+        size = len(frame.encode("utf-8", "surrogatepass"))
+    except UnicodeError:  # not reachable from a websocket (UTF-8 is checked on receipt)
+        raise ProtocolError("invalid_json", "the frame is not valid UTF-8 text") from None
     if size > limits.max_message_bytes:
         raise ProtocolError("too_big", f"frame of {size} bytes exceeds max_message_bytes "
                                        f"{limits.max_message_bytes}")
@@ -254,7 +306,20 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         payload = json.loads(frame, parse_constant=_reject_constant)
     except ValueError as exc:  # JSONDecodeError is a ValueError
         raise ProtocolError("invalid_json", f"not valid JSON: {exc}") from None
+    except RecursionError:  # the C decoder's own depth guard
+        raise ProtocolError("invalid_json", f"JSON nested deeper than "
+                                            f"{limits.max_json_depth} levels (max_json_depth)"
+                            ) from None
     rid = _request_id(payload)
+    if rid is not None:  # echo the id only if it can be sent back and stored
+        try:
+            _check_text(rid)
+        except ProtocolError:
+            rid = None
+    try:
+        _check_structure(payload, limits.max_json_depth)
+    except ProtocolError as exc:
+        raise ProtocolError(exc.code, exc.message, rid) from None
     if not isinstance(payload, dict):
         raise ProtocolError("invalid_json", "a message must be a JSON object")
     kind = payload.get("type")
@@ -266,6 +331,8 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         return model.model_validate(payload)  # type: ignore[return-value]
     except ValidationError as exc:
         raise ProtocolError("invalid_message", _summarise(exc), rid) from None
+    except RecursionError:
+        raise ProtocolError("invalid_json", "JSON nested too deeply", rid) from None
 
 
 def _summarise(exc: ValidationError) -> str:
@@ -287,13 +354,14 @@ class Catalog:
         solvers: planner -> accepted solvers (first = default).
         cost_structures: name -> (objective names, description).
         default_cost_structure: used when a request names none.
+        rules: rule set name -> one-line description.
     """
 
     scenarios: Mapping[str, str]
     solvers: Mapping[str, tuple[str, ...]]
     cost_structures: Mapping[str, tuple[tuple[str, ...], str]]
     default_cost_structure: str = "radial"
-    rules: Mapping[str, str] = field(default_factory=lambda: {"authors": "", "corrected": ""})
+    rules: Mapping[str, str] = dataclass_field(default_factory=lambda: rule_descriptions())
 
     @classmethod
     def from_registries(cls) -> "Catalog":
@@ -303,8 +371,7 @@ class Catalog:
         return cls({s.name: s.description for s in SCENARIOS.values()},
                    {p: tuple(SOLVERS.get(p, ())) for p in planner_names()},
                    {c.name: (tuple(c.objectives), c.description)
-                    for c in COST_STRUCTURES.values()},
-                   rules=dict(rule_descriptions()))
+                    for c in COST_STRUCTURES.values()}, rules=rule_descriptions())
 
 
 @dataclass(frozen=True)
@@ -318,13 +385,22 @@ class RaceSpec:
     weights: tuple[float, ...]
     metrics: tuple[str, ...]
     features: bool
-    rules: str = "authors"
+    rules: str = DEFAULT_RULES
 
     def to_dict(self) -> dict[str, Any]:
         return {"scenario": self.scenario, "planner": self.planner, "solver": self.solver,
                 "cost_structure": self.cost_structure, "weights": list(self.weights),
                 "metrics": list(self.metrics), "features": self.features,
                 "rules": self.rules}
+
+    def cache_key(self, fingerprint: str) -> str:
+        """The sample log's key for this race under ``fingerprint`` (see
+        :func:`server.store.cache_key`): equal specs, equal keys."""
+        from .store import cache_key
+
+        return cache_key(fingerprint, self.scenario, self.planner, self.solver,
+                         self.cost_structure, self.weights, self.metrics, self.features,
+                         self.rules)
 
 
 def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
@@ -336,8 +412,10 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     """
     rid = req.id
     if req.rules not in catalog.rules:
+        described = "; ".join(f"{name}: {desc}" for name, desc in catalog.rules.items() if desc)
         raise ProtocolError("unknown_rules", f"unknown rule set {req.rules!r}; known: "
-                                             f"{', '.join(catalog.rules)}", rid)
+                                             f"{', '.join(catalog.rules)}"
+                                             + (f" ({described})" if described else ""), rid)
     if req.scenario not in catalog.scenarios:
         raise ProtocolError("unknown_scenario", f"unknown scenario {req.scenario!r}; known: "
                                                 f"{', '.join(catalog.scenarios)}", rid)
@@ -371,8 +449,8 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     # Order-independent and duplicate-free, so equal requests share one cache key.
     metrics = tuple(m for m in ("pass", "bounds", "collision") if m in req.metrics)
     return RaceSpec(req.scenario, req.planner, solver, structure,
-                    tuple(float(w) + 0.0 for w in req.weights), metrics, req.features,  # -0.0 -> 0.0
-                    req.rules)
+                    tuple(float(w) + 0.0 for w in req.weights), metrics,  # -0.0 -> 0.0
+                    req.features, req.rules)
 
 
 def encode(message: Message) -> str:
@@ -381,7 +459,13 @@ def encode(message: Message) -> str:
 
 
 def error_frame(exc: ProtocolError) -> str:
-    return encode(ErrorMessage(id=exc.request_id, code=exc.code, message=exc.message))
+    """The error frame for ``exc``; an id or message that cannot be encoded (never from
+    :func:`parse_message`) is replaced, so an error frame can always be sent."""
+    try:
+        return encode(ErrorMessage(id=exc.request_id, code=exc.code, message=exc.message))
+    except Exception:
+        message = exc.message.encode("utf-8", "replace").decode("utf-8")
+        return encode(ErrorMessage(id=None, code=exc.code, message=message))
 
 
 def json_schemas() -> dict[str, Any]:
@@ -394,6 +478,7 @@ def json_schemas() -> dict[str, Any]:
             "server": {name: m.model_json_schema(by_alias=True)  # type: ignore[attr-defined]
                        for name, m in server.items()},
             "error_codes": ERROR_CODES,
+            "rules": rule_descriptions(), "default_rules": DEFAULT_RULES,
             "close_codes": {str(k): v for k, v in CLOSE_CODES.items()}}
 
 
