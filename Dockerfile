@@ -12,19 +12,29 @@ ENV PYTHONDONTWRITEBYTECODE=1 \
     HOME=/home/racebound
 
 WORKDIR /opt/racebound/src
-# Dependencies first, so code edits do not re-install them.
-COPY pyproject.toml README.md ./
-RUN mkdir -p planners sim server sembas_client analysis \
- && for p in planners sim server sembas_client analysis; do touch $p/__init__.py; done \
- && pip install . \
- && pip uninstall -y racebound
+# Dependencies first, so code edits do not re-install them: the project's requirements
+# read from pyproject.toml and installed on their own. (Installing the project with
+# empty package stubs here left a setuptools build/ directory that the real install
+# below reused: every installed __init__.py was empty.)
+COPY pyproject.toml ./
+RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
+ && pip install -r /tmp/requirements.txt \
+ && rm /tmp/requirements.txt
+COPY README.md ./
 COPY planners planners
 COPY sim sim
 COPY server server
 COPY sembas_client sembas_client
 COPY analysis analysis
+# Install the project, then delete its sources: what runs is what was installed.
 RUN pip install --no-deps . \
- && python -c "import sim; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial')" \
+ && cd / && rm -rf /opt/racebound/src
+WORKDIR /
+# Smoke check of the INSTALLED package, from outside any source tree: every package
+# comes from site-packages, a race runs (and fills numba's cache), the CLI starts.
+RUN python -c "import planners, sembas_client, server, sim, analysis; from planners import COST_STRUCTURES; from analysis.farm import Farm; bad = [m.__name__ for m in (planners, sembas_client, server, sim, analysis) if '/site-packages/' not in (m.__file__ or '')]; assert not bad, f'not installed: {bad}'; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial')" \
+ && racebound serve --schema > /dev/null \
+ && racebound farm check --help > /dev/null \
  && chmod -R a+rwX /opt/racebound/numba-cache
 
 # An unprivileged user; compose may also run the image as the host's uid (see docs/farm.md).

@@ -10,6 +10,11 @@ or a throwaway local PostgreSQL with ``--postgres``), waits until each answers
 address a DNS name resolves to, as compose's service-name DNS gives every replica), waits
 for their health, then runs ``racebound campaign`` over all of them and ``racebound
 report`` on the run directory. The compose ``campaign`` service runs exactly this.
+
+``racebound farm check RUN_DIR`` checks what such a campaign left: finished
+explorations, the report, answers from every server, every recorded sample in the store
+(``--store``), and equal results to another run of the same campaign (``--same-as``).
+``.ci/farm`` runs it against the containers.
 """
 
 from __future__ import annotations
@@ -311,6 +316,148 @@ def campaign_command(args: argparse.Namespace) -> int:
     return 0
 
 
+# ------------------------------------------------------------------ farm check
+
+
+@dataclass(frozen=True)
+class RunView:
+    """What a finished farm campaign left in its run directory, per exploration: the
+    record, the answers per server URL, and the server URLs it ran over."""
+
+    run_dir: Path
+    records: dict[str, Any]
+    per_server: dict[str, dict[str, int]]
+    servers: list[str]
+    errors: dict[str, str]
+    metrics: dict[str, str]
+
+
+def load_run(run_dir: Path) -> RunView:
+    """Read ``RUN_DIR/campaign/explorations/*.meta.json`` and their records."""
+    from sembas_client.errors import SembasError
+    from sembas_client.io import load_record, read_json
+
+    folder = run_dir / "campaign" / "explorations"
+    metas = sorted(folder.glob("*.meta.json")) if folder.is_dir() else []
+    if not metas:
+        raise UsageError(f"{run_dir}: no campaign explorations (no {folder}/*.meta.json)")
+    records: dict[str, Any] = {}
+    per_server: dict[str, dict[str, int]] = {}
+    errors: dict[str, str] = {}
+    metrics: dict[str, str] = {}
+    servers: list[str] = []
+    for meta_path in metas:
+        try:
+            meta = read_json(meta_path)
+            name = str(meta["spec"]["name"])
+            metrics[name] = str(meta["spec"]["metric"])
+            records[name] = load_record(folder / f"{name}.exploration.json")
+        except (SembasError, OSError, KeyError, TypeError, ValueError) as exc:
+            raise UsageError(f"{meta_path}: unreadable exploration: {exc}") from None
+        per_server[name] = {str(u): int(n) for u, n in dict(meta.get("per_server") or {}).items()}
+        if meta.get("error"):
+            errors[name] = str(meta["error"])
+        servers.extend(str(u) for u in meta.get("servers") or [] if str(u) not in servers)
+    return RunView(run_dir, records, per_server, servers, errors, metrics)
+
+
+def _weights_key(weights: Sequence[float]) -> tuple[float, ...]:
+    return tuple(float(w) for w in weights)
+
+
+def missing_from_store(record: Any, rows: Sequence[Any], metric: str) -> list[tuple[float, ...]]:
+    """The weights of the record's samples that no store row holds with the same
+    ``metric`` classification (pure: the rows are given)."""
+    stored: dict[tuple[float, ...], set[bool]] = {}
+    for row in rows:
+        stored.setdefault(_weights_key(row.weights), set()).add(
+            bool(getattr(row, f"cls_{metric}")))
+    missing = []
+    for sample in record.samples:
+        key = _weights_key(record.domain.to_weights(sample.point))
+        if bool(sample.cls) not in stored.get(key, set()):
+            missing.append(key)
+    return missing
+
+
+def differences(a: RunView, b: RunView) -> list[str]:
+    """How two runs of the same campaign differ in what they found: explorations, their
+    classifications (point -> class, every sample), volumes and boundaries. Empty when
+    they agree exactly."""
+    out = []
+    if sorted(a.records) != sorted(b.records):
+        out.append(f"explorations differ: {sorted(a.records)} vs {sorted(b.records)}")
+    for name in sorted(set(a.records) & set(b.records)):
+        ra, rb = a.records[name], b.records[name]
+        ca = sorted((tuple(map(float, s.point)), bool(s.cls)) for s in ra.samples)
+        cb = sorted((tuple(map(float, s.point)), bool(s.cls)) for s in rb.samples)
+        if ca != cb:
+            diff = len(set(ca) ^ set(cb))
+            out.append(f"{name}: classifications differ ({len(ca)} vs {len(cb)} samples, "
+                       f"{diff} not in both)")
+        if ra.volume != rb.volume:
+            out.append(f"{name}: volume {ra.volume!r} vs {rb.volume!r}")
+        ba = [(tuple(map(float, h.b)), tuple(map(float, h.n))) for h in ra.boundary]
+        bb = [(tuple(map(float, h.b)), tuple(map(float, h.n))) for h in rb.boundary]
+        if ba != bb:
+            out.append(f"{name}: boundaries differ ({len(ba)} vs {len(bb)} points)")
+    return out
+
+
+def check_command(args: argparse.Namespace) -> int:
+    """Check a farm campaign's run directory (what ``.ci/farm`` asserts)."""
+    run = load_run(Path(args.run_dir))
+    problems: list[str] = []
+    say = lambda text: print(f"farm check: {text}", flush=True)  # noqa: E731
+    total = sum(r.sample_count for r in run.records.values())
+    unfinished = sorted(n for n, r in run.records.items() if r.state is not None)
+    say(f"{run.run_dir}: {len(run.records)} explorations, {total} samples, "
+        f"{len(run.records) - len(unfinished)} finished")
+    if unfinished:
+        problems.append(f"unfinished explorations: {', '.join(unfinished)}")
+    problems += [f"{name}: {err}" for name, err in sorted(run.errors.items())]
+    for name in ("report.html", "report.md"):
+        if not (run.run_dir / name).is_file():
+            problems.append(f"no {name} in {run.run_dir}")
+    answered = {u: sum(ps.get(u, 0) for ps in run.per_server.values()) for u in run.servers}
+    for url, n in answered.items():
+        say(f"server {url}: {n} answers recorded")
+    idle = [u for u, n in answered.items() if n == 0]
+    if idle:
+        problems.append(f"servers that answered nothing: {', '.join(idle)}")
+    if len(run.servers) < args.expect_servers:
+        problems.append(f"{len(run.servers)} server(s) used, expected {args.expect_servers}")
+    if args.store:
+        from server.errors import ServerError
+        from server.store import open_store
+
+        try:
+            with open_store(args.store) as store:
+                rows = {name: list(store.samples(name)) for name in run.records}
+        except ServerError as exc:
+            raise UsageError(f"store: {exc}") from None
+        lost = 0
+        for name, record in sorted(run.records.items()):
+            missing = missing_from_store(record, rows[name], run.metrics[name])
+            lost += len(missing)
+            if missing:
+                problems.append(f"{name}: {len(missing)} of {record.sample_count} recorded "
+                                f"samples not in the store, e.g. weights {missing[0]}")
+        say(f"store {_redact(args.store)}: {total - lost} of {total} recorded samples found "
+            f"({sum(map(len, rows.values()))} rows for these explorations)")
+    for other in args.same_as:
+        diffs = differences(load_run(Path(other)), run)
+        problems += [f"vs {other}: {d}" for d in diffs]
+        if not diffs:
+            say(f"same as {other}: every exploration's classifications, volume and "
+                "boundary are equal")
+    for problem in problems:
+        print(f"farm check: FAILED: {problem}", file=sys.stderr, flush=True)
+    if not problems:
+        say("ok")
+    return 1 if problems else 0
+
+
 def register(sub: Any) -> None:
     farm = sub.add_parser("farm", help="many servers on one shared store (local or compose)",
                           description="Run the test farm's topology as local processes, or "
@@ -359,5 +506,23 @@ def register(sub: Any) -> None:
                                         "string (default $RACEBOUND_CAMPAIGN_ARGS)")
     c.set_defaults(func=campaign_command)
 
+    k = fsub.add_parser("check", help="check a farm campaign's run directory",
+                        description="Check what a farm campaign left in RUN_DIR: every "
+                                    "exploration finished without error, the report is "
+                                    "there, every server answered, every recorded sample "
+                                    "is in the store (--store), and the results equal "
+                                    "another run's (--same-as). Exit code 1 on any failure.")
+    k.add_argument("run_dir", metavar="RUN_DIR")
+    k.add_argument("--store", default=env("RACEBOUND_STORE") or None, metavar="DSN",
+                   help="the farm's store: every recorded sample must be in it (default "
+                        "$RACEBOUND_STORE; none: not checked)")
+    k.add_argument("--expect-servers", type=positive_int, default=1, metavar="N",
+                   help="at least N servers must have been used (default 1)")
+    k.add_argument("--same-as", action="append", default=[], metavar="RUN_DIR",
+                   help="another run of the same campaign: classifications, volumes and "
+                        "boundaries must be equal (repeatable)")
+    k.set_defaults(func=check_command)
 
-__all__ = ["Farm", "campaign_commands", "discover", "register", "resolve_servers"]
+
+__all__ = ["Farm", "RunView", "campaign_commands", "differences", "discover", "load_run",
+           "missing_from_store", "register", "resolve_servers"]
