@@ -31,7 +31,7 @@ from sembas_client.remote import Progress as RemoteProgress
 from sembas_client.remote import RemoteError
 
 from .errors import AnalysisError
-from .explore import ExplorationSpec, exploration_files, explore_many
+from .explore import ExplorationSpec, _env_token, exploration_files, explore_many
 from .progress import Progress
 from .report import campaign_views, table_two
 from .rundir import RunDir
@@ -92,7 +92,8 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
     result = None
     if todo:
         result, _ = asyncio.run(explore_many(todo, out_dir, urls=urls, workers=workers,
-                                             window=window, samples_budget=samples_budget,
+                                             token=_env_token(), window=window,
+                                             samples_budget=samples_budget,
                                              on_progress=on_progress, checkpoint_s=10.0))
     bar.close()
     for s in specs:

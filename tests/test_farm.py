@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -151,10 +152,13 @@ TINY_CAMPAIGN = ("--scenarios inside_edge --planners scalar --metrics pass,bound
 
 
 def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
-        tmp_path: Path) -> None:
-    """``farm up --postgres`` then the compose campaign's command, ``farm campaign``:
-    the campaign runs over both servers, its samples land in the farm's PostgreSQL, the
-    report is written, and the farm stops cleanly and removes its database."""
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """``farm up --postgres`` then the compose campaign's command, ``farm campaign``,
+    with a handshake token as in compose: the campaign runs over both servers (a client
+    without the token is refused), its samples land in the farm's PostgreSQL, the report
+    is written, ``farm check`` passes and catches a lost sample and a changed result,
+    and the farm stops cleanly and removes its database."""
+    monkeypatch.setenv("RACEBOUND_TOKEN", "farm-test-token")  # servers and clients
     running = farm_up("--servers", "2", "--workers-per-server", "1", "--postgres",
                       "--dir", str(tmp_path / "farm"), cwd=tmp_path)
     try:
@@ -171,6 +175,12 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
         run_dir = tmp_path / "results" / "campaign"
         # one server found through DNS, as compose finds its replicas, one by URL
         servers = ["--server-dns", f"localhost:{ports[0]}", "--server", running.urls[1]]
+        refused = subprocess.run([sys.executable, "-m", "analysis", *FARM_CAMPAIGN,
+                                  str(tmp_path / "no-token"), *servers,
+                                  "--campaign-args", TINY_CAMPAIGN],
+                                 capture_output=True, text=True, timeout=120, check=False,
+                                 env={**os.environ, "RACEBOUND_TOKEN": ""})
+        assert refused.returncode == 2 and "HTTP 401" in refused.stderr, refused.stderr
         done = subprocess.run([sys.executable, "-m", "analysis", *FARM_CAMPAIGN,
                                str(run_dir), *servers, "--campaign-args", TINY_CAMPAIGN],
                               capture_output=True, text=True, timeout=120, check=False)
@@ -183,9 +193,43 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
         with psycopg.connect(dsn) as db:
             (stored,) = db.execute("SELECT count(*) FROM samples").fetchone() or (0,)
         assert stored == sum(answered.values())
+        check_farm_run(run_dir, dsn, tmp_path)
     finally:
         code, lines = running.stop()
     assert code == 0 and lines[-1] == "farm: stopped (exit codes [0, 0])", lines
+
+
+def farm_check(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "analysis", "farm", "check", *args],
+                          capture_output=True, text=True, timeout=60, check=False)
+
+
+def check_farm_run(run_dir: Path, dsn: str, tmp_path: Path) -> None:
+    """``racebound farm check`` (what .ci/farm runs in the containers) on a finished farm
+    campaign: it passes, then fails once a recorded sample is deleted from the store, and
+    ``--same-as`` fails once a copy of the run has one classification flipped."""
+    ok = farm_check(str(run_dir), "--store", dsn, "--expect-servers", "2",
+                    "--same-as", str(run_dir))
+    assert ok.returncode == 0, ok.stdout + ok.stderr
+    assert "farm check: ok" in ok.stdout and "recorded samples found" in ok.stdout
+    assert farm_check(str(run_dir), "--store", dsn, "--expect-servers", "3").returncode == 1
+
+    copy = tmp_path / "copy"
+    shutil.copytree(run_dir, copy)
+    record_path = next((copy / "campaign" / "explorations").glob("*.exploration.json"))
+    data = json.loads(record_path.read_text())
+    data["samples"][0]["cls"] = not data["samples"][0]["cls"]
+    record_path.write_text(json.dumps(data))
+    changed = farm_check(str(copy), "--same-as", str(run_dir))
+    assert changed.returncode == 1, changed.stdout + changed.stderr
+    assert "classifications differ" in changed.stderr
+    lost = farm_check(str(copy), "--store", dsn)
+    assert lost.returncode == 1 and "recorded samples not in the store" in lost.stderr
+
+    with psycopg.connect(dsn) as db:
+        db.execute("DELETE FROM samples WHERE weights = (SELECT weights FROM samples LIMIT 1)")
+    gone = farm_check(str(run_dir), "--store", dsn)
+    assert gone.returncode == 1 and "not in the store" in gone.stderr, gone.stderr
 
 
 def health_check(port: str, *, compose: bool) -> int:

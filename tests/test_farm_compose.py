@@ -1,11 +1,14 @@
-"""docker-compose.yml and the Dockerfile, validated: ``docker compose config`` where a
-Docker engine with compose exists, and everywhere a structural check of the parsed file
-(services, health checks, volumes, commands). The commands compose runs are parsed by
-racebound's own parser and must be the ones the farm tests run."""
+"""docker-compose.yml and the Dockerfile, validated: ``docker compose config`` and
+``podman-compose config`` where they exist, and everywhere a structural check of the
+parsed file (services, health checks, volumes, commands, replicas, token). The commands
+compose runs are parsed by racebound's own parser and must be the ones the farm tests
+run. The containers themselves run in CI: ``.ci/farm`` (docs/farm.md)."""
 
 from __future__ import annotations
 
+import os
 import re
+import shutil
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -43,6 +46,33 @@ def test_docker_compose_config_accepts_the_file() -> None:
     assert done.returncode == 0, done.stderr
 
 
+def _podman_compose() -> str | None:
+    """podman-compose on PATH, or the one .ci/farm installs in its cache."""
+    cache = os.environ.get("RACEBOUND_FARM_CACHE", "/var/cache/racebound-farm")
+    found = shutil.which("podman-compose") or str(Path(cache) / "tools/bin/podman-compose")
+    return found if Path(found).is_file() and shutil.which("podman") else None
+
+
+@pytest.mark.skipif(_podman_compose() is None, reason="no podman-compose here; .ci/farm "
+                                                      "installs it")
+def test_podman_compose_reads_four_replicas_and_the_token(tmp_path: Path) -> None:
+    """podman-compose's own reading of the file: four server replicas without --scale
+    (it reads deploy.replicas only with mode: replicated), and the same default token
+    on servers and campaign."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("RACEBOUND_")}
+    done = subprocess.run([str(_podman_compose()), "-f", str(ROOT / "docker-compose.yml"),
+                           "config"], capture_output=True, text=True, timeout=60,
+                          check=False, env=env, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    seen = yaml.safe_load(done.stdout)
+    server, campaign = seen["services"]["server"], seen["services"]["campaign"]
+    assert server["deploy"] == {"mode": "replicated", "replicas": 4}
+    token = server["environment"]["RACEBOUND_TOKEN"]
+    assert token and campaign["environment"]["RACEBOUND_TOKEN"] == token
+    assert campaign["environment"]["RACEBOUND_EXPECT_SERVERS"] == "4"
+    assert "/results/campaign" in campaign["command"]
+
+
 def test_store_is_postgres_with_a_named_volume_and_pg_isready(compose: dict[str, Any]) -> None:
     store = compose["services"]["store"]
     assert store["image"].startswith("postgres:")
@@ -58,6 +88,8 @@ def test_server_scales_without_host_ports_and_checks_healthz_with_python(
     assert "ports" not in server, "published ports break --scale server=N"
     assert server["build"] == "." and isinstance(server["deploy"]["replicas"], int)
     assert server["deploy"]["replicas"] >= 2
+    # docker compose's default mode, written out: podman-compose ignores replicas without it
+    assert server["deploy"]["mode"] == "replicated"
     check = server["healthcheck"]["test"]
     assert check[:2] == ["CMD", "python"] and "/healthz" in check[-1]
     assert "curl" not in " ".join(check)  # python:3.11-slim has no curl
@@ -86,6 +118,38 @@ def test_campaign_runs_the_farm_campaign_over_every_replica_into_results(
     host, port = args.server_dns.split(":")
     server_args = build_parser().parse_args(compose["services"]["server"]["command"][1:])
     assert host == "server" and int(port) == server_args.port
+
+
+def test_servers_and_campaign_share_a_default_token(compose: dict[str, Any]) -> None:
+    """``serve --host 0.0.0.0`` needs a token: compose gives servers and the campaign
+    the same ``RACEBOUND_TOKEN``, with a non-empty default."""
+    def default(value: str) -> str:
+        match = re.fullmatch(r"\$\{RACEBOUND_TOKEN:-([^}]+)\}", value)
+        assert match, value
+        return match.group(1)
+
+    server = compose["services"]["server"]["environment"]["RACEBOUND_TOKEN"]
+    campaign = compose["services"]["campaign"]["environment"]["RACEBOUND_TOKEN"]
+    assert default(server) == default(campaign)
+
+
+def test_dockerfile_installs_what_it_tests() -> None:
+    """The dependency layer installs the requirements, not the project with empty package
+    stubs (whose setuptools build/ directory the real install reused: every installed
+    __init__.py was empty); the smoke check runs outside any source tree and asserts
+    every package comes from site-packages."""
+    text = (ROOT / "Dockerfile").read_text()
+    runs = re.findall(r"^RUN (.*?)(?<!\\)$", text, re.M | re.S)
+    first_copy_of_code = text.index("COPY planners planners")
+    before = text[:first_copy_of_code]
+    assert "touch" not in before and not re.search(r"pip install [^\n]*\s\.(\s|$)", before)
+    assert "tomllib" in before and "pip install -r" in before
+    after = text[first_copy_of_code:]
+    assert "rm -rf /opt/racebound/src" in after  # the sources are gone before the check
+    smoke = next(r for r in runs if "sim.run_race" in r)
+    assert "/site-packages/" in smoke and "COST_STRUCTURES" in smoke
+    workdirs = re.findall(r"^WORKDIR (\S+)$", text[:text.index(smoke)], re.M)
+    assert workdirs[-1] == "/"
 
 
 def test_dockerfile_builds_a_slim_non_root_image_that_serves(compose: dict[str, Any]) -> None:
