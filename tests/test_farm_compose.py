@@ -170,3 +170,17 @@ def test_every_compose_variable_is_documented(compose: dict[str, Any]) -> None:
     assert used and not [v for v in sorted(used) if f"`{v}`" not in docs]
     for var in ("RACEBOUND_STORE", "RACEBOUND_HOST", "RACEBOUND_PORT", "RACEBOUND_WORKERS"):
         assert f"`{var}`" in docs
+
+
+def test_ci_runs_the_container_farm_last() -> None:
+    """``.ci/run`` ends with ``.ci/farm``, an executable bash script that parses, runs
+    the compose file with podman-compose and checks the run with ``farm check``."""
+    farm = ROOT / ".ci" / "farm"
+    assert os.access(farm, os.X_OK)
+    assert subprocess.run(["bash", "-n", str(farm)], capture_output=True, timeout=30,
+                          check=False).returncode == 0
+    commands = [line for line in (ROOT / ".ci" / "run").read_text().splitlines()
+                if line.strip() and not line.lstrip().startswith("#")]
+    assert commands[-1].strip() == ".ci/farm"
+    text = farm.read_text()
+    assert "racebound farm check" in text and "--scale" in text and "down -v" in text
