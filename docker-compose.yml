@@ -77,6 +77,7 @@ services:
     environment:
       RACEBOUND_CAMPAIGN_ARGS: ${RACEBOUND_CAMPAIGN_ARGS:-}
       RACEBOUND_EXPECT_SERVERS: ${RACEBOUND_EXPECT_SERVERS:-4}
+      RACEBOUND_SERVER_WAIT: ${RACEBOUND_SERVER_WAIT:-300}
       RACEBOUND_TOKEN: ${RACEBOUND_TOKEN:-racebound-farm}
     # Write ./results as the invoking user (export RACEBOUND_UID=$(id -u) RACEBOUND_GID=$(id -g)).
     user: "${RACEBOUND_UID:-10001}:${RACEBOUND_GID:-10001}"

@@ -499,8 +499,9 @@ def register(sub: Any) -> None:
     c.add_argument("--expect", type=positive_int, default=int(env("RACEBOUND_EXPECT_SERVERS", "1")),
                    help="wait for at least this many healthy servers (default "
                         "$RACEBOUND_EXPECT_SERVERS, else 1)")
-    c.add_argument("--wait", type=float, default=120.0, metavar="S",
-                   help="longest wait for servers (default %(default)s s)")
+    c.add_argument("--wait", type=float, default=env("RACEBOUND_SERVER_WAIT", "120"),
+                   metavar="S", help="longest wait for servers (default "
+                                     "$RACEBOUND_SERVER_WAIT, else 120 s)")
     c.add_argument("--campaign-args", default=env("RACEBOUND_CAMPAIGN_ARGS", ""),
                    metavar="ARGS", help="options for racebound campaign, one shell-quoted "
                                         "string (default $RACEBOUND_CAMPAIGN_ARGS)")
