@@ -46,6 +46,8 @@ USER racebound
 WORKDIR /home/racebound
 
 # `racebound serve` reads these (docs/farm.md); the store defaults to SQLite in the data dir.
+# Listening on 0.0.0.0, the server wants a handshake token: run the image with
+# RACEBOUND_TOKEN set (docker-compose.yml gives servers and campaign the same one).
 ENV RACEBOUND_HOST=0.0.0.0 \
     RACEBOUND_PORT=8765 \
     RACEBOUND_DATA_DIR=/home/racebound/data
