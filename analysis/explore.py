@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from sembas_client.config import ExplorerConfig
+from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 from sembas_client.domain import Domain
 from sembas_client.explorer import Explorer
 from sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
@@ -41,9 +41,14 @@ class ExplorationSpec:
     metric: str = "pass"
     solver: str | None = None
     cost_structure: str = "radial"
-    config: ExplorerConfig = field(default_factory=ExplorerConfig)
+    config: ExplorerConfig = field(
+        default_factory=lambda: ExplorerConfig.with_lookahead(DEFAULT_LOOKAHEAD))
     domain: Domain = field(default_factory=Domain.paper)
-    features: bool = True
+    features: bool = False
+    """Ask the server to keep every sample's per-round features in its log (a cache of
+    ~15-20 kB per sample). Without it the log keeps ~0.6 kB per sample and the features
+    are recomputed from the logged sample when they are needed (the race is
+    deterministic), see ``server.store.sample_features``."""
 
     @property
     def name(self) -> str:
@@ -70,13 +75,27 @@ class ExplorationFiles:
     sembas_result: Path
     sample_log: Path
     state: Path | None
+    meta: Path | None = None
+
+    def paths(self) -> list[Path]:
+        """Every file of the exploration that exists, the state last."""
+        found = [self.record, self.sembas_result, self.sample_log, self.meta, self.state]
+        return [p for p in found if p is not None and p.exists()]
 
 
 def exploration_files(out_dir: Path, name: str) -> dict[str, Path]:
     return {"record": out_dir / f"{name}.exploration.json",
             "sembas_result": out_dir / f"{name}.sembas.json",
             "sample_log": out_dir / f"{name}.samples.json",
+            "meta": out_dir / f"{name}.meta.json",
             "state": out_dir / f"{name}.state.json"}
+
+
+def files_of(out_dir: Path, name: str) -> ExplorationFiles:
+    paths = exploration_files(out_dir, name)
+    return ExplorationFiles(paths["record"], paths["sembas_result"], paths["sample_log"],
+                            paths["state"] if paths["state"].exists() else None,
+                            paths["meta"] if paths["meta"].exists() else None)
 
 
 def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationRecord,
@@ -90,16 +109,18 @@ def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationR
     export_sample_log(paths["sample_log"], [record], [spec.description()])
     meta = {"spec": {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
                      "solver": spec.solver, "cost_structure": spec.cost_structure,
-                     "name": spec.name}, **(extra or {})}
+                     "name": spec.name, "lookahead": record.config.lookahead},
+            **(extra or {})}
     from sembas_client.io import write_json_atomic
 
-    write_json_atomic(out_dir / f"{spec.name}.meta.json", meta)
+    write_json_atomic(paths["meta"], meta)
     state = None
     if record.state is not None:
         state = save_state(paths["state"], dict(record.state))
     elif paths["state"].exists():
         paths["state"].unlink()
-    return ExplorationFiles(paths["record"], paths["sembas_result"], paths["sample_log"], state)
+    return ExplorationFiles(paths["record"], paths["sembas_result"], paths["sample_log"], state,
+                            paths["meta"])
 
 
 def load_or_new_explorer(out_dir: Path, spec: ExplorationSpec) -> Explorer:
@@ -168,30 +189,41 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
                                           samples_budget=samples_budget, on_progress=progress)
         finally:  # whatever happened, keep what was learned
             save_all()
-    files = {}
-    for s in specs:
-        paths = exploration_files(out_dir, s.name)
-        files[s.name] = ExplorationFiles(paths["record"], paths["sembas_result"],
-                                         paths["sample_log"],
-                                         paths["state"] if paths["state"].exists() else None)
-    return result, files
+    return result, {s.name: files_of(out_dir, s.name) for s in specs}
+
+
+#: What the phase labels of the progress line (SEMBAS's own) stand for.
+PHASE_NAMES = {"GS": "global search", "SS": "surface search", "BE": "boundary exploration",
+               "DONE": "done"}
 
 
 class ExploreProgress(ProgressLine):
-    """Progress line: boundary points toward the target, with phase and samples."""
+    """Progress line: phase, samples and their rate, boundary points toward the target.
+    On a terminal it is redrawn in place; elsewhere a line is printed every 2 s."""
 
     def __init__(self, spec: ExplorationSpec, **kwargs: Any) -> None:
+        kwargs.setdefault("log_interval", 2.0)
         super().__init__(spec.config.boundary_points, spec.name, **kwargs)
         self.phase, self.samples = "GS", 0
+        self._first: float | None = None
 
     def __call__(self, p: Progress) -> None:
         self.phase, self.samples = p.status.phase.label, p.total_samples
         self.done = p.status.boundary_points
+        if self._first is None:
+            self._first = time.perf_counter()
+        self.update(0)
+
+    def tick(self) -> None:
+        """Redraw (or log) the line if it is due, also while no answer arrives."""
         self.update(0)
 
     def line(self) -> str:
         elapsed = time.perf_counter() - self._start
-        return (f"{self.label} | phase {self.phase} | samples {self.samples} | boundary "
+        if self.samples == 0:
+            return f"{self.label} | starting, waiting for the first sample | {elapsed:.1f} s"
+        phase = f"{self.phase} ({PHASE_NAMES.get(self.phase, self.phase)})"
+        return (f"{self.label} | phase {phase} | samples {self.samples} | boundary "
                 f"points {self.done}/{self.total} | {elapsed:.1f} s")
 
 
@@ -205,29 +237,34 @@ DONE_REASONS = {
     "boundary_saturated": "the reachable boundary is covered (no path left to explore)",
     "all_target": "every global-search sample succeeded: no failure region found",
     "no_target": "no global-search sample succeeded: no success region found",
-    "sample_budget": "stopped at the sample budget",
+    "sample_budget": "stopped at the --max-samples budget (the boundary is incomplete)",
 }
 
 
 def summary(spec: ExplorationSpec, record: ExplorationRecord, files: ExplorationFiles,
-            elapsed: float, result: RemoteResult) -> str:
-    reason = DONE_REASONS.get(record.done_reason or "", record.done_reason or record.phase)
+            elapsed: float | None, result: RemoteResult | None) -> str:
+    if record.state is not None:
+        reason = "interrupted before the end (resumable)"
+    else:
+        reason = DONE_REASONS.get(record.done_reason or "",
+                                  record.done_reason or record.phase)
     lines = [f"exploration {spec.name}: {reason}",
              f"  success volume  {record.volume:.3f}",
              f"  boundary points {len(record.boundary)}",
              f"  samples         {record.sample_count} "
              f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)})",
-             f"  elapsed         {elapsed:.1f} s"]
-    for s in result.servers:
+             f"  look-ahead      {record.config.lookahead}"]
+    if elapsed is not None:
+        lines.append(f"  elapsed         {elapsed:.1f} s")
+    for s in result.servers if result is not None else ():
         lines.append(f"  server {s.url}: {s.answered} answered, {s.retried} retried")
-    err = result.errors.get(spec.name)
+    err = result.errors.get(spec.name) if result is not None else None
     if err:
         lines.append(f"  error           {err}")
     lines.append("  wrote:")
     folder = files.record.parent
-    for path in (files.record, files.sembas_result, files.sample_log, files.state,
-                 folder / "samples.sqlite", folder / "server.log"):
-        if path is not None and path.exists():
+    for path in [*files.paths(), folder / "samples.sqlite", folder / "server.log"]:
+        if path.exists():
             lines.append(f"    {path}")
     return "\n".join(lines)
 
@@ -241,27 +278,44 @@ def json_dump(data: Any) -> str:
 
 
 def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], workers: int | None,
-                quiet: bool = False, samples_budget: int | None = None) -> tuple[
-                    ExplorationRecord, ExplorationFiles, RemoteResult, float]:
+                quiet: bool = False, samples_budget: int | None = None,
+                window: int = 8) -> tuple[ExplorationRecord, ExplorationFiles, RemoteResult,
+                                          float]:
     """Synchronous entry for the CLI and tests."""
     bar = ExploreProgress(spec, enabled=not quiet)
     start = time.perf_counter()
-    result, files = asyncio.run(explore_many([spec], out_dir, urls=urls, workers=workers,
-                                             token=_env_token(), on_progress=bar,
-                                             samples_budget=samples_budget))
-    bar.close()
+
+    async def main() -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
+        async def ticker() -> None:
+            while True:
+                await asyncio.sleep(0.5)
+                bar.tick()
+
+        tick = asyncio.create_task(ticker())
+        try:
+            return await explore_many([spec], out_dir, urls=urls, workers=workers,
+                                      token=_env_token(), on_progress=bar, window=window,
+                                      samples_budget=samples_budget)
+        finally:
+            tick.cancel()
+
+    try:
+        result, files = asyncio.run(main())
+    finally:
+        bar.close()
     return result.records[spec.name], files[spec.name], result, time.perf_counter() - start
 
 
 # ---------------------------------------------------------------------------- CLI
+#
+# Each option is defined once, in one of these groups; a command takes the groups it
+# needs (explore and campaign all of them, bridge only the case and one --server).
 
 
-def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
-    """Options selecting what to explore and the method's budgets (paper defaults);
-    without ``choose_case`` the scenario, planner and metric are left to the caller."""
-    from .cli import positive_int
-
-    d = ExplorerConfig()
+def add_case_arguments(p: Any, choose_case: bool = True) -> None:
+    """What is explored: the race case (scenario, planner, outcome) and its model
+    options. Without ``choose_case`` the scenario, planner and metric are left to the
+    caller (a campaign runs every one)."""
     if choose_case:
         p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
         p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
@@ -269,24 +323,60 @@ def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
                        help="the outcome whose success mode is explored")
     p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
     p.add_argument("--cost-structure", default="radial", help="radial or linear")
-    p.add_argument("--max-gs", type=int, default=d.max_global_samples,
+    p.add_argument("--feature-blobs", action="store_true",
+                   help="also keep every sample's per-round features in the sample log "
+                        "(~15-20 kB per sample); without it the log keeps ~0.6 kB per "
+                        "sample and the features are recomputed from the logged sample "
+                        "when a report or an export needs them")
+
+
+def add_method_arguments(p: Any) -> None:
+    """The SEMBAS method's budgets and parameters (the paper's defaults) and the
+    look-ahead K; the record is a function of these and the seed."""
+    from .cli import positive_int
+
+    d = ExplorerConfig()
+    p.add_argument("--max-gs", type=positive_int, default=d.max_global_samples,
                    help="global-search samples at most (default %(default)s)")
-    p.add_argument("--boundary-points", type=int, default=d.boundary_points,
+    p.add_argument("--boundary-points", type=positive_int, default=d.boundary_points,
                    help="boundary points to find (default %(default)s)")
     p.add_argument("--jump-distance", type=float, default=d.jump_distance,
                    help="adherence step d in normalised units (default %(default)s)")
     p.add_argument("--max-samples", type=positive_int, default=None,
-                   help="stop after this many classifications (resumable)")
+                   help="end each exploration after this many classifications (its "
+                        "boundary is then incomplete, and tables say so)")
     p.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
     p.add_argument("--sampler", default=d.global_sampler, choices=("uniform", "sobol", "halton"),
                    help="global-search sampler")
-    p.add_argument("--no-features", action="store_true",
-                   help="do not log per-round features with the samples")
-    p.add_argument("--server", action="append", default=[], metavar="URL",
-                   help="use running servers (repeatable) instead of an embedded one")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="race processes of the embedded server (default: cores)")
+    p.add_argument("--lookahead", type=positive_int, default=DEFAULT_LOOKAHEAD, metavar="K",
+                   help="requests an exploration keeps in flight: up to K global-search "
+                        "samples and K boundary points' adherers at once (default "
+                        "%(default)s). The record depends on the seed and K only, never on "
+                        "the number of workers; K=1 is the paper's sequential exploration")
+
+
+def add_server_arguments(p: Any, many: bool = True) -> None:
+    """Where the races run: an embedded server, or running ones; and the output."""
+    from .cli import positive_int
+
+    if many:
+        p.add_argument("--server", action="append", default=[], metavar="URL",
+                       help="use running servers (repeatable: the work is spread over all "
+                            "of them) instead of an embedded one; token: $RACEBOUND_TOKEN")
+        p.add_argument("--workers", type=positive_int, default=None,
+                       help="race processes of the embedded server (default: cores)")
+    else:
+        p.add_argument("--server", action="append", default=[], metavar="URL",
+                       help="evaluate through this running server instead of in-process "
+                            "(token: $RACEBOUND_TOKEN)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
+    """Everything an exploration command takes: case, method and servers."""
+    add_case_arguments(p, choose_case)
+    add_method_arguments(p)
+    add_server_arguments(p)
 
 
 def spec_from_args(args: Any) -> ExplorationSpec:
@@ -294,17 +384,22 @@ def spec_from_args(args: Any) -> ExplorationSpec:
 
     from .cli import UsageError
 
+    d = ExplorerConfig()
     try:
-        config = ExplorerConfig(max_global_samples=args.max_gs,
-                                boundary_points=args.boundary_points,
-                                jump_distance=args.jump_distance, seed=args.seed,
-                                global_sampler=args.sampler, max_samples=args.max_samples)
+        config = ExplorerConfig.with_lookahead(
+            getattr(args, "lookahead", 1),
+            max_global_samples=getattr(args, "max_gs", d.max_global_samples),
+            boundary_points=getattr(args, "boundary_points", d.boundary_points),
+            jump_distance=getattr(args, "jump_distance", d.jump_distance),
+            seed=getattr(args, "seed", d.seed),
+            global_sampler=getattr(args, "sampler", d.global_sampler),
+            max_samples=getattr(args, "max_samples", None))
     except (SembasError, ValueError) as exc:
         raise UsageError(str(exc)) from None
     return ExplorationSpec(getattr(args, "scenario", "inside_edge"),
                            getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
                            args.solver, args.cost_structure, config,
-                           features=not args.no_features)
+                           features=bool(getattr(args, "feature_blobs", False)))
 
 
 def check_spec(spec: ExplorationSpec) -> None:
@@ -332,7 +427,46 @@ def check_spec(spec: ExplorationSpec) -> None:
                          f"weight domain has {spec.domain.dims}")
 
 
+def _differences(a: ExplorerConfig, b: ExplorerConfig) -> str:
+    ja, jb = a.to_json(), b.to_json()
+    return ", ".join(f"{k} {ja[k]!r} there, {jb[k]!r} asked" for k in ja if ja[k] != jb.get(k))
+
+
+def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRecord | None:
+    """The finished record already in ``out_dir`` for this exploration (None if there is
+    none or it is unfinished). Raises UsageError when ``out_dir`` holds this exploration
+    with other method parameters (resuming it would silently ignore the options)."""
+    from sembas_client.errors import SembasError
+    from sembas_client.io import load_record
+
+    from .cli import UsageError
+
+    paths = exploration_files(out_dir, spec.name)
+    try:
+        if paths["state"].exists():
+            saved = Explorer.from_state(load_state(paths["state"])).config
+            if saved != spec.config:
+                raise UsageError(f"{out_dir} holds an unfinished exploration {spec.name} with "
+                                 f"other parameters ({_differences(saved, spec.config)}): "
+                                 "resume it with the same options, or choose another --out")
+            return None
+        if not paths["record"].exists():
+            return None
+        record = load_record(paths["record"])
+    except (SembasError, OSError, ValueError) as exc:
+        raise UsageError(f"cannot read the exploration in {out_dir}: {exc}") from None
+    if record.state is not None:
+        return None
+    if record.config != spec.config:
+        raise UsageError(f"{out_dir} holds a finished exploration {spec.name} with other "
+                         f"parameters ({_differences(record.config, spec.config)}); choose "
+                         "another --out")
+    return record
+
+
 def explore_command(args: Any) -> int:
+    import sys
+
     from sembas_client.remote import RemoteError
 
     from .cli import UsageError
@@ -340,11 +474,32 @@ def explore_command(args: Any) -> int:
     spec = spec_from_args(args)
     check_spec(spec)
     out_dir = Path(args.out) if args.out else default_out_dir(spec)
+    done = existing_exploration(spec, out_dir)
+    if done is not None:
+        print(f"exploration {spec.name} in {out_dir} is already complete "
+              f"({done.sample_count} samples); nothing to run. Use another --out to "
+              "explore again.")
+        print(summary(spec, done, files_of(out_dir, spec.name), None, None))
+        return 0
+    if not args.quiet:
+        where = (f"{len(args.server)} server(s): {', '.join(args.server)}" if args.server
+                 else "an embedded validation server")
+        print(f"explore {spec.name}: look-ahead {spec.config.lookahead}, through {where}; "
+              f"writing to {out_dir}", file=sys.stderr, flush=True)
     try:
         record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
                                                      quiet=args.quiet)
     except RemoteError as exc:
         raise UsageError(str(exc)) from None
+    except KeyboardInterrupt:
+        state = exploration_files(out_dir, spec.name)["state"]
+        kept = ""
+        if state.exists():
+            with contextlib.suppress(Exception):
+                kept = f" ({len(load_state(state)['samples'])} samples saved)"
+        print(f"interrupted{kept}: run the same command with --out {out_dir} to resume "
+              "where it stopped", file=sys.stderr)
+        return 130
     print(summary(spec, record, files, elapsed, result))
     return 1 if result.errors else 0
 
@@ -355,8 +510,10 @@ def register(sub: Any) -> None:
         description="Explore the boundary of one outcome's success mode over the attacker's "
                     "weight space with the SEMBAS method, through an embedded validation "
                     "server (or --server URLs). Defaults: the paper's case (inside_edge, "
-                    "vector planner, pass) and parameters. Re-running with the same --out "
-                    "resumes an unfinished exploration.")
+                    "vector planner, pass) and parameters. Progress shows the phase: GS "
+                    "global search, SS surface search, BE boundary exploration. Re-running "
+                    "with the same --out resumes an unfinished exploration (Ctrl-C keeps "
+                    "what was done) and reports a finished one.")
     add_spec_arguments(p)
     p.add_argument("--out", default=None, help="output directory (default runs/explore-...)")
     p.set_defaults(func=explore_command)
@@ -392,6 +549,9 @@ def bridge_command(args: Any) -> int:
     out_dir.mkdir(parents=True, exist_ok=True)
     record_path = out_dir / f"{spec.name}.bridge.json"
     remote = None
+    if len(args.server) > 1:
+        raise UsageError("bridge evaluates through one --server (the Rust SEMBAS sends one "
+                         "request at a time)")
     if args.server:
         remote = RemoteClassifier(args.server[0], spec.request_fields(), spec.metric,
                                   spec.domain, token=_env_token())
@@ -439,7 +599,10 @@ def register_bridge(sub: Any) -> None:
                     "function under test: map each normalised request to weights, evaluate "
                     "it (in-process, or through --server URL), answer the class byte, and "
                     "record every sample with its phase.")
-    add_spec_arguments(p)
+    # The Rust SEMBAS runs the method (its budgets, parameters and seed): only what is
+    # evaluated and where is ours to choose.
+    add_case_arguments(p)
+    add_server_arguments(p, many=False)
     p.add_argument("--host", default="127.0.0.1", help="SEMBAS address (default %(default)s)")
     p.add_argument("--port", type=int, default=2000, help="SEMBAS port (default %(default)s)")
     p.add_argument("--mode", default="plain", choices=("plain", "phased"),

@@ -1,29 +1,45 @@
-"""Boundary-explorer benchmark: sphere in 3-D and 10-D with the paper's defaults.
+"""Exploration benchmark: the main job against the bare races of its own samples.
 
-Prints samples per boundary point, explorer overhead per sample (microseconds,
-excluding classification time) and volume error; then the wall time of one full
-default exploration of the real simulator (the main job: inside_edge, vector
-planner, pass, through an embedded server), median of ``--sim-repeats`` runs, and
-the same exploration classified in-process by the synchronous driver.
+For the scalar and the vector ``inside_edge`` pass explorations (paper parameters,
+look-ahead K, an embedded server with ``--workers`` race processes, features
+explainable as by default; ``--feature-blobs`` also measures the mode that stores them)
+it prints the median wall time of the exploration (first request to last answer) and,
+as the ratio to beat, the bare races of exactly the same samples run in the same number
+of plain processes (``sim.run_race`` with the same stop rule, no server, no explorer).
+Then the time from ``racebound explore``'s start to its first sample (a subprocess,
+second run on: kernels cached) and to the embedded server being ready. ``--campaign``
+adds one rule set's 24 explorations against the bare races of all their samples.
+Goals (issue 15): exploration <= 1.5x, campaign <= 1.3x, server ready <= 1 s.
 
-    python bench/explore.py
+    python bench/explore.py [--repeats 3] [--workers 2] [--campaign] [--feature-blobs]
+
+The explorer's own overhead per sample on a sphere (no races) is printed first.
 """
 
 from __future__ import annotations
 
+import argparse
+import asyncio
+import multiprocessing
+import os
+import re
+import statistics
+import subprocess
 import sys
+import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import Any
 
 # bench/server.py would shadow the server package for scripts run from bench/.
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
 
 import numpy as np
 
 from sembas_client import ExplorerConfig, run
 from sembas_client.shapes import Sphere
-from sembas_client.volume import Envelope, estimate_volume
 
 
 class TimedClassifier:
@@ -42,70 +58,185 @@ class TimedClassifier:
         return result
 
 
-def bench_sphere(dims: int, repeats: int = 5) -> dict[str, float]:
-    sphere = Sphere(dims, 0.25)
-    # In 10-D the r=0.25 ball fills 2.5e-6 of the cube: random global search would
-    # not find it in 500 samples, so the centre is given as the first GS point.
-    initial = ((0.5,) * dims,) if dims > 3 else ()
-    config = ExplorerConfig(dims=dims, global_initial_points=initial)
-    overheads, record = [], None
+def explorer_overhead_us(k: int, repeats: int = 3) -> tuple[float, int]:
+    """Median explorer overhead per sample (us, classification excluded), 3-D sphere."""
+    sphere = Sphere(3, 0.25)
+    config = ExplorerConfig.with_lookahead(k)
+    overheads, samples = [], 0
     for _ in range(repeats):
         clf = TimedClassifier(sphere.classify)
         t0 = time.perf_counter()
         record = run(clf, config)
-        total = time.perf_counter() - t0
-        overheads.append((total - clf.seconds) / clf.calls * 1e6)
-    assert record is not None
-    points = len(record.boundary)
-    big = estimate_volume(Envelope.from_halfspaces(list(record.boundary), dims), 200_000, 7)
-    return {
-        "dims": dims, "boundary_points": points, "samples": record.sample_count,
-        "samples_per_point": record.sample_count / points,
-        "overhead_us": float(np.median(overheads)), "volume": record.volume,
-        "exact": sphere.volume, "abs_error": abs(record.volume - sphere.volume),
-        "rel_error": abs(record.volume - sphere.volume) / sphere.volume,
-        "model_volume_200k": big, "done": record.done_reason or "",
-    }
+        overheads.append((time.perf_counter() - t0 - clf.seconds) / clf.calls * 1e6)
+        samples = record.sample_count
+    return statistics.median(overheads), samples
 
 
-def real_simulator_wall_time(repeats: int = 3) -> tuple[float, float, int]:
-    """Median wall time (s) of the full default exploration through an embedded server,
-    the in-process synchronous-driver time, and the samples it took."""
-    import asyncio
-    import statistics
-    import tempfile
+# ----------------------------------------------------------------- bare races
 
-    from analysis.explore import ExplorationSpec, explore_many, in_process_classifier
 
-    spec = ExplorationSpec()
-    walls = []
-    for _ in range(repeats):
-        with tempfile.TemporaryDirectory() as tmp:
+def _warm() -> None:
+    import sim
+
+    sim.run_race("inside_edge", "scalar", (1.0, 0.25, 0.25), stop_when_decided=["pass"])
+
+
+def _race(job: tuple[str, str, tuple[float, ...], str]) -> bool:
+    import sim
+
+    scenario, planner, weights, metric = job
+    return sim.run_race(scenario, planner, weights,
+                        stop_when_decided=[metric]).classifications[metric]
+
+
+def bare_races_s(jobs: Sequence[tuple[str, str, tuple[float, ...], str]], processes: int,
+                 repeats: int) -> float:
+    """Median wall time of running ``jobs`` in ``processes`` warmed-up plain processes."""
+    ctx = multiprocessing.get_context("fork")
+    times = []
+    with ctx.Pool(processes, initializer=_warm) as pool:
+        pool.map(_race, jobs[:processes * 4], chunksize=1)  # every process warm
+        for _ in range(repeats):
             t0 = time.perf_counter()
-            result, _ = asyncio.run(explore_many([spec], Path(tmp)))
-            walls.append(time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    record = run(in_process_classifier(spec), spec.config, domain=spec.domain)
-    local = time.perf_counter() - t0
-    assert record.sample_count == result.records[spec.name].sample_count
-    return statistics.median(walls), local, record.sample_count
+            pool.map(_race, jobs, chunksize=max(1, len(jobs) // (processes * 16)))
+            times.append(time.perf_counter() - t0)
+    return statistics.median(times)
 
 
-def main() -> None:
-    print("sphere r=0.25 centred, paper defaults (d=0.07, binary adherer pi/2 x 3, "
-          "250 points, 1000 volume samples, seed 42)")
-    for dims in (3, 10):
-        r = bench_sphere(dims)
-        print(f"{dims:>2}-D: {r['boundary_points']} boundary points ({r['done']}), "
-              f"{r['samples']} samples, {r['samples_per_point']:.2f} samples/point, "
-              f"explorer overhead {r['overhead_us']:.1f} us/sample, "
-              f"volume {r['volume']:.4g} vs {r['exact']:.4g} "
-              f"(abs error {r['abs_error']:.3g}, rel error {100 * r['rel_error']:.1f}%; "
-              f"same boundary with 200k volume samples: {r['model_volume_200k']:.4g})")
-    wall, local, samples = real_simulator_wall_time()
-    print(f"real simulator, default exploration (inside_edge, vector, pass; {samples} samples): "
-          f"{wall:.1f} s through an embedded server (median of 3, incl. start-up), "
-          f"{local:.1f} s in-process; {1e3 * wall / samples:.1f} ms per sample")
+def jobs_of(record: Any, spec: Any) -> list[tuple[str, str, tuple[float, ...], str]]:
+    return [(spec.scenario, spec.planner,
+             tuple(float(w) for w in spec.domain.to_weights(s.point)), spec.metric)
+            for s in record.samples]
+
+
+# --------------------------------------------------------------- explorations
+
+
+def timed_exploration(specs: Sequence[Any], workers: int) -> tuple[float, dict[str, Any], int]:
+    """One run of ``specs`` through a fresh embedded server: seconds from the first
+    request to the end (server start-up excluded), records, store bytes per sample."""
+    from analysis.explore import explore_many
+
+    first: list[float] = []
+
+    def on_progress(p: Any) -> None:
+        if not first:
+            first.append(time.perf_counter())
+
+    with tempfile.TemporaryDirectory() as tmp:
+        result, _ = asyncio.run(explore_many(specs, Path(tmp), workers=workers,
+                                             window=16, on_progress=on_progress))
+        end = time.perf_counter()
+        samples = sum(r.sample_count for r in result.records.values())
+        store = Path(tmp) / "samples.sqlite"
+        size = store.stat().st_size + sum(p.stat().st_size for p in Path(tmp).glob("*-wal"))
+    # The first answer arrives one race after the first request: count that race too.
+    per_race = (end - first[0]) / max(samples - 1, 1)
+    return end - first[0] + per_race, dict(result.records), size // max(samples, 1)
+
+
+def bench_case(label: str, specs: Sequence[Any], workers: int, repeats: int) -> dict[str, Any]:
+    walls, records, per_sample = [], {}, 0
+    for _ in range(repeats):
+        wall, records, per_sample = timed_exploration(specs, workers)
+        walls.append(wall)
+    jobs = [j for s in specs for j in jobs_of(records[s.name], s)]
+    bare = bare_races_s(jobs, workers, repeats)
+    wall = statistics.median(walls)
+    return {"label": label, "samples": len(jobs), "wall": wall, "bare": bare,
+            "ratio": wall / bare, "bytes": per_sample}
+
+
+def print_case(r: dict[str, Any], goal: float) -> None:
+    print(f"  {r['label']:<34} {r['samples']:>6} samples  {r['wall']:6.2f} s  bare races "
+          f"{r['bare']:6.2f} s  ratio {r['ratio']:.2f}x (goal <= {goal}x)  "
+          f"log {r['bytes'] / 1024:.1f} kB/sample")
+
+
+# ------------------------------------------------------------------ start-up
+
+
+def start_up(repeats: int, workers: int) -> tuple[float, float]:
+    """Medians over ``repeats`` runs of ``racebound explore`` as a subprocess: seconds
+    from the command's start to its first sample, and to the embedded server being
+    ready (its JSON log's ``server_listening`` time)."""
+    import json
+
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    firsts, readies = [], []
+    for i in range(repeats + 1):  # the first run may compile the kernels into the cache
+        with tempfile.TemporaryDirectory() as tmp:
+            t0 = time.time()
+            proc = subprocess.Popen(
+                [sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
+                 "--boundary-points", "5", "--workers", str(workers), "--out", tmp],
+                stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, text=True)
+            proc.communicate(timeout=300)
+            if proc.returncode != 0:
+                raise SystemExit(f"racebound explore failed with exit code {proc.returncode}")
+            if i == 0:
+                continue
+            import sqlite3
+
+            with sqlite3.connect(Path(tmp) / "samples.sqlite") as conn:
+                first = conn.execute("SELECT MIN(created_at) FROM samples").fetchone()[0]
+            log = (Path(tmp) / "server.log").read_text().splitlines()
+            ready = next(json.loads(line)["ts"] for line in log
+                         if '"server_listening"' in line)
+            firsts.append(first - t0)
+            readies.append(_epoch(ready) - t0)
+    return statistics.median(firsts), statistics.median(readies)
+
+
+def _epoch(ts: Any) -> float:
+    if isinstance(ts, (int, float)):
+        return float(ts)
+    from datetime import datetime
+
+    return datetime.fromisoformat(re.sub("Z$", "+00:00", str(ts))).timestamp()
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--campaign", action="store_true",
+                        help="also one rule set's 24 explorations (minutes)")
+    parser.add_argument("--feature-blobs", action="store_true",
+                        help="also the explorations that store every sample's features")
+    parser.add_argument("--skip-startup", action="store_true")
+    args = parser.parse_args(argv)
+
+    from dataclasses import replace
+
+    from analysis.campaign import METRICS, PLANNERS, campaign_specs
+    from analysis.explore import ExplorationSpec
+
+    k = ExplorationSpec().config.lookahead
+    us, samples = explorer_overhead_us(k)
+    print(f"explorer alone (3-D sphere, paper parameters, look-ahead {k}): {samples} samples, "
+          f"{us:.1f} us overhead per sample")
+    print(f"explorations through an embedded server, {args.workers} race workers, look-ahead "
+          f"{k}, median of {args.repeats} (ratio: against the bare races of the same samples "
+          f"in {args.workers} processes)")
+    for planner in ("scalar", "vector"):
+        spec = ExplorationSpec("inside_edge", planner, "pass")
+        print_case(bench_case(f"inside_edge {planner} pass", [spec], args.workers,
+                              args.repeats), 1.5)
+        if args.feature_blobs:
+            print_case(bench_case(f"  same, --feature-blobs", [replace(spec, features=True)],
+                                  args.workers, args.repeats), 1.5)
+    if args.campaign:
+        import sim
+
+        specs = campaign_specs(tuple(sim.SCENARIOS), PLANNERS, METRICS, ExplorationSpec())
+        print_case(bench_case(f"campaign, {len(specs)} explorations", specs, args.workers,
+                              1), 1.3)
+    if not args.skip_startup:
+        first, ready = start_up(args.repeats, args.workers)
+        print(f"racebound explore start-up (second run on, median of {args.repeats}): server "
+              f"ready {ready:.2f} s, first sample {first:.2f} s after the command started "
+              f"(goal: ready <= 1 s)")
 
 
 if __name__ == "__main__":

@@ -9,6 +9,9 @@ from typing import Any, Literal
 from .errors import ConfigError
 
 AdhererKind = Literal["binary", "constant"]
+
+#: Look-ahead K of the racebound commands: requests an exploration keeps in flight.
+DEFAULT_LOOKAHEAD = 8
 SamplerKind = Literal["uniform", "sobol", "halton"]
 
 
@@ -106,6 +109,24 @@ class ExplorerConfig:
                  "global_initial_points", f"every point must have {self.dims} coordinates "
                  "in [0, 1]")
         object.__setattr__(self, "global_initial_points", points)
+
+    @classmethod
+    def with_lookahead(cls, k: int, **params: Any) -> ExplorerConfig:
+        """The method's parameters with look-ahead ``k``: up to ``k`` global-search samples
+        and ``k`` adherence paths (each of a different boundary point) in flight at once.
+
+        ``k`` is part of the method's configuration, not of the machine: the explorer
+        applies answers in request order, so the record is a function of the seed and
+        ``k`` whatever the number of workers or servers. ``k = 1`` is the paper's
+        sequential exploration, sample for sample."""
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ConfigError("lookahead", k, "must be an integer >= 1")
+        return cls(parallel_paths=k, global_batch=k, **params)
+
+    @property
+    def lookahead(self) -> int:
+        """The look-ahead K (the larger of the path and global-search parallelism)."""
+        return max(self.parallel_paths, self.global_batch)
 
     @property
     def margin(self) -> float:

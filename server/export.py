@@ -8,7 +8,8 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
-from .store import SampleStore, decode_features
+from .errors import StoreError
+from .store import SampleStore, sample_features
 
 #: Columns of the exported table before any feature columns.
 BASE_COLUMNS = (
@@ -23,10 +24,13 @@ def samples_frame(store: SampleStore, features: bool = False,
                   exploration: str | None = None) -> pd.DataFrame:
     """The log as a DataFrame. Weights are also split into ``w1..wg`` columns; with
     ``features`` each recorded feature is a float column named as in the paper
-    (``Prog1_1_1_1`` ...), NaN where a sample has no such feature (early stop, or
-    features not recorded)."""
+    (``Prog1_1_1_1`` ...), NaN where a sample has no such feature (early stop). Features
+    the log did not keep are recomputed from the logged sample (see
+    :func:`~server.store.sample_features`); ``frame.attrs["features_unavailable"]``
+    counts the samples whose features could not be recomputed (another model version)."""
     rows: list[dict[str, Any]] = []
     feature_blocks: list[tuple[int, tuple[str, ...], np.ndarray]] = []
+    unavailable = 0
     for i, s in enumerate(store.samples(exploration)):
         row = {"sample_id": s.id, "created_at": pd.Timestamp(s.created_at, unit="s", tz="UTC"),
                "client": s.client, "request_id": s.request_id, "exploration": s.exploration,
@@ -44,10 +48,15 @@ def samples_frame(store: SampleStore, features: bool = False,
         for j, w in enumerate(s.weights, 1):
             row[f"w{j}"] = w
         rows.append(row)
-        if features and s.features is not None:
-            rec = decode_features(s.features)
+        if features:
+            try:
+                rec = sample_features(s)
+            except StoreError:
+                unavailable += 1
+                continue
             feature_blocks.append((i, rec.names(), rec.flat()))
     frame = pd.DataFrame(rows, columns=None if rows else list(BASE_COLUMNS))
+    frame.attrs["features_unavailable"] = unavailable
     if not features or not feature_blocks:
         return frame
     # Group rows by their feature name tuple (same rounds run) to build dense blocks.
@@ -60,7 +69,9 @@ def samples_frame(store: SampleStore, features: bool = False,
         parts.append(pd.DataFrame(np.stack([v for _, v in members]), index=index,
                                   columns=list(names)))
     feats = pd.concat(parts, axis=0, sort=False).reindex(range(len(frame)))
-    return pd.concat([frame, feats], axis=1)
+    out = pd.concat([frame, feats], axis=1)
+    out.attrs["features_unavailable"] = unavailable
+    return out
 
 
 def export_table(frame: pd.DataFrame, fmt: str, out: str | IO[str]) -> None:

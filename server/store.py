@@ -7,8 +7,11 @@ column types mapped); :class:`SQLiteStore` holds every SQLite specific (WAL, pra
 integrity check). :func:`open_store` picks the backend from a path or URL.
 
 Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arrays())``
-(float64, lossless, ~25 kB per full race); :func:`decode_features` reverses it and the
-export turns them into columns with the paper's names.
+(float64, lossless, ~15-20 kB per race) when a request asks for them
+(``features: true``); :func:`decode_features` reverses it and the export turns them into
+columns with the paper's names. The blob is a cache, not the only copy: races are
+deterministic, so :func:`sample_features` recomputes the features of any logged sample
+whose fingerprint matches the running code (one race, a few ms).
 """
 
 from __future__ import annotations
@@ -100,6 +103,34 @@ def decode_features(blob: bytes) -> Any:
 
     with np.load(io.BytesIO(blob), allow_pickle=False) as arrays:
         return FeatureRecord.from_arrays({k: arrays[k] for k in arrays.files})
+
+
+def sample_features(sample: Sample) -> Any:
+    """The per-round features of a logged sample (a ``sim.FeatureRecord``): decoded from
+    its blob when the log kept one, else recomputed by running the same race again
+    (same inputs, same stop rule; a few ms). Raises :class:`StoreError` when there is no
+    blob and the race cannot be reproduced: the running code's fingerprint differs from
+    the logged one (another model or code version), or the inputs are refused."""
+    if sample.features is not None:
+        return decode_features(sample.features)
+    import sim
+
+    options: dict[str, Any] = {}
+    rules = getattr(sample, "rules", None)  # rule sets (issue 10), when the log has them
+    if rules is not None:
+        options["rules"] = rules
+    try:
+        race = sim.run_race(sample.scenario, sample.planner, sample.weights,
+                            sample.cost_structure, solver=sample.solver,
+                            stop_when_decided=list(sample.metrics), features=True, **options)
+    except sim.ConfigError as exc:
+        raise StoreError(f"sample {sample.id} cannot be replayed: {exc}") from None
+    if race.fingerprint != sample.fingerprint:
+        raise StoreError(f"sample {sample.id} has no stored features and was logged by "
+                         f"another model version (fingerprint {sample.fingerprint}, running "
+                         f"code {race.fingerprint}): its features cannot be recomputed")
+    assert race.features is not None
+    return race.features
 
 
 # Column name -> portable type; JSON-encoded tuples are stored as TEXT.
@@ -337,4 +368,5 @@ def open_store(url_or_path: str | os.PathLike[str] | None = None) -> SampleStore
 
 
 __all__ = ["FEATURES_FORMAT", "SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
-           "decode_features", "default_store_path", "encode_features", "open_store"]
+           "decode_features", "default_store_path", "encode_features", "open_store",
+           "sample_features"]
