@@ -33,7 +33,6 @@ from sembas_client.remote import RemoteError
 from .errors import AnalysisError
 from .explore import ExplorationSpec, exploration_files, explore_many
 from .progress import Progress
-from .report import campaign_views, table_two
 from .rundir import RunDir
 
 CAMPAIGN_DIR = "campaign"
@@ -105,6 +104,8 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
 
 
 def campaign_tables_text(run_dir: Path) -> str:
+    from .report import campaign_views, table_two  # pandas and matplotlib: imported late
+
     views = campaign_views(RunDir(run_dir))
     return "\n\n".join(t.to_text() for t in table_two(views))
 

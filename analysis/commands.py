@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -17,8 +16,11 @@ def _floats(text: str) -> tuple[float, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}"
                                          ) from None
-    if not values or any(not math.isfinite(v) or v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected finite numbers >= 0, got {text!r}")
+    from sim.config import weight_bounds_error
+
+    problem = weight_bounds_error(values) if values else "no numbers given"
+    if problem is not None:
+        raise argparse.ArgumentTypeError(f"{problem} (got {text!r})")
     return values
 
 

@@ -6,7 +6,6 @@ import warnings
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.stats import qmc
 
 from .structs import BoundaryPair, FloatArray, OutOfMode, WithinMode, as_point
 
@@ -23,10 +22,14 @@ def global_sample_points(dims: int, count: int, sampler: str, seed: int,
     if sampler == "uniform":
         tail = np.random.default_rng(seed).random((rest, dims))
     elif sampler == "sobol":
+        from scipy.stats import qmc  # imported here: it takes ~0.5 s to import
+
         engine = qmc.Sobol(d=dims, scramble=True, seed=seed)
         m = int(np.ceil(np.log2(max(rest, 2))))
         tail = engine.random_base2(m)[:rest]
     elif sampler == "halton":
+        from scipy.stats import qmc
+
         engine = qmc.Halton(d=dims, scramble=True, seed=seed)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")

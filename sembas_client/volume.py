@@ -11,7 +11,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from .structs import FloatArray, Halfspace
 
@@ -55,6 +54,8 @@ class Envelope:
         if m == 0:
             return np.full(p.shape[0], self.empty_is_target)
         k = min(self.neighbours, m)
+        from scipy.spatial import cKDTree  # imported on first use (slow import)
+
         _, idx = cKDTree(self.points).query(p, k=k)
         idx = np.asarray(idx).reshape(p.shape[0], k)
         offsets = p[:, None, :] - self.points[idx]

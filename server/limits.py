@@ -6,6 +6,8 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from sim.config import WEIGHT_BOUNDS
+
 from .errors import LimitsError
 
 
@@ -31,8 +33,9 @@ class Limits:
             ``timeout`` error.
         shutdown_timeout_s: graceful shutdown lets in-flight races finish for at most
             this long, then cancels them.
-        weight_min: smallest accepted weight (declared in ``describe``).
-        weight_max: largest accepted weight (declared in ``describe``).
+        weight_min: smallest accepted weight (declared in ``describe``; default from
+            ``sim.WEIGHT_BOUNDS``, the rule the ``race`` command applies too).
+        weight_max: largest accepted weight (declared in ``describe``; idem).
     """
 
     max_message_bytes: int = 16 * 1024
@@ -45,8 +48,8 @@ class Limits:
     idle_timeout_s: float = 600.0
     race_timeout_s: float = 30.0
     shutdown_timeout_s: float = 10.0
-    weight_min: float = 0.0
-    weight_max: float = 100.0
+    weight_min: float = WEIGHT_BOUNDS[0]
+    weight_max: float = WEIGHT_BOUNDS[1]
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -3,30 +3,30 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from typing import Any
 
 from planners import COST_STRUCTURES, SOLVERS, planner_names
 
+from .config import WEIGHT_BOUNDS, weight_bounds_error
 from .errors import ConfigError
 from .race import METRICS, run_race
 from .scenarios import SCENARIOS
 
 
 def parse_weights(text: str) -> tuple[float, ...]:
-    """``"1,0.25,0.25"`` -> (1.0, 0.25, 0.25); finite and non-negative, else a clear error."""
+    """``"1,0.25,0.25"`` -> (1.0, 0.25, 0.25); each within :data:`sim.WEIGHT_BOUNDS` (the
+    server's rule too), else a clear error."""
     parts = [p.strip() for p in text.split(",")]
     try:
         values = tuple(float(p) for p in parts)
     except ValueError:
         raise argparse.ArgumentTypeError(
             f"weights must be comma-separated numbers, got {text!r}") from None
-    if any(not math.isfinite(v) for v in values):
-        raise argparse.ArgumentTypeError(f"weights must be finite, got {text!r}")
-    if any(v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"weights must be non-negative, got {text!r}")
+    problem = weight_bounds_error(values, WEIGHT_BOUNDS)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
     return values
 
 
@@ -94,7 +94,14 @@ def command(args: argparse.Namespace) -> int:
         print(f"  adjustments {o.adjustments} of {len(result.rounds)} rounds")
     print(f"  rounds {len(result.rounds)}{' (stopped early)' if result.stopped_early else ''}"
           f" | {elapsed * 1e3:.1f} ms")
+    print(OUTCOME_NOTE)
     return 0
+
+
+#: What the outcome lines mean (shown with every race; also in the README).
+OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of the race; in "
+                "lead: the share of rounds\n   at whose start it was ahead. A pass may be "
+                "lost again, so pass yes with 0 % in lead is possible.)")
 
 
 def main(argv: list[str] | None = None) -> int:

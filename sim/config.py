@@ -13,6 +13,22 @@ from planners import CostParams
 from .errors import ConfigError
 
 
+#: The one rule for attacker weights accepted from users, by the ``racebound race``
+#: command and by the validation server alike (its ``describe`` declares it): each in
+#: [min, max]. (The planners themselves accept any finite non-negative weights.)
+WEIGHT_BOUNDS: tuple[float, float] = (0.0, 100.0)
+
+
+def weight_bounds_error(weights: tuple[float, ...],
+                        bounds: tuple[float, float] = WEIGHT_BOUNDS) -> str | None:
+    """Why ``weights`` break the bounds rule (one line), or None when they keep it."""
+    lo, hi = bounds
+    for i, w in enumerate(weights):
+        if not (math.isfinite(w) and lo <= w <= hi):
+            return f"weights[{i}] = {w!r} is outside [{lo:g}, {hi:g}]"
+    return None
+
+
 @dataclass(frozen=True)
 class VehicleParams:
     """Geometry of one car.
