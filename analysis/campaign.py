@@ -8,7 +8,8 @@ all race workers stay busy. The run directory keeps, under ``campaign/``:
   ``race`` field naming what was explored (what ``racebound report`` reads);
 - ``explorations/``: every exploration's files (our record, SEMBAS's result JSON, the
   authors' sample log, a resumable state while unfinished), the embedded server's
-  SQLite sample log (with per-round features) and its JSON log.
+  SQLite sample log (features recomputed from it on demand, or kept with
+  ``--feature-blobs``) and its JSON log.
 
 Resuming: finished explorations are kept, unfinished ones continue from their saved
 state (checkpointed during the run), and races the sample log already holds are
@@ -71,29 +72,67 @@ def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
     return write_json_atomic(result_path(run_dir, spec), data)
 
 
+class CampaignProgress(Progress):
+    """``campaign | explorations 3/24 done | samples 5123 (712/s) | elapsed 10s | eta``:
+    the samples answered move from the first second; the eta comes from the share of
+    explorations done once one has finished."""
+
+    def __init__(self, total: int, **kwargs: Any) -> None:
+        kwargs.setdefault("log_interval", 5.0)
+        super().__init__(total, "campaign", **kwargs)
+        self.samples = 0
+
+    def tick(self) -> None:
+        self.update(0)
+
+    def line(self) -> str:
+        elapsed = time.perf_counter() - self._start
+        rate = self.samples / elapsed if elapsed > 0 else 0.0
+        done = self.done - self._initial
+        eta = (f"{elapsed * (self.total - self.done) / done:.0f}s" if done > 0
+               and self.done < self.total else "?" if self.done < self.total else "0s")
+        return (f"{self.label} | explorations {self.done}/{self.total} done | samples "
+                f"{self.samples} ({rate:.0f}/s) | elapsed {elapsed:.0f}s | eta {eta}")
+
+
 def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Sequence[str] = (),
                  workers: int | None = None, window: int = 16, quiet: bool = False,
                  samples_budget: int | None = None) -> dict[str, Any]:
     """Run the explorations that are not finished yet; returns a summary dict."""
     todo = [s for s in specs if not finished(run_dir, s)]
     out_dir = run_dir / CAMPAIGN_DIR / "explorations"
-    bar = Progress(len(todo), "campaign explorations", enabled=not quiet)
+    bar = CampaignProgress(len(specs), enabled=not quiet, initial=len(specs) - len(todo))
     counted: set[str] = set()
     started = time.perf_counter()
 
     def on_progress(p: RemoteProgress) -> None:
+        bar.samples = p.total_samples
         if p.status.phase.value == "done" and p.name not in counted:
             counted.add(p.name)
             bar.update(1)
         else:
             bar.update(0)
 
+    async def main() -> Any:
+        async def ticker() -> None:
+            while True:
+                await asyncio.sleep(1.0)
+                bar.tick()
+
+        tick = asyncio.create_task(ticker())
+        try:
+            return await explore_many(todo, out_dir, urls=urls, workers=workers,
+                                      window=window, samples_budget=samples_budget,
+                                      on_progress=on_progress, checkpoint_s=10.0)
+        finally:
+            tick.cancel()
+
     result = None
-    if todo:
-        result, _ = asyncio.run(explore_many(todo, out_dir, urls=urls, workers=workers,
-                                             window=window, samples_budget=samples_budget,
-                                             on_progress=on_progress, checkpoint_s=10.0))
-    bar.close()
+    try:
+        if todo:
+            result, _ = asyncio.run(main())
+    finally:
+        bar.close()
     for s in specs:
         publish(run_dir, s)
     return {"ran": [s.name for s in todo], "skipped": len(specs) - len(todo),
@@ -103,11 +142,31 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
             "errors": {} if result is None else dict(result.errors)}
 
 
-def campaign_tables_text(run_dir: Path) -> str:
+def cut_by_budget(run_dir: Path, specs: Sequence[ExplorationSpec]) -> list[str]:
+    """The published explorations that ended at the --max-samples budget."""
+    cut = []
+    for s in specs:
+        path = result_path(run_dir, s)
+        if path.exists() and load_record(path).done_reason == "sample_budget":
+            cut.append(s.name)
+    return cut
+
+
+def budget_note(cut: Sequence[str], total: int) -> str:
+    return (f"note: {len(cut)} of these {total} explorations were cut by --max-samples "
+            f"before their boundary was complete ({', '.join(cut[:4])}"
+            f"{', ...' if len(cut) > 4 else ''}): their volumes are not the method's estimate")
+
+
+def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -> str:
     from .report import campaign_views, table_two  # pandas and matplotlib: imported late
 
     views = campaign_views(RunDir(run_dir))
-    return "\n\n".join(t.to_text() for t in table_two(views))
+    text = "\n\n".join(t.to_text() for t in table_two(views))
+    cut = cut_by_budget(run_dir, specs)
+    if cut:
+        text += "\n" + budget_note(cut, len(specs))
+    return text
 
 
 def _names(text: str, known: Sequence[str], what: str) -> list[str]:
@@ -142,6 +201,12 @@ def campaign_command(args: argparse.Namespace) -> int:
                                window=args.window, quiet=args.quiet)
     except RemoteError as exc:
         raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
+    except KeyboardInterrupt:
+        import sys
+
+        print(f"interrupted: finished explorations and the others' progress are saved in "
+              f"{run_dir}; run the same command again to resume", file=sys.stderr)
+        return 130
     print(f"campaign: {len(summary['ran'])} exploration(s) run, {summary['skipped']} already "
           f"finished, {summary['elapsed_s']:.1f} s")
     for url, answered, retried in summary["servers"]:
@@ -149,7 +214,7 @@ def campaign_command(args: argparse.Namespace) -> int:
     for name, err in summary["errors"].items():
         print(f"  error in {name}: {err}")
     print()
-    print(campaign_tables_text(run_dir))
+    print(campaign_tables_text(run_dir, specs))
     print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
     return 1 if summary["errors"] else 0
 

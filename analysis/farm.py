@@ -227,6 +227,8 @@ def up_command(args: argparse.Namespace) -> int:
         store = farm.store if "://" not in str(farm.store) else _redact(str(farm.store))
         print(f"farm: store {store}", flush=True)
         print(f"farm: ready {' '.join(urls)}", flush=True)
+        print(f"farm: running until stopped: press Ctrl-C here, or run kill -TERM {os.getpid()}",
+              flush=True)
         reported: set[int] = set()
         while not stop.wait(0.5):  # also notice children that die on their own
             for s in farm.servers:

@@ -224,7 +224,7 @@ def main(argv: Sequence[str] | None = None) -> None:
         print_case(bench_case(f"inside_edge {planner} pass", [spec], args.workers,
                               args.repeats), 1.5)
         if args.feature_blobs:
-            print_case(bench_case(f"  same, --feature-blobs", [replace(spec, features=True)],
+            print_case(bench_case("  same, --feature-blobs", [replace(spec, features=True)],
                                   args.workers, args.repeats), 1.5)
     if args.campaign:
         import sim

@@ -22,6 +22,12 @@ from .record import ExplorationRecord
 PathLike = str | os.PathLike[str]
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def write_json_atomic(path: PathLike, data: Any) -> Path:
     """Write `data` as JSON to a temporary file beside `path`, fsync it, then
     os.replace it onto `path`: readers see the old file or the new one, never half."""
@@ -29,6 +35,8 @@ def write_json_atomic(path: PathLike, data: Any) -> Path:
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
     try:
+        # mkstemp creates the file 0600; give it the mode any new file gets (umask).
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             json.dump(data, fh, allow_nan=False)
             fh.flush()

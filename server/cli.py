@@ -133,6 +133,9 @@ def export_command(args: argparse.Namespace) -> int:
             frame = samples_frame(store, features=args.features, exploration=args.exploration)
     except ServerError as exc:
         raise UsageError(str(exc)) from None
+    if frame.empty and args.exploration is not None:
+        raise UsageError(f"no samples of exploration {args.exploration!r} in {args.store}; "
+                         "nothing written")
     export_table(frame, args.format, args.out or sys.stdout)
     if args.out:
         print(f"{len(frame)} samples, {frame.shape[1]} columns -> {args.out}", file=sys.stderr)

@@ -24,7 +24,9 @@ def weight_bounds_error(weights: tuple[float, ...],
     """Why ``weights`` break the bounds rule (one line), or None when they keep it."""
     lo, hi = bounds
     for i, w in enumerate(weights):
-        if not (math.isfinite(w) and lo <= w <= hi):
+        if not math.isfinite(w):
+            return f"weights[{i}] = {w!r} is not a finite number"
+        if not lo <= w <= hi:
             return f"weights[{i}] = {w!r} is outside [{lo:g}, {hi:g}]"
     return None
 

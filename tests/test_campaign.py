@@ -59,7 +59,7 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
     (["--scenarios", "moon"], "unknown scenario 'moon'"),
     (["--planners", "scalar,psychic"], "unknown planner 'psychic'"),
     (["--metrics", "speed"], "unknown metric 'speed'"),
-    (["--boundary-points", "0"], "boundary_points"),
+    (["--boundary-points", "0"], "--boundary-points: expected at least 1"),
     (["--window", "0"], "expected at least 1"),
 ])
 def test_campaign_bad_arguments_exit_2(tmp_path, args, message):

@@ -39,7 +39,12 @@ def test_list():
 @pytest.mark.parametrize("args,message", [
     (["--scenario", "moon"], "unknown scenario 'moon'"),
     (["--weights", "1,0.25"], "2 weights given for 3 objectives"),
-    (["--weights", "1,-0.25,0.25"], "non-negative"),
+    (["--weights", "1,-0.25,0.25"], "weights[1] = -0.25 is outside [0, 100]"),
+    # a leading minus is taken as the option's value, then refused by the bounds rule
+    (["--weights", "-1,0,0"], "weights[0] = -1.0 is outside [0, 100]"),
+    (["--weights", "200,0,0"], "weights[0] = 200.0 is outside [0, 100]"),
+    (["--weights", "1e308,0,0"], "outside [0, 100]"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
     (["--weights", "1,nan,0.25"], "finite"),
     (["--weights", "1,inf,0.25"], "finite"),
     (["--weights", "a,b,c"], "comma-separated numbers"),
@@ -52,7 +57,8 @@ def test_bad_arguments_give_one_line_and_exit_2(args, message):
     assert out.returncode == 2
     assert message in out.stderr
     assert "Traceback" not in out.stderr
-    assert out.stderr.strip().splitlines()[-1].startswith("racebound race: error:")
+    assert len(out.stderr.strip().splitlines()) == 1  # one line, not the whole usage
+    assert out.stderr.startswith("racebound race: error:")
 
 
 def test_vector_planner_with_reference_solver_from_the_cli():
