@@ -1,0 +1,217 @@
+"""The CLI as a newcomer meets it (issue 15), each through a subprocess as a user runs it."""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import signal
+import stat
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from server_support import ServerThread
+
+pytestmark = pytest.mark.timeout(300)
+
+ROOT = Path(__file__).resolve().parents[1]
+SMALL = ("--planner", "scalar", "--boundary-points", "12", "--max-gs", "60")
+
+
+def racebound(*args: str, cwd: Path | None = None, timeout: float = 240
+              ) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
+                          text=True, timeout=timeout, cwd=cwd)
+
+
+def one_line_error(out: subprocess.CompletedProcess[str], command: str) -> str:
+    assert out.returncode == 2, out
+    assert "Traceback" not in out.stderr
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"racebound {command}: error:"), lines
+    return lines[0]
+
+
+# ------------------------------------------------------------------------- README
+
+
+def readme_commands() -> list[tuple[str, str]]:
+    rows = re.findall(r"^\| `(racebound [^`]+)` \|(.*)$", (ROOT / "README.md").read_text(),
+                      re.M)
+    assert len(rows) >= 9
+    return rows
+
+
+@pytest.mark.parametrize("row,text", readme_commands())
+def test_readme_command_table_names_every_required_argument(row, text):
+    words = row.split()[1:]
+    command = [w for w in words if not w.isupper()]
+    out = racebound(*command, "--help")
+    assert out.returncode == 0, out.stderr
+    usage = " ".join(out.stdout.split("\n\n")[0].split())
+    # Required positionals: the upper-case words of the usage outside [...] groups.
+    while "[" in usage:
+        usage = re.sub(r"\[[^\[\]]*\]", "", usage)
+    tokens = usage.split()
+    required = [w.rstrip(".") for i, w in enumerate(tokens)
+                if re.fullmatch(r"[A-Z_]+(\.\.\.)?", w) and not tokens[i - 1].startswith("-")]
+    for name in required:  # positionals: in the command as written
+        assert any(w.isupper() and (w in name or name in w) for w in words), (row, required)
+    for option in (w for w in tokens if w.startswith("--")):  # required options
+        assert option in text, (row, option)
+
+
+def test_grid_as_the_readme_writes_it_runs(tmp_path):
+    out = racebound("grid", str(tmp_path / "run"), "--size", "2", "--scenarios",
+                    "inside_edge", "--planners", "scalar", "--no-features", "--no-progress")
+    assert out.returncode == 0, out.stderr
+    assert "Table I" in out.stdout
+
+
+def test_argparse_errors_are_one_line():
+    line = one_line_error(racebound("grid"), "grid")
+    assert "RUN_DIR" in line and "--help" in line
+    one_line_error(racebound("explore", "--max-gs", "many"), "explore")
+    one_line_error(racebound("explore", "--frobnicate"), "explore")
+
+
+# ------------------------------------------------------------------------ explore
+
+
+def test_explore_progress_files_modes_and_a_finished_out(tmp_path):
+    out_dir = tmp_path / "out"
+    # 40 boundary points: long enough for several progress lines (stderr is a pipe).
+    out = racebound("explore", *SMALL[:2], "--boundary-points", "60", "--out", str(out_dir))
+    assert out.returncode == 0, out.stderr
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("inside_edge-scalar-pass |")]
+    stamps = [float(ln.rsplit("|", 1)[1].split()[0]) for ln in lines]
+    assert len(lines) >= 2 and stamps == sorted(stamps)
+    assert all(b - a <= 3.5 for a, b in zip(stamps, stamps[1:])), stamps  # every ~2 s
+    assert "look-ahead 8" in out.stderr.splitlines()[0]  # says what it does at once
+    assert "(boundary exploration)" in out.stderr or "(done)" in out.stderr  # BE explained
+    assert "GS global search" in " ".join(racebound("explore", "--help").stdout.split())
+    listed = [ln.strip() for ln in out.stdout.splitlines() if ln.startswith("    ")]
+    assert any(p.endswith(".meta.json") for p in listed)
+    for p in listed:
+        assert Path(p).exists()
+    for path in out_dir.glob("*.json"):
+        mode = stat.S_IMODE(path.stat().st_mode)
+        assert mode & 0o044 == 0o044, f"{path.name} is {oct(mode)}"  # umask 022: 0644
+    # Re-running the finished --out says so and runs nothing.
+    again = racebound("explore", *SMALL[:2], "--boundary-points", "60", "--out", str(out_dir))
+    assert again.returncode == 0
+    assert "already complete" in again.stdout and "nothing to run" in again.stdout
+    assert "samples" not in again.stderr  # no progress: nothing was replayed
+    other = racebound("explore", *SMALL[:2], "--boundary-points", "61", "--out", str(out_dir))
+    assert "other parameters" in one_line_error(other, "explore")
+
+
+def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
+    out_dir = tmp_path / "out"
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
+                             "--out", str(out_dir)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    assert proc.stderr is not None
+    seen = []
+    for line in proc.stderr:
+        seen.append(line)
+        if "| phase BE" in line:
+            break
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    rest, err = proc.communicate(timeout=60)
+    text = "".join(seen) + err
+    assert proc.returncode == 130, text
+    assert "Traceback" not in text
+    assert "interrupted" in err and f"--out {out_dir} to resume" in err
+    state = out_dir / "inside_edge-scalar-pass.state.json"
+    assert state.exists() and json.loads(state.read_text())["samples"]
+    # A summary of the unfinished exploration lists its state file (library level: the
+    # command itself resumes instead).
+    from analysis.explore import ExplorationSpec, files_of, summary
+    from sembas_client.io import load_record
+
+    record = load_record(out_dir / "inside_edge-scalar-pass.exploration.json")
+    files = files_of(out_dir, "inside_edge-scalar-pass")
+    text = summary(ExplorationSpec(planner="scalar"), record, files, None, None)
+    assert str(state) in text and "resumable" in text
+
+
+def test_explore_spreads_over_every_given_server(tmp_path):
+    with ServerThread(tmp_path / "a.sqlite", workers=1) as a, \
+            ServerThread(tmp_path / "b.sqlite", workers=1) as b:
+        urls = {a.url, b.url}
+        out = racebound("explore", *SMALL, "--server", a.url, "--server", b.url, "--quiet",
+                        "--out", str(tmp_path / "out"))
+    assert out.returncode == 0, out.stderr
+    answered = {m[0]: int(m[1]) for m in re.findall(r"server (\S+): (\d+) answered", out.stdout)}
+    assert set(answered) == urls
+    assert all(n > 0 for n in answered.values()), answered
+
+
+# --------------------------------------------------------------- other commands
+
+
+def test_samples_export_of_an_unknown_exploration_says_so(tmp_path):
+    out_dir = tmp_path / "out"
+    assert racebound("explore", *SMALL, "--quiet", "--out", str(out_dir)).returncode == 0
+    target = tmp_path / "x.csv"
+    out = racebound("samples", "export", "--store", str(out_dir / "samples.sqlite"),
+                    "--format", "csv", "--out", str(target), "--exploration", "nope")
+    assert "no samples of exploration 'nope'" in one_line_error(out, "samples")
+    assert not target.exists()
+    good = racebound("samples", "export", "--store", str(out_dir / "samples.sqlite"),
+                     "--format", "csv", "--out", str(target), "--exploration",
+                     "inside_edge-scalar-pass")
+    assert good.returncode == 0 and target.stat().st_size > 0
+
+
+def test_bridge_help_lists_no_option_the_rust_sembas_controls():
+    text = racebound("bridge", "--help").stdout
+    for option in ("--max-gs", "--boundary-points", "--jump-distance", "--max-samples",
+                   "--seed", "--sampler", "--lookahead", "--workers"):
+        assert option not in text, option
+    for option in ("--scenario", "--planner", "--metric", "--server", "--host", "--port"):
+        assert option in text
+
+
+def test_race_output_explains_passed_and_lead_fraction():
+    out = racebound("race", "--planner", "scalar")
+    assert out.returncode == 0
+    assert "at some step" in out.stdout and "at whose start" in out.stdout
+
+
+def test_campaign_progress_counts_samples_and_table_two_notes_a_budget_cut(tmp_path):
+    out = racebound("campaign", str(tmp_path / "run"), "--scenarios", "inside_edge",
+                    "--planners", "scalar,vector", "--metrics", "pass", "--boundary-points",
+                    "6", "--max-gs", "60", "--max-samples", "20")
+    assert out.returncode == 0, out.stderr
+    progress = [ln for ln in out.stderr.splitlines() if ln.startswith("campaign |")]
+    first = progress[0]
+    assert "explorations 0/2 done" in first
+    assert int(re.search(r"samples (\d+)", first).group(1)) > 0  # moves before any ends
+    assert "explorations 2/2 done" in progress[-1]
+    assert "cut by --max-samples" in out.stdout
+
+
+def test_farm_up_says_how_to_stop_it(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "farm", "up", "--servers", "1",
+                             "--workers-per-server", "1", "--dir", str(tmp_path)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env={**os.environ})
+    assert proc.stdout is not None
+    lines = []
+    try:
+        for line in proc.stdout:
+            lines.append(line)
+            if "Ctrl-C" in line or len(lines) > 50:
+                break
+    finally:
+        proc.send_signal(signal.SIGINT)
+        proc.communicate(timeout=60)
+    assert any("Ctrl-C" in ln and "kill -TERM" in ln for ln in lines), lines
+    assert proc.returncode == 0
