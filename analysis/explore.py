@@ -9,6 +9,7 @@ bridge`` (the real Rust SEMBAS driving our simulator) are its commands.
 
 from __future__ import annotations
 
+import argparse
 import asyncio
 import contextlib
 import json
@@ -328,6 +329,9 @@ def add_case_arguments(p: Any, choose_case: bool = True) -> None:
                         "(~15-20 kB per sample); without it the log keeps ~0.6 kB per "
                         "sample and the features are recomputed from the logged sample "
                         "when a report or an export needs them")
+    # What --no-features asked for before the blobs became optional is the default now;
+    # accepted so existing scripts keep working.
+    p.add_argument("--no-features", action="store_true", help=argparse.SUPPRESS)
 
 
 def add_method_arguments(p: Any) -> None:

@@ -18,7 +18,7 @@ RECORD_FORMAT = "racebound.sembas_client.exploration"
 RECORD_VERSION = 1
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class ExplorationRecord:
     """Config, domain, every sample with its stage, the boundary, the volume estimate
     and sample counts. Points are normalised; `domain` maps them to weights."""
@@ -52,6 +52,14 @@ class ExplorationRecord:
     @property
     def sample_count(self) -> int:
         return len(self.samples)
+
+    def __repr__(self) -> str:
+        # A summary: the full field-by-field repr formats every sample's numpy point
+        # (tens of ms per thousand samples), and asyncio.run formats its main task's
+        # result, i.e. the records of a finished exploration, twice when it ends.
+        return (f"ExplorationRecord(phase={self.phase!r}, done_reason={self.done_reason!r}, "
+                f"samples={self.sample_count}, boundary={len(self.boundary)}, "
+                f"volume={self.volume!r})")
 
     def to_json(self) -> dict[str, Any]:
         return {
