@@ -448,7 +448,7 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
     paths = exploration_files(out_dir, spec.name)
     try:
         if paths["state"].exists():
-            saved = Explorer.from_state(load_state(paths["state"])).config
+            saved = ExplorerConfig.from_json(load_state(paths["state"])["config"])
             if saved != spec.config:
                 raise UsageError(f"{out_dir} holds an unfinished exploration {spec.name} with "
                                  f"other parameters ({_differences(saved, spec.config)}): "
@@ -457,8 +457,9 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
         if not paths["record"].exists():
             return None
         record = load_record(paths["record"])
-    except (SembasError, OSError, ValueError) as exc:
-        raise UsageError(f"cannot read the exploration in {out_dir}: {exc}") from None
+    except (SembasError, OSError, ValueError, KeyError, TypeError) as exc:
+        detail = f"a file lacks the field {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise UsageError(f"cannot read the exploration in {out_dir}: {detail}") from None
     if record.state is not None:
         return None
     if record.config != spec.config:
