@@ -109,6 +109,14 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    try:
+        return _main(argv)
+    except KeyboardInterrupt:  # while starting up, before a command handles it
+        print("interrupted", file=sys.stderr)
+        return 130
+
+
+def _main(argv: Sequence[str] | None) -> int:
     args_list = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     command = _command_of(args_list)
     if command in EMBEDDED_SERVER_COMMANDS and "--server" not in args_list \

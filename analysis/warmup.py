@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import sys
 
-#: Must match the pool's preload (server.pool.WorkerPool), or the pool restarts nothing
-#: but gets workers without the kernels.
+#: The pool's preload (server.pool.WorkerPool): the pool finds the fork server running
+#: and uses it.
 PRELOAD = ["server.warm"]
 
 
@@ -21,12 +21,21 @@ def start_race_processes() -> bool:
     does not use one (not Linux) or it cannot start (the pool then reports why)."""
     if sys.platform != "linux":
         return False
+    import signal
+
     try:
         import multiprocessing
         from multiprocessing import forkserver
 
         multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
-        forkserver.ensure_running()
+        # Started with Ctrl-C ignored (inherited through exec): a terminal's Ctrl-C
+        # reaches the whole process group, and the fork server would die of it with a
+        # traceback while still importing. The command handles Ctrl-C and stops it.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            forkserver.ensure_running()
+        finally:
+            signal.signal(signal.SIGINT, previous)
     except Exception:  # the pool will start it (and report a failure) itself
         return False
     return True

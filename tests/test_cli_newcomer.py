@@ -112,9 +112,10 @@ def test_explore_progress_files_modes_and_a_finished_out(tmp_path):
 
 def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     out_dir = tmp_path / "out"
+    # Its own process group, signalled as a whole: what Ctrl-C in a terminal does.
     proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
                              "--out", str(out_dir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
     assert proc.stderr is not None
     seen = []
     for line in proc.stderr:
@@ -122,7 +123,7 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
         if "| phase BE" in line:
             break
     time.sleep(0.3)
-    proc.send_signal(signal.SIGINT)
+    os.killpg(proc.pid, signal.SIGINT)
     rest, err = proc.communicate(timeout=60)
     text = "".join(seen) + err
     assert proc.returncode == 130, text
@@ -139,6 +140,18 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     files = files_of(out_dir, "inside_edge-scalar-pass")
     text = summary(ExplorationSpec(planner="scalar"), record, files, None, None)
     assert str(state) in text and "resumable" in text
+
+
+@pytest.mark.parametrize("delay", [0.5, 1.0])
+def test_ctrl_c_while_starting_is_one_line(tmp_path, delay):
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
+                             "--out", str(tmp_path / "out")], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+    time.sleep(delay)
+    os.killpg(proc.pid, signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "interrupted" in err
 
 
 def test_explore_spreads_over_every_given_server(tmp_path):
