@@ -1,3 +1,5 @@
+"""Writes sequential_records.json: run it with PYTHONPATH pointing at the code whose
+sequential (K = 1) records the look-ahead must keep reproducing (main before it landed)."""
 import hashlib, json
 from sembas_client import ExplorerConfig, run
 from sembas_client.shapes import Sphere
