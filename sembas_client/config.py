@@ -42,7 +42,7 @@ class ExplorerConfig:
     global_sampler: SamplerKind = "uniform"
     global_batch: int = 1
     """Global-search requests handed out at once (>1 lets a driver classify in parallel;
-    surplus samples of the last batch are recorded but unused)."""
+    surplus answers of the last batch are counted in the record as unused, not kept)."""
     global_initial_points: tuple[tuple[float, ...], ...] = ()
     """Points sampled first in global search (e.g. a known target), then random ones."""
     surface_max_samples: int = 100

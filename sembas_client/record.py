@@ -35,19 +35,33 @@ class ExplorationRecord:
     paths: Mapping[str, int] = field(default_factory=dict)
     state: Mapping[str, Any] | None = None
     """The explorer state (for resume) when the exploration had not finished."""
+    unused: int = 0
+    """Answers that arrived for requests made obsolete in the meantime (the rest of a
+    global-search batch, adherers in flight at the end: at most K - 1 each time with
+    look-ahead K). They are not in ``samples``: which of them arrive before the
+    exploration ends depends on timing, and the record must not; they influenced
+    nothing (their races are in the server's log)."""
 
     @classmethod
     def from_explorer(cls, explorer: Explorer) -> ExplorationRecord:
+        """The record of the samples that counted: a function of the configuration and
+        the classes only, whatever order or timing the answers came in."""
         status = explorer.status()
+        told = explorer.samples
+        used = tuple(s for s in told if s.used)
+        per_stage = {stage: 0 for stage in status.samples_per_stage}
+        for s in used:
+            per_stage[s.stage.value] = per_stage.get(s.stage.value, 0) + 1
         return cls(
             config=explorer.config, domain=explorer.domain, phase=status.phase.value,
             done_reason=status.done_reason.value if status.done_reason else None,
-            samples=tuple(explorer.samples), boundary=tuple(explorer.boundary),
+            samples=used, boundary=tuple(explorer.boundary),
             samples_per_boundary_point=tuple(explorer.samples_per_boundary_point),
-            samples_per_stage=dict(status.samples_per_stage), volume=explorer.volume(),
+            samples_per_stage=per_stage, volume=explorer.volume(),
             paths={"lost": status.paths_lost, "out_of_domain": status.paths_out_of_domain,
                    "skipped": status.paths_skipped},
-            state=None if explorer.done else explorer.to_state())
+            state=None if explorer.done else explorer.to_state(),
+            unused=len(told) - len(used))
 
     @property
     def sample_count(self) -> int:
@@ -72,7 +86,7 @@ class ExplorationRecord:
             "boundary": [h.to_json() for h in self.boundary],
             "samples": [{"id": s.id, "point": [float(c) for c in s.point], "cls": s.cls,
                          "stage": s.stage.value, "used": s.used} for s in self.samples],
-            "state": self.state,
+            "state": self.state, "unused_samples": self.unused,
         }
 
     @classmethod
@@ -99,7 +113,8 @@ class ExplorationRecord:
             return cls(config, domain, str(data["phase"]), data.get("done_reason"), samples,
                        boundary, tuple(int(c) for c in data["samples_per_boundary_point"]),
                        {str(k): int(v) for k, v in data["samples_per_stage"].items()},
-                       float(data["volume"]), dict(data.get("paths", {})), data.get("state"))
+                       float(data["volume"]), dict(data.get("paths", {})), data.get("state"),
+                       int(data.get("unused_samples", 0)))
         except KeyError as exc:
             raise fail(str(exc), "missing") from None
         except (TypeError, ValueError, AttributeError) as exc:

@@ -101,3 +101,34 @@ def test_k8_record_is_deterministic_whatever_the_workers_servers_and_window(tmp_
     assert all(s.answered > 0 for s in two.servers) and len(two.servers) == 2
     # K changes the record (it is part of the method's configuration)
     assert digest(local) != GOLDEN["scalar_inside_edge_pass_40"]["digest"]
+
+
+def _shuffled_record(seed: int):
+    """Answers told in a random order, some held back across asks, none after the end:
+    what a driver over many servers may do."""
+    import random
+
+    from sembas_client.record import ExplorationRecord
+
+    rng = random.Random(seed)
+    explorer = Explorer(ExplorerConfig.with_lookahead(8))
+    sphere = Sphere(3, 0.25)
+    held: list = []
+    while not explorer.done:
+        held.extend(explorer.ask())
+        rng.shuffle(held)
+        keep = rng.randint(0, len(held) - 1) if len(held) > 1 else 0
+        for req in held[keep:]:
+            if explorer.done:
+                break
+            explorer.tell(req.id, sphere.classify(req.point))
+        held = held[:keep]
+    return ExplorationRecord.from_explorer(explorer)
+
+
+def test_k8_record_does_not_depend_on_the_order_answers_arrive_in():
+    reference = run(Sphere(3, 0.25).classify, ExplorerConfig.with_lookahead(8))
+    for seed in range(5):
+        record = _shuffled_record(seed)
+        assert digest(record) == digest(reference)
+        assert record.volume == reference.volume
