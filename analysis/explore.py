@@ -253,7 +253,8 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
              f"  success volume  {record.volume:.3f}",
              f"  boundary points {len(record.boundary)}",
              f"  samples         {record.sample_count} "
-             f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)})",
+             f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)}"
+             + (f"; and {record.unused} obsolete answers" if record.unused else "") + ")",
              f"  look-ahead      {record.config.lookahead}"]
     if elapsed is not None:
         lines.append(f"  elapsed         {elapsed:.1f} s")

@@ -16,6 +16,9 @@ what makes resume-by-replay (``to_state`` / ``from_state``) exact.
 Parallelism: global search hands out `global_batch` requests at once; surface
 refinement and mesh exploration keep up to `parallel_paths` adherers in flight,
 one outstanding request each. Surface search (bisection) is inherently serial.
+``ExplorerConfig.with_lookahead(K)`` sets both to K: a fixed look-ahead, part of the
+configuration, so the record depends on the seed and K and never on how many
+workers answer (K = 1 is the paper's sequential exploration).
 """
 
 from __future__ import annotations
