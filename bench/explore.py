@@ -205,6 +205,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     parser.add_argument("--feature-blobs", action="store_true",
                         help="also the explorations that store every sample's features")
     parser.add_argument("--skip-startup", action="store_true")
+    parser.add_argument("--campaign-only", action="store_true",
+                        help="only the campaign (implies --campaign --skip-startup)")
     args = parser.parse_args(argv)
 
     from dataclasses import replace
@@ -212,6 +214,8 @@ def main(argv: Sequence[str] | None = None) -> None:
     from analysis.campaign import METRICS, PLANNERS, campaign_specs
     from analysis.explore import ExplorationSpec
 
+    if args.campaign_only:
+        args.campaign = args.skip_startup = True
     k = ExplorationSpec().config.lookahead
     us, samples = explorer_overhead_us(k)
     print(f"explorer alone (3-D sphere, paper parameters, look-ahead {k}): {samples} samples, "
@@ -219,7 +223,7 @@ def main(argv: Sequence[str] | None = None) -> None:
     print(f"explorations through an embedded server, {args.workers} race workers, look-ahead "
           f"{k}, median of {args.repeats} (ratio: against the bare races of the same samples "
           f"in {args.workers} processes)")
-    for planner in ("scalar", "vector"):
+    for planner in () if args.campaign_only else ("scalar", "vector"):
         spec = ExplorationSpec("inside_edge", planner, "pass")
         print_case(bench_case(f"inside_edge {planner} pass", [spec], args.workers,
                               args.repeats), 1.5)
