@@ -9,7 +9,9 @@ of plain processes (``sim.run_race`` with the same stop rule, no server, no expl
 Then the time from ``racebound explore``'s start to its first sample (a subprocess,
 second run on: kernels cached) and to the embedded server being ready. ``--campaign``
 adds one rule set's 24 explorations against the bare races of all their samples.
-Goals (issue 15): exploration <= 1.5x, campaign <= 1.3x, server ready <= 1 s.
+Goals (issue 15): exploration <= 1.5x, campaign <= 1.3x, server ready <= 1 s. Each
+ratio is printed for wall time and for CPU seconds (all processes): on a quiet machine
+the two agree; on a shared, oversubscribed one only the CPU ratio is meaningful.
 
     python bench/explore.py [--repeats 3] [--workers 2] [--campaign] [--feature-blobs]
 
@@ -72,6 +74,75 @@ def explorer_overhead_us(k: int, repeats: int = 3) -> tuple[float, int]:
     return statistics.median(overheads), samples
 
 
+# ------------------------------------------------------------ CPU accounting
+
+
+class TreeCPU:
+    """CPU seconds used by this process and its descendants (the embedded server's race
+    workers are grandchildren, forked by the fork server): /proc is read every 0.1 s
+    and each process's last value kept, so processes that exit still count. On a
+    shared, oversubscribed machine wall times measure the scheduler's share; CPU
+    seconds measure the work done."""
+
+    _TICK = os.sysconf("SC_CLK_TCK")
+
+    def __init__(self) -> None:
+        import threading
+
+        self.root = os.getpid()
+        self.ticks: dict[int, int] = {}
+        self.own = 0.0  # CPU seconds of the sampling itself (subtracted)
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def __enter__(self) -> "TreeCPU":
+        self.sample()
+        self._thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.sample()
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.1):
+            self.sample()
+
+    def sample(self) -> None:
+        t0 = time.thread_time()
+        try:
+            self._sample()
+        finally:
+            self.own += time.thread_time() - t0
+
+    def _sample(self) -> None:
+        stats: dict[int, tuple[int, int]] = {}
+        for entry in os.listdir("/proc"):
+            if not entry.isdigit():
+                continue
+            try:
+                with open(f"/proc/{entry}/stat") as fh:
+                    fields = fh.read().rsplit(")", 1)[1].split()
+            except OSError:
+                continue
+            stats[int(entry)] = (int(fields[1]), int(fields[11]) + int(fields[12]))
+        mine = {self.root}
+        grew = True
+        while grew:
+            grew = False
+            for pid, (ppid, _) in stats.items():
+                if ppid in mine and pid not in mine:
+                    mine.add(pid)
+                    grew = True
+        for pid in mine:
+            if pid in stats:
+                self.ticks[pid] = max(self.ticks.get(pid, 0), stats[pid][1])
+
+    def seconds(self) -> float:
+        return sum(self.ticks.values()) / self._TICK - self.own
+
+
 # ----------------------------------------------------------------- bare races
 
 
@@ -90,17 +161,21 @@ def _race(job: tuple[str, str, tuple[float, ...], str]) -> bool:
 
 
 def bare_races_s(jobs: Sequence[tuple[str, str, tuple[float, ...], str]], processes: int,
-                 repeats: int) -> float:
-    """Median wall time of running ``jobs`` in ``processes`` warmed-up plain processes."""
+                 repeats: int) -> tuple[float, float]:
+    """Medians of the wall time and of the CPU seconds of running ``jobs`` in
+    ``processes`` warmed-up plain processes."""
     ctx = multiprocessing.get_context("fork")
-    times = []
+    times, cpus = [], []
     with ctx.Pool(processes, initializer=_warm) as pool:
         pool.map(_race, jobs[:processes * 4], chunksize=1)  # every process warm
         for _ in range(repeats):
-            t0 = time.perf_counter()
-            pool.map(_race, jobs, chunksize=max(1, len(jobs) // (processes * 16)))
-            times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+            with TreeCPU() as cpu:
+                before = cpu.seconds()
+                t0 = time.perf_counter()
+                pool.map(_race, jobs, chunksize=max(1, len(jobs) // (processes * 16)))
+                times.append(time.perf_counter() - t0)
+            cpus.append(cpu.seconds() - before)
+    return statistics.median(times), statistics.median(cpus)
 
 
 def jobs_of(record: Any, spec: Any) -> list[tuple[str, str, tuple[float, ...], str]]:
@@ -112,45 +187,56 @@ def jobs_of(record: Any, spec: Any) -> list[tuple[str, str, tuple[float, ...], s
 # --------------------------------------------------------------- explorations
 
 
-def timed_exploration(specs: Sequence[Any], workers: int) -> tuple[float, dict[str, Any], int]:
+def timed_exploration(specs: Sequence[Any], workers: int
+                      ) -> tuple[float, float, dict[str, Any], int]:
     """One run of ``specs`` through a fresh embedded server: seconds from the first
-    request to the end (server start-up excluded), records, store bytes per sample."""
+    request to the last answer (server start-up and shutdown excluded), the CPU seconds
+    of every process over that span, the records, store bytes per sample."""
     from analysis.explore import explore_many
 
     first: list[float] = []
+    last = [0.0, 0.0]
+    cpu = TreeCPU()
 
     def on_progress(p: Any) -> None:
         if not first:
-            first.append(time.perf_counter())
+            cpu.sample()
+            first.extend((time.perf_counter(), cpu.seconds()))
+        last[0] = time.perf_counter()
 
-    with tempfile.TemporaryDirectory() as tmp:
+    with tempfile.TemporaryDirectory() as tmp, cpu:
         result, _ = asyncio.run(explore_many(specs, Path(tmp), workers=workers,
                                              window=16, on_progress=on_progress))
-        end = time.perf_counter()
         samples = sum(r.sample_count for r in result.records.values())
         store = Path(tmp) / "samples.sqlite"
         size = store.stat().st_size + sum(p.stat().st_size for p in Path(tmp).glob("*-wal"))
     # The first answer arrives one race after the first request: count that race too.
-    per_race = (end - first[0]) / max(samples - 1, 1)
-    return end - first[0] + per_race, dict(result.records), size // max(samples, 1)
+    per_race = (last[0] - first[0]) / max(samples - 1, 1)
+    # CPU: everything from the first answer to the end (shutdown costs a little; the
+    # start-up before the first answer is excluded, as for the wall time).
+    return (last[0] - first[0] + per_race, cpu.seconds() - first[1], dict(result.records),
+            size // max(samples, 1))
 
 
 def bench_case(label: str, specs: Sequence[Any], workers: int, repeats: int) -> dict[str, Any]:
-    walls, records, per_sample = [], {}, 0
+    walls, cpus, records, per_sample = [], [], {}, 0
     for _ in range(repeats):
-        wall, records, per_sample = timed_exploration(specs, workers)
+        wall, cpu, records, per_sample = timed_exploration(specs, workers)
         walls.append(wall)
+        cpus.append(cpu)
     jobs = [j for s in specs for j in jobs_of(records[s.name], s)]
-    bare = bare_races_s(jobs, workers, repeats)
-    wall = statistics.median(walls)
+    bare, bare_cpu = bare_races_s(jobs, workers, repeats)
+    wall, cpu = statistics.median(walls), statistics.median(cpus)
     return {"label": label, "samples": len(jobs), "wall": wall, "bare": bare,
-            "ratio": wall / bare, "bytes": per_sample}
+            "ratio": wall / bare, "cpu": cpu, "bare_cpu": bare_cpu,
+            "cpu_ratio": cpu / bare_cpu, "bytes": per_sample}
 
 
 def print_case(r: dict[str, Any], goal: float) -> None:
-    print(f"  {r['label']:<34} {r['samples']:>6} samples  {r['wall']:6.2f} s  bare races "
-          f"{r['bare']:6.2f} s  ratio {r['ratio']:.2f}x (goal <= {goal}x)  "
-          f"log {r['bytes'] / 1024:.1f} kB/sample")
+    print(f"  {r['label']:<28} {r['samples']:>6} samples | wall {r['wall']:6.2f} s vs bare "
+          f"{r['bare']:6.2f} s: {r['ratio']:.2f}x | CPU {r['cpu']:6.2f} s vs bare "
+          f"{r['bare_cpu']:6.2f} s: {r['cpu_ratio']:.2f}x | goal <= {goal}x | log "
+          f"{r['bytes'] / 1024:.1f} kB/sample")
 
 
 # ------------------------------------------------------------------ start-up
