@@ -87,7 +87,7 @@ def test_explore_progress_files_modes_and_a_finished_out(tmp_path):
     # 40 boundary points: long enough for several progress lines (stderr is a pipe).
     out = racebound("explore", *SMALL[:2], "--boundary-points", "60", "--out", str(out_dir))
     assert out.returncode == 0, out.stderr
-    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("inside_edge-scalar-pass |")]
+    lines = [ln for ln in out.stderr.splitlines() if ln.startswith("inside_edge-scalar-pass-authors |")]
     stamps = [float(ln.rsplit("|", 1)[1].split()[0]) for ln in lines]
     assert len(lines) >= 2 and stamps == sorted(stamps)
     assert all(b - a <= 3.5 for a, b in zip(stamps, stamps[1:])), stamps  # every ~2 s
@@ -129,15 +129,15 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     assert proc.returncode == 130, text
     assert "Traceback" not in text
     assert "interrupted" in err and f"--out {out_dir} to resume" in err
-    state = out_dir / "inside_edge-scalar-pass.state.json"
+    state = out_dir / "inside_edge-scalar-pass-authors.state.json"
     assert state.exists() and json.loads(state.read_text())["samples"]
     # A summary of the unfinished exploration lists its state file (library level: the
     # command itself resumes instead).
     from analysis.explore import ExplorationSpec, files_of, summary
     from sembas_client.io import load_record
 
-    record = load_record(out_dir / "inside_edge-scalar-pass.exploration.json")
-    files = files_of(out_dir, "inside_edge-scalar-pass")
+    record = load_record(out_dir / "inside_edge-scalar-pass-authors.exploration.json")
+    files = files_of(out_dir, "inside_edge-scalar-pass-authors")
     text = summary(ExplorationSpec(planner="scalar"), record, files, None, None)
     assert str(state) in text and "resumable" in text
 
@@ -179,7 +179,7 @@ def test_samples_export_of_an_unknown_exploration_says_so(tmp_path):
     assert not target.exists()
     good = racebound("samples", "export", "--store", str(out_dir / "samples.sqlite"),
                      "--format", "csv", "--out", str(target), "--exploration",
-                     "inside_edge-scalar-pass")
+                     "inside_edge-scalar-pass-authors")
     assert good.returncode == 0 and target.stat().st_size > 0
 
 
