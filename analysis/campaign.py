@@ -89,6 +89,10 @@ class CampaignProgress(Progress):
     def tick(self) -> None:
         self.update(0)
 
+    def due(self) -> None:
+        """Draw the line at the next update whatever the interval."""
+        self._last = -float("inf")
+
     def line(self) -> str:
         elapsed = time.perf_counter() - self._start
         rate = self.samples / elapsed if elapsed > 0 else 0.0
@@ -110,6 +114,8 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
     started = time.perf_counter()
 
     def on_progress(p: RemoteProgress) -> None:
+        if bar.samples == 0:
+            bar.due()  # show at once that samples are coming in
         bar.samples = p.total_samples
         if p.status.phase.value == "done" and p.name not in counted:
             counted.add(p.name)

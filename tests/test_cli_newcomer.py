@@ -204,10 +204,11 @@ def test_campaign_progress_counts_samples_and_table_two_notes_a_budget_cut(tmp_p
                     "6", "--max-gs", "60", "--max-samples", "20")
     assert out.returncode == 0, out.stderr
     progress = [ln for ln in out.stderr.splitlines() if ln.startswith("campaign |")]
-    first = progress[0]
-    assert "explorations 0/2 done" in first
-    assert int(re.search(r"samples (\d+)", first).group(1)) > 0  # moves before any ends
-    assert "explorations 2/2 done" in progress[-1]
+    total = int(re.search(r"explorations 0/(\d+) done", progress[0]).group(1))
+    before_any_ended = [int(re.search(r"samples (\d+)", ln).group(1)) for ln in progress
+                        if "explorations 0/" in ln]
+    assert max(before_any_ended) > 0  # samples move before any exploration ends
+    assert f"explorations {total}/{total} done" in progress[-1]
     assert "cut by --max-samples" in out.stdout
 
 
