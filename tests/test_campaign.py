@@ -67,6 +67,7 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
     (["--planners", "scalar,psychic"], "unknown planner 'psychic'"),
     (["--metrics", "speed"], "unknown metric 'speed'"),
     (["--rules", "mine"], "unknown rule set 'mine'; known: authors, corrected"),
+    (["--boundary-points", "0"], "--boundary-points: expected at least 1"),
     (["--window", "0"], "expected at least 1"),
 ])
 def test_campaign_bad_arguments_exit_2(tmp_path, args, message):
