@@ -16,11 +16,15 @@ def _floats(text: str) -> tuple[float, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}"
                                          ) from None
-    from sim.config import weight_bounds_error
+    from sim.config import WEIGHT_BOUNDS, weight_bounds_error
 
-    problem = weight_bounds_error(values) if values else "no numbers given"
-    if problem is not None:
-        raise argparse.ArgumentTypeError(f"{problem} (got {text!r})")
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    for v in values:  # the weight-bounds rule of the race command and the server
+        if weight_bounds_error((v,)) is not None:
+            lo, hi = WEIGHT_BOUNDS
+            raise argparse.ArgumentTypeError(
+                f"{v!r} is not a weight in [{lo:g}, {hi:g}] (got {text!r})")
     return values
 
 

@@ -271,7 +271,7 @@ def test_grid_command_prints_table_one_and_resumes(tmp_path):
 
 @pytest.mark.parametrize("args,message", [
     (["--theta1", "a,b"], "comma-separated numbers"),
-    (["--theta2", "-1"], ">= 0"),
+    (["--theta2", "-1"], "-1.0 is not a weight in [0, 100]"),
     (["--scenarios", "moon"], "unknown scenario 'moon'"),
     (["--planners", "random"], "unknown planner 'random'"),
     (["--size", "0"], "at least 1"),
