@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -17,8 +16,15 @@ def _floats(text: str) -> tuple[float, ...]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}"
                                          ) from None
-    if not values or any(not math.isfinite(v) or v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected finite numbers >= 0, got {text!r}")
+    from sim.config import WEIGHT_BOUNDS, weight_bounds_error
+
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    for v in values:  # the weight-bounds rule of the race command and the server
+        if weight_bounds_error((v,)) is not None:
+            lo, hi = WEIGHT_BOUNDS
+            raise argparse.ArgumentTypeError(
+                f"{v!r} is not a weight in [{lo:g}, {hi:g}] (got {text!r})")
     return values
 
 

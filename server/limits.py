@@ -6,6 +6,8 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
+from sim.config import WEIGHT_BOUNDS
+
 from .errors import LimitsError
 
 
@@ -58,8 +60,9 @@ class Limits:
         log_lines_per_s: rate limit of the log lines a client can cause at will
             (connections failing before their handshake, refused or evicted
             connections), per kind; extra lines are counted, not written.
-        weight_min: smallest accepted weight (declared in ``describe``).
-        weight_max: largest accepted weight (declared in ``describe``).
+        weight_min: smallest accepted weight (declared in ``describe``; default from
+            ``sim.WEIGHT_BOUNDS``, the rule the ``race`` command applies too).
+        weight_max: largest accepted weight (declared in ``describe``; idem).
     """
 
     max_message_bytes: int = 16 * 1024
@@ -84,8 +87,8 @@ class Limits:
     store_wait_s: float = 120.0
     shutdown_timeout_s: float = 10.0
     log_lines_per_s: float = 10.0
-    weight_min: float = 0.0
-    weight_max: float = 100.0
+    weight_min: float = WEIGHT_BOUNDS[0]
+    weight_max: float = WEIGHT_BOUNDS[1]
 
     def __post_init__(self) -> None:
         for f in fields(self):

@@ -1,0 +1,41 @@
+"""Start the race processes' fork server before anything else is imported.
+
+An embedded server's race workers are forked from a multiprocessing fork server that
+preloads :mod:`server.warm` (the simulator imported and its compiled kernels loaded
+from numba's disk cache). Starting that process first thing lets it warm up while the
+command imports its own modules and reads its files; the worker pool then finds it
+ready. Light on purpose: only the standard library is imported here.
+"""
+
+from __future__ import annotations
+
+import sys
+
+#: The pool's preload (server.pool.WorkerPool): the pool finds the fork server running
+#: and uses it.
+PRELOAD = ["server.warm"]
+
+
+def start_race_processes() -> bool:
+    """Start the fork server in the background (returns at once); False where the pool
+    does not use one (not Linux) or it cannot start (the pool then reports why)."""
+    if sys.platform != "linux":
+        return False
+    import signal
+
+    try:
+        import multiprocessing
+        from multiprocessing import forkserver
+
+        multiprocessing.get_context("forkserver").set_forkserver_preload(PRELOAD)
+        # Started with Ctrl-C ignored (inherited through exec): a terminal's Ctrl-C
+        # reaches the whole process group, and the fork server would die of it with a
+        # traceback while still importing. The command handles Ctrl-C and stops it.
+        previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+        try:
+            forkserver.ensure_running()
+        finally:
+            signal.signal(signal.SIGINT, previous)
+    except Exception:  # the pool will start it (and report a failure) itself
+        return False
+    return True
