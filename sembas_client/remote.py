@@ -61,6 +61,8 @@ class RemoteExploration:
     metric: str
     error: str | None = None
     per_server: dict[str, int] = field(default_factory=dict)
+    #: request ids already retried after a server's ``internal_error`` (once each)
+    retried_internal: set[int] = field(default_factory=set)
 
     def __post_init__(self) -> None:
         if self.metric not in METRICS:
@@ -309,6 +311,12 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                 if reply.get("code") == "shutting_down":
                     raise _Dropped(f"{url} is shutting down")
                 await asyncio.sleep(busy_pause_s)
+            elif (reply.get("code") == "internal_error"
+                  and req.id not in ex.retried_internal):
+                # the server's own failure, not the race's: retry it once (on any server)
+                ex.retried_internal.add(req.id)
+                sched.retry.append(item)
+                report["retried"] += 1
             else:
                 ex.error = f"{reply.get('code')}: {reply.get('message')}"
             sched.poke()

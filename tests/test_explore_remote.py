@@ -159,3 +159,44 @@ def test_bridge_command_against_emulator(tmp_path):
     assert all(line == b"CONT\n" for line in emulator.lines)
     record = json.loads(next((tmp_path / "b").glob("*.bridge.json")).read_text())
     assert record
+
+
+class _FlakyStore:
+    """A real SQLite store whose write fails for the first ``failures`` samples."""
+
+    @staticmethod
+    def make(path: Path, failures: int):
+        from server.store import SQLiteStore
+
+        class Store(SQLiteStore):
+            failed = 0
+
+            def record(self, samples):
+                if Store.failed < failures:
+                    Store.failed += 1
+                    raise RuntimeError("injected: the store write failed")
+                super().record(samples)
+        return Store(path)
+
+
+@pytest.mark.parametrize("failures,completes", [(1, True), (10_000, False)])
+def test_an_internal_error_is_retried_once_then_fails_the_exploration(tmp_path, reference,
+                                                                      failures, completes):
+    """A server's own failure (internal_error) is retried once: a transient one costs
+    nothing (same boundary as in-process), a persistent one ends that exploration
+    with the error instead of hanging or retrying forever."""
+    from sembas_client.explorer import Explorer
+    from sembas_client.remote import RemoteExploration, explore_remote
+    from server_support import ServerThread
+
+    store = _FlakyStore.make(tmp_path / "flaky.sqlite", failures)
+    with ServerThread(store, workers=1) as st:
+        ex = RemoteExploration(SPEC.name, Explorer(SMALL, SPEC.domain), SPEC.request_fields(),
+                               SPEC.metric)
+        result = asyncio.run(asyncio.wait_for(explore_remote([ex], [st.url]), 200))
+    if completes:
+        assert result.errors == {}
+        b, _ = boundary_of(result.records[SPEC.name])
+        np.testing.assert_array_equal(b, boundary_of(reference)[0])
+    else:
+        assert result.errors[SPEC.name].startswith("internal_error")
