@@ -150,9 +150,15 @@ def serve(sock: socket.socket) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     run_spec(WARM_UP, timeout_s=None)
-    _send(sock, ("ready", os.getpid()))
+    try:
+        _send(sock, ("ready", os.getpid()))
+    except OSError:  # the server left while this worker warmed up (e.g. Ctrl-C at start)
+        return
     while True:
-        header = _recv_exactly(sock, FRAME.size)
+        try:
+            header = _recv_exactly(sock, FRAME.size)
+        except OSError:  # the server is gone
+            return
         if header is None:
             return
         body = _recv_exactly(sock, FRAME.unpack(header)[0])

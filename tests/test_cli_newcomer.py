@@ -113,9 +113,12 @@ def test_explore_progress_files_modes_and_a_finished_out(tmp_path):
 def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     out_dir = tmp_path / "out"
     # Its own process group, signalled as a whole: what Ctrl-C in a terminal does.
+    # far more boundary points than the default, so the run is still going when the
+    # signal lands however fast the machine is
     proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
-                             "--out", str(out_dir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                             "--boundary-points", "5000", "--out", str(out_dir)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            start_new_session=True)
     assert proc.stderr is not None
     seen = []
     for line in proc.stderr:
@@ -138,7 +141,11 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
 
     record = load_record(out_dir / "inside_edge-scalar-pass-authors.exploration.json")
     files = files_of(out_dir, "inside_edge-scalar-pass-authors")
-    text = summary(ExplorationSpec(planner="scalar"), record, files, None, None)
+    from dataclasses import replace
+
+    spec = ExplorationSpec(planner="scalar")
+    spec = replace(spec, config=replace(spec.config, boundary_points=5000))
+    text = summary(spec, record, files, None, None)
     assert str(state) in text and "resumable" in text
 
 

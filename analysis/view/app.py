@@ -217,8 +217,12 @@ class Viewer:
                      "message": str(self.store_error) if self.store_error else None,
                      "backend": getattr(self._source, "backend", None),
                      "rules_column": bool(self._source is not None and self._source.has_rules)}
+            # a record written after the last sample (a fast exploration's final record)
+            # changes what the page shows too, so it is part of the version
+            records = sorted((r.name, r.mtime) for r in self.model.records.values())
+            version = f"{self.model.table.version}:{hash(tuple(records)) & 0xffffffff:x}"
             return {"store": store, "samples": len(self.model.table),
-                    "version": self.model.table.version,
+                    "version": version,
                     "explorations": self.model.summaries(filters),
                     "options": self.model.filter_options(),
                     "records": len(self.model.records),
