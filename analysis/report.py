@@ -272,7 +272,7 @@ def _action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: 
         if not explain:
             return []
         start = time.perf_counter()
-        results = explain_tables(round_data(run.path), list(PIPELINES.values()),
+        results = explain_tables(round_data(run.path, progress=True), list(PIPELINES.values()),
                                  protocol=protocol, log=log)
         save_results(run.path, results, meta)
         log(f"surrogate pipelines: {time.perf_counter() - start:.1f} s")

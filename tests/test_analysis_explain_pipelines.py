@@ -204,3 +204,25 @@ def test_every_state_feature_is_taken_at_the_rounds_start_before_the_action_move
                 assert got[cols["x"]] != pytest.approx(nxt[cols["x"]])
             checked += 1
     assert checked >= 8 * 29
+
+
+def test_the_exact_protocol_compares_all_four_models_by_ten_fold_rmse():
+    """`--selection exact`: the authors' own protocol (four regressors with library
+    defaults, 10-fold cross-validated RMSE on every row, SHAP on every row), run end to
+    end on a table small enough for a test."""
+    from analysis.surrogates import EXACT
+
+    table = offset_table(rows=300)
+    folds: list[str] = []
+    fit = select_and_fit(table, seed=791, protocol=EXACT, tick=folds.append)
+    assert (EXACT.folds, EXACT.max_selection_rows, EXACT.max_explain_rows) == (10, None, None)
+    assert set(fit.selection_rmse) == {"dt", "rf", "gbr", "xgb"}
+    assert len([f for f in folds if " fold " in f]) == 4 * 10  # then one refit tick
+    best = min(fit.selection_rmse, key=lambda k: (fit.selection_rmse[k],
+                                                  EXACT.candidates.index(k)))
+    assert fit.model_kind == best
+    again = select_and_fit(table, seed=791, protocol=EXACT)
+    assert again.selection_rmse == fit.selection_rmse  # deterministic for the seed
+    result = PIPELINES["as-published"].explain_table(  # type: ignore[attr-defined]
+        table, protocol=EXACT, cache={}, cache_key="exact")
+    assert result.names == ("x0", "x1") and math.isfinite(result.entropy)

@@ -25,16 +25,20 @@ EXPERIMENT_SCENARIOS: dict[int, tuple[str, ...] | None] = {
 RESULTS_FILE = "surrogates.json"
 
 
-def round_data(run_dir: str | os.PathLike[str]) -> list[RoundData]:
-    """Every (rule set, planner, experiment) table of a run directory, in that order."""
+def round_data(run_dir: str | os.PathLike[str], progress: bool = False) -> list[RoundData]:
+    """Every (rule set, planner, experiment) table of a run directory, in that order;
+    ``progress`` draws a bar on stderr (reading a paper grid's features takes seconds)."""
     run = RunDir.open(run_dir, create=False)
     if not run.has("races"):
         raise AnalysisError(f"{run.path} has no races table")
     if not run.has("features"):
         raise AnalysisError(f"{run.path} has no features table (was the grid run with "
                             "--no-features?)")
+    bar = Progress(3, "loading grid tables", enabled=progress)
     races = run.read("races")
+    bar.update()
     features = run.read("features")
+    bar.update()
     objectives = tuple(run.manifest().get("objectives", ("Prog", "Bound", "Prox")))
     rules = race_rules(races)
     out = []
@@ -49,6 +53,8 @@ def round_data(run_dir: str | os.PathLike[str]) -> list[RoundData]:
                     continue
                 rows = features[features["key"].isin(set(sub["key"]))]
                 out.append(RoundData(rule_set, planner, experiment, rows, sub, objectives))
+    bar.update()
+    bar.close()
     return out
 
 
