@@ -143,8 +143,10 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
         browser.execute_script("window.notReloaded = 42")
         explore = subprocess.Popen(
             [sys.executable, "-m", "analysis", "explore", "--planner", "scalar", "--out",
-             str(run), "--max-gs", "60", "--boundary-points", "200", "--workers", "1",
-             "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
+             str(run), "--max-gs", "60", "--boundary-points", "400", "--workers", "1",
+             # sequential and on one worker: slow enough for the page to see it grow
+             # however fast the machine is
+             "--lookahead", "1", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         first = wait_for("the first samples", lambda: int(text(browser, "total-samples")),
                          timeout=120)
         seen = [first]
