@@ -33,7 +33,7 @@ from sembas_client.remote import RemoteError
 
 from .errors import AnalysisError
 from .explore import ExplorationSpec, _env_token, exploration_files, explore_many
-from .progress import Progress
+from .progress import Progress, ticking
 from .rundir import RunDir
 
 CAMPAIGN_DIR = "campaign"
@@ -124,19 +124,11 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
             bar.update(0)
 
     async def main() -> Any:
-        async def ticker() -> None:
-            while True:
-                await asyncio.sleep(1.0)
-                bar.tick()
-
-        tick = asyncio.create_task(ticker())
-        try:
-            return await explore_many(todo, out_dir, urls=urls, workers=workers,
-                                      token=_env_token(), window=window,
-                                      samples_budget=samples_budget,
-                                      on_progress=on_progress, checkpoint_s=10.0)
-        finally:
-            tick.cancel()
+        return await ticking(explore_many(todo, out_dir, urls=urls, workers=workers,
+                                          token=_env_token(), window=window,
+                                          samples_budget=samples_budget,
+                                          on_progress=on_progress, checkpoint_s=10.0),
+                             bar.tick, 1.0)
 
     result = None
     try:

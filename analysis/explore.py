@@ -29,6 +29,7 @@ from sembas_client.record import ExplorationRecord
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
 
 from .progress import Progress as ProgressLine
+from .progress import ticking
 
 METRIC_LABELS = {"pass": "pass_test", "bounds": "bounds_test", "collision": "collision_test"}
 
@@ -297,19 +298,11 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
     start = time.perf_counter()
 
     async def main() -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
-        async def ticker() -> None:
-            while True:
-                await asyncio.sleep(0.5)
-                bar.tick()
-
-        tick = asyncio.create_task(ticker())
-        try:
-            return await explore_many([spec], out_dir, urls=urls, workers=workers,
-                                      token=_env_token(), on_progress=bar, window=window,
-                                      samples_budget=samples_budget,
-                                      checkpoint_s=EXPLORE_CHECKPOINT_S)
-        finally:
-            tick.cancel()
+        return await ticking(explore_many([spec], out_dir, urls=urls, workers=workers,
+                                          token=_env_token(), on_progress=bar, window=window,
+                                          samples_budget=samples_budget,
+                                          checkpoint_s=EXPLORE_CHECKPOINT_S),
+                             bar.tick, 0.5)
 
     try:
         result, files = asyncio.run(main())

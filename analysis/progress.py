@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import asyncio
 import sys
 import time
-from typing import TextIO
+from typing import Awaitable, Callable, TextIO, TypeVar
+
+T = TypeVar("T")
 
 
 class Progress:
@@ -55,3 +58,18 @@ class Progress:
 
     def close(self) -> None:
         self._draw(final=True)
+
+
+async def ticking(work: Awaitable[T], tick: Callable[[], None], interval_s: float) -> T:
+    """Await ``work`` while calling ``tick`` every ``interval_s`` seconds (a progress
+    line that must advance even when no answer arrives)."""
+    async def ticker() -> None:
+        while True:
+            await asyncio.sleep(interval_s)
+            tick()
+
+    task = asyncio.create_task(ticker())
+    try:
+        return await work
+    finally:
+        task.cancel()
