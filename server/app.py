@@ -791,6 +791,18 @@ def reachability(host: str, port: int) -> str:
     return f"any host that can reach {host}:{port}"
 
 
+def exposure_refusal(host: str, port: int, token: str | None, insecure: bool,
+                     could: str) -> str | None:
+    """The one rule of every racebound listener: beyond loopback, a token or an explicit
+    ``--insecure``. Returns why ``host`` is refused (``could``: what a stranger could do
+    there, e.g. "run races"), or ``None`` when it may listen."""
+    if token is not None or insecure or is_loopback(host):
+        return None
+    return (f"--host {host} listens beyond loopback without a token: "
+            f"{reachability(host, port)} could {could}. Set a token (--token TOKEN or "
+            f"${TOKEN_ENV}) or pass --insecure ($RACEBOUND_INSECURE=1) to allow it.")
+
+
 def _log_task_failure(task: "asyncio.Task[Any]") -> None:
     if task.cancelled():
         return

@@ -119,16 +119,15 @@ def serve_command(args: argparse.Namespace) -> int:
         raise UsageError("--port must be in 0..65535")
     limits = _limits(args)
     from . import logs
-    from .app import TOKEN_ENV, RaceServer, is_loopback, reachability
+    from .app import TOKEN_ENV, RaceServer, exposure_refusal
     from .store import open_store
 
     logs.configure(getattr(logging, args.log_level))
     token = args.token or os.environ.get(TOKEN_ENV) or None
-    if token is None and not is_loopback(args.host) and not args.insecure:
-        raise UsageError(f"--host {args.host} listens beyond loopback without a token: "
-                         f"{reachability(args.host, args.port)} could run races and write "
-                         f"the sample log. Set a token (--token or ${TOKEN_ENV}) or pass "
-                         "--insecure ($RACEBOUND_INSECURE=1) to allow it.")
+    refused = exposure_refusal(args.host, args.port, token, args.insecure,
+                               "run races and write the sample log")
+    if refused:
+        raise UsageError(refused)
     target = args.store
 
     def opener() -> Any:

@@ -47,23 +47,21 @@ def register(sub: Any) -> None:
 
 
 def view_command(args: argparse.Namespace) -> int:
-    from server.app import TOKEN_ENV, reachability
+    from server.app import TOKEN_ENV, exposure_refusal
 
     from ..cli import UsageError
     from .app import Viewer
     from .errors import ViewError
     from .source import default_store
-    from .transport import ViewServer, is_loopback
+    from .transport import ViewServer
 
     if not 0 <= args.port <= 65535:
         raise UsageError("--port must be in 0..65535")
     token = args.token or os.environ.get(TOKEN_ENV) or None
-    if token is None and not is_loopback(args.host) and not args.insecure:
-        # The rule of racebound serve: beyond loopback, a token or an explicit --insecure.
-        raise UsageError(f"--host {args.host} listens beyond loopback without a token: "
-                         f"{reachability(args.host, args.port)} could read the sample log. "
-                         f"Set a token (--token TOKEN or ${TOKEN_ENV}) or pass --insecure "
-                         "($RACEBOUND_INSECURE=1) to allow it.")
+    refused = exposure_refusal(args.host, args.port, token, args.insecure,
+                               "read the sample log")  # the rule of racebound serve
+    if refused:
+        raise UsageError(refused)
     run_dir = args.run_dir
     if run_dir is not None and not run_dir.is_dir():
         raise UsageError(f"{run_dir} is not a directory" if run_dir.exists()
