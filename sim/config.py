@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import math
@@ -111,12 +112,17 @@ class RaceConfig:
     def fingerprint(self, rules: "str | RuleSet" = DEFAULT_RULES) -> str:
         """Stable hash of the model, the rule set and the code version: equal
         fingerprints and inputs give identical races, so results may be cached under it."""
-        from . import __version__
+        return _fingerprint(self, rule_set(rules))
 
-        payload = json.dumps({"config": self.to_dict(), "version": __version__,
-                              "rules": rule_set(rules).to_dict()},
-                             sort_keys=True, separators=(",", ":"))
-        return hashlib.sha256(payload.encode()).hexdigest()[:16]
+
+@functools.lru_cache(maxsize=64)
+def _fingerprint(config: RaceConfig, rules: RuleSet) -> str:
+    # Every race records it: computed once per (config, rule set), both frozen.
+    from . import __version__
+
+    payload = json.dumps({"config": config.to_dict(), "version": __version__,
+                          "rules": rules.to_dict()}, sort_keys=True, separators=(",", ":"))
+    return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
 DEFAULT_CONFIG = RaceConfig()
