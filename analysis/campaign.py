@@ -28,8 +28,8 @@ from typing import Any, Sequence
 
 import sim
 from sembas_client.io import load_record, write_json_atomic
+from sembas_client.errors import DriverError
 from sembas_client.remote import Progress as RemoteProgress
-from sembas_client.remote import RemoteError
 
 from .errors import AnalysisError
 from .explore import ExplorationSpec, _env_token, exploration_files, explore_many
@@ -142,7 +142,7 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
             "elapsed_s": time.perf_counter() - started,
             "servers": [] if result is None else [
                 (r.url, r.answered, r.retried) for r in result.servers],
-            "errors": {} if result is None else dict(result.errors)}
+            "failures": {} if result is None else dict(result.failures)}
 
 
 def checks_path(run_dir: Path) -> Path:
@@ -223,7 +223,7 @@ def campaign_command(args: argparse.Namespace) -> int:
     try:
         summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
                                window=args.window, quiet=args.quiet)
-    except RemoteError as exc:
+    except DriverError as exc:
         raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
     except KeyboardInterrupt:
         import sys
@@ -240,12 +240,13 @@ def campaign_command(args: argparse.Namespace) -> int:
               f"{time.perf_counter() - t0:.1f} s)")
     for url, answered, retried in summary["servers"]:
         print(f"  server {url}: {answered} samples answered, {retried} retried")
-    for name, err in summary["errors"].items():
-        print(f"  error in {name}: {err}")
+    for name, failures in summary["failures"].items():
+        print(f"  {name}: {len(failures)} failed race(s), counted as outside the success "
+              f"mode; first: {failures[0]}")
     print()
     print(campaign_tables_text(run_dir, specs))
     print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
-    return 1 if summary["errors"] else 0
+    return 1 if summary["failures"] else 0
 
 
 def register(sub: Any) -> None:

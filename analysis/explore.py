@@ -2,7 +2,8 @@
 
 ``sembas_client`` knows the wire protocol and an abstract classifier; ``server`` runs races.
 This module composes them: it starts an embedded validation server when no ``--server``
-is given, runs explorations through :func:`sembas_client.remote.explore_remote`, and
+is given, runs explorations through :func:`sembas_client.remote.explore_remote` (the one
+driver of servers, :mod:`sembas_client.pipeline`), and
 writes each exploration's files. ``racebound explore`` (the main job) and ``racebound
 bridge`` (the real Rust SEMBAS driving our simulator) are its commands.
 """
@@ -175,8 +176,7 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
     def save_all() -> None:
         for spec, ex in zip(specs, remote):
             write_exploration(out_dir, spec, ExplorationRecord.from_explorer(ex.explorer),
-                              {"per_server": ex.per_server, "error": ex.error,
-                               "servers": list(live)})
+                              {"failures": ex.failures[:20], "servers": list(live)})
 
     last = time.monotonic()
 
@@ -261,13 +261,16 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
              f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)}"
              + (f"; and {record.unused} obsolete answers" if record.unused else "") + ")",
              f"  look-ahead      {record.config.lookahead}"]
+    if record.failed:
+        lines.append(f"  failed races    {record.failed} (their races could not be run; "
+                     "counted as outside the success mode)")
     if elapsed is not None:
         lines.append(f"  elapsed         {elapsed:.1f} s")
     for s in result.servers if result is not None else ():
         lines.append(f"  server {s.url}: {s.answered} answered, {s.retried} retried")
-    err = result.errors.get(spec.name) if result is not None else None
-    if err:
-        lines.append(f"  error           {err}")
+    failures = result.failures.get(spec.name) if result is not None else None
+    if failures:
+        lines.append(f"  first failure   {failures[0]}")
     lines.append("  wrote:")
     folder = files.record.parent
     for path in [*files.paths(), folder / "samples.sqlite", folder / "server.log"]:
@@ -483,7 +486,7 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
 def explore_command(args: Any) -> int:
     import sys
 
-    from sembas_client.remote import RemoteError
+    from sembas_client.errors import DriverError
 
     from .cli import UsageError
 
@@ -505,7 +508,7 @@ def explore_command(args: Any) -> int:
     try:
         record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
                                                      quiet=args.quiet)
-    except RemoteError as exc:
+    except DriverError as exc:
         raise UsageError(str(exc)) from None
     except KeyboardInterrupt:
         state = exploration_files(out_dir, spec.name)["state"]
@@ -517,7 +520,7 @@ def explore_command(args: Any) -> int:
               "where it stopped", file=sys.stderr)
         return 130
     print(summary(spec, record, files, elapsed, result))
-    return 1 if result.errors else 0
+    return 1 if result.failures else 0
 
 
 def register(sub: Any) -> None:
@@ -570,7 +573,7 @@ def bridge_command(args: Any) -> int:
         raise UsageError("bridge evaluates through one --server (the Rust SEMBAS sends one "
                          "request at a time)")
     if args.server:
-        remote = RemoteClassifier(args.server[0], spec.request_fields(), spec.metric,
+        remote = RemoteClassifier(args.server, spec.request_fields(), spec.metric,
                                   spec.domain, token=_env_token())
         remote.exploration = f"bridge-{spec.name}"
         classifier: Any = remote

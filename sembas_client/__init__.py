@@ -18,6 +18,7 @@ from .driver import Classifier, classify_function, in_weight_units, run
 from .errors import (
                        BoundaryLost,
                        ConfigError,
+                       DriverError,
                        DuplicateTellError,
                        ExplorationError,
                        FormatError,
@@ -72,6 +73,7 @@ __all__ = [
                        "ConstantAdhererFactory",
                        "Domain",
                        "DoneReason",
+                       "DriverError",
                        "DuplicateTellError",
                        "Envelope",
                        "EnvelopeComparison",

@@ -68,6 +68,11 @@ class InvalidClassError(SembasError, TypeError):
         super().__init__(f"classification must be a bool (or 0/1), got {value!r}")
 
 
+class DriverError(SembasError):
+    """Work could not be completed through the given servers (none reachable, a bad
+    URL, or a server that refused a request as wrong); one line saying which."""
+
+
 class StateError(SembasError):
     """A saved exploration state cannot be resumed (format, config or replay mismatch)."""
 

@@ -173,12 +173,22 @@ class Explorer:
         """Requests handed out by ask() whose class has not been told."""
         return [e.request for e in self._entries.values() if e.asked and e.cls is None]
 
-    def tell(self, request_id: int, cls: bool | int | np.bool_) -> None:
-        """Record the class of an asked request. Raises UnknownRequestError for an id
-        ask() never returned, DuplicateTellError for one already told, and
-        InvalidClassError for a class that is not a bool/0/1. Late answers to requests
-        made obsolete (e.g. the rest of a global-search batch) are recorded as unused."""
-        value = _coerce_class(cls)
+    def tell(self, request_id: int, cls: bool | int | np.bool_ | None = None, *,
+             failed: bool = False) -> None:
+        """Record the class of an asked request, or with ``failed=True`` (and no class)
+        that it could not be classified (its race failed). A failed sample counts as
+        outside the target mode, the conservative reading: a race that cannot be run is
+        no evidence of success, so every stage treats it as a non-target sample and
+        failures can only shrink the estimated target region. It is recorded with
+        ``failed`` set, so records and summaries show how many there were.
+
+        Raises UnknownRequestError for an id ask() never returned, DuplicateTellError
+        for one already told, and InvalidClassError for a class that is not a bool/0/1
+        (or a class given together with ``failed``). Late answers to requests made
+        obsolete (e.g. the rest of a global-search batch) are recorded as unused."""
+        if failed and cls is not None:
+            raise InvalidClassError(cls)
+        value = False if failed else _coerce_class(cls)
         entry = self._entries.get(request_id)
         if entry is None:
             if request_id in self._history:
@@ -192,7 +202,7 @@ class Explorer:
         req = entry.request
         self._stage_counts[req.stage.value] += 1
         used = entry.owner is not None
-        self._history[req.id] = Sample(req.id, req.point, value, req.stage, used)
+        self._history[req.id] = Sample(req.id, req.point, value, req.stage, used, failed)
         if not used:
             del self._entries[request_id]
             return
@@ -250,8 +260,8 @@ class Explorer:
         return {
             "format": STATE_FORMAT, "version": STATE_VERSION,
             "config": self.config.to_json(), "domain": self.domain.to_json(),
-            "samples": [[s.id, [float(c) for c in s.point], bool(s.cls)]
-                        for s in self.samples],
+            "samples": [[s.id, [float(c) for c in s.point], bool(s.cls), *(["failed"] *
+                         s.failed)] for s in self.samples],
         }
 
     @classmethod
@@ -267,15 +277,15 @@ class Explorer:
         try:
             config = ExplorerConfig.from_json(state["config"])
             domain = Domain.from_json(state["domain"])
-            recorded = {int(i): (np.asarray(p, dtype=np.float64), bool(c))
-                        for i, p, c in state["samples"]}
+            recorded = {int(i): (np.asarray(p, dtype=np.float64), bool(c), failed == ["failed"])
+                        for i, p, c, *failed in state["samples"]}
         except (KeyError, TypeError, ValueError) as exc:
             raise StateError(f"malformed explorer state: {exc}") from exc
         explorer = cls(config, domain, adherer_factory)
         explorer._replay(recorded)
         return explorer
 
-    def _replay(self, recorded: dict[int, tuple[FloatArray, bool]]) -> None:
+    def _replay(self, recorded: dict[int, tuple[FloatArray, bool, bool]]) -> None:
         remaining = set(recorded)
         held: list[int] = []
         while remaining:
@@ -284,13 +294,16 @@ class Explorer:
                 if req.id not in recorded:
                     held.append(req.id)
                     continue
-                point, value = recorded[req.id]
+                point, value, failed = recorded[req.id]
                 if point.shape != req.point.shape or not np.allclose(point, req.point,
                                                                      rtol=0, atol=1e-12):
                     raise StateError(f"replay diverged at request {req.id}: recorded point "
                                      f"{point.tolist()} but the explorer asked "
                                      f"{req.point.tolist()}")
-                self.tell(req.id, value)
+                if failed:
+                    self.tell(req.id, failed=True)
+                else:
+                    self.tell(req.id, value)
                 remaining.discard(req.id)
                 told_any = True
             if not told_any:
@@ -327,7 +340,8 @@ class Explorer:
             if entry.cls is not None:
                 # Told but not applied yet (buffered): it no longer influences anything.
                 old = self._history[rid]
-                self._history[rid] = Sample(old.id, old.point, old.cls, old.stage, False)
+                self._history[rid] = Sample(old.id, old.point, old.cls, old.stage, False,
+                                            old.failed)
                 del self._entries[rid]
             elif not entry.asked:
                 self._unasked.remove(rid)

@@ -67,6 +67,11 @@ class ExplorationRecord:
     def sample_count(self) -> int:
         return len(self.samples)
 
+    @property
+    def failed(self) -> int:
+        """Samples whose race could not be run (counted outside the target mode)."""
+        return sum(s.failed for s in self.samples)
+
     def __repr__(self) -> str:
         # A summary: the full field-by-field repr formats every sample's numpy point
         # (tens of ms per thousand samples), and asyncio.run formats its main task's
@@ -85,7 +90,9 @@ class ExplorationRecord:
             "paths": dict(self.paths),
             "boundary": [h.to_json() for h in self.boundary],
             "samples": [{"id": s.id, "point": [float(c) for c in s.point], "cls": s.cls,
-                         "stage": s.stage.value, "used": s.used} for s in self.samples],
+                         "stage": s.stage.value, "used": s.used,
+                         **({"failed": True} if s.failed else {})} for s in self.samples],
+            "failed_samples": self.failed,
             "state": self.state, "unused_samples": self.unused,
         }
 
@@ -108,7 +115,8 @@ class ExplorationRecord:
         try:
             boundary = tuple(Halfspace(h["b"], h["n"]) for h in data["boundary"])
             samples = tuple(Sample(int(s["id"]), as_point(s["point"], config.dims),
-                                   bool(s["cls"]), Stage(s["stage"]), bool(s.get("used", True)))
+                                   bool(s["cls"]), Stage(s["stage"]), bool(s.get("used", True)),
+                                   bool(s.get("failed", False)))
                             for s in data["samples"])
             return cls(config, domain, str(data["phase"]), data.get("done_reason"), samples,
                        boundary, tuple(int(c) for c in data["samples_per_boundary_point"]),

@@ -1,45 +1,32 @@
-"""Asyncio driver: explorations classified by racebound validation servers over websocket.
+"""Explorations classified by racebound validation servers: work queues on the one driver.
 
-Several explorations run at once over one or more servers. Every server connection keeps
-up to ``window`` run requests in flight (pipelined; answers may come out of order). The
-requests of all explorations share one queue, so a slow exploration never idles a server.
-When a connection drops, its in-flight requests go back to the queue and are retried on
-any live connection (the race is deterministic, so a retry is safe); the dropped server
-is retried with back-off a bounded number of times. A server's ``busy`` answer puts the
-request back after a short pause. Any other error answer fails that exploration only.
+:class:`ExplorationQueue` turns several ask/tell explorers into one
+:class:`~sembas_client.pipeline.WorkQueue`; :func:`explore_remote` runs it through
+:func:`~sembas_client.pipeline.drive` (pipelined over every given server, one retry
+rule). Each explorer keeps at most its look-ahead K requests out (its configuration),
+so the record depends on the seed and K, never on the servers or their timing. A race
+that failed (``race_failed``, ``timeout``, a repeated ``internal_error``) is told as a
+failed sample and the exploration goes on (see :meth:`Explorer.tell`).
 
-The driver speaks the JSON protocol of ``docs/protocol.md`` (``run`` / ``result`` /
-``error`` messages) and knows nothing else of the server.
+:class:`RemoteClassifier` is the bridge's form: one point at a time, as an async
+classifier, on the same driver.
 """
 
 from __future__ import annotations
 
 import asyncio
-import json
 import time
-from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from websockets.asyncio.client import ClientConnection, connect
-from websockets.exceptions import ConnectionClosed, InvalidHandshake, InvalidURI
+from sim.wire import METRICS, ResultMessage
 
-from .errors import ExplorationError
+from .errors import DriverError
 from .explorer import Explorer, ExplorerStatus
+from .pipeline import Job, ServerReport, drive
 from .record import ExplorationRecord
 from .structs import Request
-
-#: Target-mode classifications a racebound server returns.
-METRICS = ("pass", "bounds", "collision")
-
-
-class RemoteError(ExplorationError):
-    """The explorations could not be completed through the given servers."""
-
-
-class _Dropped(Exception):
-    """This connection is unusable (the server misbehaved or is shutting down)."""
 
 
 @dataclass
@@ -51,18 +38,16 @@ class RemoteExploration:
         explorer: the ask/tell explorer (fresh, or resumed from a saved state).
         request: fields merged into every ``run`` message (scenario, planner, solver,
             cost_structure, metrics, features, no_cache...); ``weights`` is added from the
-            explorer's domain, ``id``, ``exploration`` and ``phase`` by the driver.
+            explorer's domain, ``exploration`` and ``phase`` by the queue.
         metric: the classification that is the target mode (pass, bounds or collision).
+        failures: why each failed sample failed, in the order they were told.
     """
 
     name: str
     explorer: Explorer
     request: Mapping[str, Any]
     metric: str
-    error: str | None = None
-    per_server: dict[str, int] = field(default_factory=dict)
-    #: request ids already retried after a server's ``internal_error`` (once each)
-    retried_internal: set[int] = field(default_factory=set)
+    failures: list[str] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         if self.metric not in METRICS:
@@ -71,9 +56,10 @@ class RemoteExploration:
             if key in self.request:
                 raise ValueError(f"request fields may not set {key!r}; the driver does")
 
-    @property
-    def finished(self) -> bool:
-        return self.error is not None or self.explorer.done
+    def job(self, req: Request) -> Job:
+        weights = [float(w) for w in self.explorer.domain.to_weights(req.point)]
+        return Job((self, req), {**self.request, "weights": weights, "exploration": self.name,
+                                 "phase": req.phase.label})
 
 
 @dataclass(frozen=True)
@@ -87,315 +73,177 @@ class Progress:
 
 
 @dataclass(frozen=True)
-class ServerReport:
-    """What one server connection did."""
-
-    url: str
-    answered: int
-    retried: int
-    reconnects: int
-    alive: bool
-    last_error: str | None
-
-
-@dataclass(frozen=True)
 class RemoteResult:
     records: dict[str, ExplorationRecord]
-    errors: dict[str, str]
+    #: exploration name -> why its failed samples failed (only explorations with some)
+    failures: dict[str, list[str]]
     servers: tuple[ServerReport, ...]
     elapsed_s: float
 
 
-class _Scheduler:
-    """Shared queue of requests across explorations; no I/O."""
+class ExplorationQueue:
+    """Several explorations as one work queue; no I/O.
 
-    def __init__(self, explorations: Sequence[RemoteExploration], samples_budget: int | None):
+    Requests are taken from the explorations in turn (one each), so every exploration
+    advances; each one hands out at most its look-ahead. ``samples_budget`` stops
+    handing out requests after that many (all explorations together); the queue is
+    then done once their answers are in.
+    """
+
+    def __init__(self, explorations: Sequence[RemoteExploration],
+                 samples_budget: int | None = None,
+                 on_progress: Callable[[Progress], None] | None = None) -> None:
+        names = [e.name for e in explorations]
+        if len(set(names)) != len(names):
+            raise ValueError("exploration names must be unique")
         self.explorations = list(explorations)
-        self.retry: deque[tuple[RemoteExploration, Request]] = deque()
-        self.fresh: deque[tuple[RemoteExploration, Request]] = deque()
-        self.budget = samples_budget
-        self.issued = 0
-        self.changed = asyncio.Event()
-        self.loads: dict[int, int] = {}  # in-flight requests per live connection
+        self.budget, self.on_progress = samples_budget, on_progress
+        self.issued = self.told = self.outstanding = 0
         self._turn = 0
+        self._started = time.monotonic()
 
-    def may_take(self, slot: int) -> bool:
-        """Spread work: a connection takes more only if no live one has less in flight."""
-        mine = self.loads.get(slot, 0)
-        return all(mine <= load for other, load in self.loads.items() if other != slot)
+    @property
+    def budget_spent(self) -> bool:
+        return self.budget is not None and self.issued >= self.budget
 
-    def next(self) -> tuple[RemoteExploration, Request] | None:
-        while self.retry:
-            item = self.retry.popleft()
-            if not item[0].finished:
-                return item
-        if not self.fresh:
-            self._refill()
-        while self.fresh:
-            item = self.fresh.popleft()
-            if not item[0].finished:
-                self.issued += 1
-                return item
-        return None
+    @property
+    def done(self) -> bool:
+        if all(e.explorer.done for e in self.explorations):
+            return True
+        return self.budget_spent and self.outstanding == 0
 
-    def _refill(self) -> None:
+    def next(self) -> Job | None:
+        if self.budget_spent:
+            return None
         count = len(self.explorations)
         for offset in range(count):
             ex = self.explorations[(self._turn + offset) % count]
-            if ex.finished:
+            if ex.explorer.done:
                 continue
-            limit = None if self.budget is None else max(self.budget - self.issued, 0)
-            if limit == 0:
-                return
-            asked = ex.explorer.ask(limit)
+            asked = ex.explorer.ask(1)
             if asked:
-                self.fresh.extend((ex, r) for r in asked)
                 self._turn = (self._turn + offset + 1) % count
-                return
+                self.issued += 1
+                self.outstanding += 1
+                return ex.job(asked[0])
+        return None
 
-    def has_work(self) -> bool:
-        """Whether a request can be handed out right now."""
-        if self.retry or self.fresh:
-            return True
-        self._refill()
-        return bool(self.fresh)
+    def answered(self, job: Job, result: ResultMessage) -> None:
+        ex, req = job.ref
+        self._tell(ex, req, result.classification(ex.metric), None)
 
-    def all_finished(self, in_flight: int) -> bool:
-        if all(ex.finished for ex in self.explorations):
-            return True
-        exhausted = self.budget is not None and self.issued >= self.budget
-        return exhausted and in_flight == 0 and not self.retry
+    def failed(self, job: Job, reason: str) -> None:
+        ex, req = job.ref
+        self._tell(ex, req, None, reason)
 
-    def poke(self) -> None:
-        self.changed.set()
-
-
-def _run_message(ex: RemoteExploration, req: Request, wire_id: str) -> str:
-    weights = [float(w) for w in ex.explorer.domain.to_weights(req.point)]
-    message = {**ex.request, "type": "run", "id": wire_id, "weights": weights,
-               "exploration": ex.name, "phase": req.phase.label}
-    return json.dumps(message)
+    def _tell(self, ex: RemoteExploration, req: Request, cls: bool | None,
+              failure: str | None) -> None:
+        self.outstanding -= 1
+        if ex.explorer.done:
+            return  # an answer the finished exploration no longer needs
+        if failure is not None:
+            ex.failures.append(failure)
+            ex.explorer.tell(req.id, failed=True)
+        else:
+            ex.explorer.tell(req.id, cls)
+        self.told += 1
+        if self.on_progress is not None:
+            self.on_progress(Progress(ex.name, ex.explorer.status(), self.told,
+                                      time.monotonic() - self._started))
 
 
 async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequence[str], *,
                          token: str | None = None, window: int = 8,
-                         connect_timeout_s: float = 10.0, reply_timeout_s: float = 120.0,
-                         reconnects: int = 3, busy_pause_s: float = 0.05,
                          samples_budget: int | None = None,
-                         on_progress: Callable[[Progress], None] | None = None
-                         ) -> RemoteResult:
-    """Drive ``explorations`` to completion through the servers at ``urls``.
+                         on_progress: Callable[[Progress], None] | None = None,
+                         **limits: Any) -> RemoteResult:
+    """Drive ``explorations`` to completion (or ``samples_budget``) through ``urls``.
 
-    Args:
-        window: run requests in flight per server connection.
-        reply_timeout_s: a connection with requests in flight and no answer for this
-            long is considered dead (its requests move to other servers).
-        reconnects: attempts to re-open a dropped connection before giving it up.
-        samples_budget: stop handing out requests after this many (all explorations).
-
-    Returns the record of every exploration (finished or not; unfinished ones carry a
-    resumable state), errors by exploration name, and per-server counts.
-
-    Raises:
-        RemoteError: when no server is reachable while work remains.
+    ``limits`` are :func:`~sembas_client.pipeline.drive`'s timeouts and retry counts.
+    Returns every exploration's record (an unfinished one carries a resumable state),
+    the failed samples' reasons and per-server counts. Raises DriverError when no
+    server is left while work remains.
     """
-    if not urls:
-        raise RemoteError("no server URL given")
-    if window < 1:
-        raise ValueError("window must be at least 1")
-    names = [e.name for e in explorations]
-    if len(set(names)) != len(names):
-        raise ValueError("exploration names must be unique")
-    sched = _Scheduler(explorations, samples_budget)
-    started = time.monotonic()
-    headers = {"Authorization": f"Bearer {token}"} if token else None
-    reports: dict[str, dict[str, Any]] = {}
-    told = 0
-
-    def tell(ex: RemoteExploration, req: Request, cls: bool) -> None:
-        nonlocal told
-        if ex.finished:
-            return
-        ex.explorer.tell(req.id, cls)
-        told += 1
-        if on_progress is not None:
-            on_progress(Progress(ex.name, ex.explorer.status(), told,
-                                 time.monotonic() - started))
-
-    async def serve_connection(url: str, slot: int) -> None:
-        report = reports[url] = {"answered": 0, "retried": 0, "reconnects": 0, "alive": True,
-                                 "last_error": None}
-        failures = 0
-        seq = 0
-        while not sched.all_finished(0):
-            try:
-                async with asyncio.timeout(connect_timeout_s):
-                    ws = await connect(url, additional_headers=headers, max_size=2**22,
-                                       open_timeout=connect_timeout_s)
-            except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
-                failures += 1
-                report["alive"] = False
-                report["last_error"] = f"connect: {exc}"
-                if isinstance(exc, InvalidURI) or failures > reconnects:
-                    break
-                await asyncio.sleep(min(0.2 * 2**failures, 2.0))
-                continue
-            report["alive"] = True
-            pending: dict[str, tuple[RemoteExploration, Request]] = {}
-            try:
-                async with ws:
-                    failures = 0
-                    seq = await _pump(ws, url, slot, seq, pending, report)
-                    if sched.all_finished(0):
-                        return
-            except (ConnectionClosed, OSError, TimeoutError, _Dropped) as exc:
-                report["last_error"] = f"connection lost: {exc!r}"
-                report["alive"] = False
-                failures += 1
-            finally:
-                sched.loads.pop(slot, None)
-                for item in pending.values():  # move unanswered work to other servers
-                    sched.retry.append(item)
-                    report["retried"] += 1
-                pending.clear()
-                sched.poke()
-            if failures > reconnects:
-                break
-            report["reconnects"] += 1
-            await asyncio.sleep(min(0.2 * 2**failures, 2.0))
-        # "alive" is the state of the last attempt: True only if the server was still
-        # reachable, not merely because the other servers finished the work.
-
-    async def _pump(ws: ClientConnection, url: str, slot: int, seq: int,
-                    pending: dict[str, tuple[RemoteExploration, Request]],
-                    report: dict[str, Any]) -> int:
-        while True:
-            while len(pending) < window:
-                sched.loads[slot] = len(pending)
-                if not sched.may_take(slot):
-                    sched.poke()  # let a less loaded connection take it
-                    break
-                item = sched.next()
-                if item is None:
-                    break
-                seq += 1
-                wire_id = f"s{slot}-{seq}"
-                pending[wire_id] = item
-                sched.loads[slot] = len(pending)
-                await ws.send(_run_message(item[0], item[1], wire_id))
-            if not pending:
-                if sched.all_finished(0):
-                    return seq
-                sched.changed.clear()
-                if not sched.has_work():
-                    await sched.changed.wait()
-                continue
-            async with asyncio.timeout(reply_timeout_s):
-                raw = await ws.recv()
-            try:
-                reply = json.loads(raw)
-            except (TypeError, ValueError):
-                raise _Dropped(f"{url} sent a frame that is not JSON") from None
-            item = pending.pop(str(reply.get("id")), None)
-            sched.loads[slot] = len(pending)
-            if item is None:
-                continue  # not ours (e.g. an error without id about a frame); ignore
-            ex, req = item
-            if reply.get("type") == "result":
-                report["answered"] += 1
-                ex.per_server[url] = ex.per_server.get(url, 0) + 1
-                tell(ex, req, bool(reply["classifications"][ex.metric]))
-            elif reply.get("code") in ("busy", "shutting_down"):
-                sched.retry.append(item)
-                report["retried"] += 1
-                if reply.get("code") == "shutting_down":
-                    raise _Dropped(f"{url} is shutting down")
-                await asyncio.sleep(busy_pause_s)
-            elif (reply.get("code") == "internal_error"
-                  and req.id not in ex.retried_internal):
-                # the server's own failure, not the race's: retry it once (on any server)
-                ex.retried_internal.add(req.id)
-                sched.retry.append(item)
-                report["retried"] += 1
-            else:
-                ex.error = f"{reply.get('code')}: {reply.get('message')}"
-            sched.poke()
-
-    tasks = [asyncio.create_task(serve_connection(url, i)) for i, url in enumerate(urls)]
-    try:
-        await asyncio.gather(*tasks)
-    finally:
-        for t in tasks:
-            t.cancel()
-    unfinished = [e.name for e in explorations if not e.finished]
-    budget_done = samples_budget is not None and sched.issued >= samples_budget
-    if unfinished and not budget_done:
-        errs = "; ".join(f"{u}: {r['last_error']}" for u, r in reports.items())
-        raise RemoteError(f"servers unreachable with {len(unfinished)} exploration(s) "
-                          f"unfinished ({errs})")
+    queue = ExplorationQueue(explorations, samples_budget, on_progress)
+    reports = await drive(queue, urls, token=token, window=window, **limits)
     return RemoteResult(
         records={e.name: ExplorationRecord.from_explorer(e.explorer) for e in explorations},
-        errors={e.name: e.error for e in explorations if e.error is not None},
-        servers=tuple(ServerReport(u, r["answered"], r["retried"], r["reconnects"],
-                                   r["alive"], r["last_error"]) for u, r in reports.items()),
-        elapsed_s=time.monotonic() - started)
+        failures={e.name: list(e.failures) for e in explorations if e.failures},
+        servers=tuple(reports), elapsed_s=time.monotonic() - queue._started)
+
+
+class _PointQueue:
+    """Points submitted one by one from outside (the bridge), answered by futures."""
+
+    def __init__(self) -> None:
+        self.waiting: list[tuple[Job, asyncio.Future[bool | None]]] = []
+        self.closed = False
+
+    @property
+    def done(self) -> bool:
+        return self.closed
+
+    def next(self) -> Job | None:
+        return self.waiting.pop(0)[0] if self.waiting else None
+
+    def answered(self, job: Job, result: ResultMessage) -> None:
+        metric, future = job.ref
+        if not future.done():
+            future.set_result(result.classification(metric))
+
+    def failed(self, job: Job, reason: str) -> None:
+        _, future = job.ref
+        if not future.done():
+            future.set_result(None)
 
 
 class RemoteClassifier:
-    """One racebound server as an async classifier of normalised points (for the bridge).
+    """Racebound servers as an async classifier of normalised points (for the bridge).
 
-    ``await classifier(point)`` maps the point to weights with ``domain``, sends one ``run``
-    message with ``request`` fields and returns the ``metric`` classification. The
-    connection opens on first use and is re-opened (bounded) if it drops; ``phase`` and
-    ``exploration`` labels for the server's log can be changed between calls.
+    ``await classifier(point)`` maps the point to weights with ``domain``, sends one
+    ``run`` message with ``request`` fields and returns the ``metric`` classification;
+    a point whose race failed is classified False (the explorer's conservative
+    reading, :meth:`Explorer.tell`) and counted in :attr:`failed`. The driver starts on
+    first use; ``phase`` and ``exploration`` labels for the server's log can be changed
+    between calls.
     """
 
-    def __init__(self, url: str, request: Mapping[str, Any], metric: str, domain: Any, *,
-                 token: str | None = None, reply_timeout_s: float = 120.0,
-                 reconnects: int = 3) -> None:
+    def __init__(self, urls: Sequence[str], request: Mapping[str, Any], metric: str,
+                 domain: Any, *, token: str | None = None, **limits: Any) -> None:
         if metric not in METRICS:
             raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {metric!r}")
-        self.url, self.request, self.metric, self.domain = url, dict(request), metric, domain
+        self.urls, self.request, self.metric, self.domain = list(urls), dict(request), metric, domain
         self.exploration: str | None = None
         self.phase: str | None = None
-        self._headers = {"Authorization": f"Bearer {token}"} if token else None
-        self._timeout, self._reconnects = reply_timeout_s, reconnects
-        self._ws: ClientConnection | None = None
-        self._seq = 0
+        self.failed = 0
+        self._token, self._limits = token, limits
+        self._queue = _PointQueue()
+        self._wake = asyncio.Event()
+        self._driver: asyncio.Task[list[ServerReport]] | None = None
 
     async def __call__(self, point: Any) -> bool:
-        weights = [float(w) for w in self.domain.to_weights(point)]
-        for attempt in range(self._reconnects + 1):
-            try:
-                if self._ws is None:
-                    self._ws = await connect(self.url, additional_headers=self._headers,
-                                             open_timeout=self._timeout)
-                self._seq += 1
-                wire_id = f"b{self._seq}"
-                labels = {k: v for k, v in (("exploration", self.exploration),
-                                            ("phase", self.phase)) if v}
-                await self._ws.send(json.dumps({**self.request, "type": "run", "id": wire_id,
-                                                "weights": weights, **labels}))
-                while True:
-                    async with asyncio.timeout(self._timeout):
-                        reply = json.loads(await self._ws.recv())
-                    if reply.get("id") == wire_id:
-                        break
-            except (ConnectionClosed, OSError, TimeoutError, InvalidHandshake) as exc:
-                self._ws = None
-                if attempt == self._reconnects:
-                    raise RemoteError(f"{self.url}: {exc!r}") from None
-                await asyncio.sleep(min(0.2 * 2**attempt, 2.0))
-                continue
-            if reply.get("type") == "result":
-                return bool(reply["classifications"][self.metric])
-            if reply.get("code") == "busy":
-                await asyncio.sleep(0.05)
-                continue
-            raise RemoteError(f"{reply.get('code')}: {reply.get('message')}")
-        raise RemoteError(f"{self.url}: server stayed busy")
+        if self._driver is None:
+            self._driver = asyncio.create_task(drive(
+                self._queue, self.urls, token=self._token, window=1, wake=self._wake,
+                **self._limits))
+        labels = {k: v for k, v in (("exploration", self.exploration),
+                                    ("phase", self.phase)) if v}
+        fields = {**self.request, **labels,
+                  "weights": [float(w) for w in self.domain.to_weights(point)]}
+        future: asyncio.Future[bool | None] = asyncio.get_running_loop().create_future()
+        self._queue.waiting.append((Job((self.metric, future), fields), future))
+        self._wake.set()
+        await asyncio.wait((future, self._driver), return_when=asyncio.FIRST_COMPLETED)
+        if not future.done():
+            self._driver.result()  # the driver ended: raises why
+            raise DriverError("the servers' driver ended")
+        cls = future.result()
+        if cls is None:
+            self.failed += 1
+        return bool(cls)
 
     async def close(self) -> None:
-        if self._ws is not None:
-            await self._ws.close()
-            self._ws = None
+        self._queue.closed = True
+        self._wake.set()
+        if self._driver is not None:
+            await asyncio.gather(self._driver, return_exceptions=True)

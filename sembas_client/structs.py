@@ -137,10 +137,12 @@ class Sample:
 
     `used` is False for a request that was already outstanding when its stage
     ended (e.g. the rest of a global-search batch); it is recorded but did not
-    influence the exploration."""
+    influence the exploration. `failed` is True for a request whose classification
+    failed (its race could not be run); its `cls` is then False (see Explorer.tell)."""
 
     id: int
     point: FloatArray
     cls: bool
     stage: Stage
     used: bool = field(default=True)
+    failed: bool = field(default=False)

@@ -5,6 +5,7 @@ refuses bad server URLs with one line."""
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import signal
@@ -20,9 +21,10 @@ import pytest
 import sim
 from analysis.cli import main
 from analysis.grid import GridSpec, RaceTask, result_row, run_grid
-from analysis.grid_server import (Dispatch, ServerError, ServerInfo, ServerRunner,
-                                  check_server, reply_row, run_message)
+from analysis.grid_server import (GridServerError, ServerInfo, ServerRunner, check_server,
+                                  reply_row, run_message)
 from analysis.rundir import RunDir
+from sim.wire import parse_reply
 from server_support import start_subprocess
 
 pytestmark = pytest.mark.timeout(60)
@@ -239,69 +241,49 @@ def test_bad_server_url_from_the_shell(tmp_path):
 # ---------------------------------------------------------------- the I/O-free core
 
 
-def test_dispatch_retries_dropped_races_first_and_counts_each_once():
-    d = Dispatch(5, max_attempts=2)
-    assert [d.take(0, f"a{i}") for i in range(3)] == [0, 1, 2]
-    assert d.take(1, "b0") == 3
-    assert d.answered(0, "a1") == 1 and d.answered(0, "a1") is None  # duplicate ignored
-    assert d.drop(0) == 2  # races 0 and 2 go back, in order, before race 4
-    assert [d.take(1, "b1"), d.take(1, "b2"), d.take(1, "b3")] == [0, 2, 4]
-    assert d.answered(0, "a0") is None  # an answer from the dropped connection
-    d.later(1, "b1")  # busy: race 0 again, first
-    assert d.take(1, "b4") == 0
-    assert d.refused(1, "b4", "race_failed") and d.take(1, "b5") == 0
-    assert not d.refused(1, "b5", "race_failed")  # second failure: given up
-    for wire in ("b0", "b2", "b3"):
-        assert d.answered(1, wire) is not None
-    assert d.finished and d.done == {1, 2, 3, 4} and d.failed == {0: "race_failed"}
-
-
 def _describe(**changes):
-    msg = {"fingerprint": FP["authors"], "fingerprints": FP,
+    msg = {"type": "describe", "protocol": 1, "server_version": "test",
+           "fingerprint": FP["authors"], "fingerprints": FP, "rules": {r: "" for r in FP},
            "scenarios": {s: "" for s in sim.SCENARIOS},
            "planners": {"scalar": {"solvers": [], "default_solver": None},
                         "vector": {"solvers": ["fast", "cvxpy"], "default_solver": "fast"}},
-           "cost_structures": {"radial": {"g": 3}}, "weight_bounds": [0, 100],
-           "limits": {"max_in_flight_per_connection": 32}}
+           "cost_structures": {"radial": {"objectives": ["a", "b", "c"], "g": 3,
+                                          "description": ""}},
+           "metrics": list(sim.METRICS), "weight_bounds": [0.0, 100.0], "defaults": {},
+           "limits": {"max_in_flight_per_connection": 32}, "error_codes": {}}
     msg.update(changes)
-    return ServerInfo.from_describe("ws://x/v1", msg)
+    return ServerInfo.from_describe("ws://x/v1", parse_reply(json.dumps(msg)))
 
 
 def test_servers_of_another_model_or_catalogue_are_refused():
     tasks = SPEC.tasks()
     check_server(_describe(), tasks, FP)
-    with pytest.raises(ServerError, match="runs model 0000 under rule set 'corrected'"):
+    with pytest.raises(GridServerError, match="runs model 0000 under rule set 'corrected'"):
         check_server(_describe(fingerprints={**FP, "corrected": "0000"}), tasks, FP)
-    with pytest.raises(ServerError, match="does not offer rule set 'authors'"):
+    with pytest.raises(GridServerError, match="does not offer rule set 'authors'"):
         check_server(_describe(fingerprints={"corrected": FP["corrected"]}), tasks, FP)
-    # a server from before rule sets describes one fingerprint: the corrected model
-    old = {k: v for k, v in _describe().__dict__.items()}
-    assert ServerInfo.from_describe("ws://x/v1", {
-        "fingerprint": "f0", "scenarios": {}, "planners": {}, "cost_structures": {},
-        "weight_bounds": [0, 1], "limits": {"max_in_flight_per_connection": 1}}
-    ).fingerprints == {"corrected": "f0"}
-    assert old["fingerprints"] == FP
-    with pytest.raises(ServerError, match="scenario 'inside_edge'"):
+    with pytest.raises(GridServerError, match="scenario 'inside_edge'"):
         check_server(_describe(scenarios={"close_tail": ""}), tasks, FP)
-    with pytest.raises(ServerError, match=r"weights in \[0, 0.5\]"):
-        check_server(_describe(weight_bounds=[0, 0.5]), tasks, FP)
+    with pytest.raises(GridServerError, match=r"weights in \[0, 0.5\]"):
+        check_server(_describe(weight_bounds=[0.0, 0.5]), tasks, FP)
 
 
 def test_a_result_message_fills_every_column_the_local_path_writes():
     task = RaceTask("inside_edge", "vector", (0.5, 0.25, 1.0))
     result = sim.run_race(task.scenario, task.planner, task.weights)
     o = result.outcome
-    reply = {"type": "result", "id": "x", "classifications": result.classifications,
-             "stopped_early": False, "fingerprint": FP["authors"], "elapsed_ms": 3.0,
-             "outcome": {"passed": o.passed, "out_of_bounds": o.out_of_bounds,
-                         "collision": o.collision, "min_distance": o.min_distance,
-                         "lead_fraction": o.lead_fraction,
-                         "realised_costs": list(o.realised_costs),
-                         "adjustments": o.adjustments}}
+    reply = parse_reply(json.dumps({
+        "type": "result", "id": "x", "classifications": result.classifications,
+        "decided": list(sim.METRICS), "stopped_early": False, "fingerprint": FP["authors"],
+        "elapsed_ms": 3.0, "cached": False, "sample_id": "s", "rules": "authors",
+        "outcome": {"passed": o.passed, "out_of_bounds": o.out_of_bounds,
+                    "collision": o.collision, "min_distance": o.min_distance,
+                    "lead_fraction": o.lead_fraction, "realised_costs": list(o.realised_costs),
+                    "adjustments": o.adjustments}}))
     key = task.key(FP)
     row = reply_row(task, key, reply, _describe().solver_for(task), FP)
     assert row == result_row(task, key, result, 3.0)
-    message = run_message(task, "g0-1", True)
+    message = run_message(task, True)
     assert message["metrics"] == [] and message["features"] is True
     assert "solver" not in message and "exploration" not in message
     assert message["rules"] == "authors"
@@ -326,13 +308,3 @@ def test_a_postgresql_store_gives_the_same_tables(pg_dsn, local, tmp_path):
     theirs = features_of(local).query("key in @ours.key").reset_index(drop=True)
     pd.testing.assert_frame_equal(features_of(tmp_path / "run"), theirs,
                                   check_categorical=False)
-
-
-def test_an_internal_error_is_retried_once_then_that_race_fails():
-    d = Dispatch(2, max_attempts=3)
-    assert d.take(0, "a0") == 0
-    assert d.refused(0, "a0", "internal_error", 2)  # first: retried
-    assert d.take(0, "a1") == 1 and d.take(0, "a2") == 0
-    assert not d.refused(0, "a2", "internal_error", 2)  # second: that race fails
-    assert d.answered(0, "a1") == 1
-    assert d.finished and d.failed == {0: "internal_error"}

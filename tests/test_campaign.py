@@ -34,7 +34,7 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
     assert not list((tmp_path / CAMPAIGN_DIR).glob("*.json"))
     # Resumed: completes; every (exploration, point) was raced exactly once.
     second = run_campaign(tmp_path, SPECS, workers=2, quiet=True)
-    assert len(second["ran"]) == 8 and not second["errors"]
+    assert len(second["ran"]) == 8 and not second["failures"]
     published = sorted(p.name for p in (tmp_path / CAMPAIGN_DIR).glob("*.json"))
     assert published == sorted(f"{s.scenario}__{s.planner}__pass__{s.rules}.json" for s in SPECS)
     total = 0

@@ -17,7 +17,7 @@ from analysis.explore import ExplorationSpec, explore_many, in_process_classifie
 from sembas_client.config import ExplorerConfig
 from sembas_client.driver import run
 from sembas_client.io import load_record
-from sembas_client.remote import RemoteError
+from sembas_client.errors import DriverError
 from server.store import open_store
 from server_support import start_subprocess
 from test_bridge import POINTS, Emulator
@@ -97,7 +97,7 @@ def test_killing_one_of_two_servers_mid_run_still_completes(tmp_path, reference)
 
 
 def test_no_reachable_server_is_a_clear_error(tmp_path):
-    with pytest.raises(RemoteError, match="unreachable"):
+    with pytest.raises(DriverError, match="unreachable"):
         asyncio.run(explore_many([SPEC], tmp_path, urls=["ws://127.0.0.1:9/v1"]))
     assert (tmp_path / f"{SPEC.name}.exploration.json").exists()  # nothing lost
 
@@ -180,11 +180,12 @@ class _FlakyStore:
 
 
 @pytest.mark.parametrize("failures,completes", [(1, True), (10_000, False)])
-def test_an_internal_error_is_retried_once_then_fails_the_exploration(tmp_path, reference,
-                                                                      failures, completes):
+def test_an_internal_error_is_retried_once_then_that_sample_fails(tmp_path, reference,
+                                                                  failures, completes):
     """A server's own failure (internal_error) is retried once: a transient one costs
-    nothing (same boundary as in-process), a persistent one ends that exploration
-    with the error instead of hanging or retrying forever."""
+    nothing (same boundary as in-process); a persistent one fails each sample, which
+    counts as outside the target mode, so the exploration ends (no success region
+    found) with every failure visible instead of hanging or retrying forever."""
     from sembas_client.explorer import Explorer
     from sembas_client.remote import RemoteExploration, explore_remote
     from server_support import ServerThread
@@ -193,10 +194,17 @@ def test_an_internal_error_is_retried_once_then_fails_the_exploration(tmp_path, 
     with ServerThread(store, workers=1) as st:
         ex = RemoteExploration(SPEC.name, Explorer(SMALL, SPEC.domain), SPEC.request_fields(),
                                SPEC.metric)
-        result = asyncio.run(asyncio.wait_for(explore_remote([ex], [st.url]), 200))
+        url = st.url
+        result = asyncio.run(asyncio.wait_for(explore_remote([ex], [url]), 200))
+    record = result.records[SPEC.name]
     if completes:
-        assert result.errors == {}
-        b, _ = boundary_of(result.records[SPEC.name])
+        assert result.failures == {} and record.failed == 0
+        b, _ = boundary_of(record)
         np.testing.assert_array_equal(b, boundary_of(reference)[0])
     else:
-        assert result.errors[SPEC.name].startswith("internal_error")
+        assert record.done_reason == "no_target" and record.volume == 0.0
+        assert record.failed == record.sample_count == SMALL.max_global_samples
+        failures = result.failures[SPEC.name]
+        assert len(failures) == record.sample_count
+        assert all(f.startswith(f"{url}: internal_error: ") for f in failures)
+        assert result.servers[0].retried == record.sample_count  # each retried once

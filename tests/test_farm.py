@@ -112,7 +112,7 @@ def test_campaign_spreads_over_three_servers_and_survives_one_killed(
         farm: RunningFarm, pg_dsn: str) -> None:
     assert len(farm.urls) == 3 and len(farm.pids) == 3
     calm = campaign(farm.urls)
-    assert calm.errors == {}
+    assert calm.failures == {}
     answered = {s.url: s.answered for s in calm.servers}
     total = sum(r.sample_count for r in calm.records.values())
     assert sorted(answered) == sorted(farm.urls)
@@ -121,7 +121,7 @@ def test_campaign_spreads_over_three_servers_and_survives_one_killed(
 
     victim_url, victim_pid = farm.urls[1], farm.pids[1]
     hit = campaign(farm.urls, kill=(victim_pid, total // 4))
-    assert hit.errors == {}
+    assert hit.failures == {}
     reports = {s.url: s for s in hit.servers}
     assert not reports[victim_url].alive and reports[victim_url].answered >= 1
     assert all(reports[u].alive for u in farm.urls if u != victim_url)
