@@ -176,7 +176,10 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
     def save_all() -> None:
         for spec, ex in zip(specs, remote):
             write_exploration(out_dir, spec, ExplorationRecord.from_explorer(ex.explorer),
-                              {"failures": ex.failures[:20], "servers": list(live)})
+                              {"per_server": ex.per_server, "servers": list(live),
+                               "error": ex.failures and f"{len(ex.failures)} failed "
+                               f"race(s), counted as outside the success mode; first: "
+                               f"{ex.failures[0]}" or None})
 
     last = time.monotonic()
 

@@ -177,7 +177,7 @@ class GridQueue:
         index = self.todo.popleft()
         return Job(index, self.messages[index])
 
-    def answered(self, job: Job, result: ResultMessage) -> None:
+    def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         self.left -= 1
         self.answers.put((job.ref, result))
 

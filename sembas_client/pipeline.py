@@ -70,8 +70,8 @@ class WorkQueue(Protocol):
         """The next request to send, or None when nothing is ready now (more may be
         ready after an answer)."""
 
-    def answered(self, job: Job, result: ResultMessage) -> None:
-        """The server's result for ``job``."""
+    def answered(self, job: Job, result: ResultMessage, server: str) -> None:
+        """The result for ``job`` from the server at URL ``server``."""
 
     def failed(self, job: Job, reason: str) -> None:
         """``job`` could not be run (its race failed or timed out, or the server failed
@@ -175,7 +175,7 @@ class Dispatch:
             return Verdict.GO_ON  # not in flight here (e.g. an error about a frame)
         if isinstance(msg, ResultMessage):
             s.report.answered += 1
-            self.queue.answered(job, msg)
+            self.queue.answered(job, msg, s.report.url)
             return Verdict.GO_ON
         reason = f"{s.report.url}: {msg.code}: {msg.message}"
         rule = RETRY_RULES.get(msg.code)

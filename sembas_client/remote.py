@@ -41,6 +41,7 @@ class RemoteExploration:
             explorer's domain, ``exploration`` and ``phase`` by the queue.
         metric: the classification that is the target mode (pass, bounds or collision).
         failures: why each failed sample failed, in the order they were told.
+        per_server: answers each server gave (URL -> count).
     """
 
     name: str
@@ -48,6 +49,7 @@ class RemoteExploration:
     request: Mapping[str, Any]
     metric: str
     failures: list[str] = field(default_factory=list)
+    per_server: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.metric not in METRICS:
@@ -128,8 +130,9 @@ class ExplorationQueue:
                 return ex.job(asked[0])
         return None
 
-    def answered(self, job: Job, result: ResultMessage) -> None:
+    def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         ex, req = job.ref
+        ex.per_server[server] = ex.per_server.get(server, 0) + 1
         self._tell(ex, req, result.classification(ex.metric), None)
 
     def failed(self, job: Job, reason: str) -> None:
@@ -186,7 +189,7 @@ class _PointQueue:
     def next(self) -> Job | None:
         return self.waiting.pop(0)[0] if self.waiting else None
 
-    def answered(self, job: Job, result: ResultMessage) -> None:
+    def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         metric, future = job.ref
         if not future.done():
             future.set_result(result.classification(metric))
