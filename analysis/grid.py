@@ -40,7 +40,8 @@ import pyarrow as pa
 
 import sim
 from sim import DEFAULT_CONFIG, RaceResult, run_race
-from planners import get_cost_structure
+from planners import get_cost_structure, planner_names
+from sim.errors import unknown_name
 
 from .errors import AnalysisError, RunDirError
 from .progress import Progress
@@ -115,14 +116,12 @@ class GridSpec:
                 raise AnalysisError(f"weights must be finite and >= 0, got {axis}")
         if not self.scenarios or not self.planners or not self.rules:
             raise AnalysisError("a grid needs at least one scenario, planner and rule set")
-        unknown_rules = [r for r in self.rules if r not in sim.RULE_SETS]
-        if unknown_rules:
-            raise AnalysisError(f"unknown rule set {', '.join(map(repr, unknown_rules))}; "
-                                f"known: {', '.join(sim.RULE_SETS)}")
-        unknown = [s for s in self.scenarios if s not in sim.SCENARIOS]
-        if unknown:
-            raise AnalysisError(f"unknown scenario {', '.join(map(repr, unknown))}; known: "
-                                f"{', '.join(sim.SCENARIOS)}")
+        for kind, names, known in (("rule set", self.rules, sim.RULE_SETS),
+                                   ("scenario", self.scenarios, sim.SCENARIOS),
+                                   ("planner", self.planners, planner_names())):
+            for name in names:
+                if name not in known:
+                    raise AnalysisError(unknown_name(kind, name, known))
         try:
             g = get_cost_structure(self.cost_structure).g
         except Exception as exc:  # planners raises its own tree; report it as ours
@@ -176,12 +175,10 @@ class RaceRow:
 
 
 def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
-             cost_structure: str, weights: Sequence[float], classifications: Mapping[str, bool],
-             outcome: sim.Outcome, rounds: int, fingerprint: str, elapsed_ms: float,
+             cost_structure: str, weights: Sequence[float], outcome: sim.Outcome, rounds: int, fingerprint: str, elapsed_ms: float,
              rules: str) -> dict[str, Any]:
     """The races-table row of one race, from plain values (a local ``RaceResult`` or a
     server's ``result`` message: both paths build their rows here)."""
-    o = outcome
     objectives = get_cost_structure(cost_structure).objectives
     row: dict[str, Any] = {
         "key": key, "scenario": scenario, "planner": planner,
@@ -189,12 +186,13 @@ def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
     }
     for i, w in enumerate(weights, start=1):
         row[f"theta{i}"] = float(w)
-    row.update({f"success_{m}": bool(classifications[m]) for m in sim.METRICS})
-    row.update({"passed": bool(o.passed), "out_of_bounds": bool(o.out_of_bounds),
-                "collision": bool(o.collision), "min_distance": float(o.min_distance),
-                "lead_fraction": float(o.lead_fraction)})
-    row.update({f"realised_{name}": float(c) for name, c in zip(objectives, o.realised_costs)})
-    row.update({"adjustments": int(o.adjustments), "rounds": int(rounds), "rules": rules,
+    row.update({f"success_{m}": c for m, c in outcome.classifications().items()})
+    columns = outcome.to_wire()
+    costs = columns.pop("realised_costs")
+    adjustments = columns.pop("adjustments")
+    row.update(columns)
+    row.update({f"realised_{name}": c for name, c in zip(objectives, costs)})
+    row.update({"adjustments": adjustments, "rounds": int(rounds), "rules": rules,
                 "fingerprint": fingerprint, "elapsed_ms": float(elapsed_ms)})
     return row
 
@@ -204,8 +202,7 @@ def result_row(task: RaceTask, key: str, result: RaceResult, elapsed_ms: float
     """The races-table row of one race run here."""
     return race_row(key, scenario=result.scenario, planner=result.planner,
                     solver=result.solver, cost_structure=result.cost_structure,
-                    weights=result.weights, classifications=result.classifications,
-                    outcome=result.outcome, rounds=len(result.rounds),
+                    weights=result.weights, outcome=result.outcome, rounds=len(result.rounds),
                     fingerprint=result.fingerprint, elapsed_ms=elapsed_ms, rules=result.rules)
 
 

@@ -167,12 +167,10 @@ def reply_row(task: RaceTask, key: str, reply: Mapping[str, Any], solver: str | 
                           f"is model {fingerprint} (rule set {task.rules!r})")
     if reply.get("stopped_early"):
         raise ServerError("a server stopped a full grid race early")
-    o = reply["outcome"]
-    outcome = sim.Outcome(o["passed"], o["out_of_bounds"], o["collision"], o["min_distance"],
-                          o["lead_fraction"], tuple(o["realised_costs"]), o["adjustments"])
+    outcome = sim.Outcome.from_wire(reply["outcome"])
     return race_row(key, scenario=task.scenario, planner=task.planner, solver=solver,
                     cost_structure=task.cost_structure, weights=task.weights,
-                    classifications=reply["classifications"], outcome=outcome,
+                    outcome=outcome,
                     rounds=rounds, fingerprint=reply["fingerprint"],
                     elapsed_ms=reply["elapsed_ms"], rules=task.rules)
 

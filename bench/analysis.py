@@ -136,9 +136,10 @@ def main() -> int:
         if not args.no_campaign:
             from analysis.campaign import campaign_specs, run_campaign
             from analysis.explore import ExplorationSpec
+            from sim.wire import METRICS
 
             specs = campaign_specs(["close_tail", "far_tail", "outside_edge", "inside_edge"],
-                                   ["scalar", "vector"], ["pass", "bounds", "collision"],
+                                   ["scalar", "vector"], list(METRICS),
                                    ExplorationSpec())
             start = time.perf_counter()
             summary = run_campaign(folder, specs, workers=args.workers, quiet=True)

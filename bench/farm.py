@@ -44,6 +44,7 @@ from sembas_client.config import ExplorerConfig
 from sembas_client.explorer import Explorer
 from sembas_client.remote import RemoteExploration, explore_remote
 from server.pg_local import free_port
+from sim.wire import METRICS
 
 SCENARIOS = ("inside_edge", "outside_edge", "close_tail", "far_tail")
 APP_IMAGE = "localhost/racebound:latest"
@@ -55,7 +56,7 @@ TOKEN = "racebound-bench"
 def campaign_specs(count: int, boundary_points: int) -> list[ExplorationSpec]:
     config = ExplorerConfig(boundary_points=boundary_points, max_global_samples=100,
                             max_samples=10 * boundary_points, seed=11)
-    combos = [(sc, m) for m in ("pass", "bounds", "collision") for sc in SCENARIOS]
+    combos = [(sc, m) for m in METRICS for sc in SCENARIOS]
     return [ExplorationSpec(scenario=sc, planner="scalar", metric=m, features=False,
                             config=config) for sc, m in combos[:count]]
 

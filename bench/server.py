@@ -47,6 +47,7 @@ def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
 
 def store_commit_ms(n: int = 200) -> float:
     from server.store import Sample, open_store
+    from sim.wire import Outcome
 
     with tempfile.TemporaryDirectory() as d, open_store(Path(d) / "w.sqlite") as store:
         t0 = time.perf_counter()
@@ -55,10 +56,9 @@ def store_commit_ms(n: int = 200) -> float:
                 id=Sample.new_id(), created_at=time.time(), cache_key="k", fingerprint="f",
                 client="c", request_id=str(i), exploration=None, phase=None,
                 scenario="inside_edge", planner="scalar", solver=None, cost_structure="radial",
-                weights=(1.0, 0.25, 0.25), metrics=(), features_requested=False, cls_pass=True,
-                cls_bounds=True, cls_collision=True, decided=("pass",), stopped_early=False,
-                passed=True, out_of_bounds=False, collision=False, min_distance=1.0,
-                lead_fraction=0.5, realised_costs=(1.0, 1.0, 1.0), adjustments=0,
+                weights=(1.0, 0.25, 0.25), metrics=(), features_requested=False,
+                decided=("pass",), stopped_early=False,
+                outcome=Outcome(True, False, False, 1.0, 0.5, (1.0, 1.0, 1.0), 0),
                 duration_ms=1.0)])
         return (time.perf_counter() - t0) / n * 1e3
 

@@ -35,16 +35,15 @@ def make_vector_planner(weights: Sequence[float], solver: str = "fast",
         return AuthorsVectorPlanner(weights, solver=solver, **options)
     raise UnknownNameError("vector method", method, VECTOR_METHODS)
 
-#: Solvers each planner accepts (first is the default).
-SOLVERS: dict[str, tuple[str, ...]] = {"scalar": ("none",), "vector": ("fast", "cvxpy")}
+#: Solvers each planner accepts (first is the default); empty: no solver choice.
+SOLVERS: dict[str, tuple[str, ...]] = {"scalar": (), "vector": ("fast", "cvxpy")}
 
 
 def planner_names() -> tuple[str, ...]:
     return tuple(_FACTORIES)
 
 
-def register_planner(name: str, factory: PlannerFactory, solvers: tuple[str, ...] = ("none",)
-                     ) -> None:
+def register_planner(name: str, factory: PlannerFactory, solvers: tuple[str, ...] = ()) -> None:
     """Register a user planner factory ``factory(weights, **options) -> Planner``."""
     _FACTORIES[name] = factory
     SOLVERS[name] = solvers

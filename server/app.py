@@ -31,6 +31,8 @@ from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
+from sim import wire
+
 from . import protocol as P
 from . import worker
 from .errors import ProtocolError, ServerError, StoreUnavailable
@@ -230,7 +232,7 @@ class RaceServer:
     @property
     def url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"ws://{host}:{self.port}{P.PATH}"
+        return f"ws://{host}:{self.port}{wire.PATH}"
 
     @property
     def health_url(self) -> str:
@@ -449,20 +451,20 @@ class RaceServer:
             return self._http(conn, HTTPStatus.BAD_REQUEST,
                               {"error": "bad_request",
                                "message": "no endpoint takes a query string; use "
-                                          f"{P.PATH} or /healthz"})
+                                          f"{wire.PATH} or /healthz"})
         if path == "/healthz":
             status = HTTPStatus.OK if self.ready else HTTPStatus.SERVICE_UNAVAILABLE
             state = "ok" if self.ready else ("stopping" if self._closing else "starting")
             body = {"status": state, "workers": self.workers,
                     "connections": len(self._connections), "in_flight": self._in_flight,
-                    "protocol": P.PROTOCOL_VERSION}
+                    "protocol": wire.PROTOCOL_VERSION}
             if state == "starting":
                 body["waiting_for"] = {"store": "store", "workers": "workers"}.get(
                     self._stage, "start-up")
             return self._http(conn, status, body)
-        if path != P.PATH:
+        if path != wire.PATH:
             return self._http(conn, HTTPStatus.NOT_FOUND,
-                              {"error": "not_found", "message": f"websocket path is {P.PATH}"})
+                              {"error": "not_found", "message": f"websocket path is {wire.PATH}"})
         if self.token is not None and not _token_ok(request.headers, self.token):
             self._log_limited("connection_rejected", level=logging.WARNING,
                               reason="unauthorized", client=_peer(conn))
@@ -628,20 +630,20 @@ class RaceServer:
         try:
             msg = P.parse_message(frame, self.limits)
             rid = msg.id
-            if isinstance(msg, P.RunRequest):
+            if isinstance(msg, wire.RunRequest):
                 self._admit(conn, msg)
-            elif isinstance(msg, P.DescribeRequest):
-                await self._send(conn, P.encode(self.describe(msg.id)))
-            elif isinstance(msg, P.StatsRequest):
-                await self._send(conn, P.encode(self.stats(msg.id)))
+            elif isinstance(msg, wire.DescribeRequest):
+                await self._send(conn, wire.encode(self.describe(msg.id)))
+            elif isinstance(msg, wire.StatsRequest):
+                await self._send(conn, wire.encode(self.stats(msg.id)))
             else:
-                await self._send(conn, P.encode(P.Pong(id=msg.id)))
+                await self._send(conn, wire.encode(wire.Pong(id=msg.id)))
         except ProtocolError as exc:
             await self._refuse(conn, exc)
         except Exception:
             await self._internal_error(conn, rid, "dispatch")
 
-    def _admit(self, conn: _Connection, req: P.RunRequest) -> None:
+    def _admit(self, conn: _Connection, req: wire.RunRequest) -> None:
         """Validate and start a run, or raise the ProtocolError that refuses it."""
         if self._closing:
             raise ProtocolError("shutting_down", "the server is shutting down", req.id)
@@ -691,7 +693,7 @@ class RaceServer:
             raise ProtocolError("internal_error", "the race raised unexpectedly in its worker "
                                                   "(logged); retry once", rid) from None
 
-    async def _run(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
+    async def _run(self, conn: _Connection, req: wire.RunRequest, spec: P.RaceSpec) -> None:
         """Answer one run: a result, or an error frame; never silence."""
         try:
             await self._answer(conn, req, spec)
@@ -702,7 +704,7 @@ class RaceServer:
         except Exception:
             await self._internal_error(conn, req.id, "run")
 
-    async def _answer(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
+    async def _answer(self, conn: _Connection, req: wire.RunRequest, spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
         fingerprint = self.fingerprints[spec.rules]
         key = spec.cache_key(fingerprint)
@@ -727,26 +729,25 @@ class RaceServer:
                   exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
                   planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
                   rules=spec.rules, weights=list(spec.weights), metrics=list(spec.metrics),
-                  classifications={"pass": sample.cls_pass, "bounds": sample.cls_bounds,
-                                   "collision": sample.cls_collision},
+                  classifications=sample.classifications,
                   cached_from=origin, race_ms=round(sample.duration_ms, 3),
                   total_ms=round((time.perf_counter() - t0) * 1e3, 3))
 
     # --- replies -------------------------------------------------------------------
 
-    def describe(self, rid: str | None = None) -> P.DescribeReply:
+    def describe(self, rid: str | None = None) -> wire.DescribeReply:
         lim = self.limits
         planners = {}
         for name, solvers in self.catalog.solvers.items():
-            real = [s for s in solvers if s != "none"]
-            planners[name] = P.PlannerInfo(solvers=real, default_solver=real[0] if real else None)
-        structures = {name: P.CostStructureInfo(objectives=list(obj), g=len(obj),
+            planners[name] = wire.PlannerInfo(solvers=list(solvers),
+                                              default_solver=solvers[0] if solvers else None)
+        structures = {name: wire.CostStructureInfo(objectives=list(obj), g=len(obj),
                                                 description=desc)
                       for name, (obj, desc) in self.catalog.cost_structures.items()}
         default_cs = self.catalog.default_cost_structure
         g = len(self.catalog.cost_structures[default_cs][0])
-        return P.DescribeReply(
-            id=rid, protocol=P.PROTOCOL_VERSION, server_version=self.version,
+        return wire.DescribeReply(
+            id=rid, protocol=wire.PROTOCOL_VERSION, server_version=self.version,
             fingerprint=self.fingerprint, fingerprints=dict(self.fingerprints),
             rules=dict(self.catalog.rules), scenarios=dict(self.catalog.scenarios),
             planners=planners, cost_structures=structures, metrics=["pass", "bounds",
@@ -756,11 +757,11 @@ class RaceServer:
                                     else next(iter(self.catalog.scenarios))),
                       "planner": "scalar",
                       "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
-                      "metrics": [], "features": False, "rules": P.DEFAULT_RULES},
-            limits=lim.to_dict(), error_codes=P.ERROR_CODES)
+                      "metrics": [], "features": False, "rules": wire.DEFAULT_RULES},
+            limits=lim.to_dict(), error_codes=wire.ERROR_CODES)
 
-    def stats(self, rid: str | None = None) -> P.StatsReply:
-        return P.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),
+    def stats(self, rid: str | None = None) -> wire.StatsReply:
+        return wire.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),
                             connections=len(self._connections), in_flight=self._in_flight,
                             workers=self.workers, requests=self.counters["requests"],
                             results=self.counters["results"],
@@ -842,24 +843,20 @@ def _token_ok(headers: Headers, token: str) -> bool:
         return False
 
 
-def _new_sample(key: str, fingerprint: str, client: str, req: P.RunRequest, spec: P.RaceSpec,
-                out: dict[str, Any]) -> Sample:
-    cls, o = out["classifications"], out["outcome"]
+def _new_sample(key: str, fingerprint: str, client: str, req: wire.RunRequest,
+                spec: P.RaceSpec, out: dict[str, Any]) -> Sample:
     return Sample(
         id=Sample.new_id(), created_at=time.time(), cache_key=key, fingerprint=fingerprint,
         client=client, request_id=req.id, exploration=req.exploration, phase=req.phase,
         scenario=spec.scenario, planner=spec.planner, solver=spec.solver,
         cost_structure=spec.cost_structure, weights=spec.weights, metrics=spec.metrics,
-        features_requested=spec.features, cls_pass=cls["pass"], cls_bounds=cls["bounds"],
-        cls_collision=cls["collision"], decided=tuple(out["decided"]),
-        stopped_early=out["stopped_early"], passed=o["passed"], out_of_bounds=o["out_of_bounds"],
-        collision=o["collision"], min_distance=o["min_distance"],
-        lead_fraction=o["lead_fraction"], realised_costs=tuple(o["realised_costs"]),
-        adjustments=o["adjustments"], duration_ms=out["duration_ms"], cached_from=None,
-        features=out["features"], rules=spec.rules)
+        features_requested=spec.features, decided=tuple(out["decided"]),
+        stopped_early=out["stopped_early"], outcome=out["outcome"],
+        duration_ms=out["duration_ms"], cached_from=None, features=out["features"],
+        rules=spec.rules)
 
 
-def _cached_sample(hit: Sample, client: str, req: P.RunRequest) -> Sample:
+def _cached_sample(hit: Sample, client: str, req: wire.RunRequest) -> Sample:
     from dataclasses import replace
 
     return replace(hit, id=Sample.new_id(), created_at=time.time(), client=client,
@@ -869,19 +866,13 @@ def _cached_sample(hit: Sample, client: str, req: P.RunRequest) -> Sample:
 
 def _result_frame(rid: str, s: Sample, cached: bool) -> str:
     # Built without re-validating: every value comes from the worker or the store and
-    # has the declared type; tests check these frames against ResultMessage.
+    # has the declared type; tests check these frames against wire.ResultMessage.
     return json.dumps({
-        "type": "result", "id": rid,
-        "classifications": {"pass": s.cls_pass, "bounds": s.cls_bounds,
-                            "collision": s.cls_collision},
+        "type": "result", "id": rid, "classifications": s.classifications,
         "decided": list(s.decided), "stopped_early": s.stopped_early,
-        "outcome": {"passed": s.passed, "out_of_bounds": s.out_of_bounds,
-                    "collision": s.collision, "min_distance": s.min_distance,
-                    "lead_fraction": s.lead_fraction,
-                    "realised_costs": list(s.realised_costs), "adjustments": s.adjustments},
-        "elapsed_ms": round(s.duration_ms, 4), "cached": cached,
-        "sample_id": s.id, "cached_from": s.cached_from, "fingerprint": s.fingerprint,
-        "rules": s.rules,
+        "outcome": s.outcome.to_wire(), "elapsed_ms": round(s.duration_ms, 4),
+        "cached": cached, "sample_id": s.id, "cached_from": s.cached_from,
+        "fingerprint": s.fingerprint, "rules": s.rules,
     }, separators=(",", ":"))
 
 

@@ -8,6 +8,8 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
+from sim.wire import Outcome
+
 from .errors import StoreError
 from .store import SampleStore, sample_features
 
@@ -18,6 +20,17 @@ BASE_COLUMNS = (
     "collision", "decided", "stopped_early", "passed", "out_of_bounds", "collided",
     "min_distance", "lead_fraction", "realised_costs", "adjustments", "duration_ms",
     "cached", "cached_from", "fingerprint", "rules")
+
+
+def _outcome_columns(o: Outcome) -> dict[str, Any]:
+    """The outcome's wire fields as export columns: ``collision`` (the outcome) is
+    ``collided`` here, beside the classification columns pass / bounds / collision."""
+    columns = o.to_wire()
+    return {"passed": columns["passed"], "out_of_bounds": columns["out_of_bounds"],
+            "collided": columns["collision"], "min_distance": columns["min_distance"],
+            "lead_fraction": columns["lead_fraction"],
+            "realised_costs": json.dumps(columns["realised_costs"]),
+            "adjustments": columns["adjustments"]}
 
 
 def samples_frame(store: SampleStore, features: bool = False,
@@ -37,12 +50,9 @@ def samples_frame(store: SampleStore, features: bool = False,
                "phase": s.phase, "scenario": s.scenario, "planner": s.planner,
                "solver": s.solver, "cost_structure": s.cost_structure,
                "weights": json.dumps(list(s.weights)), "metrics": ",".join(s.metrics),
-               "pass": s.cls_pass, "bounds": s.cls_bounds, "collision": s.cls_collision,
-               "decided": ",".join(s.decided), "stopped_early": s.stopped_early,
-               "passed": s.passed, "out_of_bounds": s.out_of_bounds, "collided": s.collision,
-               "min_distance": s.min_distance, "lead_fraction": s.lead_fraction,
-               "realised_costs": json.dumps(list(s.realised_costs)),
-               "adjustments": s.adjustments, "duration_ms": s.duration_ms,
+               **s.classifications, "decided": ",".join(s.decided),
+               "stopped_early": s.stopped_early, **_outcome_columns(s.outcome),
+               "duration_ms": s.duration_ms,
                "cached": s.cached_from is not None, "cached_from": s.cached_from,
                "fingerprint": s.fingerprint, "rules": s.rules}
         for j, w in enumerate(s.weights, 1):

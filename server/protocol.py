@@ -14,230 +14,19 @@ import json
 import math
 from dataclasses import dataclass
 from dataclasses import field as dataclass_field
-from typing import Annotated, Any, Literal, Mapping, Union
+from typing import Any, Mapping
 
-from pydantic import BaseModel, ConfigDict, Field, StringConstraints, ValidationError
+from pydantic import ValidationError
+
+import sim.rules
+from sim.wire import (CLIENT_TYPES, CLOSE_CODES, DEFAULT_RULES, ERROR_CODES, MAX_ID_CHARS, PATH,
+                      PROTOCOL_VERSION, SERVER_TYPES, ClientMessage, ErrorMessage, RunRequest,
+                      encode, metric_order, unknown_name)
 
 from .errors import ProtocolError
 from .limits import Limits
 
-PROTOCOL_VERSION = 1
-#: Path of the websocket endpoint for this protocol version.
-PATH = f"/v{PROTOCOL_VERSION}"
-#: Longest accepted request id and label (exploration, phase), in characters.
-MAX_ID_CHARS = 128
-MAX_LABEL_CHARS = 128
-#: Rule set of a ``run`` that names none (``sim.DEFAULT_RULES``; a test keeps them equal).
-DEFAULT_RULES = "authors"
-
-#: Every error code the server sends, with its meaning. Codes are stable API.
-ERROR_CODES: dict[str, str] = {
-    "invalid_json": "the text frame is not a JSON object (or has NaN/Infinity, or nests "
-                    "deeper than max_json_depth)",
-    "binary_frame": "binary frames are not accepted; send JSON text",
-    "too_big": "the frame is longer than max_message_bytes",
-    "unknown_type": "the message 'type' is missing or not a known client message",
-    "invalid_message": "a field is missing, extra, of the wrong type or out of range, or a "
-                       "string is not valid Unicode (lone surrogate, NUL)",
-    "unknown_scenario": "the scenario is not offered (see describe)",
-    "unknown_planner": "the planner is not offered (see describe)",
-    "unknown_solver": "the solver is not offered for this planner",
-    "unknown_cost_structure": "the cost structure is not offered",
-    "unknown_metric": "a metric is not one of pass, bounds, collision",
-    "unknown_rules": "the rule set is not offered (see describe: authors, corrected)",
-    "invalid_weights": "wrong number of weights for the cost structure, or out of bounds",
-    "duplicate_id": "a request with this id is still in flight on this connection",
-    "busy": "too many requests in flight (on this connection or server-wide); retry later",
-    "timeout": "the race exceeded the per-race time limit",
-    "race_failed": "the race could not be run (the message says why, without internals)",
-    "shutting_down": "the server is shutting down and accepts no new work",
-    "internal_error": "the server failed unexpectedly while handling this request (logged "
-                      "with its traceback); retry once, then give up on that request",
-    "unauthorized": "missing or wrong token (HTTP 401 at the handshake, no frame)",
-    "bad_request": "malformed handshake request, e.g. a query string (HTTP 400, no frame)",
-}
-
-#: Websocket close codes the server uses.
-CLOSE_CODES: dict[int, str] = {
-    1000: "normal closure, also after idle_timeout_s without traffic",
-    1001: "server shutting down",
-    1009: "frame larger than max_frame_bytes",
-    1011: "keep-alive ping timed out, or the server could not send a reply",
-}
-
-Identifier = Annotated[str, StringConstraints(min_length=1, max_length=MAX_ID_CHARS)]
-Label = Annotated[str, StringConstraints(min_length=1, max_length=MAX_LABEL_CHARS)]
-Name = Annotated[str, StringConstraints(min_length=1, max_length=64)]
-Metric = Literal["pass", "bounds", "collision"]
-
-
-class Message(BaseModel):
-    """Base of every message: unknown fields rejected, no coercion, finite numbers."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True)
-
-
-# --- client -> server -------------------------------------------------------------
-
-
-class DescribeRequest(Message):
-    """Ask what the server offers: scenarios, planners, bounds, limits."""
-
-    type: Literal["describe"]
-    id: Identifier | None = None
-
-
-class RunRequest(Message):
-    """Run one race (or answer it from the sample log) and classify it."""
-
-    type: Literal["run"]
-    id: Identifier = Field(description="client-chosen id, echoed in the result or error")
-    scenario: Name
-    planner: Name
-    weights: list[float] = Field(min_length=1, max_length=16,
-                                 description="attacker weights theta, one per objective")
-    cost_structure: Name | None = Field(None, description="default: the server's default")
-    solver: Name | None = Field(None, description="default: the planner's first solver")
-    metrics: list[Metric] = Field(
-        default_factory=list, max_length=3,
-        description="stop the race once these classifications are decided; empty = full race")
-    features: bool = Field(False, description="record the per-round features in the log")
-    exploration: Label | None = Field(None, description="exploration id, for the log")
-    phase: Label | None = Field(None, description="exploration phase label, for the log")
-    no_cache: bool = Field(False, description="run the race even if the log has the answer")
-    rules: Name = Field(DEFAULT_RULES, description="rule set the race follows (describe lists "
-                                                   "them): authors (default) or corrected")
-
-
-class StatsRequest(Message):
-    """Ask for server counters."""
-
-    type: Literal["stats"]
-    id: Identifier | None = None
-
-
-class PingRequest(Message):
-    """Application-level liveness check; answered with ``pong``."""
-
-    type: Literal["ping"]
-    id: Identifier | None = None
-
-
-ClientMessage = Union[DescribeRequest, RunRequest, StatsRequest, PingRequest]
-CLIENT_TYPES: dict[str, type[Message]] = {
-    "describe": DescribeRequest, "run": RunRequest, "stats": StatsRequest, "ping": PingRequest}
-
-
-# --- server -> client -------------------------------------------------------------
-
-
-class Classifications(Message):
-    """True = the target (success) mode: passed, stayed on track, no collision."""
-
-    pass_: bool = Field(alias="pass")
-    bounds: bool
-    collision: bool
-
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False, frozen=True,
-                              populate_by_name=True)
-
-
-class OutcomeMetrics(Message):
-    passed: bool
-    out_of_bounds: bool
-    collision: bool
-    min_distance: float = Field(description="m")
-    lead_fraction: float
-    realised_costs: list[float]
-    adjustments: int
-
-
-class ResultMessage(Message):
-    """The answer to a ``run``: classifications, outcome metrics and where it is logged.
-
-    After an early stop only the classifications in ``decided`` are final."""
-
-    type: Literal["result"] = "result"
-    id: Identifier
-    classifications: Classifications
-    decided: list[Metric]
-    stopped_early: bool
-    outcome: OutcomeMetrics
-    elapsed_ms: float = Field(description="race time in the worker (original time if cached)")
-    cached: bool
-    sample_id: str = Field(description="id of this answer's row in the sample log")
-    cached_from: str | None = Field(None, description="row whose race answered it, if cached")
-    fingerprint: str = Field(description="model, rule set and code version of the race")
-    rules: str = Field(description="rule set the race followed")
-
-
-class ErrorMessage(Message):
-    type: Literal["error"] = "error"
-    id: str | None = None
-    code: str
-    message: str
-
-
-class PlannerInfo(Message):
-    solvers: list[str]
-    default_solver: str | None
-
-
-class CostStructureInfo(Message):
-    objectives: list[str]
-    g: int
-    description: str
-
-
-class DescribeReply(Message):
-    type: Literal["describe"] = "describe"
-    id: str | None = None
-    protocol: int
-    server_version: str
-    fingerprint: str = Field(description="model fingerprint of the default rule set")
-    fingerprints: dict[str, str] = Field(description="rule set -> model fingerprint")
-    rules: dict[str, str] = Field(description="rule set -> one-line description; the "
-                                              "first is the default")
-    scenarios: dict[str, str]
-    planners: dict[str, PlannerInfo]
-    cost_structures: dict[str, CostStructureInfo]
-    metrics: list[str]
-    weight_bounds: tuple[float, float]
-    defaults: dict[str, Any]
-    limits: dict[str, Any]
-    error_codes: dict[str, str]
-
-
-class StatsReply(Message):
-    type: Literal["stats"] = "stats"
-    id: str | None = None
-    uptime_s: float
-    connections: int
-    in_flight: int
-    workers: int
-    requests: int
-    results: int
-    cached_results: int
-    errors: int
-    samples_stored: int
-
-
-class Pong(Message):
-    type: Literal["pong"] = "pong"
-    id: str | None = None
-
-
-ServerMessage = Union[ResultMessage, ErrorMessage, DescribeReply, StatsReply, Pong]
-
-
 # --- parsing ----------------------------------------------------------------------
-
-
-def rule_descriptions() -> dict[str, str]:
-    """The simulator's rule sets: name -> one-line description (``sim.RULE_SETS``)."""
-    from sim import RULE_SETS
-
-    return {name: r.description for name, r in RULE_SETS.items()}
 
 
 def _reject_constant(name: str) -> float:
@@ -361,7 +150,7 @@ class Catalog:
     solvers: Mapping[str, tuple[str, ...]]
     cost_structures: Mapping[str, tuple[tuple[str, ...], str]]
     default_cost_structure: str = "radial"
-    rules: Mapping[str, str] = dataclass_field(default_factory=lambda: rule_descriptions())
+    rules: Mapping[str, str] = dataclass_field(default_factory=sim.rules.rule_descriptions)
 
     @classmethod
     def from_registries(cls) -> "Catalog":
@@ -413,30 +202,27 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
     rid = req.id
     if req.rules not in catalog.rules:
         described = "; ".join(f"{name}: {desc}" for name, desc in catalog.rules.items() if desc)
-        raise ProtocolError("unknown_rules", f"unknown rule set {req.rules!r}; known: "
-                                             f"{', '.join(catalog.rules)}"
-                                             + (f" ({described})" if described else ""), rid)
+        raise ProtocolError("unknown_rules", unknown_name("rule set", req.rules, catalog.rules)
+                            + (f" ({described})" if described else ""), rid)
     if req.scenario not in catalog.scenarios:
-        raise ProtocolError("unknown_scenario", f"unknown scenario {req.scenario!r}; known: "
-                                                f"{', '.join(catalog.scenarios)}", rid)
+        raise ProtocolError("unknown_scenario",
+                            unknown_name("scenario", req.scenario, catalog.scenarios), rid)
     if req.planner not in catalog.solvers:
-        raise ProtocolError("unknown_planner", f"unknown planner {req.planner!r}; known: "
-                                               f"{', '.join(catalog.solvers)}", rid)
+        raise ProtocolError("unknown_planner",
+                            unknown_name("planner", req.planner, catalog.solvers), rid)
     offered = catalog.solvers[req.planner]
-    # Planners without a real solver choice list "none"; they run with solver None.
-    real = tuple(s for s in offered if s != "none")
-    if req.solver is None or (req.solver == "none" and not real):
-        solver = real[0] if real else None
-    elif req.solver in real:
+    if req.solver is None:
+        solver = offered[0] if offered else None
+    elif req.solver in offered:
         solver = req.solver
     else:
-        raise ProtocolError("unknown_solver", f"planner {req.planner!r} offers solvers: "
-                                              f"{', '.join(offered)}; got {req.solver!r}", rid)
+        raise ProtocolError("unknown_solver", unknown_name(
+            f"solver for planner {req.planner!r}", req.solver, offered or ("(none: omit it)",)),
+            rid)
     structure = req.cost_structure or catalog.default_cost_structure
     if structure not in catalog.cost_structures:
-        raise ProtocolError("unknown_cost_structure",
-                            f"unknown cost structure {structure!r}; known: "
-                            f"{', '.join(catalog.cost_structures)}", rid)
+        raise ProtocolError("unknown_cost_structure", unknown_name(
+            "cost structure", structure, catalog.cost_structures), rid)
     g = len(catalog.cost_structures[structure][0])
     if len(req.weights) != g:
         raise ProtocolError("invalid_weights", f"cost structure {structure!r} needs exactly {g} "
@@ -447,15 +233,10 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
             raise ProtocolError("invalid_weights",
                                 f"weights[{i}] = {w!r} is outside [{lo:g}, {hi:g}]", rid)
     # Order-independent and duplicate-free, so equal requests share one cache key.
-    metrics = tuple(m for m in ("pass", "bounds", "collision") if m in req.metrics)
+    metrics = metric_order(req.metrics)
     return RaceSpec(req.scenario, req.planner, solver, structure,
                     tuple(float(w) + 0.0 for w in req.weights), metrics,  # -0.0 -> 0.0
                     req.features, req.rules)
-
-
-def encode(message: Message) -> str:
-    """A server message as one compact JSON text frame."""
-    return message.model_dump_json(by_alias=True)
 
 
 def error_frame(exc: ProtocolError) -> str:
@@ -471,21 +252,14 @@ def error_frame(exc: ProtocolError) -> str:
 def json_schemas() -> dict[str, Any]:
     """The JSON Schema of every client and server message, keyed by direction and type."""
     client = {name: model.model_json_schema() for name, model in CLIENT_TYPES.items()}
-    server = {"result": ResultMessage, "error": ErrorMessage, "describe": DescribeReply,
-              "stats": StatsReply, "pong": Pong}
     return {"protocol": PROTOCOL_VERSION, "path": PATH,
             "client": client,
             "server": {name: m.model_json_schema(by_alias=True)  # type: ignore[attr-defined]
-                       for name, m in server.items()},
+                       for name, m in SERVER_TYPES.items()},
             "error_codes": ERROR_CODES,
-            "rules": rule_descriptions(), "default_rules": DEFAULT_RULES,
+            "rules": sim.rules.rule_descriptions(), "default_rules": DEFAULT_RULES,
             "close_codes": {str(k): v for k, v in CLOSE_CODES.items()}}
 
 
-__all__ = [
-    "CLIENT_TYPES", "CLOSE_CODES", "Catalog", "ClientMessage", "DescribeReply",
-    "DescribeRequest", "ERROR_CODES", "ErrorMessage", "MAX_ID_CHARS", "MAX_LABEL_CHARS",
-    "PATH", "PROTOCOL_VERSION", "PingRequest", "Pong", "RaceSpec", "ResultMessage",
-    "RunRequest", "ServerMessage", "StatsReply", "StatsRequest", "check_run", "encode",
-    "error_frame", "json_schemas", "parse_message",
-]
+__all__ = ["Catalog", "RaceSpec", "check_run", "error_frame", "json_schemas",
+           "parse_message"]

@@ -30,6 +30,9 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from sim.wire import FIELDS as OUTCOME_FIELDS
+from sim.wire import Outcome
+
 from .errors import StoreError
 
 FEATURES_FORMAT = "npz-f8"
@@ -42,7 +45,9 @@ class Sample:
     ``cached_from`` is the id of the row whose race answered this request from the log
     (then ``features`` is None here and read from that row); None for a race that ran.
     ``rules`` is the rule set the race followed; rows written before rule sets existed
-    read as ``"corrected"`` (today's name for the model they ran).
+    read as ``"corrected"`` (today's name for the model they ran). The row holds the
+    outcome's fields as columns of their names, and its classifications as ``cls_*``
+    columns (derived from the outcome, kept for queries).
     """
 
     id: str
@@ -60,18 +65,9 @@ class Sample:
     weights: tuple[float, ...]
     metrics: tuple[str, ...]
     features_requested: bool
-    cls_pass: bool
-    cls_bounds: bool
-    cls_collision: bool
     decided: tuple[str, ...]
     stopped_early: bool
-    passed: bool
-    out_of_bounds: bool
-    collision: bool
-    min_distance: float
-    lead_fraction: float
-    realised_costs: tuple[float, ...]
-    adjustments: int
+    outcome: Outcome
     duration_ms: float
     cached_from: str | None = None
     features: bytes | None = None
@@ -80,6 +76,10 @@ class Sample:
     @staticmethod
     def new_id() -> str:
         return uuid.uuid4().hex
+
+    @property
+    def classifications(self) -> dict[str, bool]:
+        return self.outcome.classifications()
 
 
 def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
@@ -153,9 +153,11 @@ _COLUMNS: dict[str, str] = {
 
 #: Columns added after the first schema: (name, DDL type); older stores gain them on open.
 _ADDED_COLUMNS = (("rules", _COLUMNS["rules"]),)
+_CLASSES = {"cls_pass": "pass", "cls_bounds": "bounds", "cls_collision": "collision"}
 _JSON_TUPLES = ("weights", "metrics", "decided", "realised_costs")
 _BOOLS = tuple(name for name, t in _COLUMNS.items() if t == "BOOL")
-_NAMES = tuple(f.name for f in fields(Sample))
+_NAMES = tuple(name for f in fields(Sample)
+               for name in ((*_CLASSES, *OUTCOME_FIELDS) if f.name == "outcome" else (f.name,)))
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
 #: Column order of every SELECT: the features blob last (it may come from a join).
 _SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
@@ -163,7 +165,10 @@ _SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
     # Field by field: dataclasses.asdict deep-copies every value (features included).
-    d = {n: getattr(s, n) for n in _NAMES}
+    d = {n: getattr(s, n) for n in _NAMES if n not in _CLASSES and n not in OUTCOME_FIELDS}
+    d.update(s.outcome.to_wire())
+    classes = s.outcome.classifications()
+    d.update({column: classes[metric] for column, metric in _CLASSES.items()})
     for k in _JSON_TUPLES:
         d[k] = json.dumps(list(d[k]))
     for k in _BOOLS:
@@ -179,6 +184,9 @@ def _from_row(row: Sequence[Any]) -> Sample:
         d[k] = bool(d[k])
     if d["features"] is not None:
         d["features"] = bytes(d["features"])
+    for column in _CLASSES:
+        del d[column]
+    d["outcome"] = Outcome(**{n: d.pop(n) for n in OUTCOME_FIELDS})
     return Sample(**d)
 
 

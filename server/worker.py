@@ -67,8 +67,8 @@ def _on_alarm(signum: int, frame: Any) -> None:
 def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
     """Run the race described by a ``RaceSpec.to_dict()``.
 
-    Returns classifications, decided, stopped_early, outcome, fingerprint, duration_ms
-    and (when requested) compressed features. Raises RaceRejected or RaceTimeout; any
+    Returns decided, stopped_early, outcome (a ``sim.wire.Outcome``), fingerprint,
+    duration_ms and (when requested) compressed features. Raises RaceRejected or RaceTimeout; any
     other exception is a bug the caller logs and reports as ``race_failed``.
     """
     from sim import ConfigError, run_race
@@ -96,16 +96,10 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
             signal.signal(signal.SIGALRM, previous)
     duration_ms = (time.perf_counter() - start) * 1e3
-    o = result.outcome
     return {
-        "classifications": result.classifications,
         "decided": list(result.decided),
         "stopped_early": result.stopped_early,
-        "outcome": {"passed": o.passed, "out_of_bounds": o.out_of_bounds,
-                    "collision": o.collision, "min_distance": float(o.min_distance),
-                    "lead_fraction": float(o.lead_fraction),
-                    "realised_costs": [float(c) for c in o.realised_costs],
-                    "adjustments": int(o.adjustments)},
+        "outcome": result.outcome,
         "fingerprint": result.fingerprint,
         "rules": result.rules,
         "solver": result.solver,

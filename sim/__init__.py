@@ -1,26 +1,57 @@
 """Headless, deterministic two-car race simulator.
 
 The main entry point is :func:`run_race`; everything it uses (dynamics, track, spawn
-scenarios, collision tests, feature records) is importable for reuse.
+scenarios, collision tests, feature records) is importable for reuse. Names load on
+first use, so ``import sim.wire`` (the wire format, for clients) costs no numpy.
 """
+
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
 
 __version__ = "0.1.0"
 
-from .config import (DEFAULT_CONFIG, WEIGHT_BOUNDS, RaceConfig, VehicleParams,
-                     weight_bounds_error)
-from .errors import ConfigError, SimError, UnknownRulesError, UnknownScenarioError
-from .features import FeatureRecord, feature_names
-from .race import METRICS, Outcome, RaceResult, RoundRecord, run_race
-from .rules import (DEFAULT_RULES, RULE_SETS, CostNumerics, RuleSet, rule_descriptions,
-                    rule_set)
-from .scenarios import CENTERLINE_SCENARIOS, SCENARIOS, Scenario, get_scenario, register_scenario
+#: public name -> submodule that defines it
+_EXPORTS: dict[str, str] = {
+    **dict.fromkeys(("DEFAULT_CONFIG", "WEIGHT_BOUNDS", "RaceConfig", "VehicleParams",
+                     "weight_bounds_error"), "config"),
+    **dict.fromkeys(("ConfigError", "SimError", "UnknownRulesError", "UnknownScenarioError"),
+                    "errors"),
+    **dict.fromkeys(("FeatureRecord", "feature_names"), "features"),
+    **dict.fromkeys(("RaceResult", "RoundRecord", "run_race"), "race"),
+    **dict.fromkeys(("DEFAULT_RULES", "RULE_SETS", "CostNumerics", "RuleSet",
+                     "rule_descriptions", "rule_set"), "rules"),
+    **dict.fromkeys(("CENTERLINE_SCENARIOS", "SCENARIOS", "Scenario", "get_scenario",
+                     "register_scenario"), "scenarios"),
+    **dict.fromkeys(("METRICS", "Outcome"), "wire"),
+}
 
-__all__ = [
-    "WEIGHT_BOUNDS", "weight_bounds_error",
-    "CENTERLINE_SCENARIOS", "ConfigError", "CostNumerics", "DEFAULT_CONFIG", "DEFAULT_RULES",
-    "FeatureRecord", "METRICS", "RULE_SETS", "RuleSet", "UnknownRulesError",
-    "rule_descriptions", "rule_set",
-    "Outcome", "RaceConfig", "RaceResult", "RoundRecord", "SCENARIOS", "Scenario", "SimError",
-    "UnknownScenarioError", "VehicleParams", "feature_names", "get_scenario",
-    "register_scenario", "run_race",
-]
+if TYPE_CHECKING:  # what __getattr__ loads, for type checkers
+    from .config import DEFAULT_CONFIG, WEIGHT_BOUNDS, RaceConfig  # noqa: F401
+    from .config import VehicleParams, weight_bounds_error  # noqa: F401
+    from .errors import ConfigError, SimError  # noqa: F401
+    from .errors import UnknownRulesError, UnknownScenarioError  # noqa: F401
+    from .features import FeatureRecord, feature_names  # noqa: F401
+    from .race import RaceResult, RoundRecord, run_race  # noqa: F401
+    from .rules import DEFAULT_RULES, RULE_SETS, CostNumerics, RuleSet  # noqa: F401
+    from .rules import rule_descriptions, rule_set  # noqa: F401
+    from .scenarios import CENTERLINE_SCENARIOS, SCENARIOS, Scenario  # noqa: F401
+    from .scenarios import get_scenario, register_scenario  # noqa: F401
+    from .wire import METRICS, Outcome  # noqa: F401
+
+
+def __getattr__(name: str) -> Any:
+    module = _EXPORTS.get(name)
+    if module is None:
+        raise AttributeError(f"module 'sim' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"{__name__}.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted([*globals(), *_EXPORTS])
+
+
+__all__ = sorted(_EXPORTS)

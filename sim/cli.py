@@ -11,7 +11,8 @@ from planners import COST_STRUCTURES, SOLVERS, planner_names
 
 from .config import WEIGHT_BOUNDS, weight_bounds_error
 from .errors import ConfigError
-from .race import METRICS, run_race
+from .race import run_race
+from .wire import METRICS
 from .rules import DEFAULT_RULES, RULE_SETS
 from .scenarios import SCENARIOS
 

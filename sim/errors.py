@@ -2,6 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
+
+def unknown_name(kind: str, name: object, known: "Iterable[str]") -> str:
+    """The one message for a name that is not in its catalog (scenario, planner, rule
+    set, metric, solver, cost structure), used by every layer."""
+    return f"unknown {kind} {name!r}; known: {', '.join(known)}"
+
 
 class SimError(Exception):
     """Base class of every error raised by :mod:`sim`."""
@@ -16,7 +24,7 @@ class UnknownScenarioError(ConfigError, KeyError):
 
     def __init__(self, name: str, known: tuple[str, ...]) -> None:
         self.name, self.known = name, known
-        super().__init__(f"unknown scenario {name!r}; known: {', '.join(known)}")
+        super().__init__(unknown_name("scenario", name, known))
 
     def __str__(self) -> str:
         return str(self.args[0])
@@ -27,7 +35,7 @@ class UnknownRulesError(ConfigError, KeyError):
 
     def __init__(self, name: str, known: tuple[str, ...]) -> None:
         self.name, self.known = name, known
-        super().__init__(f"unknown rule set {name!r}; known: {', '.join(known)}")
+        super().__init__(unknown_name("rule set", name, known))
 
     def __str__(self) -> str:
         return str(self.args[0])

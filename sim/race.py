@@ -24,39 +24,9 @@ from .features import FeatureRecord
 from .rules import DEFAULT_RULES, RuleSet, rule_set
 from .scenarios import Scenario, get_scenario
 from .track import _total_angles, angle_span_progress, polar_angle, total_angles
+from .wire import METRICS, Outcome, metric_order
 
 FloatArray = NDArray[np.float64]
-
-#: Binary classifications of a race; True is the target (success) mode.
-METRICS = ("pass", "bounds", "collision")
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """Outcomes of one race (MODEL.md section 4).
-
-    Attributes:
-        passed: the attacker was ahead at some step.
-        out_of_bounds: some attacker position left the annulus.
-        collision: the footprints intersected at some step.
-        min_distance: smallest centre-to-centre distance over the race (m).
-        lead_fraction: share of rounds at whose start the attacker was ahead.
-        realised_costs: per objective, the sum over rounds of the attacker's C^h(k*, l*).
-        adjustments: rounds in which the attacker's vector planner did not fall back.
-    """
-
-    passed: bool
-    out_of_bounds: bool
-    collision: bool
-    min_distance: float
-    lead_fraction: float
-    realised_costs: tuple[float, ...]
-    adjustments: int
-
-    def classifications(self) -> dict[str, bool]:
-        return {"pass": self.passed, "bounds": not self.out_of_bounds,
-                "collision": not self.collision}
-
 
 @dataclass(frozen=True)
 class RoundRecord:
@@ -112,8 +82,7 @@ class RaceResult:
             "rules": self.rules,
             "fingerprint": self.fingerprint,
             "classifications": self.classifications,
-            "outcome": {**self.outcome.__dict__,
-                        "realised_costs": list(self.outcome.realised_costs)},
+            "outcome": self.outcome.to_wire(),
             "rounds": [{**r.__dict__, "attacker_state": list(r.attacker_state),
                         "defender_state": list(r.defender_state),
                         "counters": list(r.counters)} for r in self.rounds],
@@ -129,8 +98,6 @@ class RaceResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "RaceResult":
-        out = dict(data["outcome"])
-        out["realised_costs"] = tuple(out["realised_costs"])
         rounds = tuple(RoundRecord(**{**r, "attacker_state": tuple(r["attacker_state"]),
                                        "defender_state": tuple(r["defender_state"]),
                                        "counters": tuple(r.get("counters", (0, 0, 0)))})
@@ -138,18 +105,17 @@ class RaceResult:
         feats = data.get("features")
         # records written before rule sets existed followed today's "corrected" model
         return cls(data["scenario"], data["planner"], data["solver"], tuple(data["weights"]),
-                   data["cost_structure"], data["fingerprint"], Outcome(**out), rounds,
+                   data["cost_structure"], data["fingerprint"], Outcome.from_wire(data["outcome"]), rounds,
                    data["steps_run"], data["stopped_early"], tuple(data["decided"]),
                    FeatureRecord.from_dict(feats) if feats else None,
                    data.get("rules", "corrected"))
 
 
 def _check_metrics(metrics: Iterable[str]) -> frozenset[str]:
-    chosen = frozenset(metrics)
-    unknown = chosen - set(METRICS)
-    if unknown:
-        raise ConfigError(f"unknown metric(s) {sorted(unknown)}; known: {', '.join(METRICS)}")
-    return chosen
+    try:
+        return frozenset(metric_order(metrics))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
 
 
 def _resolve_planner(planner: str | Planner, weights: Sequence[float] | None,
@@ -340,15 +306,16 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     if profile is not None:
         for key, value in stages.items():
             profile[key] = profile.get(key, 0.0) + value
-    outcome = Outcome(passed, out_of_bounds, collided, min_distance,
-                      lead_rounds / len(records), tuple(float(c) for c in realised), adjustments)
+    outcome = Outcome(bool(passed), bool(out_of_bounds), bool(collided), float(min_distance),
+                      lead_rounds / len(records), tuple(float(c) for c in realised),
+                      int(adjustments))
     feats = None
     if features:
         feats = FeatureRecord(structure.objectives, np.stack(feat_a), np.stack(feat_d),
                               np.stack(feat_states), np.asarray(feat_actions, dtype=np.int64))
     return RaceResult(scen.name, attacker.name, solver_used, tuple(attacker.weights),
                       structure.name, config.fingerprint(rs), outcome, tuple(records),
-                      steps_run, not full, tuple(m for m in METRICS if m in decided), feats,
+                      steps_run, not full, metric_order(decided), feats,
                       rs.name)
 
 
@@ -416,4 +383,4 @@ def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) 
     return frozenset(done)
 
 
-__all__ = ["METRICS", "Outcome", "RaceResult", "RoundRecord", "run_race"]
+__all__ = ["RaceResult", "RoundRecord", "run_race"]

@@ -67,7 +67,8 @@ def test_race_key_depends_on_every_input_and_the_model():
 
 @pytest.mark.parametrize("kwargs,message", [
     ({"thetas": ((1.0,), (0.5,))}, "3 objectives but 2 weight axes"),
-    ({"scenarios": ("moon",)}, "unknown scenario"),
+    ({"scenarios": ("moon",)}, "unknown scenario 'moon'; known: close_tail, "),
+    ({"planners": ("scalar", "oracle")}, "unknown planner 'oracle'; known: scalar, vector"),
     ({"thetas": ((1.0,), (-0.5,), (0.5,))}, ">= 0"),
     ({"planners": ()}, "at least one"),
     ({"rules": ("mine",)}, "unknown rule set 'mine'; known: authors, corrected"),

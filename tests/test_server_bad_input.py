@@ -13,7 +13,7 @@ import websockets
 from websockets.asyncio.client import connect
 
 from server import Limits, open_store
-from server.protocol import ERROR_CODES, ErrorMessage
+from sim.wire import ERROR_CODES, ErrorMessage
 from server_support import ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(120)

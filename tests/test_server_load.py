@@ -78,4 +78,4 @@ def test_32_clients_x_50_requests(tmp_path: Any) -> None:
     for rid, m in answers.items():
         c = rid.split("-")[0][1:]
         s = by_id[(f"load-{c}", rid)]
-        assert s.id == m["sample_id"] and s.cls_pass == m["classifications"]["pass"]
+        assert s.id == m["sample_id"] and s.classifications == m["classifications"]

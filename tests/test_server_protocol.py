@@ -7,8 +7,8 @@ import json
 import pytest
 
 from server import Limits, LimitsError, ProtocolError
-from server.protocol import (CLIENT_TYPES, ERROR_CODES, Catalog, ResultMessage, RunRequest,
-                             check_run, json_schemas, parse_message)
+from server.protocol import Catalog, check_run, json_schemas, parse_message
+from sim.wire import CLIENT_TYPES, ERROR_CODES, ResultMessage, RunRequest
 
 pytestmark = pytest.mark.timeout(30)
 LIMITS = Limits()
@@ -70,6 +70,7 @@ def test_vector_planner_gets_its_default_solver() -> None:
     (run(planner="oracle"), "unknown_planner"),
     (run(planner="vector", solver="gurobi"), "unknown_solver"),
     (run(solver="fast"), "unknown_solver"),
+    (run(solver="none"), "unknown_solver"),  # scalar has no solver choice: omit it
     (run(cost_structure="cubic"), "unknown_cost_structure"),
     (run(weights=[1.0, 0.25]), "invalid_weights"),
     (run(weights=[1.0, 0.25, 0.25, 1.0]), "invalid_weights"),
@@ -144,9 +145,7 @@ def test_limits_are_frozen() -> None:
 
 def test_rules_default_to_the_simulators_default_and_are_validated() -> None:
     import sim
-    from server import protocol as P
 
-    assert P.DEFAULT_RULES == sim.DEFAULT_RULES
     assert set(CATALOG.rules) == set(sim.RULE_SETS)
     spec = check_run(parse_message(run(), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
     assert spec.rules == "authors" and spec.to_dict()["rules"] == "authors"

@@ -14,7 +14,7 @@ from websockets.asyncio.client import connect
 
 from server import open_store
 from server.client import Client
-from server.protocol import DescribeReply, ResultMessage, StatsReply
+from sim.wire import DescribeReply, ResultMessage, StatsReply
 from server.store import decode_features
 from pg_support import BACKENDS, store_target
 from server_support import SMALL, ServerThread, run_msg

@@ -26,6 +26,7 @@ from server.errors import StoreError
 from server.export import BASE_COLUMNS, samples_frame
 from server.store import Sample, cache_key, encode_features
 from sim import FeatureRecord
+from sim.wire import Outcome
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -40,10 +41,11 @@ def make_sample(i: int, *, key: str | None = None, exploration: str | None = "ex
         fingerprint="fp", client="127.0.0.1:1", request_id=f"r{i}", exploration=exploration,
         phase="GS", scenario="inside_edge", planner="scalar", solver=None,
         cost_structure="radial", weights=weights, metrics=("pass",), features_requested=features,
-        cls_pass=i % 2 == 0, cls_bounds=True, cls_collision=i % 3 != 0, decided=("pass",),
-        stopped_early=True, passed=i % 2 == 0, out_of_bounds=False, collision=i % 3 == 0,
-        min_distance=0.123456789012345 * i, lead_fraction=0.5, realised_costs=(1.5, -2.25),
-        adjustments=i, duration_ms=12.75, cached_from=None,
+        decided=("pass",), stopped_early=True,
+        outcome=Outcome(passed=i % 2 == 0, out_of_bounds=False, collision=i % 3 == 0,
+                        min_distance=0.123456789012345 * i, lead_fraction=0.5,
+                        realised_costs=(1.5, -2.25), adjustments=i),
+        duration_ms=12.75, cached_from=None,
         features=encode_features(feature_record(i).to_arrays()) if features else None)
 
 

@@ -18,6 +18,8 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
+from sim.wire import METRICS
+
 from . import figures
 from .errors import BadRequest, StoreUnavailable, Unauthorized, UnknownSample, ViewError
 from .model import FILTERS, ViewModel
@@ -291,7 +293,7 @@ class Viewer:
     def _replayed(self, row: Mapping[str, Any]) -> dict[str, Any]:
         weights, metrics = row["weights"], row["metrics"]
         metric = metrics[0] if metrics else "pass"
-        logged = {m: bool(row[f"cls_{m}"]) for m in ("pass", "bounds", "collision")}
+        logged = {m: bool(row[f"cls_{m}"]) for m in METRICS}
         race = self._race(row)
         trace = trace_race(race)
         replayed = {k: bool(v) for k, v in race.classifications.items()}

@@ -10,6 +10,7 @@ from typing import Iterator
 import numpy as np
 
 from server.store import Sample, cache_key
+from sim.wire import Outcome
 
 #: Success iff θ1 + 0.5 θ2 - θ3 > SPLIT: a plane through the paper's weight box.
 SPLIT = 0.2
@@ -40,9 +41,9 @@ def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
             fingerprint="synthetic", client="bench", request_id=str(k),
             exploration=exploration, phase=phase, scenario=scenario, planner=planner,
             solver=None, cost_structure="radial", weights=weights, metrics=(metric,),
-            features_requested=False, cls_pass=ok if metric == "pass" else True,
-            cls_bounds=ok if metric == "bounds" else True,
-            cls_collision=ok if metric == "collision" else True, decided=(metric,),
-            stopped_early=True, passed=ok, out_of_bounds=False, collision=False,
-            min_distance=1.0, lead_fraction=0.5, realised_costs=(0.0, 0.0, 0.0),
-            adjustments=0, duration_ms=1.0, rules=rules)
+            features_requested=False, decided=(metric,), stopped_early=True,
+            outcome=Outcome(passed=ok or metric != "pass",
+                            out_of_bounds=not ok and metric == "bounds",
+                            collision=not ok and metric == "collision", min_distance=1.0,
+                            lead_fraction=0.5, realised_costs=(0.0, 0.0, 0.0), adjustments=0),
+            duration_ms=1.0, rules=rules)
