@@ -150,8 +150,7 @@ def reply_row(task: RaceTask, key: str, reply: ResultMessage, solver: str | None
         raise GridServerError("a server stopped a full grid race early")
     return race_row(key, scenario=task.scenario, planner=task.planner, solver=solver,
                     cost_structure=task.cost_structure, weights=task.weights,
-                    classifications=reply.outcome.classifications(), outcome=reply.outcome,
-                    rounds=rounds, fingerprint=reply.fingerprint,
+                    outcome=reply.outcome, rounds=rounds, fingerprint=reply.fingerprint,
                     elapsed_ms=reply.elapsed_ms, rules=task.rules)
 
 
