@@ -41,8 +41,9 @@ import os
 import queue
 import threading
 from collections import deque
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any
 
 import sim
 from sembas_client.errors import DriverError
@@ -84,7 +85,7 @@ class ServerInfo:
     max_in_flight: int
 
     @classmethod
-    def from_describe(cls, url: str, msg: DescribeReply) -> "ServerInfo":
+    def from_describe(cls, url: str, msg: DescribeReply) -> ServerInfo:
         return cls(url, dict(msg.fingerprints), frozenset(msg.scenarios),
                    {name: (tuple(p.solvers), p.default_solver)
                     for name, p in msg.planners.items()},
@@ -160,7 +161,7 @@ class GridQueue:
     to :attr:`failures` (those races are not written; a later run retries them)."""
 
     def __init__(self, messages: Sequence[Mapping[str, Any]],
-                 answers: "queue.Queue[Any]") -> None:
+                 answers: queue.Queue[Any]) -> None:
         self.messages, self.answers = messages, answers
         self.todo = deque(range(len(messages)))
         self.left = len(messages)
@@ -299,7 +300,7 @@ class ServerRunner:
                 loop.run_until_complete(driver)
             except asyncio.CancelledError:
                 pass
-            except BaseException as exc:  # surfaced in the caller's thread
+            except BaseException as exc:  # noqa: BLE001 -- surfaced in the caller's thread
                 failure.append(exc)
             finally:
                 answers.put(_END)

@@ -434,5 +434,15 @@ class _Dropped(Exception):
     """This connection is unusable; its requests go to other servers."""
 
 
-__all__ = ["Dispatch", "Job", "ServerReport", "TOKEN_ENV", "Verdict", "WorkQueue",
-           "check_url", "connect_error", "drive", "open_server"]
+__all__ = [
+    "TOKEN_ENV",
+    "Dispatch",
+    "Job",
+    "ServerReport",
+    "Verdict",
+    "WorkQueue",
+    "check_url",
+    "connect_error",
+    "drive",
+    "open_server",
+]

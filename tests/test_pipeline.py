@@ -164,7 +164,7 @@ def drive_by_hand(explorations, script, failing=frozenset()) -> None:
         if not flights[slot]:
             continue
         wire_id = flights[slot].pop(pick % len(flights[slot]))
-        ex, req = d.slots[slot].in_flight[wire_id].ref
+        _, req = d.slots[slot].in_flight[wire_id].ref
         frame = (error_frame(wire_id, "race_failed") if req.id in failing
                  else result_frame(wire_id, SPHERE.classify(req.point)))
         d.receive(slot, frame)
