@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import time
+from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -179,7 +180,7 @@ class _PointQueue:
     """Points submitted one by one from outside (the bridge), answered by futures."""
 
     def __init__(self) -> None:
-        self.waiting: list[tuple[Job, asyncio.Future[bool | None]]] = []
+        self.waiting: deque[Job] = deque()
         self.closed = False
 
     @property
@@ -187,7 +188,7 @@ class _PointQueue:
         return self.closed
 
     def next(self) -> Job | None:
-        return self.waiting.pop(0)[0] if self.waiting else None
+        return self.waiting.popleft() if self.waiting else None
 
     def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         metric, future = job.ref
@@ -234,7 +235,7 @@ class RemoteClassifier:
         fields = {**self.request, **labels,
                   "weights": [float(w) for w in self.domain.to_weights(point)]}
         future: asyncio.Future[bool | None] = asyncio.get_running_loop().create_future()
-        self._queue.waiting.append((Job((self.metric, future), fields), future))
+        self._queue.waiting.append(Job((self.metric, future), fields))
         self._wake.set()
         await asyncio.wait((future, self._driver), return_when=asyncio.FIRST_COMPLETED)
         if not future.done():

@@ -159,7 +159,13 @@ def test_explore_bad_arguments_exit_2(tmp_path, args, message):
     assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr
 
 
-def test_bridge_command_against_emulator(tmp_path):
+@pytest.mark.parametrize("through_server", [False, True])
+def test_bridge_command_against_emulator(tmp_path, through_server):
+    """The Rust SEMBAS (emulated) gets the in-process classes, whether the bridge runs
+    the races itself or through a server (on the one driver; the server logs them)."""
+    server: list = []
+    if through_server:
+        server.append(start_subprocess(tmp_path / "s.sqlite", "--workers", "1"))
     emulator = Emulator([(p, "GS") for p in POINTS[:2]] + [(p, "BE") for p in POINTS[2:]],
                         mode="phased")
     loop = asyncio.new_event_loop()
@@ -176,8 +182,14 @@ def test_bridge_command_against_emulator(tmp_path):
     thread = threading.Thread(target=lambda: loop.run_until_complete(serve()), daemon=True)
     thread.start()
     assert ready.wait(10)
-    out = racebound("bridge", "--port", str(port[0]), "--mode", "phased", "--planner", "scalar",
-                    "--out", "b", "--quiet", cwd=tmp_path)
+    via = ["--server", server[0][1]["url"]] if server else []
+    try:
+        out = racebound("bridge", "--port", str(port[0]), "--mode", "phased", "--planner",
+                        "scalar", *via, "--out", "b", "--quiet", cwd=tmp_path)
+    finally:
+        for proc, _, _ in server:
+            proc.terminate()
+            proc.wait(30)
     assert out.returncode == 0, out.stderr + out.stdout
     assert "bridge ended: end" in out.stdout.lower()
     expected = [int(in_process_classifier(SPEC)(p)) for p in POINTS]
@@ -185,6 +197,10 @@ def test_bridge_command_against_emulator(tmp_path):
     assert all(line == b"CONT\n" for line in emulator.lines)
     record = json.loads(next((tmp_path / "b").glob("*.bridge.json")).read_text())
     assert record
+    if server:
+        with open_store(tmp_path / "s.sqlite") as store:
+            logged = list(store.samples(exploration=f"bridge-{SPEC.name}"))
+        assert len(logged) == len(POINTS) and {s.phase for s in logged} == {"GS", "BE"}
 
 
 class _FlakyStore:
