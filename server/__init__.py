@@ -2,7 +2,8 @@
 
 Public API: :func:`running_server` / :class:`RaceServer` (start a server), :class:`Limits`
 (every bound), :func:`open_store` / :class:`SampleStore` (the sample log), the protocol
-models in :mod:`server.protocol`, and :class:`server.client.Client` (a small async client).
+models in :mod:`server.protocol`. Clients: :mod:`sembas_client.pipeline` (racebound's
+driver); the tests' raw protocol client is ``tests/protocol_client.py``.
 """
 
 from .app import RaceServer, running_server

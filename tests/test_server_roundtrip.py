@@ -13,7 +13,7 @@ import websockets
 from websockets.asyncio.client import connect
 
 from server import open_store
-from server.client import Client
+from protocol_client import Client
 from sim.wire import DescribeReply, ResultMessage, StatsReply
 from server.store import decode_features
 from pg_support import BACKENDS, store_target

@@ -14,7 +14,7 @@ from websockets.asyncio.client import connect
 
 import sim
 from server import open_store
-from server.client import Client
+from protocol_client import Client
 from server.export import samples_frame
 from server.protocol import json_schemas
 from server_support import SMALL, ServerThread, run_msg

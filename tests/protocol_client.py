@@ -1,4 +1,7 @@
-"""A minimal asyncio client for the protocol (tests, benchmarks, scripts).
+"""The tests' raw protocol client: frames in, dicts out, nothing interpreted.
+
+racebound's own client is :mod:`sembas_client.pipeline` (typed messages, retries,
+many servers); this one exists so server tests see exactly what the wire carried.
 
 Pipelining: :meth:`Client.request` sends a message with a fresh id and returns a future
 resolved by the reader task when the reply with that id arrives, in any order. Replies
