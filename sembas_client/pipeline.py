@@ -1,46 +1,27 @@
 """The one driver of racebound servers: any work queue, pipelined over every given server.
 
-A :class:`WorkQueue` says what to run and hears how it went; it does no I/O. An
-exploration queue (:mod:`sembas_client.remote`), the grid's list of races
-(:mod:`analysis.grid_server`) and the bridge's one-at-a-time classifier are such queues;
-:func:`drive` runs any of them through websocket servers speaking ``docs/protocol.md``.
-
-Every server connection keeps up to ``window`` run requests in flight (capped by the
-server's own ``max_in_flight_per_connection``); answers come in any order. A connection
-takes a request only when no other live connection that could take one has fewer in
-flight, so work spreads over every server, however little of it is ready at once. One
-retry rule for every queue, from :data:`sim.wire.RETRY_RULES`:
-
-* a dropped connection (closed, silent for ``reply_timeout_s`` with requests in flight,
-  a frame that is not a server message): its requests go to any live connection first
-  (a race is deterministic, so resending is safe); the server is reconnected after a
-  bounded back-off, at most ``reconnects`` times in a row without an answer;
-* ``busy``: sent again after ``busy_pause_s``; ``shutting_down``: sent elsewhere, the
-  connection is closed and retried as a drop;
-* ``internal_error``: sent once more; the second time the request has failed;
-* ``race_failed``, ``timeout``: that request has failed (:meth:`WorkQueue.failed`), the
-  rest goes on;
-* any other code: the request itself is wrong (a bug, or a server that offers other
-  names): :class:`~sembas_client.errors.DriverError` ends the run.
-
-The queue hears exactly one :meth:`~WorkQueue.answered` or :meth:`~WorkQueue.failed`
-per request it handed out, unless it reports :attr:`~WorkQueue.done` first (requests
-still in flight then are not waited for) or the run ends with a ``DriverError``.
-
-:class:`Dispatch` holds all of that bookkeeping without I/O; :func:`drive` is the
-asyncio glue around it.
+A :class:`WorkQueue` (no I/O) says what to run and hears how it went: explorations
+(:mod:`sembas_client.remote`), the grid (:mod:`analysis.grid_server`) and the bridge are
+queues. :class:`Dispatch` does the bookkeeping without I/O (which request goes where, what
+each answer means: the retry rule of :data:`sim.wire.RETRY_RULES`, see docs/protocol.md);
+:func:`drive` is the asyncio glue. Each connection keeps up to ``window`` requests in
+flight and takes more only when no other live connection with room has fewer, so work
+spreads over every server. The queue hears exactly one ``answered`` or ``failed`` per
+request it handed out, unless it is ``done`` first or the run ends with a DriverError.
 """
 
 from __future__ import annotations
 
 import asyncio
-import contextlib
 import json
 from collections import deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 from urllib.parse import urlsplit
+
+from websockets import exceptions as ws_errors
+from websockets.asyncio.client import connect
 
 from sim.wire import RETRY_RULES, DescribeReply, ErrorMessage, ResultMessage, parse_reply
 
@@ -52,12 +33,8 @@ TOKEN_ENV = "RACEBOUND_TOKEN"
 
 @dataclass(frozen=True, eq=False)
 class Job:
-    """One request of a work queue.
-
-    Attributes:
-        ref: the queue's own handle for it (the driver never looks inside).
-        fields: the ``run`` message's fields, everything but ``type`` and ``id``.
-    """
+    """One request: ``ref`` is the queue's own handle, ``fields`` the ``run`` message's
+    fields but ``type`` and ``id``."""
 
     ref: Any
     fields: Mapping[str, Any]
@@ -67,15 +44,13 @@ class WorkQueue(Protocol):
     """What a driver runs. Plain state, no I/O; called from one thread only."""
 
     def next(self) -> Job | None:
-        """The next request to send, or None when nothing is ready now (more may be
-        ready after an answer)."""
+        """The next request, or None when nothing is ready now."""
 
     def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         """The result for ``job`` from the server at URL ``server``."""
 
     def failed(self, job: Job, reason: str) -> None:
-        """``job`` could not be run (its race failed or timed out, or the server failed
-        twice); ``reason`` is one line naming the server and the error code."""
+        """``job`` could not be run; ``reason``: one line with the server and code."""
 
     @property
     def done(self) -> bool:
@@ -95,11 +70,9 @@ class ServerReport:
 
 
 class Verdict:
-    """What the transport does after a frame (see :meth:`Dispatch.receive`)."""
+    """What the transport does after a frame: go on, pause sending (busy), or close."""
 
-    GO_ON = "go_on"
-    PAUSE = "pause"  # the server was busy: wait busy_pause_s before sending more
-    CLOSE = "close"  # the server takes no more work: drop this connection
+    GO_ON, PAUSE, CLOSE = "go_on", "pause", "close"
 
 
 @dataclass
@@ -112,12 +85,8 @@ class _Slot:
 
 
 class Dispatch:
-    """Which request goes to which connection, and what each answer means; no I/O.
-
-    A job is in exactly one place: the queue (not handed out yet), the retry line, one
-    connection's in-flight map, or told to the queue (answered or failed). Slots are
-    the indices of ``urls``.
-    """
+    """A job is in exactly one place: the queue, the retry line, one connection's
+    in-flight map, or told to the queue. Slots are the indices of ``urls``."""
 
     def __init__(self, queue: WorkQueue, urls: Sequence[str], window: int) -> None:
         if window < 1:
@@ -135,16 +104,14 @@ class Dispatch:
         return len(self.slots[slot].in_flight)
 
     def connected(self, slot: int, max_in_flight: int | None = None) -> None:
-        """The connection is open; it keeps at most ``max_in_flight`` (the server's
-        limit) or the window in flight, whichever is smaller."""
+        """The connection is open; ``max_in_flight``: the server's limit."""
         s = self.slots[slot]
         s.live, s.report.alive = True, True
         s.cap = max(1, min(self.window, max_in_flight or self.window))
 
     def take(self, slot: int) -> tuple[str, Job] | None:
-        """The next request for this connection, with its wire id; None if it has a
-        full window, if another live connection with room has fewer in flight, or if
-        no work is ready."""
+        """The next request for this connection and its wire id; None if its window is
+        full, another live connection with room has fewer in flight, or nothing is ready."""
         s = self.slots[slot]
         mine = len(s.in_flight)
         if not s.live or mine >= s.cap or self.finished:
@@ -160,12 +127,8 @@ class Dispatch:
         return wire_id, job
 
     def receive(self, slot: int, frame: str | bytes) -> str:
-        """Apply one frame from this connection; returns a :class:`Verdict` value.
-
-        Raises:
-            ValueError: the frame is not a server message (drop the connection).
-            DriverError: the server refused a request as wrong (end the run).
-        """
+        """Apply one frame; a :class:`Verdict`. ValueError: not a server message (drop
+        the connection); DriverError: a request refused as wrong (end the run)."""
         s = self.slots[slot]
         msg = parse_reply(frame)
         if not isinstance(msg, (ResultMessage, ErrorMessage)):
@@ -179,13 +142,10 @@ class Dispatch:
             return Verdict.GO_ON
         reason = f"{s.report.url}: {msg.code}: {msg.message}"
         rule = RETRY_RULES.get(msg.code)
-        if rule == "once" and job not in self._retried_once:
+        if rule == "once":
+            rule = "failed" if job in self._retried_once else "later"
             self._retried_once.add(job)
-            rule = "later"
-        elif rule == "once":
-            rule = "failed"
         if rule == "failed":
-            self._retried_once.discard(job)
             self.queue.failed(job, reason)
             return Verdict.GO_ON
         if rule is None:
@@ -221,23 +181,6 @@ def check_url(url: str) -> str:
     return url
 
 
-def connect_error(url: str, exc: BaseException) -> str:
-    """One line for a failed connection attempt."""
-    from websockets.exceptions import InvalidStatus
-
-    if isinstance(exc, InvalidStatus):
-        status = exc.response.status_code
-        hint = {401: f"it needs a token (set {TOKEN_ENV})",
-                404: "no websocket endpoint there (the path is /v1)",
-                503: "it is full or shutting down"}.get(status, "handshake refused")
-        return f"server {url} answered HTTP {status}: {hint}"
-    if isinstance(exc, TimeoutError):
-        return f"server {url} did not answer in time"
-    if isinstance(exc, OSError):
-        return f"cannot reach server {url}: {exc.strerror or exc}"
-    return f"cannot reach server {url}: {exc}"
-
-
 #: Checks a server before any work goes to it (e.g. that it runs the same model); it
 #: raises DriverError (ends the run) to refuse the server.
 OnOpen = Callable[[str, DescribeReply], None]
@@ -245,26 +188,29 @@ OnOpen = Callable[[str, DescribeReply], None]
 
 async def open_server(url: str, *, token: str | None = None, timeout_s: float = 10.0
                       ) -> tuple[Any, DescribeReply]:
-    """A connection to ``url`` and the server's ``describe`` answer.
-
-    Raises:
-        DriverError: cannot connect, or what answers is not a racebound server.
-    """
-    from websockets.asyncio.client import connect
-    from websockets.exceptions import InvalidHandshake, InvalidURI, WebSocketException
-
+    """A connection to ``url`` and its ``describe`` answer; DriverError (one line) if
+    it cannot connect or what answers is not a racebound server."""
     headers = {"Authorization": f"Bearer {token}"} if token else None
     try:
         async with asyncio.timeout(timeout_s):
             ws = await connect(url, additional_headers=headers, max_size=2**22,
                                compression=None, open_timeout=timeout_s)
-    except (OSError, TimeoutError, InvalidHandshake, InvalidURI) as exc:
-        raise DriverError(connect_error(url, exc)) from None
+    except ws_errors.InvalidStatus as exc:
+        status = exc.response.status_code
+        hint = {401: f"it needs a token (set {TOKEN_ENV})",
+                404: "no websocket endpoint there (the path is /v1)",
+                503: "it is full or shutting down"}.get(status, "handshake refused")
+        raise DriverError(f"server {url} answered HTTP {status}: {hint}") from None
+    except TimeoutError:
+        raise DriverError(f"server {url} did not answer in time") from None
+    except (OSError, ws_errors.InvalidHandshake, ws_errors.InvalidURI) as exc:
+        detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
+        raise DriverError(f"cannot reach server {url}: {detail}") from None
     try:
         async with asyncio.timeout(timeout_s):
             await ws.send('{"type": "describe", "id": "describe"}')
             reply = parse_reply(await ws.recv())
-    except (OSError, TimeoutError, WebSocketException, ValueError) as exc:
+    except (OSError, TimeoutError, ws_errors.WebSocketException, ValueError) as exc:
         await ws.close()
         detail = "" if isinstance(exc, ValueError) else f": {exc!r}"
         raise DriverError(f"{url} is not a racebound validation server{detail}") from None
@@ -279,42 +225,26 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
                 reply_timeout_s: float = 120.0, reconnects: int = 3,
                 busy_pause_s: float = 0.05, on_open: OnOpen | None = None,
                 wake: asyncio.Event | None = None) -> list[ServerReport]:
-    """Run ``queue`` through the servers at ``urls`` until it is done.
-
-    Args:
-        window: run requests in flight per connection (capped by the server's limit).
-        reply_timeout_s: a connection with requests in flight and no frame for this
-            long is dropped (its requests move to other servers).
-        reconnects: attempts to re-open a server's connection after it failed, in a
-            row without an answer in between, before that server is given up.
-        on_open: called with every connection's ``describe`` answer before it is used.
-        wake: set it when the queue got new work from outside (e.g. the bridge).
-
-    Returns one report per URL. Raises DriverError when every server was given up
-    while the queue was not done, or when a server refused a request as wrong.
-    """
+    """Run ``queue`` through the servers at ``urls`` until it is done; one report per
+    URL. ``window``: requests in flight per connection (capped by the server's limit);
+    a connection with requests in flight and no frame for ``reply_timeout_s`` is
+    dropped; a server is given up after ``reconnects`` failed attempts in a row (back-off
+    0.4 s doubling, at most 2 s); ``on_open`` sees each connection's ``describe`` first;
+    set ``wake`` when the queue got work from outside. DriverError when every server was
+    given up with work left, or a server refused a request as wrong."""
     if not urls:
         raise DriverError("no server URL given")
     if len(set(urls)) != len(urls):
         raise DriverError("the same server URL was given twice")
     dispatch = Dispatch(queue, urls, window)
-    changed = asyncio.Event()
     wakes = [asyncio.Event() for _ in urls]
+    finished = asyncio.Event()
 
     def poke() -> None:
-        changed.set()
         for event in wakes:
             event.set()
-
-    async def pause(seconds: float) -> None:
-        """Wait ``seconds``, or less if the queue is done meanwhile."""
-        loop = asyncio.get_running_loop()
-        until = loop.time() + seconds
-        while not dispatch.finished and (left := until - loop.time()) > 0:
-            changed.clear()
-            with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(left):
-                    await changed.wait()
+        if dispatch.finished:
+            finished.set()
 
     async def session(slot: int, ws: Any) -> None:
         """Send and receive on one connection until the queue is done."""
@@ -365,15 +295,11 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
             await asyncio.gather(sender, reader, return_exceptions=True)
 
     async def connection(slot: int) -> None:
-        from websockets.exceptions import ConnectionClosed
-
         url, report = urls[slot], dispatch.slots[slot].report
         failures = 0  # in a row, without an answer in between
         while not dispatch.finished:
             if failures:
-                await pause(min(0.2 * 2 ** failures, 2.0))
-                if dispatch.finished:
-                    return
+                await asyncio.sleep(min(0.2 * 2 ** failures, 2.0))
             try:
                 ws, describe = await open_server(url, token=token, timeout_s=connect_timeout_s)
             except DriverError as exc:
@@ -392,7 +318,7 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
                 async with ws:
                     await session(slot, ws)
                 return  # the queue is done
-            except (ConnectionClosed, OSError, TimeoutError, _Dropped) as exc:
+            except (ws_errors.ConnectionClosed, OSError, TimeoutError, _Dropped) as exc:
                 dispatch.dropped(slot, str(exc) if isinstance(exc, _Dropped)
                                  else f"{url}: connection lost: {exc!r}")
                 poke()
@@ -404,25 +330,29 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
                 dispatch.dropped(slot, "the run ended")
                 raise
 
-    async def relay_wake() -> None:
-        assert wake is not None
+    async def relay(event: asyncio.Event) -> None:
         while True:
-            await wake.wait()
-            wake.clear()
+            await event.wait()
+            event.clear()
             poke()
 
     for url in urls:
         check_url(url)
-    tasks = [asyncio.create_task(connection(i)) for i in range(len(urls))]
-    relay = asyncio.create_task(relay_wake()) if wake is not None else None
+    tasks: set[asyncio.Task[Any]] = {asyncio.create_task(connection(i))
+                                     for i in range(len(urls))}
+    watch = asyncio.create_task(finished.wait())
+    helpers = [watch, *([asyncio.create_task(relay(wake))] if wake is not None else [])]
     try:
-        done, _ = await asyncio.wait(tasks, return_when=asyncio.FIRST_EXCEPTION)
-        for task in done:
-            task.result()  # a DriverError (or a bug) of one connection ends the run
+        while tasks and not dispatch.finished:
+            done, tasks = await asyncio.wait({*tasks, watch},
+                                             return_when=asyncio.FIRST_COMPLETED)
+            for task in done - {watch}:
+                task.result()  # a DriverError (or a bug) of one connection ends the run
+            tasks.discard(watch)
     finally:
-        for task in [*tasks, *([relay] if relay else [])]:
+        for task in [*tasks, *helpers]:
             task.cancel()
-        await asyncio.gather(*tasks, *([relay] if relay else []), return_exceptions=True)
+        await asyncio.gather(*tasks, *helpers, return_exceptions=True)
     reports = [s.report for s in dispatch.slots]
     if not dispatch.finished:
         lost = "; ".join(r.last_error or f"{r.url}: gone" for r in reports)
@@ -434,15 +364,5 @@ class _Dropped(Exception):
     """This connection is unusable; its requests go to other servers."""
 
 
-__all__ = [
-    "TOKEN_ENV",
-    "Dispatch",
-    "Job",
-    "ServerReport",
-    "Verdict",
-    "WorkQueue",
-    "check_url",
-    "connect_error",
-    "drive",
-    "open_server",
-]
+__all__ = ["TOKEN_ENV", "Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue", "check_url",
+           "drive", "open_server"]
