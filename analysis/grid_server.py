@@ -2,12 +2,11 @@
 
 :class:`ServerRunner` is a :data:`analysis.grid.Runner`: :func:`analysis.grid.run_grid`
 drives it exactly as it drives the local process pool, so the run directory, its
-chunks, resumption and the progress line are the same code. Each server connection
-keeps a window of ``run`` requests in flight (pipelined, answered in any order); all
-connections take races from one shared queue, so a faster server does more; when a
-connection drops, its unanswered races go back to the front of the queue and are sent
-to whichever server is live (a race is deterministic, so a retry is safe and, if the
-dead server had already logged it, the retry is answered from the shared log).
+chunks, resumption and the progress line are the same code. The races are a work queue
+(:class:`GridQueue`) on the one driver of servers, :func:`sembas_client.pipeline.drive`
+(pipelined over every server; a dropped server's races go to the others, and a race
+that failed or timed out is not written, a later run retries it). The driver runs on an
+event loop in a thread of its own and hands answers to the caller's thread.
 
 Where the columns of the races table come from (``docs/protocol.md``):
 
@@ -26,12 +25,6 @@ The features table comes from the servers' shared sample store: requests carry
 ``features: true`` (so the servers log the per-round features) and each answer's
 ``sample_id`` is looked up there (a cached answer's row points at the row that ran the
 race; :meth:`server.store.SampleStore.get` joins it).
-
-The races are a work queue (:class:`GridQueue`) on the one driver of servers,
-:func:`sembas_client.pipeline.drive` (its retry rule: a race that failed or timed out is
-not written, a later run retries it). The request and row building and the server
-checks are plain functions without I/O; the driver runs on an event loop in a thread of
-its own and hands answers to the caller's thread through a queue.
 """
 
 from __future__ import annotations

@@ -1,15 +1,10 @@
-"""Explorations classified by racebound validation servers: work queues on the one driver.
+"""Explorations classified by racebound servers: work queues on the one driver.
 
-:class:`ExplorationQueue` turns several ask/tell explorers into one
-:class:`~sembas_client.pipeline.WorkQueue`; :func:`explore_remote` runs it through
-:func:`~sembas_client.pipeline.drive` (pipelined over every given server, one retry
-rule). Each explorer keeps at most its look-ahead K requests out (its configuration),
-so the record depends on the seed and K, never on the servers or their timing. A race
-that failed (``race_failed``, ``timeout``, a repeated ``internal_error``) is told as a
-failed sample and the exploration goes on (see :meth:`Explorer.tell`).
-
-:class:`RemoteClassifier` is the bridge's form: one point at a time, as an async
-classifier, on the same driver.
+:class:`ExplorationQueue` turns ask/tell explorers into one work queue for
+:func:`~sembas_client.pipeline.drive`. Each explorer keeps at most its look-ahead K
+requests out, so the record depends on the seed and K, never on the servers or their
+timing; a race that failed is told as a failed sample (:meth:`Explorer.tell`) and the
+exploration goes on. :class:`RemoteClassifier` is the bridge's one-point-at-a-time form.
 """
 
 from __future__ import annotations
@@ -32,18 +27,10 @@ from .structs import Request
 
 @dataclass
 class RemoteExploration:
-    """One exploration to run remotely.
-
-    Attributes:
-        name: exploration id, sent with every request and logged by the server.
-        explorer: the ask/tell explorer (fresh, or resumed from a saved state).
-        request: fields merged into every ``run`` message (scenario, planner, solver,
-            cost_structure, metrics, features, no_cache...); ``weights`` is added from the
-            explorer's domain, ``exploration`` and ``phase`` by the queue.
-        metric: the classification that is the target mode (pass, bounds or collision).
-        failures: why each failed sample failed, in the order they were told.
-        per_server: answers each server gave (URL -> count).
-    """
+    """One exploration to run remotely: ``name`` (logged by the server), the explorer,
+    the ``run`` fields (scenario, planner, metrics...; the queue adds weights,
+    exploration and phase) and the target ``metric``. ``failures``: why each failed
+    sample failed; ``per_server``: answers by server URL."""
 
     name: str
     explorer: Explorer
@@ -85,13 +72,8 @@ class RemoteResult:
 
 
 class ExplorationQueue:
-    """Several explorations as one work queue; no I/O.
-
-    Requests are taken from the explorations in turn (one each), so every exploration
-    advances; each one hands out at most its look-ahead. ``samples_budget`` stops
-    handing out requests after that many (all explorations together); the queue is
-    then done once their answers are in.
-    """
+    """Several explorations as one work queue (no I/O), one request from each in turn;
+    after ``samples_budget`` requests (all together) it is done once their answers are in."""
 
     def __init__(self, explorations: Sequence[RemoteExploration],
                  samples_budget: int | None = None,
@@ -161,13 +143,10 @@ async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequen
                          samples_budget: int | None = None,
                          on_progress: Callable[[Progress], None] | None = None,
                          **limits: Any) -> RemoteResult:
-    """Drive ``explorations`` to completion (or ``samples_budget``) through ``urls``.
-
-    ``limits`` are :func:`~sembas_client.pipeline.drive`'s timeouts and retry counts.
-    Returns every exploration's record (an unfinished one carries a resumable state),
-    the failed samples' reasons and per-server counts. Raises DriverError when no
-    server is left while work remains.
-    """
+    """Drive ``explorations`` to completion (or ``samples_budget``) through ``urls``
+    (``limits``: :func:`~sembas_client.pipeline.drive`'s). Every record (an unfinished
+    one is resumable), failed samples' reasons, per-server counts; DriverError if no
+    server is left with work remaining."""
     queue = ExplorationQueue(explorations, samples_budget, on_progress)
     reports = await drive(queue, urls, token=token, window=window, **limits)
     return RemoteResult(
@@ -202,15 +181,10 @@ class _PointQueue:
 
 
 class RemoteClassifier:
-    """Racebound servers as an async classifier of normalised points (for the bridge).
-
-    ``await classifier(point)`` maps the point to weights with ``domain``, sends one
-    ``run`` message with ``request`` fields and returns the ``metric`` classification;
-    a point whose race failed is classified False (the explorer's conservative
-    reading, :meth:`Explorer.tell`) and counted in :attr:`failed`. The driver starts on
-    first use; ``phase`` and ``exploration`` labels for the server's log can be changed
-    between calls.
-    """
+    """Servers as an async classifier of normalised points (the bridge): ``await
+    classifier(point)`` runs it with ``request`` fields and returns the ``metric`` class;
+    a failed race is False (as :meth:`Explorer.tell` reads it), counted in ``failed``.
+    ``phase`` and ``exploration`` (log labels) may change between calls."""
 
     def __init__(self, urls: Sequence[str], request: Mapping[str, Any], metric: str,
                  domain: Any, *, token: str | None = None, **limits: Any) -> None:
