@@ -38,7 +38,8 @@ def write_json_atomic(path: PathLike, data: Any) -> Path:
         # mkstemp creates the file 0600; give it the mode any new file gets (umask).
         os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            json.dump(data, fh, allow_nan=False)
+            # dumps, not dump: dump streams through the pure-Python encoder (~10x slower)
+            fh.write(json.dumps(data, allow_nan=False))
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, target)
