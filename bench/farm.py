@@ -70,8 +70,8 @@ def run_campaign(urls: Sequence[str], specs: Sequence[ExplorationSpec], window: 
     t0 = time.perf_counter()
     result = asyncio.run(explore_remote(explorations, urls, window=window, token=token))
     elapsed = time.perf_counter() - t0
-    if result.errors:
-        raise SystemExit(f"campaign failed: {result.errors}")
+    if result.failures:
+        raise SystemExit(f"campaign had failed races: {result.failures}")
     answered = [s.answered for s in result.servers]
     return sum(answered), elapsed, answered
 
