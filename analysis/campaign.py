@@ -18,7 +18,6 @@ answered from it, so a re-run after an interruption adds nothing twice.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import itertools
 import time
@@ -26,13 +25,11 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
-import sim
 from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
-from sembas_client.remote import RemoteError
 
 from .errors import AnalysisError
-from .explore import ExplorationSpec, _env_token, exploration_files, explore_many
+from .explore import ExplorationSpec, exploration_files, explore_many
 from .progress import Progress, ticking
 from .rundir import RunDir
 
@@ -105,7 +102,8 @@ class CampaignProgress(Progress):
 
 def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Sequence[str] = (),
                  workers: int | None = None, window: int = 16, quiet: bool = False,
-                 samples_budget: int | None = None) -> dict[str, Any]:
+                 samples_budget: int | None = None, token: str | None = None
+                 ) -> dict[str, Any]:
     """Run the explorations that are not finished yet; returns a summary dict."""
     todo = [s for s in specs if not finished(run_dir, s)]
     out_dir = run_dir / CAMPAIGN_DIR / "explorations"
@@ -125,7 +123,7 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
 
     async def main() -> Any:
         return await ticking(explore_many(todo, out_dir, urls=urls, workers=workers,
-                                          token=_env_token(), window=window,
+                                          token=token, window=window,
                                           samples_budget=samples_budget,
                                           on_progress=on_progress, checkpoint_s=10.0),
                              bar.tick, 1.0)
@@ -190,86 +188,3 @@ def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -
     if cut:
         text += "\n" + budget_note(cut, len(specs))
     return text
-
-
-def _names(text: str, known: Sequence[str], what: str) -> list[str]:
-    from .cli import UsageError
-
-    chosen = [x.strip() for x in text.split(",") if x.strip()]
-    bad = [x for x in chosen if x not in known]
-    if bad or not chosen:
-        raise UsageError(f"unknown {what} {', '.join(map(repr, bad)) or '(none given)'}; "
-                         f"known: {', '.join(known)}")
-    return chosen
-
-
-def campaign_command(args: argparse.Namespace) -> int:
-    from .cli import UsageError
-    from .explore import check_spec, spec_from_args
-
-    template = spec_from_args(args)
-    check_spec(template)
-    specs = campaign_specs(_names(args.scenarios, tuple(sim.SCENARIOS), "scenario"),
-                           _names(args.planners, PLANNERS, "planner"),
-                           _names(args.metrics, METRICS, "metric"), template,
-                           _names(args.rule_sets, tuple(sim.RULE_SETS), "rule set"))
-    for s in specs:
-        check_spec(s)
-    run_dir = Path(args.run_dir)
-    try:
-        RunDir.open(run_dir)
-    except AnalysisError as exc:
-        raise UsageError(str(exc)) from None
-    try:
-        summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
-                               window=args.window, quiet=args.quiet)
-    except RemoteError as exc:
-        raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
-    except KeyboardInterrupt:
-        import sys
-
-        print(f"interrupted: finished explorations and the others' progress are saved in "
-              f"{run_dir}; run the same command again to resume", file=sys.stderr)
-        return 130
-    print(f"campaign: {len(summary['ran'])} exploration(s) run, {summary['skipped']} already "
-          f"finished, {summary['elapsed_s']:.1f} s")
-    if args.check_volume:
-        t0 = time.perf_counter()
-        checked = run_checks(run_dir, specs, args.check_volume, args.workers)
-        print(f"  uniform volume checks: {checked} run ({args.check_volume} races each, "
-              f"{time.perf_counter() - t0:.1f} s)")
-    for url, answered, retried in summary["servers"]:
-        print(f"  server {url}: {answered} samples answered, {retried} retried")
-    for name, err in summary["errors"].items():
-        print(f"  error in {name}: {err}")
-    print()
-    print(campaign_tables_text(run_dir, specs))
-    print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
-    return 1 if summary["errors"] else 0
-
-
-def register(sub: Any) -> None:
-    from .cli import positive_int
-    from .explore import add_spec_arguments
-
-    p = sub.add_parser(
-        "campaign", help="the paper's 24 explorations (scenario x planner x outcome)",
-        description="Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
-                    "outcomes, under both rule sets by default: 48) concurrently through an "
-                    "embedded server or --server URLs, resumably, then print Table II "
-                    "(paper | authors | corrected) and the envelope comparison of the two "
-                    "planners.")
-    p.add_argument("run_dir", help="run directory (shared with racebound grid/report)")
-    p.add_argument("--scenarios", default=",".join(sim.SCENARIOS))
-    p.add_argument("--planners", default=",".join(PLANNERS))
-    p.add_argument("--metrics", default=",".join(METRICS))
-    p.add_argument("--rules", dest="rule_sets", default=",".join(sim.RULE_SETS),
-                   metavar="LIST", help="rule sets, comma-separated (default: %(default)s; "
-                                        "--rules authors for the authors' code only)")
-    p.add_argument("--check-volume", type=positive_int, default=None, metavar="N",
-                   help="also race N seeded uniform weight vectors per exploration and show "
-                        "their success share beside SEMBAS's volume estimate (e.g. 300)")
-    p.add_argument("--window", type=positive_int, default=16,
-                   help="requests in flight per server connection (default %(default)s)")
-    add_spec_arguments(p, choose_case=False)
-    p.set_defaults(func=campaign_command)

@@ -13,3 +13,8 @@ class RunDirError(AnalysisError):
 
 class ImportFormatError(AnalysisError):
     """A file given to the report is in no format we can read."""
+
+
+class FarmError(AnalysisError):
+    """A farm's servers did not start or cannot be found, or its run directory is
+    unreadable."""

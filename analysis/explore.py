@@ -1,19 +1,16 @@
 """Boundary explorations of the simulator: the one place that joins the explorer to servers.
 
 ``sembas_client`` knows the wire protocol and an abstract classifier; ``server`` runs races.
-This module composes them: it starts an embedded validation server when no ``--server``
+This module composes them: it starts an embedded validation server when no server URL
 is given, runs explorations through :func:`sembas_client.remote.explore_remote`, and
-writes each exploration's files. ``racebound explore`` (the main job) and ``racebound
-bridge`` (the real Rust SEMBAS driving our simulator) are its commands.
+writes each exploration's files (``racebound explore``, ``campaign`` and ``bridge`` are
+its commands, in :mod:`analysis.cli`).
 """
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
-import json
-import os
 import time
 from collections.abc import AsyncIterator, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -28,6 +25,7 @@ from sembas_client.io import (export_sample_log, export_sembas_result, load_stat
 from sembas_client.record import ExplorationRecord
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
 
+from .errors import AnalysisError, RunDirError
 from .progress import Progress as ProgressLine
 from .progress import ticking
 
@@ -276,14 +274,6 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
     return "\n".join(lines)
 
 
-def _env_token() -> str | None:
-    return os.environ.get("RACEBOUND_TOKEN") or None
-
-
-def json_dump(data: Any) -> str:
-    return json.dumps(data, indent=2, sort_keys=True)
-
-
 #: Seconds between record checkpoints of a running ``racebound explore``: a crash loses
 #: at most this much, and ``racebound view`` shows the boundary halfspaces while it runs.
 EXPLORE_CHECKPOINT_S = 5.0
@@ -291,7 +281,7 @@ EXPLORE_CHECKPOINT_S = 5.0
 
 def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], workers: int | None,
                 quiet: bool = False, samples_budget: int | None = None,
-                window: int = 8) -> tuple[ExplorationRecord, ExplorationFiles, RemoteResult,
+                window: int = 8, token: str | None = None) -> tuple[ExplorationRecord, ExplorationFiles, RemoteResult,
                                           float]:
     """Synchronous entry for the CLI and tests."""
     bar = ExploreProgress(spec, enabled=not quiet)
@@ -299,7 +289,7 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
 
     async def main() -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
         return await ticking(explore_many([spec], out_dir, urls=urls, workers=workers,
-                                          token=_env_token(), on_progress=bar, window=window,
+                                          token=token, on_progress=bar, window=window,
                                           samples_budget=samples_budget,
                                           checkpoint_s=EXPLORE_CHECKPOINT_S),
                              bar.tick, 0.5)
@@ -311,135 +301,29 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
     return result.records[spec.name], files[spec.name], result, time.perf_counter() - start
 
 
-# ---------------------------------------------------------------------------- CLI
-#
-# Each option is defined once, in one of these groups; a command takes the groups it
-# needs (explore and campaign all of them, bridge only the case and one --server).
-
-
-def add_case_arguments(p: Any, choose_case: bool = True) -> None:
-    """What is explored: the race case (scenario, planner, outcome) and its model
-    options. Without ``choose_case`` the scenario, planner and metric are left to the
-    caller (a campaign runs every one)."""
-    if choose_case:
-        p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
-        p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
-        p.add_argument("--metric", default="pass", choices=("pass", "bounds", "collision"),
-                       help="the outcome whose success mode is explored")
-    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
-    if choose_case:
-        p.add_argument("--rules", default="authors",
-                       help="rule set: authors (the authors' code, the paper's figures; "
-                            "default) or corrected (the paper's mathematics)")
-    p.add_argument("--cost-structure", default="radial", help="radial or linear")
-    p.add_argument("--feature-blobs", action="store_true",
-                   help="also keep every sample's per-round features in the sample log "
-                        "(~15-20 kB per sample); without it the log keeps ~0.6 kB per "
-                        "sample and the features are recomputed from the logged sample "
-                        "when a report or an export needs them")
-    # What --no-features asked for before the blobs became optional is the default now;
-    # accepted so existing scripts keep working.
-    p.add_argument("--no-features", action="store_true", help=argparse.SUPPRESS)
-
-
-def add_method_arguments(p: Any) -> None:
-    """The SEMBAS method's budgets and parameters (the paper's defaults) and the
-    look-ahead K; the record is a function of these and the seed."""
-    from .cli import positive_int
-
-    d = ExplorerConfig()
-    p.add_argument("--max-gs", type=positive_int, default=d.max_global_samples,
-                   help="global-search samples at most (default %(default)s)")
-    p.add_argument("--boundary-points", type=positive_int, default=d.boundary_points,
-                   help="boundary points to find (default %(default)s)")
-    p.add_argument("--jump-distance", type=float, default=d.jump_distance,
-                   help="adherence step d in normalised units (default %(default)s)")
-    p.add_argument("--max-samples", type=positive_int, default=None,
-                   help="end each exploration after this many classifications (its "
-                        "boundary is then incomplete, and tables say so)")
-    p.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
-    p.add_argument("--sampler", default=d.global_sampler, choices=("uniform", "sobol", "halton"),
-                   help="global-search sampler")
-    p.add_argument("--lookahead", type=positive_int, default=DEFAULT_LOOKAHEAD, metavar="K",
-                   help="requests an exploration keeps in flight: up to K global-search "
-                        "samples and K boundary points' adherers at once (default "
-                        "%(default)s). The record depends on the seed and K only, never on "
-                        "the number of workers; K=1 is the paper's sequential exploration")
-
-
-def add_server_arguments(p: Any, many: bool = True) -> None:
-    """Where the races run: an embedded server, or running ones; and the output."""
-    from .cli import positive_int
-
-    if many:
-        p.add_argument("--server", action="append", default=[], metavar="URL",
-                       help="use running servers (repeatable: the work is spread over all "
-                            "of them) instead of an embedded one; token: $RACEBOUND_TOKEN")
-        p.add_argument("--workers", type=positive_int, default=None,
-                       help="race processes of the embedded server (default: cores)")
-    else:
-        p.add_argument("--server", action="append", default=[], metavar="URL",
-                       help="evaluate through this running server instead of in-process "
-                            "(token: $RACEBOUND_TOKEN)")
-    p.add_argument("--quiet", action="store_true", help="no progress line")
-
-
-def add_spec_arguments(p: Any, choose_case: bool = True) -> None:
-    """Everything an exploration command takes: case, method and servers."""
-    add_case_arguments(p, choose_case)
-    add_method_arguments(p)
-    add_server_arguments(p)
-
-
-def spec_from_args(args: Any) -> ExplorationSpec:
-    from sembas_client.errors import SembasError
-
-    from .cli import UsageError
-
-    d = ExplorerConfig()
-    try:
-        config = ExplorerConfig.with_lookahead(
-            getattr(args, "lookahead", 1),
-            max_global_samples=getattr(args, "max_gs", d.max_global_samples),
-            boundary_points=getattr(args, "boundary_points", d.boundary_points),
-            jump_distance=getattr(args, "jump_distance", d.jump_distance),
-            seed=getattr(args, "seed", d.seed),
-            global_sampler=getattr(args, "sampler", d.global_sampler),
-            max_samples=getattr(args, "max_samples", None))
-    except (SembasError, ValueError) as exc:
-        raise UsageError(str(exc)) from None
-    return ExplorationSpec(getattr(args, "scenario", "inside_edge"),
-                           getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
-                           args.solver, args.cost_structure, config,
-                           features=bool(getattr(args, "feature_blobs", False)),
-                           rules=getattr(args, "rules", "authors"))
-
-
 def check_spec(spec: ExplorationSpec) -> None:
     """Reject unknown names before any server starts (one clear line)."""
     import planners
     import sim
 
-    from .cli import UsageError
-
     if spec.scenario not in sim.SCENARIOS:
-        raise UsageError(f"unknown scenario {spec.scenario!r}; known: {', '.join(sim.SCENARIOS)}")
+        raise AnalysisError(f"unknown scenario {spec.scenario!r}; known: {', '.join(sim.SCENARIOS)}")
     if spec.planner not in planners.planner_names():
-        raise UsageError(f"unknown planner {spec.planner!r}; known: "
-                         f"{', '.join(planners.planner_names())}")
+        raise AnalysisError(f"unknown planner {spec.planner!r}; known: "
+                            f"{', '.join(planners.planner_names())}")
     solvers = planners.SOLVERS.get(spec.planner, ())
     if spec.solver is not None and spec.solver not in solvers:
-        raise UsageError(f"unknown solver {spec.solver!r} for planner {spec.planner!r}; "
-                         f"known: {', '.join(solvers)}")
+        raise AnalysisError(f"unknown solver {spec.solver!r} for planner {spec.planner!r}; "
+                            f"known: {', '.join(solvers)}")
     if spec.rules not in sim.RULE_SETS:
-        raise UsageError(f"unknown rule set {spec.rules!r}; known: {', '.join(sim.RULE_SETS)}")
+        raise AnalysisError(f"unknown rule set {spec.rules!r}; known: {', '.join(sim.RULE_SETS)}")
     if spec.cost_structure not in planners.COST_STRUCTURES:
-        raise UsageError(f"unknown cost structure {spec.cost_structure!r}; known: "
-                         f"{', '.join(planners.COST_STRUCTURES)}")
+        raise AnalysisError(f"unknown cost structure {spec.cost_structure!r}; known: "
+                            f"{', '.join(planners.COST_STRUCTURES)}")
     if planners.COST_STRUCTURES[spec.cost_structure].g != spec.domain.dims:
-        raise UsageError(f"cost structure {spec.cost_structure!r} has "
-                         f"{planners.COST_STRUCTURES[spec.cost_structure].g} objectives; the "
-                         f"weight domain has {spec.domain.dims}")
+        raise AnalysisError(f"cost structure {spec.cost_structure!r} has "
+                            f"{planners.COST_STRUCTURES[spec.cost_structure].g} objectives; the "
+                            f"weight domain has {spec.domain.dims}")
 
 
 def _differences(a: ExplorerConfig, b: ExplorerConfig) -> str:
@@ -449,94 +333,33 @@ def _differences(a: ExplorerConfig, b: ExplorerConfig) -> str:
 
 def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRecord | None:
     """The finished record already in ``out_dir`` for this exploration (None if there is
-    none or it is unfinished). Raises UsageError when ``out_dir`` holds this exploration
+    none or it is unfinished). Raises RunDirError when ``out_dir`` holds this exploration
     with other method parameters (resuming it would silently ignore the options)."""
     from sembas_client.errors import SembasError
     from sembas_client.io import load_record
-
-    from .cli import UsageError
 
     paths = exploration_files(out_dir, spec.name)
     try:
         if paths["state"].exists():
             saved = ExplorerConfig.from_json(load_state(paths["state"])["config"])
             if saved != spec.config:
-                raise UsageError(f"{out_dir} holds an unfinished exploration {spec.name} with "
-                                 f"other parameters ({_differences(saved, spec.config)}): "
-                                 "resume it with the same options, or choose another --out")
+                raise RunDirError(f"{out_dir} holds an unfinished exploration {spec.name} with "
+                                  f"other parameters ({_differences(saved, spec.config)}): "
+                                  "resume it with the same options, or choose another --out")
             return None
         if not paths["record"].exists():
             return None
         record = load_record(paths["record"])
     except (SembasError, OSError, ValueError, KeyError, TypeError) as exc:
         detail = f"a file lacks the field {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise UsageError(f"cannot read the exploration in {out_dir}: {detail}") from None
+        raise RunDirError(f"cannot read the exploration in {out_dir}: {detail}") from None
     if record.state is not None:
         return None
     if record.config != spec.config:
-        raise UsageError(f"{out_dir} holds a finished exploration {spec.name} with other "
-                         f"parameters ({_differences(record.config, spec.config)}); choose "
-                         "another --out")
+        raise RunDirError(f"{out_dir} holds a finished exploration {spec.name} with other "
+                          f"parameters ({_differences(record.config, spec.config)}); choose "
+                          "another --out")
     return record
-
-
-def explore_command(args: Any) -> int:
-    import sys
-
-    from sembas_client.remote import RemoteError
-
-    from .cli import UsageError
-
-    spec = spec_from_args(args)
-    check_spec(spec)
-    out_dir = Path(args.out) if args.out else default_out_dir(spec)
-    done = existing_exploration(spec, out_dir)
-    if done is not None:
-        print(f"exploration {spec.name} in {out_dir} is already complete "
-              f"({done.sample_count} samples); nothing to run. Use another --out to "
-              "explore again.")
-        print(summary(spec, done, files_of(out_dir, spec.name), None, None))
-        return 0
-    if not args.quiet:
-        where = (f"{len(args.server)} server(s): {', '.join(args.server)}" if args.server
-                 else "an embedded validation server")
-        print(f"explore {spec.name}: look-ahead {spec.config.lookahead}, through {where}; "
-              f"writing to {out_dir}", file=sys.stderr, flush=True)
-    try:
-        record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
-                                                     quiet=args.quiet)
-    except RemoteError as exc:
-        raise UsageError(str(exc)) from None
-    except KeyboardInterrupt:
-        state = exploration_files(out_dir, spec.name)["state"]
-        kept = ""
-        if state.exists():
-            with contextlib.suppress(Exception):
-                kept = f" ({len(load_state(state)['samples'])} samples saved)"
-        print(f"interrupted{kept}: run the same command with --out {out_dir} to resume "
-              "where it stopped", file=sys.stderr)
-        return 130
-    print(summary(spec, record, files, elapsed, result))
-    return 1 if result.errors else 0
-
-
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "explore", help="explore the success boundary in weight space (the main job)",
-        description="Explore the boundary of one outcome's success mode over the attacker's "
-                    "weight space with the SEMBAS method, through an embedded validation "
-                    "server (or --server URLs). Defaults: the paper's case (inside_edge, "
-                    "vector planner, pass) and parameters. Progress shows the phase: GS "
-                    "global search, SS surface search, BE boundary exploration. Re-running "
-                    "with the same --out resumes an unfinished exploration (Ctrl-C keeps "
-                    "what was done) and reports a finished one.")
-    add_spec_arguments(p)
-    p.add_argument("--out", default=None, help="output directory (default runs/explore-...)")
-    p.set_defaults(func=explore_command)
-    register_bridge(sub)
-
-
-# ------------------------------------------------------------------------- bridge
 
 
 def in_process_classifier(spec: ExplorationSpec) -> Callable[[Any], bool]:
@@ -551,80 +374,3 @@ def in_process_classifier(spec: ExplorationSpec) -> Callable[[Any], bool]:
         return race.classifications[spec.metric]
 
     return classify
-
-
-def bridge_command(args: Any) -> int:
-    from sembas_client.bridge import BridgeLimits, PhaseChanged, run_bridge
-    from sembas_client.remote import RemoteClassifier
-
-    from .cli import UsageError
-
-    spec = spec_from_args(args)
-    check_spec(spec)
-    out_dir = Path(args.out) if args.out else Path("runs") / (
-        f"bridge-{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
-    out_dir.mkdir(parents=True, exist_ok=True)
-    record_path = out_dir / f"{spec.name}.bridge.json"
-    remote = None
-    if len(args.server) > 1:
-        raise UsageError("bridge evaluates through one --server (the Rust SEMBAS sends one "
-                         "request at a time)")
-    if args.server:
-        remote = RemoteClassifier(args.server[0], spec.request_fields(), spec.metric,
-                                  spec.domain, token=_env_token())
-        remote.exploration = f"bridge-{spec.name}"
-        classifier: Any = remote
-    else:
-        classifier = in_process_classifier(spec)
-    count = 0
-
-    def on_event(event: Any) -> None:
-        nonlocal count
-        if isinstance(event, PhaseChanged) and remote is not None:
-            remote.phase = event.phase
-        if type(event).__name__ == "RequestReceived":
-            count += 1
-            if not args.quiet and count % 50 == 0:
-                print(f"bridge: {count} samples", flush=True)
-
-    async def session() -> Any:
-        try:
-            return await run_bridge(args.host, args.port, spec.domain.dims, classifier,
-                                    args.mode, domain=spec.domain, record_path=record_path,
-                                    description=spec.description(),
-                                    limits=BridgeLimits(read_timeout_s=args.read_timeout),
-                                    on_event=on_event)
-        finally:
-            if remote is not None:
-                await remote.close()
-
-    try:
-        result = asyncio.run(session())
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
-    explorations = getattr(result.record, "explorations", ())
-    print(f"bridge ended: {result.reason.value}: {result.message}")
-    print(f"  samples {count}, explorations {len(explorations)}")
-    print(f"  wrote {result.record_path}")
-    return 0 if result.clean_end else 1
-
-
-def register_bridge(sub: Any) -> None:
-    p = sub.add_parser(
-        "bridge", help="let the Rust SEMBAS explore the simulator over its TCP protocol",
-        description="Connect to a running Rust SEMBAS (its remote classifier listener) as the "
-                    "function under test: map each normalised request to weights, evaluate "
-                    "it (in-process, or through --server URL), answer the class byte, and "
-                    "record every sample with its phase.")
-    # The Rust SEMBAS runs the method (its budgets, parameters and seed): only what is
-    # evaluated and where is ours to choose.
-    add_case_arguments(p)
-    add_server_arguments(p, many=False)
-    p.add_argument("--host", default="127.0.0.1", help="SEMBAS address (default %(default)s)")
-    p.add_argument("--port", type=int, default=2000, help="SEMBAS port (default %(default)s)")
-    p.add_argument("--mode", default="plain", choices=("plain", "phased"),
-                   help="plain RemoteClassifier or phased SembasSession protocol")
-    p.add_argument("--read-timeout", type=float, default=120.0,
-                   help="longest silence from SEMBAS, seconds (default %(default)s)")
-    p.add_argument("--out", default=None, help="output directory (default runs/bridge-...)")
-    p.set_defaults(func=bridge_command)

@@ -84,7 +84,7 @@ def start_subprocess(store: Path | str, *extra: str, env: dict[str, str] | None 
                      timeout: float = 120, log: Path | None = None, until: str = "server_listening",
                      new_session: bool = False
                      ) -> tuple[subprocess.Popen[bytes], dict[str, Any], Path]:
-    """Start ``python -m server`` on a free port; returns (process, the ``until`` log
+    """Start ``racebound serve`` (``python -m analysis serve``) on a free port; returns (process, the ``until`` log
     line, log path). Waits (bounded) for that line (default: ``server_listening``, i.e.
     ready; ``server_starting`` = listening, not ready yet). ``store`` may be a SQLite
     path or a URL (then give ``log``). ``new_session`` puts the server in its own
@@ -93,7 +93,7 @@ def start_subprocess(store: Path | str, *extra: str, env: dict[str, str] | None 
         assert isinstance(store, Path)
         log = store.with_suffix(".log")
     fh = open(log, "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "server", "--port", "0", "--store",
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
                              str(store), *extra], stdout=subprocess.DEVNULL, stderr=fh,
                             env={**os.environ, **(env or {})}, cwd=str(log.parent),
                             start_new_session=new_session)

@@ -74,7 +74,7 @@ def descendants(pid: int) -> list[int]:
 
 
 class Servers:
-    """Two ``python -m server`` subprocesses logging to one SQLite store, started at
+    """Two ``racebound serve`` subprocesses logging to one SQLite store, started at
     once (each has its own log file; the trailing ``--store`` is the one they use)."""
 
     def __init__(self, folder: Path) -> None:

@@ -23,9 +23,8 @@ def test_race_summary_and_json():
         "pass", "bounds", "collision"}
 
 
-def test_python_m_sim_runs_a_race():
-    out = subprocess.run([sys.executable, "-m", "sim", "--json", "--cost-structure", "linear"],
-                         capture_output=True, text=True, timeout=120)
+def test_race_with_another_cost_structure():
+    out = racebound("race", "--json", "--cost-structure", "linear")
     assert out.returncode == 0 and json.loads(out.stdout)["cost_structure"] == "linear"
 
 

@@ -93,7 +93,7 @@ def test_server_scales_without_host_ports_and_checks_healthz_with_python(
     check = server["healthcheck"]["test"]
     assert check[:2] == ["CMD", "python"] and "/healthz" in check[-1]
     assert "curl" not in " ".join(check)  # python:3.11-slim has no curl
-    args = build_parser().parse_args(server["command"][1:])
+    args = build_parser("serve").parse_args(server["command"][1:])
     assert server["command"][0] == "racebound" and args.command == "serve"
     assert args.host == "0.0.0.0" and f":{args.port}/healthz" in check[-1]
     assert server["expose"] == [str(args.port)]
@@ -113,10 +113,11 @@ def test_campaign_runs_the_farm_campaign_over_every_replica_into_results(
     assert "./results:/results" in campaign["volumes"]
     command = campaign["command"]
     assert command[0] == "racebound" and tuple(command[1:3]) == FARM_CAMPAIGN
-    args = build_parser().parse_args(command[1:])
+    args = build_parser("farm").parse_args(command[1:])
     assert args.run_dir.startswith("/results/")
     host, port = args.server_dns.split(":")
-    server_args = build_parser().parse_args(compose["services"]["server"]["command"][1:])
+    server_args = build_parser("serve").parse_args(
+        compose["services"]["server"]["command"][1:])
     assert host == "server" and int(port) == server_args.port
 
 

@@ -10,30 +10,29 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import quote
 
+from . import UsageError
+from .args import add_store, add_token, check_port, token
 
-def register(sub: Any) -> None:
-    p = sub.add_parser(
-        "view", help="look at explorations in a browser while they run, replay any sample",
-        description="Serve a local web page over a sample store (SQLite or PostgreSQL, "
-                    "opened read-only) that updates while explorations write to it: per "
-                    "exploration a rotatable 3D view of the weight space with boundary "
-                    "points and surface normals, the 2D projections, the running volume "
-                    "estimate and samples by phase; click a sample to replay its race "
-                    "beside its nearest sample of the other class. /compare shows the "
-                    "planners' envelopes and rule sets side by side. Works offline.")
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = ("Serve a local web page over a sample store (SQLite or PostgreSQL, "
+                     "opened read-only) that updates while explorations write to it: per "
+                     "exploration a rotatable 3D view of the weight space with boundary "
+                     "points and surface normals, the 2D projections, the running volume "
+                     "estimate and samples by phase; click a sample to replay its race "
+                     "beside its nearest sample of the other class. /compare shows the "
+                     "planners' envelopes and rule sets side by side. Works offline.")
     p.add_argument("run_dir", metavar="RUN_DIR", nargs="?", type=Path, default=None,
                    help="an explore --out or campaign directory: its sample store and "
                         "exploration records (boundary halfspaces)")
-    p.add_argument("--store", default=None, metavar="PATH_OR_DSN",
-                   help="the sample store (SQLite path or postgresql:// DSN; default: the "
-                        "RUN_DIR's, else $RACEBOUND_STORE, else the server's default store)")
+    add_store(p, "the sample store (default: the RUN_DIR's, else $RACEBOUND_STORE, else the "
+                 "server's default store)")
     p.add_argument("--host", default="127.0.0.1",
                    help="listen address (default loopback; any other needs a token)")
     p.add_argument("--port", type=int, default=8050, help="listen port; 0 = any free port "
                                                           "(default %(default)s)")
-    p.add_argument("--token", default=None,
-                   help="token the page must present (default $RACEBOUND_TOKEN); required "
-                        "when --host is not a loopback address")
+    add_token(p, "token the page must present, required when --host is not a loopback "
+                 "address")
     p.add_argument("--insecure", action="store_true",
                    default=os.environ.get("RACEBOUND_INSECURE", "") not in ("", "0"),
                    help="allow listening beyond loopback without a token (anyone who can "
@@ -43,22 +42,19 @@ def register(sub: Any) -> None:
     p.add_argument("--sample", default=None, metavar="ID",
                    help="open the page on this sample's replay")
     p.add_argument("--verbose", action="store_true", help="log every request on stderr")
-    p.set_defaults(func=view_command)
+    p.set_defaults(func=run)
 
 
-def view_command(args: argparse.Namespace) -> int:
-    from server.app import TOKEN_ENV, exposure_refusal
+def run(args: argparse.Namespace) -> int:
+    from server.app import exposure_refusal
 
-    from ..cli import UsageError
-    from .app import Viewer
-    from .errors import ViewError
-    from .source import default_store
-    from .transport import ViewServer
+    from ..view.app import Viewer
+    from ..view.source import default_store
+    from ..view.transport import ViewServer
 
-    if not 0 <= args.port <= 65535:
-        raise UsageError("--port must be in 0..65535")
-    token = args.token or os.environ.get(TOKEN_ENV) or None
-    refused = exposure_refusal(args.host, args.port, token, args.insecure,
+    check_port(args)
+    secret = token(args)
+    refused = exposure_refusal(args.host, args.port, secret, args.insecure,
                                "read the sample log")  # the rule of racebound serve
     if refused:
         raise UsageError(refused)
@@ -75,14 +71,11 @@ def view_command(args: argparse.Namespace) -> int:
         from server.store import default_store_path
 
         store = os.environ.get("RACEBOUND_STORE") or str(default_store_path())
-    try:
-        viewer = Viewer(store, run_dir, token=token, wait_for_store=wait)
-        if args.exploration is not None:
-            viewer.model.find(args.exploration)
-        if args.sample is not None:
-            viewer.sample(args.sample)
-    except ViewError as exc:
-        raise UsageError(str(exc)) from None
+    viewer = Viewer(store, run_dir, token=secret, wait_for_store=wait)
+    if args.exploration is not None:
+        viewer.model.find(args.exploration)
+    if args.sample is not None:
+        viewer.sample(args.sample)
     try:
         server = ViewServer(viewer, args.host, args.port, verbose=args.verbose)
     except OSError as exc:
@@ -90,8 +83,8 @@ def view_command(args: argparse.Namespace) -> int:
         raise UsageError(f"cannot listen on {args.host}:{args.port}: "
                          f"{exc.strerror or exc}") from None
     query = []
-    if token is not None:
-        query.append(f"token={quote(token)}")
+    if secret is not None:
+        query.append(f"token={quote(secret)}")
     if args.exploration:
         query.append(f"exploration={quote(args.exploration)}")
     if args.sample:

@@ -1,10 +1,14 @@
-"""The ``racebound`` command: one parser assembled from each package's subcommands.
+"""The ``racebound`` command (also ``python -m analysis``): parsing and dispatch.
 
-Each module listed in :data:`COMMAND_MODULES` exposes ``register(subparsers)``, which adds
-its subcommands and sets ``func`` (``args -> exit code``) on each; :data:`COMMANDS` says
-which module defines which command, so running one command imports only its module
-(``racebound --help`` imports them all). Errors a user can fix are reported as one line
-on stderr with exit code 2, never a traceback or the whole usage.
+Each command is one module of this package, named as the command, with
+``configure(parser)``: it adds the command's arguments and sets ``func`` (``args -> exit
+code``). :data:`COMMANDS` holds every command's one-line help, so ``racebound --help``
+imports no command module and running one command imports only its own.
+
+This is the one place where errors become exit codes: a :class:`UsageError` (a bad
+argument found after parsing) or an error of one of our packages' trees
+(:data:`LIBRARY_ERRORS`: each is something the user can fix) is printed as one line on
+stderr with exit code 2, never a traceback or the whole usage.
 """
 
 from __future__ import annotations
@@ -15,29 +19,26 @@ import os
 import sys
 from typing import NoReturn, Sequence
 
-COMMAND_MODULES = (
-    "sim.cli",
-    "server.cli",
-    "analysis.commands",
-    "analysis.explore",
-    "analysis.campaign",
-    "analysis.farm",
-    "analysis.view.cli",
-)
-
-#: Command name -> the module whose ``register`` defines it.
+#: Command name (also its module's name) -> its one-line help; in help order.
 COMMANDS = {
-    "race": "sim.cli",
-    "serve": "server.cli",
-    "samples": "server.cli",
-    "grid": "analysis.commands",
-    "report": "analysis.commands",
-    "explore": "analysis.explore",
-    "bridge": "analysis.explore",
-    "campaign": "analysis.campaign",
-    "farm": "analysis.farm",
-    "view": "analysis.view.cli",
+    "race": "run one race and print its outcomes",
+    "serve": "run the websocket validation server",
+    "samples": "work with the sample log",
+    "grid": "run the paper's grid search into a resumable run directory",
+    "report": "write an HTML report and a markdown summary",
+    "explore": "explore the success boundary in weight space (the main job)",
+    "bridge": "let the Rust SEMBAS explore the simulator over its TCP protocol",
+    "campaign": "the paper's 24 explorations (scenario x planner x outcome)",
+    "farm": "many servers on one shared store (local or compose)",
+    "view": "look at explorations in a browser while they run, replay any sample",
 }
+
+#: The base error of each package's tree (module, class): the errors a command may let
+#: through to be printed as one line. Only trees whose module the command loaded are
+#: looked up, so catching them costs no import.
+LIBRARY_ERRORS = (("sim.errors", "SimError"), ("planners.errors", "PlannerError"),
+                  ("server.errors", "ServerError"), ("sembas_client.errors", "SembasError"),
+                  ("analysis.errors", "AnalysisError"))
 
 #: Commands that start an embedded server unless given ``--server``: their race pool's
 #: process server is started first thing, so it warms up while the command loads.
@@ -52,17 +53,6 @@ class UsageError(Exception):
     """A bad argument value found after parsing; printed as one line, exit code 2."""
 
 
-def positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1 (argparse turns the error into exit code 2)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
-    return value
-
-
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (and a pointer to ``--help``)."""
 
@@ -71,15 +61,23 @@ class Parser(argparse.ArgumentParser):
 
 
 def build_parser(command: str | None = None) -> argparse.ArgumentParser:
-    """The parser; with ``command`` only that command's module is imported."""
+    """The parser; only ``command``'s module is imported (none for ``--help``)."""
     parser = Parser(prog="racebound",
                     description="Validation service for game-theoretic motion planners.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
-    modules = [COMMANDS[command]] if command in COMMANDS else list(COMMAND_MODULES)
-    for name in modules:
-        importlib.import_module(name).register(sub)
+    for name, help_text in COMMANDS.items():
+        p = sub.add_parser(name, help=help_text, description=help_text[0].upper()
+                           + help_text[1:] + ".")
+        if name == command:
+            importlib.import_module(f"{__name__}.{name}").configure(p)
     return parser
+
+
+def library_errors() -> tuple[type[Exception], ...]:
+    """The base errors of the packages loaded so far (see :data:`LIBRARY_ERRORS`)."""
+    return tuple(getattr(sys.modules[module], name) for module, name in LIBRARY_ERRORS
+                 if module in sys.modules)
 
 
 def _join_negative_values(argv: list[str]) -> list[str]:
@@ -123,7 +121,7 @@ def _main(argv: Sequence[str] | None) -> int:
     command = _command_of(args_list)
     if command in EMBEDDED_SERVER_COMMANDS and "--server" not in args_list \
             and not any(a in ("-h", "--help") for a in args_list):
-        from .warmup import start_race_processes
+        from ..warmup import start_race_processes
 
         start_race_processes()
     parser = build_parser(command)
@@ -133,16 +131,17 @@ def _main(argv: Sequence[str] | None) -> int:
                        f"{' '.join(extra)} (see racebound {args.command} --help)\n")
     try:
         return int(args.func(args) or 0)
-    except UsageError as exc:
-        parser.exit(2, f"racebound {args.command}: error: {exc}\n")
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except BrokenPipeError:  # e.g. `racebound serve --schema | head`: the reader left
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
-    return 0
-
+    except Exception as exc:
+        # Looked up now, once the command has loaded every package it can raise from.
+        if not isinstance(exc, (UsageError, *library_errors())):
+            raise  # a bug: its traceback is what a report needs
+        parser.exit(2, f"racebound {args.command}: error: {exc}\n")
 
 if __name__ == "__main__":
     sys.exit(main())

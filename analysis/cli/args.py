@@ -1,0 +1,144 @@
+"""Argument types and options shared by the commands, each defined once.
+
+Importing this module loads argparse only: the catalogs a type checks against are
+imported when a value is parsed.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from . import UsageError
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1 (argparse turns the error into exit code 2)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+    return value
+
+
+def check_port(args: argparse.Namespace) -> None:
+    """``--port``: 0 (any free port) to 65535."""
+    if not 0 <= args.port <= 65535:
+        raise UsageError("--port must be in 0..65535")
+
+
+def _numbers(text: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(p) for p in text.split(",") if p.strip())
+    except ValueError:
+        values = ()
+    if not values:
+        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
+    return values
+
+
+def weights(text: str) -> tuple[float, ...]:
+    """``"1,0.25,0.25"`` -> (1.0, 0.25, 0.25): one weight vector, each weight within
+    :data:`sim.WEIGHT_BOUNDS` (the server's rule too)."""
+    from sim.config import WEIGHT_BOUNDS, weight_bounds_error
+
+    try:
+        values = tuple(float(p) for p in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"weights must be comma-separated numbers, got {text!r}") from None
+    problem = weight_bounds_error(values, WEIGHT_BOUNDS)
+    if problem is not None:
+        raise argparse.ArgumentTypeError(problem)
+    return values
+
+
+def weight_values(text: str) -> tuple[float, ...]:
+    """``"0,0.5,1"`` -> the values of one weight axis, each within
+    :data:`sim.WEIGHT_BOUNDS`."""
+    from sim.config import WEIGHT_BOUNDS, weight_bounds_error
+
+    values = _numbers(text)
+    for v in values:
+        if weight_bounds_error((v,)) is not None:
+            lo, hi = WEIGHT_BOUNDS
+            raise argparse.ArgumentTypeError(
+                f"{v!r} is not a weight in [{lo:g}, {hi:g}] (got {text!r})")
+    return values
+
+
+def _scenarios() -> Sequence[str]:
+    import sim
+
+    return tuple(sim.SCENARIOS)
+
+
+def _planners() -> Sequence[str]:
+    import planners
+
+    return planners.planner_names()
+
+
+def _rule_sets() -> Sequence[str]:
+    import sim
+
+    return tuple(sim.RULE_SETS)
+
+
+def _metrics() -> Sequence[str]:
+    from sim.race import METRICS
+
+    return METRICS
+
+
+#: What a name list may hold: the catalog of each kind of name, read when parsing.
+CATALOGS: dict[str, Callable[[], Sequence[str]]] = {
+    "scenario": _scenarios, "planner": _planners, "rule set": _rule_sets, "metric": _metrics}
+
+
+def names(kind: str, known: Sequence[str] | None = None
+          ) -> Callable[[str], tuple[str, ...]]:
+    """argparse type: comma-separated names of ``kind`` (a :data:`CATALOGS` key), each
+    one of ``known`` (default: the catalog's)."""
+
+    def parse(text: str) -> tuple[str, ...]:
+        chosen = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
+        allowed = tuple(known if known is not None else CATALOGS[kind]())
+        bad = [x for x in chosen if x not in allowed]
+        if bad or not chosen:
+            raise argparse.ArgumentTypeError(
+                f"unknown {kind} {', '.join(map(repr, bad)) or '(none given)'}; "
+                f"known: {', '.join(allowed)}")
+        return chosen
+
+    parse.__name__ = f"{kind} names"  # what argparse calls the type in its messages
+    return parse
+
+
+def add_store(p: argparse.ArgumentParser, what: str, **kwargs: Any) -> None:
+    """``--store PATH_OR_DSN``: a sample store, a SQLite path or a postgresql:// URL."""
+    kwargs.setdefault("default", None)
+    p.add_argument("--store", metavar="PATH_OR_DSN",
+                   help=f"{what} (SQLite path or postgresql:// URL)", **kwargs)
+
+
+def token_env() -> str:
+    """The environment variable a token comes from when ``--token`` is not given."""
+    from server.app import TOKEN_ENV
+
+    return TOKEN_ENV
+
+
+def add_token(p: argparse.ArgumentParser, what: str) -> None:
+    """``--token``: see :func:`token`."""
+    p.add_argument("--token", default=None,
+                   help=f"{what} (default $RACEBOUND_TOKEN)")
+
+
+def token(args: argparse.Namespace) -> str | None:
+    """The token of ``--token`` when the command has it, else the environment's."""
+    return getattr(args, "token", None) or os.environ.get(token_env()) or None

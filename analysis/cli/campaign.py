@@ -1,0 +1,81 @@
+"""``racebound campaign``: the paper's explorations, several at a time, then Table II."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from . import UsageError
+from .args import names, positive_int, token
+from .explore import add_spec_arguments, spec_of
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    from ..campaign import METRICS, PLANNERS
+
+    p.description = ("Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
+                     "outcomes, under both rule sets by default: 48) concurrently through an "
+                     "embedded server or --server URLs, resumably, then print Table II "
+                     "(paper | authors | corrected) and the envelope comparison of the two "
+                     "planners.")
+    p.add_argument("run_dir", help="run directory (shared with racebound grid/report)")
+    p.add_argument("--scenarios", type=names("scenario"), default=None, metavar="LIST",
+                   help="spawn scenarios, comma-separated (default: all)")
+    p.add_argument("--planners", type=names("planner", PLANNERS), default=PLANNERS,
+                   metavar="LIST", help="default: %s" % ",".join(PLANNERS))
+    p.add_argument("--metrics", type=names("metric", METRICS), default=METRICS,
+                   metavar="LIST", help="default: %s" % ",".join(METRICS))
+    p.add_argument("--rules", dest="rule_sets", type=names("rule set"), default=None,
+                   metavar="LIST", help="rule sets, comma-separated (default: all; --rules "
+                                        "authors for the authors' code only)")
+    p.add_argument("--check-volume", type=positive_int, default=None, metavar="N",
+                   help="also race N seeded uniform weight vectors per exploration and show "
+                        "their success share beside SEMBAS's volume estimate (e.g. 300)")
+    p.add_argument("--window", type=positive_int, default=16,
+                   help="requests in flight per server connection (default %(default)s)")
+    add_spec_arguments(p, choose_case=False)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import sim
+    from sembas_client.remote import RemoteError
+
+    from ..campaign import CAMPAIGN_DIR, campaign_specs, campaign_tables_text, run_campaign
+    from ..campaign import run_checks
+    from ..explore import check_spec
+    from ..rundir import RunDir
+
+    template = spec_of(args)
+    specs = campaign_specs(args.scenarios or tuple(sim.SCENARIOS), args.planners,
+                           args.metrics, template, args.rule_sets or tuple(sim.RULE_SETS))
+    for s in specs:
+        check_spec(s)
+    run_dir = Path(args.run_dir)
+    RunDir.open(run_dir)
+    try:
+        summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
+                               window=args.window, quiet=args.quiet, token=token(args))
+    except RemoteError as exc:
+        raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
+    except KeyboardInterrupt:
+        print(f"interrupted: finished explorations and the others' progress are saved in "
+              f"{run_dir}; run the same command again to resume", file=sys.stderr)
+        return 130
+    print(f"campaign: {len(summary['ran'])} exploration(s) run, {summary['skipped']} already "
+          f"finished, {summary['elapsed_s']:.1f} s")
+    if args.check_volume:
+        t0 = time.perf_counter()
+        checked = run_checks(run_dir, specs, args.check_volume, args.workers)
+        print(f"  uniform volume checks: {checked} run ({args.check_volume} races each, "
+              f"{time.perf_counter() - t0:.1f} s)")
+    for url, answered, retried in summary["servers"]:
+        print(f"  server {url}: {answered} samples answered, {retried} retried")
+    for name, err in summary["errors"].items():
+        print(f"  error in {name}: {err}")
+    print()
+    print(campaign_tables_text(run_dir, specs))
+    print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
+    return 1 if summary["errors"] else 0

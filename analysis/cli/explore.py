@@ -1,0 +1,169 @@
+"""``racebound explore``: one boundary exploration (the main job); and the option groups
+every exploration command takes."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import sys
+from pathlib import Path
+from typing import Any
+
+from . import UsageError
+from .args import positive_int, token
+
+# Each option is defined once, in one of these groups; a command takes the groups it
+# needs (explore and campaign all of them, bridge only the case and one --server).
+
+
+def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> None:
+    """What is explored: the race case (scenario, planner, outcome) and its model
+    options. Without ``choose_case`` the scenario, planner and metric are left to the
+    caller (a campaign runs every one)."""
+    if choose_case:
+        from sim.race import METRICS
+
+        p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
+        p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
+        p.add_argument("--metric", default="pass", choices=METRICS,
+                       help="the outcome whose success mode is explored")
+    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    if choose_case:
+        p.add_argument("--rules", default="authors",
+                       help="rule set: authors (the authors' code, the paper's figures; "
+                            "default) or corrected (the paper's mathematics)")
+    p.add_argument("--cost-structure", default="radial", help="radial or linear")
+    p.add_argument("--feature-blobs", action="store_true",
+                   help="also keep every sample's per-round features in the sample log "
+                        "(~15-20 kB per sample); without it the log keeps ~0.6 kB per "
+                        "sample and the features are recomputed from the logged sample "
+                        "when a report or an export needs them")
+    # What --no-features asked for before the blobs became optional is the default now;
+    # accepted so existing scripts keep working.
+    p.add_argument("--no-features", action="store_true", help=argparse.SUPPRESS)
+
+
+def add_method_arguments(p: argparse.ArgumentParser) -> None:
+    """The SEMBAS method's budgets and parameters (the paper's defaults) and the
+    look-ahead K; the record is a function of these and the seed."""
+    from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
+
+    d = ExplorerConfig()
+    p.add_argument("--max-gs", type=positive_int, default=d.max_global_samples,
+                   help="global-search samples at most (default %(default)s)")
+    p.add_argument("--boundary-points", type=positive_int, default=d.boundary_points,
+                   help="boundary points to find (default %(default)s)")
+    p.add_argument("--jump-distance", type=float, default=d.jump_distance,
+                   help="adherence step d in normalised units (default %(default)s)")
+    p.add_argument("--max-samples", type=positive_int, default=None,
+                   help="end each exploration after this many classifications (its "
+                        "boundary is then incomplete, and tables say so)")
+    p.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
+    p.add_argument("--sampler", default=d.global_sampler, choices=("uniform", "sobol", "halton"),
+                   help="global-search sampler")
+    p.add_argument("--lookahead", type=positive_int, default=DEFAULT_LOOKAHEAD, metavar="K",
+                   help="requests an exploration keeps in flight: up to K global-search "
+                        "samples and K boundary points' adherers at once (default "
+                        "%(default)s). The record depends on the seed and K only, never on "
+                        "the number of workers; K=1 is the paper's sequential exploration")
+
+
+def add_server_arguments(p: argparse.ArgumentParser, many: bool = True) -> None:
+    """Where the races run: an embedded server, or running ones; and the output."""
+    if many:
+        p.add_argument("--server", action="append", default=[], metavar="URL",
+                       help="use running servers (repeatable: the work is spread over all "
+                            "of them) instead of an embedded one; token: $RACEBOUND_TOKEN")
+        p.add_argument("--workers", type=positive_int, default=None,
+                       help="race processes of the embedded server (default: cores)")
+    else:
+        p.add_argument("--server", action="append", default=[], metavar="URL",
+                       help="evaluate through this running server instead of in-process "
+                            "(token: $RACEBOUND_TOKEN)")
+    p.add_argument("--quiet", action="store_true", help="no progress line")
+
+
+def add_spec_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> None:
+    """Everything an exploration command takes: case, method and servers."""
+    add_case_arguments(p, choose_case)
+    add_method_arguments(p)
+    add_server_arguments(p)
+
+
+def spec_of(args: argparse.Namespace) -> Any:
+    """The :class:`analysis.explore.ExplorationSpec` the options describe, its names
+    checked (one clear line before any server starts)."""
+    from sembas_client.config import ExplorerConfig
+
+    from ..explore import ExplorationSpec, check_spec
+
+    d = ExplorerConfig()
+    try:
+        config = ExplorerConfig.with_lookahead(
+            getattr(args, "lookahead", 1),
+            max_global_samples=getattr(args, "max_gs", d.max_global_samples),
+            boundary_points=getattr(args, "boundary_points", d.boundary_points),
+            jump_distance=getattr(args, "jump_distance", d.jump_distance),
+            seed=getattr(args, "seed", d.seed),
+            global_sampler=getattr(args, "sampler", d.global_sampler),
+            max_samples=getattr(args, "max_samples", None))
+    except ValueError as exc:  # sembas_client's ConfigError is one too
+        raise UsageError(str(exc)) from None
+    spec = ExplorationSpec(getattr(args, "scenario", "inside_edge"),
+                           getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
+                           args.solver, args.cost_structure, config,
+                           features=bool(getattr(args, "feature_blobs", False)),
+                           rules=getattr(args, "rules", "authors"))
+    check_spec(spec)
+    return spec
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = (
+        "Explore the boundary of one outcome's success mode over the attacker's weight "
+        "space with the SEMBAS method, through an embedded validation server (or --server "
+        "URLs). Defaults: the paper's case (inside_edge, vector planner, pass) and "
+        "parameters. Progress shows the phase: GS global search, SS surface search, BE "
+        "boundary exploration. Re-running with the same --out resumes an unfinished "
+        "exploration (Ctrl-C keeps what was done) and reports a finished one.")
+    add_spec_arguments(p)
+    p.add_argument("--out", default=None, help="output directory (default runs/explore-...)")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from sembas_client.io import load_state
+
+    from ..explore import (default_out_dir, existing_exploration, exploration_files,
+                           files_of, run_explore, summary)
+
+    spec = spec_of(args)
+    out_dir = Path(args.out) if args.out else default_out_dir(spec)
+    done = existing_exploration(spec, out_dir)
+    if done is not None:
+        print(f"exploration {spec.name} in {out_dir} is already complete "
+              f"({done.sample_count} samples); nothing to run. Use another --out to "
+              "explore again.")
+        print(summary(spec, done, files_of(out_dir, spec.name), None, None))
+        return 0
+    if not args.quiet:
+        where = (f"{len(args.server)} server(s): {', '.join(args.server)}" if args.server
+                 else "an embedded validation server")
+        print(f"explore {spec.name}: look-ahead {spec.config.lookahead}, through {where}; "
+              f"writing to {out_dir}", file=sys.stderr, flush=True)
+    try:
+        record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
+                                                     quiet=args.quiet, token=token(args))
+    except KeyboardInterrupt:
+        state = exploration_files(out_dir, spec.name)["state"]
+        kept = ""
+        if state.exists():
+            # Deliberately broad: the state may be half-written as the interrupt lands,
+            # and the resume hint below matters more than its sample count.
+            with contextlib.suppress(Exception):
+                kept = f" ({len(load_state(state)['samples'])} samples saved)"
+        print(f"interrupted{kept}: run the same command with --out {out_dir} to resume "
+              "where it stopped", file=sys.stderr)
+        return 130
+    print(summary(spec, record, files, elapsed, result))
+    return 1 if result.errors else 0

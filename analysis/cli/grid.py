@@ -1,0 +1,146 @@
+"""``racebound grid``: the paper's grid search into a resumable run directory."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any
+
+from . import UsageError
+from .args import add_store, names, positive_int, weight_values
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = ("Run every weight combination x scenario x planner (the paper's grid: "
+                     "125 x 4 x 2) in parallel into RUN_DIR, skipping races already there, "
+                     "and print Table I beside the paper's figures.")
+    p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
+    p.add_argument("--size", type=positive_int, default=5,
+                   help="values per weight axis (default 5: theta1 linspace(0.001, 1), "
+                        "theta2, theta3 linspace(0, 1))")
+    for i in (1, 2, 3):
+        p.add_argument(f"--theta{i}", type=weight_values, default=None, metavar="LIST",
+                       help=f"explicit theta{i} values, comma-separated (overrides --size)")
+    p.add_argument("--scenarios", type=names("scenario"), default=None, metavar="LIST",
+                   help="spawn scenarios (default: all four)")
+    p.add_argument("--planners", type=names("planner"), default=None, metavar="LIST",
+                   help="attacker planners (default: scalar,vector)")
+    p.add_argument("--cost-structure", default="radial")
+    p.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
+    p.add_argument("--rules", type=names("rule set"), default=None, metavar="LIST",
+                   help="rule sets, comma-separated (default: authors,corrected, so Table I "
+                        "shows both beside the paper; --rules authors for the authors' "
+                        "code only)")
+    p.add_argument("--workers", type=positive_int, default=None,
+                   help="local worker processes (default: CPU count)")
+    p.add_argument("--server", action="append", default=[], metavar="URL",
+                   help="run the races through this running validation server instead of "
+                        "the local pool (repeatable: work is spread over all of them, and a "
+                        "dropped server's races are retried on the others; token: "
+                        "$RACEBOUND_TOKEN)")
+    add_store(p, "with --server: the sample store those servers log to; the features table "
+                 "is read from it")
+    p.add_argument("--window", type=positive_int, default=8,
+                   help="with --server: run requests in flight per server (default 8)")
+    p.add_argument("--chunk", type=positive_int, default=100,
+                   help="races per committed Parquet part (default 100)")
+    p.add_argument("--limit", type=positive_int, default=None,
+                   help="run at most this many new races now (resume later)")
+    p.add_argument("--no-features", action="store_true",
+                   help="skip the per-round features table (faster, no explanations)")
+    p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
+    p.set_defaults(func=run)
+
+
+def spec_of(args: argparse.Namespace) -> Any:
+    """The :class:`analysis.grid.GridSpec` the options describe."""
+    from ..grid import ALL_RULES, PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
+
+    base = GridSpec.paper(args.size, scenarios=args.scenarios or PAPER_SCENARIOS,
+                          planners=args.planners or PAPER_PLANNERS,
+                          cost_structure=args.cost_structure, solver=args.solver,
+                          rules=args.rules or ALL_RULES)
+    thetas = list(base.thetas)
+    for i in range(3):
+        given = getattr(args, f"theta{i + 1}")
+        if given is not None:
+            if i >= len(thetas):
+                raise UsageError(f"--theta{i + 1} given but the cost structure has "
+                                 f"{len(thetas)} objectives")
+            thetas[i] = given
+    return GridSpec(tuple(thetas), base.scenarios, base.planners, base.cost_structure,
+                    base.solver, base.rules)
+
+
+def check_planners(spec: Any) -> None:
+    """Make each planner once, so a bad solver or a missing dependency is one line
+    before any race runs."""
+    from planners import make_planner
+
+    for name in spec.planners:
+        try:
+            make_planner(name, (1.0,) * len(spec.thetas),
+                         **({"solver": spec.solver} if spec.solver and name != "scalar"
+                            else {}))
+        except ImportError as exc:
+            raise UsageError(f"planner {name!r} is not available: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..grid import load_races, run_grid
+    from ..tables import table_one
+
+    runner = None
+    features = not args.no_features
+    spec = spec_of(args)
+    check_planners(spec)
+    if args.server:
+        runner, features = server_runner(args, spec, features)
+    elif args.store is not None:
+        raise UsageError("--store is for --server runs (the local pool writes the features "
+                         "itself)")
+    done = run_grid(args.run_dir, spec, features=features, workers=args.workers,
+                    runner=runner, chunk_size=args.chunk, limit=args.limit,
+                    progress=not args.no_progress)
+    races = load_races(args.run_dir)
+    rate = done.ran / done.elapsed_s if done.elapsed_s > 0 else 0.0
+    how = (f"{len(args.server)} server{'s' if len(args.server) != 1 else ''}" if runner
+           else f"{done.workers} worker{'s' if done.workers != 1 else ''}")
+    print(f"grid {args.run_dir}: {done.ran} races run ({rate:.1f}/s, {done.elapsed_s:.1f} s, "
+          f"{how}), {done.skipped} already "
+          f"there, {done.total} in this grid, {len(races)} in the run directory"
+          + (" -- interrupted; run again to resume" if done.interrupted else ""))
+    if runner is not None:
+        for r in runner.reports.values():
+            print(f"  server {r.url}: {r.answered} answered, {r.retried} retried"
+                  + ("" if r.alive else f" (lost: {r.last_error})"))
+        if runner.errors:
+            print(f"racebound grid: {len(runner.errors)} race(s) failed on the servers and were"
+                  f" not written (run again to retry); first: {runner.errors[0]}",
+                  file=sys.stderr)
+    print()
+    print(table_one(races).to_text())
+    if done.interrupted:
+        return 130
+    return 1 if runner is not None and runner.errors else 0
+
+
+def server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple[Any, bool]:
+    """The runner for ``--server``, checked against every server before anything is
+    written; and whether the features table can be written (it needs ``--store``)."""
+    from ..grid import model_fingerprints
+    from ..grid_server import ServerRunner
+
+    if args.workers is not None:
+        raise UsageError("--workers is for the local pool; the servers have their own")
+    runner = ServerRunner(args.server, args.store, window=args.window,
+                          log_features=features)
+    runner.check_store()
+    runner.probe(spec.tasks(), model_fingerprints())
+    if features and args.store is None:
+        print("racebound grid: writing the races table only: the features table is read from "
+              "the servers' sample store, give --store PATH_OR_DSN (the store they log to)",
+              file=sys.stderr)
+        features = False
+    return runner, features

@@ -1,0 +1,93 @@
+"""``racebound race``: run one race and print its outcomes."""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+from .args import weights
+
+#: What the outcome lines mean (shown with every race; also in the README).
+OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of the race; in "
+                "lead: the share of rounds\n   at whose start it was ahead. A pass may be "
+                "lost again, so pass yes with 0 % in lead is possible.)")
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    from sim.rules import DEFAULT_RULES
+
+    p.description = "Run one race headlessly and print its outcomes."
+    p.add_argument("--scenario", default="inside_edge", help="spawn scenario (see --list)")
+    p.add_argument("--planner", default="scalar", help="attacker planner (see --list)")
+    p.add_argument("--weights", type=weights, default=(1.0, 0.25, 0.25),
+                   help="attacker weights theta, comma-separated (default 1,0.25,0.25)")
+    p.add_argument("--cost-structure", default="radial", help="cost structure (see --list)")
+    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    p.add_argument("--rules", default=DEFAULT_RULES,
+                   help="rule set: authors (the authors' code; default) or corrected (the "
+                        "paper's mathematics); see --list")
+    p.add_argument("--stop-when", default="", metavar="METRICS",
+                   help="stop once these classifications are decided, e.g. pass,bounds")
+    p.add_argument("--features", action="store_true", help="include per-round features")
+    p.add_argument("--json", action="store_true", help="print the JSON record")
+    p.add_argument("--list", action="store_true",
+                   help="list scenarios, planners, solvers and cost structures")
+    p.set_defaults(func=run)
+
+
+def print_catalogs() -> None:
+    from planners import COST_STRUCTURES, SOLVERS, planner_names
+    from sim.race import METRICS
+    from sim.rules import RULE_SETS
+    from sim.scenarios import SCENARIOS
+
+    print("scenarios:")
+    for s in SCENARIOS.values():
+        print(f"  {s.name:<14} {s.description}")
+    print("planners:")
+    for name in planner_names():
+        print(f"  {name:<14} solvers: {', '.join(SOLVERS.get(name, ()))}")
+    print("cost structures:")
+    for c in COST_STRUCTURES.values():
+        print(f"  {c.name:<14} {', '.join(c.objectives)}: {c.description}")
+    print("rule sets:")
+    for r in RULE_SETS.values():
+        print(f"  {r.name:<14} {r.description}")
+    print(f"metrics: {', '.join(METRICS)}")
+
+
+def run(args: argparse.Namespace) -> int:
+    from planners import COST_STRUCTURES
+    from sim.race import run_race
+
+    if args.list:
+        print_catalogs()
+        return 0
+    stop = [m.strip() for m in args.stop_when.split(",") if m.strip()]
+    start = time.perf_counter()
+    result = run_race(args.scenario, args.planner, args.weights, args.cost_structure,
+                      solver=args.solver, rules=args.rules, stop_when_decided=stop,
+                      features=args.features)
+    elapsed = time.perf_counter() - start
+    if args.json:
+        print(result.to_json(features=args.features))
+        return 0
+    o = result.outcome
+    print(f"race {result.scenario} | planner {result.planner}"
+          f"{' (' + result.solver + ')' if result.solver else ''} | weights "
+          f"{','.join(f'{w:g}' for w in result.weights)} | costs {result.cost_structure}"
+          f" | rules {result.rules}")
+    print(f"  pass        {'yes' if o.passed else 'no'}")
+    print(f"  on track    {'yes' if not o.out_of_bounds else 'no (out of bounds)'}")
+    print(f"  collision   {'yes' if o.collision else 'no'}")
+    print(f"  min distance {o.min_distance:.2f} m | in lead {100 * o.lead_fraction:.1f} % of rounds")
+    print("  realised    " + ", ".join(f"{n} {c:.3f}" for n, c in
+                                      zip(COST_STRUCTURES[result.cost_structure].objectives
+                                          if result.cost_structure in COST_STRUCTURES else
+                                          range(len(o.realised_costs)), o.realised_costs)))
+    if result.planner != "scalar":
+        print(f"  adjustments {o.adjustments} of {len(result.rounds)} rounds")
+    print(f"  rounds {len(result.rounds)}{' (stopped early)' if result.stopped_early else ''}"
+          f" | {elapsed * 1e3:.1f} ms")
+    print(OUTCOME_NOTE)
+    return 0

@@ -1,0 +1,48 @@
+"""``racebound samples export``: the sample log as a table."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from . import UsageError
+from .args import add_store
+
+EXPORT_FORMATS = ("parquet", "csv", "jsonl")
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = "Work with the server's sample log."
+    actions = p.add_subparsers(dest="samples_command", metavar="ACTION")
+    actions.required = True
+    e = actions.add_parser("export", help="export the log as a table",
+                           description="Export the sample log as a pandas-ready table; "
+                                       "features (when recorded) become columns with the "
+                                       "paper's names.")
+    add_store(e, "the sample log", required=True)
+    e.add_argument("--format", choices=EXPORT_FORMATS, default="parquet")
+    e.add_argument("--out", default=None, metavar="FILE",
+                   help="output file (default: stdout for csv/jsonl; required for parquet)")
+    e.add_argument("--features", action="store_true", help="include the feature columns")
+    e.add_argument("--exploration", default=None, help="only this exploration's samples")
+    e.set_defaults(func=export)
+
+
+def export(args: argparse.Namespace) -> int:
+    from server.export import export_table, samples_frame
+    from server.store import open_store
+
+    if args.format == "parquet" and args.out is None:
+        raise UsageError("--out FILE is required for parquet")
+    if "://" not in args.store and not Path(args.store).exists():
+        raise UsageError(f"no sample log at {args.store}")
+    with open_store(args.store) as store:
+        frame = samples_frame(store, features=args.features, exploration=args.exploration)
+    if frame.empty and args.exploration is not None:
+        raise UsageError(f"no samples of exploration {args.exploration!r} in {args.store}; "
+                         "nothing written")
+    export_table(frame, args.format, args.out or sys.stdout)
+    if args.out:
+        print(f"{len(frame)} samples, {frame.shape[1]} columns -> {args.out}", file=sys.stderr)
+    return 0

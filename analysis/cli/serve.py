@@ -1,0 +1,107 @@
+"""``racebound serve``: the websocket validation server."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+from typing import Any
+
+from . import UsageError
+from .args import add_store, add_token, check_port, token
+
+
+def configure(p: argparse.ArgumentParser) -> None:
+    p.description = ("Serve races over websockets (protocol v1 at /v1, health at /healthz). "
+                     "Stops gracefully on SIGTERM/SIGINT.")
+    # Every option a container sets has an environment fallback (docs/farm.md).
+    env = os.environ.get
+    p.add_argument("--host", default=env("RACEBOUND_HOST", "127.0.0.1"),
+                   help="listen address (default $RACEBOUND_HOST, else loopback)")
+    p.add_argument("--port", type=int, default=env("RACEBOUND_PORT", "8765"),
+                   help="listen port; 0 = any free port (default $RACEBOUND_PORT, else 8765)")
+    p.add_argument("--workers", type=int, default=env("RACEBOUND_WORKERS") or None,
+                   help="race processes (default $RACEBOUND_WORKERS, else CPU count)")
+    add_store(p, "sample log (default $RACEBOUND_STORE, else "
+                 "$RACEBOUND_DATA_DIR/samples.sqlite)", default=env("RACEBOUND_STORE") or None)
+    add_token(p, "shared token required at the handshake")
+    p.add_argument("--insecure", action="store_true",
+                   default=env("RACEBOUND_INSECURE", "") not in ("", "0"),
+                   help="allow listening beyond loopback without a token (anyone who can "
+                        "reach the port can run races); default $RACEBOUND_INSECURE")
+    p.add_argument("--max-in-flight", type=int, default=None,
+                   help="run requests in flight server-wide")
+    p.add_argument("--max-in-flight-per-connection", type=int, default=None)
+    p.add_argument("--max-connections", type=int, default=None)
+    p.add_argument("--race-timeout", type=float, default=None, metavar="S")
+    p.add_argument("--shutdown-timeout", type=float, default=None, metavar="S")
+    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
+                   help="close a connection silent and without work for this long")
+    p.add_argument("--store-wait", type=float, default=env("RACEBOUND_STORE_WAIT") or None,
+                   metavar="S", help="at start-up, keep trying to reach the store for this "
+                                     "long (default $RACEBOUND_STORE_WAIT, else 120)")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--schema", action="store_true",
+                   help="print the JSON Schema of every message and exit")
+    p.set_defaults(func=run)
+
+
+def limits_of(args: argparse.Namespace) -> Any:
+    """The server's :class:`server.limits.Limits`: the defaults and the options given."""
+    from server.limits import DEFAULT_LIMITS, Limits
+
+    changes = {name: value for name, value in (
+        ("max_in_flight_total", args.max_in_flight),
+        ("max_in_flight_per_connection", args.max_in_flight_per_connection),
+        ("max_connections", args.max_connections),
+        ("race_timeout_s", args.race_timeout),
+        ("shutdown_timeout_s", args.shutdown_timeout),
+        ("idle_timeout_s", args.idle_timeout),
+        ("store_wait_s", args.store_wait)) if value is not None}
+    merged = {**DEFAULT_LIMITS.to_dict(), **changes}
+    if "max_connections" in changes:  # keep the reserve a fraction of a small limit
+        merged["reserved_connections"] = min(merged["reserved_connections"],
+                                             max(0, changes["max_connections"] // 8))
+    if ("max_in_flight_per_connection" in changes and "max_in_flight_total" not in changes):
+        merged["max_in_flight_total"] = max(merged["max_in_flight_total"],
+                                            merged["max_in_flight_per_connection"])
+    return Limits(**merged)
+
+
+def run(args: argparse.Namespace) -> int:
+    import asyncio
+
+    from server import logs, protocol
+    from server.app import RaceServer, exposure_refusal
+    from server.store import open_store
+
+    if args.schema:
+        print(json.dumps(protocol.json_schemas(), indent=2, sort_keys=True))
+        return 0
+    if args.workers is not None and args.workers < 1:
+        raise UsageError("--workers must be >= 1")
+    check_port(args)
+    limits = limits_of(args)
+    logs.configure(getattr(logging, args.log_level))
+    secret = token(args)
+    refused = exposure_refusal(args.host, args.port, secret, args.insecure,
+                               "run races and write the sample log")
+    if refused:
+        raise UsageError(refused)
+    target = args.store
+
+    def opener() -> Any:
+        return open_store(target)
+
+    async def serve() -> None:
+        server = RaceServer(opener, limits=limits, workers=args.workers, host=args.host,
+                            port=args.port, token=secret)
+        try:
+            await server.serve_until_signal(start=True)
+        except OSError as exc:
+            raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}"
+                             ) from None
+
+    asyncio.run(serve())
+    return 0

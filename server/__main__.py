@@ -1,8 +1,0 @@
-"""``python -m server`` is ``racebound serve``."""
-
-import sys
-
-from .cli import main
-
-if __name__ == "__main__":
-    sys.exit(main())
