@@ -119,13 +119,13 @@ def test_explaining_a_small_grid_covers_every_target_and_experiment(explained):
     action2 = next(e for e in exps if e.target == "action" and e.experiment == 2)
     assert action2.names[0] == "Prog1_1_1" and len(action2.names) == 496
     assert action2.n_train + action2.n_test == 16 * 30
-    assert set(action2.by_round) == set(range(1, 31)) or len(action2.by_round) > 20
+    assert set(action2.by_round) == set(range(1, 31))
     assert 0 < action2.entropy <= math.log(496)
     dist = next(e for e in exps if e.target == "min_distance")
     assert dist.names[:3] == ("theta1", "theta2", "theta3") and len(dist.names) == 14883
-    if not dist.skipped:
-        assert set(dist.by_round) == set(range(1, 31))
-        assert dist.heatmaps()["Prog"].shape == (9, 9)
+    assert dist.skipped is None  # 16 races vary enough to be explained
+    assert set(dist.by_round) == set(range(1, 31))
+    assert dist.heatmaps()["Prog"].shape == (9, 9)
     ent = entropy_values(exps)
     assert set(ent) == {("scalar", 1), ("scalar", 2)}
 

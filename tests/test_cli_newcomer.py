@@ -92,7 +92,11 @@ def test_explore_progress_files_modes_and_a_finished_out(tmp_path):
     assert len(lines) >= 2 and stamps == sorted(stamps)
     assert all(b - a <= 3.5 for a, b in zip(stamps, stamps[1:])), stamps  # every ~2 s
     assert "look-ahead 8" in out.stderr.splitlines()[0]  # says what it does at once
-    assert "(boundary exploration)" in out.stderr or "(done)" in out.stderr  # BE explained
+    # every phase shown is explained; the last line is the finished one
+    phases = [ln.split("| phase ", 1)[1].split(" |", 1)[0] for ln in lines if "| phase " in ln]
+    assert phases[-1] == "DONE (done)", phases
+    assert set(phases) <= {"GS (global search)", "SS (surface search)",
+                           "BE (boundary exploration)", "DONE (done)"}, phases
     assert "GS global search" in " ".join(racebound("explore", "--help").stdout.split())
     listed = [ln.strip() for ln in out.stdout.splitlines() if ln.startswith("    ")]
     assert any(p.endswith(".meta.json") for p in listed)

@@ -93,7 +93,8 @@ def test_tell_errors_are_clear():
     with pytest.raises(DuplicateTellError):
         explorer.tell(a.id, True)
     explorer.tell(b.id, np.bool_(False))
-    assert explorer.phase is Phase.SURFACE_SEARCH or explorer.phase is Phase.GLOBAL_SEARCH
+    # one sample of each class: global search is over
+    assert explorer.phase is Phase.SURFACE_SEARCH
 
 
 def test_late_answers_to_an_obsolete_batch_are_recorded_as_unused():

@@ -166,8 +166,10 @@ def test_mesh_skips_paths_that_land_near_known_boundary_points():
     assert mesh.queue_length == 2
     mesh.add(Halfspace(np.array([0.5, 0.57]), np.array([1.0, 0.0])))
     first = mesh.next_adherer()
-    assert first is not None and first[0].halfspace_id == 1 or mesh.skipped >= 1
-    assert mesh.skipped >= 1
+    # halfspace 0's path up lands on halfspace 1 (one jump away): skipped; its path down
+    # is the first to run
+    assert first is not None and first[0].halfspace_id == 0 and first[0].direction[1] < 0
+    assert mesh.skipped == 1
 
 
 def test_global_search_pairs_the_first_target_and_non_target():

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
+from pydantic import ValidationError
 
 from server import Limits, LimitsError, ProtocolError
 from server.protocol import (CLIENT_TYPES, ERROR_CODES, Catalog, ResultMessage, RunRequest,
@@ -121,7 +123,14 @@ def test_result_message_validates_the_wire_shape() -> None:
                          "adjustments": 0},
              "elapsed_ms": 1.0, "cached": False, "sample_id": "s", "cached_from": None,
              "fingerprint": "f", "rules": "authors"}
-    ResultMessage.model_validate(frame)
+    assert ResultMessage.model_validate(frame).model_dump(mode="json", by_alias=True) == frame
+    for part, name in (("outcome", "min_distance"), ("classifications", "pass")):
+        broken = json.loads(json.dumps(frame))
+        del broken[part][name]
+        with pytest.raises(ValidationError, match=name):
+            ResultMessage.model_validate(broken)
+    with pytest.raises(ValidationError, match="extra"):
+        ResultMessage.model_validate({**frame, "extra": 1})
 
 
 @pytest.mark.parametrize("changes", [
@@ -136,7 +145,7 @@ def test_limits_reject_nonsense(changes: dict[str, object]) -> None:
 
 
 def test_limits_are_frozen() -> None:
-    with pytest.raises(Exception):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         LIMITS.max_connections = 3  # type: ignore[misc]
 
 

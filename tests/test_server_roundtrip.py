@@ -4,7 +4,6 @@ pipelining, features in the log, exploration labels."""
 from __future__ import annotations
 
 import asyncio
-import importlib.util
 import json
 from typing import Any, Iterator
 
@@ -20,7 +19,6 @@ from pg_support import BACKENDS, store_target
 from server_support import SMALL, ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(120)
-HAVE_VECTOR = importlib.util.find_spec("planners.vector") is not None
 
 
 @pytest.fixture(scope="module", params=BACKENDS)
@@ -159,7 +157,6 @@ def test_wrong_path_is_404(server: ServerThread) -> None:
     go(main())
 
 
-@pytest.mark.skipif(not HAVE_VECTOR, reason="planners.vector has not landed yet")
 @pytest.mark.parametrize("solver", [None, "fast"])
 def test_vector_planner_round_trip(server: ServerThread, solver: str | None) -> None:
     async def main() -> list[dict[str, Any]]:

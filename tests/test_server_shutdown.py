@@ -71,8 +71,8 @@ def test_signal_drains_in_flight_work_and_exits_cleanly(tmp_path: Path, sig: int
     assert "server_stopping" in events and events[-1] == "server_stopped"
     assert events.count("sample") == 12 and "connection_open" in events
     assert "Traceback" not in log.read_text()
-    assert not store.with_name(store.name + "-wal").exists() or \
-        store.with_name(store.name + "-wal").stat().st_size == 0
+    # the last connection's close checkpointed the write-ahead log and removed it
+    assert not store.with_name(store.name + "-wal").exists()
 
 
 def test_in_process_shutdown_refuses_new_work_and_reports_stopping(tmp_path: Path) -> None:

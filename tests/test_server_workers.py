@@ -32,6 +32,13 @@ def _alive(pid: int) -> bool:
         return False
 
 
+def _cpu_ticks(pid: int) -> int:
+    """User + system CPU time of a process, in clock ticks (/proc/PID/stat)."""
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return int(fields[11]) + int(fields[12])
+
+
 def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
     with ServerThread(tmp_path / "w.sqlite", workers=1) as st:
         assert st.srv is not None and st.srv._pool is not None
@@ -44,7 +51,12 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
                     await ws.send(json.dumps(run_msg(f"k{i}", [1.0, 0.03 * i, 0.3],
                                                      metrics=[], features=True,
                                                      no_cache=True)))
-                await asyncio.sleep(0.002)
+                # kill it once it is racing: when it has taken CPU time since the sends
+                # (an idle worker takes none; a race with features takes hundreds of ticks)
+                idle = _cpu_ticks(victim)
+                deadline = time.monotonic() + 30
+                while _cpu_ticks(victim) == idle and time.monotonic() < deadline:
+                    await asyncio.sleep(0.001)
                 os.kill(victim, signal.SIGKILL)
                 replies = [json.loads(await asyncio.wait_for(ws.recv(), 60)) for _ in range(3)]
                 await ws.send(json.dumps(run_msg("after", [1.0, 0.5, 0.5], no_cache=True)))

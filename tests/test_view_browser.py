@@ -154,7 +154,6 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
             seen.append(int(text(browser, "total-samples")))
             time.sleep(0.2)
         assert len(set(seen)) >= 3, f"the count did not grow while exploring: {seen}"
-        assert explore.poll() is None or len(set(seen)) >= 3
         assert text(browser, "error") == ""
         assert browser.execute_script("return window.notReloaded") == 42
         wait_for("the exploration's plots", lambda: all(painted(browser, p) for p in (
