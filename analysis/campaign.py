@@ -28,12 +28,10 @@ from typing import Any, Sequence
 from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
 
-from .errors import AnalysisError
 from .explore import ExplorationSpec, exploration_files, explore_many
 from .progress import Progress, ticking
-from .rundir import RunDir
+from .rundir import CAMPAIGN_DIR, RunDir
 
-CAMPAIGN_DIR = "campaign"
 PLANNERS = ("scalar", "vector")
 METRICS = ("pass", "bounds", "collision")
 
@@ -179,7 +177,9 @@ def budget_note(cut: Sequence[str], total: int) -> str:
 
 
 def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -> str:
-    from .report import campaign_views, table_two  # pandas and matplotlib: imported late
+    # pandas and matplotlib: imported late
+    from .report.inputs import campaign_views
+    from .report.volumes import table_two
     from .volume_check import load_checks
 
     views = campaign_views(RunDir(run_dir))

@@ -30,6 +30,8 @@ from .errors import RunDirError
 _PART = re.compile(r"^part-(\d{5,})\.parquet$")
 MANIFEST = "run.json"
 TABLES = ("races", "features")
+#: The folder of a run directory that ``racebound campaign`` fills (its explorations).
+CAMPAIGN_DIR = "campaign"
 
 
 class RunDir:

@@ -44,7 +44,7 @@ start = time.perf_counter()
 out = {}
 if which == "race-level":
     from analysis.explain import explain_run
-    from analysis.report import RACE_TARGETS
+    from analysis.report.explaining import RACE_TARGETS
     exps = explain_run(sys.argv[1], targets=RACE_TARGETS)
     out["fits"] = len(exps)
 else:

@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from analysis.campaign import CAMPAIGN_DIR, campaign_specs, run_campaign, campaign_tables_text
+from analysis.campaign import campaign_specs, campaign_tables_text, run_campaign
+from analysis.rundir import CAMPAIGN_DIR
 from analysis.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.io import load_record

@@ -1,0 +1,251 @@
+"""The report's sections, each written into a :class:`~analysis.report.document.Report`
+from what it reads: the grid and its explanations, the explorations, the boundary
+samples of a sample log."""
+
+from __future__ import annotations
+
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from .. import paper
+from ..boundary import ExplorationView, edge_pairs, replay
+from ..errors import AnalysisError
+from ..explain import SurrogateSettings
+from ..progress import Progress
+from ..rundir import RunDir
+from ..surrogates import PipelineResult, SelectionProtocol
+from ..tables import Table, fmt, table_one
+from .document import Report
+from .explaining import action_explanations, race_explanations
+from .volumes import table_two
+
+
+def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
+                   protocol: SelectionProtocol, log: Callable[[str], None]
+                   ) -> tuple[pd.DataFrame | None, list[PipelineResult]]:
+    from .. import figures
+
+    if not run.has("races"):
+        return None, []
+    races = run.read("races")
+    rep.heading(f"Grid search: {run.path}")
+    rep.table(table_one(races))
+    results = action_sections(rep, run, races, explain=explain, protocol=protocol, log=log)
+    exps = race_explanations(run, races, explain=explain, settings=settings, log=log)
+    if not exps:
+        return races, results
+    rep.heading("Explanations of race outcomes (SHAP on surrogate models)")
+    rows = []
+    for e in exps:
+        top = ", ".join(n for n, _ in e.top(5))
+        rows.append((e.rules, e.planner, e.target, str(e.experiment),
+                     "skipped" if e.skipped else f"{e.score_name} {e.score:.3f}",
+                     fmt(e.baseline, 3) if not e.skipped else "–",
+                     f"{e.n_train}/{e.n_test}", fmt(e.entropy, 3),
+                     e.skipped or top))
+    rep.table(Table("Race-level surrogates: held-out score and top features",
+                    ("rule set", "planner", "target", "exp", "held-out score", "baseline",
+                     "train/test rows", "entropy (nats)", "top 5 features"), tuple(rows),
+                    ("Baseline: the majority class share of the held-out rows "
+                     "(classification) or 0 (R^2 of a constant). Features: the weights and "
+                     "every per-round feature of every round, racebound's names "
+                     "(1 = attacker).",
+                     "Paper: " + " ".join(paper.FINDINGS))))
+    drawn = [e for e in exps if not e.skipped]
+    bar = Progress(2 * len(drawn) + 1, "race-level figures")
+    for e in drawn:
+        rep.figure(f"top features, {e.rules} / {e.planner} / {e.target}, experiment "
+                   f"{e.experiment}", figures.top_features(e))
+        bar.update()
+        rep.figure(f"9x9 cost-entry importance (log scale), {e.rules} / {e.planner} / "
+                   f"{e.target}", figures.heatmaps(e))
+        bar.update()
+    for target in dict.fromkeys(e.target for e in exps):
+        group = [e for e in exps if e.target == target and not e.skipped and e.by_round]
+        if group:
+            rep.figure(f"importance by round, target {target}", figures.by_round(group))
+    bar.update()
+    bar.close()
+    return races, results
+
+
+def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: bool,
+                     protocol: SelectionProtocol, log: Callable[[str], None]
+                     ) -> list[PipelineResult]:
+    """The attacker's action explained by every surrogate pipeline, per rule set, planner
+    and experiment: entropy beside each surrogate's validated accuracy."""
+    from .. import figures
+    from ..surrogates import PIPELINES, as_explanation
+
+    results = action_explanations(run, races, explain=explain, protocol=protocol, log=log)
+    if not results:
+        return []
+    rep.heading("Explanations of the attacker's action: three surrogate pipelines")
+    rep.text("Each pipeline explains the attacker's chosen action per round. as-published "
+             "is the authors' pipeline (AUTHORS_RULES.md section 5): the authors' feature "
+             "table (their 1 = defender, 2 = attacker; states in screen pixels), regression "
+             "on the action index, z-scored inputs, model selection by cross-validated "
+             "RMSE, then tree SHAP evaluated on the raw, unscaled rows the model never saw "
+             "and the last column dropped. as-published-fixed explains the same model on "
+             "the z-scored inputs it was trained on, every column kept. racebound is "
+             "racebound's own surrogate: a classifier on racebound's features, scored on "
+             "held-out races. Selection: " + protocol.describe() + ".")
+    rows = []
+    for r in results:
+        paper_value = (paper.ENTROPY.get((r.planner, r.experiment))
+                       if r.pipeline == "as-published" and r.rules == "authors" else None)
+        rows.append((r.rules, r.planner, str(r.experiment), r.pipeline,
+                     r.skipped and "skipped" or r.model,
+                     "–" if r.skipped else f"{r.score_name} {r.cv_score:.3f}",
+                     fmt(r.explained_r2, 3), fmt(r.entropy, 3), fmt(paper_value, 3)))
+    rep.table(Table("SHAP feature-importance entropy, target: the attacker's action (nats)",
+                    ("rule set", "planner", "experiment", "pipeline", "model",
+                     "validated score", "R^2 on the inputs SHAP explained", "entropy (nats)",
+                     "paper (nats)"), tuple(rows),
+                    ("Experiment 1: centerline spawns (close_tail, far_tail); experiment 2: "
+                     "all four spawns.",
+                     "Validated score: for the authors' model the cross-validated R^2 of the "
+                     "selected regressor (rows of a race may fall in different folds, as in "
+                     "the authors' shuffled folds); for racebound the accuracy on held-out "
+                     "races. R^2 on the inputs SHAP explained: the fitted model scored on the "
+                     "very rows SHAP was given (raw rows for as-published).",
+                     "The paper's figure stands beside the as-published rows of the authors "
+                     "rule set only: that is the one comparable reading.")))
+    top_rows = tuple((r.rules, r.planner, str(r.experiment), r.pipeline,
+                      r.skipped or ", ".join(n for n, _ in r.top(5)),
+                      r.dropped or "–") for r in results)
+    rep.table(Table("Top 5 features per pipeline (by mean |SHAP|; each named by its car)",
+                    ("rule set", "planner", "experiment", "pipeline", "top 5 features",
+                     "column dropped"), top_rows))
+    for name in PIPELINES:
+        mine = [r for r in results if r.pipeline == name and not r.skipped]
+        if mine:
+            rep.text(f"Top features, {name}: " + "; ".join(
+                f"{r.rules}/{r.planner}/exp{r.experiment}: "
+                + ", ".join(n for n, _ in r.top(3)) for r in mine) + ".")
+    drawn = [r for r in results if not r.skipped and r.experiment == 2]
+    bar = Progress(len(drawn) + 1, "action figures")
+    for r in drawn:
+        rep.figure(f"top features, {r.pipeline}, {r.rules} / {r.planner}, experiment 2",
+                   figures.top_features(as_explanation(r), title=(
+                       f"{r.pipeline}: {r.rules} / {r.planner} (experiment 2)")))
+        bar.update()
+    group = [as_explanation(r) for r in results
+             if r.pipeline == "racebound" and not r.skipped and r.by_round]
+    if group:
+        rep.figure("importance by round, target action (racebound pipeline)",
+                   figures.by_round(group))
+    bar.update()
+    bar.close()
+    return results
+
+
+def _overlay(view: ExplorationView, races: pd.DataFrame | None
+             ) -> tuple[np.ndarray, np.ndarray] | None:
+    if races is None or not view.replayable:
+        return None
+    sub = races[(races["scenario"].astype(str) == view.scenario)
+                & (races["planner"].astype(str) == view.planner)]
+    if sub.empty:
+        return None
+    cols = sorted(c for c in sub.columns if c.startswith("theta"))
+    if len(cols) != view.domain.dims:
+        return None
+    pts = view.domain.from_weights(sub[cols].to_numpy(float))
+    return pts, sub[f"success_{view.metric}"].to_numpy(bool)
+
+
+def exploration_sections(rep: Report, views: Sequence[ExplorationView],
+                          races: pd.DataFrame | None, edge_cases: int,
+                          log: Callable[[str], None],
+                          checks: Mapping[tuple[str, str, str, str], Any] | None = None
+                          ) -> None:
+    from .. import figures
+
+    if not views:
+        return
+    rep.heading("Boundary explorations")
+    rows = []
+    for v in views:
+        gs = v.global_search_share()
+        phases = {p: v.phases.count(p) for p in dict.fromkeys(v.phases)}
+        rows.append((v.name, v.source, v.scenario or "?", v.planner or "?", v.metric or "?",
+                     str(len(v.points)), " ".join(f"{k}:{n}" for k, n in phases.items()) or "–",
+                     str(int(v.classes.sum())) if len(v.classes) else "–",
+                     str(len(v.boundary_points)), fmt(v.volume_reported, 3),
+                     fmt(v.volume_from_boundary(), 3), fmt(v.volume_from_samples(), 3),
+                     f"{gs[0]:.3f} (n={gs[1]})" if gs else "–"))
+    rep.table(Table("What each exploration contains",
+                    ("exploration", "source", "scenario", "planner", "metric", "samples",
+                     "by phase", "successes", "boundary pts", "volume stated",
+                     "volume from boundary", "volume from samples (1-NN)",
+                     "success share of GS samples"), tuple(rows),
+                    ("Volume from boundary: the SEMBAS estimate re-computed from the "
+                     "halfspaces (1000 seeded points, k = 1). From samples: share of 1000 "
+                     "uniform points whose nearest classified sample is a success. GS "
+                     "samples are uniform draws, so their success share is an unbiased but "
+                     "small-sample estimate.",
+                     "Sample logs have no surface vectors: their boundary points are the "
+                     "boundary-exploration successes.")))
+    for table in table_two(views, checks):
+        rep.table(table)
+    for v in views:
+        rep.figure(f"boundary view: {v.name}", figures.boundary_view(v, _overlay(v, races)))
+        if v.dims == 3:
+            rep.interactive_figure(f"weight space of {v.name}: samples, boundary points "
+                                   "and surface normals", figures.boundary_view_3d(v))
+        if not v.replayable or edge_cases <= 0:
+            continue
+        for k, pair in enumerate(edge_pairs(v.points, v.classes, edge_cases), start=1):
+            ok, bad = replay(v, pair.success), replay(v, pair.failure)
+            metric = v.metric or "pass"
+            agree = ok.classification(metric) and not bad.classification(metric)
+            rep.figure(f"edge case {k} of {v.name}: samples {pair.distance:.4f} apart "
+                       f"(normalised){'' if agree else '; replay disagrees with the log'}",
+                       figures.edge_case(f"{v.name}: edge case {k}", ok, bad, metric))
+            log(f"edge case {k} of {v.name} replayed")
+
+
+def boundary_sample_sections(rep: Report, store: str, log: Callable[[str], None]) -> None:
+    from .. import figures
+    from ..boundary_explain import explain_store
+
+    from server.errors import ServerError
+
+    try:
+        found = explain_store(store)
+    except (ServerError, AnalysisError) as exc:  # reported, not fatal
+        rep.heading("Boundary samples explained")
+        rep.text(f"The sample log {store} could not be read: {exc}")
+        return
+    if not found:
+        return
+    rep.heading("Boundary samples explained")
+    rep.text(f"From the sample log {store}: for each exploration, the samples of its "
+             "boundary stages (surface search and boundary exploration), classified by the "
+             "exploration's own outcome. One surrogate sees only the weights; the other "
+             "also sees the per-round features of the rounds every sample ran.")
+    rows = []
+    for b in found:
+        w, f = b.weights, b.features
+        rows.append((b.exploration, b.metric, str(b.samples), str(b.successes),
+                     "skipped: " + w.skipped if w.skipped else f"{w.score:.3f}",
+                     ", ".join(n for n, _ in w.top(3)),
+                     "–" if f is None else ("skipped" if f.skipped else f"{f.score:.3f}"),
+                     str(b.rounds), "–" if f is None or f.skipped else
+                     ", ".join(n for n, _ in f.top(5))))
+    rep.table(Table("What separates success from failure near each boundary",
+                    ("exploration", "outcome", "samples", "successes",
+                     "accuracy (weights)", "weights by importance",
+                     "accuracy (+ features)", "rounds", "top features"), tuple(rows),
+                    ("Accuracy on held-out samples; the boundary samples sit on both sides "
+                     "of the boundary within one jump distance, so this is the hard case.",)))
+    for b in found:
+        f = b.features if b.features is not None and not b.features.skipped else None
+        if f is not None:
+            rep.figure(f"boundary samples of {b.exploration}: top features",
+                       figures.top_features(f, title=f"{b.exploration}: {b.metric} near "
+                                                     "the boundary"))
+        log(f"boundary samples of {b.exploration} explained")
