@@ -40,7 +40,7 @@ import pyarrow as pa
 
 import sim
 from sim import DEFAULT_CONFIG, RaceResult, run_race
-from planners import get_cost_structure
+from planners import PlannerError, get_cost_structure
 
 from .errors import AnalysisError, RunDirError
 from .progress import Progress
@@ -125,7 +125,7 @@ class GridSpec:
                                 f"{', '.join(sim.SCENARIOS)}")
         try:
             g = get_cost_structure(self.cost_structure).g
-        except Exception as exc:  # planners raises its own tree; report it as ours
+        except PlannerError as exc:  # an unknown name: a grid spec error
             raise AnalysisError(str(exc)) from None
         if g != len(self.thetas):
             raise AnalysisError(f"cost structure {self.cost_structure!r} has {g} objectives "

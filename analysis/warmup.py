@@ -36,6 +36,8 @@ def start_race_processes() -> bool:
             forkserver.ensure_running()
         finally:
             signal.signal(signal.SIGINT, previous)
-    except Exception:  # the pool will start it (and report a failure) itself
+    # Deliberately broad: warming up is an optimisation; whatever failed, the pool
+    # starts the fork server itself and reports a failure there.
+    except Exception:
         return False
     return True

@@ -146,7 +146,7 @@ def start_local_postgres(root: str | os.PathLike[str] | None = None, *, port: in
             if out.returncode != 0:
                 raise LocalPostgresError(f"initdb failed in {pg.data_dir}: "
                                          f"{(out.stderr or out.stdout).strip()[-800:]}")
-        for attempt in range(attempts):
+        for _attempt in range(attempts):
             pg.port = port or free_port()
             options = (f"-p {pg.port} -k {base} -c listen_addresses=127.0.0.1 "
                        f"-c max_connections=200 -c fsync={'on' if fsync else 'off'}")

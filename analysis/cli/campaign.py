@@ -43,10 +43,9 @@ def run(args: argparse.Namespace) -> int:
     import sim
     from sembas_client.remote import RemoteError
 
-    from ..campaign import CAMPAIGN_DIR, campaign_specs, campaign_tables_text, run_campaign
-    from ..campaign import run_checks
+    from ..campaign import campaign_specs, campaign_tables_text, run_campaign, run_checks
     from ..explore import check_spec
-    from ..rundir import RunDir
+    from ..rundir import CAMPAIGN_DIR, RunDir
 
     template = spec_of(args)
     specs = campaign_specs(args.scenarios or tuple(sim.SCENARIOS), args.planners,

@@ -178,7 +178,7 @@ async def _session(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
 def _as_async(classifier: BridgeClassifier, timeout: float | None
               ) -> Callable[[FloatArray], Awaitable[bool]]:
     is_async = inspect.iscoroutinefunction(classifier) or inspect.iscoroutinefunction(
-        getattr(classifier, "__call__", None))
+        type(classifier).__call__)  # an object whose __call__ is a coroutine function
 
     async def call(point: FloatArray) -> bool:
         try:
