@@ -20,6 +20,8 @@ from sembas_client.formats import SampleLogBlock, SembasResult
 from sembas_client.record import ExplorationRecord
 from sembas_client.volume import Envelope, estimate_volume, volume_points
 
+from .errors import InvalidInputError
+
 _DESCRIPTION = re.compile(r"Is Vector Cost:\s*(?P<vec>[01]).*?Metric:\s*(?P<metric>.*?)"
                           r",\s*Scenario:\s*(?P<scenario>\w+)", re.IGNORECASE | re.DOTALL)
 
@@ -240,7 +242,7 @@ def replay(view: ExplorationView, point: np.ndarray, cost_structure: str = "radi
            ) -> Replay:
     """Re-simulate the race at normalised ``point`` of a replayable view."""
     if not view.replayable:
-        raise ValueError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
+        raise InvalidInputError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
     weights = tuple(float(w) for w in view.domain.to_weights(np.asarray(point)))
     result = sim.run_race(view.scenario, view.planner, weights, cost_structure,  # type: ignore[arg-type]
                           rules=view.rules or "corrected")

@@ -11,6 +11,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from .errors import InvalidInputError
 from .features import parse_feature_name
 
 
@@ -29,7 +30,7 @@ def mean_abs_shap(values: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
         return np.abs(arr).mean(axis=0)
     if arr.ndim == 3:
         return np.abs(arr).mean(axis=(0, 2))
-    raise ValueError(f"SHAP values must have 2 or 3 dimensions, got shape {arr.shape}")
+    raise InvalidInputError(f"SHAP values must have 2 or 3 dimensions, got shape {arr.shape}")
 
 
 def row_abs_shap(values: np.ndarray | Sequence[np.ndarray]) -> np.ndarray:
@@ -45,10 +46,10 @@ def normalise(importance: np.ndarray) -> np.ndarray:
     """A probability distribution proportional to ``importance`` (>= 0, not all 0)."""
     imp = np.asarray(importance, dtype=float)
     if imp.ndim != 1 or (imp < 0).any() or not np.isfinite(imp).all():
-        raise ValueError("importances must be a finite, non-negative vector")
+        raise InvalidInputError("importances must be a finite, non-negative vector")
     total = imp.sum()
     if total <= 0:
-        raise ValueError("importances are all zero; the distribution is undefined")
+        raise InvalidInputError("importances are all zero; the distribution is undefined")
     return imp / total
 
 
@@ -139,9 +140,9 @@ def authors_aggregation(names: Sequence[str], mean_abs: np.ndarray, *, drop_last
     order. Entropy then comes from :func:`shannon_entropy` of what is returned."""
     values = np.asarray(mean_abs, dtype=float)
     if values.ndim != 1 or len(values) != len(names):
-        raise ValueError(f"{len(names)} names for importances of shape {values.shape}")
+        raise InvalidInputError(f"{len(names)} names for importances of shape {values.shape}")
     if drop_last:
         if len(names) < 2:
-            raise ValueError("dropping the last column needs at least two features")
+            raise InvalidInputError("dropping the last column needs at least two features")
         return tuple(names[:-1]), values[:-1].copy()
     return tuple(names), values.copy()

@@ -23,6 +23,8 @@ import numpy as np
 
 from sembas_client.domain import Domain
 
+from .errors import InvalidInputError
+
 
 @dataclass(frozen=True)
 class VolumeCheck:
@@ -45,7 +47,7 @@ def binomial_check(successes: int, samples: int, z: float = 1.96) -> VolumeCheck
     """Share and Wilson score interval (sound at shares of 0 or 1, unlike the normal
     approximation, which collapses to a point there)."""
     if samples < 1 or not 0 <= successes <= samples:
-        raise ValueError(f"need 0 <= successes <= samples and samples >= 1, got "
+        raise InvalidInputError(f"need 0 <= successes <= samples and samples >= 1, got "
                          f"{successes}/{samples}")
     p, n = successes / samples, samples
     centre = (p + z * z / (2 * n)) / (1 + z * z / n)

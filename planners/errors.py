@@ -7,6 +7,10 @@ class PlannerError(Exception):
     """Base class of every error raised by :mod:`planners`."""
 
 
+class ConfigError(PlannerError, ValueError):
+    """A planner's or track's configuration is invalid (the message says which)."""
+
+
 class InvalidGameError(PlannerError, ValueError):
     """Arrays handed to a planner or cost function have the wrong shape or values."""
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError
+from .errors import ConfigError, InvalidInputError
 from .structs import FloatArray
 
 
@@ -76,7 +76,7 @@ class Domain:
 
     def _check(self, arr: FloatArray) -> None:
         if arr.ndim == 0 or arr.shape[-1] != self.dims:
-            raise ValueError(f"expected points with {self.dims} coordinates, got shape "
+            raise InvalidInputError(f"expected points with {self.dims} coordinates, got shape "
                              f"{arr.shape}")
 
     def to_json(self) -> dict[str, Any]:

@@ -2,7 +2,9 @@
 
 Every error raised on purpose by this package derives from :class:`SembasError`.
 Recoverable exploration errors (:class:`BoundaryLost`, :class:`OutOfDomain`)
-abandon one adherence path; the explorer catches them and continues.
+abandon one adherence path; the explorer catches them and continues. Calling an object
+out of turn (``observe()`` with no pending sample, a second answer to one request) is a
+bug in the caller and raises ``RuntimeError`` as Python's own objects do.
 """
 
 from __future__ import annotations
@@ -22,6 +24,11 @@ class ConfigError(SembasError, ValueError):
         self.value = value
         self.reason = reason
         super().__init__(f"invalid {field}={value!r}: {reason}")
+
+
+class InvalidInputError(SembasError, ValueError):
+    """An argument outside its domain: a point of the wrong dimension, a zero vector, an
+    unknown sampler or shape name, a limit out of range (the message says which)."""
 
 
 class ExplorationError(SembasError):

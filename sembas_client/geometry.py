@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .errors import InvalidInputError
 from .structs import FloatArray
 
 _EPS = 1e-12
@@ -19,7 +20,7 @@ def normalize(v: FloatArray) -> FloatArray:
     """Unit vector along `v`; raises ValueError for a (near) zero vector."""
     norm = float(np.linalg.norm(v))
     if norm < _EPS:
-        raise ValueError("cannot normalise a zero vector")
+        raise InvalidInputError("cannot normalise a zero vector")
     return np.asarray(v, dtype=np.float64) / norm
 
 

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .errors import InvalidInputError
 from .structs import BoundaryPair, FloatArray, OutOfMode, WithinMode, as_point
 
 
@@ -35,7 +36,7 @@ def global_sample_points(dims: int, count: int, sampler: str, seed: int,
             warnings.simplefilter("ignore")
             tail = engine.random(rest)
     else:
-        raise ValueError(f"unknown global sampler {sampler!r}")
+        raise InvalidInputError(f"unknown global sampler {sampler!r}")
     return np.vstack([head, tail])
 
 

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InvalidInputError
 from .structs import FloatArray
 
 
@@ -83,4 +84,4 @@ def make_shape(name: str, dims: int = 3) -> Sphere | Box | Union:
         c1 = (0.35,) + (0.5,) * (dims - 1)
         c2 = (0.65,) + (0.5,) * (dims - 1)
         return Union((Sphere(dims, 0.2, c1), Sphere(dims, 0.2, c2)))
-    raise ValueError(f"unknown shape {name!r} (sphere, cube, spheres)")
+    raise InvalidInputError(f"unknown shape {name!r} (sphere, cube, spheres)")

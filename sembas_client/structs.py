@@ -8,6 +8,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numpy.typing import NDArray
 
+from .errors import InvalidInputError
+
 FloatArray = NDArray[np.float64]
 
 
@@ -15,7 +17,7 @@ def as_point(values: object, dims: int | None = None, what: str = "point") -> Fl
     """Return `values` as a read-only float64 vector (copy), checking its length."""
     arr = np.array(values, dtype=np.float64).reshape(-1)
     if dims is not None and arr.shape[0] != dims:
-        raise ValueError(f"{what} has {arr.shape[0]} coordinates, expected {dims}")
+        raise InvalidInputError(f"{what} has {arr.shape[0]} coordinates, expected {dims}")
     arr.setflags(write=False)
     return arr
 

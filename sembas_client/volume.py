@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .errors import InvalidInputError
 from .structs import FloatArray, Halfspace
 
 VOLUME_STREAM = 1
@@ -107,8 +108,8 @@ def compare_envelopes(a: Envelope, b: Envelope, samples: int = 1000, seed: int =
 
 def _shared_points(envelopes: Sequence[Envelope], samples: int, seed: int) -> FloatArray:
     if not envelopes:
-        raise ValueError("need at least one envelope")
+        raise InvalidInputError("need at least one envelope")
     dims = {e.dims for e in envelopes}
     if len(dims) != 1:
-        raise ValueError(f"envelopes have different dimensions: {sorted(dims)}")
+        raise InvalidInputError(f"envelopes have different dimensions: {sorted(dims)}")
     return volume_points(dims.pop(), samples, seed)

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from analysis import importance as imp
-from analysis.errors import AnalysisError
+from analysis.errors import AnalysisError, InvalidInputError
 from analysis.explain import (Explanation, SurrogateSettings, entropy_values, explain_run,
                               fit_and_explain, load_explanations, save_explanations)
 from analysis.grid import GridSpec, run_grid
@@ -23,9 +23,9 @@ def test_entropy_of_known_distributions():
     assert imp.shannon_entropy(np.array([2.0, 2.0, 0.0])) == pytest.approx(math.log(2))
     p = np.array([0.5, 0.25, 0.25])
     assert imp.shannon_entropy(p * 10) == pytest.approx(1.5 * math.log(2))
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidInputError):
         imp.shannon_entropy(np.zeros(3))
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidInputError):
         imp.shannon_entropy(np.array([1.0, -1.0]))
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from analysis import importance as imp
-from analysis.errors import AnalysisError
+from analysis.errors import AnalysisError, InvalidInputError
 from analysis.features import (AUTHORS_CENTRE_PX, RoundTable, authors_feature_names,
                                authors_round_table)
 from analysis.surrogates import PIPELINES, SelectionProtocol
@@ -35,7 +35,7 @@ def test_entropy_normalisation_and_dropped_column_against_hand_computed_values()
                                       drop_last=True)
     assert imp.shannon_entropy(rest) == pytest.approx(-(0.25 * math.log(0.25)
                                                         + 0.75 * math.log(0.75)))
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidInputError):
         imp.authors_aggregation(("a",), np.array([1.0]), drop_last=True)
 
 

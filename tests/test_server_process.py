@@ -54,11 +54,9 @@ def test_sigterm_to_the_whole_process_group_drains_every_race(tmp_path: Path) ->
                                                  features=True, no_cache=True)))
             replies = [json.loads(await asyncio.wait_for(ws.recv(), 30))]
             os.killpg(proc.pid, signal.SIGTERM)  # as systemd / timeout(1) do
-            try:
-                while len(replies) < n:
-                    replies.append(json.loads(await asyncio.wait_for(ws.recv(), 30)))
-            except Exception:
-                pass
+            # every accepted request is answered before the server closes the connection
+            while len(replies) < n:
+                replies.append(json.loads(await asyncio.wait_for(ws.recv(), 30)))
             return replies
     try:
         replies = asyncio.run(asyncio.wait_for(main(), 120))

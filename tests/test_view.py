@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from analysis.view.app import Viewer
-from analysis.view.errors import StoreUnavailable
+from analysis.errors import StoreUnavailable
 from analysis.view.model import MAX_DRAWN
 from analysis.view.source import open_source
 from analysis.view.synthetic import synthetic_samples

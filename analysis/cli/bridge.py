@@ -77,10 +77,7 @@ def run(args: argparse.Namespace) -> int:
             if remote is not None:
                 await remote.close()
 
-    try:
-        result = asyncio.run(session())
-    except ValueError as exc:
-        raise UsageError(str(exc)) from None
+    result = asyncio.run(session())
     explorations = getattr(result.record, "explorations", ())
     print(f"bridge ended: {result.reason.value}: {result.message}")
     print(f"  samples {count}, explorations {len(explorations)}")

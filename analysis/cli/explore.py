@@ -9,7 +9,6 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from . import UsageError
 from .args import positive_int, token
 
 # Each option is defined once, in one of these groups; a command takes the groups it
@@ -98,17 +97,14 @@ def spec_of(args: argparse.Namespace) -> Any:
     from ..explore import ExplorationSpec, check_spec
 
     d = ExplorerConfig()
-    try:
-        config = ExplorerConfig.with_lookahead(
-            getattr(args, "lookahead", 1),
-            max_global_samples=getattr(args, "max_gs", d.max_global_samples),
-            boundary_points=getattr(args, "boundary_points", d.boundary_points),
-            jump_distance=getattr(args, "jump_distance", d.jump_distance),
-            seed=getattr(args, "seed", d.seed),
-            global_sampler=getattr(args, "sampler", d.global_sampler),
-            max_samples=getattr(args, "max_samples", None))
-    except ValueError as exc:  # sembas_client's ConfigError is one too
-        raise UsageError(str(exc)) from None
+    config = ExplorerConfig.with_lookahead(
+        getattr(args, "lookahead", 1),
+        max_global_samples=getattr(args, "max_gs", d.max_global_samples),
+        boundary_points=getattr(args, "boundary_points", d.boundary_points),
+        jump_distance=getattr(args, "jump_distance", d.jump_distance),
+        seed=getattr(args, "seed", d.seed),
+        global_sampler=getattr(args, "sampler", d.global_sampler),
+        max_samples=getattr(args, "max_samples", None))
     spec = ExplorationSpec(getattr(args, "scenario", "inside_edge"),
                            getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
                            args.solver, args.cost_structure, config,

@@ -19,7 +19,7 @@ from pathlib import Path
 from typing import Any, Callable, Mapping
 
 from . import figures
-from .errors import BadRequest, StoreUnavailable, Unauthorized, UnknownSample, ViewError
+from ..errors import BadRequest, StoreUnavailable, Unauthorized, UnknownSample, ViewError
 from .model import FILTERS, ViewModel
 from .replay import (feature_differences, first_divergence, run_logged_race, trace_race)
 from .source import RULES_WHEN_ABSENT, RunDirRecords, StoreSource, open_source

@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import figures
-from .errors import BadRequest, UnknownExploration
+from ..errors import BadRequest, UnknownExploration
 from .source import RULES_WHEN_ABSENT, RecordFile, Rows
 
 #: Most samples drawn per exploration view (3D and 2D); the rest are counted, not drawn.

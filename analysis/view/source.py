@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from .errors import StoreUnavailable
+from ..errors import StoreUnavailable
 
 #: The columns the viewer reads (never the feature blobs in bulk).
 LIGHT_COLUMNS = ("id", "created_at", "exploration", "phase", "scenario", "planner", "solver",

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from ..domain import Domain
+from ..errors import InvalidInputError
 from ..io import write_json_atomic
 from ..structs import FloatArray
 from .protocol import (
@@ -50,11 +51,11 @@ class BridgeLimits:
     def __post_init__(self) -> None:
         for name in ("connect_timeout_s", "read_timeout_s", "close_timeout_s"):
             if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0 seconds")
+                raise InvalidInputError(f"{name} must be > 0 seconds")
         if self.classify_timeout_s is not None and not self.classify_timeout_s > 0:
-            raise ValueError("classify_timeout_s must be > 0 seconds or None")
+            raise InvalidInputError("classify_timeout_s must be > 0 seconds or None")
         if self.max_line_bytes < 8:
-            raise ValueError("max_line_bytes must be >= 8")
+            raise InvalidInputError("max_line_bytes must be >= 8")
 
 
 @dataclass(frozen=True, eq=False)
@@ -93,7 +94,7 @@ async def run_bridge(host: str, port: int, dims: int, classifier: BridgeClassifi
     limits = limits or BridgeLimits()
     domain = domain or Domain.default_for(dims)
     if domain.dims != dims:
-        raise ValueError(f"domain has {domain.dims} dimensions, dims is {dims}")
+        raise InvalidInputError(f"domain has {domain.dims} dimensions, dims is {dims}")
     protocol = SembasProtocol(dims, mode, limits.max_line_bytes)
     recorder = BridgeRecorder()
     classify = _as_async(classifier, limits.classify_timeout_s)

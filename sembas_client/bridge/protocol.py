@@ -22,6 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InvalidInputError
 from ..structs import FloatArray
 
 END_LINE = b"END\n"
@@ -101,7 +102,7 @@ class SembasProtocol:
     def __init__(self, dims: int, mode: BridgeMode | str = BridgeMode.PLAIN,
                  max_line_bytes: int = 256) -> None:
         if not isinstance(dims, int) or dims < 1:
-            raise ValueError(f"dims must be a positive integer, got {dims!r}")
+            raise InvalidInputError(f"dims must be a positive integer, got {dims!r}")
         self.dims = dims
         self.mode = BridgeMode(mode)
         self.max_line_bytes = max_line_bytes
