@@ -90,7 +90,7 @@ def _rule_sets() -> Sequence[str]:
 
 
 def _metrics() -> Sequence[str]:
-    from sim.race import METRICS
+    from sim.wire import METRICS
 
     return METRICS
 
@@ -106,13 +106,15 @@ def names(kind: str, known: Sequence[str] | None = None
     one of ``known`` (default: the catalog's)."""
 
     def parse(text: str) -> tuple[str, ...]:
+        from sim.errors import unknown_name
+
         chosen = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
         allowed = tuple(known if known is not None else CATALOGS[kind]())
-        bad = [x for x in chosen if x not in allowed]
-        if bad or not chosen:
-            raise argparse.ArgumentTypeError(
-                f"unknown {kind} {', '.join(map(repr, bad)) or '(none given)'}; "
-                f"known: {', '.join(allowed)}")
+        if not chosen:
+            raise argparse.ArgumentTypeError(f"expected at least one {kind}")
+        for name in chosen:
+            if name not in allowed:
+                raise argparse.ArgumentTypeError(unknown_name(kind, name, allowed))
         return chosen
 
     parse.__name__ = f"{kind} names"  # what argparse calls the type in its messages

@@ -20,7 +20,7 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
     options. Without ``choose_case`` the scenario, planner and metric are left to the
     caller (a campaign runs every one)."""
     if choose_case:
-        from sim.race import METRICS
+        from sim.wire import METRICS
 
         p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
         p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")

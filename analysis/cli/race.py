@@ -37,7 +37,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def print_catalogs() -> None:
     from planners import COST_STRUCTURES, SOLVERS, planner_names
-    from sim.race import METRICS
+    from sim.wire import METRICS
     from sim.rules import RULE_SETS
     from sim.scenarios import SCENARIOS
 
