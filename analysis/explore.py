@@ -305,21 +305,16 @@ def check_spec(spec: ExplorationSpec) -> None:
     """Reject unknown names before any server starts (one clear line)."""
     import planners
     import sim
+    from sim.errors import unknown_name
 
-    if spec.scenario not in sim.SCENARIOS:
-        raise AnalysisError(f"unknown scenario {spec.scenario!r}; known: {', '.join(sim.SCENARIOS)}")
-    if spec.planner not in planners.planner_names():
-        raise AnalysisError(f"unknown planner {spec.planner!r}; known: "
-                            f"{', '.join(planners.planner_names())}")
-    solvers = planners.SOLVERS.get(spec.planner, ())
-    if spec.solver is not None and spec.solver not in solvers:
-        raise AnalysisError(f"unknown solver {spec.solver!r} for planner {spec.planner!r}; "
-                            f"known: {', '.join(solvers)}")
-    if spec.rules not in sim.RULE_SETS:
-        raise AnalysisError(f"unknown rule set {spec.rules!r}; known: {', '.join(sim.RULE_SETS)}")
-    if spec.cost_structure not in planners.COST_STRUCTURES:
-        raise AnalysisError(f"unknown cost structure {spec.cost_structure!r}; known: "
-                            f"{', '.join(planners.COST_STRUCTURES)}")
+    for kind, name, known in (
+            ("scenario", spec.scenario, tuple(sim.SCENARIOS)),
+            ("planner", spec.planner, planners.planner_names()),
+            ("solver", spec.solver, planners.SOLVERS.get(spec.planner, ())),
+            ("rule set", spec.rules, tuple(sim.RULE_SETS)),
+            ("cost structure", spec.cost_structure, tuple(planners.COST_STRUCTURES))):
+        if name not in known and not (kind == "solver" and name is None):
+            raise AnalysisError(unknown_name(kind, name, known))
     if planners.COST_STRUCTURES[spec.cost_structure].g != spec.domain.dims:
         raise AnalysisError(f"cost structure {spec.cost_structure!r} has "
                             f"{planners.COST_STRUCTURES[spec.cost_structure].g} objectives; the "

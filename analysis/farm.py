@@ -55,7 +55,7 @@ class FarmServer:
     @property
     def health_url(self) -> str:
         assert self.url is not None
-        return self.url.replace("ws://", "http://", 1).rsplit("/", 1)[0] + "/healthz"
+        return health_url(self.url)
 
 
 def _follow(server: FarmServer, stream: IO[bytes]) -> None:
@@ -73,10 +73,15 @@ def _follow(server: FarmServer, stream: IO[bytes]) -> None:
     server.listening.set()  # EOF: the child died; whoever waits finds url None
 
 
-def healthy(health_url: str, timeout_s: float = 2.0) -> bool:
+def health_url(ws_url: str) -> str:
+    """The ``/healthz`` URL of the server behind a websocket URL."""
+    return ws_url.replace("ws://", "http://", 1).rsplit("/", 1)[0] + "/healthz"
+
+
+def healthy(url: str, timeout_s: float = 2.0) -> bool:
     """Whether ``GET /healthz`` answers 200."""
     try:
-        with urllib.request.urlopen(health_url, timeout=timeout_s) as reply:
+        with urllib.request.urlopen(url, timeout=timeout_s) as reply:
             return int(reply.status) == 200
     except (OSError, urllib.error.URLError, ValueError):
         return False
@@ -232,8 +237,7 @@ def discover(urls: Sequence[str], dns: str | None, expect: int, timeout_s: float
     deadline = time.monotonic() + timeout_s
     while True:
         found = list(dict.fromkeys([*urls, *(resolve_servers(dns) if dns else [])]))
-        live = [u for u in found if healthy(u.replace("ws://", "http://", 1)
-                                            .rsplit("/", 1)[0] + "/healthz")]
+        live = [u for u in found if healthy(health_url(u))]
         if len(live) >= max(expect, 1) or time.monotonic() >= deadline:
             break
         time.sleep(0.5)  # waiting for replicas to come up, bounded by the deadline

@@ -1,7 +1,7 @@
 """Argument types and options shared by the commands, each defined once.
 
-Importing this module loads argparse only: the catalogs a type checks against are
-imported when a value is parsed.
+Importing this module is cheap (``sim`` loads its names on first use): what a type
+checks against is loaded when a value is parsed.
 """
 
 from __future__ import annotations
@@ -10,6 +10,8 @@ import argparse
 import os
 from collections.abc import Callable, Sequence
 from typing import Any
+
+import sim
 
 from . import UsageError
 
@@ -31,27 +33,19 @@ def check_port(args: argparse.Namespace) -> None:
         raise UsageError("--port must be in 0..65535")
 
 
-def _numbers(text: str) -> tuple[float, ...]:
+def _numbers(text: str, what: str) -> tuple[float, ...]:
     try:
-        values = tuple(float(p) for p in text.split(",") if p.strip())
+        return tuple(float(p) for p in text.split(","))
     except ValueError:
-        values = ()
-    if not values:
-        raise argparse.ArgumentTypeError(f"expected comma-separated numbers, got {text!r}")
-    return values
+        raise argparse.ArgumentTypeError(
+            f"{what} must be comma-separated numbers, got {text!r}") from None
 
 
 def weights(text: str) -> tuple[float, ...]:
     """``"1,0.25,0.25"`` -> (1.0, 0.25, 0.25): one weight vector, each weight within
     :data:`sim.WEIGHT_BOUNDS` (the server's rule too)."""
-    from sim.config import WEIGHT_BOUNDS, weight_bounds_error
-
-    try:
-        values = tuple(float(p) for p in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"weights must be comma-separated numbers, got {text!r}") from None
-    problem = weight_bounds_error(values, WEIGHT_BOUNDS)
+    values = _numbers(text, "weights")
+    problem = sim.weight_bounds_error(values, sim.WEIGHT_BOUNDS)
     if problem is not None:
         raise argparse.ArgumentTypeError(problem)
     return values
@@ -60,44 +54,25 @@ def weights(text: str) -> tuple[float, ...]:
 def weight_values(text: str) -> tuple[float, ...]:
     """``"0,0.5,1"`` -> the values of one weight axis, each within
     :data:`sim.WEIGHT_BOUNDS`."""
-    from sim.config import WEIGHT_BOUNDS, weight_bounds_error
-
-    values = _numbers(text)
+    values = _numbers(text, "the values")
     for v in values:
-        if weight_bounds_error((v,)) is not None:
-            lo, hi = WEIGHT_BOUNDS
+        if sim.weight_bounds_error((v,)) is not None:
+            lo, hi = sim.WEIGHT_BOUNDS
             raise argparse.ArgumentTypeError(
                 f"{v!r} is not a weight in [{lo:g}, {hi:g}] (got {text!r})")
     return values
 
 
-def _scenarios() -> Sequence[str]:
-    import sim
-
-    return tuple(sim.SCENARIOS)
-
-
 def _planners() -> Sequence[str]:
-    import planners
+    import planners  # numpy: only once a planner name is parsed
 
     return planners.planner_names()
 
 
-def _rule_sets() -> Sequence[str]:
-    import sim
-
-    return tuple(sim.RULE_SETS)
-
-
-def _metrics() -> Sequence[str]:
-    from sim.wire import METRICS
-
-    return METRICS
-
-
 #: What a name list may hold: the catalog of each kind of name, read when parsing.
 CATALOGS: dict[str, Callable[[], Sequence[str]]] = {
-    "scenario": _scenarios, "planner": _planners, "rule set": _rule_sets, "metric": _metrics}
+    "scenario": lambda: tuple(sim.SCENARIOS), "planner": _planners,
+    "rule set": lambda: tuple(sim.RULE_SETS), "metric": lambda: sim.METRICS}
 
 
 def names(kind: str, known: Sequence[str] | None = None
@@ -128,19 +103,13 @@ def add_store(p: argparse.ArgumentParser, what: str, **kwargs: Any) -> None:
                    help=f"{what} (SQLite path or postgresql:// URL)", **kwargs)
 
 
-def token_env() -> str:
-    """The environment variable a token comes from when ``--token`` is not given."""
-    from server.app import TOKEN_ENV
-
-    return TOKEN_ENV
-
-
 def add_token(p: argparse.ArgumentParser, what: str) -> None:
     """``--token``: see :func:`token`."""
-    p.add_argument("--token", default=None,
-                   help=f"{what} (default $RACEBOUND_TOKEN)")
+    p.add_argument("--token", default=None, help=f"{what} (default $RACEBOUND_TOKEN)")
 
 
 def token(args: argparse.Namespace) -> str | None:
     """The token of ``--token`` when the command has it, else the environment's."""
-    return getattr(args, "token", None) or os.environ.get(token_env()) or None
+    from server.app import TOKEN_ENV
+
+    return getattr(args, "token", None) or os.environ.get(TOKEN_ENV) or None

@@ -85,17 +85,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     k.set_defaults(func=check_command)
 
 
-def _redact(dsn: str) -> str:
+def up_command(args: argparse.Namespace) -> int:
     from server.store_pg import redact
 
-    return redact(dsn) if "://" in dsn else dsn
-
-
-def up_command(args: argparse.Namespace) -> int:
     from ..farm import Farm
 
-    if args.postgres and args.store is not None:
-        raise UsageError("give --store or --postgres, not both")
     farm = Farm(args.servers, store=args.store, postgres=args.postgres,
                 base_port=args.base_port, workers_per_server=args.workers_per_server,
                 host=args.host, run_dir=Path(args.dir) if args.dir else None,
@@ -117,7 +111,7 @@ def up_command(args: argparse.Namespace) -> int:
             print(f"farm: server {server.index} {server.url} pid {server.process.pid} "
                   f"(log {server.log_path})",
                   flush=True)
-        print(f"farm: store {_redact(str(farm.store))}", flush=True)
+        print(f"farm: store {redact(str(farm.store))}", flush=True)
         print(f"farm: ready {' '.join(urls)}", flush=True)
         print(f"farm: running until stopped: press Ctrl-C here, or run kill -TERM {os.getpid()}",
               flush=True)
@@ -185,6 +179,7 @@ def check_command(args: argparse.Namespace) -> int:
     if args.store:
         from server.errors import ServerError
         from server.store import open_store
+        from server.store_pg import redact
 
         try:
             with open_store(args.store) as store:
@@ -198,7 +193,7 @@ def check_command(args: argparse.Namespace) -> int:
             if missing:
                 problems.append(f"{name}: {len(missing)} of {record.sample_count} recorded "
                                 f"samples not in the store, e.g. weights {missing[0]}")
-        say(f"store {_redact(args.store)}: {total - lost} of {total} recorded samples found "
+        say(f"store {redact(args.store)}: {total - lost} of {total} recorded samples found "
             f"({sum(map(len, rows.values()))} rows for these explorations)")
     for other in args.same_as:
         diffs = differences(load_run(Path(other)), run)

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import add_store, names, positive_int, weight_values
+from .args import add_store, names, positive_int, token, weight_values
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -135,7 +135,7 @@ def server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple[
     if args.workers is not None:
         raise UsageError("--workers is for the local pool; the servers have their own")
     runner = ServerRunner(args.server, args.store, window=args.window,
-                          log_features=features)
+                          log_features=features, token=token(args))
     runner.check_store()
     runner.probe(spec.tasks(), model_fingerprints())
     if features and args.store is None:
