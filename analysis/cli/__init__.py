@@ -142,6 +142,3 @@ def _main(argv: Sequence[str] | None) -> int:
         if not isinstance(exc, (UsageError, *library_errors())):
             raise  # a bug: its traceback is what a report needs
         parser.exit(2, f"racebound {args.command}: error: {exc}\n")
-
-if __name__ == "__main__":
-    sys.exit(main())
