@@ -114,8 +114,9 @@ def own_work_us(n: int = 300) -> dict[str, float]:
 def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], str]:
     log = store.with_suffix(".log")
     with open(log, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "server", "--port", "0", "--workers",
-                                 str(workers), "--store", str(store), "--log-level", "WARNING"],
+        proc = subprocess.Popen([sys.executable, "-m", "analysis", "serve", "--port", "0",
+                                 "--workers", str(workers), "--store", str(store),
+                                 "--log-level", "WARNING"],
                                 stderr=fh, stdout=subprocess.DEVNULL, cwd=ROOT)
     # WARNING level hides the listening line (INFO is noisy): find the port in /proc, then
     # poll /healthz until it says ready (the server listens before its pool is warm).

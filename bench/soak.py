@@ -304,9 +304,9 @@ def main() -> None:
         store, log = Path(tmp) / "soak.sqlite", Path(tmp) / "soak.log"
         with open(log, "wb") as fh:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "server", "--port", "0", "--workers", str(args.workers),
-                 "--store", str(store), "--token", TOKEN], stdout=subprocess.DEVNULL,
-                stderr=fh, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
+                [sys.executable, "-m", "analysis", "serve", "--port", "0", "--workers",
+                 str(args.workers), "--store", str(store), "--token", TOKEN],
+                stdout=subprocess.DEVNULL, stderr=fh, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         try:
             ready = wait_ready(log, proc)
             url, port = ready["url"], int(ready["url"].rsplit(":", 1)[1].split("/")[0])

@@ -159,8 +159,9 @@ def test_subprocess_health_is_503_between_listening_and_ready(tmp_path: Path) ->
 def _serve(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     clean = {k: v for k, v in os.environ.items()
              if k not in ("RACEBOUND_TOKEN", "RACEBOUND_INSECURE")}
-    return subprocess.run([sys.executable, "-m", "server", *args], capture_output=True,
-                          text=True, timeout=60, env={**clean, **(env or {})})
+    return subprocess.run([sys.executable, "-m", "analysis", "serve", *args],
+                          capture_output=True, text=True, timeout=60,
+                          env={**clean, **(env or {})})
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.0.2.1", "example.invalid"])

@@ -105,8 +105,8 @@ def test_describe_lists_rule_sets_with_descriptions(server: ServerThread) -> Non
 
 
 def test_serve_schema_lists_rule_sets() -> None:
-    out = subprocess.run([sys.executable, "-m", "server", "--schema"], capture_output=True,
-                         text=True, timeout=120, check=True)
+    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--schema"],
+                         capture_output=True, text=True, timeout=120, check=True)
     schema = json.loads(out.stdout)
     assert set(schema["rules"]) == set(sim.RULE_SETS)
     assert schema["client"]["run"]["properties"]["rules"]["default"] == "authors"
