@@ -310,7 +310,7 @@ def missing_from_store(record: Any, rows: Sequence[Any], metric: str) -> list[tu
     stored: dict[tuple[float, ...], set[bool]] = {}
     for row in rows:
         stored.setdefault(_weights_key(row.weights), set()).add(
-            bool(getattr(row, f"cls_{metric}")))
+            row.outcome.classifications()[metric])
     missing = []
     for sample in record.samples:
         key = _weights_key(record.domain.to_weights(sample.point))
