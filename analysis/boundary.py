@@ -6,7 +6,6 @@ Points are in the normalised space [0, 1]^N; ``domain`` maps them to weights.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -248,8 +247,3 @@ def replay(view: ExplorationView, point: np.ndarray, cost_structure: str = "radi
                           rules=view.rules or "corrected")
     a, d = executed_paths(result)
     return Replay(weights, result, a, d)
-
-
-def distance_in_weights(view: ExplorationView, pair: EdgePair) -> float:
-    a, b = view.domain.to_weights(pair.success), view.domain.to_weights(pair.failure)
-    return float(math.dist(a.tolist(), b.tolist()))

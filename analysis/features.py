@@ -36,10 +36,6 @@ class FeatureMatrix:
     actions: np.ndarray | None = None
 
 
-def per_round_columns(run: RunDir) -> tuple[str, ...]:
-    return tuple(c for c in run.schema("features").names if c not in FEATURE_ID_COLUMNS)
-
-
 def round_features(run: RunDir, keys: Sequence[str] | None = None) -> FeatureMatrix:
     """One row per (race, round), sorted by race key then round, so that anything fitted
     on it does not depend on the order in which parallel workers finished."""
@@ -97,10 +93,6 @@ def parse_feature_name(name: str) -> dict[str, object] | None:
                 "round": rnd}
     return {"kind": "cost", "objective": match["obj"], "player": int(match["player"]),
             "n": int(match["n"]), "m": int(match["m"]), "round": rnd}
-
-
-def races_frame(run: RunDir) -> pd.DataFrame:
-    return run.read("races")
 
 
 # ------------------------------------------------------------------ the authors' table

@@ -33,7 +33,7 @@ import os
 import time
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pyarrow as pa
@@ -413,8 +413,3 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
 def load_races(run_dir: str | os.PathLike[str]) -> "Any":
     """The races table of a run directory as a pandas DataFrame."""
     return RunDir.open(run_dir, create=False).read("races")
-
-
-def iter_chunks(items: Sequence[Any], size: int) -> Iterable[Sequence[Any]]:
-    for i in range(0, len(items), size):
-        yield items[i:i + size]

@@ -6,7 +6,6 @@ Everything here is a function of arrays and names; nothing fits a model.
 
 from __future__ import annotations
 
-import math
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -126,11 +125,6 @@ def importance_by_group(names: Sequence[str], importance: np.ndarray,
             family = f"{parts['objective']}{parts['player']}"
         out[family] = out.get(family, 0.0) + float(value)
     return dict(sorted(out.items(), key=lambda kv: -kv[1]))
-
-
-def max_entropy(features: int) -> float:
-    """ln(F): the entropy of importance spread evenly over ``features`` features."""
-    return math.log(features) if features > 0 else 0.0
 
 
 def authors_aggregation(names: Sequence[str], mean_abs: np.ndarray, *, drop_last: bool

@@ -25,12 +25,6 @@ def configure_parser(parser: argparse.ArgumentParser) -> argparse.ArgumentParser
     return parser
 
 
-def add_cli(subparsers: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    """Register ``synthetic`` (explore a synthetic shape) on a host CLI."""
-    configure_parser(subparsers.add_parser(
-        "synthetic", help="explore the boundary of a synthetic shape (demo)"))
-
-
 def main_from_args(args: argparse.Namespace) -> int:
     shape = make_shape(args.shape, args.dims)
     # A known interior point, so global search also succeeds in high dimensions.

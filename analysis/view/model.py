@@ -513,18 +513,6 @@ def _knn_predict(points: np.ndarray, classes: np.ndarray, probes: np.ndarray,
     return np.asarray(classes[idx], dtype=bool)
 
 
-def _knn_volume(points: np.ndarray, classes: np.ndarray, box: tuple[np.ndarray, np.ndarray],
-                probes: int = 1000) -> float | None:
-    """Share of seeded uniform points whose nearest sample is a success."""
-    from sembas_client.volume import volume_points
-
-    if not len(points) or points.ndim != 2:
-        return None
-    lo, hi = box
-    pts = lo + volume_points(points.shape[1], probes, 42) * (hi - lo)
-    return float(_knn_predict(points, classes, pts, box).mean())
-
-
 def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
     be = np.array([p == "BE" for p in arr.phases], dtype=bool)
     succ = np.flatnonzero(be & arr.classes)
