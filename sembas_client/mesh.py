@@ -5,7 +5,6 @@ from __future__ import annotations
 from collections import deque
 from dataclasses import dataclass
 
-import numpy as np
 
 from .adherers import Adherer, AdhererFactory
 from .geometry import cardinal_directions
@@ -61,9 +60,3 @@ class MeshExplorer:
                 continue
             return path, self._factory.adhere_from(pivot, self._d * path.direction)
         return None
-
-    def boundary_arrays(self) -> tuple[FloatArray, FloatArray]:
-        dims = self._index._points.shape[1]
-        if not self.boundary:
-            return np.empty((0, dims)), np.empty((0, dims))
-        return (np.array([h.b for h in self.boundary]), np.array([h.n for h in self.boundary]))
