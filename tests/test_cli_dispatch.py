@@ -39,6 +39,8 @@ def test_help_loads_no_command_and_a_command_only_its_own():
     (["farm", "up", "--store", "x.sqlite", "--postgres"], "not both"),
     # RunDirError: a file where a run directory should be
     (["campaign", __file__, "--scenarios", "inside_edge"], __file__),
+    # a UsageError; and nothing is created where the user did not expect it
+    (["serve", "--port", "0", "--store", "no/such/dir/x.sqlite"], "no directory no/such/dir"),
 ])
 def test_library_errors_are_one_line_with_exit_code_2(args, message, tmp_path):
     out = subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
@@ -47,3 +49,4 @@ def test_library_errors_are_one_line_with_exit_code_2(args, message, tmp_path):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"racebound {args[0]}: error:"), lines
     assert message in lines[0]
+    assert list(tmp_path.iterdir()) == []

@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import os
+from pathlib import Path
 from typing import Any
 
 from . import UsageError
@@ -90,6 +91,9 @@ def run(args: argparse.Namespace) -> int:
     if refused:
         raise UsageError(refused)
     target = args.store
+    if target is not None and "://" not in target and not Path(target).parent.is_dir():
+        raise UsageError(f"no directory {Path(target).parent} for the sample log {target}; "
+                         "create it first")
 
     def opener() -> Any:
         return open_store(target)
