@@ -33,14 +33,14 @@ import os
 import time
 from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
-from typing import Any, Callable, Iterable, Iterator, Mapping, Sequence
+from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 import pyarrow as pa
 
 import sim
 from sim import DEFAULT_CONFIG, RaceResult, run_race
-from planners import get_cost_structure, planner_names
+from planners import PlannerError, get_cost_structure, planner_names
 from sim.errors import unknown_name
 
 from .errors import AnalysisError, RunDirError
@@ -124,7 +124,7 @@ class GridSpec:
                     raise AnalysisError(unknown_name(kind, name, known))
         try:
             g = get_cost_structure(self.cost_structure).g
-        except Exception as exc:  # planners raises its own tree; report it as ours
+        except PlannerError as exc:  # an unknown name: a grid spec error
             raise AnalysisError(str(exc)) from None
         if g != len(self.thetas):
             raise AnalysisError(f"cost structure {self.cost_structure!r} has {g} objectives "
@@ -413,8 +413,3 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
 def load_races(run_dir: str | os.PathLike[str]) -> "Any":
     """The races table of a run directory as a pandas DataFrame."""
     return RunDir.open(run_dir, create=False).read("races")
-
-
-def iter_chunks(items: Sequence[Any], size: int) -> Iterable[Sequence[Any]]:
-    for i in range(0, len(items), size):
-        yield items[i:i + size]

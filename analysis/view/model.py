@@ -18,7 +18,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from . import figures
-from .errors import BadRequest, UnknownExploration
+from ..errors import BadRequest, UnknownExploration
 from .source import RULES_WHEN_ABSENT, RecordFile, Rows
 
 #: Most samples drawn per exploration view (3D and 2D); the rest are counted, not drawn.
@@ -511,18 +511,6 @@ def _knn_predict(points: np.ndarray, classes: np.ndarray, probes: np.ndarray,
     lo, hi = box
     _, idx = cKDTree((points - lo) / (hi - lo)).query((probes - lo) / (hi - lo), k=1)
     return np.asarray(classes[idx], dtype=bool)
-
-
-def _knn_volume(points: np.ndarray, classes: np.ndarray, box: tuple[np.ndarray, np.ndarray],
-                probes: int = 1000) -> float | None:
-    """Share of seeded uniform points whose nearest sample is a success."""
-    from sembas_client.volume import volume_points
-
-    if not len(points) or points.ndim != 2:
-        return None
-    lo, hi = box
-    pts = lo + volume_points(points.shape[1], probes, 42) * (hi - lo)
-    return float(_knn_predict(points, classes, pts, box).mean())
 
 
 def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
