@@ -6,7 +6,6 @@ Points are in the normalised space [0, 1]^N; ``domain`` maps them to weights.
 
 from __future__ import annotations
 
-import math
 import re
 from dataclasses import dataclass, field
 from typing import Any, Sequence
@@ -19,6 +18,8 @@ from sembas_client.domain import Domain
 from sembas_client.formats import SampleLogBlock, SembasResult
 from sembas_client.record import ExplorationRecord
 from sembas_client.volume import Envelope, estimate_volume, volume_points
+
+from .errors import InvalidInputError
 
 _DESCRIPTION = re.compile(r"Is Vector Cost:\s*(?P<vec>[01]).*?Metric:\s*(?P<metric>.*?)"
                           r",\s*Scenario:\s*(?P<scenario>\w+)", re.IGNORECASE | re.DOTALL)
@@ -240,14 +241,9 @@ def replay(view: ExplorationView, point: np.ndarray, cost_structure: str = "radi
            ) -> Replay:
     """Re-simulate the race at normalised ``point`` of a replayable view."""
     if not view.replayable:
-        raise ValueError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
+        raise InvalidInputError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
     weights = tuple(float(w) for w in view.domain.to_weights(np.asarray(point)))
     result = sim.run_race(view.scenario, view.planner, weights, cost_structure,  # type: ignore[arg-type]
                           rules=view.rules or "corrected")
     a, d = executed_paths(result)
     return Replay(weights, result, a, d)
-
-
-def distance_in_weights(view: ExplorationView, pair: EdgePair) -> float:
-    a, b = view.domain.to_weights(pair.success), view.domain.to_weights(pair.failure)
-    return float(math.dist(a.tolist(), b.tolist()))

@@ -54,11 +54,9 @@ def test_sigterm_to_the_whole_process_group_drains_every_race(tmp_path: Path) ->
                                                  features=True, no_cache=True)))
             replies = [json.loads(await asyncio.wait_for(ws.recv(), 30))]
             os.killpg(proc.pid, signal.SIGTERM)  # as systemd / timeout(1) do
-            try:
-                while len(replies) < n:
-                    replies.append(json.loads(await asyncio.wait_for(ws.recv(), 30)))
-            except Exception:
-                pass
+            # every accepted request is answered before the server closes the connection
+            while len(replies) < n:
+                replies.append(json.loads(await asyncio.wait_for(ws.recv(), 30)))
             return replies
     try:
         replies = asyncio.run(asyncio.wait_for(main(), 120))
@@ -161,8 +159,9 @@ def test_subprocess_health_is_503_between_listening_and_ready(tmp_path: Path) ->
 def _serve(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     clean = {k: v for k, v in os.environ.items()
              if k not in ("RACEBOUND_TOKEN", "RACEBOUND_INSECURE")}
-    return subprocess.run([sys.executable, "-m", "server", *args], capture_output=True,
-                          text=True, timeout=60, env={**clean, **(env or {})})
+    return subprocess.run([sys.executable, "-m", "analysis", "serve", *args],
+                          capture_output=True, text=True, timeout=60,
+                          env={**clean, **(env or {})})
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.0.2.1", "example.invalid"])

@@ -21,7 +21,7 @@ from typing import Any, Callable, Mapping
 from sim.wire import METRICS
 
 from . import figures
-from .errors import BadRequest, StoreUnavailable, Unauthorized, UnknownSample, ViewError
+from ..errors import BadRequest, StoreUnavailable, Unauthorized, UnknownSample, ViewError
 from .model import FILTERS, ViewModel
 from .replay import (feature_differences, first_divergence, run_logged_race, trace_race)
 from .source import RULES_WHEN_ABSENT, RunDirRecords, StoreSource, open_source
