@@ -326,6 +326,8 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
                 if failures > reconnects:
                     return
                 report.reconnects += 1
+            except asyncio.CancelledError:
+                raise  # the queue is done (or the caller gave up): this server was fine
             except BaseException:
                 dispatch.dropped(slot, "the run ended")
                 raise
