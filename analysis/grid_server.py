@@ -185,19 +185,12 @@ _END = object()
 class ServerRunner:
     """Run grid races through the servers at ``urls`` (a :data:`analysis.grid.Runner`).
 
-    Args:
-        urls: websocket URLs (``ws://HOST:PORT/v1``).
-        store: the sample store the servers log to (path or ``postgresql://`` DSN);
-            needed for the features table.
-        window: run requests in flight per server (capped by the server's limit).
-        log_features: send ``features: true`` (the servers log the per-round features,
-            so a later run with ``--store`` is answered from their log).
-        token: bearer token (default ``$RACEBOUND_TOKEN``).
-        limits: :func:`sembas_client.pipeline.drive`'s timeouts and retry counts.
-
+    ``store``: the sample store the servers log to (path or DSN), needed for the
+    features table; ``log_features``: ask the servers to log features (so a later run
+    with ``--store`` is answered from their log); ``token`` defaults to
+    ``$RACEBOUND_TOKEN``; ``window`` and ``limits`` go to :func:`~sembas_client.pipeline.drive`.
     After a run, :attr:`reports` holds per-server counts and :attr:`errors` the races
-    that failed on the servers (not written; a later run retries them).
-    """
+    that failed on the servers (not written; a later run retries them)."""
 
     def __init__(self, urls: Sequence[str], store: str | os.PathLike[str] | None = None, *,
                  window: int = 8, log_features: bool = True, token: str | None = None,
@@ -206,10 +199,7 @@ class ServerRunner:
             raise GridServerError("no --server URL given")
         if window < 1:
             raise GridServerError("the window must be at least 1")
-        try:
-            self.urls = [check_url(u) for u in urls]
-        except DriverError as exc:
-            raise GridServerError(str(exc)) from None
+        self.urls = [check_url(u) for u in urls]  # DriverError: one line, as for the CLI
         if len(set(self.urls)) != len(self.urls):
             raise GridServerError("the same --server URL was given twice")
         self.store = None if store is None else str(store)
@@ -224,11 +214,8 @@ class ServerRunner:
         """Connect to every server and check it runs our model and offers the grid's
         scenarios, planners, solvers and cost structure; one-line error if not."""
         async def one(url: str) -> ServerInfo:
-            try:
-                ws, reply = await open_server(url, token=self.token,
-                                              timeout_s=self.limits.get("connect_timeout_s", 10))
-            except DriverError as exc:
-                raise GridServerError(str(exc)) from None
+            ws, reply = await open_server(url, token=self.token,
+                                          timeout_s=self.limits.get("connect_timeout_s", 10))
             await ws.close()
             info = ServerInfo.from_describe(url, reply)
             check_server(info, tasks, fingerprints)
