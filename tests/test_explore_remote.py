@@ -250,3 +250,8 @@ def test_an_internal_error_is_retried_once_then_that_sample_fails(tmp_path, refe
         assert len(failures) == record.sample_count
         assert all(f.startswith(f"{url}: internal_error: ") for f in failures)
         assert result.servers[0].retried == record.sample_count  # each retried once
+        from analysis.explore import files_of, summary
+
+        text = summary(SPEC, record, files_of(tmp_path, SPEC.name), None, result)
+        assert f"failed races    {record.sample_count} (" in text
+        assert f"first failure   {failures[0]}" in text
