@@ -174,7 +174,7 @@ def test_explore_spreads_over_every_given_server(tmp_path):
     assert out.returncode == 0, out.stderr
     answered = {m[0]: int(m[1]) for m in re.findall(r"server (\S+): (\d+) answered", out.stdout)}
     assert set(answered) == urls
-    assert all(n > 0 for n in answered.values()), answered
+    assert min(answered.values()) >= sum(answered.values()) // 4, answered  # a fair share
 
 
 # --------------------------------------------------------------- other commands

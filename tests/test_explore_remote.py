@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import re
 import signal
 import subprocess
 import sys
@@ -95,31 +94,6 @@ def test_killing_one_of_two_servers_mid_run_still_completes(tmp_path, reference)
     assert answered[urls[0]] > 0 and answered[urls[1]] > 0  # both worked before the kill
     total = sum(r.sample_count for r in result.records.values())
     assert sum(answered.values()) >= total
-
-
-def test_explore_through_two_servers_spreads_the_samples_over_both(tmp_path):
-    """``racebound explore --server A --server B``: both servers answer a share (it
-    once sent every request to A), and their logs hold every answer between them."""
-    procs = [start_subprocess(tmp_path / f"s{i}.sqlite", "--workers", "1") for i in range(2)]
-    urls = [info["url"] for _, info, _ in procs]
-    try:
-        out = racebound("explore", "--planner", "scalar", "--boundary-points", "8",
-                        "--max-gs", "60", "--server", urls[0], "--server", urls[1],
-                        "--out", "run", "--quiet", cwd=tmp_path)
-    finally:
-        for proc, _, _ in procs:
-            proc.terminate()
-            proc.wait(30)
-    assert out.returncode == 0, out.stderr
-    answered = {url: int(n) for url, n in re.findall(r"server (\S+): (\d+) answered",
-                                                     out.stdout)}
-    assert sorted(answered) == sorted(urls), out.stdout
-    record = load_record(tmp_path / "run" / f"{SPEC.name}.exploration.json")
-    assert sum(answered.values()) == record.sample_count + record.unused
-    for i, url in enumerate(urls):
-        with open_store(tmp_path / f"s{i}.sqlite") as store:
-            logged = len(list(store.samples(exploration=SPEC.name)))
-        assert logged == answered[url] >= record.sample_count // 4, answered
 
 
 def test_no_reachable_server_is_a_clear_error(tmp_path):
