@@ -40,7 +40,7 @@ from typing import Any
 
 import sim
 from sembas_client.errors import DriverError
-from sembas_client.pipeline import TOKEN_ENV, Job, check_url, drive, open_server
+from sembas_client.pipeline import TOKEN_ENV, Job, check_urls, drive, open_server
 from sim.wire import DescribeReply, ResultMessage
 
 from .errors import AnalysisError
@@ -195,13 +195,9 @@ class ServerRunner:
     def __init__(self, urls: Sequence[str], store: str | os.PathLike[str] | None = None, *,
                  window: int = 8, log_features: bool = True, token: str | None = None,
                  **limits: Any) -> None:
-        if not urls:
-            raise GridServerError("no --server URL given")
         if window < 1:
             raise GridServerError("the window must be at least 1")
-        self.urls = [check_url(u) for u in urls]  # DriverError: one line, as for the CLI
-        if len(set(self.urls)) != len(self.urls):
-            raise GridServerError("the same --server URL was given twice")
+        self.urls = check_urls(urls)  # DriverError: one line, as the CLI prints it
         self.store = None if store is None else str(store)
         self.window, self.log_features, self.limits = window, log_features, limits
         self.token = token if token is not None else (os.environ.get(TOKEN_ENV) or None)

@@ -169,16 +169,23 @@ class Dispatch:
 # --------------------------------------------------------------------- transport
 
 
-def check_url(url: str) -> str:
-    """``url`` if it is a websocket URL with a host, else a one-line DriverError."""
-    try:
-        parts = urlsplit(url)
-        parts.port  # noqa: B018 -- raises ValueError on a bad port
-    except ValueError as exc:
-        raise DriverError(f"bad --server URL {url!r}: {exc}") from None
-    if parts.scheme not in ("ws", "wss") or not parts.hostname:
-        raise DriverError(f"bad --server URL {url!r}: expected ws://HOST:PORT/v1 (or wss://)")
-    return url
+def check_urls(urls: Sequence[str]) -> list[str]:
+    """``urls`` if there is one at least, none twice, each a websocket URL with a host;
+    else a one-line DriverError."""
+    if not urls:
+        raise DriverError("no server URL given")
+    if len(set(urls)) != len(urls):
+        raise DriverError("the same server URL was given twice")
+    for url in urls:
+        try:
+            parts = urlsplit(url)
+            parts.port  # noqa: B018 -- raises ValueError on a bad port
+        except ValueError as exc:
+            raise DriverError(f"bad --server URL {url!r}: {exc}") from None
+        if parts.scheme not in ("ws", "wss") or not parts.hostname:
+            raise DriverError(f"bad --server URL {url!r}: expected ws://HOST:PORT/v1 (or "
+                              "wss://)")
+    return list(urls)
 
 
 #: Checks a server before any work goes to it (e.g. that it runs the same model); it
@@ -232,11 +239,7 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
     0.4 s doubling, at most 2 s); ``on_open`` sees each connection's ``describe`` first;
     set ``wake`` when the queue got work from outside. DriverError when every server was
     given up with work left, or a server refused a request as wrong."""
-    if not urls:
-        raise DriverError("no server URL given")
-    if len(set(urls)) != len(urls):
-        raise DriverError("the same server URL was given twice")
-    dispatch = Dispatch(queue, urls, window)
+    dispatch = Dispatch(queue, check_urls(urls), window)
     wakes = [asyncio.Event() for _ in urls]
     finished = asyncio.Event()
 
@@ -338,8 +341,6 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
             event.clear()
             poke()
 
-    for url in urls:
-        check_url(url)
     tasks: set[asyncio.Task[Any]] = {asyncio.create_task(connection(i))
                                      for i in range(len(urls))}
     watch = asyncio.create_task(finished.wait())
@@ -366,5 +367,5 @@ class _Dropped(Exception):
     """This connection is unusable; its requests go to other servers."""
 
 
-__all__ = ["TOKEN_ENV", "Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue", "check_url",
+__all__ = ["TOKEN_ENV", "Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue", "check_urls",
            "drive", "open_server"]
