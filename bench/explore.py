@@ -188,10 +188,11 @@ def jobs_of(record: Any, spec: Any) -> list[tuple[str, str, tuple[float, ...], s
 
 
 def timed_exploration(specs: Sequence[Any], workers: int
-                      ) -> tuple[float, float, dict[str, Any], int]:
+                      ) -> tuple[float, float, dict[str, Any], int, float]:
     """One run of ``specs`` through a fresh embedded server: seconds from the first
     request to the last answer (server start-up and shutdown excluded), the CPU seconds
-    of every process over that span, the records, store bytes per sample."""
+    of every process over that span, the records, store bytes per sample, and the CPU
+    seconds of this process alone (driver, explorers and embedded server's event loop)."""
     from analysis.explore import explore_many
 
     first: list[float] = []
@@ -201,7 +202,7 @@ def timed_exploration(specs: Sequence[Any], workers: int
     def on_progress(p: Any) -> None:
         if not first:
             cpu.sample()
-            first.extend((time.perf_counter(), cpu.seconds()))
+            first.extend((time.perf_counter(), cpu.seconds(), time.process_time()))
         last[0] = time.perf_counter()
 
     with tempfile.TemporaryDirectory() as tmp, cpu:
@@ -214,22 +215,27 @@ def timed_exploration(specs: Sequence[Any], workers: int
     per_race = (last[0] - first[0]) / max(samples - 1, 1)
     # CPU: everything from the first answer to the end (shutdown costs a little; the
     # start-up before the first answer is excluded, as for the wall time).
+    main = time.process_time() - first[2] - cpu.own  # this process: client + server
     return (last[0] - first[0] + per_race, cpu.seconds() - first[1], dict(result.records),
-            size // max(samples, 1))
+            size // max(samples, 1), main)
 
 
 def bench_case(label: str, specs: Sequence[Any], workers: int, repeats: int) -> dict[str, Any]:
-    walls, cpus, records, per_sample = [], [], {}, 0
+    walls, cpus, mains, per_sample = [], [], [], 0
+    records: dict[str, Any] = {}
     for _ in range(repeats):
-        wall, cpu, records, per_sample = timed_exploration(specs, workers)
+        wall, cpu, records, per_sample, main = timed_exploration(specs, workers)
         walls.append(wall)
         cpus.append(cpu)
+        mains.append(main)
     jobs = [j for s in specs for j in jobs_of(records[s.name], s)]
     bare, bare_cpu = bare_races_s(jobs, workers, repeats)
     wall, cpu = statistics.median(walls), statistics.median(cpus)
     return {"label": label, "samples": len(jobs), "wall": wall, "bare": bare,
             "ratio": wall / bare, "cpu": cpu, "bare_cpu": bare_cpu,
-            "cpu_ratio": cpu / bare_cpu, "bytes": per_sample}
+            "cpu_ratio": cpu / bare_cpu, "bytes": per_sample,
+            "main_ms": statistics.median(mains) / len(jobs) * 1e3,
+            "bare_ms": bare_cpu / len(jobs) * 1e3}
 
 
 def print_case(r: dict[str, Any], goal: float) -> None:
@@ -237,6 +243,8 @@ def print_case(r: dict[str, Any], goal: float) -> None:
           f"{r['bare']:6.2f} s: {r['ratio']:.2f}x | CPU {r['cpu']:6.2f} s vs bare "
           f"{r['bare_cpu']:6.2f} s: {r['cpu_ratio']:.2f}x | goal <= {goal}x | log "
           f"{r['bytes'] / 1024:.1f} kB/sample")
+    print(f"  {'':<28} per sample: bare race {r['bare_ms']:.2f} ms CPU, the main process "
+          f"(driver, explorers, embedded server's loop and store) {r['main_ms']:.2f} ms CPU")
 
 
 # ------------------------------------------------------------------ start-up
