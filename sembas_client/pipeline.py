@@ -322,10 +322,11 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
                     await session(slot, ws)
                 return  # the queue is done
             except (ws_errors.ConnectionClosed, OSError, TimeoutError, _Dropped) as exc:
+                idle = not dispatch.in_flight(slot)  # e.g. closed after its idle timeout
                 dispatch.dropped(slot, str(exc) if isinstance(exc, _Dropped)
                                  else f"{url}: connection lost: {exc!r}")
                 poke()
-                failures = 1 if report.answered > answered else failures + 1
+                failures = 1 if idle or report.answered > answered else failures + 1
                 if failures > reconnects:
                     return
                 report.reconnects += 1
