@@ -300,10 +300,7 @@ class Explorer:
                     raise StateError(f"replay diverged at request {req.id}: recorded point "
                                      f"{point.tolist()} but the explorer asked "
                                      f"{req.point.tolist()}")
-                if failed:
-                    self.tell(req.id, failed=True)
-                else:
-                    self.tell(req.id, value)
+                self.tell(req.id, None if failed else value, failed=failed)
                 remaining.discard(req.id)
                 told_any = True
             if not told_any:
