@@ -10,7 +10,6 @@ Every bound comes from the frozen :class:`~server.limits.Limits`.
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import hmac
 import json
@@ -22,7 +21,6 @@ import sys
 import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from http import HTTPStatus
 from typing import Any, AsyncIterator, Callable
 
@@ -37,6 +35,7 @@ from .errors import ProtocolError, ServerError, StoreUnavailable
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import ConciseRateLimit, log_event
 from .pool import WorkerCrashed, WorkerError, WorkerPool
+from .connections import Connection, Connections
 from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore, open_store
 
 TOKEN_ENV = "RACEBOUND_TOKEN"
@@ -139,17 +138,6 @@ class _Reader(SQLStore):
         raise sqlite3.OperationalError("read-only connection")
 
 
-@dataclass(eq=False)
-class _Connection:
-    ws: ServerConnection
-    client: str
-    address: str
-    tasks: dict[str, asyncio.Task[None]] = field(default_factory=dict)
-    requests: int = 0
-    last_active: float = field(default_factory=time.monotonic)
-    evicted: bool = False
-
-
 StoreOpener = Callable[[], SampleStore]
 
 
@@ -195,15 +183,13 @@ class RaceServer:
         self.version = __version__
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
-        self._connections: set[_Connection] = set()
-        # Handshakes admitted by _process_request whose handler has not started yet.
-        self._admitting: dict[ServerConnection, tuple[str, float]] = {}
-        self._in_flight = 0
+        #: every connection and its runs in flight (the admission policy, no I/O)
+        self.connections: Connections[ServerConnection] = Connections(limits)
+        self._tasks: dict[tuple[Connection[ServerConnection], str], asyncio.Task[None]] = {}
         self._idle = asyncio.Event()
         self._idle.set()
         self._stage = "created"
         self._ready = False
-        self._closing = False
         self._closed = asyncio.Event()
         self._started = time.monotonic()
         self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0,
@@ -237,8 +223,18 @@ class RaceServer:
         return self.url.replace("ws://", "http://", 1).rsplit("/", 1)[0] + "/healthz"
 
     @property
+    def stage(self) -> str:
+        """Where start-up is: created, listening, store, workers, ready."""
+        return self._stage
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """The pids of the race worker processes (none before the pool started)."""
+        return [] if self._pool is None else self._pool.pids
+
+    @property
     def ready(self) -> bool:
-        return self._ready and not self._closing
+        return self._ready and not self.connections.closing
 
     async def start(self) -> None:
         """Listen first (``/healthz`` answers 503 ``starting``, handshakes 503), then
@@ -251,13 +247,13 @@ class RaceServer:
         _WEBSOCKETS_LOGGER.addFilter(self._log_filter)
         lim = self.limits
         try:
-            self._stage = "listening"
             self._server = await serve(
                 self._handle, self.host, self._requested_port,
                 process_request=self._process_request, max_size=lim.max_frame_bytes,
                 ping_interval=lim.ping_interval_s, ping_timeout=lim.ping_timeout_s,
                 open_timeout=lim.handshake_timeout_s, close_timeout=lim.close_timeout_s,
                 compression=None, max_queue=lim.max_queue_frames, logger=_WEBSOCKETS_LOGGER)
+            self._stage = "listening"
             log_event("server_starting", url=self.url, health=self.health_url,
                       reachable_by=reachability(self.host, self.port),
                       auth="token" if self.token is not None else "none")
@@ -315,7 +311,7 @@ class RaceServer:
             return
 
     async def _abort_start(self) -> None:
-        self._closing = True
+        self.connections.closing = True
         if self._server is not None:
             self._server.close(close_connections=True)
             with contextlib.suppress(Exception):
@@ -354,13 +350,13 @@ class RaceServer:
         """Graceful stop: refuse new connections and runs, let in-flight races finish for
         up to ``limits.shutdown_timeout_s``, cancel the rest, close connections (1001),
         stop the pool and close the store. Idempotent."""
-        if self._closing:
+        if self.connections.closing:
             await self._closed.wait()
             return
-        self._closing = True
+        self.connections.closing = True
         t0 = time.perf_counter()
-        log_event("server_stopping", in_flight=self._in_flight,
-                  connections=len(self._connections))
+        log_event("server_stopping", in_flight=self.connections.in_flight,
+                  connections=len(self.connections))
         deadline = t0 + self.limits.shutdown_timeout_s
         # Keep listening while draining: /healthz answers 503 "stopping" and new
         # handshakes are refused with 503, so orchestrators see the state.
@@ -368,10 +364,7 @@ class RaceServer:
             await asyncio.wait_for(self._idle.wait(), self.limits.shutdown_timeout_s)
         except asyncio.TimeoutError:
             pass
-        cancelled = 0
-        for conn in list(self._connections):
-            for task in conn.tasks.values():
-                cancelled += task.cancel()
+        cancelled = sum(task.cancel() for task in list(self._tasks.values()))
         if self._server is not None:
             self._server.close(close_connections=True, code=1001, reason="server shutting down")
             try:
@@ -380,8 +373,8 @@ class RaceServer:
             except asyncio.TimeoutError:
                 # A peer that does not read never completes the closing handshake;
                 # drop its TCP connection rather than overrun the shutdown bound.
-                for conn in list(self._connections):
-                    conn.ws.transport.abort()
+                for conn in list(self.connections.open):
+                    conn.handle.transport.abort()
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(self._server.wait_closed(), 1.0)
         if self._pool is not None:
@@ -452,9 +445,10 @@ class RaceServer:
                                           f"{P.PATH} or /healthz"})
         if path == "/healthz":
             status = HTTPStatus.OK if self.ready else HTTPStatus.SERVICE_UNAVAILABLE
-            state = "ok" if self.ready else ("stopping" if self._closing else "starting")
+            state = "ok" if self.ready else ("stopping" if self.connections.closing else "starting")
             body = {"status": state, "workers": self.workers,
-                    "connections": len(self._connections), "in_flight": self._in_flight,
+                    "connections": len(self.connections),
+                    "in_flight": self.connections.in_flight,
                     "protocol": P.PROTOCOL_VERSION}
             if state == "starting":
                 body["waiting_for"] = {"store": "store", "workers": "workers"}.get(
@@ -468,17 +462,23 @@ class RaceServer:
                               reason="unauthorized", client=_peer(conn))
             return self._http(conn, HTTPStatus.UNAUTHORIZED,
                               {"error": "unauthorized", "message": "missing or wrong token"})
-        if self._closing or not self._ready:
+        if self.connections.closing or not self._ready:
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "shutting_down" if self._closing else "starting",
+                              {"error": "shutting_down" if self.connections.closing else "starting",
                                "message": "not accepting connections"})
-        refusal = self._room_for(_host(conn))
-        if refusal is not None:
+        now = time.monotonic()
+        decision = self.connections.handshake(conn, _host(conn), now)
+        if not decision.accept:
             self._log_limited("connection_rejected", level=logging.WARNING,
-                              reason=refusal[0], client=_peer(conn))
+                              reason=decision.reason, client=_peer(conn))
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "busy", "message": refusal[1]})
-        self._admitting[conn] = (_host(conn), time.monotonic())
+                              {"error": "busy", "message": decision.message})
+        victim = decision.evict
+        if victim is not None:
+            self._log_limited("connection_evicted", client=victim.client,
+                              reason=decision.reason, idle_s=round(now - victim.last_active, 3))
+            self._spawn(victim.handle.close(1000, "idle; closed to make room for a new client"),
+                        "evict")
         return None
 
     def _log_limited(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
@@ -497,75 +497,27 @@ class RaceServer:
         self._log_budget[event] = (tokens - 1.0, now, 0)
         log_event(event, level=level, **fields)
 
-    def _room_for(self, address: str) -> tuple[str, str] | None:
-        """None if a connection from ``address`` may open now (evicting an idle one if
-        that makes room), else (reason, message) for the 503."""
-        lim, now = self.limits, time.monotonic()
-        for ws, (_, since) in list(self._admitting.items()):  # handshakes that never ran
-            if now - since > 2 * lim.handshake_timeout_s + lim.close_timeout_s:
-                del self._admitting[ws]
-        live = [c for c in self._connections if not c.evicted]
-        per_address = collections.Counter(c.address for c in live)
-        per_address.update(a for a, _ in self._admitting.values())
-        total = len(live) + len(self._admitting)
-        mine = per_address[address]
-        if mine >= lim.max_connections_per_address:
-            reason = ("max_connections_per_address",
-                      f"too many connections from {address} (limit "
-                      f"{lim.max_connections_per_address})")
-            victim = self._evictable(live, per_address, address)
-        elif total >= lim.max_connections or (
-                mine > 0 and total >= lim.max_connections - lim.reserved_connections):
-            reason = ("max_connections", f"too many connections (limit {lim.max_connections}"
-                                         f", {lim.reserved_connections} kept for new clients)")
-            victim = self._evictable(live, per_address, None)
-        else:
-            return None
-        if victim is None:
-            return reason
-        victim.evicted = True
-        self._log_limited("connection_evicted", client=victim.client, reason=reason[0],
-                          idle_s=round(now - victim.last_active, 3))
-        self._spawn(victim.ws.close(1000, "idle; closed to make room for a new client"),
-                    "evict")
-        return None
-
-    def _evictable(self, live: list[_Connection], per_address: collections.Counter[str],
-                   address: str | None) -> _Connection | None:
-        """The idle connection to close for room: no work pending, silent for at least
-        ``evict_idle_after_s``; from ``address`` if given, else from the address
-        holding the most connections, the longest idle first."""
-        now, age = time.monotonic(), self.limits.evict_idle_after_s
-        candidates = [c for c in live if not c.tasks and now - c.last_active >= age
-                      and (address is None or c.address == address)]
-        if not candidates:
-            return None
-        return max(candidates, key=lambda c: (per_address[c.address], now - c.last_active))
-
     # --- websocket ---------------------------------------------------------------
 
     async def _handle(self, ws: ServerConnection) -> None:
-        self._admitting.pop(ws, None)
-        conn = _Connection(ws, _peer(ws), _host(ws))
-        self._connections.add(conn)
-        log_event("connection_open", client=conn.client, connections=len(self._connections))
+        conns = self.connections
+        conn = conns.opened(ws, _peer(ws), _host(ws), time.monotonic())
+        log_event("connection_open", client=conn.client, connections=len(conns))
         reason = "closed by client"
-        idle_s = self.limits.idle_timeout_s
         try:
             while True:
-                wait = idle_s - (time.monotonic() - conn.last_active)
+                wait = conns.idle_wait(conn, time.monotonic())
                 try:
                     if wait <= 0:
                         raise asyncio.TimeoutError
                     frame = await asyncio.wait_for(ws.recv(), wait)
                 except asyncio.TimeoutError:
-                    if conn.tasks:
-                        conn.last_active = time.monotonic()
+                    if not conns.idle_expired(conn, time.monotonic()):
                         continue
                     reason = "idle"
                     await ws.close(1000, "idle")
                     break
-                conn.last_active = time.monotonic()
+                conns.received(conn, time.monotonic())
                 await self._dispatch(conn, frame)
         except ConnectionClosed as exc:
             if exc.rcvd is None and exc.sent is not None:
@@ -580,24 +532,23 @@ class RaceServer:
             with contextlib.suppress(Exception):
                 await ws.close(1011, "internal error")
         finally:
-            self._connections.discard(conn)
-            pending = list(conn.tasks.values())
+            pending = [self._tasks[conn, rid] for rid in conns.closed(conn)]
             for task in pending:
                 task.cancel()
             if pending:
                 await asyncio.gather(*pending, return_exceptions=True)
             log_event("connection_close", client=conn.client, reason=reason,
                       requests=conn.requests, discarded=len(pending),
-                      connections=len(self._connections))
+                      connections=len(conns))
 
-    async def _send(self, conn: _Connection, text: str) -> None:
+    async def _send(self, conn: Connection[ServerConnection], text: str) -> None:
         """Send one frame; a connection already closed is not an error (the client left).
         Anything else (e.g. text that cannot be encoded) raises."""
         with contextlib.suppress(ConnectionClosed):
-            await conn.ws.send(text)
-            conn.last_active = time.monotonic()
+            await conn.handle.send(text)
+            self.connections.sent(conn, time.monotonic())
 
-    async def _refuse(self, conn: _Connection, exc: ProtocolError) -> None:
+    async def _refuse(self, conn: Connection[ServerConnection], exc: ProtocolError) -> None:
         """Answer ``exc`` as an error frame. Never raises: if even that frame cannot be
         sent, the failure is logged and the connection closed (1011), so the client
         sees its requests end rather than wait forever."""
@@ -610,9 +561,9 @@ class RaceServer:
             log_event("internal_error", level=logging.ERROR, exc_info=True,
                       where="error reply", client=conn.client, id=exc.request_id)
             with contextlib.suppress(Exception):
-                await conn.ws.close(1011, "the server could not send a reply")
+                await conn.handle.close(1011, "the server could not send a reply")
 
-    async def _internal_error(self, conn: _Connection, rid: str | None, where: str) -> None:
+    async def _internal_error(self, conn: Connection[ServerConnection], rid: str | None, where: str) -> None:
         """Log the exception being handled with its traceback, answer ``internal_error``."""
         self.counters["internal_errors"] += 1
         log_event("internal_error", level=logging.ERROR, exc_info=True, where=where,
@@ -621,8 +572,7 @@ class RaceServer:
             "internal_error", "the server failed while handling this request (logged); "
                               "retry once", rid))
 
-    async def _dispatch(self, conn: _Connection, frame: str | bytes) -> None:
-        conn.requests += 1
+    async def _dispatch(self, conn: Connection[ServerConnection], frame: str | bytes) -> None:
         self.counters["requests"] += 1
         rid: str | None = None
         try:
@@ -641,30 +591,17 @@ class RaceServer:
         except Exception:
             await self._internal_error(conn, rid, "dispatch")
 
-    def _admit(self, conn: _Connection, req: P.RunRequest) -> None:
+    def _admit(self, conn: Connection[ServerConnection], req: P.RunRequest) -> None:
         """Validate and start a run, or raise the ProtocolError that refuses it."""
-        if self._closing:
-            raise ProtocolError("shutting_down", "the server is shutting down", req.id)
-        spec = P.check_run(req, self.catalog, self.limits)
-        if req.id in conn.tasks:
-            raise ProtocolError("duplicate_id", f"request {req.id!r} is still in flight", req.id)
-        lim = self.limits
-        if len(conn.tasks) >= lim.max_in_flight_per_connection:
-            raise ProtocolError("busy", f"{len(conn.tasks)} requests in flight on this "
-                                        f"connection (limit {lim.max_in_flight_per_connection})",
-                                req.id)
-        if self._in_flight >= lim.max_in_flight_total:
-            raise ProtocolError("busy", f"server has {self._in_flight} requests in flight "
-                                        f"(limit {lim.max_in_flight_total})", req.id)
-        self._in_flight += 1
+        spec = self.connections.admit(conn, req.id,
+                                      lambda: P.check_run(req, self.catalog, self.limits))
         self._idle.clear()
         task = asyncio.create_task(self._run(conn, req, spec), name=f"run {req.id}")
-        conn.tasks[req.id] = task
+        self._tasks[conn, req.id] = task
 
         def done(t: asyncio.Task[None]) -> None:
-            conn.tasks.pop(req.id, None)
-            self._in_flight -= 1
-            if self._in_flight == 0:
+            del self._tasks[conn, req.id]
+            if self.connections.done(conn, req.id):
                 self._idle.set()
             _log_task_failure(t)
 
@@ -691,7 +628,7 @@ class RaceServer:
             raise ProtocolError("internal_error", "the race raised unexpectedly in its worker "
                                                   "(logged); retry once", rid) from None
 
-    async def _run(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
+    async def _run(self, conn: Connection[ServerConnection], req: P.RunRequest, spec: P.RaceSpec) -> None:
         """Answer one run: a result, or an error frame; never silence."""
         try:
             await self._answer(conn, req, spec)
@@ -702,7 +639,7 @@ class RaceServer:
         except Exception:
             await self._internal_error(conn, req.id, "run")
 
-    async def _answer(self, conn: _Connection, req: P.RunRequest, spec: P.RaceSpec) -> None:
+    async def _answer(self, conn: Connection[ServerConnection], req: P.RunRequest, spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
         fingerprint = self.fingerprints[spec.rules]
         key = spec.cache_key(fingerprint)
@@ -761,7 +698,8 @@ class RaceServer:
 
     def stats(self, rid: str | None = None) -> P.StatsReply:
         return P.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),
-                            connections=len(self._connections), in_flight=self._in_flight,
+                            connections=len(self.connections),
+                            in_flight=self.connections.in_flight,
                             workers=self.workers, requests=self.counters["requests"],
                             results=self.counters["results"],
                             cached_results=self.counters["cached_results"],

@@ -6,8 +6,8 @@ GIL hand-offs between them and the loop cost more than the IPC itself).
 
 Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
 runs one race at a time; waiting races are dispatched fairly across their owners (the
-server's connections, see :class:`FairQueue`): a free worker takes the next race of the
-owner with the fewest races running, FIFO within an owner, so a client with one request
+server's connections, see :class:`~server.connections.FairQueue`): a free worker
+takes the next race of the owner with the fewest races running, FIFO within an owner, so a client with one request
 is never queued behind another client's hundreds; a race over its limit is stopped by
 the worker itself (``timeout``) and, as a backstop, a worker silent for ``limit +
 backstop_s`` is killed; a worker that dies (crash, kill -9) is detected by EOF on its
@@ -20,79 +20,22 @@ ends them itself once in-flight races are done.
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import logging
 import multiprocessing
 import pickle
 import socket
 import time
-from typing import Any, Generic, Hashable, TypeVar
+from typing import Any, Hashable
 
 from . import worker
+from .connections import FairQueue
 from .logs import log_event
 
 _FRAME = worker.FRAME
 #: Default extra time past the race limit before the parent gives up on a silent worker
 #: (the server passes ``Limits.worker_backstop_s``).
 BACKSTOP_S = 5.0
-T = TypeVar("T")
-
-
-class FairQueue(Generic[T]):
-    """Waiting items of several owners, no I/O: :meth:`pop` returns the oldest item of
-    the owner with the fewest items running (popped and not yet :meth:`finished`); among
-    those, an owner with nothing running or waiting before (a newcomer) goes first, then
-    the owner served least recently. So the next free worker takes a newcomer's item,
-    whatever backlog others have queued."""
-
-    def __init__(self) -> None:
-        self._waiting: dict[Hashable, collections.deque[T]] = {}
-        self._running: collections.Counter[Hashable] = collections.Counter()
-        self._turn: dict[Hashable, int] = {}
-        self._clock = 0
-        self._size = 0
-
-    def __len__(self) -> int:
-        return self._size
-
-    def push(self, owner: Hashable, item: T) -> None:
-        queue = self._waiting.get(owner)
-        if queue is None:
-            queue = self._waiting[owner] = collections.deque()
-            self._turn.setdefault(owner, 0)  # a newcomer: before anyone already served
-        queue.append(item)
-        self._size += 1
-
-    def pop(self) -> tuple[Hashable, T] | None:
-        """The next ``(owner, item)`` to run (counted as running), or None if empty."""
-        if not self._waiting:
-            return None
-        owner = min(self._waiting, key=lambda o: (self._running[o], self._turn[o]))
-        queue = self._waiting[owner]
-        item = queue.popleft()
-        if not queue:
-            del self._waiting[owner]
-        self._size -= 1
-        self._running[owner] += 1
-        self._clock += 1
-        self._turn[owner] = self._clock
-        return owner, item
-
-    def finished(self, owner: Hashable) -> None:
-        """An item of ``owner`` returned by :meth:`pop` is done (or was dropped)."""
-        self._running[owner] -= 1
-        if self._running[owner] <= 0:
-            del self._running[owner]
-            if owner not in self._waiting:
-                self._turn.pop(owner, None)
-
-    def drain(self) -> list[T]:
-        """Remove and return every waiting item (oldest owner first)."""
-        items = [item for queue in self._waiting.values() for item in queue]
-        self._waiting.clear()
-        self._size = 0
-        return items
 
 
 class WorkerCrashed(Exception):
@@ -403,4 +346,4 @@ def _retrieve(fut: "asyncio.Future[Any]") -> None:
                   exc_info=(type(exc), exc, exc.__traceback__))
 
 
-__all__ = ["BACKSTOP_S", "FairQueue", "WorkerCrashed", "WorkerError", "WorkerPool"]
+__all__ = ["BACKSTOP_S", "WorkerCrashed", "WorkerError", "WorkerPool"]

@@ -56,11 +56,7 @@ async def good_client(url: str, rid: str, attempts: int = 20) -> dict[str, Any]:
 def live_by_address(st: ServerThread) -> dict[str, int]:
     async def count() -> dict[str, int]:
         assert st.srv is not None
-        out: dict[str, int] = {}
-        for c in st.srv._connections:
-            if not c.evicted:
-                out[c.address] = out.get(c.address, 0) + 1
-        return out
+        return st.srv.connections.live_by_address()
     return st.call(count)  # type: ignore[no-any-return]
 
 

@@ -50,15 +50,15 @@ def test_32_clients_x_50_requests(tmp_path: Any) -> None:
         rss_after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
         assert st.srv is not None
 
-        async def residue() -> tuple[int, int, int]:
+        async def residue() -> tuple[int, int]:
             assert st.srv is not None
             for _ in range(3000):  # closing handshakes may still be finishing: bounded poll
-                if not st.srv._connections:
+                if not st.srv.stats().connections:
                     break
                 await asyncio.sleep(0.01)
-            return (st.srv._in_flight, len(st.srv._connections),
-                    sum(len(c.tasks) for c in st.srv._connections))
-        assert st.call(residue) == (0, 0, 0)
+            stats = st.srv.stats()
+            return stats.in_flight, stats.connections
+        assert st.call(residue) == (0, 0)
         stats = st.srv.stats()
     answers = {rid: m for r in results for rid, m in r.items()}
     assert len(answers) == CLIENTS * REQUESTS

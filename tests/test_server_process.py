@@ -1,7 +1,7 @@
 """The server as a process among others: a SIGTERM to its whole process group drains
 (workers ignore it and finish), /healthz listens before the pool is warm, a server
 listening beyond loopback needs a token or --insecure, and races are dispatched fairly
-across connections (the dispatch order, sans I/O and over sockets)."""
+across connections."""
 
 from __future__ import annotations
 
@@ -21,7 +21,6 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits, open_store
-from server.pool import FairQueue
 from server_support import ServerThread, log_events, run_msg, start_subprocess
 
 pytestmark = pytest.mark.timeout(180)
@@ -117,7 +116,7 @@ def test_health_listens_first_and_says_starting_until_ready(tmp_path: Path) -> N
         starting = asyncio.create_task(srv.start())
         try:
             for _ in range(600):  # bounded wait for the listening socket
-                if srv._server is not None:
+                if srv.stage != "created":
                     break
                 await asyncio.sleep(0.05)
             status, body, types = await loop.run_in_executor(None, health, srv.health_url)
@@ -128,7 +127,7 @@ def test_health_listens_first_and_says_starting_until_ready(tmp_path: Path) -> N
             gate.set()
             await asyncio.wait_for(starting, 120)
             status, body, _ = await loop.run_in_executor(None, health, srv.health_url)
-            assert (status, body["status"]) == (200, "ok")
+            assert (status, body["status"], body["workers"]) == (200, "ok", 1)
         finally:
             gate.set()
             if starting.done() and starting.exception() is None:
@@ -201,50 +200,7 @@ def test_insecure_or_token_allows_it_and_says_who_can_reach_it(tmp_path: Path) -
     assert not any(e["event"] == "server_exposed" for e in log_events(log))
 
 
-# --- fair dispatch ---------------------------------------------------------------------
-
-def test_fair_queue_serves_the_owner_with_fewest_running_first() -> None:
-    q: FairQueue[str] = FairQueue()
-    for i in range(100):
-        q.push("A", f"a{i}")
-    assert q.pop() == ("A", "a0") and q.pop() == ("A", "a1")  # two workers busy with A
-    q.push("B", "b0")
-    q.push("B", "b1")
-    assert q.pop() == ("B", "b0")  # the next free worker goes to B
-    q.finished("A")
-    # A: 1 running, B: 1 running; A's turn is older
-    assert q.pop() == ("A", "a2")
-    q.finished("A")
-    q.finished("B")
-    assert q.pop() == ("B", "b1")
-    q.push("C", "c0")
-    q.finished("A")
-    # A and C have nothing running; C is a newcomer, A was served before
-    assert q.pop() == ("C", "c0")
-    assert q.pop() == ("A", "a3")
-    assert len(q) == 96
-
-
-def test_fair_queue_round_robin_between_equal_owners() -> None:
-    q: FairQueue[int] = FairQueue()
-    for owner in "ABC":
-        for i in range(3):
-            q.push(owner, i)
-    order = []
-    while len(q):
-        owner, item = q.pop()  # type: ignore[misc]
-        order.append(owner)
-        q.finished(owner)  # one worker: each finishes before the next pop
-    assert order == list("ABCABCABC")
-    assert q.drain() == [] and q.pop() is None
-
-
-def test_fair_queue_drain_returns_every_waiting_item() -> None:
-    q: FairQueue[int] = FairQueue()
-    for i in range(5):
-        q.push(i % 2, i)
-    assert sorted(q.drain()) == [0, 1, 2, 3, 4] and len(q) == 0
-
+# --- fair dispatch over sockets (the order itself: test_server_connection_state) ----
 
 def test_a_new_clients_race_goes_to_the_next_free_worker(tmp_path: Path) -> None:
     """Client A queues a slow race (about 2 s: the cvxpy solver) and 15 short ones on one

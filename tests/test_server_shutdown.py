@@ -126,24 +126,3 @@ def test_shutdown_timeout_cancels_what_cannot_finish(tmp_path: Path) -> None:
                 await srv.shutdown()
                 return time.monotonic() - t0
     assert asyncio.run(asyncio.wait_for(main(), 60)) < 5.0
-
-
-def test_health_while_starting_is_503_then_200(tmp_path: Path) -> None:
-    from server.app import RaceServer
-    from server.store import open_store
-
-    async def main() -> None:
-        srv = RaceServer(open_store(tmp_path / "h.sqlite"), workers=1, port=0)
-        await srv.start()
-        try:
-            status, body = await asyncio.get_running_loop().run_in_executor(
-                None, health, srv.health_url)
-            assert (status, body["status"], body["workers"]) == (200, "ok", 1)
-            srv._ready = False  # as during start-up, before the pool is warm
-            status, body = await asyncio.get_running_loop().run_in_executor(
-                None, health, srv.health_url)
-            assert (status, body["status"]) == (503, "starting")
-            srv._ready = True
-        finally:
-            await srv.shutdown()
-    asyncio.run(asyncio.wait_for(main(), 60))

@@ -34,8 +34,8 @@ def _alive(pid: int) -> bool:
 
 def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
     with ServerThread(tmp_path / "w.sqlite", workers=1) as st:
-        assert st.srv is not None and st.srv._pool is not None
-        [victim] = st.srv._pool.pids
+        assert st.srv is not None
+        [victim] = st.srv.worker_pids
 
         async def main() -> list[dict[str, Any]]:
             async with connect(st.url) as ws:
@@ -57,7 +57,7 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
         # the race on the killed worker failed; the queued ones ran on the replacement
         assert len(failed) == 1 and all(r["code"] == "race_failed" for r in failed)
         assert by_id["after"]["type"] == "result"
-        pids = st.srv._pool.pids
+        pids = st.srv.worker_pids
         assert len(pids) == 1 and pids != [victim]
     assert not _alive(victim)
     deadline = time.monotonic() + 10
