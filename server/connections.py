@@ -59,7 +59,8 @@ class Connections(Generic[H]):
 
     def __init__(self, limits: Limits) -> None:
         self.limits = limits
-        self.open: set[Connection[H]] = set()
+        #: open connections, oldest first (so ties in eviction go to the oldest)
+        self.open: dict[Connection[H], None] = {}
         # Handshakes accepted whose connection has not opened yet: handle -> (address, since)
         self._handshakes: dict[H, tuple[str, float]] = {}
         self.in_flight = 0
@@ -120,13 +121,13 @@ class Connections(Generic[H]):
     def opened(self, handle: H, client: str, address: str, now: float) -> Connection[H]:
         self._handshakes.pop(handle, None)
         conn = Connection(handle, client, address, now)
-        self.open.add(conn)
+        self.open[conn] = None
         return conn
 
     def closed(self, conn: Connection[H]) -> list[str]:
         """The connection is gone; returns the ids still in flight on it, which the
         caller cancels (each is then :meth:`done` as usual)."""
-        self.open.discard(conn)
+        self.open.pop(conn, None)
         return sorted(conn.in_flight)
 
     def received(self, conn: Connection[H], now: float) -> None:

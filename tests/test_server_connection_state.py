@@ -183,8 +183,8 @@ class AdmissionMachine(RuleBasedStateMachine):
     @precondition(lambda self: self.conns.in_flight > 0)
     @rule(data=st.data())
     def finish(self, data: st.DataObject) -> None:
-        owners = [c for c in self.conns.open if c.in_flight] + \
-                 [c for c in self.closed if c.in_flight]
+        owners = sorted((c for c in [*self.conns.open, *self.closed] if c.in_flight),
+                        key=lambda c: c.handle)  # a set's order is not reproducible
         conn = data.draw(st.sampled_from(owners))
         rid = data.draw(st.sampled_from(sorted(conn.in_flight)))
         self.released[id(conn), rid] += 1
