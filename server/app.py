@@ -30,11 +30,11 @@ from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from . import protocol as P
-from . import worker
-from .errors import ProtocolError, ServerError, StoreUnavailable
+from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
+                     WorkerCrashed, WorkerError)
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import ConciseRateLimit, log_event
-from .pool import WorkerCrashed, WorkerError, WorkerPool
+from .pool import WorkerPool
 from .connections import Connection, Connections
 from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore, open_store
 
@@ -91,7 +91,7 @@ class AsyncStore:
                 batch, self._pending = self._pending, []
                 try:
                     await self.call(self.store.record, [s for s, _ in batch])
-                except Exception as exc:
+                except Exception as exc:  # deliberate: every waiting caller gets the failure
                     for _, fut in batch:
                         if not fut.done():
                             fut.set_exception(exc)
@@ -312,6 +312,7 @@ class RaceServer:
 
     async def _abort_start(self) -> None:
         self.connections.closing = True
+        # Deliberate catch-alls: clean up what did start; the start-up error is re-raised.
         if self._server is not None:
             self._server.close(close_connections=True)
             with contextlib.suppress(Exception):
@@ -428,7 +429,7 @@ class RaceServer:
     def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
         try:
             return self._route(conn, request)
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure is a logged 500, not a crash
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="handshake",
                       client=_peer(conn))
@@ -524,7 +525,7 @@ class RaceServer:
                 reason = f"closed by server ({exc.sent.code})"
             elif conn.evicted:
                 reason = "evicted"
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure closes this connection only
             reason = "internal error"
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="connection",
@@ -556,7 +557,7 @@ class RaceServer:
         log_event("request_refused", client=conn.client, id=exc.request_id, code=exc.code)
         try:
             await self._send(conn, P.error_frame(exc))
-        except Exception:
+        except Exception:  # deliberate: never raises (see above)
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True,
                       where="error reply", client=conn.client, id=exc.request_id)
@@ -588,7 +589,7 @@ class RaceServer:
                 await self._send(conn, P.encode(P.Pong(id=msg.id)))
         except ProtocolError as exc:
             await self._refuse(conn, exc)
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure is answered internal_error
             await self._internal_error(conn, rid, "dispatch")
 
     def _admit(self, conn: Connection[ServerConnection], req: P.RunRequest) -> None:
@@ -614,9 +615,9 @@ class RaceServer:
             # The worker enforces the limit itself; the pool kills a worker silent for
             # longer (backstop) and replaces a worker that dies.
             return await self._pool.submit(spec.to_dict(), limit, owner)
-        except worker.RaceRejected as exc:
+        except RaceRejected as exc:
             raise ProtocolError("race_failed", str(exc), rid) from None
-        except worker.RaceTimeout:
+        except RaceTimeout:
             raise ProtocolError("timeout", f"the race exceeded {limit:g} s", rid) from None
         except WorkerCrashed:
             log_event("worker_crashed", level=logging.ERROR, id=rid)
@@ -636,7 +637,7 @@ class RaceServer:
             raise
         except ProtocolError as exc:
             await self._refuse(conn, exc)
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure is answered internal_error
             await self._internal_error(conn, req.id, "run")
 
     async def _answer(self, conn: Connection[ServerConnection], req: P.RunRequest, spec: P.RaceSpec) -> None:
@@ -754,14 +755,14 @@ def _peer(conn: ServerConnection) -> str:
     try:
         host, port = conn.remote_address[:2]
         return f"{host}:{port}"
-    except Exception:
+    except (TypeError, ValueError):  # no peer address (None): the socket is gone
         return "unknown"
 
 
 def _host(conn: ServerConnection) -> str:
     try:
         return str(conn.remote_address[0])
-    except Exception:
+    except (TypeError, IndexError):  # no peer address (None): the socket is gone
         return "unknown"
 
 
@@ -776,7 +777,7 @@ def _token_ok(headers: Headers, token: str) -> bool:
         scheme, _, given = values[0].partition(" ")
         raw = given.strip().encode("utf-8", "surrogateescape")
         return scheme.lower() == "bearer" and hmac.compare_digest(raw, token.encode("utf-8"))
-    except Exception:
+    except UnicodeError:  # a surrogate outside surrogateescape's range
         return False
 
 

@@ -1,6 +1,8 @@
 """The exception tree of the server package.
 
-``ServerError`` is the root. :class:`ProtocolError` is what a client sees: it carries a
+``ServerError`` is the root of every error :mod:`server` raises: :class:`LimitsError`
+(configuration), :class:`StoreError` (the sample log), :class:`RaceError` (the worker
+pool: rejected, timed out, crashed, failed) and :class:`ProtocolError`, what a client sees: it carries a
 stable ``code`` (see :data:`server.protocol.ERROR_CODES`), a human message and the request
 id when known, and becomes one ``{"type": "error", ...}`` frame. Internal details
 (tracebacks, paths, worker state) are logged, never put into a ProtocolError.
@@ -26,6 +28,29 @@ class StoreUnavailable(StoreError):
     accepting connections. Worth retrying, unlike other store errors."""
 
 
+class RaceError(ServerError):
+    """A race the worker pool could not answer with an outcome; the server maps each
+    kind to the error code the client sees (:class:`ProtocolError`)."""
+
+
+class RaceRejected(RaceError):
+    """The simulator refused the inputs (a ConfigError); the message is safe to send."""
+
+
+class RaceTimeout(RaceError):
+    """The race exceeded its wall-clock limit (stopped in its worker, or the worker was
+    silent past the backstop and killed)."""
+
+
+class WorkerCrashed(RaceError):
+    """The worker process running the race died (or the pool is closed)."""
+
+
+class WorkerError(RaceError):
+    """The race raised an unexpected exception in its worker; the message is its
+    traceback (for the log, never for clients)."""
+
+
 class ProtocolError(ServerError):
     """A request the server refuses; sent to the client as an ``error`` message.
 
@@ -40,4 +65,5 @@ class ProtocolError(ServerError):
         self.code, self.message, self.request_id = code, message, request_id
 
 
-__all__ = ["LimitsError", "ProtocolError", "ServerError", "StoreError", "StoreUnavailable"]
+__all__ = ["LimitsError", "ProtocolError", "RaceError", "RaceRejected", "RaceTimeout",
+           "ServerError", "StoreError", "StoreUnavailable", "WorkerCrashed", "WorkerError"]

@@ -30,21 +30,13 @@ from typing import Any, Hashable
 
 from . import worker
 from .connections import FairQueue
+from .errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
 from .logs import log_event
 
 _FRAME = worker.FRAME
 #: Default extra time past the race limit before the parent gives up on a silent worker
 #: (the server passes ``Limits.worker_backstop_s``).
 BACKSTOP_S = 5.0
-
-
-class WorkerCrashed(Exception):
-    """The worker process running the race died."""
-
-
-class WorkerError(Exception):
-    """The race raised an unexpected exception in the worker; the message is its
-    traceback (for the log, never for clients)."""
 
 
 class _Job:
@@ -183,7 +175,7 @@ class WorkerPool:
     def submit(self, spec: dict[str, Any], timeout_s: float,
                owner: Hashable = None) -> asyncio.Future[dict[str, Any]]:
         """Queue one race for ``owner`` (fair share between owners); the future gets
-        ``run_spec``'s output or raises ``worker.RaceRejected``, ``worker.RaceTimeout``,
+        ``run_spec``'s output or raises ``RaceRejected``, ``RaceTimeout``,
         :class:`WorkerCrashed` or :class:`WorkerError`. Cancelling it before dispatch
         drops the race."""
         fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
@@ -235,9 +227,9 @@ class WorkerPool:
                 if kind == "ok":
                     fut.set_result(value)
                 elif kind == "rejected":
-                    fut.set_exception(worker.RaceRejected(value))
+                    fut.set_exception(RaceRejected(value))
                 elif kind == "timeout":
-                    fut.set_exception(worker.RaceTimeout())
+                    fut.set_exception(RaceTimeout())
                 else:
                     fut.set_exception(WorkerError(value))
         if w.alive:
@@ -253,8 +245,8 @@ class WorkerPool:
         w.job = None
         self._queue.finished(job.owner)
         if not job.future.done():
-            job.future.set_exception(worker.RaceTimeout())
-        with contextlib.suppress(Exception):
+            job.future.set_exception(RaceTimeout())
+        with contextlib.suppress(OSError):
             w.proc.kill()
         self._on_lost(w)
 
@@ -279,7 +271,7 @@ class WorkerPool:
         self._forget(w)
         if self._closing:
             return  # close() joins (and if need be kills) every worker
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(OSError):
             w.proc.kill()  # no-op if it already exited
         # Reap it off the loop (it has exited or was just killed).
         reap = self._loop.run_in_executor(None, w.proc.join, 5.0)
@@ -291,7 +283,7 @@ class WorkerPool:
 
     def _forget(self, w: _Worker) -> None:
         self._workers.discard(w)
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(ValueError):  # the process object is already closed
             self._loop.remove_reader(w.proc.sentinel)
         if w.transport is not None:
             w.transport.close()
@@ -303,7 +295,7 @@ class WorkerPool:
             w = await self._spawn()
         except asyncio.CancelledError:
             raise
-        except Exception:
+        except Exception:  # deliberate: whatever stops a start, keep trying (logged)
             log_event("worker_replace_failed", level=logging.ERROR, exc_info=True)
             self._schedule_replace(warming_failed=True)
             return
@@ -311,9 +303,9 @@ class WorkerPool:
             pid = await asyncio.wait_for(asyncio.shield(w.ready), self.ready_timeout_s)
         except asyncio.CancelledError:
             raise
-        except Exception:  # died (already replaced by _on_lost) or never got ready
+        except (WorkerCrashed, asyncio.TimeoutError):  # died (replaced by _on_lost) or slow
             if w.alive:
-                with contextlib.suppress(Exception):
+                with contextlib.suppress(OSError):
                     w.proc.kill()
                 self._on_lost(w)  # schedules the next attempt
             return
@@ -346,4 +338,4 @@ def _retrieve(fut: "asyncio.Future[Any]") -> None:
                   exc_info=(type(exc), exc, exc.__traceback__))
 
 
-__all__ = ["BACKSTOP_S", "WorkerCrashed", "WorkerError", "WorkerPool"]
+__all__ = ["BACKSTOP_S", "WorkerPool"]

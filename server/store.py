@@ -32,9 +32,6 @@ import numpy as np
 
 from .errors import StoreError
 
-FEATURES_FORMAT = "npz-f8"
-
-
 @dataclass(frozen=True)
 class Sample:
     """One logged sample (one row). Times are UTC seconds since the epoch.
@@ -271,7 +268,7 @@ class SQLStore(SampleStore):
                 cur = self._conn.cursor()
                 cur.executemany(self._insert, rows)
                 self._conn.commit()
-            except Exception as exc:
+            except (sqlite3.Error, ValueError) as exc:  # ValueError: unencodable text
                 self._conn.rollback()
                 raise StoreError(f"cannot record {len(rows)} sample(s): {exc}") from exc
 
@@ -382,6 +379,6 @@ def open_store(url_or_path: str | os.PathLike[str] | None = None) -> SampleStore
     return SQLiteStore(target, synchronous)
 
 
-__all__ = ["FEATURES_FORMAT", "SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
+__all__ = ["SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
            "decode_features", "default_store_path", "encode_features", "open_store",
            "sample_features"]

@@ -16,43 +16,13 @@ import time
 import traceback
 from typing import Any
 
+from .errors import RaceRejected, RaceTimeout
 from .store import encode_features
 
 #: Short race used to compile/load the numba kernels in each worker before serving.
 WARM_UP = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
            "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": ["pass"],
            "features": True}
-
-
-class RaceTimeout(Exception):
-    """The race exceeded its wall-clock limit inside the worker."""
-
-
-class RaceRejected(Exception):
-    """The simulator refused the inputs (a ConfigError); the message is safe to send."""
-
-
-_barrier: Any = None
-
-
-def initialize(barrier: Any = None) -> None:
-    """Pool initializer: ignore SIGINT and SIGTERM (the parent owns shutdown and ends the
-    pool itself), run the warm-up race so numba kernels are loaded, and keep ``barrier``
-    (a multiprocessing Barrier, which may only be passed at process start) for
-    :func:`ready`."""
-    global _barrier
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    _barrier = barrier
-    run_spec(WARM_UP, timeout_s=None)
-
-
-def ready(timeout_s: float) -> int:
-    """Block until every worker of the pool is here (each waiting call holds its process,
-    so N calls occupy N distinct warmed-up workers); returns this worker's pid."""
-    if _barrier is not None:
-        _barrier.wait(timeout_s)
-    return os.getpid()
 
 
 _alarm_fired = False
@@ -87,7 +57,7 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
                           stop_when_decided=spec["metrics"], features=spec["features"])
     except ConfigError as exc:
         raise RaceRejected(str(exc)) from None
-    except Exception:
+    except Exception:  # whatever the race raised: a timeout if the alarm interrupted it
         if _alarm_fired:  # RaceTimeout raised inside compiled code surfaces as another error
             raise RaceTimeout() from None
         raise
@@ -171,7 +141,7 @@ def serve(sock: socket.socket) -> None:
             reply = ("rejected", str(exc))
         except RaceTimeout:
             reply = ("timeout", None)
-        except Exception:
+        except Exception:  # deliberate: a bug in a race is reported, the worker serves on
             reply = ("error", traceback.format_exc())
         try:
             _send(sock, reply)
@@ -179,5 +149,4 @@ def serve(sock: socket.socket) -> None:
             return
 
 
-__all__ = ["FRAME", "RaceRejected", "RaceTimeout", "WARM_UP", "initialize", "ready", "run_spec",
-           "serve"]
+__all__ = ["FRAME", "WARM_UP", "run_spec", "serve"]
