@@ -11,133 +11,36 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import hmac
 import json
 import logging
 import os
 import signal
-import sqlite3
 import sys
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 from http import HTTPStatus
 from typing import Any, AsyncIterator, Callable
 
 from websockets.asyncio.server import Server, ServerConnection, serve
-from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from sim import wire
 
 from . import protocol as P
+from .access import is_loopback, reachability, token_ok
+from .async_store import AsyncStore
+from .connections import Connection, Connections
 from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
                      WorkerCrashed, WorkerError)
 from .limits import DEFAULT_LIMITS, Limits
-from .logs import ConciseRateLimit, log_event
+from .logs import ConciseRateLimit, EventRateLimit, log_event, log_task_failure
 from .pool import WorkerPool
-from .connections import Connection, Connections
-from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore, open_store
+from .store import Sample, SampleStore, open_store
 
-TOKEN_ENV = "RACEBOUND_TOKEN"
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
 # "connection open" lines are left out, the server logs its own structured events.
 _WEBSOCKETS_LOGGER = logging.getLogger("racebound.server.websockets")
 _WEBSOCKETS_LOGGER.setLevel(logging.WARNING)
-
-
-class AsyncStore:
-    """Runs store calls on one dedicated thread, so the event loop never blocks on
-    SQLite. Concurrent :meth:`record` calls are group-committed: whatever queued while
-    a commit ran goes into the next transaction, and each caller resumes only after its
-    row is committed.
-
-    On SQLite, :meth:`lookup` reads through a second, read-only connection on the loop
-    itself (WAL readers never wait for the writer; an indexed look-up takes tens of
-    microseconds, less than a thread hand-off); should that reader ever be busy, the
-    look-up goes to the store thread as on other backends."""
-
-    def __init__(self, store: SampleStore) -> None:
-        self.store = store
-        self._thread = ThreadPoolExecutor(1, thread_name_prefix="racebound-store")
-        self._pending: list[tuple[Sample, asyncio.Future[None]]] = []
-        self._flusher: asyncio.Task[None] | None = None
-        self._reader = _sqlite_reader(store)
-
-    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        return await asyncio.get_running_loop().run_in_executor(self._thread, fn, *args)
-
-    async def lookup(self, key: str) -> Sample | None:
-        if self._reader is not None:
-            try:
-                return self._reader.lookup(key)
-            except sqlite3.Error:
-                pass  # busy (e.g. WAL recovery by another process): use the store thread
-        return await self.call(self.store.lookup, key)
-
-    async def record(self, sample: Sample) -> None:
-        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        # A caller cancelled while waiting (its client left) never reads the outcome:
-        # retrieve it here so a failed commit is never an unretrieved exception.
-        fut.add_done_callback(lambda f: f.cancelled() or f.exception())
-        self._pending.append((sample, fut))
-        if self._flusher is None:
-            self._flusher = asyncio.create_task(self._flush(), name="store flush")
-            self._flusher.add_done_callback(_log_task_failure)
-        await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
-
-    async def _flush(self) -> None:
-        try:
-            while self._pending:
-                batch, self._pending = self._pending, []
-                try:
-                    await self.call(self.store.record, [s for s, _ in batch])
-                except Exception as exc:  # deliberate: every waiting caller gets the failure
-                    for _, fut in batch:
-                        if not fut.done():
-                            fut.set_exception(exc)
-                else:
-                    for _, fut in batch:
-                        if not fut.done():
-                            fut.set_result(None)
-        finally:
-            self._flusher = None
-
-    async def close(self) -> None:
-        if self._flusher is not None:
-            await self._flusher
-        if self._reader is not None:
-            reader, self._reader = self._reader, None
-            with contextlib.suppress(sqlite3.Error):
-                reader.close()
-        await self.call(self.store.close)
-        self._thread.shutdown(wait=True)
-
-
-def _sqlite_reader(store: SampleStore) -> SQLStore | None:
-    """A read-only second connection to a file-backed SQLite store, or None."""
-    if type(store) is not SQLiteStore or str(store.path) in ("", ":memory:"):
-        return None
-    try:
-        conn = sqlite3.connect(store.path, check_same_thread=False, timeout=0.0,
-                               isolation_level=None)
-        conn.execute("PRAGMA query_only=ON")
-        return _Reader(conn, store.url)
-    except sqlite3.Error:
-        return None
-
-
-class _Reader(SQLStore):
-    """:class:`SQLStore`'s queries on a read-only connection (no schema creation)."""
-
-    def __init__(self, conn: Any, url: str) -> None:
-        self._conn, self.url = conn, url
-        self._lock = threading.Lock()
-        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
-
-    def record(self, samples: Any) -> None:
-        raise sqlite3.OperationalError("read-only connection")
 
 
 StoreOpener = Callable[[], SampleStore]
@@ -199,7 +102,7 @@ class RaceServer:
         self._stored_at_start = 0
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
-        self._log_budget: dict[str, tuple[float, float, int]] = {}
+        self._limited_log = EventRateLimit(limits.log_lines_per_s)
         self._previous_handler: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
 
@@ -346,7 +249,7 @@ class RaceServer:
         task = asyncio.create_task(coro, name=name)
         self._background.add(task)
         task.add_done_callback(self._background.discard)
-        task.add_done_callback(_log_task_failure)
+        task.add_done_callback(log_task_failure)
         return task
 
     async def shutdown(self) -> None:
@@ -460,8 +363,8 @@ class RaceServer:
         if path != wire.PATH:
             return self._http(conn, HTTPStatus.NOT_FOUND,
                               {"error": "not_found", "message": f"websocket path is {wire.PATH}"})
-        if self.token is not None and not _token_ok(request.headers, self.token):
-            self._log_limited("connection_rejected", level=logging.WARNING,
+        if self.token is not None and not token_ok(request.headers, self.token):
+            self._limited_log.log("connection_rejected", level=logging.WARNING,
                               reason="unauthorized", client=_peer(conn))
             return self._http(conn, HTTPStatus.UNAUTHORIZED,
                               {"error": "unauthorized", "message": "missing or wrong token"})
@@ -472,33 +375,17 @@ class RaceServer:
         now = time.monotonic()
         decision = self.connections.handshake(conn, _host(conn), now)
         if not decision.accept:
-            self._log_limited("connection_rejected", level=logging.WARNING,
+            self._limited_log.log("connection_rejected", level=logging.WARNING,
                               reason=decision.reason, client=_peer(conn))
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
                               {"error": "busy", "message": decision.message})
         victim = decision.evict
         if victim is not None:
-            self._log_limited("connection_evicted", client=victim.client,
+            self._limited_log.log("connection_evicted", client=victim.client,
                               reason=decision.reason, idle_s=round(now - victim.last_active, 3))
             self._spawn(victim.handle.close(1000, "idle; closed to make room for a new client"),
                         "evict")
         return None
-
-    def _log_limited(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
-        """Log lines a client can cause at will (refused or evicted connections): at most
-        ``limits.log_lines_per_s`` a second per event; the next line that passes says
-        how many were left out (``suppressed``)."""
-        now = time.monotonic()
-        rate = self.limits.log_lines_per_s
-        tokens, last, suppressed = self._log_budget.get(event, (rate, now, 0))
-        tokens = min(rate, tokens + (now - last) * rate)
-        if tokens < 1.0:
-            self._log_budget[event] = (tokens, now, suppressed + 1)
-            return
-        if suppressed:
-            fields["suppressed"] = suppressed
-        self._log_budget[event] = (tokens - 1.0, now, 0)
-        log_event(event, level=level, **fields)
 
     # --- websocket ---------------------------------------------------------------
 
@@ -606,7 +493,7 @@ class RaceServer:
             del self._tasks[conn, req.id]
             if self.connections.done(conn, req.id):
                 self._idle.set()
-            _log_task_failure(t)
+            log_task_failure(t)
 
         task.add_done_callback(done)
 
@@ -676,29 +563,9 @@ class RaceServer:
     # --- replies -------------------------------------------------------------------
 
     def describe(self, rid: str | None = None) -> wire.DescribeReply:
-        lim = self.limits
-        planners = {}
-        for name, solvers in self.catalog.solvers.items():
-            planners[name] = wire.PlannerInfo(solvers=list(solvers),
-                                              default_solver=solvers[0] if solvers else None)
-        structures = {name: wire.CostStructureInfo(objectives=list(obj), g=len(obj),
-                                                description=desc)
-                      for name, (obj, desc) in self.catalog.cost_structures.items()}
-        default_cs = self.catalog.default_cost_structure
-        g = len(self.catalog.cost_structures[default_cs][0])
-        return wire.DescribeReply(
-            id=rid, protocol=wire.PROTOCOL_VERSION, server_version=self.version,
-            fingerprint=self.fingerprint, fingerprints=dict(self.fingerprints),
-            rules=dict(self.catalog.rules), scenarios=dict(self.catalog.scenarios),
-            planners=planners, cost_structures=structures, metrics=["pass", "bounds",
-                                                                    "collision"],
-            weight_bounds=(lim.weight_min, lim.weight_max),
-            defaults={"scenario": ("inside_edge" if "inside_edge" in self.catalog.scenarios
-                                    else next(iter(self.catalog.scenarios))),
-                      "planner": "scalar",
-                      "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
-                      "metrics": [], "features": False, "rules": wire.DEFAULT_RULES},
-            limits=lim.to_dict(), error_codes=wire.ERROR_CODES)
+        return self.catalog.describe(rid, limits=self.limits, version=self.version,
+                                     fingerprint=self.fingerprint,
+                                     fingerprints=self.fingerprints)
 
     def stats(self, rid: str | None = None) -> wire.StatsReply:
         return wire.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),
@@ -709,49 +576,6 @@ class RaceServer:
                             cached_results=self.counters["cached_results"],
                             errors=self.counters["errors"],
                             samples_stored=self._stored_at_start + self.counters["results"])
-
-
-def is_loopback(host: str) -> bool:
-    """True if ``host`` only accepts connections from this machine."""
-    import ipaddress
-
-    if host.lower() in ("localhost", "localhost.", "ip6-localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to any interface
-
-
-def reachability(host: str, port: int) -> str:
-    """Who can open a connection to ``host:port``, in words."""
-    if is_loopback(host):
-        return f"only processes on this machine (loopback {host}:{port})"
-    if host in ("", "0.0.0.0", "::", "[::]"):
-        return (f"any host that can reach this machine on port {port} (every network "
-                "interface)")
-    return f"any host that can reach {host}:{port}"
-
-
-def exposure_refusal(host: str, port: int, token: str | None, insecure: bool,
-                     could: str) -> str | None:
-    """The one rule of every racebound listener: beyond loopback, a token or an explicit
-    ``--insecure``. Returns why ``host`` is refused (``could``: what a stranger could do
-    there, e.g. "run races"), or ``None`` when it may listen."""
-    if token is not None or insecure or is_loopback(host):
-        return None
-    return (f"--host {host} listens beyond loopback without a token: "
-            f"{reachability(host, port)} could {could}. Set a token (--token TOKEN or "
-            f"${TOKEN_ENV}) or pass --insecure ($RACEBOUND_INSECURE=1) to allow it.")
-
-
-def _log_task_failure(task: "asyncio.Task[Any]") -> None:
-    if task.cancelled():
-        return
-    exc = task.exception()
-    if exc is not None:
-        log_event("task_failed", level=logging.ERROR, task=task.get_name(),
-                  exc_info=(type(exc), exc, exc.__traceback__))
 
 
 def _peer(conn: ServerConnection) -> str:
@@ -767,21 +591,6 @@ def _host(conn: ServerConnection) -> str:
         return str(conn.remote_address[0])
     except (TypeError, IndexError):  # no peer address (None): the socket is gone
         return "unknown"
-
-
-def _token_ok(headers: Headers, token: str) -> bool:
-    """Exactly one ``Authorization: Bearer <token>`` header with the right token.
-    Header values arrive as ASCII with undecodable bytes as surrogates; they are
-    compared as the raw bytes, so any value is just a wrong token, never an error."""
-    try:
-        values = headers.get_all("Authorization")
-        if len(values) != 1:
-            return False
-        scheme, _, given = values[0].partition(" ")
-        raw = given.strip().encode("utf-8", "surrogateescape")
-        return scheme.lower() == "bearer" and hmac.compare_digest(raw, token.encode("utf-8"))
-    except UnicodeError:  # a surrogate outside surrogateescape's range
-        return False
 
 
 def _new_sample(key: str, fingerprint: str, client: str, req: wire.RunRequest,
@@ -850,5 +659,4 @@ async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[st
         await srv.shutdown()
 
 
-__all__ = ["AsyncStore", "RaceServer", "TOKEN_ENV", "is_loopback", "reachability",
-           "running_server"]
+__all__ = ["RaceServer", "running_server"]

@@ -119,11 +119,12 @@ def serve_command(args: argparse.Namespace) -> int:
         raise UsageError("--port must be in 0..65535")
     limits = _limits(args)
     from . import logs
-    from .app import TOKEN_ENV, RaceServer, exposure_refusal
+    from .access import env_token, exposure_refusal
+    from .app import RaceServer
     from .store import open_store
 
     logs.configure(getattr(logging, args.log_level))
-    token = args.token or os.environ.get(TOKEN_ENV) or None
+    token = args.token or env_token()
     refused = exposure_refusal(args.host, args.port, token, args.insecure,
                                "run races and write the sample log")
     if refused:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import asyncio
 import json
 import logging
 import sys
@@ -70,6 +71,39 @@ class ConciseRateLimit(logging.Filter):
         return True
 
 
+class EventRateLimit:
+    """Log lines a client can cause at will (refused or evicted connections): at most
+    ``per_s`` lines a second per event; the next line that passes says how many were
+    left out (``suppressed``)."""
+
+    def __init__(self, per_s: float) -> None:
+        self.per_s = per_s
+        self._budget: dict[str, tuple[float, float, int]] = {}
+
+    def log(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
+        now = time.monotonic()
+        rate = self.per_s
+        tokens, last, suppressed = self._budget.get(event, (rate, now, 0))
+        tokens = min(rate, tokens + (now - last) * rate)
+        if tokens < 1.0:
+            self._budget[event] = (tokens, now, suppressed + 1)
+            return
+        if suppressed:
+            fields["suppressed"] = suppressed
+        self._budget[event] = (tokens - 1.0, now, 0)
+        log_event(event, level=level, **fields)
+
+
+def log_task_failure(task: "asyncio.Task[Any]") -> None:
+    """Done callback of a task nobody awaits: its failure is logged with its traceback."""
+    if task.cancelled():
+        return
+    exc = task.exception()
+    if exc is not None:
+        log_event("task_failed", level=logging.ERROR, task=task.get_name(),
+                  exc_info=(type(exc), exc, exc.__traceback__))
+
+
 def configure(level: int = logging.INFO, stream: Any = None) -> logging.Handler:
     """Send the server's log to ``stream`` (stderr) as JSON lines; returns the handler."""
     handler = logging.StreamHandler(stream or sys.stderr)
@@ -80,7 +114,5 @@ def configure(level: int = logging.INFO, stream: Any = None) -> logging.Handler:
     return handler
 
 
-
-
-__all__ = ["ConciseRateLimit", "JsonFormatter", "LOGGER_NAME", "configure", "log_event",
-           "logger"]
+__all__ = ["ConciseRateLimit", "EventRateLimit", "JsonFormatter", "LOGGER_NAME", "configure",
+           "log_event", "log_task_failure", "logger"]

@@ -19,8 +19,9 @@ from typing import Any, Mapping
 from pydantic import ValidationError
 
 import sim.rules
-from sim.wire import (CLIENT_TYPES, CLOSE_CODES, DEFAULT_RULES, ERROR_CODES, MAX_ID_CHARS, PATH,
-                      PROTOCOL_VERSION, SERVER_TYPES, ClientMessage, ErrorMessage, RunRequest,
+from sim.wire import (CLIENT_TYPES, CLOSE_CODES, DEFAULT_RULES, ERROR_CODES, MAX_ID_CHARS,
+                      METRICS, PATH, PROTOCOL_VERSION, SERVER_TYPES, ClientMessage,
+                      CostStructureInfo, DescribeReply, ErrorMessage, PlannerInfo, RunRequest,
                       encode, metric_order, unknown_name)
 
 from .errors import ProtocolError
@@ -161,6 +162,29 @@ class Catalog:
                    {p: tuple(SOLVERS.get(p, ())) for p in planner_names()},
                    {c.name: (tuple(c.objectives), c.description)
                     for c in COST_STRUCTURES.values()}, rules=rule_descriptions())
+
+    def describe(self, rid: str | None, *, limits: Limits, version: str, fingerprint: str,
+                 fingerprints: Mapping[str, str]) -> DescribeReply:
+        """The ``describe`` answer of a server offering this catalogue."""
+        planners = {name: PlannerInfo(solvers=list(solvers),
+                                      default_solver=solvers[0] if solvers else None)
+                    for name, solvers in self.solvers.items()}
+        structures = {name: CostStructureInfo(objectives=list(obj), g=len(obj), description=desc)
+                      for name, (obj, desc) in self.cost_structures.items()}
+        default_cs = self.default_cost_structure
+        g = len(self.cost_structures[default_cs][0])
+        return DescribeReply(
+            id=rid, protocol=PROTOCOL_VERSION, server_version=version,
+            fingerprint=fingerprint, fingerprints=dict(fingerprints),
+            rules=dict(self.rules), scenarios=dict(self.scenarios),
+            planners=planners, cost_structures=structures, metrics=list(METRICS),
+            weight_bounds=(limits.weight_min, limits.weight_max),
+            defaults={"scenario": ("inside_edge" if "inside_edge" in self.scenarios
+                                   else next(iter(self.scenarios))),
+                      "planner": "scalar",
+                      "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
+                      "metrics": [], "features": False, "rules": DEFAULT_RULES},
+            limits=limits.to_dict(), error_codes=ERROR_CODES)
 
 
 @dataclass(frozen=True)

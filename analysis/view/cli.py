@@ -47,7 +47,7 @@ def register(sub: Any) -> None:
 
 
 def view_command(args: argparse.Namespace) -> int:
-    from server.app import TOKEN_ENV, exposure_refusal
+    from server.access import env_token, exposure_refusal
 
     from ..cli import UsageError
     from .app import Viewer
@@ -57,7 +57,7 @@ def view_command(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise UsageError("--port must be in 0..65535")
-    token = args.token or os.environ.get(TOKEN_ENV) or None
+    token = args.token or env_token()
     refused = exposure_refusal(args.host, args.port, token, args.insecure,
                                "read the sample log")  # the rule of racebound serve
     if refused:

@@ -10,11 +10,9 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import parse_qsl, urlsplit
 
-from server.app import is_loopback  # one loopback rule for serve and view
-
 from .app import Response, Viewer
 
-__all__ = ["ViewServer", "is_loopback"]
+__all__ = ["ViewServer"]
 
 
 class _Handler(BaseHTTPRequestHandler):
