@@ -121,7 +121,7 @@ def explain_store(store: str | os.PathLike[str], explorations: Sequence[str] | N
                   settings: SurrogateSettings = SETTINGS) -> list[BoundaryExplanation]:
     """Explanations for every exploration logged in ``store`` (or the named ones)."""
     from server.export import samples_frame
-    from server.store import open_store
+    from server import open_store
 
     with open_store(store) as opened:
         names = explorations

@@ -146,7 +146,7 @@ class Farm:
         # Open the store once before the servers do: a bad DSN fails here in one line,
         # and the schema exists before N processes race to create it.
         from server.errors import ServerError
-        from server.store import open_store
+        from server import open_store
 
         try:
             open_store(self.store).close()
@@ -431,7 +431,7 @@ def check_command(args: argparse.Namespace) -> int:
         problems.append(f"{len(run.servers)} server(s) used, expected {args.expect_servers}")
     if args.store:
         from server.errors import ServerError
-        from server.store import open_store
+        from server import open_store
 
         try:
             with open_store(args.store) as store:

@@ -387,8 +387,9 @@ class ServerRunner:
                               "give --store")
         if not tasks:
             return
+        from server import open_store
         from server.errors import StoreError
-        from server.store import decode_features, open_store
+        from server.store import decode_features
 
         self.check_store()
         store = None

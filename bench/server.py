@@ -46,7 +46,8 @@ def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
 
 
 def store_commit_ms(n: int = 200) -> float:
-    from server.store import Sample, open_store
+    from server import open_store
+    from server.store import Sample
     from sim.wire import Outcome
 
     with tempfile.TemporaryDirectory() as d, open_store(Path(d) / "w.sqlite") as store:
@@ -70,11 +71,12 @@ def own_work_us(n: int = 300) -> dict[str, float]:
     import io
     import logging
 
+    from server import open_store
     from server import protocol as P
     from server.app import _new_sample, _result_frame
     from server.limits import DEFAULT_LIMITS
     from server.logs import JsonFormatter
-    from server.store import cache_key, open_store
+    from server.store import cache_key
     from server.worker import run_spec
 
     catalog = P.Catalog.from_registries()

@@ -8,7 +8,8 @@ models in :mod:`server.protocol`, and :class:`server.client.Client` (a small asy
 from .app import RaceServer, running_server
 from .errors import LimitsError, ProtocolError, ServerError, StoreError, StoreUnavailable
 from .limits import DEFAULT_LIMITS, Limits
-from .store import Sample, SampleStore, SQLiteStore, open_store
+from .store import Sample, SampleStore, SQLiteStore
+from .store_url import open_store
 
 __all__ = ["DEFAULT_LIMITS", "Limits", "LimitsError", "ProtocolError", "RaceServer", "SQLiteStore",
            "Sample", "SampleStore", "ServerError", "StoreError", "StoreUnavailable", "open_store",

@@ -30,12 +30,20 @@ from . import protocol as P
 from .access import is_loopback, reachability, token_ok
 from .async_store import AsyncStore
 from .connections import Connection, Connections
-from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
-                     WorkerCrashed, WorkerError)
+from .errors import (
+    ProtocolError,
+    RaceRejected,
+    RaceTimeout,
+    ServerError,
+    StoreUnavailable,
+    WorkerCrashed,
+    WorkerError,
+)
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import ConciseRateLimit, EventRateLimit, log_event, log_task_failure
 from .pool import WorkerPool
-from .store import Sample, SampleStore, open_store
+from .store import Sample, SampleStore
+from .store_url import open_store
 
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
 # "connection open" lines are left out, the server logs its own structured events.

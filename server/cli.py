@@ -121,7 +121,7 @@ def serve_command(args: argparse.Namespace) -> int:
     from . import logs
     from .access import env_token, exposure_refusal
     from .app import RaceServer
-    from .store import open_store
+    from .store_url import open_store
 
     logs.configure(getattr(logging, args.log_level))
     token = args.token or env_token()
@@ -153,7 +153,7 @@ def export_command(args: argparse.Namespace) -> int:
     from analysis.cli import UsageError
 
     from .export import export_table, samples_frame
-    from .store import open_store
+    from .store_url import open_store
 
     if args.format == "parquet" and args.out is None:
         raise UsageError("--out FILE is required for parquet")

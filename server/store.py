@@ -4,7 +4,8 @@
 up a cached answer, count, read back, export). :class:`SQLStore` holds all SQL, written
 to run unchanged on SQLite and PostgreSQL (only ``?``-placeholders are rewritten and
 column types mapped); :class:`SQLiteStore` holds every SQLite specific (WAL, pragmas,
-integrity check). :func:`open_store` picks the backend from a path or URL.
+integrity check); :mod:`server.store_pg` the PostgreSQL ones, and
+:func:`server.store_url.open_store` picks the backend from a path or URL.
 
 Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arrays())``
 (float64, lossless, ~15-20 kB per race) when a request asks for them
@@ -34,6 +35,7 @@ from sim.wire import FIELDS as OUTCOME_FIELDS
 from sim.wire import Outcome
 
 from .errors import StoreError
+
 
 @dataclass(frozen=True)
 class Sample:
@@ -353,40 +355,5 @@ class SQLiteStore(SQLStore):
             self._conn.close()
 
 
-def default_store_path() -> Path:
-    """``$RACEBOUND_DATA_DIR/samples.sqlite``, else under ``$XDG_DATA_HOME/racebound``."""
-    base = os.environ.get("RACEBOUND_DATA_DIR")
-    if base is None:
-        xdg = os.environ.get("XDG_DATA_HOME") or os.path.join(Path.home(), ".local", "share")
-        base = os.path.join(xdg, "racebound")
-    return Path(base) / "samples.sqlite"
-
-
-def open_store(url_or_path: str | os.PathLike[str] | None = None) -> SampleStore:
-    """Open a sample log: a file path or ``sqlite:///path[?synchronous=full]`` ->
-    :class:`SQLiteStore`; ``postgresql://...`` -> the PostgreSQL backend (same
-    guarantees)."""
-    target = str(url_or_path) if url_or_path is not None else str(default_store_path())
-    if target.startswith(("postgresql://", "postgres://")):
-        try:
-            from .store_pg import PostgresStore
-        except ImportError as exc:  # psycopg missing or broken
-            raise StoreError(f"the PostgreSQL store needs psycopg 3: {exc}") from None
-        return PostgresStore(target)
-    synchronous = "NORMAL"
-    if target.startswith("sqlite:///"):
-        target, _, query = target[len("sqlite:///"):].partition("?")
-        for part in filter(None, query.split("&")):
-            name, _, value = part.partition("=")
-            if name != "synchronous":
-                raise StoreError(f"unknown SQLite store option {name!r}")
-            synchronous = value
-    elif "://" in target:
-        raise StoreError(f"unsupported store URL {target!r}; use a path, sqlite:/// or "
-                         "postgresql://")
-    return SQLiteStore(target, synchronous)
-
-
 __all__ = ["SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
-           "decode_features", "default_store_path", "encode_features", "open_store",
-           "sample_features"]
+           "decode_features", "encode_features", "sample_features"]

@@ -12,7 +12,7 @@ from analysis.campaign import CAMPAIGN_DIR, campaign_specs, run_campaign, campai
 from analysis.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.io import load_record
-from server.store import open_store
+from server import open_store
 
 pytestmark = pytest.mark.timeout(300)
 

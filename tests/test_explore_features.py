@@ -15,9 +15,10 @@ import pytest
 from analysis.boundary_explain import explain_store
 from analysis.explore import ExplorationSpec, explore_many
 from sembas_client.config import ExplorerConfig
+from server import open_store
 from server.errors import StoreError
 from server.export import samples_frame
-from server.store import open_store, sample_features
+from server.store import sample_features
 
 pytestmark = pytest.mark.timeout(300)
 

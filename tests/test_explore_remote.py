@@ -18,7 +18,7 @@ from sembas_client.config import ExplorerConfig
 from sembas_client.driver import run
 from sembas_client.io import load_record
 from sembas_client.remote import RemoteError
-from server.store import open_store
+from server import open_store
 from server_support import start_subprocess
 from test_bridge import POINTS, Emulator
 

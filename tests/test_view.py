@@ -23,8 +23,8 @@ from analysis.view.model import MAX_DRAWN
 from analysis.view.source import open_source
 from analysis.view.synthetic import synthetic_samples
 from analysis.view.transport import ViewServer
+from server import SQLiteStore, open_store
 from server.access import is_loopback
-from server.store import SQLiteStore, open_store
 
 REPO = Path(__file__).resolve().parents[1]
 

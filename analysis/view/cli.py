@@ -72,7 +72,7 @@ def view_command(args: argparse.Namespace) -> int:
     elif run_dir is not None:
         store, wait = str(default_store(run_dir)), True
     else:
-        from server.store import default_store_path
+        from server.store_url import default_store_path
 
         store = os.environ.get("RACEBOUND_STORE") or str(default_store_path())
     try:

@@ -68,15 +68,17 @@ class StoreSource:
 
 def open_source(target: str | os.PathLike[str]) -> StoreSource:
     """A path or ``sqlite:///path`` -> SQLite; ``postgresql://`` -> PostgreSQL."""
-    text = str(target)
-    if text.startswith(("postgresql://", "postgres://")):
-        return PostgresSource(text)
-    if text.startswith("sqlite:///"):
-        text = text[len("sqlite:///"):].partition("?")[0]
-    elif "://" in text:
-        raise StoreUnavailable(f"unsupported store URL {text!r}; use a path, sqlite:/// or "
-                               "postgresql://")
-    return SQLiteSource(Path(text))
+    from server import StoreError
+    from server.store_url import parse_store_url
+
+    try:
+        url = parse_store_url(target)
+    except StoreError as exc:
+        raise StoreUnavailable(str(exc)) from None
+    if url.dsn is not None:
+        return PostgresSource(url.dsn)
+    assert url.path is not None
+    return SQLiteSource(Path(url.path))
 
 
 def _decode_all(columns: Sequence[str], raw: Sequence[Sequence[Any]]) -> list[tuple[Any, ...]]:
