@@ -18,7 +18,7 @@ import signal
 import sys
 import time
 from http import HTTPStatus
-from typing import Any, AsyncIterator, Callable
+from typing import Any, AsyncIterator, Callable, Sequence
 
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
@@ -42,6 +42,7 @@ from .errors import (
 from .limits import DEFAULT_LIMITS, Limits
 from .logs import ConciseRateLimit, EventRateLimit, log_event, log_task_failure
 from .pool import WorkerPool
+from .worker import load_extensions
 from .store import Sample, SampleStore
 from .store_url import open_store
 
@@ -69,17 +70,22 @@ class RaceServer:
         token: shared secret required at the handshake as ``Authorization: Bearer ...``;
             None = no authentication.
         mp_context: ``"forkserver"`` (default on Linux), ``"spawn"``.
+        extensions: importable modules that register scenarios, planners or cost
+            structures; imported here before the catalogue is built and in every worker
+            (see :func:`server.worker.load_extensions`).
     """
 
     def __init__(self, store: SampleStore | StoreOpener, *, limits: Limits = DEFAULT_LIMITS,
                  workers: int | None = None, host: str = "127.0.0.1", port: int = 8765,
                  token: str | None = None, mp_context: str | None = None,
-                 catalog: P.Catalog | None = None) -> None:
+                 catalog: P.Catalog | None = None, extensions: Sequence[str] = ()) -> None:
         self.limits, self.host, self._requested_port = limits, host, port
         self.workers = workers or os.cpu_count() or 1
         if self.workers < 1:
             raise ServerError("workers must be >= 1")
         self.token = token or None
+        self.extensions = tuple(extensions)
+        load_extensions(self.extensions)
         self.catalog = catalog or P.Catalog.from_registries()
         if isinstance(store, SampleStore):
             self._store: AsyncStore | None = AsyncStore(store)
@@ -181,7 +187,8 @@ class RaceServer:
             self._pool = WorkerPool(self.workers, self._mp_context,
                                     ready_timeout_s=lim.pool_start_timeout_s,
                                     backstop_s=lim.worker_backstop_s,
-                                    exit_grace_s=lim.worker_exit_grace_s)
+                                    exit_grace_s=lim.worker_exit_grace_s,
+                                    extensions=self.extensions)
             await self._pool.start()
         except BaseException:
             await self._abort_start()
@@ -638,7 +645,8 @@ def _result_frame(rid: str, s: Sample, cached: bool) -> str:
 async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[str] | None = None,
                          *, limits: Limits = DEFAULT_LIMITS, workers: int | None = None,
                          host: str = "127.0.0.1", port: int = 0, token: str | None = None,
-                         mp_context: str | None = None) -> AsyncIterator[RaceServer]:
+                         mp_context: str | None = None,
+                         extensions: Sequence[str] = ()) -> AsyncIterator[RaceServer]:
     """Start a real server (pool warmed up, listening on ``host:port``; port 0 = a free
     port) for the duration of the block, then shut it down gracefully::
 
@@ -655,7 +663,7 @@ async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[st
         target = open_store(store)
     try:
         srv = RaceServer(target, limits=limits, workers=workers, host=host, port=port,
-                         token=token, mp_context=mp_context)
+                         token=token, mp_context=mp_context, extensions=extensions)
     except BaseException:
         if isinstance(target, SampleStore):
             target.close()

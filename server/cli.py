@@ -49,6 +49,11 @@ def register(sub: Any) -> None:
     p.add_argument("--store-wait", type=float, default=env("RACEBOUND_STORE_WAIT") or None,
                    metavar="S", help="at start-up, keep trying to reach the store for this "
                                      "long (default $RACEBOUND_STORE_WAIT, else 120)")
+    p.add_argument("--extension", action="append", metavar="MODULE",
+                   default=[m for m in env("RACEBOUND_EXTENSIONS", "").split(",") if m],
+                   help="importable module registering scenarios or planners, imported by "
+                        "the server and each worker; repeatable (default: "
+                        "$RACEBOUND_EXTENSIONS, comma-separated)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--schema", action="store_true",
                    help="print the JSON Schema of every message and exit")
@@ -135,14 +140,14 @@ def serve_command(args: argparse.Namespace) -> int:
         return open_store(target)
 
     async def main() -> None:
-        server = RaceServer(opener, limits=limits, workers=args.workers, host=args.host,
-                            port=args.port, token=token)
         try:
+            server = RaceServer(opener, limits=limits, workers=args.workers, host=args.host,
+                                port=args.port, token=token, extensions=args.extension)
             await server.serve_until_signal(start=True)
         except OSError as exc:
             raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}"
                              ) from None
-        except ServerError as exc:  # e.g. the store refused, or never became reachable
+        except ServerError as exc:  # e.g. the store refused or is unreachable, a bad extension
             raise UsageError(str(exc)) from None
 
     asyncio.run(main())

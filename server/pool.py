@@ -91,13 +91,15 @@ class WorkerPool:
         ready_timeout_s: a worker must warm up within this.
         backstop_s: a worker silent for ``race limit + backstop_s`` is killed.
         exit_grace_s: at :meth:`close`, a worker still in a race after this is killed.
+        extensions: modules every worker imports first (see ``worker.load_extensions``).
     """
 
     def __init__(self, size: int, mp_context: str, ready_timeout_s: float = 300.0,
-                 backstop_s: float = BACKSTOP_S, exit_grace_s: float = 2.0) -> None:
+                 backstop_s: float = BACKSTOP_S, exit_grace_s: float = 2.0,
+                 extensions: tuple[str, ...] = ()) -> None:
         self.size, self.context_name = size, mp_context
         self.ready_timeout_s, self.backstop_s = ready_timeout_s, backstop_s
-        self.exit_grace_s = exit_grace_s
+        self.exit_grace_s, self.extensions = exit_grace_s, extensions
         self._ctx = multiprocessing.get_context(mp_context)
         if mp_context == "forkserver":
             self._ctx.set_forkserver_preload(["server.warm"])
@@ -115,7 +117,7 @@ class WorkerPool:
         parent, child = socket.socketpair()
         try:
             proc = self._ctx.Process(  # type: ignore[attr-defined]
-                target=worker.serve, args=(child,), daemon=True, name="racebound-worker")
+                target=worker.serve, args=(child, self.extensions), daemon=True, name="racebound-worker")
             # start() talks to the forkserver (or forks+execs): keep it off the loop.
             await self._loop.run_in_executor(None, proc.start)
         except BaseException:

@@ -6,6 +6,7 @@ by any pool (the benchmark calls :func:`run_spec` in-process to measure the bare
 
 from __future__ import annotations
 
+import importlib
 import os
 import pickle
 import signal
@@ -16,13 +17,26 @@ import time
 import traceback
 from typing import Any
 
-from .errors import RaceRejected, RaceTimeout
+from .errors import RaceRejected, RaceTimeout, ServerError
 from .store import encode_features
 
 #: Short race used to compile/load the numba kernels in each worker before serving.
 WARM_UP = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
            "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": ["pass"],
            "features": True}
+
+
+def load_extensions(modules: tuple[str, ...]) -> None:
+    """Import each module, which registers its scenarios, planners or cost structures
+    (``sim.register_scenario``, ``planners.register_planner``...); the server does it
+    before building its catalogue and every worker before warming up, so what the
+    server offers its workers can race. :class:`ServerError` if one cannot be imported."""
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # deliberate: any failure of the module's own code
+            raise ServerError(f"cannot import extension module {name!r}: "
+                              f"{type(exc).__name__}: {exc}") from exc
 
 
 _alarm_fired = False
@@ -99,11 +113,12 @@ def _recv_exactly(sock: socket.socket, n: int) -> bytes | None:
     return bytes(buf)
 
 
-def serve(sock: socket.socket) -> None:
+def serve(sock: socket.socket, extensions: tuple[str, ...] = ()) -> None:
     """Main of a server worker process, connected to the server by ``sock`` (one end of
     a socketpair): ignore SIGINT and SIGTERM (the parent owns shutdown: a signal sent to
     the whole process group, as systemd or ``timeout`` do, must not kill races the
-    server is draining; the server ends its workers itself), run the warm-up race, send
+    server is draining; the server ends its workers itself), import the ``extensions``
+    (:func:`load_extensions`), run the warm-up race, send
     ``("ready", pid)``, then answer one request at a time until the server closes its
     end (EOF; the process then exits).
 
@@ -113,6 +128,7 @@ def serve(sock: socket.socket) -> None:
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    load_extensions(extensions)
     run_spec(WARM_UP, timeout_s=None)
     try:
         _send(sock, ("ready", os.getpid()))
@@ -143,4 +159,4 @@ def serve(sock: socket.socket) -> None:
             return
 
 
-__all__ = ["FRAME", "WARM_UP", "run_spec", "serve"]
+__all__ = ["FRAME", "WARM_UP", "load_extensions", "run_spec", "serve"]
