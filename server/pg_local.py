@@ -13,7 +13,6 @@ directories (``/usr/lib/postgresql/*/bin``, ``/usr/local/pgsql/bin``).
 
 from __future__ import annotations
 
-import contextlib
 import glob
 import os
 import pwd
@@ -21,7 +20,6 @@ import shutil
 import socket
 import subprocess
 import tempfile
-from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -165,16 +163,5 @@ def start_local_postgres(root: str | os.PathLike[str] | None = None, *, port: in
         raise
 
 
-@contextlib.contextmanager
-def local_postgres(root: str | os.PathLike[str] | None = None, *, port: int = 0,
-                   fsync: bool = True) -> Iterator[LocalPostgres]:
-    """``with local_postgres() as pg: open_store(pg.dsn())`` — stopped at the end."""
-    pg = start_local_postgres(root, port=port, fsync=fsync)
-    try:
-        yield pg
-    finally:
-        pg.stop()
-
-
 __all__ = ["LocalPostgres", "LocalPostgresError", "find_pg_bin", "free_port",
-           "local_postgres", "start_local_postgres"]
+           "start_local_postgres"]

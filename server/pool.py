@@ -327,10 +327,6 @@ class WorkerPool:
     def pids(self) -> list[int]:
         return sorted(w.pid for w in self._workers if w.pid is not None)
 
-    @property
-    def processes(self) -> list[Any]:
-        return [w.proc for w in self._workers]
-
 
 def _retrieve(fut: "asyncio.Future[Any]") -> None:
     """Done callback of a fire-and-forget future: its failure is logged, never dropped."""

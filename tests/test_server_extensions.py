@@ -70,7 +70,7 @@ def test_an_extensions_scenario_and_planner_are_offered_and_raced_by_the_workers
 
 
 def test_an_extension_that_cannot_be_imported_is_a_usage_error(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "server", "--port", "0", "--store",
+    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
                           str(tmp_path / "x.sqlite"), "--extension", "racebound_no_such_ext"],
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out
