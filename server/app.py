@@ -30,21 +30,14 @@ from . import protocol as P
 from .access import is_loopback, reachability, token_ok
 from .async_store import AsyncStore
 from .connections import Connection, Connections
-from .errors import (
-    ProtocolError,
-    RaceRejected,
-    RaceTimeout,
-    ServerError,
-    StoreUnavailable,
-    WorkerCrashed,
-    WorkerError,
-)
+from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
+                     WorkerCrashed, WorkerError)
 from .limits import DEFAULT_LIMITS, Limits
-from .logs import ConciseRateLimit, EventRateLimit, log_event, log_task_failure
+from .logs import ConciseRateLimit, RateLimit, log_event, log_task_failure
 from .pool import WorkerPool
-from .worker import load_extensions
 from .store import Sample, SampleStore
 from .store_url import open_store
+from .worker import load_extensions
 
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
 # "connection open" lines are left out, the server logs its own structured events.
@@ -116,7 +109,7 @@ class RaceServer:
         self._stored_at_start = 0
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
-        self._limited_log = EventRateLimit(limits.log_lines_per_s)
+        self._limited_log = RateLimit(limits.log_lines_per_s)
         self._previous_handler: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
 

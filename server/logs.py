@@ -36,62 +36,61 @@ def log_event(event: str, level: int = logging.INFO, exc_info: Any = False,
         logger.log(level, event, extra={"fields": fields}, exc_info=exc_info)
 
 
+class RateLimit:
+    """At most ``per_s`` lines a second per event (a token bucket each), for what a
+    client can cause at will (refused or evicted connections, websockets' noise)."""
+
+    def __init__(self, per_s: float) -> None:
+        self.per_s = per_s
+        self._budget: dict[str, tuple[float, float, int]] = {}
+
+    def take(self, event: str) -> int | None:
+        """None: over the limit (counted as suppressed); else how many lines of
+        ``event`` were suppressed since the last one that passed."""
+        now, rate = time.monotonic(), self.per_s
+        tokens, last, suppressed = self._budget.get(event, (rate, now, 0))
+        tokens = min(rate, tokens + (now - last) * rate)
+        if tokens < 1.0:
+            self._budget[event] = (tokens, now, suppressed + 1)
+            return None
+        self._budget[event] = (tokens - 1.0, now, 0)
+        return suppressed
+
+    def log(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
+        """:func:`log_event` within the limit; the next line that passes says how many
+        were left out (``suppressed``)."""
+        suppressed = self.take(event)
+        if suppressed is not None:
+            log_event(event, level=level, **fields, **({"suppressed": suppressed}
+                                                        if suppressed else {}))
+
+
 class ConciseRateLimit(logging.Filter):
     """For a third-party logger (websockets): every record becomes one short line (an
     exception is reduced to its type and message, no traceback) and at most ``per_s``
-    lines a second pass; the rest are counted, and the next line that passes says how
-    many were suppressed. Meant for noise a client can cause at will, such as TCP
+    lines a second pass (:class:`RateLimit`); the next line that passes says how many
+    were suppressed. Meant for noise a client can cause at will, such as TCP
     connections closed before their handshake."""
 
     def __init__(self, per_s: float) -> None:
         super().__init__()
-        self.per_s = per_s
-        self._tokens = per_s
-        self._last = time.monotonic()
-        self.suppressed = 0
+        self._limit = RateLimit(per_s)
 
     def filter(self, record: logging.LogRecord) -> bool:
-        now = time.monotonic()
-        self._tokens = min(self.per_s, self._tokens + (now - self._last) * self.per_s)
-        self._last = now
-        if self._tokens < 1.0:
-            self.suppressed += 1
+        suppressed = self._limit.take("")  # one budget for all its lines
+        if suppressed is None:
             return False
-        self._tokens -= 1.0
         fields: dict[str, Any] = {"source": record.name}
         if record.exc_info and record.exc_info[1] is not None:
             exc = record.exc_info[1]
             fields["error"] = f"{type(exc).__name__}: {str(exc)[:200]}"
         record.exc_info = None
         record.exc_text = None
-        if self.suppressed:
-            fields["suppressed"], self.suppressed = self.suppressed, 0
+        if suppressed:
+            fields["suppressed"] = suppressed
         record.msg, record.args = record.getMessage()[:200], None
         record.fields = fields
         return True
-
-
-class EventRateLimit:
-    """Log lines a client can cause at will (refused or evicted connections): at most
-    ``per_s`` lines a second per event; the next line that passes says how many were
-    left out (``suppressed``)."""
-
-    def __init__(self, per_s: float) -> None:
-        self.per_s = per_s
-        self._budget: dict[str, tuple[float, float, int]] = {}
-
-    def log(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
-        now = time.monotonic()
-        rate = self.per_s
-        tokens, last, suppressed = self._budget.get(event, (rate, now, 0))
-        tokens = min(rate, tokens + (now - last) * rate)
-        if tokens < 1.0:
-            self._budget[event] = (tokens, now, suppressed + 1)
-            return
-        if suppressed:
-            fields["suppressed"] = suppressed
-        self._budget[event] = (tokens - 1.0, now, 0)
-        log_event(event, level=level, **fields)
 
 
 def log_task_failure(task: "asyncio.Task[Any]") -> None:
@@ -114,5 +113,5 @@ def configure(level: int = logging.INFO, stream: Any = None) -> logging.Handler:
     return handler
 
 
-__all__ = ["ConciseRateLimit", "EventRateLimit", "JsonFormatter", "LOGGER_NAME", "configure",
+__all__ = ["ConciseRateLimit", "JsonFormatter", "LOGGER_NAME", "RateLimit", "configure",
            "log_event", "log_task_failure", "logger"]
