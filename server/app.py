@@ -101,7 +101,6 @@ class RaceServer:
         self._idle = asyncio.Event()
         self._idle.set()
         self._stage = "created"
-        self._ready = False
         self._closed = asyncio.Event()
         self._started = time.monotonic()
         self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0,
@@ -146,7 +145,7 @@ class RaceServer:
 
     @property
     def ready(self) -> bool:
-        return self._ready and not self.connections.closing
+        return self._stage == "ready" and not self.connections.closing
 
     async def start(self) -> None:
         """Listen first (``/healthz`` answers 503 ``starting``, handshakes 503), then
@@ -187,7 +186,6 @@ class RaceServer:
             await self._abort_start()
             raise
         self._stage = "ready"
-        self._ready = True
         log_event("server_listening", url=self.url, health=self.health_url, workers=self.workers,
                   store=self.store.store.url, auth=self.token is not None,
                   fingerprint=self.fingerprint, startup_s=round(time.perf_counter() - t0, 3))
@@ -373,24 +371,25 @@ class RaceServer:
                               {"error": "not_found", "message": f"websocket path is {wire.PATH}"})
         if self.token is not None and not token_ok(request.headers, self.token):
             self._limited_log.log("connection_rejected", level=logging.WARNING,
-                              reason="unauthorized", client=_peer(conn))
+                                  reason="unauthorized", client=_peer(conn))
             return self._http(conn, HTTPStatus.UNAUTHORIZED,
                               {"error": "unauthorized", "message": "missing or wrong token"})
-        if self.connections.closing or not self._ready:
+        if not self.ready:
+            state = "shutting_down" if self.connections.closing else "starting"
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "shutting_down" if self.connections.closing else "starting",
-                               "message": "not accepting connections"})
+                              {"error": state, "message": "not accepting connections"})
         now = time.monotonic()
         decision = self.connections.handshake(conn, _host(conn), now)
         if not decision.accept:
             self._limited_log.log("connection_rejected", level=logging.WARNING,
-                              reason=decision.reason, client=_peer(conn))
+                                  reason=decision.reason, client=_peer(conn))
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
                               {"error": "busy", "message": decision.message})
         victim = decision.evict
         if victim is not None:
             self._limited_log.log("connection_evicted", client=victim.client,
-                              reason=decision.reason, idle_s=round(now - victim.last_active, 3))
+                                  reason=decision.reason,
+                                  idle_s=round(now - victim.last_active, 3))
             self._spawn(victim.handle.close(1000, "idle; closed to make room for a new client"),
                         "evict")
         return None
@@ -461,7 +460,8 @@ class RaceServer:
             with contextlib.suppress(Exception):
                 await conn.handle.close(1011, "the server could not send a reply")
 
-    async def _internal_error(self, conn: Connection[ServerConnection], rid: str | None, where: str) -> None:
+    async def _internal_error(self, conn: Connection[ServerConnection], rid: str | None,
+                              where: str) -> None:
         """Log the exception being handled with its traceback, answer ``internal_error``."""
         self.counters["internal_errors"] += 1
         log_event("internal_error", level=logging.ERROR, exc_info=True, where=where,

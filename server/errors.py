@@ -2,10 +2,11 @@
 
 ``ServerError`` is the root of every error :mod:`server` raises: :class:`LimitsError`
 (configuration), :class:`StoreError` (the sample log), :class:`RaceError` (the worker
-pool: rejected, timed out, crashed, failed) and :class:`ProtocolError`, what a client sees: it carries a
-stable ``code`` (see :data:`server.protocol.ERROR_CODES`), a human message and the request
-id when known, and becomes one ``{"type": "error", ...}`` frame. Internal details
-(tracebacks, paths, worker state) are logged, never put into a ProtocolError.
+pool: rejected, timed out, crashed, failed) and :class:`ProtocolError`, what a client
+sees: it carries a stable ``code`` (see :data:`sim.wire.ERROR_CODES`), a human
+message and the request id when known, and becomes one ``{"type": "error", ...}`` frame.
+Internal details (tracebacks, paths, worker state) are logged, never put into a
+ProtocolError.
 """
 
 from __future__ import annotations
@@ -55,7 +56,7 @@ class ProtocolError(ServerError):
     """A request the server refuses; sent to the client as an ``error`` message.
 
     Attributes:
-        code: stable machine-readable code (one of ``server.protocol.ERROR_CODES``).
+        code: stable machine-readable code (one of ``sim.wire.ERROR_CODES``).
         message: one human-readable line, safe to send (no internals).
         request_id: the client's ``id`` when it could be read, else None.
     """

@@ -6,15 +6,15 @@ GIL hand-offs between them and the loop cost more than the IPC itself).
 
 Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
 runs one race at a time; waiting races are dispatched fairly across their owners (the
-server's connections, see :class:`~server.connections.FairQueue`): a free worker
-takes the next race of the owner with the fewest races running, FIFO within an owner, so a client with one request
-is never queued behind another client's hundreds; a race over its limit is stopped by
-the worker itself (``timeout``) and, as a backstop, a worker silent for ``limit +
-backstop_s`` is killed; a worker that dies (crash, kill -9) is detected by EOF on its
-socket or its process sentinel, the race it was running fails with
-:class:`WorkerCrashed`, and a replacement is started. Workers ignore SIGINT and SIGTERM
-(a signal to the whole process group reaches them too): the server owns shutdown and
-ends them itself once in-flight races are done.
+server's connections, see :class:`~server.connections.FairQueue`): a free worker takes
+the next race of the owner with the fewest races running, FIFO within an owner, so a
+client with one request is never queued behind another client's hundreds; a race over
+its limit is stopped by the worker itself (``timeout``) and, as a backstop, a worker
+silent for ``limit + backstop_s`` is killed; a worker that dies (crash, kill -9) is
+detected by EOF on its socket or its process sentinel, the race it was running fails
+with :class:`WorkerCrashed`, and a replacement is started. Workers ignore SIGINT and
+SIGTERM (a signal to the whole process group reaches them too): the server owns shutdown
+and ends them itself once in-flight races are done.
 """
 
 from __future__ import annotations
@@ -117,7 +117,8 @@ class WorkerPool:
         parent, child = socket.socketpair()
         try:
             proc = self._ctx.Process(  # type: ignore[attr-defined]
-                target=worker.serve, args=(child, self.extensions), daemon=True, name="racebound-worker")
+                target=worker.serve, args=(child, self.extensions), daemon=True,
+                name="racebound-worker")
             # start() talks to the forkserver (or forks+execs): keep it off the loop.
             await self._loop.run_in_executor(None, proc.start)
         except BaseException:
