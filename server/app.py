@@ -426,7 +426,7 @@ class RaceServer:
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="connection",
                       client=conn.client)
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception):  # best effort: it may be broken already
                 await ws.close(1011, "internal error")
         finally:
             pending = [self._tasks[conn, rid] for rid in conns.closed(conn)]
@@ -457,7 +457,7 @@ class RaceServer:
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True,
                       where="error reply", client=conn.client, id=exc.request_id)
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception):  # best effort: it may be broken already
                 await conn.handle.close(1011, "the server could not send a reply")
 
     async def _internal_error(self, conn: Connection[ServerConnection], rid: str | None,
