@@ -10,7 +10,7 @@ import pandas as pd
 
 from sim.wire import Outcome
 
-from .errors import StoreError
+from .errors import ServerError, StoreError
 from .store import SampleStore, sample_features
 
 #: Columns of the exported table before any feature columns.
@@ -93,7 +93,7 @@ def export_table(frame: pd.DataFrame, fmt: str, out: str | IO[str]) -> None:
     elif fmt == "jsonl":
         frame.to_json(out, orient="records", lines=True, date_format="iso")
     else:
-        raise ValueError(f"unknown format {fmt!r}")
+        raise ServerError(f"unknown export format {fmt!r}; use parquet, csv or jsonl")
 
 
 __all__ = ["BASE_COLUMNS", "export_table", "samples_frame"]

@@ -105,7 +105,7 @@ class LocalPostgres:
         import psycopg
 
         if not name.replace("_", "").isalnum():
-            raise ValueError(f"database name must be an identifier, got {name!r}")
+            raise LocalPostgresError(f"database name must be an identifier, got {name!r}")
         with psycopg.connect(self.dsn(), autocommit=True) as conn:
             conn.execute(f'CREATE DATABASE "{name}"')
         return self.dsn(name)
