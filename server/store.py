@@ -23,6 +23,7 @@ import json
 import os
 import sqlite3
 import threading
+import time
 import uuid
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
@@ -160,6 +161,22 @@ _NAMES = tuple(name for f in fields(Sample)
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
 #: Column order of every SELECT: the features blob last (it may come from a join).
 _SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
+
+
+def _enable_wal(conn: sqlite3.Connection, patience_s: float = 30.0) -> None:
+    """Switch to WAL. Several processes opening a new store at once can get "database
+    is locked" here at once (SQLite does not wait on its busy handler while another
+    connection switches the mode), so that is retried for up to ``patience_s``."""
+    deadline, delay = time.monotonic() + patience_s, 0.001
+    while True:
+        try:
+            conn.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(2 * delay, 0.05)
 
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
@@ -335,7 +352,7 @@ class SQLiteStore(SQLStore):
             self.path.parent.mkdir(parents=True, exist_ok=True)
             conn = sqlite3.connect(self.path, check_same_thread=False, timeout=30.0,
                                    isolation_level="DEFERRED")
-            conn.execute("PRAGMA journal_mode=WAL")
+            _enable_wal(conn)
             conn.execute(f"PRAGMA synchronous={synchronous}")
             conn.execute("PRAGMA busy_timeout=30000")
         except (OSError, sqlite3.Error) as exc:

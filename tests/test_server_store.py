@@ -181,3 +181,19 @@ def test_unreachable_postgres_is_a_store_error_naming_it_without_password() -> N
         open_store("postgresql://u:secret@127.0.0.1:1/db")
     assert "secret" not in str(err.value) and "127.0.0.1:1" in str(err.value)
     assert time.monotonic() - t0 < 15
+
+
+def test_many_openers_of_a_new_sqlite_store_at_once_all_succeed(tmp_path: Path) -> None:
+    """Switching a new file to WAL while another connection does can fail at once with
+    "database is locked" (SQLite skips its busy handler there); opening retries it.
+    (Without the retry about one round in 150 fails here.)"""
+    for trial in range(200):
+        path = tmp_path / f"new{trial}.sqlite"
+        start = threading.Barrier(8)
+
+        def opener() -> int:
+            start.wait()
+            with open_store(path) as store:
+                return store.count()
+        with ThreadPoolExecutor(8) as pool:
+            assert list(pool.map(lambda _: opener(), range(8))) == [0] * 8
