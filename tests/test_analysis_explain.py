@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from analysis import importance as imp
-from analysis.errors import AnalysisError
+from analysis.errors import AnalysisError, InvalidInputError
 from analysis.explain import (Explanation, SurrogateSettings, entropy_values, explain_run,
                               fit_and_explain, load_explanations, save_explanations)
 from analysis.grid import GridSpec, run_grid
@@ -23,9 +23,9 @@ def test_entropy_of_known_distributions():
     assert imp.shannon_entropy(np.array([2.0, 2.0, 0.0])) == pytest.approx(math.log(2))
     p = np.array([0.5, 0.25, 0.25])
     assert imp.shannon_entropy(p * 10) == pytest.approx(1.5 * math.log(2))
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidInputError):
         imp.shannon_entropy(np.zeros(3))
-    with pytest.raises(ValueError):
+    with pytest.raises(InvalidInputError):
         imp.shannon_entropy(np.array([1.0, -1.0]))
 
 
@@ -119,13 +119,13 @@ def test_explaining_a_small_grid_covers_every_target_and_experiment(explained):
     action2 = next(e for e in exps if e.target == "action" and e.experiment == 2)
     assert action2.names[0] == "Prog1_1_1" and len(action2.names) == 496
     assert action2.n_train + action2.n_test == 16 * 30
-    assert set(action2.by_round) == set(range(1, 31)) or len(action2.by_round) > 20
+    assert set(action2.by_round) == set(range(1, 31))
     assert 0 < action2.entropy <= math.log(496)
     dist = next(e for e in exps if e.target == "min_distance")
     assert dist.names[:3] == ("theta1", "theta2", "theta3") and len(dist.names) == 14883
-    if not dist.skipped:
-        assert set(dist.by_round) == set(range(1, 31))
-        assert dist.heatmaps()["Prog"].shape == (9, 9)
+    assert dist.skipped is None  # 16 races vary enough to be explained
+    assert set(dist.by_round) == set(range(1, 31))
+    assert dist.heatmaps()["Prog"].shape == (9, 9)
     ent = entropy_values(exps)
     assert set(ent) == {("scalar", 1), ("scalar", 2)}
 
