@@ -1,10 +1,11 @@
 """The asyncio transport: websocket connections, the worker pool and the store thread.
 
-Glue only: frames go to :mod:`server.protocol` for parsing and validation, races go to
-:mod:`server.worker` processes of a :class:`~server.pool.WorkerPool` (driven from the
-event loop, no executor threads), rows go to a :class:`~server.store.SampleStore` on one
-store thread (SQLite cache look-ups read through a second connection on the loop).
-Every bound comes from the frozen :class:`~server.limits.Limits`.
+Glue only: frames go to :mod:`server.protocol` for parsing and validation; who may
+connect and which runs are admitted is decided by :class:`~server.connections.Connections`
+(sans I/O); races go to :mod:`server.worker` processes of a
+:class:`~server.pool.WorkerPool` (driven from the event loop, no executor threads); rows
+go to the sample store through :class:`~server.async_store.AsyncStore`. Every bound
+comes from the frozen :class:`~server.limits.Limits`.
 """
 
 from __future__ import annotations
