@@ -149,9 +149,9 @@ class Farm:
             self.store = str(self.run_dir / "samples.sqlite")
         # Open the store once before the servers do: a bad DSN fails here in one line,
         # and the schema exists before N processes race to create it.
-        from server.app import TOKEN_ENV
+        from server.access import TOKEN_ENV
         from server.errors import ServerError
-        from server.store import open_store
+        from server import open_store
 
         try:
             open_store(self.store).close()

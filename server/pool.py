@@ -6,102 +6,37 @@ GIL hand-offs between them and the loop cost more than the IPC itself).
 
 Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
 runs one race at a time; waiting races are dispatched fairly across their owners (the
-server's connections, see :class:`FairQueue`): a free worker takes the next race of the
-owner with the fewest races running, FIFO within an owner, so a client with one request
-is never queued behind another client's hundreds; a race over its limit is stopped by
-the worker itself (``timeout``) and, as a backstop, a worker silent for ``limit +
-backstop_s`` is killed; a worker that dies (crash, kill -9) is detected by EOF on its
-socket or its process sentinel, the race it was running fails with
-:class:`WorkerCrashed`, and a replacement is started. Workers ignore SIGINT and SIGTERM
-(a signal to the whole process group reaches them too): the server owns shutdown and
-ends them itself once in-flight races are done.
+server's connections, see :class:`~server.connections.FairQueue`): a free worker takes
+the next race of the owner with the fewest races running, FIFO within an owner, so a
+client with one request is never queued behind another client's hundreds; a race over
+its limit is stopped by the worker itself (``timeout``) and, as a backstop, a worker
+silent for ``limit + backstop_s`` is killed; a worker that dies (crash, kill -9) is
+detected by EOF on its socket or its process sentinel, the race it was running fails
+with :class:`WorkerCrashed`, and a replacement is started. Workers ignore SIGINT and
+SIGTERM (a signal to the whole process group reaches them too): the server owns shutdown
+and ends them itself once in-flight races are done.
 """
 
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
 import logging
 import multiprocessing
 import pickle
 import socket
 import time
-from typing import Any, Generic, Hashable, TypeVar
+from typing import Any, Hashable
 
 from . import worker
+from .connections import FairQueue
+from .errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
 from .logs import log_event
 
 _FRAME = worker.FRAME
 #: Default extra time past the race limit before the parent gives up on a silent worker
 #: (the server passes ``Limits.worker_backstop_s``).
 BACKSTOP_S = 5.0
-T = TypeVar("T")
-
-
-class FairQueue(Generic[T]):
-    """Waiting items of several owners, no I/O: :meth:`pop` returns the oldest item of
-    the owner with the fewest items running (popped and not yet :meth:`finished`); among
-    those, an owner with nothing running or waiting before (a newcomer) goes first, then
-    the owner served least recently. So the next free worker takes a newcomer's item,
-    whatever backlog others have queued."""
-
-    def __init__(self) -> None:
-        self._waiting: dict[Hashable, collections.deque[T]] = {}
-        self._running: collections.Counter[Hashable] = collections.Counter()
-        self._turn: dict[Hashable, int] = {}
-        self._clock = 0
-        self._size = 0
-
-    def __len__(self) -> int:
-        return self._size
-
-    def push(self, owner: Hashable, item: T) -> None:
-        queue = self._waiting.get(owner)
-        if queue is None:
-            queue = self._waiting[owner] = collections.deque()
-            self._turn.setdefault(owner, 0)  # a newcomer: before anyone already served
-        queue.append(item)
-        self._size += 1
-
-    def pop(self) -> tuple[Hashable, T] | None:
-        """The next ``(owner, item)`` to run (counted as running), or None if empty."""
-        if not self._waiting:
-            return None
-        owner = min(self._waiting, key=lambda o: (self._running[o], self._turn[o]))
-        queue = self._waiting[owner]
-        item = queue.popleft()
-        if not queue:
-            del self._waiting[owner]
-        self._size -= 1
-        self._running[owner] += 1
-        self._clock += 1
-        self._turn[owner] = self._clock
-        return owner, item
-
-    def finished(self, owner: Hashable) -> None:
-        """An item of ``owner`` returned by :meth:`pop` is done (or was dropped)."""
-        self._running[owner] -= 1
-        if self._running[owner] <= 0:
-            del self._running[owner]
-            if owner not in self._waiting:
-                self._turn.pop(owner, None)
-
-    def drain(self) -> list[T]:
-        """Remove and return every waiting item (oldest owner first)."""
-        items = [item for queue in self._waiting.values() for item in queue]
-        self._waiting.clear()
-        self._size = 0
-        return items
-
-
-class WorkerCrashed(Exception):
-    """The worker process running the race died."""
-
-
-class WorkerError(Exception):
-    """The race raised an unexpected exception in the worker; the message is its
-    traceback (for the log, never for clients)."""
 
 
 class _Job:
@@ -156,13 +91,15 @@ class WorkerPool:
         ready_timeout_s: a worker must warm up within this.
         backstop_s: a worker silent for ``race limit + backstop_s`` is killed.
         exit_grace_s: at :meth:`close`, a worker still in a race after this is killed.
+        extensions: modules every worker imports first (see ``worker.load_extensions``).
     """
 
     def __init__(self, size: int, mp_context: str, ready_timeout_s: float = 300.0,
-                 backstop_s: float = BACKSTOP_S, exit_grace_s: float = 2.0) -> None:
+                 backstop_s: float = BACKSTOP_S, exit_grace_s: float = 2.0,
+                 extensions: tuple[str, ...] = ()) -> None:
         self.size, self.context_name = size, mp_context
         self.ready_timeout_s, self.backstop_s = ready_timeout_s, backstop_s
-        self.exit_grace_s = exit_grace_s
+        self.exit_grace_s, self.extensions = exit_grace_s, extensions
         self._ctx = multiprocessing.get_context(mp_context)
         if mp_context == "forkserver":
             self._ctx.set_forkserver_preload(["server.warm"])
@@ -180,7 +117,8 @@ class WorkerPool:
         parent, child = socket.socketpair()
         try:
             proc = self._ctx.Process(  # type: ignore[attr-defined]
-                target=worker.serve, args=(child,), daemon=True, name="racebound-worker")
+                target=worker.serve, args=(child, self.extensions), daemon=True,
+                name="racebound-worker")
             # start() talks to the forkserver (or forks+execs): keep it off the loop.
             await self._loop.run_in_executor(None, proc.start)
         except BaseException:
@@ -240,7 +178,7 @@ class WorkerPool:
     def submit(self, spec: dict[str, Any], timeout_s: float,
                owner: Hashable = None) -> asyncio.Future[dict[str, Any]]:
         """Queue one race for ``owner`` (fair share between owners); the future gets
-        ``run_spec``'s output or raises ``worker.RaceRejected``, ``worker.RaceTimeout``,
+        ``run_spec``'s output or raises ``RaceRejected``, ``RaceTimeout``,
         :class:`WorkerCrashed` or :class:`WorkerError`. Cancelling it before dispatch
         drops the race."""
         fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
@@ -292,9 +230,9 @@ class WorkerPool:
                 if kind == "ok":
                     fut.set_result(value)
                 elif kind == "rejected":
-                    fut.set_exception(worker.RaceRejected(value))
+                    fut.set_exception(RaceRejected(value))
                 elif kind == "timeout":
-                    fut.set_exception(worker.RaceTimeout())
+                    fut.set_exception(RaceTimeout())
                 else:
                     fut.set_exception(WorkerError(value))
         if w.alive:
@@ -310,8 +248,8 @@ class WorkerPool:
         w.job = None
         self._queue.finished(job.owner)
         if not job.future.done():
-            job.future.set_exception(worker.RaceTimeout())
-        with contextlib.suppress(Exception):
+            job.future.set_exception(RaceTimeout())
+        with contextlib.suppress(OSError):
             w.proc.kill()
         self._on_lost(w)
 
@@ -336,7 +274,7 @@ class WorkerPool:
         self._forget(w)
         if self._closing:
             return  # close() joins (and if need be kills) every worker
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(OSError):
             w.proc.kill()  # no-op if it already exited
         # Reap it off the loop (it has exited or was just killed).
         reap = self._loop.run_in_executor(None, w.proc.join, 5.0)
@@ -348,7 +286,7 @@ class WorkerPool:
 
     def _forget(self, w: _Worker) -> None:
         self._workers.discard(w)
-        with contextlib.suppress(Exception):
+        with contextlib.suppress(ValueError):  # the process object is already closed
             self._loop.remove_reader(w.proc.sentinel)
         if w.transport is not None:
             w.transport.close()
@@ -360,7 +298,7 @@ class WorkerPool:
             w = await self._spawn()
         except asyncio.CancelledError:
             raise
-        except Exception:
+        except Exception:  # deliberate: whatever stops a start, keep trying (logged)
             log_event("worker_replace_failed", level=logging.ERROR, exc_info=True)
             self._schedule_replace(warming_failed=True)
             return
@@ -368,9 +306,9 @@ class WorkerPool:
             pid = await asyncio.wait_for(asyncio.shield(w.ready), self.ready_timeout_s)
         except asyncio.CancelledError:
             raise
-        except Exception:  # died (already replaced by _on_lost) or never got ready
+        except (WorkerCrashed, asyncio.TimeoutError):  # died (replaced by _on_lost) or slow
             if w.alive:
-                with contextlib.suppress(Exception):
+                with contextlib.suppress(OSError):
                     w.proc.kill()
                 self._on_lost(w)  # schedules the next attempt
             return
@@ -390,10 +328,6 @@ class WorkerPool:
     def pids(self) -> list[int]:
         return sorted(w.pid for w in self._workers if w.pid is not None)
 
-    @property
-    def processes(self) -> list[Any]:
-        return [w.proc for w in self._workers]
-
 
 def _retrieve(fut: "asyncio.Future[Any]") -> None:
     """Done callback of a fire-and-forget future: its failure is logged, never dropped."""
@@ -403,4 +337,4 @@ def _retrieve(fut: "asyncio.Future[Any]") -> None:
                   exc_info=(type(exc), exc, exc.__traceback__))
 
 
-__all__ = ["BACKSTOP_S", "FairQueue", "WorkerCrashed", "WorkerError", "WorkerPool"]
+__all__ = ["BACKSTOP_S", "WorkerPool"]

@@ -6,6 +6,7 @@ by any pool (the benchmark calls :func:`run_spec` in-process to measure the bare
 
 from __future__ import annotations
 
+import importlib
 import os
 import pickle
 import signal
@@ -16,6 +17,7 @@ import time
 import traceback
 from typing import Any
 
+from .errors import RaceRejected, RaceTimeout, ServerError
 from .store import encode_features
 
 #: Short race used to compile/load the numba kernels in each worker before serving.
@@ -24,35 +26,17 @@ WARM_UP = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
            "features": True}
 
 
-class RaceTimeout(Exception):
-    """The race exceeded its wall-clock limit inside the worker."""
-
-
-class RaceRejected(Exception):
-    """The simulator refused the inputs (a ConfigError); the message is safe to send."""
-
-
-_barrier: Any = None
-
-
-def initialize(barrier: Any = None) -> None:
-    """Pool initializer: ignore SIGINT and SIGTERM (the parent owns shutdown and ends the
-    pool itself), run the warm-up race so numba kernels are loaded, and keep ``barrier``
-    (a multiprocessing Barrier, which may only be passed at process start) for
-    :func:`ready`."""
-    global _barrier
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
-    _barrier = barrier
-    run_spec(WARM_UP, timeout_s=None)
-
-
-def ready(timeout_s: float) -> int:
-    """Block until every worker of the pool is here (each waiting call holds its process,
-    so N calls occupy N distinct warmed-up workers); returns this worker's pid."""
-    if _barrier is not None:
-        _barrier.wait(timeout_s)
-    return os.getpid()
+def load_extensions(modules: tuple[str, ...]) -> None:
+    """Import each module, which registers its scenarios, planners or cost structures
+    (``sim.register_scenario``, ``planners.register_planner``...); the server does it
+    before building its catalogue and every worker before warming up, so what the
+    server offers its workers can race. :class:`ServerError` if one cannot be imported."""
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except Exception as exc:  # deliberate: any failure of the module's own code
+            raise ServerError(f"cannot import extension module {name!r}: "
+                              f"{type(exc).__name__}: {exc}") from exc
 
 
 _alarm_fired = False
@@ -87,7 +71,7 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
                           stop_when_decided=spec["metrics"], features=spec["features"])
     except ConfigError as exc:
         raise RaceRejected(str(exc)) from None
-    except Exception:
+    except Exception:  # whatever the race raised: a timeout if the alarm interrupted it
         if _alarm_fired:  # RaceTimeout raised inside compiled code surfaces as another error
             raise RaceTimeout() from None
         raise
@@ -129,11 +113,12 @@ def _recv_exactly(sock: socket.socket, n: int) -> bytes | None:
     return bytes(buf)
 
 
-def serve(sock: socket.socket) -> None:
+def serve(sock: socket.socket, extensions: tuple[str, ...] = ()) -> None:
     """Main of a server worker process, connected to the server by ``sock`` (one end of
     a socketpair): ignore SIGINT and SIGTERM (the parent owns shutdown: a signal sent to
     the whole process group, as systemd or ``timeout`` do, must not kill races the
-    server is draining; the server ends its workers itself), run the warm-up race, send
+    server is draining; the server ends its workers itself), import the ``extensions``
+    (:func:`load_extensions`), run the warm-up race, send
     ``("ready", pid)``, then answer one request at a time until the server closes its
     end (EOF; the process then exits).
 
@@ -143,6 +128,7 @@ def serve(sock: socket.socket) -> None:
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    load_extensions(extensions)
     run_spec(WARM_UP, timeout_s=None)
     try:
         _send(sock, ("ready", os.getpid()))
@@ -165,7 +151,7 @@ def serve(sock: socket.socket) -> None:
             reply = ("rejected", str(exc))
         except RaceTimeout:
             reply = ("timeout", None)
-        except Exception:
+        except Exception:  # deliberate: a bug in a race is reported, the worker serves on
             reply = ("error", traceback.format_exc())
         try:
             _send(sock, reply)
@@ -173,5 +159,4 @@ def serve(sock: socket.socket) -> None:
             return
 
 
-__all__ = ["FRAME", "RaceRejected", "RaceTimeout", "WARM_UP", "initialize", "ready", "run_spec",
-           "serve"]
+__all__ = ["FRAME", "WARM_UP", "load_extensions", "run_spec", "serve"]

@@ -31,7 +31,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def export(args: argparse.Namespace) -> int:
     from server.export import export_table, samples_frame
-    from server.store import open_store
+    from server import open_store
 
     if args.format == "parquet" and args.out is None:
         raise UsageError("--out FILE is required for parquet")

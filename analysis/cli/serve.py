@@ -42,6 +42,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--store-wait", type=float, default=env("RACEBOUND_STORE_WAIT") or None,
                    metavar="S", help="at start-up, keep trying to reach the store for this "
                                      "long (default $RACEBOUND_STORE_WAIT, else 120)")
+    p.add_argument("--extension", action="append", metavar="MODULE",
+                   default=[m for m in env("RACEBOUND_EXTENSIONS", "").split(",") if m],
+                   help="importable module registering scenarios or planners, imported by "
+                        "the server and each worker; repeatable (default: "
+                        "$RACEBOUND_EXTENSIONS, comma-separated)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     p.add_argument("--schema", action="store_true",
                    help="print the JSON Schema of every message and exit")
@@ -74,8 +79,9 @@ def run(args: argparse.Namespace) -> int:
     import asyncio
 
     from server import logs, protocol
-    from server.app import RaceServer, exposure_refusal
-    from server.store import open_store
+    from server import open_store
+    from server.access import exposure_refusal
+    from server.app import RaceServer
 
     if args.schema:
         print(json.dumps(protocol.json_schemas(), indent=2, sort_keys=True))
@@ -100,7 +106,7 @@ def run(args: argparse.Namespace) -> int:
 
     async def serve() -> None:
         server = RaceServer(opener, limits=limits, workers=args.workers, host=args.host,
-                            port=args.port, token=secret)
+                            port=args.port, token=secret, extensions=args.extension)
         try:
             await server.serve_until_signal(start=True)
         except OSError as exc:

@@ -46,7 +46,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.app import exposure_refusal
+    from server.access import exposure_refusal
 
     from ..view.app import Viewer
     from ..view.source import default_store
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
     elif run_dir is not None:
         store, wait = str(default_store(run_dir)), True
     else:
-        from server.store import default_store_path
+        from server.store_url import default_store_path
 
         store = os.environ.get("RACEBOUND_STORE") or str(default_store_path())
     viewer = Viewer(store, run_dir, token=secret, wait_for_store=wait)
