@@ -268,7 +268,7 @@ def error_frame(exc: ProtocolError) -> str:
     :func:`parse_message`) is replaced, so an error frame can always be sent."""
     try:
         return encode(ErrorMessage(id=exc.request_id, code=exc.code, message=exc.message))
-    except Exception:
+    except ValueError:  # pydantic's ValidationError and PydanticSerializationError
         message = exc.message.encode("utf-8", "replace").decode("utf-8")
         return encode(ErrorMessage(id=None, code=exc.code, message=message))
 

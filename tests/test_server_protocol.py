@@ -211,3 +211,16 @@ def test_docs_list_every_limit_with_its_default() -> None:
             continue
         assert name in rows, f"docs/protocol.md does not list Limits.{name}"
         assert rows[name].strip() == str(value), (name, rows[name], value)
+
+
+def test_an_error_frame_can_always_be_sent() -> None:
+    from server.protocol import error_frame
+    from sim.wire import ErrorMessage, parse_reply
+
+    ok = parse_reply(error_frame(ProtocolError("busy", "later", "r1")))
+    assert ok == ErrorMessage(id="r1", code="busy", message="later")
+    for exc in (ProtocolError("race_failed", "bad \ud800 text", "r2"),
+                ProtocolError("race_failed", "fine \ud800", "id \udfff")):
+        back = parse_reply(error_frame(exc))
+        assert isinstance(back, ErrorMessage) and back.id is None
+        assert back.code == "race_failed" and "\ud800" not in back.message
