@@ -1,155 +1,49 @@
 """The asyncio transport: websocket connections, the worker pool and the store thread.
 
-Glue only: frames go to :mod:`server.protocol` for parsing and validation, races go to
-:mod:`server.worker` processes of a :class:`~server.pool.WorkerPool` (driven from the
-event loop, no executor threads), rows go to a :class:`~server.store.SampleStore` on one
-store thread (SQLite cache look-ups read through a second connection on the loop).
-Every bound comes from the frozen :class:`~server.limits.Limits`.
+Glue only: frames go to :mod:`server.protocol` for parsing and validation; who may
+connect and which runs are admitted is decided by :class:`~server.connections.Connections`
+(sans I/O); races go to :mod:`server.worker` processes of a
+:class:`~server.pool.WorkerPool` (driven from the event loop, no executor threads); rows
+go to the sample store through :class:`~server.async_store.AsyncStore`. Every bound
+comes from the frozen :class:`~server.limits.Limits`.
 """
 
 from __future__ import annotations
 
 import asyncio
-import collections
 import contextlib
-import hmac
 import json
 import logging
 import os
 import signal
-import sqlite3
 import sys
-import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass, field
 from http import HTTPStatus
-from typing import Any, AsyncIterator, Callable
+from typing import Any, AsyncIterator, Callable, Sequence
 
 from websockets.asyncio.server import Server, ServerConnection, serve
-from websockets.datastructures import Headers
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
 from sim import wire
 
 from . import protocol as P
-from . import worker
-from .errors import ProtocolError, ServerError, StoreUnavailable
+from .access import is_loopback, reachability, token_ok
+from .async_store import AsyncStore
+from .connections import Connection, Connections
+from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
+                     WorkerCrashed, WorkerError)
 from .limits import DEFAULT_LIMITS, Limits
-from .logs import ConciseRateLimit, log_event
-from .pool import WorkerCrashed, WorkerError, WorkerPool
-from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore, open_store
+from .logs import ConciseRateLimit, RateLimit, log_event, log_task_failure
+from .pool import WorkerPool
+from .store import Sample, SampleStore
+from .store_url import open_store
+from .worker import load_extensions
 
-TOKEN_ENV = "RACEBOUND_TOKEN"
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
 # "connection open" lines are left out, the server logs its own structured events.
 _WEBSOCKETS_LOGGER = logging.getLogger("racebound.server.websockets")
 _WEBSOCKETS_LOGGER.setLevel(logging.WARNING)
-
-
-class AsyncStore:
-    """Runs store calls on one dedicated thread, so the event loop never blocks on
-    SQLite. Concurrent :meth:`record` calls are group-committed: whatever queued while
-    a commit ran goes into the next transaction, and each caller resumes only after its
-    row is committed.
-
-    On SQLite, :meth:`lookup` reads through a second, read-only connection on the loop
-    itself (WAL readers never wait for the writer; an indexed look-up takes tens of
-    microseconds, less than a thread hand-off); should that reader ever be busy, the
-    look-up goes to the store thread as on other backends."""
-
-    def __init__(self, store: SampleStore) -> None:
-        self.store = store
-        self._thread = ThreadPoolExecutor(1, thread_name_prefix="racebound-store")
-        self._pending: list[tuple[Sample, asyncio.Future[None]]] = []
-        self._flusher: asyncio.Task[None] | None = None
-        self._reader = _sqlite_reader(store)
-
-    async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
-        return await asyncio.get_running_loop().run_in_executor(self._thread, fn, *args)
-
-    async def lookup(self, key: str) -> Sample | None:
-        if self._reader is not None:
-            try:
-                return self._reader.lookup(key)
-            except sqlite3.Error:
-                pass  # busy (e.g. WAL recovery by another process): use the store thread
-        return await self.call(self.store.lookup, key)
-
-    async def record(self, sample: Sample) -> None:
-        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        # A caller cancelled while waiting (its client left) never reads the outcome:
-        # retrieve it here so a failed commit is never an unretrieved exception.
-        fut.add_done_callback(lambda f: f.cancelled() or f.exception())
-        self._pending.append((sample, fut))
-        if self._flusher is None:
-            self._flusher = asyncio.create_task(self._flush(), name="store flush")
-            self._flusher.add_done_callback(_log_task_failure)
-        await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
-
-    async def _flush(self) -> None:
-        try:
-            while self._pending:
-                batch, self._pending = self._pending, []
-                try:
-                    await self.call(self.store.record, [s for s, _ in batch])
-                except Exception as exc:
-                    for _, fut in batch:
-                        if not fut.done():
-                            fut.set_exception(exc)
-                else:
-                    for _, fut in batch:
-                        if not fut.done():
-                            fut.set_result(None)
-        finally:
-            self._flusher = None
-
-    async def close(self) -> None:
-        if self._flusher is not None:
-            await self._flusher
-        if self._reader is not None:
-            reader, self._reader = self._reader, None
-            with contextlib.suppress(sqlite3.Error):
-                reader.close()
-        await self.call(self.store.close)
-        self._thread.shutdown(wait=True)
-
-
-def _sqlite_reader(store: SampleStore) -> SQLStore | None:
-    """A read-only second connection to a file-backed SQLite store, or None."""
-    if type(store) is not SQLiteStore or str(store.path) in ("", ":memory:"):
-        return None
-    try:
-        conn = sqlite3.connect(store.path, check_same_thread=False, timeout=0.0,
-                               isolation_level=None)
-        conn.execute("PRAGMA query_only=ON")
-        return _Reader(conn, store.url)
-    except sqlite3.Error:
-        return None
-
-
-class _Reader(SQLStore):
-    """:class:`SQLStore`'s queries on a read-only connection (no schema creation)."""
-
-    def __init__(self, conn: Any, url: str) -> None:
-        self._conn, self.url = conn, url
-        self._lock = threading.Lock()
-        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
-
-    def record(self, samples: Any) -> None:
-        raise sqlite3.OperationalError("read-only connection")
-
-
-@dataclass(eq=False)
-class _Connection:
-    ws: ServerConnection
-    client: str
-    address: str
-    tasks: dict[str, asyncio.Task[None]] = field(default_factory=dict)
-    requests: int = 0
-    last_active: float = field(default_factory=time.monotonic)
-    evicted: bool = False
 
 
 StoreOpener = Callable[[], SampleStore]
@@ -170,17 +64,22 @@ class RaceServer:
         token: shared secret required at the handshake as ``Authorization: Bearer ...``;
             None = no authentication.
         mp_context: ``"forkserver"`` (default on Linux), ``"spawn"``.
+        extensions: importable modules that register scenarios, planners or cost
+            structures; imported here before the catalogue is built and in every worker
+            (see :func:`server.worker.load_extensions`).
     """
 
     def __init__(self, store: SampleStore | StoreOpener, *, limits: Limits = DEFAULT_LIMITS,
                  workers: int | None = None, host: str = "127.0.0.1", port: int = 8765,
                  token: str | None = None, mp_context: str | None = None,
-                 catalog: P.Catalog | None = None) -> None:
+                 catalog: P.Catalog | None = None, extensions: Sequence[str] = ()) -> None:
         self.limits, self.host, self._requested_port = limits, host, port
         self.workers = workers or os.cpu_count() or 1
         if self.workers < 1:
             raise ServerError("workers must be >= 1")
         self.token = token or None
+        self.extensions = tuple(extensions)
+        load_extensions(self.extensions)
         self.catalog = catalog or P.Catalog.from_registries()
         if isinstance(store, SampleStore):
             self._store: AsyncStore | None = AsyncStore(store)
@@ -197,15 +96,12 @@ class RaceServer:
         self.version = __version__
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
-        self._connections: set[_Connection] = set()
-        # Handshakes admitted by _process_request whose handler has not started yet.
-        self._admitting: dict[ServerConnection, tuple[str, float]] = {}
-        self._in_flight = 0
+        #: every connection and its runs in flight (the admission policy, no I/O)
+        self.connections: Connections[ServerConnection] = Connections(limits)
+        self._tasks: dict[tuple[Connection[ServerConnection], str], asyncio.Task[None]] = {}
         self._idle = asyncio.Event()
         self._idle.set()
         self._stage = "created"
-        self._ready = False
-        self._closing = False
         self._closed = asyncio.Event()
         self._started = time.monotonic()
         self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0,
@@ -213,7 +109,7 @@ class RaceServer:
         self._stored_at_start = 0
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
-        self._log_budget: dict[str, tuple[float, float, int]] = {}
+        self._limited_log = RateLimit(limits.log_lines_per_s)
         self._previous_handler: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
 
@@ -239,8 +135,18 @@ class RaceServer:
         return self.url.replace("ws://", "http://", 1).rsplit("/", 1)[0] + "/healthz"
 
     @property
+    def stage(self) -> str:
+        """Where start-up is: created, listening, store, workers, ready."""
+        return self._stage
+
+    @property
+    def worker_pids(self) -> list[int]:
+        """The pids of the race worker processes (none before the pool started)."""
+        return [] if self._pool is None else self._pool.pids
+
+    @property
     def ready(self) -> bool:
-        return self._ready and not self._closing
+        return self._stage == "ready" and not self.connections.closing
 
     async def start(self) -> None:
         """Listen first (``/healthz`` answers 503 ``starting``, handshakes 503), then
@@ -253,13 +159,13 @@ class RaceServer:
         _WEBSOCKETS_LOGGER.addFilter(self._log_filter)
         lim = self.limits
         try:
-            self._stage = "listening"
             self._server = await serve(
                 self._handle, self.host, self._requested_port,
                 process_request=self._process_request, max_size=lim.max_frame_bytes,
                 ping_interval=lim.ping_interval_s, ping_timeout=lim.ping_timeout_s,
                 open_timeout=lim.handshake_timeout_s, close_timeout=lim.close_timeout_s,
                 compression=None, max_queue=lim.max_queue_frames, logger=_WEBSOCKETS_LOGGER)
+            self._stage = "listening"
             log_event("server_starting", url=self.url, health=self.health_url,
                       reachable_by=reachability(self.host, self.port),
                       auth="token" if self.token is not None else "none")
@@ -274,13 +180,13 @@ class RaceServer:
             self._pool = WorkerPool(self.workers, self._mp_context,
                                     ready_timeout_s=lim.pool_start_timeout_s,
                                     backstop_s=lim.worker_backstop_s,
-                                    exit_grace_s=lim.worker_exit_grace_s)
+                                    exit_grace_s=lim.worker_exit_grace_s,
+                                    extensions=self.extensions)
             await self._pool.start()
         except BaseException:
             await self._abort_start()
             raise
         self._stage = "ready"
-        self._ready = True
         log_event("server_listening", url=self.url, health=self.health_url, workers=self.workers,
                   store=self.store.store.url, auth=self.token is not None,
                   fingerprint=self.fingerprint, startup_s=round(time.perf_counter() - t0, 3))
@@ -317,7 +223,8 @@ class RaceServer:
             return
 
     async def _abort_start(self) -> None:
-        self._closing = True
+        self.connections.closing = True
+        # Deliberate catch-alls: clean up what did start; the start-up error is re-raised.
         if self._server is not None:
             self._server.close(close_connections=True)
             with contextlib.suppress(Exception):
@@ -349,20 +256,20 @@ class RaceServer:
         task = asyncio.create_task(coro, name=name)
         self._background.add(task)
         task.add_done_callback(self._background.discard)
-        task.add_done_callback(_log_task_failure)
+        task.add_done_callback(log_task_failure)
         return task
 
     async def shutdown(self) -> None:
         """Graceful stop: refuse new connections and runs, let in-flight races finish for
         up to ``limits.shutdown_timeout_s``, cancel the rest, close connections (1001),
         stop the pool and close the store. Idempotent."""
-        if self._closing:
+        if self.connections.closing:
             await self._closed.wait()
             return
-        self._closing = True
+        self.connections.closing = True
         t0 = time.perf_counter()
-        log_event("server_stopping", in_flight=self._in_flight,
-                  connections=len(self._connections))
+        log_event("server_stopping", in_flight=self.connections.in_flight,
+                  connections=len(self.connections))
         deadline = t0 + self.limits.shutdown_timeout_s
         # Keep listening while draining: /healthz answers 503 "stopping" and new
         # handshakes are refused with 503, so orchestrators see the state.
@@ -370,10 +277,7 @@ class RaceServer:
             await asyncio.wait_for(self._idle.wait(), self.limits.shutdown_timeout_s)
         except asyncio.TimeoutError:
             pass
-        cancelled = 0
-        for conn in list(self._connections):
-            for task in conn.tasks.values():
-                cancelled += task.cancel()
+        cancelled = sum(task.cancel() for task in list(self._tasks.values()))
         if self._server is not None:
             self._server.close(close_connections=True, code=1001, reason="server shutting down")
             try:
@@ -382,8 +286,8 @@ class RaceServer:
             except asyncio.TimeoutError:
                 # A peer that does not read never completes the closing handshake;
                 # drop its TCP connection rather than overrun the shutdown bound.
-                for conn in list(self._connections):
-                    conn.ws.transport.abort()
+                for conn in list(self.connections.open):
+                    conn.handle.transport.abort()
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(self._server.wait_closed(), 1.0)
         if self._pool is not None:
@@ -437,7 +341,7 @@ class RaceServer:
     def _process_request(self, conn: ServerConnection, request: Request) -> Response | None:
         try:
             return self._route(conn, request)
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure is a logged 500, not a crash
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="handshake",
                       client=_peer(conn))
@@ -454,9 +358,10 @@ class RaceServer:
                                           f"{wire.PATH} or /healthz"})
         if path == "/healthz":
             status = HTTPStatus.OK if self.ready else HTTPStatus.SERVICE_UNAVAILABLE
-            state = "ok" if self.ready else ("stopping" if self._closing else "starting")
+            state = "ok" if self.ready else ("stopping" if self.connections.closing else "starting")
             body = {"status": state, "workers": self.workers,
-                    "connections": len(self._connections), "in_flight": self._in_flight,
+                    "connections": len(self.connections),
+                    "in_flight": self.connections.in_flight,
                     "protocol": wire.PROTOCOL_VERSION}
             if state == "starting":
                 body["waiting_for"] = {"store": "store", "workers": "workers"}.get(
@@ -465,141 +370,83 @@ class RaceServer:
         if path != wire.PATH:
             return self._http(conn, HTTPStatus.NOT_FOUND,
                               {"error": "not_found", "message": f"websocket path is {wire.PATH}"})
-        if self.token is not None and not _token_ok(request.headers, self.token):
-            self._log_limited("connection_rejected", level=logging.WARNING,
-                              reason="unauthorized", client=_peer(conn))
+        if self.token is not None and not token_ok(request.headers, self.token):
+            self._limited_log.log("connection_rejected", level=logging.WARNING,
+                                  reason="unauthorized", client=_peer(conn))
             return self._http(conn, HTTPStatus.UNAUTHORIZED,
                               {"error": "unauthorized", "message": "missing or wrong token"})
-        if self._closing or not self._ready:
+        if not self.ready:
+            state = "shutting_down" if self.connections.closing else "starting"
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "shutting_down" if self._closing else "starting",
-                               "message": "not accepting connections"})
-        refusal = self._room_for(_host(conn))
-        if refusal is not None:
-            self._log_limited("connection_rejected", level=logging.WARNING,
-                              reason=refusal[0], client=_peer(conn))
-            return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "busy", "message": refusal[1]})
-        self._admitting[conn] = (_host(conn), time.monotonic())
-        return None
-
-    def _log_limited(self, event: str, level: int = logging.INFO, **fields: Any) -> None:
-        """Log lines a client can cause at will (refused or evicted connections): at most
-        ``limits.log_lines_per_s`` a second per event; the next line that passes says
-        how many were left out (``suppressed``)."""
+                              {"error": state, "message": "not accepting connections"})
         now = time.monotonic()
-        rate = self.limits.log_lines_per_s
-        tokens, last, suppressed = self._log_budget.get(event, (rate, now, 0))
-        tokens = min(rate, tokens + (now - last) * rate)
-        if tokens < 1.0:
-            self._log_budget[event] = (tokens, now, suppressed + 1)
-            return
-        if suppressed:
-            fields["suppressed"] = suppressed
-        self._log_budget[event] = (tokens - 1.0, now, 0)
-        log_event(event, level=level, **fields)
-
-    def _room_for(self, address: str) -> tuple[str, str] | None:
-        """None if a connection from ``address`` may open now (evicting an idle one if
-        that makes room), else (reason, message) for the 503."""
-        lim, now = self.limits, time.monotonic()
-        for ws, (_, since) in list(self._admitting.items()):  # handshakes that never ran
-            if now - since > 2 * lim.handshake_timeout_s + lim.close_timeout_s:
-                del self._admitting[ws]
-        live = [c for c in self._connections if not c.evicted]
-        per_address = collections.Counter(c.address for c in live)
-        per_address.update(a for a, _ in self._admitting.values())
-        total = len(live) + len(self._admitting)
-        mine = per_address[address]
-        if mine >= lim.max_connections_per_address:
-            reason = ("max_connections_per_address",
-                      f"too many connections from {address} (limit "
-                      f"{lim.max_connections_per_address})")
-            victim = self._evictable(live, per_address, address)
-        elif total >= lim.max_connections or (
-                mine > 0 and total >= lim.max_connections - lim.reserved_connections):
-            reason = ("max_connections", f"too many connections (limit {lim.max_connections}"
-                                         f", {lim.reserved_connections} kept for new clients)")
-            victim = self._evictable(live, per_address, None)
-        else:
-            return None
-        if victim is None:
-            return reason
-        victim.evicted = True
-        self._log_limited("connection_evicted", client=victim.client, reason=reason[0],
-                          idle_s=round(now - victim.last_active, 3))
-        self._spawn(victim.ws.close(1000, "idle; closed to make room for a new client"),
-                    "evict")
+        decision = self.connections.handshake(conn, _host(conn), now)
+        if not decision.accept:
+            self._limited_log.log("connection_rejected", level=logging.WARNING,
+                                  reason=decision.reason, client=_peer(conn))
+            return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
+                              {"error": "busy", "message": decision.message})
+        victim = decision.evict
+        if victim is not None:
+            self._limited_log.log("connection_evicted", client=victim.client,
+                                  reason=decision.reason,
+                                  idle_s=round(now - victim.last_active, 3))
+            self._spawn(victim.handle.close(1000, "idle; closed to make room for a new client"),
+                        "evict")
         return None
-
-    def _evictable(self, live: list[_Connection], per_address: collections.Counter[str],
-                   address: str | None) -> _Connection | None:
-        """The idle connection to close for room: no work pending, silent for at least
-        ``evict_idle_after_s``; from ``address`` if given, else from the address
-        holding the most connections, the longest idle first."""
-        now, age = time.monotonic(), self.limits.evict_idle_after_s
-        candidates = [c for c in live if not c.tasks and now - c.last_active >= age
-                      and (address is None or c.address == address)]
-        if not candidates:
-            return None
-        return max(candidates, key=lambda c: (per_address[c.address], now - c.last_active))
 
     # --- websocket ---------------------------------------------------------------
 
     async def _handle(self, ws: ServerConnection) -> None:
-        self._admitting.pop(ws, None)
-        conn = _Connection(ws, _peer(ws), _host(ws))
-        self._connections.add(conn)
-        log_event("connection_open", client=conn.client, connections=len(self._connections))
+        conns = self.connections
+        conn = conns.opened(ws, _peer(ws), _host(ws), time.monotonic())
+        log_event("connection_open", client=conn.client, connections=len(conns))
         reason = "closed by client"
-        idle_s = self.limits.idle_timeout_s
         try:
             while True:
-                wait = idle_s - (time.monotonic() - conn.last_active)
+                wait = conns.idle_wait(conn, time.monotonic())
                 try:
                     if wait <= 0:
                         raise asyncio.TimeoutError
                     frame = await asyncio.wait_for(ws.recv(), wait)
                 except asyncio.TimeoutError:
-                    if conn.tasks:
-                        conn.last_active = time.monotonic()
+                    if not conns.idle_expired(conn, time.monotonic()):
                         continue
                     reason = "idle"
                     await ws.close(1000, "idle")
                     break
-                conn.last_active = time.monotonic()
+                conns.received(conn, time.monotonic())
                 await self._dispatch(conn, frame)
         except ConnectionClosed as exc:
             if exc.rcvd is None and exc.sent is not None:
                 reason = f"closed by server ({exc.sent.code})"
             elif conn.evicted:
                 reason = "evicted"
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure closes this connection only
             reason = "internal error"
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="connection",
                       client=conn.client)
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception):  # best effort: it may be broken already
                 await ws.close(1011, "internal error")
         finally:
-            self._connections.discard(conn)
-            pending = list(conn.tasks.values())
+            pending = [self._tasks[conn, rid] for rid in conns.closed(conn)]
             for task in pending:
                 task.cancel()
             if pending:
                 await asyncio.gather(*pending, return_exceptions=True)
             log_event("connection_close", client=conn.client, reason=reason,
                       requests=conn.requests, discarded=len(pending),
-                      connections=len(self._connections))
+                      connections=len(conns))
 
-    async def _send(self, conn: _Connection, text: str) -> None:
+    async def _send(self, conn: Connection[ServerConnection], text: str) -> None:
         """Send one frame; a connection already closed is not an error (the client left).
         Anything else (e.g. text that cannot be encoded) raises."""
         with contextlib.suppress(ConnectionClosed):
-            await conn.ws.send(text)
-            conn.last_active = time.monotonic()
+            await conn.handle.send(text)
+            self.connections.sent(conn, time.monotonic())
 
-    async def _refuse(self, conn: _Connection, exc: ProtocolError) -> None:
+    async def _refuse(self, conn: Connection[ServerConnection], exc: ProtocolError) -> None:
         """Answer ``exc`` as an error frame. Never raises: if even that frame cannot be
         sent, the failure is logged and the connection closed (1011), so the client
         sees its requests end rather than wait forever."""
@@ -607,14 +454,15 @@ class RaceServer:
         log_event("request_refused", client=conn.client, id=exc.request_id, code=exc.code)
         try:
             await self._send(conn, P.error_frame(exc))
-        except Exception:
+        except Exception:  # deliberate: never raises (see above)
             self.counters["internal_errors"] += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True,
                       where="error reply", client=conn.client, id=exc.request_id)
-            with contextlib.suppress(Exception):
-                await conn.ws.close(1011, "the server could not send a reply")
+            with contextlib.suppress(Exception):  # best effort: it may be broken already
+                await conn.handle.close(1011, "the server could not send a reply")
 
-    async def _internal_error(self, conn: _Connection, rid: str | None, where: str) -> None:
+    async def _internal_error(self, conn: Connection[ServerConnection], rid: str | None,
+                              where: str) -> None:
         """Log the exception being handled with its traceback, answer ``internal_error``."""
         self.counters["internal_errors"] += 1
         log_event("internal_error", level=logging.ERROR, exc_info=True, where=where,
@@ -623,8 +471,7 @@ class RaceServer:
             "internal_error", "the server failed while handling this request (logged); "
                               "retry once", rid))
 
-    async def _dispatch(self, conn: _Connection, frame: str | bytes) -> None:
-        conn.requests += 1
+    async def _dispatch(self, conn: Connection[ServerConnection], frame: str | bytes) -> None:
         self.counters["requests"] += 1
         rid: str | None = None
         try:
@@ -640,35 +487,22 @@ class RaceServer:
                 await self._send(conn, wire.encode(wire.Pong(id=msg.id)))
         except ProtocolError as exc:
             await self._refuse(conn, exc)
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure is answered internal_error
             await self._internal_error(conn, rid, "dispatch")
 
-    def _admit(self, conn: _Connection, req: wire.RunRequest) -> None:
+    def _admit(self, conn: Connection[ServerConnection], req: wire.RunRequest) -> None:
         """Validate and start a run, or raise the ProtocolError that refuses it."""
-        if self._closing:
-            raise ProtocolError("shutting_down", "the server is shutting down", req.id)
-        spec = P.check_run(req, self.catalog, self.limits)
-        if req.id in conn.tasks:
-            raise ProtocolError("duplicate_id", f"request {req.id!r} is still in flight", req.id)
-        lim = self.limits
-        if len(conn.tasks) >= lim.max_in_flight_per_connection:
-            raise ProtocolError("busy", f"{len(conn.tasks)} requests in flight on this "
-                                        f"connection (limit {lim.max_in_flight_per_connection})",
-                                req.id)
-        if self._in_flight >= lim.max_in_flight_total:
-            raise ProtocolError("busy", f"server has {self._in_flight} requests in flight "
-                                        f"(limit {lim.max_in_flight_total})", req.id)
-        self._in_flight += 1
+        spec = self.connections.admit(conn, req.id,
+                                      lambda: P.check_run(req, self.catalog, self.limits))
         self._idle.clear()
         task = asyncio.create_task(self._run(conn, req, spec), name=f"run {req.id}")
-        conn.tasks[req.id] = task
+        self._tasks[conn, req.id] = task
 
         def done(t: asyncio.Task[None]) -> None:
-            conn.tasks.pop(req.id, None)
-            self._in_flight -= 1
-            if self._in_flight == 0:
+            del self._tasks[conn, req.id]
+            if self.connections.done(conn, req.id):
                 self._idle.set()
-            _log_task_failure(t)
+            log_task_failure(t)
 
         task.add_done_callback(done)
 
@@ -679,9 +513,9 @@ class RaceServer:
             # The worker enforces the limit itself; the pool kills a worker silent for
             # longer (backstop) and replaces a worker that dies.
             return await self._pool.submit(spec.to_dict(), limit, owner)
-        except worker.RaceRejected as exc:
+        except RaceRejected as exc:
             raise ProtocolError("race_failed", str(exc), rid) from None
-        except worker.RaceTimeout:
+        except RaceTimeout:
             raise ProtocolError("timeout", f"the race exceeded {limit:g} s", rid) from None
         except WorkerCrashed:
             log_event("worker_crashed", level=logging.ERROR, id=rid)
@@ -693,7 +527,8 @@ class RaceServer:
             raise ProtocolError("internal_error", "the race raised unexpectedly in its worker "
                                                   "(logged); retry once", rid) from None
 
-    async def _run(self, conn: _Connection, req: wire.RunRequest, spec: P.RaceSpec) -> None:
+    async def _run(self, conn: Connection[ServerConnection], req: wire.RunRequest,
+                   spec: P.RaceSpec) -> None:
         """Answer one run: a result, or an error frame; never silence."""
         try:
             await self._answer(conn, req, spec)
@@ -701,10 +536,11 @@ class RaceServer:
             raise
         except ProtocolError as exc:
             await self._refuse(conn, exc)
-        except Exception:
+        except Exception:  # deliberate: an unexpected failure is answered internal_error
             await self._internal_error(conn, req.id, "run")
 
-    async def _answer(self, conn: _Connection, req: wire.RunRequest, spec: P.RaceSpec) -> None:
+    async def _answer(self, conn: Connection[ServerConnection], req: wire.RunRequest,
+                      spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
         fingerprint = self.fingerprints[spec.rules]
         key = spec.cache_key(fingerprint)
@@ -736,33 +572,14 @@ class RaceServer:
     # --- replies -------------------------------------------------------------------
 
     def describe(self, rid: str | None = None) -> wire.DescribeReply:
-        lim = self.limits
-        planners = {}
-        for name, solvers in self.catalog.solvers.items():
-            planners[name] = wire.PlannerInfo(solvers=list(solvers),
-                                              default_solver=solvers[0] if solvers else None)
-        structures = {name: wire.CostStructureInfo(objectives=list(obj), g=len(obj),
-                                                description=desc)
-                      for name, (obj, desc) in self.catalog.cost_structures.items()}
-        default_cs = self.catalog.default_cost_structure
-        g = len(self.catalog.cost_structures[default_cs][0])
-        return wire.DescribeReply(
-            id=rid, protocol=wire.PROTOCOL_VERSION, server_version=self.version,
-            fingerprint=self.fingerprint, fingerprints=dict(self.fingerprints),
-            rules=dict(self.catalog.rules), scenarios=dict(self.catalog.scenarios),
-            planners=planners, cost_structures=structures, metrics=["pass", "bounds",
-                                                                    "collision"],
-            weight_bounds=(lim.weight_min, lim.weight_max),
-            defaults={"scenario": ("inside_edge" if "inside_edge" in self.catalog.scenarios
-                                    else next(iter(self.catalog.scenarios))),
-                      "planner": "scalar",
-                      "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
-                      "metrics": [], "features": False, "rules": wire.DEFAULT_RULES},
-            limits=lim.to_dict(), error_codes=wire.ERROR_CODES)
+        return self.catalog.describe(rid, limits=self.limits, version=self.version,
+                                     fingerprint=self.fingerprint,
+                                     fingerprints=self.fingerprints)
 
     def stats(self, rid: str | None = None) -> wire.StatsReply:
         return wire.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),
-                            connections=len(self._connections), in_flight=self._in_flight,
+                            connections=len(self.connections),
+                            in_flight=self.connections.in_flight,
                             workers=self.workers, requests=self.counters["requests"],
                             results=self.counters["results"],
                             cached_results=self.counters["cached_results"],
@@ -770,77 +587,19 @@ class RaceServer:
                             samples_stored=self._stored_at_start + self.counters["results"])
 
 
-def is_loopback(host: str) -> bool:
-    """True if ``host`` only accepts connections from this machine."""
-    import ipaddress
-
-    if host.lower() in ("localhost", "localhost.", "ip6-localhost"):
-        return True
-    try:
-        return ipaddress.ip_address(host.strip("[]")).is_loopback
-    except ValueError:
-        return False  # a host name: it may resolve to any interface
-
-
-def reachability(host: str, port: int) -> str:
-    """Who can open a connection to ``host:port``, in words."""
-    if is_loopback(host):
-        return f"only processes on this machine (loopback {host}:{port})"
-    if host in ("", "0.0.0.0", "::", "[::]"):
-        return (f"any host that can reach this machine on port {port} (every network "
-                "interface)")
-    return f"any host that can reach {host}:{port}"
-
-
-def exposure_refusal(host: str, port: int, token: str | None, insecure: bool,
-                     could: str) -> str | None:
-    """The one rule of every racebound listener: beyond loopback, a token or an explicit
-    ``--insecure``. Returns why ``host`` is refused (``could``: what a stranger could do
-    there, e.g. "run races"), or ``None`` when it may listen."""
-    if token is not None or insecure or is_loopback(host):
-        return None
-    return (f"--host {host} listens beyond loopback without a token: "
-            f"{reachability(host, port)} could {could}. Set a token (--token TOKEN or "
-            f"${TOKEN_ENV}) or pass --insecure ($RACEBOUND_INSECURE=1) to allow it.")
-
-
-def _log_task_failure(task: "asyncio.Task[Any]") -> None:
-    if task.cancelled():
-        return
-    exc = task.exception()
-    if exc is not None:
-        log_event("task_failed", level=logging.ERROR, task=task.get_name(),
-                  exc_info=(type(exc), exc, exc.__traceback__))
-
-
 def _peer(conn: ServerConnection) -> str:
     try:
         host, port = conn.remote_address[:2]
         return f"{host}:{port}"
-    except Exception:
+    except (TypeError, ValueError):  # no peer address (None): the socket is gone
         return "unknown"
 
 
 def _host(conn: ServerConnection) -> str:
     try:
         return str(conn.remote_address[0])
-    except Exception:
+    except (TypeError, IndexError):  # no peer address (None): the socket is gone
         return "unknown"
-
-
-def _token_ok(headers: Headers, token: str) -> bool:
-    """Exactly one ``Authorization: Bearer <token>`` header with the right token.
-    Header values arrive as ASCII with undecodable bytes as surrogates; they are
-    compared as the raw bytes, so any value is just a wrong token, never an error."""
-    try:
-        values = headers.get_all("Authorization")
-        if len(values) != 1:
-            return False
-        scheme, _, given = values[0].partition(" ")
-        raw = given.strip().encode("utf-8", "surrogateescape")
-        return scheme.lower() == "bearer" and hmac.compare_digest(raw, token.encode("utf-8"))
-    except Exception:
-        return False
 
 
 def _new_sample(key: str, fingerprint: str, client: str, req: wire.RunRequest,
@@ -880,7 +639,8 @@ def _result_frame(rid: str, s: Sample, cached: bool) -> str:
 async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[str] | None = None,
                          *, limits: Limits = DEFAULT_LIMITS, workers: int | None = None,
                          host: str = "127.0.0.1", port: int = 0, token: str | None = None,
-                         mp_context: str | None = None) -> AsyncIterator[RaceServer]:
+                         mp_context: str | None = None,
+                         extensions: Sequence[str] = ()) -> AsyncIterator[RaceServer]:
     """Start a real server (pool warmed up, listening on ``host:port``; port 0 = a free
     port) for the duration of the block, then shut it down gracefully::
 
@@ -897,7 +657,7 @@ async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[st
         target = open_store(store)
     try:
         srv = RaceServer(target, limits=limits, workers=workers, host=host, port=port,
-                         token=token, mp_context=mp_context)
+                         token=token, mp_context=mp_context, extensions=extensions)
     except BaseException:
         if isinstance(target, SampleStore):
             target.close()
@@ -909,5 +669,4 @@ async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[st
         await srv.shutdown()
 
 
-__all__ = ["AsyncStore", "RaceServer", "TOKEN_ENV", "is_loopback", "reachability",
-           "running_server"]
+__all__ = ["RaceServer", "running_server"]

@@ -4,7 +4,8 @@
 up a cached answer, count, read back, export). :class:`SQLStore` holds all SQL, written
 to run unchanged on SQLite and PostgreSQL (only ``?``-placeholders are rewritten and
 column types mapped); :class:`SQLiteStore` holds every SQLite specific (WAL, pragmas,
-integrity check). :func:`open_store` picks the backend from a path or URL.
+integrity check); :mod:`server.store_pg` the PostgreSQL ones, and
+:func:`server.store_url.open_store` picks the backend from a path or URL.
 
 Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arrays())``
 (float64, lossless, ~15-20 kB per race) when a request asks for them
@@ -22,6 +23,7 @@ import json
 import os
 import sqlite3
 import threading
+import time
 import uuid
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, fields
@@ -34,8 +36,6 @@ from sim.wire import FIELDS as OUTCOME_FIELDS
 from sim.wire import Outcome
 
 from .errors import StoreError
-
-FEATURES_FORMAT = "npz-f8"
 
 
 @dataclass(frozen=True)
@@ -163,6 +163,22 @@ assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree
 _SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
 
 
+def _enable_wal(conn: sqlite3.Connection, patience_s: float = 30.0) -> None:
+    """Switch to WAL. Several processes opening a new store at once can get "database
+    is locked" here at once (SQLite does not wait on its busy handler while another
+    connection switches the mode), so that is retried for up to ``patience_s``."""
+    deadline, delay = time.monotonic() + patience_s, 0.001
+    while True:
+        try:
+            conn.execute("PRAGMA journal_mode=WAL")
+            return
+        except sqlite3.OperationalError as exc:
+            if "locked" not in str(exc) or time.monotonic() > deadline:
+                raise
+            time.sleep(delay)
+            delay = min(2 * delay, 0.05)
+
+
 def _to_row(s: Sample) -> tuple[Any, ...]:
     # Field by field: dataclasses.asdict deep-copies every value (features included).
     d = {n: getattr(s, n) for n in _NAMES if n not in _CLASSES and n not in OUTCOME_FIELDS}
@@ -279,7 +295,7 @@ class SQLStore(SampleStore):
                 cur = self._conn.cursor()
                 cur.executemany(self._insert, rows)
                 self._conn.commit()
-            except Exception as exc:
+            except (sqlite3.Error, ValueError) as exc:  # ValueError: unencodable text
                 self._conn.rollback()
                 raise StoreError(f"cannot record {len(rows)} sample(s): {exc}") from exc
 
@@ -336,7 +352,7 @@ class SQLiteStore(SQLStore):
             self.path.parent.mkdir(parents=True, exist_ok=True)
             conn = sqlite3.connect(self.path, check_same_thread=False, timeout=30.0,
                                    isolation_level="DEFERRED")
-            conn.execute("PRAGMA journal_mode=WAL")
+            _enable_wal(conn)
             conn.execute(f"PRAGMA synchronous={synchronous}")
             conn.execute("PRAGMA busy_timeout=30000")
         except (OSError, sqlite3.Error) as exc:
@@ -356,40 +372,5 @@ class SQLiteStore(SQLStore):
             self._conn.close()
 
 
-def default_store_path() -> Path:
-    """``$RACEBOUND_DATA_DIR/samples.sqlite``, else under ``$XDG_DATA_HOME/racebound``."""
-    base = os.environ.get("RACEBOUND_DATA_DIR")
-    if base is None:
-        xdg = os.environ.get("XDG_DATA_HOME") or os.path.join(Path.home(), ".local", "share")
-        base = os.path.join(xdg, "racebound")
-    return Path(base) / "samples.sqlite"
-
-
-def open_store(url_or_path: str | os.PathLike[str] | None = None) -> SampleStore:
-    """Open a sample log: a file path or ``sqlite:///path[?synchronous=full]`` ->
-    :class:`SQLiteStore`; ``postgresql://...`` -> the PostgreSQL backend (same
-    guarantees)."""
-    target = str(url_or_path) if url_or_path is not None else str(default_store_path())
-    if target.startswith(("postgresql://", "postgres://")):
-        try:
-            from .store_pg import PostgresStore
-        except ImportError as exc:  # psycopg missing or broken
-            raise StoreError(f"the PostgreSQL store needs psycopg 3: {exc}") from None
-        return PostgresStore(target)
-    synchronous = "NORMAL"
-    if target.startswith("sqlite:///"):
-        target, _, query = target[len("sqlite:///"):].partition("?")
-        for part in filter(None, query.split("&")):
-            name, _, value = part.partition("=")
-            if name != "synchronous":
-                raise StoreError(f"unknown SQLite store option {name!r}")
-            synchronous = value
-    elif "://" in target:
-        raise StoreError(f"unsupported store URL {target!r}; use a path, sqlite:/// or "
-                         "postgresql://")
-    return SQLiteStore(target, synchronous)
-
-
-__all__ = ["FEATURES_FORMAT", "SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
-           "decode_features", "default_store_path", "encode_features", "open_store",
-           "sample_features"]
+__all__ = ["SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
+           "decode_features", "encode_features", "sample_features"]

@@ -13,7 +13,7 @@ from analysis.rundir import CAMPAIGN_DIR
 from analysis.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.io import load_record
-from server.store import open_store
+from server import open_store
 
 pytestmark = pytest.mark.timeout(300)
 

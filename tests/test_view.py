@@ -22,8 +22,9 @@ from analysis.errors import StoreUnavailable
 from analysis.view.model import MAX_DRAWN
 from analysis.view.source import open_source
 from analysis.view.synthetic import synthetic_samples
-from analysis.view.transport import ViewServer, is_loopback
-from server.store import SQLiteStore, open_store
+from analysis.view.transport import ViewServer
+from server import SQLiteStore, open_store
+from server.access import is_loopback
 
 REPO = Path(__file__).resolve().parents[1]
 

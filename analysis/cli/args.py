@@ -7,7 +7,6 @@ checks against is loaded when a value is parsed.
 from __future__ import annotations
 
 import argparse
-import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -110,6 +109,6 @@ def add_token(p: argparse.ArgumentParser, what: str) -> None:
 
 def token(args: argparse.Namespace) -> str | None:
     """The token of ``--token`` when the command has it, else the environment's."""
-    from server.app import TOKEN_ENV
+    from server.access import env_token
 
-    return getattr(args, "token", None) or os.environ.get(TOKEN_ENV) or None
+    return getattr(args, "token", None) or env_token()

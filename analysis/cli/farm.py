@@ -178,7 +178,7 @@ def check_command(args: argparse.Namespace) -> int:
         problems.append(f"{len(run.servers)} server(s) used, expected {args.expect_servers}")
     if args.store:
         from server.errors import ServerError
-        from server.store import open_store
+        from server import open_store
         from server.store_pg import redact
 
         try:
