@@ -138,7 +138,7 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
             "elapsed_s": time.perf_counter() - started,
             "servers": [] if result is None else [
                 (r.url, r.answered, r.retried) for r in result.servers],
-            "errors": {} if result is None else dict(result.errors)}
+            "failures": {} if result is None else dict(result.failures)}
 
 
 def checks_path(run_dir: Path) -> Path:

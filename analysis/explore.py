@@ -2,9 +2,10 @@
 
 ``sembas_client`` knows the wire protocol and an abstract classifier; ``server`` runs races.
 This module composes them: it starts an embedded validation server when no server URL
-is given, runs explorations through :func:`sembas_client.remote.explore_remote`, and
-writes each exploration's files (``racebound explore``, ``campaign`` and ``bridge`` are
-its commands, in :mod:`analysis.cli`).
+is given, runs explorations through :func:`sembas_client.remote.explore_remote` (on the
+one driver of servers, :mod:`sembas_client.pipeline`), and writes each exploration's
+files (``racebound explore``, ``campaign`` and ``bridge`` are its commands, in
+:mod:`analysis.cli`).
 """
 
 from __future__ import annotations
@@ -173,8 +174,10 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
     def save_all() -> None:
         for spec, ex in zip(specs, remote):
             write_exploration(out_dir, spec, ExplorationRecord.from_explorer(ex.explorer),
-                              {"per_server": ex.per_server, "error": ex.error,
-                               "servers": list(live)})
+                              {"per_server": ex.per_server, "servers": list(live),
+                               "error": ex.failures and f"{len(ex.failures)} failed "
+                               f"race(s), counted as outside the success mode; first: "
+                               f"{ex.failures[0]}" or None})
 
     last = time.monotonic()
 
@@ -259,13 +262,16 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
              f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)}"
              + (f"; and {record.unused} obsolete answers" if record.unused else "") + ")",
              f"  look-ahead      {record.config.lookahead}"]
+    if record.failed:
+        lines.append(f"  failed races    {record.failed} (their races could not be run; "
+                     "counted as outside the success mode)")
     if elapsed is not None:
         lines.append(f"  elapsed         {elapsed:.1f} s")
     for s in result.servers if result is not None else ():
         lines.append(f"  server {s.url}: {s.answered} answered, {s.retried} retried")
-    err = result.errors.get(spec.name) if result is not None else None
-    if err:
-        lines.append(f"  error           {err}")
+    failures = result.failures.get(spec.name) if result is not None else None
+    if failures:
+        lines.append(f"  first failure   {failures[0]}")
     lines.append("  wrote:")
     folder = files.record.parent
     for path in [*files.paths(), folder / "samples.sqlite", folder / "server.log"]:

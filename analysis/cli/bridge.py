@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     record_path = out_dir / f"{spec.name}.bridge.json"
     remote = None
     if args.server:
-        remote = RemoteClassifier(args.server[0], spec.request_fields(), spec.metric,
+        remote = RemoteClassifier(args.server, spec.request_fields(), spec.metric,
                                   spec.domain, token=token(args))
         remote.exploration = f"bridge-{spec.name}"
         classifier: Any = remote

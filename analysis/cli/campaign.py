@@ -41,7 +41,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import sim
-    from sembas_client.remote import RemoteError
+    from sembas_client.errors import DriverError
 
     from ..campaign import campaign_specs, campaign_tables_text, run_campaign, run_checks
     from ..explore import check_spec
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
                                window=args.window, quiet=args.quiet, token=token(args))
-    except RemoteError as exc:
+    except DriverError as exc:
         raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
     except KeyboardInterrupt:
         print(f"interrupted: finished explorations and the others' progress are saved in "
@@ -72,9 +72,10 @@ def run(args: argparse.Namespace) -> int:
               f"{time.perf_counter() - t0:.1f} s)")
     for url, answered, retried in summary["servers"]:
         print(f"  server {url}: {answered} samples answered, {retried} retried")
-    for name, err in summary["errors"].items():
-        print(f"  error in {name}: {err}")
+    for name, failures in summary["failures"].items():
+        print(f"  {name}: {len(failures)} failed race(s), counted as outside the success "
+              f"mode; first: {failures[0]}")
     print()
     print(campaign_tables_text(run_dir, specs))
     print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
-    return 1 if summary["errors"] else 0
+    return 1 if summary["failures"] else 0

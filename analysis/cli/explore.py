@@ -162,4 +162,4 @@ def run(args: argparse.Namespace) -> int:
               "where it stopped", file=sys.stderr)
         return 130
     print(summary(spec, record, files, elapsed, result))
-    return 1 if result.errors else 0
+    return 1 if result.failures else 0
