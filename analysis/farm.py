@@ -149,7 +149,7 @@ class Farm:
             self.store = str(self.run_dir / "samples.sqlite")
         # Open the store once before the servers do: a bad DSN fails here in one line,
         # and the schema exists before N processes race to create it.
-        from server.access import TOKEN_ENV
+        from sim.wire import TOKEN_ENV
         from server.errors import ServerError
         from server import open_store
 

@@ -40,7 +40,7 @@ from typing import Any
 
 import sim
 from sembas_client.errors import DriverError
-from sembas_client.pipeline import TOKEN_ENV, Job, check_urls, drive, open_server
+from sembas_client.pipeline import Job, check_urls, drive, open_server
 from sim.wire import DescribeReply, ResultMessage
 
 from .errors import AnalysisError
@@ -200,7 +200,7 @@ class ServerRunner:
         self.urls = check_urls(urls)  # DriverError: one line, as the CLI prints it
         self.store = None if store is None else str(store)
         self.window, self.log_features, self.limits = window, log_features, limits
-        self.token = token if token is not None else (os.environ.get(TOKEN_ENV) or None)
+        self.token = token
         self.reports: dict[str, Any] = {}
         self.errors: list[str] = []
 

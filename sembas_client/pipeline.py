@@ -23,12 +23,12 @@ from urllib.parse import urlsplit
 from websockets import exceptions as ws_errors
 from websockets.asyncio.client import connect
 
-from sim.wire import RETRY_RULES, DescribeReply, ErrorMessage, ResultMessage, parse_reply
+from sim.wire import (RETRY_RULES, TOKEN_ENV, DescribeReply, ErrorMessage, ResultMessage,
+                      parse_reply)
 
 from .errors import DriverError
 
 #: Environment variable holding the bearer token of the servers (docs/protocol.md).
-TOKEN_ENV = "RACEBOUND_TOKEN"
 
 
 @dataclass(frozen=True, eq=False)
@@ -368,5 +368,5 @@ class _Dropped(Exception):
     """This connection is unusable; its requests go to other servers."""
 
 
-__all__ = ["TOKEN_ENV", "Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue", "check_urls",
+__all__ = ["Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue", "check_urls",
            "drive", "open_server"]

@@ -8,11 +8,11 @@ import ipaddress
 import os
 from typing import TYPE_CHECKING
 
+from sim.wire import TOKEN_ENV
+
 if TYPE_CHECKING:
     from websockets.datastructures import Headers
 
-#: The environment variable holding the shared token of servers, viewers and drivers.
-TOKEN_ENV = "RACEBOUND_TOKEN"
 
 
 def env_token() -> str | None:
@@ -67,5 +67,5 @@ def token_ok(headers: "Headers", token: str) -> bool:
         return False
 
 
-__all__ = ["TOKEN_ENV", "env_token", "exposure_refusal", "is_loopback", "reachability",
+__all__ = ["env_token", "exposure_refusal", "is_loopback", "reachability",
            "token_ok"]

@@ -30,6 +30,9 @@ PATH = f"/v{PROTOCOL_VERSION}"
 MAX_ID_CHARS = 128
 MAX_LABEL_CHARS = 128
 
+#: Environment variable holding the bearer token, for servers and clients alike.
+TOKEN_ENV = "RACEBOUND_TOKEN"
+
 #: Binary classifications of a race, in their canonical order; True is the target
 #: (success) mode: passed, stayed on the track, no collision.
 METRICS: tuple[str, ...] = ("pass", "bounds", "collision")
@@ -318,6 +321,7 @@ __all__ = [
     "DescribeReply", "DescribeRequest", "ERROR_CODES", "ErrorMessage", "FIELDS",
     "MAX_ID_CHARS", "MAX_LABEL_CHARS", "METRICS", "Message", "Metric", "Outcome", "PATH",
     "PROTOCOL_VERSION", "PingRequest", "PlannerInfo", "Pong", "RETRY_RULES", "ResultMessage",
-    "RunRequest", "SERVER_TYPES", "ServerMessage", "StatsReply", "StatsRequest", "encode",
+    "RunRequest", "SERVER_TYPES", "ServerMessage", "StatsReply", "StatsRequest", "TOKEN_ENV",
+    "encode",
     "metric_order", "parse_reply", "unknown_name",
 ]
