@@ -1,5 +1,6 @@
 """The sample store seen from the event loop: calls run on one dedicated store thread,
-records are group-committed, SQLite cache look-ups read on the loop itself."""
+records are group-committed, and on a file-backed SQLite store look-ups and commits run
+on the loop itself whenever they need not wait."""
 
 from __future__ import annotations
 
@@ -8,42 +9,55 @@ import contextlib
 import sqlite3
 import threading
 from concurrent.futures import ThreadPoolExecutor
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
+from .errors import StoreError
 from .logs import log_task_failure
 from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore
 
+#: Samples committed on the loop between two WAL checkpoints on the store thread (a
+#: commit of one sample appends ~5 pages: about SQLite's own 1000-page default).
+CHECKPOINT_EVERY = 200
+
 
 class AsyncStore:
-    """Runs store calls on one dedicated thread, so the event loop never blocks on
+    """Runs store calls on one dedicated thread, so the event loop never waits for
     SQLite. Concurrent :meth:`record` calls are group-committed: whatever queued while
     a commit ran goes into the next transaction, and each caller resumes only after its
     row is committed.
 
-    On SQLite, :meth:`lookup` reads through a second, read-only connection on the loop
-    itself (WAL readers never wait for the writer; an indexed look-up takes tens of
-    microseconds, less than a thread hand-off); should that reader ever be busy, the
-    look-up goes to the store thread as on other backends."""
+    On a file-backed SQLite store with ``synchronous=NORMAL`` (no fsync per commit) a
+    second connection does the work on the loop itself, because a thread hand-off costs
+    more CPU than the work (~250 us against ~60 us for a commit, ~10 us for a look-up):
+    it never waits for a lock (busy timeout 0) and never checkpoints (the store thread
+    does, after every :data:`CHECKPOINT_EVERY` samples). When it would have to wait (another
+    connection or process is writing, or WAL recovery), the call goes to the store
+    thread as on other backends; a write failure is the caller's :class:`StoreError`
+    as there."""
 
-    def __init__(self, store: SampleStore) -> None:
+    def __init__(self, store: SampleStore, checkpoint_every: int = CHECKPOINT_EVERY) -> None:
         self.store = store
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="racebound-store")
         self._pending: list[tuple[Sample, asyncio.Future[None]]] = []
         self._flusher: asyncio.Task[None] | None = None
-        self._reader = _sqlite_reader(store)
+        self._local = _loop_connection(store)
+        self._checkpoint_every, self._uncheckpointed = checkpoint_every, 0
 
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self._thread, fn, *args)
 
     async def lookup(self, key: str) -> Sample | None:
-        if self._reader is not None:
+        if self._local is not None:
             try:
-                return self._reader.lookup(key)
+                return self._local.lookup(key)
             except sqlite3.Error:
                 pass  # busy (e.g. WAL recovery by another process): use the store thread
         return await self.call(self.store.lookup, key)
 
     async def record(self, sample: Sample) -> None:
+        """Return once ``sample`` is committed; StoreError if it cannot be."""
+        if self._flusher is None and self._record_on_loop([sample]):
+            return  # nothing queued before it: committed at once
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         # A caller cancelled while waiting (its client left) never reads the outcome:
         # retrieve it here so a failed commit is never an unretrieved exception.
@@ -54,12 +68,41 @@ class AsyncStore:
             self._flusher.add_done_callback(log_task_failure)
         await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
 
+    def _record_on_loop(self, samples: Sequence[Sample]) -> bool:
+        """Commit ``samples`` on the loop: True if done, False if that would wait or a
+        checkpoint is due (the caller uses the store thread). Raises StoreError as
+        ``SampleStore.record``."""
+        local = self._local
+        if local is None or not local.writable or self._uncheckpointed >= self._checkpoint_every:
+            return False
+        try:
+            local.record(samples)
+        except _Busy:
+            return False
+        self._uncheckpointed += len(samples)
+        return True
+
+    def _record_and_checkpoint(self, samples: Sequence[Sample]) -> None:
+        """On the store thread: commit, then copy the WAL into the database file. Nothing
+        is written on the loop meanwhile (the batches queue), so the checkpoint completes
+        unless another process reads an old snapshot, and the next commit restarts the
+        WAL from its beginning instead of growing it."""
+        assert isinstance(self.store, SQLiteStore)
+        self.store.record(samples)
+        self.store.checkpoint()
+
     async def _flush(self) -> None:
         try:
             while self._pending:
                 batch, self._pending = self._pending, []
+                samples = [s for s, _ in batch]
                 try:
-                    await self.call(self.store.record, [s for s, _ in batch])
+                    if not self._record_on_loop(samples):
+                        if self._uncheckpointed >= self._checkpoint_every:
+                            await self.call(self._record_and_checkpoint, samples)
+                            self._uncheckpointed = 0
+                        else:
+                            await self.call(self.store.record, samples)
                 except Exception as exc:  # deliberate: every waiting caller gets the failure
                     for _, fut in batch:
                         if not fut.done():
@@ -74,37 +117,61 @@ class AsyncStore:
     async def close(self) -> None:
         if self._flusher is not None:
             await self._flusher
-        if self._reader is not None:
-            reader, self._reader = self._reader, None
+        if self._local is not None:
+            local, self._local = self._local, None
             with contextlib.suppress(sqlite3.Error):
-                reader.close()
+                local.close()
         await self.call(self.store.close)
         self._thread.shutdown(wait=True)
 
 
-def _sqlite_reader(store: SampleStore) -> SQLStore | None:
-    """A read-only second connection to a file-backed SQLite store, or None."""
+def _loop_connection(store: SampleStore) -> _LoopConnection | None:
+    """A second, never-waiting connection to a file-backed SQLite store, or None;
+    read-only unless the store commits without fsync (``synchronous=NORMAL``)."""
     if type(store) is not SQLiteStore or str(store.path) in ("", ":memory:"):
         return None
+    writable = store.synchronous == "NORMAL"
     try:
         conn = sqlite3.connect(store.path, check_same_thread=False, timeout=0.0,
                                isolation_level=None)
-        conn.execute("PRAGMA query_only=ON")
-        return _Reader(conn, store.url)
+        if writable:
+            conn.execute("PRAGMA synchronous=NORMAL")
+            conn.execute("PRAGMA wal_autocheckpoint=0")  # checkpoints: the store thread
+        else:
+            conn.execute("PRAGMA query_only=ON")
+        return _LoopConnection(conn, store.url, writable)
     except sqlite3.Error:
         return None
 
 
-class _Reader(SQLStore):
-    """:class:`SQLStore`'s queries on a read-only connection (no schema creation)."""
+class _Busy(Exception):
+    """The loop connection would have to wait for a lock."""
 
-    def __init__(self, conn: Any, url: str) -> None:
-        self._conn, self.url = conn, url
+
+class _LoopConnection(SQLStore):
+    """:class:`SQLStore`'s queries on the loop's connection (no schema creation); its
+    :meth:`record` raises :class:`_Busy` rather than wait."""
+
+    def __init__(self, conn: sqlite3.Connection, url: str, writable: bool) -> None:
+        self._conn, self.url, self.writable = conn, url, writable
         self._lock = threading.Lock()
         self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
+        self._insert = SQLiteStore.insert_statement()
 
-    def record(self, samples: Any) -> None:
-        raise sqlite3.OperationalError("read-only connection")
+    def record(self, samples: Sequence[Sample]) -> None:
+        conn = self._conn
+        try:
+            conn.execute("BEGIN IMMEDIATE")  # takes the write lock now, or fails at once
+        except sqlite3.OperationalError as exc:
+            if exc.sqlite_errorcode & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED):
+                raise _Busy() from None
+            raise StoreError(f"cannot record {len(samples)} sample(s): {exc}") from exc
+        try:
+            SQLStore.write(conn, self._insert, samples)
+        except BaseException:
+            with contextlib.suppress(sqlite3.Error):
+                conn.execute("ROLLBACK")
+            raise
 
 
 __all__ = ["AsyncStore"]

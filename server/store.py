@@ -254,9 +254,13 @@ class SQLStore(SampleStore):
             cur = self._conn.cursor()
             self._create_schema(cur)
             self._conn.commit()
-        marks = ", ".join([self.placeholder] * len(_NAMES))
-        self._insert = f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
+        self._insert = self.insert_statement()
         self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
+
+    @classmethod
+    def insert_statement(cls) -> str:
+        marks = ", ".join([cls.placeholder] * len(_NAMES))
+        return f"INSERT INTO samples ({', '.join(_NAMES)}) VALUES ({marks})"
 
     def schema_statements(self) -> list[str]:
         """The portable DDL, idempotent (``IF NOT EXISTS``), in this dialect's types."""
@@ -287,17 +291,20 @@ class SQLStore(SampleStore):
         return text.replace("?", self.placeholder)
 
     def record(self, samples: Sequence[Sample]) -> None:
-        if not samples:
-            return
+        if samples:
+            with self._lock:
+                self.write(self._conn, self._insert, samples)
+
+    @staticmethod
+    def write(conn: Any, insert: str, samples: Sequence[Sample]) -> None:
+        """Insert ``samples`` with ``conn`` and commit, or roll back and raise StoreError."""
         rows = [_to_row(s) for s in samples]
-        with self._lock:
-            try:
-                cur = self._conn.cursor()
-                cur.executemany(self._insert, rows)
-                self._conn.commit()
-            except (sqlite3.Error, ValueError) as exc:  # ValueError: unencodable text
-                self._conn.rollback()
-                raise StoreError(f"cannot record {len(rows)} sample(s): {exc}") from exc
+        try:
+            conn.cursor().executemany(insert, rows)
+            conn.commit()
+        except (sqlite3.Error, ValueError) as exc:  # ValueError: unencodable text
+            conn.rollback()
+            raise StoreError(f"cannot record {len(rows)} sample(s): {exc}") from exc
 
     def _query(self, sql: str, args: Sequence[Any] = ()) -> list[Any]:
         with self._lock:
@@ -346,7 +353,7 @@ class SQLiteStore(SQLStore):
     def __init__(self, path: str | os.PathLike[str], synchronous: str = "NORMAL") -> None:
         if synchronous.upper() not in ("NORMAL", "FULL"):
             raise StoreError(f"synchronous must be NORMAL or FULL, got {synchronous!r}")
-        synchronous = synchronous.upper()
+        self.synchronous = synchronous = synchronous.upper()
         self.path = Path(path)
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -358,6 +365,11 @@ class SQLiteStore(SQLStore):
         except (OSError, sqlite3.Error) as exc:
             raise StoreError(f"cannot open SQLite store {str(path)!r}: {exc}") from exc
         super().__init__(conn, f"sqlite:///{self.path}")
+
+    def checkpoint(self) -> None:
+        """Copy the WAL into the database file as far as readers allow, without waiting
+        (SQLite's own automatic checkpoint, for connections that turned it off)."""
+        self._query("PRAGMA wal_checkpoint(PASSIVE)")
 
     def integrity_check(self) -> str:
         """``"ok"`` or SQLite's description of the damage."""
