@@ -1,0 +1,118 @@
+"""The store as the event loop sees it (a real SQLite file): a record returns only once
+its row is committed, under concurrency, while another writer holds the lock, and when a
+write fails; the write-ahead log stays bounded while the loop commits."""
+
+from __future__ import annotations
+
+import asyncio
+import sqlite3
+from dataclasses import replace
+from pathlib import Path
+
+import pytest
+from test_server_store import make_sample
+
+from server.async_store import AsyncStore
+from server.errors import StoreError
+from server.store import Sample, SQLiteStore
+
+pytestmark = pytest.mark.timeout(60)
+
+
+def stored(path: Path, sample_id: str) -> bool:
+    """Whether another connection (as another process would) sees the row committed."""
+    with sqlite3.connect(path) as conn:
+        return conn.execute("SELECT 1 FROM samples WHERE id = ?", (sample_id,)).fetchone() \
+            is not None
+
+
+async def record_and_check(store: AsyncStore, path: Path, sample: Sample) -> bool:
+    """Record; True if it returned (acknowledged), False if it raised StoreError. An
+    acknowledged row must be visible to another connection when record returns."""
+    try:
+        await store.record(sample)
+    except StoreError:
+        return False
+    assert stored(path, sample.id), "acknowledged before it was committed"
+    return True
+
+
+def unstorable(i: int) -> Sample:
+    return replace(make_sample(i), client="\ud800")  # a lone surrogate: not UTF-8
+
+
+def test_concurrent_records_are_each_committed_before_they_return(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+
+    async def main() -> list[bool]:
+        store = AsyncStore(SQLiteStore(path))
+        try:
+            return await asyncio.gather(*(record_and_check(store, path, make_sample(i))
+                                          for i in range(60)))
+        finally:
+            await store.close()
+    assert all(asyncio.run(main()))
+    with SQLiteStore(path) as store:
+        assert store.count() == 60
+
+
+def test_records_wait_for_another_writer_then_commit_and_lose_nothing(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+    SQLiteStore(path).close()
+    samples = [make_sample(i) for i in range(20)] + [unstorable(20)]
+
+    async def main() -> tuple[list[bool], int]:
+        store = AsyncStore(SQLiteStore(path))
+        other = sqlite3.connect(path, isolation_level=None)
+        other.execute("BEGIN IMMEDIATE")  # another process is writing
+        try:
+            tasks = [asyncio.create_task(record_and_check(store, path, s)) for s in samples]
+            await asyncio.sleep(0.5)
+            waiting = sum(not t.done() for t in tasks)
+            other.execute("COMMIT")
+            return await asyncio.gather(*tasks), waiting
+        finally:
+            other.close()
+            await store.close()
+    acked, waiting = asyncio.run(main())
+    assert waiting == len(samples), "a record returned while another writer held the lock"
+    assert not acked[-1]
+    with SQLiteStore(path) as store:
+        # exactly the acknowledged rows are stored (a failed batch is rolled back whole)
+        assert {s.id for s in store.samples()} == {s.id for s, ok in zip(samples, acked) if ok}
+
+
+def test_a_failed_write_raises_for_its_sample_and_later_records_commit(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+
+    async def main() -> list[bool]:
+        store = AsyncStore(SQLiteStore(path))
+        try:
+            return [await record_and_check(store, path, s)
+                    for s in (make_sample(0), unstorable(1), make_sample(2))]
+        finally:
+            await store.close()
+    assert asyncio.run(main()) == [True, False, True]
+    with SQLiteStore(path) as store:
+        assert store.count() == 2
+
+
+def test_the_write_ahead_log_stays_bounded_while_the_loop_commits(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+    wal = path.with_name(path.name + "-wal")
+
+    async def main() -> tuple[int, int]:
+        store = AsyncStore(SQLiteStore(path), checkpoint_every=50)
+        try:
+            await store.record(make_sample(0))
+            one = wal.stat().st_size
+            for i in range(1, 600):
+                await store.record(make_sample(i))
+                await asyncio.sleep(0)  # a server's loop serves others between answers
+            return one, wal.stat().st_size
+        finally:
+            await store.close()
+    one, final = asyncio.run(main())
+    assert final < 100 * one, (one, final)  # without checkpoints: ~600 commits' worth
+    with SQLiteStore(path) as store:
+        assert store.count() == 600
