@@ -407,9 +407,10 @@ class RaceServer:
                 wait = conns.idle_wait(conn, time.monotonic())
                 try:
                     if wait <= 0:
-                        raise asyncio.TimeoutError
-                    frame = await asyncio.wait_for(ws.recv(), wait)
-                except asyncio.TimeoutError:
+                        raise TimeoutError
+                    async with asyncio.timeout(wait):  # no task per frame, as wait_for makes
+                        frame = await ws.recv()
+                except TimeoutError:
                     if not conns.idle_expired(conn, time.monotonic()):
                         continue
                     reason = "idle"
@@ -626,13 +627,16 @@ def _cached_sample(hit: Sample, client: str, req: wire.RunRequest) -> Sample:
 def _result_frame(rid: str, s: Sample, cached: bool) -> str:
     # Built without re-validating: every value comes from the worker or the store and
     # has the declared type; tests check these frames against wire.ResultMessage.
-    return json.dumps({
+    return _COMPACT({
         "type": "result", "id": rid, "classifications": s.classifications,
         "decided": list(s.decided), "stopped_early": s.stopped_early,
         "outcome": s.outcome.to_wire(), "elapsed_ms": round(s.duration_ms, 4),
         "cached": cached, "sample_id": s.id, "cached_from": s.cached_from,
         "fingerprint": s.fingerprint, "rules": s.rules,
-    }, separators=(",", ":"))
+    })
+
+
+_COMPACT = json.JSONEncoder(separators=(",", ":")).encode
 
 
 @contextlib.asynccontextmanager

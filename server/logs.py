@@ -10,6 +10,8 @@ import time
 from typing import Any
 
 LOGGER_NAME = "racebound.server"
+# One encoder for every line (json.dumps with arguments builds a new one each call).
+_ENCODE = json.JSONEncoder(default=str, separators=(",", ":")).encode
 logger = logging.getLogger(LOGGER_NAME)
 
 
@@ -25,7 +27,7 @@ class JsonFormatter(logging.Formatter):
             data.update(fields)
         if record.exc_info:
             data["exc"] = self.formatException(record.exc_info)
-        return json.dumps(data, default=str, separators=(",", ":"))
+        return _ENCODE(data)
 
 
 def log_event(event: str, level: int = logging.INFO, exc_info: Any = False,

@@ -106,10 +106,15 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
             _check_text(rid)
         except ProtocolError:
             rid = None
-    try:
-        _check_structure(payload, limits.max_json_depth)
-    except ProtocolError as exc:
-        raise ProtocolError(exc.code, exc.message, rid) from None
+    # A decoded string holds NUL or a lone surrogate only if the frame has a \u escape
+    # or is not ASCII, and nesting is never deeper than the opening brackets: a typical
+    # frame needs no walk.
+    if not frame.isascii() or "\\u" in frame or \
+            frame.count("{") + frame.count("[") > limits.max_json_depth:
+        try:
+            _check_structure(payload, limits.max_json_depth)
+        except ProtocolError as exc:
+            raise ProtocolError(exc.code, exc.message, rid) from None
     if not isinstance(payload, dict):
         raise ProtocolError("invalid_json", "a message must be a JSON object")
     kind = payload.get("type")

@@ -89,11 +89,13 @@ def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
     compare equal give one key (``-0.0`` is ``0.0``; ints are their float; then exact
     ``float.hex``), metrics as a set, the features flag as a bool; the rule set is part
     of it (an identical request under other rules is never the same answer)."""
-    payload = json.dumps({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
+    payload = _CANONICAL({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
                           "c": cost_structure, "w": [(float(w) + 0.0).hex() for w in weights],
-                          "m": sorted(set(metrics)), "x": bool(features), "r": str(rules)},
-                         sort_keys=True, separators=(",", ":"))
+                          "m": sorted(set(metrics)), "x": bool(features), "r": str(rules)})
     return hashlib.sha256(payload.encode()).hexdigest()
+
+
+_CANONICAL = json.JSONEncoder(sort_keys=True, separators=(",", ":")).encode
 
 
 def encode_features(arrays: dict[str, np.ndarray]) -> bytes:
