@@ -33,7 +33,6 @@ from .progress import Progress, ticking
 from .rundir import CAMPAIGN_DIR, RunDir
 
 PLANNERS = ("scalar", "vector")
-METRICS = ("pass", "bounds", "collision")
 
 
 def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: Sequence[str],

@@ -305,7 +305,8 @@ def main(argv: Sequence[str] | None = None) -> None:
 
     from dataclasses import replace
 
-    from analysis.campaign import METRICS, PLANNERS, campaign_specs
+    from analysis.campaign import PLANNERS, campaign_specs
+    from sim.wire import METRICS
     from analysis.explore import ExplorationSpec
 
     if args.campaign_only:

@@ -13,7 +13,9 @@ from .explore import add_spec_arguments, spec_of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from ..campaign import METRICS, PLANNERS
+    from sim.wire import METRICS
+
+    from ..campaign import PLANNERS
 
     p.description = ("Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
                      "outcomes, under both rule sets by default: 48) concurrently through an "
