@@ -162,16 +162,19 @@ class _LoopConnection(SQLStore):
         conn = self._conn
         try:
             conn.execute("BEGIN IMMEDIATE")  # takes the write lock now, or fails at once
-        except sqlite3.OperationalError as exc:
-            if exc.sqlite_errorcode & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED):
-                raise _Busy() from None
-            raise StoreError(f"cannot record {len(samples)} sample(s): {exc}") from exc
-        try:
             SQLStore.write(conn, self._insert, samples)
-        except BaseException:
-            with contextlib.suppress(sqlite3.Error):
-                conn.execute("ROLLBACK")
-            raise
+        except (sqlite3.Error, StoreError) as exc:
+            cause = exc.__cause__ if isinstance(exc, StoreError) else exc
+            code = getattr(cause, "sqlite_errorcode", None) or 0  # None: not from SQLite
+            if code & 0xFF in (sqlite3.SQLITE_BUSY, sqlite3.SQLITE_LOCKED):
+                raise _Busy() from None  # rolled back: the store thread will wait
+            if isinstance(exc, StoreError):
+                raise
+            raise StoreError(f"cannot record {len(samples)} sample(s): {exc}") from exc
+        finally:
+            if conn.in_transaction:  # whatever failed before the commit
+                with contextlib.suppress(sqlite3.Error):
+                    conn.execute("ROLLBACK")
 
 
 __all__ = ["AsyncStore"]
