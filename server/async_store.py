@@ -24,7 +24,8 @@ class AsyncStore:
     """Runs store calls on one dedicated thread, so the event loop never waits for
     SQLite. Concurrent :meth:`record` calls are group-committed: whatever queued while
     a commit ran goes into the next transaction, and each caller resumes only after its
-    row is committed.
+    row is committed (a batch that fails is retried sample by sample, so only the
+    samples that cannot be stored fail).
 
     On a file-backed SQLite store with ``synchronous=NORMAL`` (no fsync per commit) a
     second connection does the work on the loop itself, because a thread hand-off costs
@@ -91,28 +92,42 @@ class AsyncStore:
         self.store.record(samples)
         self.store.checkpoint()
 
+    async def _commit(self, samples: Sequence[Sample]) -> None:
+        if not self._record_on_loop(samples):
+            if self._uncheckpointed >= self._checkpoint_every:
+                await self.call(self._record_and_checkpoint, samples)
+                self._uncheckpointed = 0
+            else:
+                await self.call(self.store.record, samples)
+
     async def _flush(self) -> None:
         try:
             while self._pending:
                 batch, self._pending = self._pending, []
-                samples = [s for s, _ in batch]
                 try:
-                    if not self._record_on_loop(samples):
-                        if self._uncheckpointed >= self._checkpoint_every:
-                            await self.call(self._record_and_checkpoint, samples)
-                            self._uncheckpointed = 0
-                        else:
-                            await self.call(self.store.record, samples)
-                except Exception as exc:  # deliberate: every waiting caller gets the failure
-                    for _, fut in batch:
-                        if not fut.done():
-                            fut.set_exception(exc)
-                else:
-                    for _, fut in batch:
-                        if not fut.done():
-                            fut.set_result(None)
+                    await self._commit([s for s, _ in batch])
+                    outcomes: list[Exception | None] = [None] * len(batch)
+                except Exception as exc:  # deliberate: the callers get the failure
+                    # A batch is one transaction: commit its samples one by one so a
+                    # sample that cannot be stored fails alone.
+                    outcomes = [exc] if len(batch) == 1 else \
+                        [await self._try_commit(s) for s, _ in batch]
+                for (_, fut), failure in zip(batch, outcomes):
+                    if fut.done():
+                        continue
+                    if failure is None:
+                        fut.set_result(None)
+                    else:
+                        fut.set_exception(failure)
         finally:
             self._flusher = None
+
+    async def _try_commit(self, sample: Sample) -> Exception | None:
+        try:
+            await self._commit([sample])
+        except Exception as exc:  # deliberate: handed to this sample's caller
+            return exc
+        return None
 
     async def close(self) -> None:
         if self._flusher is not None:

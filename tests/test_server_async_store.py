@@ -1,16 +1,20 @@
 """The store as the event loop sees it (a real SQLite file): a record returns only once
 its row is committed, under concurrency, while another writer holds the lock, and when a
-write fails; the write-ahead log stays bounded while the loop commits."""
+write fails; the write-ahead log stays bounded while the loop commits; through a real
+server, exactly the acknowledged results are stored and a failed write is answered."""
 
 from __future__ import annotations
 
 import asyncio
+import json
 import sqlite3
 from dataclasses import replace
 from pathlib import Path
 
 import pytest
+from server_support import ServerThread, run_msg
 from test_server_store import make_sample
+from websockets.asyncio.client import connect
 
 from server.async_store import AsyncStore
 from server.errors import StoreError
@@ -76,10 +80,10 @@ def test_records_wait_for_another_writer_then_commit_and_lose_nothing(tmp_path: 
             await store.close()
     acked, waiting = asyncio.run(main())
     assert waiting == len(samples), "a record returned while another writer held the lock"
-    assert not acked[-1]
+    # they went as one batch; the sample that cannot be stored fails alone
+    assert acked == [True] * 20 + [False]
     with SQLiteStore(path) as store:
-        # exactly the acknowledged rows are stored (a failed batch is rolled back whole)
-        assert {s.id for s in store.samples()} == {s.id for s, ok in zip(samples, acked) if ok}
+        assert {s.id for s in store.samples()} == {s.id for s in samples[:20]}
 
 
 def test_a_failed_write_raises_for_its_sample_and_later_records_commit(tmp_path: Path) -> None:
@@ -116,3 +120,31 @@ def test_the_write_ahead_log_stays_bounded_while_the_loop_commits(tmp_path: Path
     assert final < 100 * one, (one, final)  # without checkpoints: ~600 commits' worth
     with SQLiteStore(path) as store:
         assert store.count() == 600
+
+
+def test_a_server_stores_exactly_the_results_it_sends_when_writes_fail(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+    SQLiteStore(path).close()
+    with sqlite3.connect(path) as conn:  # a real write failure, for some requests only
+        conn.execute("CREATE TRIGGER refuse BEFORE INSERT ON samples WHEN NEW.request_id "
+                     "LIKE 'victim%' BEGIN SELECT RAISE(ABORT, 'injected'); END")
+    ids = [f"{'victim' if i % 4 == 1 else 'ok'}{i}" for i in range(24)]
+
+    async def main(url: str) -> dict[str, dict[str, object]]:
+        async with connect(url) as ws:
+            for i, rid in enumerate(ids):  # all in flight at once, distinct races
+                await ws.send(json.dumps(run_msg(rid, [1.0, 0.01 * i, 0.25])))
+            answers = [json.loads(await asyncio.wait_for(ws.recv(), 60)) for _ in ids]
+        return {str(a["id"]): a for a in answers}
+    with ServerThread(str(path), workers=2) as st:
+        answers = asyncio.run(main(st.url))
+    assert sorted(answers) == sorted(ids)  # every request answered
+    for rid, a in answers.items():
+        if rid.startswith("victim"):
+            assert a["type"] == "error" and a["code"] == "internal_error", a
+        else:
+            assert a["type"] == "result", a
+    with SQLiteStore(path) as store:
+        rows = {s.id: s.request_id for s in store.samples()}
+    assert sorted(rows.values()) == sorted(r for r in ids if not r.startswith("victim"))
+    assert set(rows) == {a["sample_id"] for a in answers.values() if a["type"] == "result"}
