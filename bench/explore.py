@@ -15,7 +15,8 @@ the two agree; on a shared, oversubscribed one only the CPU ratio is meaningful.
 
     python bench/explore.py [--repeats 3] [--workers 2] [--campaign] [--feature-blobs]
 
-The explorer's own overhead per sample on a sphere (no races) is printed first.
+The explorer's own overhead per sample on a sphere (no races) is printed first, then the
+CPU of each other piece of per-sample work in the main process, measured alone.
 """
 
 from __future__ import annotations
@@ -72,6 +73,108 @@ def explorer_overhead_us(k: int, repeats: int = 3) -> tuple[float, int]:
         overheads.append((time.perf_counter() - t0 - clf.seconds) / clf.calls * 1e6)
         samples = record.sample_count
     return statistics.median(overheads), samples
+
+
+def per_sample_costs_us() -> dict[str, float]:
+    """CPU microseconds (this thread) of each piece of work the main process does once per
+    sample, each measured alone on real objects (a SQLite store file, a JSON log file, a
+    loopback websocket): what the main process's per-sample CPU is made of, beside the
+    explorer (printed above) and the event loop's own scheduling (the remainder)."""
+    import json
+    import logging
+
+    from server import logs
+    from server import protocol as P
+    from server.app import _new_sample, _result_frame
+    from server.limits import DEFAULT_LIMITS
+    from server.worker import run_spec
+    from sim import wire
+
+    def cost(fn: Callable[[], Any], n: int = 2000) -> float:
+        fn()
+        t0 = time.thread_time()
+        for _ in range(n):
+            fn()
+        return (time.thread_time() - t0) / n * 1e6
+
+    fields = {"scenario": "inside_edge", "planner": "scalar", "metrics": ["pass"],
+              "features": False, "rules": "authors", "cost_structure": "radial",
+              "weights": [1.0, 0.312345678901, 0.212345678901],
+              "exploration": "inside_edge-scalar-pass-authors", "phase": "BE"}
+    frame = json.dumps({**fields, "type": "run", "id": "0-1234"})
+    req = P.parse_message(frame, DEFAULT_LIMITS)
+    assert isinstance(req, wire.RunRequest)
+    catalog = P.Catalog.from_registries()
+    spec = P.check_run(req, catalog, DEFAULT_LIMITS)
+    out = run_spec(spec.to_dict(), None)
+    key = spec.cache_key("fingerprint")
+    sample = _new_sample(key, "fingerprint", "127.0.0.1:1", req, spec, out)
+    result = _result_frame(req.id, sample, False)
+    costs = {
+        "client: request JSON": cost(lambda: json.dumps({**fields, "type": "run", "id": "1"})),
+        "server: parse + validate": cost(lambda: P.parse_message(frame, DEFAULT_LIMITS)),
+        "server: check + cache key": cost(lambda: P.check_run(req, catalog, DEFAULT_LIMITS)
+                                           .cache_key("fingerprint")),
+        "server: sample + result frame": cost(lambda: _result_frame(req.id, _new_sample(
+            key, "fingerprint", "127.0.0.1:1", req, spec, out), False)),
+        "client: parse + validate result": cost(lambda: wire.parse_reply(result)),
+    }
+    with tempfile.TemporaryDirectory() as tmp, open(Path(tmp) / "log", "a") as log_file:
+        handler = logs.configure(stream=log_file)
+        try:
+            costs["server: sample log line"] = cost(lambda: logs.log_event(
+                "sample", id=sample.id, client=sample.client, request_id=req.id,
+                exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
+                planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
+                rules=spec.rules, weights=list(spec.weights), metrics=list(spec.metrics),
+                classifications=sample.classifications, cached_from=None, race_ms=1.0,
+                total_ms=1.0))
+        finally:
+            logs.logger.removeHandler(handler)
+            logs.logger.setLevel(logging.NOTSET)
+        costs.update(asyncio.run(_async_costs(Path(tmp), sample, key)))
+    return costs
+
+
+async def _async_costs(tmp: Path, sample: Any, key: str) -> dict[str, float]:
+    from dataclasses import replace
+
+    from websockets.asyncio.client import connect
+    from websockets.asyncio.server import serve
+
+    from server.async_store import AsyncStore
+    from server.store import Sample, SQLiteStore
+
+    async def timed(step: Callable[[], Any], n: int) -> float:
+        await step()
+        t0 = time.process_time()  # every thread: a hand-off's cost is on both sides
+        for _ in range(n):
+            await step()
+        return (time.process_time() - t0) / n * 1e6
+
+    store = AsyncStore(SQLiteStore(tmp / "s.sqlite"))
+    costs = {"server: cache look-up (miss)": await timed(lambda: store.lookup(key), 2000),
+             "server: commit (one sample)": await timed(
+                 lambda: store.record(replace(sample, id=Sample.new_id())), 1000),
+             "(a store-thread hand-off, for scale)": await timed(
+                 lambda: store.call(int), 1000)}
+    await store.close()
+
+    async def echo(ws: Any) -> None:
+        async for message in ws:
+            await ws.send(message)
+
+    async with serve(echo, "127.0.0.1", 0, compression=None) as server:
+        port = server.sockets[0].getsockname()[1]
+        async with connect(f"ws://127.0.0.1:{port}", compression=None) as ws:
+            text = "x" * 400
+
+            async def round_trip() -> None:
+                await ws.send(text)
+                await ws.recv()
+            costs["websocket: request + result frames (both ends)"] = await timed(
+                round_trip, 2000)
+    return costs
 
 
 # ------------------------------------------------------------ CPU accounting
@@ -315,6 +418,14 @@ def main(argv: Sequence[str] | None = None) -> None:
     us, samples = explorer_overhead_us(k)
     print(f"explorer alone (3-D sphere, paper parameters, look-ahead {k}): {samples} samples, "
           f"{us:.1f} us overhead per sample")
+    costs = per_sample_costs_us()
+    print("main-process work per sample, each piece alone (CPU us, caches warm):")
+    for name, us in costs.items():
+        print(f"  {us:7.1f}  {name}")
+    print(f"  {sum(v for k, v in costs.items() if not k.startswith('(')):7.1f}  sum; the rest "
+          "of the main process's per-sample CPU below: the explorer, the event loop's "
+          "scheduling, the worker pool's IPC and running all that with caches cold after "
+          "each race")
     print(f"explorations through an embedded server, {args.workers} race workers, look-ahead "
           f"{k}, median of {args.repeats} (ratio: against the bare races of the same samples "
           f"in {args.workers} processes)")
