@@ -11,7 +11,7 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any, Callable, Sequence
 
-from .errors import StoreError
+from .errors import StoreError, StoreUnavailable
 from .logs import log_task_failure
 from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore
 
@@ -108,10 +108,7 @@ class AsyncStore:
                     await self._commit([s for s, _ in batch])
                     outcomes: list[Exception | None] = [None] * len(batch)
                 except Exception as exc:  # deliberate: the callers get the failure
-                    # A batch is one transaction: commit its samples one by one so a
-                    # sample that cannot be stored fails alone.
-                    outcomes = [exc] if len(batch) == 1 else \
-                        [await self._try_commit(s) for s, _ in batch]
+                    outcomes = await self._one_by_one([s for s, _ in batch], exc)
                 for (_, fut), failure in zip(batch, outcomes):
                     if fut.done():
                         continue
@@ -122,12 +119,23 @@ class AsyncStore:
         finally:
             self._flusher = None
 
-    async def _try_commit(self, sample: Sample) -> Exception | None:
-        try:
-            await self._commit([sample])
-        except Exception as exc:  # deliberate: handed to this sample's caller
-            return exc
-        return None
+    async def _one_by_one(self, samples: list[Sample], failure: Exception
+                          ) -> list[Exception | None]:
+        """After ``samples`` failed as one transaction: commit them one by one, so a
+        sample that cannot be stored fails alone; once the store is unreachable, the
+        rest fail with that at once. Each sample's failure, or None."""
+        outcomes: list[Exception | None] = []
+        for sample in samples:
+            if len(samples) == 1 or isinstance(failure, StoreUnavailable):
+                outcomes.append(failure)
+                continue
+            try:
+                await self._commit([sample])
+                outcomes.append(None)
+            except Exception as exc:  # deliberate: handed to this sample's caller
+                outcomes.append(exc)
+                failure = exc
+        return outcomes
 
     async def close(self) -> None:
         if self._flusher is not None:
