@@ -152,12 +152,20 @@ async def _async_costs(tmp: Path, sample: Any, key: str) -> dict[str, float]:
             await step()
         return (time.process_time() - t0) / n * 1e6
 
+    loop = asyncio.get_running_loop()
+    t0 = time.thread_time()
+    for _ in range(200):  # what the loop pays each time it waits for a race to end
+        wake: asyncio.Future[None] = loop.create_future()
+        loop.call_later(0.004, wake.set_result, None)
+        await wake
+    sleep_wake = (time.thread_time() - t0) / 200 * 1e6
     store = AsyncStore(SQLiteStore(tmp / "s.sqlite"))
     costs = {"server: cache look-up (miss)": await timed(lambda: store.lookup(key), 2000),
              "server: commit (one sample)": await timed(
                  lambda: store.record(replace(sample, id=Sample.new_id())), 1000),
              "(a store-thread hand-off, for scale)": await timed(
-                 lambda: store.call(int), 1000)}
+                 lambda: store.call(int), 1000),
+             "(the loop sleeping 4 ms and waking, for scale)": sleep_wake}
     await store.close()
 
     async def echo(ws: Any) -> None:
