@@ -335,9 +335,3 @@ def load_explanations(run_dir: str | os.PathLike[str]
     data = json.loads(path.read_text())
     return [Explanation.from_json(e) for e in data["explanations"]], {
         "settings": data["settings"], "races": data["races"]}
-
-
-def entropy_values(explanations: Sequence[Explanation], target: str = "action"
-                   ) -> dict[tuple[str, int], float | None]:
-    """(planner, experiment) -> entropy (nats) for one target."""
-    return {(e.planner, e.experiment): e.entropy for e in explanations if e.target == target}

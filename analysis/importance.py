@@ -6,7 +6,7 @@ Everything here is a function of arrays and names; nothing fits a model.
 
 from __future__ import annotations
 
-from typing import Mapping, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -109,22 +109,6 @@ def importance_by_row_round(row_importance: np.ndarray, rounds: np.ndarray) -> d
     totals = np.asarray(row_importance, dtype=float).sum(axis=1)
     rounds = np.asarray(rounds)
     return {int(r): float(totals[rounds == r].mean()) for r in np.unique(rounds)}
-
-
-def importance_by_group(names: Sequence[str], importance: np.ndarray,
-                        groups: Mapping[str, str] | None = None) -> dict[str, float]:
-    """Summed importance per feature family: ``Prog1``, ``State2``, weights..."""
-    out: dict[str, float] = {}
-    for name, value in zip(names, np.asarray(importance, dtype=float)):
-        parts = parse_feature_name(name)
-        if parts is None:
-            family = (groups or {}).get(name, name)
-        elif parts["kind"] == "state":
-            family = f"State{parts['player']}_{parts['field']}"
-        else:
-            family = f"{parts['objective']}{parts['player']}"
-        out[family] = out.get(family, 0.0) + float(value)
-    return dict(sorted(out.items(), key=lambda kv: -kv[1]))
 
 
 def authors_aggregation(names: Sequence[str], mean_abs: np.ndarray, *, drop_last: bool

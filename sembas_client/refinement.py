@@ -23,10 +23,6 @@ class SurfaceRefinement:
         self._found: dict[int, Halfspace] = {}
         self._finished = 0
 
-    @property
-    def path_count(self) -> int:
-        return len(self._directions)
-
     def next_adherer(self) -> tuple[int, Adherer] | None:
         """The next (index, adherer) to run, or None when all were started."""
         if self._next >= len(self._directions):

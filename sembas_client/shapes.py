@@ -7,7 +7,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import InvalidInputError
 from .structs import FloatArray
 
 
@@ -72,16 +71,3 @@ class Union:
 
     def distance_to_surface(self, point: FloatArray) -> float:
         return min(s.distance_to_surface(point) for s in self.shapes)
-
-
-def make_shape(name: str, dims: int = 3) -> Sphere | Box | Union:
-    """'sphere' (r=0.25, centred), 'cube' ([0.3, 0.7]^N) or 'spheres' (two overlapping)."""
-    if name == "sphere":
-        return Sphere(dims)
-    if name == "cube":
-        return Box((0.3,) * dims, (0.7,) * dims)
-    if name == "spheres":
-        c1 = (0.35,) + (0.5,) * (dims - 1)
-        c2 = (0.65,) + (0.5,) * (dims - 1)
-        return Union((Sphere(dims, 0.2, c1), Sphere(dims, 0.2, c2)))
-    raise InvalidInputError(f"unknown shape {name!r} (sphere, cube, spheres)")

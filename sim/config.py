@@ -98,10 +98,6 @@ class RaceConfig:
         if len(self.accelerations) != 3 or len(self.steering_deg) != 3:
             raise ConfigError("accelerations and steering_deg hold three levels each")
 
-    @property
-    def n_actions(self) -> int:
-        return len(self.accelerations) * len(self.steering_deg)
-
     def with_(self, **changes: Any) -> "RaceConfig":
         """A copy with some fields changed (validated again)."""
         return replace(self, **changes)

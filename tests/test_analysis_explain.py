@@ -10,7 +10,7 @@ import pytest
 
 from analysis import importance as imp
 from analysis.errors import AnalysisError, InvalidInputError
-from analysis.explain import (Explanation, SurrogateSettings, entropy_values, explain_run,
+from analysis.explain import (Explanation, SurrogateSettings, explain_run,
                               fit_and_explain, load_explanations, save_explanations)
 from analysis.grid import GridSpec, run_grid
 
@@ -60,13 +60,11 @@ def test_importance_by_round_and_by_row_round():
     assert imp.importance_by_row_round(rows, np.array([2, 2, 5])) == {2: 3.0, 5: 1.0}
 
 
-def test_top_features_and_families():
+def test_top_features():
     names = ["a", "State1_v_2", "Prog1_1_1_1", "Prog1_2_2_1"]
     values = np.array([0.1, 0.5, 0.2, 0.2])
     assert imp.top_features(names, values, 3) == [("State1_v_2", 0.5), ("Prog1_1_1_1", 0.2),
                                                   ("Prog1_2_2_1", 0.2)]
-    assert imp.importance_by_group(names, values) == pytest.approx(
-        {"State1_v": 0.5, "Prog1": 0.4, "a": 0.1})
 
 
 def test_surrogate_finds_a_planted_classification_feature():
@@ -126,8 +124,8 @@ def test_explaining_a_small_grid_covers_every_target_and_experiment(explained):
     assert dist.skipped is None  # 16 races vary enough to be explained
     assert set(dist.by_round) == set(range(1, 31))
     assert dist.heatmaps()["Prog"].shape == (9, 9)
-    ent = entropy_values(exps)
-    assert set(ent) == {("scalar", 1), ("scalar", 2)}
+    assert {(e.planner, e.experiment) for e in exps if e.target == "action"} == {
+        ("scalar", 1), ("scalar", 2)}
 
 
 def test_explanations_round_trip_through_the_run_dir(explained):

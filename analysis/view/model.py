@@ -12,7 +12,7 @@ every sample.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -525,7 +525,3 @@ def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
     normals = arr.points[fail[np.asarray(j)]] - arr.points[succ]
     normals /= np.linalg.norm(normals, axis=1, keepdims=True).clip(1e-12)
     return figures.BoundarySet(arr.points[succ], normals, True)
-
-
-def distinct(values: Iterable[str]) -> list[str]:
-    return sorted(set(values))

@@ -117,10 +117,6 @@ class SembasProtocol:
     def ended(self) -> bool:
         return self._state is _State.ENDED
 
-    @property
-    def awaiting_class(self) -> bool:
-        return self._state is _State.AWAIT_CLASS
-
     def data_to_send(self) -> bytes:
         out, self._out = bytes(self._out), bytearray()
         return out
