@@ -19,15 +19,11 @@ from analysis.features import parse_feature_name, round_features, wide_features
 from analysis.grid import (GridSpec, RaceTask, load_races, run_grid)
 from analysis.rundir import RunDir
 from analysis.tables import table_one, table_one_values
+from cli_support import racebound
 
 FP = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
 SMALL = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",),
                        rules=("authors",))
-
-
-def racebound(*args: str, **kw) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                          text=True, timeout=240, **kw)
 
 
 @pytest.fixture(scope="module")

@@ -11,7 +11,6 @@ import re
 import signal
 import socket
 import subprocess
-import sys
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -26,6 +25,7 @@ from analysis.grid_server import (GridServerError, ServerInfo, ServerRunner, che
 from analysis.rundir import RunDir
 from sim.wire import parse_reply
 from server_support import start_subprocess
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(60)
 
@@ -34,11 +34,6 @@ FP = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
 SPEC = GridSpec.paper(2, scenarios=("inside_edge",))
 GRID_ARGS = ("--size", "2", "--scenarios", "inside_edge")
 TIMING = ["elapsed_ms"]
-
-
-def racebound(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                          text=True, timeout=50)
 
 
 def races_of(path: Path) -> pd.DataFrame:

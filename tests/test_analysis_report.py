@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import base64
 import json
-import subprocess
-import sys
 from html.parser import HTMLParser
 
 import numpy as np
@@ -22,6 +20,7 @@ from sembas_client.config import ExplorerConfig
 from sembas_client.domain import Domain
 from sembas_client.driver import run as explore
 from sembas_client.formats import parse_sample_log, to_sample_log, to_sembas_result
+from cli_support import racebound
 
 FAST = SurrogateSettings(n_estimators=15, max_depth=5, max_explain_rows=150, n_jobs=1)
 DESCRIPTION = "Is Vector Cost: 0, Metric: <function pass_test at 0x7f>, Scenario: inside_edge"
@@ -194,16 +193,12 @@ def test_executed_paths_join_the_recorded_round_states():
 
 def test_report_command_and_bad_inputs(exploration, tmp_path):
     folder, _ = exploration
-    out = subprocess.run([sys.executable, "-m", "analysis", "report", str(folder / "sembas.json"),
-                          "--out", str(tmp_path), "--quiet"], capture_output=True, text=True,
-                         timeout=120)
+    out = racebound("report", str(folder / "sembas.json"), "--out", str(tmp_path), "--quiet")
     assert out.returncode == 0, out.stderr
     assert "1 figures" in out.stdout and (tmp_path / "report.md").exists()
     (tmp_path / "bad.json").write_text('{"boundary": {"boundary_points": [[0.1]]}}')
     for path, message in ((tmp_path / "bad.json", "boundary_surface"),
                           (tmp_path / "missing.json", "does not exist")):
-        bad = subprocess.run([sys.executable, "-m", "analysis", "report", str(path),
-                              "--out", str(tmp_path)], capture_output=True, text=True,
-                             timeout=120)
+        bad = racebound("report", str(path), "--out", str(tmp_path))
         assert bad.returncode == 2 and message in bad.stderr
         assert "Traceback" not in bad.stderr

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
@@ -14,6 +12,7 @@ from analysis.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.io import load_record
 from server import open_store
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -72,15 +71,13 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
     (["--window", "0"], "expected at least 1"),
 ])
 def test_campaign_bad_arguments_exit_2(tmp_path, args, message):
-    out = subprocess.run([sys.executable, "-m", "analysis", "campaign", str(tmp_path / "r"),
-                          *args, "--quiet"], capture_output=True, text=True, timeout=120)
+    out = racebound("campaign", str(tmp_path / "r"), *args, "--quiet")
     assert out.returncode == 2 and message in out.stderr and "Traceback" not in out.stderr
 
 
 def test_campaign_into_a_file_is_a_clear_error(tmp_path):
     target = tmp_path / "not-a-dir"
     target.write_text("keep me")
-    out = subprocess.run([sys.executable, "-m", "analysis", "campaign", str(target), "--quiet"],
-                         capture_output=True, text=True, timeout=120)
+    out = racebound("campaign", str(target), "--quiet")
     assert out.returncode == 2 and "is not a directory" in out.stderr
     assert "Traceback" not in out.stderr and target.read_text() == "keep me"

@@ -8,6 +8,8 @@ import sys
 
 import pytest
 
+from cli_support import racebound
+
 LOADED = """
 import json, sys
 from analysis.cli import main
@@ -43,8 +45,7 @@ def test_help_loads_no_command_and_a_command_only_its_own():
     (["serve", "--port", "0", "--store", "no/such/dir/x.sqlite"], "no directory no/such/dir"),
 ])
 def test_library_errors_are_one_line_with_exit_code_2(args, message, tmp_path):
-    out = subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                         text=True, timeout=120, cwd=tmp_path)
+    out = racebound(*args, cwd=tmp_path)
     assert out.returncode == 2, out
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith(f"racebound {args[0]}: error:"), lines

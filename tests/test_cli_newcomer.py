@@ -15,17 +15,12 @@ from pathlib import Path
 import pytest
 
 from server_support import ServerThread
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)
 
 ROOT = Path(__file__).resolve().parents[1]
 SMALL = ("--planner", "scalar", "--boundary-points", "12", "--max-gs", "60")
-
-
-def racebound(*args: str, cwd: Path | None = None, timeout: float = 240
-              ) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                          text=True, timeout=timeout, cwd=cwd)
 
 
 def one_line_error(out: subprocess.CompletedProcess[str], command: str) -> str:

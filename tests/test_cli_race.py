@@ -6,10 +6,7 @@ import sys
 
 import pytest
 
-
-def racebound(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                          text=True, timeout=120)
+from cli_support import racebound
 
 
 def test_race_summary_and_json():

@@ -5,8 +5,6 @@ from __future__ import annotations
 import asyncio
 import json
 import signal
-import subprocess
-import sys
 import threading
 from pathlib import Path
 
@@ -20,6 +18,7 @@ from sembas_client.io import load_record
 from sembas_client.errors import DriverError
 from server import open_store
 from server_support import start_subprocess
+from cli_support import racebound
 from test_bridge import POINTS, Emulator
 
 pytestmark = pytest.mark.timeout(240)
@@ -100,11 +99,6 @@ def test_no_reachable_server_is_a_clear_error(tmp_path):
     with pytest.raises(DriverError, match="unreachable"):
         asyncio.run(explore_many([SPEC], tmp_path, urls=["ws://127.0.0.1:9/v1"]))
     assert (tmp_path / f"{SPEC.name}.exploration.json").exists()  # nothing lost
-
-
-def racebound(*args: str, cwd: Path) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                          text=True, timeout=200, cwd=cwd)
 
 
 def test_explore_command_small_run(tmp_path):

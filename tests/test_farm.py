@@ -25,6 +25,7 @@ from sembas_client.config import ExplorerConfig
 from sembas_client.explorer import Explorer
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
 from server.pg_local import free_port
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -175,15 +176,12 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
         run_dir = tmp_path / "results" / "campaign"
         # one server found through DNS, as compose finds its replicas, one by URL
         servers = ["--server-dns", f"localhost:{ports[0]}", "--server", running.urls[1]]
-        refused = subprocess.run([sys.executable, "-m", "analysis", *FARM_CAMPAIGN,
-                                  str(tmp_path / "no-token"), *servers,
-                                  "--campaign-args", TINY_CAMPAIGN],
-                                 capture_output=True, text=True, timeout=120, check=False,
-                                 env={**os.environ, "RACEBOUND_TOKEN": ""})
+        refused = racebound(*FARM_CAMPAIGN, str(tmp_path / "no-token"), *servers,
+                            "--campaign-args", TINY_CAMPAIGN,
+                            env={**os.environ, "RACEBOUND_TOKEN": ""})
         assert refused.returncode == 2 and "HTTP 401" in refused.stderr, refused.stderr
-        done = subprocess.run([sys.executable, "-m", "analysis", *FARM_CAMPAIGN,
-                               str(run_dir), *servers, "--campaign-args", TINY_CAMPAIGN],
-                              capture_output=True, text=True, timeout=120, check=False)
+        done = racebound(*FARM_CAMPAIGN, str(run_dir), *servers, "--campaign-args",
+                         TINY_CAMPAIGN)
         assert done.returncode == 0, done.stdout + done.stderr
         answered = {line.split()[1].rstrip(":"): int(line.split()[2])
                     for line in done.stdout.splitlines()
@@ -200,8 +198,7 @@ def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
 
 
 def farm_check(*args: str) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", "farm", "check", *args],
-                          capture_output=True, text=True, timeout=60, check=False)
+    return racebound("farm", "check", *args)
 
 
 def check_farm_run(run_dir: Path, dsn: str, tmp_path: Path) -> None:

@@ -8,14 +8,13 @@ import asyncio
 import json
 import os
 import signal
-import subprocess
-import sys
 from pathlib import Path
 from typing import Any
 
 import pytest
 from websockets.asyncio.client import connect
 
+from cli_support import racebound
 from server_support import run_msg, start_subprocess
 
 pytestmark = pytest.mark.timeout(180)
@@ -70,9 +69,8 @@ def test_an_extensions_scenario_and_planner_are_offered_and_raced_by_the_workers
 
 
 def test_an_extension_that_cannot_be_imported_is_a_usage_error(tmp_path: Path) -> None:
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
-                          str(tmp_path / "x.sqlite"), "--extension", "racebound_no_such_ext"],
-                         capture_output=True, text=True, timeout=60)
+    out = racebound("serve", "--port", "0", "--store", str(tmp_path / "x.sqlite"),
+                    "--extension", "racebound_no_such_ext")
     assert out.returncode == 2, out
     assert "cannot import extension module 'racebound_no_such_ext'" in out.stderr
     assert "Traceback" not in out.stderr

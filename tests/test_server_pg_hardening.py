@@ -9,8 +9,6 @@ import asyncio
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
 import urllib.error
 import urllib.request
@@ -25,6 +23,7 @@ from server import StoreError, open_store
 from server.errors import StoreUnavailable
 from server.pg_local import LocalPostgres, free_port, start_local_postgres
 from server_support import log_events, run_msg, start_subprocess
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -55,8 +54,7 @@ def test_serve_on_a_non_utf8_database_exits_with_one_clear_line(
         postgres_server: LocalPostgres) -> None:
     dsn = encoded_database(postgres_server, f"enc_cli_{os.getpid()}", "SQL_ASCII")
     t0 = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
-                          dsn, "--workers", "1"], capture_output=True, text=True, timeout=120)
+    out = racebound("serve", "--port", "0", "--store", dsn, "--workers", "1")
     assert out.returncode == 2, out
     assert time.monotonic() - t0 < 60  # refused at once, not after store_wait_s
     assert "encoding SQL_ASCII" in out.stderr and "Traceback" not in out.stderr
@@ -121,9 +119,7 @@ def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path)
 def test_a_store_that_never_comes_is_a_clear_error_after_store_wait(tmp_path: Path) -> None:
     dsn = f"postgresql://racebound@127.0.0.1:{free_port()}/postgres"
     t0 = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
-                          dsn, "--workers", "1", "--store-wait", "2"], capture_output=True,
-                         text=True, timeout=120)
+    out = racebound("serve", "--port", "0", "--store", dsn, "--workers", "1", "--store-wait", "2")
     elapsed = time.monotonic() - t0
     assert out.returncode == 2, out
     assert "still unreachable after 2 s" in out.stderr and "Traceback" not in out.stderr

@@ -11,7 +11,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -22,6 +21,7 @@ from websockets.asyncio.client import connect
 
 from server import Limits, open_store
 from server_support import ServerThread, log_events, run_msg, start_subprocess
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
 SLOW_LIMITS = Limits(race_timeout_s=60)
@@ -158,9 +158,7 @@ def test_subprocess_health_is_503_between_listening_and_ready(tmp_path: Path) ->
 def _serve(*args: str, env: dict[str, str] | None = None) -> subprocess.CompletedProcess[str]:
     clean = {k: v for k, v in os.environ.items()
              if k not in ("RACEBOUND_TOKEN", "RACEBOUND_INSECURE")}
-    return subprocess.run([sys.executable, "-m", "analysis", "serve", *args],
-                          capture_output=True, text=True, timeout=60,
-                          env={**clean, **(env or {})})
+    return racebound("serve", *args, env={**clean, **(env or {})})
 
 
 @pytest.mark.parametrize("host", ["0.0.0.0", "::", "192.0.2.1", "example.invalid"])

@@ -22,6 +22,7 @@ import sim
 from server import open_store
 from server.store import _COLUMNS, Sample
 from server_support import ServerThread, run_msg
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
 W = [1.0, 0.15, 0.45]
@@ -105,8 +106,8 @@ def test_describe_lists_rule_sets_with_descriptions(server: ServerThread) -> Non
 
 
 def test_serve_schema_lists_rule_sets() -> None:
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--schema"],
-                         capture_output=True, text=True, timeout=120, check=True)
+    out = racebound("serve", "--schema")
+    assert out.returncode == 0, out.stderr
     schema = json.loads(out.stdout)
     assert set(schema["rules"]) == set(sim.RULE_SETS)
     assert schema["client"]["run"]["properties"]["rules"]["default"] == "authors"

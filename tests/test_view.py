@@ -25,6 +25,7 @@ from analysis.view.synthetic import synthetic_samples
 from analysis.view.transport import ViewServer
 from server import SQLiteStore, open_store
 from server.access import is_loopback
+from cli_support import racebound
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -34,17 +35,12 @@ def _get(viewer: Viewer, path: str, **query: str) -> tuple[int, dict]:
     return r.status, json.loads(r.body)
 
 
-def _run(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
-                          text=True, timeout=timeout, cwd=REPO)
-
-
 @pytest.fixture(scope="module")
 def explored(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """A real (small) exploration of the scalar planner, raced by an embedded server."""
     out = tmp_path_factory.mktemp("view") / "run"
-    done = _run("explore", "--planner", "scalar", "--max-gs", "40", "--boundary-points", "12",
-                "--out", str(out), "--quiet", "--workers", "2", timeout=240)
+    done = racebound("explore", "--planner", "scalar", "--max-gs", "40", "--boundary-points",
+                     "12", "--out", str(out), "--quiet", "--workers", "2", cwd=REPO)
     assert done.returncode == 0, done.stderr
     return out
 
@@ -279,8 +275,7 @@ def test_view_command_reports_bad_input_in_one_line(explored: Path, tmp_path: Pa
     env = {k: v for k, v in os.environ.items()
            if k not in ("RACEBOUND_TOKEN", "RACEBOUND_INSECURE")}
     for args, message in cases:
-        done = subprocess.run([sys.executable, "-m", "analysis", "view", *args],
-                              capture_output=True, text=True, timeout=60, cwd=REPO, env=env)
+        done = racebound("view", *args, cwd=REPO, env=env)
         assert done.returncode == 2, (args, done.stderr)
         assert message in done.stderr and "Traceback" not in done.stderr, done.stderr
         assert len(done.stderr.strip().splitlines()) == 1, done.stderr
