@@ -12,8 +12,12 @@ import subprocess
 import sys
 import threading
 import time
+import urllib.error
+import urllib.request
 from pathlib import Path
 from typing import Any, Callable, Coroutine
+
+from websockets.asyncio.client import connect
 
 from server import Limits, running_server
 from server.app import RaceServer
@@ -24,6 +28,31 @@ FAST = {"scenario": "inside_edge", "planner": "scalar", "metrics": ["pass"]}
 
 def run_msg(rid: str, weights: list[float] | None = None, **fields: Any) -> dict[str, Any]:
     return {"type": "run", "id": rid, **FAST, "weights": [1.0, 0.25, 0.25] if weights is None else weights, **fields}
+
+
+def go(coro: Any, timeout: float = 60) -> Any:
+    """Run ``coro`` on a fresh event loop, bounded by ``timeout`` (s)."""
+    return asyncio.run(asyncio.wait_for(coro, timeout))
+
+
+def health(url: str) -> tuple[int, dict[str, Any]]:
+    """GET a health URL: (HTTP status, its JSON body), error statuses included."""
+    try:
+        with urllib.request.urlopen(url, timeout=5) as resp:
+            return resp.status, json.loads(resp.read())
+    except urllib.error.HTTPError as exc:
+        return exc.code, json.loads(exc.read())
+
+
+async def ask(url: str, *messages: dict[str, Any]) -> list[dict[str, Any]]:
+    """Send each message on one connection and read its reply before the next (60 s
+    each), so the replies are in the order of the messages."""
+    async with connect(url) as ws:
+        out = []
+        for m in messages:
+            await ws.send(json.dumps(m))
+            out.append(json.loads(await asyncio.wait_for(ws.recv(), 60)))
+        return out
 
 
 class ServerThread:

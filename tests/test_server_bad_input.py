@@ -30,7 +30,6 @@ _good = itertools.count()
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
     path = tmp_path_factory.mktemp("bad") / "samples.sqlite"
     with ServerThread(path, limits=LIMITS, workers=2, token=TOKEN) as st:
-        st.path = path  # type: ignore[attr-defined]
         yield st
 
 
@@ -199,7 +198,7 @@ def test_duplicate_in_flight_id_is_refused(server: ServerThread) -> None:
 
 def test_zz_nothing_bad_was_logged(server: ServerThread) -> None:
     """Runs last in this module: the log holds exactly the results that were sent."""
-    store = open_store(server.path)  # type: ignore[attr-defined]
+    store = open_store(server.store)
     try:
         logged = [s.request_id for s in store.samples()]
     finally:

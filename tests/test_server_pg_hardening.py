@@ -10,8 +10,6 @@ import json
 import os
 import signal
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +20,7 @@ from websockets.asyncio.client import connect
 from server import StoreError, open_store
 from server.errors import StoreUnavailable
 from server.pg_local import LocalPostgres, free_port, start_local_postgres
-from server_support import log_events, run_msg, start_subprocess
+from server_support import health, log_events, run_msg, start_subprocess
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(240)
@@ -62,14 +60,6 @@ def test_serve_on_a_non_utf8_database_exits_with_one_clear_line(
     assert last.startswith("racebound serve: error: PostgreSQL database")
 
 
-def _health(url: str) -> tuple[int, dict[str, Any]]:
-    try:
-        with urllib.request.urlopen(url, timeout=5) as resp:
-            return resp.status, json.loads(resp.read())
-    except urllib.error.HTTPError as exc:
-        return exc.code, json.loads(exc.read())
-
-
 def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path) -> None:
     port = free_port()
     dsn = f"postgresql://racebound@127.0.0.1:{port}/postgres"
@@ -83,7 +73,7 @@ def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path)
             if sum(e["event"] == "store_waiting" for e in log_events(log)) >= 2:
                 break
             time.sleep(0.05)
-        status, body = _health(starting["health"])
+        status, body = health(starting["health"])
         assert (status, body["status"], body["waiting_for"]) == (503, "starting", "store")
         waits = [e for e in log_events(log) if e["event"] == "store_waiting"]
         assert len(waits) >= 2 and waits[1]["retry_in_s"] > waits[0]["retry_in_s"]
@@ -94,7 +84,7 @@ def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path)
                 break
             assert proc.poll() is None, log.read_text()[-2000:]
             time.sleep(0.05)
-        assert _health(starting["health"])[0] == 200
+        assert health(starting["health"])[0] == 200
 
         async def run() -> dict[str, Any]:
             async with connect(starting["url"]) as ws:

@@ -3,7 +3,6 @@ pipelining, features in the log, exploration labels."""
 
 from __future__ import annotations
 
-import asyncio
 import json
 from typing import Any, Iterator
 
@@ -16,7 +15,7 @@ from protocol_client import Client
 from sim.wire import DescribeReply, ResultMessage, StatsReply
 from server.store import decode_features
 from pg_support import BACKENDS, store_target
-from server_support import SMALL, ServerThread, run_msg
+from server_support import SMALL, ServerThread, go, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -27,12 +26,7 @@ def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
     """One server per store backend (SQLite file, real PostgreSQL database)."""
     path = store_target(request.param, request, tmp_path_factory.mktemp("roundtrip"))
     with ServerThread(path, limits=SMALL, workers=2) as st:
-        st.path = path  # type: ignore[attr-defined]
         yield st
-
-
-def go(coro: Any) -> Any:
-    return asyncio.run(asyncio.wait_for(coro, 60))
 
 
 def test_describe_declares_catalogue_bounds_and_limits(server: ServerThread) -> None:
@@ -65,7 +59,7 @@ def test_run_then_identical_run_is_cached_and_both_are_logged(server: ServerThre
     assert second["cached_from"] == first["sample_id"] != second["sample_id"]
     assert first["classifications"] == second["classifications"] == fresh["classifications"]
     assert first["outcome"] == fresh["outcome"] and first["decided"] == ["pass"]
-    store = open_store(server.path)  # type: ignore[attr-defined]
+    store = open_store(server.store)
     try:
         a, b = store.get(first["sample_id"]), store.get(second["sample_id"])
         assert a is not None and b is not None
@@ -93,7 +87,7 @@ def test_full_race_with_features_is_stored_compactly_with_paper_names(server: Se
             return await c.run([1.0, 0.25, 0.25], metrics=[], features=True)
     reply = go(main())
     assert reply["decided"] == ["pass", "bounds", "collision"] and not reply["stopped_early"]
-    store = open_store(server.path)  # type: ignore[attr-defined]
+    store = open_store(server.store)
     try:
         sample = store.get(reply["sample_id"])
         assert sample is not None and sample.features is not None

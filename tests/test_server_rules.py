@@ -3,21 +3,18 @@ describe, enters the cache key and the store, and an old store reads as `correct
 
 from __future__ import annotations
 
-import asyncio
-import json
 import sqlite3
 from pathlib import Path
 from typing import Any, Iterator
 
 import pytest
-from websockets.asyncio.client import connect
 
 import sim
 from server import open_store
 from protocol_client import Client
 from server.export import samples_frame
 from server.protocol import json_schemas
-from server_support import SMALL, ServerThread, run_msg
+from server_support import SMALL, ServerThread, ask, go, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -26,19 +23,7 @@ pytestmark = pytest.mark.timeout(120)
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
     path = tmp_path_factory.mktemp("rules") / "samples.sqlite"
     with ServerThread(path, limits=SMALL, workers=2) as st:
-        st.path = path  # type: ignore[attr-defined]
         yield st
-
-
-def go(coro: Any) -> Any:
-    return asyncio.run(asyncio.wait_for(coro, 60))
-
-
-async def exchange(url: str, *messages: dict[str, Any]) -> list[dict[str, Any]]:
-    async with connect(url) as ws:
-        for m in messages:
-            await ws.send(json.dumps(m))
-        return [json.loads(await ws.recv()) for _ in messages]
 
 
 def test_describe_lists_rule_sets_with_descriptions_and_fingerprints(server: ServerThread):
@@ -59,7 +44,7 @@ def test_describe_lists_rule_sets_with_descriptions_and_fingerprints(server: Ser
 def test_rules_default_round_trip_and_stay_apart_in_the_cache(server: ServerThread):
     weights = [1.0, 0.2, 0.7]
     # one at a time: a pipelined twin would race before the first is in the log
-    default, authors, corrected, corrected_again = (go(exchange(server.url, m))[0] for m in (
+    default, authors, corrected, corrected_again = (go(ask(server.url, m))[0] for m in (
         run_msg("d", weights), run_msg("a", weights, rules="authors"),
         run_msg("c", weights, rules="corrected"), run_msg("c2", weights, rules="corrected")))
     assert default["rules"] == "authors" and not default["cached"]
@@ -69,7 +54,7 @@ def test_rules_default_round_trip_and_stay_apart_in_the_cache(server: ServerThre
     assert corrected["fingerprint"] == sim.DEFAULT_CONFIG.fingerprint("corrected")
     assert corrected["fingerprint"] != default["fingerprint"]
     assert corrected_again["cached_from"] == corrected["sample_id"]
-    store = open_store(server.path)  # type: ignore[attr-defined]
+    store = open_store(server.store)
     try:
         assert store.get(default["sample_id"]).rules == "authors"  # type: ignore[union-attr]
         assert store.get(corrected["sample_id"]).rules == "corrected"  # type: ignore[union-attr]
@@ -83,7 +68,7 @@ def test_the_server_races_under_the_requested_rules(server: ServerThread):
     """A vector race adjusts in many more rounds under corrected: the worker really
     switched models, not only the label."""
     full = {"scenario": "inside_edge", "planner": "vector", "metrics": []}
-    a, c = go(exchange(server.url, {**run_msg("va", [1.0, 0.25, 0.25]), **full},
+    a, c = go(ask(server.url, {**run_msg("va", [1.0, 0.25, 0.25]), **full},
                        {**run_msg("vc", [1.0, 0.25, 0.25]), **full, "rules": "corrected"}))
     ref_a = sim.run_race("inside_edge", "vector", (1.0, 0.25, 0.25), rules="authors")
     ref_c = sim.run_race("inside_edge", "vector", (1.0, 0.25, 0.25), rules="corrected")
@@ -97,7 +82,7 @@ def test_the_server_races_under_the_requested_rules(server: ServerThread):
     ("", None), (7, None), (None, None), (["authors"], None), ("x" * 200, None),
 ])
 def test_bad_rules_are_clear_errors_and_lose_nothing(server: ServerThread, value, message):
-    bad, good = go(exchange(server.url, run_msg("bad", rules=value), run_msg("good")))
+    bad, good = go(ask(server.url, run_msg("bad", rules=value), run_msg("good")))
     assert bad["type"] == "error" and bad["id"] == "bad"
     if message is None:
         assert bad["code"] == "invalid_message" and "rules" in bad["message"]

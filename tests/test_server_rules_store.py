@@ -16,12 +16,11 @@ from typing import Any, Iterator
 
 import pandas as pd
 import pytest
-from websockets.asyncio.client import connect
 
 import sim
 from server import open_store
 from server.store import _COLUMNS, Sample
-from server_support import ServerThread, run_msg
+from server_support import ServerThread, ask, run_msg
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
@@ -32,17 +31,7 @@ W = [1.0, 0.15, 0.45]
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
     path = tmp_path_factory.mktemp("rules") / "samples.sqlite"
     with ServerThread(path, workers=2) as st:
-        st.path = path  # type: ignore[attr-defined]
         yield st
-
-
-async def ask(url: str, *messages: dict[str, Any]) -> list[dict[str, Any]]:
-    async with connect(url) as ws:
-        out = []
-        for m in messages:
-            await ws.send(json.dumps(m))
-            out.append(json.loads(await asyncio.wait_for(ws.recv(), 60)))
-        return out
 
 
 def test_rules_round_trip_run_the_simulator_under_them_and_are_stored(
@@ -63,7 +52,7 @@ def test_rules_round_trip_run_the_simulator_under_them_and_are_stored(
                                                                  abs=1e-12)
         assert reply["outcome"]["adjustments"] == ref.outcome.adjustments
         assert reply["classifications"] == ref.classifications
-    with open_store(server.path) as store:  # type: ignore[attr-defined]
+    with open_store(server.store) as store:
         rows = {s.request_id: s for s in store.samples()}
     assert (rows["d"].rules, rows["a"].rules, rows["c"].rules) == ("authors", "authors",
                                                                    "corrected")
@@ -86,7 +75,7 @@ def test_same_request_under_other_rules_is_never_served_from_the_cache(
                                          (None, "invalid_message"), (3, "invalid_message")])
 def test_bad_rules_are_a_clear_error_and_lose_nothing(server: ServerThread, value: Any,
                                                       code: str) -> None:
-    with open_store(server.path) as store:  # type: ignore[attr-defined]
+    with open_store(server.store) as store:
         before = store.count()
     bad, good = asyncio.run(ask(server.url, run_msg("bad", W, rules=value),
                                 run_msg("good", [1.0, 0.2, 0.2], no_cache=True)))
@@ -94,7 +83,7 @@ def test_bad_rules_are_a_clear_error_and_lose_nothing(server: ServerThread, valu
     if code == "unknown_rules":
         assert "authors" in bad["message"] and "corrected" in bad["message"]
     assert good["type"] == "result"
-    with open_store(server.path) as store:  # type: ignore[attr-defined]
+    with open_store(server.store) as store:
         assert store.count() == before + 1
 
 

@@ -7,8 +7,6 @@ import json
 import signal
 import sqlite3
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -17,17 +15,9 @@ import websockets
 from websockets.asyncio.client import connect
 
 from server import Limits, running_server
-from server_support import log_events, run_msg, start_subprocess
+from server_support import health, log_events, run_msg, start_subprocess
 
 pytestmark = pytest.mark.timeout(120)
-
-
-def health(url: str) -> tuple[int, dict[str, Any]]:
-    try:
-        with urllib.request.urlopen(url, timeout=5) as resp:
-            return resp.status, json.loads(resp.read())
-    except urllib.error.HTTPError as exc:
-        return exc.code, json.loads(exc.read())
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
