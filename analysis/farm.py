@@ -34,12 +34,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Self
 
+from sim.wire import PATH, TOKEN_ENV
+
 from .errors import FarmError
 
 #: The command that runs a racebound subcommand with this interpreter (the same code
 #: as the ``racebound`` script, without depending on the script being on PATH).
 RACEBOUND = (sys.executable, "-m", "analysis")
-WS_PATH = "/v1"
 
 
 @dataclass
@@ -149,7 +150,6 @@ class Farm:
             self.store = str(self.run_dir / "samples.sqlite")
         # Open the store once before the servers do: a bad DSN fails here in one line,
         # and the schema exists before N processes race to create it.
-        from sim.wire import TOKEN_ENV
         from server.errors import ServerError
         from server import open_store
 
@@ -215,7 +215,7 @@ class Farm:
 # ------------------------------------------------------------------ campaign entry
 
 
-def resolve_servers(dns: str, path: str = WS_PATH) -> list[str]:
+def resolve_servers(dns: str) -> list[str]:
     """``HOST:PORT`` -> one websocket URL per distinct address HOST resolves to (with
     compose, the service name resolves to every replica), sorted for stable ids."""
     host, sep, port = dns.rpartition(":")
@@ -226,7 +226,7 @@ def resolve_servers(dns: str, path: str = WS_PATH) -> list[str]:
     except socket.gaierror as exc:
         raise FarmError(f"cannot resolve {host!r}: {exc}") from None
     addresses = sorted({str(info[4][0]) for info in infos})
-    return [f"ws://[{a}]:{port}{path}" if ":" in a else f"ws://{a}:{port}{path}"
+    return [f"ws://[{a}]:{port}{PATH}" if ":" in a else f"ws://{a}:{port}{PATH}"
             for a in addresses]
 
 

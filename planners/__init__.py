@@ -5,7 +5,7 @@ This package imports nothing else of racebound; inputs are plain numpy arrays.
 
 from .base import Decision, Planner
 from .config import CostParams
-from .costs import (COST_STRUCTURES, CostStructure, get_cost_structure, progress_cost,
+from .costs import (COST_STRUCTURES, CostStructure, get_cost_structure,
                     register_cost_structure, round_objectives)
 from .errors import InvalidGameError, PlannerError, SolverError, UnknownNameError
 from .game import (column_security_policy, security_policy, validate_weights, weighted_sum)
@@ -18,7 +18,7 @@ __all__ = [
     "COST_STRUCTURES", "CostParams", "CostStructure", "Decision", "InvalidGameError", "Planner",
     "PlannerError", "SOLVERS", "VECTOR_METHODS", "ScalarPlanner", "SolverError", "UnknownNameError",
     "brute_force_min_pair_distances", "column_security_policy", "get_cost_structure",
-    "make_planner", "make_vector_planner", "min_pair_distances", "planner_names", "progress_cost",
+    "make_planner", "make_vector_planner", "min_pair_distances", "planner_names",
     "register_cost_structure", "register_planner", "round_objectives", "security_policy",
     "validate_weights",
     "weighted_sum",

@@ -97,11 +97,6 @@ def _check_vector(values: FloatArray, size: int, name: str) -> FloatArray:
     return arr
 
 
-def progress_cost(own_progress: FloatArray, opp_progress: FloatArray) -> FloatArray:
-    """C1(k, l) = Theta_opp(l) - Theta_own(k) (rad; positive means behind)."""
-    return opp_progress[None, :] - own_progress[:, None]
-
-
 def _distances(own: FloatArray, opp: FloatArray, params: CostParams,
                distances: FloatArray | None) -> FloatArray:
     if distances is None:

@@ -14,7 +14,7 @@ from .adherers import (
 )
 from .config import ExplorerConfig
 from .domain import Domain
-from .driver import Classifier, classify_function, in_weight_units, run
+from .driver import Classifier, classify_function, run
 from .errors import (
                        BoundaryLost,
                        ConfigError,
@@ -103,7 +103,6 @@ __all__ = [
                        "classify_function",
                        "compare_envelopes",
                        "estimate_volume",
-                       "in_weight_units",
                        "intersection_volume",
                        "parse_sample_log",
                        "parse_sembas_result",

@@ -32,12 +32,6 @@ def classify_function(classifier: ClassifierLike) -> Callable[[FloatArray], bool
                     f"{type(classifier).__name__}")
 
 
-def in_weight_units(classifier: ClassifierLike, domain: Domain) -> Callable[[FloatArray], bool]:
-    """Wrap a classifier of weight-unit points so it accepts normalised points."""
-    fn = classify_function(classifier)
-    return lambda p: fn(domain.to_weights(p))
-
-
 def run(classifier: ClassifierLike, config: ExplorerConfig | None = None, *,
         budget: int | None = None, domain: Domain | None = None,
         explorer: Explorer | None = None,

@@ -25,16 +25,6 @@ PIPELINES: dict[str, SurrogatePipeline] = {
     p.name: p for p in (AsPublished(), AsPublishedFixed(), RaceboundDefault())}
 
 
-def get_pipeline(name: str) -> SurrogatePipeline:
-    from ..errors import AnalysisError
-
-    try:
-        return PIPELINES[name]
-    except KeyError:
-        raise AnalysisError(f"unknown surrogate pipeline {name!r}; known: "
-                            f"{', '.join(PIPELINES)}") from None
-
-
 __all__ = ["AsPublished", "AsPublishedFixed", "as_explanation", "EXACT", "FAST", "FitCache", "PIPELINES",
            "PROTOCOLS", "PipelineResult", "RaceboundDefault", "RoundData",
-           "SelectionProtocol", "SurrogatePipeline", "get_pipeline", "get_protocol"]
+           "SelectionProtocol", "SurrogatePipeline", "get_protocol"]

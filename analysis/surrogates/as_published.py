@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 
 from .. import importance as imp
+from sim.errors import unknown_name
+
 from ..errors import AnalysisError
 from ..features import RoundTable, authors_round_table
 from .base import (FitCache, PipelineResult, RoundData, SelectionProtocol, SurrogatePipeline,
@@ -53,7 +55,7 @@ def make_regressor(kind: str, seed: int) -> Any:
         # one thread: on a shared 2-core machine XGBoost's OpenMP threads slow a fit
         # 4-6x (measured); results do not depend on the thread count
         return XGBRegressor(random_state=seed, n_jobs=1)
-    raise AnalysisError(f"unknown candidate model {kind!r}; known: {', '.join(CANDIDATES)}")
+    raise AnalysisError(unknown_name("candidate model", kind, CANDIDATES))
 
 
 def zscore(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

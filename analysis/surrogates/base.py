@@ -10,6 +10,8 @@ import numpy as np
 import pandas as pd
 
 from .. import importance as imp
+from sim.errors import unknown_name
+
 from ..errors import AnalysisError
 
 
@@ -61,8 +63,7 @@ def get_protocol(name: str) -> SelectionProtocol:
     try:
         return PROTOCOLS[name]
     except KeyError:
-        raise AnalysisError(f"unknown selection protocol {name!r}; known: "
-                            f"{', '.join(PROTOCOLS)}") from None
+        raise AnalysisError(unknown_name("selection protocol", name, PROTOCOLS)) from None
 
 
 @dataclass(frozen=True)
