@@ -58,6 +58,10 @@ class Group:
     def rules(self) -> str:
         return self.key[4]
 
+    def describe(self) -> dict[str, str]:
+        """Its exploration label and the fields that tell explorations apart (FILTERS)."""
+        return dict(zip(("exploration", *FILTERS), self.key))
+
     def cached(self, what: str, build: Any) -> Any:
         hit = self.cache.get(what)
         if hit is not None and hit[0] == len(self.rows):
@@ -87,7 +91,6 @@ class SampleTable:
     def add(self, batch: Rows) -> int:
         """Append rows (already-seen ids are skipped); returns how many were new."""
         cols = {name: i for i, name in enumerate(batch.columns)}
-        has_rules = "rules" in cols
         c_id, c_metrics, c_exp, c_scen, c_plan = (cols["id"], cols["metrics"],
                                                   cols["exploration"], cols["scenario"],
                                                   cols["planner"])
@@ -100,8 +103,7 @@ class SampleTable:
                 continue
             metrics = row[c_metrics]
             metric = str(metrics[0]) if metrics else "pass"
-            rules = (row[c_rules] if has_rules and c_rules is not None else None
-                     ) or RULES_WHEN_ABSENT
+            rules = (row[c_rules] if c_rules is not None else None) or RULES_WHEN_ABSENT
             key = (row[c_exp] or NO_LABEL, str(row[c_scen]), str(row[c_plan]), metric,
                    str(rules))
             group = self.groups.get(key)
@@ -216,9 +218,8 @@ class ViewModel:
                 continue
             succ = sum(self.table.cls[i] for i in g.rows)
             record = self.records.get(g.name)
-            out.append({"id": key, "exploration": g.name, "scenario": g.scenario,
-                        "planner": g.planner, "metric": g.metric, "rules": g.rules,
-                        "samples": len(g.rows), "successes": int(succ),
+            out.append({"id": key, **g.describe(), "samples": len(g.rows),
+                        "successes": int(succ),
                         "phases": self.phase_counts(g),
                         "volume": record.record.volume if record else None,
                         "done": (record.record.done_reason if record else None)})
@@ -326,9 +327,8 @@ class ViewModel:
         figs["volume"] = figures.running_volume(self.running_volume(group), vol["stated"])
         rec = self.records.get(group.name)
         return {
-            "id": key, "title": title, "exploration": group.name, "scenario": group.scenario,
-            "planner": group.planner, "metric": group.metric, "rules": group.rules,
-            "samples": total, "drawn": int(len(idx)), "successes": int(arr.classes.sum()),
+            "id": key, "title": title, **group.describe(), "samples": total,
+            "drawn": int(len(idx)), "successes": int(arr.classes.sum()),
             "phases": self.phase_counts(group), "volume": vol,
             "boundary_points": 0 if bnd is None else int(len(bnd.points)),
             "boundary_source": ("none" if bnd is None else "estimated from samples"
@@ -374,8 +374,7 @@ class ViewModel:
         groups = [g for g in self.table.groups.values()
                   if all(getattr(g, f) == v for f, v in wanted.items())]
         vols = {g.key: self._best_volume(g) for g in groups}
-        table = [{"exploration": g.name, "scenario": g.scenario, "planner": g.planner,
-                  "metric": g.metric, "rules": g.rules, "samples": len(g.rows),
+        table = [{**g.describe(), "samples": len(g.rows),
                   "volume": vols[g.key][0], "source": vols[g.key][1],
                   "paper": paper.TABLE_II.get((g.scenario, g.metric, g.planner))}
                  for g in sorted(groups, key=lambda g: g.key[1:] + g.key[:1])]
