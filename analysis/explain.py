@@ -28,7 +28,7 @@ from . import importance as imp
 from .errors import AnalysisError
 from .features import FeatureMatrix, round_features, wide_features
 from .progress import Progress
-from .rundir import RunDir
+from .rundir import RunDir, write_atomic
 
 #: target -> (level, kind, description). "round" targets learn from per-round rows.
 TARGETS: dict[str, tuple[str, str, str]] = {
@@ -318,12 +318,9 @@ def save_explanations(run_dir: str | os.PathLike[str], explanations: Sequence[Ex
                       settings: SurrogateSettings, races: int) -> Path:
     folder = Path(run_dir) / EXPLAIN_DIR
     folder.mkdir(exist_ok=True)
-    path = folder / EXPLAIN_FILE
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"settings": asdict(settings), "races": races,
-                               "explanations": [e.to_json() for e in explanations]}))
-    os.replace(tmp, path)
-    return path
+    return write_atomic(folder / EXPLAIN_FILE, json.dumps({
+        "settings": asdict(settings), "races": races,
+        "explanations": [e.to_json() for e in explanations]}))
 
 
 def load_explanations(run_dir: str | os.PathLike[str]

@@ -69,7 +69,7 @@ class RunDir:
         return data
 
     def write_manifest(self, data: dict[str, Any]) -> None:
-        _atomic_write_bytes(self.path / MANIFEST,
+        write_atomic(self.path / MANIFEST,
                             json.dumps(data, indent=2, sort_keys=True).encode())
 
     # locking ------------------------------------------------------------------------
@@ -198,7 +198,10 @@ def _atomic_write_table(path: Path, table: pa.Table) -> None:
     os.replace(tmp, path)
 
 
-def _atomic_write_bytes(path: Path, data: bytes) -> None:
+def write_atomic(path: Path, data: bytes | str) -> Path:
+    """Write ``data`` beside ``path`` then rename it over ``path``: a reader sees the old
+    file or the new one, never half of one."""
     tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
+    tmp.write_bytes(data.encode() if isinstance(data, str) else data)
     os.replace(tmp, path)
+    return path

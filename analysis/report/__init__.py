@@ -16,7 +16,7 @@ from typing import Any, Callable, Sequence
 
 from ..errors import AnalysisError
 from ..explain import SurrogateSettings
-from ..rundir import CAMPAIGN_DIR
+from ..rundir import CAMPAIGN_DIR, write_atomic
 from ..surrogates import FAST, SelectionProtocol
 from .document import Report
 from .inputs import gather
@@ -80,8 +80,6 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     html_path, md_path = out / "report.html", out / "report.md"
-    for path, text in ((html_path, rep.to_html()), (md_path, rep.to_markdown())):
-        tmp = path.with_suffix(path.suffix + ".tmp")
-        tmp.write_text(text)
-        os.replace(tmp, path)
+    write_atomic(html_path, rep.to_html())
+    write_atomic(md_path, rep.to_markdown())
     return html_path, md_path, rep

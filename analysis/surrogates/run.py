@@ -14,14 +14,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 from ..errors import AnalysisError
-from ..explain import race_rules
+from ..explain import EXPERIMENTS, EXPLAIN_DIR, race_rules
 from ..progress import Progress
-from ..rundir import RunDir
+from ..rundir import RunDir, write_atomic
 from .base import FitCache, PipelineResult, RoundData, SelectionProtocol, SurrogatePipeline
 
-#: Experiment number -> scenarios (None: all). MODEL.md section 6.
-EXPERIMENT_SCENARIOS: dict[int, tuple[str, ...] | None] = {
-    1: ("close_tail", "far_tail"), 2: None}
 RESULTS_FILE = "surrogates.json"
 
 
@@ -44,7 +41,7 @@ def round_data(run_dir: str | os.PathLike[str], progress: bool = False) -> list[
     out = []
     for rule_set in sorted(set(rules), key=lambda r: (r != "authors", r)):
         for planner in dict.fromkeys(races["planner"].astype(str)):
-            for experiment, scenarios in EXPERIMENT_SCENARIOS.items():
+            for experiment, scenarios in EXPERIMENTS.items():
                 mask = (rules == rule_set) & (races["planner"].astype(str) == planner)
                 if scenarios is not None:
                     mask &= races["scenario"].astype(str).isin(scenarios)
@@ -160,19 +157,16 @@ def explain_tables(tables: Sequence[RoundData], pipelines: Sequence[SurrogatePip
 
 def save_results(run_dir: str | os.PathLike[str], results: Sequence[PipelineResult],
                  meta: dict[str, Any]) -> Path:
-    folder = Path(run_dir) / "explain"
+    folder = Path(run_dir) / EXPLAIN_DIR
     folder.mkdir(exist_ok=True)
-    path = folder / RESULTS_FILE
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"meta": meta, "results": [r.to_json() for r in results]}))
-    os.replace(tmp, path)
-    return path
+    return write_atomic(folder / RESULTS_FILE,
+                        json.dumps({"meta": meta, "results": [r.to_json() for r in results]}))
 
 
 def load_results(run_dir: str | os.PathLike[str], meta: dict[str, Any]
                  ) -> list[PipelineResult] | None:
     """Stored results made with exactly ``meta`` (races, protocol, seed...), else None."""
-    path = Path(run_dir) / "explain" / RESULTS_FILE
+    path = Path(run_dir) / EXPLAIN_DIR / RESULTS_FILE
     try:
         data = json.loads(path.read_text())
     except (OSError, ValueError):
