@@ -5,7 +5,7 @@ from __future__ import annotations
 import html
 import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Sequence
 
 import pandas as pd
 
@@ -161,15 +161,3 @@ def table_one(races: pd.DataFrame) -> Table:
             + f" races (the paper: {paper.TABLE_I_RACES_PER_PLANNER} per planner).")
     return Table("Table I: attacker racing performance (grid search)", tuple(columns),
                  tuple(rows), tuple(notes))
-
-
-def beside(title: str, keys: Sequence[tuple[str, ...]], key_names: Sequence[str],
-           ours: Mapping[tuple[str, ...], float | None],
-           theirs: Mapping[Any, float], digits: int = 3, notes: Sequence[str] = ()
-           ) -> Table:
-    """A long-form comparison table: one row per key, ``ours`` and ``paper`` columns."""
-    rows = []
-    for key in keys:
-        ref = theirs.get(key if len(key) > 1 else key[0])
-        rows.append((*key, fmt(ours.get(key), digits), fmt(ref, digits)))
-    return Table(title, (*key_names, "ours", "paper"), tuple(rows), tuple(notes))

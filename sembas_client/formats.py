@@ -105,15 +105,6 @@ class SampleLogBlock:
         return domain.from_weights(self.requests) if len(self.requests) else self.requests
 
 
-def sample_log_block(description: str, weights: Any, results: Sequence[bool],
-                     phases: Sequence[str]) -> dict[str, Any]:
-    """One block in the authors' format (weights already in weight units)."""
-    return {"description": description,
-            "requests": [[float(c) for c in w] for w in weights],
-            "results": [bool(r) for r in results],
-            "phase": [str(p) for p in phases]}
-
-
 def to_sample_log(records: Sequence[ExplorationRecord],
                   descriptions: Sequence[str] | None = None) -> list[dict[str, Any]]:
     """One block per record; requests mapped to weight units through each record's
@@ -123,8 +114,9 @@ def to_sample_log(records: Sequence[ExplorationRecord],
         desc = descriptions[i] if descriptions is not None else f"exploration {i}"
         pts = [s.point for s in rec.samples]
         weights: Any = rec.domain.to_weights(np.array(pts)) if pts else []
-        blocks.append(sample_log_block(desc, weights, [s.cls for s in rec.samples],
-                                       [s.stage.phase.label for s in rec.samples]))
+        blocks.append({"description": desc, "requests": [[float(c) for c in w] for w in weights],
+                       "results": [bool(s.cls) for s in rec.samples],
+                       "phase": [s.stage.phase.label for s in rec.samples]})
     return blocks
 
 

@@ -21,7 +21,6 @@ from sembas_client.bridge import (
     encode_request,
     run_bridge,
 )
-from sembas_client.formats import parse_sample_log
 
 DIMS = 3
 POINTS = [np.array(p) for p in ([0.1, 0.2, 0.3], [0.9, 0.5, 0.5], [0.25, 1.0, 0.0],
@@ -125,9 +124,6 @@ def test_phased_mode_sends_cont_and_splits_explorations_at_be_to_gs(tmp_path):
     first, second = result.record.explorations
     assert [s.phase for s in first.samples] == ["GS", "GS", "SS", "BE", "BE"]
     assert [s.phase for s in second.samples] == ["GS", "SS", "BE"]
-    log = parse_sample_log(result.record.to_sample_log())
-    assert [b.description for b in log] == ["case: exploration 0", "case: exploration 1"]
-    assert log[1].phase == ("GS", "SS", "BE")
 
 
 def test_async_classifiers_are_awaited():

@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from ..domain import Domain
-from ..formats import UNKNOWN_PHASE, sample_log_block
+from ..formats import UNKNOWN_PHASE
 from ..structs import FloatArray
 from .protocol import BridgeMode, EndReason
 
@@ -87,12 +87,3 @@ class BridgeRecord:
                              "cls": s.cls, "phase": s.phase} for s in e.samples],
             } for e in self.explorations],
         }
-
-    def to_sample_log(self) -> list[dict[str, Any]]:
-        """The authors' sample-log format: one block per exploration, weight units."""
-        prefix = f"{self.description}: " if self.description else ""
-        return [sample_log_block(
-            f"{prefix}exploration {e.index}",
-            [self.domain.to_weights(s.point) for s in e.samples],
-            [s.cls for s in e.samples], [s.phase for s in e.samples])
-            for e in self.explorations]
