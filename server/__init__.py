@@ -3,7 +3,7 @@
 Public API: :func:`running_server` / :class:`RaceServer` (start a server), :class:`Limits`
 (every bound), :func:`open_store` / :class:`SampleStore` (the sample log), the protocol
 models in :mod:`server.protocol`. Clients: :mod:`sembas_client.pipeline` (racebound's
-driver); the tests' raw protocol client is ``tests/protocol_client.py``.
+driver); the tests speak the raw protocol through ``tests/server_support.ask``.
 """
 
 from .app import RaceServer, running_server

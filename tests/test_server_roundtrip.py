@@ -11,11 +11,10 @@ import websockets
 from websockets.asyncio.client import connect
 
 from server import open_store
-from protocol_client import Client
 from sim.wire import DescribeReply, ResultMessage, StatsReply
 from server.store import decode_features
 from pg_support import BACKENDS, store_target
-from server_support import SMALL, ServerThread, go, run_msg
+from server_support import SMALL, ServerThread, ask, go, health, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -30,10 +29,7 @@ def server(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFact
 
 
 def test_describe_declares_catalogue_bounds_and_limits(server: ServerThread) -> None:
-    async def main() -> dict[str, Any]:
-        async with Client(server.url) as c:
-            return await c.describe()
-    reply = go(main())
+    [reply] = go(ask(server.url, {"type": "describe", "id": "d"}))
     DescribeReply.model_validate_json(json.dumps(reply))
     assert reply["protocol"] == 1 and reply["weight_bounds"] == [0.0, 100.0]
     assert "inside_edge" in reply["scenarios"] and "scalar" in reply["planners"]
@@ -44,15 +40,10 @@ def test_describe_declares_catalogue_bounds_and_limits(server: ServerThread) -> 
 
 
 def test_run_then_identical_run_is_cached_and_both_are_logged(server: ServerThread) -> None:
-    async def main() -> list[dict[str, Any]]:
-        async with Client(server.url) as c:
-            first = await c.run([1.0, 0.3, 0.2], id="a", metrics=["pass"], exploration="rt",
-                                phase="surface")
-            second = await c.run([1.0, 0.3, 0.2], id="b", metrics=["pass"], exploration="rt",
-                                 phase="explore")
-            fresh = await c.run([1.0, 0.3, 0.2], id="c", metrics=["pass"], no_cache=True)
-            return [first, second, fresh]
-    first, second, fresh = go(main())
+    first, second, fresh = go(ask(
+        server.url, run_msg("a", [1.0, 0.3, 0.2], exploration="rt", phase="surface"),
+        run_msg("b", [1.0, 0.3, 0.2], exploration="rt", phase="explore"),
+        run_msg("c", [1.0, 0.3, 0.2], no_cache=True)))
     for r in (first, second, fresh):
         ResultMessage.model_validate_json(json.dumps(r))
     assert (first["cached"], second["cached"], fresh["cached"]) == (False, True, False)
@@ -71,21 +62,15 @@ def test_run_then_identical_run_is_cached_and_both_are_logged(server: ServerThre
 
 
 def test_different_metrics_or_weights_are_not_cached(server: ServerThread) -> None:
-    async def main() -> list[dict[str, Any]]:
-        async with Client(server.url) as c:
-            base = await c.run([2.0, 0.5, 0.5], metrics=["pass"])
-            other_metrics = await c.run([2.0, 0.5, 0.5], metrics=["pass", "bounds"])
-            nudged = await c.run([2.0, 0.5, 0.5 + 2 ** -50], metrics=["pass"])
-            return [base, other_metrics, nudged]
-    assert [r["cached"] for r in go(main())] == [False, False, False]
+    replies = go(ask(server.url, run_msg("base", [2.0, 0.5, 0.5]),
+                     run_msg("other_metrics", [2.0, 0.5, 0.5], metrics=["pass", "bounds"]),
+                     run_msg("nudged", [2.0, 0.5, 0.5 + 2 ** -50])))
+    assert [r["cached"] for r in replies] == [False, False, False]
 
 
 def test_full_race_with_features_is_stored_compactly_with_paper_names(server: ServerThread
                                                                        ) -> None:
-    async def main() -> dict[str, Any]:
-        async with Client(server.url) as c:
-            return await c.run([1.0, 0.25, 0.25], metrics=[], features=True)
-    reply = go(main())
+    [reply] = go(ask(server.url, run_msg("full", metrics=[], features=True)))
     assert reply["decided"] == ["pass", "bounds", "collision"] and not reply["stopped_early"]
     store = open_store(server.store)
     try:
@@ -116,13 +101,9 @@ def test_pipelined_requests_are_answered_once_each_with_their_ids(server: Server
 
 
 def test_stats_count_requests_results_and_cache_hits(server: ServerThread) -> None:
-    async def main() -> tuple[dict[str, Any], dict[str, Any]]:
-        async with Client(server.url) as c:
-            before = await c.stats()
-            await c.run([3.0, 0.25, 0.25])
-            await c.run([3.0, 0.25, 0.25])
-            return before, await c.stats()
-    before, after = go(main())
+    before, _, _, after = go(ask(server.url, {"type": "stats", "id": "s0"},
+                                 run_msg("r1", [3.0, 0.25, 0.25]),
+                                 run_msg("r2", [3.0, 0.25, 0.25]), {"type": "stats", "id": "s1"}))
     StatsReply.model_validate_json(json.dumps(after))
     assert after["results"] - before["results"] == 2
     assert after["cached_results"] - before["cached_results"] == 1
@@ -130,16 +111,10 @@ def test_stats_count_requests_results_and_cache_hits(server: ServerThread) -> No
 
 
 def test_ping_pong_and_health_endpoint(server: ServerThread) -> None:
-    import urllib.request
-
-    async def main() -> dict[str, Any]:
-        async with Client(server.url) as c:
-            return await c.ping()
-    assert go(main())["type"] == "pong"
+    assert go(ask(server.url, {"type": "ping", "id": "p"}))[0]["type"] == "pong"
     assert server.srv is not None
-    with urllib.request.urlopen(server.srv.health_url, timeout=5) as resp:
-        body = json.loads(resp.read())
-    assert resp.status == 200 and body["status"] == "ok" and body["workers"] == 2
+    status, body = health(server.srv.health_url)
+    assert status == 200 and body["status"] == "ok" and body["workers"] == 2
 
 
 def test_wrong_path_is_404(server: ServerThread) -> None:
@@ -153,12 +128,8 @@ def test_wrong_path_is_404(server: ServerThread) -> None:
 
 @pytest.mark.parametrize("solver", [None, "fast"])
 def test_vector_planner_round_trip(server: ServerThread, solver: str | None) -> None:
-    async def main() -> list[dict[str, Any]]:
-        async with Client(server.url) as c:
-            extra = {"solver": solver} if solver else {}
-            first = await c.run([1.0, 0.25, 0.25], planner="vector", metrics=["pass"], **extra)
-            again = await c.run([1.0, 0.25, 0.25], planner="vector", metrics=["pass"], **extra)
-            return [first, again]
-    first, again = go(main())
+    extra = {"solver": solver} if solver else {}
+    first, again = go(ask(server.url, run_msg("v1", planner="vector", **extra),
+                          run_msg("v2", planner="vector", **extra)))
     assert first["type"] == "result", first
     assert again["cached"] and again["classifications"] == first["classifications"]

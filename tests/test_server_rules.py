@@ -5,13 +5,12 @@ from __future__ import annotations
 
 import sqlite3
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Iterator
 
 import pytest
 
 import sim
 from server import open_store
-from protocol_client import Client
 from server.export import samples_frame
 from server.protocol import json_schemas
 from server_support import SMALL, ServerThread, ask, go, run_msg
@@ -27,10 +26,7 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
 
 
 def test_describe_lists_rule_sets_with_descriptions_and_fingerprints(server: ServerThread):
-    async def main() -> dict[str, Any]:
-        async with Client(server.url) as c:
-            return await c.describe()
-    reply = go(main())
+    [reply] = go(ask(server.url, {"type": "describe", "id": "d"}))
     assert list(reply["rules"]) == ["authors", "corrected"]
     assert reply["rules"]["authors"] == sim.RULE_SETS["authors"].description
     assert reply["defaults"]["rules"] == "authors"
