@@ -15,7 +15,9 @@ import time
 import urllib.error
 import urllib.request
 from pathlib import Path
-from typing import Any, Callable, Coroutine
+from typing import Any, Callable, Coroutine, Iterator
+
+import pytest
 
 from websockets.asyncio.client import connect
 
@@ -107,6 +109,17 @@ class ServerThread:
     def url(self) -> str:
         assert self.srv is not None
         return self.srv.url
+
+
+def server_fixture(**options: Any) -> Any:
+    """A module-scoped ``server`` fixture: one :class:`ServerThread` with ``options`` on a
+    fresh SQLite store (``server.store``), shared by the module's tests."""
+
+    @pytest.fixture(scope="module")
+    def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
+        with ServerThread(tmp_path_factory.mktemp("server") / "samples.sqlite", **options) as st:
+            yield st
+    return server
 
 
 def start_subprocess(store: Path | str, *extra: str, env: dict[str, str] | None = None,

@@ -6,7 +6,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
-from typing import Any, Iterator
+from typing import Any
 
 import pytest
 import websockets
@@ -14,7 +14,7 @@ from websockets.asyncio.client import connect
 
 from server import Limits, open_store
 from sim.wire import ERROR_CODES, ErrorMessage
-from server_support import ServerThread, run_msg
+from server_support import ServerThread, run_msg, server_fixture
 
 pytestmark = pytest.mark.timeout(120)
 TOKEN = "s3cret-token"
@@ -26,11 +26,7 @@ RESULT_IDS: set[str] = set()
 _good = itertools.count()
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    path = tmp_path_factory.mktemp("bad") / "samples.sqlite"
-    with ServerThread(path, limits=LIMITS, workers=2, token=TOKEN) as st:
-        yield st
+server = server_fixture(limits=LIMITS, workers=2, token=TOKEN)
 
 
 def run(**fields: Any) -> str:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import sqlite3
 from pathlib import Path
-from typing import Iterator
 
 import pytest
 
@@ -13,16 +12,12 @@ import sim
 from server import open_store
 from server.export import samples_frame
 from server.protocol import json_schemas
-from server_support import SMALL, ServerThread, ask, go, run_msg
+from server_support import SMALL, ServerThread, ask, go, run_msg, server_fixture
 
 pytestmark = pytest.mark.timeout(120)
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    path = tmp_path_factory.mktemp("rules") / "samples.sqlite"
-    with ServerThread(path, limits=SMALL, workers=2) as st:
-        yield st
+server = server_fixture(limits=SMALL, workers=2)
 
 
 def test_describe_lists_rule_sets_with_descriptions_and_fingerprints(server: ServerThread):

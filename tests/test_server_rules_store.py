@@ -12,7 +12,7 @@ import sqlite3
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pandas as pd
 import pytest
@@ -20,18 +20,14 @@ import pytest
 import sim
 from server import open_store
 from server.store import _COLUMNS, Sample
-from server_support import ServerThread, ask, run_msg
+from server_support import ServerThread, ask, run_msg, server_fixture
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
 W = [1.0, 0.15, 0.45]
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    path = tmp_path_factory.mktemp("rules") / "samples.sqlite"
-    with ServerThread(path, workers=2) as st:
-        yield st
+server = server_fixture(workers=2)
 
 
 def test_rules_round_trip_run_the_simulator_under_them_and_are_stored(
