@@ -95,18 +95,24 @@ class ExplorationView:
         return float(self.classes[gs].mean()), int(gs.sum())
 
 
+def knn_predict(points: np.ndarray, classes: np.ndarray, probes: np.ndarray) -> np.ndarray:
+    """The class of each probe's nearest point (all False when there are no points)."""
+    if not len(points):
+        return np.zeros(len(probes), dtype=bool)
+    if classes.all() or not classes.any():
+        return np.full(len(probes), bool(classes.all()))
+    _, idx = cKDTree(points).query(probes, k=1)
+    return np.asarray(classes[idx], dtype=bool)
+
+
 def knn_volume(points: np.ndarray, classes: np.ndarray, samples: int = 1000, seed: int = 42
                ) -> float | None:
     """Volume of the success region predicted by 1-nearest-neighbour over ``points``."""
     points = np.asarray(points, dtype=float)
-    classes = np.asarray(classes, dtype=bool)
     if len(points) == 0:
         return None
-    if classes.all() or not classes.any():
-        return float(classes.all())
-    probe = volume_points(points.shape[1], samples, seed)
-    _, idx = cKDTree(points).query(probe, k=1)
-    return float(classes[idx].mean())
+    probes = volume_points(points.shape[1], samples, seed)
+    return float(knn_predict(points, np.asarray(classes, dtype=bool), probes).mean())
 
 
 def parse_description(text: str) -> tuple[str | None, str | None, str | None]:

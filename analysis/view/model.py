@@ -428,6 +428,8 @@ class ViewModel:
         from sembas_client.structs import Halfspace
         from sembas_client.volume import Envelope, volume_points
 
+        from ..boundary import knn_predict
+
         box_lo, box_hi = np.array([0.001, 0.0, 0.0]), np.ones(3)
         unit = volume_points(3, probes, 42)
         pts = box_lo + unit * (box_hi - box_lo)
@@ -441,7 +443,9 @@ class ViewModel:
                 methods.append("halfspaces")
             else:
                 arr = self.arrays(g)
-                inside.append(_knn_predict(arr.points, arr.classes, pts, (box_lo, box_hi)))
+                scale = box_hi - box_lo
+                inside.append(knn_predict((arr.points - box_lo) / scale, arr.classes,
+                                          (pts - box_lo) / scale))
                 methods.append("1-NN")
         return pts, inside, " / ".join(dict.fromkeys(methods))
 
@@ -499,17 +503,6 @@ def _filters(filters: Mapping[str, str] | None) -> dict[str, str]:
     if bad:
         raise BadRequest(f"unknown filter {bad[0]!r}; filters: {', '.join(FILTERS)}")
     return wanted
-
-
-def _knn_predict(points: np.ndarray, classes: np.ndarray, probes: np.ndarray,
-                 box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    if not len(points):
-        return np.zeros(len(probes), dtype=bool)
-    if classes.all() or not classes.any():
-        return np.full(len(probes), bool(classes.all()))
-    lo, hi = box
-    _, idx = cKDTree((points - lo) / (hi - lo)).query((probes - lo) / (hi - lo), k=1)
-    return np.asarray(classes[idx], dtype=bool)
 
 
 def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
