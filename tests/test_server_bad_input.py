@@ -6,7 +6,7 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
-from typing import Any, Iterator
+from typing import Any
 
 import pytest
 import websockets
@@ -14,7 +14,7 @@ from websockets.asyncio.client import connect
 
 from server import Limits, open_store
 from sim.wire import ERROR_CODES, ErrorMessage
-from server_support import ServerThread, run_msg
+from server_support import ServerThread, run_msg, server_fixture
 
 pytestmark = pytest.mark.timeout(120)
 TOKEN = "s3cret-token"
@@ -26,12 +26,7 @@ RESULT_IDS: set[str] = set()
 _good = itertools.count()
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    path = tmp_path_factory.mktemp("bad") / "samples.sqlite"
-    with ServerThread(path, limits=LIMITS, workers=2, token=TOKEN) as st:
-        st.path = path  # type: ignore[attr-defined]
-        yield st
+server = server_fixture(limits=LIMITS, workers=2, token=TOKEN)
 
 
 def run(**fields: Any) -> str:
@@ -199,7 +194,7 @@ def test_duplicate_in_flight_id_is_refused(server: ServerThread) -> None:
 
 def test_zz_nothing_bad_was_logged(server: ServerThread) -> None:
     """Runs last in this module: the log holds exactly the results that were sent."""
-    store = open_store(server.path)  # type: ignore[attr-defined]
+    store = open_store(server.store)
     try:
         logged = [s.request_id for s in store.samples()]
     finally:

@@ -12,36 +12,22 @@ import sqlite3
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any
 
 import pandas as pd
 import pytest
-from websockets.asyncio.client import connect
 
 import sim
 from server import open_store
 from server.store import _COLUMNS, Sample
-from server_support import ServerThread, run_msg
+from server_support import ServerThread, ask, run_msg, server_fixture
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
 W = [1.0, 0.15, 0.45]
 
 
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
-    path = tmp_path_factory.mktemp("rules") / "samples.sqlite"
-    with ServerThread(path, workers=2) as st:
-        st.path = path  # type: ignore[attr-defined]
-        yield st
-
-
-async def ask(url: str, *messages: dict[str, Any]) -> list[dict[str, Any]]:
-    async with connect(url) as ws:
-        out = []
-        for m in messages:
-            await ws.send(json.dumps(m))
-            out.append(json.loads(await asyncio.wait_for(ws.recv(), 60)))
-        return out
+server = server_fixture(workers=2)
 
 
 def test_rules_round_trip_run_the_simulator_under_them_and_are_stored(
@@ -62,7 +48,7 @@ def test_rules_round_trip_run_the_simulator_under_them_and_are_stored(
                                                                  abs=1e-12)
         assert reply["outcome"]["adjustments"] == ref.outcome.adjustments
         assert reply["classifications"] == ref.classifications
-    with open_store(server.path) as store:  # type: ignore[attr-defined]
+    with open_store(server.store) as store:
         rows = {s.request_id: s for s in store.samples()}
     assert (rows["d"].rules, rows["a"].rules, rows["c"].rules) == ("authors", "authors",
                                                                    "corrected")
@@ -85,7 +71,7 @@ def test_same_request_under_other_rules_is_never_served_from_the_cache(
                                          (None, "invalid_message"), (3, "invalid_message")])
 def test_bad_rules_are_a_clear_error_and_lose_nothing(server: ServerThread, value: Any,
                                                       code: str) -> None:
-    with open_store(server.path) as store:  # type: ignore[attr-defined]
+    with open_store(server.store) as store:
         before = store.count()
     bad, good = asyncio.run(ask(server.url, run_msg("bad", W, rules=value),
                                 run_msg("good", [1.0, 0.2, 0.2], no_cache=True)))
@@ -93,7 +79,7 @@ def test_bad_rules_are_a_clear_error_and_lose_nothing(server: ServerThread, valu
     if code == "unknown_rules":
         assert "authors" in bad["message"] and "corrected" in bad["message"]
     assert good["type"] == "result"
-    with open_store(server.path) as store:  # type: ignore[attr-defined]
+    with open_store(server.store) as store:
         assert store.count() == before + 1
 
 
@@ -105,8 +91,8 @@ def test_describe_lists_rule_sets_with_descriptions(server: ServerThread) -> Non
 
 
 def test_serve_schema_lists_rule_sets() -> None:
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--schema"],
-                         capture_output=True, text=True, timeout=120, check=True)
+    out = racebound("serve", "--schema")
+    assert out.returncode == 0, out.stderr
     schema = json.loads(out.stdout)
     assert set(schema["rules"]) == set(sim.RULE_SETS)
     assert schema["client"]["run"]["properties"]["rules"]["default"] == "authors"

@@ -12,7 +12,7 @@ every sample.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -58,6 +58,10 @@ class Group:
     def rules(self) -> str:
         return self.key[4]
 
+    def describe(self) -> dict[str, str]:
+        """Its exploration label and the fields that tell explorations apart (FILTERS)."""
+        return dict(zip(("exploration", *FILTERS), self.key))
+
     def cached(self, what: str, build: Any) -> Any:
         hit = self.cache.get(what)
         if hit is not None and hit[0] == len(self.rows):
@@ -87,7 +91,6 @@ class SampleTable:
     def add(self, batch: Rows) -> int:
         """Append rows (already-seen ids are skipped); returns how many were new."""
         cols = {name: i for i, name in enumerate(batch.columns)}
-        has_rules = "rules" in cols
         c_id, c_metrics, c_exp, c_scen, c_plan = (cols["id"], cols["metrics"],
                                                   cols["exploration"], cols["scenario"],
                                                   cols["planner"])
@@ -100,8 +103,7 @@ class SampleTable:
                 continue
             metrics = row[c_metrics]
             metric = str(metrics[0]) if metrics else "pass"
-            rules = (row[c_rules] if has_rules and c_rules is not None else None
-                     ) or RULES_WHEN_ABSENT
+            rules = (row[c_rules] if c_rules is not None else None) or RULES_WHEN_ABSENT
             key = (row[c_exp] or NO_LABEL, str(row[c_scen]), str(row[c_plan]), metric,
                    str(rules))
             group = self.groups.get(key)
@@ -216,9 +218,8 @@ class ViewModel:
                 continue
             succ = sum(self.table.cls[i] for i in g.rows)
             record = self.records.get(g.name)
-            out.append({"id": key, "exploration": g.name, "scenario": g.scenario,
-                        "planner": g.planner, "metric": g.metric, "rules": g.rules,
-                        "samples": len(g.rows), "successes": int(succ),
+            out.append({"id": key, **g.describe(), "samples": len(g.rows),
+                        "successes": int(succ),
                         "phases": self.phase_counts(g),
                         "volume": record.record.volume if record else None,
                         "done": (record.record.done_reason if record else None)})
@@ -326,9 +327,8 @@ class ViewModel:
         figs["volume"] = figures.running_volume(self.running_volume(group), vol["stated"])
         rec = self.records.get(group.name)
         return {
-            "id": key, "title": title, "exploration": group.name, "scenario": group.scenario,
-            "planner": group.planner, "metric": group.metric, "rules": group.rules,
-            "samples": total, "drawn": int(len(idx)), "successes": int(arr.classes.sum()),
+            "id": key, "title": title, **group.describe(), "samples": total,
+            "drawn": int(len(idx)), "successes": int(arr.classes.sum()),
             "phases": self.phase_counts(group), "volume": vol,
             "boundary_points": 0 if bnd is None else int(len(bnd.points)),
             "boundary_source": ("none" if bnd is None else "estimated from samples"
@@ -374,8 +374,7 @@ class ViewModel:
         groups = [g for g in self.table.groups.values()
                   if all(getattr(g, f) == v for f, v in wanted.items())]
         vols = {g.key: self._best_volume(g) for g in groups}
-        table = [{"exploration": g.name, "scenario": g.scenario, "planner": g.planner,
-                  "metric": g.metric, "rules": g.rules, "samples": len(g.rows),
+        table = [{**g.describe(), "samples": len(g.rows),
                   "volume": vols[g.key][0], "source": vols[g.key][1],
                   "paper": paper.TABLE_II.get((g.scenario, g.metric, g.planner))}
                  for g in sorted(groups, key=lambda g: g.key[1:] + g.key[:1])]
@@ -429,6 +428,8 @@ class ViewModel:
         from sembas_client.structs import Halfspace
         from sembas_client.volume import Envelope, volume_points
 
+        from ..boundary import knn_predict
+
         box_lo, box_hi = np.array([0.001, 0.0, 0.0]), np.ones(3)
         unit = volume_points(3, probes, 42)
         pts = box_lo + unit * (box_hi - box_lo)
@@ -442,7 +443,9 @@ class ViewModel:
                 methods.append("halfspaces")
             else:
                 arr = self.arrays(g)
-                inside.append(_knn_predict(arr.points, arr.classes, pts, (box_lo, box_hi)))
+                scale = box_hi - box_lo
+                inside.append(knn_predict((arr.points - box_lo) / scale, arr.classes,
+                                          (pts - box_lo) / scale))
                 methods.append("1-NN")
         return pts, inside, " / ".join(dict.fromkeys(methods))
 
@@ -502,17 +505,6 @@ def _filters(filters: Mapping[str, str] | None) -> dict[str, str]:
     return wanted
 
 
-def _knn_predict(points: np.ndarray, classes: np.ndarray, probes: np.ndarray,
-                 box: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
-    if not len(points):
-        return np.zeros(len(probes), dtype=bool)
-    if classes.all() or not classes.any():
-        return np.full(len(probes), bool(classes.all()))
-    lo, hi = box
-    _, idx = cKDTree((points - lo) / (hi - lo)).query((probes - lo) / (hi - lo), k=1)
-    return np.asarray(classes[idx], dtype=bool)
-
-
 def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
     be = np.array([p == "BE" for p in arr.phases], dtype=bool)
     succ = np.flatnonzero(be & arr.classes)
@@ -525,7 +517,3 @@ def _estimated_boundary(arr: Arrays) -> figures.BoundarySet | None:
     normals = arr.points[fail[np.asarray(j)]] - arr.points[succ]
     normals /= np.linalg.norm(normals, axis=1, keepdims=True).clip(1e-12)
     return figures.BoundarySet(arr.points[succ], normals, True)
-
-
-def distinct(values: Iterable[str]) -> list[str]:
-    return sorted(set(values))
