@@ -28,7 +28,7 @@ from . import importance as imp
 from .errors import AnalysisError
 from .features import FeatureMatrix, round_features, wide_features
 from .progress import Progress
-from .rundir import RunDir
+from .rundir import RunDir, write_atomic
 
 #: target -> (level, kind, description). "round" targets learn from per-round rows.
 TARGETS: dict[str, tuple[str, str, str]] = {
@@ -318,12 +318,9 @@ def save_explanations(run_dir: str | os.PathLike[str], explanations: Sequence[Ex
                       settings: SurrogateSettings, races: int) -> Path:
     folder = Path(run_dir) / EXPLAIN_DIR
     folder.mkdir(exist_ok=True)
-    path = folder / EXPLAIN_FILE
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps({"settings": asdict(settings), "races": races,
-                               "explanations": [e.to_json() for e in explanations]}))
-    os.replace(tmp, path)
-    return path
+    return write_atomic(folder / EXPLAIN_FILE, json.dumps({
+        "settings": asdict(settings), "races": races,
+        "explanations": [e.to_json() for e in explanations]}))
 
 
 def load_explanations(run_dir: str | os.PathLike[str]
@@ -335,9 +332,3 @@ def load_explanations(run_dir: str | os.PathLike[str]
     data = json.loads(path.read_text())
     return [Explanation.from_json(e) for e in data["explanations"]], {
         "settings": data["settings"], "races": data["races"]}
-
-
-def entropy_values(explanations: Sequence[Explanation], target: str = "action"
-                   ) -> dict[tuple[str, int], float | None]:
-    """(planner, experiment) -> entropy (nats) for one target."""
-    return {(e.planner, e.experiment): e.entropy for e in explanations if e.target == target}

@@ -9,11 +9,7 @@ import asyncio
 import json
 import os
 import signal
-import subprocess
-import sys
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -24,7 +20,8 @@ from websockets.asyncio.client import connect
 from server import StoreError, open_store
 from server.errors import StoreUnavailable
 from server.pg_local import LocalPostgres, free_port, start_local_postgres
-from server_support import log_events, run_msg, start_subprocess
+from server_support import health, log_events, run_msg, start_subprocess
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -55,21 +52,12 @@ def test_serve_on_a_non_utf8_database_exits_with_one_clear_line(
         postgres_server: LocalPostgres) -> None:
     dsn = encoded_database(postgres_server, f"enc_cli_{os.getpid()}", "SQL_ASCII")
     t0 = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
-                          dsn, "--workers", "1"], capture_output=True, text=True, timeout=120)
+    out = racebound("serve", "--port", "0", "--store", dsn, "--workers", "1")
     assert out.returncode == 2, out
     assert time.monotonic() - t0 < 60  # refused at once, not after store_wait_s
     assert "encoding SQL_ASCII" in out.stderr and "Traceback" not in out.stderr
     last = out.stderr.strip().splitlines()[-1]
     assert last.startswith("racebound serve: error: PostgreSQL database")
-
-
-def _health(url: str) -> tuple[int, dict[str, Any]]:
-    try:
-        with urllib.request.urlopen(url, timeout=5) as resp:
-            return resp.status, json.loads(resp.read())
-    except urllib.error.HTTPError as exc:
-        return exc.code, json.loads(exc.read())
 
 
 def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path) -> None:
@@ -85,7 +73,7 @@ def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path)
             if sum(e["event"] == "store_waiting" for e in log_events(log)) >= 2:
                 break
             time.sleep(0.05)
-        status, body = _health(starting["health"])
+        status, body = health(starting["health"])
         assert (status, body["status"], body["waiting_for"]) == (503, "starting", "store")
         waits = [e for e in log_events(log) if e["event"] == "store_waiting"]
         assert len(waits) >= 2 and waits[1]["retry_in_s"] > waits[0]["retry_in_s"]
@@ -96,7 +84,7 @@ def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path)
                 break
             assert proc.poll() is None, log.read_text()[-2000:]
             time.sleep(0.05)
-        assert _health(starting["health"])[0] == 200
+        assert health(starting["health"])[0] == 200
 
         async def run() -> dict[str, Any]:
             async with connect(starting["url"]) as ws:
@@ -121,9 +109,7 @@ def test_server_started_before_postgres_waits_for_it_then_serves(tmp_path: Path)
 def test_a_store_that_never_comes_is_a_clear_error_after_store_wait(tmp_path: Path) -> None:
     dsn = f"postgresql://racebound@127.0.0.1:{free_port()}/postgres"
     t0 = time.monotonic()
-    out = subprocess.run([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
-                          dsn, "--workers", "1", "--store-wait", "2"], capture_output=True,
-                         text=True, timeout=120)
+    out = racebound("serve", "--port", "0", "--store", dsn, "--workers", "1", "--store-wait", "2")
     elapsed = time.monotonic() - t0
     assert out.returncode == 2, out
     assert "still unreachable after 2 s" in out.stderr and "Traceback" not in out.stderr
