@@ -197,8 +197,7 @@ def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
     return row
 
 
-def result_row(task: RaceTask, key: str, result: RaceResult, elapsed_ms: float
-               ) -> dict[str, Any]:
+def result_row(key: str, result: RaceResult, elapsed_ms: float) -> dict[str, Any]:
     """The races-table row of one race run here."""
     return race_row(key, scenario=result.scenario, planner=result.planner,
                     solver=result.solver, cost_structure=result.cost_structure,
@@ -219,7 +218,7 @@ def run_one(task: RaceTask, fingerprints: Fingerprints, features: bool = True) -
     result = run_race(task.scenario, task.planner, task.weights, task.cost_structure,
                       solver=task.solver, rules=task.rules, features=features)
     elapsed = (time.perf_counter() - start) * 1e3
-    out = RaceRow(result_row(task, task.key(fingerprints), result, elapsed))
+    out = RaceRow(result_row(task.key(fingerprints), result, elapsed))
     if features and result.features is not None:
         out.features, out.actions = race_features(result.features)
     return out
@@ -261,12 +260,8 @@ def features_table(rows: Sequence[RaceRow], columns: Sequence[str]) -> pa.Table 
         raise AnalysisError(f"{matrix.shape[1]} features per round, expected {len(columns)}")
     counts = [len(r.features) for r in with_features]  # type: ignore[arg-type]
     rep = lambda field: pa.array(np.repeat([r.row[field] for r in with_features], counts))  # noqa: E731
-    arrays = [rep("key"), pa.array(np.repeat([r.row["scenario"] for r in with_features], counts)
-                                   ).dictionary_encode(),
-              pa.array(np.repeat([r.row["planner"] for r in with_features], counts)
-                       ).dictionary_encode(),
-              pa.array(np.repeat([r.row["rules"] for r in with_features], counts)
-                       ).dictionary_encode(),
+    arrays = [rep("key"), rep("scenario").dictionary_encode(),
+              rep("planner").dictionary_encode(), rep("rules").dictionary_encode(),
               pa.array(np.concatenate([np.arange(1, c + 1, dtype=np.int16) for c in counts])),
               pa.array(actions[:, 0]), pa.array(actions[:, 1])]
     arrays += [pa.array(matrix[:, j]) for j in range(matrix.shape[1])]

@@ -277,7 +277,7 @@ def test_a_result_message_fills_every_column_the_local_path_writes():
                     "adjustments": o.adjustments}}))
     key = task.key(FP)
     row = reply_row(task, key, reply, _describe().solver_for(task), FP)
-    assert row == result_row(task, key, result, 3.0)
+    assert row == result_row(key, result, 3.0)
     message = run_message(task, True)
     assert message["metrics"] == [] and message["features"] is True
     assert "solver" not in message and "exploration" not in message
