@@ -12,7 +12,7 @@ every sample.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping, NamedTuple, Sequence
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -30,37 +30,27 @@ PHASE_ORDER = ("GS", "SS", "BE")
 NO_LABEL = "(no exploration label)"
 
 
+class Key(NamedTuple):
+    """What tells explorations apart: the exploration label and the FILTERS."""
+
+    exploration: str
+    scenario: str
+    planner: str
+    metric: str
+    rules: str
+
+
 @dataclass
 class Group:
     """One exploration's rows (indices into the table) and caches keyed by row count."""
 
-    key: tuple[str, str, str, str, str]
+    key: Key
     rows: list[int] = field(default_factory=list)
     cache: dict[str, tuple[int, Any]] = field(default_factory=dict)
 
-    @property
-    def name(self) -> str:
-        return self.key[0]
-
-    @property
-    def scenario(self) -> str:
-        return self.key[1]
-
-    @property
-    def planner(self) -> str:
-        return self.key[2]
-
-    @property
-    def metric(self) -> str:
-        return self.key[3]
-
-    @property
-    def rules(self) -> str:
-        return self.key[4]
-
     def describe(self) -> dict[str, str]:
         """Its exploration label and the fields that tell explorations apart (FILTERS)."""
-        return dict(zip(("exploration", *FILTERS), self.key))
+        return self.key._asdict()
 
     def cached(self, what: str, build: Any) -> Any:
         hit = self.cache.get(what)
@@ -82,7 +72,7 @@ class SampleTable:
         self.phase: list[str] = []
         self.created: list[float] = []
         self.group_of: list[Group] = []
-        self.groups: dict[tuple[str, str, str, str, str], Group] = {}
+        self.groups: dict[Key, Group] = {}
         self.version = 0
 
     def __len__(self) -> int:
@@ -104,8 +94,8 @@ class SampleTable:
             metrics = row[c_metrics]
             metric = str(metrics[0]) if metrics else "pass"
             rules = (row[c_rules] if c_rules is not None else None) or RULES_WHEN_ABSENT
-            key = (row[c_exp] or NO_LABEL, str(row[c_scen]), str(row[c_plan]), metric,
-                   str(rules))
+            key = Key(row[c_exp] or NO_LABEL, str(row[c_scen]), str(row[c_plan]), metric,
+                      str(rules))
             group = self.groups.get(key)
             if group is None:
                 group = self.groups[key] = Group(key)
@@ -157,12 +147,13 @@ class ViewModel:
         the rule set, scenario, planner and metric that tell them apart."""
         by_name: dict[str, list[Group]] = {}
         for g in self.table.groups.values():
-            by_name.setdefault(g.name, []).append(g)
+            by_name.setdefault(g.key.exploration, []).append(g)
         out = {}
         for name, groups in by_name.items():
             for g in groups:
                 out[name if len(groups) == 1 else
-                    f"{name} [{g.rules}, {g.scenario}, {g.planner}, {g.metric}]"] = g
+                    f"{name} [{g.key.rules}, {g.key.scenario}, {g.key.planner}, "
+                    f"{g.key.metric}]"] = g
         return out
 
     def find(self, exploration: str) -> tuple[str, Group]:
@@ -214,10 +205,10 @@ class ViewModel:
         wanted = _filters(filters)
         out = []
         for key, g in sorted(self.group_keys().items()):
-            if any(getattr(g, f) != v for f, v in wanted.items()):
+            if any(getattr(g.key, f) != v for f, v in wanted.items()):
                 continue
             succ = sum(self.table.cls[i] for i in g.rows)
-            record = self.records.get(g.name)
+            record = self.records.get(g.key.exploration)
             out.append({"id": key, **g.describe(), "samples": len(g.rows),
                         "successes": int(succ),
                         "phases": self.phase_counts(g),
@@ -226,7 +217,7 @@ class ViewModel:
         return out
 
     def filter_options(self) -> dict[str, list[str]]:
-        return {f: sorted({getattr(g, f) for g in self.table.groups.values()})
+        return {f: sorted({getattr(g.key, f) for g in self.table.groups.values()})
                 for f in FILTERS}
 
     def phase_counts(self, group: Group) -> dict[str, tuple[int, int]]:
@@ -247,7 +238,7 @@ class ViewModel:
         """Halfspaces from the exploration's record when the run directory has it; else
         estimated from the samples: boundary-exploration successes, each with the unit
         vector toward its nearest failure as the normal."""
-        rec = self.records.get(group.name)
+        rec = self.records.get(group.key.exploration)
         if rec is not None and len(rec.record.boundary):
             dom = rec.record.domain
             b = np.array([h.b for h in rec.record.boundary], dtype=float)
@@ -263,7 +254,7 @@ class ViewModel:
 
     def volume(self, group: Group) -> dict[str, Any]:
         arr = self.arrays(group)
-        rec = self.records.get(group.name)
+        rec = self.records.get(group.key.exploration)
 
         def build() -> dict[str, Any]:
             gs = np.array([p == "GS" for p in arr.phases], dtype=bool)
@@ -315,8 +306,8 @@ class ViewModel:
         shown = figures.PointSet(arr.points[idx], arr.classes[idx],
                                  [arr.phases[i] for i in idx], [arr.ids[i] for i in idx])
         bnd = self.boundary(group, arr)
-        title = f"{group.name}: {group.scenario}, {group.planner}, {group.metric}, " \
-                f"rules {group.rules}"
+        k = group.key
+        title = f"{k.exploration}: {k.scenario}, {k.planner}, {k.metric}, rules {k.rules}"
         figs: dict[str, Any] = {}
         dims = arr.points.shape[1] if arr.points.ndim == 2 and total else 3
         if dims >= 3:
@@ -325,7 +316,7 @@ class ViewModel:
         figs["phases"] = figures.phase_counts(self.phase_counts(group))
         vol = self.volume(group)
         figs["volume"] = figures.running_volume(self.running_volume(group), vol["stated"])
-        rec = self.records.get(group.name)
+        rec = self.records.get(group.key.exploration)
         return {
             "id": key, "title": title, **group.describe(), "samples": total,
             "drawn": int(len(idx)), "successes": int(arr.classes.sum()),
@@ -372,16 +363,17 @@ class ViewModel:
 
         wanted = _filters(filters)
         groups = [g for g in self.table.groups.values()
-                  if all(getattr(g, f) == v for f, v in wanted.items())]
+                  if all(getattr(g.key, f) == v for f, v in wanted.items())]
         vols = {g.key: self._best_volume(g) for g in groups}
         table = [{**g.describe(), "samples": len(g.rows),
                   "volume": vols[g.key][0], "source": vols[g.key][1],
-                  "paper": paper.TABLE_II.get((g.scenario, g.metric, g.planner))}
+                  "paper": paper.TABLE_II.get((g.key.scenario, g.key.metric, g.key.planner))}
                  for g in sorted(groups, key=lambda g: g.key[1:] + g.key[:1])]
         envelopes, env_figs = [], []
         by_case: dict[tuple[str, str, str], dict[str, Group]] = {}
         for g in groups:
-            by_case.setdefault((g.scenario, g.metric, g.rules), {}).setdefault(g.planner, g)
+            k = g.key
+            by_case.setdefault((k.scenario, k.metric, k.rules), {}).setdefault(k.planner, g)
         for (scen, metric, rules), planners in sorted(by_case.items()):
             if "scalar" not in planners or "vector" not in planners:
                 continue
@@ -399,9 +391,9 @@ class ViewModel:
                 f"{scen}, {metric}, rules {rules}: where each planner succeeds"))
         rules_rows: list[dict[str, Any]] = []
         by_rules: dict[tuple[str, str, str], dict[str, float | None]] = {}
-        for g in groups:
-            by_rules.setdefault((g.scenario, g.planner, g.metric), {})[g.rules] = vols[g.key][0]
-        all_rules = sorted({g.rules for g in groups})
+        for k in vols:
+            by_rules.setdefault((k.scenario, k.planner, k.metric), {})[k.rules] = vols[k][0]
+        all_rules = sorted({k.rules for k in vols})
         for (scen, planner, metric), per in sorted(by_rules.items()):
             rules_rows.append({"scenario": scen, "planner": planner, "metric": metric,
                                "volumes": {r: per.get(r) for r in all_rules}})
@@ -415,7 +407,7 @@ class ViewModel:
                 "by_rules": rules_rows, "figures": figs}
 
     def _best_volume(self, group: Group) -> tuple[float | None, str]:
-        rec = self.records.get(group.name)
+        rec = self.records.get(group.key.exploration)
         if rec is not None:
             return float(rec.record.volume), "SEMBAS estimate (record)"
         v = self.volume(group)
@@ -435,7 +427,7 @@ class ViewModel:
         pts = box_lo + unit * (box_hi - box_lo)
         inside, methods = [], []
         for g in groups:
-            rec = self.records.get(g.name)
+            rec = self.records.get(g.key.exploration)
             if rec is not None and (len(rec.record.boundary) or rec.record.volume in (0.0, 1.0)):
                 hs = [Halfspace(h.b, h.n) for h in rec.record.boundary]
                 env = Envelope.from_halfspaces(hs, 3, empty_is_target=rec.record.volume == 1.0)
