@@ -53,11 +53,6 @@ class FarmServer:
     url: str | None = None
     listening: threading.Event = field(default_factory=threading.Event)
 
-    @property
-    def health_url(self) -> str:
-        assert self.url is not None
-        return health_url(self.url)
-
 
 def _follow(server: FarmServer, stream: IO[bytes]) -> None:
     """Copy the child's structured log to its file; note its URL when it listens."""
@@ -108,8 +103,7 @@ class Farm:
     def __init__(self, servers: int, *, store: str | None = None, postgres: bool = False,
                  base_port: int = 0, workers_per_server: int | None = None,
                  host: str = "127.0.0.1", run_dir: Path | None = None,
-                 token: str | None = None, extra_args: Sequence[str] = (),
-                 startup_timeout_s: float = 180.0, stop_timeout_s: float = 60.0) -> None:
+                 token: str | None = None, startup_timeout_s: float = 180.0, stop_timeout_s: float = 60.0) -> None:
         if servers < 1:
             raise FarmError(f"a farm needs at least one server, not {servers}")
         if postgres and store is not None:
@@ -120,7 +114,7 @@ class Farm:
         self.count, self.store, self.postgres = servers, store, postgres
         self.base_port, self.workers, self.host = base_port, workers_per_server, host
         self.run_dir = run_dir or Path("runs") / f"farm-{time.strftime('%Y%m%d-%H%M%S')}"
-        self.token, self.extra_args = token, tuple(extra_args)
+        self.token = token
         self.startup_timeout_s, self.stop_timeout_s = startup_timeout_s, stop_timeout_s
         self.servers: list[FarmServer] = []
         self._pg: Any = None
@@ -137,7 +131,7 @@ class Farm:
             argv += ["--store", self.store]
         if self.workers is not None:
             argv += ["--workers", str(self.workers)]
-        return argv + list(self.extra_args)
+        return argv
 
     def start(self) -> list[str]:
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -175,7 +169,8 @@ class Farm:
                 if server.url is None:
                     raise FarmError(f"server {server.index} did not start (exit code "
                                      f"{server.process.poll()}); see {server.log_path}")
-            sick = wait_healthy([s.health_url for s in self.servers],
+            # every server has its URL here (the loop above raised otherwise)
+            sick = wait_healthy([health_url(u) for u in self.urls],
                                 max(1.0, deadline - time.monotonic()))
             if sick:
                 raise FarmError(f"not healthy: {', '.join(sick)}")
