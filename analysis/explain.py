@@ -212,12 +212,10 @@ def fit_and_explain(X: np.ndarray, y: np.ndarray, kind: str, *,
                imp.mean_abs_shap(values), imp.row_abs_shap(values), rows, model)
 
 
-def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int,
-                     rules: str | None = None) -> np.ndarray:
+def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int, rules: str
+                     ) -> np.ndarray:
     scen = EXPERIMENTS[experiment]
-    mask = races["planner"].astype(str) == planner
-    if rules is not None:
-        mask &= race_rules(races) == rules
+    mask = (races["planner"].astype(str) == planner) & (race_rules(races) == rules)
     if scen is not None:
         mask &= races["scenario"].astype(str).isin(scen)
     return np.sort(races.loc[mask, "key"].to_numpy().astype(str))  # order-independent fits
