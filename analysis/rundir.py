@@ -69,8 +69,7 @@ class RunDir:
         return data
 
     def write_manifest(self, data: dict[str, Any]) -> None:
-        write_atomic(self.path / MANIFEST,
-                            json.dumps(data, indent=2, sort_keys=True).encode())
+        write_atomic(self.path / MANIFEST, json.dumps(data, indent=2, sort_keys=True))
 
     # locking ------------------------------------------------------------------------
 
@@ -89,20 +88,16 @@ class RunDir:
                     found[int(match.group(1))] = entry
         return dict(sorted(found.items()))
 
-    def clean(self) -> list[Path]:
+    def clean(self) -> None:
         """Delete leftovers of an interrupted write: temporary files and feature parts
-        whose races part never landed. Returns what was removed."""
-        removed = []
+        whose races part never landed."""
         committed = set(self.parts("races"))
         for table in TABLES:
             for entry in (self.path / table).glob("*.tmp"):
                 entry.unlink()
-                removed.append(entry)
         for seq, part in self.parts("features").items():
             if seq not in committed:
                 part.unlink()
-                removed.append(part)
-        return removed
 
     def next_part(self) -> int:
         used = [*self.parts("races"), *self.parts("features")]
