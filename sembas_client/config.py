@@ -157,7 +157,4 @@ class ExplorerConfig:
             # sample, so a resumed exploration keeps the count it started with
             iterations = kwargs.pop("binary_iterations")
             kwargs["binary_samples"] = iterations + 1 if isinstance(iterations, int) else iterations
-        if "global_initial_points" in kwargs:
-            kwargs["global_initial_points"] = tuple(
-                tuple(p) for p in kwargs["global_initial_points"])
         return cls(**kwargs)
