@@ -144,22 +144,19 @@ def view_from_record(record: ExplorationRecord, name: str, *, scenario: str | No
         rules)
 
 
-def view_from_sembas_result(result: SembasResult, name: str, domain: Domain | None = None
-                            ) -> ExplorationView:
-    dims = result.dims or (domain.dims if domain else 3)
-    dom = domain or Domain.default_for(dims)
-    return ExplorationView(name, "sembas-result", dom, np.empty((0, dims)),
+def view_from_sembas_result(result: SembasResult, name: str) -> ExplorationView:
+    dims = result.dims or 3
+    return ExplorationView(name, "sembas-result", Domain.default_for(dims), np.empty((0, dims)),
                            np.empty(0, dtype=bool), (),
                            _stack([h.b for h in result.boundary], dims),
                            _stack([h.n for h in result.boundary], dims), result.volume)
 
 
-def view_from_sample_log(block: SampleLogBlock, name: str, domain: Domain | None = None
-                         ) -> ExplorationView:
+def view_from_sample_log(block: SampleLogBlock, name: str) -> ExplorationView:
     """A sample-log block: requests are in weight units; BE-phase successes stand in for
     boundary points (the log has no surface vectors)."""
     dims = block.requests.shape[1] if block.requests.ndim == 2 and len(block.requests) else 3
-    dom = domain or Domain.default_for(dims)
+    dom = Domain.default_for(dims)
     pts = block.normalised(dom) if len(block.requests) else np.empty((0, dims))
     pts = np.clip(pts, 0.0, 1.0)
     classes = np.array(block.results, dtype=bool)
@@ -243,13 +240,12 @@ def executed_paths(result: sim.RaceResult, config: sim.RaceConfig = sim.DEFAULT_
     return np.vstack(paths[0]), np.vstack(paths[1])
 
 
-def replay(view: ExplorationView, point: np.ndarray, cost_structure: str = "radial"
-           ) -> Replay:
+def replay(view: ExplorationView, point: np.ndarray) -> Replay:
     """Re-simulate the race at normalised ``point`` of a replayable view."""
     if not view.replayable:
         raise InvalidInputError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
     weights = tuple(float(w) for w in view.domain.to_weights(np.asarray(point)))
-    result = sim.run_race(view.scenario, view.planner, weights, cost_structure,  # type: ignore[arg-type]
+    result = sim.run_race(view.scenario, view.planner, weights,  # type: ignore[arg-type]
                           rules=view.rules or "corrected")
     a, d = executed_paths(result)
     return Replay(weights, result, a, d)
