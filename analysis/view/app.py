@@ -16,7 +16,7 @@ from collections import OrderedDict
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Mapping
 
 from sim.wire import METRICS
 
@@ -82,10 +82,8 @@ class Viewer:
     """
 
     def __init__(self, store: str, run_dir: Path | None = None, *, token: str | None = None,
-                 wait_for_store: bool = False,
-                 source_factory: Callable[[str], StoreSource] = open_source) -> None:
+                 wait_for_store: bool = False) -> None:
         self.store_target, self.run_dir, self.token = store, run_dir, token or None
-        self._factory = source_factory
         self.model = ViewModel()
         self.records = RunDirRecords(run_dir)
         self._lock = threading.RLock()
@@ -96,7 +94,7 @@ class Viewer:
         self._replay_lock = threading.Lock()
         self._assets: dict[str, bytes] = {}
         try:
-            self._source = self._factory(store)
+            self._source = open_source(store)
         except StoreUnavailable as exc:
             if not (wait_for_store and "no sample store at" in str(exc)):
                 raise
@@ -118,7 +116,7 @@ class Viewer:
             self._last_refresh = now
             try:
                 if self._source is None:
-                    self._source = self._factory(self.store_target)
+                    self._source = open_source(self.store_target)
                 self.model.table.add(self._source.fetch_new())
                 self.store_error = None
             except StoreUnavailable as exc:
