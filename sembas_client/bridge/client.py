@@ -20,12 +20,10 @@ from ..errors import InvalidInputError
 from ..io import write_json_atomic
 from ..structs import FloatArray
 from .protocol import (
-    Accepted,
     BridgeMode,
     Ended,
     EndReason,
     Event,
-    PhaseChanged,
     RequestReceived,
     SembasProtocol,
 )
@@ -161,8 +159,6 @@ async def _session(reader: asyncio.StreamReader, writer: asyncio.StreamWriter,
                         return Ended(EndReason.CLASSIFIER_ERROR, str(exc))
                     recorder.add(event.point, cls, event.phase)
                     pending.extend(protocol.send_class(cls))
-                elif isinstance(event, (Accepted, PhaseChanged)):
-                    pass
                 await flush()
             try:
                 data = await asyncio.wait_for(reader.read(65536), limits.read_timeout_s)
