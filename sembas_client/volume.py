@@ -64,27 +64,25 @@ class Envelope:
         return np.all(side < 0.0, axis=1)
 
 
-def estimate_volume(envelope: Envelope, samples: int = 1000, seed: int = 42,
-                    domain_volume: float = 1.0) -> float:
-    """Share of seeded uniform points predicted target, times `domain_volume`."""
+def estimate_volume(envelope: Envelope, samples: int = 1000, seed: int = 42) -> float:
+    """Share of seeded uniform points of [0, 1]^N predicted target."""
     pts = volume_points(envelope.dims, samples, seed)
-    return float(np.mean(envelope.predict(pts))) * domain_volume
+    return float(np.mean(envelope.predict(pts)))
 
 
-def union_volume(envelopes: Sequence[Envelope], samples: int = 1000, seed: int = 42,
-                 domain_volume: float = 1.0) -> float:
+def union_volume(envelopes: Sequence[Envelope], samples: int = 1000, seed: int = 42) -> float:
     """Volume predicted target by at least one envelope."""
     pts = _shared_points(envelopes, samples, seed)
     hit = np.any([e.predict(pts) for e in envelopes], axis=0)
-    return float(np.mean(hit)) * domain_volume
+    return float(np.mean(hit))
 
 
-def intersection_volume(envelopes: Sequence[Envelope], samples: int = 1000, seed: int = 42,
-                        domain_volume: float = 1.0) -> float:
+def intersection_volume(envelopes: Sequence[Envelope], samples: int = 1000, seed: int = 42
+                        ) -> float:
     """Volume predicted target by every envelope."""
     pts = _shared_points(envelopes, samples, seed)
     hit = np.all([e.predict(pts) for e in envelopes], axis=0)
-    return float(np.mean(hit)) * domain_volume
+    return float(np.mean(hit))
 
 
 @dataclass(frozen=True)
@@ -97,11 +95,11 @@ class EnvelopeComparison:
     neither: float
 
 
-def compare_envelopes(a: Envelope, b: Envelope, samples: int = 1000, seed: int = 42,
-                      domain_volume: float = 1.0) -> EnvelopeComparison:
+def compare_envelopes(a: Envelope, b: Envelope, samples: int = 1000, seed: int = 42
+                      ) -> EnvelopeComparison:
     pts = _shared_points([a, b], samples, seed)
     in_a, in_b = a.predict(pts), b.predict(pts)
-    share = lambda mask: float(np.mean(mask)) * domain_volume
+    share = lambda mask: float(np.mean(mask))
     return EnvelopeComparison(share(in_a & in_b), share(in_a & ~in_b), share(~in_a & in_b),
                               share(~in_a & ~in_b))
 
