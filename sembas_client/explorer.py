@@ -265,8 +265,7 @@ class Explorer:
         }
 
     @classmethod
-    def from_state(cls, state: Any, adherer_factory: AdhererFactory | None = None
-                   ) -> Explorer:
+    def from_state(cls, state: Any) -> Explorer:
         """Rebuild an explorer by deterministically replaying the recorded samples.
         Raises StateError if the state is malformed or the replay diverges (a
         recorded sample is never re-requested, or at a different point)."""
@@ -281,7 +280,7 @@ class Explorer:
                         for i, p, c, *failed in state["samples"]}
         except (KeyError, TypeError, ValueError) as exc:
             raise StateError(f"malformed explorer state: {exc}") from exc
-        explorer = cls(config, domain, adherer_factory)
+        explorer = cls(config, domain)
         explorer._replay(recorded)
         return explorer
 

@@ -290,16 +290,15 @@ class ViewModel:
                                                       arr.points.min(axis=0) + 1e-9)
         return np.zeros(dims), np.ones(dims)
 
-    def exploration(self, exploration: str, highlight: str | None = None,
-                    max_drawn: int = MAX_DRAWN) -> dict[str, Any]:
+    def exploration(self, exploration: str, highlight: str | None = None) -> dict[str, Any]:
         """The page's view of one exploration: figures, counts and estimates."""
         key, group = self.find(exploration)
         arr = self.arrays(group)
         total = len(arr.ids)
         drawn = np.ones(total, dtype=bool)
-        if total > max_drawn:
+        if total > MAX_DRAWN:
             # A stable subset: a sample once drawn stays drawn until the cap tightens.
-            drawn = arr.draw_key < max_drawn / total
+            drawn = arr.draw_key < MAX_DRAWN / total
         if highlight and highlight in self.table.index:
             drawn[[i for i, s in enumerate(arr.ids) if s == highlight]] = True
         idx = np.flatnonzero(drawn)
