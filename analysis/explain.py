@@ -29,6 +29,7 @@ from .errors import AnalysisError
 from .features import FeatureMatrix, round_features, wide_features
 from .progress import Progress
 from .rundir import RunDir, write_atomic
+from .tables import race_rules, rule_sets_in
 
 #: target -> (level, kind, description). "round" targets learn from per-round rows.
 TARGETS: dict[str, tuple[str, str, str]] = {
@@ -232,13 +233,6 @@ def race_level_matrix(wide: FeatureMatrix, races: pd.DataFrame, keys: np.ndarray
     return X, (*theta_cols, *wide.names), sub
 
 
-def race_rules(races: pd.DataFrame) -> pd.Series:
-    """Each race's rule set (``corrected`` for runs made before rule sets existed)."""
-    if "rules" in races.columns:
-        return races["rules"].astype(str)
-    return pd.Series(["corrected"] * len(races), index=races.index)
-
-
 def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | None = None,
                 targets: Sequence[str] = tuple(TARGETS),
                 settings: SurrogateSettings = SurrogateSettings(),
@@ -260,9 +254,8 @@ def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | No
     per_round = round_features(run)
     wide = wide_features(run) if any(TARGETS[t][0] == "race" for t in targets) else None
     out: list[Explanation] = []
-    rule_sets = sorted(set(race_rules(races)), key=lambda r: (r != "authors", r))
-    jobs = [(rules, planner, target, experiment) for rules in rule_sets for planner in planners
-            for target in targets
+    jobs = [(rules, planner, target, experiment) for rules in rule_sets_in(races)
+            for planner in planners for target in targets
             for experiment in ((1, 2) if TARGETS[target][0] == "round" else (2,))]
     bar = Progress(len(jobs), "race-level surrogates", enabled=progress)
     try:

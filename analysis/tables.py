@@ -65,7 +65,7 @@ def fmt(value: Any, digits: int = 2) -> str:
     return f"{float(value):.{digits}f}"
 
 
-def _rules_of(races: pd.DataFrame) -> pd.Series:
+def race_rules(races: pd.DataFrame) -> pd.Series:
     """The rule set of every row (tables written before rule sets: ``corrected``)."""
     if "rules" in races.columns:
         return races["rules"].astype(str)
@@ -76,7 +76,7 @@ def rule_sets_in(frame: pd.DataFrame) -> list[str]:
     """Rule sets present, in catalogue order (authors first), then any others."""
     import sim
 
-    present = set(_rules_of(frame))
+    present = set(race_rules(frame))
     return [r for r in sim.RULE_SETS if r in present] + sorted(present - set(sim.RULE_SETS))
 
 
@@ -98,7 +98,7 @@ def table_one_values(races: pd.DataFrame) -> dict[str, dict[tuple[str, str], flo
     """
     out: dict[str, dict[tuple[str, str], float]] = {}
     cost_cols = [c for c in races.columns if c.startswith("realised_")]
-    frame = races.assign(_rules=_rules_of(races))
+    frame = races.assign(_rules=race_rules(races))
     for (planner, rules), group in frame.groupby(["planner", "_rules"], sort=False,
                                                   observed=True):
         key = (str(planner), str(rules))
