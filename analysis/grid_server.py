@@ -58,13 +58,6 @@ class GridServerError(AnalysisError):
 # ------------------------------------------------------------------ pure helpers
 
 
-def store_file(store: str) -> str | None:
-    """The SQLite file a store argument names, or None for a server DSN."""
-    if store.startswith("sqlite:///"):
-        return store[len("sqlite:///"):].partition("?")[0]
-    return None if "://" in store else store
-
-
 @dataclass(frozen=True)
 class ServerInfo:
     """What a server's ``describe`` answer says that the grid needs."""
@@ -225,7 +218,15 @@ class ServerRunner:
     def check_store(self) -> None:
         """Refuse a store path that does not exist (the servers create theirs at start,
         so a missing file is a typo, and opening it would create an empty log)."""
-        path = None if self.store is None else store_file(self.store)
+        from server.errors import StoreError
+        from server.store_url import parse_store_url
+
+        if self.store is None:
+            return
+        try:
+            path = parse_store_url(self.store).path
+        except StoreError as exc:
+            raise GridServerError(f"--store {self.store}: {exc}") from None
         if path is not None and not os.path.exists(path):
             raise GridServerError(f"--store {self.store}: no such sample store (give the one "
                                   "the servers log to)")
