@@ -29,7 +29,7 @@ from .errors import AnalysisError
 from .features import FeatureMatrix, round_features, wide_features
 from .progress import Progress
 from .rundir import RunDir, write_atomic
-from .tables import race_rules, rule_sets_in
+from .tables import race_rules, rule_set_order
 
 #: target -> (level, kind, description). "round" targets learn from per-round rows.
 TARGETS: dict[str, tuple[str, str, str]] = {
@@ -254,7 +254,7 @@ def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | No
     per_round = round_features(run)
     wide = wide_features(run) if any(TARGETS[t][0] == "race" for t in targets) else None
     out: list[Explanation] = []
-    jobs = [(rules, planner, target, experiment) for rules in rule_sets_in(races)
+    jobs = [(rules, planner, target, experiment) for rules in rule_set_order(race_rules(races))
             for planner in planners for target in targets
             for experiment in ((1, 2) if TARGETS[target][0] == "round" else (2,))]
     bar = Progress(len(jobs), "race-level surrogates", enabled=progress)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import html
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 import pandas as pd
 
@@ -72,11 +72,12 @@ def race_rules(races: pd.DataFrame) -> pd.Series:
     return pd.Series("corrected", index=races.index)
 
 
-def rule_sets_in(frame: pd.DataFrame) -> list[str]:
-    """Rule sets present, in catalogue order (authors first), then any others."""
+def rule_set_order(names: Iterable[str]) -> list[str]:
+    """The distinct rule sets among ``names``, in catalogue order (authors first), then
+    any others."""
     import sim
 
-    present = set(race_rules(frame))
+    present = set(names)
     return [r for r in sim.RULE_SETS if r in present] + sorted(present - set(sim.RULE_SETS))
 
 
@@ -126,7 +127,7 @@ def table_one(races: pd.DataFrame) -> Table:
     figure beside each rule set's (authors first)."""
     values = table_one_values(races)
     planners = list(dict.fromkeys(races["planner"].astype(str)))
-    rule_sets = rule_sets_in(races)
+    rule_sets = rule_set_order(race_rules(races))
     columns = ["metric"]
     for p in planners:
         columns += [f"{p} paper", *(f"{p} {r}" for r in rule_sets)]

@@ -9,7 +9,7 @@ import sim
 
 from .. import paper
 from ..boundary import ExplorationView
-from ..tables import Table, fmt
+from ..tables import Table, fmt, rule_set_order
 
 
 #: Column label of explorations whose rule set is unknown (imported from elsewhere).
@@ -38,8 +38,7 @@ def table_two(views: Sequence[ExplorationView],
     if not known:
         return []
     truncated = [v.name for v in known if v.extra.get("done_reason") == "sample_budget"]
-    order = [r for r in sim.RULE_SETS if any(v.rules == r for v in known)]
-    order += sorted({v.rules for v in known if v.rules and v.rules not in sim.RULE_SETS})
+    order = rule_set_order(v.rules for v in known if v.rules)
     if any(v.rules is None for v in known):
         order.append(IMPORTED)
     ours: dict[tuple[str, str, str], dict[str, float | None]] = {}

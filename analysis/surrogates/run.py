@@ -17,7 +17,7 @@ from ..errors import AnalysisError
 from ..explain import EXPERIMENTS, EXPLAIN_DIR
 from ..progress import Progress
 from ..rundir import RunDir, write_atomic
-from ..tables import race_rules, rule_sets_in
+from ..tables import race_rules, rule_set_order
 from .base import FitCache, PipelineResult, RoundData, SelectionProtocol, SurrogatePipeline
 
 RESULTS_FILE = "surrogates.json"
@@ -40,7 +40,7 @@ def round_data(run_dir: str | os.PathLike[str], progress: bool = False) -> list[
     objectives = tuple(run.manifest().get("objectives", ("Prog", "Bound", "Prox")))
     rules = race_rules(races)
     out = []
-    for rule_set in rule_sets_in(races):
+    for rule_set in rule_set_order(rules):
         for planner in dict.fromkeys(races["planner"].astype(str)):
             for experiment, scenarios in EXPERIMENTS.items():
                 mask = (rules == rule_set) & (races["planner"].astype(str) == planner)
