@@ -56,8 +56,8 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
              "shown for comparison only.")
     races = None
     for run in inputs.run_dirs:
-        got, _ = grid_sections(rep, run, explain=explain, settings=settings,
-                                protocol=protocol, log=say)
+        got = grid_sections(rep, run, explain=explain, settings=settings, protocol=protocol,
+                            log=say)
         races = got if got is not None else races
     from ..volume_check import load_checks
 

@@ -15,7 +15,7 @@ from ..errors import AnalysisError
 from ..explain import SurrogateSettings
 from ..progress import Progress
 from ..rundir import RunDir
-from ..surrogates import PipelineResult, SelectionProtocol
+from ..surrogates import SelectionProtocol
 from ..tables import Table, fmt, table_one
 from .document import Report
 from .explaining import action_explanations, race_explanations
@@ -24,18 +24,19 @@ from .volumes import table_two
 
 def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
                    protocol: SelectionProtocol, log: Callable[[str], None]
-                   ) -> tuple[pd.DataFrame | None, list[PipelineResult]]:
+                   ) -> pd.DataFrame | None:
+    """The grid's sections; returns its races table (None without a grid)."""
     from .. import figures
 
     if not run.has("races"):
-        return None, []
+        return None
     races = run.read("races")
     rep.heading(f"Grid search: {run.path}")
     rep.table(table_one(races))
-    results = action_sections(rep, run, races, explain=explain, protocol=protocol, log=log)
+    action_sections(rep, run, races, explain=explain, protocol=protocol, log=log)
     exps = race_explanations(run, races, explain=explain, settings=settings, log=log)
     if not exps:
-        return races, results
+        return races
     rep.heading("Explanations of race outcomes (SHAP on surrogate models)")
     rows = []
     for e in exps:
@@ -68,12 +69,11 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
             rep.figure(f"importance by round, target {target}", figures.by_round(group))
     bar.update()
     bar.close()
-    return races, results
+    return races
 
 
 def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: bool,
-                     protocol: SelectionProtocol, log: Callable[[str], None]
-                     ) -> list[PipelineResult]:
+                     protocol: SelectionProtocol, log: Callable[[str], None]) -> None:
     """The attacker's action explained by every surrogate pipeline, per rule set, planner
     and experiment: entropy beside each surrogate's validated accuracy."""
     from .. import figures
@@ -81,7 +81,7 @@ def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: b
 
     results = action_explanations(run, races, explain=explain, protocol=protocol, log=log)
     if not results:
-        return []
+        return
     rep.heading("Explanations of the attacker's action: three surrogate pipelines")
     rep.text("Each pipeline explains the attacker's chosen action per round. as-published "
              "is the authors' pipeline (AUTHORS_RULES.md section 5): the authors' feature "
@@ -139,7 +139,6 @@ def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: b
                    figures.by_round(group))
     bar.update()
     bar.close()
-    return results
 
 
 def _overlay(view: ExplorationView, races: pd.DataFrame | None
