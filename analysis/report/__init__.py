@@ -59,11 +59,12 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
         got = grid_sections(rep, run, explain=explain, settings=settings, protocol=protocol,
                             log=say)
         races = got if got is not None else races
+    from ..campaign import checks_path
     from ..volume_check import load_checks
 
     checks: dict[tuple[str, str, str, str], Any] = {}
     for run in inputs.run_dirs:
-        checks.update(load_checks(run.path / CAMPAIGN_DIR / "checks" / "volume.json"))
+        checks.update(load_checks(checks_path(run.path)))
     exploration_sections(rep, inputs.views, races, edge_cases, say, checks)
     sample_stores = [str(p) for p in stores] + [
         str(run.path / CAMPAIGN_DIR / "explorations" / "samples.sqlite")
