@@ -5,7 +5,7 @@ from __future__ import annotations
 import html
 import math
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Iterable, Sequence
 
 import pandas as pd
 
@@ -65,18 +65,19 @@ def fmt(value: Any, digits: int = 2) -> str:
     return f"{float(value):.{digits}f}"
 
 
-def _rules_of(races: pd.DataFrame) -> pd.Series:
+def race_rules(races: pd.DataFrame) -> pd.Series:
     """The rule set of every row (tables written before rule sets: ``corrected``)."""
     if "rules" in races.columns:
         return races["rules"].astype(str)
     return pd.Series("corrected", index=races.index)
 
 
-def rule_sets_in(frame: pd.DataFrame) -> list[str]:
-    """Rule sets present, in catalogue order (authors first), then any others."""
+def rule_set_order(names: Iterable[str]) -> list[str]:
+    """The distinct rule sets among ``names``, in catalogue order (authors first), then
+    any others."""
     import sim
 
-    present = set(_rules_of(frame))
+    present = set(names)
     return [r for r in sim.RULE_SETS if r in present] + sorted(present - set(sim.RULE_SETS))
 
 
@@ -98,7 +99,7 @@ def table_one_values(races: pd.DataFrame) -> dict[str, dict[tuple[str, str], flo
     """
     out: dict[str, dict[tuple[str, str], float]] = {}
     cost_cols = [c for c in races.columns if c.startswith("realised_")]
-    frame = races.assign(_rules=_rules_of(races))
+    frame = races.assign(_rules=race_rules(races))
     for (planner, rules), group in frame.groupby(["planner", "_rules"], sort=False,
                                                   observed=True):
         key = (str(planner), str(rules))
@@ -126,7 +127,7 @@ def table_one(races: pd.DataFrame) -> Table:
     figure beside each rule set's (authors first)."""
     values = table_one_values(races)
     planners = list(dict.fromkeys(races["planner"].astype(str)))
-    rule_sets = rule_sets_in(races)
+    rule_sets = rule_set_order(race_rules(races))
     columns = ["metric"]
     for p in planners:
         columns += [f"{p} paper", *(f"{p} {r}" for r in rule_sets)]
