@@ -29,6 +29,7 @@ from .errors import AnalysisError
 from .features import FeatureMatrix, round_features, wide_features
 from .progress import Progress
 from .rundir import RunDir, write_atomic
+from .tables import race_rules, rule_set_order
 
 #: target -> (level, kind, description). "round" targets learn from per-round rows.
 TARGETS: dict[str, tuple[str, str, str]] = {
@@ -212,12 +213,10 @@ def fit_and_explain(X: np.ndarray, y: np.ndarray, kind: str, *,
                imp.mean_abs_shap(values), imp.row_abs_shap(values), rows, model)
 
 
-def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int,
-                     rules: str | None = None) -> np.ndarray:
+def _experiment_keys(races: pd.DataFrame, planner: str, experiment: int, rules: str
+                     ) -> np.ndarray:
     scen = EXPERIMENTS[experiment]
-    mask = races["planner"].astype(str) == planner
-    if rules is not None:
-        mask &= race_rules(races) == rules
+    mask = (races["planner"].astype(str) == planner) & (race_rules(races) == rules)
     if scen is not None:
         mask &= races["scenario"].astype(str).isin(scen)
     return np.sort(races.loc[mask, "key"].to_numpy().astype(str))  # order-independent fits
@@ -232,13 +231,6 @@ def race_level_matrix(wide: FeatureMatrix, races: pd.DataFrame, keys: np.ndarray
     theta_cols = sorted(c for c in races.columns if c.startswith("theta"))
     X = np.hstack([sub[theta_cols].to_numpy(np.float32), wide.X[pick]])
     return X, (*theta_cols, *wide.names), sub
-
-
-def race_rules(races: pd.DataFrame) -> pd.Series:
-    """Each race's rule set (``corrected`` for runs made before rule sets existed)."""
-    if "rules" in races.columns:
-        return races["rules"].astype(str)
-    return pd.Series(["corrected"] * len(races), index=races.index)
 
 
 def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | None = None,
@@ -262,9 +254,8 @@ def explain_run(run_dir: str | os.PathLike[str], *, planners: Sequence[str] | No
     per_round = round_features(run)
     wide = wide_features(run) if any(TARGETS[t][0] == "race" for t in targets) else None
     out: list[Explanation] = []
-    rule_sets = sorted(set(race_rules(races)), key=lambda r: (r != "authors", r))
-    jobs = [(rules, planner, target, experiment) for rules in rule_sets for planner in planners
-            for target in targets
+    jobs = [(rules, planner, target, experiment) for rules in rule_set_order(race_rules(races))
+            for planner in planners for target in targets
             for experiment in ((1, 2) if TARGETS[target][0] == "round" else (2,))]
     bar = Progress(len(jobs), "race-level surrogates", enabled=progress)
     try:
