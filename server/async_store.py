@@ -13,7 +13,7 @@ from typing import Any, Callable, Sequence
 
 from .errors import StoreError, StoreUnavailable
 from .logs import log_task_failure
-from .store import _SELECTED, Sample, SampleStore, SQLiteStore, SQLStore
+from .store import Sample, SampleStore, SQLiteStore, SQLStore
 
 #: Samples committed on the loop between two WAL checkpoints on the store thread (a
 #: commit of one sample appends ~5 pages: about SQLite's own 1000-page default).
@@ -178,8 +178,7 @@ class _LoopConnection(SQLStore):
     def __init__(self, conn: sqlite3.Connection, url: str, writable: bool) -> None:
         self._conn, self.url, self.writable = conn, url, writable
         self._lock = threading.Lock()
-        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
-        self._insert = SQLiteStore.insert_statement()
+        self._insert = self.insert_statement()
 
     def record(self, samples: Sequence[Sample]) -> None:
         conn = self._conn

@@ -248,6 +248,8 @@ class SQLStore(SampleStore):
 
     placeholder = "?"
     types = {"DOUBLE": "DOUBLE PRECISION", "BOOL": "INTEGER", "BLOB": "BLOB"}
+    #: Columns of every SELECT but the features blob (which may come from a join).
+    _select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
 
     def __init__(self, conn: Any, url: str) -> None:
         self._conn, self.url = conn, url
@@ -257,7 +259,6 @@ class SQLStore(SampleStore):
             self._create_schema(cur)
             self._conn.commit()
         self._insert = self.insert_statement()
-        self._select = ", ".join(f"s.{n}" for n in _SELECTED[:-1])
 
     @classmethod
     def insert_statement(cls) -> str:

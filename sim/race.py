@@ -105,7 +105,8 @@ class RaceResult:
         feats = data.get("features")
         # records written before rule sets existed followed today's "corrected" model
         return cls(data["scenario"], data["planner"], data["solver"], tuple(data["weights"]),
-                   data["cost_structure"], data["fingerprint"], Outcome.from_wire(data["outcome"]), rounds,
+                   data["cost_structure"], data["fingerprint"],
+                   Outcome.from_wire(data["outcome"]), rounds,
                    data["steps_run"], data["stopped_early"], tuple(data["decided"]),
                    FeatureRecord.from_dict(feats) if feats else None,
                    data.get("rules", "corrected"))
