@@ -266,7 +266,7 @@ def parse_reply(frame: str | bytes) -> ServerMessage:
 
 def encode(message: Message) -> str:
     """A message as one compact JSON text frame."""
-    return message.model_dump_json(by_alias=True, exclude_none=False)
+    return message.model_dump_json(by_alias=True)
 
 
 # --- codes -----------------------------------------------------------------------
