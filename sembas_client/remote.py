@@ -18,11 +18,16 @@ from typing import Any
 
 from sim.wire import METRICS, ResultMessage
 
-from .errors import DriverError
+from .errors import DriverError, InvalidInputError
 from .explorer import Explorer, ExplorerStatus
 from .pipeline import Job, ServerReport, drive
 from .record import ExplorationRecord
 from .structs import Request
+
+
+def _check_metric(metric: str) -> None:
+    if metric not in METRICS:
+        raise InvalidInputError(f"metric must be one of {', '.join(METRICS)}, got {metric!r}")
 
 
 @dataclass
@@ -40,11 +45,10 @@ class RemoteExploration:
     per_server: dict[str, int] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if self.metric not in METRICS:
-            raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {self.metric!r}")
+        _check_metric(self.metric)
         for key in ("type", "id", "weights", "exploration", "phase"):
             if key in self.request:
-                raise ValueError(f"request fields may not set {key!r}; the driver does")
+                raise InvalidInputError(f"request fields may not set {key!r}; the driver does")
 
     def job(self, req: Request) -> Job:
         weights = [float(w) for w in self.explorer.domain.to_weights(req.point)]
@@ -80,7 +84,7 @@ class ExplorationQueue:
                  on_progress: Callable[[Progress], None] | None = None) -> None:
         names = [e.name for e in explorations]
         if len(set(names)) != len(names):
-            raise ValueError("exploration names must be unique")
+            raise InvalidInputError("exploration names must be unique")
         self.explorations = list(explorations)
         self.budget, self.on_progress = samples_budget, on_progress
         self.issued = self.told = self.outstanding = 0
@@ -188,8 +192,7 @@ class RemoteClassifier:
 
     def __init__(self, urls: Sequence[str], request: Mapping[str, Any], metric: str,
                  domain: Any, *, token: str | None = None, **limits: Any) -> None:
-        if metric not in METRICS:
-            raise ValueError(f"metric must be one of {', '.join(METRICS)}, got {metric!r}")
+        _check_metric(metric)
         self.urls, self.request, self.metric, self.domain = list(urls), dict(request), metric, domain
         self.exploration: str | None = None
         self.phase: str | None = None

@@ -214,3 +214,19 @@ def test_failed_samples_count_outside_the_target_mode_and_are_recorded():
         (s.id, s.failed) for s in ex.explorer.samples]
     with pytest.raises(InvalidClassError):
         Explorer(ex.explorer.config).tell(0, True, failed=True)
+
+
+def test_bad_exploration_arguments_are_the_explorers_input_errors() -> None:
+    from sembas_client.errors import InvalidInputError
+    from sembas_client.remote import RemoteClassifier
+
+    ex = exploration(1, 3)
+    with pytest.raises(InvalidInputError, match="metric must be one of pass, bounds, "
+                                                "collision, got 'speed'"):
+        RemoteExploration("x", ex.explorer, {}, "speed")
+    with pytest.raises(InvalidInputError, match="may not set 'weights'"):
+        RemoteExploration("x", ex.explorer, {"weights": [1.0]}, "pass")
+    with pytest.raises(InvalidInputError, match="names must be unique"):
+        ExplorationQueue([ex, exploration(1, 3)])
+    with pytest.raises(InvalidInputError, match="got 'speed'"):
+        RemoteClassifier(["ws://127.0.0.1:1/v1"], {}, "speed", None)
