@@ -21,10 +21,13 @@ from typing import Any
 from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 from sembas_client.domain import Domain
 from sembas_client.explorer import Explorer
+from sembas_client.errors import DriverError
 from sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
                               save_state)
 from sembas_client.record import ExplorationRecord
+from sembas_client.pipeline import Connector, describe
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
+from sim.wire import DescribeReply
 
 from .errors import AnalysisError, RunDirError
 from .progress import Progress as ProgressLine
@@ -136,15 +139,29 @@ def load_or_new_explorer(out_dir: Path, spec: ExplorationSpec) -> Explorer:
     return Explorer(spec.config, spec.domain)
 
 
+@dataclass(frozen=True)
+class Servers:
+    """Where explorations run: server URLs and how to reach them (``connect`` None:
+    by websocket)."""
+
+    urls: list[str]
+    connect: Connector | None = None
+
+
 @contextlib.asynccontextmanager
-async def server_urls(urls: Sequence[str], store: Path, workers: int | None,
-                      token: str | None = None) -> AsyncIterator[list[str]]:
-    """The given server URLs, or one embedded server (real websocket on loopback)."""
+async def servers(urls: Sequence[str], store: Path, workers: int | None,
+                  token: str | None = None) -> AsyncIterator[Servers]:
+    """The given server URLs, or one embedded server. The embedded server listens on
+    loopback like any server, and its explorers reach it in-process
+    (``RaceServer.connect_local``): the same frames, admission, store and log without
+    the socket, whose TCP sends, framing and extra trips round the event loop cost
+    about a fifth of the main process's CPU per sample (``bench/explore.py``)."""
     if urls:
-        yield list(urls)
+        yield Servers(list(urls))
         return
     from server import logs
     from server.app import running_server
+    from server.errors import ServerError
 
     # The embedded server's structured log goes beside its store, not onto the terminal.
     with open(store.with_name("server.log"), "a", encoding="utf-8") as log_file:
@@ -152,7 +169,14 @@ async def server_urls(urls: Sequence[str], store: Path, workers: int | None,
         try:
             async with running_server(store=str(store), workers=workers, host="127.0.0.1",
                                       port=0, token=token) as srv:
-                yield [srv.url]
+                async def connect(url: str) -> tuple[Any, DescribeReply]:
+                    try:
+                        end = srv.connect_local()
+                    except ServerError as exc:
+                        raise DriverError(f"server {url}: {exc}") from None
+                    return end, await describe(end, url)
+
+                yield Servers([srv.url], connect)
         finally:
             logs.logger.removeHandler(handler)
 
@@ -189,11 +213,12 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
             last = time.monotonic()
             save_all()
 
-    async with server_urls(urls, out_dir / "samples.sqlite", workers, token) as urls_now:
-        live.extend(urls_now)
+    async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
+        live.extend(found.urls)
         try:
             result = await explore_remote(remote, live, token=token, window=window,
-                                          samples_budget=samples_budget, on_progress=progress)
+                                          samples_budget=samples_budget, on_progress=progress,
+                                          connect=found.connect)
         finally:  # whatever happened, keep what was learned
             save_all()
     return result, {s.name: files_of(out_dir, s.name) for s in specs}

@@ -180,8 +180,17 @@ async def _async_costs(tmp: Path, sample: Any, key: str) -> dict[str, float]:
             async def round_trip() -> None:
                 await ws.send(text)
                 await ws.recv()
-            costs["websocket: request + result frames (both ends)"] = await timed(
+            costs["(a loopback websocket round trip instead, for scale)"] = await timed(
                 round_trip, 2000)
+    from server.local import pair
+
+    client, end = pair()
+
+    async def local_round_trip() -> None:
+        await client.send(text)
+        await end.send(await end.recv())
+        await client.recv()
+    costs["in-process transport: request + result frames"] = await timed(local_round_trip, 2000)
     return costs
 
 
@@ -271,22 +280,29 @@ def _race(job: tuple[str, str, tuple[float, ...], str]) -> bool:
                         stop_when_decided=[metric]).classifications[metric]
 
 
-def bare_races_s(jobs: Sequence[tuple[str, str, tuple[float, ...], str]], processes: int,
-                 repeats: int) -> tuple[float, float]:
-    """Medians of the wall time and of the CPU seconds of running ``jobs`` in
-    ``processes`` warmed-up plain processes."""
-    ctx = multiprocessing.get_context("fork")
-    times, cpus = [], []
-    with ctx.Pool(processes, initializer=_warm) as pool:
-        pool.map(_race, jobs[:processes * 4], chunksize=1)  # every process warm
-        for _ in range(repeats):
-            with TreeCPU() as cpu:
-                before = cpu.seconds()
-                t0 = time.perf_counter()
-                pool.map(_race, jobs, chunksize=max(1, len(jobs) // (processes * 16)))
-                times.append(time.perf_counter() - t0)
-            cpus.append(cpu.seconds() - before)
-    return statistics.median(times), statistics.median(cpus)
+class BarePool:
+    """``processes`` warmed-up plain processes that run the bare races of a job list."""
+
+    def __init__(self, processes: int) -> None:
+        self.processes = processes
+        self._pool = multiprocessing.get_context("fork").Pool(processes, initializer=_warm)
+
+    def __enter__(self) -> "BarePool":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._pool.terminate()
+        self._pool.join()
+
+    def run(self, jobs: Sequence[tuple[str, str, tuple[float, ...], str]]) -> tuple[float, float]:
+        """Wall time and CPU seconds (all processes) of racing ``jobs`` once."""
+        self._pool.map(_race, jobs[:self.processes * 4], chunksize=1)  # every process warm
+        with TreeCPU() as cpu:
+            before = cpu.seconds()
+            t0 = time.perf_counter()
+            self._pool.map(_race, jobs, chunksize=max(1, len(jobs) // (self.processes * 16)))
+            wall = time.perf_counter() - t0
+        return wall, cpu.seconds() - before
 
 
 def jobs_of(record: Any, spec: Any) -> list[tuple[str, str, tuple[float, ...], str]]:
@@ -332,28 +348,39 @@ def timed_exploration(specs: Sequence[Any], workers: int
 
 
 def bench_case(label: str, specs: Sequence[Any], workers: int, repeats: int) -> dict[str, Any]:
-    walls, cpus, mains, per_sample = [], [], [], 0
-    records: dict[str, Any] = {}
-    for _ in range(repeats):
-        wall, cpu, records, per_sample, main = timed_exploration(specs, workers)
-        walls.append(wall)
-        cpus.append(cpu)
-        mains.append(main)
-    jobs = [j for s in specs for j in jobs_of(records[s.name], s)]
-    bare, bare_cpu = bare_races_s(jobs, workers, repeats)
-    wall, cpu = statistics.median(walls), statistics.median(cpus)
-    return {"label": label, "samples": len(jobs), "wall": wall, "bare": bare,
-            "ratio": wall / bare, "cpu": cpu, "bare_cpu": bare_cpu,
-            "cpu_ratio": cpu / bare_cpu, "bytes": per_sample,
+    """``repeats`` pairs, each an exploration run then the bare races of its samples, so
+    a machine whose speed drifts (a shared host) shifts both sides of a ratio alike: the
+    ratios are the medians of the pairs' ratios, with their range."""
+    walls, cpus, mains, bare_walls, bare_cpus = [], [], [], [], []
+    per_sample, jobs = 0, []
+    with BarePool(workers) as bare:
+        for _ in range(repeats):
+            wall, cpu, records, per_sample, main = timed_exploration(specs, workers)
+            jobs = [j for s in specs for j in jobs_of(records[s.name], s)]
+            bare_wall, bare_cpu = bare.run(jobs)
+            walls.append(wall)
+            cpus.append(cpu)
+            mains.append(main)
+            bare_walls.append(bare_wall)
+            bare_cpus.append(bare_cpu)
+    ratios = [w / b for w, b in zip(walls, bare_walls)]
+    cpu_ratios = [c / b for c, b in zip(cpus, bare_cpus)]
+    return {"label": label, "samples": len(jobs), "wall": statistics.median(walls),
+            "bare": statistics.median(bare_walls), "ratio": statistics.median(ratios),
+            "ratio_range": (min(ratios), max(ratios)), "cpu": statistics.median(cpus),
+            "bare_cpu": statistics.median(bare_cpus), "cpu_ratio": statistics.median(cpu_ratios),
+            "cpu_ratio_range": (min(cpu_ratios), max(cpu_ratios)), "bytes": per_sample,
             "main_ms": statistics.median(mains) / len(jobs) * 1e3,
-            "bare_ms": bare_cpu / len(jobs) * 1e3}
+            "bare_ms": statistics.median(bare_cpus) / len(jobs) * 1e3, "pairs": repeats}
 
 
 def print_case(r: dict[str, Any], goal: float) -> None:
+    lo, hi = r["ratio_range"]
+    clo, chi = r["cpu_ratio_range"]
     print(f"  {r['label']:<28} {r['samples']:>6} samples | wall {r['wall']:6.2f} s vs bare "
-          f"{r['bare']:6.2f} s: {r['ratio']:.2f}x | CPU {r['cpu']:6.2f} s vs bare "
-          f"{r['bare_cpu']:6.2f} s: {r['cpu_ratio']:.2f}x | goal <= {goal}x | log "
-          f"{r['bytes'] / 1024:.1f} kB/sample")
+          f"{r['bare']:6.2f} s: {r['ratio']:.2f}x ({lo:.2f}-{hi:.2f}) | CPU {r['cpu']:6.2f} s "
+          f"vs bare {r['bare_cpu']:6.2f} s: {r['cpu_ratio']:.2f}x ({clo:.2f}-{chi:.2f}) | "
+          f"goal <= {goal}x | log {r['bytes'] / 1024:.1f} kB/sample")
     print(f"  {'':<28} per sample: bare race {r['bare_ms']:.2f} ms CPU, the main process "
           f"(driver, explorers, embedded server's loop and store) {r['main_ms']:.2f} ms CPU")
 
@@ -435,8 +462,8 @@ def main(argv: Sequence[str] | None = None) -> None:
           "scheduling, the worker pool's IPC and running all that with caches cold after "
           "each race")
     print(f"explorations through an embedded server, {args.workers} race workers, look-ahead "
-          f"{k}, median of {args.repeats} (ratio: against the bare races of the same samples "
-          f"in {args.workers} processes)")
+          f"{k}: {args.repeats} pairs of a run and the bare races of the same samples in "
+          f"{args.workers} processes; medians of the pairs, (range) of their ratios")
     for planner in () if args.campaign_only else ("scalar", "vector"):
         spec = ExplorationSpec("inside_edge", planner, "pass")
         print_case(bench_case(f"inside_edge {planner} pass", [spec], args.workers,
@@ -449,7 +476,7 @@ def main(argv: Sequence[str] | None = None) -> None:
 
         specs = campaign_specs(tuple(sim.SCENARIOS), PLANNERS, METRICS, ExplorationSpec())
         print_case(bench_case(f"campaign, {len(specs)} explorations", specs, args.workers,
-                              1), 1.3)
+                              args.repeats), 1.3)
     if not args.skip_startup:
         first, ready = start_up(args.repeats, args.workers)
         print(f"racebound explore start-up (second run on, median of {args.repeats}): server "

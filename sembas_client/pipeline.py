@@ -15,20 +15,18 @@ from __future__ import annotations
 import asyncio
 import json
 from collections import deque
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Awaitable, Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, Protocol
 from urllib.parse import urlsplit
 
 from websockets import exceptions as ws_errors
-from websockets.asyncio.client import connect
+from websockets.asyncio.client import connect as ws_connect
 
 from sim.wire import (RETRY_RULES, TOKEN_ENV, DescribeReply, ErrorMessage, ResultMessage,
                       parse_reply)
 
 from .errors import DriverError
-
-#: Environment variable holding the bearer token of the servers (docs/protocol.md).
 
 
 @dataclass(frozen=True, eq=False)
@@ -192,15 +190,22 @@ def check_urls(urls: Sequence[str]) -> list[str]:
 #: raises DriverError (ends the run) to refuse the server.
 OnOpen = Callable[[str, DescribeReply], None]
 
+#: Opens a connection to the server at a URL and returns it with the server's
+#: ``describe`` answer, or raises DriverError (one line). The connection needs only
+#: ``send(str)``, ``recv()``, ``close()`` and ``async with``, ending with websockets'
+#: ``ConnectionClosed``: a websocket (:func:`open_server`, the default) or any transport
+#: carrying the same frames (e.g. an embedded server's in-process connection).
+Connector = Callable[[str], Awaitable[tuple[Any, DescribeReply]]]
+
 
 async def open_server(url: str, *, token: str | None = None, timeout_s: float = 10.0
                       ) -> tuple[Any, DescribeReply]:
-    """A connection to ``url`` and its ``describe`` answer; DriverError (one line) if
+    """A websocket to ``url`` and its ``describe`` answer; DriverError (one line) if
     it cannot connect or what answers is not a racebound server."""
     headers = {"Authorization": f"Bearer {token}"} if token else None
     try:
         async with asyncio.timeout(timeout_s):
-            ws = await connect(url, additional_headers=headers, max_size=2**22,
+            ws = await ws_connect(url, additional_headers=headers, max_size=2**22,
                                compression=None, open_timeout=timeout_s)
     except ws_errors.InvalidStatus as exc:
         status = exc.response.status_code
@@ -213,6 +218,12 @@ async def open_server(url: str, *, token: str | None = None, timeout_s: float = 
     except (OSError, ws_errors.InvalidHandshake, ws_errors.InvalidURI) as exc:
         detail = exc.strerror if isinstance(exc, OSError) and exc.strerror else exc
         raise DriverError(f"cannot reach server {url}: {detail}") from None
+    return ws, await describe(ws, url, timeout_s)
+
+
+async def describe(ws: Any, url: str, timeout_s: float = 10.0) -> DescribeReply:
+    """Ask the server on the open connection ``ws`` to describe itself; DriverError
+    (one line, ``ws`` closed) if what answers is not a racebound server."""
     try:
         async with asyncio.timeout(timeout_s):
             await ws.send('{"type": "describe", "id": "describe"}')
@@ -224,22 +235,27 @@ async def open_server(url: str, *, token: str | None = None, timeout_s: float = 
     if not isinstance(reply, DescribeReply):
         await ws.close()
         raise DriverError(f"{url} is not a racebound validation server")
-    return ws, reply
+    return reply
 
 
 async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = None,
                 window: int = 8, connect_timeout_s: float = 10.0,
                 reply_timeout_s: float = 120.0, reconnects: int = 3,
                 busy_pause_s: float = 0.05, on_open: OnOpen | None = None,
-                wake: asyncio.Event | None = None) -> list[ServerReport]:
+                wake: asyncio.Event | None = None,
+                connect: Connector | None = None) -> list[ServerReport]:
     """Run ``queue`` through the servers at ``urls`` until it is done; one report per
     URL. ``window``: requests in flight per connection (capped by the server's limit);
     a connection with requests in flight and no frame for ``reply_timeout_s`` is
     dropped; a server is given up after ``reconnects`` failed attempts in a row (back-off
     0.4 s doubling, at most 2 s); ``on_open`` sees each connection's ``describe`` first;
-    set ``wake`` when the queue got work from outside. DriverError when every server was
-    given up with work left, or a server refused a request as wrong."""
+    set ``wake`` when the queue got work from outside; ``connect`` opens a connection
+    (default: a websocket with ``token``, see :data:`Connector`). DriverError when every
+    server was given up with work left, or a server refused a request as wrong."""
     dispatch = Dispatch(queue, check_urls(urls), window)
+    if connect is None:
+        def connect(url: str) -> Awaitable[tuple[Any, DescribeReply]]:
+            return open_server(url, token=token, timeout_s=connect_timeout_s)
     wakes = [asyncio.Event() for _ in urls]
     finished = asyncio.Event()
 
@@ -304,7 +320,7 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
             if failures:
                 await asyncio.sleep(min(0.2 * 2 ** failures, 2.0))
             try:
-                ws, describe = await open_server(url, token=token, timeout_s=connect_timeout_s)
+                ws, description = await connect(url)
             except DriverError as exc:
                 report.alive, report.last_error = False, str(exc)
                 failures += 1
@@ -314,8 +330,8 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
             answered = report.answered
             try:
                 if on_open is not None:
-                    on_open(url, describe)
-                limit = describe.limits.get("max_in_flight_per_connection")
+                    on_open(url, description)
+                limit = description.limits.get("max_in_flight_per_connection")
                 dispatch.connected(slot, limit if isinstance(limit, int) else None)
                 poke()
                 async with ws:
@@ -368,5 +384,5 @@ class _Dropped(Exception):
     """This connection is unusable; its requests go to other servers."""
 
 
-__all__ = ["Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue", "check_urls",
-           "drive", "open_server"]
+__all__ = ["Connector", "Dispatch", "Job", "ServerReport", "Verdict", "WorkQueue",
+           "check_urls", "describe", "drive", "open_server"]

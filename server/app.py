@@ -34,6 +34,9 @@ from .connections import Connection, Connections
 from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
                      WorkerCrashed, WorkerError)
 from .limits import DEFAULT_LIMITS, Limits
+from .local import ADDRESS as LOCAL_ADDRESS
+from .local import LocalEnd
+from .local import pair as local_pair
 from .logs import ConciseRateLimit, RateLimit, log_event, log_task_failure
 from .pool import WorkerPool
 from .store import Sample, SampleStore
@@ -47,6 +50,8 @@ _WEBSOCKETS_LOGGER.setLevel(logging.WARNING)
 
 
 StoreOpener = Callable[[], SampleStore]
+#: A connection's transport object: a websocket, or an in-process end (server.local).
+Handle = ServerConnection | LocalEnd
 
 
 class RaceServer:
@@ -97,8 +102,8 @@ class RaceServer:
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
         #: every connection and its runs in flight (the admission policy, no I/O)
-        self.connections: Connections[ServerConnection] = Connections(limits)
-        self._tasks: dict[tuple[Connection[ServerConnection], str], asyncio.Task[None]] = {}
+        self.connections: Connections[Handle] = Connections(limits)
+        self._tasks: dict[tuple[Connection[Handle], str], asyncio.Task[None]] = {}
         self._idle = asyncio.Event()
         self._idle.set()
         self._stage = "created"
@@ -278,6 +283,9 @@ class RaceServer:
         except asyncio.TimeoutError:
             pass
         cancelled = sum(task.cancel() for task in list(self._tasks.values()))
+        for conn in list(self.connections.open):  # the websocket server closes its own
+            if isinstance(conn.handle, LocalEnd):
+                await conn.handle.close(1001, "server shutting down")
         if self._server is not None:
             self._server.close(close_connections=True, code=1001, reason="server shutting down")
             try:
@@ -287,7 +295,8 @@ class RaceServer:
                 # A peer that does not read never completes the closing handshake;
                 # drop its TCP connection rather than overrun the shutdown bound.
                 for conn in list(self.connections.open):
-                    conn.handle.transport.abort()
+                    if isinstance(conn.handle, ServerConnection):
+                        conn.handle.transport.abort()
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(self._server.wait_closed(), 1.0)
         if self._pool is not None:
@@ -379,13 +388,21 @@ class RaceServer:
             state = "shutting_down" if self.connections.closing else "starting"
             return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
                               {"error": state, "message": "not accepting connections"})
+        refusal = self._admit_connection(conn, _host(conn), _peer(conn))
+        if refusal is not None:
+            return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
+                              {"error": "busy", "message": refusal})
+        return None
+
+    def _admit_connection(self, handle: Any, address: str, client: str) -> str | None:
+        """May a new connection open? None if so (an idle one may be closed to make
+        room), else why not (logged)."""
         now = time.monotonic()
-        decision = self.connections.handshake(conn, _host(conn), now)
+        decision = self.connections.handshake(handle, address, now)
         if not decision.accept:
             self._limited_log.log("connection_rejected", level=logging.WARNING,
-                                  reason=decision.reason, client=_peer(conn))
-            return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "busy", "message": decision.message})
+                                  reason=decision.reason, client=client)
+            return decision.message
         victim = decision.evict
         if victim is not None:
             self._limited_log.log("connection_evicted", client=victim.client,
@@ -395,9 +412,24 @@ class RaceServer:
                         "evict")
         return None
 
+    def connect_local(self) -> LocalEnd:
+        """A connection from this process without a socket (:mod:`server.local`): the
+        client's end. Its frames are handled as a websocket's, under the same admission
+        and limits; no token is asked (the caller is this process). ServerError if the
+        server is not ready or has no room."""
+        if not self.ready:
+            state = "shutting down" if self.connections.closing else "starting"
+            raise ServerError(f"the server is {state}: not accepting connections")
+        client, end = local_pair()
+        refusal = self._admit_connection(end, LOCAL_ADDRESS, _peer(end))
+        if refusal is not None:
+            raise ServerError(refusal)
+        self._spawn(self._handle(end), "local connection")
+        return client
+
     # --- websocket ---------------------------------------------------------------
 
-    async def _handle(self, ws: ServerConnection) -> None:
+    async def _handle(self, ws: Handle) -> None:
         conns = self.connections
         conn = conns.opened(ws, _peer(ws), _host(ws), time.monotonic())
         log_event("connection_open", client=conn.client, connections=len(conns))
@@ -440,14 +472,14 @@ class RaceServer:
                       requests=conn.requests, discarded=len(pending),
                       connections=len(conns))
 
-    async def _send(self, conn: Connection[ServerConnection], text: str) -> None:
+    async def _send(self, conn: Connection[Handle], text: str) -> None:
         """Send one frame; a connection already closed is not an error (the client left).
         Anything else (e.g. text that cannot be encoded) raises."""
         with contextlib.suppress(ConnectionClosed):
             await conn.handle.send(text)
             self.connections.sent(conn, time.monotonic())
 
-    async def _refuse(self, conn: Connection[ServerConnection], exc: ProtocolError) -> None:
+    async def _refuse(self, conn: Connection[Handle], exc: ProtocolError) -> None:
         """Answer ``exc`` as an error frame. Never raises: if even that frame cannot be
         sent, the failure is logged and the connection closed (1011), so the client
         sees its requests end rather than wait forever."""
@@ -462,7 +494,7 @@ class RaceServer:
             with contextlib.suppress(Exception):  # best effort: it may be broken already
                 await conn.handle.close(1011, "the server could not send a reply")
 
-    async def _internal_error(self, conn: Connection[ServerConnection], rid: str | None,
+    async def _internal_error(self, conn: Connection[Handle], rid: str | None,
                               where: str) -> None:
         """Log the exception being handled with its traceback, answer ``internal_error``."""
         self.counters["internal_errors"] += 1
@@ -472,7 +504,7 @@ class RaceServer:
             "internal_error", "the server failed while handling this request (logged); "
                               "retry once", rid))
 
-    async def _dispatch(self, conn: Connection[ServerConnection], frame: str | bytes) -> None:
+    async def _dispatch(self, conn: Connection[Handle], frame: str | bytes) -> None:
         self.counters["requests"] += 1
         rid: str | None = None
         try:
@@ -491,7 +523,7 @@ class RaceServer:
         except Exception:  # deliberate: an unexpected failure is answered internal_error
             await self._internal_error(conn, rid, "dispatch")
 
-    def _admit(self, conn: Connection[ServerConnection], req: wire.RunRequest) -> None:
+    def _admit(self, conn: Connection[Handle], req: wire.RunRequest) -> None:
         """Validate and start a run, or raise the ProtocolError that refuses it."""
         spec = self.connections.admit(conn, req.id,
                                       lambda: P.check_run(req, self.catalog, self.limits))
@@ -528,7 +560,7 @@ class RaceServer:
             raise ProtocolError("internal_error", "the race raised unexpectedly in its worker "
                                                   "(logged); retry once", rid) from None
 
-    async def _run(self, conn: Connection[ServerConnection], req: wire.RunRequest,
+    async def _run(self, conn: Connection[Handle], req: wire.RunRequest,
                    spec: P.RaceSpec) -> None:
         """Answer one run: a result, or an error frame; never silence."""
         try:
@@ -540,7 +572,7 @@ class RaceServer:
         except Exception:  # deliberate: an unexpected failure is answered internal_error
             await self._internal_error(conn, req.id, "run")
 
-    async def _answer(self, conn: Connection[ServerConnection], req: wire.RunRequest,
+    async def _answer(self, conn: Connection[Handle], req: wire.RunRequest,
                       spec: P.RaceSpec) -> None:
         t0 = time.perf_counter()
         fingerprint = self.fingerprints[spec.rules]
@@ -588,7 +620,7 @@ class RaceServer:
                             samples_stored=self._stored_at_start + self.counters["results"])
 
 
-def _peer(conn: ServerConnection) -> str:
+def _peer(conn: Handle) -> str:
     try:
         host, port = conn.remote_address[:2]
         return f"{host}:{port}"
@@ -596,7 +628,7 @@ def _peer(conn: ServerConnection) -> str:
         return "unknown"
 
 
-def _host(conn: ServerConnection) -> str:
+def _host(conn: Handle) -> str:
     try:
         return str(conn.remote_address[0])
     except (TypeError, IndexError):  # no peer address (None): the socket is gone
