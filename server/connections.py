@@ -231,6 +231,17 @@ class FairQueue(Generic[T]):
             if owner not in self._waiting:
                 self._turn.pop(owner, None)
 
+    def requeue(self, owner: Hashable, item: T) -> None:
+        """Put back an item :meth:`pop` returned that never ran: it is no longer
+        running and goes first in its owner's line again."""
+        self.finished(owner)
+        queue = self._waiting.get(owner)
+        if queue is None:
+            queue = self._waiting[owner] = collections.deque()
+            self._turn.setdefault(owner, 0)
+        queue.appendleft(item)
+        self._size += 1
+
     def drain(self) -> list[T]:
         """Remove and return every waiting item (oldest owner first)."""
         items = [item for queue in self._waiting.values() for item in queue]

@@ -5,14 +5,19 @@ receiving its answer costs no thread hand-off in the server process (a
 GIL hand-offs between them and the loop cost more than the IPC itself).
 
 Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
-runs one race at a time; waiting races are dispatched fairly across their owners (the
-server's connections, see :class:`~server.connections.FairQueue`): a free worker takes
-the next race of the owner with the fewest races running, FIFO within an owner, so a
-client with one request is never queued behind another client's hundreds; a race over
-its limit is stopped by the worker itself (``timeout``) and, as a backstop, a worker
-silent for ``limit + backstop_s`` is killed; a worker that dies (crash, kill -9) is
+runs one race at a time and holds at most :data:`DEPTH` - 1 more in its socket, so it
+starts the next as soon as it answers one, without waiting for the server to wake up and
+send it (a wake-up across processes costs ~100 us of CPU on this kind of machine, and
+the bare races it is measured against never wait); waiting races are dispatched fairly
+across their owners (the server's connections, see
+:class:`~server.connections.FairQueue`): a worker with room takes the next race of the
+owner with the fewest races running, FIFO within an owner, so a client with one request
+is never queued behind another client's hundreds; a race over its limit is stopped by
+the worker itself (``timeout``) and, as a backstop, a worker silent for ``limit +
+backstop_s`` after starting a race is killed; a worker that dies (crash, kill -9) is
 detected by EOF on its socket or its process sentinel, the race it was running fails
-with :class:`WorkerCrashed`, and a replacement is started. Workers ignore SIGINT and
+with :class:`WorkerCrashed`, the races it held but had not started go back to the
+queue, and a replacement is started. Workers ignore SIGINT and
 SIGTERM (a signal to the whole process group reaches them too): the server owns shutdown
 and ends them itself once in-flight races are done.
 """
@@ -26,6 +31,7 @@ import multiprocessing
 import pickle
 import socket
 import time
+from collections import deque
 from typing import Any, Hashable
 
 from . import worker
@@ -34,6 +40,8 @@ from .errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
 from .logs import log_event
 
 _FRAME = worker.FRAME
+#: Races a worker holds at once: the one it runs and the ones queued in its socket.
+DEPTH = 2
 #: Default extra time past the race limit before the parent gives up on a silent worker
 #: (the server passes ``Limits.worker_backstop_s``).
 BACKSTOP_S = 5.0
@@ -56,7 +64,8 @@ class _Worker(asyncio.Protocol):
         self.pool, self.proc = pool, proc
         self.pid: int | None = proc.pid
         self.transport: asyncio.Transport | None = None
-        self.job: _Job | None = None
+        #: the races sent to it, in order: the first is running, the rest wait in its socket
+        self.jobs: deque[_Job] = deque()
         self.alive = True
         self.ready: asyncio.Future[int] = pool._loop.create_future()
         self._buf = bytearray()
@@ -105,7 +114,7 @@ class WorkerPool:
             self._ctx.set_forkserver_preload(["server.warm"])
         self._loop = asyncio.get_running_loop()
         self._workers: set[_Worker] = set()
-        self._idle: list[_Worker] = []
+        self._serving: list[_Worker] = []  # warmed up and alive
         self._queue: FairQueue[_Job] = FairQueue()
         self._closing = False
         self._started = False
@@ -191,8 +200,12 @@ class WorkerPool:
         return fut
 
     def _pump(self) -> None:
-        queue, idle = self._queue, self._idle
-        while idle:
+        """Send waiting races to workers with room, the emptiest first."""
+        queue = self._queue
+        while queue:
+            w = min(self._serving, key=lambda x: len(x.jobs), default=None)
+            if w is None or len(w.jobs) >= DEPTH:
+                return
             nxt = queue.pop()
             if nxt is None:
                 return
@@ -200,12 +213,16 @@ class WorkerPool:
             if job.future.done():  # cancelled while queued
                 queue.finished(job.owner)
                 continue
-            w = idle.pop()
-            w.job = job
+            w.jobs.append(job)
             assert w.transport is not None
             w.transport.write(job.frame)
-            job.timer = self._loop.call_later(job.timeout_s + self.backstop_s, self._expire,
-                                              w, job)
+            if len(w.jobs) == 1:
+                self._arm(w, job)
+
+    def _arm(self, w: _Worker, job: _Job) -> None:
+        """``job`` is the one ``w`` runs now: arm the backstop."""
+        job.timer = self._loop.call_later(job.timeout_s + self.backstop_s, self._expire,
+                                          w, job)
 
     def _finish(self, job: _Job) -> None:
         if job.timer is not None:
@@ -219,11 +236,13 @@ class WorkerPool:
             if not w.ready.done():
                 w.ready.set_result(value)
             if w.alive:
-                self._idle.append(w)
+                self._serving.append(w)
                 self._pump()
             return
-        job, w.job = w.job, None
-        if job is not None:
+        if w.jobs:
+            job = w.jobs.popleft()
+            if w.jobs:
+                self._arm(w, w.jobs[0])
             self._finish(job)
             fut = job.future
             if not fut.done():
@@ -236,16 +255,15 @@ class WorkerPool:
                 else:
                     fut.set_exception(WorkerError(value))
         if w.alive:
-            self._idle.append(w)
             self._pump()
 
     def _expire(self, w: _Worker, job: _Job) -> None:
         """Backstop: the worker did not answer within limit + backstop_s; kill it."""
-        if w.job is not job:
+        if not w.jobs or w.jobs[0] is not job:
             return
         log_event("worker_unresponsive", level=logging.ERROR, pid=w.pid,
                   limit_s=job.timeout_s)
-        w.job = None
+        w.jobs.popleft()
         self._queue.finished(job.owner)
         if not job.future.done():
             job.future.set_exception(RaceTimeout())
@@ -262,12 +280,16 @@ class WorkerPool:
             return
         w.alive = False
         with contextlib.suppress(ValueError):
-            self._idle.remove(w)
-        job, w.job = w.job, None
-        if job is not None:
+            self._serving.remove(w)
+        if w.jobs:
+            job = w.jobs.popleft()  # the race it was running
             self._finish(job)
             if not job.future.done():
                 job.future.set_exception(WorkerCrashed(f"worker {w.pid} died"))
+        while w.jobs:  # never started: back first in line, for another worker
+            waiting = w.jobs.pop()
+            self._queue.requeue(waiting.owner, waiting)
+        self._pump()
         warmed = w.ready.done() and not w.ready.cancelled() and w.ready.exception() is None
         if not w.ready.done():
             w.ready.set_exception(WorkerCrashed(f"worker {w.pid} died while warming up"))
@@ -337,4 +359,4 @@ def _retrieve(fut: "asyncio.Future[Any]") -> None:
                   exc_info=(type(exc), exc, exc.__traceback__))
 
 
-__all__ = ["BACKSTOP_S", "WorkerPool"]
+__all__ = ["BACKSTOP_S", "DEPTH", "WorkerPool"]

@@ -267,6 +267,21 @@ def test_fair_queue_round_robin_between_equal_owners() -> None:
     assert q.drain() == [] and q.pop() is None
 
 
+def test_fair_queue_requeue_puts_an_item_back_first_and_not_running() -> None:
+    q: FairQueue[str] = FairQueue()
+    for item in ("a0", "a1", "a2"):
+        q.push("A", item)
+    q.push("B", "b0")
+    assert q.pop() == ("A", "a0") and q.pop() == ("B", "b0") and q.pop() == ("A", "a1")
+    q.requeue("A", "a1")  # sent to a worker that died before starting it
+    q.requeue("A", "a0")  # the one before it, too: the order is kept
+    assert len(q) == 2 + 1
+    q.finished("B")
+    # A has nothing running again: its line is a0, a1, a2
+    assert [q.pop(), q.pop(), q.pop()] == [("A", "a0"), ("A", "a1"), ("A", "a2")]
+    assert q.pop() is None
+
+
 def test_fair_queue_drain_returns_every_waiting_item() -> None:
     q: FairQueue[int] = FairQueue()
     for i in range(5):

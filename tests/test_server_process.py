@@ -20,6 +20,7 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits, open_store
+from server.pool import DEPTH
 from server_support import ServerThread, log_events, run_msg, start_subprocess
 from cli_support import racebound
 
@@ -201,8 +202,9 @@ def test_insecure_or_token_allows_it_and_says_who_can_reach_it(tmp_path: Path) -
 
 def test_a_new_clients_race_goes_to_the_next_free_worker(tmp_path: Path) -> None:
     """Client A queues a slow race (about 2 s: the cvxpy solver) and 15 short ones on one
-    worker; client B's single race, sent while the slow one runs, is dispatched next:
-    second in the log, not after A's backlog (FIFO would make it the 17th)."""
+    worker; client B's single race, sent while the slow one runs, is dispatched as soon
+    as the worker has room: behind at most the DEPTH - 1 races the worker already holds,
+    not after A's backlog (FIFO would make it the 17th)."""
     path = tmp_path / "fair.sqlite"
     with ServerThread(path, workers=1, limits=SLOW_LIMITS) as st:
         async def main() -> None:
@@ -220,4 +222,4 @@ def test_a_new_clients_race_goes_to_the_next_free_worker(tmp_path: Path) -> None
         asyncio.run(asyncio.wait_for(main(), 150))
     with open_store(path) as store:
         order = [s.request_id for s in store.samples()]
-    assert order[:2] == ["A-slow", "B0"], order
+    assert order[0] == "A-slow" and "B0" in order[1:DEPTH + 1], order

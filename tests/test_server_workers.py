@@ -66,7 +66,8 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
         by_id = {r["id"]: r for r in replies}
         assert set(by_id) == {"k0", "k1", "k2", "after"}
         failed = [r for r in replies if r["type"] == "error"]
-        # the race on the killed worker failed; the queued ones ran on the replacement
+        # the race on the killed worker failed; the queued ones ran on the replacement,
+        # the one the killed worker held in its socket (pool.DEPTH = 2) included
         assert len(failed) == 1 and all(r["code"] == "race_failed" for r in failed)
         assert by_id["after"]["type"] == "result"
         pids = st.srv.worker_pids
