@@ -35,7 +35,12 @@ def log_event(event: str, level: int = logging.INFO, exc_info: Any = False,
     """One structured line; ``exc_info`` as for :mod:`logging` (True = the exception
     being handled, or an ``(type, value, traceback)`` tuple)."""
     if logger.isEnabledFor(level):
-        logger.log(level, event, extra={"fields": fields}, exc_info=exc_info)
+        if exc_info is True:
+            exc_info = sys.exc_info()
+        # makeRecord + handle is logger.log without findCaller's walk up the stack (a
+        # third of a line's cost): the formatter prints neither the file nor the line.
+        logger.handle(logger.makeRecord(LOGGER_NAME, level, "", 0, event, (),
+                                        exc_info or None, extra={"fields": fields}))
 
 
 class RateLimit:
