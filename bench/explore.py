@@ -122,7 +122,7 @@ def per_sample_costs_us() -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp, open(Path(tmp) / "log", "a") as log_file:
         handler = logs.configure(stream=log_file)
         try:
-            costs["server: sample log line"] = cost(lambda: logs.log_event(
+            costs["(a per-sample log line, at DEBUG only, for scale)"] = cost(lambda: logs.log_event(
                 "sample", id=sample.id, client=sample.client, request_id=req.id,
                 exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
                 planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,

@@ -37,7 +37,7 @@ from .limits import DEFAULT_LIMITS, Limits
 from .local import ADDRESS as LOCAL_ADDRESS
 from .local import LocalEnd
 from .local import pair as local_pair
-from .logs import ConciseRateLimit, RateLimit, log_event, log_task_failure
+from .logs import ConciseRateLimit, RateLimit, log_event, log_task_failure, logger
 from .pool import WorkerPool
 from .store import Sample, SampleStore
 from .store_url import open_store
@@ -112,6 +112,7 @@ class RaceServer:
         self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0,
                          "internal_errors": 0}
         self._stored_at_start = 0
+        self._progress = (time.monotonic(), 0)  # when the last progress line was, results then
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
         self._limited_log = RateLimit(limits.log_lines_per_s)
@@ -308,7 +309,10 @@ class RaceServer:
         if self._store is not None:
             await self._store.close()
         log_event("server_stopped", cancelled=cancelled,
-                  shutdown_s=round(time.perf_counter() - t0, 3))
+                  shutdown_s=round(time.perf_counter() - t0, 3),
+                  results=self.counters["results"],
+                  cached_results=self.counters["cached_results"],
+                  errors=self.counters["errors"])
         self._restore_loop()
         self._closed.set()
 
@@ -594,13 +598,27 @@ class RaceServer:
         self.counters["results"] += 1
         self.counters["cached_results"] += origin is not None
         await self._send(conn, frame)
-        log_event("sample", id=sample.id, client=conn.client, request_id=req.id,
-                  exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
-                  planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
-                  rules=spec.rules, weights=list(spec.weights), metrics=list(spec.metrics),
-                  classifications=sample.classifications,
-                  cached_from=origin, race_ms=round(sample.duration_ms, 3),
-                  total_ms=round((time.perf_counter() - t0) * 1e3, 3))
+        if logger.isEnabledFor(logging.DEBUG):  # the fields cost more than the check
+            log_event("sample", level=logging.DEBUG, id=sample.id, client=conn.client,
+                      request_id=req.id, exploration=req.exploration, phase=req.phase,
+                      scenario=spec.scenario, planner=spec.planner, solver=spec.solver,
+                      cost_structure=spec.cost_structure, rules=spec.rules,
+                      weights=list(spec.weights), metrics=list(spec.metrics),
+                      classifications=sample.classifications,
+                      cached_from=origin, race_ms=round(sample.duration_ms, 3),
+                      total_ms=round((time.perf_counter() - t0) * 1e3, 3))
+        if time.monotonic() >= self._progress[0] + self.limits.progress_log_s:
+            self._log_progress()
+
+    def _log_progress(self) -> None:
+        """The ``progress`` line: totals so far and the rate since the previous line."""
+        now, (since, results_then) = time.monotonic(), self._progress
+        results = self.counters["results"]
+        self._progress = (now, results)
+        log_event("progress", results=results, cached_results=self.counters["cached_results"],
+                  errors=self.counters["errors"], in_flight=self.connections.in_flight,
+                  connections=len(self.connections),
+                  results_per_s=round((results - results_then) / max(now - since, 1e-9), 1))
 
     # --- replies -------------------------------------------------------------------
 

@@ -60,6 +60,11 @@ class Limits:
         log_lines_per_s: rate limit of the log lines a client can cause at will
             (connections failing before their handshake, refused or evicted
             connections), per kind; extra lines are counted, not written.
+        progress_log_s: at most one ``progress`` line (results, cache hits and errors so
+            far, and the rate since the last line) this often while results are being
+            answered; each sample's own ``sample`` line is at DEBUG level (the sample
+            store holds every sample: a million-sample campaign would otherwise write
+            ~300 MB of log lines, and they were ~7 % of a campaign's CPU).
         weight_min: smallest accepted weight (declared in ``describe``; default from
             ``sim.WEIGHT_BOUNDS``, the rule the ``race`` command applies too).
         weight_max: largest accepted weight (declared in ``describe``; idem).
@@ -87,6 +92,7 @@ class Limits:
     store_wait_s: float = 120.0
     shutdown_timeout_s: float = 10.0
     log_lines_per_s: float = 10.0
+    progress_log_s: float = 10.0
     weight_min: float = WEIGHT_BOUNDS[0]
     weight_max: float = WEIGHT_BOUNDS[1]
 

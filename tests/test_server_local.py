@@ -169,3 +169,29 @@ def test_the_driver_runs_a_queue_over_a_local_connection(tmp_path):
     queue, reports = go(main())
     assert sorted(queue.results) == [0, 1, 2] and reports[0].answered == 3
     assert all(r.fingerprint for r in queue.results.values())
+
+
+def test_at_info_the_log_has_progress_lines_not_a_line_per_sample(tmp_path):
+    from server_support import LogCapture
+
+    async def main():
+        async with running_server(tmp_path / "s.sqlite", workers=1,
+                                  limits=Limits(progress_log_s=0.001)) as srv:
+            end = srv.connect_local()
+            for i in range(3):
+                await end.send(json.dumps(run_msg(f"p{i}", [1.0, 0.1 * i, 0.3])))
+                assert json.loads(await asyncio.wait_for(end.recv(), 60))["type"] == "result"
+                await asyncio.sleep(0.002)
+            await end.send(json.dumps(run_msg("p0", [1.0, 0.0, 0.3])))  # a cache hit
+            await asyncio.wait_for(end.recv(), 60)
+            await end.close()
+
+    with LogCapture() as logs:  # INFO, as `racebound serve` by default
+        go(main())
+    events = logs.events()
+    assert not [e for e in events if e["event"] == "sample"]
+    progress = [e for e in events if e["event"] == "progress"]
+    assert [p["results"] for p in progress] == [1, 2, 3, 4]
+    assert progress[-1]["cached_results"] == 1 and progress[-1]["results_per_s"] > 0
+    stopped = [e for e in events if e["event"] == "server_stopped"]
+    assert stopped[0]["results"] == 4 and stopped[0]["errors"] == 0

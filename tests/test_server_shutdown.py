@@ -23,8 +23,9 @@ pytestmark = pytest.mark.timeout(120)
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_signal_drains_in_flight_work_and_exits_cleanly(tmp_path: Path, sig: int) -> None:
     store = tmp_path / "graceful.sqlite"
+    # DEBUG: one "sample" line per answered run, on top of the INFO lines
     proc, listening, log = start_subprocess(store, "--workers", "1",
-                                            "--shutdown-timeout", "20")
+                                            "--shutdown-timeout", "20", "--log-level", "DEBUG")
     status, body = health(listening["health"])
     assert (status, body["status"]) == (200, "ok")
 
@@ -57,9 +58,11 @@ def test_signal_drains_in_flight_work_and_exits_cleanly(tmp_path: Path, sig: int
         assert db.execute("SELECT COUNT(*) FROM samples").fetchone()[0] == 12
     finally:
         db.close()
-    events = [e["event"] for e in log_events(log)]
+    lines = log_events(log)
+    events = [e["event"] for e in lines]
     assert "server_stopping" in events and events[-1] == "server_stopped"
     assert events.count("sample") == 12 and "connection_open" in events
+    assert lines[-1]["results"] == 12 and lines[-1]["errors"] == 0
     assert "Traceback" not in log.read_text()
     # the last connection's close checkpointed the write-ahead log and removed it
     assert not store.with_name(store.name + "-wal").exists()

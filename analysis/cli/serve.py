@@ -47,7 +47,10 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="importable module registering scenarios or planners, imported by "
                         "the server and each worker; repeatable (default: "
                         "$RACEBOUND_EXTENSIONS, comma-separated)")
-    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"),
+                   help="INFO: lifecycle, connections, errors and a progress line every "
+                        "10 s; DEBUG adds one line per answered run (the sample store has "
+                        "every sample either way)")
     p.add_argument("--schema", action="store_true",
                    help="print the JSON Schema of every message and exit")
     p.set_defaults(func=run)
