@@ -269,28 +269,35 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
         """Send and receive on one connection until the queue is done."""
         loop = asyncio.get_running_loop()
         hold = [0.0]  # no sending before this loop time (after a busy answer)
+        heard = [loop.time()]  # the last frame, or the first request after a silence
 
         async def send() -> None:
             while not dispatch.finished:
                 if (wait := hold[0] - loop.time()) > 0:
                     await asyncio.sleep(wait)
                 wakes[slot].clear()
+                if not dispatch.in_flight(slot):
+                    heard[0] = loop.time()  # nothing was awaited: the clock starts now
                 while (out := dispatch.take(slot)) is not None:
                     wire_id, job = out
                     await ws.send(json.dumps({**job.fields, "type": "run", "id": wire_id}))
                 if not dispatch.finished:
                     await wakes[slot].wait()
 
+        async def watch() -> None:
+            """A timer per connection, not one per frame: drop the connection when
+            requests are in flight and no frame came for ``reply_timeout_s``."""
+            while True:
+                await asyncio.sleep(max(heard[0] + reply_timeout_s - loop.time(), 0.0))
+                if dispatch.in_flight(slot) and loop.time() - heard[0] >= reply_timeout_s:
+                    raise _Dropped(f"{urls[slot]}: no answer for {reply_timeout_s:g} s")
+                if loop.time() - heard[0] >= reply_timeout_s:  # idle: look again soon
+                    await asyncio.sleep(reply_timeout_s / 4)
+
         async def receive() -> None:
             while True:
-                try:
-                    async with asyncio.timeout(reply_timeout_s):
-                        frame = await ws.recv()
-                except TimeoutError:
-                    if dispatch.in_flight(slot):
-                        raise _Dropped(f"{urls[slot]}: no answer for {reply_timeout_s:g} s"
-                                       ) from None
-                    continue
+                frame = await ws.recv()
+                heard[0] = loop.time()
                 try:
                     verdict = dispatch.receive(slot, frame)
                 except ValueError:
@@ -302,16 +309,16 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
                 if verdict == Verdict.PAUSE:
                     hold[0] = loop.time() + busy_pause_s
 
-        sender, reader = asyncio.create_task(send()), asyncio.create_task(receive())
+        tasks = [asyncio.create_task(f()) for f in (send, receive, watch)]
         try:
-            await asyncio.wait((sender, reader), return_when=asyncio.FIRST_COMPLETED)
-            if reader.done():
-                reader.result()  # raises why the connection ended
-            sender.result()
+            await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
+            for task in sorted(tasks, key=lambda t: not t.done()):
+                if task.done():
+                    task.result()  # raises why the connection ended
         finally:
-            for task in (sender, reader):
+            for task in tasks:
                 task.cancel()
-            await asyncio.gather(sender, reader, return_exceptions=True)
+            await asyncio.gather(*tasks, return_exceptions=True)
 
     async def connection(slot: int) -> None:
         url, report = urls[slot], dispatch.slots[slot].report

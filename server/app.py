@@ -438,24 +438,17 @@ class RaceServer:
         conn = conns.opened(ws, _peer(ws), _host(ws), time.monotonic())
         log_event("connection_open", client=conn.client, connections=len(conns))
         reason = "closed by client"
+        closed_idle: list[bool] = []
+        idle = self._spawn(self._close_when_idle(conn, closed_idle), "idle watch")
         try:
             while True:
-                wait = conns.idle_wait(conn, time.monotonic())
-                try:
-                    if wait <= 0:
-                        raise TimeoutError
-                    async with asyncio.timeout(wait):  # no task per frame, as wait_for makes
-                        frame = await ws.recv()
-                except TimeoutError:
-                    if not conns.idle_expired(conn, time.monotonic()):
-                        continue
-                    reason = "idle"
-                    await ws.close(1000, "idle")
-                    break
+                frame = await ws.recv()
                 conns.received(conn, time.monotonic())
                 await self._dispatch(conn, frame)
         except ConnectionClosed as exc:
-            if exc.rcvd is None and exc.sent is not None:
+            if closed_idle:
+                reason = "idle"
+            elif exc.rcvd is None and exc.sent is not None:
                 reason = f"closed by server ({exc.sent.code})"
             elif conn.evicted:
                 reason = "evicted"
@@ -467,6 +460,7 @@ class RaceServer:
             with contextlib.suppress(Exception):  # best effort: it may be broken already
                 await ws.close(1011, "internal error")
         finally:
+            idle.cancel()
             pending = [self._tasks[conn, rid] for rid in conns.closed(conn)]
             for task in pending:
                 task.cancel()
@@ -475,6 +469,17 @@ class RaceServer:
             log_event("connection_close", client=conn.client, reason=reason,
                       requests=conn.requests, discarded=len(pending),
                       connections=len(conns))
+
+    async def _close_when_idle(self, conn: Connection[Handle], closed: list[bool]) -> None:
+        """Close ``conn`` (1000, "idle") once it stays silent for ``idle_timeout_s`` with
+        nothing in flight (``closed`` gets True first): one timer per connection, not
+        one per frame."""
+        conns = self.connections
+        while (wait := conns.idle_wait(conn, time.monotonic())) > 0 or not conns.idle_expired(
+                conn, time.monotonic()):
+            await asyncio.sleep(max(wait, 0.0))
+        closed.append(True)
+        await conn.handle.close(1000, "idle")
 
     async def _send(self, conn: Connection[Handle], text: str) -> None:
         """Send one frame; a connection already closed is not an error (the client left).
@@ -594,7 +599,9 @@ class RaceServer:
         # whose answer cannot be written is never logged.
         frame = _result_frame(req.id, sample, origin is not None)
         frame.encode("utf-8")
-        await self.store.record(sample)
+        # More answers due soon (other runs in flight): their commits can be one.
+        linger = self.limits.group_commit_s if self.connections.in_flight > 1 else 0.0
+        await self.store.record(sample, linger)
         self.counters["results"] += 1
         self.counters["cached_results"] += origin is not None
         await self._send(conn, frame)

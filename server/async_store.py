@@ -55,9 +55,12 @@ class AsyncStore:
                 pass  # busy (e.g. WAL recovery by another process): use the store thread
         return await self.call(self.store.lookup, key)
 
-    async def record(self, sample: Sample) -> None:
-        """Return once ``sample`` is committed; StoreError if it cannot be."""
-        if self._flusher is None and self._record_on_loop([sample]):
+    async def record(self, sample: Sample, linger_s: float = 0.0) -> None:
+        """Return once ``sample`` is committed; StoreError if it cannot be. ``linger_s``:
+        the caller expects more samples soon, and the commit may wait up to this long
+        for them, so that one transaction holds several (a commit costs about ten page
+        writes and lock calls whatever it holds)."""
+        if linger_s <= 0 and self._flusher is None and self._record_on_loop([sample]):
             return  # nothing queued before it: committed at once
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         # A caller cancelled while waiting (its client left) never reads the outcome:
@@ -65,7 +68,7 @@ class AsyncStore:
         fut.add_done_callback(lambda f: f.cancelled() or f.exception())
         self._pending.append((sample, fut))
         if self._flusher is None:
-            self._flusher = asyncio.create_task(self._flush(), name="store flush")
+            self._flusher = asyncio.create_task(self._flush(linger_s), name="store flush")
             self._flusher.add_done_callback(log_task_failure)
         await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
 
@@ -100,8 +103,10 @@ class AsyncStore:
             else:
                 await self.call(self.store.record, samples)
 
-    async def _flush(self) -> None:
+    async def _flush(self, linger_s: float = 0.0) -> None:
         try:
+            if linger_s > 0:
+                await asyncio.sleep(linger_s)
             while self._pending:
                 batch, self._pending = self._pending, []
                 try:

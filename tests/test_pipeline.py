@@ -230,3 +230,46 @@ def test_bad_exploration_arguments_are_the_explorers_input_errors() -> None:
         ExplorationQueue([ex, exploration(1, 3)])
     with pytest.raises(InvalidInputError, match="got 'speed'"):
         RemoteClassifier(["ws://127.0.0.1:1/v1"], {}, "speed", None)
+
+
+def test_a_connection_that_stops_answering_is_dropped_after_the_reply_timeout():
+    """A server that answers ``describe`` and then nothing: its connection is dropped
+    once requests have waited ``reply_timeout_s``, and with no server left the run
+    ends with a one-line DriverError naming the silence."""
+    import asyncio
+    import time
+
+    from sembas_client.pipeline import describe, drive
+    from server.local import pair
+    from sim.wire import DescribeReply
+
+    describe_frame = DescribeReply(
+        id="describe", protocol=1, server_version="x", fingerprint="f", fingerprints={},
+        rules={}, scenarios={}, planners={}, cost_structures={}, metrics=[],
+        weight_bounds=(0.0, 100.0), defaults={}, limits={}, error_codes={}).model_dump_json()
+    queue_, _ = grid(3)
+
+    async def main():
+        async def silent_server(end):
+            await end.recv()  # describe
+            await end.send(describe_frame)
+            while True:
+                await end.recv()  # every run: no answer
+
+        servers = []
+
+        async def connect(url):
+            client, end = pair()
+            servers.append(asyncio.create_task(silent_server(end)))
+            return client, await describe(client, url)
+
+        t0 = time.monotonic()
+        with pytest.raises(DriverError, match="no answer for 0.3 s"):
+            await drive(queue_, ["ws://silent/v1"], connect=connect, reply_timeout_s=0.3,
+                        reconnects=0)
+        for task in servers:
+            task.cancel()
+        return time.monotonic() - t0
+
+    elapsed = asyncio.run(asyncio.wait_for(main(), 30))
+    assert 0.3 <= elapsed < 3

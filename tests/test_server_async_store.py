@@ -60,6 +60,47 @@ def test_concurrent_records_are_each_committed_before_they_return(tmp_path: Path
         assert store.count() == 60
 
 
+def test_lingering_records_share_a_commit_and_return_only_once_it_is_done(
+        tmp_path: Path) -> None:
+    """Records that may linger wait for the commit of their group (never longer than the
+    linger, here 0.2 s, plus the commit), return only once it is done, and come out as
+    one transaction: another connection sees none of them, then all of them."""
+    path = tmp_path / "s.sqlite"
+
+    async def main() -> tuple[float, list[float], list[bool]]:
+        store = AsyncStore(SQLiteStore(path))
+        loop = asyncio.get_running_loop()
+        try:
+            t0 = loop.time()
+            await store.record(make_sample(0), linger_s=0.0)  # alone: committed at once
+            alone = loop.time() - t0
+            seen: list[bool] = []
+            samples = [make_sample(i) for i in range(6)]
+
+            async def one(i: int) -> float:
+                await store.record(samples[i], linger_s=0.2)
+                assert stored(path, samples[i].id), "returned before its commit"
+                return loop.time() - t0
+
+            async def peek() -> None:  # what another process sees meanwhile
+                await asyncio.sleep(0.1)
+                seen.extend(stored(path, samples[i].id) for i in range(1, 6))
+
+            t0 = loop.time()
+            done, _ = await asyncio.gather(asyncio.gather(*(one(i) for i in range(1, 6))),
+                                           peek())
+            return alone, list(done), seen
+        finally:
+            await store.close()
+
+    alone, done, seen = asyncio.run(main())
+    assert alone < 0.15
+    assert seen == [False] * 5  # not committed while lingering
+    assert all(0.2 <= t < 1.0 for t in done)
+    with SQLiteStore(path) as store:
+        assert store.count() == 6
+
+
 def test_records_wait_for_another_writer_then_commit_and_lose_nothing(tmp_path: Path) -> None:
     path = tmp_path / "s.sqlite"
     SQLiteStore(path).close()

@@ -16,7 +16,7 @@ import websockets
 from websockets.asyncio.client import ClientConnection, connect
 
 from server import DEFAULT_LIMITS, Limits
-from server_support import ServerThread, run_msg
+from server_support import LogCapture, ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -141,7 +141,8 @@ def test_connections_with_work_in_flight_are_never_evicted(tmp_path: Path) -> No
 def test_idle_timeout_closes_a_silent_connection_but_not_one_waiting_for_work(
         tmp_path: Path) -> None:
     limits = Limits(idle_timeout_s=0.5, max_in_flight_per_connection=16)
-    with ServerThread(tmp_path / "c.sqlite", workers=1, limits=limits) as st:
+    with LogCapture() as logs, ServerThread(tmp_path / "c.sqlite", workers=1,
+                                             limits=limits) as st:
         async def main() -> tuple[int | None, list[str]]:
             async with connect(st.url) as silent, connect(st.url) as working:
                 for j in range(8):
@@ -156,3 +157,5 @@ def test_idle_timeout_closes_a_silent_connection_but_not_one_waiting_for_work(
         code, got = asyncio.run(asyncio.wait_for(main(), 120))
     assert code == 1000
     assert got == ["result"] * 8
+    closes = [e for e in logs.events() if e["event"] == "connection_close"]
+    assert [e["reason"] for e in closes].count("idle") >= 1
