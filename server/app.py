@@ -599,9 +599,7 @@ class RaceServer:
         # whose answer cannot be written is never logged.
         frame = _result_frame(req.id, sample, origin is not None)
         frame.encode("utf-8")
-        # More answers due soon (other runs in flight): their commits can be one.
-        linger = self.limits.group_commit_s if self.connections.in_flight > 1 else 0.0
-        await self.store.record(sample, linger)
+        await self.store.record(sample, self._linger())
         self.counters["results"] += 1
         self.counters["cached_results"] += origin is not None
         await self._send(conn, frame)
@@ -616,6 +614,16 @@ class RaceServer:
                       total_ms=round((time.perf_counter() - t0) * 1e3, 3))
         if time.monotonic() >= self._progress[0] + self.limits.progress_log_s:
             self._log_progress()
+
+    def _linger(self) -> float:
+        """How long a result may wait for others to share its commit: while the pool
+        holds at least a race per worker beyond the ones they run, the workers stay busy
+        and more results come soon; once it holds fewer, the answers (and so the clients'
+        next requests) must go out now, with every result waiting for a commit."""
+        pool = self._pool
+        if pool is not None and pool.waiting >= self.workers:
+            return self.limits.group_commit_s
+        return 0.0
 
     def _log_progress(self) -> None:
         """The ``progress`` line: totals so far and the rate since the previous line."""

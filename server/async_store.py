@@ -41,6 +41,7 @@ class AsyncStore:
         self._thread = ThreadPoolExecutor(1, thread_name_prefix="racebound-store")
         self._pending: list[tuple[Sample, asyncio.Future[None]]] = []
         self._flusher: asyncio.Task[None] | None = None
+        self._commit_now = asyncio.Event()  # ends a lingering flusher's wait
         self._local = _loop_connection(store)
         self._checkpoint_every, self._uncheckpointed = checkpoint_every, 0
 
@@ -70,6 +71,8 @@ class AsyncStore:
         if self._flusher is None:
             self._flusher = asyncio.create_task(self._flush(linger_s), name="store flush")
             self._flusher.add_done_callback(log_task_failure)
+        elif linger_s <= 0:
+            self._commit_now.set()  # a lingering flusher: this one may not wait
         await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
 
     def _record_on_loop(self, samples: Sequence[Sample]) -> bool:
@@ -106,7 +109,10 @@ class AsyncStore:
     async def _flush(self, linger_s: float = 0.0) -> None:
         try:
             if linger_s > 0:
-                await asyncio.sleep(linger_s)
+                self._commit_now.clear()
+                with contextlib.suppress(TimeoutError):
+                    async with asyncio.timeout(linger_s):
+                        await self._commit_now.wait()
             while self._pending:
                 batch, self._pending = self._pending, []
                 try:

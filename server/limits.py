@@ -60,10 +60,12 @@ class Limits:
         log_lines_per_s: rate limit of the log lines a client can cause at will
             (connections failing before their handshake, refused or evicted
             connections), per kind; extra lines are counted, not written.
-        group_commit_s: while other runs are in flight, a result waits up to this long
-            before its commit, so the results that finish meanwhile share one
-            transaction (the commit comes before the answer, always); 0 commits each
-            at once.
+        group_commit_s: while the worker pool holds at least one queued race per
+            worker (so more results come soon and the workers stay busy), a result
+            waits up to this long before its commit, so the results that finish
+            meanwhile share one transaction; a result that finds fewer queued commits
+            at once, with every result waiting (the commit comes before the answer,
+            always); 0 commits each at once.
         progress_log_s: at most one ``progress`` line (results, cache hits and errors so
             far, and the rate since the last line) this often while results are being
             answered; each sample's own ``sample`` line is at DEBUG level (the sample
@@ -97,7 +99,7 @@ class Limits:
     shutdown_timeout_s: float = 10.0
     log_lines_per_s: float = 10.0
     progress_log_s: float = 10.0
-    group_commit_s: float = 0.005
+    group_commit_s: float = 0.02
     weight_min: float = WEIGHT_BOUNDS[0]
     weight_max: float = WEIGHT_BOUNDS[1]
 

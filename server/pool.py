@@ -347,6 +347,11 @@ class WorkerPool:
     # --- introspection -------------------------------------------------------------
 
     @property
+    def waiting(self) -> int:
+        """Races queued for a worker (none sent yet)."""
+        return len(self._queue)
+
+    @property
     def pids(self) -> list[int]:
         return sorted(w.pid for w in self._workers if w.pid is not None)
 

@@ -101,6 +101,33 @@ def test_lingering_records_share_a_commit_and_return_only_once_it_is_done(
         assert store.count() == 6
 
 
+def test_a_record_that_may_not_wait_commits_the_lingering_ones_with_it(
+        tmp_path: Path) -> None:
+    """The server lingers only while its pool keeps the workers busy; the first result
+    that finds the pool short (linger 0) commits at once, and every lingering result
+    with it, however long they were allowed to wait."""
+    path = tmp_path / "s.sqlite"
+
+    async def main() -> float:
+        store = AsyncStore(SQLiteStore(path))
+        loop = asyncio.get_running_loop()
+        try:
+            t0 = loop.time()
+            lingering = [asyncio.create_task(store.record(make_sample(i), linger_s=30.0))
+                         for i in range(4)]
+            await asyncio.sleep(0.05)
+            assert not any(t.done() for t in lingering)
+            await store.record(make_sample(9), linger_s=0.0)
+            await asyncio.gather(*lingering)
+            return loop.time() - t0
+        finally:
+            await store.close()
+
+    assert asyncio.run(main()) < 5.0
+    with SQLiteStore(path) as store:
+        assert store.count() == 5
+
+
 def test_records_wait_for_another_writer_then_commit_and_lose_nothing(tmp_path: Path) -> None:
     path = tmp_path / "s.sqlite"
     SQLiteStore(path).close()

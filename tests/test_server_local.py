@@ -195,3 +195,29 @@ def test_at_info_the_log_has_progress_lines_not_a_line_per_sample(tmp_path):
     assert progress[-1]["cached_results"] == 1 and progress[-1]["results_per_s"] > 0
     stopped = [e for e in events if e["event"] == "server_stopped"]
     assert stopped[0]["results"] == 4 and stopped[0]["errors"] == 0
+
+
+def test_results_never_wait_the_whole_group_commit_when_the_pool_runs_short(tmp_path):
+    """group_commit_s is a bound, not a delay: a lone run, and the last runs of a batch
+    (once the pool holds fewer queued races than workers), commit at once."""
+    async def main():
+        limits = Limits(group_commit_s=60.0, max_in_flight_per_connection=16)
+        async with running_server(tmp_path / "s.sqlite", workers=1, limits=limits) as srv:
+            end = srv.connect_local()
+            loop = asyncio.get_running_loop()
+            t0 = loop.time()
+            await end.send(json.dumps(run_msg("lone", [1.0, 0.2, 0.3], no_cache=True)))
+            assert json.loads(await asyncio.wait_for(end.recv(), 60))["type"] == "result"
+            lone = loop.time() - t0
+            t0 = loop.time()
+            for i in range(8):
+                await end.send(json.dumps(run_msg(f"b{i}", [1.0, 0.05 * i, 0.3],
+                                                  no_cache=True)))
+            got = [json.loads(await asyncio.wait_for(end.recv(), 60)) for _ in range(8)]
+            batch = loop.time() - t0
+            await end.close()
+        return lone, batch, got
+
+    lone, batch, got = go(main(), timeout=120)
+    assert lone < 10 and batch < 30
+    assert sorted(g["id"] for g in got) == [f"b{i}" for i in range(8)]
