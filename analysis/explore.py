@@ -155,7 +155,7 @@ async def servers(urls: Sequence[str], store: Path, workers: int | None,
     loopback like any server, and its explorers reach it in-process
     (``RaceServer.connect_local``): the same frames, admission, store and log without
     the socket, whose TCP sends, framing and extra trips round the event loop cost
-    about a fifth of the main process's CPU per sample (``bench/explore.py``)."""
+    about a seventh of the main process's CPU per sample (``bench/explore.py``)."""
     if urls:
         yield Servers(list(urls))
         return

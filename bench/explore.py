@@ -371,7 +371,7 @@ def bench_case(label: str, specs: Sequence[Any], workers: int, repeats: int) -> 
             "bare_cpu": statistics.median(bare_cpus), "cpu_ratio": statistics.median(cpu_ratios),
             "cpu_ratio_range": (min(cpu_ratios), max(cpu_ratios)), "bytes": per_sample,
             "main_ms": statistics.median(mains) / len(jobs) * 1e3,
-            "bare_ms": statistics.median(bare_cpus) / len(jobs) * 1e3, "pairs": repeats}
+            "bare_ms": statistics.median(bare_cpus) / len(jobs) * 1e3}
 
 
 def print_case(r: dict[str, Any], goal: float) -> None:

@@ -288,10 +288,11 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
             """A timer per connection, not one per frame: drop the connection when
             requests are in flight and no frame came for ``reply_timeout_s``."""
             while True:
-                await asyncio.sleep(max(heard[0] + reply_timeout_s - loop.time(), 0.0))
-                if dispatch.in_flight(slot) and loop.time() - heard[0] >= reply_timeout_s:
+                if (left := heard[0] + reply_timeout_s - loop.time()) > 0:
+                    await asyncio.sleep(left)
+                elif dispatch.in_flight(slot):
                     raise _Dropped(f"{urls[slot]}: no answer for {reply_timeout_s:g} s")
-                if loop.time() - heard[0] >= reply_timeout_s:  # idle: look again soon
+                else:  # idle: look again soon
                     await asyncio.sleep(reply_timeout_s / 4)
 
         async def receive() -> None:
@@ -312,7 +313,7 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
         tasks = [asyncio.create_task(f()) for f in (send, receive, watch)]
         try:
             await asyncio.wait(tasks, return_when=asyncio.FIRST_COMPLETED)
-            for task in sorted(tasks, key=lambda t: not t.done()):
+            for task in tasks:
                 if task.done():
                     task.result()  # raises why the connection ended
         finally:

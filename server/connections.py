@@ -200,12 +200,15 @@ class FairQueue(Generic[T]):
     def __len__(self) -> int:
         return self._size
 
-    def push(self, owner: Hashable, item: T) -> None:
+    def _line(self, owner: Hashable) -> collections.deque[T]:
         queue = self._waiting.get(owner)
         if queue is None:
             queue = self._waiting[owner] = collections.deque()
             self._turn.setdefault(owner, 0)  # a newcomer: before anyone already served
-        queue.append(item)
+        return queue
+
+    def push(self, owner: Hashable, item: T) -> None:
+        self._line(owner).append(item)
         self._size += 1
 
     def pop(self) -> tuple[Hashable, T] | None:
@@ -235,11 +238,7 @@ class FairQueue(Generic[T]):
         """Put back an item :meth:`pop` returned that never ran: it is no longer
         running and goes first in its owner's line again."""
         self.finished(owner)
-        queue = self._waiting.get(owner)
-        if queue is None:
-            queue = self._waiting[owner] = collections.deque()
-            self._turn.setdefault(owner, 0)
-        queue.appendleft(item)
+        self._line(owner).appendleft(item)
         self._size += 1
 
     def drain(self) -> list[T]:

@@ -124,7 +124,6 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
         seen.append(line)
         if "| phase BE" in line:
             break
-    time.sleep(0.3)
     os.killpg(proc.pid, signal.SIGINT)
     rest, err = proc.communicate(timeout=60)
     text = "".join(seen) + err
