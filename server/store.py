@@ -32,8 +32,8 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from sim.wire import FIELDS as OUTCOME_FIELDS
-from sim.wire import Outcome
+from sim.outcome import FIELDS as OUTCOME_FIELDS
+from sim.outcome import Outcome
 
 from .errors import StoreError
 

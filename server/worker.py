@@ -51,7 +51,7 @@ def _on_alarm(signum: int, frame: Any) -> None:
 def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
     """Run the race described by a ``RaceSpec.to_dict()``.
 
-    Returns decided, stopped_early, outcome (a ``sim.wire.Outcome``), fingerprint,
+    Returns decided, stopped_early, outcome (a ``sim.outcome.Outcome``), fingerprint,
     duration_ms and (when requested) compressed features. Raises RaceRejected or RaceTimeout; any
     other exception is a bug the caller logs and reports as ``race_failed``.
     """

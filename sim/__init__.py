@@ -24,7 +24,7 @@ _EXPORTS: dict[str, str] = {
                      "rule_descriptions", "rule_set"), "rules"),
     **dict.fromkeys(("CENTERLINE_SCENARIOS", "SCENARIOS", "Scenario", "get_scenario",
                      "register_scenario"), "scenarios"),
-    **dict.fromkeys(("METRICS", "Outcome"), "wire"),
+    **dict.fromkeys(("METRICS", "Outcome"), "outcome"),
 }
 
 if TYPE_CHECKING:  # what __getattr__ loads, for type checkers
@@ -38,7 +38,7 @@ if TYPE_CHECKING:  # what __getattr__ loads, for type checkers
     from .rules import rule_descriptions, rule_set  # noqa: F401
     from .scenarios import CENTERLINE_SCENARIOS, SCENARIOS, Scenario  # noqa: F401
     from .scenarios import get_scenario, register_scenario  # noqa: F401
-    from .wire import METRICS, Outcome  # noqa: F401
+    from .outcome import METRICS, Outcome  # noqa: F401
 
 
 def __getattr__(name: str) -> Any:

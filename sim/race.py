@@ -24,7 +24,7 @@ from .features import FeatureRecord
 from .rules import DEFAULT_RULES, RuleSet, rule_set
 from .scenarios import Scenario, get_scenario
 from .track import _total_angles, angle_span_progress, polar_angle, total_angles
-from .wire import METRICS, Outcome, metric_order
+from .outcome import METRICS, Outcome, metric_order
 
 FloatArray = NDArray[np.float64]
 

@@ -4,7 +4,9 @@ Every layer that speaks or stores a race imports its vocabulary from here: the r
 (``sim.race`` builds :class:`Outcome`), the server (parses requests, encodes results,
 logs rows), the explorers and the grid (send requests, read results). The module loads
 pydantic and the standard library only (never numpy), so an explorer that imports it
-pulls in nothing of the race's numeric stack.
+pulls in nothing of the race's numeric stack. The metrics and the outcome type are
+defined in :mod:`sim.outcome`, without pydantic, so that a race worker never loads it;
+they are re-exported here.
 
 Contents: the metric list and the outcome type with its wire and row forms; the
 protocol's messages (version 1, documented in ``docs/protocol.md``), its error and close
@@ -13,14 +15,12 @@ codes and the retry rule a client follows; one message for every unknown name.
 
 from __future__ import annotations
 
-import dataclasses
-from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
-from typing import Annotated, Any, ClassVar, Literal, Union
+from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, TypeAdapter
 
 from .errors import unknown_name
+from .outcome import FIELDS, METRICS, Metric, Outcome, metric_order
 from .rules import DEFAULT_RULES
 
 PROTOCOL_VERSION = 1
@@ -32,68 +32,6 @@ MAX_LABEL_CHARS = 128
 
 #: Environment variable holding the bearer token, for servers and clients alike.
 TOKEN_ENV = "RACEBOUND_TOKEN"
-
-#: Binary classifications of a race, in their canonical order; True is the target
-#: (success) mode: passed, stayed on the track, no collision.
-METRICS: tuple[str, ...] = ("pass", "bounds", "collision")
-Metric = Literal["pass", "bounds", "collision"]
-
-
-def metric_order(metrics: Iterable[str]) -> tuple[str, ...]:
-    """``metrics`` without duplicates in canonical order; ValueError naming an unknown one."""
-    chosen = set(metrics)
-    for m in sorted(chosen - set(METRICS)):
-        raise ValueError(unknown_name("metric", m, METRICS))
-    return tuple(m for m in METRICS if m in chosen)
-
-
-@dataclass(frozen=True)
-class Outcome:
-    """Outcomes of one race (MODEL.md section 4); its fields are its wire form.
-
-    Attributes:
-        passed: the attacker was ahead at some step (rule set's accounting).
-        out_of_bounds: some attacker position left the annulus.
-        collision: the footprints intersected at some step.
-        min_distance: smallest centre-to-centre distance over the race (m).
-        lead_fraction: share of rounds at whose start the attacker was ahead. A vector
-            race can pass with 0.0: it got ahead between two round starts.
-        realised_costs: per objective, the sum over rounds of the attacker's C^h(k*, l*).
-        adjustments: rounds in which the attacker's vector planner did not fall back.
-    """
-
-    __pydantic_config__: ClassVar[ConfigDict] = ConfigDict(extra="forbid", allow_inf_nan=False)
-
-    passed: bool
-    out_of_bounds: bool
-    collision: bool
-    min_distance: float
-    lead_fraction: float
-    realised_costs: tuple[float, ...]
-    adjustments: int
-
-    def classifications(self) -> dict[str, bool]:
-        """Metric -> True when the race is in that metric's target mode."""
-        return {"pass": self.passed, "bounds": not self.out_of_bounds,
-                "collision": not self.collision}
-
-    def to_wire(self) -> dict[str, Any]:
-        """The outcome as the JSON object a result carries."""
-        return {"passed": self.passed, "out_of_bounds": self.out_of_bounds,
-                "collision": self.collision, "min_distance": self.min_distance,
-                "lead_fraction": self.lead_fraction,
-                "realised_costs": list(self.realised_costs), "adjustments": self.adjustments}
-
-    @classmethod
-    def from_wire(cls, data: Mapping[str, Any]) -> "Outcome":
-        """The outcome in a decoded result (or a stored row's columns of these names);
-        ValueError names a missing, extra or mistyped field."""
-        return _OUTCOME.validate_python(dict(data), strict=False)
-
-
-FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Outcome))
-_OUTCOME: TypeAdapter[Outcome] = TypeAdapter(Outcome)
-
 
 # --- messages --------------------------------------------------------------------
 

@@ -7,6 +7,8 @@ import asyncio
 import json
 import os
 import signal
+import subprocess
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -18,6 +20,18 @@ from server import Limits
 from server_support import ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(120)
+
+
+def test_the_race_processes_load_only_what_a_race_needs() -> None:
+    """The fork server's preload (every worker's start-up, on the critical path of a
+    server becoming ready) runs a race without the websocket server, the protocol
+    models or pydantic."""
+    code = ("import json, sys, server.warm; print(json.dumps(sorted(m for m in sys.modules "
+            "if m.split('.')[0] in ('pydantic', 'websockets') or m in ('server.app', "
+            "'server.protocol', 'sim.wire'))))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True, timeout=120).stdout
+    assert json.loads(out) == []
 
 
 def _alive(pid: int) -> bool:
