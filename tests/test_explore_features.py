@@ -33,7 +33,7 @@ def _store_bytes(path) -> int:
 
 def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     light, blobs = tmp_path / "light", tmp_path / "blobs"
-    asyncio.run(explore_many([SPEC], light, workers=2))
+    result, _ = asyncio.run(explore_many([SPEC], light, workers=2))
     asyncio.run(explore_many([replace(SPEC, features=True)], blobs, workers=2))
     with open_store(light / "samples.sqlite") as store:
         rows = list(store.samples())
@@ -43,11 +43,16 @@ def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     with open_store(blobs / "samples.sqlite") as store:
         with_blobs = list(store.samples())
     assert all(s.features is not None for s in with_blobs)
-    # Same races either way: the recomputed features equal the stored ones exactly.
+    # Same races either way: the recomputed features equal the stored ones exactly. The
+    # record's samples are in both logs (the record depends on the seed and K only);
+    # a request the explorer abandoned in flight may have raced in one run only.
+    light_rows = {tuple(s.weights): s for s in rows}
     stored = {tuple(s.weights): s for s in with_blobs}
-    for s in rows[:40]:
-        a = sample_features(s)
-        b = sample_features(stored[tuple(s.weights)])
+    record = result.records[SPEC.name]
+    for point in [s.point for s in record.samples][:40]:
+        weights = tuple(float(w) for w in SPEC.domain.to_weights(point))
+        a = sample_features(light_rows[weights])
+        b = sample_features(stored[weights])
         assert a.names() == b.names()
         np.testing.assert_array_equal(a.flat(), b.flat())
 
