@@ -27,6 +27,7 @@ from sembas_client.io import (export_sample_log, export_sembas_result, load_stat
 from sembas_client.record import ExplorationRecord
 from sembas_client.pipeline import Connector, describe
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
+from sembas_client.volume import load_index
 from sim.wire import DescribeReply
 
 from .errors import AnalysisError, RunDirError
@@ -213,14 +214,22 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
             last = time.monotonic()
             save_all()
 
-    async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
-        live.extend(found.urls)
-        try:
-            result = await explore_remote(remote, live, token=token, window=window,
-                                          samples_budget=samples_budget, on_progress=progress,
-                                          connect=found.connect)
-        finally:  # whatever happened, keep what was learned
-            save_all()
+    # Every record's volume needs the KD-tree: import it while the servers start (an
+    # embedded server's pool warms up for longer), not with the races stalled at the end
+    # of the first exploration.
+    index = asyncio.ensure_future(asyncio.to_thread(load_index))
+    try:
+        async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
+            live.extend(found.urls)
+            await index
+            try:
+                result = await explore_remote(remote, live, token=token, window=window,
+                                              samples_budget=samples_budget,
+                                              on_progress=progress, connect=found.connect)
+            finally:  # whatever happened, keep what was learned
+                save_all()
+    finally:
+        await index  # never left running or unretrieved (a failure raises here)
     return result, {s.name: files_of(out_dir, s.name) for s in specs}
 
 

@@ -20,6 +20,13 @@ VOLUME_STREAM = 1
 the global-search draws of ``default_rng(seed)``, so the estimate does not reuse them."""
 
 
+def load_index() -> None:
+    """Import the nearest-neighbour index the estimate uses (scipy's KD-tree: ~0.3 s to
+    import), e.g. in a thread while servers start, instead of on first use at the end
+    of an exploration."""
+    import scipy.spatial  # noqa: F401
+
+
 def volume_points(dims: int, count: int, seed: int) -> FloatArray:
     """`count` seeded uniform points in [0, 1]^dims."""
     return np.random.default_rng((seed, VOLUME_STREAM)).random((count, dims))
@@ -55,7 +62,7 @@ class Envelope:
         if m == 0:
             return np.full(p.shape[0], self.empty_is_target)
         k = min(self.neighbours, m)
-        from scipy.spatial import cKDTree  # imported on first use (slow import)
+        from scipy.spatial import cKDTree  # imported on first use (see load_index)
 
         _, idx = cKDTree(self.points).query(p, k=k)
         idx = np.asarray(idx).reshape(p.shape[0], k)
