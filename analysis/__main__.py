@@ -6,6 +6,7 @@ try:
     from .cli import main
 except KeyboardInterrupt:  # Ctrl-C while the command is still loading
     print("interrupted", file=sys.stderr)
+    exec("")  # noqa: S102 -- exit 130, not by SIGINT: see analysis.cli.settle_interrupt
     sys.exit(130)
 
 sys.exit(main())

@@ -31,11 +31,16 @@ def start_race_processes() -> bool:
         # Started with Ctrl-C ignored (inherited through exec): a terminal's Ctrl-C
         # reaches the whole process group, and the fork server would die of it with a
         # traceback while still importing. The command handles Ctrl-C and stops it.
+        # Blocked meanwhile too, so a Ctrl-C in that moment stays pending (a blocked
+        # signal is never discarded as ignored) and interrupts the command once its
+        # handler is back, instead of being lost.
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
         try:
             forkserver.ensure_running()
         finally:
             signal.signal(signal.SIGINT, previous)
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
     # Deliberately broad: warming up is an optimisation; whatever failed, the pool
     # starts the fork server itself and reports a failure there.
     except Exception:

@@ -159,6 +159,46 @@ def test_ctrl_c_while_starting_is_one_line(tmp_path, delay):
     assert "Traceback" not in err and "interrupted" in err
 
 
+INTERRUPTED_IN_EXEC = """
+import sys
+import analysis.cli as cli
+def interrupted(argv):  # a Ctrl-C that lands in code run by exec() of a string, as an
+    exec("raise KeyboardInterrupt")  # import that builds a dataclass does
+def handled(argv):  # the same, handled by the command itself
+    try:
+        interrupted(argv)
+    except KeyboardInterrupt:
+        print("interrupted; resume with ...", file=sys.stderr)
+        return 130
+cli._main = {"interrupted": interrupted, "handled": handled}[sys.argv[1]]
+sys.exit(cli.main([]))
+"""
+
+
+@pytest.mark.parametrize("where", ["interrupted", "handled"])
+def test_a_ctrl_c_inside_exec_still_exits_130(where, tmp_path):
+    # Run as a module, as `python -m analysis` is: CPython 3.11 would otherwise end the
+    # process by SIGINT (-2), see settle_interrupt.
+    (tmp_path / "interrupted_in_exec.py").write_text(INTERRUPTED_IN_EXEC)
+    out = subprocess.run([sys.executable, "-m", "interrupted_in_exec", where], cwd=tmp_path,
+                         capture_output=True, text=True, timeout=60)
+    assert out.returncode == 130, out
+    assert "interrupted" in out.stderr and "Traceback" not in out.stderr
+
+
+def test_a_ctrl_c_while_the_race_processes_start_is_not_lost():
+    # SIGINT is ignored while the fork server is spawned (it must inherit that); one
+    # arriving meanwhile is held back and interrupts the command right after.
+    code = ("import os, signal, multiprocessing.forkserver as fs\n"
+            "from analysis.warmup import start_race_processes\n"
+            "fs.ensure_running = lambda: os.kill(os.getpid(), signal.SIGINT)\n"
+            "try:\n    start_race_processes()\nexcept KeyboardInterrupt:\n"
+            "    print('interrupted after the spawn')\nelse:\n    print('lost')\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=60)
+    assert out.stdout.strip() == "interrupted after the spawn", out
+
+
 def test_explore_spreads_over_every_given_server(tmp_path):
     with ServerThread(tmp_path / "a.sqlite", workers=1) as a, \
             ServerThread(tmp_path / "b.sqlite", workers=1) as b:

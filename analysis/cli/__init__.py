@@ -110,10 +110,24 @@ def _command_of(argv: Sequence[str]) -> str | None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     try:
-        return _main(argv)
+        code = _main(argv)
     except KeyboardInterrupt:  # while starting up, before a command handles it
         print("interrupted", file=sys.stderr)
-        return 130
+        code = 130
+    settle_interrupt()
+    return code
+
+
+def settle_interrupt() -> None:
+    """Let a handled Ctrl-C end the process with its exit code (130), not a signal.
+
+    CPython 3.11 marks a KeyboardInterrupt that escapes code run by ``exec()`` of a
+    string as unhandled, even once it is caught, and then ends a ``python -m analysis``
+    run by raising SIGINT again (a parent sees -2, not 130). Imports do such ``exec()``
+    calls (each dataclass builds its methods so): about a third of the Ctrl-Cs 0.3 s
+    into a command landed in one. Evaluating a string resets that mark (CPython's
+    ``run_eval_code_obj``), so this runs one, empty, on every way out."""
+    exec("")  # noqa: S102 -- empty on purpose, see above
 
 
 def _main(argv: Sequence[str] | None) -> int:
