@@ -6,6 +6,7 @@ outcome is first parsed from its wire form), so a race worker never imports pyda
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, ClassVar, Literal
@@ -74,16 +75,14 @@ class Outcome:
 
 
 FIELDS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(Outcome))
-_OUTCOME: list[TypeAdapter[Outcome]] = []
 
 
+@functools.cache
 def _adapter() -> TypeAdapter[Outcome]:
     """The validator of an outcome's wire form, built on first use."""
-    if not _OUTCOME:
-        from pydantic import TypeAdapter
+    from pydantic import TypeAdapter
 
-        _OUTCOME.append(TypeAdapter(Outcome))
-    return _OUTCOME[0]
+    return TypeAdapter(Outcome)
 
 
 __all__ = ["FIELDS", "METRICS", "Metric", "Outcome", "metric_order"]
