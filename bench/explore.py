@@ -75,6 +75,34 @@ def explorer_overhead_us(k: int, repeats: int = 3) -> tuple[float, int]:
     return statistics.median(overheads), samples
 
 
+#: One scalar inside_edge pass race on issue 15's reference machine: 1,032 races in 1.37 s
+#: in two processes.
+REFERENCE_RACE_MS = 2.65
+
+
+def machine_speed() -> tuple[float, float]:
+    """This machine's speed now, to read the other figures against (a shared host's
+    speed drifts): CPU seconds of a pure-Python loop of 10 M additions, and the median
+    CPU milliseconds of a scalar inside_edge race stopped when its pass class is
+    decided (the bare race of the main job), over 5 batches of 20."""
+    import sim
+
+    t0 = time.process_time()
+    total = 0
+    for i in range(10_000_000):
+        total += i
+    loop_s = time.process_time() - t0
+    sim.run_race("inside_edge", "scalar", (1.0, 0.25, 0.25), stop_when_decided=["pass"])
+    batches = []
+    for _ in range(5):
+        t0 = time.process_time()
+        for i in range(20):
+            sim.run_race("inside_edge", "scalar", (1.0, 0.25, 0.05 * i),
+                         stop_when_decided=["pass"])
+        batches.append((time.process_time() - t0) / 20 * 1e3)
+    return loop_s, statistics.median(batches)
+
+
 def per_sample_costs_us() -> dict[str, float]:
     """CPU microseconds (this thread) of each piece of work the main process does once per
     sample, each measured alone on real objects (a SQLite store file, a JSON log file, a
@@ -450,6 +478,10 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.campaign_only:
         args.campaign = args.skip_startup = True
     k = ExplorationSpec().config.lookahead
+    loop_s, race_ms = machine_speed()
+    print(f"machine: a pure-Python loop of 10 M additions {loop_s:.2f} s CPU; one scalar "
+          f"inside_edge pass race {race_ms:.2f} ms CPU ({REFERENCE_RACE_MS} ms on the "
+          "machine issue 15 was measured on); figures scale with these")
     us, samples = explorer_overhead_us(k)
     print(f"explorer alone (3-D sphere, paper parameters, look-ahead {k}): {samples} samples, "
           f"{us:.1f} us overhead per sample")
