@@ -217,7 +217,7 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
     # Every record's volume needs the KD-tree: import it while the servers start (an
     # embedded server's pool warms up for longer), not with the races stalled at the end
     # of the first exploration.
-    index = asyncio.ensure_future(asyncio.to_thread(load_index))
+    index = asyncio.create_task(asyncio.to_thread(load_index))
     try:
         async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
             live.extend(found.urls)

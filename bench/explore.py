@@ -92,7 +92,7 @@ def machine_speed() -> tuple[float, float]:
     for i in range(10_000_000):
         total += i
     loop_s = time.process_time() - t0
-    sim.run_race("inside_edge", "scalar", (1.0, 0.25, 0.25), stop_when_decided=["pass"])
+    _warm()
     batches = []
     for _ in range(5):
         t0 = time.process_time()
