@@ -1,13 +1,28 @@
 # The racebound application image: validation server, explorer, campaign and report.
 # Used by docker-compose.yml for the `server` replicas and the `campaign` job.
-FROM python:3.11-slim
 
+# Stage 1: the project's wheel. Its kernels are C (sim/_kernels.c, planners/_kernels.c),
+# compiled here against the image's Python, so the runtime image carries no compiler.
+FROM python:3.11-slim AS wheel
+ENV PIP_NO_CACHE_DIR=1 PIP_DISABLE_PIP_VERSION_CHECK=1
+RUN apt-get update -qq \
+ && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
+      gcc libc6-dev >/dev/null \
+ && rm -rf /var/lib/apt/lists/* /var/cache/apt/archives/*.deb
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY planners planners
+COPY sim sim
+COPY server server
+COPY sembas_client sembas_client
+COPY analysis analysis
+RUN pip wheel -q --no-deps --wheel-dir /wheels .
+
+FROM python:3.11-slim
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
-    # numba's compiled kernels: built once below, readable by any (non-root) user
-    NUMBA_CACHE_DIR=/opt/racebound/numba-cache \
     MPLCONFIGDIR=/tmp/matplotlib \
     HOME=/home/racebound
 
@@ -20,22 +35,16 @@ COPY pyproject.toml ./
 RUN python -c "import tomllib; print('\n'.join(tomllib.load(open('pyproject.toml', 'rb'))['project']['dependencies']))" > /tmp/requirements.txt \
  && pip install -r /tmp/requirements.txt \
  && rm /tmp/requirements.txt
-COPY README.md ./
-COPY planners planners
-COPY sim sim
-COPY server server
-COPY sembas_client sembas_client
-COPY analysis analysis
-# Install the project, then delete its sources: what runs is what was installed.
-RUN pip install --no-deps . \
- && cd / && rm -rf /opt/racebound/src
+# Install the project from its wheel: what runs is what was installed.
+COPY --from=wheel /wheels /tmp/wheels
+RUN pip install --no-deps /tmp/wheels/*.whl \
+ && rm -rf /tmp/wheels && cd / && rm -rf /opt/racebound/src
 WORKDIR /
 # Smoke check of the INSTALLED package, from outside any source tree: every package
-# comes from site-packages, a race runs (and fills numba's cache), the CLI starts.
+# comes from site-packages, a race runs on the compiled kernels, the CLI starts.
 RUN python -c "import planners, sembas_client, server, sim, analysis; from planners import COST_STRUCTURES; from analysis.farm import Farm; bad = [m.__name__ for m in (planners, sembas_client, server, sim, analysis) if '/site-packages/' not in (m.__file__ or '')]; assert not bad, f'not installed: {bad}'; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial')" \
  && racebound serve --schema > /dev/null \
- && racebound farm check --help > /dev/null \
- && chmod -R a+rwX /opt/racebound/numba-cache
+ && racebound farm check --help > /dev/null
 
 # An unprivileged user; compose may also run the image as the host's uid (see docs/farm.md).
 RUN useradd --create-home --home-dir /home/racebound --uid 10001 --user-group racebound \

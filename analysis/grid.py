@@ -230,8 +230,8 @@ def run_batch(tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: b
 
 
 def warm_worker(planners: Sequence[str], cost_structure: str) -> None:
-    """Load every numba kernel (from the disk cache) and planner module once per
-    worker, so the first real races are not charged for it."""
+    """Load every kernel and planner module once per worker, so the first real races
+    are not charged for it."""
     short = DEFAULT_CONFIG.with_(rounds=1)
     g = get_cost_structure(cost_structure).g
     for planner in planners:

@@ -1,8 +1,8 @@
 """Start the race processes' fork server before anything else is imported.
 
 An embedded server's race workers are forked from a multiprocessing fork server that
-preloads :mod:`server.warm` (the simulator imported and its compiled kernels loaded
-from numba's disk cache). Starting that process first thing lets it warm up while the
+preloads :mod:`server.warm` (the simulator imported, its compiled kernels loaded and a
+short race run). Starting that process first thing lets it warm up while the
 command imports its own modules and reads its files; the worker pool then finds it
 ready. Light on purpose: only the standard library is imported here.
 """

@@ -7,7 +7,8 @@ it prints the median wall time of the exploration (first request to last answer)
 as the ratio to beat, the bare races of exactly the same samples run in the same number
 of plain processes (``sim.run_race`` with the same stop rule, no server, no explorer).
 Then the time from ``racebound explore``'s start to its first sample (a subprocess,
-second run on: kernels cached) and to the embedded server being ready. ``--campaign``
+second run on: the operating system's file cache warm) and to the embedded server being
+ready. ``--campaign``
 adds one rule set's 24 explorations against the bare races of all their samples.
 Goals (issue 15): exploration <= 1.5x, campaign <= 1.3x, server ready <= 1 s. Each
 ratio is printed for wall time and for CPU seconds (all processes): on a quiet machine
@@ -424,7 +425,7 @@ def start_up(repeats: int, workers: int) -> tuple[float, float]:
 
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     firsts, readies = [], []
-    for i in range(repeats + 1):  # the first run may compile the kernels into the cache
+    for i in range(repeats + 1):  # the first run only warms the file cache
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.time()
             proc = subprocess.Popen(

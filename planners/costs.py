@@ -6,14 +6,13 @@ arrays. Objectives are ordered by priority: progress, bounds, proximity.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _kernels
 from .config import CostParams
 from .errors import InvalidGameError, UnknownNameError
 from .geometry import min_pair_distances
@@ -104,61 +103,28 @@ def _distances(own: FloatArray, opp: FloatArray, params: CostParams,
     return distances
 
 
-@numba.njit(cache=True)
-def _radial_kernel(own: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
-                   dist: FloatArray, r_center: float, s_b: float, s_c: float, squared: bool
-                   ) -> FloatArray:
-    n, t, m = own.shape[0], own.shape[1], opp_progress.shape[0]
-    out = np.empty((3, n, m))
-    for k in range(n):
-        worst = 0.0  # the bounds cost is monotone in the distance to the centerline
-        for i in range(t):
-            worst = max(worst, abs(math.sqrt(own[k, i, 0] ** 2 + own[k, i, 1] ** 2) - r_center))
-        if squared:
-            worst = worst * worst
-        bound = 1.0 - math.exp(-((2.0 * worst / s_b) ** 2))
-        for l in range(m):
-            out[0, k, l] = opp_progress[l] - own_progress[k]
-            out[1, k, l] = bound
-            d = dist[k, l]
-            if d < s_c:
-                out[2, k, l] = math.exp(-2.0 * (d * d if squared else d) / s_c)
-            else:
-                out[2, k, l] = 0.0
-    return out
-
-
-@numba.njit(cache=True)
-def _linear_kernel(own: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
-                   dist: FloatArray, r_inner: float, r_outer: float, tau: float, q: float
-                   ) -> FloatArray:
-    n, t, m = own.shape[0], own.shape[1], opp_progress.shape[0]
-    out = np.empty((3, n, m))
-    for k in range(n):
-        worst = 0.0
-        for i in range(t):
-            r = math.sqrt(own[k, i, 0] ** 2 + own[k, i, 1] ** 2)
-            worst = max(worst, r_inner - r, r - r_outer)
-        for l in range(m):
-            out[0, k, l] = opp_progress[l] - own_progress[k]
-            out[1, k, l] = worst
-            d = dist[k, l]
-            out[2, k, l] = q - d if d < tau else 0.0
+def _matrices(kernel: Callable[..., None], own: FloatArray, opp: FloatArray,
+              own_progress: FloatArray, opp_progress: FloatArray, params: CostParams,
+              distances: FloatArray | None, *constants: float | bool) -> FloatArray:
+    """Run a compiled cost kernel (``planners/_kernels.c``) into a new (3, n, m) tensor."""
+    own = np.ascontiguousarray(own, dtype=np.float64)
+    dist = np.ascontiguousarray(_distances(own, opp, params, distances), dtype=np.float64)
+    out = np.empty((3, own.shape[0], len(opp_progress)))
+    kernel(own, np.ascontiguousarray(own_progress, dtype=np.float64),
+           np.ascontiguousarray(opp_progress, dtype=np.float64), dist, *constants, out)
     return out
 
 
 def _radial(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
             params: CostParams, distances: FloatArray | None) -> FloatArray:
-    d = _distances(own, opp, params, distances)
-    return _radial_kernel(own, own_progress, opp_progress, d, params.r_center, params.s_b,
-                          params.s_c, params.squared)
+    return _matrices(_kernels.radial, own, opp, own_progress, opp_progress, params, distances,
+                     params.r_center, params.s_b, params.s_c, params.squared)
 
 
 def _linear(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
             params: CostParams, distances: FloatArray | None) -> FloatArray:
-    d = _distances(own, opp, params, distances)
-    return _linear_kernel(own, own_progress, opp_progress, d, params.r_inner, params.r_outer,
-                          params.tau, params.q)
+    return _matrices(_kernels.linear, own, opp, own_progress, opp_progress, params, distances,
+                     params.r_inner, params.r_outer, params.tau, params.q)
 
 
 COST_STRUCTURES: dict[str, CostStructure] = {

@@ -1,6 +1,6 @@
-"""Importing this module runs one short race, so the numba kernels are compiled (or
-loaded from the disk cache) in the importing process. The server names it as the
-forkserver preload: every pool worker is then forked with the kernels already loaded.
+"""Importing this module runs one short race, so the simulator and its compiled kernels
+are loaded in the importing process. The server names it as the forkserver preload:
+every pool worker is then forked with the kernels already loaded.
 
 It also makes the forkserver ignore SIGTERM (and so every worker it forks, from its
 first instruction): a SIGTERM to the server's whole process group must reach only the

@@ -20,7 +20,8 @@ from typing import Any
 from .errors import RaceRejected, RaceTimeout, ServerError
 from .store import encode_features
 
-#: Short race used to compile/load the numba kernels in each worker before serving.
+#: Short race run in each worker before serving: the simulator, its compiled kernels and the
+#: scalar planner loaded, and every first-call cost paid.
 WARM_UP = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
            "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": ["pass"],
            "features": True}

@@ -1,41 +1,31 @@
-"""Exact intersection of car footprints (oriented rectangles)."""
+"""Exact intersection of car footprints (oriented rectangles): a separating-axis test on
+the four edge normals, compiled in ``sim/_kernels.c``."""
 
 from __future__ import annotations
 
-import math
-
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from . import _kernels
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 
-@numba.njit(cache=True)
 def footprints_touch(xa: float, ya: float, ha: float, xb: float, yb: float, hb: float,
                      length: float, width: float) -> bool:
     """Whether two equal rectangles (centres, headings in rad, long axis along the
-    heading) overlap or touch: separating-axis test on the four edge normals."""
-    hl, hw = 0.5 * length, 0.5 * width
-    ca, sa, cb, sb = math.cos(ha), math.sin(ha), math.cos(hb), math.sin(hb)
-    dx, dy = xb - xa, yb - ya
-    axes = ((ca, sa), (-sa, ca), (cb, sb), (-sb, cb))
-    for ux, uy in axes:
-        reach_a = hl * abs(ca * ux + sa * uy) + hw * abs(-sa * ux + ca * uy)
-        reach_b = hl * abs(cb * ux + sb * uy) + hw * abs(-sb * ux + cb * uy)
-        if abs(dx * ux + dy * uy) > reach_a + reach_b:
-            return False
-    return True
+    heading) overlap or touch."""
+    return _kernels.footprints_touch(xa, ya, ha, xb, yb, hb, length, width)
 
 
-@numba.njit(cache=True)
 def rectangles_intersect(center_a: FloatArray, heading_a: FloatArray, center_b: FloatArray,
                          heading_b: FloatArray, length: float, width: float) -> BoolArray:
     """:func:`footprints_touch` over S pairs: centres (S, 2), headings (S,) -> (S,)."""
-    s = center_a.shape[0]
-    out = np.empty(s, dtype=np.bool_)
-    for i in range(s):
-        out[i] = footprints_touch(center_a[i, 0], center_a[i, 1], heading_a[i],
-                                  center_b[i, 0], center_b[i, 1], heading_b[i], length, width)
+    center_a = np.ascontiguousarray(center_a, dtype=np.float64)
+    out = np.empty(center_a.shape[0], dtype=np.bool_)
+    _kernels.rectangles_intersect(center_a, np.ascontiguousarray(heading_a, dtype=np.float64),
+                                  np.ascontiguousarray(center_b, dtype=np.float64),
+                                  np.ascontiguousarray(heading_b, dtype=np.float64),
+                                  float(length), float(width), out)
     return out

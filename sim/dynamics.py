@@ -9,8 +9,9 @@ slip angle (rad). One step, with every right-hand side at its old value::
 
 Under a constant action the speed is a clipped line, the slip is constant after the
 first step, and heading and position are running sums. The roll-out of all candidates is
-one compiled loop (numba): as numpy array code it was ~40 calls on 9x50 arrays per car
-and round, where call overhead, not arithmetic, dominated.
+one compiled loop (``sim/_kernels.c``): as numpy array code it was ~40 calls on 9x50 arrays
+per car and round, where call overhead, not arithmetic, dominated. Within it the course
+turns with the heading, by a series below 0.05 rad per step (error < 1e-19).
 """
 
 from __future__ import annotations
@@ -18,10 +19,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
+from . import _kernels
 from .config import RaceConfig, VehicleParams
 
 FloatArray = NDArray[np.float64]
@@ -72,55 +73,16 @@ class Rollout:
     final: FloatArray
 
 
-@numba.njit(cache=True, inline="always")
-def _turn(cos_c: float, sin_c: float, d: float) -> tuple[float, float]:
-    """Rotate the unit vector (cos_c, sin_c) by angle d (rad); a series for the tiny
-    per-step heading changes of this model (error < 1e-19 below 0.05 rad)."""
-    if abs(d) < 0.05:
-        d2 = d * d
-        cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)))
-        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))))
-    else:
-        cd, sd = math.cos(d), math.sin(d)
-    return cos_c * cd - sin_c * sd, sin_c * cd + cos_c * sd
-
-
-@numba.njit(cache=True)
-def _rollout(state: FloatArray, accel: FloatArray, delta: FloatArray, v_max: float, steps: int,
-             dt: float, l_r: float, l_f: float) -> tuple[FloatArray, FloatArray, FloatArray]:
-    k = accel.shape[0]
-    points = np.empty((k, steps, 2))
-    headings = np.empty((k, steps))
-    final = np.empty((k, 5))
-    for c in range(k):
-        x, y, v, phi = state[0], state[1], state[2], state[3]
-        beta_new = math.atan2(l_r * math.tan(delta[c]), l_r + l_f)
-        sin_beta = math.sin(state[4])
-        cos_c, sin_c = math.cos(phi + state[4]), math.sin(phi + state[4])
-        for t in range(steps):
-            x += v * cos_c * dt
-            y += v * sin_c * dt
-            turn = (v / l_r) * sin_beta * dt
-            phi += turn
-            v = min(max(v + accel[c] * dt, 0.0), v_max)
-            if t == 0:  # the slip takes its new value after the first step
-                sin_beta = math.sin(beta_new)
-                cos_c, sin_c = math.cos(phi + beta_new), math.sin(phi + beta_new)
-            else:  # course = heading + constant slip, so it turns with the heading
-                cos_c, sin_c = _turn(cos_c, sin_c, turn)
-            points[c, t, 0], points[c, t, 1], headings[c, t] = x, y, phi
-        final[c, 0], final[c, 1], final[c, 2], final[c, 3], final[c, 4] = x, y, v, phi, beta_new
-    return points, headings, final
-
-
 def rollout(state: FloatArray, accel: FloatArray, delta: FloatArray, v_max: float,
             steps: int, dt: float, vehicle: VehicleParams) -> Rollout:
     """Roll out K constant actions (accelerations and steering angles, (K,)) for ``steps``
     steps from one state; the speed stays within [0, v_max]."""
-    points, headings, final = _rollout(np.asarray(state, dtype=np.float64),
-                                       np.asarray(accel, dtype=np.float64),
-                                       np.asarray(delta, dtype=np.float64), float(v_max),
-                                       int(steps), float(dt), vehicle.l_r, vehicle.l_f)
+    accel = np.ascontiguousarray(accel, dtype=np.float64)
+    k = accel.shape[0]
+    points, headings, final = np.empty((k, steps, 2)), np.empty((k, steps)), np.empty((k, 5))
+    _kernels.rollout(np.ascontiguousarray(state, dtype=np.float64), accel,
+                     np.ascontiguousarray(delta, dtype=np.float64), float(v_max), int(steps),
+                     float(dt), vehicle.l_r, vehicle.l_f, points, headings, final)
     return Rollout(points, headings, final)
 
 

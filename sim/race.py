@@ -7,23 +7,21 @@ import time
 from dataclasses import dataclass, field
 from typing import Any, Iterable, Mapping, Sequence
 
-import math
-
-import numba
 import numpy as np
 from numpy.typing import NDArray
 
 from planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
                       get_cost_structure, make_planner, min_pair_distances, round_objectives)
 
-from .collision import footprints_touch, rectangles_intersect
+from . import _kernels
+from .collision import rectangles_intersect
 from .config import DEFAULT_CONFIG, RaceConfig
 from .dynamics import action_table, rollout
 from .errors import ConfigError
 from .features import FeatureRecord
 from .rules import DEFAULT_RULES, RuleSet, rule_set
 from .scenarios import Scenario, get_scenario
-from .track import _total_angles, angle_span_progress, polar_angle, total_angles
+from .track import angle_span_progress, polar_angle, total_angles
 from .outcome import METRICS, Outcome, metric_order
 
 FloatArray = NDArray[np.float64]
@@ -320,7 +318,6 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
                       rs.name)
 
 
-@numba.njit(cache=True)
 def _execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d: FloatArray,
              angle_a: float, laps_a: int, angle_d: float, laps_d: int, ahead_before: bool,
              touching_before: bool, lap_from: float, lap_to: float, r_in: float, r_out: float,
@@ -335,39 +332,9 @@ def _execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d:
     step was one, touching at the last step, then per car the final total angle, laps and
     polar angle, and the defender's polar angle and laps after the first step).
     """
-    tot_a, lap_a = _total_angles(path_a.reshape(1, -1, 2), angle_a, laps_a, lap_from, lap_to, True)
-    tot_d, lap_d = _total_angles(path_d.reshape(1, -1, 2), angle_d, laps_d, lap_from, lap_to, True)
-    reach = math.hypot(length, width)  # farther centres cannot touch
-    ahead_any = off = hit = False
-    ahead, touching = ahead_before, touching_before
-    changes = onsets = 0
-    change_first = onset_first = False
-    gap = np.inf
-    for t in range(path_a.shape[0]):
-        xa, ya, xd, yd = path_a[t, 0], path_a[t, 1], path_d[t, 0], path_d[t, 1]
-        now = tot_a[0, t] > tot_d[0, t]
-        if now and not ahead:
-            changes += 1
-            change_first = change_first or t == 0
-        ahead = now
-        ahead_any = ahead_any or now
-        r = math.sqrt(xa * xa + ya * ya)
-        off = off or r < r_in or r > r_out
-        dist = math.hypot(xa - xd, ya - yd)
-        gap = min(gap, dist)
-        touch = dist <= reach and footprints_touch(xa, ya, head_a[t], xd, yd, head_d[t],
-                                                   length, width)
-        if touch and not touching:
-            onsets += 1
-            onset_first = onset_first or t == 0
-        touching = touch
-        hit = hit or touch
-    last = path_a.shape[0] - 1
-    first_angle_d = math.atan2(path_d[0, 1], path_d[0, 0]) % (2 * math.pi)
-    return (ahead_any, off, gap, hit, changes, change_first, ahead, onsets, onset_first,
-            touching, tot_a[0, last], lap_a[0, last],
-            tot_a[0, last] - 2 * math.pi * lap_a[0, last], tot_d[0, last], lap_d[0, last],
-            tot_d[0, last] - 2 * math.pi * lap_d[0, last], first_angle_d, lap_d[0, 0])
+    return _kernels.execute(path_a, head_a, path_d, head_d, angle_a, laps_a, angle_d, laps_d,
+                            ahead_before, touching_before, lap_from, lap_to, r_in, r_out,
+                            length, width)
 
 
 def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) -> frozenset[str]:

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import math
 
-import numba
 import numpy as np
 from numpy.typing import NDArray
+
+from . import _kernels
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
@@ -15,37 +16,6 @@ TWO_PI = 2.0 * math.pi
 def polar_angle(points: FloatArray) -> FloatArray:
     """Polar angle in [0, 2 pi) of points (..., 2), increasing in the direction of travel."""
     return np.mod(np.arctan2(points[..., 1], points[..., 0]), TWO_PI)
-
-
-@numba.njit(cache=True)
-def _total_angles(points: FloatArray, start_angle: float, start_laps: int, lap_from: float,
-                  lap_to: float, every_step: bool) -> tuple[FloatArray, NDArray[np.int64]]:
-    k, steps = points.shape[0], points.shape[1]
-    cols = steps if every_step else 1
-    totals = np.empty((k, cols))
-    laps = np.empty((k, cols), dtype=np.int64)
-    for c in range(k):
-        previous, lap = start_angle, start_laps
-        prev_y = -1.0 if start_angle > math.pi else 1.0
-        for t in range(steps):
-            y = points[c, t, 1]
-            last = t == steps - 1
-            # A wrap from above lap_from (> pi) to below lap_to (< pi) needs the path to
-            # cross y = 0 upwards; elsewhere no angle is needed except where recorded.
-            crossing = prev_y < 0.0 <= y
-            if crossing or every_step or last:
-                angle = math.atan2(y, points[c, t, 0]) % TWO_PI
-                if crossing:
-                    if t > 0:
-                        previous = math.atan2(points[c, t - 1, 1], points[c, t - 1, 0]) % TWO_PI
-                    if previous > lap_from and angle < lap_to:
-                        lap += 1
-                if every_step:
-                    totals[c, t], laps[c, t] = angle + TWO_PI * lap, lap
-                elif last:
-                    totals[c, 0], laps[c, 0] = angle + TWO_PI * lap, lap
-            prev_y = y
-    return totals, laps
 
 
 def total_angles(points: FloatArray, start_angle: float, start_laps: int,
@@ -58,8 +28,12 @@ def total_angles(points: FloatArray, start_angle: float, start_laps: int,
     compared with ``start_angle``. Returns (total angles, laps), each (K, T), or (K, 1) at
     the last position only when ``every_step`` is false.
     """
-    return _total_angles(np.ascontiguousarray(points, dtype=np.float64), float(start_angle),
-                         int(start_laps), float(lap_from), float(lap_to), bool(every_step))
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    shape = points.shape[:2] if every_step else (points.shape[0], 1)
+    totals, laps = np.empty(shape), np.empty(shape, dtype=np.int64)
+    _kernels.total_angles(points, float(start_angle), int(start_laps), float(lap_from),
+                          float(lap_to), bool(every_step), totals, laps)
+    return totals, laps
 
 
 def angle_span_progress(points: FloatArray, start_angle: float, start_laps: int) -> FloatArray:

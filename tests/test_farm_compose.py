@@ -135,21 +135,26 @@ def test_servers_and_campaign_share_a_default_token(compose: dict[str, Any]) -> 
 
 
 def test_dockerfile_installs_what_it_tests() -> None:
-    """The dependency layer installs the requirements, not the project with empty package
-    stubs (whose setuptools build/ directory the real install reused: every installed
-    __init__.py was empty); the smoke check runs outside any source tree and asserts
-    every package comes from site-packages."""
+    """A build stage compiles the project's wheel (its C kernels); the runtime stage
+    installs the requirements first (not the project with empty package stubs, whose
+    setuptools build/ directory a later install reused: every installed __init__.py was
+    empty), then that wheel, and carries neither the sources nor a compiler. The smoke
+    check runs outside any source tree and asserts every package comes from
+    site-packages."""
     text = (ROOT / "Dockerfile").read_text()
-    runs = re.findall(r"^RUN (.*?)(?<!\\)$", text, re.M | re.S)
-    first_copy_of_code = text.index("COPY planners planners")
-    before = text[:first_copy_of_code]
+    build, runtime = re.split(r"^FROM python:3\.11-slim", text, flags=re.M)[1:]
+    assert build.startswith(" AS wheel") and "gcc" in build
+    assert re.search(r"^RUN pip wheel [^\n]*--no-deps[^\n]* \.$", build, re.M)
+    runs = re.findall(r"^RUN (.*?)(?<!\\)$", runtime, re.M | re.S)
+    wheel = runtime.index("COPY --from=wheel")
+    before = runtime[:wheel]
     assert "touch" not in before and not re.search(r"pip install [^\n]*\s\.(\s|$)", before)
     assert "tomllib" in before and "pip install -r" in before
-    after = text[first_copy_of_code:]
-    assert "rm -rf /opt/racebound/src" in after  # the sources are gone before the check
+    assert "COPY planners" not in runtime and "gcc" not in runtime
     smoke = next(r for r in runs if "sim.run_race" in r)
+    assert runtime.index("pip install --no-deps /tmp/wheels/") < runtime.index(smoke)
     assert "/site-packages/" in smoke and "COST_STRUCTURES" in smoke
-    workdirs = re.findall(r"^WORKDIR (\S+)$", text[:text.index(smoke)], re.M)
+    workdirs = re.findall(r"^WORKDIR (\S+)$", runtime[:runtime.index(smoke)], re.M)
     assert workdirs[-1] == "/"
 
 
