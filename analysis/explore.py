@@ -214,14 +214,13 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
             last = time.monotonic()
             save_all()
 
-    # Every record's volume needs the KD-tree: import it while the servers start (an
-    # embedded server's pool warms up for longer), not with the races stalled at the end
-    # of the first exploration.
+    # Every record's volume needs the KD-tree: import it in a thread while the servers
+    # start and the first races run, not with the races stalled at the end of the first
+    # exploration (a volume estimate that comes first waits on the import's lock).
     index = asyncio.create_task(asyncio.to_thread(load_index))
     try:
         async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
             live.extend(found.urls)
-            await index
             try:
                 result = await explore_remote(remote, live, token=token, window=window,
                                               samples_budget=samples_budget,
