@@ -65,7 +65,8 @@ static PyObject *min_pair_distances(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "own, opp: a candidate has no points");
         out = NULL;
     }
-    Py_ssize_t nc1 = (t1 + chunk - 1) / chunk, nc2 = (t2 + chunk - 1) / chunk;
+    /* chunks per candidate, without overflow for any chunk length */
+    Py_ssize_t nc1 = t1 ? 1 + (t1 - 1) / chunk : 0, nc2 = t2 ? 1 + (t2 - 1) / chunk : 0;
     double *scratch = NULL;
     if (out) {
         scratch = PyMem_Malloc((4 * (n + m) + 4 * (n * nc1 + m * nc2)) * sizeof(double) + 1);

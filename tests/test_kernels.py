@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from planners import _kernels as planner_kernels
-from planners import min_pair_distances
+from planners import brute_force_min_pair_distances, min_pair_distances
 from sim import DEFAULT_CONFIG
 from sim import _kernels as sim_kernels
 from sim.collision import footprints_touch, rectangles_intersect
@@ -95,6 +95,10 @@ def test_kernels_take_views_and_lists_through_their_wrappers():
     own = np.asfortranarray(a.points[:4])
     assert np.array_equal(min_pair_distances(own, a.points[4:]),
                           min_pair_distances(a.points[:4].copy(), a.points[4:].copy()))
+    # any chunk length, up to one chunk per candidate, gives the exact distances
+    for chunk in (1, 7, 50, 2**62):
+        assert np.array_equal(min_pair_distances(own, a.points[4:], chunk=chunk),
+                              brute_force_min_pair_distances(own, a.points[4:]))
 
 
 def test_empty_inputs_give_empty_outputs():
