@@ -33,10 +33,15 @@ static void release_arrays(Arrays *arrays) {
     arrays->held = 0;
 }
 
-/* 'd' float64, 'q' int64, '?' bool. numpy names int64 'l' on LP64 platforms. */
+/* 'd' float64, 'q' int64, '?' bool, in native byte order. numpy names int64 'l' on
+ * LP64 platforms. */
 static int format_is(const Py_buffer *v, char kind) {
     const char *f = v->format ? v->format : "B";
+#if PY_LITTLE_ENDIAN
     if (*f == '@' || *f == '=' || *f == '<') f++;
+#else
+    if (*f == '@' || *f == '=' || *f == '>' || *f == '!') f++;
+#endif
     if (f[0] == '\0' || f[1] != '\0') return 0;
     switch (kind) {
         case 'd': return f[0] == 'd' && v->itemsize == 8;
@@ -50,8 +55,12 @@ static const char *kind_name(char kind) {
     return kind == 'd' ? "float64" : kind == 'q' ? "int64" : "bool";
 }
 
+/* The address an empty array reports, where its exporter gives none: NULL means error. */
+static double empty_array_data;
+
 /* Take `obj` as a C-contiguous array of `ndim` dimensions of `kind`; a negative entry
- * of `shape` accepts any length there and is replaced by the length found. */
+ * of `shape` accepts any length there and is replaced by the length found. Returns its
+ * data, or NULL with an exception set. */
 static void *take_array(Arrays *arrays, PyObject *obj, const char *name, char kind, int ndim,
                         Py_ssize_t *shape, int writable) {
     if (arrays->held == MAX_ARRAYS) {
@@ -61,8 +70,13 @@ static void *take_array(Arrays *arrays, PyObject *obj, const char *name, char ki
     Py_buffer *v = &arrays->view[arrays->held];
     int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
     if (PyObject_GetBuffer(obj, v, flags) < 0) {
-        PyErr_Format(PyExc_TypeError, "%s: expected a C-contiguous%s %s array",
-                     name, writable ? ", writable" : "", kind_name(kind));
+        /* Not an array of that layout; any other failure (memory, Ctrl-C) stays as is. */
+        if (PyErr_ExceptionMatches(PyExc_TypeError) || PyErr_ExceptionMatches(PyExc_ValueError)
+                || PyErr_ExceptionMatches(PyExc_BufferError)) {
+            PyErr_Clear();
+            PyErr_Format(PyExc_TypeError, "%s: expected a C-contiguous%s %s array",
+                         name, writable ? ", writable" : "", kind_name(kind));
+        }
         return NULL;
     }
     arrays->held++;
@@ -79,6 +93,13 @@ static void *take_array(Arrays *arrays, PyObject *obj, const char *name, char ki
                          name, i, v->shape[i], shape[i]);
             return NULL;
         }
+    }
+    if (v->buf == NULL) {
+        if (v->len != 0) {
+            PyErr_Format(PyExc_ValueError, "%s: the array has no data", name);
+            return NULL;
+        }
+        return &empty_array_data;  /* never read or written: the array is empty */
     }
     return v->buf;
 }

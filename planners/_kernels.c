@@ -61,7 +61,11 @@ static PyObject *min_pair_distances(PyObject *self, PyObject *args) {
     Py_ssize_t n = s_own[0], t1 = s_own[1], m = s_opp[0], t2 = s_opp[1];
     Py_ssize_t s_out[2] = {n, m};
     double *out = opp ? take_array(&a, o_out, "out", 'd', 2, s_out, 1) : NULL;
-    if (out && (n > 0 && m > 0) && (t1 == 0 || t2 == 0)) {
+    if (out && (n == 0 || m == 0)) {  /* no pair to measure */
+        release_arrays(&a);
+        Py_RETURN_NONE;
+    }
+    if (out && (t1 == 0 || t2 == 0)) {
         PyErr_SetString(PyExc_ValueError, "own, opp: a candidate has no points");
         out = NULL;
     }
@@ -69,7 +73,7 @@ static PyObject *min_pair_distances(PyObject *self, PyObject *args) {
     Py_ssize_t nc1 = t1 ? 1 + (t1 - 1) / chunk : 0, nc2 = t2 ? 1 + (t2 - 1) / chunk : 0;
     double *scratch = NULL;
     if (out) {
-        scratch = PyMem_Malloc((4 * (n + m) + 4 * (n * nc1 + m * nc2)) * sizeof(double) + 1);
+        scratch = PyMem_Malloc((4 * (n + m) + 4 * (n * nc1 + m * nc2)) * sizeof(double));
         if (!scratch) {
             PyErr_NoMemory();
             out = NULL;

@@ -107,7 +107,8 @@ static void total_angles_into(const double *points, Py_ssize_t k, Py_ssize_t ste
                 double angle = py_mod(atan2(y, p[2 * t]), TWO_PI);
                 if (crossing) {
                     if (t > 0) previous = py_mod(atan2(p[2 * t - 1], p[2 * t - 2]), TWO_PI);
-                    if (previous > lap_from && angle < lap_to) lap += 1;
+                    if (previous > lap_from && angle < lap_to)  /* wraps as int64 does */
+                        lap = (long long)((unsigned long long)lap + 1u);
                 }
                 if (every_step) {
                     totals[c * cols + t] = angle + TWO_PI * (double)lap;
@@ -139,7 +140,7 @@ static PyObject *total_angles(PyObject *self, PyObject *args) {
     Py_ssize_t s_out[2] = {k, every_step ? steps : 1}, s_laps[2] = {k, every_step ? steps : 1};
     double *totals = points ? take_array(&a, o_totals, "totals", 'd', 2, s_out, 1) : NULL;
     long long *laps = totals ? take_array(&a, o_laps, "laps", 'q', 2, s_laps, 1) : NULL;
-    if (laps && steps == 0 && !every_step) {
+    if (laps && steps == 0 && k > 0 && !every_step) {
         PyErr_SetString(PyExc_ValueError, "points: no position to take the last angle of");
         laps = NULL;
     }

@@ -49,6 +49,13 @@ class VehicleParams:
     l_r: float = 0.1
     l_f: float = 0.1
 
+    def __post_init__(self) -> None:
+        # the heading changes by (v / l_r) sin(beta) dt: l_r > 0, and everything finite
+        values = (self.length, self.width, self.l_r, self.l_f)
+        if not all(math.isfinite(x) for x in values) or min(values) < 0 or self.l_r <= 0:
+            raise ConfigError(f"vehicle: length, width, l_f must be finite and >= 0, l_r > 0; "
+                              f"got {values}")
+
     @property
     def half_diagonal(self) -> float:
         """Radius (m) of the circle around the footprint; farther centres cannot touch."""

@@ -10,9 +10,10 @@ from hypothesis import strategies as st
 
 from planners import _kernels as planner_kernels
 from planners import brute_force_min_pair_distances, min_pair_distances
-from sim import DEFAULT_CONFIG
+from sim import DEFAULT_CONFIG, ConfigError
 from sim import _kernels as sim_kernels
 from sim.collision import footprints_touch, rectangles_intersect
+from sim.config import VehicleParams
 from sim.dynamics import action_table, rollout
 from sim.track import reference_total_angles, total_angles
 
@@ -108,6 +109,17 @@ def test_empty_inputs_give_empty_outputs():
     assert min_pair_distances(np.empty((0, 5, 2)), np.ones((3, 5, 2))).shape == (0, 3)
     totals, laps = total_angles(np.empty((0, 4, 2)), 0.0, 0, LAP_FROM, LAP_TO)
     assert totals.shape == laps.shape == (0, 4)
+    totals, laps = total_angles(np.empty((0, 0, 2)), 0.0, 0, LAP_FROM, LAP_TO, every_step=False)
+    assert totals.shape == laps.shape == (0, 1)
+    # no pair to measure: nothing is allocated, however many candidates the other side has
+    assert min_pair_distances(np.empty((2**58, 0, 2)), np.empty((0, 3, 2))).shape == (2**58, 0)
+
+
+def test_a_car_without_a_rear_axle_distance_is_refused():
+    # the heading changes by (v / l_r) sin(beta) dt
+    for bad in ({"l_r": 0.0}, {"l_f": -0.1}, {"length": float("nan")}):
+        with pytest.raises(ConfigError, match="vehicle: .* l_r > 0"):
+            VehicleParams(**bad)
 
 
 def _rollout_args(**change):
