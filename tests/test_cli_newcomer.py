@@ -274,3 +274,27 @@ def test_farm_up_says_how_to_stop_it(tmp_path):
         proc.communicate(timeout=60)
     assert any("Ctrl-C" in ln and "kill -TERM" in ln for ln in lines), lines
     assert proc.returncode == 0
+
+
+@pytest.mark.parametrize("command", [("race", "--weights", "1,0.25,0.25"),
+                                     ("explore", *SMALL, "--out", "out")])
+def test_a_source_tree_never_installed_says_how_to_build_it(tmp_path, command):
+    """A copy of the sources without the compiled kernels put on the path instead of
+    installed (as a fresh checkout would be): one line that says how to build them, and
+    exit 1. The run leaves out this machine's editable install, which would find them."""
+    import shutil
+
+    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
+        shutil.copytree(ROOT / package, tmp_path / package,
+                        ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+    code = ("import sys; sys.meta_path[:] = [f for f in sys.meta_path "
+            "if '__editable__' not in getattr(f, '__module__', '')]; "
+            "from analysis.cli import main; sys.exit(main(sys.argv[1:]))")
+    out = subprocess.run([sys.executable, "-c", code, *command], capture_output=True,
+                         text=True, timeout=120, cwd=tmp_path,
+                         env=dict(os.environ, PYTHONPATH=str(tmp_path)))
+    assert out.returncode == 1, out
+    assert "Traceback" not in out.stderr
+    [line] = out.stderr.strip().splitlines()
+    assert line.startswith(f"racebound {command[0]}: error: the compiled kernels ")
+    assert "are not built for this Python" in line and "pip install -e ." in line

@@ -114,6 +114,17 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:  # while starting up, before a command handles it
         print("interrupted", file=sys.stderr)
         code = 130
+    except ImportError as exc:
+        if "_kernels" not in str(exc):
+            raise
+        # A source tree on the path that was never installed, or built for another Python.
+        command = _command_of(list(sys.argv[1:] if argv is None else argv))
+        # (Python's own message blames a circular import.)
+        print(f"racebound{' ' + command if command else ''}: error: the compiled kernels "
+              f"(sim/_kernels.c, planners/_kernels.c) are not built for this Python: install "
+              f"racebound with `pip install -e .` in its source tree (it needs a C compiler "
+              f"and Python's headers)", file=sys.stderr)
+        code = 1
     settle_interrupt()
     return code
 
