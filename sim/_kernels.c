@@ -8,7 +8,7 @@
  */
 #include "_arrays.h"
 
-static const double TWO_PI = 2.0 * 3.14159265358979323846;
+static const double PI = 3.14159265358979323846, TWO_PI = 2.0 * PI;
 
 /* sim.dynamics: rotate the unit vector (cos_c, sin_c) by the angle d (rad); a series for
  * the tiny per-step heading changes of this model (error < 1e-19 below 0.05 rad). */
@@ -96,7 +96,7 @@ static void total_angles_into(const double *points, Py_ssize_t k, Py_ssize_t ste
         const double *p = points + c * steps * 2;
         double previous = start_angle;
         long long lap = start_laps;
-        double prev_y = start_angle > 3.14159265358979323846 ? -1.0 : 1.0;
+        double prev_y = start_angle > PI ? -1.0 : 1.0;
         for (Py_ssize_t t = 0; t < steps; t++) {
             double y = p[2 * t + 1];
             int last = t == steps - 1;
@@ -137,9 +137,9 @@ static PyObject *total_angles(PyObject *self, PyObject *args) {
     Py_ssize_t s_points[3] = {-1, -1, 2};
     const double *points = take_array(&a, o_points, "points", 'd', 3, s_points, 0);
     Py_ssize_t k = s_points[0], steps = s_points[1];
-    Py_ssize_t s_out[2] = {k, every_step ? steps : 1}, s_laps[2] = {k, every_step ? steps : 1};
+    Py_ssize_t s_out[2] = {k, every_step ? steps : 1};  /* known lengths: never rewritten */
     double *totals = points ? take_array(&a, o_totals, "totals", 'd', 2, s_out, 1) : NULL;
-    long long *laps = totals ? take_array(&a, o_laps, "laps", 'q', 2, s_laps, 1) : NULL;
+    long long *laps = totals ? take_array(&a, o_laps, "laps", 'q', 2, s_out, 1) : NULL;
     if (laps && steps == 0 && k > 0 && !every_step) {
         PyErr_SetString(PyExc_ValueError, "points: no position to take the last angle of");
         laps = NULL;
@@ -189,11 +189,11 @@ static PyObject *rectangles_intersect(PyObject *self, PyObject *args) {
     Arrays a = {.held = 0};
     Py_ssize_t s_ca[2] = {-1, 2};
     const double *ca = take_array(&a, o_ca, "center_a", 'd', 2, s_ca, 0);
-    Py_ssize_t s = s_ca[0], s_cb[2] = {s, 2}, s_h[1] = {s}, s_h2[1] = {s}, s_o[1] = {s};
+    Py_ssize_t s = s_ca[0], s_cb[2] = {s, 2}, s_h[1] = {s};
     const double *ha = ca ? take_array(&a, o_ha, "heading_a", 'd', 1, s_h, 0) : NULL;
     const double *cb = ha ? take_array(&a, o_cb, "center_b", 'd', 2, s_cb, 0) : NULL;
-    const double *hb = cb ? take_array(&a, o_hb, "heading_b", 'd', 1, s_h2, 0) : NULL;
-    char *out = hb ? take_array(&a, o_out, "out", '?', 1, s_o, 1) : NULL;
+    const double *hb = cb ? take_array(&a, o_hb, "heading_b", 'd', 1, s_h, 0) : NULL;
+    char *out = hb ? take_array(&a, o_out, "out", '?', 1, s_h, 1) : NULL;
     if (!out) {
         release_arrays(&a);
         return NULL;
@@ -220,10 +220,10 @@ static PyObject *execute(PyObject *self, PyObject *args) {
     Arrays a = {.held = 0};
     Py_ssize_t s_pa[2] = {-1, 2};
     const double *pa = take_array(&a, o_pa, "path_a", 'd', 2, s_pa, 0);
-    Py_ssize_t n = s_pa[0], s_pd[2] = {n, 2}, s_ha[1] = {n}, s_hd[1] = {n};
-    const double *ha = pa ? take_array(&a, o_ha, "head_a", 'd', 1, s_ha, 0) : NULL;
+    Py_ssize_t n = s_pa[0], s_pd[2] = {n, 2}, s_h[1] = {n};
+    const double *ha = pa ? take_array(&a, o_ha, "head_a", 'd', 1, s_h, 0) : NULL;
     const double *pd = ha ? take_array(&a, o_pd, "path_d", 'd', 2, s_pd, 0) : NULL;
-    const double *hd = pd ? take_array(&a, o_hd, "head_d", 'd', 1, s_hd, 0) : NULL;
+    const double *hd = pd ? take_array(&a, o_hd, "head_d", 'd', 1, s_h, 0) : NULL;
     if (hd && n == 0) {
         PyErr_SetString(PyExc_ValueError, "path_a: an executed round needs at least one step");
         hd = NULL;
@@ -271,7 +271,7 @@ static PyObject *execute(PyObject *self, PyObject *args) {
         hit = hit || t_now;
     }
     Py_ssize_t last = n - 1;
-    double first_angle_d = py_mod(atan2(pd[1], pd[0]), 2.0 * 3.14159265358979323846);
+    double first_angle_d = py_mod(atan2(pd[1], pd[0]), TWO_PI);
     PyObject *result = Py_BuildValue(
         "(NNdNLNNLNNdLddLddL)", PyBool_FromLong(ahead_any), PyBool_FromLong(off), gap,
         PyBool_FromLong(hit), changes, PyBool_FromLong(change_first), PyBool_FromLong(ahead),
