@@ -6,7 +6,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from sim.config import WEIGHT_BOUNDS
+from sim.case import WEIGHT_BOUNDS
 
 from .errors import LimitsError
 

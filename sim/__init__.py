@@ -1,6 +1,7 @@
 """Headless, deterministic two-car race simulator.
 
-The main entry point is :func:`run_race`; everything it uses (dynamics, track, spawn
+The main entry point is :func:`run_race` (its inputs as one value: :class:`RaceCase`);
+everything it uses (dynamics, track, spawn
 scenarios, collision tests, feature records) is importable for reuse. Names load on
 first use, so ``import sim.wire`` (the wire format, for clients) costs no numpy.
 """
@@ -14,8 +15,9 @@ __version__ = "0.1.0"
 
 #: public name -> submodule that defines it
 _EXPORTS: dict[str, str] = {
-    **dict.fromkeys(("DEFAULT_CONFIG", "WEIGHT_BOUNDS", "RaceConfig", "VehicleParams",
-                     "weight_bounds_error"), "config"),
+    **dict.fromkeys(("DEFAULT_CONFIG", "RaceConfig", "VehicleParams"), "config"),
+    **dict.fromkeys(("DEFAULT_CASE", "DEFAULT_EXPLORATION_CASE", "LEGACY_RULES", "RaceCase",
+                     "WEIGHT_BOUNDS", "recorded_rules", "weight_bounds_error"), "case"),
     **dict.fromkeys(("ConfigError", "SimError", "UnknownRulesError", "UnknownScenarioError"),
                     "errors"),
     **dict.fromkeys(("FeatureRecord", "feature_names"), "features"),
@@ -28,8 +30,9 @@ _EXPORTS: dict[str, str] = {
 }
 
 if TYPE_CHECKING:  # what __getattr__ loads, for type checkers
-    from .config import DEFAULT_CONFIG, WEIGHT_BOUNDS, RaceConfig  # noqa: F401
-    from .config import VehicleParams, weight_bounds_error  # noqa: F401
+    from .case import DEFAULT_CASE, DEFAULT_EXPLORATION_CASE, LEGACY_RULES  # noqa: F401
+    from .case import WEIGHT_BOUNDS, RaceCase, recorded_rules, weight_bounds_error  # noqa: F401
+    from .config import DEFAULT_CONFIG, RaceConfig, VehicleParams  # noqa: F401
     from .errors import ConfigError, SimError  # noqa: F401
     from .errors import UnknownRulesError, UnknownScenarioError  # noqa: F401
     from .features import FeatureRecord, feature_names  # noqa: F401

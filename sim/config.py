@@ -15,24 +15,6 @@ from .errors import ConfigError
 from .rules import DEFAULT_RULES, RuleSet, rule_set
 
 
-#: The one rule for attacker weights accepted from users, by the ``racebound race``
-#: command and by the validation server alike (its ``describe`` declares it): each in
-#: [min, max]. (The planners themselves accept any finite non-negative weights.)
-WEIGHT_BOUNDS: tuple[float, float] = (0.0, 100.0)
-
-
-def weight_bounds_error(weights: tuple[float, ...],
-                        bounds: tuple[float, float] = WEIGHT_BOUNDS) -> str | None:
-    """Why ``weights`` break the bounds rule (one line), or None when they keep it."""
-    lo, hi = bounds
-    for i, w in enumerate(weights):
-        if not math.isfinite(w):
-            return f"weights[{i}] = {w!r} is not a finite number"
-        if not lo <= w <= hi:
-            return f"weights[{i}] = {w!r} is outside [{lo:g}, {hi:g}]"
-    return None
-
-
 @dataclass(frozen=True)
 class VehicleParams:
     """Geometry of one car.

@@ -1,0 +1,125 @@
+"""The race case (sim.case.RaceCase): its defaults, validation and canonical form, its
+key against the keys older code wrote into stores, its wire form, and the one reader of
+old rows.
+
+``tests/data/case_keys_v0`` was written by the code before the case type existed
+(commit 26ee88d): ``samples.sqlite`` by a server answering ``fixture.json``'s requests,
+``grid/`` by ``run_grid`` on its ``grid_spec``."""
+
+from __future__ import annotations
+
+import json
+import sqlite3
+from pathlib import Path
+
+import pyarrow.parquet as pq
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+import sim
+from sim.case import DEFAULT_CASE, LEGACY_RULES, RaceCase, recorded_rules
+from sim.errors import ConfigError
+
+FIXTURE = Path(__file__).parent / "data" / "case_keys_v0"
+
+
+def stored_rows() -> list[dict]:
+    with sqlite3.connect(FIXTURE / "samples.sqlite") as conn:
+        conn.row_factory = sqlite3.Row
+        return [dict(r) for r in conn.execute("SELECT * FROM samples ORDER BY created_at")]
+
+
+# --- validation and canonical form --------------------------------------------------
+
+def test_equal_races_are_equal_cases_with_one_key():
+    a = RaceCase("close_tail", "vector", (1, -0.0, 0.5), metrics=("pass", "bounds", "pass"))
+    b = RaceCase("close_tail", "vector", [1.0, 0.0, 0.5], metrics=["bounds", "pass"])
+    assert a == b and a.key("f") == b.key("f")
+    assert a.weights == (1.0, 0.0, 0.5) and all(type(w) is float for w in a.weights)
+    assert a.metrics == ("pass", "bounds")
+    assert hash(a) == hash(b)
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"weights": ()}, "at least one weight"),
+    ({"weights": (1.0, float("nan"), 0.0)}, "weights[1]"),
+    ({"weights": (1.0, -0.5, 0.0)}, "finite and >= 0"),
+    ({"weights": (1.0, True, 0.0)}, "not a number"),
+    ({"weights": "1,2,3"}, "must be numbers"),
+    ({"scenario": ""}, "scenario must be a non-empty name"),
+    ({"solver": ""}, "solver must be a name or None"),
+    ({"metrics": ("speed",)}, "unknown metric 'speed'"),
+    ({"metrics": "pass"}, "metrics must be a list"),
+    ({"features": 1}, "features must be true or false"),
+])
+def test_a_bad_case_is_refused_with_a_message_naming_the_field(changes, message):
+    with pytest.raises(ConfigError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        DEFAULT_CASE.with_(**changes)
+
+
+@given(st.lists(st.floats(min_value=0, max_value=100), min_size=1, max_size=6),
+       st.lists(st.sampled_from(sim.METRICS), max_size=5), st.booleans())
+def test_the_wire_form_round_trips_and_keys_tell_inputs_apart(weights, metrics, features):
+    case = RaceCase("far_tail", "vector", weights, solver="fast", rules="corrected",
+                    metrics=metrics, features=features)
+    assert RaceCase.from_wire(json.loads(json.dumps(case.to_wire()))) == case
+    key = case.key("fp")
+    assert len(key) == 64
+    assert case.with_(features=not features).key("fp") != key
+    assert case.with_(rules="authors").key("fp") != key
+    assert case.key("other model") != key
+    assert case.with_(weights=(*case.weights[:-1], case.weights[-1] + 1.0)).key("fp") != key
+
+
+def test_resolving_the_solver_names_the_planners_default():
+    solvers = {"vector": ("fast", "cvxpy"), "scalar": ()}
+    assert RaceCase(planner="vector").resolved(solvers).solver == "fast"
+    assert RaceCase(planner="vector", solver="cvxpy").resolved(solvers).solver == "cvxpy"
+    assert RaceCase(planner="scalar").resolved(solvers).solver is None
+
+
+# --- keys older code wrote ------------------------------------------------------------
+
+def test_every_key_a_store_holds_is_the_key_of_its_case():
+    """The sample store's cache keys, as the server before the case type wrote them,
+    are the keys of the cases read back from the same rows: old stores keep answering
+    from their rows (end to end: test_server_store.py)."""
+    rows = stored_rows()
+    assert len(rows) == 5 and {r["request_id"] for r in rows} >= {"scalar-default",
+                                                                  "corrected-features"}
+    for row in rows:
+        case = RaceCase.from_row(row)
+        assert case.key(row["fingerprint"]) == row["cache_key"], row["request_id"]
+    by_id = {r["request_id"]: r for r in rows}
+    requests = {r["id"]: r for r in json.loads((FIXTURE / "fixture.json").read_text())[
+        "requests"]}
+    for rid in ("vector-default-solver", "vector-fast"):  # one race: one key
+        wire = RaceCase.from_wire(requests[rid]).resolved({"vector": ("fast", "cvxpy")})
+        assert wire.key(by_id[rid]["fingerprint"]) == by_id["vector-default-solver"][
+            "cache_key"]
+    assert RaceCase.from_row(by_id["corrected-features"]).features
+    assert RaceCase.from_row(by_id["corrected-features"]).rules == "corrected"
+
+
+def test_the_grid_rows_older_code_wrote_read_as_their_cases():
+    races = pq.read_table(FIXTURE / "grid" / "races").to_pylist()
+    assert len(races) == 8
+    cases = [RaceCase.from_row(r) for r in races]
+    assert {c.solver for c in cases if c.planner == "scalar"} == {None}  # stored as ""
+    assert {c.solver for c in cases if c.planner == "vector"} == {"fast"}
+    assert all(len(c.weights) == 3 and c.metrics == () for c in cases)
+    assert len(set(cases)) == 8
+
+
+# --- the one reader of old rows ---------------------------------------------------------
+
+def test_a_row_without_a_rule_set_reads_as_corrected():
+    row = {"scenario": "close_tail", "planner": "scalar", "solver": None,
+           "cost_structure": "radial", "weights": "[1.0, 0.25, 0.25]", "metrics": "[]"}
+    assert RaceCase.from_row(row).rules == LEGACY_RULES == "corrected"
+    assert RaceCase.from_row({**row, "rules": "authors"}).rules == "authors"
+    assert recorded_rules(None) == recorded_rules("") == "corrected"
+    assert recorded_rules("authors") == "authors"
+
+
