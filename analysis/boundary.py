@@ -15,6 +15,7 @@ from scipy.spatial import cKDTree
 
 import sim
 from sembas_client.domain import Domain
+from sim.case import recorded_rules
 from sembas_client.formats import SampleLogBlock, SembasResult
 from sembas_client.record import ExplorationRecord
 from sembas_client.volume import Envelope, estimate_volume, volume_points
@@ -34,8 +35,8 @@ class ExplorationView:
         source: where it came from ("record", "sembas-result", "sample-log").
         scenario, planner, metric: the race it explored, when known (needed to replay).
         rules: the rule set its races followed, when known (replays use it; ``None``:
-            data from elsewhere, replayed under ``corrected``, today's model before rule
-            sets existed).
+            data from elsewhere, replayed under :data:`sim.case.LEGACY_RULES`, the model
+            before rule sets existed).
         domain: normalised space -> weights.
         points: (S, N) classified samples (empty for a bare SEMBAS result).
         classes: (S,) True = target (success) mode.
@@ -246,6 +247,6 @@ def replay(view: ExplorationView, point: np.ndarray) -> Replay:
         raise InvalidInputError(f"{view.name}: scenario/planner/metric unknown; cannot replay")
     weights = tuple(float(w) for w in view.domain.to_weights(np.asarray(point)))
     result = sim.run_race(view.scenario, view.planner, weights,  # type: ignore[arg-type]
-                          rules=view.rules or "corrected")
+                          rules=recorded_rules(view.rules))
     a, d = executed_paths(result)
     return Replay(weights, result, a, d)

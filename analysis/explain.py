@@ -23,6 +23,7 @@ import numpy as np
 import pandas as pd
 
 import sim
+from sim.case import LEGACY_RULES
 
 from . import importance as imp
 from .errors import AnalysisError
@@ -103,7 +104,7 @@ class Explanation:
     by_round: dict[int, float]
     seconds: float
     skipped: str | None = None
-    rules: str = "corrected"  # explanations stored before rule sets: today's model
+    rules: str = LEGACY_RULES  # explanations stored before rule sets name none
 
     @property
     def entropy(self) -> float | None:

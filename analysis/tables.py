@@ -66,10 +66,13 @@ def fmt(value: Any, digits: int = 2) -> str:
 
 
 def race_rules(races: pd.DataFrame) -> pd.Series:
-    """The rule set of every row (tables written before rule sets: ``corrected``)."""
+    """The rule set of every row (a table written before rule sets has none: each row
+    reads as :func:`sim.case.recorded_rules` says)."""
+    from sim.case import recorded_rules
+
     if "rules" in races.columns:
         return races["rules"].astype(str)
-    return pd.Series("corrected", index=races.index)
+    return pd.Series(recorded_rules(None), index=races.index)
 
 
 def rule_set_order(names: Iterable[str]) -> list[str]:

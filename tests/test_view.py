@@ -23,6 +23,7 @@ from analysis.view.model import MAX_DRAWN
 from analysis.view.source import open_source
 from analysis.view.synthetic import synthetic_samples
 from analysis.view.transport import ViewServer
+from sembas_client.domain import Domain
 from server import SQLiteStore, open_store
 from server.access import is_loopback
 from cli_support import racebound
@@ -199,6 +200,80 @@ def test_a_store_from_before_rule_sets_reads_as_corrected(tmp_path: Path) -> Non
     assert not ov["store"]["rules_column"] and "'corrected'" in ov["rules_note"]
     assert [e["rules"] for e in ov["explorations"]] == ["corrected"]
     viewer.close()
+
+
+def _off_box_exploration(tmp_path: Path) -> tuple[Path, Path, Domain]:
+    """An exploration of a 3-D weight domain that is not the paper's box (a sphere in
+    normalised units, explored without races), its record in a run directory and its
+    samples in a store, as ``racebound explore`` leaves them."""
+    from sembas_client import ExplorerConfig, run
+    from sembas_client.io import save_record
+    from sembas_client.shapes import Sphere
+    from server.store import Sample
+    from sim.wire import Outcome
+
+    domain = Domain((0.0, 0.0, 0.0), (2.0, 4.0, 2.0), ("theta1", "theta2", "theta3"))
+    sphere = Sphere(3, 0.3, (0.6, 0.55, 0.5))
+    record = run(sphere.classify, ExplorerConfig(boundary_points=30, max_global_samples=80),
+                 domain=domain)
+    run_dir = tmp_path / "run"
+    save_record(run_dir / "off-box.exploration.json", record)
+    rows = []
+    for s in record.samples:
+        rows.append(Sample(id=Sample.new_id(), created_at=1e9 + s.id, cache_key=f"k{s.id}",
+                           fingerprint="x", client="test", request_id=str(s.id),
+                           exploration="off-box", phase=s.stage.phase.label,
+                           scenario="inside_edge", planner="scalar", solver=None,
+                           cost_structure="radial",
+                           weights=tuple(float(w) for w in domain.to_weights(s.point)),
+                           metrics=("pass",), features_requested=False,
+                           decided=("pass",), stopped_early=True,
+                           outcome=Outcome(bool(s.cls), False, False, 1.0, 0.5,
+                                           (0.0, 0.0, 0.0), 0), duration_ms=1.0))
+    with SQLiteStore(run_dir / "samples.sqlite") as store:
+        store.record(rows)
+    return run_dir, run_dir / "samples.sqlite", domain
+
+
+def test_a_3d_exploration_off_the_paper_box_is_shown_in_its_own_domain(tmp_path: Path) -> None:
+    """The viewer reads the exploration's recorded domain, not the paper's box: the
+    1-NN volume and the nearest-other distances are in that domain's units."""
+    run_dir, store, domain = _off_box_exploration(tmp_path)
+    viewer = Viewer(str(store), run_dir)
+    model = viewer.model
+    group = model.find("off-box")[1]
+    lo, hi = model.domain_box(group, model.arrays(group))
+    assert (tuple(lo), tuple(hi)) == (domain.lower, domain.upper)
+    _, view = _get(viewer, "/api/exploration", id="off-box")
+    table = model.table
+    cls, pts = np.array(table.cls), np.array(table.weights)
+    scale = np.subtract(domain.upper, domain.lower)
+
+    def knn_volume(lower: np.ndarray, upper: np.ndarray) -> float:  # 1-NN over fixed probes
+        from scipy.spatial import cKDTree
+        from sembas_client.volume import volume_points
+
+        _, j = cKDTree((pts - lower) / (upper - lower)).query(volume_points(3, 1000, 42))
+        return float(cls[j].mean())
+
+    expected = knn_volume(np.asarray(domain.lower), np.asarray(domain.upper))
+    assert view["volume"]["knn"] == pytest.approx(expected, abs=1e-12)
+    paper = Domain.paper()  # what the viewer used for every 3-D exploration
+    assert abs(knn_volume(np.asarray(paper.lower), np.asarray(paper.upper)) - expected) > 0.1
+    for i in (int(np.flatnonzero(cls)[0]), int(np.flatnonzero(~cls)[-1])):
+        other, dist = model.nearest_other(table.ids[i])
+        d = np.linalg.norm((pts[cls != cls[i]] - pts[i]) / scale, axis=1)
+        assert dist == pytest.approx(d.min(), rel=1e-9)
+        assert other == np.array(table.ids)[cls != cls[i]][int(np.argmin(d))]
+    viewer.close()
+    # Without the record, samples outside the paper's box are not squeezed into it.
+    alone = Viewer(str(store))
+    group = alone.model.find("off-box")[1]
+    arr = alone.model.arrays(group)
+    lo, hi = alone.model.domain_box(group, arr)
+    assert (lo <= arr.points.min(axis=0)).all() and (hi >= arr.points.max(axis=0)).all()
+    assert hi[1] > 1.0
+    alone.close()
 
 
 # ------------------------------------------------------------------ real explorations

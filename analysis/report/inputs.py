@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from sim.case import recorded_rules
+
 from ..boundary import (ExplorationView, view_from_record, view_from_sample_log,
                         view_from_sembas_result)
 from ..errors import AnalysisError, ImportFormatError
@@ -35,8 +37,8 @@ def load_json_views(path: Path) -> list[ExplorationView]:
     try:
         if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
             meta = data.get("race", {}) if isinstance(data.get("race"), dict) else {}
-            # our records from before rule sets followed today's "corrected" model
-            rules = meta.get("rules", "corrected" if meta else None)
+            # a record from before rule sets names none: sim.case.recorded_rules
+            rules = recorded_rules(meta.get("rules")) if meta else None
             return [view_from_record(ExplorationRecord.from_json(data, str(path)), stem,
                                      scenario=meta.get("scenario"),
                                      planner=meta.get("planner"), metric=meta.get("metric"),

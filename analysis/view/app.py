@@ -18,13 +18,14 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
+from sim.case import LEGACY_RULES, recorded_rules
 from sim.wire import METRICS
 
 from . import figures
 from ..errors import BadRequest, StoreUnavailable, Unauthorized, UnknownSample, ViewError
 from .model import FILTERS, ViewModel
 from .replay import (feature_differences, first_divergence, run_logged_race, trace_race)
-from .source import RULES_WHEN_ABSENT, RunDirRecords, StoreSource, open_source
+from .source import RunDirRecords, StoreSource, open_source
 
 #: Shortest time between two reads of the store (s): several tabs share one read.
 MIN_REFRESH_S = 0.2
@@ -229,7 +230,7 @@ class Viewer:
                     "record_problems": dict(self.records.problems),
                     "rules_note": None if store["rules_column"] else
                     f"this store has no rules column: its samples are shown as rule set "
-                    f"{RULES_WHEN_ABSENT!r}"}
+                    f"{LEGACY_RULES!r}"}
 
     def exploration(self, exploration: str, highlight: str | None = None) -> dict[str, Any]:
         self.refresh()
@@ -273,7 +274,7 @@ class Viewer:
         return out
 
     def _rules_of(self, row: Mapping[str, Any]) -> str:
-        return str(row.get("rules") or RULES_WHEN_ABSENT)
+        return recorded_rules(row.get("rules"))
 
     def _race(self, row: Mapping[str, Any]) -> Any:
         key = (str(row["id"]), self._rules_of(row))

@@ -17,9 +17,13 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
+from sembas_client.domain import Domain
+
 from . import figures
 from ..errors import BadRequest, UnknownExploration
-from .source import RULES_WHEN_ABSENT, RecordFile, Rows
+from sim.case import recorded_rules
+
+from .source import RecordFile, Rows
 
 #: Most samples drawn per exploration view (3D and 2D); the rest are counted, not drawn.
 MAX_DRAWN = 6000
@@ -93,7 +97,7 @@ class SampleTable:
                 continue
             metrics = row[c_metrics]
             metric = str(metrics[0]) if metrics else "pass"
-            rules = (row[c_rules] if c_rules is not None else None) or RULES_WHEN_ABSENT
+            rules = recorded_rules(row[c_rules] if c_rules is not None else None)
             key = Key(row[c_exp] or NO_LABEL, str(row[c_scen]), str(row[c_plan]), metric,
                       str(rules))
             group = self.groups.get(key)
@@ -194,9 +198,12 @@ class ViewModel:
     def running_knn(self, group: Group) -> "RunningKnn":
         """The group's 1-NN volume, brought up to date with its new samples."""
         arr = self.arrays(group)
+        lo, hi = self.domain_box(group, arr)
         hit = group.cache.get("running_knn")
-        state: RunningKnn = hit[1] if hit is not None else RunningKnn(
-            *self._domain_box(arr))
+        state: RunningKnn | None = hit[1] if hit is not None else None
+        if state is None or not (np.array_equal(state.lo, lo)
+                                 and np.array_equal(state.lo + state.scale, hi)):
+            state = RunningKnn(lo, hi)  # first use, or the record's domain arrived
         state.extend(arr.points, arr.classes)
         group.cache["running_knn"] = (len(group.rows), state)
         return state
@@ -281,10 +288,21 @@ class ViewModel:
             series["1-NN volume of the samples so far"] = (counts, values)
         return series
 
-    def _domain_box(self, arr: Arrays) -> tuple[np.ndarray, np.ndarray]:
+    def domain_box(self, group: Group, arr: Arrays) -> tuple[np.ndarray, np.ndarray]:
+        """The weight box (lower, upper corners) the exploration ran over: its record's
+        domain when the run directory holds its record; else the paper's box
+        (``Domain.paper``) for 3-D samples that all lie in it; else the samples'
+        bounding box (the store keeps weights, not the domain they were drawn from)."""
         dims = arr.points.shape[1] if arr.points.ndim == 2 else 3
+        rec = self.records.get(group.key.exploration)
+        if rec is not None and rec.record.domain.dims == dims:
+            dom = rec.record.domain
+            return np.asarray(dom.lower, dtype=float), np.asarray(dom.upper, dtype=float)
         if dims == 3:
-            return np.array([0.001, 0.0, 0.0]), np.ones(3)
+            paper = Domain.paper()
+            lo, hi = np.asarray(paper.lower), np.asarray(paper.upper)
+            if not len(arr.points) or ((arr.points >= lo) & (arr.points <= hi)).all():
+                return lo, hi
         if len(arr.points):
             return arr.points.min(axis=0), np.maximum(arr.points.max(axis=0),
                                                       arr.points.min(axis=0) + 1e-9)
@@ -338,12 +356,12 @@ class ViewModel:
         i = self.table.index[sample_id]
         group = self.table.group_of[i]
         arr = self.arrays(group)
-        lo, hi = self._domain_box(arr)
+        lo, hi = self.domain_box(group, arr)
         mine = self.table.cls[i]
         other = np.flatnonzero(arr.classes != mine)
         if not len(other) or len(self.table.weights[i]) != arr.points.shape[1]:
             return None
-        tree = group.cached(f"tree_{not mine}",
+        tree = group.cached(f"tree_{not mine}_{tuple(lo)}_{tuple(hi)}",
                             lambda: cKDTree((arr.points[other] - lo) / (hi - lo)))
         dist, j = tree.query((np.asarray(self.table.weights[i]) - lo) / (hi - lo), k=1)
         return arr.ids[int(other[int(j)])], float(dist)
@@ -421,7 +439,9 @@ class ViewModel:
 
         from ..boundary import knn_predict
 
-        box_lo, box_hi = np.array([0.001, 0.0, 0.0]), np.ones(3)
+        boxes = [self.domain_box(g, self.arrays(g)) for g in groups]
+        box_lo = np.min([lo for lo, _ in boxes], axis=0)  # the box every group ran in
+        box_hi = np.max([hi for _, hi in boxes], axis=0)
         unit = volume_points(3, probes, 42)
         pts = box_lo + unit * (box_hi - box_lo)
         inside, methods = [], []

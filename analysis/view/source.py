@@ -27,8 +27,6 @@ LIGHT_COLUMNS = ("id", "created_at", "exploration", "phase", "scenario", "planne
                  "fingerprint", "cached_from")
 #: Optional columns: read when the store has them (``rules`` arrived with rule sets).
 OPTIONAL_COLUMNS = ("rules",)
-#: What a store without a ``rules`` column ran under (the rule set before rule sets).
-RULES_WHEN_ABSENT = "corrected"
 #: How far back (s) PostgreSQL polls look, for rows committed after a later-stamped one.
 PG_LAG_S = 30.0
 
