@@ -21,7 +21,6 @@ from __future__ import annotations
 import asyncio
 import itertools
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -39,7 +38,7 @@ def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: S
                    template: ExplorationSpec, rules: Sequence[str] = ("authors",)
                    ) -> list[ExplorationSpec]:
     """Every exploration, rule-set-major so a partial campaign holds whole tables."""
-    return [replace(template, scenario=s, planner=p, metric=m, rules=r)
+    return [template.with_case(scenario=s, planner=p, metric=m, rules=r)
             for r, s, p, m in itertools.product(rules, scenarios, planners, metrics)]
 
 

@@ -13,8 +13,8 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import time
-from collections.abc import AsyncIterator, Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import AsyncIterator, Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +28,7 @@ from sembas_client.record import ExplorationRecord
 from sembas_client.pipeline import Connector, describe
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
 from sembas_client.volume import load_index
+from sim.case import DEFAULT_EXPLORATION_CASE, RaceCase
 from sim.wire import DescribeReply
 
 from .errors import AnalysisError, RunDirError
@@ -39,22 +40,74 @@ METRIC_LABELS = {"pass": "pass_test", "bounds": "bounds_test", "collision": "col
 
 @dataclass(frozen=True)
 class ExplorationSpec:
-    """What to explore: one scenario x planner x outcome, and the method's parameters."""
+    """What to explore and how: the race case whose weights the explorer sets (its one
+    metric is the outcome explored), the method's parameters and the weight domain.
 
-    scenario: str = "inside_edge"
-    planner: str = "vector"
-    metric: str = "pass"
-    solver: str | None = None
-    cost_structure: str = "radial"
+    ``case.features``: ask the server to keep every sample's per-round features in its
+    log (a cache of ~15-20 kB per sample). Without it the log keeps ~0.6 kB per sample
+    and the features are recomputed from the logged sample when they are needed (the
+    race is deterministic), see ``server.store.sample_features``. ``case.weights`` is
+    only a placeholder: each sample's race takes the weights of its point.
+    """
+
+    case: RaceCase = DEFAULT_EXPLORATION_CASE
     config: ExplorerConfig = field(
         default_factory=lambda: ExplorerConfig.with_lookahead(DEFAULT_LOOKAHEAD))
     domain: Domain = field(default_factory=Domain.paper)
-    features: bool = False
-    """Ask the server to keep every sample's per-round features in its log (a cache of
-    ~15-20 kB per sample). Without it the log keeps ~0.6 kB per sample and the features
-    are recomputed from the logged sample when they are needed (the race is
-    deterministic), see ``server.store.sample_features``."""
-    rules: str = "authors"
+
+    def __post_init__(self) -> None:
+        if len(self.case.metrics) != 1:
+            raise AnalysisError("an exploration explores exactly one metric, got "
+                                f"{list(self.case.metrics) or 'none'}")
+
+    @classmethod
+    def of(cls, scenario: str = DEFAULT_EXPLORATION_CASE.scenario,
+           planner: str = DEFAULT_EXPLORATION_CASE.planner,
+           metric: str = DEFAULT_EXPLORATION_CASE.metrics[0], **changes: Any
+           ) -> "ExplorationSpec":
+        """A spec from the case's fields by name (``metric`` for its one metric) and
+        ``config`` / ``domain``; the rest are :data:`sim.case.DEFAULT_EXPLORATION_CASE`'s.
+        ConfigError (a ValueError) names a bad field."""
+        own = {k: changes.pop(k) for k in ("config", "domain") if k in changes}
+        case = DEFAULT_EXPLORATION_CASE.with_(scenario=scenario, planner=planner,
+                                              metrics=(metric,), **changes)
+        return cls(case, **own)
+
+    def with_case(self, **changes: Any) -> "ExplorationSpec":
+        """A copy whose case has some fields changed (``metric`` sets its one metric)."""
+        if "metric" in changes:
+            changes["metrics"] = (changes.pop("metric"),)
+        return replace(self, case=self.case.with_(**changes))
+
+    # The case's fields, read where an exploration is named, filed or tabled.
+    @property
+    def scenario(self) -> str:
+        return self.case.scenario
+
+    @property
+    def planner(self) -> str:
+        return self.case.planner
+
+    @property
+    def solver(self) -> str | None:
+        return self.case.solver
+
+    @property
+    def cost_structure(self) -> str:
+        return self.case.cost_structure
+
+    @property
+    def rules(self) -> str:
+        return self.case.rules
+
+    @property
+    def features(self) -> bool:
+        return self.case.features
+
+    @property
+    def metric(self) -> str:
+        """The outcome whose success mode is explored."""
+        return self.case.metrics[0]
 
     @property
     def name(self) -> str:
@@ -64,13 +117,14 @@ class ExplorationSpec:
         return f"{self.scenario}-{self.planner}{solver}-{self.metric}-{self.rules}"
 
     def request_fields(self) -> dict[str, Any]:
-        fields: dict[str, Any] = {"scenario": self.scenario, "planner": self.planner,
-                                  "cost_structure": self.cost_structure,
-                                  "metrics": [self.metric], "features": self.features,
-                                  "rules": self.rules}
-        if self.solver:
-            fields["solver"] = self.solver
+        """The case's ``run`` fields but the weights (the driver sets them per sample)."""
+        fields = self.case.to_wire()
+        del fields["weights"]
         return fields
+
+    def case_at(self, weights: Iterable[float]) -> RaceCase:
+        """The race of the sample at ``weights`` (weight units)."""
+        return self.case.with_(weights=tuple(float(w) for w in weights))
 
     def description(self) -> str:
         """The authors' sample-log description line for this exploration."""
@@ -401,10 +455,7 @@ def in_process_classifier(spec: ExplorationSpec) -> Callable[[Any], bool]:
     import sim
 
     def classify(point: Any) -> bool:
-        weights = tuple(float(w) for w in spec.domain.to_weights(point))
-        race = sim.run_race(spec.scenario, spec.planner, weights, spec.cost_structure,
-                            solver=spec.solver, rules=spec.rules,
-                            stop_when_decided=[spec.metric])
+        race = sim.run_case(spec.case_at(spec.domain.to_weights(point)).with_(features=False))
         return race.classifications[spec.metric]
 
     return classify

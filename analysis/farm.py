@@ -304,7 +304,7 @@ def missing_from_store(record: Any, rows: Sequence[Any], metric: str) -> list[tu
     ``metric`` classification (pure: the rows are given)."""
     stored: dict[tuple[float, ...], set[bool]] = {}
     for row in rows:
-        stored.setdefault(_weights_key(row.weights), set()).add(
+        stored.setdefault(row.case.weights, set()).add(
             row.outcome.classifications()[metric])
     missing = []
     for sample in record.samples:

@@ -25,13 +25,10 @@ tree ensembles threshold in float32 anyway and it halves memory.
 
 from __future__ import annotations
 
-import hashlib
 import itertools
-import json
 import math
 import os
 import time
-from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable, Iterator, Mapping, Sequence
 
@@ -39,17 +36,27 @@ import numpy as np
 import pyarrow as pa
 
 import sim
-from sim import DEFAULT_CONFIG, RaceResult, run_race
-from planners import PlannerError, get_cost_structure, planner_names
+from planners import SOLVERS, PlannerError, get_cost_structure, planner_names
+from sembas_client.domain import Domain
+from server.errors import RaceError
+from server.runners.base import RaceAnswer, RaceRunner
+from sim import DEFAULT_CONFIG
+from sim.case import DEFAULT_CASE, LEGACY_RULES, RaceCase
 from sim.errors import unknown_name
 
 from .errors import AnalysisError, RunDirError
 from .progress import Progress
 from .rundir import RunDir
 
-#: The paper's weight axes (MODEL.md section 6).
-PAPER_THETA1 = tuple(float(v) for v in np.linspace(0.001, 1.0, 5))
-PAPER_THETA23 = tuple(float(v) for v in np.linspace(0.0, 1.0, 5))
+
+def paper_axes(size: int = 5) -> tuple[tuple[float, ...], ...]:
+    """The paper's weight axes (MODEL.md section 6): ``size`` evenly spaced values over
+    each side of its weight box (``Domain.paper``; 5: 125 combinations)."""
+    box = Domain.paper()
+    return tuple(tuple(float(v) for v in np.linspace(lo, hi, size))
+                 for lo, hi in zip(box.lower, box.upper))
+
+
 PAPER_SCENARIOS = ("close_tail", "far_tail", "outside_edge", "inside_edge")
 PAPER_PLANNERS = ("scalar", "vector")
 
@@ -69,23 +76,23 @@ def model_fingerprints() -> dict[str, str]:
     return {name: DEFAULT_CONFIG.fingerprint(name) for name in sim.RULE_SETS}
 
 
-@dataclass(frozen=True)
-class RaceTask:
-    """The inputs of one race; ``key`` identifies it across runs of the same model."""
+def race_key(case: RaceCase, fingerprints: Fingerprints) -> str:
+    """The grid's key of a race: the case's one key (:meth:`RaceCase.key`) with its
+    solver resolved, under the fingerprint of its rule set, of the race without features
+    (whether a run directory records them does not change which race a row is): the
+    sample store's cache key of the same race asked for without features."""
+    return case.resolved(SOLVERS).with_(features=False).key(fingerprints[case.rules])
 
-    scenario: str
-    planner: str
-    weights: tuple[float, ...]
-    cost_structure: str = "radial"
-    solver: str | None = None
-    rules: str = sim.DEFAULT_RULES
 
-    def key(self, fingerprints: Fingerprints) -> str:
-        """Stable id of this race under the fingerprint of its rule set."""
-        payload = json.dumps([self.scenario, self.planner, self.solver, self.cost_structure,
-                              [float(w) for w in self.weights], fingerprints[self.rules],
-                              self.rules], separators=(",", ":"))
-        return hashlib.sha256(payload.encode()).hexdigest()[:20]
+def completed_keys(run: RunDir) -> set[str]:
+    """The keys of the races ``run`` holds, computed from each row's recorded case and
+    fingerprint (:func:`race_key`): rows written by any version of this code, whatever
+    key it wrote into them (before the one key, the grid hashed its races otherwise),
+    count as done."""
+    if not run.has("races"):
+        return set()
+    rows = run.read("races").to_dict("records")
+    return {race_key(RaceCase.from_row(r), {r["rules"]: r["fingerprint"]}) for r in rows}
 
 
 @dataclass(frozen=True)
@@ -101,10 +108,10 @@ class GridSpec:
         rules: rule sets (``sim.RULE_SETS``); every race runs under each.
     """
 
-    thetas: tuple[tuple[float, ...], ...] = (PAPER_THETA1, PAPER_THETA23, PAPER_THETA23)
+    thetas: tuple[tuple[float, ...], ...] = paper_axes()
     scenarios: tuple[str, ...] = PAPER_SCENARIOS
     planners: tuple[str, ...] = PAPER_PLANNERS
-    cost_structure: str = "radial"
+    cost_structure: str = DEFAULT_CASE.cost_structure
     solver: str | None = None
     rules: tuple[str, ...] = ALL_RULES
 
@@ -133,18 +140,17 @@ class GridSpec:
     @classmethod
     def paper(cls, size: int = 5, **changes: Any) -> "GridSpec":
         """The paper's grid with ``size`` values per weight axis (5: 125 combinations)."""
-        theta1 = tuple(float(v) for v in np.linspace(0.001, 1.0, size))
-        theta23 = tuple(float(v) for v in np.linspace(0.0, 1.0, size))
-        return cls(thetas=(theta1, theta23, theta23), **changes)
+        return cls(thetas=paper_axes(size), **changes)
 
     def weights(self) -> list[tuple[float, ...]]:
         return [tuple(w) for w in itertools.product(*self.thetas)]
 
-    def tasks(self) -> list[RaceTask]:
-        """Every race, rule-set-major then planner-major, so a partial run still holds
-        whole tables of the first rule set."""
-        return [RaceTask(s, p, w, self.cost_structure,
-                         self.solver if p != "scalar" else None, r)
+    def tasks(self, features: bool = False) -> list[RaceCase]:
+        """Every race (a full one; with ``features``, recording them),
+        rule-set-major then planner-major, so a partial run still holds whole tables of
+        the first rule set."""
+        return [RaceCase(s, p, w, self.cost_structure, self.solver if p != "scalar" else None,
+                         r, (), features)
                 for r in self.rules for p in self.planners for s in self.scenarios
                 for w in self.weights()]
 
@@ -158,10 +164,10 @@ class GridSpec:
     def from_dict(cls, data: dict[str, Any]) -> "GridSpec":
         return cls(thetas=tuple(tuple(float(v) for v in a) for a in data["thetas"]),
                    scenarios=tuple(data["scenarios"]), planners=tuple(data["planners"]),
-                   cost_structure=data.get("cost_structure", "radial"),
+                   cost_structure=data.get("cost_structure", DEFAULT_CASE.cost_structure),
                    solver=data.get("solver"),
-                   # run directories written before rule sets followed today's "corrected"
-                   rules=tuple(data.get("rules", ("corrected",))))
+                   # run directories written before rule sets: see sim.case.LEGACY_RULES
+                   rules=tuple(data.get("rules", (LEGACY_RULES,))))
 
 
 @dataclass
@@ -174,17 +180,17 @@ class RaceRow:
     actions: np.ndarray | None = None
 
 
-def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
-             cost_structure: str, weights: Sequence[float], outcome: sim.Outcome, rounds: int, fingerprint: str, elapsed_ms: float,
-             rules: str) -> dict[str, Any]:
-    """The races-table row of one race, from plain values (a local ``RaceResult`` or a
-    server's ``result`` message: both paths build their rows here)."""
-    objectives = get_cost_structure(cost_structure).objectives
+def race_row(key: str, case: RaceCase, outcome: sim.Outcome, rounds: int, fingerprint: str,
+             elapsed_ms: float) -> dict[str, Any]:
+    """The races-table row of one race, from its case (the solver it ran with) and what
+    it answered (a local runner's answer or a server's ``result`` message: both paths
+    build their rows here)."""
+    objectives = get_cost_structure(case.cost_structure).objectives
     row: dict[str, Any] = {
-        "key": key, "scenario": scenario, "planner": planner,
-        "solver": solver or "", "cost_structure": cost_structure,
+        "key": key, "scenario": case.scenario, "planner": case.planner,
+        "solver": case.solver or "", "cost_structure": case.cost_structure,
     }
-    for i, w in enumerate(weights, start=1):
+    for i, w in enumerate(case.weights, start=1):
         row[f"theta{i}"] = float(w)
     row.update({f"success_{m}": c for m, c in outcome.classifications().items()})
     columns = outcome.to_wire()
@@ -192,17 +198,19 @@ def race_row(key: str, *, scenario: str, planner: str, solver: str | None,
     adjustments = columns.pop("adjustments")
     row.update(columns)
     row.update({f"realised_{name}": c for name, c in zip(objectives, costs)})
-    row.update({"adjustments": adjustments, "rounds": int(rounds), "rules": rules,
+    row.update({"adjustments": adjustments, "rounds": int(rounds), "rules": case.rules,
                 "fingerprint": fingerprint, "elapsed_ms": float(elapsed_ms)})
     return row
 
 
-def result_row(key: str, result: RaceResult, elapsed_ms: float) -> dict[str, Any]:
-    """The races-table row of one race run here."""
-    return race_row(key, scenario=result.scenario, planner=result.planner,
-                    solver=result.solver, cost_structure=result.cost_structure,
-                    weights=result.weights, outcome=result.outcome, rounds=len(result.rounds),
-                    fingerprint=result.fingerprint, elapsed_ms=elapsed_ms, rules=result.rules)
+def answer_row(key: str, case: RaceCase, answer: RaceAnswer) -> RaceRow:
+    """The grid row (and features) of one race a runner answered."""
+    out = RaceRow(race_row(key, case.with_(solver=answer.solver), answer.outcome,
+                           answer.rounds, answer.fingerprint, answer.duration_ms))
+    record = answer.feature_record()
+    if record is not None:
+        out.features, out.actions = race_features(record)
+    return out
 
 
 def race_features(record: "sim.FeatureRecord") -> tuple[np.ndarray, np.ndarray]:
@@ -212,32 +220,14 @@ def race_features(record: "sim.FeatureRecord") -> tuple[np.ndarray, np.ndarray]:
     return matrix.astype(np.float32), record.actions.astype(np.int16)
 
 
-def run_one(task: RaceTask, fingerprints: Fingerprints, features: bool = True) -> RaceRow:
-    """Run one race of a grid (in any process) and package it for the tables."""
-    start = time.perf_counter()
-    result = run_race(task.scenario, task.planner, task.weights, task.cost_structure,
-                      solver=task.solver, rules=task.rules, features=features)
-    elapsed = (time.perf_counter() - start) * 1e3
-    out = RaceRow(result_row(task.key(fingerprints), result, elapsed))
-    if features and result.features is not None:
-        out.features, out.actions = race_features(result.features)
-    return out
-
-
-def run_batch(tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
-              ) -> list[RaceRow]:
-    return [run_one(t, fingerprints, features) for t in tasks]
-
-
-def warm_worker(planners: Sequence[str], cost_structure: str) -> None:
-    """Load every kernel and planner module once per worker, so the first real races
-    are not charged for it."""
-    short = DEFAULT_CONFIG.with_(rounds=1)
+def warm_up_cases(planners: Sequence[str], cost_structure: str) -> tuple[RaceCase, ...]:
+    """Races each grid worker runs before it takes real ones: every planner under every
+    rule set, with features, so every kernel and planner module is loaded and the first
+    real races are not charged for it."""
     g = get_cost_structure(cost_structure).g
-    for planner in planners:
-        for rules in sim.RULE_SETS:
-            run_race("close_tail", planner, (1.0,) * g, cost_structure, config=short,
-                     features=True, rules=rules)
+    return tuple(RaceCase("close_tail", planner, (1.0,) * g, cost_structure, rules=rules,
+                          metrics=("pass",), features=True)
+                 for planner in planners for rules in sim.RULE_SETS)
 
 
 def feature_columns(objectives: Sequence[str], n: int = 9, m: int = 9) -> tuple[str, ...]:
@@ -282,43 +272,42 @@ class GridRun:
 
 
 #: ``runner(tasks, fingerprints, features) -> iterator of finished RaceRow`` in any order.
-Runner = Callable[[Sequence[RaceTask], Fingerprints, bool], Iterator[RaceRow]]
+Runner = Callable[[Sequence[RaceCase], Fingerprints, bool], Iterator[RaceRow]]
 
 
-def local_runner(workers: int | None = None, batch_size: int = 8,
-                 planners: Sequence[str] = PAPER_PLANNERS, cost_structure: str = "radial"
-                 ) -> tuple[Runner, int]:
-    """A runner over a local process pool of ``workers`` (default: the CPU count;
-    1 runs in this process). Each worker is warmed before it takes races."""
-    count = workers or os.cpu_count() or 1
+def runner_rows(make_runner: Callable[[], RaceRunner]) -> Runner:
+    """A grid :data:`Runner` racing on any :class:`~server.runners.base.RaceRunner`
+    (``make_runner`` builds it for each run: the local processes, a cluster's...). A race
+    that fails stops the grid (the rows already committed stay; a re-run resumes)."""
+    from server.runners.batch import run_cases
 
-    def run(tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
+    def run(tasks: Sequence[RaceCase], fingerprints: Fingerprints, features: bool
             ) -> Iterator[RaceRow]:
-        if count <= 1:
-            for task in tasks:
-                yield run_one(task, fingerprints, features)
-            return
-        batches = [tasks[i:i + batch_size] for i in range(0, len(tasks), batch_size)]
-        pool: Executor = ProcessPoolExecutor(count, initializer=warm_worker,
-                                             initargs=(tuple(planners), cost_structure))
-        try:
-            pending: set[Future[list[RaceRow]]] = set()
-            queue = iter(batches)
-            # keep two batches per worker in flight: enough to hide the hand-off,
-            # few enough that an interruption loses little
-            for batch in itertools.islice(queue, 2 * count):
-                pending.add(pool.submit(run_batch, batch, fingerprints, features))
-            while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
-                for future in done:
-                    yield from future.result()
-                    nxt = next(queue, None)
-                    if nxt is not None:
-                        pending.add(pool.submit(run_batch, nxt, fingerprints, features))
-        finally:
-            pool.shutdown(wait=True, cancel_futures=True)
+        for index, answer in run_cases(make_runner, tasks, features="record"):
+            case = tasks[index]
+            if isinstance(answer, RaceError):
+                raise AnalysisError(f"race {case.scenario}/{case.planner}/{case.rules} at "
+                                    f"weights {list(case.weights)} failed: "
+                                    f"{answer.public_message()}; run again to resume")
+            yield answer_row(race_key(case, fingerprints), case, answer)
 
-    return run, count
+    return run
+
+
+def local_runner(workers: int | None = None, planners: Sequence[str] = PAPER_PLANNERS,
+                 cost_structure: str = DEFAULT_CASE.cost_structure) -> tuple[Runner, int]:
+    """A runner over ``workers`` local race processes (default: the CPU count; 1 races
+    in this process), each warmed before it takes races (:func:`warm_up_cases`)."""
+    from server.runners.inline import InlineRunner
+    from server.runners.pool import ProcessRunner
+
+    count = workers or os.cpu_count() or 1
+    warm = warm_up_cases(planners, cost_structure)
+
+    def make() -> RaceRunner:
+        return InlineRunner(warm_up=warm) if count <= 1 else ProcessRunner(count, warm_up=warm)
+
+    return runner_rows(make), count
 
 
 def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool = True,
@@ -365,9 +354,9 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
                             "specs": [s.to_dict() for s in specs],
                             "objectives": list(objectives),
                             "sim_version": sim.__version__})
-        done = run.completed_keys()
-        all_tasks = spec.tasks()
-        todo = [t for t in all_tasks if t.key(fingerprints) not in done]
+        done = completed_keys(run)
+        all_tasks = spec.tasks(features)
+        todo = [t for t in all_tasks if race_key(t, fingerprints) not in done]
         if limit is not None:
             todo = todo[:max(limit, 0)]
         report = GridRun(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
@@ -399,7 +388,7 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
         finally:
             commit()
             # counted from what landed: exact even if an interrupt split a commit
-            report.ran = len(run.completed_keys() - done)
+            report.ran = len(completed_keys(run) - done)
             report.elapsed_s = time.perf_counter() - start
             bar.close()
     return report

@@ -8,18 +8,14 @@ chunks, resumption and the progress line are the same code. The races are a work
 that failed or timed out is not written, a later run retries it). The driver runs on an
 event loop in a thread of its own and hands answers to the caller's thread.
 
-Where the columns of the races table come from (``docs/protocol.md``):
-
-* the ``result`` message: classifications, every outcome metric, ``fingerprint``,
-  ``elapsed_ms`` (the race's time in the server's worker; the original race's when the
-  answer came from the log);
-* the request: key, scenario, planner, cost structure, weights;
-* ``solver``: not in a result message; the sample store's row when ``--store`` is given,
-  else the planner's ``default_solver`` from the server's ``describe`` (the server
-  resolves an omitted solver to exactly that);
-* ``rounds``: not in a result message; every grid race is a full race (``metrics: []``,
-  ``stopped_early`` false) of the model whose fingerprint we checked, so it is that
-  model's ``rounds``; with ``--store`` it is checked against the logged feature record.
+Each race is a :class:`~sim.case.RaceCase`: its ``run`` message is the case's wire form
+(:meth:`~sim.case.RaceCase.to_wire`), and its row is built by
+:func:`analysis.grid.race_row` from the case and the answer, as a local race's is. What
+a ``result`` message does not carry: the solver (the sample store's row when
+``--store`` is given, else the planner's ``default_solver`` from the server's
+``describe``, to which the server resolves an omitted solver) and the rounds (every grid
+race is a full race of the model whose fingerprint we checked, so it is that model's
+``rounds``; with ``--store`` it is checked against the logged feature record).
 
 The features table comes from the servers' shared sample store: requests carry
 ``features: true`` (so the servers log the per-round features) and each answer's
@@ -43,8 +39,10 @@ from sembas_client.errors import DriverError
 from sembas_client.pipeline import Job, check_urls, drive, open_server
 from sim.wire import DescribeReply, ResultMessage
 
+from sim.case import RaceCase
+
 from .errors import AnalysisError
-from .grid import Fingerprints, RaceRow, RaceTask, race_features, race_row
+from .grid import Fingerprints, RaceRow, race_features, race_key, race_row
 
 #: Label stored with every grid sample in the servers' log (``phase``). No
 #: ``exploration`` label: the log's explorations are what the report explains.
@@ -78,12 +76,12 @@ class ServerInfo:
                    {name: c.g for name, c in msg.cost_structures.items()},
                    msg.weight_bounds, int(msg.limits["max_in_flight_per_connection"]))
 
-    def solver_for(self, task: RaceTask) -> str | None:
+    def solver_for(self, task: RaceCase) -> str | None:
         """The solver this server runs ``task`` with."""
         return task.solver or self.solvers[task.planner][1]
 
 
-def check_server(info: ServerInfo, tasks: Sequence[RaceTask], fingerprints: Fingerprints
+def check_server(info: ServerInfo, tasks: Sequence[RaceCase], fingerprints: Fingerprints
                  ) -> None:
     """Refuse a server that would run other races than the local pool would."""
     for rules in sorted({t.rules for t in tasks}):
@@ -113,18 +111,13 @@ def check_server(info: ServerInfo, tasks: Sequence[RaceTask], fingerprints: Fing
                           f"{', '.join(f'{w:g}' for w in outside[:3])}")
 
 
-def run_message(task: RaceTask, features: bool) -> dict[str, Any]:
-    """The ``run`` request's fields of one grid race: a full race (no early stop)."""
-    message: dict[str, Any] = {
-        "scenario": task.scenario, "planner": task.planner,
-        "weights": [float(w) for w in task.weights], "cost_structure": task.cost_structure,
-        "metrics": [], "features": bool(features), "phase": PHASE, "rules": task.rules}
-    if task.solver is not None:
-        message["solver"] = task.solver
-    return message
+def run_message(task: RaceCase, features: bool) -> dict[str, Any]:
+    """The ``run`` request's fields of one grid race: the case's wire form (a full race),
+    asking for its features to be logged when ``features``, labelled as the grid's."""
+    return {**task.with_(features=bool(features)).to_wire(), "phase": PHASE}
 
 
-def reply_row(task: RaceTask, key: str, reply: ResultMessage, solver: str | None,
+def reply_row(task: RaceCase, key: str, reply: ResultMessage, solver: str | None,
               fingerprints: Fingerprints, rounds: int = sim.DEFAULT_CONFIG.rounds
               ) -> dict[str, Any]:
     """The races-table row of one ``result`` message (see the module notes for the
@@ -135,10 +128,8 @@ def reply_row(task: RaceTask, key: str, reply: ResultMessage, solver: str | None
                               f"model {fingerprint} (rule set {task.rules!r})")
     if reply.stopped_early:
         raise GridServerError("a server stopped a full grid race early")
-    return race_row(key, scenario=task.scenario, planner=task.planner, solver=solver,
-                    cost_structure=task.cost_structure, weights=task.weights,
-                    outcome=reply.outcome, rounds=rounds, fingerprint=reply.fingerprint,
-                    elapsed_ms=reply.elapsed_ms, rules=task.rules)
+    return race_row(key, task.with_(solver=solver), reply.outcome, rounds, reply.fingerprint,
+                    reply.elapsed_ms)
 
 
 class GridQueue:
@@ -199,7 +190,7 @@ class ServerRunner:
 
     # -- checks before a run -----------------------------------------------------
 
-    def probe(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints) -> list[ServerInfo]:
+    def probe(self, tasks: Sequence[RaceCase], fingerprints: Fingerprints) -> list[ServerInfo]:
         """Connect to every server and check it runs our model and offers the grid's
         scenarios, planners, solvers and cost structure; one-line error if not."""
         async def one(url: str) -> ServerInfo:
@@ -233,7 +224,7 @@ class ServerRunner:
 
     # -- the Runner --------------------------------------------------------------
 
-    def __call__(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
+    def __call__(self, tasks: Sequence[RaceCase], fingerprints: Fingerprints, features: bool
                  ) -> Iterator[RaceRow]:
         if features and self.store is None:
             raise GridServerError("the features table is read from the servers' sample "
@@ -291,7 +282,7 @@ class ServerRunner:
                 index, reply = item
                 task = tasks[index]
                 info = next(iter(infos.values()))
-                yield self._row(task, task.key(fingerprints), reply, info, fingerprints,
+                yield self._row(task, race_key(task, fingerprints), reply, info, fingerprints,
                                 store, decode_features)
             if failure:
                 error = failure[0]
@@ -309,7 +300,7 @@ class ServerRunner:
             if store is not None:
                 store.close()
 
-    def _row(self, task: RaceTask, key: str, reply: ResultMessage, info: ServerInfo,
+    def _row(self, task: RaceCase, key: str, reply: ResultMessage, info: ServerInfo,
              fingerprints: Fingerprints, store: Any, decode_features: Any) -> RaceRow:
         if store is None:
             return RaceRow(reply_row(task, key, reply, info.solver_for(task), fingerprints))
@@ -319,7 +310,7 @@ class ServerRunner:
                                   f"--store {self.store}; give the store those servers log to")
         if sample.features is None:
             raise GridServerError(f"sample {sample.id} in {self.store} has no features")
-        out = RaceRow(reply_row(task, key, reply, sample.solver, fingerprints))
+        out = RaceRow(reply_row(task, key, reply, sample.case.solver, fingerprints))
         out.features, out.actions = race_features(decode_features(sample.features))
         if len(out.features) != out.row["rounds"]:
             raise GridServerError(f"sample {sample.id} logged {len(out.features)} rounds, a "

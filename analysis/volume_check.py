@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Mapping, Sequence
@@ -23,7 +23,7 @@ import numpy as np
 
 from sembas_client.domain import Domain
 
-from .errors import InvalidInputError
+from .errors import AnalysisError, InvalidInputError
 
 
 @dataclass(frozen=True)
@@ -60,16 +60,6 @@ def uniform_points(samples: int, dims: int, seed: int) -> np.ndarray:
     return np.random.default_rng(seed).uniform(size=(samples, dims))
 
 
-def _classify(case: tuple[str, str, str, str, str | None, str, tuple[tuple[float, ...], ...]]
-              ) -> int:
-    import sim
-
-    scenario, planner, metric, rules, solver, cost_structure, weights = case
-    return sum(sim.run_race(scenario, planner, w, cost_structure, solver=solver, rules=rules,
-                            stop_when_decided=[metric]).classifications[metric]
-               for w in weights)
-
-
 #: (scenario, metric, planner, rules): the key a check is stored and tabled under.
 CheckKey = tuple[str, str, str, str]
 
@@ -78,24 +68,40 @@ def check_key(spec: Any) -> CheckKey:
     return (spec.scenario, spec.metric, spec.planner, spec.rules)
 
 
-def check_volumes(specs: Sequence[Any], samples: int, seed: int = 7, workers: int | None = None
-                  ) -> dict[CheckKey, VolumeCheck]:
+def check_volumes(specs: Sequence[Any], samples: int, seed: int = 7, workers: int | None = None,
+                  runner: Callable[[], Any] | None = None) -> dict[CheckKey, VolumeCheck]:
     """Direct success shares of ``specs`` (:class:`analysis.explore.ExplorationSpec`),
-    by :func:`check_key`; races run in ``workers`` local processes."""
-    cases = []
-    for spec in specs:
+    by :func:`check_key`: each spec's race at each of the shared uniform points, run on
+    ``runner`` (a function building a :class:`~server.runners.base.RaceRunner`; default:
+    ``workers`` local processes, the CPU count, or this process for 1). A race that
+    cannot be run is an error (a check with a hole in it would be no check)."""
+    from server.errors import RaceError
+    from server.runners.batch import run_cases
+
+    cases, owner = [], []
+    for n, spec in enumerate(specs):
         domain: Domain = spec.domain
-        points = uniform_points(samples, domain.dims, seed)
-        weights = tuple(tuple(float(w) for w in domain.to_weights(p)) for p in points)
-        cases.append((spec.scenario, spec.planner, spec.metric, spec.rules, spec.solver,
-                      spec.cost_structure, weights))
-    count = workers or os.cpu_count() or 1
-    if count <= 1:
-        successes = [_classify(c) for c in cases]
-    else:
-        with ProcessPoolExecutor(count) as pool:
-            successes = list(pool.map(_classify, cases))
+        for point in uniform_points(samples, domain.dims, seed):
+            cases.append(spec.case_at(domain.to_weights(point)).with_(features=False))
+            owner.append(n)
+    successes = [0] * len(specs)
+    for index, answer in run_cases(runner or _local_runner(workers), cases):
+        if isinstance(answer, RaceError):
+            case = cases[index]
+            raise AnalysisError(f"volume check of {specs[owner[index]].name}: the race at "
+                                f"weights {list(case.weights)} failed: "
+                                f"{answer.public_message()}")
+        spec = specs[owner[index]]
+        successes[owner[index]] += answer.outcome.classifications()[spec.metric]
     return {check_key(spec): binomial_check(k, samples) for spec, k in zip(specs, successes)}
+
+
+def _local_runner(workers: int | None) -> Callable[[], Any]:
+    from server.runners.inline import InlineRunner
+    from server.runners.pool import ProcessRunner
+
+    count = workers or os.cpu_count() or 1
+    return InlineRunner if count <= 1 else lambda: ProcessRunner(count)
 
 
 def save_checks(path: Path, checks: Mapping[CheckKey, VolumeCheck]) -> Path:

@@ -114,9 +114,11 @@ def per_sample_costs_us() -> dict[str, float]:
 
     from server import logs
     from server import protocol as P
-    from server.app import _new_sample, _result_frame
+    from server.connections import Connection
+    from server.core import Run, new_sample, result_message
     from server.limits import DEFAULT_LIMITS
-    from server.worker import run_spec
+    from server.runners.worker import race
+    from server.store import Sample
     from sim import wire
 
     def cost(fn: Callable[[], Any], n: int = 2000) -> float:
@@ -134,18 +136,20 @@ def per_sample_costs_us() -> dict[str, float]:
     req = P.parse_message(frame, DEFAULT_LIMITS)
     assert isinstance(req, wire.RunRequest)
     catalog = P.Catalog.from_registries()
-    spec = P.check_run(req, catalog, DEFAULT_LIMITS)
-    out = run_spec(spec.to_dict(), None)
-    key = spec.cache_key("fingerprint")
-    sample = _new_sample(key, "fingerprint", "127.0.0.1:1", req, spec, out)
-    result = _result_frame(req.id, sample, False)
+    case = P.check_run(req, catalog, DEFAULT_LIMITS)
+    out = race(case)
+    key = case.key("fingerprint")
+    conn: Connection[str] = Connection("c", "127.0.0.1:1", "127.0.0.1", 0.0)
+    run = Run(conn, req, case, "fingerprint", key, 0.0)
+    sample = new_sample(run, out, Sample.new_id(), time.time())
+    result = wire.encode(result_message(req.id, sample))
     costs = {
         "client: request JSON": cost(lambda: json.dumps({**fields, "type": "run", "id": "1"})),
         "server: parse + validate": cost(lambda: P.parse_message(frame, DEFAULT_LIMITS)),
         "server: check + cache key": cost(lambda: P.check_run(req, catalog, DEFAULT_LIMITS)
-                                           .cache_key("fingerprint")),
-        "server: sample + result frame": cost(lambda: _result_frame(req.id, _new_sample(
-            key, "fingerprint", "127.0.0.1:1", req, spec, out), False)),
+                                           .key("fingerprint")),
+        "server: sample + result frame": cost(lambda: wire.encode(result_message(
+            req.id, new_sample(run, out, Sample.new_id(), time.time())))),
         "client: parse + validate result": cost(lambda: wire.parse_reply(result)),
     }
     with tempfile.TemporaryDirectory() as tmp, open(Path(tmp) / "log", "a") as log_file:
@@ -153,9 +157,9 @@ def per_sample_costs_us() -> dict[str, float]:
         try:
             costs["(a per-sample log line, at DEBUG only, for scale)"] = cost(lambda: logs.log_event(
                 "sample", id=sample.id, client=sample.client, request_id=req.id,
-                exploration=req.exploration, phase=req.phase, scenario=spec.scenario,
-                planner=spec.planner, solver=spec.solver, cost_structure=spec.cost_structure,
-                rules=spec.rules, weights=list(spec.weights), metrics=list(spec.metrics),
+                exploration=req.exploration, phase=req.phase, scenario=case.scenario,
+                planner=case.planner, solver=case.solver, cost_structure=case.cost_structure,
+                rules=case.rules, weights=list(case.weights), metrics=list(case.metrics),
                 classifications=sample.classifications, cached_from=None, race_ms=1.0,
                 total_ms=1.0))
         finally:
@@ -470,7 +474,6 @@ def main(argv: Sequence[str] | None = None) -> None:
                         help="only the campaign (implies --campaign --skip-startup)")
     args = parser.parse_args(argv)
 
-    from dataclasses import replace
 
     from analysis.campaign import PLANNERS, campaign_specs
     from sim.wire import METRICS
@@ -498,11 +501,11 @@ def main(argv: Sequence[str] | None = None) -> None:
           f"{k}: {args.repeats} pairs of a run and the bare races of the same samples in "
           f"{args.workers} processes; medians of the pairs, (range) of their ratios")
     for planner in () if args.campaign_only else ("scalar", "vector"):
-        spec = ExplorationSpec("inside_edge", planner, "pass")
+        spec = ExplorationSpec.of("inside_edge", planner, "pass")
         print_case(bench_case(f"inside_edge {planner} pass", [spec], args.workers,
                               args.repeats), 1.5)
         if args.feature_blobs:
-            print_case(bench_case("  same, --feature-blobs", [replace(spec, features=True)],
+            print_case(bench_case("  same, --feature-blobs", [spec.with_case(features=True)],
                                   args.workers, args.repeats), 1.5)
     if args.campaign:
         import sim

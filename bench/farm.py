@@ -57,7 +57,7 @@ def campaign_specs(count: int, boundary_points: int) -> list[ExplorationSpec]:
     config = ExplorerConfig(boundary_points=boundary_points, max_global_samples=100,
                             max_samples=10 * boundary_points, seed=11)
     combos = [(sc, m) for m in METRICS for sc in SCENARIOS]
-    return [ExplorationSpec(scenario=sc, planner="scalar", metric=m, features=False,
+    return [ExplorationSpec.of(scenario=sc, planner="scalar", metric=m, features=False,
                             config=config) for sc, m in combos[:count]]
 
 

@@ -30,17 +30,15 @@ WORKLOADS = {"full": [], "short": ["pass"]}
 
 
 def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
-    from server.worker import run_spec
+    from server.runners.worker import race
+    from sim.case import RaceCase
 
-    spec = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
-            "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": metrics,
-            "features": False}
-    run_spec(spec, None)
+    race(RaceCase(metrics=tuple(metrics)))
     times = []
     for i in range(n):
-        spec["weights"] = [1.0, 0.25 + 1e-3 * (i % 50), 0.25]
+        case = RaceCase(weights=(1.0, 0.25 + 1e-3 * (i % 50), 0.25), metrics=tuple(metrics))
         t0 = time.perf_counter()
-        run_spec(spec, None)
+        race(case)
         times.append((time.perf_counter() - t0) * 1e3)
     return np.asarray(times)
 
@@ -48,6 +46,7 @@ def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
 def store_commit_ms(n: int = 200) -> float:
     from server import open_store
     from server.store import Sample
+    from sim.case import DEFAULT_CASE
     from sim.wire import Outcome
 
     with tempfile.TemporaryDirectory() as d, open_store(Path(d) / "w.sqlite") as store:
@@ -56,9 +55,7 @@ def store_commit_ms(n: int = 200) -> float:
             store.record([Sample(
                 id=Sample.new_id(), created_at=time.time(), cache_key="k", fingerprint="f",
                 client="c", request_id=str(i), exploration=None, phase=None,
-                scenario="inside_edge", planner="scalar", solver=None, cost_structure="radial",
-                weights=(1.0, 0.25, 0.25), metrics=(), features_requested=False,
-                decided=("pass",), stopped_early=False,
+                case=DEFAULT_CASE, decided=("pass",), stopped_early=False,
                 outcome=Outcome(True, False, False, 1.0, 0.5, (1.0, 1.0, 1.0), 0),
                 duration_ms=1.0)])
         return (time.perf_counter() - t0) / n * 1e3
@@ -73,17 +70,18 @@ def own_work_us(n: int = 300) -> dict[str, float]:
 
     from server import open_store
     from server import protocol as P
-    from server.app import _new_sample, _result_frame
+    from server.connections import Connection
+    from server.core import Run, new_sample, result_message
     from server.limits import DEFAULT_LIMITS
     from server.logs import JsonFormatter
-    from server.store import cache_key
-    from server.worker import run_spec
+    from server.runners.worker import race
+    from server.store import Sample
+    from sim import wire
+    from sim.case import DEFAULT_CASE
 
     catalog = P.Catalog.from_registries()
-    spec_dict = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
-                 "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": [],
-                 "features": False}
-    out = run_spec(spec_dict, None)
+    out = race(DEFAULT_CASE)
+    conn: Connection[str] = Connection("c", "c", "127.0.0.1", 0.0)
     handler = logging.StreamHandler(io.StringIO())
     handler.setFormatter(JsonFormatter())
     parts: dict[str, list[float]] = {"parse+validate": [], "sample+frame": [], "log": [],
@@ -95,12 +93,11 @@ def own_work_us(n: int = 300) -> dict[str, float]:
                                 "exploration": "bench", "phase": "BE"})
             t0 = time.perf_counter()
             req = P.parse_message(frame, DEFAULT_LIMITS)
-            spec = P.check_run(req, catalog, DEFAULT_LIMITS)  # type: ignore[arg-type]
+            case = P.check_run(req, catalog, DEFAULT_LIMITS)  # type: ignore[arg-type]
             t1 = time.perf_counter()
-            key = cache_key("f", spec.scenario, spec.planner, spec.solver, spec.cost_structure,
-                            spec.weights, spec.metrics, spec.features)
-            sample = _new_sample(key, "f", "c", req, spec, out)  # type: ignore[arg-type]
-            _result_frame(req.id, sample, False)  # type: ignore[union-attr]
+            run = Run(conn, req, case, "f", case.key("f"), 0.0)  # type: ignore[arg-type]
+            sample = new_sample(run, out, Sample.new_id(), time.time())
+            wire.encode(result_message(req.id, sample))  # type: ignore[union-attr]
             t2 = time.perf_counter()
             handler.emit(logging.LogRecord("racebound.server", logging.INFO, __file__, 0,
                                            "sample", None, None))

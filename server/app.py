@@ -1,11 +1,14 @@
-"""The asyncio transport: websocket connections, the worker pool and the store thread.
+"""The asyncio transport around the service core: websocket and in-process connections,
+the race runner and the store thread.
 
-Glue only: frames go to :mod:`server.protocol` for parsing and validation; who may
-connect and which runs are admitted is decided by :class:`~server.connections.Connections`
-(sans I/O); races go to :mod:`server.worker` processes of a
-:class:`~server.pool.WorkerPool` (driven from the event loop, no executor threads); rows
-go to the sample store through :class:`~server.async_store.AsyncStore`. Every bound
-comes from the frozen :class:`~server.limits.Limits`.
+Glue only: every decision is :class:`~server.core.ServiceCore`'s (sans I/O). This module
+moves frames between connections and the core, and carries the core's actions out:
+frames go out on their connection (in order, through one writer per websocket), cache
+look-ups and commits go to the sample store through
+:class:`~server.async_store.AsyncStore`, races to a
+:class:`~server.runners.base.RaceRunner` (by default a
+:class:`~server.runners.pool.ProcessRunner` on this machine), log lines to the JSON log.
+Every bound comes from the frozen :class:`~server.limits.Limits`.
 """
 
 from __future__ import annotations
@@ -16,10 +19,11 @@ import json
 import logging
 import os
 import signal
-import sys
 import time
-from http import HTTPStatus
-from typing import Any, AsyncIterator, Callable, Sequence
+from collections import deque
+from collections.abc import AsyncIterator, Callable, Sequence
+from functools import partial
+from typing import Any
 
 from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
@@ -29,19 +33,19 @@ from sim import wire
 
 from . import protocol as P
 from .access import is_loopback, reachability, token_ok
-from .async_store import AsyncStore
+from .async_store import NOT_NOW, AsyncStore
 from .connections import Connection, Connections
-from .errors import (ProtocolError, RaceRejected, RaceTimeout, ServerError, StoreUnavailable,
-                     WorkerCrashed, WorkerError)
+from .core import Commit, Log, Lookup, Run, Send, ServiceCore, StartRaces, StoreRetry
+from .errors import ServerError, StoreUnavailable, WorkerCrashed
 from .limits import DEFAULT_LIMITS, Limits
 from .local import ADDRESS as LOCAL_ADDRESS
 from .local import LocalEnd
 from .local import pair as local_pair
 from .logs import ConciseRateLimit, RateLimit, log_event, log_task_failure, logger
-from .pool import WorkerPool
-from .store import Sample, SampleStore
+from .runners.base import RaceAnswer, RaceRunner
+from .runners.worker import load_extensions
+from .store import SampleStore
 from .store_url import open_store
-from .worker import load_extensions
 
 # websockets' own messages (handshake failures...) go through the JSON log; its routine
 # "connection open" lines are left out, the server logs its own structured events.
@@ -52,6 +56,8 @@ _WEBSOCKETS_LOGGER.setLevel(logging.WARNING)
 StoreOpener = Callable[[], SampleStore]
 #: A connection's transport object: a websocket, or an in-process end (server.local).
 Handle = ServerConnection | LocalEnd
+#: Builds the server's runner inside its event loop (see :class:`RaceServer`).
+RunnerFactory = Callable[[], RaceRunner]
 
 
 class RaceServer:
@@ -64,20 +70,25 @@ class RaceServer:
             is retried with backoff for up to ``limits.store_wait_s`` while the server
             already listens (``/healthz`` answers 503 ``starting`` meanwhile).
         limits: every enforced bound.
-        workers: race processes (default: CPU count).
+        workers: race processes of the default runner (default: CPU count).
         host, port: where to listen; port 0 picks a free port (see :attr:`port`).
         token: shared secret required at the handshake as ``Authorization: Bearer ...``;
             None = no authentication.
-        mp_context: ``"forkserver"`` (default on Linux), ``"spawn"``.
+        mp_context: the default runner's ``"forkserver"`` (default on Linux), ``"spawn"``.
         extensions: importable modules that register scenarios, planners or cost
             structures; imported here before the catalogue is built and in every worker
-            (see :func:`server.worker.load_extensions`).
+            (see :func:`server.runners.worker.load_extensions`).
+        runner: where races run: a function building the
+            :class:`~server.runners.base.RaceRunner` (called in the server's event loop
+            at start); default: a :class:`~server.runners.pool.ProcessRunner` of
+            ``workers`` processes with the limits' start-up, backstop and grace bounds.
     """
 
     def __init__(self, store: SampleStore | StoreOpener, *, limits: Limits = DEFAULT_LIMITS,
                  workers: int | None = None, host: str = "127.0.0.1", port: int = 8765,
                  token: str | None = None, mp_context: str | None = None,
-                 catalog: P.Catalog | None = None, extensions: Sequence[str] = ()) -> None:
+                 catalog: P.Catalog | None = None, extensions: Sequence[str] = (),
+                 runner: RunnerFactory | None = None) -> None:
         self.limits, self.host, self._requested_port = limits, host, port
         self.workers = workers or os.cpu_count() or 1
         if self.workers < 1:
@@ -91,28 +102,24 @@ class RaceServer:
             self._opener: StoreOpener | None = None
         else:
             self._store, self._opener = None, store
-        self._mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
-        from sim import DEFAULT_CONFIG, DEFAULT_RULES, __version__
+        self._make_runner = runner or partial(
+            _process_runner, self.workers, mp_context, limits, self.extensions)
+        from sim import DEFAULT_CONFIG, __version__
 
         #: model fingerprint per offered rule set (races are cached under their own)
         self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name) for name in self.catalog.rules}
-        self.fingerprint = self.fingerprints.get(DEFAULT_RULES,
-                                                 next(iter(self.fingerprints.values())))
         self.version = __version__
-        self._pool: WorkerPool | None = None
+        #: every decision: admission, the run sequence, fairness, counters (no I/O)
+        self.core: ServiceCore[Handle] = ServiceCore(
+            limits, self.catalog, self.fingerprints, version=__version__, now=time.monotonic(),
+            log_enabled=logger.isEnabledFor)
+        self.fingerprint = self.core.fingerprint
+        self._runner: RaceRunner | None = None
         self._server: Server | None = None
-        #: every connection and its runs in flight (the admission policy, no I/O)
-        self.connections: Connections[Handle] = Connections(limits)
-        self._tasks: dict[tuple[Connection[Handle], str], asyncio.Task[None]] = {}
+        self._outboxes: dict[Connection[Handle], _Outbox] = {}
         self._idle = asyncio.Event()
         self._idle.set()
-        self._stage = "created"
         self._closed = asyncio.Event()
-        self._started = time.monotonic()
-        self.counters = {"requests": 0, "results": 0, "cached_results": 0, "errors": 0,
-                         "internal_errors": 0}
-        self._stored_at_start = 0
-        self._progress = (time.monotonic(), 0)  # when the last progress line was, results then
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
         self._limited_log = RateLimit(limits.log_lines_per_s)
@@ -125,6 +132,10 @@ class RaceServer:
     def store(self) -> AsyncStore:
         assert self._store is not None, "the store is not open yet"
         return self._store
+
+    @property
+    def connections(self) -> Connections[Handle]:
+        return self.core.connections
 
     @property
     def port(self) -> int:
@@ -143,20 +154,20 @@ class RaceServer:
     @property
     def stage(self) -> str:
         """Where start-up is: created, listening, store, workers, ready."""
-        return self._stage
+        return self.core.stage
 
     @property
     def worker_pids(self) -> list[int]:
-        """The pids of the race worker processes (none before the pool started)."""
-        return [] if self._pool is None else self._pool.pids
+        """The pids of the race worker processes (none before the runner started)."""
+        return [] if self._runner is None else self._runner.pids
 
     @property
     def ready(self) -> bool:
-        return self._stage == "ready" and not self.connections.closing
+        return self.core.ready
 
     async def start(self) -> None:
         """Listen first (``/healthz`` answers 503 ``starting``, handshakes 503), then
-        reach the store (waiting for it if need be), start the pool and warm it up;
+        reach the store (waiting for it if need be), start the runner and warm it up;
         :attr:`ready` turns True at the end and ``server_listening`` is logged."""
         t0 = time.perf_counter()
         self._loop = loop = asyncio.get_running_loop()
@@ -171,7 +182,7 @@ class RaceServer:
                 ping_interval=lim.ping_interval_s, ping_timeout=lim.ping_timeout_s,
                 open_timeout=lim.handshake_timeout_s, close_timeout=lim.close_timeout_s,
                 compression=None, max_queue=lim.max_queue_frames, logger=_WEBSOCKETS_LOGGER)
-            self._stage = "listening"
+            self.core.starting("listening")
             log_event("server_starting", url=self.url, health=self.health_url,
                       reachable_by=reachability(self.host, self.port),
                       auth="token" if self.token is not None else "none")
@@ -179,65 +190,60 @@ class RaceServer:
                 log_event("server_exposed", level=logging.WARNING,
                           message=f"no token: {reachability(self.host, self.port)} can run "
                                   "races and write the sample log (--insecure)")
-            self._stage = "store"
+            self.core.starting("store")
             await self._open_store()
-            self._stored_at_start = await self.store.call(self.store.store.count)
-            self._stage = "workers"
-            self._pool = WorkerPool(self.workers, self._mp_context,
-                                    ready_timeout_s=lim.pool_start_timeout_s,
-                                    backstop_s=lim.worker_backstop_s,
-                                    exit_grace_s=lim.worker_exit_grace_s,
-                                    extensions=self.extensions)
-            await self._pool.start()
+            stored = await self.store.call(self.store.store.count)
+            self.core.starting("workers")
+            self._runner = runner = self._make_runner()
+            runner.on_capacity = self._capacity_changed
+            await runner.start()
         except BaseException:
             await self._abort_start()
             raise
-        self._stage = "ready"
-        log_event("server_listening", url=self.url, health=self.health_url, workers=self.workers,
-                  store=self.store.store.url, auth=self.token is not None,
-                  fingerprint=self.fingerprint, startup_s=round(time.perf_counter() - t0, 3))
+        self.core.started(stored, runner.capacity, runner.workers, time.monotonic())
+        self._carry_out()
+        log_event("server_listening", url=self.url, health=self.health_url,
+                  workers=runner.workers, store=self.store.store.url,
+                  auth=self.token is not None, fingerprint=self.fingerprint,
+                  startup_s=round(time.perf_counter() - t0, 3))
 
     async def _open_store(self) -> None:
-        """Open the store through the opener, retrying an unreachable one with
-        exponential backoff (0.25 s doubling, at most 5 s apart) for up to
-        ``limits.store_wait_s``; any other store error is final at once."""
+        """Open the store through the opener, retrying an unreachable one as
+        :class:`~server.core.StoreRetry` says (0.25 s doubling, at most 5 s apart, for up
+        to ``limits.store_wait_s``); any other store error is final at once."""
         if self._store is not None:
             return
         assert self._opener is not None
         loop = asyncio.get_running_loop()
-        deadline = time.monotonic() + self.limits.store_wait_s
-        delay, attempt = 0.25, 0
+        retry = StoreRetry(self.limits.store_wait_s, time.monotonic())
         while True:
-            attempt += 1
             try:
                 opened = await loop.run_in_executor(None, self._opener)
             except StoreUnavailable as exc:
-                remaining = deadline - time.monotonic()
-                if remaining <= 0:
+                pause = retry.failed(time.monotonic())
+                if pause is None:
                     raise StoreUnavailable(
                         f"{exc} (still unreachable after {self.limits.store_wait_s:g} s, "
-                        f"{attempt} attempts; limit store_wait_s)") from None
-                pause = min(delay, remaining)
-                log_event("store_waiting", level=logging.WARNING, attempt=attempt,
+                        f"{retry.attempts} attempts; limit store_wait_s)") from None
+                log_event("store_waiting", level=logging.WARNING, attempt=retry.attempts,
                           retry_in_s=round(pause, 3), error=str(exc))
                 await asyncio.sleep(pause)
-                delay = min(delay * 2, 5.0)
                 continue
             self._store = AsyncStore(opened)
-            if attempt > 1:
-                log_event("store_reached", attempts=attempt, store=opened.url)
+            if retry.attempts:
+                log_event("store_reached", attempts=retry.attempts + 1, store=opened.url)
             return
 
     async def _abort_start(self) -> None:
-        self.connections.closing = True
+        self.core.begin_shutdown(time.monotonic())
         # Deliberate catch-alls: clean up what did start; the start-up error is re-raised.
         if self._server is not None:
             self._server.close(close_connections=True)
             with contextlib.suppress(Exception):
                 await asyncio.wait_for(self._server.wait_closed(), self.limits.close_timeout_s)
-        if self._pool is not None:
+        if self._runner is not None:
             with contextlib.suppress(Exception):
-                await self._pool.close()
+                await self._runner.close()
         if self._store is not None:
             with contextlib.suppress(Exception):
                 await self._store.close()
@@ -267,24 +273,28 @@ class RaceServer:
 
     async def shutdown(self) -> None:
         """Graceful stop: refuse new connections and runs, let in-flight races finish for
-        up to ``limits.shutdown_timeout_s``, cancel the rest, close connections (1001),
-        stop the pool and close the store. Idempotent."""
-        if self.connections.closing:
+        up to ``limits.shutdown_timeout_s``, answer the rest ``shutting_down``, close
+        connections (1001), stop the runner and close the store. Idempotent."""
+        core = self.core
+        if core.closing:
             await self._closed.wait()
             return
-        self.connections.closing = True
+        core.begin_shutdown(time.monotonic())
         t0 = time.perf_counter()
-        log_event("server_stopping", in_flight=self.connections.in_flight,
-                  connections=len(self.connections))
+        log_event("server_stopping", in_flight=core.in_flight, connections=len(core.connections))
         deadline = t0 + self.limits.shutdown_timeout_s
         # Keep listening while draining: /healthz answers 503 "stopping" and new
         # handshakes are refused with 503, so orchestrators see the state.
-        try:
+        with contextlib.suppress(asyncio.TimeoutError):
             await asyncio.wait_for(self._idle.wait(), self.limits.shutdown_timeout_s)
-        except asyncio.TimeoutError:
-            pass
-        cancelled = sum(task.cancel() for task in list(self._tasks.values()))
-        for conn in list(self.connections.open):  # the websocket server closes its own
+        ended = core.abandon_all(time.monotonic())
+        self._carry_out()
+        if self._outboxes:  # the answers just decided, before the close frames
+            with contextlib.suppress(asyncio.TimeoutError):
+                await asyncio.wait_for(asyncio.gather(*(o.flushed() for o in
+                                                        list(self._outboxes.values()))),
+                                       self.limits.close_timeout_s)
+        for conn in list(core.connections.open):  # the websocket server closes its own
             if isinstance(conn.handle, LocalEnd):
                 await conn.handle.close(1001, "server shutting down")
         if self._server is not None:
@@ -295,24 +305,23 @@ class RaceServer:
             except asyncio.TimeoutError:
                 # A peer that does not read never completes the closing handshake;
                 # drop its TCP connection rather than overrun the shutdown bound.
-                for conn in list(self.connections.open):
+                for conn in list(core.connections.open):
                     if isinstance(conn.handle, ServerConnection):
                         conn.handle.transport.abort()
                 with contextlib.suppress(asyncio.TimeoutError):
                     await asyncio.wait_for(self._server.wait_closed(), 1.0)
-        if self._pool is not None:
-            await self._pool.close()  # a worker stuck in a race is killed after the grace
+        if self._runner is not None:
+            await self._runner.close()  # a worker stuck in a race is killed after the grace
         for task in list(self._background):
             task.cancel()
         if self._background:
             await asyncio.gather(*self._background, return_exceptions=True)
         if self._store is not None:
             await self._store.close()
-        log_event("server_stopped", cancelled=cancelled,
-                  shutdown_s=round(time.perf_counter() - t0, 3),
-                  results=self.counters["results"],
-                  cached_results=self.counters["cached_results"],
-                  errors=self.counters["errors"])
+        c = core.counters
+        log_event("server_stopped", cancelled=ended,
+                  shutdown_s=round(time.perf_counter() - t0, 3), results=c.results,
+                  cached_results=c.cached_results, errors=c.errors)
         self._restore_loop()
         self._closed.set()
 
@@ -343,9 +352,119 @@ class RaceServer:
                 loop.remove_signal_handler(sig)
         await self.shutdown()
 
+    # --- carrying the core's actions out -------------------------------------------
+
+    def _carry_out(self) -> None:
+        """Carry out every action the core decided (and those they lead to). An action
+        that fails is reported to the core as its run's failure, never dropped."""
+        core = self.core
+        while actions := core.actions():
+            for action in actions:
+                try:
+                    self._do(action)
+                except Exception as exc:  # deliberate: reported to the core (logged)
+                    self._failed(action, exc)
+        if core.in_flight == 0:
+            self._idle.set()
+        else:
+            self._idle.clear()
+
+    def _do(self, action: Any) -> None:
+        if isinstance(action, Send):
+            handle, conn = action.conn.handle, action.conn
+            if isinstance(handle, LocalEnd):
+                with contextlib.suppress(ConnectionClosed):  # the client left
+                    handle.send_nowait(action.frame)
+                    self.core.sent(conn, time.monotonic())
+            else:
+                outbox = self._outboxes.get(conn)
+                if outbox is not None:
+                    outbox.put(action.frame)
+        elif isinstance(action, Lookup):
+            hit = self.store.lookup_now(action.run.key)
+            if hit is NOT_NOW:
+                self._spawn(self._lookup(action.run), "cache look-up")
+            else:
+                self.core.looked_up(action.run, hit, time.monotonic())  # type: ignore[arg-type]
+        elif isinstance(action, StartRaces):
+            assert self._runner is not None
+            futures = self._runner.submit([run.case for run in action.runs],
+                                          timeout_s=self.limits.race_timeout_s,
+                                          features="blob")
+            for run, fut in zip(action.runs, futures):
+                fut.add_done_callback(partial(self._race_done, run))
+        elif isinstance(action, Commit):
+            assert action.run.sample is not None
+            commit = self.store.record_soon(action.run.sample, action.linger_s)
+            if commit is None:
+                self.core.committed(action.run, time.monotonic())
+            else:
+                commit.add_done_callback(partial(self._commit_done, action.run))
+        elif isinstance(action, Log):
+            exc = action.exc_info
+            log_event(action.event, level=action.level,
+                      exc_info=(type(exc), exc, exc.__traceback__) if exc is not None
+                      else False, **action.fields)
+        else:  # pragma: no cover - every action type is handled above
+            raise TypeError(f"unknown action {action!r}")
+
+    def _failed(self, action: Any, exc: Exception) -> None:
+        now = time.monotonic()
+        if isinstance(action, StartRaces):
+            for run in action.runs:
+                self.core.failed(run, exc, "race submission", now)
+        elif isinstance(action, (Lookup, Commit)):
+            self.core.failed(action.run, exc, type(action).__name__.lower(), now)
+        else:  # a log line or a frame that cannot be written: logged, the rest goes on
+            self.core.counters.internal_errors += 1
+            log_event("internal_error", level=logging.ERROR, where=type(action).__name__,
+                      exc_info=(type(exc), exc, exc.__traceback__))
+            if isinstance(action, Send):
+                self._spawn(_close_quietly(action.conn.handle, 1011,
+                                           "the server could not send a reply"), "close")
+
+    def _report(self, fn: Callable[..., None], *args: Any) -> None:
+        """Feed one event to the core and carry out what it decides; an unexpected
+        failure in the core is logged, never lost in a callback."""
+        try:
+            fn(*args, time.monotonic())
+        except Exception:  # deliberate: a bug in the core must not vanish in a callback
+            self.core.counters.internal_errors += 1
+            log_event("internal_error", level=logging.ERROR, exc_info=True, where="core",
+                      handler=getattr(fn, "__name__", str(fn)))
+        self._carry_out()
+
+    def _race_done(self, run: Run[Handle], fut: asyncio.Future[RaceAnswer]) -> None:
+        if fut.cancelled():
+            self._report(self.core.race_failed, run, WorkerCrashed("the race was cancelled"))
+        elif (exc := fut.exception()) is not None:
+            self._report(self.core.race_failed, run, exc)
+        else:
+            self._report(self.core.raced, run, fut.result())
+
+    def _commit_done(self, run: Run[Handle], fut: asyncio.Future[None]) -> None:
+        exc = None if fut.cancelled() else fut.exception()
+        if exc is not None:
+            self._report(partial(self.core.failed, run, exc, "commit"))
+        else:
+            self._report(self.core.committed, run)
+
+    async def _lookup(self, run: Run[Handle]) -> None:
+        try:
+            hit = await self.store.lookup(run.key)
+        except Exception as exc:  # deliberate: reported to the core (logged)
+            self._report(partial(self.core.failed, run, exc, "lookup"))
+            return
+        self._report(self.core.looked_up, run, hit)
+
+    def _capacity_changed(self) -> None:
+        runner = self._runner
+        if runner is not None:
+            self._report(partial(self.core.capacity_changed, runner.capacity, runner.workers))
+
     # --- HTTP: health, path, token, connection limits -------------------------------
 
-    def _http(self, conn: ServerConnection, status: HTTPStatus, body: dict[str, Any]) -> Response:
+    def _http(self, conn: ServerConnection, status: int, body: dict[str, Any]) -> Response:
         response = conn.respond(status, json.dumps(body) + "\n")
         del response.headers["Content-Type"]  # respond() set text/plain
         response.headers["Content-Type"] = "application/json"
@@ -355,54 +474,30 @@ class RaceServer:
         try:
             return self._route(conn, request)
         except Exception:  # deliberate: an unexpected failure is a logged 500, not a crash
-            self.counters["internal_errors"] += 1
+            self.core.counters.internal_errors += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="handshake",
                       client=_peer(conn))
-            return self._http(conn, HTTPStatus.INTERNAL_SERVER_ERROR,
-                              {"error": "internal_error",
-                               "message": "the server failed handling the handshake"})
+            return self._http(conn, 500, {"error": "internal_error",
+                                          "message": "the server failed handling the handshake"})
 
     def _route(self, conn: ServerConnection, request: Request) -> Response | None:
-        path, has_query, _ = request.path.partition("?")
-        if has_query:
-            return self._http(conn, HTTPStatus.BAD_REQUEST,
-                              {"error": "bad_request",
-                               "message": "no endpoint takes a query string; use "
-                                          f"{wire.PATH} or /healthz"})
-        if path == "/healthz":
-            status = HTTPStatus.OK if self.ready else HTTPStatus.SERVICE_UNAVAILABLE
-            state = "ok" if self.ready else ("stopping" if self.connections.closing else "starting")
-            body = {"status": state, "workers": self.workers,
-                    "connections": len(self.connections),
-                    "in_flight": self.connections.in_flight,
-                    "protocol": wire.PROTOCOL_VERSION}
-            if state == "starting":
-                body["waiting_for"] = {"store": "store", "workers": "workers"}.get(
-                    self._stage, "start-up")
-            return self._http(conn, status, body)
-        if path != wire.PATH:
-            return self._http(conn, HTTPStatus.NOT_FOUND,
-                              {"error": "not_found", "message": f"websocket path is {wire.PATH}"})
-        if self.token is not None and not token_ok(request.headers, self.token):
-            self._limited_log.log("connection_rejected", level=logging.WARNING,
-                                  reason="unauthorized", client=_peer(conn))
-            return self._http(conn, HTTPStatus.UNAUTHORIZED,
-                              {"error": "unauthorized", "message": "missing or wrong token"})
-        if not self.ready:
-            state = "shutting_down" if self.connections.closing else "starting"
-            return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": state, "message": "not accepting connections"})
+        authorized = self.token is None or token_ok(request.headers, self.token)
+        answer = self.core.route(request.path, authorized)
+        if answer is not None:
+            if answer.refused is not None:
+                self._limited_log.log("connection_rejected", level=logging.WARNING,
+                                      reason=answer.refused, client=_peer(conn))
+            return self._http(conn, answer.status, answer.body)
         refusal = self._admit_connection(conn, _host(conn), _peer(conn))
         if refusal is not None:
-            return self._http(conn, HTTPStatus.SERVICE_UNAVAILABLE,
-                              {"error": "busy", "message": refusal})
+            return self._http(conn, 503, {"error": "busy", "message": refusal})
         return None
 
     def _admit_connection(self, handle: Any, address: str, client: str) -> str | None:
         """May a new connection open? None if so (an idle one may be closed to make
         room), else why not (logged)."""
         now = time.monotonic()
-        decision = self.connections.handshake(handle, address, now)
+        decision = self.core.handshake(handle, address, now)
         if not decision.accept:
             self._limited_log.log("connection_rejected", level=logging.WARNING,
                                   reason=decision.reason, client=client)
@@ -422,7 +517,7 @@ class RaceServer:
         and limits; no token is asked (the caller is this process). ServerError if the
         server is not ready or has no room."""
         if not self.ready:
-            state = "shutting down" if self.connections.closing else "starting"
+            state = "shutting down" if self.core.closing else "starting"
             raise ServerError(f"the server is {state}: not accepting connections")
         client, end = local_pair()
         refusal = self._admit_connection(end, LOCAL_ADDRESS, _peer(end))
@@ -431,20 +526,25 @@ class RaceServer:
         self._spawn(self._handle(end), "local connection")
         return client
 
-    # --- websocket ---------------------------------------------------------------
+    # --- connections ---------------------------------------------------------------
 
     async def _handle(self, ws: Handle) -> None:
-        conns = self.connections
-        conn = conns.opened(ws, _peer(ws), _host(ws), time.monotonic())
-        log_event("connection_open", client=conn.client, connections=len(conns))
+        core = self.core
+        conn = core.opened(ws, _peer(ws), _host(ws), time.monotonic())
+        log_event("connection_open", client=conn.client, connections=len(core.connections))
+        outbox = None
+        if not isinstance(ws, LocalEnd):
+            outbox = self._outboxes[conn] = _Outbox(self, conn)
         reason = "closed by client"
         closed_idle: list[bool] = []
         idle = self._spawn(self._close_when_idle(conn, closed_idle), "idle watch")
         try:
             while True:
                 frame = await ws.recv()
-                conns.received(conn, time.monotonic())
-                await self._dispatch(conn, frame)
+                core.receive(conn, frame, time.monotonic())
+                self._carry_out()
+                if outbox is not None and outbox.full:
+                    await outbox.room()  # a client that does not read is not read either
         except ConnectionClosed as exc:
             if closed_idle:
                 reason = "idle"
@@ -454,203 +554,112 @@ class RaceServer:
                 reason = "evicted"
         except Exception:  # deliberate: an unexpected failure closes this connection only
             reason = "internal error"
-            self.counters["internal_errors"] += 1
+            core.counters.internal_errors += 1
             log_event("internal_error", level=logging.ERROR, exc_info=True, where="connection",
                       client=conn.client)
-            with contextlib.suppress(Exception):  # best effort: it may be broken already
-                await ws.close(1011, "internal error")
+            await _close_quietly(ws, 1011, "internal error")
         finally:
             idle.cancel()
-            pending = [self._tasks[conn, rid] for rid in conns.closed(conn)]
-            for task in pending:
-                task.cancel()
-            if pending:
-                await asyncio.gather(*pending, return_exceptions=True)
+            discarded = core.closed(conn, time.monotonic())
+            self._carry_out()
+            if outbox is not None:
+                del self._outboxes[conn]
+                outbox.stop()
             log_event("connection_close", client=conn.client, reason=reason,
-                      requests=conn.requests, discarded=len(pending),
-                      connections=len(conns))
+                      requests=conn.requests, discarded=discarded,
+                      connections=len(core.connections))
 
     async def _close_when_idle(self, conn: Connection[Handle], closed: list[bool]) -> None:
         """Close ``conn`` (1000, "idle") once it stays silent for ``idle_timeout_s`` with
         nothing in flight (``closed`` gets True first): one timer per connection, not
         one per frame."""
-        conns = self.connections
+        conns = self.core.connections
         while (wait := conns.idle_wait(conn, time.monotonic())) > 0 or not conns.idle_expired(
                 conn, time.monotonic()):
             await asyncio.sleep(max(wait, 0.0))
         closed.append(True)
         await conn.handle.close(1000, "idle")
 
-    async def _send(self, conn: Connection[Handle], text: str) -> None:
-        """Send one frame; a connection already closed is not an error (the client left).
-        Anything else (e.g. text that cannot be encoded) raises."""
-        with contextlib.suppress(ConnectionClosed):
-            await conn.handle.send(text)
-            self.connections.sent(conn, time.monotonic())
-
-    async def _refuse(self, conn: Connection[Handle], exc: ProtocolError) -> None:
-        """Answer ``exc`` as an error frame. Never raises: if even that frame cannot be
-        sent, the failure is logged and the connection closed (1011), so the client
-        sees its requests end rather than wait forever."""
-        self.counters["errors"] += 1
-        log_event("request_refused", client=conn.client, id=exc.request_id, code=exc.code)
-        try:
-            await self._send(conn, P.error_frame(exc))
-        except Exception:  # deliberate: never raises (see above)
-            self.counters["internal_errors"] += 1
-            log_event("internal_error", level=logging.ERROR, exc_info=True,
-                      where="error reply", client=conn.client, id=exc.request_id)
-            with contextlib.suppress(Exception):  # best effort: it may be broken already
-                await conn.handle.close(1011, "the server could not send a reply")
-
-    async def _internal_error(self, conn: Connection[Handle], rid: str | None,
-                              where: str) -> None:
-        """Log the exception being handled with its traceback, answer ``internal_error``."""
-        self.counters["internal_errors"] += 1
-        log_event("internal_error", level=logging.ERROR, exc_info=True, where=where,
-                  client=conn.client, id=rid)
-        await self._refuse(conn, ProtocolError(
-            "internal_error", "the server failed while handling this request (logged); "
-                              "retry once", rid))
-
-    async def _dispatch(self, conn: Connection[Handle], frame: str | bytes) -> None:
-        self.counters["requests"] += 1
-        rid: str | None = None
-        try:
-            msg = P.parse_message(frame, self.limits)
-            rid = msg.id
-            if isinstance(msg, wire.RunRequest):
-                self._admit(conn, msg)
-            elif isinstance(msg, wire.DescribeRequest):
-                await self._send(conn, wire.encode(self.describe(msg.id)))
-            elif isinstance(msg, wire.StatsRequest):
-                await self._send(conn, wire.encode(self.stats(msg.id)))
-            else:
-                await self._send(conn, wire.encode(wire.Pong(id=msg.id)))
-        except ProtocolError as exc:
-            await self._refuse(conn, exc)
-        except Exception:  # deliberate: an unexpected failure is answered internal_error
-            await self._internal_error(conn, rid, "dispatch")
-
-    def _admit(self, conn: Connection[Handle], req: wire.RunRequest) -> None:
-        """Validate and start a run, or raise the ProtocolError that refuses it."""
-        spec = self.connections.admit(conn, req.id,
-                                      lambda: P.check_run(req, self.catalog, self.limits))
-        self._idle.clear()
-        task = asyncio.create_task(self._run(conn, req, spec), name=f"run {req.id}")
-        self._tasks[conn, req.id] = task
-
-        def done(t: asyncio.Task[None]) -> None:
-            del self._tasks[conn, req.id]
-            if self.connections.done(conn, req.id):
-                self._idle.set()
-            log_task_failure(t)
-
-        task.add_done_callback(done)
-
-    async def _race(self, spec: P.RaceSpec, rid: str, owner: Any) -> dict[str, Any]:
-        assert self._pool is not None
-        limit = self.limits.race_timeout_s
-        try:
-            # The worker enforces the limit itself; the pool kills a worker silent for
-            # longer (backstop) and replaces a worker that dies.
-            return await self._pool.submit(spec.to_dict(), limit, owner)
-        except RaceRejected as exc:
-            raise ProtocolError("race_failed", str(exc), rid) from None
-        except RaceTimeout:
-            raise ProtocolError("timeout", f"the race exceeded {limit:g} s", rid) from None
-        except WorkerCrashed:
-            log_event("worker_crashed", level=logging.ERROR, id=rid)
-            raise ProtocolError("race_failed", "a race worker crashed; retry", rid) from None
-        except WorkerError as exc:
-            self.counters["internal_errors"] += 1
-            log_event("internal_error", level=logging.ERROR, where="worker", id=rid,
-                      exc=str(exc))
-            raise ProtocolError("internal_error", "the race raised unexpectedly in its worker "
-                                                  "(logged); retry once", rid) from None
-
-    async def _run(self, conn: Connection[Handle], req: wire.RunRequest,
-                   spec: P.RaceSpec) -> None:
-        """Answer one run: a result, or an error frame; never silence."""
-        try:
-            await self._answer(conn, req, spec)
-        except asyncio.CancelledError:
-            raise
-        except ProtocolError as exc:
-            await self._refuse(conn, exc)
-        except Exception:  # deliberate: an unexpected failure is answered internal_error
-            await self._internal_error(conn, req.id, "run")
-
-    async def _answer(self, conn: Connection[Handle], req: wire.RunRequest,
-                      spec: P.RaceSpec) -> None:
-        t0 = time.perf_counter()
-        fingerprint = self.fingerprints[spec.rules]
-        key = spec.cache_key(fingerprint)
-        hit = None if req.no_cache else await self.store.lookup(key)
-        if hit is not None:
-            sample = _cached_sample(hit, conn.client, req)
-            origin = hit.id
-        else:
-            out = await self._race(spec, req.id, conn)
-            sample = _new_sample(key, fingerprint, conn.client, req, spec, out)
-            origin = None
-        # The frame is built (and so checked) before the commit, and the commit comes
-        # before the send: a result the client receives is always in the log, and a row
-        # whose answer cannot be written is never logged.
-        frame = _result_frame(req.id, sample, origin is not None)
-        frame.encode("utf-8")
-        await self.store.record(sample, self._linger())
-        self.counters["results"] += 1
-        self.counters["cached_results"] += origin is not None
-        await self._send(conn, frame)
-        if logger.isEnabledFor(logging.DEBUG):  # the fields cost more than the check
-            log_event("sample", level=logging.DEBUG, id=sample.id, client=conn.client,
-                      request_id=req.id, exploration=req.exploration, phase=req.phase,
-                      scenario=spec.scenario, planner=spec.planner, solver=spec.solver,
-                      cost_structure=spec.cost_structure, rules=spec.rules,
-                      weights=list(spec.weights), metrics=list(spec.metrics),
-                      classifications=sample.classifications,
-                      cached_from=origin, race_ms=round(sample.duration_ms, 3),
-                      total_ms=round((time.perf_counter() - t0) * 1e3, 3))
-        if time.monotonic() >= self._progress[0] + self.limits.progress_log_s:
-            self._log_progress()
-
-    def _linger(self) -> float:
-        """How long a result may wait for others to share its commit: while the pool
-        holds at least a race per worker beyond the ones they run, the workers stay busy
-        and more results come soon; once it holds fewer, the answers (and so the clients'
-        next requests) must go out now, with every result waiting for a commit."""
-        pool = self._pool
-        if pool is not None and pool.waiting >= self.workers:
-            return self.limits.group_commit_s
-        return 0.0
-
-    def _log_progress(self) -> None:
-        """The ``progress`` line: totals so far and the rate since the previous line."""
-        now, (since, results_then) = time.monotonic(), self._progress
-        results = self.counters["results"]
-        self._progress = (now, results)
-        log_event("progress", results=results, cached_results=self.counters["cached_results"],
-                  errors=self.counters["errors"], in_flight=self.connections.in_flight,
-                  connections=len(self.connections),
-                  results_per_s=round((results - results_then) / max(now - since, 1e-9), 1))
-
     # --- replies -------------------------------------------------------------------
 
     def describe(self, rid: str | None = None) -> wire.DescribeReply:
-        return self.catalog.describe(rid, limits=self.limits, version=self.version,
-                                     fingerprint=self.fingerprint,
-                                     fingerprints=self.fingerprints)
+        return self.core.describe(rid)
 
     def stats(self, rid: str | None = None) -> wire.StatsReply:
-        return wire.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),
-                            connections=len(self.connections),
-                            in_flight=self.connections.in_flight,
-                            workers=self.workers, requests=self.counters["requests"],
-                            results=self.counters["results"],
-                            cached_results=self.counters["cached_results"],
-                            errors=self.counters["errors"],
-                            samples_stored=self._stored_at_start + self.counters["results"])
+        return self.core.stats(rid, time.monotonic())
+
+
+class _Outbox:
+    """The frames waiting to go out on one websocket, sent in order by one writer task
+    (so the core's actions never wait on a send). A frame that cannot be sent for
+    another reason than the client leaving is logged and the connection closed
+    (1011), so the client sees its requests end rather than wait forever."""
+
+    def __init__(self, server: RaceServer, conn: Connection[Handle]) -> None:
+        self.server, self.conn = server, conn
+        self.frames: deque[str] = deque()
+        self._wake = asyncio.Event()
+        self._emptied = asyncio.Event()
+        self._emptied.set()
+        self._limit = server.limits.max_queue_frames
+        self._task = server._spawn(self._write(), "writer")
+
+    @property
+    def full(self) -> bool:
+        return len(self.frames) >= self._limit
+
+    def put(self, frame: str) -> None:
+        self.frames.append(frame)
+        self._emptied.clear()
+        self._wake.set()
+
+    async def room(self) -> None:
+        """Return once every waiting frame is sent (or the connection is gone)."""
+        await self._emptied.wait()
+
+    async def flushed(self) -> None:
+        await self._emptied.wait()
+
+    def stop(self) -> None:
+        self._task.cancel()
+        self.frames.clear()
+        self._emptied.set()
+
+    async def _write(self) -> None:
+        ws, core = self.conn.handle, self.server.core
+        while True:
+            await self._wake.wait()
+            self._wake.clear()
+            while self.frames:
+                frame = self.frames.popleft()
+                try:
+                    await ws.send(frame)
+                except ConnectionClosed:  # the client left: nothing more to send
+                    self.frames.clear()
+                    break
+                except Exception:  # deliberate: logged, the connection closed (1011)
+                    core.counters.internal_errors += 1
+                    log_event("internal_error", level=logging.ERROR, exc_info=True,
+                              where="send", client=self.conn.client)
+                    self.frames.clear()
+                    await _close_quietly(ws, 1011, "the server could not send a reply")
+                    break
+                core.sent(self.conn, time.monotonic())
+            self._emptied.set()
+
+
+async def _close_quietly(handle: Handle, code: int, reason: str) -> None:
+    with contextlib.suppress(Exception):  # best effort: it may be broken already
+        await handle.close(code, reason)
+
+
+def _process_runner(workers: int, mp_context: str | None, limits: Limits,
+                    extensions: tuple[str, ...]) -> RaceRunner:
+    from .runners.pool import ProcessRunner
+
+    return ProcessRunner(workers, mp_context, ready_timeout_s=limits.pool_start_timeout_s,
+                         backstop_s=limits.worker_backstop_s,
+                         exit_grace_s=limits.worker_exit_grace_s, extensions=extensions)
 
 
 def _peer(conn: Handle) -> str:
@@ -668,57 +677,22 @@ def _host(conn: Handle) -> str:
         return "unknown"
 
 
-def _new_sample(key: str, fingerprint: str, client: str, req: wire.RunRequest,
-                spec: P.RaceSpec, out: dict[str, Any]) -> Sample:
-    return Sample(
-        id=Sample.new_id(), created_at=time.time(), cache_key=key, fingerprint=fingerprint,
-        client=client, request_id=req.id, exploration=req.exploration, phase=req.phase,
-        scenario=spec.scenario, planner=spec.planner, solver=spec.solver,
-        cost_structure=spec.cost_structure, weights=spec.weights, metrics=spec.metrics,
-        features_requested=spec.features, decided=tuple(out["decided"]),
-        stopped_early=out["stopped_early"], outcome=out["outcome"],
-        duration_ms=out["duration_ms"], cached_from=None, features=out["features"],
-        rules=spec.rules)
-
-
-def _cached_sample(hit: Sample, client: str, req: wire.RunRequest) -> Sample:
-    from dataclasses import replace
-
-    return replace(hit, id=Sample.new_id(), created_at=time.time(), client=client,
-                   request_id=req.id, exploration=req.exploration, phase=req.phase,
-                   cached_from=hit.id, features=None)
-
-
-def _result_frame(rid: str, s: Sample, cached: bool) -> str:
-    # Built without re-validating: every value comes from the worker or the store and
-    # has the declared type; tests check these frames against wire.ResultMessage.
-    return _COMPACT({
-        "type": "result", "id": rid, "classifications": s.classifications,
-        "decided": list(s.decided), "stopped_early": s.stopped_early,
-        "outcome": s.outcome.to_wire(), "elapsed_ms": round(s.duration_ms, 4),
-        "cached": cached, "sample_id": s.id, "cached_from": s.cached_from,
-        "fingerprint": s.fingerprint, "rules": s.rules,
-    })
-
-
-_COMPACT = json.JSONEncoder(separators=(",", ":")).encode
-
-
 @contextlib.asynccontextmanager
 async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[str] | None = None,
                          *, limits: Limits = DEFAULT_LIMITS, workers: int | None = None,
                          host: str = "127.0.0.1", port: int = 0, token: str | None = None,
-                         mp_context: str | None = None,
-                         extensions: Sequence[str] = ()) -> AsyncIterator[RaceServer]:
-    """Start a real server (pool warmed up, listening on ``host:port``; port 0 = a free
-    port) for the duration of the block, then shut it down gracefully::
+                         mp_context: str | None = None, extensions: Sequence[str] = (),
+                         runner: RunnerFactory | None = None) -> AsyncIterator[RaceServer]:
+    """Start a real server (runner warmed up, listening on ``host:port``; port 0 = a
+    free port) for the duration of the block, then shut it down gracefully::
 
         async with running_server("samples.sqlite", workers=2) as srv:
             ...connect to srv.url...
 
     ``store`` may be an open :class:`SampleStore`, a function opening one (retried while
     the store is unreachable, see :class:`RaceServer`) or a path/URL for
-    :func:`open_store`; either way it is closed at the end.
+    :func:`open_store`; either way it is closed at the end. ``runner``: see
+    :class:`RaceServer`.
     """
     if isinstance(store, SampleStore) or callable(store):
         target: SampleStore | StoreOpener = store
@@ -726,7 +700,8 @@ async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[st
         target = open_store(store)
     try:
         srv = RaceServer(target, limits=limits, workers=workers, host=host, port=port,
-                         token=token, mp_context=mp_context, extensions=extensions)
+                         token=token, mp_context=mp_context, extensions=extensions,
+                         runner=runner)
     except BaseException:
         if isinstance(target, SampleStore):
             target.close()
@@ -738,4 +713,4 @@ async def running_server(store: SampleStore | StoreOpener | str | os.PathLike[st
         await srv.shutdown()
 
 
-__all__ = ["RaceServer", "running_server"]
+__all__ = ["RaceServer", "RunnerFactory", "running_server"]

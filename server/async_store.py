@@ -15,6 +15,12 @@ from .errors import StoreError, StoreUnavailable
 from .logs import log_task_failure
 from .store import Sample, SampleStore, SQLiteStore, SQLStore
 
+class NotNow:
+    """The marker of a look-up that cannot be done on the loop (:data:`NOT_NOW`)."""
+
+
+NOT_NOW = NotNow()
+
 #: Samples committed on the loop between two WAL checkpoints on the store thread (a
 #: commit of one sample appends ~5 pages: about SQLite's own 1000-page default).
 CHECKPOINT_EVERY = 200
@@ -48,23 +54,35 @@ class AsyncStore:
     async def call(self, fn: Callable[..., Any], *args: Any) -> Any:
         return await asyncio.get_running_loop().run_in_executor(self._thread, fn, *args)
 
-    async def lookup(self, key: str) -> Sample | None:
+    def lookup_now(self, key: str) -> Sample | None | NotNow:
+        """The look-up done on the loop when it need not wait (a file-backed SQLite
+        store): the sample or None; :data:`NOT_NOW` when it has to go to the store
+        thread (:meth:`lookup`)."""
         if self._local is not None:
             try:
                 return self._local.lookup(key)
             except sqlite3.Error:
                 pass  # busy (e.g. WAL recovery by another process): use the store thread
-        return await self.call(self.store.lookup, key)
+        return NOT_NOW
 
-    async def record(self, sample: Sample, linger_s: float = 0.0) -> None:
-        """Return once ``sample`` is committed; StoreError if it cannot be. ``linger_s``:
+    async def lookup(self, key: str) -> Sample | None:
+        hit = self.lookup_now(key)
+        if not isinstance(hit, NotNow):
+            return hit
+        return await self.call(self.store.lookup, key)  # type: ignore[no-any-return]
+
+    def record_soon(self, sample: Sample, linger_s: float = 0.0) -> asyncio.Future[None] | None:
+        """Commit ``sample``: None when it is committed already (on the loop, nothing
+        queued before it), else a future that completes once it is (or fails with
+        StoreError); StoreError at once if the commit on the loop fails. ``linger_s``:
         the caller expects more samples soon, and the commit may wait up to this long
         for them, so that one transaction holds several (a commit costs about ten page
-        writes and lock calls whatever it holds)."""
+        writes and lock calls whatever it holds). Cancelling the future does not cancel
+        the commit."""
         if linger_s <= 0 and self._flusher is None and self._record_on_loop([sample]):
-            return  # nothing queued before it: committed at once
+            return None  # nothing queued before it: committed at once
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-        # A caller cancelled while waiting (its client left) never reads the outcome:
+        # A caller that stopped waiting (its client left) never reads the outcome:
         # retrieve it here so a failed commit is never an unretrieved exception.
         fut.add_done_callback(lambda f: f.cancelled() or f.exception())
         self._pending.append((sample, fut))
@@ -73,7 +91,14 @@ class AsyncStore:
             self._flusher.add_done_callback(log_task_failure)
         elif linger_s <= 0:
             self._commit_now.set()  # a lingering flusher: this one may not wait
-        await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
+        return fut
+
+    async def record(self, sample: Sample, linger_s: float = 0.0) -> None:
+        """Return once ``sample`` is committed; StoreError if it cannot be (see
+        :meth:`record_soon`)."""
+        fut = self.record_soon(sample, linger_s)
+        if fut is not None:
+            await asyncio.shield(fut)  # a cancelled caller does not cancel the commit
 
     def _record_on_loop(self, samples: Sequence[Sample]) -> bool:
         """Commit ``samples`` on the loop: True if done, False if that would wait or a
@@ -210,4 +235,4 @@ class _LoopConnection(SQLStore):
                     conn.execute("ROLLBACK")
 
 
-__all__ = ["AsyncStore"]
+__all__ = ["NOT_NOW", "AsyncStore", "NotNow"]

@@ -4,9 +4,9 @@ server's per-connection and server-wide policy as plain objects, no I/O.
 :class:`Connections` takes events (a handshake arrives, a connection opens or closes,
 a frame arrives or a reply is sent, a run is admitted or done), each with the clock
 value ``now`` (monotonic seconds) passed in, and returns decisions (admit or refuse,
-which idle connection to evict, whether a silent connection is closed). The asyncio
-transport (:mod:`server.app`) carries them out. :class:`FairQueue` orders the races
-waiting for a worker. Every bound comes from :class:`~server.limits.Limits`.
+which idle connection to evict, whether a silent connection is closed). The service core
+(:mod:`server.core`) owns one and the asyncio transport (:mod:`server.app`) carries
+its decisions out. :class:`FairQueue` orders the races waiting for a runner slot. Every bound comes from :class:`~server.limits.Limits`.
 """
 
 from __future__ import annotations
@@ -233,6 +233,23 @@ class FairQueue(Generic[T]):
             del self._running[owner]
             if owner not in self._waiting:
                 self._turn.pop(owner, None)
+
+    def remove(self, owner: Hashable, item: T) -> bool:
+        """Take a waiting ``item`` of ``owner`` out of its line (it will not run); False
+        if it is not waiting."""
+        queue = self._waiting.get(owner)
+        if queue is None:
+            return False
+        try:
+            queue.remove(item)
+        except ValueError:
+            return False
+        self._size -= 1
+        if not queue:
+            del self._waiting[owner]
+            if owner not in self._running:
+                self._turn.pop(owner, None)
+        return True
 
     def requeue(self, owner: Hashable, item: T) -> None:
         """Put back an item :meth:`pop` returned that never ran: it is no longer

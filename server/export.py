@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from typing import IO, Any
 
 import numpy as np
@@ -10,8 +11,9 @@ import pandas as pd
 
 from sim.wire import Outcome
 
-from .errors import ServerError, StoreError
-from .store import SampleStore, sample_features
+from .errors import RaceError, ServerError, StoreError
+from .runners.base import RaceRunner
+from .store import Sample, SampleStore, check_replay, decode_features, replay_case
 
 #: Columns of the exported table before any feature columns.
 BASE_COLUMNS = (
@@ -34,37 +36,43 @@ def _outcome_columns(o: Outcome) -> dict[str, Any]:
 
 
 def samples_frame(store: SampleStore, features: bool = False,
-                  exploration: str | None = None) -> pd.DataFrame:
+                  exploration: str | None = None,
+                  runner: Callable[[], RaceRunner] | None = None) -> pd.DataFrame:
     """The log as a DataFrame. Weights are also split into ``w1..wg`` columns; with
     ``features`` each recorded feature is a float column named as in the paper
     (``Prog1_1_1_1`` ...), NaN where a sample has no such feature (early stop). Features
-    the log did not keep are recomputed from the logged sample (see
-    :func:`~server.store.sample_features`); ``frame.attrs["features_unavailable"]``
-    counts the samples whose features could not be recomputed (another model version)."""
+    the log did not keep are recomputed by racing the logged sample again (races are
+    deterministic) on ``runner`` (a function building a
+    :class:`~server.runners.base.RaceRunner`; default: this process, one race at a time);
+    ``frame.attrs["features_unavailable"]`` counts the samples whose features could not
+    be recomputed (another model version, or inputs the running code refuses)."""
     rows: list[dict[str, Any]] = []
     feature_blocks: list[tuple[int, tuple[str, ...], np.ndarray]] = []
-    unavailable = 0
+    replays: list[tuple[int, Sample]] = []
     for i, s in enumerate(store.samples(exploration)):
+        case = s.case
         row = {"sample_id": s.id, "created_at": pd.Timestamp(s.created_at, unit="s", tz="UTC"),
                "client": s.client, "request_id": s.request_id, "exploration": s.exploration,
-               "phase": s.phase, "scenario": s.scenario, "planner": s.planner,
-               "solver": s.solver, "cost_structure": s.cost_structure,
-               "weights": json.dumps(list(s.weights)), "metrics": ",".join(s.metrics),
+               "phase": s.phase, "scenario": case.scenario, "planner": case.planner,
+               "solver": case.solver, "cost_structure": case.cost_structure,
+               "weights": json.dumps(list(case.weights)), "metrics": ",".join(case.metrics),
                **s.classifications, "decided": ",".join(s.decided),
                "stopped_early": s.stopped_early, **_outcome_columns(s.outcome),
                "duration_ms": s.duration_ms,
                "cached": s.cached_from is not None, "cached_from": s.cached_from,
-               "fingerprint": s.fingerprint, "rules": s.rules}
-        for j, w in enumerate(s.weights, 1):
+               "fingerprint": s.fingerprint, "rules": case.rules}
+        for j, w in enumerate(case.weights, 1):
             row[f"w{j}"] = w
         rows.append(row)
         if features:
-            try:
-                rec = sample_features(s)
-            except StoreError:
-                unavailable += 1
-                continue
-            feature_blocks.append((i, rec.names(), rec.flat()))
+            if s.features is not None:
+                rec = decode_features(s.features)
+                feature_blocks.append((i, rec.names(), rec.flat()))
+            else:
+                replays.append((i, s))
+    recomputed, unavailable = _recompute(replays, runner)
+    feature_blocks.extend(recomputed)
+    feature_blocks.sort(key=lambda block: block[0])
     frame = pd.DataFrame(rows, columns=None if rows else list(BASE_COLUMNS))
     frame.attrs["features_unavailable"] = unavailable
     if not features or not feature_blocks:
@@ -82,6 +90,45 @@ def samples_frame(store: SampleStore, features: bool = False,
     out = pd.concat([frame, feats], axis=1)
     out.attrs["features_unavailable"] = unavailable
     return out
+
+
+def _recompute(replays: list[tuple[int, Sample]], runner: Callable[[], RaceRunner] | None
+               ) -> tuple[list[tuple[int, tuple[str, ...], np.ndarray]], int]:
+    """Race the samples of ``replays`` (row index, sample) again for their features:
+    the feature blocks of those that reproduce, and how many do not."""
+    from sim import ConfigError, DEFAULT_CONFIG
+
+    from .runners.batch import run_cases
+
+    blocks: list[tuple[int, tuple[str, ...], np.ndarray]] = []
+    todo: list[tuple[int, Sample]] = []
+    unavailable = 0
+    for i, s in replays:
+        try:  # a sample of another model version is not raced in vain
+            check_replay(s, DEFAULT_CONFIG.fingerprint(s.case.rules))
+        except (StoreError, ConfigError):
+            unavailable += 1
+            continue
+        todo.append((i, s))
+    if runner is None:
+        from .runners.inline import InlineRunner
+
+        runner = InlineRunner
+    for index, answer in run_cases(runner, [replay_case(s) for _, s in todo],
+                                   features="record"):
+        i, s = todo[index]
+        if isinstance(answer, RaceError):
+            unavailable += 1
+            continue
+        try:
+            check_replay(s, answer.fingerprint)
+        except StoreError:
+            unavailable += 1
+            continue
+        rec = answer.feature_record()
+        assert rec is not None
+        blocks.append((i, rec.names(), rec.flat()))
+    return blocks, unavailable
 
 
 def export_table(frame: pd.DataFrame, fmt: str, out: str | IO[str]) -> None:

@@ -53,6 +53,11 @@ class LocalEnd:
 
     async def send(self, message: str) -> None:
         """Queue ``message`` for the other end; ConnectionClosed once either end closed."""
+        self.send_nowait(message)
+
+    def send_nowait(self, message: str) -> None:
+        """:meth:`send` without the coroutine: the frame is queued at once (an
+        in-process connection never makes its sender wait)."""
         if not isinstance(message, str):
             raise TypeError("a local connection carries text frames only")
         if self.closed:

@@ -19,10 +19,11 @@ from typing import Any, Mapping
 from pydantic import ValidationError
 
 import sim.rules
+from sim.case import DEFAULT_CASE, RaceCase
 from sim.wire import (CLIENT_TYPES, CLOSE_CODES, DEFAULT_RULES, ERROR_CODES, MAX_ID_CHARS,
                       METRICS, PATH, PROTOCOL_VERSION, SERVER_TYPES, ClientMessage,
                       CostStructureInfo, DescribeReply, ErrorMessage, PlannerInfo, RunRequest,
-                      encode, metric_order, unknown_name)
+                      encode, unknown_name)
 
 from .errors import ProtocolError
 from .limits import Limits
@@ -155,7 +156,7 @@ class Catalog:
     scenarios: Mapping[str, str]
     solvers: Mapping[str, tuple[str, ...]]
     cost_structures: Mapping[str, tuple[tuple[str, ...], str]]
-    default_cost_structure: str = "radial"
+    default_cost_structure: str = DEFAULT_CASE.cost_structure
     rules: Mapping[str, str] = dataclass_field(default_factory=sim.rules.rule_descriptions)
 
     @classmethod
@@ -168,6 +169,18 @@ class Catalog:
                    {c.name: (tuple(c.objectives), c.description)
                     for c in COST_STRUCTURES.values()}, rules=rule_descriptions())
 
+    def defaults(self) -> dict[str, Any]:
+        """What ``describe`` declares as defaults: :data:`sim.case.DEFAULT_CASE` as this
+        catalogue offers it (its weights trimmed or padded to the default cost
+        structure's objective count)."""
+        d = DEFAULT_CASE
+        g = len(self.cost_structures[self.default_cost_structure][0])
+        return {"scenario": d.scenario if d.scenario in self.scenarios
+                else next(iter(self.scenarios)),
+                "planner": d.planner, "cost_structure": self.default_cost_structure,
+                "weights": [*d.weights[:g], *(d.weights[-1:] * max(0, g - len(d.weights)))],
+                "metrics": list(d.metrics), "features": d.features, "rules": d.rules}
+
     def describe(self, rid: str | None, *, limits: Limits, version: str, fingerprint: str,
                  fingerprints: Mapping[str, str]) -> DescribeReply:
         """The ``describe`` answer of a server offering this catalogue."""
@@ -176,53 +189,20 @@ class Catalog:
                     for name, solvers in self.solvers.items()}
         structures = {name: CostStructureInfo(objectives=list(obj), g=len(obj), description=desc)
                       for name, (obj, desc) in self.cost_structures.items()}
-        default_cs = self.default_cost_structure
-        g = len(self.cost_structures[default_cs][0])
         return DescribeReply(
             id=rid, protocol=PROTOCOL_VERSION, server_version=version,
             fingerprint=fingerprint, fingerprints=dict(fingerprints),
             rules=dict(self.rules), scenarios=dict(self.scenarios),
             planners=planners, cost_structures=structures, metrics=list(METRICS),
             weight_bounds=(limits.weight_min, limits.weight_max),
-            defaults={"scenario": ("inside_edge" if "inside_edge" in self.scenarios
-                                   else next(iter(self.scenarios))),
-                      "planner": "scalar",
-                      "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
-                      "metrics": [], "features": False, "rules": DEFAULT_RULES},
+            defaults=self.defaults(),
             limits=limits.to_dict(), error_codes=ERROR_CODES)
 
 
-@dataclass(frozen=True)
-class RaceSpec:
-    """A validated run request with every default filled in: the race's full input."""
-
-    scenario: str
-    planner: str
-    solver: str | None
-    cost_structure: str
-    weights: tuple[float, ...]
-    metrics: tuple[str, ...]
-    features: bool
-    rules: str = DEFAULT_RULES
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"scenario": self.scenario, "planner": self.planner, "solver": self.solver,
-                "cost_structure": self.cost_structure, "weights": list(self.weights),
-                "metrics": list(self.metrics), "features": self.features,
-                "rules": self.rules}
-
-    def cache_key(self, fingerprint: str) -> str:
-        """The sample log's key for this race under ``fingerprint`` (see
-        :func:`server.store.cache_key`): equal specs, equal keys."""
-        from .store import cache_key
-
-        return cache_key(fingerprint, self.scenario, self.planner, self.solver,
-                         self.cost_structure, self.weights, self.metrics, self.features,
-                         self.rules)
-
-
-def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
-    """Apply the catalogue and weight bounds to a run request.
+def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceCase:
+    """Apply the catalogue and weight bounds to a run request: the race it asks for,
+    with every default filled in and the solver resolved (so equal requests share one
+    cache key, :meth:`RaceCase.key`).
 
     Raises:
         ProtocolError: ``unknown_scenario``, ``unknown_planner``, ``unknown_solver``,
@@ -261,11 +241,9 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
         if not (math.isfinite(w) and lo <= w <= hi):
             raise ProtocolError("invalid_weights",
                                 f"weights[{i}] = {w!r} is outside [{lo:g}, {hi:g}]", rid)
-    # Order-independent and duplicate-free, so equal requests share one cache key.
-    metrics = metric_order(req.metrics)
-    return RaceSpec(req.scenario, req.planner, solver, structure,
-                    tuple(float(w) + 0.0 for w in req.weights), metrics,  # -0.0 -> 0.0
-                    req.features, req.rules)
+    # The case's canonical form: metrics order-free and without duplicates, -0.0 as 0.0.
+    return RaceCase(req.scenario, req.planner, tuple(req.weights), structure, solver,
+                    req.rules, tuple(req.metrics), req.features)
 
 
 def error_frame(exc: ProtocolError) -> str:
@@ -290,5 +268,5 @@ def json_schemas() -> dict[str, Any]:
             "close_codes": {str(k): v for k, v in CLOSE_CODES.items()}}
 
 
-__all__ = ["Catalog", "RaceSpec", "check_run", "error_frame", "json_schemas",
+__all__ = ["Catalog", "check_run", "error_frame", "json_schemas",
            "parse_message"]

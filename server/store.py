@@ -17,7 +17,6 @@ whose fingerprint matches the running code (one race, a few ms).
 
 from __future__ import annotations
 
-import hashlib
 import io
 import json
 import os
@@ -32,6 +31,7 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
+from sim.case import CASE_FIELDS, LEGACY_RULES, RaceCase
 from sim.outcome import FIELDS as OUTCOME_FIELDS
 from sim.outcome import Outcome
 
@@ -42,12 +42,14 @@ from .errors import StoreError
 class Sample:
     """One logged sample (one row). Times are UTC seconds since the epoch.
 
+    ``case`` is the race asked for (solver resolved): its fields are the row's columns
+    of their names, ``features_requested`` for its features flag; a row written before
+    rule sets existed reads as :data:`sim.case.LEGACY_RULES` (``RaceCase.from_row``).
     ``cached_from`` is the id of the row whose race answered this request from the log
     (then ``features`` is None here and read from that row); None for a race that ran.
-    ``rules`` is the rule set the race followed; rows written before rule sets existed
-    read as ``"corrected"`` (today's name for the model they ran). The row holds the
-    outcome's fields as columns of their names, and its classifications as ``cls_*``
-    columns (derived from the outcome, kept for queries).
+    The row holds the outcome's fields as columns of their names, and its
+    classifications as ``cls_*`` columns (derived from the outcome, kept for queries).
+    ``cache_key`` is ``case.key(fingerprint)``.
     """
 
     id: str
@@ -58,20 +60,13 @@ class Sample:
     request_id: str
     exploration: str | None
     phase: str | None
-    scenario: str
-    planner: str
-    solver: str | None
-    cost_structure: str
-    weights: tuple[float, ...]
-    metrics: tuple[str, ...]
-    features_requested: bool
+    case: RaceCase
     decided: tuple[str, ...]
     stopped_early: bool
     outcome: Outcome
     duration_ms: float
     cached_from: str | None = None
     features: bytes | None = None
-    rules: str = "authors"
 
     @staticmethod
     def new_id() -> str:
@@ -80,22 +75,6 @@ class Sample:
     @property
     def classifications(self) -> dict[str, bool]:
         return self.outcome.classifications()
-
-
-def cache_key(fingerprint: str, scenario: str, planner: str, solver: str | None,
-              cost_structure: str, weights: Sequence[float], metrics: Sequence[str],
-              features: bool, rules: str = "authors") -> str:
-    """Hash of everything that determines a race's answer, canonical: weights that
-    compare equal give one key (``-0.0`` is ``0.0``; ints are their float; then exact
-    ``float.hex``), metrics as a set, the features flag as a bool; the rule set is part
-    of it (an identical request under other rules is never the same answer)."""
-    payload = _CANONICAL({"f": fingerprint, "s": scenario, "p": planner, "v": solver,
-                          "c": cost_structure, "w": [(float(w) + 0.0).hex() for w in weights],
-                          "m": sorted(set(metrics)), "x": bool(features), "r": str(rules)})
-    return hashlib.sha256(payload.encode()).hexdigest()
-
-
-_CANONICAL = json.JSONEncoder(sort_keys=True, separators=(",", ":")).encode
 
 
 def encode_features(arrays: dict[str, np.ndarray]) -> bytes:
@@ -123,18 +102,26 @@ def sample_features(sample: Sample) -> Any:
     import sim
 
     try:
-        race = sim.run_race(sample.scenario, sample.planner, sample.weights,
-                            sample.cost_structure, solver=sample.solver,
-                            stop_when_decided=list(sample.metrics), features=True,
-                            rules=sample.rules)
+        race = sim.run_case(replay_case(sample))
     except sim.ConfigError as exc:
         raise StoreError(f"sample {sample.id} cannot be replayed: {exc}") from None
-    if race.fingerprint != sample.fingerprint:
-        raise StoreError(f"sample {sample.id} has no stored features and was logged by "
-                         f"another model version (fingerprint {sample.fingerprint}, running "
-                         f"code {race.fingerprint}): its features cannot be recomputed")
+    check_replay(sample, race.fingerprint)
     assert race.features is not None
     return race.features
+
+
+def replay_case(sample: Sample) -> RaceCase:
+    """The race that recomputes a logged sample's features: its case, with features."""
+    return sample.case.with_(features=True)
+
+
+def check_replay(sample: Sample, fingerprint: str) -> None:
+    """StoreError unless a replay of ``sample`` that ran under ``fingerprint`` is its
+    race: a sample logged by another model or code version cannot be reproduced."""
+    if fingerprint != sample.fingerprint:
+        raise StoreError(f"sample {sample.id} has no stored features and was logged by "
+                         f"another model version (fingerprint {sample.fingerprint}, running "
+                         f"code {fingerprint}): its features cannot be recomputed")
 
 
 # Column name -> portable type; JSON-encoded tuples are stored as TEXT.
@@ -149,8 +136,8 @@ _COLUMNS: dict[str, str] = {
     "min_distance": "DOUBLE", "lead_fraction": "DOUBLE", "realised_costs": "TEXT",
     "adjustments": "INTEGER", "duration_ms": "DOUBLE", "cached_from": "TEXT",
     "features": "BLOB",
-    # added with rule sets: rows of older stores followed today's "corrected" model
-    "rules": "TEXT NOT NULL DEFAULT 'corrected'",
+    # added with rule sets: rows of older stores read as sim.case.LEGACY_RULES
+    "rules": f"TEXT NOT NULL DEFAULT '{LEGACY_RULES}'",
 }
 
 #: Columns added after the first schema: (name, DDL type); older stores gain them on open.
@@ -158,8 +145,15 @@ _ADDED_COLUMNS = (("rules", _COLUMNS["rules"]),)
 _CLASSES = {"cls_pass": "pass", "cls_bounds": "bounds", "cls_collision": "collision"}
 _JSON_TUPLES = ("weights", "metrics", "decided", "realised_costs")
 _BOOLS = tuple(name for name, t in _COLUMNS.items() if t == "BOOL")
+#: The case's fields -> their columns (the features flag: ``features_requested``, as the
+#: ``features`` column holds the blob).
+_CASE_COLUMNS = {name: "features_requested" if name == "features" else name
+                 for name in CASE_FIELDS}
 _NAMES = tuple(name for f in fields(Sample)
-               for name in ((*_CLASSES, *OUTCOME_FIELDS) if f.name == "outcome" else (f.name,)))
+               for name in ((*_CLASSES, *OUTCOME_FIELDS) if f.name == "outcome"
+                            else tuple(_CASE_COLUMNS.values()) if f.name == "case"
+                            else (f.name,)))
+_SPREAD = frozenset((*_CLASSES, *OUTCOME_FIELDS, *_CASE_COLUMNS.values()))
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
 #: Column order of every SELECT: the features blob last (it may come from a join).
 _SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
@@ -183,7 +177,9 @@ def _enable_wal(conn: sqlite3.Connection, patience_s: float = 30.0) -> None:
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
     # Field by field: dataclasses.asdict deep-copies every value (features included).
-    d = {n: getattr(s, n) for n in _NAMES if n not in _CLASSES and n not in OUTCOME_FIELDS}
+    d = {n: getattr(s, n) for n in _NAMES if n not in _SPREAD}
+    case = s.case
+    d.update({column: getattr(case, name) for name, column in _CASE_COLUMNS.items()})
     d.update(s.outcome.to_wire())
     classes = s.outcome.classifications()
     d.update({column: classes[metric] for column, metric in _CLASSES.items()})
@@ -205,6 +201,8 @@ def _from_row(row: Sequence[Any]) -> Sample:
     for column in _CLASSES:
         del d[column]
     d["outcome"] = Outcome(**{n: d.pop(n) for n in OUTCOME_FIELDS})
+    d["case"] = RaceCase.from_row({column: d.pop(column)
+                                   for column in _CASE_COLUMNS.values()})
     return Sample(**d)
 
 
@@ -275,7 +273,7 @@ class SQLStore(SampleStore):
     def _create_schema(self, cur: Any) -> None:
         """Run :meth:`schema_statements` in the open transaction (committed by the
         caller), then migrate an older table (adds the ``rules`` column; its rows read
-        as ``"corrected"``). Backends where concurrent ``IF NOT EXISTS`` can still
+        as ``sim.case.LEGACY_RULES``). Backends where concurrent ``IF NOT EXISTS`` can still
         collide serialise this with a lock first."""
         for statement in self.schema_statements():
             cur.execute(statement)
@@ -387,5 +385,5 @@ class SQLiteStore(SQLStore):
             self._conn.close()
 
 
-__all__ = ["SQLStore", "SQLiteStore", "Sample", "SampleStore", "cache_key",
-           "decode_features", "encode_features", "sample_features"]
+__all__ = ["SQLStore", "SQLiteStore", "Sample", "SampleStore", "check_replay",
+           "decode_features", "encode_features", "replay_case", "sample_features"]

@@ -1,7 +1,7 @@
 """Headless, deterministic two-car race simulator.
 
-The main entry point is :func:`run_race` (its inputs as one value: :class:`RaceCase`);
-everything it uses (dynamics, track, spawn
+The main entry point is :func:`run_race` (or :func:`run_case`, for a race given as one
+:class:`RaceCase`, the inputs every layer passes around); everything it uses (dynamics, track, spawn
 scenarios, collision tests, feature records) is importable for reuse. Names load on
 first use, so ``import sim.wire`` (the wire format, for clients) costs no numpy.
 """
@@ -21,7 +21,7 @@ _EXPORTS: dict[str, str] = {
     **dict.fromkeys(("ConfigError", "SimError", "UnknownRulesError", "UnknownScenarioError"),
                     "errors"),
     **dict.fromkeys(("FeatureRecord", "feature_names"), "features"),
-    **dict.fromkeys(("RaceResult", "RoundRecord", "run_race"), "race"),
+    **dict.fromkeys(("RaceResult", "RoundRecord", "run_case", "run_race"), "race"),
     **dict.fromkeys(("DEFAULT_RULES", "RULE_SETS", "CostNumerics", "RuleSet",
                      "rule_descriptions", "rule_set"), "rules"),
     **dict.fromkeys(("CENTERLINE_SCENARIOS", "SCENARIOS", "Scenario", "get_scenario",
@@ -36,7 +36,7 @@ if TYPE_CHECKING:  # what __getattr__ loads, for type checkers
     from .errors import ConfigError, SimError  # noqa: F401
     from .errors import UnknownRulesError, UnknownScenarioError  # noqa: F401
     from .features import FeatureRecord, feature_names  # noqa: F401
-    from .race import RaceResult, RoundRecord, run_race  # noqa: F401
+    from .race import RaceResult, RoundRecord, run_case, run_race  # noqa: F401
     from .rules import DEFAULT_RULES, RULE_SETS, CostNumerics, RuleSet  # noqa: F401
     from .rules import rule_descriptions, rule_set  # noqa: F401
     from .scenarios import CENTERLINE_SCENARIOS, SCENARIOS, Scenario  # noqa: F401

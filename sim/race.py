@@ -15,11 +15,12 @@ from planners import (CostStructure, InvalidGameError, Planner, PlannerError, Sc
 
 from . import _kernels
 from .collision import rectangles_intersect
+from .case import DEFAULT_CASE, RaceCase
 from .config import DEFAULT_CONFIG, RaceConfig
 from .dynamics import action_table, rollout
 from .errors import ConfigError
 from .features import FeatureRecord
-from .rules import DEFAULT_RULES, RuleSet, rule_set
+from .rules import RuleSet, rule_set
 from .scenarios import Scenario, get_scenario
 from .track import angle_span_progress, polar_angle, total_angles
 from .outcome import METRICS, Outcome, metric_order
@@ -51,15 +52,13 @@ class RoundRecord:
 class RaceResult:
     """The immutable record of a race; equal inputs give equal records.
 
-    ``decided`` lists the classifications that are final: all three after a full race;
-    after an early stop, the ones whose value can no longer change.
+    ``case`` is what ran, with every name resolved: the attacker planner's name, the
+    solver it used, the rule set's name. ``decided`` lists the classifications that are
+    final: all three after a full race; after an early stop, the ones whose value can no
+    longer change.
     """
 
-    scenario: str
-    planner: str
-    solver: str | None
-    weights: tuple[float, ...]
-    cost_structure: str
+    case: RaceCase
     fingerprint: str
     outcome: Outcome
     rounds: tuple[RoundRecord, ...]
@@ -67,17 +66,17 @@ class RaceResult:
     stopped_early: bool
     decided: tuple[str, ...]
     features: FeatureRecord | None = field(default=None, compare=True)
-    rules: str = DEFAULT_RULES
 
     @property
     def classifications(self) -> dict[str, bool]:
         return self.outcome.classifications()
 
     def to_dict(self, features: bool = True) -> dict[str, Any]:
+        case = self.case
         data: dict[str, Any] = {
-            "scenario": self.scenario, "planner": self.planner, "solver": self.solver,
-            "weights": list(self.weights), "cost_structure": self.cost_structure,
-            "rules": self.rules,
+            "scenario": case.scenario, "planner": case.planner, "solver": case.solver,
+            "weights": list(case.weights), "cost_structure": case.cost_structure,
+            "rules": case.rules, "metrics": list(case.metrics),
             "fingerprint": self.fingerprint,
             "classifications": self.classifications,
             "outcome": self.outcome.to_wire(),
@@ -96,18 +95,17 @@ class RaceResult:
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "RaceResult":
+        """A record of :meth:`to_dict`, also one written by older code (see
+        :meth:`RaceCase.from_row`); its case records features when the record holds them."""
         rounds = tuple(RoundRecord(**{**r, "attacker_state": tuple(r["attacker_state"]),
                                        "defender_state": tuple(r["defender_state"]),
                                        "counters": tuple(r.get("counters", (0, 0, 0)))})
                        for r in data["rounds"])
         feats = data.get("features")
-        # records written before rule sets existed followed today's "corrected" model
-        return cls(data["scenario"], data["planner"], data["solver"], tuple(data["weights"]),
-                   data["cost_structure"], data["fingerprint"],
-                   Outcome.from_wire(data["outcome"]), rounds,
+        case = RaceCase.from_row(data).with_(features=bool(feats))
+        return cls(case, data["fingerprint"], Outcome.from_wire(data["outcome"]), rounds,
                    data["steps_run"], data["stopped_early"], tuple(data["decided"]),
-                   FeatureRecord.from_dict(feats) if feats else None,
-                   data.get("rules", "corrected"))
+                   FeatureRecord.from_dict(feats) if feats else None)
 
 
 def _check_metrics(metrics: Iterable[str]) -> frozenset[str]:
@@ -136,13 +134,26 @@ def _resolve_planner(planner: str | Planner, weights: Sequence[float] | None,
     return built, getattr(built, "solver", None)
 
 
-def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = "scalar",
-             weights: Sequence[float] | None = (1.0, 0.25, 0.25),
-             cost_structure: str | CostStructure = "radial", *, solver: str | None = None,
-             rules: str | RuleSet = DEFAULT_RULES, config: RaceConfig = DEFAULT_CONFIG,
-             stop_when_decided: Iterable[str] = (), features: bool = False,
+def run_case(case: RaceCase, *, config: RaceConfig = DEFAULT_CONFIG,
              profile: dict[str, float] | None = None) -> RaceResult:
-    """Run one race headlessly and deterministically.
+    """Run the race ``case`` describes (see :func:`run_race`, which takes the same inputs
+    one by one, or as objects)."""
+    return run_race(case.scenario, case.planner, case.weights, case.cost_structure,
+                    solver=case.solver, rules=case.rules, config=config,
+                    stop_when_decided=case.metrics, features=case.features, profile=profile)
+
+
+def run_race(scenario: str | Scenario = DEFAULT_CASE.scenario,
+             planner: str | Planner = DEFAULT_CASE.planner,
+             weights: Sequence[float] | None = DEFAULT_CASE.weights,
+             cost_structure: str | CostStructure = DEFAULT_CASE.cost_structure, *,
+             solver: str | None = DEFAULT_CASE.solver,
+             rules: str | RuleSet = DEFAULT_CASE.rules, config: RaceConfig = DEFAULT_CONFIG,
+             stop_when_decided: Iterable[str] = DEFAULT_CASE.metrics,
+             features: bool = DEFAULT_CASE.features,
+             profile: dict[str, float] | None = None) -> RaceResult:
+    """Run one race headlessly and deterministically; the defaults are
+    :data:`sim.case.DEFAULT_CASE`'s.
 
     Args:
         scenario: spawn scenario name (see ``sim.SCENARIOS``) or a Scenario.
@@ -150,9 +161,9 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
             (then ``weights`` and ``solver`` are taken from it, and the rule set's planner
             options do not apply to it).
         weights: attacker objective weights theta, one per objective, finite and >= 0.
-        cost_structure: ``"radial"`` (default), ``"linear"`` or a CostStructure.
+        cost_structure: ``"radial"``, ``"linear"`` or a CostStructure.
         solver: vector planner solver (``"fast"`` default, ``"cvxpy"`` reference).
-        rules: rule set name (``sim.RULE_SETS``: ``"authors"``, the default, or
+        rules: rule set name (``sim.RULE_SETS``: ``"authors"`` or
             ``"corrected"``) or a RuleSet: cost numerics, vector method, accounting.
         config: the race model constants.
         stop_when_decided: classifications (subset of ``METRICS``); the race stops at the
@@ -312,10 +323,13 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     if features:
         feats = FeatureRecord(structure.objectives, np.stack(feat_a), np.stack(feat_d),
                               np.stack(feat_states), np.asarray(feat_actions, dtype=np.int64))
-    return RaceResult(scen.name, attacker.name, solver_used, tuple(attacker.weights),
-                      structure.name, config.fingerprint(rs), outcome, tuple(records),
-                      steps_run, not full, metric_order(decided), feats,
-                      rs.name)
+    try:
+        case = RaceCase(scen.name, attacker.name, tuple(float(w) for w in attacker.weights),
+                        structure.name, solver_used, rs.name, tuple(wanted), bool(features))
+    except ConfigError as exc:  # a Planner object with weights a case refuses
+        raise ConfigError(f"the race's inputs: {exc}") from None
+    return RaceResult(case, config.fingerprint(rs), outcome, tuple(records), steps_run,
+                      not full, metric_order(decided), feats)
 
 
 def _execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d: FloatArray,
@@ -351,4 +365,4 @@ def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) 
     return frozenset(done)
 
 
-__all__ = ["RaceResult", "RoundRecord", "run_race"]
+__all__ = ["RaceResult", "RoundRecord", "run_case", "run_race"]

@@ -19,6 +19,7 @@ from typing import Annotated, Any, Literal, Union
 
 from pydantic import BaseModel, ConfigDict, Field, StringConstraints, TypeAdapter
 
+from .case import DEFAULT_CASE
 from .errors import unknown_name
 from .outcome import FIELDS, METRICS, Metric, Outcome, metric_order
 from .rules import DEFAULT_RULES
@@ -54,7 +55,9 @@ class DescribeRequest(Message):
 
 
 class RunRequest(Message):
-    """Run one race (or answer it from the sample log) and classify it."""
+    """Run one race (or answer it from the sample log) and classify it. Its case fields
+    are :class:`sim.case.RaceCase`'s, with its defaults (a server fills in the cost
+    structure and the solver from its catalogue)."""
 
     type: Literal["run"] = "run"
     id: Identifier = Field(description="client-chosen id, echoed in the result or error")
@@ -65,14 +68,17 @@ class RunRequest(Message):
     cost_structure: Name | None = Field(None, description="default: the server's default")
     solver: Name | None = Field(None, description="default: the planner's first solver")
     metrics: list[Metric] = Field(
-        default_factory=list, max_length=3,
+        default_factory=lambda: list(DEFAULT_CASE.metrics),  # type: ignore[arg-type]
+        max_length=3,
         description="stop the race once these classifications are decided; empty = full race")
-    features: bool = Field(False, description="record the per-round features in the log")
+    features: bool = Field(DEFAULT_CASE.features,
+                           description="record the per-round features in the log")
     exploration: Label | None = Field(None, description="exploration id, for the log")
     phase: Label | None = Field(None, description="exploration phase label, for the log")
     no_cache: bool = Field(False, description="run the race even if the log has the answer")
-    rules: Name = Field(DEFAULT_RULES, description="rule set the race follows (describe lists "
-                                                   "them): authors (default) or corrected")
+    rules: Name = Field(DEFAULT_CASE.rules, description="rule set the race follows (describe "
+                                                        "lists them): authors (default) or "
+                                                        "corrected")
 
 
 class StatsRequest(Message):

@@ -22,7 +22,7 @@ pytestmark = pytest.mark.timeout(300)
 def store(tmp_path_factory):
     out = tmp_path_factory.mktemp("explore")
     # a case whose boundary the 80 global samples find under either rule set
-    spec = ExplorationSpec("inside_edge", "scalar", "pass",
+    spec = ExplorationSpec.of("inside_edge", "scalar", "pass",
                            config=ExplorerConfig(boundary_points=20, max_global_samples=80))
     result, _ = asyncio.run(explore_many([spec], out, workers=2))
     return out / "samples.sqlite", spec, result.records[spec.name]

@@ -16,10 +16,11 @@ import pytest
 import sim
 from analysis.errors import AnalysisError, RunDirError
 from analysis.features import parse_feature_name, round_features, wide_features
-from analysis.grid import (GridSpec, RaceTask, load_races, run_grid)
+from analysis.grid import GridSpec, load_races, race_key, run_grid
 from analysis.rundir import RunDir
 from analysis.tables import table_one, table_one_values
 from cli_support import racebound
+from sim.case import RaceCase
 
 FP = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
 SMALL = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",),
@@ -42,23 +43,31 @@ def test_paper_grid_is_125_weights_by_4_scenarios_by_2_planners():
     tasks = spec.tasks()
     # both rule sets by default: 1000 races each
     assert spec.rules == ("authors", "corrected")
-    assert len(tasks) == 2000 and len({t.key(FP) for t in tasks}) == 2000
+    assert len(tasks) == 2000 and len({race_key(t, FP) for t in tasks}) == 2000
     assert sum(t.planner == "scalar" and t.rules == "authors" for t in tasks) == 500
     assert len(GridSpec.paper(rules=("authors",)).tasks()) == 1000
 
 
 def test_race_key_depends_on_every_input_and_the_model():
-    base = RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25))
-    variants = [RaceTask("far_tail", "scalar", (1.0, 0.25, 0.25)),
-                RaceTask("close_tail", "vector", (1.0, 0.25, 0.25)),
-                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.5)),
-                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), "linear"),
-                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), solver="cvxpy"),
-                RaceTask("close_tail", "scalar", (1.0, 0.25, 0.25), rules="corrected")]
+    base = RaceCase("close_tail", "scalar", (1.0, 0.25, 0.25))
+    variants = [RaceCase("far_tail", "scalar", (1.0, 0.25, 0.25)),
+                RaceCase("close_tail", "vector", (1.0, 0.25, 0.25)),
+                RaceCase("close_tail", "scalar", (1.0, 0.25, 0.5)),
+                RaceCase("close_tail", "scalar", (1.0, 0.25, 0.25), "linear"),
+                RaceCase("close_tail", "scalar", (1.0, 0.25, 0.25), solver="cvxpy"),
+                RaceCase("close_tail", "scalar", (1.0, 0.25, 0.25), rules="corrected")]
     other_model = {r: "other-model" for r in FP}
-    keys = {base.key(FP)} | {v.key(FP) for v in variants} | {base.key(other_model)}
+    keys = {race_key(base, FP)} | {race_key(v, FP) for v in variants} | {
+        race_key(base, other_model)}
     assert len(keys) == 8
-    assert base.key(FP) == RaceTask("close_tail", "scalar", (1, 0.25, 0.25)).key(FP)
+    assert race_key(base, FP) == race_key(RaceCase("close_tail", "scalar", (1, 0.25, 0.25)), FP)
+    # the vector planner's default solver named or left out: one race, one key
+    assert race_key(RaceCase("close_tail", "vector", (1, 0.25, 0.25)), FP) == race_key(
+        RaceCase("close_tail", "vector", (1, 0.25, 0.25), solver="fast"), FP)
+    # the grid's key is the sample store's cache key of the same race; whether a run
+    # directory records the features does not change which race a row is
+    assert race_key(base, FP) == base.key(FP["authors"])
+    assert race_key(base.with_(features=True), FP) == race_key(base, FP)
 
 
 @pytest.mark.parametrize("kwargs,message", [

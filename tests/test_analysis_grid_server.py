@@ -12,6 +12,7 @@ import signal
 import socket
 import subprocess
 from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
 from pathlib import Path
 
 import pandas as pd
@@ -19,10 +20,12 @@ import pytest
 
 import sim
 from analysis.cli import main
-from analysis.grid import GridSpec, RaceTask, result_row, run_grid
+from analysis.grid import GridSpec, answer_row, race_key, run_grid
 from analysis.grid_server import (GridServerError, ServerInfo, ServerRunner, check_server,
                                   reply_row, run_message)
 from analysis.rundir import RunDir
+from server.runners.worker import race
+from sim.case import RaceCase
 from sim.wire import parse_reply
 from server_support import start_subprocess
 from cli_support import racebound
@@ -264,8 +267,9 @@ def test_servers_of_another_model_or_catalogue_are_refused():
 
 
 def test_a_result_message_fills_every_column_the_local_path_writes():
-    task = RaceTask("inside_edge", "vector", (0.5, 0.25, 1.0))
-    result = sim.run_race(task.scenario, task.planner, task.weights)
+    task = RaceCase("inside_edge", "vector", (0.5, 0.25, 1.0))
+    answer = race(task)
+    result = sim.run_case(task)
     o = result.outcome
     reply = parse_reply(json.dumps({
         "type": "result", "id": "x", "classifications": result.classifications,
@@ -275,9 +279,9 @@ def test_a_result_message_fills_every_column_the_local_path_writes():
                     "collision": o.collision, "min_distance": o.min_distance,
                     "lead_fraction": o.lead_fraction, "realised_costs": list(o.realised_costs),
                     "adjustments": o.adjustments}}))
-    key = task.key(FP)
+    key = race_key(task, FP)
     row = reply_row(task, key, reply, _describe().solver_for(task), FP)
-    assert row == result_row(key, result, 3.0)
+    assert row == answer_row(key, task, replace(answer, duration_ms=3.0)).row
     message = run_message(task, True)
     assert message["metrics"] == [] and message["features"] is True
     assert "solver" not in message and "exploration" not in message

@@ -16,7 +16,7 @@ from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)
 
-TEMPLATE = ExplorationSpec(config=ExplorerConfig(boundary_points=6, max_global_samples=60),
+TEMPLATE = ExplorationSpec.of(config=ExplorerConfig(boundary_points=6, max_global_samples=60),
                            features=False)
 SPECS = campaign_specs(["close_tail", "inside_edge"], ["scalar", "vector"], ["pass"], TEMPLATE,
                        ["authors", "corrected"])
@@ -44,7 +44,7 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
         assert record.state is None and 0.0 <= record.volume <= 1.0
         total += record.sample_count
     rows = logged(tmp_path)
-    keys = [(s.exploration, tuple(s.weights)) for s in rows]
+    keys = [(s.exploration, s.case.weights) for s in rows]
     assert len(keys) == len(set(keys))  # nothing raced twice
     assert len(rows) <= total
     # A third run finds everything finished and runs nothing.

@@ -141,7 +141,7 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     files = files_of(out_dir, "inside_edge-scalar-pass-authors")
     from dataclasses import replace
 
-    spec = ExplorationSpec(planner="scalar")
+    spec = ExplorationSpec.of(planner="scalar")
     spec = replace(spec, config=replace(spec.config, boundary_points=5000))
     text = summary(spec, record, files, None, None)
     assert str(state) in text and "resumable" in text

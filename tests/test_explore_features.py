@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import asyncio
 import sqlite3
-from dataclasses import replace
 
 import numpy as np
 import pandas as pd
@@ -22,7 +21,7 @@ from server.store import sample_features
 
 pytestmark = pytest.mark.timeout(300)
 
-SPEC = ExplorationSpec("inside_edge", "scalar", "pass",
+SPEC = ExplorationSpec.of("inside_edge", "scalar", "pass",
                        config=ExplorerConfig.with_lookahead(4, boundary_points=25,
                                                             max_global_samples=100))
 
@@ -34,7 +33,7 @@ def _store_bytes(path) -> int:
 def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     light, blobs = tmp_path / "light", tmp_path / "blobs"
     result, _ = asyncio.run(explore_many([SPEC], light, workers=2))
-    asyncio.run(explore_many([replace(SPEC, features=True)], blobs, workers=2))
+    asyncio.run(explore_many([SPEC.with_case(features=True)], blobs, workers=2))
     with open_store(light / "samples.sqlite") as store:
         rows = list(store.samples())
     assert rows and all(s.features is None for s in rows)
@@ -46,8 +45,8 @@ def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     # Same races either way: the recomputed features equal the stored ones exactly. The
     # record's samples are in both logs (the record depends on the seed and K only);
     # a request the explorer abandoned in flight may have raced in one run only.
-    light_rows = {tuple(s.weights): s for s in rows}
-    stored = {tuple(s.weights): s for s in with_blobs}
+    light_rows = {s.case.weights: s for s in rows}
+    stored = {s.case.weights: s for s in with_blobs}
     record = result.records[SPEC.name]
     for point in [s.point for s in record.samples][:40]:
         weights = tuple(float(w) for w in SPEC.domain.to_weights(point))
@@ -58,7 +57,7 @@ def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
 
 
 def test_explain_a_store_after_its_feature_blobs_are_gone(tmp_path):
-    asyncio.run(explore_many([replace(SPEC, features=True)], tmp_path, workers=2))
+    asyncio.run(explore_many([SPEC.with_case(features=True)], tmp_path, workers=2))
     path = tmp_path / "samples.sqlite"
     with open_store(path) as store:
         before = samples_frame(store, features=True)

@@ -24,7 +24,7 @@ from test_bridge import POINTS, Emulator
 pytestmark = pytest.mark.timeout(240)
 
 SMALL = ExplorerConfig(boundary_points=12, max_global_samples=100)
-SPEC = ExplorationSpec("inside_edge", "scalar", "pass", config=SMALL, features=False)
+SPEC = ExplorationSpec.of("inside_edge", "scalar", "pass", config=SMALL, features=False)
 
 
 def boundary_of(record):
@@ -88,7 +88,7 @@ def test_resume_after_interruption_gives_the_uninterrupted_boundary(tmp_path, re
 
 
 def test_killing_one_of_two_servers_mid_run_still_completes(tmp_path, reference):
-    bounds = ExplorationSpec("inside_edge", "scalar", "bounds", config=SMALL, features=False)
+    bounds = ExplorationSpec.of("inside_edge", "scalar", "bounds", config=SMALL, features=False)
     bounds_reference = run(in_process_classifier(bounds), SMALL, domain=bounds.domain)
     procs = [start_subprocess(tmp_path / f"s{i}.sqlite", "--workers", "1") for i in range(2)]
     urls = [info["url"] for _, info, _ in procs]

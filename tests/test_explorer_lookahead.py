@@ -24,7 +24,7 @@ pytestmark = pytest.mark.timeout(300)
 #: existed (tests/data/make_sequential_records.py, run on that code).
 GOLDEN = json.loads((Path(__file__).parent / "data" / "sequential_records.json").read_text())
 
-CASE = ExplorationSpec("inside_edge", "scalar", "pass",
+CASE = ExplorationSpec.of("inside_edge", "scalar", "pass",
                        config=ExplorerConfig(boundary_points=40), features=False)
 
 

@@ -30,7 +30,7 @@ from cli_support import racebound
 pytestmark = pytest.mark.timeout(180)
 
 #: A small campaign: 8 short explorations (every scenario, two outcomes, scalar planner).
-CAMPAIGN = [ExplorationSpec(scenario=sc, planner="scalar", metric=m, features=False,
+CAMPAIGN = [ExplorationSpec.of(scenario=sc, planner="scalar", metric=m, features=False,
                             config=ExplorerConfig(boundary_points=16, max_global_samples=60,
                                                   max_samples=160, seed=7))
             for sc in ("inside_edge", "outside_edge", "close_tail", "far_tail")

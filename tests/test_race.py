@@ -113,7 +113,7 @@ def test_realised_costs_and_lead_fraction(rules, counted):
 
 def test_linear_structure_races():
     r = run_race("outside_edge", "scalar", (1, 1, 1), "linear")
-    assert r.cost_structure == "linear" and len(r.rounds) == 30
+    assert r.case.cost_structure == "linear" and len(r.rounds) == 30
 
 
 @pytest.mark.parametrize("kwargs,message", [
@@ -141,7 +141,7 @@ def test_attacker_must_start_behind():
 def test_vector_race_is_deterministic_and_counts_adjustments():
     a = run_race("inside_edge", "vector", (1, 0.25, 0.25), features=True)
     b = run_race("inside_edge", "vector", (1, 0.25, 0.25), features=True)
-    assert a.to_json() == b.to_json() and a.planner == "vector" and a.solver == "fast"
+    assert a.to_json() == b.to_json() and a.case.planner == "vector" and a.case.solver == "fast"
     assert a.outcome.adjustments == sum(r.adjusted for r in a.rounds) > 0
 
 
@@ -157,7 +157,7 @@ def test_vector_race_with_the_reference_solver_takes_the_same_actions(rules):
                     rules=rules)
     ref = run_race("close_tail", "vector", (1, 0.25, 0.25), solver="cvxpy",
                    stop_when_decided=["pass"], rules=rules)
-    assert ref.solver == "cvxpy"
+    assert ref.case.solver == "cvxpy"
     assert fast.outcome.adjustments > 0
     for f, r in zip(fast.rounds, ref.rounds, strict=True):
         assert f.adjusted == r.adjusted

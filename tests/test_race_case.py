@@ -8,8 +8,11 @@ old rows.
 
 from __future__ import annotations
 
+import inspect
 import json
 import sqlite3
+import subprocess
+import sys
 from pathlib import Path
 
 import pyarrow.parquet as pq
@@ -18,7 +21,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import sim
-from sim.case import DEFAULT_CASE, LEGACY_RULES, RaceCase, recorded_rules
+from sim.case import (DEFAULT_CASE, DEFAULT_EXPLORATION_CASE, LEGACY_RULES, RaceCase,
+                      recorded_rules)
 from sim.errors import ConfigError
 
 FIXTURE = Path(__file__).parent / "data" / "case_keys_v0"
@@ -28,6 +32,31 @@ def stored_rows() -> list[dict]:
     with sqlite3.connect(FIXTURE / "samples.sqlite") as conn:
         conn.row_factory = sqlite3.Row
         return [dict(r) for r in conn.execute("SELECT * FROM samples ORDER BY created_at")]
+
+
+# --- defaults, written once ---------------------------------------------------------
+
+def test_the_default_race_is_run_races_default_and_explorations_differ_in_the_planner():
+    params = inspect.signature(sim.run_race).parameters
+    assert (params["scenario"].default, params["planner"].default, params["weights"].default,
+            params["cost_structure"].default, params["solver"].default,
+            params["rules"].default, tuple(params["stop_when_decided"].default),
+            params["features"].default) == (
+        DEFAULT_CASE.scenario, DEFAULT_CASE.planner, DEFAULT_CASE.weights,
+        DEFAULT_CASE.cost_structure, DEFAULT_CASE.solver, DEFAULT_CASE.rules,
+        DEFAULT_CASE.metrics, DEFAULT_CASE.features)
+    assert DEFAULT_CASE.rules == sim.DEFAULT_RULES and DEFAULT_CASE.planner == "scalar"
+    assert DEFAULT_EXPLORATION_CASE == DEFAULT_CASE.with_(planner="vector", metrics=("pass",))
+    assert sim.run_race().case == sim.run_case(DEFAULT_CASE).case
+
+
+def test_race_and_explore_say_why_their_default_planners_differ():
+    for command, planner in (("race", "scalar"), ("explore", "vector")):
+        out = subprocess.run([sys.executable, "-m", "analysis", command, "--help"],
+                             capture_output=True, text=True, check=True).stdout
+        text = " ".join(out.split())
+        assert f"default {planner}" in text
+        assert "the method the paper explores" in text, command
 
 
 # --- validation and canonical form --------------------------------------------------
@@ -123,3 +152,46 @@ def test_a_row_without_a_rule_set_reads_as_corrected():
     assert recorded_rules("authors") == "authors"
 
 
+def test_a_race_record_from_before_rule_sets_and_metrics_reads_back():
+    race = sim.run_race("close_tail", "scalar", (1, 0.25, 0.25), stop_when_decided=["pass"])
+    data = json.loads(race.to_json())
+    assert sim.RaceResult.from_dict(data) == race
+    old = {k: v for k, v in data.items() if k not in ("rules", "metrics")}
+    back = sim.RaceResult.from_dict(old)
+    assert back.case.rules == "corrected" and back.case.metrics == ()
+    assert back.outcome == race.outcome
+
+
+def test_a_grid_run_directory_older_code_wrote_resumes_without_running_its_races(tmp_path):
+    """The grid's keys became the one key: a run directory keyed the old way is not
+    orphaned. Its rows count as done by the cases they record (when the model is the
+    one it was written with: else the run directory is refused as another model's)."""
+    import shutil
+
+    from analysis.errors import RunDirError
+    from analysis.grid import GridSpec, completed_keys, load_races, race_key, run_grid
+    from analysis.rundir import RunDir
+
+    run_dir = tmp_path / "grid"
+    shutil.copytree(FIXTURE / "grid", run_dir)
+    meta = json.loads((FIXTURE / "fixture.json").read_text())
+    spec = GridSpec.from_dict(meta["grid_spec"])
+    fingerprints = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
+    old_keys = set(load_races(run_dir)["key"])
+    assert all(len(k) == 20 for k in old_keys)  # the grid's own hash, before the case type
+    recorded = completed_keys(RunDir(run_dir))
+    assert recorded == {race_key(t, meta["fingerprints"]) for t in spec.tasks()}
+    if fingerprints != meta["fingerprints"]:  # the model changed since: a stale directory
+        with pytest.raises(RunDirError, match="another model version"):
+            run_grid(run_dir, spec, features=False, workers=1, progress=False)
+        return
+    report = run_grid(run_dir, spec, features=False, workers=1, progress=False)
+    assert (report.total, report.skipped, report.ran) == (8, 8, 0)
+    bigger = GridSpec.from_dict({**meta["grid_spec"], "thetas": [[0.001, 1.0], [0.5, 1.0],
+                                                                  [0.0, 1.0]]})
+    report = run_grid(run_dir, bigger, features=False, workers=1, progress=False)
+    assert (report.total, report.skipped, report.ran) == (16, 8, 8)
+    races = load_races(run_dir)
+    assert len(races) == 16 and set(races["key"]) >= old_keys  # old rows kept as written
+    new = races[~races["key"].isin(old_keys)]
+    assert all(len(k) == 64 for k in new["key"])

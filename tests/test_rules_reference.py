@@ -53,7 +53,7 @@ def races() -> dict[str, sim.RaceResult]:
 @pytest.mark.parametrize("case", CASES, ids=_id)
 def test_authors_rules_reproduce_recorded_race(case: dict, races: dict) -> None:
     race = races[_id(case)]
-    assert race.rules == "authors"
+    assert race.case.rules == "authors"
     assert len(race.rounds) == len(case["rounds"]) == 30
     for ref, ours in zip(case["rounds"], race.rounds):
         where = f"round {ref['round']}"
@@ -116,6 +116,6 @@ def test_rule_sets_differ_on_recorded_races(races: dict) -> None:
     """`corrected` is a different model: on these races it adjusts far more often."""
     case = next(c for c in CASES if c["planner"] == "vector" and c["spawn"] == "inside_edge")
     corrected = sim.run_race(case["spawn"], "vector", case["weights"], rules="corrected")
-    assert corrected.rules == "corrected"
+    assert corrected.case.rules == "corrected"
     assert corrected.outcome.adjustments > races[_id(case)].outcome.adjustments
     assert corrected.fingerprint != races[_id(case)].fingerprint

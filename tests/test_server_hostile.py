@@ -417,7 +417,7 @@ from hypothesis import given, strategies as st_  # noqa: E402
        st_.randoms(use_true_random=False))
 def test_cache_key_is_canonical_for_values_that_compare_equal(
         ws: list[float], metrics: list[str], rnd: Any) -> None:
-    from server.store import cache_key
+    from sim.case import RaceCase
 
     def variant(w: float) -> float | int:
         if w == 0:
@@ -427,9 +427,8 @@ def test_cache_key_is_canonical_for_values_that_compare_equal(
     shuffled = list(metrics)
     rnd.shuffle(shuffled)
     assert other == ws
-    assert cache_key("fp", "inside_edge", "scalar", None, "radial", ws, metrics, False) == \
-        cache_key("fp", "inside_edge", "scalar", None, "radial", other, shuffled + shuffled[:1],
-                  False)
+    assert RaceCase(weights=ws, metrics=metrics).key("fp") == \
+        RaceCase(weights=other, metrics=shuffled + shuffled[:1]).key("fp")
 
 
 def test_refused_handshakes_are_logged_at_a_bounded_rate(server: ServerThread,

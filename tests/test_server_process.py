@@ -20,7 +20,7 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits, open_store
-from server.pool import DEPTH
+from server.runners.pool import DEPTH
 from server_support import ServerThread, log_events, run_msg, start_subprocess
 from cli_support import racebound
 

@@ -157,7 +157,7 @@ def test_rules_default_to_the_simulators_default_and_are_validated() -> None:
 
     assert set(CATALOG.rules) == set(sim.RULE_SETS)
     spec = check_run(parse_message(run(), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
-    assert spec.rules == "authors" and spec.to_dict()["rules"] == "authors"
+    assert spec.rules == "authors" and spec.to_wire()["rules"] == "authors"
     spec = check_run(parse_message(run(rules="corrected"), LIMITS), CATALOG,  # type: ignore[arg-type]
                      LIMITS)
     assert spec.rules == "corrected"
@@ -181,9 +181,9 @@ def test_bad_rules_are_clear_errors(value: object, code: str) -> None:
 def test_rules_are_part_of_the_cache_key() -> None:
     a = check_run(parse_message(run(), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
     b = check_run(parse_message(run(rules="corrected"), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
-    assert a.cache_key("fp") != b.cache_key("fp")
-    assert a.cache_key("fp") == check_run(parse_message(run(rules="authors"), LIMITS),  # type: ignore[arg-type]
-                                          CATALOG, LIMITS).cache_key("fp")
+    assert a.key("fp") != b.key("fp")
+    assert a.key("fp") == check_run(parse_message(run(rules="authors"), LIMITS),  # type: ignore[arg-type]
+                                    CATALOG, LIMITS).key("fp")
 
 
 def test_schema_lists_rule_sets_with_descriptions() -> None:

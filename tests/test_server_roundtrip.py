@@ -55,7 +55,7 @@ def test_run_then_identical_run_is_cached_and_both_are_logged(server: ServerThre
         a, b = store.get(first["sample_id"]), store.get(second["sample_id"])
         assert a is not None and b is not None
         assert (a.exploration, a.phase, b.phase) == ("rt", "surface", "explore")
-        assert a.weights == (1.0, 0.3, 0.2) and b.cached_from == a.id
+        assert a.case.weights == (1.0, 0.3, 0.2) and b.cached_from == a.id
         assert a.fingerprint == first["fingerprint"]
     finally:
         store.close()

@@ -47,8 +47,8 @@ def test_rules_default_round_trip_and_stay_apart_in_the_cache(server: ServerThre
     assert corrected_again["cached_from"] == corrected["sample_id"]
     store = open_store(server.store)
     try:
-        assert store.get(default["sample_id"]).rules == "authors"  # type: ignore[union-attr]
-        assert store.get(corrected["sample_id"]).rules == "corrected"  # type: ignore[union-attr]
+        assert store.get(default["sample_id"]).case.rules == "authors"  # type: ignore[union-attr]
+        assert store.get(corrected["sample_id"]).case.rules == "corrected"  # type: ignore[union-attr]
         frame = samples_frame(store)
         assert set(frame["rules"]) == {"authors", "corrected"}
     finally:
@@ -100,7 +100,7 @@ def test_a_store_from_before_rule_sets_opens_and_reads_as_corrected(tmp_path: Pa
     conn.close()
     with open_store(path) as store:
         old = store.get("old")
-        assert old is not None and old.rules == "corrected"
+        assert old is not None and old.case.rules == "corrected"
         assert samples_frame(store)["rules"].tolist() == ["corrected"]
     columns = [r[1] for r in sqlite3.connect(path).execute("PRAGMA table_info(samples)")]
     assert columns.count("rules") == 1

@@ -50,7 +50,7 @@ def test_rules_round_trip_run_the_simulator_under_them_and_are_stored(
         assert reply["classifications"] == ref.classifications
     with open_store(server.store) as store:
         rows = {s.request_id: s for s in store.samples()}
-    assert (rows["d"].rules, rows["a"].rules, rows["c"].rules) == ("authors", "authors",
+    assert (rows["d"].case.rules, rows["a"].case.rules, rows["c"].case.rules) == ("authors", "authors",
                                                                    "corrected")
     assert rows["c"].cache_key != rows["d"].cache_key
 
@@ -140,14 +140,14 @@ def test_an_old_store_opens_and_its_rows_read_as_corrected(store_url: str,
     _old_store(store_url, tmp_path)
     with open_store(store_url) as store:
         [old] = list(store.samples())
-        assert old.rules == "corrected" and old.request_id == "r-old"
+        assert old.case.rules == "corrected" and old.request_id == "r-old"
         new = Sample(**{**old.__dict__, "id": "new1", "created_at": 2.0, "request_id": "r-new",
-                        "rules": "authors"})
+                        "case": old.case.with_(rules="authors")})
         store.record([new])
-        got = {s.id: s.rules for s in store.samples()}
+        got = {s.id: s.case.rules for s in store.samples()}
     assert got == {"old1": "corrected", "new1": "authors"}
     with open_store(store_url) as store:  # a second open does not migrate again
-        assert store.count() == 2 and store.get("old1").rules == "corrected"  # type: ignore[union-attr]
+        assert store.count() == 2 and store.get("old1").case.rules == "corrected"  # type: ignore[union-attr]
 
 
 def test_samples_export_carries_the_rule_set(tmp_path: Path) -> None:

@@ -24,8 +24,9 @@ from websockets.asyncio.client import connect
 from server import open_store
 from server.errors import StoreError
 from server.export import BASE_COLUMNS, samples_frame
-from server.store import Sample, cache_key, encode_features
+from server.store import Sample, encode_features
 from sim import FeatureRecord
+from sim.case import RaceCase
 from sim.wire import Outcome
 
 pytestmark = pytest.mark.timeout(120)
@@ -34,13 +35,11 @@ pytestmark = pytest.mark.timeout(120)
 def make_sample(i: int, *, key: str | None = None, exploration: str | None = "ex",
                 features: bool = False, created_at: float | None = None) -> Sample:
     weights = (1.0, 0.1 * i + 1e-17, 1 / 3)  # values that do not survive a decimal trip
+    case = RaceCase("inside_edge", "scalar", weights, metrics=("pass",), features=features)
     return Sample(
         id=Sample.new_id(), created_at=1.7e9 + i if created_at is None else created_at,
-        cache_key=key or cache_key("fp", "inside_edge", "scalar", None, "radial", weights,
-                                   ("pass",), features, "authors"),
-        fingerprint="fp", client="127.0.0.1:1", request_id=f"r{i}", exploration=exploration,
-        phase="GS", scenario="inside_edge", planner="scalar", solver=None,
-        cost_structure="radial", weights=weights, metrics=("pass",), features_requested=features,
+        cache_key=key or case.key("fp"), fingerprint="fp", client="127.0.0.1:1",
+        request_id=f"r{i}", exploration=exploration, phase="GS", case=case,
         decided=("pass",), stopped_early=True,
         outcome=Outcome(passed=i % 2 == 0, out_of_bounds=False, collision=i % 3 == 0,
                         min_distance=0.123456789012345 * i, lead_fraction=0.5,
@@ -123,7 +122,7 @@ def test_export_frame_is_the_same_on_every_backend(store_url: str, tmp_path: Pat
     assert list(frame["request_id"]) == ["r0", "r1", "r2"]
     assert frame["Prog1_1_1_1"].notna().sum() == 1
     assert frame.loc[1, "Prog1_1_1_1"] == feature_record(1).attacker_costs[0, 0, 0, 0]
-    assert frame.loc[1, "w2"] == make_sample(1).weights[1]
+    assert frame.loc[1, "w2"] == make_sample(1).case.weights[1]
     out = tmp_path / "samples.parquet"
     done = subprocess.run([sys.executable, "-m", "analysis", "samples", "export", "--store",
                            store_url, "--format", "parquet", "--out", str(out), "--features"],

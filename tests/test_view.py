@@ -210,6 +210,7 @@ def _off_box_exploration(tmp_path: Path) -> tuple[Path, Path, Domain]:
     from sembas_client.io import save_record
     from sembas_client.shapes import Sphere
     from server.store import Sample
+    from sim.case import RaceCase
     from sim.wire import Outcome
 
     domain = Domain((0.0, 0.0, 0.0), (2.0, 4.0, 2.0), ("theta1", "theta2", "theta3"))
@@ -220,13 +221,11 @@ def _off_box_exploration(tmp_path: Path) -> tuple[Path, Path, Domain]:
     save_record(run_dir / "off-box.exploration.json", record)
     rows = []
     for s in record.samples:
-        rows.append(Sample(id=Sample.new_id(), created_at=1e9 + s.id, cache_key=f"k{s.id}",
+        case = RaceCase(weights=tuple(float(w) for w in domain.to_weights(s.point)),
+                        metrics=("pass",))
+        rows.append(Sample(id=Sample.new_id(), created_at=1e9 + s.id, cache_key=case.key("x"),
                            fingerprint="x", client="test", request_id=str(s.id),
-                           exploration="off-box", phase=s.stage.phase.label,
-                           scenario="inside_edge", planner="scalar", solver=None,
-                           cost_structure="radial",
-                           weights=tuple(float(w) for w in domain.to_weights(s.point)),
-                           metrics=("pass",), features_requested=False,
+                           exploration="off-box", phase=s.stage.phase.label, case=case,
                            decided=("pass",), stopped_early=True,
                            outcome=Outcome(bool(s.cls), False, False, 1.0, 0.5,
                                            (0.0, 0.0, 0.0), 0), duration_ms=1.0))

@@ -34,7 +34,7 @@ def test_wilson_interval_against_hand_computed_values():
 
 
 def test_check_counts_the_races_it_claims(tmp_path):
-    spec = ExplorationSpec("inside_edge", "scalar", "pass", rules="authors")
+    spec = ExplorationSpec.of("inside_edge", "scalar", "pass", rules="authors")
     [(key, check)] = check_volumes([spec], samples=12, seed=3, workers=1).items()
     assert key == check_key(spec) == ("inside_edge", "pass", "scalar", "authors")
     points = uniform_points(12, 3, 3)

@@ -19,19 +19,28 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
     """What is explored: the race case (scenario, planner, outcome) and its model
     options. Without ``choose_case`` the scenario, planner and metric are left to the
     caller (a campaign runs every one)."""
+    from sim.case import DEFAULT_EXPLORATION_CASE as D
+
     if choose_case:
         from sim.wire import METRICS
 
-        p.add_argument("--scenario", default="inside_edge", help="spawn scenario")
-        p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
-        p.add_argument("--metric", default="pass", choices=METRICS,
-                       help="the outcome whose success mode is explored")
-    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+        p.add_argument("--scenario", default=D.scenario,
+                       help=f"spawn scenario (default {D.scenario})")
+        p.add_argument("--planner", default=D.planner,
+                       help=f"attacker planner: scalar or vector (default {D.planner}: the "
+                            "method the paper explores; racebound race defaults to scalar, "
+                            "the reference planner)")
+        p.add_argument("--metric", default=D.metrics[0], choices=METRICS,
+                       help=f"the outcome whose success mode is explored (default "
+                            f"{D.metrics[0]})")
+    p.add_argument("--solver", default=D.solver,
+                   help="vector planner solver: fast or cvxpy (default: the planner's first)")
     if choose_case:
-        p.add_argument("--rules", default="authors",
-                       help="rule set: authors (the authors' code, the paper's figures; "
-                            "default) or corrected (the paper's mathematics)")
-    p.add_argument("--cost-structure", default="radial", help="radial or linear")
+        p.add_argument("--rules", default=D.rules,
+                       help="rule set: authors (the authors' code, the paper's figures) or "
+                            f"corrected (the paper's mathematics) (default {D.rules})")
+    p.add_argument("--cost-structure", default=D.cost_structure,
+                   help=f"radial or linear (default {D.cost_structure})")
     p.add_argument("--feature-blobs", action="store_true",
                    help="also keep every sample's per-round features in the sample log "
                         "(~15-20 kB per sample); without it the log keeps ~0.6 kB per "
@@ -93,6 +102,7 @@ def spec_of(args: argparse.Namespace) -> Any:
     """The :class:`analysis.explore.ExplorationSpec` the options describe, its names
     checked (one clear line before any server starts)."""
     from sembas_client.config import ExplorerConfig
+    from sim.case import DEFAULT_EXPLORATION_CASE as D
 
     from ..explore import ExplorationSpec, check_spec
 
@@ -105,11 +115,12 @@ def spec_of(args: argparse.Namespace) -> Any:
         seed=getattr(args, "seed", d.seed),
         global_sampler=getattr(args, "sampler", d.global_sampler),
         max_samples=getattr(args, "max_samples", None))
-    spec = ExplorationSpec(getattr(args, "scenario", "inside_edge"),
-                           getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
-                           args.solver, args.cost_structure, config,
-                           features=bool(getattr(args, "feature_blobs", False)),
-                           rules=getattr(args, "rules", "authors"))
+    spec = ExplorationSpec.of(getattr(args, "scenario", D.scenario),
+                              getattr(args, "planner", D.planner),
+                              getattr(args, "metric", D.metrics[0]), solver=args.solver,
+                              cost_structure=args.cost_structure, config=config,
+                              features=bool(getattr(args, "feature_blobs", False)),
+                              rules=getattr(args, "rules", D.rules))
     check_spec(spec)
     return spec
 

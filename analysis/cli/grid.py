@@ -26,7 +26,10 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="spawn scenarios (default: all four)")
     p.add_argument("--planners", type=names("planner"), default=None, metavar="LIST",
                    help="attacker planners (default: scalar,vector)")
-    p.add_argument("--cost-structure", default="radial")
+    from sim.case import DEFAULT_CASE
+
+    p.add_argument("--cost-structure", default=DEFAULT_CASE.cost_structure,
+                   help=f"cost structure (default {DEFAULT_CASE.cost_structure})")
     p.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
     p.add_argument("--rules", type=names("rule set"), default=None, metavar="LIST",
                    help="rule sets, comma-separated (default: authors,corrected, so Table I "

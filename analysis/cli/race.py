@@ -14,18 +14,25 @@ OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from sim.rules import DEFAULT_RULES
+    from sim.case import DEFAULT_CASE as D
 
     p.description = "Run one race headlessly and print its outcomes."
-    p.add_argument("--scenario", default="inside_edge", help="spawn scenario (see --list)")
-    p.add_argument("--planner", default="scalar", help="attacker planner (see --list)")
-    p.add_argument("--weights", type=weights, default=(1.0, 0.25, 0.25),
-                   help="attacker weights theta, comma-separated (default 1,0.25,0.25)")
-    p.add_argument("--cost-structure", default="radial", help="cost structure (see --list)")
-    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
-    p.add_argument("--rules", default=DEFAULT_RULES,
-                   help="rule set: authors (the authors' code; default) or corrected (the "
-                        "paper's mathematics); see --list")
+    p.add_argument("--scenario", default=D.scenario,
+                   help=f"spawn scenario (see --list; default {D.scenario})")
+    p.add_argument("--planner", default=D.planner,
+                   help=f"attacker planner (see --list; default {D.planner}: the reference "
+                        "planner, the cheapest race; racebound explore defaults to vector, "
+                        "the method the paper explores)")
+    p.add_argument("--weights", type=weights, default=D.weights,
+                   help="attacker weights theta, comma-separated (default "
+                        f"{','.join(f'{w:g}' for w in D.weights)})")
+    p.add_argument("--cost-structure", default=D.cost_structure,
+                   help=f"cost structure (see --list; default {D.cost_structure})")
+    p.add_argument("--solver", default=D.solver,
+                   help="vector planner solver: fast or cvxpy (default: the planner's first)")
+    p.add_argument("--rules", default=D.rules,
+                   help=f"rule set: authors (the authors' code) or corrected (the paper's "
+                        f"mathematics); see --list (default {D.rules})")
     p.add_argument("--stop-when", default="", metavar="METRICS",
                    help="stop once these classifications are decided, e.g. pass,bounds")
     p.add_argument("--features", action="store_true", help="include per-round features")
@@ -58,34 +65,41 @@ def print_catalogs() -> None:
 
 def run(args: argparse.Namespace) -> int:
     from planners import COST_STRUCTURES
-    from sim.race import run_race
+    from sim.case import RaceCase
+    from sim.outcome import metric_order
+    from sim.race import run_case
+
+    from . import UsageError
 
     if args.list:
         print_catalogs()
         return 0
-    stop = [m.strip() for m in args.stop_when.split(",") if m.strip()]
+    try:
+        stop = metric_order(m.strip() for m in args.stop_when.split(",") if m.strip())
+    except ValueError as exc:
+        raise UsageError(f"--stop-when: {exc}") from None
+    case = RaceCase(args.scenario, args.planner, args.weights, args.cost_structure,
+                    args.solver, args.rules, stop, args.features)
     start = time.perf_counter()
-    result = run_race(args.scenario, args.planner, args.weights, args.cost_structure,
-                      solver=args.solver, rules=args.rules, stop_when_decided=stop,
-                      features=args.features)
+    result = run_case(case)
     elapsed = time.perf_counter() - start
     if args.json:
         print(result.to_json(features=args.features))
         return 0
-    o = result.outcome
-    print(f"race {result.scenario} | planner {result.planner}"
-          f"{' (' + result.solver + ')' if result.solver else ''} | weights "
-          f"{','.join(f'{w:g}' for w in result.weights)} | costs {result.cost_structure}"
-          f" | rules {result.rules}")
+    o, ran = result.outcome, result.case
+    print(f"race {ran.scenario} | planner {ran.planner}"
+          f"{' (' + ran.solver + ')' if ran.solver else ''} | weights "
+          f"{','.join(f'{w:g}' for w in ran.weights)} | costs {ran.cost_structure}"
+          f" | rules {ran.rules}")
     print(f"  pass        {'yes' if o.passed else 'no'}")
     print(f"  on track    {'yes' if not o.out_of_bounds else 'no (out of bounds)'}")
     print(f"  collision   {'yes' if o.collision else 'no'}")
     print(f"  min distance {o.min_distance:.2f} m | in lead {100 * o.lead_fraction:.1f} % of rounds")
     print("  realised    " + ", ".join(f"{n} {c:.3f}" for n, c in
-                                      zip(COST_STRUCTURES[result.cost_structure].objectives
-                                          if result.cost_structure in COST_STRUCTURES else
+                                      zip(COST_STRUCTURES[ran.cost_structure].objectives
+                                          if ran.cost_structure in COST_STRUCTURES else
                                           range(len(o.realised_costs)), o.realised_costs)))
-    if result.planner != "scalar":
+    if ran.planner != "scalar":
         print(f"  adjustments {o.adjustments} of {len(result.rounds)} rounds")
     print(f"  rounds {len(result.rounds)}{' (stopped early)' if result.stopped_early else ''}"
           f" | {elapsed * 1e3:.1f} ms")

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from . import UsageError
-from .args import add_store
+from .args import add_store, positive_int
 
 EXPORT_FORMATS = ("parquet", "csv", "jsonl")
 
@@ -25,6 +25,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     e.add_argument("--out", default=None, metavar="FILE",
                    help="output file (default: stdout for csv/jsonl; required for parquet)")
     e.add_argument("--features", action="store_true", help="include the feature columns")
+    e.add_argument("--workers", type=positive_int, default=1,
+                   help="with --features: race processes that recompute the features the "
+                        "log did not keep (default 1: in this process)")
     e.add_argument("--exploration", default=None, help="only this exploration's samples")
     e.set_defaults(func=export)
 
@@ -37,8 +40,16 @@ def export(args: argparse.Namespace) -> int:
         raise UsageError("--out FILE is required for parquet")
     if "://" not in args.store and not Path(args.store).exists():
         raise UsageError(f"no sample log at {args.store}")
+    runner = None
+    if args.workers > 1:
+        from functools import partial
+
+        from server.runners.pool import ProcessRunner
+
+        runner = partial(ProcessRunner, args.workers)
     with open_store(args.store) as store:
-        frame = samples_frame(store, features=args.features, exploration=args.exploration)
+        frame = samples_frame(store, features=args.features, exploration=args.exploration,
+                              runner=runner)
     if frame.empty and args.exploration is not None:
         raise UsageError(f"no samples of exploration {args.exploration!r} in {args.store}; "
                          "nothing written")

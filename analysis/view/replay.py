@@ -4,7 +4,6 @@ collided, and compare two races feature by feature."""
 
 from __future__ import annotations
 
-import inspect
 from dataclasses import dataclass
 from typing import Any, Sequence
 
@@ -61,17 +60,11 @@ def action_labels(config: sim.RaceConfig = sim.DEFAULT_CONFIG) -> list[str]:
     return [f"{speeds[k // 3]}, {turns[k % 3]}" for k in range(9)]
 
 
-def _accepts_rules() -> bool:
-    return "rules" in inspect.signature(sim.run_race).parameters
-
-
 def run_logged_race(row: dict[str, Any], rules: str | None) -> sim.RaceResult:
-    """The race of a logged sample, run in full (not stopped early) with features."""
-    kwargs: dict[str, Any] = {"solver": row.get("solver"), "features": True}
-    if rules is not None and _accepts_rules():
-        kwargs["rules"] = rules
-    return sim.run_race(row["scenario"], row["planner"], tuple(row["weights"]),
-                        row["cost_structure"], **kwargs)
+    """The race of a logged sample (a store row), run in full (not stopped early) with
+    features, under ``rules`` (None: the row's own, read as ``RaceCase.from_row`` does)."""
+    case = sim.RaceCase.from_row({**row, "rules": rules or row.get("rules")})
+    return sim.run_case(case.with_(metrics=(), features=True))
 
 
 def trace_race(result: sim.RaceResult, config: sim.RaceConfig = sim.DEFAULT_CONFIG

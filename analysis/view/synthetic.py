@@ -9,7 +9,9 @@ from typing import Iterator
 
 import numpy as np
 
-from server.store import Sample, cache_key
+from sembas_client.domain import Domain
+from server.store import Sample
+from sim.case import RaceCase
 from sim.wire import Outcome
 
 #: Success iff θ1 + 0.5 θ2 - θ3 > SPLIT: a plane through the paper's weight box.
@@ -22,6 +24,7 @@ def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
                       rules: str = "authors") -> Iterator[Sample]:
     """``count`` rows: 5 % GS (uniform), 5 % SS, the rest BE within 0.05 of the plane."""
     rng = np.random.default_rng(seed)
+    paper = Domain.paper()
     t0 = time.time() if start is None else start
     for k in range(count):
         share = k / max(count, 1)
@@ -31,19 +34,17 @@ def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
             normal = np.array([1.0, 0.5, -1.0]) / 1.5
             off = (w @ np.array([1.0, 0.5, -1.0]) - SPLIT) / 1.5
             w = np.clip(w - normal * (off - rng.uniform(-0.05, 0.05)), 0.0, 1.0)
-        w[0] = max(w[0], 0.001)
+        w = np.maximum(w, paper.lower)
         ok = bool(w[0] + 0.5 * w[1] - w[2] > SPLIT)
-        weights = tuple(float(x) for x in w)
+        case = RaceCase(scenario, planner, tuple(float(x) for x in w), metrics=(metric,),
+                        rules=rules)
         yield Sample(
-            id=Sample.new_id(), created_at=t0 + k * 1e-3,
-            cache_key=cache_key("synthetic", scenario, planner, None, "radial", weights,
-                                [metric], False, rules),
+            id=Sample.new_id(), created_at=t0 + k * 1e-3, cache_key=case.key("synthetic"),
             fingerprint="synthetic", client="bench", request_id=str(k),
-            exploration=exploration, phase=phase, scenario=scenario, planner=planner,
-            solver=None, cost_structure="radial", weights=weights, metrics=(metric,),
-            features_requested=False, decided=(metric,), stopped_early=True,
+            exploration=exploration, phase=phase, case=case, decided=(metric,),
+            stopped_early=True,
             outcome=Outcome(passed=ok or metric != "pass",
                             out_of_bounds=not ok and metric == "bounds",
                             collision=not ok and metric == "collision", min_distance=1.0,
                             lead_fraction=0.5, realised_costs=(0.0, 0.0, 0.0), adjustments=0),
-            duration_ms=1.0, rules=rules)
+            duration_ms=1.0)

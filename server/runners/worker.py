@@ -1,7 +1,9 @@
-"""What runs inside a worker process: warm-up and one race, returned as plain data.
+"""What runs inside a race worker: warm-up, one race as a runner answers it
+(:func:`race`), and the process pool's worker loop (:func:`serve`).
 
-Kept free of asyncio and of the server's state so it pickles cheaply and can be reused
-by any pool (the benchmark calls :func:`run_spec` in-process to measure the bare race).
+Kept free of asyncio, pydantic and the server's state, so a worker loads only what a
+race needs and any runner can call :func:`race` (the process pool's workers, the
+in-process runner, a cluster's tasks; the benchmarks, to measure the bare race).
 """
 
 from __future__ import annotations
@@ -17,14 +19,14 @@ import time
 import traceback
 from typing import Any
 
-from .errors import RaceRejected, RaceTimeout, ServerError
-from .store import encode_features
+from sim.case import DEFAULT_CASE, RaceCase
 
-#: Short race run in each worker before serving: the simulator, its compiled kernels and the
-#: scalar planner loaded, and every first-call cost paid.
-WARM_UP = {"scenario": "inside_edge", "planner": "scalar", "solver": None,
-           "cost_structure": "radial", "weights": [1.0, 0.25, 0.25], "metrics": ["pass"],
-           "features": True}
+from ..errors import RaceRejected, RaceTimeout, ServerError
+from .base import FEATURE_FORMS, FeatureForm, RaceAnswer
+
+#: Short race run in each worker before serving: the simulator, its compiled kernels and
+#: the default planner loaded, the features path taken, and every first-call cost paid.
+WARM_UP = DEFAULT_CASE.with_(metrics=("pass",), features=True)
 
 
 def load_extensions(modules: tuple[str, ...]) -> None:
@@ -46,18 +48,27 @@ _alarm_fired = False
 def _on_alarm(signum: int, frame: Any) -> None:
     global _alarm_fired
     _alarm_fired = True
-    raise RaceTimeout()
+    raise RaceTimeout(None)
 
 
-def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
-    """Run the race described by a ``RaceSpec.to_dict()``.
+def race(case: RaceCase, timeout_s: float | None = None,
+         features: FeatureForm = "blob") -> RaceAnswer:
+    """Run ``case`` and answer it as a runner does (see :class:`RaceAnswer`).
 
-    Returns decided, stopped_early, outcome (a ``sim.outcome.Outcome``), fingerprint,
-    duration_ms and (when requested) compressed features. Raises RaceRejected or RaceTimeout; any
-    other exception is a bug the caller logs and reports as ``race_failed``.
+    ``timeout_s`` is enforced with SIGALRM when this runs in the main thread of its
+    process (a race worker); elsewhere it is not (the caller bounds the race). The
+    features, when the case asks for them, come back as ``features`` says.
+
+    Raises:
+        RaceRejected: the simulator refused the inputs (a ``sim.ConfigError``; the
+            message is safe to send).
+        RaceTimeout: the race ran past ``timeout_s``.
+        Exception: anything else the race raised is a bug; the caller logs it.
     """
-    from sim import ConfigError, run_race
+    from sim import ConfigError, run_case
 
+    if features not in FEATURE_FORMS:
+        raise ValueError(f"features must be one of {FEATURE_FORMS}, got {features!r}")
     global _alarm_fired
     use_alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
     _alarm_fired = False
@@ -66,32 +77,26 @@ def run_spec(spec: dict[str, Any], timeout_s: float | None) -> dict[str, Any]:
         signal.setitimer(signal.ITIMER_REAL, float(timeout_s))  # type: ignore[arg-type]
     start = time.perf_counter()
     try:
-        result = run_race(spec["scenario"], spec["planner"], spec["weights"],
-                          spec["cost_structure"], solver=spec["solver"],
-                          rules=spec.get("rules", "authors"),
-                          stop_when_decided=spec["metrics"], features=spec["features"])
+        result = run_case(case)
     except ConfigError as exc:
         raise RaceRejected(str(exc)) from None
     except Exception:  # whatever the race raised: a timeout if the alarm interrupted it
         if _alarm_fired:  # RaceTimeout raised inside compiled code surfaces as another error
-            raise RaceTimeout() from None
+            raise RaceTimeout(timeout_s) from None
         raise
     finally:
         if use_alarm:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
             signal.signal(signal.SIGALRM, previous)
     duration_ms = (time.perf_counter() - start) * 1e3
-    return {
-        "decided": list(result.decided),
-        "stopped_early": result.stopped_early,
-        "outcome": result.outcome,
-        "fingerprint": result.fingerprint,
-        "rules": result.rules,
-        "solver": result.solver,
-        "duration_ms": duration_ms,
-        "features": (encode_features(result.features.to_arrays())
-                     if result.features is not None else None),
-    }
+    recorded: Any = result.features
+    if recorded is not None and features == "blob":
+        from ..store import encode_features
+
+        recorded = encode_features(recorded.to_arrays())
+    return RaceAnswer(result.outcome, result.decided, result.stopped_early,
+                      len(result.rounds), result.fingerprint, result.case.solver,
+                      duration_ms, recorded)
 
 
 #: Frame header on a worker socket: payload length, then the pickled payload.
@@ -114,23 +119,26 @@ def _recv_exactly(sock: socket.socket, n: int) -> bytes | None:
     return bytes(buf)
 
 
-def serve(sock: socket.socket, extensions: tuple[str, ...] = ()) -> None:
+def serve(sock: socket.socket, extensions: tuple[str, ...] = (),
+          warm_up: tuple[RaceCase, ...] = (WARM_UP,)) -> None:
     """Main of a server worker process, connected to the server by ``sock`` (one end of
     a socketpair): ignore SIGINT and SIGTERM (the parent owns shutdown: a signal sent to
     the whole process group, as systemd or ``timeout`` do, must not kill races the
     server is draining; the server ends its workers itself), import the ``extensions``
-    (:func:`load_extensions`), run the warm-up race, send
+    (:func:`load_extensions`), run the ``warm_up`` races, send
     ``("ready", pid)``, then answer one request at a time until the server closes its
     end (EOF; the process then exits).
 
-    A request is ``(RaceSpec.to_dict(), timeout_s)``; the reply is ``("ok", run_spec
-    output)``, ``("rejected", message)``, ``("timeout", None)`` or ``("error",
-    traceback text)``, each one length-prefixed pickled frame (:data:`FRAME`).
+    A request is ``(case, timeout_s, features)`` (see :func:`race`); the reply is
+    ``("ok", RaceAnswer)``, ``("rejected", message)``, ``("timeout", None)`` or
+    ``("error", traceback text)``, each one length-prefixed pickled frame
+    (:data:`FRAME`).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
     load_extensions(extensions)
-    run_spec(WARM_UP, timeout_s=None)
+    for case in warm_up:
+        race(case)
     try:
         _send(sock, ("ready", os.getpid()))
     except OSError:  # the server left while this worker warmed up (e.g. Ctrl-C at start)
@@ -145,9 +153,9 @@ def serve(sock: socket.socket, extensions: tuple[str, ...] = ()) -> None:
         body = _recv_exactly(sock, FRAME.unpack(header)[0])
         if body is None:
             return
-        spec, timeout_s = pickle.loads(body)
+        case, timeout_s, form = pickle.loads(body)
         try:
-            reply: tuple[str, Any] = ("ok", run_spec(spec, timeout_s))
+            reply: tuple[str, Any] = ("ok", race(case, timeout_s, form))
         except RaceRejected as exc:
             reply = ("rejected", str(exc))
         except RaceTimeout:
@@ -160,4 +168,4 @@ def serve(sock: socket.socket, extensions: tuple[str, ...] = ()) -> None:
             return
 
 
-__all__ = ["FRAME", "WARM_UP", "load_extensions", "run_spec", "serve"]
+__all__ = ["FRAME", "WARM_UP", "load_extensions", "race", "serve"]

@@ -1,25 +1,23 @@
-"""The race worker pool: N processes, each connected to the server by a socketpair that
-the event loop itself reads and writes (asyncio transports), so dispatching a race and
-receiving its answer costs no thread hand-off in the server process (a
-``ProcessPoolExecutor`` needs a manager thread and a feeder thread per request, and the
-GIL hand-offs between them and the loop cost more than the IPC itself).
+"""The process runner: N warmed-up race processes on this machine, each connected to its
+parent by a socketpair that the event loop itself reads and writes (asyncio transports),
+so dispatching a race and receiving its answer costs no thread hand-off in the parent
+(a ``ProcessPoolExecutor`` needs a manager thread and a feeder thread per request, and
+the GIL hand-offs between them and the loop cost more than the IPC itself).
 
-Guarantees: every worker is warmed up before :meth:`WorkerPool.start` returns; a worker
-runs one race at a time and holds at most :data:`DEPTH` - 1 more in its socket, so it
-starts the next as soon as it answers one, without waiting for the server to wake up and
-send it (a wake-up across processes costs ~100 us of CPU on this kind of machine, and
-the bare races it is measured against never wait); waiting races are dispatched fairly
-across their owners (the server's connections, see
-:class:`~server.connections.FairQueue`): a worker with room takes the next race of the
-owner with the fewest races running, FIFO within an owner, so a client with one request
-is never queued behind another client's hundreds; a race over its limit is stopped by
-the worker itself (``timeout``) and, as a backstop, a worker silent for ``limit +
-backstop_s`` after starting a race is killed; a worker that dies (crash, kill -9) is
-detected by EOF on its socket or its process sentinel, the race it was running fails
-with :class:`WorkerCrashed`, the races it held but had not started go back to the
-queue, and a replacement is started. Workers ignore SIGINT and
-SIGTERM (a signal to the whole process group reaches them too): the server owns shutdown
-and ends them itself once in-flight races are done.
+Guarantees (beyond :class:`~server.runners.base.RaceRunner`'s): every worker is warmed up
+before :meth:`ProcessRunner.start` returns; a worker runs one race at a time and holds at
+most :data:`DEPTH` - 1 more in its socket, so it starts the next as soon as it answers
+one, without waiting for the parent to wake up and send it (a wake-up across processes
+costs ~100 us of CPU on this kind of machine, and the bare races it is measured against
+never wait): its :attr:`~ProcessRunner.capacity` is ``DEPTH`` races per worker; races
+beyond it wait here in the order submitted (the caller decides fairness by what it
+submits); a race over its limit is stopped by the worker itself (``timeout``) and, as a
+backstop, a worker silent for ``limit + backstop_s`` after starting a race is killed; a
+worker that dies (crash, kill -9) is detected by EOF on its socket or its process
+sentinel, the race it was running fails with :class:`WorkerCrashed`, the races it held
+but had not started go back first in line, and a replacement is started. Workers ignore
+SIGINT and SIGTERM (a signal to the whole process group reaches them too): the owner of
+the runner owns shutdown and ends them itself once in-flight races are done.
 """
 
 from __future__ import annotations
@@ -30,14 +28,18 @@ import logging
 import multiprocessing
 import pickle
 import socket
+import sys
 import time
 from collections import deque
-from typing import Any, Hashable
+from collections.abc import Sequence
+from typing import Any
+
+from sim.case import RaceCase
 
 from . import worker
-from .connections import FairQueue
-from .errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
-from .logs import log_event
+from ..errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
+from ..logs import log_event
+from .base import FEATURE_FORMS, FeatureForm, RaceAnswer, RaceRunner
 
 _FRAME = worker.FRAME
 #: Races a worker holds at once: the one it runs and the ones queued in its socket.
@@ -48,19 +50,18 @@ BACKSTOP_S = 5.0
 
 
 class _Job:
-    __slots__ = ("frame", "future", "timeout_s", "timer", "owner")
+    __slots__ = ("frame", "future", "timeout_s", "timer")
 
-    def __init__(self, frame: bytes, future: asyncio.Future[dict[str, Any]],
-                 timeout_s: float, owner: Hashable) -> None:
+    def __init__(self, frame: bytes, future: asyncio.Future[RaceAnswer],
+                 timeout_s: float | None) -> None:
         self.frame, self.future, self.timeout_s = frame, future, timeout_s
         self.timer: asyncio.TimerHandle | None = None
-        self.owner = owner
 
 
 class _Worker(asyncio.Protocol):
     """One worker process and the parent's end of its socket."""
 
-    def __init__(self, pool: "WorkerPool", proc: Any) -> None:
+    def __init__(self, pool: "ProcessRunner", proc: Any) -> None:
         self.pool, self.proc = pool, proc
         self.pid: int | None = proc.pid
         self.transport: asyncio.Transport | None = None
@@ -93,32 +94,55 @@ class _Worker(asyncio.Protocol):
         self.pool._on_lost(self)
 
 
-class WorkerPool:
-    """``size`` warmed-up race processes fed from one :class:`FairQueue`, all on the loop.
+#: The forkserver's preload: every worker is forked with the kernels loaded.
+PRELOAD = "server.runners.warm"
+
+
+class ProcessRunner(RaceRunner):
+    """``size`` warmed-up race processes, all driven on the loop (a :class:`RaceRunner`).
 
     Args:
+        size: worker processes (>= 1).
+        mp_context: ``"forkserver"`` (default on Linux) or ``"spawn"``.
         ready_timeout_s: a worker must warm up within this.
         backstop_s: a worker silent for ``race limit + backstop_s`` is killed.
         exit_grace_s: at :meth:`close`, a worker still in a race after this is killed.
         extensions: modules every worker imports first (see ``worker.load_extensions``).
+        warm_up: the races each worker runs before it serves (the default case's).
+
+    Must be constructed inside the running event loop that drives it.
     """
 
-    def __init__(self, size: int, mp_context: str, ready_timeout_s: float = 300.0,
-                 backstop_s: float = BACKSTOP_S, exit_grace_s: float = 2.0,
-                 extensions: tuple[str, ...] = ()) -> None:
+    def __init__(self, size: int, mp_context: str | None = None,
+                 ready_timeout_s: float = 300.0, backstop_s: float = BACKSTOP_S,
+                 exit_grace_s: float = 2.0, extensions: tuple[str, ...] = (),
+                 warm_up: Sequence[RaceCase] = (worker.WARM_UP,)) -> None:
+        if size < 1:
+            raise ValueError(f"a process runner needs at least 1 worker, got {size}")
+        mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
         self.size, self.context_name = size, mp_context
         self.ready_timeout_s, self.backstop_s = ready_timeout_s, backstop_s
-        self.exit_grace_s, self.extensions = exit_grace_s, extensions
+        self.exit_grace_s, self.extensions = exit_grace_s, tuple(extensions)
+        self.warm_up = tuple(warm_up)
         self._ctx = multiprocessing.get_context(mp_context)
         if mp_context == "forkserver":
-            self._ctx.set_forkserver_preload(["server.warm"])
+            self._ctx.set_forkserver_preload([PRELOAD])
         self._loop = asyncio.get_running_loop()
         self._workers: set[_Worker] = set()
         self._serving: list[_Worker] = []  # warmed up and alive
-        self._queue: FairQueue[_Job] = FairQueue()
+        self._queue: deque[_Job] = deque()  # accepted, not sent to a worker yet
         self._closing = False
         self._started = False
         self._respawns: set[asyncio.Task[None]] = set()
+
+    @property
+    def capacity(self) -> int:
+        """:data:`DEPTH` races per worker (the one it runs and the next, in its socket)."""
+        return self.size * DEPTH
+
+    @property
+    def workers(self) -> int:
+        return self.size
 
     # --- lifecycle -----------------------------------------------------------------
 
@@ -126,8 +150,8 @@ class WorkerPool:
         parent, child = socket.socketpair()
         try:
             proc = self._ctx.Process(  # type: ignore[attr-defined]
-                target=worker.serve, args=(child, self.extensions), daemon=True,
-                name="racebound-worker")
+                target=worker.serve, args=(child, self.extensions, self.warm_up),
+                daemon=True, name="racebound-worker")
             # start() talks to the forkserver (or forks+execs): keep it off the loop.
             await self._loop.run_in_executor(None, proc.start)
         except BaseException:
@@ -155,6 +179,10 @@ class WorkerPool:
             workers = [await self._spawn() for _ in range(self.size)]
             pids = await asyncio.wait_for(asyncio.gather(*(w.ready for w in workers)),
                                           self.ready_timeout_s)
+        except asyncio.TimeoutError:
+            await self.close()
+            raise WorkerCrashed(f"the race workers did not warm up within "
+                                f"{self.ready_timeout_s:g} s") from None
         except BaseException:
             await self.close()
             raise
@@ -163,14 +191,13 @@ class WorkerPool:
                   context=self.context_name, startup_s=round(time.perf_counter() - t0, 3))
 
     async def close(self, grace_s: float | None = None) -> None:
-        """Cancel queued races, tell every worker to exit (EOF), give a worker still in
-        a race ``grace_s`` (default ``exit_grace_s``), then kill it."""
+        """Fail queued races (WorkerCrashed), tell every worker to exit (EOF), give a
+        worker still in a race ``grace_s`` (default ``exit_grace_s``), then kill it."""
         grace_s = self.exit_grace_s if grace_s is None else grace_s
         self._closing = True
         for task in list(self._respawns):
             task.cancel()
-        for job in self._queue.drain():
-            job.future.cancel()
+        self._fail_waiting()
         workers = list(self._workers)
         for w in workers:
             if w.transport is not None:
@@ -181,23 +208,38 @@ class WorkerPool:
                 w.proc.kill()
                 await self._loop.run_in_executor(None, w.proc.join, grace_s)
             self._forget(w)
+        for w in workers:  # what a worker held when it went: never answered now
+            while w.jobs:
+                job = w.jobs.popleft()
+                self._finish(job)
+                if not job.future.done():
+                    job.future.set_exception(WorkerCrashed("the runner closed"))
+        self._fail_waiting()
+
+    def _fail_waiting(self) -> None:
+        while self._queue:
+            job = self._queue.popleft()
+            if not job.future.done():
+                job.future.set_exception(WorkerCrashed("the runner is closed"))
 
     # --- work ----------------------------------------------------------------------
 
-    def submit(self, spec: dict[str, Any], timeout_s: float,
-               owner: Hashable = None) -> asyncio.Future[dict[str, Any]]:
-        """Queue one race for ``owner`` (fair share between owners); the future gets
-        ``run_spec``'s output or raises ``RaceRejected``, ``RaceTimeout``,
-        :class:`WorkerCrashed` or :class:`WorkerError`. Cancelling it before dispatch
-        drops the race."""
-        fut: asyncio.Future[dict[str, Any]] = self._loop.create_future()
-        if self._closing:
-            fut.set_exception(WorkerCrashed("the pool is closed"))
-            return fut
-        data = pickle.dumps((spec, timeout_s), protocol=pickle.HIGHEST_PROTOCOL)
-        self._queue.push(owner, _Job(_FRAME.pack(len(data)) + data, fut, timeout_s, owner))
+    def submit(self, cases: Sequence[RaceCase], *, timeout_s: float | None = None,
+               features: FeatureForm = "blob") -> list[asyncio.Future[RaceAnswer]]:
+        """Queue ``cases`` (see :meth:`RaceRunner.submit`)."""
+        if features not in FEATURE_FORMS:
+            raise ValueError(f"features must be one of {FEATURE_FORMS}, got {features!r}")
+        futures: list[asyncio.Future[RaceAnswer]] = []
+        for case in cases:
+            fut: asyncio.Future[RaceAnswer] = self._loop.create_future()
+            futures.append(fut)
+            if self._closing:
+                fut.set_exception(WorkerCrashed("the runner is closed"))
+                continue
+            data = pickle.dumps((case, timeout_s, features), protocol=pickle.HIGHEST_PROTOCOL)
+            self._queue.append(_Job(_FRAME.pack(len(data)) + data, fut, timeout_s))
         self._pump()
-        return fut
+        return futures
 
     def _pump(self) -> None:
         """Send waiting races to workers with room, the emptiest first."""
@@ -206,12 +248,8 @@ class WorkerPool:
             w = min(self._serving, key=lambda x: len(x.jobs), default=None)
             if w is None or len(w.jobs) >= DEPTH:
                 return
-            nxt = queue.pop()
-            if nxt is None:
-                return
-            job = nxt[1]
+            job = queue.popleft()
             if job.future.done():  # cancelled while queued
-                queue.finished(job.owner)
                 continue
             w.jobs.append(job)
             assert w.transport is not None
@@ -220,14 +258,15 @@ class WorkerPool:
                 self._arm(w, job)
 
     def _arm(self, w: _Worker, job: _Job) -> None:
-        """``job`` is the one ``w`` runs now: arm the backstop."""
-        job.timer = self._loop.call_later(job.timeout_s + self.backstop_s, self._expire,
-                                          w, job)
+        """``job`` is the one ``w`` runs now: arm the backstop (none without a limit)."""
+        if job.timeout_s is not None:
+            job.timer = self._loop.call_later(job.timeout_s + self.backstop_s,
+                                              self._expire, w, job)
 
-    def _finish(self, job: _Job) -> None:
+    @staticmethod
+    def _finish(job: _Job) -> None:
         if job.timer is not None:
             job.timer.cancel()
-        self._queue.finished(job.owner)
 
     def _on_message(self, w: _Worker, msg: tuple[str, Any]) -> None:
         kind, value = msg
@@ -238,6 +277,8 @@ class WorkerPool:
             if w.alive:
                 self._serving.append(w)
                 self._pump()
+                if self._started and self.on_capacity is not None:
+                    self.on_capacity()  # a replacement: room again
             return
         if w.jobs:
             job = w.jobs.popleft()
@@ -251,7 +292,7 @@ class WorkerPool:
                 elif kind == "rejected":
                     fut.set_exception(RaceRejected(value))
                 elif kind == "timeout":
-                    fut.set_exception(RaceTimeout())
+                    fut.set_exception(RaceTimeout(job.timeout_s))
                 else:
                     fut.set_exception(WorkerError(value))
         if w.alive:
@@ -264,9 +305,8 @@ class WorkerPool:
         log_event("worker_unresponsive", level=logging.ERROR, pid=w.pid,
                   limit_s=job.timeout_s)
         w.jobs.popleft()
-        self._queue.finished(job.owner)
         if not job.future.done():
-            job.future.set_exception(RaceTimeout())
+            job.future.set_exception(RaceTimeout(job.timeout_s))
         with contextlib.suppress(OSError):
             w.proc.kill()
         self._on_lost(w)
@@ -287,8 +327,7 @@ class WorkerPool:
             if not job.future.done():
                 job.future.set_exception(WorkerCrashed(f"worker {w.pid} died"))
         while w.jobs:  # never started: back first in line, for another worker
-            waiting = w.jobs.pop()
-            self._queue.requeue(waiting.owner, waiting)
+            self._queue.appendleft(w.jobs.pop())
         self._pump()
         warmed = w.ready.done() and not w.ready.cancelled() and w.ready.exception() is None
         if not w.ready.done():
@@ -348,7 +387,7 @@ class WorkerPool:
 
     @property
     def waiting(self) -> int:
-        """Races queued for a worker (none sent yet)."""
+        """Races accepted here and not sent to a worker yet."""
         return len(self._queue)
 
     @property
@@ -364,4 +403,4 @@ def _retrieve(fut: "asyncio.Future[Any]") -> None:
                   exc_info=(type(exc), exc, exc.__traceback__))
 
 
-__all__ = ["BACKSTOP_S", "DEPTH", "WorkerPool"]
+__all__ = ["BACKSTOP_S", "DEPTH", "PRELOAD", "ProcessRunner"]

@@ -9,7 +9,7 @@ server process goes away."""
 
 import signal
 
-from .worker import WARM_UP, run_spec
+from .worker import WARM_UP, race
 
 signal.signal(signal.SIGTERM, signal.SIG_IGN)
-run_spec(WARM_UP, timeout_s=None)
+race(WARM_UP)

@@ -1,0 +1,140 @@
+"""Racing a list of cases from synchronous code (the grid, the volume check, the feature
+recomputation of ``samples export``): :func:`run_cases` drives any
+:class:`~server.runners.base.RaceRunner` on an event loop of its own, in a thread, and
+hands the answers to the caller's thread as the races end."""
+
+from __future__ import annotations
+
+import asyncio
+import queue
+import threading
+from collections import deque
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
+
+from sim.case import RaceCase
+
+from ..errors import RaceError
+from .base import FeatureForm, RaceAnswer, RaceRunner
+
+#: Answers the caller has not taken yet, in multiples of the runner's capacity, beyond
+#: which no more races are submitted (a slow consumer holds the runner back, not memory).
+BACKLOG = 4
+
+_END = object()
+
+
+class _Failed:
+    """The driver stopped with ``error`` (the runner could not start, or a bug)."""
+
+    def __init__(self, error: BaseException) -> None:
+        self.error = error
+
+
+class _Feeder:
+    """On the driver's loop: keeps the runner fed up to its capacity, and at most
+    :data:`BACKLOG` capacities of answers ahead of the caller."""
+
+    def __init__(self, runner: RaceRunner, cases: Sequence[RaceCase], results: queue.Queue[Any],
+                 timeout_s: float | None, features: FeatureForm) -> None:
+        self.runner, self.results = runner, results
+        self.timeout_s, self.features = timeout_s, features
+        self.todo = deque(enumerate(cases))
+        self.running: dict[asyncio.Future[RaceAnswer], int] = {}
+        self.untaken = 0  # answers put in ``results`` the caller has not taken
+        self.finished = asyncio.Event()
+
+    def taken(self) -> None:
+        """The caller took an answer (called through ``call_soon_threadsafe``)."""
+        self.untaken -= 1
+        self.submit()
+
+    def submit(self) -> None:
+        runner = self.runner
+        room = min(runner.capacity - len(self.running),
+                   BACKLOG * runner.capacity - len(self.running) - self.untaken)
+        if not self.todo:
+            if not self.running:
+                self.finished.set()
+            return
+        if room <= 0:
+            return
+        batch = [self.todo.popleft() for _ in range(min(room, len(self.todo)))]
+        futures = runner.submit([case for _, case in batch], timeout_s=self.timeout_s,
+                                features=self.features)
+        for (index, _), fut in zip(batch, futures):
+            self.running[fut] = index
+            fut.add_done_callback(self.done)
+
+    def done(self, fut: asyncio.Future[RaceAnswer]) -> None:
+        index = self.running.pop(fut)
+        if fut.cancelled():
+            return
+        exc = fut.exception()
+        if exc is not None and not isinstance(exc, RaceError):
+            self.results.put(_Failed(exc))  # a runner broke its promise: stop
+            self.finished.set()
+            return
+        self.results.put((index, exc if exc is not None else fut.result()))
+        self.untaken += 1
+        self.submit()
+
+
+def run_cases(make_runner: Callable[[], RaceRunner], cases: Sequence[RaceCase], *,
+              timeout_s: float | None = None, features: FeatureForm = "record"
+              ) -> Iterator[tuple[int, RaceAnswer | RaceError]]:
+    """Race every case on a runner made for the purpose: yields ``(index into cases,
+    answer or failure)`` as races end, each case exactly once, in the order they end.
+
+    ``make_runner`` is called on the driver's event loop (a runner is built inside the
+    loop that drives it); the runner is started (warmed up) before the first race, is
+    fed no more than its capacity, and is closed when the iterator is exhausted or
+    closed early (``break``, an exception or Ctrl-C in the caller: races not started are
+    dropped, the ones running get the runner's grace). A runner that cannot start
+    raises its error here. ``timeout_s`` and ``features`` are :meth:`RaceRunner.submit`'s.
+    """
+    if not cases:
+        return
+    results: queue.Queue[Any] = queue.Queue()
+    loop = asyncio.new_event_loop()
+    feeder: list[_Feeder] = []
+
+    async def drive() -> None:
+        runner = make_runner()
+        try:
+            await runner.start()
+            fed = _Feeder(runner, cases, results, timeout_s, features)
+            feeder.append(fed)
+            runner.on_capacity = fed.submit
+            fed.submit()
+            await fed.finished.wait()
+        finally:
+            await runner.close()
+
+    def main() -> None:
+        try:
+            loop.run_until_complete(task)
+        except asyncio.CancelledError:
+            pass
+        except BaseException as exc:  # noqa: BLE001 -- surfaced in the caller's thread
+            results.put(_Failed(exc))
+        finally:
+            results.put(_END)
+
+    task = loop.create_task(drive())
+    thread = threading.Thread(target=main, name="racebound-runner", daemon=True)
+    thread.start()
+    try:
+        while (item := results.get()) is not _END:
+            if isinstance(item, _Failed):
+                raise item.error
+            loop.call_soon_threadsafe(feeder[0].taken)  # an answer exists: so does it
+            yield item
+    finally:
+        if thread.is_alive():
+            loop.call_soon_threadsafe(task.cancel)
+            thread.join()
+        loop.close()
+
+
+__all__ = ["BACKLOG", "run_cases"]
