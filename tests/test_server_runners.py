@@ -1,0 +1,178 @@
+"""Where races run (server.runners): both implementations of the RaceRunner interface
+keep its promises with real races (answers equal to a direct race, either feature form,
+refusals, timeouts, capacity, cancel, close), run_cases drives one from synchronous code
+(each case once; an early stop closes the runner), and the server takes any runner
+without a change to its core."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+import sim
+from server import running_server
+from server.errors import RaceRejected, RaceTimeout, WorkerCrashed
+from server.runners import InlineRunner, ProcessRunner, RaceAnswer, RaceRunner, run_cases
+from server.runners.pool import DEPTH
+from server_support import go, run_msg
+from sim.case import RaceCase
+
+pytestmark = pytest.mark.timeout(180)
+
+CASES = [RaceCase("close_tail", "scalar", (1.0, 0.1 * i, 0.3), metrics=("pass",))
+         for i in range(5)] + [RaceCase("inside_edge", "vector", (0.5, 1.0, 0.25), features=True)]
+#: A slow race (~2 s): the vector planner's reference solver over all 30 rounds.
+SLOW = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy")
+
+
+def make(kind: str) -> RaceRunner:
+    return ProcessRunner(1) if kind == "process" else InlineRunner()
+
+
+def same_race(answer: RaceAnswer, case: RaceCase) -> None:
+    direct = sim.run_case(case)
+    assert answer.outcome == direct.outcome and answer.decided == direct.decided
+    assert answer.fingerprint == direct.fingerprint and answer.rounds == len(direct.rounds)
+    assert answer.solver == direct.case.solver and answer.duration_ms > 0
+    assert answer.stopped_early == direct.stopped_early
+
+
+@pytest.mark.parametrize("kind", ["process", "inline"])
+def test_a_runner_answers_each_case_as_a_direct_race_in_either_feature_form(kind: str) -> None:
+    async def main() -> tuple[list[Any], list[Any], int]:
+        runner = make(kind)
+        try:
+            await runner.start()
+            blobs = await asyncio.gather(*runner.submit(CASES, features="blob"))
+            records = await asyncio.gather(*runner.submit(CASES[-1:], features="record"))
+            return blobs, records, runner.capacity
+        finally:
+            await runner.close()
+
+    blobs, records, capacity = go(main(), 120)
+    assert capacity == (DEPTH if kind == "process" else 2)
+    for case, answer in zip(CASES, blobs):
+        same_race(answer, case)
+    assert blobs[0].features is None  # not asked for
+    assert isinstance(blobs[-1].features, bytes) and isinstance(records[0].features,
+                                                                 sim.FeatureRecord)
+    direct = sim.run_case(CASES[-1]).features
+    assert direct is not None
+    for got in (blobs[-1].feature_record(), records[0].feature_record()):
+        assert got is not None
+        np.testing.assert_array_equal(got.flat(), direct.flat())
+    assert records[0].feature_blob() is not None
+
+
+@pytest.mark.parametrize("kind", ["process", "inline"])
+def test_refusals_timeouts_and_a_closed_runner_fail_only_their_futures(kind: str) -> None:
+    async def main() -> dict[str, Any]:
+        runner = make(kind)
+        await runner.start()
+        try:
+            bad, good = runner.submit([CASES[0].with_(scenario="moon"), CASES[1]])
+            out: dict[str, Any] = {}
+            with pytest.raises(RaceRejected, match="unknown scenario 'moon'") as info:
+                await bad
+            out["rejected"] = info.value
+            same_race(await good, CASES[1])  # the worker serves on
+            [slow] = runner.submit([SLOW], timeout_s=0.2)
+            with pytest.raises(RaceTimeout) as timed:
+                await slow
+            out["timeout"] = timed.value
+            [after] = runner.submit([CASES[2]])
+            same_race(await after, CASES[2])
+            # more than the capacity is queued, in order; cancelled ones are dropped
+            futures = runner.submit([CASES[3]] * (runner.capacity + 3))
+            futures[-1].cancel()
+            done = await asyncio.gather(*futures[:-1])
+            out["queued"] = len(done)
+            waiting = runner.submit([CASES[4]] * 4)
+        finally:
+            await runner.close()
+            await runner.close()  # idempotent
+        for fut in waiting:  # answered before the close, or failed by it
+            assert fut.done()
+            if fut.exception() is not None:
+                assert isinstance(fut.exception(), WorkerCrashed)
+        [late] = runner.submit([CASES[0]])
+        with pytest.raises(WorkerCrashed):
+            await late
+        return out
+
+    out = go(main(), 150)
+    assert out["rejected"].code == "race_failed" and out["timeout"].code == "timeout"
+    assert "0.2 s" in out["timeout"].public_message()
+    assert out["queued"] == (DEPTH if kind == "process" else 2) + 2
+
+
+def test_run_cases_races_every_case_once_and_closes_its_runner_when_stopped() -> None:
+    cases = [RaceCase("close_tail", "scalar", (1.0, 0.02 * i, 0.3), metrics=("pass",))
+             for i in range(12)]
+    seen = sorted(i for i, answer in run_cases(lambda: ProcessRunner(2), cases))
+    assert seen == list(range(12))
+    runners: list[ProcessRunner] = []
+
+    def make_runner() -> ProcessRunner:
+        runners.append(ProcessRunner(2))
+        return runners[0]
+
+    answers = run_cases(make_runner, cases * 3)
+    index, first = next(answers)
+    pids = runners[0].pids
+    assert isinstance(first, RaceAnswer) and len(pids) == 2
+    answers.close()  # the caller stops early: the runner is closed, its workers end
+    for pid in pids:
+        for _ in range(100):  # bounded wait for the exit to be reaped
+            if not _alive(pid):
+                break
+            time.sleep(0.05)
+        assert not _alive(pid)
+    assert list(run_cases(lambda: ProcessRunner(1), [])) == []  # nothing: no runner at all
+
+
+def test_run_cases_raises_a_runner_that_cannot_start() -> None:
+    with pytest.raises(Exception, match="cannot import extension module 'no_such_module'"):
+        list(run_cases(lambda: InlineRunner(extensions=("no_such_module",)), CASES[:1]))
+
+
+def test_the_server_runs_on_any_runner_with_its_core_unchanged(tmp_path: Path) -> None:
+    """A second implementation plugs in through ``runner=``: the in-process runner
+    behind a real server and socket, with the same answers, cache and log."""
+    from websockets.asyncio.client import connect
+
+    async def main() -> list[dict[str, Any]]:
+        async with running_server(tmp_path / "s.sqlite", runner=InlineRunner) as srv:
+            assert srv.worker_pids == [] and srv.stats().workers == 1
+            async with connect(srv.url) as ws:
+                out = []
+                for msg in (run_msg("a", metrics=[]), run_msg("b", metrics=[]),
+                            run_msg("c", scenario="moon")):
+                    await ws.send(json.dumps(msg))
+                    out.append(json.loads(await ws.recv()))
+                return out
+
+    first, second, bad = go(main(), 90)
+    direct = sim.run_race("inside_edge", "scalar", (1.0, 0.25, 0.25))
+    assert first["type"] == "result" and not first["cached"] and second["cached"]
+    assert first["outcome"]["min_distance"] == direct.outcome.min_distance
+    assert bad["code"] == "unknown_scenario"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie is dead too
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
