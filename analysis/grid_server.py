@@ -6,7 +6,8 @@ chunks, resumption and the progress line are the same code. The races are a work
 (:class:`GridQueue`) on the one driver of servers, :func:`sembas_client.pipeline.drive`
 (pipelined over every server; a dropped server's races go to the others, and a race
 that failed or timed out is not written, a later run retries it). The driver runs on an
-event loop in a thread of its own and hands answers to the caller's thread.
+event loop in a thread of its own and hands answers to the caller's thread
+(:func:`server.runners.batch.thread_stream`, as a local grid's runner does).
 
 Each race is a :class:`~sim.case.RaceCase`: its ``run`` message is the case's wire form
 (:meth:`~sim.case.RaceCase.to_wire`), and its row is built by
@@ -27,19 +28,17 @@ from __future__ import annotations
 
 import asyncio
 import os
-import queue
-import threading
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import sim
 from sembas_client.errors import DriverError
 from sembas_client.pipeline import Job, check_urls, drive, open_server
-from sim.wire import DescribeReply, ResultMessage
-
+from server.runners.batch import thread_stream
 from sim.case import RaceCase
+from sim.wire import DescribeReply, ResultMessage
 
 from .errors import AnalysisError
 from .grid import Fingerprints, RaceRow, race_features, race_key, race_row
@@ -134,12 +133,12 @@ def reply_row(task: RaceCase, key: str, reply: ResultMessage, solver: str | None
 
 class GridQueue:
     """The grid's races as a work queue; no I/O. Every race is sent once (the driver
-    resends dropped ones); answers go to ``answers`` as ``(index, result)``, failures
-    to :attr:`failures` (those races are not written; a later run retries them)."""
+    resends dropped ones); answers go to ``answer((index, result))``, failures to
+    :attr:`failures` (those races are not written; a later run retries them)."""
 
     def __init__(self, messages: Sequence[Mapping[str, Any]],
-                 answers: queue.Queue[Any]) -> None:
-        self.messages, self.answers = messages, answers
+                 answer: Callable[[Any], None]) -> None:
+        self.messages, self.answer = messages, answer
         self.todo = deque(range(len(messages)))
         self.left = len(messages)
         self.failures: list[str] = []
@@ -156,14 +155,11 @@ class GridQueue:
 
     def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         self.left -= 1
-        self.answers.put((job.ref, result))
+        self.answer((job.ref, result))
 
     def failed(self, job: Job, reason: str) -> None:
         self.left -= 1
         self.failures.append(reason)
-
-
-_END = object()
 
 
 class ServerRunner:
@@ -242,9 +238,6 @@ class ServerRunner:
                 store = open_store(self.store)
             except StoreError as exc:
                 raise GridServerError(f"--store {self.store}: {exc}") from None
-        answers: queue.Queue[Any] = queue.Queue()
-        grid = GridQueue([run_message(t, features or self.log_features) for t in tasks],
-                         answers)
         infos: dict[str, ServerInfo] = {}
 
         def on_open(url: str, reply: DescribeReply) -> None:
@@ -255,48 +248,27 @@ class ServerRunner:
                                       f"{next(iter(infos))}: rows would not agree")
             infos.setdefault(url, info)
 
-        async def run() -> None:
+        async def run(put: Callable[[Any], None]) -> None:
+            grid = GridQueue([run_message(t, features or self.log_features) for t in tasks],
+                             put)
+            self.errors = grid.failures
             reports = await drive(grid, self.urls, token=self.token, window=self.window,
                                   on_open=on_open, **self.limits)
             self.reports = {r.url: r for r in reports}
 
-        loop = asyncio.new_event_loop()
-        driver = loop.create_task(run())
-        failure: list[BaseException] = []
-
-        def main() -> None:
-            try:
-                loop.run_until_complete(driver)
-            except asyncio.CancelledError:
-                pass
-            except BaseException as exc:  # noqa: BLE001 -- surfaced in the caller's thread
-                failure.append(exc)
-            finally:
-                answers.put(_END)
-
-        thread = threading.Thread(target=main, name="grid-servers", daemon=True)
-        self.errors = grid.failures
-        thread.start()
         try:
-            while (item := answers.get()) is not _END:
-                index, reply = item
+            for index, reply in thread_stream(run, name="grid-servers"):
                 task = tasks[index]
                 info = next(iter(infos.values()))
                 yield self._row(task, race_key(task, fingerprints), reply, info, fingerprints,
                                 store, decode_features)
-            if failure:
-                error = failure[0]
-                if isinstance(error, AnalysisError):
-                    raise error
-                if isinstance(error, DriverError):
-                    raise GridServerError(f"{error}; run again to resume") from None
-                raise GridServerError(f"grid through servers failed: {error!r}") from error
+        except AnalysisError:
+            raise
+        except DriverError as error:
+            raise GridServerError(f"{error}; run again to resume") from None
+        except Exception as error:  # deliberate: whatever stopped the driver, one line
+            raise GridServerError(f"grid through servers failed: {error!r}") from error
         finally:
-            if not driver.done():
-                loop.call_soon_threadsafe(driver.cancel)
-            thread.join()
-            loop.run_until_complete(loop.shutdown_asyncgens())
-            loop.close()
             if store is not None:
                 store.close()
 

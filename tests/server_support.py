@@ -32,6 +32,19 @@ def run_msg(rid: str, weights: list[float] | None = None, **fields: Any) -> dict
     return {"type": "run", "id": rid, **FAST, "weights": [1.0, 0.25, 0.25] if weights is None else weights, **fields}
 
 
+def alive(pid: int) -> bool:
+    """The process ``pid`` exists and is not a zombie."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
 def go(coro: Any, timeout: float = 60) -> Any:
     """Run ``coro`` on a fresh event loop, bounded by ``timeout`` (s)."""
     return asyncio.run(asyncio.wait_for(coro, timeout))

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
 import time
 from pathlib import Path
 from typing import Any
@@ -19,9 +18,11 @@ import pytest
 import sim
 from server import running_server
 from server.errors import RaceRejected, RaceTimeout, WorkerCrashed
-from server.runners import InlineRunner, ProcessRunner, RaceAnswer, RaceRunner, run_cases
-from server.runners.pool import DEPTH
-from server_support import go, run_msg
+from server.runners.base import RaceAnswer, RaceRunner
+from server.runners.batch import run_cases
+from server.runners.inline import InlineRunner
+from server.runners.pool import DEPTH, ProcessRunner
+from server_support import alive, go, run_msg
 from sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(180)
@@ -131,10 +132,10 @@ def test_run_cases_races_every_case_once_and_closes_its_runner_when_stopped() ->
     answers.close()  # the caller stops early: the runner is closed, its workers end
     for pid in pids:
         for _ in range(100):  # bounded wait for the exit to be reaped
-            if not _alive(pid):
+            if not alive(pid):
                 break
             time.sleep(0.05)
-        assert not _alive(pid)
+        assert not alive(pid)
     assert list(run_cases(lambda: ProcessRunner(1), [])) == []  # nothing: no runner at all
 
 
@@ -164,15 +165,3 @@ def test_the_server_runs_on_any_runner_with_its_core_unchanged(tmp_path: Path) -
     assert first["type"] == "result" and not first["cached"] and second["cached"]
     assert first["outcome"]["min_distance"] == direct.outcome.min_distance
     assert bad["code"] == "unknown_scenario"
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is dead too
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False

@@ -17,7 +17,7 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits
-from server_support import ServerThread, run_msg
+from server_support import ServerThread, alive, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -33,18 +33,6 @@ def test_the_race_processes_load_only_what_a_race_needs() -> None:
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout
     assert json.loads(out) == []
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is dead too
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def _cpu_ticks(pid: int) -> int:
@@ -87,11 +75,11 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
         assert by_id["after"]["type"] == "result"
         pids = st.srv.worker_pids
         assert len(pids) == 1 and pids != [victim]
-    assert not _alive(victim)
+    assert not alive(victim)
     deadline = time.monotonic() + 10
-    while _alive(pids[0]) and time.monotonic() < deadline:
+    while alive(pids[0]) and time.monotonic() < deadline:
         time.sleep(0.05)  # bounded wait for the stopped pool's worker to be reaped
-    assert not _alive(pids[0])
+    assert not alive(pids[0])
 
 
 def test_race_over_its_limit_is_answered_timeout(tmp_path: Path) -> None:

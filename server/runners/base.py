@@ -38,6 +38,12 @@ FeatureForm = Literal["blob", "record"]
 FEATURE_FORMS: tuple[str, ...] = ("blob", "record")
 
 
+def check_feature_form(features: str) -> None:
+    """ValueError unless ``features`` is one of :data:`FEATURE_FORMS` (a caller's bug)."""
+    if features not in FEATURE_FORMS:
+        raise ValueError(f"features must be one of {FEATURE_FORMS}, got {features!r}")
+
+
 @dataclass(frozen=True)
 class RaceAnswer:
     """What a runner returns for one race: everything a stored sample, a result frame
@@ -173,4 +179,4 @@ class RaceRunner(ABC):
                 "capacity": self.capacity}
 
 
-__all__ = ["FEATURE_FORMS", "FeatureForm", "RaceAnswer", "RaceRunner"]
+__all__ = ["FEATURE_FORMS", "FeatureForm", "RaceAnswer", "RaceRunner", "check_feature_form"]

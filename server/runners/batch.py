@@ -1,7 +1,8 @@
 """Racing a list of cases from synchronous code (the grid, the volume check, the feature
 recomputation of ``samples export``): :func:`run_cases` drives any
 :class:`~server.runners.base.RaceRunner` on an event loop of its own, in a thread, and
-hands the answers to the caller's thread as the races end."""
+hands the answers to the caller's thread as the races end (:func:`thread_stream`, which
+the grid's driver of servers uses too)."""
 
 from __future__ import annotations
 
@@ -9,7 +10,7 @@ import asyncio
 import queue
 import threading
 from collections import deque
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Coroutine, Iterator, Sequence
 from typing import Any
 
 from sim.case import RaceCase
@@ -25,24 +26,67 @@ _END = object()
 
 
 class _Failed:
-    """The driver stopped with ``error`` (the runner could not start, or a bug)."""
+    """The producer stopped with ``error``."""
 
     def __init__(self, error: BaseException) -> None:
         self.error = error
+
+
+def thread_stream(produce: Callable[[Callable[[Any], None]], Coroutine[Any, Any, None]], *,
+                  name: str = "racebound-loop",
+                  taken: Callable[[asyncio.AbstractEventLoop], None] | None = None
+                  ) -> Iterator[Any]:
+    """Run the coroutine ``produce(put)`` on an event loop of its own, in a thread, and
+    yield here every item it ``put``s, in order, until it returns. Its failure is raised
+    here after the items it put before it; closing the iterator early (``break``, an
+    exception or Ctrl-C in the caller) cancels it and waits for its clean-up.
+    ``taken(loop)`` runs in this thread as each item is taken (to tell the producer,
+    with ``loop.call_soon_threadsafe``)."""
+    items: queue.Queue[Any] = queue.Queue()
+    loop = asyncio.new_event_loop()
+    task = loop.create_task(produce(items.put))
+
+    def main() -> None:
+        try:
+            loop.run_until_complete(task)
+        except asyncio.CancelledError:
+            pass
+        except BaseException as exc:  # noqa: BLE001 -- surfaced in the caller's thread
+            items.put(_Failed(exc))
+        finally:
+            items.put(_END)
+
+    thread = threading.Thread(target=main, name=name, daemon=True)
+    thread.start()
+    try:
+        while (item := items.get()) is not _END:
+            if isinstance(item, _Failed):
+                raise item.error
+            if taken is not None:
+                taken(loop)
+            yield item
+    finally:
+        if thread.is_alive():
+            loop.call_soon_threadsafe(task.cancel)
+            thread.join()
+        loop.run_until_complete(loop.shutdown_asyncgens())
+        loop.close()
 
 
 class _Feeder:
     """On the driver's loop: keeps the runner fed up to its capacity, and at most
     :data:`BACKLOG` capacities of answers ahead of the caller."""
 
-    def __init__(self, runner: RaceRunner, cases: Sequence[RaceCase], results: queue.Queue[Any],
-                 timeout_s: float | None, features: FeatureForm) -> None:
-        self.runner, self.results = runner, results
+    def __init__(self, runner: RaceRunner, cases: Sequence[RaceCase],
+                 put: Callable[[Any], None], timeout_s: float | None,
+                 features: FeatureForm) -> None:
+        self.runner, self.put = runner, put
         self.timeout_s, self.features = timeout_s, features
         self.todo = deque(enumerate(cases))
         self.running: dict[asyncio.Future[RaceAnswer], int] = {}
-        self.untaken = 0  # answers put in ``results`` the caller has not taken
+        self.untaken = 0  # answers put the caller has not taken
         self.finished = asyncio.Event()
+        self.error: BaseException | None = None  # a runner that broke its promise
 
     def taken(self) -> None:
         """The caller took an answer (called through ``call_soon_threadsafe``)."""
@@ -72,10 +116,10 @@ class _Feeder:
             return
         exc = fut.exception()
         if exc is not None and not isinstance(exc, RaceError):
-            self.results.put(_Failed(exc))  # a runner broke its promise: stop
+            self.error = exc  # a runner broke its promise: stop
             self.finished.set()
             return
-        self.results.put((index, exc if exc is not None else fut.result()))
+        self.put((index, exc if exc is not None else fut.result()))
         self.untaken += 1
         self.submit()
 
@@ -95,46 +139,26 @@ def run_cases(make_runner: Callable[[], RaceRunner], cases: Sequence[RaceCase], 
     """
     if not cases:
         return
-    results: queue.Queue[Any] = queue.Queue()
-    loop = asyncio.new_event_loop()
     feeder: list[_Feeder] = []
 
-    async def drive() -> None:
+    async def produce(put: Callable[[Any], None]) -> None:
         runner = make_runner()
         try:
             await runner.start()
-            fed = _Feeder(runner, cases, results, timeout_s, features)
+            fed = _Feeder(runner, cases, put, timeout_s, features)
             feeder.append(fed)
             runner.on_capacity = fed.submit
             fed.submit()
             await fed.finished.wait()
+            if fed.error is not None:
+                raise fed.error
         finally:
             await runner.close()
 
-    def main() -> None:
-        try:
-            loop.run_until_complete(task)
-        except asyncio.CancelledError:
-            pass
-        except BaseException as exc:  # noqa: BLE001 -- surfaced in the caller's thread
-            results.put(_Failed(exc))
-        finally:
-            results.put(_END)
+    def taken(loop: asyncio.AbstractEventLoop) -> None:
+        loop.call_soon_threadsafe(feeder[0].taken)  # an answer exists: so does the feeder
 
-    task = loop.create_task(drive())
-    thread = threading.Thread(target=main, name="racebound-runner", daemon=True)
-    thread.start()
-    try:
-        while (item := results.get()) is not _END:
-            if isinstance(item, _Failed):
-                raise item.error
-            loop.call_soon_threadsafe(feeder[0].taken)  # an answer exists: so does it
-            yield item
-    finally:
-        if thread.is_alive():
-            loop.call_soon_threadsafe(task.cancel)
-            thread.join()
-        loop.close()
+    yield from thread_stream(produce, name="racebound-runner", taken=taken)
 
 
-__all__ = ["BACKLOG", "run_cases"]
+__all__ = ["BACKLOG", "run_cases", "thread_stream"]

@@ -20,7 +20,7 @@ from functools import partial
 from sim.case import RaceCase
 
 from ..errors import RaceError, RaceTimeout, WorkerCrashed, WorkerError
-from .base import FEATURE_FORMS, FeatureForm, RaceAnswer, RaceRunner
+from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
 from .worker import load_extensions, race
 
 
@@ -70,8 +70,7 @@ class InlineRunner(RaceRunner):
 
     def submit(self, cases: Sequence[RaceCase], *, timeout_s: float | None = None,
                features: FeatureForm = "blob") -> list[asyncio.Future[RaceAnswer]]:
-        if features not in FEATURE_FORMS:
-            raise ValueError(f"features must be one of {FEATURE_FORMS}, got {features!r}")
+        check_feature_form(features)
         futures: list[asyncio.Future[RaceAnswer]] = []
         for case in cases:
             fut: asyncio.Future[RaceAnswer] = self._loop.create_future()

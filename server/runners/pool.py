@@ -39,7 +39,7 @@ from sim.case import RaceCase
 from . import worker
 from ..errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
 from ..logs import log_event
-from .base import FEATURE_FORMS, FeatureForm, RaceAnswer, RaceRunner
+from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
 
 _FRAME = worker.FRAME
 #: Races a worker holds at once: the one it runs and the ones queued in its socket.
@@ -227,8 +227,7 @@ class ProcessRunner(RaceRunner):
     def submit(self, cases: Sequence[RaceCase], *, timeout_s: float | None = None,
                features: FeatureForm = "blob") -> list[asyncio.Future[RaceAnswer]]:
         """Queue ``cases`` (see :meth:`RaceRunner.submit`)."""
-        if features not in FEATURE_FORMS:
-            raise ValueError(f"features must be one of {FEATURE_FORMS}, got {features!r}")
+        check_feature_form(features)
         futures: list[asyncio.Future[RaceAnswer]] = []
         for case in cases:
             fut: asyncio.Future[RaceAnswer] = self._loop.create_future()

@@ -22,7 +22,7 @@ from typing import Any
 from sim.case import DEFAULT_CASE, RaceCase
 
 from ..errors import RaceRejected, RaceTimeout, ServerError
-from .base import FEATURE_FORMS, FeatureForm, RaceAnswer
+from .base import FeatureForm, RaceAnswer, check_feature_form
 
 #: Short race run in each worker before serving: the simulator, its compiled kernels and
 #: the default planner loaded, the features path taken, and every first-call cost paid.
@@ -67,8 +67,7 @@ def race(case: RaceCase, timeout_s: float | None = None,
     """
     from sim import ConfigError, run_case
 
-    if features not in FEATURE_FORMS:
-        raise ValueError(f"features must be one of {FEATURE_FORMS}, got {features!r}")
+    check_feature_form(features)
     global _alarm_fired
     use_alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
     _alarm_fired = False
