@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import sqlite3
+from functools import partial
 
 import numpy as np
 import pandas as pd
@@ -17,7 +18,9 @@ from sembas_client.config import ExplorerConfig
 from server import open_store
 from server.errors import StoreError
 from server.export import samples_frame
+from server.runners.pool import ProcessRunner
 from server.store import sample_features
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -72,10 +75,21 @@ def test_explain_a_store_after_its_feature_blobs_are_gone(tmp_path):
                             ).fetchone()[0] == 0
     with open_store(path) as store:
         after = samples_frame(store, features=True)
+        pooled = samples_frame(store, features=True, runner=partial(ProcessRunner, 2))
     assert after.attrs["features_unavailable"] == 0
     feature_cols = [c for c in before.columns if c.startswith("Prog")]
     assert feature_cols
     pd.testing.assert_frame_equal(before[feature_cols], after[feature_cols])
+    pd.testing.assert_frame_equal(pooled, after)  # recomputed on 2 worker processes
+    exported = tmp_path / "export.parquet"
+    done = racebound("samples", "export", "--store", str(path), "--features", "--workers", "2",
+                     "--out", str(exported))
+    assert done.returncode == 0, done.stderr
+    table = pd.read_parquet(exported)
+    np.testing.assert_array_equal(table[feature_cols].to_numpy(), after[feature_cols].to_numpy())
+    bad = racebound("samples", "export", "--store", str(path), "--features", "--workers", "0",
+                    "--out", str(exported))
+    assert bad.returncode == 2 and "--workers" in bad.stderr and "Traceback" not in bad.stderr
     explained_after = explain_store(path)
     assert [e.exploration for e in explained_after] == [e.exploration
                                                         for e in explained_before]
