@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import itertools
 import json
 import math
 from collections.abc import Iterable, Mapping, Sequence
@@ -25,7 +26,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from .errors import ConfigError
-from .outcome import metric_order
+from .outcome import METRICS, metric_order
 from .rules import DEFAULT_RULES
 
 #: The one rule for attacker weights accepted from users, by the ``racebound race``
@@ -54,6 +55,31 @@ def recorded_rules(name: str | None) -> str:
     """The rule set a stored row, record or table names, or :data:`LEGACY_RULES` when it
     names none (it was written before rule sets existed)."""
     return name or LEGACY_RULES
+
+
+#: Every canonical metrics tuple (a subset of METRICS in their order), for the short way.
+_CANONICAL_METRICS = frozenset(tuple(m for m, bit in zip(METRICS, bits) if bit)
+                               for bits in itertools.product((0, 1), repeat=len(METRICS)))
+
+
+def _canonical_weights(weights: Any) -> tuple[float, ...]:
+    """``weights`` as a tuple of floats, each finite and >= 0, ``-0.0`` as ``0.0``;
+    ConfigError naming the first that is not."""
+    if type(weights) is tuple and weights and all(
+            type(w) is float and 0.0 <= w < math.inf for w in weights):
+        return tuple(w + 0.0 for w in weights)  # -0.0 -> 0.0: one key per race
+    if isinstance(weights, (str, bytes)) or not isinstance(weights, Iterable):
+        raise ConfigError(f"race case: weights must be numbers, got {weights!r}")
+    out = []
+    for i, w in enumerate(weights):
+        if isinstance(w, bool) or not isinstance(w, (int, float)):
+            raise ConfigError(f"race case: weights[{i}] = {w!r} is not a number")
+        if not (math.isfinite(w) and w >= 0):
+            raise ConfigError(f"race case: weights[{i}] = {w!r} must be finite and >= 0")
+        out.append(float(w) + 0.0)
+    if not out:
+        raise ConfigError("race case: at least one weight is needed")
+    return tuple(out)
 
 
 @dataclass(frozen=True)
@@ -90,34 +116,30 @@ class RaceCase:
     features: bool = False
 
     def __post_init__(self) -> None:
+        # Every request builds a case (twice on a cache hit): the checks go the short
+        # way for values already in canonical form and the long way only to say why not.
         for name in ("scenario", "planner", "cost_structure", "rules"):
             value = getattr(self, name)
-            if not isinstance(value, str) or not value:
+            if type(value) is not str or not value:
                 raise ConfigError(f"race case: {name} must be a non-empty name, got {value!r}")
-        if self.solver is not None and (not isinstance(self.solver, str) or not self.solver):
+        if self.solver is not None and (type(self.solver) is not str or not self.solver):
             raise ConfigError(f"race case: solver must be a name or None, got {self.solver!r}")
-        if isinstance(self.weights, (str, bytes)) or not isinstance(self.weights, Iterable):
-            raise ConfigError(f"race case: weights must be numbers, got {self.weights!r}")
-        weights = []
-        for i, w in enumerate(self.weights):
-            if isinstance(w, bool) or not isinstance(w, (int, float)):
-                raise ConfigError(f"race case: weights[{i}] = {w!r} is not a number")
-            if not (math.isfinite(w) and w >= 0):
-                raise ConfigError(f"race case: weights[{i}] = {w!r} must be finite and >= 0")
-            weights.append(float(w) + 0.0)  # -0.0 -> 0.0: one key per race
-        if not weights:
-            raise ConfigError("race case: at least one weight is needed")
-        if isinstance(self.metrics, str) or not isinstance(self.metrics, Iterable):
-            raise ConfigError(f"race case: metrics must be a list of names, got {self.metrics!r}")
-        try:
-            metrics = metric_order(self.metrics)
-        except ValueError as exc:
-            raise ConfigError(f"race case: {exc}") from None
-        if not isinstance(self.features, bool):
+        object.__setattr__(self, "weights", _canonical_weights(self.weights))
+        metrics = self.metrics
+        if metrics != () and not (type(metrics) is tuple and all(type(m) is str for m in metrics)
+                                  and metrics in _CANONICAL_METRICS):
+            if not isinstance(metrics, str) and isinstance(metrics, Iterable):
+                metrics = tuple(metrics)  # once: it may be an iterator
+            if not isinstance(metrics, tuple) or not all(isinstance(m, str) for m in metrics):
+                raise ConfigError(f"race case: metrics must be a list of names, got "
+                                  f"{self.metrics!r}")
+            try:
+                object.__setattr__(self, "metrics", metric_order(metrics))
+            except ValueError as exc:
+                raise ConfigError(f"race case: {exc}") from None
+        if type(self.features) is not bool:
             raise ConfigError(f"race case: features must be true or false, got "
                               f"{self.features!r}")
-        object.__setattr__(self, "weights", tuple(weights))
-        object.__setattr__(self, "metrics", metrics)
 
     def with_(self, **changes: Any) -> RaceCase:
         """A copy with some fields changed (validated again)."""
