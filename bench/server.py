@@ -3,7 +3,9 @@
 For 1, 4 and 16 concurrent clients (each keeps one request outstanding) prints
 samples/s and latency percentiles, beside the bare in-process race time, so the
 server's own overhead (protocol, validation, IPC to the pool, logging, SQLite commit)
-is visible; repeats for each ``--workers`` value to show scaling.
+is visible; repeats for each ``--workers`` value to show scaling. Before that, the
+server's own CPU per answered run through the in-process transport (a race, a cache
+hit), and its own work per request without sockets, piece by piece.
 
     python bench/server.py [--requests 400] [--workers 1 2] [--workload full|short]
 """
@@ -19,6 +21,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from websockets.asyncio.client import connect
@@ -108,6 +111,49 @@ def own_work_us(n: int = 300) -> dict[str, float]:
                                ("log", t2, t3), ("commit", t3, t4)):
                 parts[name].append((b - a) * 1e6)
     return {k: float(np.median(v)) for k, v in parts.items()}
+
+
+async def _answered(end: Any, n: int, tag: str, no_cache: bool, window: int = 16) -> float:
+    """CPU microseconds of this process per answered run, ``window`` runs in flight."""
+    room = asyncio.Semaphore(window)
+    t0 = time.process_time()
+
+    async def send() -> None:
+        for i in range(n):
+            await room.acquire()
+            await end.send(json.dumps({
+                "type": "run", "id": f"{tag}{i}", "scenario": "inside_edge",
+                "planner": "scalar", "metrics": ["pass"], "no_cache": no_cache,
+                "weights": [1.0, 0.25 + 1e-4 * (i % 400), 0.25]}))
+    sender = asyncio.create_task(send())
+    for _ in range(n):
+        reply = json.loads(await end.recv())
+        assert reply["type"] == "result", reply
+        room.release()
+    await sender
+    return (time.process_time() - t0) / n * 1e6
+
+
+def server_cpu_per_run(repeats: int = 3) -> dict[str, float]:
+    """The embedded server's main-process CPU per answered run (the service core, the
+    store and the transport, with the client's few microseconds; the races run in 2
+    worker processes and are not counted) through the in-process transport: a race
+    (``no_cache``) and a cache hit. Medians of ``repeats`` batches, microseconds."""
+    from server import running_server
+
+    async def main() -> dict[str, float]:
+        out: dict[str, list[float]] = {"race": [], "cache hit": []}
+        with tempfile.TemporaryDirectory() as d:
+            async with running_server(Path(d) / "cpu.sqlite", workers=2) as srv:
+                end = srv.connect_local()
+                await _answered(end, 400, "warm", True)  # warm, and fills the cache
+                for r in range(repeats):
+                    out["race"].append(await _answered(end, 800, f"r{r}-", True))
+                    out["cache hit"].append(await _answered(end, 400, f"h{r}-", False))
+                await end.close()
+        return {k: float(np.median(v)) for k, v in out.items()}
+
+    return asyncio.run(main())
 
 
 def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], str]:
@@ -203,6 +249,9 @@ def main() -> None:
         f"{k} {v:.0f}" for k, v in own.items()) + f"; total {total:.0f} us = "
         f"{100 * total / (1e3 * bare_p50):.1f}% of the race (the rest of the round-trip "
         "overhead below is websocket transport, the event loop and worker IPC)")
+    cpu = server_cpu_per_run()
+    print("embedded server's CPU per answered run, in-process transport, 16 in flight, 2 "
+          "workers (median us): " + ", ".join(f"{k} {v:.0f}" for k, v in cpu.items()))
     rates: dict[int, dict[int, float]] = {}
     for workers in args.workers:
         with tempfile.TemporaryDirectory() as d:
