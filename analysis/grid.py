@@ -294,6 +294,10 @@ def runner_rows(make_runner: Callable[[], RaceRunner]) -> Runner:
     return run
 
 
+#: Races a grid worker takes in one message (see ``ProcessRunner``'s ``batch``).
+GRID_BATCH = 8
+
+
 def local_runner(workers: int | None = None, planners: Sequence[str] = PAPER_PLANNERS,
                  cost_structure: str = DEFAULT_CASE.cost_structure) -> tuple[Runner, int]:
     """A runner over ``workers`` local race processes (default: the CPU count; 1 races
@@ -305,7 +309,9 @@ def local_runner(workers: int | None = None, planners: Sequence[str] = PAPER_PLA
     warm = warm_up_cases(planners, cost_structure)
 
     def make() -> RaceRunner:
-        return InlineRunner(warm_up=warm) if count <= 1 else ProcessRunner(count, warm_up=warm)
+        # Batches of 8: a grid wants throughput, not each answer at once (ProcessRunner).
+        return (InlineRunner(warm_up=warm) if count <= 1
+                else ProcessRunner(count, warm_up=warm, batch=GRID_BATCH))
 
     return runner_rows(make), count
 

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -165,3 +166,35 @@ def test_the_server_runs_on_any_runner_with_its_core_unchanged(tmp_path: Path) -
     assert first["type"] == "result" and not first["cached"] and second["cached"]
     assert first["outcome"]["min_distance"] == direct.outcome.min_distance
     assert bad["code"] == "unknown_scenario"
+
+
+def test_batches_go_to_a_worker_in_one_message_and_a_lost_worker_fails_its_own() -> None:
+    """``batch``: the answers are a direct race's still, the capacity counts batches,
+    and a worker killed in the middle of a batch fails that batch only
+    (``WorkerCrashed``) while its replacement answers the rest."""
+    import signal
+
+    async def main() -> tuple[list[Any], int, list[Any]]:
+        runner = ProcessRunner(1, batch=3)
+        await runner.start()
+        try:
+            answers = await asyncio.gather(*runner.submit(CASES))
+            [pid] = runner.pids
+            doomed = runner.submit([SLOW, CASES[0], CASES[1]])  # one message, ~2 s
+            later = runner.submit(CASES[2:5])
+            await asyncio.sleep(0.5)
+            os.kill(pid, signal.SIGKILL)
+            lost = await asyncio.gather(*doomed, return_exceptions=True)
+            rest = await asyncio.gather(*later)
+            assert runner.pids and runner.pids != [pid]  # replaced
+            return answers, runner.capacity, [lost, rest]
+        finally:
+            await runner.close()
+
+    answers, capacity, (lost, rest) = go(main(), 150)
+    assert capacity == DEPTH * 3
+    for case, answer in zip(CASES, answers):
+        same_race(answer, case)
+    assert all(isinstance(x, WorkerCrashed) for x in lost)
+    for case, answer in zip(CASES[2:5], rest):
+        same_race(answer, case)

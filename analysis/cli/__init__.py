@@ -40,9 +40,10 @@ LIBRARY_ERRORS = (("sim.errors", "SimError"), ("planners.errors", "PlannerError"
                   ("server.errors", "ServerError"), ("sembas_client.errors", "SembasError"),
                   ("analysis.errors", "AnalysisError"))
 
-#: Commands that start an embedded server unless given ``--server``: their race pool's
-#: process server is started first thing, so it warms up while the command loads.
-EMBEDDED_SERVER_COMMANDS = ("explore", "campaign")
+#: Commands that race on local worker processes unless given ``--server`` (an embedded
+#: server's, or the grid's): their process runner's fork server is started first thing,
+#: so it warms up while the command loads.
+RACE_PROCESS_COMMANDS = ("explore", "campaign", "grid")
 
 #: Options whose value may start with "-" (e.g. ``--weights -1,0,0``): argparse would
 #: take such a value for an option; they are passed on as ``--weights=-1,0,0``.
@@ -144,7 +145,7 @@ def settle_interrupt() -> None:
 def _main(argv: Sequence[str] | None) -> int:
     args_list = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     command = _command_of(args_list)
-    if command in EMBEDDED_SERVER_COMMANDS and "--server" not in args_list \
+    if command in RACE_PROCESS_COMMANDS and "--server" not in args_list \
             and not any(a in ("-h", "--help") for a in args_list):
         from ..warmup import start_race_processes
 

@@ -87,11 +87,23 @@ class _Feeder:
         self.untaken = 0  # answers put the caller has not taken
         self.finished = asyncio.Event()
         self.error: BaseException | None = None  # a runner that broke its promise
+        self._due = False  # a submit is scheduled for this loop iteration
+
+    def soon(self) -> None:
+        """Submit once the answers arriving together are all counted, so the room they
+        free goes out as one batch (a runner may send a batch to one worker)."""
+        if not self._due:
+            self._due = True
+            asyncio.get_running_loop().call_soon(self._submit_now)
+
+    def _submit_now(self) -> None:
+        self._due = False
+        self.submit()
 
     def taken(self) -> None:
         """The caller took an answer (called through ``call_soon_threadsafe``)."""
         self.untaken -= 1
-        self.submit()
+        self.soon()
 
     def submit(self) -> None:
         runner = self.runner
@@ -121,7 +133,7 @@ class _Feeder:
             return
         self.put((index, exc if exc is not None else fut.result()))
         self.untaken += 1
-        self.submit()
+        self.soon()
 
 
 def run_cases(make_runner: Callable[[], RaceRunner], cases: Sequence[RaceCase], *,

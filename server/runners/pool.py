@@ -31,7 +31,7 @@ import socket
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from sim.case import RaceCase
@@ -50,12 +50,25 @@ BACKSTOP_S = 5.0
 
 
 class _Job:
-    __slots__ = ("frame", "future", "timeout_s", "timer")
+    """Races sent to one worker in one message, answered in one message."""
 
-    def __init__(self, frame: bytes, future: asyncio.Future[RaceAnswer],
+    __slots__ = ("frame", "futures", "timeout_s", "timer")
+
+    def __init__(self, frame: bytes, futures: list[asyncio.Future[RaceAnswer]],
                  timeout_s: float | None) -> None:
-        self.frame, self.future, self.timeout_s = frame, future, timeout_s
+        self.frame, self.futures, self.timeout_s = frame, futures, timeout_s
         self.timer: asyncio.TimerHandle | None = None
+
+    @property
+    def wanted(self) -> bool:
+        """Some of its races still have a caller (the others were cancelled)."""
+        return not all(f.done() for f in self.futures)
+
+    def fail(self, error: Callable[[], Exception]) -> None:
+        """Fail every race of the job not settled yet with a fresh ``error()``."""
+        for fut in self.futures:
+            if not fut.done():
+                fut.set_exception(error())
 
 
 class _Worker(asyncio.Protocol):
@@ -109,6 +122,11 @@ class ProcessRunner(RaceRunner):
         exit_grace_s: at :meth:`close`, a worker still in a race after this is killed.
         extensions: modules every worker imports first (see ``worker.load_extensions``).
         warm_up: the races each worker runs before it serves (the default case's).
+        batch: races sent to a worker in one message and answered in one: 1 (the
+            default) answers each race as it ends, as a server wants; more spares a bulk
+            run (the grid) a wake-up and a thread hand-off per race, which cost about as
+            much CPU as the IPC on a shared 2-core machine. A worker that dies fails its
+            whole batch (``WorkerCrashed``).
 
     Must be constructed inside the running event loop that drives it.
     """
@@ -116,9 +134,11 @@ class ProcessRunner(RaceRunner):
     def __init__(self, size: int, mp_context: str | None = None,
                  ready_timeout_s: float = 300.0, backstop_s: float = BACKSTOP_S,
                  exit_grace_s: float = 2.0, extensions: tuple[str, ...] = (),
-                 warm_up: Sequence[RaceCase] = (worker.WARM_UP,)) -> None:
-        if size < 1:
-            raise ValueError(f"a process runner needs at least 1 worker, got {size}")
+                 warm_up: Sequence[RaceCase] = (worker.WARM_UP,), batch: int = 1) -> None:
+        if size < 1 or batch < 1:
+            raise ValueError(f"a process runner needs at least 1 worker and a batch of at "
+                             f"least 1, got {size} and {batch}")
+        self.batch = batch
         mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
         self.size, self.context_name = size, mp_context
         self.ready_timeout_s, self.backstop_s = ready_timeout_s, backstop_s
@@ -137,8 +157,9 @@ class ProcessRunner(RaceRunner):
 
     @property
     def capacity(self) -> int:
-        """:data:`DEPTH` races per worker (the one it runs and the next, in its socket)."""
-        return self.size * DEPTH
+        """:data:`DEPTH` batches per worker (the one it runs and the next, in its
+        socket)."""
+        return self.size * DEPTH * self.batch
 
     @property
     def workers(self) -> int:
@@ -212,15 +233,12 @@ class ProcessRunner(RaceRunner):
             while w.jobs:
                 job = w.jobs.popleft()
                 self._finish(job)
-                if not job.future.done():
-                    job.future.set_exception(WorkerCrashed("the runner closed"))
+                job.fail(lambda: WorkerCrashed("the runner closed"))
         self._fail_waiting()
 
     def _fail_waiting(self) -> None:
         while self._queue:
-            job = self._queue.popleft()
-            if not job.future.done():
-                job.future.set_exception(WorkerCrashed("the runner is closed"))
+            self._queue.popleft().fail(lambda: WorkerCrashed("the runner is closed"))
 
     # --- work ----------------------------------------------------------------------
 
@@ -228,15 +246,17 @@ class ProcessRunner(RaceRunner):
                features: FeatureForm = "blob") -> list[asyncio.Future[RaceAnswer]]:
         """Queue ``cases`` (see :meth:`RaceRunner.submit`)."""
         check_feature_form(features)
-        futures: list[asyncio.Future[RaceAnswer]] = []
-        for case in cases:
-            fut: asyncio.Future[RaceAnswer] = self._loop.create_future()
-            futures.append(fut)
-            if self._closing:
+        futures: list[asyncio.Future[RaceAnswer]] = [self._loop.create_future()
+                                                     for _ in cases]
+        if self._closing:
+            for fut in futures:
                 fut.set_exception(WorkerCrashed("the runner is closed"))
-                continue
-            data = pickle.dumps((case, timeout_s, features), protocol=pickle.HIGHEST_PROTOCOL)
-            self._queue.append(_Job(_FRAME.pack(len(data)) + data, fut, timeout_s))
+            return futures
+        for i in range(0, len(cases), self.batch):
+            chunk = tuple(cases[i:i + self.batch])
+            data = pickle.dumps((chunk, timeout_s, features), protocol=pickle.HIGHEST_PROTOCOL)
+            self._queue.append(_Job(_FRAME.pack(len(data)) + data,
+                                    futures[i:i + self.batch], timeout_s))
         self._pump()
         return futures
 
@@ -248,7 +268,7 @@ class ProcessRunner(RaceRunner):
             if w is None or len(w.jobs) >= DEPTH:
                 return
             job = queue.popleft()
-            if job.future.done():  # cancelled while queued
+            if not job.wanted:  # cancelled while queued
                 continue
             w.jobs.append(job)
             assert w.transport is not None
@@ -259,8 +279,8 @@ class ProcessRunner(RaceRunner):
     def _arm(self, w: _Worker, job: _Job) -> None:
         """``job`` is the one ``w`` runs now: arm the backstop (none without a limit)."""
         if job.timeout_s is not None:
-            job.timer = self._loop.call_later(job.timeout_s + self.backstop_s,
-                                              self._expire, w, job)
+            budget = job.timeout_s * len(job.futures) + self.backstop_s
+            job.timer = self._loop.call_later(budget, self._expire, w, job)
 
     @staticmethod
     def _finish(job: _Job) -> None:
@@ -284,16 +304,17 @@ class ProcessRunner(RaceRunner):
             if w.jobs:
                 self._arm(w, w.jobs[0])
             self._finish(job)
-            fut = job.future
-            if not fut.done():
-                if kind == "ok":
-                    fut.set_result(value)
-                elif kind == "rejected":
-                    fut.set_exception(RaceRejected(value))
-                elif kind == "timeout":
+            for fut, (outcome, result) in zip(job.futures, value):
+                if fut.done():
+                    continue
+                if outcome == "ok":
+                    fut.set_result(result)
+                elif outcome == "rejected":
+                    fut.set_exception(RaceRejected(result))
+                elif outcome == "timeout":
                     fut.set_exception(RaceTimeout(job.timeout_s))
                 else:
-                    fut.set_exception(WorkerError(value))
+                    fut.set_exception(WorkerError(result))
         if w.alive:
             self._pump()
 
@@ -304,8 +325,7 @@ class ProcessRunner(RaceRunner):
         log_event("worker_unresponsive", level=logging.ERROR, pid=w.pid,
                   limit_s=job.timeout_s)
         w.jobs.popleft()
-        if not job.future.done():
-            job.future.set_exception(RaceTimeout(job.timeout_s))
+        job.fail(lambda: RaceTimeout(job.timeout_s))  # the batch's races: none answered
         with contextlib.suppress(OSError):
             w.proc.kill()
         self._on_lost(w)
@@ -321,10 +341,9 @@ class ProcessRunner(RaceRunner):
         with contextlib.suppress(ValueError):
             self._serving.remove(w)
         if w.jobs:
-            job = w.jobs.popleft()  # the race it was running
+            job = w.jobs.popleft()  # the races it was running
             self._finish(job)
-            if not job.future.done():
-                job.future.set_exception(WorkerCrashed(f"worker {w.pid} died"))
+            job.fail(lambda: WorkerCrashed(f"worker {w.pid} died"))
         while w.jobs:  # never started: back first in line, for another worker
             self._queue.appendleft(w.jobs.pop())
         self._pump()

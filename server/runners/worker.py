@@ -128,9 +128,10 @@ def serve(sock: socket.socket, extensions: tuple[str, ...] = (),
     ``("ready", pid)``, then answer one request at a time until the server closes its
     end (EOF; the process then exits).
 
-    A request is ``(case, timeout_s, features)`` (see :func:`race`); the reply is
+    A request is ``(cases, timeout_s, features)``, a batch of cases raced one after the
+    other (see :func:`race`); the reply is ``("done", [one per case])``, each
     ``("ok", RaceAnswer)``, ``("rejected", message)``, ``("timeout", None)`` or
-    ``("error", traceback text)``, each one length-prefixed pickled frame
+    ``("error", traceback text)``; each message is one length-prefixed pickled frame
     (:data:`FRAME`).
     """
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -152,17 +153,19 @@ def serve(sock: socket.socket, extensions: tuple[str, ...] = (),
         body = _recv_exactly(sock, FRAME.unpack(header)[0])
         if body is None:
             return
-        case, timeout_s, form = pickle.loads(body)
+        cases, timeout_s, form = pickle.loads(body)
+        replies: list[tuple[str, Any]] = []
+        for case in cases:
+            try:
+                replies.append(("ok", race(case, timeout_s, form)))
+            except RaceRejected as exc:
+                replies.append(("rejected", str(exc)))
+            except RaceTimeout:
+                replies.append(("timeout", None))
+            except Exception:  # deliberate: a bug in a race is reported, the worker serves on
+                replies.append(("error", traceback.format_exc()))
         try:
-            reply: tuple[str, Any] = ("ok", race(case, timeout_s, form))
-        except RaceRejected as exc:
-            reply = ("rejected", str(exc))
-        except RaceTimeout:
-            reply = ("timeout", None)
-        except Exception:  # deliberate: a bug in a race is reported, the worker serves on
-            reply = ("error", traceback.format_exc())
-        try:
-            _send(sock, reply)
+            _send(sock, ("done", replies))
         except OSError:  # the server is gone
             return
 
