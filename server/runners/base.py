@@ -113,8 +113,9 @@ class RaceRunner(ABC):
     * nothing here writes a sample or talks to a client: the runner only races.
     """
 
-    #: Called (no arguments, on the loop) whenever :attr:`capacity` may have grown, so
-    #: a caller holding back races submits more; set by the caller, None by default.
+    #: Called (no arguments, on the loop) whenever :attr:`capacity` or :attr:`workers`
+    #: change (a worker lost, replaced or joining), so a caller holding back races
+    #: submits more, or fewer; set by the caller, None by default.
     on_capacity: Callable[[], None] | None = None
 
     @property
@@ -125,8 +126,8 @@ class RaceRunner(ABC):
         that no worker waits between two races (the process pool: two per worker).
         Races beyond it are still accepted and queued inside the runner in the order
         given, but fairness between clients is the caller's, decided by what it
-        submits. It may change while running (workers lost or joining), and
-        :attr:`on_capacity` is called when it grows."""
+        submits. It may change while running (workers lost or joining):
+        :attr:`on_capacity` is called then."""
 
     @property
     @abstractmethod
