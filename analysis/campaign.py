@@ -22,7 +22,7 @@ import asyncio
 import itertools
 import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
@@ -144,16 +144,18 @@ def checks_path(run_dir: Path) -> Path:
 
 
 def run_checks(run_dir: Path, specs: Sequence[ExplorationSpec], samples: int,
-               workers: int | None = None) -> int:
+               workers: int | None = None, runner: Callable[[], Any] | None = None) -> int:
     """Add uniform volume checks (:mod:`analysis.volume_check`) for the specs that have
-    none of this size yet; returns how many were run."""
+    none of this size yet, raced on ``runner`` (a function building a
+    ``server.runners.base.RaceRunner``; default: ``workers`` local processes); returns
+    how many were run."""
     from .volume_check import check_key, check_volumes, load_checks, save_checks
 
     known = load_checks(checks_path(run_dir))
     todo = [s for s in specs if check_key(s) not in known
             or known[check_key(s)].samples != samples]
     if todo:
-        known.update(check_volumes(todo, samples, workers=workers))
+        known.update(check_volumes(todo, samples, workers=workers, runner=runner))
         save_checks(checks_path(run_dir), known)
     return len(todo)
 

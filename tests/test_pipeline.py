@@ -39,7 +39,7 @@ def error_frame(wire_id: str, code: str) -> str:
 
 def grid(count: int) -> tuple[GridQueue, queue.Queue]:
     answers: queue.Queue = queue.Queue()
-    return GridQueue([{"weights": [float(i)]} for i in range(count)], answers), answers
+    return GridQueue([{"weights": [float(i)]} for i in range(count)], answers.put), answers
 
 
 #: What a server does with one request in flight (or the connection with all of them).
