@@ -11,7 +11,7 @@ import numpy as np
 
 from sembas_client.domain import Domain
 from server.store import Sample
-from sim.case import RaceCase
+from sim.case import DEFAULT_CASE, RaceCase
 from sim.wire import Outcome
 
 #: Success iff θ1 + 0.5 θ2 - θ3 > SPLIT: a plane through the paper's weight box.
@@ -19,9 +19,10 @@ SPLIT = 0.2
 
 
 def synthetic_samples(count: int, exploration: str = "synthetic-scalar-pass", *,
-                      scenario: str = "inside_edge", planner: str = "scalar",
+                      scenario: str = DEFAULT_CASE.scenario,
+                      planner: str = DEFAULT_CASE.planner,
                       metric: str = "pass", seed: int = 0, start: float | None = None,
-                      rules: str = "authors") -> Iterator[Sample]:
+                      rules: str = DEFAULT_CASE.rules) -> Iterator[Sample]:
     """``count`` rows: 5 % GS (uniform), 5 % SS, the rest BE within 0.05 of the plane."""
     rng = np.random.default_rng(seed)
     paper = Domain.paper()
