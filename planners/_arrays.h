@@ -8,9 +8,11 @@
  * touched: a wrong array is a Python exception naming the argument, never a bad read or
  * write. No numpy headers are needed, so the modules build with the C compiler alone.
  *
- * The arithmetic follows the Python the kernels were first written in, operation by
- * operation and in the same order, and the modules are compiled without contraction of
- * a*b+c into fused multiply-adds: results are the same IEEE doubles, bit for bit.
+ * The arithmetic is that of the kernels' references (PACKAGE/_reference.py), operation
+ * by operation and in the same order, with racebound's own math functions
+ * (fixedmath/fixedmath.h, not the C library's, which differ from CPU to CPU), and the
+ * modules are compiled without contraction of a*b+c into fused multiply-adds: results
+ * are the same IEEE doubles, bit for bit, on any CPU.
  */
 #ifndef RACEBOUND_ARRAYS_H
 #define RACEBOUND_ARRAYS_H
@@ -19,6 +21,8 @@
 #include <Python.h>
 #include <math.h>
 #include <string.h>
+
+#include "fixedmath.h" /* the math functions: fm_exp, fm_sin, fm_cos, fm_tan, fm_atan2 */
 
 #define MAX_ARRAYS 8
 

@@ -176,12 +176,12 @@ static PyObject *radial(PyObject *self, PyObject *args) {
         }
         if (squared) worst = worst * worst;
         double scaled = 2.0 * worst / s_b;
-        double bound = 1.0 - exp(-(scaled * scaled));
+        double bound = 1.0 - fm_exp(-(scaled * scaled));
         for (Py_ssize_t l = 0; l < m; l++) {
             c.out[k * m + l] = c.opp_progress[l] - c.own_progress[k];
             c.out[(n + k) * m + l] = bound;
             double d = c.dist[k * m + l];
-            c.out[(2 * n + k) * m + l] = d < s_c ? exp(-2.0 * (squared ? d * d : d) / s_c) : 0.0;
+            c.out[(2 * n + k) * m + l] = d < s_c ? fm_exp(-2.0 * (squared ? d * d : d) / s_c) : 0.0;
         }
     }
     release_arrays(&a);
@@ -221,11 +221,44 @@ static PyObject *linear(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* fixed_math(name, x (n,), y (n,), out (n,)): racebound's math function `name` (exp, sin,
+ * cos, tan, atan, or atan2 of (y, x)) elementwise, as every kernel calls it: the C side of
+ * fixedmath, for its tests. */
+static PyObject *fixed_math(PyObject *self, PyObject *args) {
+    PyObject *o_x, *o_y, *o_out;
+    const char *name;
+    if (!PyArg_ParseTuple(args, "sOOO", &name, &o_x, &o_y, &o_out)) return NULL;
+    static const char *names[] = {"exp", "sin", "cos", "tan", "atan", "atan2"};
+    int f = -1;
+    for (int i = 0; i < 6; i++)
+        if (strcmp(name, names[i]) == 0) f = i;
+    if (f < 0) return PyErr_Format(PyExc_ValueError, "name: no function %s", name);
+    Arrays a = {.held = 0};
+    Py_ssize_t s_x[1] = {-1};
+    const double *x = take_array(&a, o_x, "x", 'd', 1, s_x, 0);
+    Py_ssize_t s_n[1] = {s_x[0]};
+    const double *y = x ? take_array(&a, o_y, "y", 'd', 1, s_n, 0) : NULL;
+    double *out = y ? take_array(&a, o_out, "out", 'd', 1, s_n, 1) : NULL;
+    if (!out) {
+        release_arrays(&a);
+        return NULL;
+    }
+    for (Py_ssize_t i = 0; i < s_x[0]; i++) {
+        double v = x[i];
+        out[i] = f == 0 ? fm_exp(v) : f == 1 ? fm_sin(v) : f == 2 ? fm_cos(v)
+                 : f == 3 ? fm_tan(v) : f == 4 ? fm_atan(v) : fm_atan2(y[i], v);
+    }
+    release_arrays(&a);
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"min_pair_distances", min_pair_distances, METH_VARARGS,
      "Pruned smallest distances between candidates (see planners.geometry)."},
     {"radial", radial, METH_VARARGS, "Radial-basis cost matrices (see planners.costs)."},
     {"linear", linear, METH_VARARGS, "Linear cost matrices (see planners.costs)."},
+    {"fixed_math", fixed_math, METH_VARARGS,
+     "racebound's math functions elementwise (see fixedmath)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -124,7 +124,9 @@ class FastAdjuster:
         k[row] = k_row
         a = -(self._col_mean + k.sum() / self.n)
         E = self._residual + k[:, None] + a
-        norm = math.sqrt(float(np.vdot(E, E)))
+        # ||E||_F from the correctly rounded sum of the squares (math.fsum): the same
+        # double on any CPU and in any order of the entries, unlike a BLAS dot product
+        norm = math.sqrt(math.fsum((E * E).ravel().tolist()))
         phi = self.opponent_composite + k[:, None]
         return Adjustment(True, OPTIMAL, E, phi, k, a, norm, "fast")
 

@@ -12,12 +12,14 @@ from typing import Callable
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels
 from .config import CostParams
 from .errors import InvalidGameError, UnknownNameError
 from .geometry import min_pair_distances
+from .kernels import load
 
 FloatArray = NDArray[np.float64]
+
+KERNELS = load("planners")
 
 #: Signature of a cost structure:
 #: ``(own (n,T,2), opp (m,T,2), own_progress (n,), opp_progress (m,), params,
@@ -106,7 +108,8 @@ def _distances(own: FloatArray, opp: FloatArray, params: CostParams,
 def _matrices(kernel: Callable[..., None], own: FloatArray, opp: FloatArray,
               own_progress: FloatArray, opp_progress: FloatArray, params: CostParams,
               distances: FloatArray | None, *constants: float | bool) -> FloatArray:
-    """Run a compiled cost kernel (``planners/_kernels.c``) into a new (3, n, m) tensor."""
+    """Run a cost kernel (``planners/_kernels.c`` or its reference) into a new (3, n, m)
+    tensor."""
     own = np.ascontiguousarray(own, dtype=np.float64)
     dist = np.ascontiguousarray(_distances(own, opp, params, distances), dtype=np.float64)
     out = np.empty((3, own.shape[0], len(opp_progress)))
@@ -117,13 +120,13 @@ def _matrices(kernel: Callable[..., None], own: FloatArray, opp: FloatArray,
 
 def _radial(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
             params: CostParams, distances: FloatArray | None) -> FloatArray:
-    return _matrices(_kernels.radial, own, opp, own_progress, opp_progress, params, distances,
+    return _matrices(KERNELS.impl.radial, own, opp, own_progress, opp_progress, params, distances,
                      params.r_center, params.s_b, params.s_c, params.squared)
 
 
 def _linear(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_progress: FloatArray,
             params: CostParams, distances: FloatArray | None) -> FloatArray:
-    return _matrices(_kernels.linear, own, opp, own_progress, opp_progress, params, distances,
+    return _matrices(KERNELS.impl.linear, own, opp, own_progress, opp_progress, params, distances,
                      params.r_inner, params.r_outer, params.tau, params.q)
 
 

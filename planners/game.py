@@ -56,20 +56,23 @@ def check_costs(costs: FloatArray, g: int | None = None) -> FloatArray:
     return c
 
 
-def weighted_sum(costs: FloatArray, weights: Sequence[float], left_to_right: bool = False
+def weighted_sum(costs: FloatArray, weights: Sequence[float], left_to_right: bool = True
                  ) -> FloatArray:
-    """Scalar composite ``D = sum_h theta^h C^h`` of a (g, n, m) tensor.
+    """Scalar composite ``D = sum_h theta^h C^h`` of a (g, n, m) tensor, added in
+    priority order, ``((theta^1 C^1 + theta^2 C^2) + theta^3 C^3) + ...``, as the authors'
+    code writes the sum: elementwise products and sums, so every entry is the same double
+    on any CPU. (A BLAS product, as before, let the CPU's kernel order the sum; the last
+    bit it changed could break exact ties differently from one machine to another.)
 
-    With ``left_to_right`` the terms are added in priority order,
-    ``((theta^1 C^1 + theta^2 C^2) + theta^3 C^3) + ...``, as the authors' code writes
-    the sum; the default lets BLAS order the products (a last-bit difference that can
-    break exact ties differently).
+    ``left_to_right`` is the only order there is: it remains for callers that name it,
+    and ``False`` is refused.
     """
+    if not left_to_right:
+        raise InvalidGameError("weighted sums are added in priority order only "
+                               "(left_to_right=False is not an order racebound offers)")
     w = np.asarray(weights, dtype=np.float64)
     c = check_costs(costs, w.size)
-    if left_to_right:
-        total = w[0] * c[0]
-        for h in range(1, w.size):
-            total = total + w[h] * c[h]
-        return total
-    return (w @ c.reshape(w.size, -1)).reshape(c.shape[1:])
+    total = w[0] * c[0]
+    for h in range(1, w.size):
+        total = total + w[h] * c[h]
+    return total

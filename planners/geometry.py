@@ -16,9 +16,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels
+from .kernels import load
 
 FloatArray = NDArray[np.float64]
+
+KERNELS = load("planners")
 
 #: Points per chunk in the second pruning level (tuned with bench/race.py).
 CHUNK = 10
@@ -41,11 +43,12 @@ def min_pair_distances(own: FloatArray, opp: FloatArray, cutoff: float = np.inf,
     own = np.ascontiguousarray(own, dtype=np.float64)
     opp = np.ascontiguousarray(opp, dtype=np.float64)
     out = np.empty((own.shape[0], opp.shape[0]))
-    _kernels.min_pair_distances(own, opp, float(cutoff), int(chunk), out)
+    KERNELS.impl.min_pair_distances(own, opp, float(cutoff), int(chunk), out)
     return out
 
 
 def brute_force_min_pair_distances(own: FloatArray, opp: FloatArray) -> FloatArray:
-    """Reference: every point pair measured (O(n m T^2)); for tests and benchmarks."""
+    """Reference: every point pair measured (O(n m T^2)), ``sqrt(dx*dx + dy*dy)`` as the
+    kernel computes it; for tests and benchmarks."""
     d = own[:, None, :, None, :] - opp[None, :, None, :, :]
-    return np.sqrt(np.einsum("...i,...i->...", d, d).min(axis=(2, 3)))
+    return np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]).min(axis=(2, 3)))

@@ -12,21 +12,19 @@ class ScalarPlanner:
     """Security policy of the weighted sum ``sum_h theta^h C^h`` of any g >= 1 objectives.
 
     Args:
-        weights: ``(theta^1, ..., theta^g)``, finite and non-negative.
-        left_to_right: add the weighted objectives in priority order, as the authors'
-            code does (see :func:`planners.weighted_sum`).
+        weights: ``(theta^1, ..., theta^g)``, finite and non-negative. The sum is added
+            in priority order (see :func:`planners.weighted_sum`).
     """
 
     name = "scalar"
 
-    def __init__(self, weights: Sequence[float], left_to_right: bool = False) -> None:
+    def __init__(self, weights: Sequence[float]) -> None:
         self.weights = validate_weights(weights)
-        self.left_to_right = bool(left_to_right)
 
     def decide(self, costs: FloatArray, opponent_composite: FloatArray | None = None
                ) -> Decision:
-        composite = weighted_sum(costs, self.weights, self.left_to_right)
+        composite = weighted_sum(costs, self.weights)
         return Decision(security_policy(composite), composite)
 
     def __repr__(self) -> str:
-        return f"ScalarPlanner(weights={self.weights}, left_to_right={self.left_to_right})"
+        return f"ScalarPlanner(weights={self.weights})"

@@ -12,7 +12,7 @@ from .adjust_fast import FastAdjuster
 from .adjustment import Adjustment
 from .base import Decision, FloatArray
 from .errors import InvalidGameError, UnknownNameError
-from .game import check_costs, security_policy, validate_weights
+from .game import check_costs, security_policy, validate_weights, weighted_sum
 from .vector_sets import moderate_rows, opponent_security_policy
 
 VECTOR_SOLVERS = ("fast", "cvxpy")
@@ -127,7 +127,7 @@ class VectorCostPlanner:
         """Decide one round; see the class docstring. ``costs`` is (g, n, m), the
         opponent composite (n, m) is D2 already in this player's orientation."""
         c = check_costs(costs, self._w.size)
-        scalar = np.tensordot(self._w, c, axes=1)  # exactly the scalar planner's composite
+        scalar = weighted_sum(c, self.weights)  # exactly the scalar planner's composite
         info: dict[str, Any] = {"sigma_s": None, "candidates": [], "tried": [], "feasible": [],
                                 "norms": [], "accepted": []}
         if opponent_composite is None:

@@ -93,7 +93,7 @@ class AuthorsVectorPlanner:
         return f"AuthorsVectorPlanner(weights={self.weights}, solver={self.solver!r})"
 
     def _fallback(self, costs: FloatArray, info: dict[str, Any], reason: str) -> Decision:
-        scalar = weighted_sum(costs, self.weights, left_to_right=True)
+        scalar = weighted_sum(costs, self.weights)
         info.update(fell_back=True, fallback_reason=reason, chosen=None, chosen_norm=None)
         return Decision(security_policy(scalar), scalar, False, info)
 

@@ -19,8 +19,8 @@ static inline void turn_unit(double *cos_c, double *sin_c, double d) {
         cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
         sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))));
     } else {
-        cd = cos(d);
-        sd = sin(d);
+        cd = fm_cos(d);
+        sd = fm_sin(d);
     }
     double c = *cos_c, s = *sin_c;
     *cos_c = c * cd - s * sd;
@@ -54,9 +54,9 @@ static PyObject *rollout(PyObject *self, PyObject *args) {
     }
     for (Py_ssize_t c = 0; c < k; c++) {
         double x = state[0], y = state[1], v = state[2], phi = state[3];
-        double beta_new = atan2(l_r * tan(delta[c]), l_r + l_f);
-        double sin_beta = sin(state[4]);
-        double cos_c = cos(phi + state[4]), sin_c = sin(phi + state[4]);
+        double beta_new = fm_atan2(l_r * fm_tan(delta[c]), l_r + l_f);
+        double sin_beta = fm_sin(state[4]);
+        double cos_c = fm_cos(phi + state[4]), sin_c = fm_sin(phi + state[4]);
         double *p = points + c * steps * 2, *h = headings + c * steps;
         for (Py_ssize_t t = 0; t < steps; t++) {
             x += v * cos_c * dt;
@@ -65,9 +65,9 @@ static PyObject *rollout(PyObject *self, PyObject *args) {
             phi += turn;
             v = py_min(py_max(v + accel[c] * dt, 0.0), v_max);
             if (t == 0) { /* the slip takes its new value after the first step */
-                sin_beta = sin(beta_new);
-                cos_c = cos(phi + beta_new);
-                sin_c = sin(phi + beta_new);
+                sin_beta = fm_sin(beta_new);
+                cos_c = fm_cos(phi + beta_new);
+                sin_c = fm_sin(phi + beta_new);
             } else { /* course = heading + constant slip, so it turns with the heading */
                 turn_unit(&cos_c, &sin_c, turn);
             }
@@ -104,9 +104,9 @@ static void total_angles_into(const double *points, Py_ssize_t k, Py_ssize_t ste
              * cross y = 0 upwards; elsewhere no angle is needed except where recorded. */
             int crossing = prev_y < 0.0 && 0.0 <= y;
             if (crossing || every_step || last) {
-                double angle = py_mod(atan2(y, p[2 * t]), TWO_PI);
+                double angle = py_mod(fm_atan2(y, p[2 * t]), TWO_PI);
                 if (crossing) {
-                    if (t > 0) previous = py_mod(atan2(p[2 * t - 1], p[2 * t - 2]), TWO_PI);
+                    if (t > 0) previous = py_mod(fm_atan2(p[2 * t - 1], p[2 * t - 2]), TWO_PI);
                     if (previous > lap_from && angle < lap_to)  /* wraps as int64 does */
                         lap = (long long)((unsigned long long)lap + 1u);
                 }
@@ -154,12 +154,44 @@ static PyObject *total_angles(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* angle_span(points (K, T, 2), start_angle, start_laps, out (K,)): the authors' progress
+ * of each path (see sim.track.angle_span_progress). */
+static PyObject *angle_span(PyObject *self, PyObject *args) {
+    PyObject *o_points, *o_out;
+    double start_angle;
+    long long start_laps;
+    if (!PyArg_ParseTuple(args, "OdLO", &o_points, &start_angle, &start_laps, &o_out))
+        return NULL;
+    Arrays a = {.held = 0};
+    Py_ssize_t s_points[3] = {-1, -1, 2};
+    const double *points = take_array(&a, o_points, "points", 'd', 3, s_points, 0);
+    Py_ssize_t k = s_points[0], steps = s_points[1], s_out[1] = {k};
+    double *out = points ? take_array(&a, o_out, "out", 'd', 1, s_out, 1) : NULL;
+    if (out && steps == 0 && k > 0) {
+        PyErr_SetString(PyExc_ValueError, "points: a candidate has no points");
+        out = NULL;
+    }
+    if (!out) {
+        release_arrays(&a);
+        return NULL;
+    }
+    for (Py_ssize_t c = 0; c < k; c++) {
+        const double *p = points + c * steps * 2, *q = p + 2 * (steps - 1);
+        double first = py_mod(fm_atan2(p[1], p[0]), TWO_PI);
+        double last = py_mod(fm_atan2(q[1], q[0]), TWO_PI);
+        double span = py_mod(last - first + PI, TWO_PI) - PI;
+        out[c] = start_angle + span + TWO_PI * (double)start_laps;
+    }
+    release_arrays(&a);
+    Py_RETURN_NONE;
+}
+
 /* sim.collision: whether two equal rectangles (centres, headings in rad, long axis along
  * the heading) overlap or touch; separating-axis test on the four edge normals. */
 static int touch(double xa, double ya, double ha, double xb, double yb, double hb,
                  double length, double width) {
     double hl = 0.5 * length, hw = 0.5 * width;
-    double ca = cos(ha), sa = sin(ha), cb = cos(hb), sb = sin(hb);
+    double ca = fm_cos(ha), sa = fm_sin(ha), cb = fm_cos(hb), sb = fm_sin(hb);
     double dx = xb - xa, dy = yb - ya;
     const double axes[4][2] = {{ca, sa}, {-sa, ca}, {cb, sb}, {-sb, cb}};
     for (int i = 0; i < 4; i++) {
@@ -207,7 +239,7 @@ static PyObject *rectangles_intersect(PyObject *self, PyObject *args) {
 
 /* execute(path_a (T, 2), head_a (T,), path_d (T, 2), head_d (T,), angle_a, laps_a, angle_d,
  *         laps_d, ahead_before, touching_before, lap_from, lap_to, r_in, r_out, length,
- *         width) -> 18-tuple: see sim.race._execute. */
+ *         width) -> the 18 fields of sim.race.ExecutedRound, in order: see sim.race.execute. */
 static PyObject *execute(PyObject *self, PyObject *args) {
     PyObject *o_pa, *o_ha, *o_pd, *o_hd;
     double angle_a, angle_d, lap_from, lap_to, r_in, r_out, length, width;
@@ -245,7 +277,9 @@ static PyObject *execute(PyObject *self, PyObject *args) {
     long long *lap_a = lap, *lap_d = lap + n;
     total_angles_into(pa, 1, n, angle_a, laps_a, lap_from, lap_to, 1, tot_a, lap_a);
     total_angles_into(pd, 1, n, angle_d, laps_d, lap_from, lap_to, 1, tot_d, lap_d);
-    double reach = hypot(length, width); /* farther centres cannot touch */
+    /* sqrt of a sum of squares, not hypot: libm's hypot is not the same on every C
+     * library, and the reference (sim/_reference.py) computes exactly this */
+    double reach = sqrt(length * length + width * width); /* farther centres cannot touch */
     int ahead_any = 0, off = 0, hit = 0, change_first = 0, onset_first = 0;
     long long changes = 0, onsets = 0;
     double gap = INFINITY;
@@ -260,7 +294,8 @@ static PyObject *execute(PyObject *self, PyObject *args) {
         ahead_any = ahead_any || now;
         double r = sqrt(xa * xa + ya * ya);
         off = off || r < r_in || r > r_out;
-        double dist = hypot(xa - xd, ya - yd);
+        double dx = xa - xd, dy = ya - yd;
+        double dist = sqrt(dx * dx + dy * dy);
         gap = py_min(gap, dist);
         int t_now = dist <= reach && touch(xa, ya, ha[t], xd, yd, hd[t], length, width);
         if (t_now && !touching) {
@@ -271,7 +306,7 @@ static PyObject *execute(PyObject *self, PyObject *args) {
         hit = hit || t_now;
     }
     Py_ssize_t last = n - 1;
-    double first_angle_d = py_mod(atan2(pd[1], pd[0]), TWO_PI);
+    double first_angle_d = py_mod(fm_atan2(pd[1], pd[0]), TWO_PI);
     PyObject *result = Py_BuildValue(
         "(NNdNLNNLNNdLddLddL)", PyBool_FromLong(ahead_any), PyBool_FromLong(off), gap,
         PyBool_FromLong(hit), changes, PyBool_FromLong(change_first), PyBool_FromLong(ahead),
@@ -287,6 +322,8 @@ static PyObject *execute(PyObject *self, PyObject *args) {
 static PyMethodDef methods[] = {
     {"rollout", rollout, METH_VARARGS, "Roll out K constant actions (see sim.dynamics)."},
     {"total_angles", total_angles, METH_VARARGS, "Total angles along paths (see sim.track)."},
+    {"angle_span", angle_span, METH_VARARGS,
+     "The authors' progress of each path (see sim.track)."},
     {"footprints_touch", footprints_touch, METH_VARARGS,
      "Whether two car footprints overlap or touch (see sim.collision)."},
     {"rectangles_intersect", rectangles_intersect, METH_VARARGS,

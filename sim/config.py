@@ -15,6 +15,14 @@ from .errors import ConfigError
 from .rules import DEFAULT_RULES, RuleSet, rule_set
 
 
+#: The race's arithmetic, part of every fingerprint: bumped whenever a change of
+#: arithmetic (an order of operations, a math function) can move a race's last bits, so a
+#: sample log never answers a request with a race of other arithmetic. "fixed-order-1":
+#: weighted sums in priority order, no BLAS, no numpy transcendental, the C library's
+#: math functions, sqrt(dx*dx + dy*dy) for distances (issue 23). The kernel set (C or
+#: reference) is not part of it: both give the same races bit for bit.
+ARITHMETIC = "fixed-order-1"
+
 #: The one rule for attacker weights accepted from users, by the ``racebound race``
 #: command and by the validation server alike (its ``describe`` declares it): each in
 #: [min, max]. (The planners themselves accept any finite non-negative weights.)
@@ -58,8 +66,9 @@ class VehicleParams:
 
     @property
     def half_diagonal(self) -> float:
-        """Radius (m) of the circle around the footprint; farther centres cannot touch."""
-        return 0.5 * math.hypot(self.length, self.width)
+        """Radius (m) of the circle around the footprint; farther centres cannot touch
+        (``sqrt(l*l + w*w)``, as the kernels compute it)."""
+        return 0.5 * math.sqrt(self.length * self.length + self.width * self.width)
 
 
 @dataclass(frozen=True)
@@ -124,7 +133,8 @@ def _fingerprint(config: RaceConfig, rules: RuleSet) -> str:
     from . import __version__
 
     payload = json.dumps({"config": config.to_dict(), "version": __version__,
-                          "rules": rules.to_dict()}, sort_keys=True, separators=(",", ":"))
+                          "arithmetic": ARITHMETIC, "rules": rules.to_dict()},
+                         sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 

@@ -9,24 +9,28 @@ slip angle (rad). One step, with every right-hand side at its old value::
 
 Under a constant action the speed is a clipped line, the slip is constant after the
 first step, and heading and position are running sums. The roll-out of all candidates is
-one compiled loop (``sim/_kernels.c``): as numpy array code it was ~40 calls on 9x50 arrays
-per car and round, where call overhead, not arithmetic, dominated. Within it the course
-turns with the heading, by a series below 0.05 rad per step (error < 1e-19).
+one compiled loop (``sim/_kernels.c``; its reference: ``sim/_reference.py``): as numpy
+array code it was ~40 calls on 9x50 arrays per car and round, where call overhead, not
+arithmetic, dominated. Within it the course turns with the heading, by a series below
+0.05 rad per step (error < 1e-19).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels
+from planners.kernels import load
+
 from .config import RaceConfig, VehicleParams
 
 FloatArray = NDArray[np.float64]
 STATE_FIELDS = ("x", "y", "v", "phi", "beta")
+
+KERNELS = load("sim")
 
 
 def action_table(config: RaceConfig) -> tuple[FloatArray, FloatArray]:
@@ -41,8 +45,12 @@ def action_table(config: RaceConfig) -> tuple[FloatArray, FloatArray]:
 
 
 def slip_angle(delta: FloatArray | float, vehicle: VehicleParams) -> FloatArray:
-    """Slip angle beta (rad) produced by steering angle ``delta`` (rad)."""
-    return np.arctan2(vehicle.l_r * np.tan(delta), vehicle.l_r + vehicle.l_f)
+    """Slip angle beta (rad) produced by steering angle ``delta`` (rad), each element as
+    the roll-out computes it (:mod:`fixedmath`'s ``atan2`` and ``tan``)."""
+    d = np.asarray(delta, dtype=np.float64)
+    slips = [fixedmath.atan2(vehicle.l_r * fixedmath.tan(x), vehicle.l_r + vehicle.l_f)
+             for x in d.reshape(-1).tolist()]
+    return np.asarray(slips, dtype=np.float64).reshape(d.shape)
 
 
 def step(state: FloatArray, accel: float, delta: float, v_max: float, dt: float,
@@ -50,11 +58,11 @@ def step(state: FloatArray, accel: float, delta: float, v_max: float, dt: float,
     """One integration step (the reference the closed form is tested against)."""
     x, y, v, phi, beta = (float(s) for s in state)
     return np.array([
-        x + v * math.cos(phi + beta) * dt,
-        y + v * math.sin(phi + beta) * dt,
+        x + v * fixedmath.cos(phi + beta) * dt,
+        y + v * fixedmath.sin(phi + beta) * dt,
         min(max(v + accel * dt, 0.0), v_max),
-        phi + (v / vehicle.l_r) * math.sin(beta) * dt,
-        math.atan2(vehicle.l_r * math.tan(delta), vehicle.l_r + vehicle.l_f),
+        phi + (v / vehicle.l_r) * fixedmath.sin(beta) * dt,
+        fixedmath.atan2(vehicle.l_r * fixedmath.tan(delta), vehicle.l_r + vehicle.l_f),
     ])
 
 
@@ -80,9 +88,10 @@ def rollout(state: FloatArray, accel: FloatArray, delta: FloatArray, v_max: floa
     accel = np.ascontiguousarray(accel, dtype=np.float64)
     k = accel.shape[0]
     points, headings, final = np.empty((k, steps, 2)), np.empty((k, steps)), np.empty((k, 5))
-    _kernels.rollout(np.ascontiguousarray(state, dtype=np.float64), accel,
-                     np.ascontiguousarray(delta, dtype=np.float64), float(v_max), int(steps),
-                     float(dt), vehicle.l_r, vehicle.l_f, points, headings, final)
+    KERNELS.impl.rollout(np.ascontiguousarray(state, dtype=np.float64), accel,
+                         np.ascontiguousarray(delta, dtype=np.float64), float(v_max),
+                         int(steps), float(dt), vehicle.l_r, vehicle.l_f, points, headings,
+                         final)
     return Rollout(points, headings, final)
 
 

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Iterable, Mapping, NamedTuple, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -13,7 +14,6 @@ from numpy.typing import NDArray
 from planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
                       get_cost_structure, make_planner, min_pair_distances, round_objectives)
 
-from . import _kernels
 from .collision import rectangles_intersect
 from .config import DEFAULT_CONFIG, RaceConfig
 from .dynamics import action_table, rollout
@@ -21,7 +21,7 @@ from .errors import ConfigError
 from .features import FeatureRecord
 from .rules import DEFAULT_RULES, RuleSet, rule_set
 from .scenarios import Scenario, get_scenario
-from .track import angle_span_progress, polar_angle, total_angles
+from .track import KERNELS, angle_span_progress, point_angle, total_angles
 from .outcome import METRICS, Outcome, metric_order
 
 FloatArray = NDArray[np.float64]
@@ -174,8 +174,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     g = structure.g
     attacker, solver_used = _resolve_planner(planner, weights, solver, g, rs)
     try:
-        defender = ScalarPlanner(config.defender_weights or (1.0,) * g,
-                                 left_to_right=rs.costs.left_to_right)
+        defender = ScalarPlanner(config.defender_weights or (1.0,) * g)
     except InvalidGameError as exc:
         raise ConfigError(f"defender weights: {exc}") from exc
     if len(defender.weights) != g:
@@ -191,7 +190,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     steps, dt, veh, params = config.steps_per_round, config.dt, config.vehicle, config.costs
     state_a, state_d = scen.initial_states(config)
     laps_a = laps_d = 0
-    angle_a, angle_d = float(polar_angle(state_a[:2])), float(polar_angle(state_d[:2]))
+    angle_a, angle_d = point_angle(*state_a[:2].tolist()), point_angle(*state_d[:2].tolist())
     if angle_a >= angle_d:
         raise ConfigError(f"scenario {scen.name!r}: the attacker must start behind the defender")
 
@@ -203,7 +202,8 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     feat_states: list[np.ndarray] = []
     feat_actions: list[tuple[int, int]] = []
     passed = out_of_bounds = collided = False
-    start_gap = np.hypot(*(state_a[:2] - state_d[:2]))
+    dx, dy = (state_a[:2] - state_d[:2]).tolist()
+    start_gap = math.sqrt(dx * dx + dy * dy)  # as the kernels measure a gap
     min_distance = float(start_gap)
     diag = 2.0 * veh.half_diagonal
     if start_gap <= diag:
@@ -224,8 +224,8 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         t0 = timer()
         last_round = index == config.rounds - 1
         if at_decisions:  # the authors measure angles from the unrounded state
-            angle_a = float(polar_angle(state_a[:2]))
-            angle_d = float(polar_angle(state_d[:2]))
+            angle_a = point_angle(*state_a[:2].tolist())
+            angle_d = point_angle(*state_d[:2].tolist())
         roll_a = rollout(state_a, accel, steer, config.attacker_v_max, steps, dt, veh)
         roll_d = rollout(state_d, accel, steer, config.defender_v_max, steps, dt, veh)
         dist = None
@@ -255,33 +255,34 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
 
         start_angle_a, start_laps_a = angle_a, laps_a
         lead_now = total_a > total_d
-        (hit_pass, hit_out, gap, hit, step_passes, pass_first, ahead_step, step_onsets,
-         onset_first, touching, total_a, laps_a, angle_a, total_d, laps_d, angle_d,
-         d_first_angle, d_first_laps) = _execute(
-            roll_a.points[ka], roll_a.headings[ka], roll_d.points[kd], roll_d.headings[kd],
-            angle_a, laps_a, angle_d, laps_d, ahead_step, touching, lap_from, lap_to,
-            r_in, r_out, veh.length, veh.width)
+        done = execute(roll_a.points[ka], roll_a.headings[ka], roll_d.points[kd],
+                       roll_d.headings[kd], angle_a, laps_a, angle_d, laps_d, ahead_step,
+                       touching, lap_from, lap_to, r_in, r_out, veh.length, veh.width)
+        ahead_step, touching = done.ahead_last, done.touching_last
+        total_a, laps_a, angle_a = done.total_a, done.laps_a, done.angle_a
+        total_d, laps_d, angle_d = done.total_d, done.laps_d, done.angle_d
         counted = not (at_decisions and last_round)  # the authors never count round R
         if at_decisions:
-            lead_now = ((start_angle_a > d_first_angle and start_laps_a >= d_first_laps)
-                        or start_laps_a > d_first_laps)
+            lead_now = ((start_angle_a > done.first_angle_d
+                         and start_laps_a >= done.first_laps_d)
+                        or start_laps_a > done.first_laps_d)
             passes += lead_now and not was_ahead
             was_ahead = lead_now
             passed = passes > 0
             round_passes = passes
         else:
-            round_passes = passes + pass_first
-            passes += step_passes
-            passed = passed or hit_pass
-        counters = (int(round_passes), off_rounds, onsets + int(onset_first))
-        onsets += step_onsets
+            round_passes = passes + done.first_step_changed
+            passes += done.changes
+            passed = passed or done.ahead_any
+        counters = (int(round_passes), off_rounds, onsets + int(done.first_step_onset))
+        onsets += done.onsets
         if counted:
-            off_rounds += hit_out
-            out_of_bounds = out_of_bounds or hit_out
+            off_rounds += done.off_track
+            out_of_bounds = out_of_bounds or done.off_track
             realised += costs_a[:, ka, kd]
-        collided = collided or hit
+        collided = collided or done.touched
         lead_rounds += lead_now
-        min_distance = min(min_distance, gap)
+        min_distance = min(min_distance, done.min_gap)
         adjustments += dec_a.adjusted
         records.append(RoundRecord(ka, kd, tuple(state_a.tolist()), tuple(state_d.tolist()),
                                    bool(lead_now), bool(dec_a.adjusted), counters))
@@ -318,23 +319,64 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
                       rs.name)
 
 
-def _execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d: FloatArray,
-             angle_a: float, laps_a: int, angle_d: float, laps_d: int, ahead_before: bool,
-             touching_before: bool, lap_from: float, lap_to: float, r_in: float, r_out: float,
-             length: float, width: float
-             ) -> tuple[bool, bool, float, bool, int, bool, bool, int, bool, bool,
-                        float, int, float, float, int, float, float, int]:
-    """Outcomes of the executed round, step by step.
+class ExecutedRound(NamedTuple):
+    """What the executed round did, step by step (the ``execute`` kernel's fields, in order).
 
-    Returns (attacker ahead at some step, attacker off the track at some step, smallest
-    centre distance, footprints touched at some step, behind-to-ahead changes, whether
-    the first step was one, ahead at the last step, collision onsets, whether the first
-    step was one, touching at the last step, then per car the final total angle, laps and
-    polar angle, and the defender's polar angle and laps after the first step).
+    "Ahead" compares the cars' total angles (polar angle + 2 pi per lap, rad); the
+    attacker is off the track where its distance from the centre is below ``r_in`` or
+    above ``r_out``; touching is footprints overlapping or touching.
     """
-    return _kernels.execute(path_a, head_a, path_d, head_d, angle_a, laps_a, angle_d, laps_d,
-                            ahead_before, touching_before, lap_from, lap_to, r_in, r_out,
-                            length, width)
+
+    ahead_any: bool
+    """The attacker was ahead at some step."""
+    off_track: bool
+    """The attacker was off the track at some step."""
+    min_gap: float
+    """Smallest distance between the cars' centres over the steps (m)."""
+    touched: bool
+    """The footprints touched at some step."""
+    changes: int
+    """Behind-to-ahead changes (the state before the first step: ``ahead_before``)."""
+    first_step_changed: bool
+    """The first step was such a change."""
+    ahead_last: bool
+    """The attacker was ahead at the last step."""
+    onsets: int
+    """Collision onsets: a touching step after one that was not (before the first step:
+    ``touching_before``)."""
+    first_step_onset: bool
+    """The first step was an onset."""
+    touching_last: bool
+    """The footprints touched at the last step."""
+    total_a: float
+    """The attacker's total angle at the last step (rad)."""
+    laps_a: int
+    """The attacker's laps at the last step."""
+    angle_a: float
+    """The attacker's polar angle at the last step (rad, [0, 2 pi))."""
+    total_d: float
+    """The defender's total angle at the last step (rad)."""
+    laps_d: int
+    """The defender's laps at the last step."""
+    angle_d: float
+    """The defender's polar angle at the last step (rad)."""
+    first_angle_d: float
+    """The defender's polar angle after the first step (rad)."""
+    first_laps_d: int
+    """The defender's laps after the first step."""
+
+
+def execute(path_a: FloatArray, head_a: FloatArray, path_d: FloatArray, head_d: FloatArray,
+            angle_a: float, laps_a: int, angle_d: float, laps_d: int, ahead_before: bool,
+            touching_before: bool, lap_from: float, lap_to: float, r_in: float, r_out: float,
+            length: float, width: float) -> ExecutedRound:
+    """Outcomes of the executed round: the attacker's path (T, 2) (m) and headings (T,)
+    (rad), the defender's, both cars' polar angles (rad) and laps before the round, the
+    lead and touching before it, the lap rule (rad), the track's radii (m) and the
+    footprint (m). The ``execute`` kernel (``sim/_kernels.c``) walks the T steps once."""
+    return ExecutedRound(*KERNELS.impl.execute(
+        path_a, head_a, path_d, head_d, angle_a, laps_a, angle_d, laps_d, ahead_before,
+        touching_before, lap_from, lap_to, r_in, r_out, length, width))
 
 
 def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) -> frozenset[str]:
@@ -351,4 +393,4 @@ def _decided(passed: bool, out_of_bounds: bool, collided: bool, finished: bool) 
     return frozenset(done)
 
 
-__all__ = ["RaceResult", "RoundRecord", "run_race"]
+__all__ = ["ExecutedRound", "RaceResult", "RoundRecord", "execute", "run_race"]

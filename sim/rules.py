@@ -3,8 +3,7 @@
 A rule set decides three things the race loop consults and never hard-codes:
 
 * **cost numerics**: whether candidate points are rounded before progress and
-  proximity, how a candidate's progress is measured, which objectives are rounded, and
-  in which order weighted sums are added;
+  proximity, how a candidate's progress is measured and which objectives are rounded;
 * **the vector method**: which variant of the vector-cost planner the ``vector`` name
   builds (and the options of the other planners);
 * **outcome accounting**: whether pass and out-of-bounds are checked at every
@@ -40,13 +39,14 @@ class CostNumerics:
             completed lap (the authors' code).
         objective_decimals: objectives (by feature prefix) rounded to decimals after they
             are computed, e.g. ``(("Prog", 5), ("Prox", 5))``.
-        left_to_right: weighted sums are added in priority order (the authors' order).
+
+    Weighted sums are added in priority order under every rule set
+    (:func:`planners.weighted_sum`), the only order that is the same on every CPU.
     """
 
     point_decimals: int | None = None
     progress: ProgressMeasure = "total_angle"
     objective_decimals: tuple[tuple[str, int], ...] = ()
-    left_to_right: bool = False
 
 
 @dataclass(frozen=True)
@@ -77,8 +77,6 @@ class RuleSet:
         """Constructor options this rule set gives the named built-in planner."""
         if planner == "vector":
             return {"method": self.vector_method}
-        if planner == "scalar":
-            return {"left_to_right": self.costs.left_to_right}
         return {}
 
     def to_dict(self) -> dict[str, Any]:
@@ -89,7 +87,7 @@ AUTHORS = RuleSet(
     name="authors",
     description="the authors' code decision for decision (the paper's published figures)",
     costs=CostNumerics(point_decimals=3, progress="angle_span",
-                       objective_decimals=(("Prog", 5), ("Prox", 5)), left_to_right=True),
+                       objective_decimals=(("Prog", 5), ("Prox", 5))),
     vector_method="authors",
     accounting="decision_points",
 )

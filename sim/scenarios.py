@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 
@@ -43,7 +44,8 @@ class Scenario:
         rc = cfg.costs.r_center
         angle = math.pi / 2 - arc_behind / rc
         r = rc + lateral
-        return cls(name, (r * math.cos(angle), r * math.sin(angle)), (0.0, rc), description)
+        return cls(name, (r * fixedmath.cos(angle), r * fixedmath.sin(angle)), (0.0, rc),
+                   description)
 
     def initial_states(self, config: RaceConfig) -> tuple[FloatArray, FloatArray]:
         """(attacker, defender) states ``(x, y, v, phi, beta)`` at the start."""
@@ -52,7 +54,7 @@ class Scenario:
                                  (self.defender_xy, self.defender_heading)):
             if not all(math.isfinite(v) for v in (x, y, override or 0.0)):
                 raise ConfigError(f"scenario {self.name!r} has a non-finite position or heading")
-            heading = math.atan2(y, x) + math.pi / 2 if override is None else override
+            heading = fixedmath.atan2(y, x) + math.pi / 2 if override is None else override
             states.append(np.array([x, y, config.initial_speed, heading, 0.0]))
         return states[0], states[1]
 

@@ -1,21 +1,38 @@
-"""Track geometry: polar progress, laps and the track's edges."""
+"""Track geometry: polar progress, laps and the track's edges.
+
+Angles come from racebound's own ``atan2`` (:mod:`fixedmath`, ``fm_atan2`` in the
+kernels), never numpy's or the C library's: numpy picks a SIMD ``arctan2`` by CPU, and
+glibc an FMA variant of ``atan2``, whose last bits differ from one CPU to another (README,
+"The same results on any machine").
+"""
 
 from __future__ import annotations
 
 import math
 
+import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 
-from . import _kernels
+from planners.kernels import load
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi
 
+KERNELS = load("sim")
+
+
+def point_angle(x: float, y: float) -> float:
+    """Polar angle (rad) in [0, 2 pi) of the point (x, y) (m)."""
+    return fixedmath.atan2(y, x) % TWO_PI
+
 
 def polar_angle(points: FloatArray) -> FloatArray:
-    """Polar angle in [0, 2 pi) of points (..., 2), increasing in the direction of travel."""
-    return np.mod(np.arctan2(points[..., 1], points[..., 0]), TWO_PI)
+    """Polar angle in [0, 2 pi) of points (..., 2), increasing in the direction of travel
+    (:func:`point_angle` of each)."""
+    pts = np.asarray(points, dtype=np.float64)
+    angles = [point_angle(x, y) for x, y in pts.reshape(-1, 2).tolist()]
+    return np.asarray(angles, dtype=np.float64).reshape(pts.shape[:-1])
 
 
 def total_angles(points: FloatArray, start_angle: float, start_laps: int,
@@ -31,8 +48,8 @@ def total_angles(points: FloatArray, start_angle: float, start_laps: int,
     points = np.ascontiguousarray(points, dtype=np.float64)
     shape = points.shape[:2] if every_step else (points.shape[0], 1)
     totals, laps = np.empty(shape), np.empty(shape, dtype=np.int64)
-    _kernels.total_angles(points, float(start_angle), int(start_laps), float(lap_from),
-                          float(lap_to), bool(every_step), totals, laps)
+    KERNELS.impl.total_angles(points, float(start_angle), int(start_laps), float(lap_from),
+                              float(lap_to), bool(every_step), totals, laps)
     return totals, laps
 
 
@@ -44,10 +61,10 @@ def angle_span_progress(points: FloatArray, start_angle: float, start_laps: int)
     point (wrap into [-pi, pi)), plus the laps completed before the round. Unlike the
     total angle at the last point, it leaves out the first step's progress.
     """
-    first = np.mod(np.arctan2(points[:, 0, 1], points[:, 0, 0]), TWO_PI)
-    last = np.mod(np.arctan2(points[:, -1, 1], points[:, -1, 0]), TWO_PI)
-    span = np.mod(last - first + math.pi, TWO_PI) - math.pi
-    return start_angle + span + TWO_PI * start_laps
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    out = np.empty(points.shape[0])
+    KERNELS.impl.angle_span(points, float(start_angle), int(start_laps), out)
+    return out
 
 
 def reference_total_angles(points: FloatArray, start_angle: float, start_laps: int,
@@ -61,5 +78,6 @@ def reference_total_angles(points: FloatArray, start_angle: float, start_laps: i
 
 
 def radius(points: FloatArray) -> FloatArray:
-    """Distance (m) of points (..., 2) from the track centre."""
-    return np.sqrt(np.einsum("...i,...i->...", points, points))
+    """Distance (m) of points (..., 2) from the track centre: sqrt(x*x + y*y)."""
+    pts = np.asarray(points, dtype=np.float64)
+    return np.sqrt(pts[..., 0] * pts[..., 0] + pts[..., 1] * pts[..., 1])

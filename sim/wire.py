@@ -163,6 +163,10 @@ class DescribeReply(Message):
     defaults: dict[str, Any]
     limits: dict[str, Any]
     error_codes: dict[str, str]
+    kernels: dict[str, str] = Field(
+        default_factory=dict,
+        description="package -> the kernels its races run on: 'c' (compiled) or "
+                    "'reference' (pure Python; the same results bit for bit, slower)")
 
 
 class StatsReply(Message):

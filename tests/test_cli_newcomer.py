@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+import sim
+
 from server_support import ServerThread
 from cli_support import racebound
 
@@ -276,25 +278,47 @@ def test_farm_up_says_how_to_stop_it(tmp_path):
     assert proc.returncode == 0
 
 
-@pytest.mark.parametrize("command", [("race", "--weights", "1,0.25,0.25"),
-                                     ("explore", *SMALL, "--out", "out")])
-def test_a_source_tree_never_installed_says_how_to_build_it(tmp_path, command):
-    """A copy of the sources without the compiled kernels put on the path instead of
-    installed (as a fresh checkout would be): one line that says how to build them, and
-    exit 1. The run leaves out this machine's editable install, which would find them."""
+def _never_installed(tmp_path, *command, kernels=None):
+    """Run racebound from a copy of the sources without the compiled kernels, put on the
+    path instead of installed (as a fresh checkout would be), leaving out this machine's
+    editable install, which would find them."""
     import shutil
 
     for package in ("planners", "sim", "server", "sembas_client", "analysis"):
-        shutil.copytree(ROOT / package, tmp_path / package,
-                        ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+        if not (tmp_path / package).exists():
+            shutil.copytree(ROOT / package, tmp_path / package,
+                            ignore=shutil.ignore_patterns("*.so", "__pycache__"))
     code = ("import sys; sys.meta_path[:] = [f for f in sys.meta_path "
             "if '__editable__' not in getattr(f, '__module__', '')]; "
             "from analysis.cli import main; sys.exit(main(sys.argv[1:]))")
-    out = subprocess.run([sys.executable, "-c", code, *command], capture_output=True,
-                         text=True, timeout=120, cwd=tmp_path,
-                         env=dict(os.environ, PYTHONPATH=str(tmp_path)))
-    assert out.returncode == 1, out
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    env.pop("RACEBOUND_KERNELS", None)
+    if kernels is not None:
+        env["RACEBOUND_KERNELS"] = kernels
+    return subprocess.run([sys.executable, "-c", code, *command], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path, env=env)
+
+
+def test_a_source_tree_never_installed_races_on_the_reference_kernels(tmp_path):
+    """Without the compiled kernels racebound runs on their references, and says so."""
+    version = _never_installed(tmp_path, "--version")
+    assert version.returncode == 0, version
+    assert version.stdout.splitlines()[1] == "kernels: reference (planners, sim: pure Python, slower)"
+    race = _never_installed(tmp_path, "race", "--weights", "1,0.25,0.25", "--json")
+    assert race.returncode == 0, race
+    assert json.loads(race.stdout)["classifications"] == sim.run_race(
+        "inside_edge", "scalar", (1, 0.25, 0.25)).classifications
+
+
+@pytest.mark.parametrize("command", [("race", "--weights", "1,0.25,0.25"),
+                                     ("explore", *SMALL, "--out", "out")])
+def test_asking_for_c_kernels_that_are_not_built_says_how_to_build_them(tmp_path, command):
+    """RACEBOUND_KERNELS=c where the C was not built: one line naming the variable and
+    how to build them, exit 2."""
+    out = _never_installed(tmp_path, *command, kernels="c")
+    assert out.returncode == 2, out
     assert "Traceback" not in out.stderr
     [line] = out.stderr.strip().splitlines()
-    assert line.startswith(f"racebound {command[0]}: error: the compiled kernels ")
-    assert "are not built for this Python" in line and "pip install -e ." in line
+    assert line.startswith(f"racebound {command[0]}: error: RACEBOUND_KERNELS=c: the C "
+                           "kernels of planners are not built")
+    assert "install racebound with a C compiler" in line

@@ -1,23 +1,39 @@
-"""The compiled kernels (sim/_kernels.c, planners/_kernels.c): equal to independent
-references, and a wrong array is a clear Python error, never a bad read or write."""
+"""The kernels (sim/_kernels.c, planners/_kernels.c, and their references
+sim/_reference.py, planners/_reference.py): equal to independent references, and a
+wrong array is a clear Python error, never a bad read or write. Every test runs on both
+kernel sets (the C only where it is built)."""
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners import _kernels as planner_kernels
-from planners import brute_force_min_pair_distances, min_pair_distances
+from planners import brute_force_min_pair_distances, kernels, min_pair_distances
 from sim import DEFAULT_CONFIG, ConfigError
-from sim import _kernels as sim_kernels
 from sim.collision import footprints_touch, rectangles_intersect
 from sim.config import VehicleParams
 from sim.dynamics import action_table, rollout
-from sim.track import reference_total_angles, total_angles
+from sim.kernels import PLANNERS_KERNELS, SIM_KERNELS
+from sim.race import ExecutedRound, execute
+from sim.track import point_angle, radius, reference_total_angles, total_angles
 
 LAP_FROM, LAP_TO = DEFAULT_CONFIG.lap_from, DEFAULT_CONFIG.lap_to
+NOT_BUILT = ("the C kernels are not built here (an install without a C compiler); install "
+             "racebound with gcc and Python's headers (python3-dev) to test them")
+
+
+@pytest.fixture(autouse=True, params=[kernels.C, kernels.REFERENCE])
+def kernel_set(request):
+    """Run the test on one kernel set; the modules it calls directly, as planner_kernels
+    and sim_kernels."""
+    if request.param == kernels.C and (PLANNERS_KERNELS.compiled is None
+                                       or SIM_KERNELS.compiled is None):
+        pytest.skip(NOT_BUILT)
+    with kernels.using(request.param):
+        yield SimpleNamespace(planners=PLANNERS_KERNELS.impl, sim=SIM_KERNELS.impl)
 
 
 def _circuit(seed: int, k: int, t: int) -> np.ndarray:
@@ -142,12 +158,13 @@ def _rollout_args(**change):
     ({"steps": -1}, ValueError, "steps: -1 is negative"),
     ({"headings": [[0.0] * 10] * 3}, TypeError, "headings: expected a C-contiguous, writable"),
 ])
-def test_a_wrong_array_is_a_clear_error_naming_it(change, error, message):
+def test_a_wrong_array_is_a_clear_error_naming_it(change, error, message, kernel_set):
     with pytest.raises(error, match=message.replace("(", r"\(")):
-        sim_kernels.rollout(*_rollout_args(**change))
+        kernel_set.sim.rollout(*_rollout_args(**change))
 
 
-def test_outputs_must_be_writable_and_the_shapes_agree():
+def test_outputs_must_be_writable_and_the_shapes_agree(kernel_set):
+    planner_kernels, sim_kernels = kernel_set.planners, kernel_set.sim
     frozen = np.empty((3, 5))
     frozen.flags.writeable = False
     with pytest.raises(TypeError, match="final: expected a C-contiguous, writable float64"):
@@ -172,3 +189,48 @@ def test_outputs_must_be_writable_and_the_shapes_agree():
                             0, 0.0, 0, False, False, LAP_FROM, LAP_TO, 25.0, 40.0, 4.0, 2.0)
     with pytest.raises(ValueError, match="no position to take the last angle of"):
         total_angles(np.empty((2, 0, 2)), 0.0, 0, LAP_FROM, LAP_TO, every_step=False)
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 60), laps=st.integers(0, 3),
+       ahead=st.booleans(), touching=st.booleans(), side_by_side=st.booleans())
+def test_execute_is_what_the_other_kernels_say_step_by_step(seed, n, laps, ahead, touching,
+                                                           side_by_side):
+    """The executed round's 18 fields, from total_angles, rectangles_intersect and the
+    track's radius (an oracle of its own for execute)."""
+    rng = np.random.default_rng(seed)
+    start = float(rng.uniform(0, 2 * math.pi))
+    angle_a = start + np.cumsum(rng.uniform(-0.02, 0.06, n))
+    angle_d = start + rng.uniform(-0.3, 0.3) + np.cumsum(rng.uniform(-0.02, 0.06, n))
+    r_a, r_d = rng.uniform(22, 43, n), rng.uniform(22, 43, n)
+    if side_by_side:
+        angle_d, r_d = angle_a + rng.uniform(-0.1, 0.1, n), r_a + rng.uniform(-3, 3, n)
+    pa = np.stack([r_a * np.cos(angle_a), r_a * np.sin(angle_a)], axis=-1)
+    pd = np.stack([r_d * np.cos(angle_d), r_d * np.sin(angle_d)], axis=-1)
+    ha, hd = angle_a + math.pi / 2, angle_d + math.pi / 2
+    start_a, start_d = start % (2 * math.pi), (start + 0.05) % (2 * math.pi)
+    length, width, r_in, r_out = 4.0, 2.0, 25.0, 40.0
+    done = execute(pa, ha, pd, hd, start_a, laps, start_d, laps + 1, ahead, touching,
+                   LAP_FROM, LAP_TO, r_in, r_out, length, width)
+    assert isinstance(done, ExecutedRound) and len(done) == 18
+    tot_a, lap_a = total_angles(pa[None], start_a, laps, LAP_FROM, LAP_TO)
+    tot_d, lap_d = total_angles(pd[None], start_d, laps + 1, LAP_FROM, LAP_TO)
+    now = tot_a[0] > tot_d[0]
+    before = np.concatenate([[ahead], now[:-1]])
+    changed = now & ~before
+    r = radius(pa)
+    gaps = np.sqrt((pa[:, 0] - pd[:, 0]) ** 2 + (pa[:, 1] - pd[:, 1]) ** 2)
+    touch = rectangles_intersect(pa, ha, pd, hd, length, width)
+    touch &= gaps <= math.sqrt(length * length + width * width)
+    onset = touch & ~np.concatenate([[touching], touch[:-1]])
+    want = ExecutedRound(
+        ahead_any=bool(now.any()), off_track=bool(((r < r_in) | (r > r_out)).any()),
+        min_gap=float(gaps.min()), touched=bool(touch.any()), changes=int(changed.sum()),
+        first_step_changed=bool(changed[0]), ahead_last=bool(now[-1]),
+        onsets=int(onset.sum()), first_step_onset=bool(onset[0]),
+        touching_last=bool(touch[-1]), total_a=float(tot_a[0, -1]), laps_a=int(lap_a[0, -1]),
+        angle_a=float(tot_a[0, -1] - 2 * math.pi * lap_a[0, -1]),
+        total_d=float(tot_d[0, -1]), laps_d=int(lap_d[0, -1]),
+        angle_d=float(tot_d[0, -1] - 2 * math.pi * lap_d[0, -1]),
+        first_angle_d=point_angle(*pd[0].tolist()), first_laps_d=int(lap_d[0, 0]))
+    assert done == want

@@ -1,5 +1,7 @@
 """Dependencies point one way (the design card): planners <- sim <- server <- analysis,
-and sembas_client knows only the wire format. Checked on the source, import by import."""
+and sembas_client knows only the wire format. fixedmath (racebound's math functions,
+the same double on every CPU) imports nothing and every package may use it. Checked on
+the source, import by import."""
 
 from __future__ import annotations
 
@@ -9,14 +11,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = ("planners", "sim", "server", "sembas_client", "analysis")
+OURS = ("fixedmath", "planners", "sim", "server", "sembas_client", "analysis")
 #: package -> the modules of ours it may import (a package name allows all of it)
 ALLOWED: dict[str, tuple[str, ...]] = {
-    "planners": (),
-    "sim": ("planners",),
-    "server": ("planners", "sim"),
-    "sembas_client": ("sim.wire",),
-    "analysis": ("planners", "sim", "server", "sembas_client"),
+    "fixedmath": (),
+    "planners": ("fixedmath",),
+    "sim": ("fixedmath", "planners"),
+    "server": ("fixedmath", "planners", "sim"),
+    "sembas_client": ("fixedmath", "sim.wire"),
+    "analysis": ("fixedmath", "planners", "sim", "server", "sembas_client"),
 }
 
 

@@ -30,7 +30,7 @@ from planners.scalar import ScalarPlanner
 sim.register_scenario(sim.Scenario.from_offsets(
     "ext_close_behind", 6.0, -0.5, description="registered by an extension"))
 planners.register_planner(
-    "ext_left_to_right", lambda weights, **options: ScalarPlanner(weights, left_to_right=True))
+    "ext_scalar", lambda weights, **options: ScalarPlanner(weights))
 with open(Path(__file__).with_name("imported_by.txt"), "a") as fh:
     fh.write(f"{os.getpid()}\\n")
 '''
@@ -51,14 +51,14 @@ def test_an_extensions_scenario_and_planner_are_offered_and_raced_by_the_workers
                 for i in range(4):  # enough for both workers (fair dispatch, no cache)
                     await ws.send(json.dumps(run_msg(
                         f"r{i}", [1.0, 0.1 * i, 0.25], scenario="ext_close_behind",
-                        planner="ext_left_to_right", no_cache=True)))
+                        planner="ext_scalar", no_cache=True)))
                 return described, [json.loads(await ws.recv()) for _ in range(4)]
         described, replies = asyncio.run(asyncio.wait_for(main(), 120))
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 0
     assert described["scenarios"]["ext_close_behind"] == "registered by an extension"
-    assert described["planners"]["ext_left_to_right"] == {"solvers": [],
+    assert described["planners"]["ext_scalar"] == {"solvers": [],
                                                           "default_solver": None}
     assert [r["type"] for r in replies] == ["result"] * 4, replies
     importers = {int(line) for line in (tmp_path / "imported_by.txt").read_text().split()}

@@ -53,6 +53,23 @@ class UsageError(Exception):
     """A bad argument value found after parsing; printed as one line, exit code 2."""
 
 
+class VersionAction(argparse.Action):
+    """``racebound --version``: the version and the kernels races run on here (loading
+    them: ``RACEBOUND_KERNELS`` and what the install built decide)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        from sim import __version__
+        from sim.kernels import summary
+
+        print(f"racebound {__version__}\nkernels: {summary()}")
+        parser.exit(0)
+
+
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (and a pointer to ``--help``)."""
 
@@ -64,6 +81,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s module is imported (none for ``--help``)."""
     parser = Parser(prog="racebound",
                     description="Validation service for game-theoretic motion planners.")
+    parser.add_argument("--version", action=VersionAction,
+                        help="show the version and which kernels races run on, and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, help_text in COMMANDS.items():
@@ -115,16 +134,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         code = 130
     except ImportError as exc:
-        if "_kernels" not in str(exc):
+        from planners.kernels import KernelError
+
+        if not isinstance(exc, KernelError):
             raise
-        # A source tree on the path that was never installed, or built for another Python.
+        # RACEBOUND_KERNELS asks for kernels this install cannot load (e.g. "c" where the
+        # C was not built): the message names the variable and what to do.
         command = _command_of(list(sys.argv[1:] if argv is None else argv))
-        # (Python's own message blames a circular import.)
-        print(f"racebound{' ' + command if command else ''}: error: the compiled kernels "
-              f"(sim/_kernels.c, planners/_kernels.c) are not built for this Python: install "
-              f"racebound with `pip install -e .` in its source tree (it needs a C compiler "
-              f"and Python's headers)", file=sys.stderr)
-        code = 1
+        print(f"racebound{' ' + command if command else ''}: error: {exc}", file=sys.stderr)
+        code = 2
     settle_interrupt()
     return code
 
