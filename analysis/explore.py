@@ -20,14 +20,13 @@ from typing import Any
 
 from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 from sembas_client.domain import Domain
-from sembas_client.explorer import Explorer
-from sembas_client.errors import DriverError
+from sembas_client.explorer import Explorer, check_state_arithmetic
+from sembas_client.errors import DriverError, StateError
 from sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
                               save_state)
 from sembas_client.record import ExplorationRecord
 from sembas_client.pipeline import Connector, describe
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
-from sembas_client.volume import load_index
 from sim.wire import DescribeReply
 
 from .errors import AnalysisError, RunDirError
@@ -136,7 +135,10 @@ def load_or_new_explorer(out_dir: Path, spec: ExplorationSpec) -> Explorer:
     """Resume from the saved state when there is one; otherwise a fresh explorer."""
     state_path = exploration_files(out_dir, spec.name)["state"]
     if state_path.exists():
-        return Explorer.from_state(load_state(state_path))
+        try:
+            return Explorer.from_state(load_state(state_path))
+        except StateError as exc:  # say which file: the user removes or keeps it
+            raise StateError(f"{state_path}: {exc}") from None
     return Explorer(spec.config, spec.domain)
 
 
@@ -214,21 +216,14 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
             last = time.monotonic()
             save_all()
 
-    # Every record's volume needs the KD-tree: import it in a thread while the servers
-    # start and the first races run, not with the races stalled at the end of the first
-    # exploration (a volume estimate that comes first waits on the import's lock).
-    index = asyncio.create_task(asyncio.to_thread(load_index))
-    try:
-        async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
-            live.extend(found.urls)
-            try:
-                result = await explore_remote(remote, live, token=token, window=window,
-                                              samples_budget=samples_budget,
-                                              on_progress=progress, connect=found.connect)
-            finally:  # whatever happened, keep what was learned
-                save_all()
-    finally:
-        await index  # never left running or unretrieved (a failure raises here)
+    async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
+        live.extend(found.urls)
+        try:
+            result = await explore_remote(remote, live, token=token, window=window,
+                                          samples_budget=samples_budget,
+                                          on_progress=progress, connect=found.connect)
+        finally:  # whatever happened, keep what was learned
+            save_all()
     return result, {s.name: files_of(out_dir, s.name) for s in specs}
 
 
@@ -375,7 +370,13 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
     paths = exploration_files(out_dir, spec.name)
     try:
         if paths["state"].exists():
-            saved = ExplorerConfig.from_json(load_state(paths["state"])["config"])
+            state = load_state(paths["state"])
+            try:
+                if isinstance(state, dict):  # (anything else is reported below)
+                    check_state_arithmetic(state)
+            except StateError as exc:  # before any server starts: say which file
+                raise StateError(f"{paths['state']}: {exc}") from None
+            saved = ExplorerConfig.from_json(state["config"])
             if saved != spec.config:
                 raise RunDirError(f"{out_dir} holds an unfinished exploration {spec.name} with "
                                   f"other parameters ({_differences(saved, spec.config)}): "

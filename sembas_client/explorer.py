@@ -52,6 +52,12 @@ from .volume import Envelope, estimate_volume
 
 STATE_FORMAT = "racebound.sembas_client.explorer_state"
 STATE_VERSION = 1
+#: The explorer's arithmetic, recorded in every state: bumped whenever a change of the
+#: geometry's arithmetic (an order of operations, a math function) can move a point's last
+#: bits, so that a state saved by other arithmetic is refused instead of being resumed
+#: into a record that neither arithmetic produces. "fixed-order-1": fixed-order sums, the
+#: C library's math functions, no BLAS (issue 23); states before it carry no tag.
+ARITHMETIC = "fixed-order-1"
 
 
 class DoneReason(enum.Enum):
@@ -258,7 +264,7 @@ class Explorer:
         """JSON-ready state: config, domain and every told sample. Requests that were
         out but not told are simply re-issued after a resume."""
         return {
-            "format": STATE_FORMAT, "version": STATE_VERSION,
+            "format": STATE_FORMAT, "version": STATE_VERSION, "arithmetic": ARITHMETIC,
             "config": self.config.to_json(), "domain": self.domain.to_json(),
             "samples": [[s.id, [float(c) for c in s.point], bool(s.cls), *(["failed"] *
                          s.failed)] for s in self.samples],
@@ -273,6 +279,7 @@ class Explorer:
             raise StateError(f"not an explorer state (expected format {STATE_FORMAT!r})")
         if state.get("version") != STATE_VERSION:
             raise StateError(f"unsupported explorer state version {state.get('version')!r}")
+        check_state_arithmetic(state)
         try:
             config = ExplorerConfig.from_json(state["config"])
             domain = Domain.from_json(state["domain"])
@@ -482,6 +489,16 @@ class Explorer:
             self._finish(DoneReason.SAMPLE_BUDGET)
 
 
+def check_state_arithmetic(state: Mapping[str, Any]) -> None:
+    """Raise StateError (one line) unless `state` was saved with this :data:`ARITHMETIC`."""
+    if state.get("arithmetic") != ARITHMETIC:
+        written = (f"arithmetic {state['arithmetic']!r}" if "arithmetic" in state
+                   else "the arithmetic before fixed-order sums (issue 23)")
+        raise StateError(f"saved with {written}, not this racebound's {ARITHMETIC!r}, so it "
+                         "cannot be resumed exactly: remove it (or choose another output "
+                         "directory) to explore afresh")
+
+
 def _coerce_class(cls: object) -> bool:
     if isinstance(cls, (bool, np.bool_)):
         return bool(cls)
@@ -490,4 +507,5 @@ def _coerce_class(cls: object) -> bool:
     raise InvalidClassError(cls)
 
 
-__all__ = ["STATE_FORMAT", "DoneReason", "Explorer", "ExplorerStatus", "as_point"]
+__all__ = ["ARITHMETIC", "STATE_FORMAT", "DoneReason", "Explorer", "ExplorerStatus", "as_point",
+           "check_state_arithmetic"]

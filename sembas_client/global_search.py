@@ -26,7 +26,7 @@ def global_sample_points(dims: int, count: int, sampler: str, seed: int,
         from scipy.stats import qmc  # imported here: it takes ~0.5 s to import
 
         engine = qmc.Sobol(d=dims, scramble=True, seed=seed)
-        m = int(np.ceil(np.log2(max(rest, 2))))
+        m = (max(rest, 2) - 1).bit_length()  # ceil(log2(rest)), in integers
         tail = engine.random_base2(m)[:rest]
     elif sampler == "halton":
         from scipy.stats import qmc

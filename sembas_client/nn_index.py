@@ -2,13 +2,17 @@
 
 Brute force over a contiguous, doubling array: for the few hundred boundary
 points of an exploration one vectorised distance pass (~2 us at 250 points) is
-faster than rebuilding a KD-tree after every insertion.
+faster than rebuilding a KD-tree after every insertion. Squared distances are summed in
+coordinate order (:func:`sembas_client.geometry.squared_distances`): the same on any CPU.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from .geometry import squared_distances
 from .structs import FloatArray
 
 
@@ -34,8 +38,7 @@ class PointIndex:
         """Euclidean distance to the nearest stored point (inf when empty)."""
         if self._size == 0:
             return float("inf")
-        diff = self._points[: self._size] - p
-        return float(np.sqrt(np.min(np.einsum("ij,ij->i", diff, diff))))
+        return math.sqrt(float(np.min(squared_distances(self._points[: self._size], p))))
 
     def any_within(self, p: FloatArray, radius: float) -> bool:
         return self.nearest_distance(p) <= radius

@@ -326,7 +326,7 @@ async def drive(queue: WorkQueue, urls: Sequence[str], *, token: str | None = No
         failures = 0  # in a row, without an answer in between
         while not dispatch.finished:
             if failures:
-                await asyncio.sleep(min(0.2 * 2 ** failures, 2.0))
+                await asyncio.sleep(min(0.2 * 2 ** failures, 2.0))  # not on a decision path
             try:
                 ws, description = await connect(url)
             except DriverError as exc:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from .adherers import Adherer, AdhererFactory
 from .geometry import cardinal_directions, normalize
 from .structs import Halfspace
@@ -44,7 +42,13 @@ class SurfaceRefinement:
     def refined(self) -> Halfspace:
         if not self._found:
             return self.root
-        mean = np.mean([self._found[i].n for i in sorted(self._found)], axis=0)
+        # the mean added in index order, then divided: as numpy's mean over axis 0
+        # computes it, written out so that its order is fixed here
+        normals = [self._found[i].n for i in sorted(self._found)]
+        total = normals[0].copy()
+        for n in normals[1:]:
+            total = total + n
+        mean = total / float(len(normals))
         try:
             return Halfspace(self.root.b, normalize(mean))
         except ValueError:

@@ -1,4 +1,7 @@
-"""Synthetic target shapes for demos, tests and benchmarks (normalised units)."""
+"""Synthetic target shapes for demos, tests and benchmarks (normalised units).
+
+Distances are :func:`sembas_client.geometry.norm` (a sum in coordinate order), so a
+shape classifies a point alike on every CPU."""
 
 from __future__ import annotations
 
@@ -7,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry import norm
 from .structs import FloatArray
 
 
@@ -23,19 +27,21 @@ class Sphere:
         return np.full(self.dims, 0.5) if self.centre is None else np.asarray(self.centre)
 
     def classify(self, point: FloatArray) -> bool:
-        return bool(np.linalg.norm(np.asarray(point) - self.centre_array) <= self.radius)
+        return norm(np.asarray(point, dtype=np.float64) - self.centre_array) <= self.radius
 
     def distance_to_surface(self, point: FloatArray) -> float:
-        return abs(float(np.linalg.norm(np.asarray(point) - self.centre_array)) - self.radius)
+        return abs(norm(np.asarray(point, dtype=np.float64) - self.centre_array) - self.radius)
 
     def normal(self, point: FloatArray) -> FloatArray:
-        v = np.asarray(point) - self.centre_array
-        return v / np.linalg.norm(v)
+        v = np.asarray(point, dtype=np.float64) - self.centre_array
+        return v / norm(v)
 
     @property
     def volume(self) -> float:
+        """The exact volume, to compare estimates with."""
         from math import gamma, pi
-        return float(pi ** (self.dims / 2) / gamma(self.dims / 2 + 1) * self.radius ** self.dims)
+        unit_ball = pi ** (self.dims / 2) / gamma(self.dims / 2 + 1)  # not on a decision path
+        return float(unit_ball * self.radius ** self.dims)  # not on a decision path
 
 
 @dataclass(frozen=True)
@@ -53,7 +59,7 @@ class Box:
         p, lo, hi = np.asarray(point), np.asarray(self.lower), np.asarray(self.upper)
         if self.classify(p):
             return float(np.min(np.minimum(p - lo, hi - p)))
-        return float(np.linalg.norm(np.maximum(0.0, np.maximum(lo - p, p - hi))))
+        return norm(np.maximum(0.0, np.maximum(lo - p, p - hi)))
 
     @property
     def volume(self) -> float:

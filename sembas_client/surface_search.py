@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .geometry import normalize
+from .geometry import norm, normalize
 from .structs import (
     SEARCHING,
     BoundaryPair,
@@ -34,7 +34,7 @@ class BisectionSurfaceSearch:
         self._maybe_finish()
 
     def _maybe_finish(self) -> None:
-        if (np.linalg.norm(self._x - self._t) <= self._tolerance
+        if (norm(self._x - self._t) <= self._tolerance
                 or self.samples >= self._max_samples):
             n = normalize(self._x - self._t)
             self.state = FoundBoundary(Halfspace(self._t.copy(), n))

@@ -3,6 +3,11 @@
 A point is predicted target when it lies behind (dot(p - b, n) < 0) each of its
 k nearest boundary halfspaces. An :class:`Envelope` with no halfspaces predicts
 its `empty_is_target` class everywhere (whole space in mode, or none of it).
+
+The nearest halfspaces are found by brute force: squared distances summed in coordinate
+order, ties to the lowest index, and the sides summed in coordinate order too, so a
+volume is the same on any CPU (a KD-tree's or BLAS's order of operations is theirs). At
+250 boundary points and 1000 volume points that is a few milliseconds.
 """
 
 from __future__ import annotations
@@ -20,11 +25,9 @@ VOLUME_STREAM = 1
 the global-search draws of ``default_rng(seed)``, so the estimate does not reuse them."""
 
 
-def load_index() -> None:
-    """Import the nearest-neighbour index the estimate uses (scipy's KD-tree: ~0.3 s to
-    import), e.g. in a thread while servers start, instead of on first use at the end
-    of an exploration."""
-    import scipy.spatial  # noqa: F401
+#: Volume points handled at once by :meth:`Envelope.predict` (bounds its memory: one
+#: chunk holds chunk x boundary points x dims doubles).
+PREDICT_CHUNK = 2048
 
 
 def volume_points(dims: int, count: int, seed: int) -> FloatArray:
@@ -61,14 +64,31 @@ class Envelope:
         m = self.points.shape[0]
         if m == 0:
             return np.full(p.shape[0], self.empty_is_target)
+        if p.shape[1] != self.dims:
+            raise InvalidInputError(f"points have {p.shape[1]} coordinates, the envelope "
+                                    f"{self.dims}")
         k = min(self.neighbours, m)
-        from scipy.spatial import cKDTree  # imported on first use (see load_index)
+        out = np.empty(p.shape[0], dtype=bool)
+        for start in range(0, p.shape[0], PREDICT_CHUNK):
+            chunk = p[start:start + PREDICT_CHUNK]
+            offsets = chunk[:, None, :] - self.points[None, :, :]  # (c, m, N)
+            d2 = _sum_last(offsets * offsets)
+            if k == 1:
+                idx = np.argmin(d2, axis=1)[:, None]  # the first of equal minima
+            else:
+                idx = np.argsort(d2, axis=1, kind="stable")[:, :k]
+            near = np.take_along_axis(offsets, idx[:, :, None], axis=1)
+            side = _sum_last(near * self.normals[idx])
+            out[start:start + PREDICT_CHUNK] = np.all(side < 0.0, axis=1)
+        return out
 
-        _, idx = cKDTree(self.points).query(p, k=k)
-        idx = np.asarray(idx).reshape(p.shape[0], k)
-        offsets = p[:, None, :] - self.points[idx]
-        side = np.einsum("mkn,mkn->mk", offsets, self.normals[idx])
-        return np.all(side < 0.0, axis=1)
+
+def _sum_last(values: FloatArray) -> FloatArray:
+    """Sum over the last axis, added in index order (elementwise, the same on any CPU)."""
+    total = values[..., 0]
+    for j in range(1, values.shape[-1]):
+        total = total + values[..., j]
+    return total
 
 
 def estimate_volume(envelope: Envelope, samples: int = 1000, seed: int = 42) -> float:

@@ -278,13 +278,35 @@ def test_farm_up_says_how_to_stop_it(tmp_path):
     assert proc.returncode == 0
 
 
+def test_explore_refuses_to_resume_a_state_of_the_older_arithmetic(tmp_path):
+    """An unfinished exploration saved by the arithmetic before issue 23: one line naming
+    the file and what to do, exit 2, and the file is kept."""
+    from analysis.cli import build_parser
+    from analysis.cli.explore import spec_of
+    from analysis.explore import exploration_files
+    from sembas_client import Explorer
+
+    args = build_parser("explore").parse_args(["explore", *SMALL, "--out", "out"])
+    spec = spec_of(args)
+    state = Explorer(spec.config, spec.domain).to_state()
+    del state["arithmetic"]  # as the older code wrote it
+    path = exploration_files(tmp_path / "out", spec.name)["state"]
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(state))
+    out = racebound("explore", *SMALL, "--out", "out", cwd=tmp_path, timeout=120)
+    line = one_line_error(out, "explore")
+    assert str(Path("out") / path.name) in line and "cannot be resumed exactly" in line
+    assert "the arithmetic before fixed-order sums" in line
+    assert json.loads(path.read_text()) == state
+
+
 def _never_installed(tmp_path, *command, kernels=None):
     """Run racebound from a copy of the sources without the compiled kernels, put on the
     path instead of installed (as a fresh checkout would be), leaving out this machine's
     editable install, which would find them."""
     import shutil
 
-    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
+    for package in ("fixedmath", "planners", "sim", "server", "sembas_client", "analysis"):
         if not (tmp_path / package).exists():
             shutil.copytree(ROOT / package, tmp_path / package,
                             ignore=shutil.ignore_patterns("*.so", "__pycache__"))

@@ -53,30 +53,6 @@ def test_exploration_through_embedded_server_logs_every_sample(tmp_path, referen
     assert load_record(files[SPEC.name].record).volume == record.volume
 
 
-def test_races_run_while_the_kd_tree_loads_and_its_failure_is_raised(tmp_path, monkeypatch,
-                                                                     reference):
-    """The volume's KD-tree is imported in a thread beside the first races, not before
-    them; if that import fails, the exploration still finishes (the estimate imports it
-    itself) and the failure is raised, not dropped with the thread."""
-    import analysis.explore as explore
-
-    answered = threading.Event()
-
-    def index_after_the_first_answer() -> None:
-        if not answered.wait(60):
-            raise AssertionError("no race was answered while the KD-tree loaded")
-        raise ImportError("no KD-tree here")
-
-    monkeypatch.setattr(explore, "load_index", index_after_the_first_answer)
-    with pytest.raises(ImportError, match="no KD-tree here"):
-        asyncio.run(explore_many([SPEC], tmp_path, workers=1,
-                                 on_progress=lambda progress: answered.set()))
-    record = load_record(tmp_path / f"{SPEC.name}.exploration.json")
-    for got, want in zip(boundary_of(record), boundary_of(reference)):
-        np.testing.assert_array_equal(got, want)
-    assert record.volume == reference.volume
-
-
 def test_resume_after_interruption_gives_the_uninterrupted_boundary(tmp_path, reference):
     first, files = asyncio.run(explore_many([SPEC], tmp_path, workers=1, samples_budget=25))
     assert first.records[SPEC.name].state is not None and files[SPEC.name].state.exists()

@@ -154,6 +154,23 @@ def test_resume_rejects_a_diverging_state():
         Explorer.from_state({"format": "something else"})
 
 
+def test_a_state_of_the_older_arithmetic_is_refused_in_one_line():
+    """A state saved before the fixed-order arithmetic (no tag) or by another one: its
+    points' last bits are another arithmetic's, so it is refused, not resumed."""
+    state = run(SPHERE, SMALL, budget=40).state
+    assert state is not None and state["arithmetic"] == "fixed-order-1"
+    assert Explorer.from_state(json.loads(json.dumps(state))).status().samples == 40
+    old = {k: v for k, v in state.items() if k != "arithmetic"}
+    with pytest.raises(StateError) as caught:
+        Explorer.from_state(old)
+    message = str(caught.value)
+    assert "\n" not in message and "the arithmetic before fixed-order sums" in message
+    assert "cannot be resumed exactly: remove it" in message
+    with pytest.raises(StateError, match="saved with arithmetic 'blas-1', not this "
+                                         "racebound's 'fixed-order-1'"):
+        Explorer.from_state({**state, "arithmetic": "blas-1"})
+
+
 def test_status_reports_phase_counts_and_queue():
     explorer = Explorer(SMALL)
     drive(explorer, SPHERE.classify)

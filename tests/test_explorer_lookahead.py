@@ -20,8 +20,10 @@ from server_support import ServerThread
 
 pytestmark = pytest.mark.timeout(300)
 
-#: Digests of the records the sequential explorer produced before the look-ahead
-#: existed (tests/data/make_sequential_records.py, run on that code).
+#: Digests of the sequential explorer's records (tests/data/make_sequential_records.py).
+#: Made first on the code before the look-ahead existed, and regenerated once for the
+#: fixed-order arithmetic of issue 23 (same sample counts and volumes, other last bits):
+#: since then they are the same on any CPU and BLAS build (tests/test_fixed_arithmetic.py).
 GOLDEN = json.loads((Path(__file__).parent / "data" / "sequential_records.json").read_text())
 
 CASE = ExplorationSpec("inside_edge", "scalar", "pass",

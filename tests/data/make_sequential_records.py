@@ -1,5 +1,7 @@
 """Writes sequential_records.json: run it with PYTHONPATH pointing at the code whose
-sequential (K = 1) records the look-ahead must keep reproducing (main before it landed)."""
+sequential (K = 1) records the look-ahead must keep reproducing. First run on main before
+the look-ahead landed; run again once on the fixed-order arithmetic of issue 23 (the
+records' last bits had depended on the CPU's BLAS kernel)."""
 import hashlib, json
 from sembas_client import ExplorerConfig, run
 from sembas_client.shapes import Sphere
