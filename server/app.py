@@ -93,12 +93,16 @@ class RaceServer:
             self._store, self._opener = None, store
         self._mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
         from sim import DEFAULT_CONFIG, DEFAULT_RULES, __version__
+        from sim.kernels import in_use as kernels_in_use
 
         #: model fingerprint per offered rule set (races are cached under their own)
         self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name) for name in self.catalog.rules}
         self.fingerprint = self.fingerprints.get(DEFAULT_RULES,
                                                  next(iter(self.fingerprints.values())))
         self.version = __version__
+        #: the kernels the races run on (the workers inherit the choice: same install and
+        #: environment), reported by describe and the server_listening line
+        self.kernels = kernels_in_use()
         self._pool: WorkerPool | None = None
         self._server: Server | None = None
         #: every connection and its runs in flight (the admission policy, no I/O)
@@ -195,7 +199,8 @@ class RaceServer:
         self._stage = "ready"
         log_event("server_listening", url=self.url, health=self.health_url, workers=self.workers,
                   store=self.store.store.url, auth=self.token is not None,
-                  fingerprint=self.fingerprint, startup_s=round(time.perf_counter() - t0, 3))
+                  fingerprint=self.fingerprint, kernels=self.kernels,
+                  startup_s=round(time.perf_counter() - t0, 3))
 
     async def _open_store(self) -> None:
         """Open the store through the opener, retrying an unreachable one with
@@ -640,7 +645,7 @@ class RaceServer:
     def describe(self, rid: str | None = None) -> wire.DescribeReply:
         return self.catalog.describe(rid, limits=self.limits, version=self.version,
                                      fingerprint=self.fingerprint,
-                                     fingerprints=self.fingerprints)
+                                     fingerprints=self.fingerprints, kernels=self.kernels)
 
     def stats(self, rid: str | None = None) -> wire.StatsReply:
         return wire.StatsReply(id=rid, uptime_s=round(time.monotonic() - self._started, 3),

@@ -169,7 +169,8 @@ class Catalog:
                     for c in COST_STRUCTURES.values()}, rules=rule_descriptions())
 
     def describe(self, rid: str | None, *, limits: Limits, version: str, fingerprint: str,
-                 fingerprints: Mapping[str, str]) -> DescribeReply:
+                 fingerprints: Mapping[str, str],
+                 kernels: Mapping[str, str] | None = None) -> DescribeReply:
         """The ``describe`` answer of a server offering this catalogue."""
         planners = {name: PlannerInfo(solvers=list(solvers),
                                       default_solver=solvers[0] if solvers else None)
@@ -189,7 +190,7 @@ class Catalog:
                       "planner": "scalar",
                       "cost_structure": default_cs, "weights": [1.0] + [0.25] * (g - 1),
                       "metrics": [], "features": False, "rules": DEFAULT_RULES},
-            limits=limits.to_dict(), error_codes=ERROR_CODES)
+            limits=limits.to_dict(), error_codes=ERROR_CODES, kernels=dict(kernels or {}))
 
 
 @dataclass(frozen=True)
