@@ -2,8 +2,8 @@
 
 The C library's ``sin``, ``cos``, ``exp``, ``atan2``, ``tan`` are not: glibc picks FMA
 variants of them on CPUs that have FMA, and those differ from its SSE2 variants in the
-last bit for a few arguments in ten thousand (measured: ``tests/test_fixedmath.py``); other
-C libraries differ again. These are written out in IEEE double operations alone (+, -,
+last bit for a few arguments in ten thousand (``tests/test_fixed_arithmetic.py`` shows it
+with glibc's FMA variants switched off); other C libraries differ again. These are written out in IEEE double operations alone (+, -,
 *, /, comparisons, and the exact ``ldexp``, ``frexp``, ``fabs``, ``copysign``), so the
 result is fixed by the definition, whatever runs it. ``fixedmath/fixedmath.h`` is the
 same definition in C, operation for operation (compiled without fused multiply-adds), for

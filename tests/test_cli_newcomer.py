@@ -300,6 +300,13 @@ def test_explore_refuses_to_resume_a_state_of_the_older_arithmetic(tmp_path):
     assert json.loads(path.read_text()) == state
 
 
+def test_an_unknown_kernel_set_is_one_line_naming_the_variable(tmp_path):
+    out = racebound("race", "--weights", "1,0.25,0.25", cwd=tmp_path,
+                    env={**os.environ, "RACEBOUND_KERNELS": "fast"})
+    line = one_line_error(out, "race")
+    assert "RACEBOUND_KERNELS='fast': expected one of auto, c, reference (or unset)" in line
+
+
 def _never_installed(tmp_path, *command, kernels=None):
     """Run racebound from a copy of the sources without the compiled kernels, put on the
     path instead of installed (as a fresh checkout would be), leaving out this machine's
