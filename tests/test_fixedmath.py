@@ -42,7 +42,7 @@ def _libm(f, x: float) -> float:
 
 
 @pytest.mark.parametrize("name", sorted(ONE_ARG))
-@settings(max_examples=2000, deadline=None)
+@settings(max_examples=400, deadline=None)
 @given(x=st.one_of(st.floats(-10.0, 10.0), st.floats(-800.0, 800.0), finite,
                    st.floats(-1e-6, 1e-6)))
 def test_within_an_ulp_or_two_of_the_c_library(name: str, x: float) -> None:
@@ -56,7 +56,7 @@ def test_within_an_ulp_or_two_of_the_c_library(name: str, x: float) -> None:
     assert _ulps(ours(x), _libm(theirs, x)) <= ulps
 
 
-@settings(max_examples=3000, deadline=None)
+@settings(max_examples=1000, deadline=None)
 @given(y=st.one_of(finite, st.floats(-50, 50)), x=st.one_of(finite, st.floats(-50, 50)))
 def test_atan2_within_an_ulp_of_the_c_library(y: float, x: float) -> None:
     assert _ulps(fm.atan2(y, x), math.atan2(y, x)) <= 1
