@@ -10,7 +10,7 @@
  *
  * The arithmetic is that of the kernels' references (PACKAGE/_reference.py), operation
  * by operation and in the same order, with racebound's own math functions
- * (fixedmath/fixedmath.h, not the C library's, which differ from CPU to CPU), and the
+ * (planners/fixedmath.h, not the C library's, which differ from CPU to CPU), and the
  * modules are compiled without contraction of a*b+c into fused multiply-adds: results
  * are the same IEEE doubles, bit for bit, on any CPU.
  */

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import fixedmath as fm
+from . import fixedmath as fm
 
 from ._arrays import fill, take
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Any
 
-import fixedmath as fm
+from planners import fixedmath as fm
 
 from planners._arrays import fill, take
 

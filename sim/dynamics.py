@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import fixedmath
+from planners import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 

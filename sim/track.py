@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 
-import fixedmath
+from planners import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-import fixedmath
+from planners import fixedmath
 from typing import Sequence
 
 Vec = list[float]

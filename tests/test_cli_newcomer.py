@@ -313,7 +313,7 @@ def _never_installed(tmp_path, *command, kernels=None):
     editable install, which would find them."""
     import shutil
 
-    for package in ("fixedmath", "planners", "sim", "server", "sembas_client", "analysis"):
+    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
         if not (tmp_path / package).exists():
             shutil.copytree(ROOT / package, tmp_path / package,
                             ignore=shutil.ignore_patterns("*.so", "__pycache__"))

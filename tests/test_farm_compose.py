@@ -166,7 +166,7 @@ def test_dockerfile_builds_a_slim_non_root_image_that_serves(compose: dict[str, 
     assert user and user[-1] not in ("root", "0")
     assert re.search(r"^HEALTHCHECK .*\n?.*healthz", text, re.M)
     assert 'CMD ["racebound", "serve"]' in text
-    for package in ("fixedmath", "planners", "sim", "server", "sembas_client", "analysis"):
+    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
         assert f"COPY {package} {package}" in text
 
 

@@ -48,7 +48,7 @@ DECISION_MODULES = sorted(
     + [p for p in (ROOT / "sembas_client").glob("*.py")]
     + [ROOT / "analysis" / name for name in ("tables.py", "grid.py", "campaign.py",
                                              "volume_check.py", "paper.py", "explore.py")]
-    + [ROOT / "analysis" / "report" / "volumes.py", ROOT / "fixedmath" / "__init__.py"])
+    + [ROOT / "analysis" / "report" / "volumes.py", ROOT / "planners" / "fixedmath.py"])
 
 #: numpy functions that call BLAS or LAPACK, or sum in an order of their choosing.
 BLAS = {"dot", "vdot", "inner", "matmul", "tensordot", "einsum", "einsum_path", "kron",

@@ -1,5 +1,5 @@
 """fixedmath: racebound's math functions, accurate to the C library's within 1 ulp (2 for
-tan), and in C (fixedmath/fixedmath.h, through planners' ``fixed_math`` kernel) the same
+tan), and in C (planners/fixedmath.h, through planners' ``fixed_math`` kernel) the same
 doubles as in Python, bit for bit (tests/test_kernels_reference.py holds that for random
 inputs; here: special values and the ranges that matter)."""
 
@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import fixedmath as fm
+from planners import fixedmath as fm
 from planners import _reference
 
 try:

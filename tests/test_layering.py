@@ -1,7 +1,7 @@
 """Dependencies point one way (the design card): planners <- sim <- server <- analysis,
-and sembas_client knows only the wire format. fixedmath (racebound's math functions,
-the same double on every CPU) imports nothing and every package may use it. Checked on
-the source, import by import."""
+and sembas_client knows only the wire format and the one module of elementary functions
+(planners.fixedmath: racebound's exp, sin, cos, tan, atan2, the same double on every CPU,
+which the explorer's rotations need too). Checked on the source, import by import."""
 
 from __future__ import annotations
 
@@ -11,15 +11,14 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-OURS = ("fixedmath", "planners", "sim", "server", "sembas_client", "analysis")
+OURS = ("planners", "sim", "server", "sembas_client", "analysis")
 #: package -> the modules of ours it may import (a package name allows all of it)
 ALLOWED: dict[str, tuple[str, ...]] = {
-    "fixedmath": (),
-    "planners": ("fixedmath",),
-    "sim": ("fixedmath", "planners"),
-    "server": ("fixedmath", "planners", "sim"),
-    "sembas_client": ("fixedmath", "sim.wire"),
-    "analysis": ("fixedmath", "planners", "sim", "server", "sembas_client"),
+    "planners": (),
+    "sim": ("planners",),
+    "server": ("planners", "sim"),
+    "sembas_client": ("planners.fixedmath", "sim.wire"),
+    "analysis": ("planners", "sim", "server", "sembas_client"),
 }
 
 

@@ -5,7 +5,7 @@ variants of them on CPUs that have FMA, and those differ from its SSE2 variants 
 last bit for a few arguments in ten thousand (``tests/test_fixed_arithmetic.py`` shows it
 with glibc's FMA variants switched off); other C libraries differ again. These are written out in IEEE double operations alone (+, -,
 *, /, comparisons, and the exact ``ldexp``, ``frexp``, ``fabs``, ``copysign``), so the
-result is fixed by the definition, whatever runs it. ``fixedmath/fixedmath.h`` is the
+result is fixed by the definition, whatever runs it. ``planners/fixedmath.h`` is the
 same definition in C, operation for operation (compiled without fused multiply-adds), for
 the kernels; the kernel tests hold the two equal bit for bit.
 
@@ -22,7 +22,8 @@ Departures, the same in C and here: every argument reduction for sin and cos tak
 arguments of magnitude 2**20 * pi/2 (about 1.6e6 rad) and above, which no race or
 exploration comes near, go to the C library (:data:`REDUCTION_LIMIT`); ``tan`` is
 ``sin / cos``; ``atan2`` decides its special cases by comparisons, not by bit patterns.
-This module imports nothing of racebound, and every racebound package may import it.
+This module imports nothing of racebound; the explorer (sembas_client) imports it
+for its rotations, the one module of planners it may use.
 """
 
 from __future__ import annotations
