@@ -50,7 +50,10 @@ class ExplorerConfig:
     parallel_paths: int = 1
     """Adherence paths in flight at once (1 = the paper's serial mesh exploration)."""
     max_samples: int | None = None
-    """Optional cap on classified samples; the exploration ends DONE when reached."""
+    """Optional cap on the samples that count (the record's): the exploration ends DONE
+    (``sample_budget``) when it is reached. Requests made obsolete give their place back,
+    asked or not, so the record is a function of the config (this cap included) and the
+    classes, whatever the timing, resumed or not."""
     volume_samples: int = 1000
     volume_neighbours: int = 1
     """k: a point is predicted target when behind all its k nearest halfspaces."""

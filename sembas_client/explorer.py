@@ -24,6 +24,7 @@ workers answer (K = 1 is the paper's sequential exploration).
 from __future__ import annotations
 
 import enum
+import heapq
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -285,29 +286,42 @@ class Explorer:
         return explorer
 
     def _replay(self, recorded: dict[int, tuple[FloatArray, bool, bool]]) -> None:
+        # Tell in id order, asking again after every tell: a request the replay issues
+        # is then asked before anything else is applied, as every recorded one was
+        # (it was told), so none is withdrawn unasked by a later cancellation (the
+        # original driver may well have asked the rest of a global-search batch before
+        # the sample that ended global search was applied).
         remaining = set(recorded)
         held: list[int] = []
-        while remaining:
-            told_any = False
-            for req in self.ask():
-                if req.id not in recorded:
-                    held.append(req.id)
-                    continue
-                point, value, failed = recorded[req.id]
-                if point.shape != req.point.shape or not np.allclose(point, req.point,
-                                                                     rtol=0, atol=1e-12):
-                    raise StateError(f"replay diverged at request {req.id}: recorded point "
-                                     f"{point.tolist()} but the explorer asked "
-                                     f"{req.point.tolist()}")
-                self.tell(req.id, None if failed else value, failed=failed)
-                remaining.discard(req.id)
-                told_any = True
-            if not told_any:
-                break
+        pending = [req.id for req in self.ask()]
+        requests = {rid: self._entries[rid].request for rid in pending}
+        heapq.heapify(pending)
+        while pending and remaining:
+            rid = heapq.heappop(pending)
+            req = requests.pop(rid)
+            if rid not in recorded:
+                held.append(rid)
+                continue
+            point, value, failed = recorded[rid]
+            if point.shape != req.point.shape or not np.allclose(point, req.point,
+                                                                 rtol=0, atol=1e-12):
+                raise StateError(f"replay diverged at request {rid}: recorded point "
+                                 f"{point.tolist()} but the explorer asked "
+                                 f"{req.point.tolist()}")
+            self.tell(rid, None if failed else value, failed=failed)
+            remaining.discard(rid)
+            for new in self.ask():
+                requests[new.id] = new
+                heapq.heappush(pending, new.id)
+        held.extend(sorted(pending))
         if remaining:
             raise StateError(f"replay diverged: recorded requests {sorted(remaining)[:5]} "
                              "were never asked (different config or code version)")
-        # Requests that were out when the state was saved go back to the queue.
+        # Requests that were out when the state was saved go back to the queue; those
+        # made obsolete meanwhile are dropped (their answer would count for nothing).
+        for i in held:
+            if i in self._entries and self._entries[i].owner is None:
+                del self._entries[i]
         still_out = [i for i in held if i in self._entries and self._entries[i].cls is None]
         for i in reversed(still_out):
             self._entries[i].asked = False
@@ -327,12 +341,18 @@ class Explorer:
 
     def _cancel_where(self, predicate: Any) -> None:
         """Make matching pending requests obsolete: unasked ones are withdrawn, asked
-        ones stay known so their late tell is recorded as unused."""
+        ones stay known so their late tell is recorded as unused.
+
+        Each gives its place under ``max_samples`` back, whether it had been asked, told
+        or neither: which of those it is depends on the driver's timing, and the cap
+        must not (it counts the samples that can still count, so a capped record is a
+        function of the config and the classes, resumed or not)."""
         for rid in list(self._order):
             entry = self._entries[rid]
             if not predicate(entry):
                 continue
             self._order.remove(rid)
+            self._issued_live -= 1
             if entry.cls is not None:
                 # Told but not applied yet (buffered): it no longer influences anything.
                 old = self._history[rid]
@@ -342,7 +362,6 @@ class Explorer:
             elif not entry.asked:
                 self._unasked.remove(rid)
                 del self._entries[rid]
-                self._issued_live -= 1
             else:
                 entry.owner = None
 

@@ -64,6 +64,14 @@ class ExplorationRecord:
             unused=len(told) - len(used))
 
     @property
+    def volume_estimated(self) -> bool:
+        """Whether ``volume`` is the method's estimate: the exploration ended by its own
+        rule. A cap (``max_samples``) or an interruption stops it with part of the
+        boundary found, and a volume from a part of the boundary means nothing (a few
+        halfspaces bound a region of any size): show it as not estimated."""
+        return self.state is None and self.done_reason not in (None, "sample_budget")
+
+    @property
     def sample_count(self) -> int:
         return len(self.samples)
 

@@ -236,3 +236,54 @@ def test_domain_maps_to_the_papers_weight_bounds():
         Domain((0.0, 1.0), (1.0, 0.5))
     with pytest.raises(StateError):
         Explorer(ExplorerConfig(dims=4), Domain.paper())
+
+
+def _drive_in_any_order(explorer, seed, stop_after=None):
+    """Ask in random amounts, tell a random part of what is out, in random order:
+    the timing of a driver with many servers. ``stop_after``: leave after that many
+    tells with requests still out (an interruption)."""
+    rng = random.Random(seed)
+    out, told = [], 0
+    while not explorer.done:
+        out += explorer.ask(rng.randint(1, 5))
+        if not out:
+            break
+        rng.shuffle(out)
+        k = rng.randint(1, len(out))
+        for req in out[:k]:
+            if stop_after is not None and told >= stop_after:
+                return explorer
+            explorer.tell(req.id, SPHERE.classify(req.point))
+            told += 1
+        out = out[k:]
+    return explorer
+
+
+def _used(explorer_or_record):
+    return [(s.id, s.point.tolist(), s.cls) for s in explorer_or_record.samples if s.used]
+
+
+@pytest.mark.parametrize("cap", [20, 57, 150])
+def test_a_capped_record_is_a_function_of_the_seed_k_and_the_cap(cap):
+    # Issue 24: requests made obsolete while asked (the rest of a global-search batch)
+    # kept their place under the cap, so how many were asked when they became obsolete
+    # (the driver's timing) decided where the cap fell.
+    config = ExplorerConfig.with_lookahead(8, max_samples=cap, boundary_points=60)
+    first = ExplorationRecord.from_explorer(_drive_in_any_order(Explorer(config), 0))
+    assert first.done_reason == "sample_budget" and first.sample_count == cap
+    assert not first.volume_estimated
+    for seed in (1, 2, 3):
+        again = ExplorationRecord.from_explorer(_drive_in_any_order(Explorer(config), seed))
+        assert _used(again) == _used(first)
+        assert np.array_equal(boundary_of(again), boundary_of(first))
+        # interrupted with requests out, then resumed from its saved state
+        cut = _drive_in_any_order(Explorer(config), seed, stop_after=cap // 2)
+        resumed = _drive_in_any_order(Explorer.from_state(
+            json.loads(json.dumps(cut.to_state()))), seed + 10)
+        assert _used(ExplorationRecord.from_explorer(resumed)) == _used(first)
+        assert np.array_equal(boundary_of(resumed), boundary_of(first))
+
+
+def test_an_uncapped_record_says_its_volume_is_estimated():
+    record = run(SPHERE, SMALL)
+    assert record.done_reason == "boundary_complete" and record.volume_estimated
