@@ -4,8 +4,10 @@ Every (scenario, planner, outcome) exploration runs concurrently through one emb
 validation server (or the given ``--server`` URLs): their requests share one queue, so
 all race workers stay busy. The run directory keeps, under ``campaign/``:
 
-- ``{scenario}__{planner}__{metric}__{rules}.json``: the finished exploration record,
-  with a ``race`` field naming what was explored (what ``racebound report`` reads);
+- ``{name}.json`` (the exploration's one name, e.g. ``inside_edge-vector-pass-authors``):
+  the finished exploration record, with a ``race`` field naming what was explored (what
+  ``racebound report`` reads; directories written before the name was one keep
+  ``inside_edge__vector__pass__authors.json``, read as the same exploration);
 - ``explorations/``: every exploration's files (our record, SEMBAS's result JSON, the
   authors' sample log, a resumable state while unfinished), the embedded server's
   SQLite sample log (features recomputed from it on demand, or kept with
@@ -28,7 +30,8 @@ from typing import Any, Sequence
 from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
 
-from .explore import ExplorationSpec, exploration_files, explore_many
+from .errors import RunDirError
+from .explore import ExplorationSpec, existing_exploration, exploration_files, explore_many
 from .progress import Progress, ticking
 from .rundir import CAMPAIGN_DIR, RunDir
 
@@ -44,15 +47,35 @@ def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: S
 
 
 def result_path(run_dir: Path, spec: ExplorationSpec) -> Path:
+    """Where the finished record is published (an older directory's, if it has one)."""
+    path = run_dir / CAMPAIGN_DIR / f"{spec.name}.json"
+    legacy = _legacy_result_path(run_dir, spec)
+    return legacy if not path.exists() and legacy.exists() else path
+
+
+def _legacy_result_path(run_dir: Path, spec: ExplorationSpec) -> Path:
+    """The name campaigns gave a published record before the one name (kept readable)."""
     return run_dir / CAMPAIGN_DIR / (f"{spec.scenario}__{spec.planner}__{spec.metric}"
                                      f"__{spec.rules}.json")
 
 
 def finished(run_dir: Path, spec: ExplorationSpec) -> bool:
+    """Whether the exploration is published finished, with the parameters of ``spec``;
+    RunDirError if it is there with others (a re-run would silently keep the old
+    record), as ``racebound explore`` refuses a finished ``--out``."""
+    from .explore import parameter_differences
+
     path = result_path(run_dir, spec)
     if not path.exists():
+        unfinished = exploration_files(run_dir / CAMPAIGN_DIR / "explorations", spec.name)
+        existing_exploration(spec, unfinished["state"].parent, what="RUN_DIR")
         return False
-    return load_record(path).state is None
+    record = load_record(path)
+    if record.config != spec.config:
+        raise RunDirError(f"{run_dir} holds a finished exploration {spec.name} with other "
+                          f"parameters ({parameter_differences(record.config, spec.config)}); "
+                          "run with the same options, or choose another RUN_DIR")
+    return record.state is None
 
 
 def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
@@ -67,7 +90,10 @@ def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
     data["race"] = {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
                     "solver": spec.solver, "cost_structure": spec.cost_structure,
                     "rules": spec.rules}
-    return write_json_atomic(result_path(run_dir, spec), data)
+    path = write_json_atomic(run_dir / CAMPAIGN_DIR / f"{spec.name}.json", data)
+    # One record per exploration: an older directory's copy under the old name goes.
+    _legacy_result_path(run_dir, spec).unlink(missing_ok=True)
+    return path
 
 
 class CampaignProgress(Progress):

@@ -37,6 +37,14 @@ from .progress import ticking
 METRIC_LABELS = {"pass": "pass_test", "bounds": "bounds_test", "collision": "collision_test"}
 
 
+def exploration_name(scenario: str, planner: str, metric: str, rules: str,
+                     solver: str | None = None) -> str:
+    """The one name of an exploration, ``inside_edge-vector-pass-authors`` (a solver
+    other than the default after the planner): its files', the sample log's, the
+    reports' and the viewer's."""
+    return f"{scenario}-{planner}{f'-{solver}' if solver else ''}-{metric}-{rules}"
+
+
 @dataclass(frozen=True)
 class ExplorationSpec:
     """What to explore: one scenario x planner x outcome, and the method's parameters."""
@@ -60,8 +68,8 @@ class ExplorationSpec:
     def name(self) -> str:
         """File and log name; the rule set is part of it, so explorations of one case
         under both rule sets live side by side and never resume each other."""
-        solver = f"-{self.solver}" if self.solver else ""
-        return f"{self.scenario}-{self.planner}{solver}-{self.metric}-{self.rules}"
+        return exploration_name(self.scenario, self.planner, self.metric, self.rules,
+                                self.solver)
 
     def request_fields(self) -> dict[str, Any]:
         fields: dict[str, Any] = {"scenario": self.scenario, "planner": self.planner,
@@ -130,6 +138,18 @@ def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationR
         paths["state"].unlink()
     return ExplorationFiles(paths["record"], paths["sembas_result"], paths["sample_log"], state,
                             paths["meta"])
+
+
+def saved_progress(out_dir: Path, name: str) -> tuple[int, int] | None:
+    """(samples, boundary points) of the unfinished exploration saved in ``out_dir``, as
+    its record counts them (what a resume starts from); None if there is none."""
+    from sembas_client.io import load_record
+
+    paths = exploration_files(out_dir, name)
+    if not paths["state"].exists() or not paths["record"].exists():
+        return None
+    record = load_record(paths["record"])
+    return record.sample_count, len(record.boundary)
 
 
 def load_or_new_explorer(out_dir: Path, spec: ExplorationSpec) -> Explorer:
@@ -248,7 +268,9 @@ class ExploreProgress(ProgressLine):
         self._first: float | None = None
 
     def __call__(self, p: Progress) -> None:
-        self.phase, self.samples = p.status.phase.label, p.total_samples
+        # The record's count (a resumed run counts on from what it resumed), not the
+        # answers of this run.
+        self.phase, self.samples = p.status.phase.label, p.status.used
         self.done = p.status.boundary_points
         if self._first is None:
             self._first = time.perf_counter()
@@ -340,6 +362,25 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
     return result.records[spec.name], files[spec.name], result, time.perf_counter() - start
 
 
+def probe_servers(urls: Sequence[str], token: str | None = None,
+                  timeout_s: float = 10.0) -> None:
+    """Connect to every server once and have it describe itself, so an unreachable or
+    wrong ``--server`` is one line before any file is written (AnalysisError)."""
+    from sembas_client.pipeline import check_urls, open_server
+
+    async def one(url: str) -> None:
+        ws, _ = await open_server(url, token=token, timeout_s=timeout_s)
+        await ws.close()
+
+    async def every() -> None:
+        await asyncio.gather(*(one(u) for u in check_urls(urls)))
+
+    try:
+        asyncio.run(every())
+    except DriverError as exc:
+        raise AnalysisError(f"--server: {exc}") from None
+
+
 def check_spec(spec: ExplorationSpec) -> None:
     """Reject unknown names before any server starts (one clear line)."""
     import planners
@@ -360,15 +401,36 @@ def check_spec(spec: ExplorationSpec) -> None:
                             f"weight domain has {spec.domain.dims}")
 
 
-def _differences(a: ExplorerConfig, b: ExplorerConfig) -> str:
-    ja, jb = a.to_json(), b.to_json()
-    return ", ".join(f"{k} {ja[k]!r} there, {jb[k]!r} asked" for k in ja if ja[k] != jb.get(k))
+#: The option that sets each method parameter (messages name what the user typed).
+CONFIG_OPTIONS = {"max_global_samples": "--max-gs", "boundary_points": "--boundary-points",
+                  "jump_distance": "--jump-distance", "max_samples": "--max-samples",
+                  "seed": "--seed", "global_sampler": "--sampler", "global_batch": "--lookahead",
+                  "parallel_paths": "--lookahead"}
 
 
-def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRecord | None:
+def parameter_differences(there: ExplorerConfig, asked: ExplorerConfig) -> str:
+    """``--max-samples 30 there, 40 asked, ...``: how two configurations differ, by the
+    options that set them (``none`` for an unset cap)."""
+    ja, jb = there.to_json(), asked.to_json()
+    said: dict[str, str] = {}
+    for key in ja:
+        if ja[key] != jb.get(key):
+            option = CONFIG_OPTIONS.get(key, key)
+            said.setdefault(option, f"{option} {_shown(ja[key])} there, "
+                                    f"{_shown(jb.get(key))} asked")
+    return ", ".join(said.values())
+
+
+def _shown(value: Any) -> str:
+    return "none" if value is None else str(value)
+
+
+def existing_exploration(spec: ExplorationSpec, out_dir: Path, what: str = "--out"
+                         ) -> ExplorationRecord | None:
     """The finished record already in ``out_dir`` for this exploration (None if there is
     none or it is unfinished). Raises RunDirError when ``out_dir`` holds this exploration
-    with other method parameters (resuming it would silently ignore the options)."""
+    with other method parameters (resuming it would silently ignore the options);
+    ``what`` is the option that named the directory."""
     from sembas_client.errors import SembasError
     from sembas_client.io import load_record
 
@@ -378,8 +440,9 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
             saved = ExplorerConfig.from_json(load_state(paths["state"])["config"])
             if saved != spec.config:
                 raise RunDirError(f"{out_dir} holds an unfinished exploration {spec.name} with "
-                                  f"other parameters ({_differences(saved, spec.config)}): "
-                                  "resume it with the same options, or choose another --out")
+                                  f"other parameters ({parameter_differences(saved, spec.config)})"
+                                  f": resume it with the same options, or choose another "
+                                  f"{what}")
             return None
         if not paths["record"].exists():
             return None
@@ -391,8 +454,8 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
         return None
     if record.config != spec.config:
         raise RunDirError(f"{out_dir} holds a finished exploration {spec.name} with other "
-                          f"parameters ({_differences(record.config, spec.config)}); choose "
-                          "another --out")
+                          f"parameters ({parameter_differences(record.config, spec.config)});"
+                          f" choose another {what}")
     return record
 
 

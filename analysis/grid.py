@@ -274,7 +274,10 @@ class GridRun:
 
     total: int
     skipped: int
+    """Races of the grid already in the run directory."""
     ran: int = 0
+    left: int = 0
+    """Races of the grid neither there nor run this time (``limit``)."""
     elapsed_s: float = 0.0
     interrupted: bool = False
     workers: int = 1
@@ -321,10 +324,29 @@ def local_runner(workers: int | None = None, batch_size: int = 8,
     return run, count
 
 
+def spec_differences(there: GridSpec, asked: GridSpec) -> str:
+    """How two grids differ, by the options that set them."""
+    said = []
+    for name, option in (("thetas", "--size/--theta1-3"), ("scenarios", "--scenarios"),
+                         ("planners", "--planners"), ("cost_structure", "--cost-structure"),
+                         ("solver", "--solver"), ("rules", "--rules")):
+        a, b = getattr(there, name), getattr(asked, name)
+        if a == b:
+            continue
+        if name == "thetas":
+            sizes = ["x".join(str(len(t)) for t in v) for v in (a, b)]
+            said.append(f"{option}: {sizes[0]} values there, {sizes[1]} asked"
+                        if sizes[0] != sizes[1] else f"{option}: other weight values")
+        else:
+            text = [",".join(v) if isinstance(v, tuple) else str(v) for v in (a, b)]
+            said.append(f"{option} {text[0]} there, {text[1]} asked")
+    return ", ".join(said)
+
+
 def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool = True,
              workers: int | None = None, runner: Runner | None = None,
-             chunk_size: int = 100, limit: int | None = None, progress: bool = True
-             ) -> GridRun:
+             chunk_size: int = 100, limit: int | None = None, progress: bool = True,
+             announce: Callable[[GridRun], None] | None = None) -> GridRun:
     """Run every race of ``spec`` not already in ``run_dir``; commit every
     ``chunk_size`` races, so an interruption (Ctrl-C, kill) loses at most one chunk.
 
@@ -336,9 +358,11 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
         chunk_size: races per committed Parquet part.
         limit: run at most this many new races this time.
         progress: draw a progress line on stderr.
+        announce: told what this run will do before any race starts (``ran`` is 0).
 
     Raises:
-        RunDirError: the directory is locked, or holds races of another model version.
+        RunDirError: the directory is locked, holds races of another model version, or
+            another grid (other options: resuming it would mix two grids in one table).
     """
     run = RunDir.open(run_dir)
     fingerprints = model_fingerprints()
@@ -359,6 +383,10 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
             raise RunDirError(f"{run.path} was run {'with' if manifest['features'] else 'without'}"
                               " features; keep the same choice when resuming")
         specs = [GridSpec.from_dict(s) for s in manifest.get("specs", [])]
+        if specs and spec not in specs:
+            raise RunDirError(f"{run.path} holds a grid with other options "
+                              f"({spec_differences(specs[-1], spec)}): run with the same "
+                              "options to resume it, or choose another RUN_DIR")
         if spec not in specs:
             specs.append(spec)
         run.write_manifest({"fingerprints": fingerprints, "features": features,
@@ -368,13 +396,16 @@ def run_grid(run_dir: str | os.PathLike[str], spec: GridSpec, *, features: bool 
         done = run.completed_keys()
         all_tasks = spec.tasks()
         todo = [t for t in all_tasks if t.key(fingerprints) not in done]
-        if limit is not None:
-            todo = todo[:max(limit, 0)]
         report = GridRun(total=len(all_tasks), skipped=len(all_tasks) - len(todo))
+        if limit is not None:
+            report.left = max(len(todo) - max(limit, 0), 0)
+            todo = todo[:max(limit, 0)]
+        if announce is not None:
+            announce(report)
         if runner is None:
             runner, report.workers = local_runner(workers, planners=spec.planners,
                                                   cost_structure=spec.cost_structure)
-        bar = Progress(len(all_tasks), "grid", enabled=progress, initial=report.skipped)
+        bar = Progress(len(todo), "grid", enabled=progress)
         buffer: list[RaceRow] = []
         start = time.perf_counter()
 

@@ -84,6 +84,9 @@ class ExplorerStatus:
     paths_out_of_domain: int
     paths_skipped: int
     done_reason: DoneReason | None
+    used: int = 0
+    """Samples that count (the record's): ``samples`` less the answers to requests made
+    obsolete meanwhile, whose arrival depends on timing."""
 
 
 class _Task:
@@ -131,6 +134,7 @@ class Explorer:
         self._order: deque[int] = deque()
         self._unasked: deque[int] = deque()
         self._history: dict[int, Sample] = {}
+        self._unused = 0
         self._issued_live = 0
         self._stage_counts = {s.value: 0 for s in Stage}
         self._gs = GlobalSearch(cfg.dims, cfg.max_global_samples, cfg.global_sampler, cfg.seed,
@@ -205,6 +209,7 @@ class Explorer:
         used = entry.owner is not None
         self._history[req.id] = Sample(req.id, req.point, value, req.stage, used, failed)
         if not used:
+            self._unused += 1
             del self._entries[request_id]
             return
         self._drain()
@@ -235,7 +240,8 @@ class Explorer:
             boundary_points=len(self._mesh.boundary), queue_length=self._mesh.queue_length,
             outstanding=sum(1 for e in self._entries.values() if e.asked and e.cls is None),
             paths_lost=self._lost, paths_out_of_domain=self._out_of_domain,
-            paths_skipped=self._mesh.skipped, done_reason=self._done_reason)
+            paths_skipped=self._mesh.skipped, done_reason=self._done_reason,
+            used=len(self._history) - self._unused)
 
     def envelope(self) -> Envelope:
         """The target region the current boundary predicts."""
@@ -356,6 +362,7 @@ class Explorer:
             if entry.cls is not None:
                 # Told but not applied yet (buffered): it no longer influences anything.
                 old = self._history[rid]
+                self._unused += 1
                 self._history[rid] = Sample(old.id, old.point, old.cls, old.stage, False,
                                             old.failed)
                 del self._entries[rid]

@@ -141,7 +141,8 @@ def test_parallel_workers_give_the_same_races_as_one_process(small_run, tmp_path
 def test_resume_after_a_limit_adds_nothing_twice(tmp_path):
     spec = GridSpec.paper(2, scenarios=("far_tail",), planners=("scalar",), rules=("authors",))
     first = run_grid(tmp_path, spec, workers=1, chunk_size=3, limit=5, progress=False)
-    assert (first.ran, first.skipped) == (5, 3)
+    # nothing was there; 3 are left for later (issue 24: it said "3 already there")
+    assert (first.ran, first.skipped, first.left) == (5, 0, 3)
     second = run_grid(tmp_path, spec, workers=1, chunk_size=3, progress=False)
     assert (second.ran, second.skipped) == (3, 5)
     third = run_grid(tmp_path, spec, workers=1, progress=False)

@@ -36,11 +36,10 @@ def test_reduced_campaign_tables_and_resume(tmp_path):
     second = run_campaign(tmp_path, SPECS, workers=2, quiet=True)
     assert len(second["ran"]) == 8 and not second["failures"]
     published = sorted(p.name for p in (tmp_path / CAMPAIGN_DIR).glob("*.json"))
-    assert published == sorted(f"{s.scenario}__{s.planner}__pass__{s.rules}.json" for s in SPECS)
+    assert published == sorted(f"{s.name}.json" for s in SPECS)  # the one name
     total = 0
     for spec in SPECS:
-        record = load_record(tmp_path / CAMPAIGN_DIR /
-                             f"{spec.scenario}__{spec.planner}__pass__{spec.rules}.json")
+        record = load_record(tmp_path / CAMPAIGN_DIR / f"{spec.name}.json")
         assert record.state is None and 0.0 <= record.volume <= 1.0
         total += record.sample_count
     rows = logged(tmp_path)

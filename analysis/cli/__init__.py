@@ -17,7 +17,7 @@ import argparse
 import importlib
 import os
 import sys
-from typing import NoReturn, Sequence
+from typing import Any, NoReturn, Sequence
 
 #: Command name (also its module's name) -> its one-line help; in help order.
 COMMANDS = {
@@ -53,8 +53,31 @@ class UsageError(Exception):
     """A bad argument value found after parsing; printed as one line, exit code 2."""
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help says its range (a type from :mod:`.args` that knows it) and
+    its default, unless the help text says it already."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if text == argparse.SUPPRESS or not action.option_strings:
+            return action.help
+        parts = []
+        bounds = getattr(action.type, "bounds", None)
+        if bounds:
+            parts.append(bounds)
+        default = action.default
+        if ("default" not in text.lower() and action.nargs != 0
+                and default not in (None, argparse.SUPPRESS, [], ())):
+            parts.append("default %(default)s")
+        return f"{text} ({'; '.join(parts)})".lstrip() if parts else text
+
+
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (and a pointer to ``--help``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -162,6 +185,14 @@ def _main(argv: Sequence[str] | None) -> int:
     except BrokenPipeError:  # e.g. `racebound serve --schema | head`: the reader left
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:
+        if exc.filename is None:
+            raise  # a bug: its traceback is what a report needs
+        # A file the command could not read or write although its option was checked
+        # when parsed (a full disk, a permission changed meanwhile): the machine's
+        # trouble, not the user's argument, so exit 1.
+        parser.exit(1, f"racebound {args.command}: error: {exc.filename}: "
+                       f"{exc.strerror or exc}\n")
     except Exception as exc:
         # Looked up now, once the command has loaded every package it can raise from.
         if not isinstance(exc, (UsageError, *library_errors())):

@@ -7,29 +7,264 @@ checks against is loaded when a value is parsed.
 from __future__ import annotations
 
 import argparse
+import math
+import os
 from collections.abc import Callable, Sequence
+from pathlib import Path
 from typing import Any
 
 import sim
 
 from . import UsageError
 
+# ----------------------------------------------------------------------- counts
+
+
+class _Typed:
+    """An argparse type with the range it accepts, said in every option's ``--help``
+    (the help formatter of :mod:`analysis.cli` appends :attr:`bounds`)."""
+
+    __name__ = "value"
+
+    def __init__(self, parse: Callable[[str], Any], bounds: str, name: str) -> None:
+        self._parse, self.bounds, self.__name__ = parse, bounds, name
+
+    def __call__(self, text: str) -> Any:
+        return self._parse(text)
+
+
+def cores() -> int:
+    """The CPUs this process may use."""
+    try:
+        return len(os.sched_getaffinity(0)) or 1
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+#: Worker processes per core at most: more only queue on the same cores (and each
+#: takes ~60 MB and a start-up), so a larger count is a typo, not a wish.
+WORKERS_PER_CORE = 4
+
+
+def count(lo: int, hi: int | Callable[[], int], why: str | Callable[[], str] = ""
+          ) -> _Typed:
+    """argparse type: a whole number in ``lo..hi`` (``hi`` may be computed, e.g. from
+    the cores; ``why`` says where it comes from)."""
+
+    def limit() -> tuple[int, str]:
+        top = hi() if callable(hi) else hi
+        because = why() if callable(why) else why
+        return top, f" ({because})" if because else ""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
+        top, because = limit()
+        if value < lo:
+            raise argparse.ArgumentTypeError(f"expected at least {lo}, got {value}")
+        if value > top:
+            raise argparse.ArgumentTypeError(f"expected at most {top}{because}, got {value}")
+        return value
+
+    top, because = limit()
+    return _Typed(parse, f"{lo} to {top}{because}", "whole number")
+
 
 def positive_int(text: str) -> int:
     """argparse type: a whole number >= 1 (argparse turns the error into exit code 2)."""
+    return int(count(1, 2**31 - 1)(text))
+
+
+def workers() -> _Typed:
+    """``--workers``: race processes, at most :data:`WORKERS_PER_CORE` per core."""
+    return count(1, lambda: WORKERS_PER_CORE * cores(),
+                 lambda: f"{WORKERS_PER_CORE} x the {cores()} cores")
+
+
+def number(lo: float, hi: float, *, open_low: bool = True, open_high: bool = False,
+           unit: str = "") -> _Typed:
+    """argparse type: a finite number between ``lo`` and ``hi``, each excluded when
+    ``open_low`` / ``open_high``."""
+    low = f"above {lo:g}" if open_low else f"at least {lo:g}"
+    high = f"below {hi:g}" if open_high else f"at most {hi:g}"
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+        if (not math.isfinite(value) or value > hi or value < lo
+                or (open_low and value == lo) or (open_high and value == hi)):
+            raise argparse.ArgumentTypeError(f"expected a number {low} and {high}{unit}, "
+                                             f"got {text}")
+        return value
+
+    return _Typed(parse, f"{low}, {high}{unit}", "number")
+
+
+def seconds(hi: float = 86400.0) -> _Typed:
+    """argparse type: a duration in seconds, > 0 and at most ``hi`` (a day)."""
+    return number(0.0, hi, unit=" s")
+
+
+# ------------------------------------------------------------- ports and URLs
+
+
+def port(text: str) -> int:
+    """argparse type: a TCP port, 0 (any free port) to 65535."""
     try:
         value = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected at least 1, got {value}")
+        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+    if not 0 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, got {value}")
     return value
 
 
-def check_port(args: argparse.Namespace) -> None:
-    """``--port``: 0 (any free port) to 65535."""
-    if not 0 <= args.port <= 65535:
-        raise UsageError("--port must be in 0..65535")
+def remote_port(text: str) -> int:
+    """argparse type: the port of a server to connect to, 1 to 65535."""
+    try:
+        value = port(text)
+    except argparse.ArgumentTypeError:
+        value = -1 if text.lstrip("-").isdigit() else None
+        if value is None:
+            raise
+    if not 1 <= value <= 65535:
+        raise argparse.ArgumentTypeError(f"a port to connect to is 1 to 65535, got {text}")
+    return value
+
+
+def server_url(text: str) -> str:
+    """argparse type: a validation server's websocket URL, ws[s]://HOST:PORT/v1."""
+    from urllib.parse import urlsplit
+
+    try:
+        parts = urlsplit(text)
+        parts.port  # noqa: B018 -- raises ValueError on a bad port
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
+    if parts.scheme not in ("ws", "wss") or not parts.hostname:
+        raise argparse.ArgumentTypeError(f"{text!r}: expected ws://HOST:PORT/v1 (or wss://)")
+    return text
+
+
+# ----------------------------------------------------------------------- paths
+
+
+def _writable_ancestor(path: Path) -> str | None:
+    """Why a directory ``path`` cannot be created or written, or None if it can: the
+    nearest existing ancestor must be a directory we may write into."""
+    if path.exists():
+        if not path.is_dir():
+            return f"{path} exists and is not a directory"
+        if not os.access(path, os.W_OK | os.X_OK):
+            return f"{path} is not writable"
+        return None
+    for parent in path.absolute().parents:
+        if parent.exists():
+            if not parent.is_dir():
+                return f"cannot create {path}: {parent} is not a directory"
+            if not os.access(parent, os.W_OK | os.X_OK):
+                return f"cannot create {path}: {parent} is not writable"
+            return None
+    return None
+
+
+def out_dir(text: str) -> Path:
+    """argparse type: a directory to write into, created (with its parents) if missing."""
+    if not text:
+        raise argparse.ArgumentTypeError("expected a directory, got an empty path")
+    path = Path(text)
+    problem = _writable_ancestor(path)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
+    return path
+
+
+def out_file(text: str) -> Path:
+    """argparse type: a file to write, in a directory that exists."""
+    if not text:
+        raise argparse.ArgumentTypeError("expected a file name, got an empty path")
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"{path} is a directory; give a file name")
+    folder = path.absolute().parent
+    if not folder.is_dir():
+        raise argparse.ArgumentTypeError(
+            f"no directory {path.parent} for {path}" if not folder.exists()
+            else f"{path.parent} is not a directory")
+    if not os.access(folder, os.W_OK | os.X_OK) or (path.exists()
+                                                    and not os.access(path, os.W_OK)):
+        raise argparse.ArgumentTypeError(f"cannot write {path}: not writable")
+    return path
+
+
+def store_url(text: str) -> str:
+    """argparse type: a sample store argument of a form we open (it may not exist yet)."""
+    _store_path(text)
+    return text
+
+
+def in_path(text: str) -> Path:
+    """argparse type: a file or directory that exists."""
+    path = Path(text)
+    if not path.exists():
+        raise argparse.ArgumentTypeError(f"no such file or directory: {text}")
+    return path
+
+
+def in_dir(text: str) -> Path:
+    """argparse type: a directory that exists."""
+    path = in_path(text)
+    if not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} is not a directory")
+    return path
+
+
+def _store_path(text: str) -> str | None:
+    from server.errors import StoreError
+    from server.store_url import parse_store_url
+
+    try:
+        return parse_store_url(text).path
+    except StoreError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def store_to_read(text: str) -> str:
+    """argparse type: a sample store that exists (a SQLite file, or a URL)."""
+    path = _store_path(text)
+    if path is not None:
+        if not os.path.exists(path):
+            raise argparse.ArgumentTypeError(f"no sample store at {path}")
+        if os.path.isdir(path):
+            raise argparse.ArgumentTypeError(f"{path} is a directory, not a sample store")
+    return text
+
+
+def store_to_write(text: str) -> str:
+    """argparse type: a sample store to open or create (a SQLite file in a directory
+    that exists, or a URL)."""
+    path = _store_path(text)
+    if path is not None:
+        try:
+            out_file(path)
+        except argparse.ArgumentTypeError as exc:
+            raise argparse.ArgumentTypeError(f"{exc} (the sample store)") from None
+    return text
+
+
+def checked(value: Any, option: str, kind: Callable[[str], Any]) -> Any:
+    """``value`` (from the environment or a default, not parsed by argparse) checked as
+    ``option``'s type would: a :class:`UsageError` naming the option if it fails."""
+    if value is None or not isinstance(value, str):
+        return value
+    try:
+        return kind(value)
+    except argparse.ArgumentTypeError as exc:
+        raise UsageError(f"argument {option}: {exc}") from None
 
 
 def _numbers(text: str, what: str) -> tuple[float, ...]:
@@ -95,9 +330,12 @@ def names(kind: str, known: Sequence[str] | None = None
     return parse
 
 
-def add_store(p: argparse.ArgumentParser, what: str, **kwargs: Any) -> None:
-    """``--store PATH_OR_DSN``: a sample store, a SQLite path or a postgresql:// URL."""
+def add_store(p: argparse.ArgumentParser, what: str, *, write: bool = False,
+              **kwargs: Any) -> None:
+    """``--store PATH_OR_DSN``: a sample store, a SQLite path or a postgresql:// URL;
+    one that must exist, unless the command may create it (``write``)."""
     kwargs.setdefault("default", None)
+    kwargs.setdefault("type", store_to_write if write else store_to_read)
     p.add_argument("--store", metavar="PATH_OR_DSN",
                    help=f"{what} (SQLite path or postgresql:// URL)", **kwargs)
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import token
+from .args import out_dir, remote_port, seconds, token
 from .explore import add_case_arguments, add_server_arguments, spec_of
 
 
@@ -22,12 +22,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     add_case_arguments(p)
     add_server_arguments(p, many=False)
     p.add_argument("--host", default="127.0.0.1", help="SEMBAS address (default %(default)s)")
-    p.add_argument("--port", type=int, default=2000, help="SEMBAS port (default %(default)s)")
+    p.add_argument("--port", type=remote_port, default=2000,
+                   help="SEMBAS port (default %(default)s)")
     p.add_argument("--mode", default="plain", choices=("plain", "phased"),
                    help="plain RemoteClassifier or phased SembasSession protocol")
-    p.add_argument("--read-timeout", type=float, default=120.0,
+    p.add_argument("--read-timeout", type=seconds(), default=120.0,
                    help="longest silence from SEMBAS, seconds (default %(default)s)")
-    p.add_argument("--out", default=None, help="output directory (default runs/bridge-...)")
+    p.add_argument("--out", default=None, type=out_dir,
+                   help="output directory (default runs/bridge-NAME-TIME)")
     p.set_defaults(func=run)
 
 

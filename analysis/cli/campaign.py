@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from . import UsageError
-from .args import names, positive_int, token
+from .args import count, names, out_dir, token
 from .explore import add_spec_arguments, spec_of
 
 
@@ -22,7 +22,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                      "embedded server or --server URLs, resumably, then print Table II "
                      "(paper | authors | corrected) and the envelope comparison of the two "
                      "planners.")
-    p.add_argument("run_dir", help="run directory (shared with racebound grid/report)")
+    p.add_argument("run_dir", metavar="RUN_DIR", type=out_dir,
+                   help="run directory (shared with racebound grid/report)")
     p.add_argument("--scenarios", type=names("scenario"), default=None, metavar="LIST",
                    help="spawn scenarios, comma-separated (default: all)")
     p.add_argument("--planners", type=names("planner", PLANNERS), default=PLANNERS,
@@ -32,10 +33,11 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--rules", dest="rule_sets", type=names("rule set"), default=None,
                    metavar="LIST", help="rule sets, comma-separated (default: all; --rules "
                                         "authors for the authors' code only)")
-    p.add_argument("--check-volume", type=positive_int, default=None, metavar="N",
+    p.add_argument("--check-volume", type=count(1, 100_000), default=None, metavar="N",
                    help="also race N seeded uniform weight vectors per exploration and show "
-                        "their success share beside SEMBAS's volume estimate (e.g. 300)")
-    p.add_argument("--window", type=positive_int, default=16,
+                        "their success share beside SEMBAS's volume estimate (e.g. 300; "
+                        "default: none)")
+    p.add_argument("--window", type=count(1, 256), default=16,
                    help="requests in flight per server connection (default %(default)s)")
     add_spec_arguments(p, choose_case=False)
     p.set_defaults(func=run)

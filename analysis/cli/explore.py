@@ -9,7 +9,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from .args import positive_int, token
+from .args import count, number, out_dir, server_url, token, workers
+
+#: Upper bounds of the method's counts: a hundred times the paper's (250 boundary
+#: points, 500 global samples), a few hours of races on a small machine.
+MAX_BUDGET = 100_000
+#: Upper bound of --max-samples (a cap above it would never be reached in practice).
+MAX_SAMPLES = 10_000_000
+#: Upper bound of the look-ahead K: requests in flight per exploration; beyond the
+#: races a server runs at once (its workers) they only wait in its queue, and one
+#: connection may have 32 in flight by default.
+MAX_LOOKAHEAD = 256
 
 # Each option is defined once, in one of these groups; a command takes the groups it
 # needs (explore and campaign all of them, bridge only the case and one --server).
@@ -26,7 +36,9 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
         p.add_argument("--planner", default="vector", help="attacker planner: scalar or vector")
         p.add_argument("--metric", default="pass", choices=METRICS,
                        help="the outcome whose success mode is explored")
-    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    p.add_argument("--solver", default=None,
+                   help="vector planner solver: fast or cvxpy (default fast; the scalar "
+                        "planner has none)")
     if choose_case:
         p.add_argument("--rules", default="authors",
                        help="rule set: authors (the authors' code, the paper's figures; "
@@ -48,19 +60,24 @@ def add_method_arguments(p: argparse.ArgumentParser) -> None:
     from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 
     d = ExplorerConfig()
-    p.add_argument("--max-gs", type=positive_int, default=d.max_global_samples,
+    p.add_argument("--max-gs", type=count(1, MAX_BUDGET), default=d.max_global_samples,
                    help="global-search samples at most (default %(default)s)")
-    p.add_argument("--boundary-points", type=positive_int, default=d.boundary_points,
+    p.add_argument("--boundary-points", type=count(1, MAX_BUDGET), default=d.boundary_points,
                    help="boundary points to find (default %(default)s)")
-    p.add_argument("--jump-distance", type=float, default=d.jump_distance,
+    p.add_argument("--jump-distance", type=number(0, 1, open_high=True),
+                   default=d.jump_distance,
                    help="adherence step d in normalised units (default %(default)s)")
-    p.add_argument("--max-samples", type=positive_int, default=None,
-                   help="end each exploration after this many classifications (its "
-                        "boundary is then incomplete, and tables say so)")
-    p.add_argument("--seed", type=int, default=d.seed, help="random seed (default %(default)s)")
+    p.add_argument("--max-samples", type=count(1, MAX_SAMPLES), default=None,
+                   help="end each exploration once its record holds this many samples "
+                        "(default: no cap). Its boundary is then incomplete: no volume is "
+                        "estimated, and tables say so; the record depends on the seed, K "
+                        "and this cap")
+    p.add_argument("--seed", type=count(0, 2**32 - 1), default=d.seed,
+                   help="random seed (default %(default)s)")
     p.add_argument("--sampler", default=d.global_sampler, choices=("uniform", "sobol", "halton"),
                    help="global-search sampler")
-    p.add_argument("--lookahead", type=positive_int, default=DEFAULT_LOOKAHEAD, metavar="K",
+    p.add_argument("--lookahead", type=count(1, MAX_LOOKAHEAD), default=DEFAULT_LOOKAHEAD,
+                   metavar="K",
                    help="requests an exploration keeps in flight: up to K global-search "
                         "samples and K boundary points' adherers at once (default "
                         "%(default)s). The record depends on the seed and K only, never on "
@@ -71,14 +88,17 @@ def add_server_arguments(p: argparse.ArgumentParser, many: bool = True) -> None:
     """Where the races run: an embedded server, or running ones; and the output."""
     if many:
         p.add_argument("--server", action="append", default=[], metavar="URL",
+                       type=server_url,
                        help="use running servers (repeatable: the work is spread over all "
-                            "of them) instead of an embedded one; token: $RACEBOUND_TOKEN")
-        p.add_argument("--workers", type=positive_int, default=None,
-                       help="race processes of the embedded server (default: cores)")
+                            "of them) instead of an embedded one (default: an embedded "
+                            "server); token: $RACEBOUND_TOKEN")
+        p.add_argument("--workers", type=workers(), default=None,
+                       help="race processes of the embedded server (default: the cores)")
     else:
         p.add_argument("--server", action="append", default=[], metavar="URL",
+                       type=server_url,
                        help="evaluate through this running server instead of in-process "
-                            "(token: $RACEBOUND_TOKEN)")
+                            "(default: in-process; token: $RACEBOUND_TOKEN)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -123,15 +143,14 @@ def configure(p: argparse.ArgumentParser) -> None:
         "boundary exploration. Re-running with the same --out resumes an unfinished "
         "exploration (Ctrl-C keeps what was done) and reports a finished one.")
     add_spec_arguments(p)
-    p.add_argument("--out", default=None, help="output directory (default runs/explore-...)")
+    p.add_argument("--out", type=out_dir, default=None,
+                   help="output directory (default runs/explore-NAME-TIME)")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from sembas_client.io import load_state
-
-    from ..explore import (default_out_dir, existing_exploration, exploration_files,
-                           files_of, run_explore, summary)
+    from ..explore import (default_out_dir, existing_exploration, files_of, probe_servers,
+                           run_explore, saved_progress, summary)
 
     spec = spec_of(args)
     out_dir = Path(args.out) if args.out else default_out_dir(spec)
@@ -142,22 +161,28 @@ def run(args: argparse.Namespace) -> int:
               "explore again.")
         print(summary(spec, done, files_of(out_dir, spec.name), None, None))
         return 0
+    if args.server:
+        probe_servers(args.server, token(args))  # before anything is written
     if not args.quiet:
         where = (f"{len(args.server)} server(s): {', '.join(args.server)}" if args.server
                  else "an embedded validation server")
-        print(f"explore {spec.name}: look-ahead {spec.config.lookahead}, through {where}; "
-              f"writing to {out_dir}", file=sys.stderr, flush=True)
+        saved = saved_progress(out_dir, spec.name)
+        doing = (f"resuming: {saved[0]} samples, {saved[1]} boundary points done"
+                 if saved is not None else "look-ahead")
+        print(f"explore {spec.name}: {doing}{'; look-ahead' if saved else ''} "
+              f"{spec.config.lookahead}, through {where}; writing to {out_dir}",
+              file=sys.stderr, flush=True)
     try:
         record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
                                                      quiet=args.quiet, token=token(args))
     except KeyboardInterrupt:
-        state = exploration_files(out_dir, spec.name)["state"]
         kept = ""
-        if state.exists():
-            # Deliberately broad: the state may be half-written as the interrupt lands,
-            # and the resume hint below matters more than its sample count.
-            with contextlib.suppress(Exception):
-                kept = f" ({len(load_state(state)['samples'])} samples saved)"
+        # Deliberately broad: the record may be half-written as the interrupt lands, and
+        # the resume hint below matters more than its sample count.
+        with contextlib.suppress(Exception):
+            saved = saved_progress(out_dir, spec.name)
+            if saved is not None:
+                kept = f" ({saved[0]} samples, {saved[1]} boundary points saved)"
         print(f"interrupted{kept}: run the same command with --out {out_dir} to resume "
               "where it stopped", file=sys.stderr)
         return 130

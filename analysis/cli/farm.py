@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import add_store, positive_int, token
+from .args import add_store, count, in_dir, out_dir, port, seconds, server_url, token, workers
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -29,19 +29,19 @@ def configure(p: argparse.ArgumentParser) -> None:
                                         "sharing one sample store, wait for each /healthz, "
                                         "print their URLs, and stop everything cleanly on "
                                         "Ctrl-C/SIGTERM.")
-    up.add_argument("--servers", type=positive_int, default=int(env("RACEBOUND_SERVERS", "2")),
+    up.add_argument("--servers", type=count(1, 64), default=env("RACEBOUND_SERVERS", "2"),
                     help="server processes (default $RACEBOUND_SERVERS, else 2)")
     add_store(up, "shared store (default $RACEBOUND_STORE, else DIR/samples.sqlite)",
-              default=env("RACEBOUND_STORE") or None)
+              default=env("RACEBOUND_STORE") or None, write=True)
     up.add_argument("--postgres", action="store_true",
                     help="start a throwaway local PostgreSQL as the store (needs its "
                          "binaries; removed on stop)")
-    up.add_argument("--base-port", type=int, default=int(env("RACEBOUND_BASE_PORT", "0")),
+    up.add_argument("--base-port", type=port, default=env("RACEBOUND_BASE_PORT", "0"),
                     help="server i listens on BASE+i; 0 = free ports (default)")
-    up.add_argument("--workers-per-server", type=positive_int, default=None,
+    up.add_argument("--workers-per-server", type=workers(), default=None,
                     help="race processes per server (default: CPU count each)")
     up.add_argument("--host", default="127.0.0.1", help="listen address (default loopback)")
-    up.add_argument("--dir", default=None, help="logs, urls.txt and the default SQLite store "
+    up.add_argument("--dir", default=None, type=out_dir, help="logs, urls.txt and the default SQLite store "
                                                 "(default runs/farm-TIME)")
     up.set_defaults(func=up_command)
 
@@ -50,16 +50,17 @@ def configure(p: argparse.ArgumentParser) -> None:
                                        "of --server-dns HOST:PORT), wait for their health, "
                                        "run `racebound campaign RUN_DIR --server ...` over "
                                        "all of them, then `racebound report RUN_DIR`.")
-    c.add_argument("run_dir", metavar="RUN_DIR")
-    c.add_argument("--server", action="append", default=[], metavar="URL")
+    c.add_argument("run_dir", metavar="RUN_DIR", type=out_dir)
+    c.add_argument("--server", action="append", default=[], metavar="URL", type=server_url,
+                   help="a server to use (repeatable; default: those of --server-dns)")
     c.add_argument("--server-dns", default=env("RACEBOUND_SERVER_DNS") or None,
                    metavar="HOST:PORT", help="resolve HOST to all its addresses "
                                              "(default $RACEBOUND_SERVER_DNS)")
-    c.add_argument("--expect", type=positive_int,
-                   default=int(env("RACEBOUND_EXPECT_SERVERS", "1")),
+    c.add_argument("--expect", type=count(1, 1000),
+                   default=env("RACEBOUND_EXPECT_SERVERS", "1"),
                    help="wait for at least this many healthy servers (default "
                         "$RACEBOUND_EXPECT_SERVERS, else 1)")
-    c.add_argument("--wait", type=float, default=env("RACEBOUND_SERVER_WAIT", "120"),
+    c.add_argument("--wait", type=seconds(), default=env("RACEBOUND_SERVER_WAIT", "120"),
                    metavar="S", help="longest wait for servers (default "
                                      "$RACEBOUND_SERVER_WAIT, else 120 s)")
     c.add_argument("--campaign-args", default=env("RACEBOUND_CAMPAIGN_ARGS", ""),
@@ -74,12 +75,12 @@ def configure(p: argparse.ArgumentParser) -> None:
                                        "is in the store (--store), and the results equal "
                                        "another run's (--same-as). Exit code 1 on any "
                                        "failure.")
-    k.add_argument("run_dir", metavar="RUN_DIR")
+    k.add_argument("run_dir", metavar="RUN_DIR", type=in_dir)
     add_store(k, "the farm's store: every recorded sample must be in it (default "
                  "$RACEBOUND_STORE; none: not checked)", default=env("RACEBOUND_STORE") or None)
-    k.add_argument("--expect-servers", type=positive_int, default=1, metavar="N",
+    k.add_argument("--expect-servers", type=count(1, 1000), default=1, metavar="N",
                    help="at least N servers must have been used (default 1)")
-    k.add_argument("--same-as", action="append", default=[], metavar="RUN_DIR",
+    k.add_argument("--same-as", action="append", default=[], metavar="RUN_DIR", type=in_dir,
                    help="another run of the same campaign: classifications, volumes and "
                         "boundaries must be equal (repeatable)")
     k.set_defaults(func=check_command)
@@ -140,7 +141,7 @@ def campaign_command(args: argparse.Namespace) -> int:
                          "--campaign-args")
     urls = discover(args.server, args.server_dns, args.expect, args.wait)
     print(f"farm campaign: {len(urls)} server(s): {' '.join(urls)}", flush=True)
-    for argv in campaign_commands(args.run_dir, urls, extra):
+    for argv in campaign_commands(str(args.run_dir), urls, extra):
         print(f"farm campaign: running racebound {' '.join(argv[len(RACEBOUND):])}",
               flush=True)
         code = subprocess.call(argv)

@@ -8,45 +8,52 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import add_store, names, positive_int, token, weight_values
+from .args import add_store, count, names, out_dir, server_url, token, weight_values, workers
+
+
+#: Upper bound of --size: 40 values per axis are 64,000 weights, 512,000 races for the
+#: paper's 4 scenarios x 2 planners x 2 rule sets (hours on a small machine).
+MAX_SIZE = 40
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.description = ("Run every weight combination x scenario x planner (the paper's grid: "
                      "125 x 4 x 2) in parallel into RUN_DIR, skipping races already there, "
                      "and print Table I beside the paper's figures.")
-    p.add_argument("run_dir", metavar="RUN_DIR", type=Path)
-    p.add_argument("--size", type=positive_int, default=5,
+    p.add_argument("run_dir", metavar="RUN_DIR", type=out_dir)
+    p.add_argument("--size", type=count(1, MAX_SIZE, f"{MAX_SIZE ** 3:,} weights"), default=5,
                    help="values per weight axis (default 5: theta1 linspace(0.001, 1), "
                         "theta2, theta3 linspace(0, 1))")
     for i in (1, 2, 3):
         p.add_argument(f"--theta{i}", type=weight_values, default=None, metavar="LIST",
-                       help=f"explicit theta{i} values, comma-separated (overrides --size)")
+                       help=f"explicit theta{i} values, comma-separated (overrides --size; "
+                            "default: from --size)")
     p.add_argument("--scenarios", type=names("scenario"), default=None, metavar="LIST",
                    help="spawn scenarios (default: all four)")
     p.add_argument("--planners", type=names("planner"), default=None, metavar="LIST",
                    help="attacker planners (default: scalar,vector)")
-    p.add_argument("--cost-structure", default="radial")
-    p.add_argument("--solver", default=None, help="vector planner solver (fast, cvxpy)")
+    p.add_argument("--cost-structure", default="radial", help="radial or linear")
+    p.add_argument("--solver", default=None,
+                   help="vector planner solver: fast or cvxpy (default fast)")
     p.add_argument("--rules", type=names("rule set"), default=None, metavar="LIST",
                    help="rule sets, comma-separated (default: authors,corrected, so Table I "
                         "shows both beside the paper; --rules authors for the authors' "
                         "code only)")
-    p.add_argument("--workers", type=positive_int, default=None,
-                   help="local worker processes (default: CPU count)")
-    p.add_argument("--server", action="append", default=[], metavar="URL",
+    p.add_argument("--workers", type=workers(), default=None,
+                   help="local worker processes (default: the cores)")
+    p.add_argument("--server", action="append", default=[], metavar="URL", type=server_url,
                    help="run the races through this running validation server instead of "
                         "the local pool (repeatable: work is spread over all of them, and a "
-                        "dropped server's races are retried on the others; token: "
-                        "$RACEBOUND_TOKEN)")
+                        "dropped server's races are retried on the others; default: the "
+                        "local pool; token: $RACEBOUND_TOKEN)")
     add_store(p, "with --server: the sample store those servers log to; the features table "
-                 "is read from it")
-    p.add_argument("--window", type=positive_int, default=8,
+                 "is read from it (default: none, no features table)")
+    p.add_argument("--window", type=count(1, 256), default=8,
                    help="with --server: run requests in flight per server (default 8)")
-    p.add_argument("--chunk", type=positive_int, default=100,
+    p.add_argument("--chunk", type=count(1, 100_000), default=100,
                    help="races per committed Parquet part (default 100)")
-    p.add_argument("--limit", type=positive_int, default=None,
-                   help="run at most this many new races now (resume later)")
+    p.add_argument("--limit", type=count(1, 10**9), default=None,
+                   help="run at most this many new races now, resume later (default: all)")
     p.add_argument("--no-features", action="store_true",
                    help="skip the per-round features table (faster, no explanations)")
     p.add_argument("--no-progress", action="store_true", help="no progress line on stderr")
@@ -71,6 +78,16 @@ def spec_of(args: argparse.Namespace) -> Any:
             thetas[i] = given
     return GridSpec(tuple(thetas), base.scenarios, base.planners, base.cost_structure,
                     base.solver, base.rules)
+
+
+def describe(spec: Any) -> str:
+    """``125 weights x 4 scenarios x 2 planners x 2 rule sets``."""
+    weights = 1
+    for axis in spec.thetas:
+        weights *= len(axis)
+    parts = [(weights, "weights"), (len(spec.scenarios), "scenarios"),
+             (len(spec.planners), "planners"), (len(spec.rules), "rule sets")]
+    return " x ".join(f"{n:,} {what[:-1] if n == 1 else what}" for n, what in parts)
 
 
 def check_planners(spec: Any) -> None:
@@ -100,16 +117,26 @@ def run(args: argparse.Namespace) -> int:
     elif args.store is not None:
         raise UsageError("--store is for --server runs (the local pool writes the features "
                          "itself)")
+    def announce(plan: Any) -> None:
+        todo = plan.total - plan.skipped - plan.left
+        print(f"grid {args.run_dir}: {plan.total:,} races in this grid ({describe(spec)}); "
+              f"{plan.skipped:,} already there, running {todo:,} now"
+              + (f", {plan.left:,} left for later (--limit)" if plan.left else ""),
+              file=sys.stderr, flush=True)
+
     done = run_grid(args.run_dir, spec, features=features, workers=args.workers,
                     runner=runner, chunk_size=args.chunk, limit=args.limit,
-                    progress=not args.no_progress)
+                    progress=not args.no_progress,
+                    announce=None if args.no_progress else announce)
     races = load_races(args.run_dir)
     rate = done.ran / done.elapsed_s if done.elapsed_s > 0 else 0.0
     how = (f"{len(args.server)} server{'s' if len(args.server) != 1 else ''}" if runner
            else f"{done.workers} worker{'s' if done.workers != 1 else ''}")
+    left = done.total - done.skipped - done.ran
     print(f"grid {args.run_dir}: {done.ran} races run ({rate:.1f}/s, {done.elapsed_s:.1f} s, "
-          f"{how}), {done.skipped} already "
-          f"there, {done.total} in this grid, {len(races)} in the run directory"
+          f"{how}), {done.skipped} already there, {done.total} in this grid"
+          + (f" ({left} not run yet: run again to go on)" if left else "")
+          + f", {len(races)} in the run directory"
           + (" -- interrupted; run again to resume" if done.interrupted else ""))
     if runner is not None:
         for r in runner.reports.values():

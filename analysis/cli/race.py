@@ -22,12 +22,15 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--weights", type=weights, default=(1.0, 0.25, 0.25),
                    help="attacker weights theta, comma-separated (default 1,0.25,0.25)")
     p.add_argument("--cost-structure", default="radial", help="cost structure (see --list)")
-    p.add_argument("--solver", default=None, help="vector planner solver: fast or cvxpy")
+    p.add_argument("--solver", default=None,
+                   help="vector planner solver: fast or cvxpy (default fast; the scalar "
+                        "planner has none)")
     p.add_argument("--rules", default=DEFAULT_RULES,
                    help="rule set: authors (the authors' code; default) or corrected (the "
                         "paper's mathematics); see --list")
     p.add_argument("--stop-when", default="", metavar="METRICS",
-                   help="stop once these classifications are decided, e.g. pass,bounds")
+                   help="stop once these classifications are decided, e.g. pass,bounds "
+                        "(default: run every round); the others are then not decided")
     p.add_argument("--features", action="store_true", help="include per-round features")
     p.add_argument("--json", action="store_true", help="print the JSON record")
     p.add_argument("--list", action="store_true",

@@ -6,30 +6,34 @@ import argparse
 import sys
 from pathlib import Path
 
+from .args import count, in_path, out_dir, store_to_read
+
 
 def configure(p: argparse.ArgumentParser) -> None:
     p.description = ("Write report.html (self-contained, figures embedded) and report.md "
                      "from a run directory and/or imported files: the authors' sample-log "
                      "JSON, SEMBAS result JSON, or racebound exploration records.")
-    p.add_argument("inputs", nargs="+", metavar="RUN_DIR_OR_JSON", type=Path)
-    p.add_argument("--out", type=Path, default=None,
+    p.add_argument("inputs", nargs="+", metavar="RUN_DIR_OR_JSON", type=in_path)
+    p.add_argument("--out", type=out_dir, default=None,
                    help="output directory (default: the first input directory, or the "
                         "current directory for files)")
-    p.add_argument("--title", default="racebound report")
+    p.add_argument("--title", default="racebound report", help="the report's title")
     p.add_argument("--no-explain", action="store_true",
                    help="do not fit surrogates when a run has no stored explanations")
-    p.add_argument("--edge-cases", type=int, default=2,
+    p.add_argument("--edge-cases", type=count(0, 20), default=2,
                    help="edge-case pairs replayed per exploration (default 2; 0: none)")
     p.add_argument("--store", action="append", default=[], metavar="PATH_OR_DSN",
+                   type=store_to_read,
                    help="also explain the exploration samples in this sample log "
-                        "(repeatable; a run directory's campaign log is found by itself)")
+                        "(repeatable; default: none beyond the run directory's own log, "
+                        "which is found by itself)")
     p.add_argument("--selection", choices=("fast", "exact"), default="fast",
                    help="model selection of the authors' surrogate pipeline: fast (default: "
                         "decision tree vs XGBoost, 3-fold CV on a 600-row sample, SHAP on "
                         "1,500 rows; fits the report's 3-minute budget) or exact (the "
                         "authors' four models, 10-fold CV and SHAP on every row; hours on 2 "
                         "cores)")
-    p.add_argument("--quiet", action="store_true")
+    p.add_argument("--quiet", action="store_true", help="no progress lines")
     p.set_defaults(func=run)
 
 

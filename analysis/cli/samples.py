@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from . import UsageError
-from .args import add_store
+from .args import add_store, out_file
 
 EXPORT_FORMATS = ("parquet", "csv", "jsonl")
 
@@ -21,11 +21,15 @@ def configure(p: argparse.ArgumentParser) -> None:
                                        "features (when recorded) become columns with the "
                                        "paper's names.")
     add_store(e, "the sample log", required=True)
-    e.add_argument("--format", choices=EXPORT_FORMATS, default="parquet")
-    e.add_argument("--out", default=None, metavar="FILE",
+    e.add_argument("--format", choices=EXPORT_FORMATS, default="parquet",
+                   help="parquet and jsonl hold weights and realised_costs as lists of "
+                        "numbers, csv as JSON text; an outcome a race stopped before "
+                        "deciding is empty (null) in every format (default %(default)s)")
+    e.add_argument("--out", default=None, metavar="FILE", type=out_file,
                    help="output file (default: stdout for csv/jsonl; required for parquet)")
     e.add_argument("--features", action="store_true", help="include the feature columns")
-    e.add_argument("--exploration", default=None, help="only this exploration's samples")
+    e.add_argument("--exploration", default=None,
+                   help="only this exploration's samples (default: every sample)")
     e.set_defaults(func=export)
 
 

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import add_store, add_token, check_port, token
+from .args import add_store, add_token, count, port, seconds, token, workers
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -20,26 +20,37 @@ def configure(p: argparse.ArgumentParser) -> None:
     env = os.environ.get
     p.add_argument("--host", default=env("RACEBOUND_HOST", "127.0.0.1"),
                    help="listen address (default $RACEBOUND_HOST, else loopback)")
-    p.add_argument("--port", type=int, default=env("RACEBOUND_PORT", "8765"),
+    p.add_argument("--port", type=port, default=env("RACEBOUND_PORT", "8765"),
                    help="listen port; 0 = any free port (default $RACEBOUND_PORT, else 8765)")
-    p.add_argument("--workers", type=int, default=env("RACEBOUND_WORKERS") or None,
+    p.add_argument("--workers", type=workers(), default=env("RACEBOUND_WORKERS") or None,
                    help="race processes (default $RACEBOUND_WORKERS, else CPU count)")
     add_store(p, "sample log (default $RACEBOUND_STORE, else "
-                 "$RACEBOUND_DATA_DIR/samples.sqlite)", default=env("RACEBOUND_STORE") or None)
+                 "$RACEBOUND_DATA_DIR/samples.sqlite)", default=env("RACEBOUND_STORE") or None,
+              write=True)
     add_token(p, "shared token required at the handshake")
     p.add_argument("--insecure", action="store_true",
                    default=env("RACEBOUND_INSECURE", "") not in ("", "0"),
                    help="allow listening beyond loopback without a token (anyone who can "
                         "reach the port can run races); default $RACEBOUND_INSECURE")
-    p.add_argument("--max-in-flight", type=int, default=None,
-                   help="run requests in flight server-wide")
-    p.add_argument("--max-in-flight-per-connection", type=int, default=None)
-    p.add_argument("--max-connections", type=int, default=None)
-    p.add_argument("--race-timeout", type=float, default=None, metavar="S")
-    p.add_argument("--shutdown-timeout", type=float, default=None, metavar="S")
-    p.add_argument("--idle-timeout", type=float, default=None, metavar="S",
-                   help="close a connection silent and without work for this long")
-    p.add_argument("--store-wait", type=float, default=env("RACEBOUND_STORE_WAIT") or None,
+    from server.limits import DEFAULT_LIMITS as d
+
+    p.add_argument("--max-in-flight", type=count(1, 100_000), default=None,
+                   help=f"run requests in flight server-wide (default "
+                        f"{d.max_in_flight_total})")
+    p.add_argument("--max-in-flight-per-connection", type=count(1, 10_000), default=None,
+                   help=f"run requests in flight on one connection (default "
+                        f"{d.max_in_flight_per_connection})")
+    p.add_argument("--max-connections", type=count(1, 100_000), default=None,
+                   help=f"open connections at most (default {d.max_connections})")
+    p.add_argument("--race-timeout", type=seconds(), default=None, metavar="S",
+                   help=f"longest race (default {d.race_timeout_s:g} s)")
+    p.add_argument("--shutdown-timeout", type=seconds(), default=None, metavar="S",
+                   help=f"longest wait for races in flight at shutdown (default "
+                        f"{d.shutdown_timeout_s:g} s)")
+    p.add_argument("--idle-timeout", type=seconds(), default=None, metavar="S",
+                   help=f"close a connection silent and without work for this long "
+                        f"(default {d.idle_timeout_s:g} s)")
+    p.add_argument("--store-wait", type=seconds(), default=env("RACEBOUND_STORE_WAIT") or None,
                    metavar="S", help="at start-up, keep trying to reach the store for this "
                                      "long (default $RACEBOUND_STORE_WAIT, else 120)")
     p.add_argument("--extension", action="append", metavar="MODULE",
@@ -89,9 +100,6 @@ def run(args: argparse.Namespace) -> int:
     if args.schema:
         print(json.dumps(protocol.json_schemas(), indent=2, sort_keys=True))
         return 0
-    if args.workers is not None and args.workers < 1:
-        raise UsageError("--workers must be >= 1")
-    check_port(args)
     limits = limits_of(args)
     logs.configure(getattr(logging, args.log_level))
     secret = token(args)

@@ -11,7 +11,7 @@ from typing import Any
 from urllib.parse import quote
 
 from . import UsageError
-from .args import add_store, add_token, check_port, token
+from .args import add_store, add_token, in_dir, port, store_url, token
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -22,14 +22,14 @@ def configure(p: argparse.ArgumentParser) -> None:
                      "estimate and samples by phase; click a sample to replay its race "
                      "beside its nearest sample of the other class. /compare shows the "
                      "planners' envelopes and rule sets side by side. Works offline.")
-    p.add_argument("run_dir", metavar="RUN_DIR", nargs="?", type=Path, default=None,
+    p.add_argument("run_dir", metavar="RUN_DIR", nargs="?", type=in_dir, default=None,
                    help="an explore --out or campaign directory: its sample store and "
                         "exploration records (boundary halfspaces)")
     add_store(p, "the sample store (default: the RUN_DIR's, else $RACEBOUND_STORE, else the "
-                 "server's default store)")
+                 "server's default store)", type=store_url)
     p.add_argument("--host", default="127.0.0.1",
                    help="listen address (default loopback; any other needs a token)")
-    p.add_argument("--port", type=int, default=8050, help="listen port; 0 = any free port "
+    p.add_argument("--port", type=port, default=8050, help="listen port; 0 = any free port "
                                                           "(default %(default)s)")
     add_token(p, "token the page must present, required when --host is not a loopback "
                  "address")
@@ -38,9 +38,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="allow listening beyond loopback without a token (anyone who can "
                         "reach the port can read the samples); default $RACEBOUND_INSECURE")
     p.add_argument("--exploration", default=None, metavar="ID",
-                   help="open the page on this exploration")
+                   help="open the page on this exploration (default: the first)")
     p.add_argument("--sample", default=None, metavar="ID",
-                   help="open the page on this sample's replay")
+                   help="open the page on this sample's replay (default: none)")
     p.add_argument("--verbose", action="store_true", help="log every request on stderr")
     p.set_defaults(func=run)
 
@@ -52,7 +52,6 @@ def run(args: argparse.Namespace) -> int:
     from ..view.source import default_store
     from ..view.transport import ViewServer
 
-    check_port(args)
     secret = token(args)
     refused = exposure_refusal(args.host, args.port, secret, args.insecure,
                                "read the sample log")  # the rule of racebound serve
