@@ -128,9 +128,9 @@ def remote_port(text: str) -> int:
     try:
         value = port(text)
     except argparse.ArgumentTypeError:
-        value = -1 if text.lstrip("-").isdigit() else None
-        if value is None:
+        if not text.lstrip("-").isdigit():
             raise
+        value = -1
     if not 1 <= value <= 65535:
         raise argparse.ArgumentTypeError(f"a port to connect to is 1 to 65535, got {text}")
     return value

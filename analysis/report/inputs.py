@@ -19,10 +19,36 @@ from ..rundir import CAMPAIGN_DIR, RunDir
 class Inputs:
     run_dirs: list[RunDir] = field(default_factory=list)
     views: list[ExplorationView] = field(default_factory=list)
+    stores: list[str] = field(default_factory=list)
+    """Sample logs found in the inputs (a campaign's, an ``explore --out``'s)."""
+    skipped: list[str] = field(default_factory=list)
+    """Why an input file was left out (one line each, for the log)."""
 
 
-def load_json_views(path: Path) -> list[ExplorationView]:
-    """Views from one JSON file in any format we import (detected from its shape)."""
+#: Suffixes of the files ``racebound explore`` writes beside its record.
+META_SUFFIX = ".meta.json"
+STATE_SUFFIX = ".state.json"
+RECORD_SUFFIX = ".exploration.json"
+
+
+def _name_of(meta: dict[str, object], stem: str) -> str:
+    """The exploration's one name from what it explored (older campaign files were named
+    ``scenario__planner__metric__rules``); the file's stem without that."""
+    from ..explore import exploration_name
+
+    scenario, planner, metric, rules, solver = (meta.get(k) for k in (
+        "scenario", "planner", "metric", "rules", "solver"))
+    if all(isinstance(f, str) for f in (scenario, planner, metric, rules)):
+        return exploration_name(str(scenario), str(planner), str(metric), str(rules),
+                                str(solver) if solver else None)
+    return stem.removesuffix(".exploration")
+
+
+def load_json_views(path: Path, meta: dict[str, object] | None = None
+                    ) -> list[ExplorationView]:
+    """Views from one JSON file in any format we import (detected from its shape);
+    ``meta``: what the exploration explored, for a record that does not say it (an
+    ``explore --out`` record, whose ``.meta.json`` does)."""
     from sembas_client.errors import FormatError
     from sembas_client.formats import parse_sample_log, parse_sembas_result
     from sembas_client.record import RECORD_FORMAT, ExplorationRecord
@@ -34,13 +60,15 @@ def load_json_views(path: Path) -> list[ExplorationView]:
     stem = path.stem
     try:
         if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
-            meta = data.get("race", {}) if isinstance(data.get("race"), dict) else {}
+            race = data.get("race") if isinstance(data.get("race"), dict) else meta
+            race = race or {}
             # our records from before rule sets followed today's "corrected" model
-            rules = meta.get("rules", "corrected" if meta else None)
-            return [view_from_record(ExplorationRecord.from_json(data, str(path)), stem,
-                                     scenario=meta.get("scenario"),
-                                     planner=meta.get("planner"), metric=meta.get("metric"),
-                                     rules=rules)]
+            rules = race.get("rules", "corrected" if race else None)
+            return [view_from_record(ExplorationRecord.from_json(data, str(path)),
+                                     _name_of({**race, "rules": rules}, stem),
+                                     scenario=_text(race.get("scenario")),
+                                     planner=_text(race.get("planner")),
+                                     metric=_text(race.get("metric")), rules=_text(rules))]
         if isinstance(data, dict) and "boundary" in data and "requests" not in data:
             return [view_from_sembas_result(parse_sembas_result(data, str(path)), stem)]
         if isinstance(data, (list, dict)):
@@ -58,6 +86,10 @@ def load_json_views(path: Path) -> list[ExplorationView]:
                             "exploration record")
 
 
+def _text(value: object) -> str | None:
+    return value if isinstance(value, str) else None
+
+
 def campaign_views(run: RunDir) -> list[ExplorationView]:
     folder = run.path / CAMPAIGN_DIR
     views: list[ExplorationView] = []
@@ -67,16 +99,54 @@ def campaign_views(run: RunDir) -> list[ExplorationView]:
     return views
 
 
+def explore_meta(record: Path) -> dict[str, object]:
+    """The ``spec`` of the ``.meta.json`` beside an ``explore --out`` record ({} if
+    there is none or it cannot be read)."""
+    meta = record.with_name(record.name.removesuffix(RECORD_SUFFIX) + META_SUFFIX)
+    try:
+        spec = json.loads(meta.read_text()).get("spec")
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError, AttributeError):
+        return {}
+    return spec if isinstance(spec, dict) else {}
+
+
+def explore_views(folder: Path) -> list[ExplorationView]:
+    """The explorations an ``explore --out`` directory holds (its ``*.exploration.json``,
+    told what they explored by their ``.meta.json``)."""
+    return [view for record in sorted(folder.glob(f"*{RECORD_SUFFIX}"))
+            for view in load_json_views(record, explore_meta(record))]
+
+
 def gather(paths: Sequence[str | os.PathLike[str]]) -> Inputs:
+    """What the paths hold: run directories (a grid, a campaign, an ``explore --out``)
+    and JSON files; a directory with none of these is an error (AnalysisError)."""
     inputs = Inputs()
     for raw in paths:
         path = Path(raw)
         if path.is_dir():
             run = RunDir(path)
             inputs.run_dirs.append(run)
-            inputs.views.extend(campaign_views(run))
+            found = campaign_views(run) + explore_views(path)
+            inputs.views.extend(found)
+            stores = [p for p in (path / CAMPAIGN_DIR / "explorations" / "samples.sqlite",
+                                  path / "samples.sqlite") if p.is_file()]
+            inputs.stores.extend(str(p) for p in stores)
+            if not found and not run.has("races") and not stores:
+                raise AnalysisError(
+                    f"{path} holds nothing to report: no grid (races/), no campaign "
+                    f"(campaign/), no exploration records (*{RECORD_SUFFIX}) and no "
+                    "sample log (samples.sqlite)")
         elif path.is_file():
-            inputs.views.extend(load_json_views(path))
+            if path.name.endswith((META_SUFFIX, STATE_SUFFIX)):
+                what = ("parameters" if path.name.endswith(META_SUFFIX)
+                        else "resumable state")
+                inputs.skipped.append(f"skipping {path}: an exploration's {what}, read "
+                                      f"with its record (*{RECORD_SUFFIX})")
+                continue
+            inputs.views.extend(load_json_views(
+                path, explore_meta(path) if path.name.endswith(RECORD_SUFFIX) else None))
         else:
             raise AnalysisError(f"{path} does not exist")
+    if not inputs.views and not inputs.run_dirs:
+        raise AnalysisError("nothing to report: " + "; ".join(inputs.skipped))
     return inputs
