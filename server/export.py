@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from typing import IO, Any
 
 import numpy as np
@@ -22,15 +23,29 @@ BASE_COLUMNS = (
     "cached", "cached_from", "fingerprint", "rules")
 
 
-def _outcome_columns(o: Outcome) -> dict[str, Any]:
+#: The outcome column that each classification is read from.
+OUTCOME_OF = {"pass": "passed", "bounds": "out_of_bounds", "collision": "collided"}
+#: Columns that hold a list of numbers: lists in Parquet and JSONL, JSON text in CSV.
+LIST_COLUMNS = ("weights", "realised_costs")
+#: Columns that are true, false or null (an outcome the race stopped before deciding).
+DECIDED_COLUMNS = (*OUTCOME_OF, *OUTCOME_OF.values())
+
+
+def _outcome_columns(o: Outcome, decided: tuple[str, ...]) -> dict[str, Any]:
     """The outcome's wire fields as export columns: ``collision`` (the outcome) is
-    ``collided`` here, beside the classification columns pass / bounds / collision."""
+    ``collided`` here, beside the classification columns pass / bounds / collision.
+    A classification the race stopped before deciding is None, and so is its outcome
+    (what it was when the race stopped says nothing)."""
     columns = o.to_wire()
-    return {"passed": columns["passed"], "out_of_bounds": columns["out_of_bounds"],
-            "collided": columns["collision"], "min_distance": columns["min_distance"],
-            "lead_fraction": columns["lead_fraction"],
-            "realised_costs": json.dumps(columns["realised_costs"]),
-            "adjustments": columns["adjustments"]}
+    out = {"passed": columns["passed"], "out_of_bounds": columns["out_of_bounds"],
+           "collided": columns["collision"], "min_distance": columns["min_distance"],
+           "lead_fraction": columns["lead_fraction"],
+           "realised_costs": [float(c) for c in columns["realised_costs"]],
+           "adjustments": columns["adjustments"]}
+    for metric, column in OUTCOME_OF.items():
+        if metric not in decided:
+            out[column] = None
+    return out
 
 
 def samples_frame(store: SampleStore, features: bool = False,
@@ -49,9 +64,10 @@ def samples_frame(store: SampleStore, features: bool = False,
                "client": s.client, "request_id": s.request_id, "exploration": s.exploration,
                "phase": s.phase, "scenario": s.scenario, "planner": s.planner,
                "solver": s.solver, "cost_structure": s.cost_structure,
-               "weights": json.dumps(list(s.weights)), "metrics": ",".join(s.metrics),
-               **s.classifications, "decided": ",".join(s.decided),
-               "stopped_early": s.stopped_early, **_outcome_columns(s.outcome),
+               "weights": [float(w) for w in s.weights], "metrics": ",".join(s.metrics),
+               **{m: (c if m in s.decided else None) for m, c in s.classifications.items()},
+               "decided": ",".join(s.decided),
+               "stopped_early": s.stopped_early, **_outcome_columns(s.outcome, s.decided),
                "duration_ms": s.duration_ms,
                "cached": s.cached_from is not None, "cached_from": s.cached_from,
                "fingerprint": s.fingerprint, "rules": s.rules}
@@ -66,6 +82,9 @@ def samples_frame(store: SampleStore, features: bool = False,
                 continue
             feature_blocks.append((i, rec.names(), rec.flat()))
     frame = pd.DataFrame(rows, columns=None if rows else list(BASE_COLUMNS))
+    for column in DECIDED_COLUMNS:  # true / false / null, not object
+        if column in frame:
+            frame[column] = frame[column].astype("boolean")
     frame.attrs["features_unavailable"] = unavailable
     if not features or not feature_blocks:
         return frame
@@ -84,16 +103,55 @@ def samples_frame(store: SampleStore, features: bool = False,
     return out
 
 
-def export_table(frame: pd.DataFrame, fmt: str, out: str | IO[str]) -> None:
-    """Write ``frame`` as parquet (path only), csv or jsonl (path or text stream)."""
+def export_table(frame: pd.DataFrame, fmt: str, out: str | os.PathLike[str] | IO[str]
+                 ) -> None:
+    """Write ``frame`` as parquet (path only), csv or jsonl (path or text stream).
+
+    Parquet and JSONL hold :data:`LIST_COLUMNS` as lists of numbers, CSV as JSON text;
+    an undecided outcome is null in all three (empty in CSV). JSONL writes each float
+    as the shortest text that reads back as the same float (``repr``), so the weights
+    are exact."""
     if fmt == "parquet":
         frame.to_parquet(out, index=False)
     elif fmt == "csv":
-        frame.to_csv(out, index=False)
+        text = frame.copy()
+        for column in LIST_COLUMNS:
+            if column in text:
+                text[column] = [json.dumps(v) for v in text[column]]
+        text.to_csv(out, index=False)
     elif fmt == "jsonl":
-        frame.to_json(out, orient="records", lines=True, date_format="iso")
+        if isinstance(out, (str, os.PathLike)):
+            with open(out, "w", encoding="utf-8") as handle:
+                _write_jsonl(frame, handle)
+        else:
+            _write_jsonl(frame, out)
     else:
         raise ServerError(f"unknown export format {fmt!r}; use parquet, csv or jsonl")
+
+
+def _write_jsonl(frame: pd.DataFrame, out: IO[str]) -> None:
+    # pandas' to_json rounds floats to 10 digits; json.dumps writes repr (shortest
+    # round-trip). NaN (a feature a round never had) and NA become null.
+    columns = list(frame.columns)
+    for row in frame.itertuples(index=False, name=None):
+        out.write(json.dumps({c: _json_value(v) for c, v in zip(columns, row)},
+                             allow_nan=False) + "\n")
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, pd.Timestamp):
+        return value.isoformat(timespec="milliseconds").replace("+00:00", "Z")
+    if isinstance(value, (list, tuple)):
+        return [_json_value(v) for v in value]
+    if value is None or value is pd.NA or value is pd.NaT:
+        return None
+    if isinstance(value, (float, np.floating)):
+        return None if not np.isfinite(value) else float(value)
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    return value
 
 
 __all__ = ["BASE_COLUMNS", "export_table", "samples_frame"]

@@ -211,7 +211,7 @@ def in_path(text: str) -> Path:
     """argparse type: a file or directory that exists."""
     path = Path(text)
     if not path.exists():
-        raise argparse.ArgumentTypeError(f"no such file or directory: {text}")
+        raise argparse.ArgumentTypeError(f"{text} does not exist")
     return path
 
 

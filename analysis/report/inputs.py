@@ -147,6 +147,6 @@ def gather(paths: Sequence[str | os.PathLike[str]]) -> Inputs:
                 path, explore_meta(path) if path.name.endswith(RECORD_SUFFIX) else None))
         else:
             raise AnalysisError(f"{path} does not exist")
-    if not inputs.views and not inputs.run_dirs:
+    if inputs.skipped and not inputs.views and not inputs.run_dirs:
         raise AnalysisError("nothing to report: " + "; ".join(inputs.skipped))
     return inputs
