@@ -140,7 +140,9 @@ def view_from_record(record: ExplorationRecord, name: str, *, scenario: str | No
         _stack([h.b for h in record.boundary], record.domain.dims),
         _stack([h.n for h in record.boundary], record.domain.dims),
         float(record.volume), scenario, planner, metric,
-        {"done_reason": record.done_reason, "samples_per_stage": dict(record.samples_per_stage)},
+        {"done_reason": record.done_reason, "samples_per_stage": dict(record.samples_per_stage),
+         "volume_estimated": record.volume_estimated,
+         "boundary_target": record.config.boundary_points},
         rules)
 
 

@@ -98,13 +98,42 @@ def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
 
 class CampaignProgress(Progress):
     """``campaign | explorations 3/24 done | samples 5123 (712/s) | elapsed 10s | eta``:
-    the samples answered move from the first second; the eta comes from the share of
-    explorations done once one has finished."""
+    the samples answered move from the first second; the eta is the samples still to
+    come at this run's rate. An exploration's samples to come are projected from its
+    boundary-exploration samples per boundary point so far (up to its target and any
+    cap); one without a projection yet is taken to need what the others need on
+    average."""
 
-    def __init__(self, total: int, **kwargs: Any) -> None:
+    def __init__(self, total: int, boundary_points: int = 250,
+                 max_samples: int | None = None, **kwargs: Any) -> None:
         kwargs.setdefault("log_interval", 5.0)
         super().__init__(total, "campaign", **kwargs)
         self.samples = 0
+        self.target, self.cap = boundary_points, max_samples
+        #: exploration -> (samples in its record, boundary-exploration samples, boundary
+        #: points, finished)
+        self.explorations: dict[str, tuple[int, int, int, bool]] = {}
+
+    def explored(self, name: str, samples: int, mesh_samples: int, boundary_points: int,
+                 finished: bool) -> None:
+        self.explorations[name] = (samples, mesh_samples, boundary_points, finished)
+
+    def remaining_samples(self) -> float | None:
+        """Samples still to come, projected; None while nothing can be projected."""
+        projected: dict[str, float] = {}
+        for name, (samples, mesh, points, finished) in self.explorations.items():
+            if finished:
+                projected[name] = samples
+            elif points > 1:  # the root's samples are global and surface search
+                need = samples + (self.target - points) * mesh / (points - 1)
+                projected[name] = min(need, self.cap) if self.cap else need
+        unfinished = [n for n, (*_, f) in self.explorations.items() if not f]
+        if not projected:
+            return None if unfinished or self.done < self.total else 0.0
+        typical = sum(projected.values()) / len(projected)
+        waiting = self.total - self.done - len(unfinished)  # not started in this run yet
+        left = sum(projected.get(n, typical) - self.explorations[n][0] for n in unfinished)
+        return max(left, 0.0) + max(waiting, 0) * typical
 
     def tick(self) -> None:
         self.update(0)
@@ -116,9 +145,9 @@ class CampaignProgress(Progress):
     def line(self) -> str:
         elapsed = time.perf_counter() - self._start
         rate = self.samples / elapsed if elapsed > 0 else 0.0
-        done = self.done - self._initial
-        eta = (f"{elapsed * (self.total - self.done) / done:.0f}s" if done > 0
-               and self.done < self.total else "?" if self.done < self.total else "0s")
+        left = self.remaining_samples()
+        eta = ("0s" if self.done >= self.total else "?" if left is None or rate <= 0
+               else f"{max(left / rate, 1):.0f}s")
         return (f"{self.label} | explorations {self.done}/{self.total} done | samples "
                 f"{self.samples} ({rate:.0f}/s) | elapsed {elapsed:.0f}s | eta {eta}")
 
@@ -130,7 +159,10 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
     """Run the explorations that are not finished yet; returns a summary dict."""
     todo = [s for s in specs if not finished(run_dir, s)]
     out_dir = run_dir / CAMPAIGN_DIR / "explorations"
-    bar = CampaignProgress(len(specs), enabled=not quiet, initial=len(specs) - len(todo))
+    config = specs[0].config if specs else None
+    bar = CampaignProgress(len(specs), enabled=not quiet, initial=len(specs) - len(todo),
+                           boundary_points=config.boundary_points if config else 250,
+                           max_samples=config.max_samples if config else None)
     counted: set[str] = set()
     started = time.perf_counter()
 
@@ -138,6 +170,9 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
         if bar.samples == 0:
             bar.due()  # show at once that samples are coming in
         bar.samples = p.total_samples
+        bar.explored(p.name, p.status.used,
+                     p.status.samples_per_stage.get("boundary_exploration", 0),
+                     p.status.boundary_points, p.status.phase.value == "done")
         if p.status.phase.value == "done" and p.name not in counted:
             counted.add(p.name)
             bar.update(1)
@@ -185,22 +220,6 @@ def run_checks(run_dir: Path, specs: Sequence[ExplorationSpec], samples: int,
     return len(todo)
 
 
-def cut_by_budget(run_dir: Path, specs: Sequence[ExplorationSpec]) -> list[str]:
-    """The published explorations that ended at the --max-samples budget."""
-    cut = []
-    for s in specs:
-        path = result_path(run_dir, s)
-        if path.exists() and load_record(path).done_reason == "sample_budget":
-            cut.append(s.name)
-    return cut
-
-
-def budget_note(cut: Sequence[str], total: int) -> str:
-    return (f"note: {len(cut)} of these {total} explorations were cut by --max-samples "
-            f"before their boundary was complete ({', '.join(cut[:4])}"
-            f"{', ...' if len(cut) > 4 else ''}): their volumes are not the method's estimate")
-
-
 def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -> str:
     # pandas and matplotlib: imported late
     from .report.inputs import campaign_views
@@ -208,8 +227,5 @@ def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -
     from .volume_check import load_checks
 
     views = campaign_views(RunDir(run_dir))
-    text = "\n\n".join(t.to_text() for t in table_two(views, load_checks(checks_path(run_dir))))
-    cut = cut_by_budget(run_dir, specs)
-    if cut:
-        text += "\n" + budget_note(cut, len(specs))
-    return text
+    # (Table II itself names the explorations a --max-samples cap cut short.)
+    return "\n\n".join(t.to_text() for t in table_two(views, load_checks(checks_path(run_dir))))

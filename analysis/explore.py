@@ -303,6 +303,18 @@ DONE_REASONS = {
 }
 
 
+def volume_text(record: ExplorationRecord) -> str:
+    """The volume as a figure when it is the method's estimate; else why there is none
+    (a part of the boundary bounds a region of any size)."""
+    if record.volume_estimated:
+        return f"{record.volume:.3f}"
+    target = record.config.boundary_points
+    why = ("--max-samples stopped the exploration" if record.done_reason == "sample_budget"
+           else "the exploration is unfinished")
+    return (f"not estimated: {why} at {len(record.boundary)} of {target} boundary points, "
+            "too few to bound the success region")
+
+
 def summary(spec: ExplorationSpec, record: ExplorationRecord, files: ExplorationFiles,
             elapsed: float | None, result: RemoteResult | None) -> str:
     if record.state is not None:
@@ -311,7 +323,7 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
         reason = DONE_REASONS.get(record.done_reason or "",
                                   record.done_reason or record.phase)
     lines = [f"exploration {spec.name}: {reason}",
-             f"  success volume  {record.volume:.3f}",
+             f"  success volume  {volume_text(record)}",
              f"  boundary points {len(record.boundary)}",
              f"  samples         {record.sample_count} "
              f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)}"

@@ -76,13 +76,18 @@ def run(args: argparse.Namespace) -> int:
         print(result.to_json(features=args.features))
         return 0
     o = result.outcome
+
+    def said(metric: str, text: str) -> str:
+        # An outcome a --stop-when race never decided is not what it was at the stop.
+        return text if metric in result.decided else "not decided (stopped early)"
+
     print(f"race {result.scenario} | planner {result.planner}"
           f"{' (' + result.solver + ')' if result.solver else ''} | weights "
           f"{','.join(f'{w:g}' for w in result.weights)} | costs {result.cost_structure}"
           f" | rules {result.rules}")
-    print(f"  pass        {'yes' if o.passed else 'no'}")
-    print(f"  on track    {'yes' if not o.out_of_bounds else 'no (out of bounds)'}")
-    print(f"  collision   {'yes' if o.collision else 'no'}")
+    print(f"  pass        {said('pass', 'yes' if o.passed else 'no')}")
+    print(f"  on track    {said('bounds', 'yes' if not o.out_of_bounds else 'no (out of bounds)')}")
+    print(f"  collision   {said('collision', 'yes' if o.collision else 'no')}")
     print(f"  min distance {o.min_distance:.2f} m | in lead {100 * o.lead_fraction:.1f} % of rounds")
     print("  realised    " + ", ".join(f"{n} {c:.3f}" for n, c in
                                       zip(COST_STRUCTURES[result.cost_structure].objectives

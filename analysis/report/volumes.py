@@ -16,7 +16,15 @@ from ..tables import Table, fmt, rule_set_order
 IMPORTED = "imported"
 
 
+def volume_estimated(v: ExplorationView) -> bool:
+    """False for one of our records cut short (``--max-samples``): a volume from part
+    of the boundary is no estimate, so tables show none."""
+    return bool(v.extra.get("volume_estimated", True))
+
+
 def volume_of(v: ExplorationView) -> float | None:
+    if not volume_estimated(v):
+        return None
     vol = v.volume_reported
     if vol is None:
         vol = v.volume_from_boundary()
@@ -53,8 +61,14 @@ def table_two(views: Sequence[ExplorationView],
         found = checks.get((*key, rules))
         return found.label() if found is not None else "–"
 
+    cut = {(str(v.scenario), str(v.metric), str(v.planner), v.rules or IMPORTED)
+           for v in known if not volume_estimated(v)}
+
+    def cell(key: tuple[str, str, str], rules: str) -> str:
+        return "cut" if (*key, rules) in cut else fmt(ours[key].get(rules), 3)
+
     rows = tuple((*key, fmt(paper.TABLE_II.get(key), 3),
-                  *(fmt(ours[key].get(r), 3) for r in order),
+                  *(cell(key, r) for r in order),
                   *(check_cell(key, r) for r in checked)) for key in keys)
     notes = ["1.0 means no failure region's boundary was found.",
              "authors reproduces the authors' code decision for decision; corrected follows "
@@ -64,8 +78,9 @@ def table_two(views: Sequence[ExplorationView],
         notes.append("imported: explorations read from files that do not say which rule set "
                      "produced them.")
     if truncated:
-        notes.append(f"{len(truncated)} exploration(s) were cut short by a sample cap "
-                     f"(--max-samples), so their volumes are provisional: "
+        notes.append(f"cut: {len(truncated)} exploration(s) were cut by --max-samples with "
+                     f"part of their boundary found, too few boundary points to estimate a "
+                     f"volume: "
                      f"{', '.join(sorted(truncated)[:4])}{' ...' if len(truncated) > 4 else ''}")
     if checked:
         n = max(c.samples for c in checks.values())
@@ -97,6 +112,8 @@ def envelope_comparison(views: Sequence[ExplorationView]
     from sembas_client.volume import Envelope, compare_envelopes
 
     def envelope(v: ExplorationView) -> Envelope | None:
+        if not volume_estimated(v):
+            return None  # part of a boundary: no envelope to compare
         if len(v.surface):
             hs = [Halfspace(b, n) for b, n in zip(v.boundary_points, v.surface)]
             return Envelope.from_halfspaces(hs, v.dims)
