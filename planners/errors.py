@@ -21,9 +21,15 @@ class UnknownNameError(PlannerError, KeyError):
     Carries the offending ``name``, the ``kind`` of thing looked up and the ``known`` names.
     """
 
-    def __init__(self, kind: str, name: str, known: tuple[str, ...]) -> None:
+    def __init__(self, kind: str, name: str, known: tuple[str, ...], of: str | None = None
+                 ) -> None:
         self.kind, self.name, self.known = kind, name, known
-        super().__init__(f"unknown {kind} {name!r}; known: {', '.join(known)}")
+        if not known:  # (sim.errors.unknown_name's words: planners imports nothing of ours)
+            text = f"{of or 'this'} has no {kind} to choose (got {name!r}); leave it out"
+        else:
+            text = f"unknown {kind} {name!r}{f' for {of}' if of else ''}; known: " \
+                   f"{', '.join(known)}"
+        super().__init__(text)
 
     def __str__(self) -> str:  # KeyError would quote the whole message
         return str(self.args[0])

@@ -60,7 +60,7 @@ def make_planner(name: str, weights: Sequence[float], **options: Any) -> Planner
         target = getattr(importlib.import_module(module), attr)
     solver = options.get("solver")
     if solver is not None and solver not in SOLVERS.get(name, ()):
-        raise UnknownNameError(f"solver for planner {name!r}", solver, SOLVERS.get(name, ()))
+        raise UnknownNameError("solver", solver, SOLVERS.get(name, ()), of=f"planner {name!r}")
     if name == "scalar":
         options.pop("solver", None)
     return target(weights, **options)

@@ -93,7 +93,7 @@ class VectorCostPlanner:
                  tie_tolerance: float = 1e-7) -> None:
         self.weights = validate_weights(weights)
         if solver not in VECTOR_SOLVERS:
-            raise UnknownNameError("solver for planner 'vector'", solver, VECTOR_SOLVERS)
+            raise UnknownNameError("solver", solver, VECTOR_SOLVERS, of="planner 'vector'")
         if not (math.isfinite(eps) and eps > 0.0):
             raise InvalidGameError(f"eps must be positive and finite, got {eps}")
         if not (math.isfinite(tie_tolerance) and tie_tolerance >= 0.0):

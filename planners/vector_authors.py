@@ -84,7 +84,7 @@ class AuthorsVectorPlanner:
                  ) -> None:
         self.weights = validate_weights(weights)
         if solver not in AUTHORS_SOLVERS:
-            raise UnknownNameError("solver for planner 'vector'", solver, AUTHORS_SOLVERS)
+            raise UnknownNameError("solver", solver, AUTHORS_SOLVERS, of="planner 'vector'")
         if not (math.isfinite(eps) and eps > 0.0):
             raise InvalidGameError(f"eps must be positive and finite, got {eps}")
         self.solver, self.eps = solver, float(eps)

@@ -383,6 +383,13 @@ class RaceServer:
         if path != wire.PATH:
             return self._http(conn, HTTPStatus.NOT_FOUND,
                               {"error": "not_found", "message": f"websocket path is {wire.PATH}"})
+        if "websocket" not in request.headers.get("Upgrade", "").lower():
+            # A plain GET (a browser, curl): JSON like every other answer, not the
+            # websockets library's text/plain 426.
+            return self._http(conn, HTTPStatus.UPGRADE_REQUIRED,
+                              {"error": "upgrade_required",
+                               "message": f"{wire.PATH} is a websocket endpoint: open it with "
+                                          "a websocket client (health: GET /healthz)"})
         if self.token is not None and not token_ok(request.headers, self.token):
             self._limited_log.log("connection_rejected", level=logging.WARNING,
                                   reason="unauthorized", client=_peer(conn))

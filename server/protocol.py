@@ -119,6 +119,9 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         raise ProtocolError("invalid_json", "a message must be a JSON object")
     kind = payload.get("type")
     model = CLIENT_TYPES.get(kind) if isinstance(kind, str) else None
+    if "type" not in payload:
+        raise ProtocolError("unknown_type", f"a message needs a \"type\" field, one of: "
+                                            f"{', '.join(CLIENT_TYPES)}", rid)
     if model is None:
         raise ProtocolError("unknown_type", f"unknown message type {str(kind)[:40]!r}; known: "
                                             f"{', '.join(CLIENT_TYPES)}", rid)
@@ -246,8 +249,7 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceSpec:
         solver = req.solver
     else:
         raise ProtocolError("unknown_solver", unknown_name(
-            f"solver for planner {req.planner!r}", req.solver, offered or ("(none: omit it)",)),
-            rid)
+            "solver", req.solver, offered, of=f"planner {req.planner!r}"), rid)
     structure = req.cost_structure or catalog.default_cost_structure
     if structure not in catalog.cost_structures:
         raise ProtocolError("unknown_cost_structure", unknown_name(

@@ -5,10 +5,15 @@ from __future__ import annotations
 from collections.abc import Iterable
 
 
-def unknown_name(kind: str, name: object, known: "Iterable[str]") -> str:
+def unknown_name(kind: str, name: object, known: "Iterable[str]", of: str | None = None
+                 ) -> str:
     """The one message for a name that is not in its catalog (scenario, planner, rule
-    set, metric, solver, cost structure), used by every layer."""
-    return f"unknown {kind} {name!r}; known: {', '.join(known)}"
+    set, metric, solver, cost structure), used by every layer; ``of``: whose catalog
+    it is (``"planner 'scalar'"`` for its solvers). An empty catalog says so."""
+    names = list(known)
+    if not names:
+        return f"{of or 'this'} has no {kind} to choose (got {name!r}); leave it out"
+    return f"unknown {kind} {name!r}{f' for {of}' if of else ''}; known: {', '.join(names)}"
 
 
 class SimError(Exception):

@@ -234,6 +234,8 @@ ERROR_CODES: dict[str, str] = {
                       "with its traceback); retry once, then give up on that request",
     "unauthorized": "missing or wrong token (HTTP 401 at the handshake, no frame)",
     "bad_request": "malformed handshake request, e.g. a query string (HTTP 400, no frame)",
+    "upgrade_required": "the websocket path asked without a websocket upgrade, e.g. by a "
+                        "browser (HTTP 426, no frame)",
 }
 
 #: What a client does with an error answer to a ``run``, by code (docs/protocol.md):

@@ -330,6 +330,33 @@ def names(kind: str, known: Sequence[str] | None = None
     return parse
 
 
+def check_case(args: argparse.Namespace) -> None:
+    """The catalog names a command was given (``--scenario``, ``--planner``,
+    ``--solver``, ``--rules``, ``--cost-structure``, whichever it has): an unknown one is
+    one line naming its option (a UsageError), before anything runs."""
+    import planners
+    from sim.errors import unknown_name
+
+    planner = getattr(args, "planner", None)
+    for option, attr, known, of in (
+            ("--scenario", "scenario", lambda: tuple(sim.SCENARIOS), None),
+            ("--planner", "planner", planners.planner_names, None),
+            ("--solver", "solver", lambda: planners.SOLVERS.get(str(planner), ()),
+             f"planner {planner!r}"),
+            ("--rules", "rules", lambda: tuple(sim.RULE_SETS), None),
+            ("--cost-structure", "cost_structure", lambda: tuple(planners.COST_STRUCTURES),
+             None)):
+        value = getattr(args, attr, None)
+        if not isinstance(value, str):
+            continue  # not this command's, a list (checked by names()), or the default
+        if attr == "solver" and (planner is None or planner not in planners.planner_names()):
+            continue  # the planner's own check says more
+        choices = known()
+        if value not in choices:
+            kind = {"rules": "rule set", "cost_structure": "cost structure"}.get(attr, attr)
+            raise UsageError(f"argument {option}: {unknown_name(kind, value, choices, of)}")
+
+
 def add_store(p: argparse.ArgumentParser, what: str, *, write: bool = False,
               **kwargs: Any) -> None:
     """``--store PATH_OR_DSN``: a sample store, a SQLite path or a postgresql:// URL;

@@ -9,6 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from . import UsageError
 from .args import count, number, out_dir, server_url, token, workers
 
 #: Upper bounds of the method's counts: a hundred times the paper's (250 boundary
@@ -114,17 +115,25 @@ def spec_of(args: argparse.Namespace) -> Any:
     checked (one clear line before any server starts)."""
     from sembas_client.config import ExplorerConfig
 
-    from ..explore import ExplorationSpec, check_spec
+    from sembas_client.errors import ConfigError
 
+    from ..explore import CONFIG_OPTIONS, ExplorationSpec, check_spec
+    from .args import check_case
+
+    check_case(args)
     d = ExplorerConfig()
-    config = ExplorerConfig.with_lookahead(
-        getattr(args, "lookahead", 1),
-        max_global_samples=getattr(args, "max_gs", d.max_global_samples),
-        boundary_points=getattr(args, "boundary_points", d.boundary_points),
-        jump_distance=getattr(args, "jump_distance", d.jump_distance),
-        seed=getattr(args, "seed", d.seed),
-        global_sampler=getattr(args, "sampler", d.global_sampler),
-        max_samples=getattr(args, "max_samples", None))
+    try:
+        config = ExplorerConfig.with_lookahead(
+            getattr(args, "lookahead", 1),
+            max_global_samples=getattr(args, "max_gs", d.max_global_samples),
+            boundary_points=getattr(args, "boundary_points", d.boundary_points),
+            jump_distance=getattr(args, "jump_distance", d.jump_distance),
+            seed=getattr(args, "seed", d.seed),
+            global_sampler=getattr(args, "sampler", d.global_sampler),
+            max_samples=getattr(args, "max_samples", None))
+    except ConfigError as exc:  # the types checked each value; say it by its option
+        raise UsageError(f"argument {CONFIG_OPTIONS.get(exc.field, exc.field)}: {exc.reason} "
+                         f"(got {exc.value!r})") from None
     spec = ExplorationSpec(getattr(args, "scenario", "inside_edge"),
                            getattr(args, "planner", "vector"), getattr(args, "metric", "pass"),
                            args.solver, args.cost_structure, config,

@@ -7,7 +7,7 @@ import sys
 from typing import Any
 
 from . import UsageError
-from .args import add_store, count, names, out_dir, server_url, token, weight_values, workers
+from .args import add_store, check_case, count, names, out_dir, server_url, token, weight_values, workers
 
 
 #: Upper bound of --size: 40 values per axis are 64,000 weights, 512,000 races for the
@@ -92,7 +92,7 @@ def describe(spec: Any) -> str:
 def check_planners(spec: Any) -> None:
     """Make each planner once, so a bad solver or a missing dependency is one line
     before any race runs."""
-    from planners import make_planner
+    from planners import UnknownNameError, make_planner
 
     for name in spec.planners:
         try:
@@ -101,6 +101,8 @@ def check_planners(spec: Any) -> None:
                             else {}))
         except ImportError as exc:
             raise UsageError(f"planner {name!r} is not available: {exc}") from None
+        except UnknownNameError as exc:
+            raise UsageError(f"argument --solver: {exc}") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -109,6 +111,7 @@ def run(args: argparse.Namespace) -> int:
 
     runner = None
     features = not args.no_features
+    check_case(args)
     spec = spec_of(args)
     check_planners(spec)
     if args.server:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from .args import weights
+from .args import check_case, weights
 
 #: What the outcome lines mean (shown with every race; also in the README).
 OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of the race; in "
@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         print_catalogs()
         return 0
+    check_case(args)
     stop = [m.strip() for m in args.stop_when.split(",") if m.strip()]
     start = time.perf_counter()
     result = run_race(args.scenario, args.planner, args.weights, args.cost_structure,

@@ -67,8 +67,20 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.set_defaults(func=run)
 
 
+#: The option of each limit ``racebound serve`` sets (messages name what was typed).
+LIMIT_OPTIONS = {"max_in_flight_total": "--max-in-flight",
+                 "max_in_flight_per_connection": "--max-in-flight-per-connection",
+                 "max_connections": "--max-connections", "race_timeout_s": "--race-timeout",
+                 "shutdown_timeout_s": "--shutdown-timeout", "idle_timeout_s": "--idle-timeout",
+                 "store_wait_s": "--store-wait"}
+
+
 def limits_of(args: argparse.Namespace) -> Any:
-    """The server's :class:`server.limits.Limits`: the defaults and the options given."""
+    """The server's :class:`server.limits.Limits`: the defaults and the options given;
+    options that do not fit together are a UsageError naming them."""
+    import re
+
+    from server.errors import LimitsError
     from server.limits import DEFAULT_LIMITS, Limits
 
     changes = {name: value for name, value in (
@@ -86,7 +98,14 @@ def limits_of(args: argparse.Namespace) -> Any:
     if ("max_in_flight_per_connection" in changes and "max_in_flight_total" not in changes):
         merged["max_in_flight_total"] = max(merged["max_in_flight_total"],
                                             merged["max_in_flight_per_connection"])
-    return Limits(**merged)
+    try:
+        return Limits(**merged)
+    except LimitsError as exc:  # e.g. --max-in-flight below --max-in-flight-per-connection
+        def option(match: re.Match[str]) -> str:
+            return LIMIT_OPTIONS.get(match.group(1), match.group(0))
+
+        raise UsageError(re.sub(r"(?:Limits\.)?\b([a-z]+(?:_[a-z]+)+)\b", option,
+                                str(exc))) from None
 
 
 def run(args: argparse.Namespace) -> int:
