@@ -131,7 +131,8 @@ class CampaignProgress(Progress):
         if not projected:
             return None if unfinished or self.done < self.total else 0.0
         typical = sum(projected.values()) / len(projected)
-        waiting = self.total - self.done - len(unfinished)  # not started in this run yet
+        # not heard of in this run yet (those finished before it are not to come)
+        waiting = self.total - self._initial - len(self.explorations)
         left = sum(projected.get(n, typical) - self.explorations[n][0] for n in unfinished)
         return max(left, 0.0) + max(waiting, 0) * typical
 

@@ -58,13 +58,20 @@ def heatmaps(exp: Explanation) -> bytes:
     return png(fig)
 
 
+def series_labels(exps: Sequence[Explanation]) -> list[str]:
+    """A legend label per explanation: planner and experiment, and the rule set where
+    more than one is drawn (else two series read "scalar exp2" alike)."""
+    several = len({e.rules for e in exps}) > 1
+    return [f"{e.planner} exp{e.experiment}" + (f", {e.rules}" if several else "")
+            for e in exps]
+
+
 def by_round(exps: Sequence[Explanation]) -> bytes:
     fig, ax = plt.subplots(figsize=(6, 3))
-    for e in exps:
-        if e.by_round:
-            rounds = sorted(e.by_round)
-            ax.plot(rounds, [e.by_round[r] for r in rounds], marker=".",
-                    label=f"{e.planner} exp{e.experiment}")
+    drawn = [e for e in exps if e.by_round]
+    for e, label in zip(drawn, series_labels(drawn)):
+        rounds = sorted(e.by_round)
+        ax.plot(rounds, [e.by_round[r] for r in rounds], marker=".", label=label)
     ax.set_xlabel("round")
     ax.set_ylabel("importance (sum of mean |SHAP|)")
     ax.set_title(f"importance over time: {exps[0].target}" if exps else "importance over time")

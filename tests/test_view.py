@@ -266,11 +266,11 @@ def test_view_command_reports_bad_input_in_one_line(explored: Path, tmp_path: Pa
     cases = [
         (["--store", str(tmp_path / "none.sqlite")], "no sample store at"),
         (["--store", str(junk)], "is not a SQLite database"),
-        ([str(tmp_path / "no-such-dir")], "no run directory"),
+        ([str(tmp_path / "no-such-dir")], "argument RUN_DIR: "),
         (["--store", store, "--exploration", "nope"], "no exploration 'nope'"),
         (["--store", store, "--sample", "feedface"], "no sample 'feedface'"),
         (["--store", store, "--host", "0.0.0.0"], "--token TOKEN or $RACEBOUND_TOKEN"),
-        (["--store", store, "--port", "70000"], "--port must be in 0..65535"),
+        (["--store", store, "--port", "70000"], "argument --port: a port is 0 to 65535"),
     ]
     env = {k: v for k, v in os.environ.items()
            if k not in ("RACEBOUND_TOKEN", "RACEBOUND_INSECURE")}

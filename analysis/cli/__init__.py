@@ -66,7 +66,9 @@ class HelpFormatter(argparse.HelpFormatter):
         if bounds:
             parts.append(bounds)
         default = action.default
-        if ("default" not in text.lower() and action.nargs != 0
+        if action.required:
+            parts.append("required")
+        elif ("default" not in text.lower() and action.nargs != 0
                 and default not in (None, argparse.SUPPRESS, [], ())):
             parts.append("default %(default)s")
         return f"{text} ({'; '.join(parts)})".lstrip() if parts else text

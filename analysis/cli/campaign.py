@@ -57,6 +57,10 @@ def run(args: argparse.Namespace) -> int:
     for s in specs:
         check_spec(s)
     run_dir = Path(args.run_dir)
+    if args.server:
+        from ..explore import probe_servers
+
+        probe_servers(args.server, token(args))  # before anything is written
     RunDir.open(run_dir)
     try:
         summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,

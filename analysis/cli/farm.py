@@ -82,7 +82,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="at least N servers must have been used (default 1)")
     k.add_argument("--same-as", action="append", default=[], metavar="RUN_DIR", type=in_dir,
                    help="another run of the same campaign: classifications, volumes and "
-                        "boundaries must be equal (repeatable)")
+                        "boundaries must be equal (repeatable; default: none)")
     k.set_defaults(func=check_command)
 
 

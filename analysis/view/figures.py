@@ -14,7 +14,9 @@ import numpy as np
 
 SUCCESS, FAILURE, BOUNDARY, NORMAL = "#2ca02c", "#d62728", "#1f5fbf", "#0b2e6b"
 ATTACKER, DEFENDER = "#ff7f0e", "#7b3fa0"
-AXES = ("θ1", "θ2", "θ3")
+#: The weight axes: what each objective's weight is (both cost structures' objectives are
+#: progress, bounds and proximity, in that order).
+AXES = ("θ1 progress", "θ2 bounds", "θ3 proximity")
 PAIRS = ((0, 1), (0, 2), (1, 2))
 
 
@@ -160,17 +162,19 @@ def running_volume(series: Mapping[str, tuple[Sequence[int], Sequence[float]]],
     data: list[dict[str, Any]] = [
         {"type": "scatter", "mode": "lines+markers", "name": name, "x": list(xs),
          "y": list(ys), "marker": {"size": 4}} for name, (xs, ys) in series.items()]
-    shapes = []
     if stated is not None:
-        shapes.append({"type": "line", "xref": "paper", "x0": 0, "x1": 1, "y0": stated,
-                       "y1": stated, "line": {"color": BOUNDARY, "dash": "dash"}})
+        # A line across the samples drawn, named in the legend: the title stays short,
+        # clear of the plot's toolbar at the top right.
+        last = max((max(xs) for xs, _ in series.values() if len(xs)), default=1)
+        data.append({"type": "scatter", "mode": "lines", "x": [0, last],
+                     "y": [stated, stated], "name": f"SEMBAS estimate {stated:.3f}",
+                     "hoverinfo": "name", "line": {"color": BOUNDARY, "dash": "dash"}})
     return {"data": data, "layout": {
-        "title": {"text": "running volume estimate" + (
-            f" (dashed: SEMBAS estimate {stated:.3f})" if stated is not None else ""),
-            "font": {"size": 14}, "x": 0.01, "xanchor": "left"},
+        "title": {"text": "running volume estimate", "font": {"size": 14}, "x": 0.01,
+                  "xanchor": "left"},
         "xaxis": {"title": {"text": "samples"}}, "yaxis": {"title": {"text": "success volume"},
                                                            "range": [0, 1.05]},
-        "shapes": shapes, "uirevision": "keep", "margin": {"l": 50, "r": 10, "t": 40, "b": 40},
+        "uirevision": "keep", "margin": {"l": 50, "r": 10, "t": 40, "b": 40},
         "legend": {"orientation": "h", "y": -0.3}}}
 
 

@@ -30,6 +30,23 @@ PHASE_ORDER = ("GS", "SS", "BE")
 NO_LABEL = "(no exploration label)"
 
 
+
+def stated_volume(rec: Any) -> float | None:
+    """The record's volume (a running exploration's checkpoint included), None for one
+    that --max-samples cut short: a volume from part of a boundary is no estimate."""
+    if rec is None or (rec.record.state is None and not rec.record.volume_estimated):
+        return None
+    return float(rec.record.volume)
+
+
+def record_phases(record: Any) -> dict[str, int]:
+    """The record's samples by phase label (GS, SS, BE), as the page counts the log's."""
+    out: dict[str, int] = {}
+    for sample in record.samples:
+        label = sample.stage.phase.label
+        out[label] = out.get(label, 0) + 1
+    return out
+
 class Key(NamedTuple):
     """What tells explorations apart: the exploration label and the FILTERS."""
 
@@ -212,7 +229,7 @@ class ViewModel:
             out.append({"id": key, **g.describe(), "samples": len(g.rows),
                         "successes": int(succ),
                         "phases": self.phase_counts(g),
-                        "volume": record.record.volume if record else None,
+                        "volume": stated_volume(record),
                         "done": (record.record.done_reason if record else None)})
         return out
 
@@ -262,8 +279,12 @@ class ViewModel:
             return {"knn": self.running_knn(group).value, "gs_share": gs_share,
                     "gs_samples": int(gs.sum())}
         values = dict(group.cached("volume", build))
-        values["stated"] = float(rec.record.volume) if rec is not None else None
+        values["stated"] = stated_volume(rec)
         values["stated_phase"] = rec.record.phase if rec is not None else None
+        values["not_estimated"] = (None if rec is None or values["stated"] is not None else
+                                   f"not estimated: --max-samples stopped it at "
+                                   f"{len(rec.record.boundary)} of "
+                                   f"{rec.record.config.boundary_points} boundary points")
         return values
 
     def running_volume(self, group: Group) -> dict[str, tuple[list[int], list[float]]]:
@@ -327,7 +348,7 @@ class ViewModel:
             "record": None if rec is None else {
                 "path": str(rec.path), "phase": rec.record.phase,
                 "done_reason": rec.record.done_reason,
-                "samples": rec.record.sample_count},
+                "samples": rec.record.sample_count, "phases": record_phases(rec.record)},
             "downsampled": total > len(idx), "figures": figs}
 
     # ----------------------------------------------------------------- one sample
@@ -407,8 +428,10 @@ class ViewModel:
 
     def _best_volume(self, group: Group) -> tuple[float | None, str]:
         rec = self.records.get(group.key.exploration)
-        if rec is not None:
+        if rec is not None and stated_volume(rec) is not None:
             return float(rec.record.volume), "SEMBAS estimate (record)"
+        if rec is not None:
+            return None, "not estimated (cut by --max-samples)"
         v = self.volume(group)
         if v["knn"] is not None:
             return float(v["knn"]), "1-NN over the samples"
@@ -427,7 +450,8 @@ class ViewModel:
         inside, methods = [], []
         for g in groups:
             rec = self.records.get(g.key.exploration)
-            if rec is not None and (len(rec.record.boundary) or rec.record.volume in (0.0, 1.0)):
+            if rec is not None and stated_volume(rec) is not None and (
+                    len(rec.record.boundary) or rec.record.volume in (0.0, 1.0)):
                 hs = [Halfspace(h.b, h.n) for h in rec.record.boundary]
                 env = Envelope.from_halfspaces(hs, 3, empty_is_target=rec.record.volume == 1.0)
                 inside.append(env.predict(rec.record.domain.from_weights(pts)))

@@ -121,10 +121,22 @@
     $("exp-title").textContent = ex.title;
     const v = ex.volume, phases = Object.entries(ex.phases)
       .map(([p, [s, f]]) => `${p} ${s + f}`).join(", ");
+    const rec = ex.record, recPhases = rec ? Object.entries(rec.phases)
+      .map(([p, n]) => `${p} ${n}`).join(", ") : "";
+    // The log holds every answer; the record (what racebound explore counts) only those
+    // the exploration used: say both when they differ.
+    const counted = rec ? (rec.samples === ex.samples ? "" :
+      `; the exploration record counts <b id="record-samples">${rec.samples}</b> ` +
+      `(${esc(recPhases)}): the other ${ex.samples - rec.samples} answered requests it no ` +
+      `longer needed (the rest of a global-search batch, or in flight when it ended)`) : "";
+    const stated = v.stated !== null ? `SEMBAS estimate <b>${fmt(v.stated)}</b>` +
+      (v.stated_phase ? ` (record phase ${esc(v.stated_phase)})` : "") :
+      (v.not_estimated ? `SEMBAS estimate ${esc(v.not_estimated)}` : `SEMBAS estimate <b>–</b>`);
     $("exp-facts").innerHTML =
-      `<b id="exp-samples">${ex.samples}</b> samples (${esc(phases)}), ${ex.successes} successes; ` +
+      `<b id="exp-samples">${ex.samples}</b> samples in the log (${esc(phases)})${counted}, ` +
+      `${ex.successes} successes; ` +
       `boundary points <b>${ex.boundary_points}</b> (${esc(ex.boundary_source)}); ` +
-      `volume: SEMBAS estimate <b>${fmt(v.stated)}</b>${v.stated_phase ? ` (record phase ${esc(v.stated_phase)})` : ""}, ` +
+      `volume: ${stated}, ` +
       `1-NN over samples <b>${fmt(v.knn)}</b>, GS success share <b>${fmt(v.gs_share)}</b> (n=${v.gs_samples})` +
       (ex.downsampled ? `<br><span id="downsampled">Drawing ${ex.drawn} of ${ex.samples} samples ` +
         `(a stable subset chosen server-side); counts and estimates use all of them.</span>` : "");
