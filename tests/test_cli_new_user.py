@@ -411,6 +411,10 @@ def test_a_bad_server_is_refused_before_any_file_is_written(tmp_path: Path) -> N
     one_line_error(racebound("campaign", str(run), *CAMPAIGN, "--server",
                              "ws://127.0.0.1:9/v1"), "campaign", "--server")
     assert not run.exists()
+    bridged = tmp_path / "bridged"
+    one_line_error(racebound("bridge", "--server", "ws://127.0.0.1:9/v1", "--out",
+                             str(bridged)), "bridge", "--server")
+    assert not bridged.exists()
 
 
 def test_get_v1_answers_json(tmp_path: Path) -> None:

@@ -45,6 +45,10 @@ def run(args: argparse.Namespace) -> int:
     if len(args.server) > 1:
         raise UsageError("bridge evaluates through one --server (the Rust SEMBAS sends one "
                          "request at a time)")
+    if args.server:
+        from ..explore import probe_servers
+
+        probe_servers(args.server, token(args))  # before anything is written
     out_dir = Path(args.out) if args.out else Path("runs") / (
         f"bridge-{spec.name}-{time.strftime('%Y%m%d-%H%M%S')}")
     out_dir.mkdir(parents=True, exist_ok=True)
