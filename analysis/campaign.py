@@ -41,8 +41,12 @@ PLANNERS = ("scalar", "vector")
 def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: Sequence[str],
                    template: ExplorationSpec, rules: Sequence[str] = ("authors",)
                    ) -> list[ExplorationSpec]:
-    """Every exploration, rule-set-major so a partial campaign holds whole tables."""
-    return [replace(template, scenario=s, planner=p, metric=m, rules=r)
+    """Every exploration, rule-set-major so a partial campaign holds whole tables; the
+    template's solver goes to the planners that have solvers (not the scalar one)."""
+    import planners as catalog
+
+    return [replace(template, scenario=s, planner=p, metric=m, rules=r,
+                    solver=template.solver if catalog.SOLVERS.get(p) else None)
             for r, s, p, m in itertools.product(rules, scenarios, planners, metrics)]
 
 

@@ -402,12 +402,14 @@ def check_spec(spec: ExplorationSpec) -> None:
     for kind, name, known in (
             ("scenario", spec.scenario, tuple(sim.SCENARIOS)),
             ("planner", spec.planner, planners.planner_names()),
-            ("solver", spec.solver, planners.SOLVERS.get(spec.planner, ())),  # see below
+            ("solver", spec.solver, planners.SOLVERS.get(spec.planner, ())),
             ("rule set", spec.rules, tuple(sim.RULE_SETS)),
             ("cost structure", spec.cost_structure, tuple(planners.COST_STRUCTURES))):
         if name not in known and not (kind == "solver" and name is None):
-            raise AnalysisError(unknown_name(kind, name, known, of=f"planner {spec.planner!r}"
-                                             if kind == "solver" else None))
+            option = {"solver": "--solver ", "cost structure": "--cost-structure "}.get(kind, "")
+            raise AnalysisError(f"{option and f'argument {option.strip()}: '}"
+                                + unknown_name(kind, name, known, of=f"planner {spec.planner!r}"
+                                               if kind == "solver" else None))
     if planners.COST_STRUCTURES[spec.cost_structure].g != spec.domain.dims:
         raise AnalysisError(f"cost structure {spec.cost_structure!r} has "
                             f"{planners.COST_STRUCTURES[spec.cost_structure].g} objectives; the "

@@ -112,41 +112,36 @@ def seconds(hi: float = 86400.0) -> _Typed:
 # ------------------------------------------------------------- ports and URLs
 
 
-def port(text: str) -> int:
-    """argparse type: a TCP port, 0 (any free port) to 65535."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
-    if not 0 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"a port is 0 to 65535, got {value}")
-    return value
+def _port_type(lowest: int, what: str) -> Callable[[str], int]:
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a port number, got {text!r}") from None
+        if not lowest <= value <= 65535:
+            raise argparse.ArgumentTypeError(f"{what} is {lowest} to 65535, got {value}")
+        return value
+
+    parse.__name__ = "port"
+    return parse
 
 
-def remote_port(text: str) -> int:
-    """argparse type: the port of a server to connect to, 1 to 65535."""
-    try:
-        value = port(text)
-    except argparse.ArgumentTypeError:
-        if not text.lstrip("-").isdigit():
-            raise
-        value = -1
-    if not 1 <= value <= 65535:
-        raise argparse.ArgumentTypeError(f"a port to connect to is 1 to 65535, got {text}")
-    return value
+#: argparse type: a TCP port to listen on, 0 (any free port) to 65535.
+port = _port_type(0, "a port")
+#: argparse type: the port of a server to connect to, 1 to 65535.
+remote_port = _port_type(1, "a port to connect to")
 
 
 def server_url(text: str) -> str:
-    """argparse type: a validation server's websocket URL, ws[s]://HOST:PORT/v1."""
-    from urllib.parse import urlsplit
+    """argparse type: a validation server's websocket URL, ws[s]://HOST:PORT/v1 (the
+    rule of the driver of servers, :func:`sembas_client.pipeline.check_urls`)."""
+    from sembas_client.errors import DriverError
+    from sembas_client.pipeline import check_urls
 
     try:
-        parts = urlsplit(text)
-        parts.port  # noqa: B018 -- raises ValueError on a bad port
-    except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
-    if parts.scheme not in ("ws", "wss") or not parts.hostname:
-        raise argparse.ArgumentTypeError(f"{text!r}: expected ws://HOST:PORT/v1 (or wss://)")
+        check_urls([text])
+    except DriverError as exc:
+        raise argparse.ArgumentTypeError(str(exc).replace("bad --server URL ", "")) from None
     return text
 
 
@@ -154,21 +149,18 @@ def server_url(text: str) -> str:
 
 
 def _writable_ancestor(path: Path) -> str | None:
-    """Why a directory ``path`` cannot be created or written, or None if it can: the
-    nearest existing ancestor must be a directory we may write into."""
-    if path.exists():
-        if not path.is_dir():
-            return f"{path} exists and is not a directory"
-        if not os.access(path, os.W_OK | os.X_OK):
-            return f"{path} is not writable"
+    """Why a directory ``path`` cannot be created or written, or None if it can: it, or
+    its nearest existing ancestor, must be a directory we may write into."""
+    found = next((p for p in (path.absolute(), *path.absolute().parents) if p.exists()),
+                 None)
+    if found is None:
         return None
-    for parent in path.absolute().parents:
-        if parent.exists():
-            if not parent.is_dir():
-                return f"cannot create {path}: {parent} is not a directory"
-            if not os.access(parent, os.W_OK | os.X_OK):
-                return f"cannot create {path}: {parent} is not writable"
-            return None
+    where = "" if found == path.absolute() else f"cannot create {path}: "
+    if not found.is_dir():
+        return f"{where}{path if not where else found} " + (
+            "exists and is not a directory" if not where else "is not a directory")
+    if not os.access(found, os.W_OK | os.X_OK):
+        return f"{where}{path if not where else found} is not writable"
     return None
 
 
