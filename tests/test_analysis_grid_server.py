@@ -142,7 +142,8 @@ def test_two_servers_give_the_local_tables_and_resume_adds_nothing(servers, loca
     first = racebound(*base, "--limit", "10")  # from the shell: the real entry point
     assert first.returncode == 0, first.stderr
     assert "10 races run" in first.stdout and "2 servers" in first.stdout
-    assert "grid 32/32 100.0%" in first.stderr  # the local path's progress line
+    assert "grid 10/10 100.0%" in first.stderr  # the progress of what --limit runs
+    assert "32 races in this grid" in first.stderr and "22 left for later" in first.stderr
     assert main(base) == 0  # resumed (in-process, to keep the suite short)
     second = capsys.readouterr().out
     assert "22 races run" in second and "10 already there" in second
@@ -201,11 +202,11 @@ def _free_port() -> int:
 
 @pytest.mark.parametrize("url,message", [
     ("http://127.0.0.1:8765/v1", "expected ws://HOST:PORT/v1"),
-    ("ws://127.0.0.1:99999/v1", "bad --server URL"),
+    ("ws://127.0.0.1:99999/v1", "argument --server: 'ws://127.0.0.1:99999/v1': Port out"),
     ("127.0.0.1:8765", "expected ws://HOST:PORT/v1"),
     (None, "cannot reach server ws://127.0.0.1:"),
     ("wrong-path", "HTTP 404"),
-    ("missing-store", "no such sample store"),
+    ("missing-store", "argument --store: no sample store at"),
 ])
 def test_bad_server_exits_2_with_one_line(servers, tmp_path, capsys, url, message):
     extra: tuple[str, ...] = ()
@@ -229,8 +230,8 @@ def test_bad_server_url_from_the_shell(tmp_path):
     out = racebound("grid", str(tmp_path / "run"), "--server", "localhost:8765")
     assert out.returncode == 2 and "Traceback" not in out.stderr
     assert out.stderr.strip().splitlines() == [
-        "racebound grid: error: bad --server URL 'localhost:8765': expected "
-        "ws://HOST:PORT/v1 (or wss://)"]
+        "racebound grid: error: argument --server: 'localhost:8765': expected "
+        "ws://HOST:PORT/v1 (or wss://) (see racebound grid --help)"]
 
 
 # ---------------------------------------------------------------- the I/O-free core

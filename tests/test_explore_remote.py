@@ -141,8 +141,8 @@ def test_explore_command_small_run(tmp_path):
     (["--scenario", "moon"], "unknown scenario 'moon'"),
     (["--planner", "psychic"], "unknown planner"),
     (["--planner", "vector", "--solver", "magic"], "unknown solver"),
-    (["--jump-distance", "-1"], "jump_distance"),
-    (["--server", "ws://127.0.0.1:9/v1", "--planner", "scalar"], "unreachable"),
+    (["--jump-distance", "-1"], "argument --jump-distance"),
+    (["--server", "ws://127.0.0.1:9/v1", "--planner", "scalar"], "--server: cannot reach"),
     (["--workers", "0"], "expected at least 1"),
     (["--max-samples", "many"], "expected a whole number"),
 ])

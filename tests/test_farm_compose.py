@@ -114,7 +114,7 @@ def test_campaign_runs_the_farm_campaign_over_every_replica_into_results(
     command = campaign["command"]
     assert command[0] == "racebound" and tuple(command[1:3]) == FARM_CAMPAIGN
     args = build_parser("farm").parse_args(command[1:])
-    assert args.run_dir.startswith("/results/")
+    assert str(args.run_dir).startswith("/results/")
     host, port = args.server_dns.split(":")
     server_args = build_parser("serve").parse_args(
         compose["services"]["server"]["command"][1:])

@@ -124,7 +124,7 @@ def test_linear_structure_races():
     ({"weights": (1, math.inf, 1)}, "finite"),
     ({"cost_structure": "cubic"}, "unknown cost structure"),
     ({"stop_when_decided": ["speed"]}, "unknown metric"),
-    ({"planner": "scalar", "solver": "cvxpy"}, "unknown solver"),
+    ({"planner": "scalar", "solver": "cvxpy"}, "planner 'scalar' has no solver to choose"),
     ({"rules": "mine"}, "unknown rule set 'mine'; known: authors, corrected"),
 ])
 def test_bad_arguments_raise_config_error(kwargs, message):
