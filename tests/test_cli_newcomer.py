@@ -14,6 +14,8 @@ from pathlib import Path
 
 import pytest
 
+import sim
+
 from server_support import ServerThread
 from cli_support import racebound
 
@@ -276,25 +278,76 @@ def test_farm_up_says_how_to_stop_it(tmp_path):
     assert proc.returncode == 0
 
 
-@pytest.mark.parametrize("command", [("race", "--weights", "1,0.25,0.25"),
-                                     ("explore", *SMALL, "--out", "out")])
-def test_a_source_tree_never_installed_says_how_to_build_it(tmp_path, command):
-    """A copy of the sources without the compiled kernels put on the path instead of
-    installed (as a fresh checkout would be): one line that says how to build them, and
-    exit 1. The run leaves out this machine's editable install, which would find them."""
+def test_explore_refuses_to_resume_a_state_of_the_older_arithmetic(tmp_path):
+    """An unfinished exploration saved by the arithmetic before issue 23: one line naming
+    the file and what to do, exit 2, and the file is kept."""
+    from analysis.cli import build_parser
+    from analysis.cli.explore import spec_of
+    from analysis.explore import exploration_files
+    from sembas_client import Explorer
+
+    args = build_parser("explore").parse_args(["explore", *SMALL, "--out", "out"])
+    spec = spec_of(args)
+    state = Explorer(spec.config, spec.domain).to_state()
+    del state["arithmetic"]  # as the older code wrote it
+    path = exploration_files(tmp_path / "out", spec.name)["state"]
+    path.parent.mkdir(parents=True)
+    path.write_text(json.dumps(state))
+    out = racebound("explore", *SMALL, "--out", "out", cwd=tmp_path, timeout=120)
+    line = one_line_error(out, "explore")
+    assert str(Path("out") / path.name) in line and "cannot be resumed exactly" in line
+    assert "the arithmetic before fixed-order sums" in line
+    assert json.loads(path.read_text()) == state
+
+
+def test_an_unknown_kernel_set_is_one_line_naming_the_variable(tmp_path):
+    out = racebound("race", "--weights", "1,0.25,0.25", cwd=tmp_path,
+                    env={**os.environ, "RACEBOUND_KERNELS": "fast"})
+    line = one_line_error(out, "race")
+    assert "RACEBOUND_KERNELS='fast': expected one of auto, c, reference (or unset)" in line
+
+
+def _never_installed(tmp_path, *command, kernels=None):
+    """Run racebound from a copy of the sources without the compiled kernels, put on the
+    path instead of installed (as a fresh checkout would be), leaving out this machine's
+    editable install, which would find them."""
     import shutil
 
-    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
-        shutil.copytree(ROOT / package, tmp_path / package,
-                        ignore=shutil.ignore_patterns("*.so", "__pycache__"))
+    for package in ("fixedmath", "planners", "sim", "server", "sembas_client", "analysis"):
+        if not (tmp_path / package).exists():
+            shutil.copytree(ROOT / package, tmp_path / package,
+                            ignore=shutil.ignore_patterns("*.so", "__pycache__"))
     code = ("import sys; sys.meta_path[:] = [f for f in sys.meta_path "
             "if '__editable__' not in getattr(f, '__module__', '')]; "
             "from analysis.cli import main; sys.exit(main(sys.argv[1:]))")
-    out = subprocess.run([sys.executable, "-c", code, *command], capture_output=True,
-                         text=True, timeout=120, cwd=tmp_path,
-                         env=dict(os.environ, PYTHONPATH=str(tmp_path)))
-    assert out.returncode == 1, out
+    env = dict(os.environ, PYTHONPATH=str(tmp_path))
+    env.pop("RACEBOUND_KERNELS", None)
+    if kernels is not None:
+        env["RACEBOUND_KERNELS"] = kernels
+    return subprocess.run([sys.executable, "-c", code, *command], capture_output=True,
+                          text=True, timeout=120, cwd=tmp_path, env=env)
+
+
+def test_a_source_tree_never_installed_races_on_the_reference_kernels(tmp_path):
+    """Without the compiled kernels racebound runs on their references, and says so."""
+    version = _never_installed(tmp_path, "--version")
+    assert version.returncode == 0, version
+    assert version.stdout.splitlines()[1] == "kernels: reference (planners, sim: pure Python, slower)"
+    race = _never_installed(tmp_path, "race", "--weights", "1,0.25,0.25", "--json")
+    assert race.returncode == 0, race
+    assert json.loads(race.stdout)["classifications"] == sim.run_race(
+        "inside_edge", "scalar", (1, 0.25, 0.25)).classifications
+
+
+@pytest.mark.parametrize("command", [("race", "--weights", "1,0.25,0.25"),
+                                     ("explore", *SMALL, "--out", "out")])
+def test_asking_for_c_kernels_that_are_not_built_says_how_to_build_them(tmp_path, command):
+    """RACEBOUND_KERNELS=c where the C was not built: one line naming the variable and
+    how to build them, exit 2."""
+    out = _never_installed(tmp_path, *command, kernels="c")
+    assert out.returncode == 2, out
     assert "Traceback" not in out.stderr
     [line] = out.stderr.strip().splitlines()
-    assert line.startswith(f"racebound {command[0]}: error: the compiled kernels ")
-    assert "are not built for this Python" in line and "pip install -e ." in line
+    assert line.startswith(f"racebound {command[0]}: error: RACEBOUND_KERNELS=c: the C "
+                           "kernels of planners are not built")
+    assert "install racebound with a C compiler" in line
