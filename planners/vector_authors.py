@@ -84,7 +84,7 @@ class AuthorsVectorPlanner:
                  ) -> None:
         self.weights = validate_weights(weights)
         if solver not in AUTHORS_SOLVERS:
-            raise UnknownNameError("solver for planner 'vector'", solver, AUTHORS_SOLVERS)
+            raise UnknownNameError("solver", solver, AUTHORS_SOLVERS, of="planner 'vector'")
         if not (math.isfinite(eps) and eps > 0.0):
             raise InvalidGameError(f"eps must be positive and finite, got {eps}")
         self.solver, self.eps = solver, float(eps)
@@ -93,7 +93,7 @@ class AuthorsVectorPlanner:
         return f"AuthorsVectorPlanner(weights={self.weights}, solver={self.solver!r})"
 
     def _fallback(self, costs: FloatArray, info: dict[str, Any], reason: str) -> Decision:
-        scalar = weighted_sum(costs, self.weights, left_to_right=True)
+        scalar = weighted_sum(costs, self.weights)
         info.update(fell_back=True, fallback_reason=reason, chosen=None, chosen_norm=None)
         return Decision(security_policy(scalar), scalar, False, info)
 

@@ -24,6 +24,7 @@ workers answer (K = 1 is the paper's sequential exploration).
 from __future__ import annotations
 
 import enum
+import heapq
 from collections import deque
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -52,6 +53,12 @@ from .volume import Envelope, estimate_volume
 
 STATE_FORMAT = "racebound.sembas_client.explorer_state"
 STATE_VERSION = 1
+#: The explorer's arithmetic, recorded in every state: bumped whenever a change of the
+#: geometry's arithmetic (an order of operations, a math function) can move a point's last
+#: bits, so that a state saved by other arithmetic is refused instead of being resumed
+#: into a record that neither arithmetic produces. "fixed-order-1": fixed-order sums, the
+#: C library's math functions, no BLAS (issue 23); states before it carry no tag.
+ARITHMETIC = "fixed-order-1"
 
 
 class DoneReason(enum.Enum):
@@ -83,6 +90,9 @@ class ExplorerStatus:
     paths_out_of_domain: int
     paths_skipped: int
     done_reason: DoneReason | None
+    used: int = 0
+    """Samples that count (the record's): ``samples`` less the answers to requests made
+    obsolete meanwhile, whose arrival depends on timing."""
 
 
 class _Task:
@@ -130,6 +140,7 @@ class Explorer:
         self._order: deque[int] = deque()
         self._unasked: deque[int] = deque()
         self._history: dict[int, Sample] = {}
+        self._unused = 0
         self._issued_live = 0
         self._stage_counts = {s.value: 0 for s in Stage}
         self._gs = GlobalSearch(cfg.dims, cfg.max_global_samples, cfg.global_sampler, cfg.seed,
@@ -204,6 +215,7 @@ class Explorer:
         used = entry.owner is not None
         self._history[req.id] = Sample(req.id, req.point, value, req.stage, used, failed)
         if not used:
+            self._unused += 1
             del self._entries[request_id]
             return
         self._drain()
@@ -234,7 +246,8 @@ class Explorer:
             boundary_points=len(self._mesh.boundary), queue_length=self._mesh.queue_length,
             outstanding=sum(1 for e in self._entries.values() if e.asked and e.cls is None),
             paths_lost=self._lost, paths_out_of_domain=self._out_of_domain,
-            paths_skipped=self._mesh.skipped, done_reason=self._done_reason)
+            paths_skipped=self._mesh.skipped, done_reason=self._done_reason,
+            used=len(self._history) - self._unused)
 
     def envelope(self) -> Envelope:
         """The target region the current boundary predicts."""
@@ -258,7 +271,7 @@ class Explorer:
         """JSON-ready state: config, domain and every told sample. Requests that were
         out but not told are simply re-issued after a resume."""
         return {
-            "format": STATE_FORMAT, "version": STATE_VERSION,
+            "format": STATE_FORMAT, "version": STATE_VERSION, "arithmetic": ARITHMETIC,
             "config": self.config.to_json(), "domain": self.domain.to_json(),
             "samples": [[s.id, [float(c) for c in s.point], bool(s.cls), *(["failed"] *
                          s.failed)] for s in self.samples],
@@ -273,6 +286,7 @@ class Explorer:
             raise StateError(f"not an explorer state (expected format {STATE_FORMAT!r})")
         if state.get("version") != STATE_VERSION:
             raise StateError(f"unsupported explorer state version {state.get('version')!r}")
+        check_state_arithmetic(state)
         try:
             config = ExplorerConfig.from_json(state["config"])
             domain = Domain.from_json(state["domain"])
@@ -285,29 +299,42 @@ class Explorer:
         return explorer
 
     def _replay(self, recorded: dict[int, tuple[FloatArray, bool, bool]]) -> None:
+        # Tell in id order, asking again after every tell: a request the replay issues
+        # is then asked before anything else is applied, as every recorded one was
+        # (it was told), so none is withdrawn unasked by a later cancellation (the
+        # original driver may well have asked the rest of a global-search batch before
+        # the sample that ended global search was applied).
         remaining = set(recorded)
         held: list[int] = []
-        while remaining:
-            told_any = False
-            for req in self.ask():
-                if req.id not in recorded:
-                    held.append(req.id)
-                    continue
-                point, value, failed = recorded[req.id]
-                if point.shape != req.point.shape or not np.allclose(point, req.point,
-                                                                     rtol=0, atol=1e-12):
-                    raise StateError(f"replay diverged at request {req.id}: recorded point "
-                                     f"{point.tolist()} but the explorer asked "
-                                     f"{req.point.tolist()}")
-                self.tell(req.id, None if failed else value, failed=failed)
-                remaining.discard(req.id)
-                told_any = True
-            if not told_any:
-                break
+        pending = [req.id for req in self.ask()]
+        requests = {rid: self._entries[rid].request for rid in pending}
+        heapq.heapify(pending)
+        while pending and remaining:
+            rid = heapq.heappop(pending)
+            req = requests.pop(rid)
+            if rid not in recorded:
+                held.append(rid)
+                continue
+            point, value, failed = recorded[rid]
+            if point.shape != req.point.shape or not np.allclose(point, req.point,
+                                                                 rtol=0, atol=1e-12):
+                raise StateError(f"replay diverged at request {rid}: recorded point "
+                                 f"{point.tolist()} but the explorer asked "
+                                 f"{req.point.tolist()}")
+            self.tell(rid, None if failed else value, failed=failed)
+            remaining.discard(rid)
+            for new in self.ask():
+                requests[new.id] = new
+                heapq.heappush(pending, new.id)
+        held.extend(sorted(pending))
         if remaining:
             raise StateError(f"replay diverged: recorded requests {sorted(remaining)[:5]} "
                              "were never asked (different config or code version)")
-        # Requests that were out when the state was saved go back to the queue.
+        # Requests that were out when the state was saved go back to the queue; those
+        # made obsolete meanwhile are dropped (their answer would count for nothing).
+        for i in held:
+            if i in self._entries and self._entries[i].owner is None:
+                del self._entries[i]
         still_out = [i for i in held if i in self._entries and self._entries[i].cls is None]
         for i in reversed(still_out):
             self._entries[i].asked = False
@@ -327,22 +354,28 @@ class Explorer:
 
     def _cancel_where(self, predicate: Any) -> None:
         """Make matching pending requests obsolete: unasked ones are withdrawn, asked
-        ones stay known so their late tell is recorded as unused."""
+        ones stay known so their late tell is recorded as unused.
+
+        Each gives its place under ``max_samples`` back, whether it had been asked, told
+        or neither: which of those it is depends on the driver's timing, and the cap
+        must not (it counts the samples that can still count, so a capped record is a
+        function of the config and the classes, resumed or not)."""
         for rid in list(self._order):
             entry = self._entries[rid]
             if not predicate(entry):
                 continue
             self._order.remove(rid)
+            self._issued_live -= 1
             if entry.cls is not None:
                 # Told but not applied yet (buffered): it no longer influences anything.
                 old = self._history[rid]
+                self._unused += 1
                 self._history[rid] = Sample(old.id, old.point, old.cls, old.stage, False,
                                             old.failed)
                 del self._entries[rid]
             elif not entry.asked:
                 self._unasked.remove(rid)
                 del self._entries[rid]
-                self._issued_live -= 1
             else:
                 entry.owner = None
 
@@ -482,6 +515,16 @@ class Explorer:
             self._finish(DoneReason.SAMPLE_BUDGET)
 
 
+def check_state_arithmetic(state: Mapping[str, Any]) -> None:
+    """Raise StateError (one line) unless `state` was saved with this :data:`ARITHMETIC`."""
+    if state.get("arithmetic") != ARITHMETIC:
+        written = (f"arithmetic {state['arithmetic']!r}" if "arithmetic" in state
+                   else "the arithmetic before fixed-order sums (issue 23)")
+        raise StateError(f"saved with {written}, not this racebound's {ARITHMETIC!r}, so it "
+                         "cannot be resumed exactly: remove it (or choose another output "
+                         "directory) to explore afresh")
+
+
 def _coerce_class(cls: object) -> bool:
     if isinstance(cls, (bool, np.bool_)):
         return bool(cls)
@@ -490,4 +533,5 @@ def _coerce_class(cls: object) -> bool:
     raise InvalidClassError(cls)
 
 
-__all__ = ["STATE_FORMAT", "DoneReason", "Explorer", "ExplorerStatus", "as_point"]
+__all__ = ["ARITHMETIC", "STATE_FORMAT", "DoneReason", "Explorer", "ExplorerStatus", "as_point",
+           "check_state_arithmetic"]

@@ -105,14 +105,18 @@ class RaceServer:
         self._make_runner = runner or partial(
             _process_runner, self.workers, mp_context, limits, self.extensions)
         from sim import DEFAULT_CONFIG, __version__
+        from sim.kernels import in_use as kernels_in_use
 
         #: model fingerprint per offered rule set (races are cached under their own)
         self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name) for name in self.catalog.rules}
         self.version = __version__
+        #: the kernels the races run on (the default runner's workers inherit the choice:
+        #: same install and environment), reported by describe and server_listening
+        self.kernels = kernels_in_use()
         #: every decision: admission, the run sequence, fairness, counters (no I/O)
         self.core: ServiceCore[Handle] = ServiceCore(
             limits, self.catalog, self.fingerprints, version=__version__, now=time.monotonic(),
-            log_enabled=logger.isEnabledFor)
+            kernels=self.kernels, log_enabled=logger.isEnabledFor)
         self.fingerprint = self.core.fingerprint
         self._runner: RaceRunner | None = None
         self._server: Server | None = None
@@ -205,6 +209,7 @@ class RaceServer:
         log_event("server_listening", url=self.url, health=self.health_url,
                   workers=runner.workers, store=self.store.store.url,
                   auth=self.token is not None, fingerprint=self.fingerprint,
+                  kernels=self.kernels,
                   startup_s=round(time.perf_counter() - t0, 3))
 
     async def _open_store(self) -> None:
@@ -482,7 +487,8 @@ class RaceServer:
 
     def _route(self, conn: ServerConnection, request: Request) -> Response | None:
         authorized = self.token is None or token_ok(request.headers, self.token)
-        answer = self.core.route(request.path, authorized)
+        upgrade = "websocket" in request.headers.get("Upgrade", "").lower()
+        answer = self.core.route(request.path, authorized, upgrade)
         if answer is not None:
             if answer.refused is not None:
                 self._limited_log.log("connection_rejected", level=logging.WARNING,

@@ -189,6 +189,8 @@ class ServiceCore(Generic[H]):
         fingerprints: rule set -> model fingerprint of the races this server runs.
         version: the code version, for describe.
         now: the monotonic clock at construction (uptime counts from it).
+        kernels: package -> the kernels the races run on (``c`` or ``reference``), for
+            describe.
         wall_clock: seconds since the epoch, for the samples' ``created_at``.
         new_id: a fresh sample id.
         log_enabled: whether a log level is on (the per-sample DEBUG line is only built
@@ -196,11 +198,13 @@ class ServiceCore(Generic[H]):
     """
 
     def __init__(self, limits: Limits, catalog: P.Catalog, fingerprints: Mapping[str, str],
-                 *, version: str, now: float, wall_clock: Callable[[], float] = time.time,
+                 *, version: str, now: float, kernels: Mapping[str, str] | None = None,
+                 wall_clock: Callable[[], float] = time.time,
                  new_id: Callable[[], str] = Sample.new_id,
                  log_enabled: Callable[[int], bool] = lambda level: level >= logging.INFO
                  ) -> None:
         self.limits, self.catalog, self.version = limits, catalog, version
+        self.kernels = dict(kernels or {})
         self.fingerprints = dict(fingerprints)
         self.fingerprint = self.fingerprints.get(wire.DEFAULT_RULES,
                                                  next(iter(self.fingerprints.values())))
@@ -448,7 +452,7 @@ class ServiceCore(Generic[H]):
     def describe(self, rid: str | None = None) -> wire.DescribeReply:
         return self.catalog.describe(rid, limits=self.limits, version=self.version,
                                      fingerprint=self.fingerprint,
-                                     fingerprints=self.fingerprints)
+                                     fingerprints=self.fingerprints, kernels=self.kernels)
 
     def stats(self, rid: str | None, now: float) -> wire.StatsReply:
         c = self.counters
@@ -458,11 +462,12 @@ class ServiceCore(Generic[H]):
                                cached_results=c.cached_results, errors=c.errors,
                                samples_stored=self._stored_at_start + c.results)
 
-    def route(self, path: str, authorized: bool) -> HttpAnswer | None:
+    def route(self, path: str, authorized: bool, upgrade: bool = True) -> HttpAnswer | None:
         """The HTTP side of a handshake request for ``path`` (query string included):
         an answer instead of the upgrade, or None to open the websocket (the
         connection limits are :meth:`handshake`'s). ``authorized``: the request carries
-        the right token, or none is required."""
+        the right token, or none is required; ``upgrade``: it asks for a websocket (a
+        plain GET of the websocket path is answered in JSON, as everything else)."""
         path, has_query, _ = path.partition("?")
         if has_query:
             return HttpAnswer(HTTPStatus.BAD_REQUEST, {
@@ -474,6 +479,11 @@ class ServiceCore(Generic[H]):
         if path != wire.PATH:
             return HttpAnswer(HTTPStatus.NOT_FOUND, {
                 "error": "not_found", "message": f"websocket path is {wire.PATH}"})
+        if not upgrade:
+            return HttpAnswer(HTTPStatus.UPGRADE_REQUIRED, {
+                "error": "upgrade_required",
+                "message": f"{wire.PATH} is a websocket endpoint: open it with a websocket "
+                           "client (health: GET /healthz)"})
         if not authorized:
             return HttpAnswer(HTTPStatus.UNAUTHORIZED, {
                 "error": "unauthorized", "message": "missing or wrong token"}, "unauthorized")

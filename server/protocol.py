@@ -120,6 +120,9 @@ def parse_message(frame: str | bytes, limits: Limits) -> ClientMessage:
         raise ProtocolError("invalid_json", "a message must be a JSON object")
     kind = payload.get("type")
     model = CLIENT_TYPES.get(kind) if isinstance(kind, str) else None
+    if "type" not in payload:
+        raise ProtocolError("unknown_type", f"a message needs a \"type\" field, one of: "
+                                            f"{', '.join(CLIENT_TYPES)}", rid)
     if model is None:
         raise ProtocolError("unknown_type", f"unknown message type {str(kind)[:40]!r}; known: "
                                             f"{', '.join(CLIENT_TYPES)}", rid)
@@ -182,7 +185,8 @@ class Catalog:
                 "metrics": list(d.metrics), "features": d.features, "rules": d.rules}
 
     def describe(self, rid: str | None, *, limits: Limits, version: str, fingerprint: str,
-                 fingerprints: Mapping[str, str]) -> DescribeReply:
+                 fingerprints: Mapping[str, str],
+                 kernels: Mapping[str, str] | None = None) -> DescribeReply:
         """The ``describe`` answer of a server offering this catalogue."""
         planners = {name: PlannerInfo(solvers=list(solvers),
                                       default_solver=solvers[0] if solvers else None)
@@ -196,7 +200,7 @@ class Catalog:
             planners=planners, cost_structures=structures, metrics=list(METRICS),
             weight_bounds=(limits.weight_min, limits.weight_max),
             defaults=self.defaults(),
-            limits=limits.to_dict(), error_codes=ERROR_CODES)
+            limits=limits.to_dict(), error_codes=ERROR_CODES, kernels=dict(kernels or {}))
 
 
 def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceCase:
@@ -226,8 +230,7 @@ def check_run(req: RunRequest, catalog: Catalog, limits: Limits) -> RaceCase:
         solver = req.solver
     else:
         raise ProtocolError("unknown_solver", unknown_name(
-            f"solver for planner {req.planner!r}", req.solver, offered or ("(none: omit it)",)),
-            rid)
+            "solver", req.solver, offered, of=f"planner {req.planner!r}"), rid)
     structure = req.cost_structure or catalog.default_cost_structure
     if structure not in catalog.cost_structures:
         raise ProtocolError("unknown_cost_structure", unknown_name(

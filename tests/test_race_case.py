@@ -162,36 +162,55 @@ def test_a_race_record_from_before_rule_sets_and_metrics_reads_back():
     assert back.outcome == race.outcome
 
 
+def _legacy_grid_key(case: RaceCase, fingerprint: str) -> str:
+    """How the grid keyed a race before the one key (analysis.grid.RaceTask.key, commit
+    26ee88d), kept here only to write run directories of that format."""
+    import hashlib
+
+    solver = case.solver if case.planner != "scalar" and case.solver != "fast" else None
+    payload = json.dumps([case.scenario, case.planner, solver, case.cost_structure,
+                          [float(w) for w in case.weights], fingerprint, case.rules],
+                         separators=(",", ":"))
+    return hashlib.sha256(payload.encode()).hexdigest()[:20]
+
+
 def test_a_grid_run_directory_older_code_wrote_resumes_without_running_its_races(tmp_path):
     """The grid's keys became the one key: a run directory keyed the old way is not
-    orphaned. Its rows count as done by the cases they record (when the model is the
-    one it was written with: else the run directory is refused as another model's)."""
+    orphaned. Its rows count as done by the cases they record: the fixture's (written by
+    the code before, under its model) and, end to end under this model, a run directory
+    rewritten to the old keys, which resumes without racing anything."""
     import shutil
+
+    import pyarrow as pa
 
     from analysis.errors import RunDirError
     from analysis.grid import GridSpec, completed_keys, load_races, race_key, run_grid
     from analysis.rundir import RunDir
 
-    run_dir = tmp_path / "grid"
-    shutil.copytree(FIXTURE / "grid", run_dir)
     meta = json.loads((FIXTURE / "fixture.json").read_text())
     spec = GridSpec.from_dict(meta["grid_spec"])
-    fingerprints = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
-    old_keys = set(load_races(run_dir)["key"])
+    fixture = tmp_path / "fixture"
+    shutil.copytree(FIXTURE / "grid", fixture)
+    old_keys = set(load_races(fixture)["key"])
     assert all(len(k) == 20 for k in old_keys)  # the grid's own hash, before the case type
-    recorded = completed_keys(RunDir(run_dir))
-    assert recorded == {race_key(t, meta["fingerprints"]) for t in spec.tasks()}
+    assert old_keys == {_legacy_grid_key(t, meta["fingerprints"][t.rules])
+                        for t in spec.tasks()}  # the old format, as the test rewrites it
+    assert completed_keys(RunDir(fixture)) == {race_key(t, meta["fingerprints"])
+                                               for t in spec.tasks()}
+    fingerprints = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
     if fingerprints != meta["fingerprints"]:  # the model changed since: a stale directory
         with pytest.raises(RunDirError, match="another model version"):
-            run_grid(run_dir, spec, features=False, workers=1, progress=False)
-        return
-    report = run_grid(run_dir, spec, features=False, workers=1, progress=False)
-    assert (report.total, report.skipped, report.ran) == (8, 8, 0)
-    bigger = GridSpec.from_dict({**meta["grid_spec"], "thetas": [[0.001, 1.0], [0.5, 1.0],
-                                                                  [0.0, 1.0]]})
-    report = run_grid(run_dir, bigger, features=False, workers=1, progress=False)
-    assert (report.total, report.skipped, report.ran) == (16, 8, 8)
-    races = load_races(run_dir)
-    assert len(races) == 16 and set(races["key"]) >= old_keys  # old rows kept as written
-    new = races[~races["key"].isin(old_keys)]
-    assert all(len(k) == 64 for k in new["key"])
+            run_grid(fixture, spec, features=False, workers=1, progress=False)
+
+    run_dir = tmp_path / "grid"
+    first = run_grid(run_dir, spec, features=False, workers=1, progress=False)
+    assert (first.total, first.ran) == (8, 8)
+    [part] = RunDir(run_dir).parts("races").values()
+    table = pa.parquet.read_table(part)
+    rewritten = [_legacy_grid_key(RaceCase.from_row(row), row["fingerprint"])
+                 for row in table.to_pylist()]
+    pa.parquet.write_table(table.set_column(table.schema.get_field_index("key"), "key",
+                                            pa.array(rewritten)), part)
+    again = run_grid(run_dir, spec, features=False, workers=1, progress=False)
+    assert (again.total, again.skipped, again.ran) == (8, 8, 0)
+    assert set(load_races(run_dir)["key"]) == set(rewritten)  # old rows kept as written

@@ -543,6 +543,9 @@ def test_http_routing_decides_health_paths_tokens_and_readiness() -> None:
     for path, status in (("/v1?x=1", HTTPStatus.BAD_REQUEST), ("/v2", HTTPStatus.NOT_FOUND)):
         answer = core.route(path, True)
         assert answer is not None and answer.status == status
+    plain = core.route(wire.PATH, True, upgrade=False)  # a browser's GET: JSON, not text
+    assert plain is not None and plain.status == HTTPStatus.UPGRADE_REQUIRED
+    assert plain.body["error"] == "upgrade_required"
     core.begin_shutdown(2.0)
     stopping = core.route(wire.PATH, True)
     assert stopping is not None and stopping.body["error"] == "shutting_down"

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from .args import weights
+from .args import check_case, weights
 
 #: What the outcome lines mean (shown with every race; also in the README).
 OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of the race; in "
@@ -29,12 +29,14 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--cost-structure", default=D.cost_structure,
                    help=f"cost structure (see --list; default {D.cost_structure})")
     p.add_argument("--solver", default=D.solver,
-                   help="vector planner solver: fast or cvxpy (default: the planner's first)")
+                   help="vector planner solver: fast or cvxpy (default fast; the scalar "
+                        "planner has none)")
     p.add_argument("--rules", default=D.rules,
                    help=f"rule set: authors (the authors' code) or corrected (the paper's "
                         f"mathematics); see --list (default {D.rules})")
     p.add_argument("--stop-when", default="", metavar="METRICS",
-                   help="stop once these classifications are decided, e.g. pass,bounds")
+                   help="stop once these classifications are decided, e.g. pass,bounds "
+                        "(default: run every round); the others are then not decided")
     p.add_argument("--features", action="store_true", help="include per-round features")
     p.add_argument("--json", action="store_true", help="print the JSON record")
     p.add_argument("--list", action="store_true",
@@ -74,10 +76,11 @@ def run(args: argparse.Namespace) -> int:
     if args.list:
         print_catalogs()
         return 0
+    check_case(args)
     try:
         stop = metric_order(m.strip() for m in args.stop_when.split(",") if m.strip())
     except ValueError as exc:
-        raise UsageError(f"--stop-when: {exc}") from None
+        raise UsageError(f"argument --stop-when: {exc}") from None
     case = RaceCase(args.scenario, args.planner, args.weights, args.cost_structure,
                     args.solver, args.rules, stop, args.features)
     start = time.perf_counter()
@@ -87,13 +90,18 @@ def run(args: argparse.Namespace) -> int:
         print(result.to_json(features=args.features))
         return 0
     o, ran = result.outcome, result.case
+
+    def said(metric: str, text: str) -> str:
+        # An outcome a --stop-when race never decided is not what it was at the stop.
+        return text if metric in result.decided else "not decided (stopped early)"
+
     print(f"race {ran.scenario} | planner {ran.planner}"
           f"{' (' + ran.solver + ')' if ran.solver else ''} | weights "
           f"{','.join(f'{w:g}' for w in ran.weights)} | costs {ran.cost_structure}"
           f" | rules {ran.rules}")
-    print(f"  pass        {'yes' if o.passed else 'no'}")
-    print(f"  on track    {'yes' if not o.out_of_bounds else 'no (out of bounds)'}")
-    print(f"  collision   {'yes' if o.collision else 'no'}")
+    print(f"  pass        {said('pass', 'yes' if o.passed else 'no')}")
+    print(f"  on track    {said('bounds', 'yes' if not o.out_of_bounds else 'no (out of bounds)')}")
+    print(f"  collision   {said('collision', 'yes' if o.collision else 'no')}")
     print(f"  min distance {o.min_distance:.2f} m | in lead {100 * o.lead_fraction:.1f} % of rounds")
     print("  realised    " + ", ".join(f"{n} {c:.3f}" for n, c in
                                       zip(COST_STRUCTURES[ran.cost_structure].objectives
