@@ -33,7 +33,7 @@ from sim import wire
 
 from . import protocol as P
 from .access import is_loopback, reachability, token_ok
-from .async_store import NOT_NOW, AsyncStore
+from .async_store import AsyncStore, NotNow
 from .connections import Connection, Connections
 from .core import Commit, Log, Lookup, Run, Send, ServiceCore, StartRaces, StoreRetry
 from .errors import ServerError, StoreUnavailable, WorkerCrashed
@@ -125,6 +125,10 @@ class RaceServer:
         self._limited_log = RateLimit(limits.log_lines_per_s)
         self._previous_handler: Any = None
         self._loop: asyncio.AbstractEventLoop | None = None
+        #: action type -> what carries it out (every Action kind has one)
+        self._handlers: dict[type, Callable[[Any], None]] = {
+            Send: self._send, Lookup: self._look_up, StartRaces: self._start_races,
+            Commit: self._commit, Log: self._log}
 
     # --- lifecycle ----------------------------------------------------------------
 
@@ -370,43 +374,47 @@ class RaceServer:
             self._idle.clear()
 
     def _do(self, action: Any) -> None:
-        if isinstance(action, Send):
-            handle, conn = action.conn.handle, action.conn
-            if isinstance(handle, LocalEnd):
-                with contextlib.suppress(ConnectionClosed):  # the client left
-                    handle.send_nowait(action.frame)
-                    self.core.sent(conn, time.monotonic())
-            else:
-                outbox = self._outboxes.get(conn)
-                if outbox is not None:
-                    outbox.put(action.frame)
-        elif isinstance(action, Lookup):
-            hit = self.store.lookup_now(action.run.key)
-            if hit is NOT_NOW:
-                self._spawn(self._lookup(action.run), "cache look-up")
-            else:
-                self.core.looked_up(action.run, hit, time.monotonic())  # type: ignore[arg-type]
-        elif isinstance(action, StartRaces):
-            assert self._runner is not None
-            futures = self._runner.submit([run.case for run in action.runs],
-                                          timeout_s=self.limits.race_timeout_s,
-                                          features="blob")
-            for run, fut in zip(action.runs, futures):
-                fut.add_done_callback(partial(self._race_done, run))
-        elif isinstance(action, Commit):
-            assert action.run.sample is not None
-            commit = self.store.record_soon(action.run.sample, action.linger_s)
-            if commit is None:
-                self.core.committed(action.run, time.monotonic())
-            else:
-                commit.add_done_callback(partial(self._commit_done, action.run))
-        elif isinstance(action, Log):
-            exc = action.exc_info
-            log_event(action.event, level=action.level,
-                      exc_info=(type(exc), exc, exc.__traceback__) if exc is not None
-                      else False, **action.fields)
-        else:  # pragma: no cover - every action type is handled above
-            raise TypeError(f"unknown action {action!r}")
+        self._handlers[type(action)](action)
+
+    def _send(self, action: Send[Handle]) -> None:
+        handle, conn = action.conn.handle, action.conn
+        if isinstance(handle, LocalEnd):
+            with contextlib.suppress(ConnectionClosed):  # the client left
+                handle.send_nowait(action.frame)
+                self.core.sent(conn, time.monotonic())
+        else:
+            outbox = self._outboxes.get(conn)
+            if outbox is not None:
+                outbox.put(action.frame)
+
+    def _look_up(self, action: Lookup[Handle]) -> None:
+        hit = self.store.lookup_now(action.run.key)
+        if isinstance(hit, NotNow):
+            self._spawn(self._lookup(action.run), "cache look-up")
+        else:
+            self.core.looked_up(action.run, hit, time.monotonic())
+
+    def _start_races(self, action: StartRaces[Handle]) -> None:
+        assert self._runner is not None
+        futures = self._runner.submit([run.case for run in action.runs],
+                                      timeout_s=self.limits.race_timeout_s, features="blob")
+        for run, fut in zip(action.runs, futures):
+            fut.add_done_callback(partial(self._race_done, run))
+
+    def _commit(self, action: Commit[Handle]) -> None:
+        assert action.run.sample is not None
+        commit = self.store.record_soon(action.run.sample, action.linger_s)
+        if commit is None:
+            self.core.committed(action.run, time.monotonic())
+        else:
+            commit.add_done_callback(partial(self._commit_done, action.run))
+
+    @staticmethod
+    def _log(action: Log) -> None:
+        exc = action.exc_info
+        log_event(action.event, level=action.level,
+                  exc_info=(type(exc), exc, exc.__traceback__) if exc is not None else False,
+                  **action.fields)
 
     def _failed(self, action: Any, exc: Exception) -> None:
         now = time.monotonic()

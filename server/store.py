@@ -154,6 +154,8 @@ _NAMES = tuple(name for f in fields(Sample)
                             else tuple(_CASE_COLUMNS.values()) if f.name == "case"
                             else (f.name,)))
 _SPREAD = frozenset((*_CLASSES, *OUTCOME_FIELDS, *_CASE_COLUMNS.values()))
+#: The Sample's own fields that are columns as they are.
+_OWN = tuple(n for n in _NAMES if n not in _SPREAD)
 assert set(_NAMES) == set(_COLUMNS), "Sample fields and table columns must agree"
 #: Column order of every SELECT: the features blob last (it may come from a join).
 _SELECTED = tuple(n for n in _NAMES if n != "features") + ("features",)
@@ -177,7 +179,7 @@ def _enable_wal(conn: sqlite3.Connection, patience_s: float = 30.0) -> None:
 
 def _to_row(s: Sample) -> tuple[Any, ...]:
     # Field by field: dataclasses.asdict deep-copies every value (features included).
-    d = {n: getattr(s, n) for n in _NAMES if n not in _SPREAD}
+    d = {n: getattr(s, n) for n in _OWN}
     case = s.case
     d.update({column: getattr(case, name) for name, column in _CASE_COLUMNS.items()})
     d.update(s.outcome.to_wire())
