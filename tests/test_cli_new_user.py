@@ -201,10 +201,10 @@ def test_samples_export_nulls_undecided_outcomes_and_keeps_lists_and_floats_exac
     undecided = 0
     for row in rows:
         s = logged[row["sample_id"]]
-        assert row["weights"] == list(s.weights)  # shortest round-trip: exact
+        assert row["weights"] == list(s.case.weights)  # shortest round-trip: exact
         assert row["realised_costs"] == list(s.outcome.realised_costs)
-        assert list(parquet.loc[row["sample_id"], "weights"]) == list(s.weights)
-        assert json.loads(csv.loc[row["sample_id"], "weights"]) == list(s.weights)
+        assert list(parquet.loc[row["sample_id"], "weights"]) == list(s.case.weights)
+        assert json.loads(csv.loc[row["sample_id"], "weights"]) == list(s.case.weights)
         for metric, outcome in (("pass", "passed"), ("bounds", "out_of_bounds"),
                                 ("collision", "collided")):
             if metric in s.decided:

@@ -30,7 +30,8 @@ pytestmark = pytest.mark.timeout(180)
 
 CASES = [RaceCase("close_tail", "scalar", (1.0, 0.1 * i, 0.3), metrics=("pass",))
          for i in range(5)] + [RaceCase("inside_edge", "vector", (0.5, 1.0, 0.25), features=True)]
-#: A slow race (~2 s): the vector planner's reference solver over all 30 rounds.
+#: A slow race (~1.5 s in a fresh process, a few tenths once cvxpy has compiled its
+#: problem): the vector planner's reference solver over all 30 rounds.
 SLOW = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy")
 
 
@@ -85,7 +86,7 @@ def test_refusals_timeouts_and_a_closed_runner_fail_only_their_futures(kind: str
                 await bad
             out["rejected"] = info.value
             same_race(await good, CASES[1])  # the worker serves on
-            [slow] = runner.submit([SLOW], timeout_s=0.2)
+            [slow] = runner.submit([SLOW], timeout_s=0.001)  # any full race takes longer
             with pytest.raises(RaceTimeout) as timed:
                 await slow
             out["timeout"] = timed.value
@@ -111,7 +112,7 @@ def test_refusals_timeouts_and_a_closed_runner_fail_only_their_futures(kind: str
 
     out = go(main(), 150)
     assert out["rejected"].code == "race_failed" and out["timeout"].code == "timeout"
-    assert "0.2 s" in out["timeout"].public_message()
+    assert "0.001 s" in out["timeout"].public_message()
     assert out["queued"] == (DEPTH if kind == "process" else 2) + 2
 
 
@@ -180,7 +181,7 @@ def test_batches_go_to_a_worker_in_one_message_and_a_lost_worker_fails_its_own()
         try:
             answers = await asyncio.gather(*runner.submit(CASES))
             [pid] = runner.pids
-            doomed = runner.submit([SLOW, CASES[0], CASES[1]])  # one message, ~2 s
+            doomed = runner.submit([SLOW, CASES[0], CASES[1]])  # one message, ~1.5 s
             later = runner.submit(CASES[2:5])
             await asyncio.sleep(0.5)
             os.kill(pid, signal.SIGKILL)
