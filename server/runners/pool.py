@@ -62,7 +62,10 @@ class _Job:
     @property
     def wanted(self) -> bool:
         """Some of its races still have a caller (the others were cancelled)."""
-        return not all(f.done() for f in self.futures)
+        futures = self.futures
+        if len(futures) == 1:  # a server's job: the common case, on every race
+            return not futures[0].done()
+        return not all(f.done() for f in futures)
 
     def fail(self, error: Callable[[], Exception]) -> None:
         """Fail every race of the job not settled yet with a fresh ``error()``."""
@@ -252,11 +255,13 @@ class ProcessRunner(RaceRunner):
             for fut in futures:
                 fut.set_exception(WorkerCrashed("the runner is closed"))
             return futures
-        for i in range(0, len(cases), self.batch):
-            chunk = tuple(cases[i:i + self.batch])
+        step = self.batch
+        for i in range(0, len(cases), step):
+            chunk = (cases[i],) if step == 1 else tuple(cases[i:i + step])
             data = pickle.dumps((chunk, timeout_s, features), protocol=pickle.HIGHEST_PROTOCOL)
             self._queue.append(_Job(_FRAME.pack(len(data)) + data,
-                                    futures[i:i + self.batch], timeout_s))
+                                    [futures[i]] if step == 1 else futures[i:i + step],
+                                    timeout_s))
         self._pump()
         return futures
 
