@@ -151,8 +151,12 @@ TWINS = {3: 6, 6: 3, 4: 7, 7: 4, 5: 8, 8: 5}
 
 @pytest.mark.parametrize("rules", ["corrected", "authors"])
 def test_vector_race_with_the_reference_solver_takes_the_same_actions(rules):
-    """Same actions with either solver; under `authors` (exact norm comparisons) up to the
-    twins whose adjustments have equal norms, which drive the same motion."""
+    """Same motion with either solver: the same actions up to the twins (hold and
+    accelerate at the speed limit), whose adjustments have equal norms. Under `authors`
+    the comparisons are exact; under `corrected` the cvxpy solver's solution for one twin
+    can be inaccurate by ~1e-6 (OSQP: "solution may be inaccurate"), and which twin it
+    then prefers depends on where numpy put its arrays (measured in round 3 of this race,
+    with the same inputs: either twin, from one allocation pattern to the next)."""
     fast = run_race("close_tail", "vector", (1, 0.25, 0.25), stop_when_decided=["pass"],
                     rules=rules)
     ref = run_race("close_tail", "vector", (1, 0.25, 0.25), solver="cvxpy",
@@ -161,9 +165,6 @@ def test_vector_race_with_the_reference_solver_takes_the_same_actions(rules):
     assert fast.outcome.adjustments > 0
     for f, r in zip(fast.rounds, ref.rounds, strict=True):
         assert f.adjusted == r.adjusted
-        if rules == "corrected":
-            assert f.attacker_action == r.attacker_action
-        else:
-            assert r.attacker_action in (f.attacker_action, TWINS.get(f.attacker_action))
+        assert r.attacker_action in (f.attacker_action, TWINS.get(f.attacker_action))
         assert f.attacker_state == r.attacker_state
     assert fast.outcome == ref.outcome
