@@ -24,7 +24,7 @@
 
 #include "fixedmath.h" /* the math functions: fm_exp, fm_sin, fm_cos, fm_tan, fm_atan2 */
 
-#define MAX_ARRAYS 8
+#define MAX_ARRAYS 12
 
 /* The arrays a kernel call holds; released together whatever happens. */
 typedef struct {

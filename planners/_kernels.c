@@ -1,50 +1,15 @@
-/* The planners' inner loops: pruned minimum distances between candidate trajectories and
- * the cost matrices of the two cost structures.
+/* The planners' inner loops: pruned minimum distances between candidate trajectories, the
+ * cost matrices of the two cost structures and their rounding, and the decisions of the
+ * scalar planner and of the authors' vector-cost planner.
  *
  * Compiled when racebound is installed, so a process loads them in a millisecond; each
- * is wrapped, documented and tested in planners.geometry or planners.costs. Array checks,
+ * is wrapped, documented and tested in planners.geometry, planners.costs, planners.game,
+ * planners.scalar or planners.vector_authors. Array checks,
  * and the rules that keep the arithmetic identical to the Python these loops were
  * written in: _arrays.h.
  */
-#include "_arrays.h"
-
-/* Per candidate of `points` (n, t, 2): the whole box (n, 4) and the boxes of chunks of
- * `chunk` consecutive points (n, nc, 4), as (xlo, ylo, xhi, yhi). */
-static void boxes(const double *points, Py_ssize_t n, Py_ssize_t t, Py_ssize_t chunk,
-                  Py_ssize_t nc, double *whole, double *parts) {
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double *w = whole + 4 * k;
-        for (Py_ssize_t c = 0; c < nc; c++) {
-            double xlo = INFINITY, ylo = INFINITY, xhi = -INFINITY, yhi = -INFINITY;
-            Py_ssize_t end = (c + 1) * chunk < t ? (c + 1) * chunk : t;
-            for (Py_ssize_t i = c * chunk; i < end; i++) {
-                double x = points[(k * t + i) * 2], y = points[(k * t + i) * 2 + 1];
-                xlo = py_min(xlo, x);
-                xhi = py_max(xhi, x);
-                ylo = py_min(ylo, y);
-                yhi = py_max(yhi, y);
-            }
-            double *p = parts + (k * nc + c) * 4;
-            p[0] = xlo;
-            p[1] = ylo;
-            p[2] = xhi;
-            p[3] = yhi;
-            if (c == 0) {
-                w[0] = xlo, w[1] = ylo, w[2] = xhi, w[3] = yhi;
-            } else {
-                w[0] = py_min(w[0], xlo), w[1] = py_min(w[1], ylo);
-                w[2] = py_max(w[2], xhi), w[3] = py_max(w[3], yhi);
-            }
-        }
-    }
-}
-
-/* Squared distance between two boxes (0 when they overlap). */
-static inline double gap2(const double *a, const double *b) {
-    double dx = py_max(py_max(b[0] - a[2], a[0] - b[2]), 0.0);
-    double dy = py_max(py_max(b[1] - a[3], a[1] - b[3]), 0.0);
-    return dx * dx + dy * dy;
-}
+#include "_costs.h" /* the cost numerics, shared with sim/_kernels.c; includes _arrays.h */
+#include "_game.h"  /* composites, security policies, the adjustment solver */
 
 /* min_pair_distances(own (n, t1, 2), opp (m, t2, 2), cutoff, chunk, out (n, m)): see
  * planners.geometry. */
@@ -69,11 +34,9 @@ static PyObject *min_pair_distances(PyObject *self, PyObject *args) {
         PyErr_SetString(PyExc_ValueError, "own, opp: a candidate has no points");
         out = NULL;
     }
-    /* chunks per candidate, without overflow for any chunk length */
-    Py_ssize_t nc1 = t1 ? 1 + (t1 - 1) / chunk : 0, nc2 = t2 ? 1 + (t2 - 1) / chunk : 0;
     double *scratch = NULL;
     if (out) {
-        scratch = PyMem_Malloc((4 * (n + m) + 4 * (n * nc1 + m * nc2)) * sizeof(double));
+        scratch = PyMem_Malloc(min_pair_scratch(n, t1, m, t2, chunk) * sizeof(double));
         if (!scratch) {
             PyErr_NoMemory();
             out = NULL;
@@ -84,47 +47,7 @@ static PyObject *min_pair_distances(PyObject *self, PyObject *args) {
         release_arrays(&a);
         return NULL;
     }
-    double *box_o = scratch, *box_p = box_o + 4 * n;
-    double *parts_o = box_p + 4 * m, *parts_p = parts_o + 4 * n * nc1;
-    boxes(own, n, t1, chunk, nc1, box_o, parts_o);
-    boxes(opp, m, t2, chunk, nc2, box_p, parts_p);
-    double cut2 = cutoff * cutoff;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        const double *ok = own + k * t1 * 2;
-        for (Py_ssize_t l = 0; l < m; l++) {
-            const double *pl = opp + l * t2 * 2;
-            double lb2 = gap2(box_o + 4 * k, box_p + 4 * l);
-            if (lb2 >= cut2) {
-                out[k * m + l] = py_max(sqrt(lb2), cutoff);
-                continue;
-            }
-            double best = INFINITY; /* squared; seeded by the first point of every chunk */
-            for (Py_ssize_t ca = 0; ca < nc1; ca++) {
-                double xa = ok[ca * chunk * 2], ya = ok[ca * chunk * 2 + 1];
-                for (Py_ssize_t cb = 0; cb < nc2; cb++) {
-                    double dx = xa - pl[cb * chunk * 2], dy = ya - pl[cb * chunk * 2 + 1];
-                    best = py_min(best, dx * dx + dy * dy);
-                }
-            }
-            for (Py_ssize_t ca = 0; ca < nc1; ca++) {
-                Py_ssize_t end_a = (ca + 1) * chunk < t1 ? (ca + 1) * chunk : t1;
-                for (Py_ssize_t cb = 0; cb < nc2; cb++) {
-                    if (gap2(parts_o + (k * nc1 + ca) * 4, parts_p + (l * nc2 + cb) * 4)
-                            >= py_min(best, cut2))
-                        continue;
-                    Py_ssize_t end_b = (cb + 1) * chunk < t2 ? (cb + 1) * chunk : t2;
-                    for (Py_ssize_t i = ca * chunk; i < end_a; i++) {
-                        double xa = ok[2 * i], ya = ok[2 * i + 1];
-                        for (Py_ssize_t j = cb * chunk; j < end_b; j++) {
-                            double dx = xa - pl[2 * j], dy = ya - pl[2 * j + 1];
-                            best = py_min(best, dx * dx + dy * dy);
-                        }
-                    }
-                }
-            }
-            out[k * m + l] = sqrt(best);
-        }
-    }
+    min_pair_distances_into(own, n, t1, opp, m, t2, cutoff, chunk, scratch, out);
     PyMem_Free(scratch);
     release_arrays(&a);
     Py_RETURN_NONE;
@@ -167,23 +90,8 @@ static PyObject *radial(PyObject *self, PyObject *args) {
         release_arrays(&a);
         return NULL;
     }
-    Py_ssize_t n = c.n, t = c.t, m = c.m;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double worst = 0.0; /* the bounds cost is monotone in the distance to the centerline */
-        for (Py_ssize_t i = 0; i < t; i++) {
-            double x = c.own[(k * t + i) * 2], y = c.own[(k * t + i) * 2 + 1];
-            worst = py_max(worst, fabs(sqrt(x * x + y * y) - r_center));
-        }
-        if (squared) worst = worst * worst;
-        double scaled = 2.0 * worst / s_b;
-        double bound = 1.0 - fm_exp(-(scaled * scaled));
-        for (Py_ssize_t l = 0; l < m; l++) {
-            c.out[k * m + l] = c.opp_progress[l] - c.own_progress[k];
-            c.out[(n + k) * m + l] = bound;
-            double d = c.dist[k * m + l];
-            c.out[(2 * n + k) * m + l] = d < s_c ? fm_exp(-2.0 * (squared ? d * d : d) / s_c) : 0.0;
-        }
-    }
+    radial_into(c.own, c.n, c.t, c.own_progress, c.opp_progress, c.m, c.dist, r_center, s_b,
+                s_c, squared, c.out);
     release_arrays(&a);
     Py_RETURN_NONE;
 }
@@ -202,21 +110,8 @@ static PyObject *linear(PyObject *self, PyObject *args) {
         release_arrays(&a);
         return NULL;
     }
-    Py_ssize_t n = c.n, t = c.t, m = c.m;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        double worst = 0.0;
-        for (Py_ssize_t i = 0; i < t; i++) {
-            double x = c.own[(k * t + i) * 2], y = c.own[(k * t + i) * 2 + 1];
-            double r = sqrt(x * x + y * y);
-            worst = py_max(py_max(worst, r_inner - r), r - r_outer);
-        }
-        for (Py_ssize_t l = 0; l < m; l++) {
-            c.out[k * m + l] = c.opp_progress[l] - c.own_progress[k];
-            c.out[(n + k) * m + l] = worst;
-            double d = c.dist[k * m + l];
-            c.out[(2 * n + k) * m + l] = d < tau ? q - d : 0.0;
-        }
-    }
+    linear_into(c.own, c.n, c.t, c.own_progress, c.opp_progress, c.m, c.dist, r_inner,
+                r_outer, tau, q, c.out);
     release_arrays(&a);
     Py_RETURN_NONE;
 }
@@ -252,11 +147,236 @@ static PyObject *fixed_math(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* round_objectives(costs (g, n, m), rounding int64 (r, 2)): each (objective index,
+ * decimals) pair rounds that objective's matrix in place as np.round(x, decimals) (see
+ * planners.costs.round_objectives). */
+static PyObject *round_objectives(PyObject *self, PyObject *args) {
+    PyObject *o_costs, *o_rounding;
+    if (!PyArg_ParseTuple(args, "OO", &o_costs, &o_rounding)) return NULL;
+    Arrays a = {.held = 0};
+    Py_ssize_t s_costs[3] = {-1, -1, -1}, s_rounding[2] = {-1, 2};
+    double *costs = take_array(&a, o_costs, "costs", 'd', 3, s_costs, 1);
+    const long long *pairs = costs ? take_array(&a, o_rounding, "rounding", 'q', 2, s_rounding,
+                                                0) : NULL;
+    if (!pairs || !check_rounding(pairs, s_rounding[0], s_costs[0])) {
+        release_arrays(&a);
+        return NULL;
+    }
+    round_objectives_into(costs, s_costs[1] * s_costs[2], pairs, s_rounding[0]);
+    release_arrays(&a);
+    Py_RETURN_NONE;
+}
+
+/* The arrays of a composite: costs (g, n, m) with g, n, m >= 1, weights (g,), out (n, m). */
+static int take_composite_arrays(Arrays *a, PyObject *o_costs, PyObject *o_weights,
+                                 PyObject *o_out, const double **costs, const double **weights,
+                                 double **out, Py_ssize_t *shape) {
+    shape[0] = shape[1] = shape[2] = -1;
+    if (!(*costs = take_array(a, o_costs, "costs", 'd', 3, shape, 0))) return 0;
+    Py_ssize_t s_w[1] = {shape[0]}, s_out[2] = {shape[1], shape[2]};
+    if (!(*weights = take_array(a, o_weights, "weights", 'd', 1, s_w, 0))) return 0;
+    if (!(*out = take_array(a, o_out, "out", 'd', 2, s_out, 1))) return 0;
+    if (shape[0] == 0 || shape[1] == 0 || shape[2] == 0) {
+        PyErr_SetString(PyExc_ValueError, "costs: an empty tensor has no composite");
+        return 0;
+    }
+    return 1;
+}
+
+/* weighted_sum(costs (g, n, m), weights (g,), out (n, m)) -> bool: the composite in priority
+ * order into out; False (out untouched) where the costs hold a non-finite value (see
+ * planners.weighted_sum). */
+static PyObject *weighted_sum(PyObject *self, PyObject *args) {
+    PyObject *o_costs, *o_weights, *o_out;
+    if (!PyArg_ParseTuple(args, "OOO", &o_costs, &o_weights, &o_out)) return NULL;
+    Arrays a = {.held = 0};
+    const double *costs, *weights;
+    double *out;
+    Py_ssize_t shape[3];
+    if (!take_composite_arrays(&a, o_costs, o_weights, o_out, &costs, &weights, &out, shape)) {
+        release_arrays(&a);
+        return NULL;
+    }
+    Py_ssize_t nm = shape[1] * shape[2];
+    int finite = all_finite(costs, shape[0] * nm);
+    if (finite) weighted_sum_into(costs, shape[0], nm, weights, out);
+    release_arrays(&a);
+    return PyBool_FromLong(finite);
+}
+
+/* scalar_decide(costs (g, n, m), weights (g,), composite (n, m)) -> int: the scalar
+ * planner's decision, the security policy of the weighted sum written into composite;
+ * -1 (composite untouched) where the costs hold a non-finite value (see
+ * planners.ScalarPlanner). */
+static PyObject *scalar_decide(PyObject *self, PyObject *args) {
+    PyObject *o_costs, *o_weights, *o_out;
+    if (!PyArg_ParseTuple(args, "OOO", &o_costs, &o_weights, &o_out)) return NULL;
+    Arrays a = {.held = 0};
+    const double *costs, *weights;
+    double *out;
+    Py_ssize_t shape[3];
+    if (!take_composite_arrays(&a, o_costs, o_weights, o_out, &costs, &weights, &out, shape)) {
+        release_arrays(&a);
+        return NULL;
+    }
+    Py_ssize_t nm = shape[1] * shape[2], action = -1;
+    if (all_finite(costs, shape[0] * nm)) {
+        weighted_sum_into(costs, shape[0], nm, weights, out);
+        action = security_row(out, shape[1], shape[2]);
+    }
+    release_arrays(&a);
+    return PyLong_FromSsize_t(action);
+}
+
+/* A Python list of `count` indices. */
+static PyObject *index_list(const Py_ssize_t *rows, Py_ssize_t count) {
+    PyObject *list = PyList_New(count);
+    if (!list) return NULL;
+    for (Py_ssize_t i = 0; i < count; i++) {
+        PyObject *item = PyLong_FromSsize_t(rows[i]);
+        if (!item) {
+            Py_DECREF(list);
+            return NULL;
+        }
+        PyList_SET_ITEM(list, i, item);
+    }
+    return list;
+}
+
+/* authors_vector_decide(costs (g, n, n), d2 (n, n), weights (g,), eps, composite (n, n))
+ *   -> (action, reason, column, candidates, tried, feasible, norms, accepted)
+ *
+ * The decision of planners.AuthorsVectorPlanner with the fast solver, once the shapes are
+ * checked: d2 is the opponent's composite in the opponent's own orientation (rows: its
+ * actions), as the authors' code hands it over. reason is None when a candidate was
+ * adjusted (composite: progress + E, action: that row), else the fallback's reason
+ * ("empty_candidate_set", "no_feasible_candidate", "no_accepted_candidate"; composite:
+ * the weighted sum, action: its security policy); the lists are the info lists of the
+ * Python planner. action -1 with reason the message: the costs or d2 hold a non-finite
+ * value (composite untouched). */
+static PyObject *authors_vector_decide(PyObject *self, PyObject *args) {
+    PyObject *o_costs, *o_d2, *o_weights, *o_out;
+    double eps;
+    if (!PyArg_ParseTuple(args, "OOOdO", &o_costs, &o_d2, &o_weights, &eps, &o_out))
+        return NULL;
+    Arrays a = {.held = 0};
+    const double *costs, *weights;
+    double *out;
+    Py_ssize_t shape[3];
+    if (!take_composite_arrays(&a, o_costs, o_weights, o_out, &costs, &weights, &out, shape)) {
+        release_arrays(&a);
+        return NULL;
+    }
+    Py_ssize_t g = shape[0], n = shape[1], m = shape[2], nm = n * m;
+    Py_ssize_t s_d2[2] = {n, m};
+    const double *d2 = take_array(&a, o_d2, "d2", 'd', 2, s_d2, 0);
+    if (d2 && n != m) {
+        PyErr_Format(PyExc_ValueError, "costs: the authors' method needs n == m, got %zd x %zd",
+                     n, m);
+        d2 = NULL;
+    }
+    if (!d2) {
+        release_arrays(&a);
+        return NULL;
+    }
+    if (!all_finite(costs, g * nm) || !all_finite(d2, nm)) {
+        const char *why = all_finite(costs, g * nm) ? "opponent composite contains non-finite "
+                                                      "values" : "costs contain non-finite values";
+        release_arrays(&a);
+        return Py_BuildValue("(nsnOOOOO)", (Py_ssize_t)-1, why, (Py_ssize_t)-1, Py_None,
+                             Py_None, Py_None, Py_None, Py_None);
+    }
+    /* the defender's security index over its own columns, used as the ego's column */
+    Py_ssize_t column = security_column(d2, n, m);
+    Py_ssize_t *rows = PyMem_Malloc(5 * n * sizeof(Py_ssize_t) + n);
+    double *norms = PyMem_Malloc((n + nm) * sizeof(double)), *trial = norms + n;
+    Adjuster adj = {.block = NULL};
+    PyObject *result = NULL;
+    if (!rows || !norms) {
+        PyErr_NoMemory();
+        goto done;
+    }
+    Py_ssize_t *cands = rows, *tried = rows + n, *feas = rows + 2 * n, *acc = rows + 3 * n;
+    char *keep = (char *)(rows + 5 * n);
+    Py_ssize_t n_cands = 0, n_tried = 0, n_feas = 0, n_acc = 0;
+    authors_candidate_rows(costs, g, n, m, column, keep);
+    for (Py_ssize_t k = 0; k < n; k++)
+        if (keep[k]) cands[n_cands++] = k;
+    const char *reason = NULL;
+    Py_ssize_t action = -1;
+    if (n_cands == 0) {
+        reason = "empty_candidate_set";
+    } else {
+        if (!adjuster_init(&adj, costs, d2, n, m, eps)) goto done;
+        Py_ssize_t best_row = -1;
+        double best_norm = INFINITY;
+        for (Py_ssize_t c = 0; c < n_cands; c++) {
+            Py_ssize_t r = cands[c];
+            if (!adjuster_feasible(&adj, r, column)) continue;
+            tried[n_tried++] = r;
+            double norm;
+            if (!adjuster_solve(&adj, r, column, &norm)) goto done;
+            feas[n_feas] = r;
+            norms[n_feas++] = norm;
+            for (Py_ssize_t i = 0; i < nm; i++) trial[i] = costs[i] + adj.e[i];
+            if (security_row(trial, n, m) != r) continue;
+            acc[n_acc++] = r;
+            if (norm < best_norm) {
+                best_row = r;
+                best_norm = norm;
+                memcpy(out, trial, nm * sizeof(double));
+            }
+        }
+        if (best_row < 0)
+            reason = n_feas ? "no_accepted_candidate" : "no_feasible_candidate";
+        else
+            action = best_row;
+    }
+    if (reason) {
+        weighted_sum_into(costs, g, nm, weights, out);
+        action = security_row(out, n, m);
+    }
+    PyObject *l_cands = index_list(cands, n_cands), *l_tried = index_list(tried, n_tried);
+    PyObject *l_feas = index_list(feas, n_feas), *l_acc = index_list(acc, n_acc);
+    PyObject *l_norms = PyList_New(n_feas);
+    if (l_norms)
+        for (Py_ssize_t i = 0; i < n_feas; i++) {
+            PyObject *item = PyFloat_FromDouble(norms[i]);
+            if (!item) {
+                Py_CLEAR(l_norms);
+                break;
+            }
+            PyList_SET_ITEM(l_norms, i, item);
+        }
+    if (l_cands && l_tried && l_feas && l_acc && l_norms)
+        result = Py_BuildValue("(nznOOOOO)", action, reason, column, l_cands, l_tried, l_feas,
+                               l_norms, l_acc);
+    Py_XDECREF(l_cands);
+    Py_XDECREF(l_tried);
+    Py_XDECREF(l_feas);
+    Py_XDECREF(l_acc);
+    Py_XDECREF(l_norms);
+done:
+    adjuster_free(&adj);
+    PyMem_Free(rows);
+    PyMem_Free(norms);
+    release_arrays(&a);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"min_pair_distances", min_pair_distances, METH_VARARGS,
      "Pruned smallest distances between candidates (see planners.geometry)."},
     {"radial", radial, METH_VARARGS, "Radial-basis cost matrices (see planners.costs)."},
     {"linear", linear, METH_VARARGS, "Linear cost matrices (see planners.costs)."},
+    {"round_objectives", round_objectives, METH_VARARGS,
+     "Round objective matrices in place as numpy does (see planners.costs)."},
+    {"weighted_sum", weighted_sum, METH_VARARGS,
+     "The weighted composite in priority order (see planners.game)."},
+    {"scalar_decide", scalar_decide, METH_VARARGS,
+     "The scalar planner's decision (see planners.scalar)."},
+    {"authors_vector_decide", authors_vector_decide, METH_VARARGS,
+     "The authors' vector-cost decision, fast solver (see planners.vector_authors)."},
     {"fixed_math", fixed_math, METH_VARARGS,
      "racebound's math functions elementwise (see fixedmath)."},
     {NULL, NULL, 0, NULL},

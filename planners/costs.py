@@ -31,16 +31,32 @@ CostFunction = Callable[
 
 @dataclass(frozen=True)
 class CostStructure:
-    """A named cost structure: its objective names (feature prefixes) and its function."""
+    """A named cost structure: its objective names (feature prefixes) and its function.
+
+    ``kernel`` names the compiled form of ``function`` in the planners' kernels
+    (``"radial"``, ``"linear"``: ``planners/_costs.h``), which a simulator's own compiled
+    loop may evaluate in place of calling ``function`` (sim's round kernel does), with the
+    constants of :meth:`kernel_constants`; ``None`` for a structure written in Python.
+    """
 
     name: str
     objectives: tuple[str, ...]
     function: CostFunction
     description: str = ""
+    kernel: str | None = None
 
     @property
     def g(self) -> int:
         return len(self.objectives)
+
+    def kernel_constants(self, params: CostParams) -> tuple[float, float, float, float, bool]:
+        """The constants the compiled form takes, in its order: ``"radial"``: (r_center,
+        s_b, s_c, 0, squared); ``"linear"``: (r_inner, r_outer, tau, q, False)."""
+        if self.kernel == "radial":
+            return params.r_center, params.s_b, params.s_c, 0.0, params.squared
+        if self.kernel == "linear":
+            return params.r_inner, params.r_outer, params.tau, params.q, False
+        raise InvalidGameError(f"cost structure {self.name!r} has no compiled form")
 
     def evaluate(self, own: FloatArray, opp: FloatArray, own_progress: FloatArray,
                  opp_progress: FloatArray, params: CostParams | None = None,
@@ -133,17 +149,30 @@ def _linear(own: FloatArray, opp: FloatArray, own_progress: FloatArray, opp_prog
 COST_STRUCTURES: dict[str, CostStructure] = {
     "radial": CostStructure(
         "radial", ("Prog", "Bound", "Prox"), _radial,
-        "radial-basis bounds and proximity (the paper's default, as the authors' code evaluates)"),
+        "radial-basis bounds and proximity (the paper's default, as the authors' code evaluates)",
+        kernel="radial"),
     "linear": CostStructure(
         "linear", ("Prog", "Bound", "Prox"), _linear,
-        "distance outside the track and linear proximity penalty (the paper's first set)"),
+        "distance outside the track and linear proximity penalty (the paper's first set)",
+        kernel="linear"),
 }
 
 
 def round_objectives(costs: FloatArray, rounding: tuple[tuple[int, int], ...]) -> FloatArray:
     """Round objectives of a (g, n, m) tensor in place: ``(objective index, decimals)``
-    pairs, numpy's round-half-to-even (the authors round progress and proximity to 5
-    decimals, which turns near-ties into exact ties). Returns the tensor."""
+    pairs, applied in order, each as ``np.round(costs[h], decimals)`` rounds (half to
+    even, by numpy's scaling: ``rint(x * 10^d) / 10^d``); the authors round progress and
+    proximity to 5 decimals, which turns near-ties into exact ties. Returns the tensor.
+
+    A C-contiguous float64 tensor is rounded by the ``round_objectives`` kernel
+    (``planners/_costs.h``, numpy's algorithm bit for bit); any other array by numpy."""
+    if not rounding:
+        return costs
+    if (isinstance(costs, np.ndarray) and costs.dtype == np.float64 and costs.ndim == 3
+            and costs.flags.c_contiguous and costs.flags.writeable
+            and all(0 <= h < costs.shape[0] for h, _ in rounding)):
+        KERNELS.impl.round_objectives(costs, np.asarray(rounding, dtype=np.int64).reshape(-1, 2))
+        return costs
     for h, decimals in rounding:
         np.round(costs[h], decimals, out=costs[h])
     return costs

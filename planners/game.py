@@ -8,8 +8,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import InvalidGameError
+from .kernels import load
 
 FloatArray = NDArray[np.float64]
+
+KERNELS = load("planners")
 
 
 def security_policy(matrix: FloatArray) -> int:
@@ -44,13 +47,19 @@ def validate_weights(weights: Sequence[float]) -> tuple[float, ...]:
     return values
 
 
-def check_costs(costs: FloatArray, g: int | None = None) -> FloatArray:
-    """Validate an objective tensor of shape (g, n, m) with finite entries."""
+def _costs_tensor(costs: FloatArray, g: int | None = None) -> FloatArray:
+    """``costs`` as a C-contiguous float64 (g, n, m) tensor, shape checked (not values)."""
     c = np.asarray(costs, dtype=np.float64)
     if c.ndim != 3 or 0 in c.shape:
         raise InvalidGameError(f"costs must have shape (g, n, m), got {c.shape}")
     if g is not None and c.shape[0] != g:
         raise InvalidGameError(f"{g} weights given for {c.shape[0]} objectives")
+    return np.ascontiguousarray(c)
+
+
+def check_costs(costs: FloatArray, g: int | None = None) -> FloatArray:
+    """Validate an objective tensor of shape (g, n, m) with finite entries."""
+    c = _costs_tensor(costs, g)
     if not np.isfinite(c).all():
         raise InvalidGameError("costs contain non-finite values")
     return c
@@ -63,6 +72,7 @@ def weighted_sum(costs: FloatArray, weights: Sequence[float], left_to_right: boo
     code writes the sum: elementwise products and sums, so every entry is the same double
     on any CPU. (A BLAS product, as before, let the CPU's kernel order the sum; the last
     bit it changed could break exact ties differently from one machine to another.)
+    Computed by the ``weighted_sum`` kernel (``planners/_game.h``).
 
     ``left_to_right`` is the only order there is: it remains for callers that name it,
     and ``False`` is refused.
@@ -70,9 +80,9 @@ def weighted_sum(costs: FloatArray, weights: Sequence[float], left_to_right: boo
     if not left_to_right:
         raise InvalidGameError("weighted sums are added in priority order only "
                                "(left_to_right=False is not an order racebound offers)")
-    w = np.asarray(weights, dtype=np.float64)
-    c = check_costs(costs, w.size)
-    total = w[0] * c[0]
-    for h in range(1, w.size):
-        total = total + w[h] * c[h]
-    return total
+    w = np.ascontiguousarray(np.asarray(weights, dtype=np.float64).reshape(-1))
+    c = _costs_tensor(costs, w.size)
+    out = np.empty(c.shape[1:])
+    if not KERNELS.impl.weighted_sum(c, w, out):
+        raise InvalidGameError("costs contain non-finite values")
+    return out

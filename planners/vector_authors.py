@@ -34,7 +34,8 @@ from .adjust_fast import FastAdjuster
 from .adjustment import Adjustment
 from .base import Decision, FloatArray
 from .errors import InvalidGameError, UnknownNameError
-from .game import check_costs, security_policy, validate_weights, weighted_sum
+from .game import KERNELS, _costs_tensor, check_costs, security_policy, validate_weights, \
+    weighted_sum
 
 #: Solvers of the adjustment program, as for the corrected planner.
 AUTHORS_SOLVERS = ("fast", "cvxpy")
@@ -88,6 +89,7 @@ class AuthorsVectorPlanner:
         if not (math.isfinite(eps) and eps > 0.0):
             raise InvalidGameError(f"eps must be positive and finite, got {eps}")
         self.solver, self.eps = solver, float(eps)
+        self._w = np.asarray(self.weights, dtype=np.float64)
 
     def __repr__(self) -> str:
         return f"AuthorsVectorPlanner(weights={self.weights}, solver={self.solver!r})"
@@ -107,18 +109,55 @@ class AuthorsVectorPlanner:
 
     def decide(self, costs: FloatArray, opponent_composite: FloatArray | None = None
                ) -> Decision:
-        c = check_costs(costs, len(self.weights))
-        info: dict[str, Any] = {"sigma_s": None, "candidates": [], "tried": [], "feasible": [],
-                                "norms": [], "accepted": []}
+        """Decide one round (see the class docstring). With the fast solver the whole
+        decision (candidate sets, every adjustment, the acceptance tests, the fallback) is
+        one call of the ``authors_vector_decide`` kernel (``planners/_game.h``), the same
+        doubles and the same info as :meth:`decide_in_python`."""
+        if self.solver != "fast":
+            return self.decide_in_python(costs, opponent_composite)
+        c = _costs_tensor(costs, len(self.weights))
         if opponent_composite is None:
-            return self._fallback(c, info, "no_opponent_composite")
+            return self._fallback(c, _empty_info(), "no_opponent_composite")
+        own_view = self._checked_opponent(c, opponent_composite)
+        composite = np.empty(c.shape[1:])
+        action, reason, column, candidates, tried, feasible, norms, accepted = \
+            KERNELS.impl.authors_vector_decide(c, np.ascontiguousarray(own_view.T), self._w,
+                                               self.eps, composite)
+        if action < 0:
+            raise InvalidGameError(reason)
+        info: dict[str, Any] = {"sigma_s": column, "candidates": candidates, "tried": tried,
+                                "feasible": feasible, "norms": norms, "accepted": accepted}
+        if reason is not None:
+            info.update(fell_back=True, fallback_reason=reason, chosen=None, chosen_norm=None)
+            return Decision(action, composite, False, info)
+        info.update(fell_back=False, fallback_reason=None, chosen=action,
+                    chosen_norm=float(norms[feasible.index(action)]))
+        return Decision(action, composite, True, info)
+
+    def _checked_opponent(self, c: FloatArray, opponent_composite: FloatArray) -> FloatArray:
+        """The opponent composite (ego orientation) as float64, its shape checked; the
+        costs' values are checked first, as :func:`check_costs` orders the errors."""
         own_view = np.asarray(opponent_composite, dtype=np.float64)
         if own_view.shape != c.shape[1:]:
+            check_costs(c)
             raise InvalidGameError(
                 f"opponent composite must have shape {c.shape[1:]}, got {own_view.shape}")
         if c.shape[1] != c.shape[2]:
+            check_costs(c)
             raise InvalidGameError("the authors' method indexes the ego's columns by the "
                                    "opponent's security index, so it needs n == m")
+        return own_view
+
+    def decide_in_python(self, costs: FloatArray, opponent_composite: FloatArray | None = None
+                         ) -> Decision:
+        """:meth:`decide` step by step in numpy (:func:`authors_candidates`,
+        :class:`FastAdjuster`, :func:`security_policy`): the path of the cvxpy solver, and
+        the fast solver's oracle in the tests."""
+        c = check_costs(costs, len(self.weights))
+        info = _empty_info()
+        if opponent_composite is None:
+            return self._fallback(c, info, "no_opponent_composite")
+        own_view = self._checked_opponent(c, opponent_composite)
         if not np.isfinite(own_view).all():
             raise InvalidGameError("opponent composite contains non-finite values")
         d2 = np.ascontiguousarray(own_view.T)  # the defender's own matrix, as in their code
@@ -155,3 +194,8 @@ class AuthorsVectorPlanner:
         info.update(fell_back=False, fallback_reason=None, chosen=best_row,
                     chosen_norm=float(best_norm))
         return Decision(best_row, progress + best.E, True, info)
+
+
+def _empty_info() -> dict[str, Any]:
+    return {"sigma_s": None, "candidates": [], "tried": [], "feasible": [], "norms": [],
+            "accepted": []}

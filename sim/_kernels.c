@@ -6,25 +6,78 @@
  * and the rules that keep the arithmetic identical to the Python these loops were
  * written in: planners/_arrays.h.
  */
-#include "_arrays.h"
+#include "_costs.h" /* the planners' cost numerics (planners/_costs.h); includes _arrays.h */
 
 static const double PI = 3.14159265358979323846, TWO_PI = 2.0 * PI;
 
-/* sim.dynamics: rotate the unit vector (cos_c, sin_c) by the angle d (rad); a series for
- * the tiny per-step heading changes of this model (error < 1e-19 below 0.05 rad). */
-static inline void turn_unit(double *cos_c, double *sin_c, double d) {
-    double cd, sd;
+/* sim.dynamics: the rotation by the angle d (rad) as (cos d, sin d); a series for the
+ * tiny per-step heading changes of this model (error < 1e-19 below 0.05 rad). */
+static inline void turn_factors(double d, double *cd, double *sd) {
     if (fabs(d) < 0.05) {
         double d2 = d * d;
-        cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
-        sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))));
+        *cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0 * (1.0 - d2 / 56.0)));
+        *sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0 * (1.0 - d2 / 42.0 * (1.0 - d2 / 72.0))));
     } else {
-        cd = fm_cos(d);
-        sd = fm_sin(d);
+        *cd = fm_cos(d);
+        *sd = fm_sin(d);
     }
-    double c = *cos_c, s = *sin_c;
-    *cos_c = c * cd - s * sd;
-    *sin_c = s * cd + c * sd;
+}
+
+/* Whether two doubles are the same bits (so a function of one gives the other's result:
+ * -0.0 and 0.0 differ, a NaN never matches as no turn is NaN twice by accident). */
+static inline int same_bits(double a, double b) {
+    unsigned long long ua, ub;
+    memcpy(&ua, &a, sizeof ua);
+    memcpy(&ub, &b, sizeof ub);
+    return ua == ub && a == a;
+}
+
+/* sim.dynamics: K candidates of `steps` steps from one state into points (K, steps, 2),
+ * headings (K, steps) and final (K, 5). The course turns with the heading by the step's
+ * turn; a turn equal (bit for bit) to the step before's reuses its (cos, sin), which is
+ * the same double as computing it again: a held speed, a speed at its limit or straight
+ * steering turn by the same angle at every step, and the series' divisions are most of
+ * a roll-out's time. */
+static void rollout_into(const double *state, const double *accel, const double *delta,
+                         Py_ssize_t k, Py_ssize_t steps, double v_max, double dt, double l_r,
+                         double l_f, double *points, double *headings, double *final) {
+    for (Py_ssize_t c = 0; c < k; c++) {
+        double x = state[0], y = state[1], v = state[2], phi = state[3];
+        double beta_new = fm_atan2(l_r * fm_tan(delta[c]), l_r + l_f);
+        double sin_beta = fm_sin(state[4]);
+        double cos_c = fm_cos(phi + state[4]), sin_c = fm_sin(phi + state[4]);
+        double last_turn = NAN, cd = 1.0, sd = 0.0;
+        double *p = points + c * steps * 2, *h = headings + c * steps;
+        for (Py_ssize_t t = 0; t < steps; t++) {
+            x += v * cos_c * dt;
+            y += v * sin_c * dt;
+            double turn = (v / l_r) * sin_beta * dt;
+            phi += turn;
+            v = py_min(py_max(v + accel[c] * dt, 0.0), v_max);
+            if (t == 0) { /* the slip takes its new value after the first step */
+                sin_beta = fm_sin(beta_new);
+                cos_c = fm_cos(phi + beta_new);
+                sin_c = fm_sin(phi + beta_new);
+            } else { /* course = heading + constant slip, so it turns with the heading */
+                if (!same_bits(turn, last_turn)) {
+                    turn_factors(turn, &cd, &sd);
+                    last_turn = turn;
+                }
+                double cc = cos_c, ss = sin_c;
+                cos_c = cc * cd - ss * sd;
+                sin_c = ss * cd + cc * sd;
+            }
+            p[2 * t] = x;
+            p[2 * t + 1] = y;
+            h[t] = phi;
+        }
+        double *f = final + 5 * c;
+        f[0] = x;
+        f[1] = y;
+        f[2] = v;
+        f[3] = phi;
+        f[4] = beta_new;
+    }
 }
 
 /* rollout(state (5,), accel (K,), delta (K,), v_max, steps, dt, l_r, l_f,
@@ -52,36 +105,7 @@ static PyObject *rollout(PyObject *self, PyObject *args) {
         release_arrays(&a);
         return NULL;
     }
-    for (Py_ssize_t c = 0; c < k; c++) {
-        double x = state[0], y = state[1], v = state[2], phi = state[3];
-        double beta_new = fm_atan2(l_r * fm_tan(delta[c]), l_r + l_f);
-        double sin_beta = fm_sin(state[4]);
-        double cos_c = fm_cos(phi + state[4]), sin_c = fm_sin(phi + state[4]);
-        double *p = points + c * steps * 2, *h = headings + c * steps;
-        for (Py_ssize_t t = 0; t < steps; t++) {
-            x += v * cos_c * dt;
-            y += v * sin_c * dt;
-            double turn = (v / l_r) * sin_beta * dt;
-            phi += turn;
-            v = py_min(py_max(v + accel[c] * dt, 0.0), v_max);
-            if (t == 0) { /* the slip takes its new value after the first step */
-                sin_beta = fm_sin(beta_new);
-                cos_c = fm_cos(phi + beta_new);
-                sin_c = fm_sin(phi + beta_new);
-            } else { /* course = heading + constant slip, so it turns with the heading */
-                turn_unit(&cos_c, &sin_c, turn);
-            }
-            p[2 * t] = x;
-            p[2 * t + 1] = y;
-            h[t] = phi;
-        }
-        double *f = final + 5 * c;
-        f[0] = x;
-        f[1] = y;
-        f[2] = v;
-        f[3] = phi;
-        f[4] = beta_new;
-    }
+    rollout_into(state, accel, delta, k, steps, v_max, dt, l_r, l_f, points, headings, final);
     release_arrays(&a);
     Py_RETURN_NONE;
 }
@@ -154,6 +178,25 @@ static PyObject *total_angles(PyObject *self, PyObject *args) {
     Py_RETURN_NONE;
 }
 
+/* The authors' progress of K paths of `steps` >= 1 points into out (K,). */
+static void angle_span_into(const double *points, Py_ssize_t k, Py_ssize_t steps,
+                            double start_angle, long long start_laps, double *out) {
+    for (Py_ssize_t c = 0; c < k; c++) {
+        const double *p = points + c * steps * 2, *q = p + 2 * (steps - 1);
+        double first = py_mod(fm_atan2(p[1], p[0]), TWO_PI);
+        double last = py_mod(fm_atan2(q[1], q[0]), TWO_PI);
+        double span = py_mod(last - first + PI, TWO_PI) - PI;
+        out[c] = start_angle + span + TWO_PI * (double)start_laps;
+    }
+}
+
+/* Whether n doubles are all finite. */
+static inline int all_finite_points(const double *p, Py_ssize_t n) {
+    for (Py_ssize_t i = 0; i < n; i++)
+        if (!isfinite(p[i])) return 0;
+    return 1;
+}
+
 /* angle_span(points (K, T, 2), start_angle, start_laps, out (K,)): the authors' progress
  * of each path (see sim.track.angle_span_progress). */
 static PyObject *angle_span(PyObject *self, PyObject *args) {
@@ -175,13 +218,7 @@ static PyObject *angle_span(PyObject *self, PyObject *args) {
         release_arrays(&a);
         return NULL;
     }
-    for (Py_ssize_t c = 0; c < k; c++) {
-        const double *p = points + c * steps * 2, *q = p + 2 * (steps - 1);
-        double first = py_mod(fm_atan2(p[1], p[0]), TWO_PI);
-        double last = py_mod(fm_atan2(q[1], q[0]), TWO_PI);
-        double span = py_mod(last - first + PI, TWO_PI) - PI;
-        out[c] = start_angle + span + TWO_PI * (double)start_laps;
-    }
+    angle_span_into(points, k, steps, start_angle, start_laps, out);
     release_arrays(&a);
     Py_RETURN_NONE;
 }
@@ -319,6 +356,134 @@ static PyObject *execute(PyObject *self, PyObject *args) {
     return result;
 }
 
+/* The car's polar angle at the round's start: py_mod(atan2(y, x), 2 pi) of a state. */
+static inline double state_angle(const double *state) {
+    return py_mod(fm_atan2(state[1], state[0]), TWO_PI);
+}
+
+/* race_round(state_a (5,), state_d (5,), accel (K,), delta (K,), v_max_a, v_max_d, dt, l_r,
+ *            l_f, angle_a, laps_a, angle_d, laps_d, angles_from_states, lap_from, lap_to,
+ *            point_decimals, round_points, angle_span, structure, c1, c2, c3, c4, squared,
+ *            cutoff, chunk, rounding int64 (R, 2), points (2, K, T, 2), headings (2, K, T),
+ *            final (2, K, 5), costs (2, 3, K, K)) -> (angle_a, angle_d, bad)
+ *
+ * One decision round of sim.race.run_race up to the decisions: both cars' roll-outs
+ * (attacker first) into points, headings and final; the polar angles at the start (from
+ * the states when angles_from_states, else the given ones); the candidate points rounded
+ * as np.round(x, point_decimals) when round_points; each candidate's progress (the
+ * authors' angle span when angle_span, else the total angle at its last point) and the
+ * pruned distances between the cars' candidates, both on those points; both cost tensors
+ * of `structure` ("radial": c1..c4 = r_center, s_b, s_c, unused, and squared; "linear":
+ * r_inner, r_outer, tau, q) from the integrated points, attacker's then defender's,
+ * rounded per `rounding` (planners.round_objectives). Returns the start angles and bad:
+ * None, or "a" / "b" when that car's candidate points are not all finite (the costs are
+ * then not computed), as planners.CostStructure.evaluate_both refuses them. */
+static PyObject *race_round(PyObject *self, PyObject *args) {
+    PyObject *o_sa, *o_sd, *o_accel, *o_delta, *o_rounding, *o_points, *o_head, *o_final,
+        *o_costs;
+    double v_max_a, v_max_d, dt, l_r, l_f, angle_a, angle_d, lap_from, lap_to, c1, c2, c3, c4,
+        cutoff;
+    long long laps_a, laps_d, point_decimals;
+    int from_states, round_points, span, squared;
+    const char *structure;
+    Py_ssize_t chunk;
+    if (!PyArg_ParseTuple(args, "OOOOddddddLdLpddLppsddddpdnOOOOO", &o_sa, &o_sd, &o_accel,
+                          &o_delta, &v_max_a, &v_max_d, &dt, &l_r, &l_f, &angle_a, &laps_a,
+                          &angle_d, &laps_d, &from_states, &lap_from, &lap_to, &point_decimals,
+                          &round_points, &span, &structure, &c1, &c2, &c3, &c4, &squared,
+                          &cutoff, &chunk, &o_rounding, &o_points, &o_head, &o_final, &o_costs))
+        return NULL;
+    int radial_costs = strcmp(structure, "radial") == 0;
+    if (!radial_costs && strcmp(structure, "linear") != 0)
+        return PyErr_Format(PyExc_ValueError, "structure: no cost kernel %s", structure);
+    if (chunk < 1) return PyErr_Format(PyExc_ValueError, "chunk: %zd is not positive", chunk);
+    if (round_points && (point_decimals < INT_MIN || point_decimals > INT_MAX))
+        return PyErr_Format(PyExc_OverflowError, "point_decimals: %lld is out of range",
+                            point_decimals);
+    Arrays a = {.held = 0};
+    Py_ssize_t s_state[1] = {5}, s_accel[1] = {-1}, s_rounding[2] = {-1, 2};
+    const double *sa = take_array(&a, o_sa, "state_a", 'd', 1, s_state, 0);
+    const double *sd = sa ? take_array(&a, o_sd, "state_d", 'd', 1, s_state, 0) : NULL;
+    const double *accel = sd ? take_array(&a, o_accel, "accel", 'd', 1, s_accel, 0) : NULL;
+    Py_ssize_t k = s_accel[0], s_delta[1] = {k};
+    const double *delta = accel ? take_array(&a, o_delta, "delta", 'd', 1, s_delta, 0) : NULL;
+    const long long *pairs = delta ? take_array(&a, o_rounding, "rounding", 'q', 2, s_rounding,
+                                                0) : NULL;
+    Py_ssize_t s_points[4] = {2, k, -1, 2};
+    double *points = pairs ? take_array(&a, o_points, "points", 'd', 4, s_points, 1) : NULL;
+    Py_ssize_t t = s_points[2], s_head[3] = {2, k, t}, s_final[3] = {2, k, 5};
+    Py_ssize_t s_costs[4] = {2, 3, k, k};
+    double *headings = points ? take_array(&a, o_head, "headings", 'd', 3, s_head, 1) : NULL;
+    double *final = headings ? take_array(&a, o_final, "final", 'd', 3, s_final, 1) : NULL;
+    double *costs = final ? take_array(&a, o_costs, "costs", 'd', 4, s_costs, 1) : NULL;
+    if (costs && (k == 0 || t == 0)) {
+        PyErr_SetString(PyExc_ValueError, k == 0 ? "accel: a round needs at least one candidate"
+                                                 : "points: a round needs at least one step");
+        costs = NULL;
+    }
+    if (costs && !check_rounding(pairs, s_rounding[0], 3)) costs = NULL;
+    if (!costs) {
+        release_arrays(&a);
+        return NULL;
+    }
+    Py_ssize_t kt2 = k * t * 2, kk = k * k;
+    double *pa = points, *pd = points + kt2;
+    if (from_states) {
+        angle_a = state_angle(sa);
+        angle_d = state_angle(sd);
+    }
+    rollout_into(sa, accel, delta, k, t, v_max_a, dt, l_r, l_f, pa, headings, final);
+    rollout_into(sd, accel, delta, k, t, v_max_d, dt, l_r, l_f, pd, headings + k * t,
+                 final + 5 * k);
+    const char *bad = !all_finite_points(pa, kt2) ? "a" : !all_finite_points(pd, kt2) ? "b"
+                                                                                      : NULL;
+    if (bad) {
+        release_arrays(&a);
+        return Py_BuildValue("(dds)", angle_a, angle_d, bad);
+    }
+    Py_ssize_t scratch_n = min_pair_scratch(k, t, k, t, chunk);
+    double *work = PyMem_Malloc((2 * kt2 + 2 * k + 2 * kk + scratch_n) * sizeof(double)
+                                + k * sizeof(long long));
+    if (!work) {
+        release_arrays(&a);
+        return PyErr_NoMemory();
+    }
+    double *ra = work, *rd = ra + kt2, *prog_a = rd + kt2, *prog_d = prog_a + k;
+    double *dist = prog_d + k, *dist_t = dist + kk;
+    double *scratch = dist_t + kk;
+    long long *laps_out = (long long *)(scratch + scratch_n);
+    if (round_points) { /* progress and proximity on points rounded as the authors round */
+        NpRounding r = np_rounding(point_decimals);
+        np_round_into(pa, kt2, r, ra);
+        np_round_into(pd, kt2, r, rd);
+    } else {
+        ra = pa, rd = pd;
+    }
+    if (span) {
+        angle_span_into(ra, k, t, angle_a, laps_a, prog_a);
+        angle_span_into(rd, k, t, angle_d, laps_d, prog_d);
+    } else {
+        total_angles_into(ra, k, t, angle_a, laps_a, lap_from, lap_to, 0, prog_a, laps_out);
+        total_angles_into(rd, k, t, angle_d, laps_d, lap_from, lap_to, 0, prog_d, laps_out);
+    }
+    min_pair_distances_into(ra, k, t, rd, k, t, cutoff, chunk, scratch, dist);
+    for (Py_ssize_t i = 0; i < k; i++)
+        for (Py_ssize_t j = 0; j < k; j++) dist_t[j * k + i] = dist[i * k + j];
+    double *ca = costs, *cd = costs + 3 * kk;
+    if (radial_costs) {
+        radial_into(pa, k, t, prog_a, prog_d, k, dist, c1, c2, c3, squared, ca);
+        radial_into(pd, k, t, prog_d, prog_a, k, dist_t, c1, c2, c3, squared, cd);
+    } else {
+        linear_into(pa, k, t, prog_a, prog_d, k, dist, c1, c2, c3, c4, ca);
+        linear_into(pd, k, t, prog_d, prog_a, k, dist_t, c1, c2, c3, c4, cd);
+    }
+    round_objectives_into(ca, kk, pairs, s_rounding[0]);
+    round_objectives_into(cd, kk, pairs, s_rounding[0]);
+    PyMem_Free(work);
+    release_arrays(&a);
+    return Py_BuildValue("(ddO)", angle_a, angle_d, Py_None);
+}
+
 static PyMethodDef methods[] = {
     {"rollout", rollout, METH_VARARGS, "Roll out K constant actions (see sim.dynamics)."},
     {"total_angles", total_angles, METH_VARARGS, "Total angles along paths (see sim.track)."},
@@ -329,6 +494,8 @@ static PyMethodDef methods[] = {
     {"rectangles_intersect", rectangles_intersect, METH_VARARGS,
      "footprints_touch over S pairs (see sim.collision)."},
     {"execute", execute, METH_VARARGS, "Outcomes of an executed round (see sim.race)."},
+    {"race_round", race_round, METH_VARARGS,
+     "Both cars' roll-outs and cost tensors for one round (see sim.race)."},
     {NULL, NULL, 0, NULL},
 };
 

@@ -20,3 +20,11 @@ def execute(path_a: NDArray, head_a: NDArray, path_d: NDArray, head_d: NDArray,
             length: float, width: float, /
             ) -> tuple[bool, bool, float, bool, int, bool, bool, int, bool, bool,
                        float, int, float, float, int, float, float, int]: ...
+def race_round(state_a: NDArray, state_d: NDArray, accel: NDArray, delta: NDArray,
+               v_max_a: float, v_max_d: float, dt: float, l_r: float, l_f: float,
+               angle_a: float, laps_a: int, angle_d: float, laps_d: int,
+               angles_from_states: bool, lap_from: float, lap_to: float, point_decimals: int,
+               round_points: bool, angle_span_progress: bool, structure: str, c1: float,
+               c2: float, c3: float, c4: float, squared: bool, cutoff: float, chunk: int,
+               rounding: NDArray, points: NDArray, headings: NDArray, final: NDArray,
+               costs: NDArray, /) -> tuple[float, float, str | None]: ...

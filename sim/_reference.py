@@ -11,8 +11,11 @@ from __future__ import annotations
 import math
 from typing import Any
 
+import numpy as np
+
 from planners import fixedmath as fm
 
+from planners import _reference as costs_reference
 from planners._arrays import fill, take
 
 PI = math.pi
@@ -239,3 +242,82 @@ def execute(path_a: Any, head_a: Any, path_d: Any, head_d: Any, angle_a: float, 
             touching, tot_a[last], lap_a[last], tot_a[last] - TWO_PI * float(lap_a[last]),
             tot_d[last], lap_d[last], tot_d[last] - TWO_PI * float(lap_d[last]),
             first_angle_d, lap_d[0])
+
+
+def race_round(state_a: Any, state_d: Any, accel: Any, delta: Any, v_max_a: float,
+               v_max_d: float, dt: float, l_r: float, l_f: float, angle_a: float, laps_a: int,
+               angle_d: float, laps_d: int, angles_from_states: bool, lap_from: float,
+               lap_to: float, point_decimals: int, round_points: bool, angle_span_progress: bool,
+               structure: str, c1: float, c2: float, c3: float, c4: float, squared: bool,
+               cutoff: float, chunk: int, rounding: Any, points: Any, headings: Any,
+               final: Any, costs: Any, /) -> tuple[float, float, str | None]:
+    """See sim.race (the round kernel): the same steps as the C, each by the reference of
+    the kernel the C shares its code with."""
+    v_max_a, v_max_d, dt, l_r, l_f = (float(v) for v in (v_max_a, v_max_d, dt, l_r, l_f))
+    angle_a, angle_d, lap_from, lap_to = (float(v) for v in (angle_a, angle_d, lap_from,
+                                                              lap_to))
+    laps_a, laps_d, point_decimals = _int64(laps_a), _int64(laps_d), _int64(point_decimals)
+    round_points, span, squared = bool(round_points), bool(angle_span_progress), bool(squared)
+    c1, c2, c3, c4, cutoff, chunk = float(c1), float(c2), float(c3), float(c4), float(cutoff), \
+        int(chunk)
+    if structure not in ("radial", "linear"):
+        raise ValueError(f"structure: no cost kernel {structure}")
+    if chunk < 1:
+        raise ValueError(f"chunk: {chunk} is not positive")
+    if round_points and not -2**31 <= point_decimals < 2**31:
+        raise OverflowError(f"point_decimals: {point_decimals} is out of range")
+    sa = take(state_a, "state_a", "d", 1, [5])
+    sd = take(state_d, "state_d", "d", 1, [5])
+    s_accel = [-1]
+    acc = take(accel, "accel", "d", 1, s_accel)
+    k = s_accel[0]
+    dlt = take(delta, "delta", "d", 1, [k])
+    s_rounding = [-1, 2]
+    pairs = take(rounding, "rounding", "q", 2, s_rounding)
+    s_points = [2, k, -1, 2]
+    out_p = take(points, "points", "d", 4, s_points, writable=True)
+    t = s_points[2]
+    out_h = take(headings, "headings", "d", 3, [2, k, t], writable=True)
+    out_f = take(final, "final", "d", 3, [2, k, 5], writable=True)
+    out_c = take(costs, "costs", "d", 4, [2, 3, k, k], writable=True)
+    if k == 0 or t == 0:
+        raise ValueError("accel: a round needs at least one candidate" if k == 0
+                         else "points: a round needs at least one step")
+    costs_reference._check_rounding(pairs.tolist(), 3)
+    if angles_from_states:
+        angle_a = fm.atan2(float(sa[1]), float(sa[0])) % TWO_PI
+        angle_d = fm.atan2(float(sd[1]), float(sd[0])) % TWO_PI
+    for car, (state, v_max) in enumerate(((sa, v_max_a), (sd, v_max_d))):
+        rollout(state, acc, dlt, v_max, t, dt, l_r, l_f, out_p[car], out_h[car], out_f[car])
+    for car, name in enumerate("ab"):
+        if not all(math.isfinite(x) for x in out_p[car].reshape(-1).tolist()):
+            return angle_a, angle_d, name
+    if round_points:  # progress and proximity on points rounded as the authors round
+        r = costs_reference._np_rounding(point_decimals)
+        used = [np.asarray([costs_reference._np_round(x, r) for x in out_p[car].reshape(-1)
+                            .tolist()]).reshape(out_p[car].shape) for car in (0, 1)]
+    else:
+        used = [out_p[0], out_p[1]]
+    progress = [np.empty(k), np.empty(k)]
+    for car, (angle, laps) in enumerate(((angle_a, laps_a), (angle_d, laps_d))):
+        if span:
+            angle_span(used[car], angle, laps, progress[car])
+        else:
+            totals = np.empty((k, 1))
+            total_angles(used[car], angle, laps, lap_from, lap_to, False, totals,
+                         np.empty((k, 1), dtype=np.int64))
+            progress[car] = np.ascontiguousarray(totals[:, 0])
+    dist = np.empty((k, k))
+    costs_reference.min_pair_distances(used[0], used[1], cutoff, chunk, dist)
+    dist_t = np.ascontiguousarray(dist.T)
+    for car, (mine, theirs, d) in enumerate(((0, 1, dist), (1, 0, dist_t))):
+        tensor = np.empty((3, k, k))
+        if structure == "radial":
+            costs_reference.radial(out_p[mine], progress[mine], progress[theirs], d, c1, c2,
+                                   c3, squared, tensor)
+        else:
+            costs_reference.linear(out_p[mine], progress[mine], progress[theirs], d, c1, c2,
+                                   c3, c4, tensor)
+        costs_reference.round_objectives(tensor, pairs)
+        out_c[car] = tensor
+    return angle_a, angle_d, None

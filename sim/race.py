@@ -13,6 +13,7 @@ from numpy.typing import NDArray
 
 from planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
                       get_cost_structure, make_planner, min_pair_distances, round_objectives)
+from planners.geometry import CHUNK
 
 from .collision import rectangles_intersect
 from .config import DEFAULT_CONFIG, RaceConfig
@@ -159,7 +160,9 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
             end of the first round after which all of them are final.
         features: record the per-round features (costs of both players, states, actions).
         profile: if given, receives seconds spent per stage (roll-outs, costs, decisions,
-            outcomes), accumulated.
+            outcomes), accumulated. With a built-in cost structure one kernel call rolls
+            out both cars and builds both cost tensors: its time is under "rollouts", and
+            "costs" stays 0.
 
     Raises:
         ConfigError: unknown scenario, planner, solver, metric, rule set or cost
@@ -220,34 +223,69 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     r_in, r_out = params.r_inner, params.r_outer
     lap_from, lap_to = config.lap_from, config.lap_to
 
+    # The built-in cost structures are evaluated by the round kernel (race_round,
+    # sim/_kernels.c): both roll-outs, the rounding, progress, distances and both cost
+    # tensors in one call, with the planners' own C (planners/_costs.h). Another
+    # structure runs the same steps one numpy call at a time; both give the same doubles.
+    fused = structure.kernel is not None
+    if fused:
+        round_kernel = KERNELS.impl.race_round
+        c1, c2, c3, c4, squared = structure.kernel_constants(params)
+        pairs = np.asarray(rounding, dtype=np.int64).reshape(-1, 2)
+        k = accel.shape[0]
+        round_points = numerics.point_decimals is not None
+        point_decimals = numerics.point_decimals if numerics.point_decimals is not None else 0
+        span = numerics.progress == "angle_span"
+        v_max_a, v_max_d, l_r, l_f = config.attacker_v_max, config.defender_v_max, veh.l_r, veh.l_f
+        cutoff = params.proximity_range
+
     for index in range(config.rounds):
         t0 = timer()
         last_round = index == config.rounds - 1
-        if at_decisions:  # the authors measure angles from the unrounded state
-            angle_a = point_angle(*state_a[:2].tolist())
-            angle_d = point_angle(*state_d[:2].tolist())
-        roll_a = rollout(state_a, accel, steer, config.attacker_v_max, steps, dt, veh)
-        roll_d = rollout(state_d, accel, steer, config.defender_v_max, steps, dt, veh)
-        dist = None
-        if numerics.point_decimals is None:
-            pts_a, pts_d = roll_a.points, roll_d.points
+        if fused:
+            points = np.empty((2, k, steps, 2))
+            headings = np.empty((2, k, steps))
+            finals = np.empty((2, k, 5))
+            costs = np.empty((2, 3, k, k))
+            angle_a, angle_d, bad = round_kernel(
+                state_a, state_d, accel, steer, v_max_a, v_max_d, dt, l_r, l_f, angle_a, laps_a,
+                angle_d, laps_d, at_decisions, lap_from, lap_to, point_decimals, round_points,
+                span, structure.kernel, c1, c2, c3, c4, squared, cutoff, CHUNK, pairs, points,
+                headings, finals, costs)
+            if bad is not None:  # as CostStructure.evaluate_both refuses them
+                raise InvalidGameError(f"{bad} contains non-finite values")
+            points_a, points_d, heads_a, heads_d = points[0], points[1], headings[0], headings[1]
+            final_a, final_d, costs_a, costs_d = finals[0], finals[1], costs[0], costs[1]
+            t1 = t2 = timer()
         else:
-            pts_a = np.round(roll_a.points, numerics.point_decimals)
-            pts_d = np.round(roll_d.points, numerics.point_decimals)
-            dist = min_pair_distances(pts_a, pts_d, params.proximity_range)
-        if numerics.progress == "angle_span":
-            end_a = angle_span_progress(pts_a, angle_a, laps_a)
-            end_d = angle_span_progress(pts_d, angle_d, laps_d)
-        else:
-            end_a = total_angles(pts_a, angle_a, laps_a, lap_from, lap_to, False)[0][:, 0]
-            end_d = total_angles(pts_d, angle_d, laps_d, lap_from, lap_to, False)[0][:, 0]
-        t1 = timer()
-        costs_a, costs_d = structure.evaluate_both(roll_a.points, roll_d.points, end_a, end_d,
-                                                   params, dist)
-        if rounding:
-            round_objectives(costs_a, rounding)
-            round_objectives(costs_d, rounding)
-        t2 = timer()
+            if at_decisions:  # the authors measure angles from the unrounded state
+                angle_a = point_angle(*state_a[:2].tolist())
+                angle_d = point_angle(*state_d[:2].tolist())
+            roll_a = rollout(state_a, accel, steer, config.attacker_v_max, steps, dt, veh)
+            roll_d = rollout(state_d, accel, steer, config.defender_v_max, steps, dt, veh)
+            dist = None
+            if numerics.point_decimals is None:
+                pts_a, pts_d = roll_a.points, roll_d.points
+            else:
+                pts_a = np.round(roll_a.points, numerics.point_decimals)
+                pts_d = np.round(roll_d.points, numerics.point_decimals)
+                dist = min_pair_distances(pts_a, pts_d, params.proximity_range)
+            if numerics.progress == "angle_span":
+                end_a = angle_span_progress(pts_a, angle_a, laps_a)
+                end_d = angle_span_progress(pts_d, angle_d, laps_d)
+            else:
+                end_a = total_angles(pts_a, angle_a, laps_a, lap_from, lap_to, False)[0][:, 0]
+                end_d = total_angles(pts_d, angle_d, laps_d, lap_from, lap_to, False)[0][:, 0]
+            t1 = timer()
+            costs_a, costs_d = structure.evaluate_both(roll_a.points, roll_d.points, end_a,
+                                                       end_d, params, dist)
+            if rounding:
+                round_objectives(costs_a, rounding)
+                round_objectives(costs_d, rounding)
+            points_a, points_d, heads_a, heads_d = (roll_a.points, roll_d.points,
+                                                    roll_a.headings, roll_d.headings)
+            final_a, final_d = roll_a.final, roll_d.final
+            t2 = timer()
         dec_d = defender.decide(costs_d, None)
         dec_a = attacker.decide(costs_a, dec_d.composite.T)
         ka, kd = dec_a.action, dec_d.action
@@ -255,9 +293,9 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
 
         start_angle_a, start_laps_a = angle_a, laps_a
         lead_now = total_a > total_d
-        done = execute(roll_a.points[ka], roll_a.headings[ka], roll_d.points[kd],
-                       roll_d.headings[kd], angle_a, laps_a, angle_d, laps_d, ahead_step,
-                       touching, lap_from, lap_to, r_in, r_out, veh.length, veh.width)
+        done = execute(points_a[ka], heads_a[ka], points_d[kd], heads_d[kd], angle_a, laps_a,
+                       angle_d, laps_d, ahead_step, touching, lap_from, lap_to, r_in, r_out,
+                       veh.length, veh.width)
         ahead_step, touching = done.ahead_last, done.touching_last
         total_a, laps_a, angle_a = done.total_a, done.laps_a, done.angle_a
         total_d, laps_d, angle_d = done.total_d, done.laps_d, done.angle_d
@@ -291,7 +329,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
             feat_d.append(costs_d)
             feat_states.append(np.stack([state_a, state_d]))
             feat_actions.append((ka, kd))
-        state_a, state_d = roll_a.final[ka], roll_d.final[kd]
+        state_a, state_d = final_a[ka], final_d[kd]
         steps_run += steps
         t4 = timer()
         stages["rollouts"] += t1 - t0

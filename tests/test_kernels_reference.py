@@ -162,14 +162,109 @@ def fixed_math_args(draw: Any) -> tuple[Any, ...]:
     return name, x, y, np.empty(n)
 
 
+def _tensor(rng: np.random.Generator, shape: tuple[int, ...], ties: bool) -> np.ndarray:
+    """Random costs; with ties, few distinct values (as the authors' rounding makes), some
+    zeros of either sign."""
+    if ties:
+        values = rng.integers(-3, 4, shape) * rng.choice([0.25, 1.0, 1e-5])
+        values[rng.random(shape) < 0.1] = -0.0
+        return values.astype(np.float64)
+    return rng.uniform(-5, 5, shape) * 10.0 ** rng.integers(-6, 4, shape)
+
+
+def _some_non_finite(rng: np.random.Generator, array: np.ndarray) -> np.ndarray:
+    if array.size and rng.random() < 0.08:  # now and then an inf or a NaN
+        array.reshape(-1)[rng.integers(array.size)] = rng.choice([math.inf, -math.inf,
+                                                                  math.nan])
+    return array
+
+
+@st.composite
+def round_objectives_args(draw: Any) -> tuple[Any, ...]:
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    g, n, m = draw(st.integers(0, 4)), draw(st.integers(0, 9)), draw(st.integers(0, 9))
+    costs = rng.uniform(-50, 50, (g, n, m)) * 10.0 ** rng.integers(-8, 8, (g, n, m))
+    halves = rng.random((g, n, m)) < 0.2  # exactly halfway at 3 and 5 decimals
+    costs[halves] = (rng.integers(-10**6, 10**6, int(halves.sum())) + 0.5) / 1000.0
+    costs = _some_non_finite(rng, costs)
+    r = draw(st.integers(0, 4)) if g else 0
+    pairs = np.array([[draw(st.integers(0, g - 1)), draw(st.integers(-3, 12))]
+                      for _ in range(r)], dtype=np.int64).reshape(r, 2)
+    return costs, pairs
+
+
+@st.composite
+def composite_args(draw: Any) -> tuple[Any, ...]:
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    g, n, m = draw(st.integers(1, 4)), draw(st.integers(1, 9)), draw(st.integers(1, 9))
+    costs = _some_non_finite(rng, _tensor(rng, (g, n, m), draw(st.booleans())))
+    weights = np.array(draw(st.lists(st.sampled_from([0.0, 0.25, 1.0, 0.3, 7.5]), min_size=g,
+                                     max_size=g)))
+    return costs, weights, np.empty((n, m))
+
+
+@st.composite
+def authors_vector_decide_args(draw: Any) -> tuple[Any, ...]:
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    g, n = draw(st.integers(1, 4)), draw(st.integers(1, 9))
+    ties = draw(st.booleans())
+    costs = _tensor(rng, (g, n, n), ties)
+    if draw(st.booleans()):  # a race's progress: the opponent's minus the own, per column
+        costs[0] = rng.uniform(0, 1, n)[None, :] - rng.uniform(0, 1, n)[:, None]
+    d2 = _tensor(rng, (n, n), ties)
+    if draw(st.booleans()):  # one low column: the security column, every target feasible
+        d2 = rng.uniform(1, 2, (n, n))
+        d2[:, rng.integers(n)] = rng.uniform(0, 0.5, n)
+    d2 = _some_non_finite(rng, d2)
+    weights = np.array(draw(st.lists(st.sampled_from([0.0, 0.25, 1.0]), min_size=g,
+                                     max_size=g)))
+    eps = draw(st.sampled_from([1e-6, 0.01, 0.5]))
+    return _some_non_finite(rng, costs), d2, weights, eps, np.empty((n, n))
+
+
+@st.composite
+def race_round_args(draw: Any) -> tuple[Any, ...]:
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    k, t = draw(st.integers(1, 9)), draw(st.integers(1, 60))
+    states = []
+    for _ in range(2):
+        angle, r = rng.uniform(0, 2 * math.pi), rng.uniform(24, 41)
+        states.append(np.array([r * math.cos(angle), r * math.sin(angle), rng.uniform(0, 2.5),
+                                angle + math.pi / 2 + rng.uniform(-0.1, 0.1),
+                                rng.uniform(-0.01, 0.01)]))
+    if draw(st.booleans()):  # side by side: the proximity costs are not all zero
+        states[1][:2] = states[0][:2] + rng.uniform(-3, 3, 2)
+    accel = rng.choice([-0.3, 0.0, 0.3], k)
+    delta = rng.choice([-0.0175, 0.0, 0.0175, 0.3], k)
+    r = draw(st.integers(0, 3))
+    pairs = np.array([[draw(st.integers(0, 2)), draw(st.integers(-1, 6))] for _ in range(r)],
+                     dtype=np.int64).reshape(r, 2)
+    structure = draw(st.sampled_from(["radial", "linear"]))
+    constants = ((32.5, draw(st.floats(0.5, 30)), draw(st.floats(0.5, 10)), 0.0,
+                  draw(st.booleans())) if structure == "radial" else
+                 (25.0, 40.0, draw(st.floats(0.5, 10)), draw(st.floats(0.5, 10)), False))
+    return (states[0], states[1], accel, delta, draw(st.floats(0, 3)), draw(st.floats(0, 3)),
+            draw(st.floats(0.001, 0.2)), draw(st.floats(0.01, 2)), draw(st.floats(0, 2)),
+            draw(st.floats(0, 2 * math.pi, exclude_max=True)), draw(st.integers(-2, 4)),
+            draw(st.floats(0, 2 * math.pi, exclude_max=True)), draw(st.integers(-2, 4)),
+            draw(st.booleans()), LAP_FROM, LAP_TO, draw(st.integers(-1, 6)), draw(st.booleans()),
+            draw(st.booleans()), structure, *constants,
+            draw(st.sampled_from([0.0, 4.5, 50.0, math.inf])), draw(st.integers(1, 70)), pairs,
+            np.empty((2, k, t, 2)), np.empty((2, k, t)), np.empty((2, k, 5)),
+            np.empty((2, 3, k, k)))
+
+
 #: module -> kernel -> valid-input strategy (every kernel of both modules needs one)
 STRATEGIES: dict[str, dict[str, Callable[[], st.SearchStrategy[Any]]]] = {
     "planners": {"min_pair_distances": min_pair_distances_args,
                  "radial": lambda: cost_args(True), "linear": lambda: cost_args(False),
-                 "fixed_math": fixed_math_args},
+                 "fixed_math": fixed_math_args, "round_objectives": round_objectives_args,
+                 "weighted_sum": composite_args, "scalar_decide": composite_args,
+                 "authors_vector_decide": authors_vector_decide_args},
     "sim": {"rollout": rollout_args, "total_angles": total_angles_args,
             "angle_span": angle_span_args, "footprints_touch": footprints_touch_args,
-            "rectangles_intersect": rectangles_intersect_args, "execute": execute_args},
+            "rectangles_intersect": rectangles_intersect_args, "execute": execute_args,
+            "race_round": race_round_args},
 }
 REFERENCES: dict[str, ModuleType] = {"planners": planners_reference, "sim": sim_reference}
 CASES = [(package, name) for package, names in STRATEGIES.items() for name in names]
@@ -200,8 +295,8 @@ def _bytes(value: Any) -> Any:
     if isinstance(value, float):
         return ("float", value.hex() if math.isfinite(value) else repr(value),
                 math.copysign(1.0, value))
-    if isinstance(value, tuple):
-        return tuple(_bytes(v) for v in value)
+    if isinstance(value, (tuple, list)):
+        return (type(value).__name__, tuple(_bytes(v) for v in value))
     return (type(value).__name__, value)
 
 
