@@ -32,26 +32,52 @@ static inline int same_bits(double a, double b) {
     return ua == ub && a == a;
 }
 
+/* Doubles of scratch rollout_into needs for K candidates of `steps` steps. */
+static inline Py_ssize_t rollout_scratch(Py_ssize_t k, Py_ssize_t steps) {
+    return 4 * k * steps + k;
+}
+
 /* sim.dynamics: K candidates of `steps` steps from one state into points (K, steps, 2),
  * headings (K, steps) and final (K, 5). The course turns with the heading by the step's
- * turn; a turn equal (bit for bit) to the step before's reuses its (cos, sin), which is
- * the same double as computing it again: a held speed, a speed at its limit or straight
- * steering turn by the same angle at every step, and the series' divisions are most of
- * a roll-out's time. */
+ * turn (v / l_r) sin(beta) dt, rotated by turn_factors. Most of a roll-out's time is the
+ * divisions of v / l_r and of the series, so each is computed once where the result is
+ * known to be the same double:
+ *
+ * - v / l_r: the speed after t steps is a function of the state, the acceleration and the
+ *   limits alone, so candidates of the same acceleration (the same bits) share it;
+ * - the factors: a turn of the same bits as the step before's (a held or clipped speed,
+ *   straight steering) reuses them; one of the same magnitude as an earlier candidate's
+ *   at this step (the mirror steering: beta of -delta is -beta) takes its cosine and its
+ *   sine negated where the turn is, as the series is even in cos and odd in sin.
+ *
+ * `scratch`: rollout_scratch(k, steps) doubles. */
 static void rollout_into(const double *state, const double *accel, const double *delta,
                          Py_ssize_t k, Py_ssize_t steps, double v_max, double dt, double l_r,
-                         double l_f, double *points, double *headings, double *final) {
+                         double l_f, double *points, double *headings, double *final,
+                         double *scratch) {
+    double *quot = scratch, *turns = quot + k * steps, *cds = turns + k * steps;
+    double *sds = cds + k * steps, *betas = sds + k * steps;
     for (Py_ssize_t c = 0; c < k; c++) {
         double x = state[0], y = state[1], v = state[2], phi = state[3];
         double beta_new = fm_atan2(l_r * fm_tan(delta[c]), l_r + l_f);
+        betas[c] = beta_new;
+        Py_ssize_t same_speed = -1, mirror = -1;  /* earlier candidates to share with */
+        for (Py_ssize_t p = 0; p < c; p++) {
+            if (same_speed < 0 && same_bits(accel[p], accel[c])) same_speed = p;
+            if (mirror < 0 && same_bits(fabs(betas[p]), fabs(beta_new))) mirror = p;
+        }
         double sin_beta = fm_sin(state[4]);
         double cos_c = fm_cos(phi + state[4]), sin_c = fm_sin(phi + state[4]);
         double last_turn = NAN, cd = 1.0, sd = 0.0;
         double *p = points + c * steps * 2, *h = headings + c * steps;
+        double *q = quot + c * steps, *tu = turns + c * steps, *cc = cds + c * steps;
+        double *ss = sds + c * steps;
+        const double *q_from = same_speed >= 0 ? quot + same_speed * steps : NULL;
         for (Py_ssize_t t = 0; t < steps; t++) {
             x += v * cos_c * dt;
             y += v * sin_c * dt;
-            double turn = (v / l_r) * sin_beta * dt;
+            q[t] = q_from ? q_from[t] : v / l_r;
+            double turn = q[t] * sin_beta * dt;
             phi += turn;
             v = py_min(py_max(v + accel[c] * dt, 0.0), v_max);
             if (t == 0) { /* the slip takes its new value after the first step */
@@ -60,13 +86,25 @@ static void rollout_into(const double *state, const double *accel, const double 
                 sin_c = fm_sin(phi + beta_new);
             } else { /* course = heading + constant slip, so it turns with the heading */
                 if (!same_bits(turn, last_turn)) {
-                    turn_factors(turn, &cd, &sd);
+                    const double *m_turns = mirror >= 0 ? turns + mirror * steps : NULL;
+                    if (m_turns && fabs(turn) < 0.05 && same_bits(turn, m_turns[t])) {
+                        cd = cds[mirror * steps + t];
+                        sd = sds[mirror * steps + t];
+                    } else if (m_turns && fabs(turn) < 0.05 && same_bits(turn, -m_turns[t])) {
+                        cd = cds[mirror * steps + t];
+                        sd = -sds[mirror * steps + t];
+                    } else {
+                        turn_factors(turn, &cd, &sd);
+                    }
                     last_turn = turn;
                 }
-                double cc = cos_c, ss = sin_c;
-                cos_c = cc * cd - ss * sd;
-                sin_c = ss * cd + cc * sd;
+                double c0 = cos_c, s0 = sin_c;
+                cos_c = c0 * cd - s0 * sd;
+                sin_c = s0 * cd + c0 * sd;
             }
+            tu[t] = turn;
+            cc[t] = cd;
+            ss[t] = sd;
             p[2 * t] = x;
             p[2 * t + 1] = y;
             h[t] = phi;
@@ -105,7 +143,14 @@ static PyObject *rollout(PyObject *self, PyObject *args) {
         release_arrays(&a);
         return NULL;
     }
-    rollout_into(state, accel, delta, k, steps, v_max, dt, l_r, l_f, points, headings, final);
+    double *scratch = PyMem_Malloc((rollout_scratch(k, steps) + 1) * sizeof(double));
+    if (!scratch) {
+        release_arrays(&a);
+        return PyErr_NoMemory();
+    }
+    rollout_into(state, accel, delta, k, steps, v_max, dt, l_r, l_f, points, headings, final,
+                 scratch);
+    PyMem_Free(scratch);
     release_arrays(&a);
     Py_RETURN_NONE;
 }
@@ -432,25 +477,27 @@ static PyObject *race_round(PyObject *self, PyObject *args) {
         angle_a = state_angle(sa);
         angle_d = state_angle(sd);
     }
-    rollout_into(sa, accel, delta, k, t, v_max_a, dt, l_r, l_f, pa, headings, final);
-    rollout_into(sd, accel, delta, k, t, v_max_d, dt, l_r, l_f, pd, headings + k * t,
-                 final + 5 * k);
-    const char *bad = !all_finite_points(pa, kt2) ? "a" : !all_finite_points(pd, kt2) ? "b"
-                                                                                      : NULL;
-    if (bad) {
-        release_arrays(&a);
-        return Py_BuildValue("(dds)", angle_a, angle_d, bad);
-    }
-    Py_ssize_t scratch_n = min_pair_scratch(k, t, k, t, chunk);
+    Py_ssize_t pair_n = min_pair_scratch(k, t, k, t, chunk), roll_n = rollout_scratch(k, t);
+    Py_ssize_t scratch_n = pair_n > roll_n ? pair_n : roll_n;
     double *work = PyMem_Malloc((2 * kt2 + 2 * k + 2 * kk + scratch_n) * sizeof(double)
                                 + k * sizeof(long long));
     if (!work) {
         release_arrays(&a);
         return PyErr_NoMemory();
     }
+    double *scratch = work + 2 * kt2 + 2 * k + 2 * kk;
+    rollout_into(sa, accel, delta, k, t, v_max_a, dt, l_r, l_f, pa, headings, final, scratch);
+    rollout_into(sd, accel, delta, k, t, v_max_d, dt, l_r, l_f, pd, headings + k * t,
+                 final + 5 * k, scratch);
+    const char *bad = !all_finite_points(pa, kt2) ? "a" : !all_finite_points(pd, kt2) ? "b"
+                                                                                      : NULL;
+    if (bad) {
+        PyMem_Free(work);
+        release_arrays(&a);
+        return Py_BuildValue("(dds)", angle_a, angle_d, bad);
+    }
     double *ra = work, *rd = ra + kt2, *prog_a = rd + kt2, *prog_d = prog_a + k;
     double *dist = prog_d + k, *dist_t = dist + kk;
-    double *scratch = dist_t + kk;
     long long *laps_out = (long long *)(scratch + scratch_n);
     if (round_points) { /* progress and proximity on points rounded as the authors round */
         NpRounding r = np_rounding(point_decimals);

@@ -198,7 +198,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         raise ConfigError(f"scenario {scen.name!r}: the attacker must start behind the defender")
 
     timer = time.perf_counter
-    stages = {"rollouts": 0.0, "costs": 0.0, "decisions": 0.0, "outcomes": 0.0}
+    rollout_s = costs_s = decisions_s = outcomes_s = 0.0  # seconds per stage
     records: list[RoundRecord] = []
     feat_a: list[np.ndarray] = []
     feat_d: list[np.ndarray] = []
@@ -217,11 +217,13 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
     passes, off_rounds, onsets = 0, 0, int(collided)
     was_ahead = True  # the authors' "previous" lead before round 1 counts as ahead
     ahead_step = False  # the attacker starts behind (checked above)
-    realised = np.zeros(g)
+    realised = [0.0] * g  # Python floats: the same double additions as a float64 array
     adjustments = lead_rounds = steps_run = 0
     total_a, total_d = angle_a, angle_d
     r_in, r_out = params.r_inner, params.r_outer
     lap_from, lap_to = config.lap_from, config.lap_to
+    length, width = veh.length, veh.width
+    execute_kernel = KERNELS.impl.execute
 
     # The built-in cost structures are evaluated by the round kernel (race_round,
     # sim/_kernels.c): both roll-outs, the rounding, progress, distances and both cost
@@ -293,9 +295,9 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
 
         start_angle_a, start_laps_a = angle_a, laps_a
         lead_now = total_a > total_d
-        done = execute(points_a[ka], heads_a[ka], points_d[kd], heads_d[kd], angle_a, laps_a,
-                       angle_d, laps_d, ahead_step, touching, lap_from, lap_to, r_in, r_out,
-                       veh.length, veh.width)
+        done = ExecutedRound._make(execute_kernel(  # execute(), without its frame
+            points_a[ka], heads_a[ka], points_d[kd], heads_d[kd], angle_a, laps_a, angle_d,
+            laps_d, ahead_step, touching, lap_from, lap_to, r_in, r_out, length, width))
         ahead_step, touching = done.ahead_last, done.touching_last
         total_a, laps_a, angle_a = done.total_a, done.laps_a, done.angle_a
         total_d, laps_d, angle_d = done.total_d, done.laps_d, done.angle_d
@@ -317,7 +319,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         if counted:
             off_rounds += done.off_track
             out_of_bounds = out_of_bounds or done.off_track
-            realised += costs_a[:, ka, kd]
+            realised = [r + c for r, c in zip(realised, costs_a[:, ka, kd].tolist())]
         collided = collided or done.touched
         lead_rounds += lead_now
         min_distance = min(min_distance, done.min_gap)
@@ -332,16 +334,18 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         state_a, state_d = final_a[ka], final_d[kd]
         steps_run += steps
         t4 = timer()
-        stages["rollouts"] += t1 - t0
-        stages["costs"] += t2 - t1
-        stages["decisions"] += t3 - t2
-        stages["outcomes"] += t4 - t3
+        rollout_s += t1 - t0
+        costs_s += t2 - t1
+        decisions_s += t3 - t2
+        outcomes_s += t4 - t3
         if wanted and wanted <= _decided(passed, out_of_bounds, collided, False):
             break
 
     full = len(records) == config.rounds
     decided = _decided(passed, out_of_bounds, collided, full)
     if profile is not None:
+        stages = {"rollouts": rollout_s, "costs": costs_s, "decisions": decisions_s,
+                  "outcomes": outcomes_s}
         for key, value in stages.items():
             profile[key] = profile.get(key, 0.0) + value
     outcome = Outcome(bool(passed), bool(out_of_bounds), bool(collided), float(min_distance),
