@@ -4,8 +4,10 @@ Every (scenario, planner, outcome) exploration runs concurrently through one emb
 validation server (or the given ``--server`` URLs): their requests share one queue, so
 all race workers stay busy. The run directory keeps, under ``campaign/``:
 
-- ``{scenario}__{planner}__{metric}__{rules}.json``: the finished exploration record,
-  with a ``race`` field naming what was explored (what ``racebound report`` reads);
+- ``{name}.json`` (the exploration's one name, e.g. ``inside_edge-vector-pass-authors``):
+  the finished exploration record, with a ``race`` field naming what was explored (what
+  ``racebound report`` reads; directories written before the name was one keep
+  ``inside_edge__vector__pass__authors.json``, read as the same exploration);
 - ``explorations/``: every exploration's files (our record, SEMBAS's result JSON, the
   authors' sample log, a resumable state while unfinished), the embedded server's
   SQLite sample log (features recomputed from it on demand, or kept with
@@ -28,7 +30,8 @@ from typing import Any, Sequence
 from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
 
-from .explore import ExplorationSpec, exploration_files, explore_many
+from .errors import RunDirError
+from .explore import ExplorationSpec, existing_exploration, exploration_files, explore_many
 from .progress import Progress, ticking
 from .rundir import CAMPAIGN_DIR, RunDir
 
@@ -38,21 +41,45 @@ PLANNERS = ("scalar", "vector")
 def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: Sequence[str],
                    template: ExplorationSpec, rules: Sequence[str] = ("authors",)
                    ) -> list[ExplorationSpec]:
-    """Every exploration, rule-set-major so a partial campaign holds whole tables."""
-    return [replace(template, scenario=s, planner=p, metric=m, rules=r)
+    """Every exploration, rule-set-major so a partial campaign holds whole tables; the
+    template's solver goes to the planners that have solvers (not the scalar one)."""
+    import planners as catalog
+
+    return [replace(template, scenario=s, planner=p, metric=m, rules=r,
+                    solver=template.solver if catalog.SOLVERS.get(p) else None)
             for r, s, p, m in itertools.product(rules, scenarios, planners, metrics)]
 
 
 def result_path(run_dir: Path, spec: ExplorationSpec) -> Path:
+    """Where the finished record is published (an older directory's, if it has one)."""
+    path = run_dir / CAMPAIGN_DIR / f"{spec.name}.json"
+    legacy = _legacy_result_path(run_dir, spec)
+    return legacy if not path.exists() and legacy.exists() else path
+
+
+def _legacy_result_path(run_dir: Path, spec: ExplorationSpec) -> Path:
+    """The name campaigns gave a published record before the one name (kept readable)."""
     return run_dir / CAMPAIGN_DIR / (f"{spec.scenario}__{spec.planner}__{spec.metric}"
                                      f"__{spec.rules}.json")
 
 
 def finished(run_dir: Path, spec: ExplorationSpec) -> bool:
+    """Whether the exploration is published finished, with the parameters of ``spec``;
+    RunDirError if it is there with others (a re-run would silently keep the old
+    record), as ``racebound explore`` refuses a finished ``--out``."""
+    from .explore import parameter_differences
+
     path = result_path(run_dir, spec)
     if not path.exists():
+        unfinished = exploration_files(run_dir / CAMPAIGN_DIR / "explorations", spec.name)
+        existing_exploration(spec, unfinished["state"].parent, what="RUN_DIR")
         return False
-    return load_record(path).state is None
+    record = load_record(path)
+    if record.config != spec.config:
+        raise RunDirError(f"{run_dir} holds a finished exploration {spec.name} with other "
+                          f"parameters ({parameter_differences(record.config, spec.config)}); "
+                          "run with the same options, or choose another RUN_DIR")
+    return record.state is None
 
 
 def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
@@ -67,18 +94,51 @@ def publish(run_dir: Path, spec: ExplorationSpec) -> Path | None:
     data["race"] = {"scenario": spec.scenario, "planner": spec.planner, "metric": spec.metric,
                     "solver": spec.solver, "cost_structure": spec.cost_structure,
                     "rules": spec.rules}
-    return write_json_atomic(result_path(run_dir, spec), data)
+    path = write_json_atomic(run_dir / CAMPAIGN_DIR / f"{spec.name}.json", data)
+    # One record per exploration: an older directory's copy under the old name goes.
+    _legacy_result_path(run_dir, spec).unlink(missing_ok=True)
+    return path
 
 
 class CampaignProgress(Progress):
     """``campaign | explorations 3/24 done | samples 5123 (712/s) | elapsed 10s | eta``:
-    the samples answered move from the first second; the eta comes from the share of
-    explorations done once one has finished."""
+    the samples answered move from the first second; the eta is the samples still to
+    come at this run's rate. An exploration's samples to come are projected from its
+    boundary-exploration samples per boundary point so far (up to its target and any
+    cap); one without a projection yet is taken to need what the others need on
+    average."""
 
-    def __init__(self, total: int, **kwargs: Any) -> None:
+    def __init__(self, total: int, boundary_points: int = 250,
+                 max_samples: int | None = None, **kwargs: Any) -> None:
         kwargs.setdefault("log_interval", 5.0)
         super().__init__(total, "campaign", **kwargs)
         self.samples = 0
+        self.target, self.cap = boundary_points, max_samples
+        #: exploration -> (samples in its record, boundary-exploration samples, boundary
+        #: points, finished)
+        self.explorations: dict[str, tuple[int, int, int, bool]] = {}
+
+    def explored(self, name: str, samples: int, mesh_samples: int, boundary_points: int,
+                 finished: bool) -> None:
+        self.explorations[name] = (samples, mesh_samples, boundary_points, finished)
+
+    def remaining_samples(self) -> float | None:
+        """Samples still to come, projected; None while nothing can be projected."""
+        projected: dict[str, float] = {}
+        for name, (samples, mesh, points, finished) in self.explorations.items():
+            if finished:
+                projected[name] = samples
+            elif points > 1:  # the root's samples are global and surface search
+                need = samples + (self.target - points) * mesh / (points - 1)
+                projected[name] = min(need, self.cap) if self.cap else need
+        unfinished = [n for n, (*_, f) in self.explorations.items() if not f]
+        if not projected:
+            return None if unfinished or self.done < self.total else 0.0
+        typical = sum(projected.values()) / len(projected)
+        # not heard of in this run yet (those finished before it are not to come)
+        waiting = self.total - self._initial - len(self.explorations)
+        left = sum(projected.get(n, typical) - self.explorations[n][0] for n in unfinished)
+        return max(left, 0.0) + max(waiting, 0) * typical
 
     def tick(self) -> None:
         self.update(0)
@@ -90,9 +150,9 @@ class CampaignProgress(Progress):
     def line(self) -> str:
         elapsed = time.perf_counter() - self._start
         rate = self.samples / elapsed if elapsed > 0 else 0.0
-        done = self.done - self._initial
-        eta = (f"{elapsed * (self.total - self.done) / done:.0f}s" if done > 0
-               and self.done < self.total else "?" if self.done < self.total else "0s")
+        left = self.remaining_samples()
+        eta = ("0s" if self.done >= self.total else "?" if left is None or rate <= 0
+               else f"{max(left / rate, 1):.0f}s")
         return (f"{self.label} | explorations {self.done}/{self.total} done | samples "
                 f"{self.samples} ({rate:.0f}/s) | elapsed {elapsed:.0f}s | eta {eta}")
 
@@ -104,7 +164,10 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
     """Run the explorations that are not finished yet; returns a summary dict."""
     todo = [s for s in specs if not finished(run_dir, s)]
     out_dir = run_dir / CAMPAIGN_DIR / "explorations"
-    bar = CampaignProgress(len(specs), enabled=not quiet, initial=len(specs) - len(todo))
+    config = specs[0].config if specs else None
+    bar = CampaignProgress(len(specs), enabled=not quiet, initial=len(specs) - len(todo),
+                           boundary_points=config.boundary_points if config else 250,
+                           max_samples=config.max_samples if config else None)
     counted: set[str] = set()
     started = time.perf_counter()
 
@@ -112,6 +175,9 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
         if bar.samples == 0:
             bar.due()  # show at once that samples are coming in
         bar.samples = p.total_samples
+        bar.explored(p.name, p.status.used,
+                     p.status.samples_per_stage.get("boundary_exploration", 0),
+                     p.status.boundary_points, p.status.phase.value == "done")
         if p.status.phase.value == "done" and p.name not in counted:
             counted.add(p.name)
             bar.update(1)
@@ -159,22 +225,6 @@ def run_checks(run_dir: Path, specs: Sequence[ExplorationSpec], samples: int,
     return len(todo)
 
 
-def cut_by_budget(run_dir: Path, specs: Sequence[ExplorationSpec]) -> list[str]:
-    """The published explorations that ended at the --max-samples budget."""
-    cut = []
-    for s in specs:
-        path = result_path(run_dir, s)
-        if path.exists() and load_record(path).done_reason == "sample_budget":
-            cut.append(s.name)
-    return cut
-
-
-def budget_note(cut: Sequence[str], total: int) -> str:
-    return (f"note: {len(cut)} of these {total} explorations were cut by --max-samples "
-            f"before their boundary was complete ({', '.join(cut[:4])}"
-            f"{', ...' if len(cut) > 4 else ''}): their volumes are not the method's estimate")
-
-
 def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -> str:
     # pandas and matplotlib: imported late
     from .report.inputs import campaign_views
@@ -182,8 +232,5 @@ def campaign_tables_text(run_dir: Path, specs: Sequence[ExplorationSpec] = ()) -
     from .volume_check import load_checks
 
     views = campaign_views(RunDir(run_dir))
-    text = "\n\n".join(t.to_text() for t in table_two(views, load_checks(checks_path(run_dir))))
-    cut = cut_by_budget(run_dir, specs)
-    if cut:
-        text += "\n" + budget_note(cut, len(specs))
-    return text
+    # (Table II itself names the explorations a --max-samples cap cut short.)
+    return "\n\n".join(t.to_text() for t in table_two(views, load_checks(checks_path(run_dir))))
