@@ -256,8 +256,6 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
                 headings, finals, costs)
             if bad is not None:  # as CostStructure.evaluate_both refuses them
                 raise InvalidGameError(f"{bad} contains non-finite values")
-            points_a, points_d, heads_a, heads_d = points[0], points[1], headings[0], headings[1]
-            final_a, final_d, costs_a, costs_d = finals[0], finals[1], costs[0], costs[1]
             t1 = t2 = timer()
         else:
             if at_decisions:  # the authors measure angles from the unrounded state
@@ -279,15 +277,17 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
                 end_a = total_angles(pts_a, angle_a, laps_a, lap_from, lap_to, False)[0][:, 0]
                 end_d = total_angles(pts_d, angle_d, laps_d, lap_from, lap_to, False)[0][:, 0]
             t1 = timer()
-            costs_a, costs_d = structure.evaluate_both(roll_a.points, roll_d.points, end_a,
-                                                       end_d, params, dist)
+            both = structure.evaluate_both(roll_a.points, roll_d.points, end_a, end_d, params,
+                                           dist)
+            costs = np.stack(both)
             if rounding:
-                round_objectives(costs_a, rounding)
-                round_objectives(costs_d, rounding)
-            points_a, points_d, heads_a, heads_d = (roll_a.points, roll_d.points,
-                                                    roll_a.headings, roll_d.headings)
-            final_a, final_d = roll_a.final, roll_d.final
+                round_objectives(costs[0], rounding)
+                round_objectives(costs[1], rounding)
+            points = np.stack([roll_a.points, roll_d.points])
+            headings = np.stack([roll_a.headings, roll_d.headings])
+            finals = np.stack([roll_a.final, roll_d.final])
             t2 = timer()
+        costs_a, costs_d = costs[0], costs[1]
         dec_d = defender.decide(costs_d, None)
         dec_a = attacker.decide(costs_a, dec_d.composite.T)
         ka, kd = dec_a.action, dec_d.action
@@ -296,8 +296,8 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
         start_angle_a, start_laps_a = angle_a, laps_a
         lead_now = total_a > total_d
         done = ExecutedRound._make(execute_kernel(  # execute(), without its frame
-            points_a[ka], heads_a[ka], points_d[kd], heads_d[kd], angle_a, laps_a, angle_d,
-            laps_d, ahead_step, touching, lap_from, lap_to, r_in, r_out, length, width))
+            points[0, ka], headings[0, ka], points[1, kd], headings[1, kd], angle_a, laps_a,
+            angle_d, laps_d, ahead_step, touching, lap_from, lap_to, r_in, r_out, length, width))
         ahead_step, touching = done.ahead_last, done.touching_last
         total_a, laps_a, angle_a = done.total_a, done.laps_a, done.angle_a
         total_d, laps_d, angle_d = done.total_d, done.laps_d, done.angle_d
@@ -331,7 +331,7 @@ def run_race(scenario: str | Scenario = "inside_edge", planner: str | Planner = 
             feat_d.append(costs_d)
             feat_states.append(np.stack([state_a, state_d]))
             feat_actions.append((ka, kd))
-        state_a, state_d = final_a[ka], final_d[kd]
+        state_a, state_d = finals[0, ka], finals[1, kd]
         steps_run += steps
         t4 = timer()
         rollout_s += t1 - t0
