@@ -80,45 +80,39 @@ static Py_ssize_t np_argmin(const double *v, Py_ssize_t n, Py_ssize_t stride) {
     return best;
 }
 
-/* planners.security_policy: argmin over rows of the row maximum of an (n, m) matrix,
- * n, m >= 1 (np.argmin(d.max(axis=1))). */
-static Py_ssize_t security_row(const double *d, Py_ssize_t n, Py_ssize_t m) {
+/* The security policy over `lines` lines of `length` doubles, line i's element j at
+ * d[i * line_stride + j * stride]: the first line whose maximum (NaN-propagating) is the
+ * smallest, or the first line whose maximum is NaN (np.argmin of the maxima). */
+static Py_ssize_t security_line(const double *d, Py_ssize_t lines, Py_ssize_t length,
+                                Py_ssize_t line_stride, Py_ssize_t stride) {
     Py_ssize_t best = 0;
     double mp = 0.0;
-    for (Py_ssize_t k = 0; k < n; k++) {
-        const double *row = d + k * m;
-        double w = row[0];
-        for (Py_ssize_t l = 1; l < m; l++) w = np_maximum(w, row[l]);
-        if (k == 0) {
+    for (Py_ssize_t i = 0; i < lines; i++) {
+        const double *line = d + i * line_stride;
+        double w = line[0];
+        for (Py_ssize_t j = 1; j < length; j++) w = np_maximum(w, line[j * stride]);
+        if (i == 0) {
             mp = w;
             if (mp != mp) return 0;
         } else if (!(w >= mp)) {
             mp = w;
-            best = k;
-            if (mp != mp) return k;
+            best = i;
+            if (mp != mp) return i;
         }
     }
     return best;
 }
 
+/* planners.security_policy: argmin over rows of the row maximum of an (n, m) matrix,
+ * n, m >= 1 (np.argmin(d.max(axis=1))). */
+static inline Py_ssize_t security_row(const double *d, Py_ssize_t n, Py_ssize_t m) {
+    return security_line(d, n, m, m, 1);
+}
+
 /* The column player's security policy of an (n, m) matrix in the row player's
  * orientation: argmin over columns of the column maximum (np.argmin(d.max(axis=0))). */
-static Py_ssize_t security_column(const double *d, Py_ssize_t n, Py_ssize_t m) {
-    Py_ssize_t best = 0;
-    double mp = 0.0;
-    for (Py_ssize_t l = 0; l < m; l++) {
-        double w = d[l];
-        for (Py_ssize_t k = 1; k < n; k++) w = np_maximum(w, d[k * m + l]);
-        if (l == 0) {
-            mp = w;
-            if (mp != mp) return 0;
-        } else if (!(w >= mp)) {
-            mp = w;
-            best = l;
-            if (mp != mp) return l;
-        }
-    }
-    return best;
+static inline Py_ssize_t security_column(const double *d, Py_ssize_t n, Py_ssize_t m) {
+    return security_line(d, m, n, 1, m);
 }
 
 /* Whether all n doubles are finite (np.isfinite(c).all()). */

@@ -183,32 +183,9 @@ static int take_composite_arrays(Arrays *a, PyObject *o_costs, PyObject *o_weigh
     return 1;
 }
 
-/* weighted_sum(costs (g, n, m), weights (g,), out (n, m)) -> bool: the composite in priority
- * order into out; False (out untouched) where the costs hold a non-finite value (see
- * planners.weighted_sum). */
-static PyObject *weighted_sum(PyObject *self, PyObject *args) {
-    PyObject *o_costs, *o_weights, *o_out;
-    if (!PyArg_ParseTuple(args, "OOO", &o_costs, &o_weights, &o_out)) return NULL;
-    Arrays a = {.held = 0};
-    const double *costs, *weights;
-    double *out;
-    Py_ssize_t shape[3];
-    if (!take_composite_arrays(&a, o_costs, o_weights, o_out, &costs, &weights, &out, shape)) {
-        release_arrays(&a);
-        return NULL;
-    }
-    Py_ssize_t nm = shape[1] * shape[2];
-    int finite = all_finite(costs, shape[0] * nm);
-    if (finite) weighted_sum_into(costs, shape[0], nm, weights, out);
-    release_arrays(&a);
-    return PyBool_FromLong(finite);
-}
-
-/* scalar_decide(costs (g, n, m), weights (g,), composite (n, m)) -> int: the scalar
- * planner's decision, the security policy of the weighted sum written into composite;
- * -1 (composite untouched) where the costs hold a non-finite value (see
- * planners.ScalarPlanner). */
-static PyObject *scalar_decide(PyObject *self, PyObject *args) {
+/* weighted_sum and scalar_decide: the composite into out where the costs are all finite;
+ * `decide`: also its security row. */
+static PyObject *composite_kernel(PyObject *args, int decide) {
     PyObject *o_costs, *o_weights, *o_out;
     if (!PyArg_ParseTuple(args, "OOO", &o_costs, &o_weights, &o_out)) return NULL;
     Arrays a = {.held = 0};
@@ -220,12 +197,28 @@ static PyObject *scalar_decide(PyObject *self, PyObject *args) {
         return NULL;
     }
     Py_ssize_t nm = shape[1] * shape[2], action = -1;
-    if (all_finite(costs, shape[0] * nm)) {
+    int finite = all_finite(costs, shape[0] * nm);
+    if (finite) {
         weighted_sum_into(costs, shape[0], nm, weights, out);
-        action = security_row(out, shape[1], shape[2]);
+        if (decide) action = security_row(out, shape[1], shape[2]);
     }
     release_arrays(&a);
-    return PyLong_FromSsize_t(action);
+    return decide ? PyLong_FromSsize_t(action) : PyBool_FromLong(finite);
+}
+
+/* weighted_sum(costs (g, n, m), weights (g,), out (n, m)) -> bool: the composite in priority
+ * order into out; False (out untouched) where the costs hold a non-finite value (see
+ * planners.weighted_sum). */
+static PyObject *weighted_sum(PyObject *self, PyObject *args) {
+    return composite_kernel(args, 0);
+}
+
+/* scalar_decide(costs (g, n, m), weights (g,), composite (n, m)) -> int: the scalar
+ * planner's decision, the security policy of the weighted sum written into composite;
+ * -1 (composite untouched) where the costs hold a non-finite value (see
+ * planners.ScalarPlanner). */
+static PyObject *scalar_decide(PyObject *self, PyObject *args) {
+    return composite_kernel(args, 1);
 }
 
 /* A Python list of `count` indices. */

@@ -21,6 +21,8 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
 
@@ -433,3 +435,23 @@ def test_non_finite_values_are_reported_not_decided(kernel_set: Any) -> None:
     d2[2, 0] = -math.inf
     got = k.authors_vector_decide(np.zeros((2, 3, 3)), d2, np.ones(2), 1e-6, out)
     assert got[:2] == (-1, "opponent composite contains non-finite values")
+
+
+# ---- the kernels' sources ------------------------------------------------------------------
+
+ROOT = Path(__file__).resolve().parents[1]
+#: the C library's functions whose last bits differ by CPU (glibc's FMA variants) or by C
+#: library; only planners/fixedmath.h may call them (sin and cos past its reduction limit)
+LIBM_CALL = re.compile(r"(?<![\w.])(sin|cos|tan|asin|acos|atan|atan2|exp|expm1|exp2|log|log2|"
+                       r"log10|log1p|pow|hypot|sinh|cosh|tanh|cbrt|erf|erfc|lgamma|tgamma)"
+                       r"\s*\(")
+
+
+@pytest.mark.parametrize("source", sorted(
+    p.relative_to(ROOT).as_posix() for pattern in ("planners/*.[ch]", "sim/*.[ch]")
+    for p in ROOT.glob(pattern) if p.name != "fixedmath.h"))
+def test_no_kernel_calls_a_c_library_transcendental(source: str) -> None:
+    """Kernels call fm_exp, fm_sin, ... (planners/fixedmath.h), never libm's, whose results
+    are not the same double on every CPU (issue 23)."""
+    code = re.sub(r"/\*.*?\*/|//[^\n]*", "", (ROOT / source).read_text(), flags=re.S)
+    assert LIBM_CALL.findall(code) == []
