@@ -47,19 +47,26 @@ def validate_weights(weights: Sequence[float]) -> tuple[float, ...]:
     return values
 
 
-def _costs_tensor(costs: FloatArray, g: int | None = None) -> FloatArray:
-    """``costs`` as a C-contiguous float64 (g, n, m) tensor, shape checked (not values)."""
+def _checked_shape(costs: FloatArray, g: int | None) -> FloatArray:
     c = np.asarray(costs, dtype=np.float64)
     if c.ndim != 3 or 0 in c.shape:
         raise InvalidGameError(f"costs must have shape (g, n, m), got {c.shape}")
     if g is not None and c.shape[0] != g:
         raise InvalidGameError(f"{g} weights given for {c.shape[0]} objectives")
-    return np.ascontiguousarray(c)
+    return c
+
+
+def _costs_tensor(costs: FloatArray, g: int | None = None) -> FloatArray:
+    """``costs`` as a C-contiguous float64 (g, n, m) tensor for a kernel, shape checked
+    (not values)."""
+    return np.ascontiguousarray(_checked_shape(costs, g))
 
 
 def check_costs(costs: FloatArray, g: int | None = None) -> FloatArray:
-    """Validate an objective tensor of shape (g, n, m) with finite entries."""
-    c = _costs_tensor(costs, g)
+    """Validate an objective tensor of shape (g, n, m) with finite entries. Returns it as
+    a float64 array in its own memory layout: numpy sums the vector planner's matrices in
+    an order that follows the layout, so a copy in another would move last bits."""
+    c = _checked_shape(costs, g)
     if not np.isfinite(c).all():
         raise InvalidGameError("costs contain non-finite values")
     return c
