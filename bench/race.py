@@ -43,6 +43,8 @@ import sim.kernels
 from planners import kernels
 
 AUTHORS_MS = {"scalar": 550.0, "vector": 1900.0}
+#: Issue 29's goals for a full race of the default rule set on the C kernels (ms, median).
+GOALS_MS = {("authors", "scalar"): 1.5, ("authors", "vector"): 3.0}
 WEIGHTS = [(1.0, 0.25, 0.25), (0.5, 1.0, 0.75)]
 
 #: The baseline's worker: reads one JSON case per line, answers with its races' (wall, CPU)
@@ -241,6 +243,9 @@ def main() -> None:
                 b_cpu = statistics.median(medians[(rules, planner, "base", "cpu")])
                 ratio += (f"; baseline {b_wall:.2f} ms (cpu {b_cpu:.2f} ms), baseline / this "
                           f"{b_wall / c_wall:.1f}x wall, {b_cpu / c_cpu:.1f}x cpu")
+            goal = GOALS_MS.get((rules, planner))
+            if goal is not None and kernels.C in sets:
+                ratio += f" (goal <= {goal:g} ms)"
             print(f"overall median {rules} {planner}: {'; '.join(parts)}{ratio}; adjusted "
                   f"rounds {adj:.0f}%")
     print(_load())
