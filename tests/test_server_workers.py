@@ -61,11 +61,14 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
 
         async def main() -> list[dict[str, Any]]:
             async with connect(st.url) as ws:
-                # full races with features: long enough to kill the worker mid-race
+                # full vector races on the cvxpy reference solver under the corrected
+                # rules (28 solves each, ~0.7 s): long enough to kill the worker mid-race
+                # (a race on the compiled kernels takes 1-2 ms, over before the kill)
                 for i in range(3):
                     await ws.send(json.dumps(run_msg(f"k{i}", [1.0, 0.03 * i, 0.3],
-                                                     metrics=[], features=True,
-                                                     no_cache=True)))
+                                                     planner="vector", solver="cvxpy",
+                                                     rules="corrected", metrics=[],
+                                                     features=True, no_cache=True)))
                 # kill it once it is racing: when it has taken CPU time since the sends
                 # (an idle worker takes none; a race with features takes hundreds of ticks)
                 idle = _cpu_ticks(victim)
@@ -94,20 +97,25 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
     assert not _alive(pids[0])
 
 
+#: A race far over 0.05 s on any machine: the vector planner on the cvxpy reference solver
+#: under the corrected rules solves 28 programs (~0.7 s); races on the compiled kernels
+#: take 1-2 ms, too close to any limit a test could set.
+SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
+                             "metrics": [], "features": True, "no_cache": True}
+
+
 def test_race_over_its_limit_is_answered_timeout(tmp_path: Path) -> None:
     with ServerThread(tmp_path / "t.sqlite", workers=1,
-                      limits=Limits(race_timeout_s=0.0005)) as st:
+                      limits=Limits(race_timeout_s=0.05)) as st:
         async def main() -> dict[str, Any]:
             async with connect(st.url) as ws:
-                await ws.send(json.dumps(run_msg("slow", metrics=[], features=True,
-                                                 no_cache=True)))
+                await ws.send(json.dumps(run_msg("slow", **SLOW_RACE)))
                 return json.loads(await asyncio.wait_for(ws.recv(), 30))
         reply = asyncio.run(main())
         assert (reply["type"], reply["code"]) == ("error", "timeout")
 
         async def after() -> dict[str, Any]:  # the worker is still serving
             async with connect(st.url) as ws:
-                await ws.send(json.dumps(run_msg("again", metrics=[], features=True,
-                                                 no_cache=True)))
+                await ws.send(json.dumps(run_msg("again", **SLOW_RACE)))
                 return json.loads(await asyncio.wait_for(ws.recv(), 30))
         assert asyncio.run(after())["code"] == "timeout"
