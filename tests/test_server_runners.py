@@ -30,8 +30,8 @@ pytestmark = pytest.mark.timeout(180)
 
 CASES = [RaceCase("close_tail", "scalar", (1.0, 0.1 * i, 0.3), metrics=("pass",))
          for i in range(5)] + [RaceCase("inside_edge", "vector", (0.5, 1.0, 0.25), features=True)]
-#: A slow race (~1.5 s in a fresh process, a few tenths once cvxpy has compiled its
-#: problem): the vector planner's reference solver over all 30 rounds.
+#: A slow race (~0.7 s in a fresh process, where cvxpy compiles its problem, ~0.07 s
+#: after): the vector planner's reference solver over all 30 rounds.
 SLOW = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy")
 
 
@@ -181,9 +181,11 @@ def test_batches_go_to_a_worker_in_one_message_and_a_lost_worker_fails_its_own()
         try:
             answers = await asyncio.gather(*runner.submit(CASES))
             [pid] = runner.pids
-            doomed = runner.submit([SLOW, CASES[0], CASES[1]])  # one message, ~1.5 s
+            # One message; the first cvxpy race of a fresh worker takes ~0.7 s (the
+            # problem is compiled), the next two ~0.07 s each on the round kernel.
+            doomed = runner.submit([SLOW] * 3)
             later = runner.submit(CASES[2:5])
-            await asyncio.sleep(0.5)
+            await asyncio.sleep(0.2)
             os.kill(pid, signal.SIGKILL)
             lost = await asyncio.gather(*doomed, return_exceptions=True)
             rest = await asyncio.gather(*later)
