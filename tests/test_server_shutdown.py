@@ -75,9 +75,14 @@ def test_in_process_shutdown_refuses_new_work_and_reports_stopping(tmp_path: Pat
         async with running_server(tmp_path / "s.sqlite", limits=limits, workers=1) as srv:
             loop = asyncio.get_running_loop()
             assert (await loop.run_in_executor(None, health, srv.health_url))[0] == 200
-            async with connect(srv.url) as ws:
+            url = srv.url
+            async with connect(url) as ws:
+                # Races on the cvxpy solver (the first compiles its problem, ~0.7 s): on
+                # the round kernel a default race takes 1-2 ms, and the drain would be
+                # over before the checks below could see it.
                 for i in range(6):
                     await ws.send(json.dumps(run_msg(f"s{i}", [1.0, 0.05 * i, 0.2],
+                                                     planner="vector", solver="cvxpy",
                                                      metrics=[], features=True)))
                 first = json.loads(await ws.recv())
                 stopping = asyncio.create_task(srv.shutdown())
@@ -89,7 +94,7 @@ def test_in_process_shutdown_refuses_new_work_and_reports_stopping(tmp_path: Pat
                 status, body = await loop.run_in_executor(None, health, srv.health_url)
                 assert (status, body["status"]) == (503, "stopping")
                 with pytest.raises(websockets.exceptions.InvalidStatus) as info:
-                    async with connect(srv.url):
+                    async with connect(url):
                         pass
                 assert info.value.response.status_code == 503
                 await ws.send(json.dumps(run_msg("late", [1.0, 0.5, 0.5])))

@@ -34,14 +34,15 @@ class _Failed:
 
 def thread_stream(produce: Callable[[Callable[[Any], None]], Coroutine[Any, Any, None]], *,
                   name: str = "racebound-loop",
-                  taken: Callable[[asyncio.AbstractEventLoop], None] | None = None
+                  taken: Callable[[asyncio.AbstractEventLoop, int], None] | None = None
                   ) -> Iterator[Any]:
     """Run the coroutine ``produce(put)`` on an event loop of its own, in a thread, and
     yield here every item it ``put``s, in order, until it returns. Its failure is raised
     here after the items it put before it; closing the iterator early (``break``, an
     exception or Ctrl-C in the caller) cancels it and waits for its clean-up.
-    ``taken(loop)`` runs in this thread as each item is taken (to tell the producer,
-    with ``loop.call_soon_threadsafe``)."""
+    ``taken(loop, n)`` runs in this thread once the caller has taken ``n`` items and
+    none is left waiting (to tell the producer, with ``loop.call_soon_threadsafe``: once
+    per burst of items rather than once per item, since each call wakes the loop)."""
     items: queue.Queue[Any] = queue.Queue()
     loop = asyncio.new_event_loop()
     task = loop.create_task(produce(items.put))
@@ -58,12 +59,15 @@ def thread_stream(produce: Callable[[Callable[[Any], None]], Coroutine[Any, Any,
 
     thread = threading.Thread(target=main, name=name, daemon=True)
     thread.start()
+    count = 0
     try:
         while (item := items.get()) is not _END:
             if isinstance(item, _Failed):
                 raise item.error
-            if taken is not None:
-                taken(loop)
+            count += 1
+            if taken is not None and items.empty():
+                taken(loop, count)
+                count = 0
             yield item
     finally:
         if thread.is_alive():
@@ -100,9 +104,9 @@ class _Feeder:
         self._due = False
         self.submit()
 
-    def taken(self) -> None:
-        """The caller took an answer (called through ``call_soon_threadsafe``)."""
-        self.untaken -= 1
+    def taken(self, count: int) -> None:
+        """The caller took ``count`` answers (called through ``call_soon_threadsafe``)."""
+        self.untaken -= count
         self.soon()
 
     def submit(self) -> None:
@@ -167,8 +171,8 @@ def run_cases(make_runner: Callable[[], RaceRunner], cases: Sequence[RaceCase], 
         finally:
             await runner.close()
 
-    def taken(loop: asyncio.AbstractEventLoop) -> None:
-        loop.call_soon_threadsafe(feeder[0].taken)  # an answer exists: so does the feeder
+    def taken(loop: asyncio.AbstractEventLoop, count: int) -> None:
+        loop.call_soon_threadsafe(feeder[0].taken, count)  # an answer came: so the feeder
 
     yield from thread_stream(produce, name="racebound-runner", taken=taken)
 
