@@ -158,9 +158,11 @@ class CampaignProgress(Progress):
 
 def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Sequence[str] = (),
                  workers: int | None = None, window: int = 16, quiet: bool = False,
-                 samples_budget: int | None = None, token: str | None = None
-                 ) -> dict[str, Any]:
-    """Run the explorations that are not finished yet; returns a summary dict."""
+                 samples_budget: int | None = None, token: str | None = None,
+                 runner: Callable[[], Any] | None = None) -> dict[str, Any]:
+    """Run the explorations that are not finished yet; returns a summary dict. The
+    embedded server races on ``runner`` (a function building a
+    ``server.runners.base.RaceRunner``; default: its local processes)."""
     todo = [s for s in specs if not finished(run_dir, s)]
     out_dir = run_dir / CAMPAIGN_DIR / "explorations"
     config = specs[0].config if specs else None
@@ -187,7 +189,8 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
         return await ticking(explore_many(todo, out_dir, urls=urls, workers=workers,
                                           token=token, window=window,
                                           samples_budget=samples_budget,
-                                          on_progress=on_progress, checkpoint_s=10.0),
+                                          on_progress=on_progress, checkpoint_s=10.0,
+                                          runner=runner),
                              bar.tick, 1.0)
 
     result = None

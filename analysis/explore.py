@@ -16,7 +16,7 @@ import time
 from collections.abc import AsyncIterator, Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 from sembas_client.domain import Domain
@@ -29,6 +29,9 @@ from sembas_client.pipeline import Connector, describe
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
 from sim.case import DEFAULT_EXPLORATION_CASE, RaceCase
 from sim.wire import DescribeReply
+
+if TYPE_CHECKING:
+    from server.app import RunnerFactory
 
 from .errors import AnalysisError, RunDirError
 from .progress import Progress as ProgressLine
@@ -227,8 +230,10 @@ class Servers:
 
 @contextlib.asynccontextmanager
 async def servers(urls: Sequence[str], store: Path, workers: int | None,
-                  token: str | None = None) -> AsyncIterator[Servers]:
-    """The given server URLs, or one embedded server. The embedded server listens on
+                  token: str | None = None, runner: RunnerFactory | None = None
+                  ) -> AsyncIterator[Servers]:
+    """The given server URLs, or one embedded server (racing on ``runner``, default its
+    own local processes: see ``server.app.RaceServer``). The embedded server listens on
     loopback like any server, and its explorers reach it in-process
     (``RaceServer.connect_local``): the same frames, admission, store and log without
     the socket, whose TCP sends, framing and extra trips round the event loop cost
@@ -245,7 +250,7 @@ async def servers(urls: Sequence[str], store: Path, workers: int | None,
         handler = logs.configure(stream=log_file)
         try:
             async with running_server(store=str(store), workers=workers, host="127.0.0.1",
-                                      port=0, token=token) as srv:
+                                      port=0, token=token, runner=runner) as srv:
                 async def connect(url: str) -> tuple[Any, DescribeReply]:
                     try:
                         end = srv.connect_local()
@@ -264,9 +269,11 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
                        samples_budget: int | None = None,
                        on_progress: Callable[[Progress], None] | None = None,
                        checkpoint_s: float | None = None,
+                       runner: RunnerFactory | None = None,
                        ) -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
     """Run several explorations concurrently and write their files (resumable: files are
-    written at the end, whatever happened, and every ``checkpoint_s`` seconds)."""
+    written at the end, whatever happened, and every ``checkpoint_s`` seconds). The
+    embedded server races on ``runner`` (default: its local processes)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     remote = [RemoteExploration(s.name, load_or_new_explorer(out_dir, s), s.request_fields(),
                                 s.metric) for s in specs]
@@ -290,7 +297,7 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
             last = time.monotonic()
             save_all()
 
-    async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
+    async with servers(urls, out_dir / "samples.sqlite", workers, token, runner) as found:
         live.extend(found.urls)
         try:
             result = await explore_remote(remote, live, token=token, window=window,
@@ -403,8 +410,9 @@ EXPLORE_CHECKPOINT_S = 5.0
 
 def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], workers: int | None,
                 quiet: bool = False, samples_budget: int | None = None,
-                window: int = 8, token: str | None = None) -> tuple[ExplorationRecord, ExplorationFiles, RemoteResult,
-                                          float]:
+                window: int = 8, token: str | None = None,
+                runner: RunnerFactory | None = None
+                ) -> tuple[ExplorationRecord, ExplorationFiles, RemoteResult, float]:
     """Synchronous entry for the CLI and tests."""
     bar = ExploreProgress(spec, enabled=not quiet)
     start = time.perf_counter()
@@ -413,7 +421,7 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
         return await ticking(explore_many([spec], out_dir, urls=urls, workers=workers,
                                           token=token, on_progress=bar, window=window,
                                           samples_budget=samples_budget,
-                                          checkpoint_s=EXPLORE_CHECKPOINT_S),
+                                          checkpoint_s=EXPLORE_CHECKPOINT_S, runner=runner),
                              bar.tick, 0.5)
 
     try:

@@ -124,6 +124,10 @@ class RaceServer:
         self._idle = asyncio.Event()
         self._idle.set()
         self._closed = asyncio.Event()
+        #: why the runner can race no more (a cluster's scheduler gone), once it is so
+        self.lost: BaseException | None = None
+        self._lost = asyncio.Event()
+        self._stopping: asyncio.Future[None] | None = None
         self._background: set[asyncio.Task[Any]] = set()
         self._log_filter = ConciseRateLimit(limits.log_lines_per_s)
         self._limited_log = RateLimit(limits.log_lines_per_s)
@@ -204,6 +208,7 @@ class RaceServer:
             self.core.starting("workers")
             self._runner = runner = self._make_runner()
             runner.on_capacity = self._capacity_changed
+            runner.on_lost = self._runner_lost
             await runner.start()
         except BaseException:
             await self._abort_start()
@@ -335,9 +340,9 @@ class RaceServer:
         self._closed.set()
 
     async def serve_until_signal(self, *, start: bool = False) -> None:
-        """Run until SIGTERM or SIGINT, then shut down gracefully. With ``start``, start
-        first; a signal during start-up (e.g. while waiting for the store) stops it
-        cleanly."""
+        """Run until SIGTERM or SIGINT (or the runner is lost: :attr:`lost`), then shut
+        down gracefully. With ``start``, start first; a signal during start-up (e.g. while
+        waiting for the store) stops it cleanly."""
         stop = asyncio.Event()
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGTERM, signal.SIGINT):
@@ -355,7 +360,11 @@ class RaceServer:
                     log_event("server_stopped", during="start-up")
                     return
                 starting.result()
-            await stop.wait()
+            lost = asyncio.ensure_future(self._lost.wait())
+            stopping = asyncio.ensure_future(stop.wait())
+            await asyncio.wait({lost, stopping}, return_when=asyncio.FIRST_COMPLETED)
+            lost.cancel()
+            stopping.cancel()
         finally:
             for sig in (signal.SIGTERM, signal.SIGINT):
                 loop.remove_signal_handler(sig)
@@ -469,6 +478,16 @@ class RaceServer:
             self._report(partial(self.core.failed, run, exc, "lookup"))
             return
         self._report(self.core.looked_up, run, hit)
+
+    def _runner_lost(self, error: BaseException) -> None:
+        """The runner can race no more (its races were failed, code ``shutting_down``):
+        the server stops, so its clients go elsewhere and its command ends."""
+        self.lost = error
+        log_event("runner_lost", level=logging.ERROR, error=str(error))
+        self._lost.set()
+        # not one of self._background, which shutdown() cancels
+        self._stopping = task = asyncio.ensure_future(self.shutdown())
+        task.add_done_callback(log_task_failure)
 
     def _capacity_changed(self) -> None:
         runner = self._runner

@@ -118,6 +118,7 @@ def _recompute(replays: list[tuple[int, Sample]], runner: Callable[[], RaceRunne
     from sim import ConfigError, DEFAULT_CONFIG
 
     from .runners.batch import run_cases
+    from .runners.cluster import ClusterLost
 
     blocks: list[tuple[int, tuple[str, ...], np.ndarray]] = []
     todo: list[tuple[int, Sample]] = []
@@ -136,6 +137,8 @@ def _recompute(replays: list[tuple[int, Sample]], runner: Callable[[], RaceRunne
     for index, answer in run_cases(runner, [replay_case(s) for _, s in todo],
                                    features="record"):
         i, s = todo[index]
+        if isinstance(answer, ClusterLost):
+            raise answer  # the cluster is gone: no feature is unavailable for that
         if isinstance(answer, RaceError):
             unavailable += 1
             continue

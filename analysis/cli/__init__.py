@@ -41,7 +41,8 @@ LIBRARY_ERRORS = (("sim.errors", "SimError"), ("planners.errors", "PlannerError"
                   ("analysis.errors", "AnalysisError"))
 
 #: Commands that race on local worker processes unless given ``--server`` (an embedded
-#: server's, or the grid's): their process runner's fork server is started first thing,
+#: server's, or the grid's), unless given ``--cluster``: their process runner's fork
+#: server is started first thing,
 #: so it warms up while the command loads.
 RACE_PROCESS_COMMANDS = ("explore", "campaign", "grid")
 
@@ -189,6 +190,7 @@ def _main(argv: Sequence[str] | None) -> int:
     args_list = _join_negative_values(list(sys.argv[1:] if argv is None else argv))
     command = _command_of(args_list)
     if command in RACE_PROCESS_COMMANDS and "--server" not in args_list \
+            and not any(a == "--cluster" or a.startswith("--cluster=") for a in args_list) \
             and not any(a in ("-h", "--help") for a in args_list):
         from ..warmup import start_race_processes
 

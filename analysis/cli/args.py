@@ -369,3 +369,72 @@ def token(args: argparse.Namespace) -> str | None:
     from server.access import env_token
 
     return getattr(args, "token", None) or env_token()
+
+
+# ---------------------------------------------------------------------- clusters
+
+
+def _cluster_address(text: str) -> Any:
+    from server.runners.cluster import parse_address
+
+    try:
+        return parse_address(text, WORKERS_PER_CORE * cores())
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+#: ``--cluster``'s type: a Dask scheduler address or ``local:N``.
+cluster_address = _Typed(_cluster_address, "", "cluster address")
+
+
+def add_cluster(p: argparse.ArgumentParser, insecure: bool = True) -> None:
+    """``--cluster ADDRESS`` (and ``--insecure``, unless the command has one already)."""
+    from server.runners.cluster import CONNECT_TIMEOUT_S, READY_TIMEOUT_S
+
+    p.add_argument("--cluster", type=cluster_address, default=None, metavar="ADDRESS",
+                   help="run the races on a Dask cluster: a scheduler, tcp://HOST:PORT or "
+                        "tls://HOST:PORT (certificates from Dask's TLS settings, see "
+                        "docs/cluster.md), or local:N for N local worker processes (N up to "
+                        f"{WORKERS_PER_CORE} x the cores); workers run 'dask worker ADDRESS "
+                        "--nthreads 1 --preload server.runners.dask_preload'. A scheduler "
+                        f"that does not answer fails within {CONNECT_TIMEOUT_S:g} s, one "
+                        f"without a usable worker within {READY_TIMEOUT_S:g} s (default: "
+                        "local race processes)")
+    if insecure:
+        p.add_argument("--insecure", action="store_true",
+                       help="allow a tcp:// --cluster scheduler beyond loopback (unencrypted "
+                            "and unauthenticated: anyone on the network could run code on "
+                            "its workers)")
+
+
+def cluster_runner(args: argparse.Namespace, *, batch: int | None = None,
+                   extensions: Sequence[str] = (), label: str = "") -> Any:
+    """A function building the ``--cluster`` runner (None without ``--cluster``); it
+    prints the scheduler, its workers and the dashboard on stderr once connected.
+    UsageError for a refused address (``tcp://`` beyond loopback without ``--insecure``)
+    or ``--workers`` beside ``--cluster``."""
+    address = getattr(args, "cluster", None)
+    if address is None:
+        return None
+    import sys
+
+    from server.runners.cluster import BATCH, DaskRunner, exposure_refusal
+
+    refused = exposure_refusal(address, bool(getattr(args, "insecure", False)))
+    if refused:
+        raise UsageError(refused)
+    if getattr(args, "workers", None) is not None:
+        raise UsageError("--workers is for the local race processes; with --cluster the "
+                         "cluster's workers race (local:N for N local ones)")
+    if getattr(args, "server", None):
+        raise UsageError("--cluster and --server both say where races run: give one")
+    prefix = f"racebound {label or args.command}"
+
+    def announce(text: str) -> None:
+        print(f"{prefix}: {text}", file=sys.stderr, flush=True)
+
+    def make() -> Any:
+        return DaskRunner(address, insecure=True, batch=batch or BATCH,
+                          extensions=extensions, announce=announce)
+
+    return make

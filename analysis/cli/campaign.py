@@ -8,7 +8,7 @@ import time
 from pathlib import Path
 
 from . import UsageError
-from .args import count, names, out_dir, token
+from .args import cluster_runner, count, names, out_dir, token
 from .explore import add_spec_arguments, spec_of
 
 
@@ -61,10 +61,12 @@ def run(args: argparse.Namespace) -> int:
         from ..explore import probe_servers
 
         probe_servers(args.server, token(args))  # before anything is written
+    cluster = cluster_runner(args)
     RunDir.open(run_dir)
     try:
         summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
-                               window=args.window, quiet=args.quiet, token=token(args))
+                               window=args.window, quiet=args.quiet, token=token(args),
+                               runner=cluster)
     except DriverError as exc:
         raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
     except KeyboardInterrupt:
@@ -75,7 +77,8 @@ def run(args: argparse.Namespace) -> int:
           f"finished, {summary['elapsed_s']:.1f} s")
     if args.check_volume:
         t0 = time.perf_counter()
-        checked = run_checks(run_dir, specs, args.check_volume, args.workers)
+        checked = run_checks(run_dir, specs, args.check_volume, args.workers,
+                             runner=cluster_runner(args, label="campaign --check-volume"))
         print(f"  uniform volume checks: {checked} run ({args.check_volume} races each, "
               f"{time.perf_counter() - t0:.1f} s)")
     for url, answered, retried in summary["servers"]:

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import count, number, out_dir, server_url, token, workers
+from .args import add_cluster, cluster_runner, count, number, out_dir, server_url, token, workers
 
 #: Upper bounds of the method's counts: a hundred times the paper's (250 boundary
 #: points, 500 global samples), a few hours of races on a small machine.
@@ -103,6 +103,7 @@ def add_server_arguments(p: argparse.ArgumentParser, many: bool = True) -> None:
                             "server); token: $RACEBOUND_TOKEN")
         p.add_argument("--workers", type=workers(), default=None,
                        help="race processes of the embedded server (default: the cores)")
+        add_cluster(p)
     else:
         p.add_argument("--server", action="append", default=[], metavar="URL",
                        type=server_url,
@@ -179,11 +180,13 @@ def run(args: argparse.Namespace) -> int:
               "explore again.")
         print(summary(spec, done, files_of(out_dir, spec.name), None, None))
         return 0
+    cluster = cluster_runner(args)
     if args.server:
         probe_servers(args.server, token(args))  # before anything is written
     if not args.quiet:
         where = (f"{len(args.server)} server(s): {', '.join(args.server)}" if args.server
-                 else "an embedded validation server")
+                 else f"an embedded validation server on cluster {args.cluster.text}"
+                 if cluster is not None else "an embedded validation server")
         saved = saved_progress(out_dir, spec.name)
         doing = (f"resuming: {saved[0]} samples, {saved[1]} boundary points done"
                  if saved is not None else "look-ahead")
@@ -192,7 +195,8 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr, flush=True)
     try:
         record, files, result, elapsed = run_explore(spec, out_dir, args.server, args.workers,
-                                                     quiet=args.quiet, token=token(args))
+                                                     quiet=args.quiet, token=token(args),
+                                                     runner=cluster)
     except KeyboardInterrupt:
         kept = ""
         # Deliberately broad: the record may be half-written as the interrupt lands, and

@@ -7,7 +7,7 @@ import sys
 from typing import Any
 
 from . import UsageError
-from .args import add_store, check_case, count, names, out_dir, server_url, token, weight_values, workers
+from .args import add_cluster, add_store, check_case, cluster_runner, count, names, out_dir, server_url, token, weight_values, workers
 
 
 #: Upper bound of --size: 40 values per axis are 64,000 weights, 512,000 races for the
@@ -48,6 +48,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "the local pool (repeatable: work is spread over all of them, and a "
                         "dropped server's races are retried on the others; default: the "
                         "local pool; token: $RACEBOUND_TOKEN)")
+    add_cluster(p)
     add_store(p, "with --server: the sample store those servers log to; the features table "
                  "is read from it (default: none, no features table)")
     p.add_argument("--window", type=count(1, 256), default=8,
@@ -112,12 +113,17 @@ def run(args: argparse.Namespace) -> int:
     from ..grid import load_races, run_grid
     from ..tables import table_one
 
-    runner = None
+    runner: Any = None
     features = not args.no_features
     check_case(args)
     spec = spec_of(args)
     check_planners(spec)
-    if args.server:
+    cluster = cluster_runner(args)
+    if cluster is not None:
+        from ..grid import runner_rows
+
+        runner = runner_rows(cluster)
+    elif args.server:
         runner, features = server_runner(args, spec, features)
     elif args.store is not None:
         raise UsageError("--store is for --server runs (the local pool writes the features "
@@ -135,7 +141,8 @@ def run(args: argparse.Namespace) -> int:
                     announce=None if args.no_progress else announce)
     races = load_races(args.run_dir)
     rate = done.ran / done.elapsed_s if done.elapsed_s > 0 else 0.0
-    how = (f"{len(args.server)} server{'s' if len(args.server) != 1 else ''}" if runner
+    how = (f"cluster {args.cluster.text}" if cluster is not None
+           else f"{len(args.server)} server{'s' if len(args.server) != 1 else ''}" if runner
            else f"{done.workers} worker{'s' if done.workers != 1 else ''}")
     left = done.total - done.skipped - done.ran
     print(f"grid {args.run_dir}: {done.ran} races run ({rate:.1f}/s, {done.elapsed_s:.1f} s, "
@@ -143,7 +150,7 @@ def run(args: argparse.Namespace) -> int:
           + (f" ({left} not run yet: run again to go on)" if left else "")
           + f", {len(races)} in the run directory"
           + (" -- interrupted; run again to resume" if done.interrupted else ""))
-    if runner is not None:
+    if runner is not None and cluster is None:
         for r in runner.reports.values():
             print(f"  server {r.url}: {r.answered} answered, {r.retried} retried"
                   + ("" if r.alive else f" (lost: {r.last_error})"))
@@ -155,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
     print(table_one(races).to_text())
     if done.interrupted:
         return 130
-    return 1 if runner is not None and runner.errors else 0
+    return 1 if runner is not None and cluster is None and runner.errors else 0
 
 
 def server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple[Any, bool]:

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 from . import UsageError
-from .args import add_store, out_file, workers
+from .args import add_cluster, add_store, cluster_runner, out_file, workers
 
 EXPORT_FORMATS = ("parquet", "csv", "jsonl")
 
@@ -31,6 +31,7 @@ def configure(p: argparse.ArgumentParser) -> None:
     e.add_argument("--workers", type=workers(), default=1,
                    help="with --features: race processes that recompute the features the "
                         "log did not keep (default 1: in this process)")
+    add_cluster(e)
     e.add_argument("--exploration", default=None,
                    help="only this exploration's samples (default: every sample)")
     e.set_defaults(func=export)
@@ -44,8 +45,10 @@ def export(args: argparse.Namespace) -> int:
         raise UsageError("--out FILE is required for parquet")
     if "://" not in args.store and not Path(args.store).exists():
         raise UsageError(f"no sample log at {args.store}")
-    runner = None
-    if args.workers > 1:
+    if args.cluster is not None and args.workers == 1:
+        args.workers = None  # the default: not asked for beside --cluster
+    runner = cluster_runner(args, label="samples export")
+    if runner is None and args.workers > 1:
         from functools import partial
 
         from server.runners.pool import ProcessRunner

@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import Any
 
 from . import UsageError
-from .args import add_store, add_token, count, port, seconds, token, workers
+from .args import add_cluster, add_store, cluster_runner, add_token, count, port, seconds, token, workers
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -31,7 +31,9 @@ def configure(p: argparse.ArgumentParser) -> None:
     p.add_argument("--insecure", action="store_true",
                    default=env("RACEBOUND_INSECURE", "") not in ("", "0"),
                    help="allow listening beyond loopback without a token (anyone who can "
-                        "reach the port can run races); default $RACEBOUND_INSECURE")
+                        "reach the port can run races), and a tcp:// --cluster scheduler "
+                        "beyond loopback; default $RACEBOUND_INSECURE")
+    add_cluster(p, insecure=False)
     from server.limits import DEFAULT_LIMITS as d
 
     p.add_argument("--max-in-flight", type=count(1, 100_000), default=None,
@@ -131,17 +133,27 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError(f"no directory {Path(target).parent} for the sample log {target}; "
                          "create it first")
 
+    if args.cluster is not None and args.workers is not None \
+            and str(args.workers) == os.environ.get("RACEBOUND_WORKERS"):
+        args.workers = None  # the environment's default (a container's), not an option
+    cluster = cluster_runner(args, extensions=args.extension, label="serve")
+
     def opener() -> Any:
         return open_store(target)
 
-    async def serve() -> None:
+    async def serve() -> BaseException | None:
         server = RaceServer(opener, limits=limits, workers=args.workers, host=args.host,
-                            port=args.port, token=secret, extensions=args.extension)
+                            port=args.port, token=secret, extensions=args.extension,
+                            runner=cluster)
         try:
             await server.serve_until_signal(start=True)
         except OSError as exc:
             raise UsageError(f"cannot listen on {args.host}:{args.port}: {exc.strerror}"
                              ) from None
+        return server.lost
 
-    asyncio.run(serve())
+    lost = asyncio.run(serve())
+    if lost is not None:  # the cluster's scheduler went away: logged, and said here
+        raise UsageError(f"--cluster: {lost}; the server stopped (every sample answered "
+                         "is in the sample log)")
     return 0

@@ -7,8 +7,8 @@ fairness between clients and hands a runner no more races than its :attr:`capaci
 the grid, the volume check and the feature recomputation of ``samples export`` drive
 one through :func:`server.runners.batch.run_cases`. Implementations:
 :class:`~server.runners.pool.ProcessRunner` (warmed-up worker processes on this
-machine) and :class:`~server.runners.inline.InlineRunner` (this process, one race at a
-time). A runner on a cluster implements the same five members and nothing else changes.
+machine), :class:`~server.runners.inline.InlineRunner` (this process, one race at a
+time) and :class:`~server.runners.cluster.DaskRunner` (a Dask cluster).
 
 Nothing here imports asyncio, numpy or pydantic at run time: a race worker imports this
 module for :class:`RaceAnswer` and nothing more.
@@ -117,6 +117,11 @@ class RaceRunner(ABC):
     #: change (a worker lost, replaced or joining), so a caller holding back races
     #: submits more, or fewer; set by the caller, None by default.
     on_capacity: Callable[[], None] | None = None
+
+    #: Called once (with the error, on the loop) if the runner can race no more, ever:
+    #: a cluster whose scheduler is gone. Every race it held has failed with that error
+    #: (and every later one will); the caller stops. Set by the caller, None by default.
+    on_lost: Callable[[BaseException], None] | None = None
 
     @property
     @abstractmethod

@@ -1,0 +1,567 @@
+"""The cluster runner: races on a Dask distributed cluster (``--cluster ADDRESS``).
+
+:class:`DaskRunner` is a :class:`~server.runners.base.RaceRunner` over distributed's
+asyncio ``Client``. ``ADDRESS`` is a scheduler, ``tcp://host:port`` or ``tls://host:port``,
+or ``local:N``, a local cluster of N single-threaded worker processes started here (for
+trying it on one machine). Workers run :mod:`server.runners.dask_preload` (``dask worker
+ADDRESS --nthreads 1 --preload server.runners.dask_preload``), which gives every worker
+thread a warmed-up race process: what makes a race's time limit hold on a cluster,
+whose tasks run in threads and cannot be cancelled.
+
+How races go out. The runner keeps at most :data:`DEPTH` tasks per worker slot (a
+worker thread of a verified worker) with the cluster, so the scheduler never holds more
+than the cluster can start at once plus the next of each slot, and races beyond wait
+here in the order submitted (fairness is the caller's: the service core hands the runner
+no more than :attr:`~DaskRunner.capacity`). Waiting races go out as tasks of up to
+``batch`` races (a Dask task costs about a millisecond of scheduler and worker time on
+this kind of machine, as much as a race: one race per task cost ~1.8x the local pool on
+2 cores, ten ~0.97x), fewer when they are few, so that every free slot gets some.
+
+Faults. A worker lost with tasks is Dask's to handle: it runs them again on another
+worker (``distributed.scheduler.allowed-failures`` times), so each race is answered once,
+from one run. A task lost more often than that fails its races ``WorkerCrashed``. A
+scheduler that stops answering for :data:`LOST_AFTER_S` ends the runner: every race it
+holds and every later one fail :class:`ClusterLost` (code ``shutting_down``: a client
+tries elsewhere, never counts it as the race's failure) and :attr:`~DaskRunner.on_lost`
+is called. A worker whose racebound version or model fingerprints differ from this
+process's, or that was started without the preload, is refused (logged, naming both)
+and gets no races; :meth:`~DaskRunner.start` fails if no worker can be used.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import os
+import re
+import time
+import traceback
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from sim.case import RaceCase
+
+from ..access import is_loopback
+from ..errors import (RaceError, RaceRejected, RaceTimeout, ServerError, WorkerCrashed,
+                      WorkerError)
+from ..logs import log_event
+from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
+
+#: The worker preload every worker must run (``dask worker --preload``).
+PRELOAD = "server.runners.dask_preload"
+#: Tasks per worker slot with the cluster: the one it runs and the next.
+DEPTH = 2
+#: Races per task at most, by default (see the module's docstring).
+BATCH = 10
+#: Bound on reaching the scheduler (s): an unreachable address fails within it.
+CONNECT_TIMEOUT_S = 10.0
+#: Bound on starting ``local:N`` and on the first usable worker joining (s).
+READY_TIMEOUT_S = 120.0
+#: Seconds between two looks at the scheduler's workers.
+WATCH_S = 1.0
+#: A scheduler silent for this long is gone (s).
+LOST_AFTER_S = 10.0
+#: ``local:N`` at most (a local cluster is for trying: as ``--workers``).
+MAX_LOCAL = 64
+
+
+class ClusterError(ServerError):
+    """``--cluster``: a bad or unreachable address, or no usable worker (one line)."""
+
+
+class ClusterLost(RaceError):
+    """The cluster's scheduler is gone: nothing more can race there."""
+
+    code = "shutting_down"
+
+    def public_message(self) -> str:
+        return str(self)
+
+
+@dataclass(frozen=True)
+class ClusterAddress:
+    """A parsed ``--cluster`` value: ``local:N`` (``workers`` set) or a scheduler URL."""
+
+    text: str
+    scheme: str  # "local", "tcp" or "tls"
+    host: str = ""
+    port: int = 0
+    workers: int = 0
+
+    @property
+    def local(self) -> bool:
+        return self.scheme == "local"
+
+    @property
+    def loopback(self) -> bool:
+        return self.local or is_loopback(self.host)
+
+
+_URL = re.compile(r"^(tcp|tls)://(\[[0-9a-fA-F:.]+\]|[A-Za-z0-9._-]+):(\d{1,5})$")
+
+
+def parse_address(text: str, max_local: int = MAX_LOCAL) -> ClusterAddress:
+    """``tcp://host:port``, ``tls://host:port`` or ``local:N`` (1 <= N <= ``max_local``);
+    ValueError saying what is wrong otherwise."""
+    text = text.strip()
+    if text.startswith("local:"):
+        n = text[len("local:"):]
+        if not n.isdigit() or not 1 <= int(n) <= max_local:
+            raise ValueError(f"{text!r}: local:N takes N from 1 to {max_local} worker "
+                             "processes")
+        return ClusterAddress(text, "local", workers=int(n))
+    match = _URL.match(text)
+    if match is None:
+        raise ValueError(f"{text!r} is not a Dask scheduler address: use tcp://HOST:PORT, "
+                         "tls://HOST:PORT or local:N")
+    scheme, host, port = match.group(1), match.group(2), int(match.group(3))
+    if not 1 <= port <= 65535:
+        raise ValueError(f"{text!r}: port {port} is not in 1..65535")
+    return ClusterAddress(text, scheme, host.strip("[]"), port)
+
+
+def exposure_refusal(address: ClusterAddress, insecure: bool) -> str | None:
+    """Why ``address`` is refused, or None. A Dask scheduler runs whatever code a client
+    sends it, and a ``tcp://`` one sends it in the clear to whoever is on the path: one
+    beyond loopback needs an explicit ``--insecure`` (``tls://`` does not)."""
+    if address.scheme != "tcp" or address.loopback or insecure:
+        return None
+    return (f"--cluster {address.text}: a tcp:// scheduler beyond loopback is unencrypted "
+            "and unauthenticated (anyone on the network could run code on its workers or "
+            "read the races); use tls:// with certificates, or pass --insecure to allow it")
+
+
+def dask_security(address: ClusterAddress) -> Any:
+    """The TLS settings of a ``tls://`` scheduler: Dask's own configuration
+    (``distributed.comm.tls.ca-file``, ``.client.cert``, ``.client.key``; environment
+    ``DASK_DISTRIBUTED__COMM__TLS__CA_FILE``...); None for other addresses. ClusterError
+    if the configuration names no CA or no client certificate."""
+    if address.scheme != "tls":
+        return None
+    from distributed.security import Security
+
+    security: Any = Security()  # reads dask.config
+    if not security.tls_ca_file or not security.tls_client_cert:
+        raise ClusterError(
+            f"--cluster {address.text}: tls:// needs the CA and this client's certificate "
+            "in Dask's settings: DASK_DISTRIBUTED__COMM__TLS__CA_FILE, "
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT and ..._CLIENT__KEY (or "
+            "distributed.comm.tls in a Dask config file); see docs/cluster.md")
+    for name in ("tls_ca_file", "tls_client_cert", "tls_client_key"):
+        path = getattr(security, name)
+        if path and not os.path.isfile(path):
+            raise ClusterError(f"--cluster {address.text}: the TLS file {path} "
+                               f"(Dask's {name.replace('tls_', '').replace('_', ' ')}) "
+                               "does not exist")
+    return security
+
+
+def identity_mismatch(ours: dict[str, Any], theirs: dict[str, Any] | None) -> str | None:
+    """Why a worker's identity (``dask_preload.identity``) is refused, or None."""
+    if theirs is None:
+        return f"it was started without --preload {PRELOAD}"
+    said = []
+    if theirs.get("version") != ours["version"]:
+        said.append(f"racebound {theirs.get('version')} there, {ours['version']} here")
+    fps = theirs.get("fingerprints") or {}
+    differ = sorted(r for r in ours["fingerprints"] if fps.get(r) != ours["fingerprints"][r])
+    if differ:
+        said.append("model " + ", ".join(f"{r} {fps.get(r)} there, "
+                                          f"{ours['fingerprints'][r]} here" for r in differ))
+    missing = sorted(set(ours["extensions"]) - set(theirs.get("extensions") or ()))
+    if missing:
+        said.append(f"extension modules {', '.join(missing)} not loaded there "
+                    "(set RACEBOUND_EXTENSIONS for the workers)")
+    return "; ".join(said) or None
+
+
+class _Race:
+    __slots__ = ("case", "future", "timeout_s", "features")
+
+    def __init__(self, case: RaceCase, future: asyncio.Future[RaceAnswer],
+                 timeout_s: float | None, features: str) -> None:
+        self.case, self.future, self.timeout_s, self.features = case, future, timeout_s, features
+
+
+class DaskRunner(RaceRunner):
+    """Races on a Dask cluster (see the module's docstring).
+
+    Args:
+        address: the ``--cluster`` value (parsed by :func:`parse_address`).
+        insecure: allow a ``tcp://`` scheduler beyond loopback.
+        batch: races per Dask task at most.
+        connect_timeout_s: bound on reaching the scheduler.
+        ready_timeout_s: bound on starting ``local:N`` and on a first usable worker.
+        extensions: modules this process loaded (workers must have loaded them too).
+        announce: told one line once connected (scheduler, workers, dashboard).
+
+    Must be constructed inside the running event loop that drives it.
+    """
+
+    def __init__(self, address: str | ClusterAddress, *, insecure: bool = False,
+                 batch: int = BATCH, connect_timeout_s: float = CONNECT_TIMEOUT_S,
+                 ready_timeout_s: float = READY_TIMEOUT_S,
+                 extensions: Sequence[str] = (),
+                 announce: Callable[[str], None] | None = None) -> None:
+        if batch < 1:
+            raise ValueError(f"a task takes at least 1 race, got {batch}")
+        self.address = address if isinstance(address, ClusterAddress) else parse_address(address)
+        refused = exposure_refusal(self.address, insecure)
+        if refused:
+            raise ClusterError(refused)
+        self.batch = batch
+        self.connect_timeout_s, self.ready_timeout_s = connect_timeout_s, ready_timeout_s
+        self.extensions = tuple(extensions)
+        self.announce = announce
+        self._loop = asyncio.get_running_loop()
+        self._client: Any = None
+        self._cluster: Any = None
+        self._queue: deque[_Race] = deque()
+        self._tasks: set[asyncio.Task[None]] = set()
+        self._slots: dict[str, int] = {}  # verified worker address -> threads
+        self._refused: dict[str, str] = {}  # worker address -> why
+        self._closing = False
+        self._lost: ClusterLost | None = None
+        self._watch: asyncio.Task[None] | None = None
+        self._due = False
+        self._identity: dict[str, Any] = {}
+        self.dashboard: str | None = None
+        #: the scheduler's address (``local:N``: the local cluster's)
+        self.scheduler: str | None = None
+
+    # --- the interface ---------------------------------------------------------------
+
+    @property
+    def capacity(self) -> int:
+        return 0 if self._lost is not None else self.workers * DEPTH * self.batch
+
+    @property
+    def workers(self) -> int:
+        return sum(self._slots.values())
+
+    @property
+    def lost(self) -> ClusterLost | None:
+        """Why the runner can race no more (its scheduler is gone), or None."""
+        return self._lost
+
+    async def start(self) -> None:
+        from .dask_preload import local_identity
+
+        self._identity = {**local_identity(), "extensions": list(self.extensions)}
+        t0 = time.perf_counter()
+        try:
+            await self._connect()
+            await self._first_workers()
+        except BaseException:
+            await self.close()
+            raise
+        self._watch = asyncio.ensure_future(self._watching())
+        log_event("cluster_ready", scheduler=self.scheduler, workers=len(self._slots),
+                  slots=self.workers, refused=len(self._refused), dashboard=self.dashboard,
+                  startup_s=round(time.perf_counter() - t0, 3))
+        if self.announce is not None:
+            self.announce(self.summary())
+
+    def summary(self) -> str:
+        """``cluster tcp://...: 2 workers (2 race slots); dashboard http://...``."""
+        n = len(self._slots)
+        text = (f"cluster {self.scheduler}: {n} worker{'s' if n != 1 else ''} "
+                f"({self.workers} race slot{'s' if self.workers != 1 else ''})")
+        if self._refused:
+            addr, why = next(iter(self._refused.items()))
+            text += f", {len(self._refused)} refused (worker {addr}: {why})"
+        return text + (f"; dashboard {self.dashboard}" if self.dashboard else "")
+
+    async def _connect(self) -> None:
+        import dask
+        from distributed import Client
+
+        address = self.address
+        # Dask's own connect timeout, also for the comms to workers the client opens.
+        dask.config.set({"distributed.comm.timeouts.connect": f"{self.connect_timeout_s}s"})
+        if address.local:
+            from distributed import LocalCluster
+
+            env = {"RACEBOUND_EXTENSIONS": ",".join(self.extensions)}
+            try:
+                self._cluster = await asyncio.wait_for(LocalCluster(
+                    n_workers=address.workers, threads_per_worker=1, processes=True,
+                    host="127.0.0.1", scheduler_port=0, dashboard_address="127.0.0.1:0",
+                    asynchronous=True, preload=[PRELOAD], env=env,
+                    silence_logs=logging.ERROR), self.ready_timeout_s)
+            except asyncio.TimeoutError:
+                raise ClusterError(f"--cluster {address.text}: the local cluster did not "
+                                   f"start within {self.ready_timeout_s:g} s") from None
+            except Exception as exc:  # deliberate: whatever stops it, one line
+                raise ClusterError(f"--cluster {address.text}: the local cluster did not "
+                                   f"start: {_reason(exc)}") from None
+            target: Any = self._cluster
+            self.scheduler = self._cluster.scheduler_address
+        else:
+            target = address.text
+            self.scheduler = address.text
+        security = dask_security(address)
+        try:
+            self._client = await asyncio.wait_for(
+                Client(target, asynchronous=True, timeout=self.connect_timeout_s,
+                       security=security, set_as_default=False, direct_to_workers=False),
+                self.connect_timeout_s + 2.0)
+        except asyncio.TimeoutError:
+            raise ClusterError(f"--cluster {address.text}: no Dask scheduler answered within "
+                               f"{self.connect_timeout_s:g} s") from None
+        except Exception as exc:  # deliberate: whatever stops it, one line
+            raise ClusterError(f"--cluster {address.text}: cannot reach the Dask scheduler "
+                               f"({_reason(exc)})") from None
+
+    async def _scheduler_identity(self) -> dict[str, Any]:
+        return await asyncio.wait_for(  # type: ignore[no-any-return]
+            self._client.scheduler.identity(n_workers=-1), self.connect_timeout_s)
+
+    async def _first_workers(self) -> None:
+        deadline = time.monotonic() + self.ready_timeout_s
+        while True:
+            info = await self._scheduler_identity()
+            port = (info.get("services") or {}).get("dashboard")
+            if port and self.scheduler:
+                host = re.sub(r"^\w+://", "", self.scheduler).rsplit(":", 1)[0]
+                self.dashboard = f"http://{host}:{port}/status"
+            await self._verify(info.get("workers") or {})
+            if self._slots:
+                return
+            if time.monotonic() >= deadline:
+                if self._refused:
+                    addr, why = next(iter(self._refused.items()))
+                    raise ClusterError(f"--cluster {self.address.text}: every worker was "
+                                       f"refused; worker {addr}: {why}")
+                raise ClusterError(f"--cluster {self.address.text}: no worker joined the "
+                                   f"scheduler within {self.ready_timeout_s:g} s (start "
+                                   f"workers with: dask worker {self.scheduler} --nthreads 1 "
+                                   f"--preload {PRELOAD})")
+            await asyncio.sleep(0.2)
+
+    async def _verify(self, workers: dict[str, Any]) -> bool:
+        """Take the workers the scheduler has now: check the new ones, forget the gone;
+        True if the usable slots changed."""
+        from .dask_preload import identity
+
+        gone = [a for a in self._slots if a not in workers]
+        for a in gone:
+            del self._slots[a]
+        for a in [a for a in self._refused if a not in workers]:
+            del self._refused[a]
+        new = [a for a in workers if a not in self._slots and a not in self._refused]
+        if new:
+            answers = await asyncio.wait_for(
+                self._client.run(identity, workers=new, on_error="return"),
+                self.ready_timeout_s)
+            for a in new:
+                theirs = answers.get(a)
+                if a not in answers:
+                    continue  # left meanwhile
+                if isinstance(theirs, BaseException):
+                    why: str | None = (f"it cannot load racebound "
+                                       f"({type(theirs).__name__}: {theirs})")
+                else:
+                    why = identity_mismatch(self._identity, theirs)
+                if why is None:
+                    self._slots[a] = int(workers[a].get("nthreads", 1)) or 1
+                else:
+                    self._refused[a] = why
+                    log_event("cluster_worker_refused", level=logging.ERROR, worker=a,
+                              reason=why)
+                    if self.announce is not None and self._watch is not None:
+                        self.announce(f"worker {a} refused: {why}")
+        return bool(gone or new)
+
+    async def _watching(self) -> None:
+        """Follow the scheduler's workers; declare the cluster lost when it goes silent."""
+        silent_since: float | None = None
+        while not self._closing:
+            await asyncio.sleep(WATCH_S)
+            try:
+                info = await self._scheduler_identity()
+                changed = await self._verify(info.get("workers") or {})
+            except asyncio.CancelledError:
+                raise
+            except Exception:  # deliberate: a scheduler that does not answer, by any way
+                now = time.monotonic()
+                silent_since = silent_since or now
+                if now - silent_since >= LOST_AFTER_S:
+                    self._declare_lost()
+                    return
+                continue
+            silent_since = None
+            if changed:
+                log_event("cluster_workers", workers=len(self._slots), slots=self.workers,
+                          refused=len(self._refused))
+                self._pump()
+                if self.on_capacity is not None:
+                    self.on_capacity()
+
+    def _declare_lost(self) -> None:
+        if self._lost is not None or self._closing:
+            return
+        self._lost = ClusterLost(f"the Dask scheduler {self.scheduler} is gone (no answer "
+                                 f"for {LOST_AFTER_S:g} s)")
+        log_event("cluster_lost", level=logging.ERROR, scheduler=self.scheduler)
+        self._fail_all(self._lost)
+        if self.on_capacity is not None:
+            self.on_capacity()
+        if self.on_lost is not None:
+            self.on_lost(self._lost)
+
+    def _fail_all(self, error: RaceError) -> None:
+        while self._queue:
+            r = self._queue.popleft()
+            if not r.future.done():
+                r.future.set_exception(_copy(error))
+        for task in list(self._tasks):
+            task.cancel()  # its races fail with ``error`` (see _run_task)
+
+    def submit(self, cases: Sequence[RaceCase], *, timeout_s: float | None = None,
+               features: FeatureForm = "blob") -> list[asyncio.Future[RaceAnswer]]:
+        check_feature_form(features)
+        futures: list[asyncio.Future[RaceAnswer]] = [self._loop.create_future()
+                                                     for _ in cases]
+        if self._closing or self._lost is not None:
+            for fut in futures:
+                fut.set_exception(_copy(self._lost) if self._lost is not None
+                                  else WorkerCrashed("the runner is closed"))
+            return futures
+        self._queue.extend(_Race(c, f, timeout_s, features) for c, f in zip(cases, futures))
+        if not self._due:  # once the races submitted together are all in
+            self._due = True
+            self._loop.call_soon(self._pump)
+        return futures
+
+    def _pump(self) -> None:
+        """Send waiting races out as tasks while slots have room."""
+        self._due = False
+        queue = self._queue
+        while queue and queue[0].future.done():
+            queue.popleft()  # cancelled while waiting
+        room = self.workers * DEPTH - len(self._tasks)
+        while queue and room > 0 and not self._closing:
+            size = min(self.batch, math.ceil(len(queue) / room))
+            first = queue.popleft()
+            chunk = [first]
+            while queue and len(chunk) < size and (queue[0].timeout_s, queue[0].features) \
+                    == (first.timeout_s, first.features):
+                r = queue.popleft()
+                if not r.future.done():
+                    chunk.append(r)
+            task = asyncio.ensure_future(self._run_task(chunk))
+            self._tasks.add(task)
+            task.add_done_callback(self._task_done)
+            room -= 1
+
+    def _task_done(self, task: asyncio.Task[None]) -> None:
+        self._tasks.discard(task)
+        if not task.cancelled() and task.exception() is not None:
+            log_event("background_failed", level=logging.ERROR,
+                      exc_info=task.exception())
+        self._pump()
+
+    def _restriction(self) -> dict[str, Any]:
+        """Tasks go to verified workers only when some worker is refused (restricting
+        them always would strand a task whose worker was replaced under a new address)."""
+        if not self._refused:
+            return {}
+        return {"workers": list(self._slots), "allow_other_workers": False}
+
+    async def _run_task(self, chunk: list[_Race]) -> None:
+        from .dask_preload import run_races
+
+        first = chunk[0]
+        cases = tuple(r.case for r in chunk)
+        try:
+            dfut = self._client.submit(run_races, cases, first.timeout_s, first.features,
+                                       pure=False, **self._restriction())
+            replies = await dfut
+        except asyncio.CancelledError:
+            # the runner closed or lost its scheduler: the races are failed here
+            error: RaceError = (self._lost if self._lost is not None
+                                else WorkerCrashed("the runner closed"))
+            for r in chunk:
+                if not r.future.done():
+                    r.future.set_exception(_copy(error))
+            raise
+        except Exception as exc:  # deliberate: how a task fails decides its races' error
+            from distributed.scheduler import KilledWorker
+
+            if isinstance(exc, KilledWorker):
+                failure: RaceError = WorkerCrashed(f"the workers running its task died "
+                                                   f"({exc})")
+            elif self._lost is not None:
+                failure = self._lost
+            else:
+                failure = WorkerError("".join(traceback.format_exception(exc)))
+            for r in chunk:
+                if not r.future.done():
+                    r.future.set_exception(_copy(failure))
+            return
+        for r, (outcome, value) in zip(chunk, replies):
+            if r.future.done():
+                continue
+            if outcome == "ok":
+                r.future.set_result(value)
+            elif outcome == "rejected":
+                r.future.set_exception(RaceRejected(value))
+            elif outcome == "timeout":
+                r.future.set_exception(RaceTimeout(r.timeout_s))
+            elif outcome == "crashed":
+                r.future.set_exception(WorkerCrashed(value))
+            else:
+                r.future.set_exception(WorkerError(value))
+
+    async def close(self, grace_s: float | None = None) -> None:
+        if self._closing:
+            return
+        self._closing = True
+        if self._watch is not None:
+            self._watch.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._watch
+        while self._queue:
+            r = self._queue.popleft()
+            if not r.future.done():
+                r.future.set_exception(WorkerCrashed("the runner is closed"))
+        tasks = list(self._tasks)
+        if tasks and grace_s:  # races already out get the grace to end
+            await asyncio.wait(tasks, timeout=grace_s)
+        for task in tasks:
+            task.cancel()
+        await asyncio.gather(*tasks, return_exceptions=True)
+        if self._client is not None:
+            with contextlib.suppress(Exception):  # best effort: the scheduler may be gone
+                await asyncio.wait_for(self._client.close(), 5.0)
+        if self._cluster is not None:
+            with contextlib.suppress(Exception):
+                await asyncio.wait_for(self._cluster.close(), 30.0)
+
+    def describe(self) -> dict[str, Any]:
+        return {**super().describe(), "scheduler": self.scheduler,
+                "dashboard": self.dashboard, "refused": dict(self._refused)}
+
+
+def _copy(error: RaceError) -> RaceError:
+    """A fresh exception of the same kind and message (one instance per future: a
+    traceback is attached to the instance each time it is raised)."""
+    fresh = type(error).__new__(type(error))
+    fresh.args = error.args
+    fresh.__dict__.update(error.__dict__)
+    return fresh
+
+
+def _reason(exc: BaseException) -> str:
+    """One line of what went wrong."""
+    text = str(exc).strip().splitlines()
+    return f"{type(exc).__name__}: {text[0]}" if text else type(exc).__name__
+
+
+__all__ = ["BATCH", "ClusterAddress", "ClusterError", "ClusterLost", "DEPTH", "DaskRunner",
+           "PRELOAD", "exposure_refusal", "identity_mismatch", "parse_address"]
