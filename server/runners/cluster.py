@@ -280,6 +280,12 @@ class DaskRunner(RaceRunner):
         import dask
         from distributed import Client
 
+        # Dask's own log lines (tracebacks of lost connections...) stay off the
+        # terminal: what matters is said once, by this runner (log_event, announce).
+        for name in [n for n in logging.root.manager.loggerDict if n.startswith("distributed")]:
+            logging.getLogger(name).setLevel(logging.CRITICAL)
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
         address = self.address
         # Dask's own connect timeout, also for the comms to workers the client opens.
         dask.config.set({"distributed.comm.timeouts.connect": f"{self.connect_timeout_s}s"})
@@ -326,9 +332,12 @@ class DaskRunner(RaceRunner):
         while True:
             info = await self._scheduler_identity()
             port = (info.get("services") or {}).get("dashboard")
-            if port and self.scheduler:
+            if port and self.scheduler and self.dashboard is None:
                 host = re.sub(r"^\w+://", "", self.scheduler).rsplit(":", 1)[0]
-                self.dashboard = f"http://{host}:{port}/status"
+                link = f"http://{host}:{port}/status"
+                # a scheduler without bokeh names a dashboard port that serves no page
+                if await self._loop.run_in_executor(None, _serves, link):
+                    self.dashboard = link
             await self._verify(info.get("workers") or {})
             if self._slots:
                 return
@@ -459,6 +468,19 @@ class DaskRunner(RaceRunner):
             task.add_done_callback(self._task_done)
             room -= 1
 
+    def _requeue(self, chunk: list[_Race]) -> None:
+        def back() -> None:
+            if self._lost is not None or self._closing:
+                for r in chunk:
+                    if not r.future.done():
+                        r.future.set_exception(_copy(self._lost) if self._lost is not None
+                                               else WorkerCrashed("the runner is closed"))
+                return
+            self._queue.extendleft(reversed(chunk))
+            self._pump()
+
+        self._loop.call_later(WATCH_S, back)
+
     def _task_done(self, task: asyncio.Task[None]) -> None:
         self._tasks.discard(task)
         if not task.cancelled() and task.exception() is not None:
@@ -491,8 +513,16 @@ class DaskRunner(RaceRunner):
                     r.future.set_exception(_copy(error))
             raise
         except Exception as exc:  # deliberate: how a task fails decides its races' error
+            from concurrent.futures import CancelledError
+
             from distributed.scheduler import KilledWorker
 
+            if isinstance(exc, CancelledError) and self._lost is None and not self._closing:
+                # The client cancels its futures when it loses the scheduler: the races
+                # go back first in line, out again once it answers (or fail when the
+                # watch declares it gone).
+                self._requeue(chunk)
+                return
             if isinstance(exc, KilledWorker):
                 failure: RaceError = WorkerCrashed(f"the workers running its task died "
                                                    f"({exc})")
@@ -555,6 +585,17 @@ def _copy(error: RaceError) -> RaceError:
     fresh.args = error.args
     fresh.__dict__.update(error.__dict__)
     return fresh
+
+
+def _serves(url: str) -> bool:
+    """Whether ``url`` answers 200 within 2 s."""
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(url, timeout=2.0) as resp:
+            return bool(resp.status == 200)
+    except Exception:  # deliberate: any failure means no page to point to
+        return False
 
 
 def _reason(exc: BaseException) -> str:

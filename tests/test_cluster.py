@@ -1,0 +1,288 @@
+"""Races on a real Dask cluster (``--cluster``): a ``dask scheduler`` and ``dask worker``
+subprocesses with racebound's preload, shared by the module's tests; no mocks.
+
+The same seeds give the same records and tables locally and on the cluster; a worker
+killed with ``kill -9`` mid-run changes no result and loses or doubles no row; a race
+past its limit is stopped on the cluster; a scheduler lost mid-run ends the run with
+one line and a directory that resumes; a worker of another version is refused naming
+both; bad, unreachable and unencrypted-beyond-loopback addresses are one line, exit 2."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import pandas as pd
+import pytest
+from websockets.asyncio.client import connect
+
+from cli_support import racebound
+from cluster_support import Cluster
+from server_support import run_msg, start_subprocess
+from sim.case import RaceCase
+
+pytestmark = pytest.mark.timeout(300)
+
+#: A race far over 0.05 s on any machine: the vector planner on the cvxpy solver under
+#: the corrected rules (tests/test_server_workers.py).
+SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
+                             "metrics": [], "no_cache": True}
+SLOW = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy", rules="corrected")
+
+
+@pytest.fixture(scope="module")
+def cluster(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Cluster]:
+    with Cluster(tmp_path_factory.mktemp("cluster"), workers=2) as c:
+        yield c
+
+
+def one_line_error(proc: subprocess.CompletedProcess[str]) -> str:
+    assert proc.returncode == 2, proc.stderr
+    assert "Traceback" not in proc.stderr, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if "error:" in ln]
+    assert len(lines) == 1, proc.stderr
+    return lines[0]
+
+
+# --- addresses -----------------------------------------------------------------------
+
+@pytest.mark.parametrize("address, said", [
+    ("bogus", "is not a Dask scheduler address"),
+    ("http://127.0.0.1:8786", "is not a Dask scheduler address"),
+    ("tcp://127.0.0.1:99999", "port 99999"),
+    ("local:0", "local:N takes N from 1"),
+])
+def test_a_bad_address_is_one_line_naming_the_option(tmp_path: Path, address: str,
+                                                     said: str) -> None:
+    line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
+                                    "--cluster", address))
+    assert "--cluster" in line and said in line
+
+
+def test_tcp_beyond_loopback_needs_insecure(tmp_path: Path) -> None:
+    for command in (["grid", str(tmp_path / "g"), "--size", "2"],
+                    ["serve", "--port", "0", "--store", str(tmp_path / "s.sqlite")],
+                    ["explore", "--out", str(tmp_path / "e")]):
+        t0 = time.monotonic()
+        line = one_line_error(racebound(*command, "--cluster", "tcp://192.0.2.10:8786"))
+        assert "beyond loopback" in line and "--insecure" in line and "tls://" in line
+        assert time.monotonic() - t0 < 60  # refused before any connection is tried
+    assert not (tmp_path / "g").exists() or not any((tmp_path / "g").iterdir())
+
+
+def test_an_unreachable_scheduler_fails_within_the_stated_bound(tmp_path: Path) -> None:
+    from server.runners.cluster import CONNECT_TIMEOUT_S
+
+    t0 = time.monotonic()
+    line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
+                                    "--cluster", "tcp://127.0.0.1:9", "--no-progress"))
+    assert "cannot reach the Dask scheduler" in line or "no Dask scheduler answered" in line
+    # the bound the help states, plus the start of two Python processes on a busy machine
+    assert time.monotonic() - t0 < CONNECT_TIMEOUT_S + 30
+    help_text = racebound("grid", "--help").stdout
+    assert f"fails within {CONNECT_TIMEOUT_S:g} s" in " ".join(help_text.split())
+
+
+def test_tls_without_certificates_says_which_settings(tmp_path: Path) -> None:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+    line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
+                                    "--cluster", "tls://127.0.0.1:8786", env=env))
+    assert "DASK_DISTRIBUTED__COMM__TLS__CA_FILE" in line
+
+
+# --- the same results ----------------------------------------------------------------
+
+GRID = ("--size", "2", "--scenarios", "close_tail,inside_edge", "--rules", "authors",
+        "--no-progress")
+
+
+def races(run_dir: Path) -> pd.DataFrame:
+    frame = pd.read_parquet(run_dir / "races").drop(columns=["elapsed_ms"])
+    return frame.sort_values("key").reset_index(drop=True)
+
+
+def test_grid_on_the_cluster_equals_the_local_grid_and_resumes(cluster: Cluster,
+                                                               tmp_path: Path) -> None:
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    assert racebound("grid", str(local), *GRID, "--workers", "1").returncode == 0
+    first = racebound("grid", str(remote), *GRID, "--cluster", cluster.address, "--limit", "5")
+    assert first.returncode == 0, first.stderr
+    assert f"cluster {cluster.address}: 2 workers" in first.stderr
+    assert len(races(remote)) == 5
+    rest = racebound("grid", str(remote), *GRID, "--cluster", cluster.address)
+    assert rest.returncode == 0, rest.stderr
+    assert "5 already there" in rest.stdout
+    a, b = races(local), races(remote)
+    assert b["key"].is_unique and len(b) == 32
+    pd.testing.assert_frame_equal(a, b)
+    table = [ln for ln in rest.stdout.splitlines() if ln.startswith(("metric", "Success"))]
+    assert table  # Table I printed from the same rows
+
+
+def record_of(run_dir: Path, name: str) -> dict[str, Any]:
+    data = json.loads((run_dir / "campaign" / f"{name}.json").read_text())
+    data.pop("unused_samples")  # answers that came after they were needed: timing
+    return data  # type: ignore[no-any-return]
+
+
+CAMPAIGN = ("--scenarios", "close_tail", "--planners", "scalar,vector", "--metrics", "pass",
+            "--rules", "authors", "--boundary-points", "12", "--max-gs", "30", "--quiet")
+
+
+def test_campaign_on_the_cluster_gives_the_local_records(cluster: Cluster,
+                                                         tmp_path: Path) -> None:
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    a = racebound("campaign", str(local), *CAMPAIGN, "--workers", "1")
+    b = racebound("campaign", str(remote), *CAMPAIGN, "--cluster", cluster.address,
+                  "--check-volume", "20")
+    assert a.returncode == 0 and b.returncode == 0, b.stderr
+    for name in ("close_tail-scalar-pass-authors", "close_tail-vector-pass-authors"):
+        assert record_of(local, name) == record_of(remote, name)
+    assert "uniform volume checks: 2 run" in b.stdout
+    assert (remote / "campaign" / "checks" / "volume.json").exists()
+
+
+# --- the server as a gateway ---------------------------------------------------------
+
+def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
+        cluster: Cluster, tmp_path: Path) -> None:
+    proc, listening, log = start_subprocess(
+        tmp_path / "s.sqlite", "--cluster", cluster.address, "--race-timeout", "0.05",
+        "--max-in-flight-per-connection", "200")
+    try:
+        url = listening["url"]
+
+        async def client(name: str, n: int, order: list[str]) -> list[dict[str, Any]]:
+            async with connect(url) as ws:
+                for i in range(n):
+                    await ws.send(json.dumps(run_msg(f"{name}{i}", [1.0, 0.01 * i, 0.3],
+                                                     no_cache=True)))
+                out = []
+                for _ in range(n):
+                    reply = json.loads(await asyncio.wait_for(ws.recv(), 120))
+                    order.append(reply["id"])
+                    out.append(reply)
+                return out
+
+        async def main() -> tuple[list[Any], list[Any], list[str], dict[str, Any]]:
+            order: list[str] = []
+            # more than the runner takes at once (2 slots x 2 tasks x 10 races): the rest
+            # of a's wait in the server's fair queue when b's arrive
+            big = asyncio.ensure_future(client("a", 100, order))
+            await asyncio.sleep(0.05)  # a's requests are in first
+            small = await client("b", 4, order)
+            async with connect(url) as ws:
+                await ws.send(json.dumps(run_msg("slow", **SLOW_RACE)))
+                slow = json.loads(await asyncio.wait_for(ws.recv(), 120))
+            return await big, small, order, slow
+
+        big, small, order, slow = asyncio.run(asyncio.wait_for(main(), 240))
+        assert all(r["type"] == "result" for r in big + small)
+        # b was not starved behind a's queue: its answers come before a's last ones
+        assert max(order.index(f"b{i}") for i in range(4)) < order.index(big[-1]["id"])
+        assert slow["type"] == "error" and slow["code"] == "timeout"
+        from server import open_store
+
+        with open_store(str(tmp_path / "s.sqlite")) as store:
+            assert store.count() == 104  # each answered run stored once; the timeout not
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(60)
+    text = log.read_text()
+    assert '"cluster_ready"' in text and cluster.address in text
+
+
+def test_a_race_past_its_limit_frees_its_slot(cluster: Cluster) -> None:
+    from server.errors import RaceTimeout
+    from server.runners.cluster import DaskRunner
+    from sim.case import DEFAULT_CASE
+
+    async def main() -> Any:
+        runner = DaskRunner(cluster.address)
+        await runner.start()
+        try:
+            slow = runner.submit([SLOW, SLOW], timeout_s=0.001)
+            with pytest.raises(RaceTimeout):
+                await slow[0]
+            with pytest.raises(RaceTimeout):
+                await slow[1]
+            return await asyncio.gather(*runner.submit([DEFAULT_CASE] * 4, timeout_s=30))
+        finally:
+            await runner.close()
+
+    answers = asyncio.run(asyncio.wait_for(main(), 120))
+    assert len(answers) == 4 and len({a.outcome for a in answers}) == 1
+
+
+# --- faults --------------------------------------------------------------------------
+
+SLOW_GRID = ("--size", "2", "--scenarios", "close_tail,far_tail", "--planners", "vector",
+             "--solver", "cvxpy", "--rules", "corrected", "--no-features", "--chunk", "2")
+
+
+def test_a_worker_killed_mid_grid_changes_nothing(cluster: Cluster, tmp_path: Path) -> None:
+    remote = tmp_path / "remote"
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "grid", str(remote), *SLOW_GRID,
+                             "--cluster", cluster.address, "--no-progress"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    victims = cluster.worker_pids()
+    # kill a worker once races are landing (the first chunk is in), mid-run
+    deadline = time.monotonic() + 120
+    while not list((remote / "races").glob("*.parquet")) and time.monotonic() < deadline:
+        time.sleep(0.05)  # polling the run directory, bounded
+    os.kill(victims[0], signal.SIGKILL)
+    out, err = proc.communicate(timeout=240)
+    assert proc.returncode == 0, err
+    local = tmp_path / "local"
+    assert racebound("grid", str(local), *SLOW_GRID, "--workers", "2").returncode == 0
+    a, b = races(local), races(remote)
+    assert b["key"].is_unique and len(b) == 16
+    pd.testing.assert_frame_equal(a, b)
+    cluster.wait_for_workers(2)  # the nanny restarted it: the next tests have two
+
+
+def test_a_worker_of_another_version_is_refused_naming_both(tmp_path: Path) -> None:
+    import sim
+
+    with Cluster(tmp_path / "c", workers=0) as other:
+        other.add_workers(1, ("other_version_preload", "server.runners.dask_preload"),
+                          env={"PYTHONPATH": str(Path(__file__).parent / "data")})
+        other.wait_for_workers(1)
+        line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
+                                        "--cluster", other.address, "--no-progress"))
+    assert "refused" in line and f"racebound 0.0.0-other there, {sim.__version__} here" in line
+    assert "model authors" in line
+
+
+def test_the_scheduler_lost_mid_run_ends_it_in_one_line_and_it_resumes(tmp_path: Path
+                                                                      ) -> None:
+    run = tmp_path / "g"
+    with Cluster(tmp_path / "c", workers=1) as doomed:
+        proc = subprocess.Popen([sys.executable, "-m", "analysis", "grid", str(run),
+                                 *SLOW_GRID, "--cluster", doomed.address, "--no-progress"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 120
+        while not list((run / "races").glob("*.parquet")) and time.monotonic() < deadline:
+            time.sleep(0.05)  # polling the run directory, bounded
+        doomed.stop_scheduler()
+        t0 = time.monotonic()
+        out, err = proc.communicate(timeout=120)
+        lost_after = time.monotonic() - t0
+    assert proc.returncode == 2, err
+    lines = [ln for ln in err.splitlines() if "error:" in ln]
+    assert len(lines) == 1 and "Traceback" not in err
+    assert "scheduler" in lines[0] and "run again to resume" in lines[0]
+    assert lost_after < 60
+    kept = len(races(run))
+    assert 0 < kept < 16
+    again = racebound("grid", str(run), *SLOW_GRID, "--workers", "2")
+    assert again.returncode == 0, again.stderr
+    assert f"{kept} already there" in again.stdout
+    assert races(run)["key"].is_unique and len(races(run)) == 16
