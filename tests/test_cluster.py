@@ -30,10 +30,11 @@ from sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(300)
 
-#: A race far over 0.05 s on any machine: the vector planner on the cvxpy solver under
-#: the corrected rules (tests/test_server_workers.py).
+#: A race far over 0.3 s on any machine: a full race of the vector planner on the cvxpy
+#: solver under the corrected rules, with features (~0.7 s; tests/test_server_workers.py);
+#: the short races of the suite stay far under 0.3 s even on a loaded machine.
 SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
-                             "metrics": [], "no_cache": True}
+                             "metrics": [], "features": True, "no_cache": True}
 SLOW = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy", rules="corrected")
 
 
@@ -154,7 +155,7 @@ def test_campaign_on_the_cluster_gives_the_local_records(cluster: Cluster,
 def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
         cluster: Cluster, tmp_path: Path) -> None:
     proc, listening, log = start_subprocess(
-        tmp_path / "s.sqlite", "--cluster", cluster.address, "--race-timeout", "0.05",
+        tmp_path / "s.sqlite", "--cluster", cluster.address, "--race-timeout", "0.3",
         "--max-in-flight-per-connection", "200")
     try:
         url = listening["url"]

@@ -327,6 +327,14 @@ class DaskRunner(RaceRunner):
         return await asyncio.wait_for(  # type: ignore[no-any-return]
             self._client.scheduler.identity(n_workers=-1), self.connect_timeout_s)
 
+    async def _answers(self) -> bool:
+        """Whether the scheduler answers now (within the connect bound)."""
+        try:
+            await self._scheduler_identity()
+        except Exception:  # deliberate: any way of not answering
+            return False
+        return True
+
     async def _first_workers(self) -> None:
         deadline = time.monotonic() + self.ready_timeout_s
         while True:
@@ -517,11 +525,16 @@ class DaskRunner(RaceRunner):
 
             from distributed.scheduler import KilledWorker
 
-            if isinstance(exc, CancelledError) and self._lost is None and not self._closing:
-                # The client cancels its futures when it loses the scheduler: the races
-                # go back first in line, out again once it answers (or fail when the
-                # watch declares it gone).
+            if isinstance(exc, (CancelledError, OSError, TimeoutError)) \
+                    and self._lost is None and not self._closing:
+                # The client cancels its futures (or its comms fail) when it loses the
+                # scheduler: the races go back first in line, out again once it answers
+                # (or fail when the watch declares it gone). A task's own failure is
+                # never one of these: run_races answers every race it can race.
                 self._requeue(chunk)
+                return
+            if self._lost is None and not self._closing and not await self._answers():
+                self._requeue(chunk)  # failed because the scheduler went: as above
                 return
             if isinstance(exc, KilledWorker):
                 failure: RaceError = WorkerCrashed(f"the workers running its task died "
