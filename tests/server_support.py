@@ -28,6 +28,14 @@ from server.app import RaceServer
 FAST = {"scenario": "inside_edge", "planner": "scalar", "metrics": ["pass"]}
 
 
+#: A race far over 0.05 s on any machine: the vector planner on the cvxpy reference solver
+#: under the corrected rules solves 28 programs (~0.7 s); races on the compiled kernels
+#: take 1-2 ms, too close to any limit a test could set, and over before a
+#: second frame of the same client arrives.
+SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
+                             "metrics": [], "features": True, "no_cache": True}
+
+
 def run_msg(rid: str, weights: list[float] | None = None, **fields: Any) -> dict[str, Any]:
     return {"type": "run", "id": rid, **FAST, "weights": [1.0, 0.25, 0.25] if weights is None else weights, **fields}
 

@@ -14,7 +14,7 @@ from websockets.asyncio.client import connect
 
 from server import Limits, open_store
 from sim.wire import ERROR_CODES, ErrorMessage
-from server_support import ServerThread, run_msg, server_fixture
+from server_support import SLOW_RACE, ServerThread, run_msg, server_fixture
 
 pytestmark = pytest.mark.timeout(120)
 TOKEN = "s3cret-token"
@@ -183,7 +183,8 @@ def test_flood_beyond_in_flight_limit_gets_busy_and_every_request_one_answer(
 def test_duplicate_in_flight_id_is_refused(server: ServerThread) -> None:
     async def bad() -> list[dict[str, Any]]:
         async with connect(server.url, additional_headers=AUTH) as ws:
-            msg = json.dumps(run_msg("dup", [1.0, 0.25, 0.33], metrics=[], features=True))
+            # a slow race: a fast one can be answered before its twin frame arrives
+            msg = json.dumps(run_msg("dup", [1.0, 0.25, 0.33], **SLOW_RACE))
             await ws.send(msg)
             await ws.send(msg)
             return [json.loads(await asyncio.wait_for(ws.recv(), 30)) for _ in range(2)]

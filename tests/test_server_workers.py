@@ -17,7 +17,7 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits
-from server_support import ServerThread, alive, run_msg
+from server_support import SLOW_RACE, ServerThread, alive, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -83,13 +83,6 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
     while alive(pids[0]) and time.monotonic() < deadline:
         time.sleep(0.05)  # bounded wait for the stopped pool's worker to be reaped
     assert not alive(pids[0])
-
-
-#: A race far over 0.05 s on any machine: the vector planner on the cvxpy reference solver
-#: under the corrected rules solves 28 programs (~0.7 s); races on the compiled kernels
-#: take 1-2 ms, too close to any limit a test could set.
-SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
-                             "metrics": [], "features": True, "no_cache": True}
 
 
 def test_race_over_its_limit_is_answered_timeout(tmp_path: Path) -> None:
