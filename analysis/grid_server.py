@@ -6,20 +6,17 @@ chunks, resumption and the progress line are the same code. The races are a work
 (:class:`GridQueue`) on the one driver of servers, :func:`sembas_client.pipeline.drive`
 (pipelined over every server; a dropped server's races go to the others, and a race
 that failed or timed out is not written, a later run retries it). The driver runs on an
-event loop in a thread of its own and hands answers to the caller's thread.
+event loop in a thread of its own and hands answers to the caller's thread
+(:func:`server.runners.batch.thread_stream`, as a local grid's runner does).
 
-Where the columns of the races table come from (``docs/protocol.md``):
-
-* the ``result`` message: classifications, every outcome metric, ``fingerprint``,
-  ``elapsed_ms`` (the race's time in the server's worker; the original race's when the
-  answer came from the log);
-* the request: key, scenario, planner, cost structure, weights;
-* ``solver``: not in a result message; the sample store's row when ``--store`` is given,
-  else the planner's ``default_solver`` from the server's ``describe`` (the server
-  resolves an omitted solver to exactly that);
-* ``rounds``: not in a result message; every grid race is a full race (``metrics: []``,
-  ``stopped_early`` false) of the model whose fingerprint we checked, so it is that
-  model's ``rounds``; with ``--store`` it is checked against the logged feature record.
+Each race is a :class:`~sim.case.RaceCase`: its ``run`` message is the case's wire form
+(:meth:`~sim.case.RaceCase.to_wire`), and its row is built by
+:func:`analysis.grid.race_row` from the case and the answer, as a local race's is. What
+a ``result`` message does not carry: the solver (the sample store's row when
+``--store`` is given, else the planner's ``default_solver`` from the server's
+``describe``, to which the server resolves an omitted solver) and the rounds (every grid
+race is a full race of the model whose fingerprint we checked, so it is that model's
+``rounds``; with ``--store`` it is checked against the logged feature record).
 
 The features table comes from the servers' shared sample store: requests carry
 ``features: true`` (so the servers log the per-round features) and each answer's
@@ -31,20 +28,20 @@ from __future__ import annotations
 
 import asyncio
 import os
-import queue
-import threading
 from collections import deque
-from collections.abc import Iterator, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import sim
 from sembas_client.errors import DriverError
 from sembas_client.pipeline import Job, check_urls, drive, open_server
+from server.runners.batch import thread_stream
+from sim.case import RaceCase
 from sim.wire import DescribeReply, ResultMessage
 
 from .errors import AnalysisError
-from .grid import Fingerprints, RaceRow, RaceTask, race_features, race_row
+from .grid import Fingerprints, RaceRow, race_features, race_key, race_row
 
 #: Label stored with every grid sample in the servers' log (``phase``). No
 #: ``exploration`` label: the log's explorations are what the report explains.
@@ -78,12 +75,12 @@ class ServerInfo:
                    {name: c.g for name, c in msg.cost_structures.items()},
                    msg.weight_bounds, int(msg.limits["max_in_flight_per_connection"]))
 
-    def solver_for(self, task: RaceTask) -> str | None:
+    def solver_for(self, task: RaceCase) -> str | None:
         """The solver this server runs ``task`` with."""
         return task.solver or self.solvers[task.planner][1]
 
 
-def check_server(info: ServerInfo, tasks: Sequence[RaceTask], fingerprints: Fingerprints
+def check_server(info: ServerInfo, tasks: Sequence[RaceCase], fingerprints: Fingerprints
                  ) -> None:
     """Refuse a server that would run other races than the local pool would."""
     for rules in sorted({t.rules for t in tasks}):
@@ -113,18 +110,13 @@ def check_server(info: ServerInfo, tasks: Sequence[RaceTask], fingerprints: Fing
                           f"{', '.join(f'{w:g}' for w in outside[:3])}")
 
 
-def run_message(task: RaceTask, features: bool) -> dict[str, Any]:
-    """The ``run`` request's fields of one grid race: a full race (no early stop)."""
-    message: dict[str, Any] = {
-        "scenario": task.scenario, "planner": task.planner,
-        "weights": [float(w) for w in task.weights], "cost_structure": task.cost_structure,
-        "metrics": [], "features": bool(features), "phase": PHASE, "rules": task.rules}
-    if task.solver is not None:
-        message["solver"] = task.solver
-    return message
+def run_message(task: RaceCase, features: bool) -> dict[str, Any]:
+    """The ``run`` request's fields of one grid race: the case's wire form (a full race),
+    asking for its features to be logged when ``features``, labelled as the grid's."""
+    return {**task.with_(features=bool(features)).to_wire(), "phase": PHASE}
 
 
-def reply_row(task: RaceTask, key: str, reply: ResultMessage, solver: str | None,
+def reply_row(task: RaceCase, key: str, reply: ResultMessage, solver: str | None,
               fingerprints: Fingerprints, rounds: int = sim.DEFAULT_CONFIG.rounds
               ) -> dict[str, Any]:
     """The races-table row of one ``result`` message (see the module notes for the
@@ -135,20 +127,18 @@ def reply_row(task: RaceTask, key: str, reply: ResultMessage, solver: str | None
                               f"model {fingerprint} (rule set {task.rules!r})")
     if reply.stopped_early:
         raise GridServerError("a server stopped a full grid race early")
-    return race_row(key, scenario=task.scenario, planner=task.planner, solver=solver,
-                    cost_structure=task.cost_structure, weights=task.weights,
-                    outcome=reply.outcome, rounds=rounds, fingerprint=reply.fingerprint,
-                    elapsed_ms=reply.elapsed_ms, rules=task.rules)
+    return race_row(key, task.with_(solver=solver), reply.outcome, rounds, reply.fingerprint,
+                    reply.elapsed_ms)
 
 
 class GridQueue:
     """The grid's races as a work queue; no I/O. Every race is sent once (the driver
-    resends dropped ones); answers go to ``answers`` as ``(index, result)``, failures
-    to :attr:`failures` (those races are not written; a later run retries them)."""
+    resends dropped ones); answers go to ``answer((index, result))``, failures to
+    :attr:`failures` (those races are not written; a later run retries them)."""
 
     def __init__(self, messages: Sequence[Mapping[str, Any]],
-                 answers: queue.Queue[Any]) -> None:
-        self.messages, self.answers = messages, answers
+                 answer: Callable[[Any], None]) -> None:
+        self.messages, self.answer = messages, answer
         self.todo = deque(range(len(messages)))
         self.left = len(messages)
         self.failures: list[str] = []
@@ -165,14 +155,11 @@ class GridQueue:
 
     def answered(self, job: Job, result: ResultMessage, server: str) -> None:
         self.left -= 1
-        self.answers.put((job.ref, result))
+        self.answer((job.ref, result))
 
     def failed(self, job: Job, reason: str) -> None:
         self.left -= 1
         self.failures.append(reason)
-
-
-_END = object()
 
 
 class ServerRunner:
@@ -199,7 +186,7 @@ class ServerRunner:
 
     # -- checks before a run -----------------------------------------------------
 
-    def probe(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints) -> list[ServerInfo]:
+    def probe(self, tasks: Sequence[RaceCase], fingerprints: Fingerprints) -> list[ServerInfo]:
         """Connect to every server and check it runs our model and offers the grid's
         scenarios, planners, solvers and cost structure; one-line error if not."""
         async def one(url: str) -> ServerInfo:
@@ -233,7 +220,7 @@ class ServerRunner:
 
     # -- the Runner --------------------------------------------------------------
 
-    def __call__(self, tasks: Sequence[RaceTask], fingerprints: Fingerprints, features: bool
+    def __call__(self, tasks: Sequence[RaceCase], fingerprints: Fingerprints, features: bool
                  ) -> Iterator[RaceRow]:
         if features and self.store is None:
             raise GridServerError("the features table is read from the servers' sample "
@@ -251,9 +238,6 @@ class ServerRunner:
                 store = open_store(self.store)
             except StoreError as exc:
                 raise GridServerError(f"--store {self.store}: {exc}") from None
-        answers: queue.Queue[Any] = queue.Queue()
-        grid = GridQueue([run_message(t, features or self.log_features) for t in tasks],
-                         answers)
         infos: dict[str, ServerInfo] = {}
 
         def on_open(url: str, reply: DescribeReply) -> None:
@@ -264,52 +248,31 @@ class ServerRunner:
                                       f"{next(iter(infos))}: rows would not agree")
             infos.setdefault(url, info)
 
-        async def run() -> None:
+        async def run(put: Callable[[Any], None]) -> None:
+            grid = GridQueue([run_message(t, features or self.log_features) for t in tasks],
+                             put)
+            self.errors = grid.failures
             reports = await drive(grid, self.urls, token=self.token, window=self.window,
                                   on_open=on_open, **self.limits)
             self.reports = {r.url: r for r in reports}
 
-        loop = asyncio.new_event_loop()
-        driver = loop.create_task(run())
-        failure: list[BaseException] = []
-
-        def main() -> None:
-            try:
-                loop.run_until_complete(driver)
-            except asyncio.CancelledError:
-                pass
-            except BaseException as exc:  # noqa: BLE001 -- surfaced in the caller's thread
-                failure.append(exc)
-            finally:
-                answers.put(_END)
-
-        thread = threading.Thread(target=main, name="grid-servers", daemon=True)
-        self.errors = grid.failures
-        thread.start()
         try:
-            while (item := answers.get()) is not _END:
-                index, reply = item
+            for index, reply in thread_stream(run, name="grid-servers"):
                 task = tasks[index]
                 info = next(iter(infos.values()))
-                yield self._row(task, task.key(fingerprints), reply, info, fingerprints,
+                yield self._row(task, race_key(task, fingerprints), reply, info, fingerprints,
                                 store, decode_features)
-            if failure:
-                error = failure[0]
-                if isinstance(error, AnalysisError):
-                    raise error
-                if isinstance(error, DriverError):
-                    raise GridServerError(f"{error}; run again to resume") from None
-                raise GridServerError(f"grid through servers failed: {error!r}") from error
+        except AnalysisError:
+            raise
+        except DriverError as error:
+            raise GridServerError(f"{error}; run again to resume") from None
+        except Exception as error:  # deliberate: whatever stopped the driver, one line
+            raise GridServerError(f"grid through servers failed: {error!r}") from error
         finally:
-            if not driver.done():
-                loop.call_soon_threadsafe(driver.cancel)
-            thread.join()
-            loop.run_until_complete(loop.shutdown_asyncgens())
-            loop.close()
             if store is not None:
                 store.close()
 
-    def _row(self, task: RaceTask, key: str, reply: ResultMessage, info: ServerInfo,
+    def _row(self, task: RaceCase, key: str, reply: ResultMessage, info: ServerInfo,
              fingerprints: Fingerprints, store: Any, decode_features: Any) -> RaceRow:
         if store is None:
             return RaceRow(reply_row(task, key, reply, info.solver_for(task), fingerprints))
@@ -319,7 +282,7 @@ class ServerRunner:
                                   f"--store {self.store}; give the store those servers log to")
         if sample.features is None:
             raise GridServerError(f"sample {sample.id} in {self.store} has no features")
-        out = RaceRow(reply_row(task, key, reply, sample.solver, fingerprints))
+        out = RaceRow(reply_row(task, key, reply, sample.case.solver, fingerprints))
         out.features, out.actions = race_features(decode_features(sample.features))
         if len(out.features) != out.row["rounds"]:
             raise GridServerError(f"sample {sample.id} logged {len(out.features)} rounds, a "

@@ -305,9 +305,9 @@ for rules in ("authors", "corrected"):
             race = sim.run_race(scenario, planner, weights, rules=rules, features=True)
             races[f"{rules} {planner} {scenario}"] = hashlib.sha256(
                 race.to_json().encode()).hexdigest()
-spec = ExplorationSpec("inside_edge", "vector", "pass",
-                       config=ExplorerConfig.with_lookahead(8, boundary_points=30),
-                       features=False)
+spec = ExplorationSpec.of("inside_edge", "vector", "pass",
+                          config=ExplorerConfig.with_lookahead(8, boundary_points=30),
+                          features=False)
 rng = np.random.default_rng(7)
 x, y = rng.uniform(-40, 40, 20000), rng.uniform(-40, 40, 20000)
 probes = {"np." + name: hashlib.sha256(f(x, y).tobytes()).hexdigest()

@@ -17,7 +17,7 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits
-from server_support import ServerThread, run_msg
+from server_support import SLOW_RACE, ServerThread, alive, run_msg
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -27,24 +27,12 @@ def test_the_race_processes_load_only_what_a_race_needs() -> None:
     server becoming ready) runs a race without the websocket server, the protocol
     models or pydantic, and on compiled kernels: no JIT compiler (numba and the scipy it
     loads took 0.7-0.9 s of a 1.2-1.5 s start-up) and no cvxpy."""
-    code = ("import json, sys, server.warm; print(json.dumps(sorted(m for m in sys.modules "
+    code = ("import json, sys, server.runners.warm; print(json.dumps(sorted(m for m in sys.modules "
             "if m.split('.')[0] in ('pydantic', 'websockets', 'numba', 'llvmlite', 'scipy', "
             "'cvxpy') or m in ('server.app', 'server.protocol', 'sim.wire'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout
     assert json.loads(out) == []
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:  # a zombie is dead too
-        with open(f"/proc/{pid}/stat") as fh:
-            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
-    except OSError:
-        return False
 
 
 def _cpu_ticks(pid: int) -> int:
@@ -90,18 +78,11 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
         assert by_id["after"]["type"] == "result"
         pids = st.srv.worker_pids
         assert len(pids) == 1 and pids != [victim]
-    assert not _alive(victim)
+    assert not alive(victim)
     deadline = time.monotonic() + 10
-    while _alive(pids[0]) and time.monotonic() < deadline:
+    while alive(pids[0]) and time.monotonic() < deadline:
         time.sleep(0.05)  # bounded wait for the stopped pool's worker to be reaped
-    assert not _alive(pids[0])
-
-
-#: A race far over 0.05 s on any machine: the vector planner on the cvxpy reference solver
-#: under the corrected rules solves 28 programs (~0.7 s); races on the compiled kernels
-#: take 1-2 ms, too close to any limit a test could set.
-SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
-                             "metrics": [], "features": True, "no_cache": True}
+    assert not alive(pids[0])
 
 
 def test_race_over_its_limit_is_answered_timeout(tmp_path: Path) -> None:

@@ -9,6 +9,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
+from sim.case import recorded_rules
+
 from ..boundary import (ExplorationView, view_from_record, view_from_sample_log,
                         view_from_sembas_result)
 from ..errors import AnalysisError, ImportFormatError
@@ -62,8 +64,8 @@ def load_json_views(path: Path, meta: dict[str, object] | None = None
         if isinstance(data, dict) and data.get("format") == RECORD_FORMAT:
             race = data.get("race") if isinstance(data.get("race"), dict) else meta
             race = race or {}
-            # our records from before rule sets followed today's "corrected" model
-            rules = race.get("rules", "corrected" if race else None)
+            # a record from before rule sets names none: sim.case.recorded_rules
+            rules = recorded_rules(_text(race.get("rules"))) if race else None
             return [view_from_record(ExplorationRecord.from_json(data, str(path)),
                                      _name_of({**race, "rules": rules}, stem),
                                      scenario=_text(race.get("scenario")),
