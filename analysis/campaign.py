@@ -159,10 +159,17 @@ class CampaignProgress(Progress):
 def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Sequence[str] = (),
                  workers: int | None = None, window: int = 16, quiet: bool = False,
                  samples_budget: int | None = None, token: str | None = None,
-                 runner: Callable[[], Any] | None = None) -> dict[str, Any]:
+                 runner: Callable[[], Any] | None = None,
+                 cluster: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run the explorations that are not finished yet; returns a summary dict. The
     embedded server races on ``runner`` (a function building a
-    ``server.runners.base.RaceRunner``; default: its local processes)."""
+    ``server.runners.base.RaceRunner``; default: its local processes). With ``cluster``
+    (a function building a ``server.runners.cluster.DaskRunner``) each exploration runs
+    as one task on the cluster instead (:mod:`analysis.cluster_campaign`), unless a
+    ``samples_budget`` shared by all needs them driven from here: then the embedded
+    server races on the cluster."""
+    if cluster is not None and samples_budget is not None:
+        runner, cluster = cluster, None
     todo = [s for s in specs if not finished(run_dir, s)]
     out_dir = run_dir / CAMPAIGN_DIR / "explorations"
     config = specs[0].config if specs else None
@@ -193,10 +200,30 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
                                           runner=runner),
                              bar.tick, 1.0)
 
+    def on_task(done: Any, stored: int) -> None:
+        status = done.explorer.status()
+        bar.samples += status.used
+        bar.explored(done.name, status.used,
+                     status.samples_per_stage.get("boundary_exploration", 0),
+                     status.boundary_points, True)
+        bar.update(1)
+
+    async def on_cluster() -> Any:
+        from .cluster_campaign import explore_on_cluster
+
+        assert cluster is not None
+        bar.due()
+        return await ticking(explore_on_cluster(todo, out_dir, cluster, on_task), bar.tick,
+                             1.0)
+
     result = None
+    failures: dict[str, list[str]] = {}
     try:
-        if todo:
+        if todo and cluster is not None:
+            failures = asyncio.run(on_cluster())
+        elif todo:
             result, _ = asyncio.run(main())
+            failures = dict(result.failures)
     finally:
         bar.close()
     for s in specs:
@@ -205,7 +232,7 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
             "elapsed_s": time.perf_counter() - started,
             "servers": [] if result is None else [
                 (r.url, r.answered, r.retried) for r in result.servers],
-            "failures": {} if result is None else dict(result.failures)}
+            "failures": failures}
 
 
 def checks_path(run_dir: Path) -> Path:

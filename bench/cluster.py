@@ -11,7 +11,8 @@ Printed, medians of ``--repeats`` runs (cluster start-up measured apart, not cou
 3. throughput with 1 and 2 workers (``local:1``, ``local:2``);
 4. grid: ``run_grid`` of a small grid, local pool vs ``local:N``;
 5. campaign: ``run_campaign`` (``--scenarios``: one scenario by default, all four for
-   the paper campaign) embedded server on the pool vs on ``local:N``; goal <= 1.15x;
+   the paper campaign), the embedded server on the pool vs each exploration one task on
+   ``local:N`` (``campaign --cluster``); goal <= 1.15x;
 6. serve: the main job (one inside_edge vector pass exploration, paper parameters)
    through the embedded server on the pool vs on ``local:N``; goal <= 1.5x; the
    gateway's CPU per sample;
@@ -99,7 +100,13 @@ def main() -> None:
     parser.add_argument("--scenarios", default="close_tail",
                         help="campaign scenarios (all four: the paper campaign)")
     parser.add_argument("--skip-campaign", action="store_true")
+    parser.add_argument("--parts", default="bulk,grid,campaign,serve",
+                        help="what to measure, comma-separated (default: all; the "
+                             "projection needs bulk and serve)")
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
+    if args.skip_campaign:
+        parts.discard("campaign")
     from server.runners.cluster import BATCH, DaskRunner
     from server.runners.pool import ProcessRunner
 
@@ -108,32 +115,55 @@ def main() -> None:
     print(f"cluster bench: {w} workers, {n} races per bulk run, {args.repeats} repeats; "
           f"{load()}")
 
-    # 1-2: bulk races
-    _, pool_s, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
-    start1, one_s, one_cpu = bulk(lambda: DaskRunner(f"local:{w}", batch=1), cases,
-                                  args.repeats)
-    startb, many_s, many_cpu = bulk(lambda: DaskRunner(f"local:{w}"), cases, args.repeats)
-    tasks_one, tasks_many = n, -(-n // BATCH)
-    print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
-          f"{median([start1, startb]):.2f} s")
-    print("bulk races                      races/s   x pool   driver CPU/task")
-    print(f"  local pool (batch 8)          {n / pool_s:8.0f}    1.00")
-    print(f"  cluster, 1 race per task      {n / one_s:8.0f}    {one_s / pool_s:4.2f}   "
-          f"{one_cpu / tasks_one * 1e3:6.2f} ms")
-    print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
-          f"{many_cpu / tasks_many * 1e3:6.2f} ms")
-    sched_cpu_task = one_cpu / tasks_one
+    if "bulk" not in parts:
+        async def startup() -> float:
+            t0 = time.perf_counter()
+            runner = DaskRunner(f"local:{w}")
+            await runner.start()
+            took = time.perf_counter() - t0
+            await runner.close()
+            return took
 
-    # 3: 1 and 2 workers
-    rates = {}
-    for k in (1, 2):
-        _, s, _ = bulk(lambda: DaskRunner(f"local:{k}"), cases, args.repeats)
-        rates[k] = n / s
-    print(f"throughput: local:1 {rates[1]:.0f} races/s, local:2 {rates[2]:.0f} races/s "
-          f"({rates[2] / rates[1]:.2f}x)")
+        startb = median([asyncio.run(startup()) for _ in range(args.repeats)])
+        print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
+              f"{startb:.2f} s")
+    else:
+        # 1-2: bulk races
+        _, pool_s, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
+        start1, one_s, one_cpu = bulk(lambda: DaskRunner(f"local:{w}", batch=1), cases,
+                                      args.repeats)
+        startb, many_s, many_cpu = bulk(lambda: DaskRunner(f"local:{w}"), cases, args.repeats)
+        tasks_one, tasks_many = n, -(-n // BATCH)
+        print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
+              f"{median([start1, startb]):.2f} s")
+        print("bulk races                      races/s   x pool   driver CPU/task")
+        print(f"  local pool (batch 8)          {n / pool_s:8.0f}    1.00")
+        print(f"  cluster, 1 race per task      {n / one_s:8.0f}    {one_s / pool_s:4.2f}   "
+              f"{one_cpu / tasks_one * 1e3:6.2f} ms")
+        print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
+              f"{many_cpu / tasks_many * 1e3:6.2f} ms")
+        sched_cpu_task = one_cpu / tasks_one
+
+        # 3: 1 and 2 workers
+        rates = {}
+        for k in (1, 2):
+            _, s, _ = bulk(lambda: DaskRunner(f"local:{k}"), cases, args.repeats)
+            rates[k] = n / s
+        print(f"throughput: local:1 {rates[1]:.0f} races/s, local:2 {rates[2]:.0f} races/s "
+              f"({rates[2] / rates[1]:.2f}x)")
 
     # 4: grid
+    if "grid" in parts:
+        grid_part(args, w, startb)
+    campaign_part(args, w, startb, parts)
+    if "bulk" in parts and "serve" in parts:
+        projection(pool_s / n * w, sched_cpu_task, gw_cpu)
+    print(f"done; {load()}")
+
+
+def grid_part(args: Any, w: int, startb: float) -> None:
     from analysis.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
+    from server.runners.cluster import DaskRunner
 
     grid = GridSpec(thetas=paper_axes(3), rules=("authors",))
     grid_times: dict[str, list[float]] = {"pool": [], "cluster": []}
@@ -151,33 +181,39 @@ def main() -> None:
           f"(start-up subtracted) = {g_cl / g_pool:.2f}x; per race "
           f"{g_pool / races_n * 1e3:.2f} / {g_cl / races_n * 1e3:.2f} ms")
 
-    # 5-6: campaign and serve (the embedded server, on the pool or the cluster)
+
+def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
+    """5-6: campaign and serve (the pool's embedded server against the cluster)."""
     from analysis.campaign import campaign_specs, run_campaign
     from analysis.explore import ExplorationSpec, run_explore
+    from server.runners.cluster import DaskRunner
 
-    def timed_campaign(runner: Any) -> tuple[float, int]:
+    def timed_campaign(cluster: Any) -> tuple[float, int]:
         specs = campaign_specs(args.scenarios.split(","), ("scalar", "vector"),
                                ("pass", "bounds", "collision"), ExplorationSpec(),
                                ("authors",))
         with tempfile.TemporaryDirectory() as tmp:
-            summary = run_campaign(Path(tmp), specs, workers=None if runner else w,
-                                   quiet=True, runner=runner)
+            summary = run_campaign(Path(tmp), specs, workers=None if cluster else w,
+                                   quiet=True, cluster=cluster)
             import sqlite3
 
             db = Path(tmp) / "campaign" / "explorations" / "samples.sqlite"
             count = sqlite3.connect(db).execute("select count(*) from samples").fetchone()[0]
         return summary["elapsed_s"], count
 
-    if not args.skip_campaign:
+    if "campaign" in parts:
         times: dict[str, list[float]] = {"pool": [], "cluster": []}
         for _ in range(args.repeats):
             times["pool"].append(timed_campaign(None)[0])
             t, samples = timed_campaign(lambda: DaskRunner(f"local:{w}"))
             times["cluster"].append(t - startb)
         c_pool, c_cl = median(times["pool"]), median(times["cluster"])
-        print(f"campaign ({args.scenarios}: {samples} samples): pool {c_pool:.1f} s, cluster "
-              f"{c_cl:.1f} s (start-up subtracted) = {c_cl / c_pool:.2f}x (goal <= 1.15x)")
+        print(f"campaign ({args.scenarios}: {samples} samples; each exploration one task): "
+              f"pool {c_pool:.1f} s, cluster {c_cl:.1f} s (start-up subtracted) = "
+              f"{c_cl / c_pool:.2f}x (goal <= 1.15x); {load()}")
 
+    if "serve" not in parts:
+        return
     spec1 = ExplorationSpec()
     serve: dict[str, list[float]] = {"pool": [], "cluster": []}
     cpu: dict[str, list[float]] = {"pool": [], "cluster": []}
@@ -193,26 +229,34 @@ def main() -> None:
                 serve[mode].append(elapsed - (startb if mode == "cluster" else 0))
                 cpu[mode].append(time.process_time() - c0)
     s_pool, s_cl = median(serve["pool"]), median(serve["cluster"])
+    global gw_cpu
     gw_cpu = median(cpu["pool"]) / samples1
     print(f"serve, the main job ({samples1} samples): embedded server {s_pool:.1f} s, on "
           f"local:{w} {s_cl:.1f} s (start-up subtracted) = {s_cl / s_pool:.2f}x (goal <= 1.5x);"
           f" gateway CPU per sample {gw_cpu * 1e3:.2f} ms (pool), "
-          f"{(median(cpu['cluster']) / samples1) * 1e3:.2f} ms (cluster: with the scheduler)")
+          f"{(median(cpu['cluster']) / samples1) * 1e3:.2f} ms (cluster); {load()}")
 
-    # 7: projection
-    race_s = pool_s / n * w  # one race on one core, as measured in the pool
+
+#: the pool's gateway CPU per sample (s), set by campaign_part's serve runs
+gw_cpu = 0.0
+
+
+def projection(race_s: float, sched_cpu_task: float, gw: float) -> None:
+    """7: races/s that 64 and 512 workers could do against what the scheduler and one
+    gateway can feed (``race_s``: one race on one core, as measured in the pool)."""
+    from server.runners.cluster import BATCH
+
     print(f"projection (a race {race_s * 1e3:.2f} ms; scheduler {sched_cpu_task * 1e3:.2f} ms "
-          f"CPU per task; gateway {gw_cpu * 1e3:.2f} ms CPU per sample):")
+          f"CPU per task; gateway {gw * 1e3:.2f} ms CPU per sample):")
     for workers in (64, 512):
         want = workers / race_s
         sched = BATCH / sched_cpu_task
-        gate = 1 / gw_cpu
+        gate = 1 / gw
         bind = min(("workers", want), ("scheduler", sched), ("one gateway", gate),
                    key=lambda kv: kv[1])
         print(f"  {workers:4d} workers could race {want:9.0f}/s; the scheduler feeds "
               f"{sched:9.0f}/s at {BATCH} races per task; one gateway {gate:7.0f}/s -> "
               f"{bind[0]} binds ({bind[1]:.0f}/s)")
-    print(f"done; {load()}")
 
 
 if __name__ == "__main__":

@@ -148,6 +148,28 @@ def test_campaign_on_the_cluster_gives_the_local_records(cluster: Cluster,
         assert record_of(local, name) == record_of(remote, name)
     assert "uniform volume checks: 2 run" in b.stdout
     assert (remote / "campaign" / "checks" / "volume.json").exists()
+    # each exploration ran as one task; its every answered request is one row of the
+    # run's log, a key raced before answered from it (pointing at that row), as the
+    # embedded server stores them
+    for name in ("close_tail-scalar-pass-authors", "close_tail-vector-pass-authors"):
+        data = json.loads((remote / "campaign" / f"{name}.json").read_text())
+        rows = log_rows(remote, name)
+        assert rows["request_id"].is_unique
+        assert len(rows) == len(data["samples"]) + data["unused_samples"]
+        ran = rows[rows["cached_from"].isna()]
+        assert ran["cache_key"].is_unique
+        cached = rows[rows["cached_from"].notna()]
+        assert set(cached["cached_from"]) <= set(ran["id"])
+        assert set(cached["cache_key"]) <= set(ran["cache_key"])
+
+
+def log_rows(run_dir: Path, exploration: str) -> pd.DataFrame:
+    import sqlite3
+
+    db = run_dir / "campaign" / "explorations" / "samples.sqlite"
+    with sqlite3.connect(db) as conn:
+        return pd.read_sql_query("select id, request_id, cache_key, cached_from from samples "
+                                 "where exploration = ?", conn, params=(exploration,))
 
 
 # --- the server as a gateway ---------------------------------------------------------
@@ -246,6 +268,36 @@ def test_a_worker_killed_mid_grid_changes_nothing(cluster: Cluster, tmp_path: Pa
     a, b = races(local), races(remote)
     assert b["key"].is_unique and len(b) == 16
     pd.testing.assert_frame_equal(a, b)
+    cluster.wait_for_workers(2)  # the nanny restarted it: the next tests have two
+
+
+SLOW_CAMPAIGN = ("--scenarios", "close_tail", "--planners", "vector", "--solver", "cvxpy",
+                 "--metrics", "pass,bounds", "--rules", "authors", "--boundary-points", "12",
+                 "--max-gs", "30", "--quiet")
+
+
+def test_a_worker_killed_mid_campaign_changes_nothing_and_stores_nothing_twice(
+        cluster: Cluster, tmp_path: Path) -> None:
+    remote = tmp_path / "remote"
+    proc = subprocess.Popen([sys.executable, "-m", "analysis", "campaign", str(remote),
+                             *SLOW_CAMPAIGN, "--cluster", cluster.address],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    victims = cluster.worker_pids()
+    assert proc.stderr is not None
+    line = proc.stderr.readline()  # the cluster is reached: the explorations go out
+    assert f"cluster {cluster.address}" in line, line
+    time.sleep(2.0)  # each exploration's task takes several seconds: both are running
+    os.kill(victims[0], signal.SIGKILL)
+    out, err = proc.communicate(timeout=240)
+    assert proc.returncode == 0, err
+    local = tmp_path / "local"
+    assert racebound("campaign", str(local), *SLOW_CAMPAIGN, "--workers", "2").returncode == 0
+    for name in ("close_tail-vector-cvxpy-pass-authors", "close_tail-vector-cvxpy-bounds-authors"):
+        assert record_of(local, name) == record_of(remote, name)
+        data = json.loads((remote / "campaign" / f"{name}.json").read_text())
+        rows = log_rows(remote, name)
+        assert rows["request_id"].is_unique  # the lost run stored nothing
+        assert len(rows) == len(data["samples"]) + data["unused_samples"]
     cluster.wait_for_workers(2)  # the nanny restarted it: the next tests have two
 
 

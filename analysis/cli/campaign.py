@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         summary = run_campaign(run_dir, specs, urls=args.server, workers=args.workers,
                                window=args.window, quiet=args.quiet, token=token(args),
-                               runner=cluster)
+                               cluster=cluster)
     except DriverError as exc:
         raise UsageError(f"{exc} (finished explorations are kept; re-run to resume)") from None
     except KeyboardInterrupt:

@@ -226,6 +226,7 @@ class DaskRunner(RaceRunner):
         self._refused: dict[str, str] = {}  # worker address -> why
         self._closing = False
         self._lost: ClusterLost | None = None
+        self._gone = asyncio.Event()  # set with _lost
         self._watch: asyncio.Task[None] | None = None
         self._due = False
         self._identity: dict[str, Any] = {}
@@ -425,6 +426,7 @@ class DaskRunner(RaceRunner):
         self._lost = ClusterLost(f"the Dask scheduler {self.scheduler} is gone (no answer "
                                  f"for {LOST_AFTER_S:g} s)")
         log_event("cluster_lost", level=logging.ERROR, scheduler=self.scheduler)
+        self._gone.set()
         self._fail_all(self._lost)
         if self.on_capacity is not None:
             self.on_capacity()
@@ -560,6 +562,53 @@ class DaskRunner(RaceRunner):
                 r.future.set_exception(WorkerCrashed(value))
             else:
                 r.future.set_exception(WorkerError(value))
+
+    async def run_task(self, fn: Callable[..., Any], *args: Any) -> Any:
+        """Run ``fn(*args)`` as one Dask task on a verified worker (a lost worker's task
+        runs again elsewhere, as a batch of races does) and return its result; it may
+        take a race process with :func:`~server.runners.dask_preload.race_slot`.
+        Raises :class:`ClusterLost` once the scheduler is gone (waiting meanwhile while
+        it does not answer), WorkerCrashed if the task was lost with workers more often
+        than Dask allows, and whatever ``fn`` raised."""
+        from concurrent.futures import CancelledError
+
+        from distributed.scheduler import KilledWorker
+
+        while True:
+            if self._lost is not None:
+                raise _copy(self._lost)
+            if self._closing:
+                raise WorkerCrashed("the runner is closed")
+            try:
+                return await self._until_lost(self._client.submit(fn, *args, pure=False,
+                                                                  **self._restriction()))
+            except KilledWorker as exc:
+                raise WorkerCrashed(f"the workers running its task died ({exc})") from None
+            except (CancelledError, OSError, TimeoutError) as exc:
+                # the client lost the scheduler (it cancels its futures, its comms fail):
+                # again once it answers, or ClusterLost; an OSError of ``fn``'s own, with
+                # the scheduler answering, is ``fn``'s
+                if self._lost is None and await self._answers() \
+                        and not isinstance(exc, CancelledError):
+                    raise
+                await asyncio.sleep(WATCH_S)
+
+    async def _until_lost(self, dfut: Any) -> Any:
+        """``dfut``'s result, or ClusterLost as soon as the watch declares the scheduler
+        gone (whether or not the client has cancelled the future by then)."""
+        waiting = asyncio.ensure_future(dfut)
+        lost = asyncio.ensure_future(self._gone.wait())
+        try:
+            await asyncio.wait({waiting, lost}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            lost.cancel()
+        if not waiting.done():
+            waiting.cancel()
+            with contextlib.suppress(BaseException):
+                await waiting
+            assert self._lost is not None
+            raise _copy(self._lost)
+        return waiting.result()
 
     async def close(self, grace_s: float | None = None) -> None:
         if self._closing:

@@ -26,6 +26,7 @@ Imports nothing of Dask at module level: the race process runs this file too
 
 from __future__ import annotations
 
+import contextlib
 import os
 import pickle
 import queue
@@ -34,6 +35,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterator
 from typing import Any
 
 from . import worker
@@ -198,24 +200,60 @@ def run_races(cases: tuple[Any, ...], timeout_s: float | None, features: str
     worker; one reply per case, in order: ``("ok", RaceAnswer)``, ``("rejected",
     message)``, ``("timeout", None)``, ``("error", traceback)`` or ``("crashed",
     message)`` (the race process died; it is replaced)."""
+    with race_slot() as race:
+        return race(cases, timeout_s, features)
+
+
+class _Slot:
+    """A race process held by one task: :meth:`__call__` races a batch on it (see
+    :func:`run_races` for the replies), replacing it when it dies or hangs."""
+
+    def __init__(self, slots: Slots) -> None:
+        self.slots = slots
+        self.rp: RaceProcess | None = slots.free.get()
+
+    def __call__(self, cases: tuple[Any, ...], timeout_s: float | None, features: str
+                 ) -> list[tuple[str, Any]]:
+        rp = self.rp
+        if rp is None:  # the last replacement failed to start
+            return [("crashed", "no race process")] * len(cases)
+        try:
+            return rp.run(cases, timeout_s, features)
+        except TimeoutError:  # silent past the backstop: killed, its batch over its limit
+            self._replace(rp)
+            return [("timeout", None)] * len(cases)
+        except (EOFError, OSError) as exc:
+            pid = rp.pid
+            self._replace(rp)
+            return [("crashed", f"race process {pid} died ({exc})")] * len(cases)
+
+    def _replace(self, rp: RaceProcess) -> None:
+        self.rp = None
+        self.slots.replace(rp)  # the new one goes to the free queue: take it back
+        self.rp = self.slots.free.get()
+
+    def release(self) -> None:
+        if self.rp is not None:
+            self.slots.free.put(self.rp)
+            self.rp = None
+
+
+@contextlib.contextmanager
+def race_slot() -> Iterator[_Slot]:
+    """Inside a Dask task: a free race process of this worker for the task's whole
+    length (called with a batch: its replies, as :func:`run_races`'), given back after.
+    RuntimeError on a worker started without this preload."""
     from distributed import get_worker
 
     slots: Slots | None = getattr(get_worker(), ATTRIBUTE, None)
     if slots is None:
         raise RuntimeError("this Dask worker was started without --preload "
                            "server.runners.dask_preload")
-    rp = slots.free.get()
+    slot = _Slot(slots)
     try:
-        replies = rp.run(cases, timeout_s, features)
-    except TimeoutError:  # silent past the backstop: killed, its batch over its limit
-        slots.replace(rp)
-        return [("timeout", None)] * len(cases)
-    except (EOFError, OSError) as exc:
-        pid = rp.pid
-        slots.replace(rp)
-        return [("crashed", f"race process {pid} died ({exc})")] * len(cases)
-    slots.free.put(rp)
-    return replies
+        yield slot
+    finally:
+        slot.release()
 
 
 def _child(argv: list[str]) -> None:
