@@ -172,6 +172,34 @@ def log_rows(run_dir: Path, exploration: str) -> pd.DataFrame:
                                  "where exploration = ?", conn, params=(exploration,))
 
 
+# --- local:N ---------------------------------------------------------------------------
+
+def test_local_cluster_races_the_local_records_and_leaves_no_process(tmp_path: Path
+                                                                     ) -> None:
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    assert racebound("grid", str(local), *GRID, "--workers", "1").returncode == 0
+    done = racebound("grid", str(remote), *GRID, "--cluster", "local:1")
+    assert done.returncode == 0, done.stderr
+    assert "cluster tcp://127.0.0.1:" in done.stderr and "1 worker" in done.stderr
+    pd.testing.assert_frame_equal(races(local), races(remote))
+
+
+def test_local_cluster_dies_with_its_command_even_killed(tmp_path: Path) -> None:
+    import psutil
+
+    proc, _, _ = start_subprocess(tmp_path / "s.sqlite", "--cluster", "local:1")
+    try:
+        # the scheduler and the worker's nanny: processes of their own (the gateway's
+        # CPU is its own), the worker and its race process under the nanny
+        family = psutil.Process(proc.pid).children(recursive=True)
+        assert len(family) >= 4, family
+    finally:
+        proc.kill()  # kill -9: no chance to stop its cluster
+        proc.wait(30)
+    gone, alive = psutil.wait_procs(family, timeout=30)
+    assert not alive, alive
+
+
 # --- the server as a gateway ---------------------------------------------------------
 
 def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(

@@ -36,6 +36,7 @@ import logging
 import math
 import os
 import re
+import sys
 import time
 import traceback
 from collections import deque
@@ -291,15 +292,10 @@ class DaskRunner(RaceRunner):
         # Dask's own connect timeout, also for the comms to workers the client opens.
         dask.config.set({"distributed.comm.timeouts.connect": f"{self.connect_timeout_s}s"})
         if address.local:
-            from distributed import LocalCluster
-
             env = {"RACEBOUND_EXTENSIONS": ",".join(self.extensions)}
             try:
-                self._cluster = await asyncio.wait_for(LocalCluster(
-                    n_workers=address.workers, threads_per_worker=1, processes=True,
-                    host="127.0.0.1", scheduler_port=0, dashboard_address="127.0.0.1:0",
-                    asynchronous=True, preload=[PRELOAD], env=env,
-                    silence_logs=logging.ERROR), self.ready_timeout_s)
+                self._cluster = await asyncio.wait_for(
+                    _local_cluster(address.workers, env), self.ready_timeout_s)
             except asyncio.TimeoutError:
                 raise ClusterError(f"--cluster {address.text}: the local cluster did not "
                                    f"start within {self.ready_timeout_s:g} s") from None
@@ -315,7 +311,8 @@ class DaskRunner(RaceRunner):
         try:
             self._client = await asyncio.wait_for(
                 Client(target, asynchronous=True, timeout=self.connect_timeout_s,
-                       security=security, set_as_default=False, direct_to_workers=False),
+                       security=security, set_as_default=False,
+                       direct_to_workers=False),
                 self.connect_timeout_s + 2.0)
         except asyncio.TimeoutError:
             raise ClusterError(f"--cluster {address.text}: no Dask scheduler answered within "
@@ -463,9 +460,22 @@ class DaskRunner(RaceRunner):
         queue = self._queue
         while queue and queue[0].future.done():
             queue.popleft()  # cancelled while waiting
+        # A slot without a task gets one at once, of a share of what waits; a second,
+        # queued behind it (DEPTH), only when a full batch waits. So bulk work keeps
+        # every slot fed across the round trips, while a trickle (an exploration's
+        # look-ahead K, answered and asked again one by one) gathers into fewer and
+        # bigger tasks instead of one task per race: on 2 shared cores the per-task
+        # CPU of the client, the scheduler and the worker was what the serve path cost.
+        free = self.workers - len(self._tasks)
         room = self.workers * DEPTH - len(self._tasks)
         while queue and room > 0 and not self._closing:
-            size = min(self.batch, math.ceil(len(queue) / room))
+            if free > 0:
+                size = min(self.batch, math.ceil(len(queue) / free))
+                free -= 1
+            elif len(queue) >= self.batch:
+                size = self.batch
+            else:
+                break
             first = queue.popleft()
             chunk = [first]
             while queue and len(chunk) < size and (queue[0].timeout_s, queue[0].features) \
@@ -638,6 +648,107 @@ class DaskRunner(RaceRunner):
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "scheduler": self.scheduler,
                 "dashboard": self.dashboard, "refused": dict(self._refused)}
+
+
+def _local_cluster(workers: int, env: dict[str, str]) -> Any:
+    """``local:N``: a scheduler and N single-threaded workers (under nannies, with the
+    preload), each in a process of its own: the scheduler's CPU per task stays off this
+    process, which is the gateway (with the scheduler in this process and event loop,
+    the serve path's CPU per sample was 5x the local pool's on 2 cores). None of them
+    outlives this process, even killed with ``kill -9`` (see :class:`_Spec`)."""
+    from distributed.deploy.spec import SpecCluster
+
+    scheduler = {"cls": _Spec, "options": {"cls": "distributed.Scheduler", "opts": {
+        "host": "127.0.0.1", "port": 0, "dashboard": True,
+        "dashboard_address": "127.0.0.1:0"}}}
+    worker = {"cls": _Spec, "options": {"cls": "distributed.Nanny", "opts": {
+        "host": "127.0.0.1", "nthreads": 1, "preload": [PRELOAD], "env": env,
+        "silence_logs": logging.ERROR}}}
+    return SpecCluster(workers={i: worker for i in range(workers)}, scheduler=scheduler,
+                       asynchronous=True, silence_logs=logging.ERROR,
+                       name="racebound local")
+
+
+def _spec_process_class() -> Any:
+    from distributed.deploy.spec import ProcessInterface
+
+    class Spec(ProcessInterface):  # type: ignore[misc]
+        """A Dask scheduler or nanny (``cls``, ``opts``) in a process of its own
+        (``python -m dask spec``), its output discarded (Dask's log lines stay off the
+        terminal), killed by the kernel when this process dies (Linux's
+        ``PR_SET_PDEATHSIG``, set between fork and exec)."""
+
+        def __init__(self, scheduler: str | None = None, name: Any = None, *,
+                     cls: str, opts: dict[str, Any]) -> None:
+            super().__init__()
+            self.scheduler, self.name, self.cls, self.opts = scheduler, name, cls, opts
+            self.process: Any = None
+            self._folder: Any = None
+
+        async def start(self) -> None:
+            import json
+            import subprocess
+            import tempfile
+            from pathlib import Path
+
+            self._folder = tempfile.TemporaryDirectory(prefix="racebound-local-")
+            opts = dict(self.opts)
+            info = Path(self._folder.name) / "scheduler.json"
+            if self.scheduler is None:
+                opts["scheduler_file"] = str(info)
+            elif self.name is not None:
+                opts["name"] = self.name
+            cmd = [sys.executable, "-m", "dask", "spec",
+                   *([] if self.scheduler is None else [self.scheduler]),
+                   "--spec", json.dumps({"cls": self.cls, "opts": opts})]
+            self.process = await asyncio.create_subprocess_exec(
+                *cmd, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL, preexec_fn=_die_with_parent)
+            if self.scheduler is None:
+                while self.process.returncode is None:
+                    try:
+                        self.address = json.loads(info.read_text())["address"]
+                        break
+                    except (OSError, ValueError, KeyError):  # not written (fully) yet
+                        await asyncio.sleep(0.05)
+                else:
+                    raise RuntimeError(f"the local scheduler exited with code "
+                                       f"{self.process.returncode}")
+            await super().start()
+
+        async def close(self) -> None:
+            if self.process is not None and self.process.returncode is None:
+                import psutil
+
+                with contextlib.suppress(psutil.Error):
+                    for child in psutil.Process(self.process.pid).children(recursive=True):
+                        child.kill()
+                self.process.kill()
+                await self.process.wait()
+            if self._folder is not None:
+                self._folder.cleanup()
+            await super().close()
+
+    return Spec
+
+
+def _die_with_parent() -> None:
+    """In a child between fork and exec: SIGKILL when the parent dies (Linux)."""
+    if sys.platform.startswith("linux"):
+        import ctypes
+        import signal
+
+        ctypes.CDLL(None).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+
+
+class _SpecProxy:
+    """:func:`_local_cluster`'s process class, built on first use (Dask imported late)."""
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        return _spec_process_class()(*args, **kwargs)
+
+
+_Spec = _SpecProxy()
 
 
 def _copy(error: RaceError) -> RaceError:
