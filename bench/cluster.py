@@ -41,6 +41,39 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
+#: start-up seconds of every TimedRunner started, in order
+STARTS: list[float] = []
+#: CPU seconds of each TimedRunner's scheduler process over its life (at its close)
+SCHEDULER_CPU: list[float] = []
+
+
+def timed_runner(address: str, **kwargs: Any) -> Any:
+    """A DaskRunner that records its start-up in :data:`STARTS` (subtracted from the
+    runs that include it: grid, campaign, serve) and can say its scheduler's CPU."""
+    from server.runners.cluster import DaskRunner
+
+    class TimedRunner(DaskRunner):
+        async def start(self) -> None:
+            t0 = time.perf_counter()
+            await super().start()
+            STARTS.append(time.perf_counter() - t0)
+
+        async def close(self, grace_s: float | None = None) -> None:
+            if self._cluster is not None:
+                SCHEDULER_CPU.append(scheduler_cpu(self))
+            await super().close(grace_s)
+
+    return TimedRunner(address, **kwargs)
+
+
+def scheduler_cpu(runner: Any) -> float:
+    """CPU seconds the local cluster's scheduler process has used so far."""
+    import psutil
+
+    times = psutil.Process(runner._cluster.scheduler.process.pid).cpu_times()
+    return float(times.user + times.system)
+
+
 def median(xs: list[float]) -> float:
     return statistics.median(xs)
 
@@ -56,11 +89,11 @@ def bulk_cases(n: int) -> list[Any]:
             for i in range(n)]
 
 
-async def race_all(runner: Any, cases: list[Any]) -> tuple[float, float]:
-    """Wall and this process's CPU seconds to race ``cases`` fed up to capacity."""
-    from server.runners.batch import BACKLOG  # noqa: F401 -- same feeding rule as run_cases
-
+async def race_all(runner: Any, cases: list[Any]) -> tuple[float, float, float]:
+    """Wall, this process's and the scheduler's CPU seconds (0 for the pool) to race
+    ``cases`` fed up to capacity."""
     t0, c0 = time.perf_counter(), time.process_time()
+    s0 = scheduler_cpu(runner) if hasattr(runner, "scheduler") else 0.0
     todo = list(cases)
     pending: set[asyncio.Future[Any]] = set()
     while todo or pending:
@@ -71,12 +104,15 @@ async def race_all(runner: Any, cases: list[Any]) -> tuple[float, float]:
         done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
         for f in done:
             f.result()
-    return time.perf_counter() - t0, time.process_time() - c0
+    s1 = scheduler_cpu(runner) if hasattr(runner, "scheduler") else 0.0
+    return time.perf_counter() - t0, time.process_time() - c0, s1 - s0
 
 
-def bulk(make: Callable[[], Any], cases: list[Any], repeats: int) -> tuple[float, float, float]:
-    """(start-up s, median wall s, median driver CPU s) of racing ``cases``."""
-    async def main() -> tuple[float, list[tuple[float, float]]]:
+def bulk(make: Callable[[], Any], cases: list[Any], repeats: int
+         ) -> tuple[float, float, float, float]:
+    """(start-up s, median wall s, median driver CPU s, median scheduler CPU s) of
+    racing ``cases``."""
+    async def main() -> tuple[float, list[tuple[float, float, float]]]:
         t0 = time.perf_counter()
         runner = make()
         await runner.start()
@@ -89,7 +125,8 @@ def bulk(make: Callable[[], Any], cases: list[Any], repeats: int) -> tuple[float
         return started, runs
 
     started, runs = asyncio.run(main())
-    return started, median([w for w, _ in runs]), median([c for _, c in runs])
+    return (started, median([r[0] for r in runs]), median([r[1] for r in runs]),
+            median([r[2] for r in runs]))
 
 
 def main() -> None:
@@ -129,25 +166,26 @@ def main() -> None:
               f"{startb:.2f} s")
     else:
         # 1-2: bulk races
-        _, pool_s, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
-        start1, one_s, one_cpu = bulk(lambda: DaskRunner(f"local:{w}", batch=1), cases,
-                                      args.repeats)
-        startb, many_s, many_cpu = bulk(lambda: DaskRunner(f"local:{w}"), cases, args.repeats)
+        _, pool_s, _, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
+        start1, one_s, one_cpu, one_sched = bulk(lambda: DaskRunner(f"local:{w}", batch=1),
+                                                 cases, args.repeats)
+        startb, many_s, many_cpu, many_sched = bulk(lambda: DaskRunner(f"local:{w}"), cases,
+                                                    args.repeats)
         tasks_one, tasks_many = n, -(-n // BATCH)
         print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
               f"{median([start1, startb]):.2f} s")
-        print("bulk races                      races/s   x pool   driver CPU/task")
+        print("bulk races                      races/s   x pool   CPU/task: driver  scheduler")
         print(f"  local pool (batch 8)          {n / pool_s:8.0f}    1.00")
         print(f"  cluster, 1 race per task      {n / one_s:8.0f}    {one_s / pool_s:4.2f}   "
-              f"{one_cpu / tasks_one * 1e3:6.2f} ms")
+              f"{one_cpu / tasks_one * 1e3:13.2f} ms {one_sched / tasks_one * 1e3:7.2f} ms")
         print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
-              f"{many_cpu / tasks_many * 1e3:6.2f} ms")
-        sched_cpu_task = one_cpu / tasks_one
+              f"{many_cpu / tasks_many * 1e3:13.2f} ms {many_sched / tasks_many * 1e3:7.2f} ms")
+        sched_cpu_task = one_sched / tasks_one
 
         # 3: 1 and 2 workers
         rates = {}
         for k in (1, 2):
-            _, s, _ = bulk(lambda: DaskRunner(f"local:{k}"), cases, args.repeats)
+            _, s, _, _ = bulk(lambda: DaskRunner(f"local:{k}"), cases, args.repeats)
             rates[k] = n / s
         print(f"throughput: local:1 {rates[1]:.0f} races/s, local:2 {rates[2]:.0f} races/s "
               f"({rates[2] / rates[1]:.2f}x)")
@@ -163,18 +201,18 @@ def main() -> None:
 
 def grid_part(args: Any, w: int, startb: float) -> None:
     from analysis.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
-    from server.runners.cluster import DaskRunner
 
-    grid = GridSpec(thetas=paper_axes(3), rules=("authors",))
+    grid = GridSpec(thetas=paper_axes(5), rules=("authors",))
     grid_times: dict[str, list[float]] = {"pool": [], "cluster": []}
     for _ in range(args.repeats):
         for mode in ("pool", "cluster"):
             with tempfile.TemporaryDirectory() as tmp:
                 runner = (local_runner(w)[0] if mode == "pool"
-                          else runner_rows(lambda: DaskRunner(f"local:{w}")))
+                          else runner_rows(lambda: timed_runner(f"local:{w}")))
                 done = run_grid(tmp, grid, features=False, runner=runner, progress=False)
-                # the cluster's start-up is inside run_grid: subtracted as measured above
-                grid_times[mode].append(done.elapsed_s - (startb if mode == "cluster" else 0))
+                # the cluster's start-up is inside run_grid: subtracted, as it was
+                grid_times[mode].append(done.elapsed_s - (STARTS[-1] if mode == "cluster"
+                                                          else 0))
     races_n = done.ran
     g_pool, g_cl = median(grid_times["pool"]), median(grid_times["cluster"])
     print(f"grid ({races_n} races, no features): pool {g_pool:.2f} s, cluster {g_cl:.2f} s "
@@ -186,7 +224,6 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
     """5-6: campaign and serve (the pool's embedded server against the cluster)."""
     from analysis.campaign import campaign_specs, run_campaign
     from analysis.explore import ExplorationSpec, run_explore
-    from server.runners.cluster import DaskRunner
 
     def timed_campaign(cluster: Any) -> tuple[float, int]:
         specs = campaign_specs(args.scenarios.split(","), ("scalar", "vector"),
@@ -205,8 +242,8 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
         times: dict[str, list[float]] = {"pool": [], "cluster": []}
         for _ in range(args.repeats):
             times["pool"].append(timed_campaign(None)[0])
-            t, samples = timed_campaign(lambda: DaskRunner(f"local:{w}"))
-            times["cluster"].append(t - startb)
+            t, samples = timed_campaign(lambda: timed_runner(f"local:{w}"))
+            times["cluster"].append(t - STARTS[-1])
         c_pool, c_cl = median(times["pool"]), median(times["cluster"])
         print(f"campaign ({args.scenarios}: {samples} samples; each exploration one task): "
               f"pool {c_pool:.1f} s, cluster {c_cl:.1f} s (start-up subtracted) = "
@@ -217,6 +254,7 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
     spec1 = ExplorationSpec()
     serve: dict[str, list[float]] = {"pool": [], "cluster": []}
     cpu: dict[str, list[float]] = {"pool": [], "cluster": []}
+    sched: list[float] = []
     samples1 = 1
     for _ in range(args.repeats):
         for mode in ("pool", "cluster"):
@@ -224,17 +262,21 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
                 c0 = time.process_time()
                 record, _, _, elapsed = run_explore(
                     spec1, Path(tmp), (), None if mode == "cluster" else w, quiet=True,
-                    runner=(lambda: DaskRunner(f"local:{w}")) if mode == "cluster" else None)
+                    runner=(lambda: timed_runner(f"local:{w}")) if mode == "cluster"
+                    else None)
                 samples1 = record.sample_count + record.unused
-                serve[mode].append(elapsed - (startb if mode == "cluster" else 0))
+                serve[mode].append(elapsed - (STARTS[-1] if mode == "cluster" else 0))
                 cpu[mode].append(time.process_time() - c0)
+                if mode == "cluster":
+                    sched.append(SCHEDULER_CPU[-1])
     s_pool, s_cl = median(serve["pool"]), median(serve["cluster"])
     global gw_cpu
     gw_cpu = median(cpu["pool"]) / samples1
     print(f"serve, the main job ({samples1} samples): embedded server {s_pool:.1f} s, on "
           f"local:{w} {s_cl:.1f} s (start-up subtracted) = {s_cl / s_pool:.2f}x (goal <= 1.5x);"
           f" gateway CPU per sample {gw_cpu * 1e3:.2f} ms (pool), "
-          f"{(median(cpu['cluster']) / samples1) * 1e3:.2f} ms (cluster); {load()}")
+          f"{(median(cpu['cluster']) / samples1) * 1e3:.2f} ms (cluster; its scheduler "
+          f"process {median(sched) / samples1 * 1e3:.2f} ms, start-up included); {load()}")
 
 
 #: the pool's gateway CPU per sample (s), set by campaign_part's serve runs

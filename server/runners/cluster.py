@@ -15,7 +15,10 @@ here in the order submitted (fairness is the caller's: the service core hands th
 no more than :attr:`~DaskRunner.capacity`). Waiting races go out as tasks of up to
 ``batch`` races (a Dask task costs about a millisecond of scheduler and worker time on
 this kind of machine, as much as a race: one race per task cost ~1.8x the local pool on
-2 cores, ten ~0.97x), fewer when they are few, so that every free slot gets some.
+2 cores, ten ~0.97x): a slot without a task gets one at once, of its share of what
+waits; a second one per slot only when a full batch waits (so a trickle of races
+gathers into bigger tasks). :meth:`~DaskRunner.run_task` runs a whole unit of work
+(a campaign's exploration) as one task.
 
 Faults. A worker lost with tasks is Dask's to handle: it runs them again on another
 worker (``distributed.scheduler.allowed-failures`` times), so each race is answered once,
