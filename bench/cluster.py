@@ -1,26 +1,28 @@
 """Cluster benchmark (issue 26): the cost of racing on a Dask cluster against the local
 process pool on the same cores, and what that projects to on many workers.
 
-Printed, medians of ``--repeats`` runs (cluster start-up measured apart, not counted):
+Printed, medians of ``--repeats`` runs (each cluster run's own start-up subtracted):
 
 1. start-up of ``local:N`` (scheduler, N workers with their warm race processes, client);
 2. bulk races (the grid's shape, features off): races/s on the local pool and on the
    cluster with 1 race per task and ``BATCH`` races per task; the ratio is the cost per
-   race of the cluster path, and the driver's CPU per task (client + the local cluster's
-   scheduler, which runs in this process) is the scheduler cost the projection uses;
+   race of the cluster path; CPU per task of the driver (the client) and of the
+   scheduler's process (``local:N`` runs it in a process of its own), the latter the
+   scheduler cost the projection uses;
 3. throughput with 1 and 2 workers (``local:1``, ``local:2``);
-4. grid: ``run_grid`` of a small grid, local pool vs ``local:N``;
+4. grid: ``run_grid`` of a 1000-race grid, local pool vs ``local:N``;
 5. campaign: ``run_campaign`` (``--scenarios``: one scenario by default, all four for
    the paper campaign), the embedded server on the pool vs each exploration one task on
    ``local:N`` (``campaign --cluster``); goal <= 1.15x;
 6. serve: the main job (one inside_edge vector pass exploration, paper parameters)
    through the embedded server on the pool vs on ``local:N``; goal <= 1.5x; the
-   gateway's CPU per sample;
+   gateway's CPU per sample (and its scheduler process's);
 7. a projection to 64 and 512 workers: races/s the workers could do, what the scheduler
-   (1 / its CPU per task x races per task) and one gateway (1 / its CPU per sample) can
-   feed, and which binds.
+   (1 / its CPU per task x races per task) and one gateway on the cluster (1 / its CPU
+   per sample) can feed, and which binds.
 
     python bench/cluster.py [--repeats 3] [--workers 2] [--scenarios close_tail]
+        [--parts bulk,grid,campaign,serve]
 
 On a shared machine the figures are noisy: the load average is printed with them.
 """
@@ -271,15 +273,16 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
                     sched.append(SCHEDULER_CPU[-1])
     s_pool, s_cl = median(serve["pool"]), median(serve["cluster"])
     global gw_cpu
-    gw_cpu = median(cpu["pool"]) / samples1
+    # the projection's gateway is one on a cluster: its own CPU per sample there
+    gw_cpu = median(cpu["cluster"]) / samples1
     print(f"serve, the main job ({samples1} samples): embedded server {s_pool:.1f} s, on "
           f"local:{w} {s_cl:.1f} s (start-up subtracted) = {s_cl / s_pool:.2f}x (goal <= 1.5x);"
-          f" gateway CPU per sample {gw_cpu * 1e3:.2f} ms (pool), "
-          f"{(median(cpu['cluster']) / samples1) * 1e3:.2f} ms (cluster; its scheduler "
+          f" gateway CPU per sample {median(cpu['pool']) / samples1 * 1e3:.2f} ms (pool), "
+          f"{gw_cpu * 1e3:.2f} ms (cluster; its scheduler "
           f"process {median(sched) / samples1 * 1e3:.2f} ms, start-up included); {load()}")
 
 
-#: the pool's gateway CPU per sample (s), set by campaign_part's serve runs
+#: a gateway's CPU per sample on the cluster (s), set by campaign_part's serve runs
 gw_cpu = 0.0
 
 
