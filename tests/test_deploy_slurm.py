@@ -129,3 +129,23 @@ def test_the_job_script_runs_a_preloaded_worker_that_joins(racebound_jobqueue: N
     import sim
 
     assert seen["version"] == sim.__version__ and len(seen["race_pids"]) == 1
+
+
+def test_the_documented_job_script_is_the_generated_one(racebound_jobqueue: None) -> None:
+    """docs/cluster.md shows the script for queue ``compute``, account ``my-project``:
+    the same directives and worker options as SLURMCluster writes (paths and the
+    scheduler's address aside)."""
+    docs = (ROOT / "docs" / "cluster.md").read_text()
+    section = docs[docs.index("## SLURM"):docs.index("## Kubernetes")]
+    shown = next(block for block in re.findall(r"```sh\n(.*?)```", section, re.S)
+                 if "#SBATCH" in block)
+    with SLURMCluster(scheduler_options=LOOPBACK, queue="compute",
+                      account="my-project") as cluster:
+        generated = cluster.job_script()
+
+    def shape(script: str) -> tuple[list[str], list[str]]:
+        directives = re.findall(r"^#SBATCH .*$", script, re.M)
+        argv = _worker_line(script)
+        return directives, [a for a in argv[2:] if "://" not in a]
+
+    assert shape(shown) == shape(generated)
