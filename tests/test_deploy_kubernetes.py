@@ -161,3 +161,10 @@ def test_workers_are_one_slot_each_with_a_cpu_and_a_memory_limit() -> None:
     assert worker["resources"]["requests"]["cpu"] == "1"
     limit = worker["resources"]["limits"]["memory"]
     assert command[command.index("--memory-limit") + 1] == limit + "B"  # 2Gi == 2GiB
+
+
+def test_docs_name_every_manifest() -> None:
+    docs = (ROOT / "docs" / "cluster.md").read_text()
+    section = docs[docs.index("## Kubernetes"):]
+    for path in sorted(DEPLOY.glob("*.yaml")):
+        assert f"`deploy/{path.name}`" in section, path.name
