@@ -8,6 +8,7 @@ containers themselves run in CI: ``.ci/farm``, run C."""
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 from pathlib import Path
 from typing import Any
@@ -91,6 +92,17 @@ def test_kubernetes_runs_the_same_commands(cluster: dict[str, Any]) -> None:
     at = k8s_worker.index("--memory-limit")
     assert k8s_worker[:at] + k8s_worker[at + 2:] == services["worker"]["command"]
     assert _dask(k8s_worker)["preload"] == (PRELOAD,)
+
+
+def test_the_app_image_installs_dask() -> None:
+    """The scheduler and worker services run ``dask`` from the app image, whose
+    Dockerfile installs exactly pyproject's ``dependencies`` (not its extras)."""
+    import tomllib
+
+    deps = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["dependencies"]
+    names = {re.split(r"[<>=!~\[ ;]", d, maxsplit=1)[0].lower() for d in deps}
+    assert {"dask", "distributed"} <= names
+    assert "['project']['dependencies']" in (ROOT / "Dockerfile").read_text()
 
 
 def _clean_env() -> dict[str, str]:
