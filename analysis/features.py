@@ -2,7 +2,8 @@
 
 Per-round rows (action target) come straight from the long table; race-level rows
 (pass, out of bounds, minimum distance) are the same numbers reshaped to one row per
-race, with the paper's full names ``{column}_{round}`` (MODEL.md section 5).
+race, with the paper's full names ``{column}_{round}`` (MODEL.md section 5). The authors' own
+per-round table is built in :mod:`analysis.authors_table`.
 """
 
 from __future__ import annotations
@@ -95,15 +96,8 @@ def parse_feature_name(name: str) -> dict[str, object] | None:
             "n": int(match["n"]), "m": int(match["m"]), "round": rnd}
 
 
-# ------------------------------------------------------------------ the authors' table
+# ------------------------------------------------------------------ per-round tables
 
-#: The authors' screen: 10 px = 1 m, track centre at (700, 425) px (their 1400 x 850
-#: window's centre), same axes as ours. Their cost table stores states in these units.
-AUTHORS_PX_PER_M = 10.0
-AUTHORS_CENTRE_PX = (700.0, 425.0)
-#: Spawn codes of the authors' scenario column (their spawn dictionary's order).
-AUTHORS_SCENARIO_CODES = ("close_tail", "far_tail", "outside_edge", "inside_edge")
-AUTHORS_STATE_FIELDS = ("x", "y", "v", "phi", "b")
 DEFENDER, ATTACKER = "defender", "attacker"
 
 
@@ -119,6 +113,9 @@ class RoundTable:
         y: the attacker's chosen action (0-8) per row.
         keys: race key per row (rows of one race share it).
         rounds: 1-based round per row.
+        lowest_twin: per row, the lowest action index that drives the same motion as
+            ``y`` in that round (:func:`analysis.authors_table.lowest_twins`), or None
+            when the table cannot tell.
     """
 
     X: np.ndarray
@@ -127,6 +124,7 @@ class RoundTable:
     y: np.ndarray
     keys: np.ndarray
     rounds: np.ndarray
+    lowest_twin: np.ndarray | None = None
 
     def label(self, index: int) -> str:
         """A feature's name with its car, e.g. ``State1_v (defender)``."""
@@ -149,93 +147,4 @@ def racebound_round_table(features: pd.DataFrame, races: pd.DataFrame) -> RoundT
         cars.append(None if parts is None else (ATTACKER if parts["player"] == 1 else DEFENDER))
     X = np.hstack([weights, frame[columns].to_numpy(np.float64)])
     return RoundTable(X, names, tuple(cars), frame["attacker_action"].to_numpy(np.int64),
-                      frame["key"].to_numpy(), frame["round"].to_numpy(np.int64))
-
-
-def authors_feature_names(objectives: Sequence[str], *, experiment: int, n: int = 9
-                          ) -> tuple[tuple[str, ...], tuple[str | None, ...]]:
-    """The authors' column order (AUTHORS_RULES.md section 5) without the target
-    ``action2``, and the car of each column (their 1 = defender, 2 = attacker)."""
-    if len(objectives) != 3:
-        raise AnalysisError(f"the authors' table has three objectives (A, B, C); this run "
-                            f"has {len(objectives)} ({', '.join(objectives)})")
-    names: list[str] = []
-    cars: list[str | None] = []
-
-    def add(items: Sequence[str], car: str | None) -> None:
-        names.extend(items)
-        cars.extend([car] * len(items))
-
-    add(["Theta_a1", "Theta_b1", "Theta_c1"], DEFENDER)
-    add(["Theta_a2", "Theta_b2", "Theta_c2"], ATTACKER)
-    add(["action1", "Action_space1"], DEFENDER)
-    add(["Action_space2"], ATTACKER)
-    for player, car in ((1, DEFENDER), (2, ATTACKER)):
-        for letter in "ABC":
-            add([f"{letter}{player}_{i}_{j}" for i in range(1, n + 1)
-                 for j in range(1, n + 1)], car)
-    for player, car in ((1, DEFENDER), (2, ATTACKER)):
-        add([f"State{player}_{f}" for f in AUTHORS_STATE_FIELDS], car)
-    if experiment == 2:
-        add(["scenario"], None)
-        add(["planner"], ATTACKER)
-    return tuple(names), tuple(cars)
-
-
-def authors_state_units(states: np.ndarray) -> np.ndarray:
-    """(rows, 5) states (x, y, v, phi, beta) in m, m/s, rad relative to the track centre
-    -> the authors' screen units: px (absolute screen position), px/s, rad, rad."""
-    out = np.array(states, dtype=np.float64, copy=True)
-    out[:, 0] = AUTHORS_CENTRE_PX[0] + AUTHORS_PX_PER_M * out[:, 0]
-    out[:, 1] = AUTHORS_CENTRE_PX[1] + AUTHORS_PX_PER_M * out[:, 1]
-    out[:, 2] = AUTHORS_PX_PER_M * out[:, 2]
-    return out
-
-
-def authors_round_table(features: pd.DataFrame, races: pd.DataFrame, *,
-                        objectives: Sequence[str], experiment: int,
-                        defender_weights: Sequence[float] = (1.0, 1.0, 1.0)) -> RoundTable:
-    """The authors' per-round table (AUTHORS_RULES.md section 5) from racebound's long
-    features table: both cars' weights, the defender's action, both action-space sizes,
-    the defender's A, B, C (rows = its own actions, row-major), the attacker's, both
-    states in the authors' units (defender first), and in experiment 2 the scenario code
-    and the planner flag (1 = vector). Rows sorted by race key then round."""
-    names, cars = authors_feature_names(objectives, experiment=experiment)
-    frame = features.sort_values(["key", "round"], kind="stable", ignore_index=True)
-    if frame.empty:
-        raise AnalysisError("no per-round rows for this table")
-    rows = len(frame)
-    sub = races.set_index("key").loc[frame["key"]]
-    theta = sub[[f"theta{i}" for i in (1, 2, 3)]].to_numpy(np.float64)
-    n = 9
-
-    def matrix(objective: str, player: int) -> np.ndarray:
-        cols = [f"{objective}{player}_{i}_{j}" for i in range(1, n + 1)
-                for j in range(1, n + 1)]
-        missing = [c for c in cols if c not in frame.columns]
-        if missing:
-            raise AnalysisError(f"the features table has no column {missing[0]}")
-        return frame[cols].to_numpy(np.float64)
-
-    def state(player: int) -> np.ndarray:
-        return authors_state_units(frame[[f"State{player}_{f}" for f in
-                                          ("x", "y", "v", "phi", "beta")]].to_numpy(np.float64))
-
-    parts = [np.tile(np.asarray(defender_weights, dtype=np.float64), (rows, 1)), theta,
-             frame[["defender_action"]].to_numpy(np.float64), np.full((rows, 1), float(n)),
-             np.full((rows, 1), float(n))]
-    # racebound's player 2 is the defender, the authors' player 1
-    parts += [matrix(obj, 2) for obj in objectives]
-    parts += [matrix(obj, 1) for obj in objectives]
-    parts += [state(2), state(1)]
-    if experiment == 2:
-        scen = frame["scenario"].astype(str)
-        unknown = sorted(set(scen) - set(AUTHORS_SCENARIO_CODES))
-        if unknown:
-            raise AnalysisError(f"the authors' table has no code for scenario {unknown[0]!r}")
-        parts.append(scen.map(AUTHORS_SCENARIO_CODES.index).to_numpy(np.float64)[:, None])
-        parts.append((frame["planner"].astype(str) == "vector").to_numpy(np.float64)[:, None])
-    X = np.hstack(parts)
-    assert X.shape[1] == len(names)
-    return RoundTable(X, names, cars, frame["attacker_action"].to_numpy(np.int64),
                       frame["key"].to_numpy(), frame["round"].to_numpy(np.int64))

@@ -1,6 +1,8 @@
 """The surrogate pipelines: the authors' aggregation against hand-computed values, the
 unscaled-input mistake on a table where it provably changes the importances, the
-leakage check on per-round states, and determinism for a seed."""
+states of the authors' table (one step into the round) and of the leak-free reading
+(the round's start), each correction changing only what it names, the fit cache, and
+determinism for a seed."""
 
 from __future__ import annotations
 
@@ -11,8 +13,9 @@ import pytest
 
 from analysis import importance as imp
 from analysis.errors import AnalysisError, InvalidInputError
-from analysis.features import (AUTHORS_CENTRE_PX, RoundTable, authors_feature_names,
-                               authors_round_table)
+from analysis.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
+                                    authors_feature_names, authors_round_table, lowest_twins)
+from analysis.features import RoundTable
 from analysis.surrogates import PIPELINES, SelectionProtocol
 from analysis.surrogates.as_published import select_and_fit, tree_shap, zscore
 
@@ -76,27 +79,37 @@ def test_unscaled_shap_changes_the_importances_as_predicted():
     assert fit.model.score(fit.Z, table.y) > 0.9 > 0.0 > fit.model.score(table.X, table.y)
 
 
-def test_as_published_and_fixed_pipelines_read_the_same_model_differently():
+def test_as_published_and_shap_on_training_rows_read_one_model_differently():
     table = offset_table()
     cache: dict = {}
     published = PIPELINES["as-published"].explain_table(  # type: ignore[attr-defined]
-        table, protocol=QUICK, cache=cache, cache_key="t")
-    fixed = PIPELINES["as-published-fixed"].explain_table(  # type: ignore[attr-defined]
-        table, protocol=QUICK, cache=cache, cache_key="t")
-    fit = cache["t"]
-    # fixed: exactly the mean |SHAP| of the model on the scaled inputs, every column
+        table, protocol=QUICK, cache=cache)
+    trained = PIPELINES["shap-on-training-rows"].explain_table(  # type: ignore[attr-defined]
+        table, protocol=QUICK, cache=cache)
+    kept = PIPELINES["last-column-kept"].explain_table(  # type: ignore[attr-defined]
+        table, protocol=QUICK, cache=cache)
+    fits = [v for k, v in cache.items() if k[0] == "fit"]
+    assert len(fits) == 1 and published.fit_id == trained.fit_id == kept.fit_id
+    fit = fits[0]
+    # SHAP on the training rows: the mean |SHAP| of the model on the scaled inputs, the
+    # last column dropped as published (that is another correction's)
     Z, _, _ = zscore(table.X)
-    np.testing.assert_allclose(fixed.importance, np.abs(tree_shap(fit.model, Z)).mean(axis=0))
-    assert fixed.names == ("x0", "x1", "x2") and fixed.dropped is None
+    scaled = np.abs(tree_shap(fit.model, Z)).mean(axis=0)
+    np.testing.assert_allclose(trained.importance, scaled[:2])
+    assert trained.names == ("x0", "x1") and trained.dropped == "x2"
     # as published: the raw rows, last column dropped
     raw = np.abs(tree_shap(fit.model, table.X)).mean(axis=0)
     np.testing.assert_allclose(published.importance, raw[:2])
     assert published.names == ("x0", "x1") and published.dropped == "x2"
-    # the predicted change: the offset feature x1 dominates the raw reading
-    assert published.importance[1] > 10 * fixed.importance[1]
-    assert published.entropy < fixed.entropy - 0.3
-    assert published.explained_r2 < 0 < 0.9 < fixed.explained_r2
-    assert published.cv_score == fixed.cv_score and published.model == "decision tree"
+    # last column kept: the very SHAP values of as published, every column
+    np.testing.assert_array_equal(kept.importance, raw)
+    assert kept.names == ("x0", "x1", "x2") and kept.dropped is None
+    # the predicted change: the offset feature x1 takes over the raw reading
+    assert published.importance[1] > 10 * trained.importance[1]
+    share = lambda r: imp.normalise(r.importance)[1]  # noqa: E731
+    assert share(published) > 0.5 > share(trained)
+    assert published.explained_r2 < 0 < 0.9 < trained.explained_r2
+    assert published.cv_score == trained.cv_score and published.model == "decision tree"
 
 
 @pytest.fixture(scope="module")
@@ -104,23 +117,31 @@ def small_run(tmp_path_factory):
     from analysis.grid import GridSpec, run_grid
 
     path = tmp_path_factory.mktemp("pipelines") / "run"
-    spec = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",),
-                          rules=("authors",))
+    spec = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), rules=("authors",))
     run_grid(path, spec, workers=1, progress=False)
     return path
 
 
-SMALL = SelectionProtocol("small", 2, 200, 150, ("dt", "xgb"))
-
-
-def test_each_pipeline_is_deterministic_for_a_seed(small_run):
+@pytest.fixture(scope="module")
+def tables(small_run):
     from analysis.surrogates.run import round_data
 
-    tables = round_data(small_run)
-    assert [(t.rules, t.planner, t.experiment) for t in tables] == [
-        ("authors", "scalar", 1), ("authors", "scalar", 2)]
-    data = tables[1]
+    return {t.label: t for t in round_data(small_run)}
+
+
+SMALL = SelectionProtocol("small", 2, 200, 150, ("dt", "xgb"))
+#: Decision trees only: the per-correction tests compare readings, not models.
+TREES = SelectionProtocol("trees", 3, None, 300, ("dt",), validation_folds=1)
+
+
+def test_each_pipeline_is_deterministic_for_a_seed(tables):
+    assert list(tables) == ["authors/scalar/exp1", "authors/scalar/exp2",
+                            "authors/vector/exp1", "authors/vector/exp2"]
+    data = tables["authors/scalar/exp2"]
     for name, pipe in PIPELINES.items():
+        if not pipe.applies(data):
+            assert name == "authors-twins"  # needs the authors' published table
+            continue
         a = pipe.explain(data, seed=5, protocol=SMALL)
         b = pipe.explain(data, seed=5, protocol=SMALL)
         np.testing.assert_array_equal(a.importance, b.importance, err_msg=name)
@@ -129,10 +150,8 @@ def test_each_pipeline_is_deterministic_for_a_seed(small_run):
         assert a.names == b.names and 0 < a.entropy <= math.log(len(a.names))
 
 
-def test_authors_table_columns_in_the_authors_order_named_by_car(small_run):
-    from analysis.surrogates.run import round_data
-
-    data = round_data(small_run)[1]
+def test_authors_table_columns_in_the_authors_order_named_by_car(tables):
+    data = tables["authors/scalar/exp2"]
     table = authors_round_table(data.features, data.races, objectives=data.objectives,
                                 experiment=2)
     names = table.names
@@ -141,7 +160,7 @@ def test_authors_table_columns_in_the_authors_order_named_by_car(small_run):
     assert names[9] == "A1_1_1" and names[9 + 81] == "B1_1_1" and names[9 + 3 * 81] == "A2_1_1"
     assert names[-12:] == ("State1_x", "State1_y", "State1_v", "State1_phi", "State1_b",
                            "State2_x", "State2_y", "State2_v", "State2_phi", "State2_b",
-                           "scenario", "planner")
+                           "Scenario", "P2 Vector Cost")
     assert table.label(names.index("State1_v")) == "State1_v (defender)"
     assert table.label(names.index("A2_3_4")) == "A2_3_4 (attacker)"
     assert len(names) == len(authors_feature_names(data.objectives, experiment=1)[0]) + 2
@@ -149,61 +168,187 @@ def test_authors_table_columns_in_the_authors_order_named_by_car(small_run):
     i = names.index("A1_2_7")
     frame = data.features.sort_values(["key", "round"], ignore_index=True)
     np.testing.assert_array_equal(table.X[:, i], frame["Prog2_2_7"].to_numpy(np.float64))
+    # the authors' scenario codes: 0 close_tail, 1 far_tail, 2 inside_edge, 3 outside_edge
+    assert AUTHORS_SCENARIO_CODES == ("close_tail", "far_tail", "inside_edge", "outside_edge")
+    codes = table.X[:, names.index("Scenario")]
+    np.testing.assert_array_equal(codes, np.where(frame["scenario"] == "inside_edge", 2, 0))
     # constant columns (sizes, defender weights, the planner flag) z-score to 0
     Z, _, _ = zscore(table.X)
-    for name in ("Action_space1", "Theta_a1", "planner"):
+    for name in ("Action_space1", "Theta_a1", "P2 Vector Cost"):
         assert (Z[:, names.index(name)] == 0).all()
     with pytest.raises(AnalysisError, match="three objectives"):
         authors_feature_names(("Prog", "Bound"), experiment=1)
 
 
-def test_every_state_feature_is_taken_at_the_rounds_start_before_the_action_moves_the_car(
-        small_run):
-    """Leakage check: the state in a round's row is where the car stood when it chose,
-    not where the chosen action took it."""
+#: float32 precision of px-sized values (and of values near 0).
+F32 = {"rtol": 4.8e-7, "atol": 1e-6}
+
+
+def _state(table: RoundTable, player: int) -> np.ndarray:
+    first = table.names.index(f"State{player}_x")
+    return table.X[:, first:first + 5]
+
+
+def test_logged_states_are_one_step_into_the_round_and_the_leak_free_ones_its_start(tables):
+    """The authors' table logs both cars after the round's first simulation step with
+    their chosen actions (the attacker's speed and slip there reveal its action); the
+    reading without the leak holds the states the decision was made from. (The features
+    table stores float32, so states agree with the race's to float32 precision.)"""
     import sim
-    from sim.dynamics import action_table, rollout
-    from analysis.surrogates.run import round_data
+    from sim.dynamics import action_table, step
 
     config = sim.DEFAULT_CONFIG
-    data = round_data(small_run)[1]
-    table = authors_round_table(data.features, data.races, objectives=data.objectives,
-                                experiment=2)
     accel, steer = action_table(config)
-    cols = {f: table.names.index(f"State2_{f}") for f in ("x", "y", "v", "phi", "b")}
-    dcols = {f: table.names.index(f"State1_{f}") for f in ("x", "y", "v", "phi", "b")}
+    data = tables["authors/vector/exp2"]
+    logged = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                 experiment=2)
+    start = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2, states="start")
     checked = 0
-    for key in np.unique(table.keys):
+    for key in np.unique(logged.keys)[:4]:
         race = data.races.set_index("key").loc[key]
-        rows = np.flatnonzero(table.keys == key)
         result = sim.run_race(str(race["scenario"]), str(race["planner"]),
                               (race["theta1"], race["theta2"], race["theta3"]),
                               rules="authors")
+        rows = np.flatnonzero(logged.keys == key)
         spawn_a, spawn_d = sim.get_scenario(str(race["scenario"])).initial_states(config)
-        first = table.X[rows[0]]
-        # round 1: the spawn, in the authors' pixels, before any action
-        assert first[cols["x"]] == pytest.approx(AUTHORS_CENTRE_PX[0] + 10 * spawn_a[0])
-        assert first[cols["y"]] == pytest.approx(AUTHORS_CENTRE_PX[1] + 10 * spawn_a[1])
-        assert first[dcols["x"]] == pytest.approx(AUTHORS_CENTRE_PX[0] + 10 * spawn_d[0])
-        for r, row in enumerate(rows[:-1]):
+        px = lambda s: np.array([AUTHORS_CENTRE_PX[0] + 10 * s[0],  # noqa: E731
+                                 AUTHORS_CENTRE_PX[1] + 10 * s[1], 10 * s[2], s[3], s[4]])
+        np.testing.assert_allclose(_state(start, 2)[rows[0]], px(spawn_a), **F32)
+        np.testing.assert_allclose(_state(start, 1)[rows[0]], px(spawn_d), **F32)
+        for r, row in enumerate(rows):
             record = result.rounds[r]
-            state = np.array(record.attacker_state)
-            got = table.X[row]
-            assert got[cols["x"]] == pytest.approx(AUTHORS_CENTRE_PX[0] + 10 * state[0])
-            assert got[cols["v"]] == pytest.approx(10 * state[2])
-            assert got[cols["phi"]] == pytest.approx(state[3])
-            assert table.y[row] == record.attacker_action
-            # the next row's state is this state moved by this round's chosen action
-            moved = rollout(state, accel, steer, config.attacker_v_max,
-                            config.steps_per_round, config.dt, config.vehicle
-                            ).final[record.attacker_action]
-            nxt = table.X[rows[r + 1]]
-            assert nxt[cols["x"]] == pytest.approx(AUTHORS_CENTRE_PX[0] + 10 * moved[0])
-            assert nxt[cols["y"]] == pytest.approx(AUTHORS_CENTRE_PX[1] + 10 * moved[1])
-            if abs(moved[0] - state[0]) > 1e-6:
-                assert got[cols["x"]] != pytest.approx(nxt[cols["x"]])
+            assert logged.y[row] == start.y[row] == record.attacker_action
+            for player, state, action, v_max in (
+                    (2, record.attacker_state, record.attacker_action, config.attacker_v_max),
+                    (1, record.defender_state, record.defender_action, config.defender_v_max)):
+                np.testing.assert_allclose(_state(start, player)[row], px(state), **F32)
+                moved = step(np.array(state), accel[action], steer[action], v_max, config.dt,
+                             config.vehicle)
+                np.testing.assert_allclose(_state(logged, player)[row], px(moved), **F32)
             checked += 1
-    assert checked >= 8 * 29
+    assert checked == 4 * 30
+    # the leak: one step in, the attacker's slip is its chosen steering's, and its speed
+    # moved by the chosen acceleration (unless at a limit)
+    slip = _state(logged, 2)[:, 4]
+    expected = sim.dynamics.slip_angle(steer[logged.y], config.vehicle)
+    np.testing.assert_allclose(slip, expected, atol=1e-7)
+    assert not np.allclose(_state(start, 2)[:, 4], expected)
+    # only the ten state columns differ between the two
+    other = [i for i, n in enumerate(logged.names) if not n.startswith("State")]
+    np.testing.assert_array_equal(logged.X[:, other], start.X[:, other])
+
+
+def test_twins_are_the_actions_whose_roll_outs_coincide(tables):
+    """At the speed limit hold and accelerate drive one motion: the lowest twin of a
+    chosen action is the lowest index whose roll-out is the same."""
+    import sim
+    from sim.dynamics import action_table, rollout
+
+    config = sim.DEFAULT_CONFIG
+    data = tables["authors/vector/exp2"]
+    table = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2, states="start")
+    moved = np.flatnonzero(table.lowest_twin != table.y)
+    assert len(moved) > 0
+    pairs = {(int(a), int(b)) for a, b in zip(table.y[moved], table.lowest_twin[moved])}
+    assert pairs <= {(6, 3), (7, 4), (8, 5)}
+    speed = _state(table, 2)[:, 2] / 10
+    np.testing.assert_allclose(speed[moved], config.attacker_v_max, rtol=0, atol=1e-12)
+    accel, steer = action_table(config)
+    for row in moved[:3]:
+        state = np.array([(_state(table, 2)[row, 0] - AUTHORS_CENTRE_PX[0]) / 10,
+                          (_state(table, 2)[row, 1] - AUTHORS_CENTRE_PX[1]) / 10,
+                          speed[row], *_state(table, 2)[row, 3:]])
+        roll = rollout(state, accel, steer, config.attacker_v_max, config.steps_per_round,
+                       config.dt, config.vehicle)
+        a, b = table.y[row], table.lowest_twin[row]
+        np.testing.assert_array_equal(roll.points[a], roll.points[b])
+    # below the limit nothing is twinned; a standstill twins slowing down with holding
+    states = np.array([[0.0, 30.0, 1.0, 0.0, 0.0], [0.0, 30.0, 0.0, 0.0, 0.0]])
+    assert lowest_twins(states, np.array([7, 4]), config.attacker_v_max).tolist() == [7, 1]
+
+
+def _readings(data, names, protocol=TREES):
+    cache: dict = {}
+    return {n: PIPELINES[n].explain(data, protocol=protocol, cache=cache) for n in names}, cache
+
+
+def test_without_the_leak_changes_only_the_states(tables):
+    data = tables["authors/vector/exp2"]
+    res, cache = _readings(data, ("as-published", "without-leak"))
+    logged, start = cache[("source", data.label)].table("logged"), \
+        cache[("source", data.label)].table("start")
+    states = [i for i, n in enumerate(logged.names) if n.startswith("State")]
+    differs = np.flatnonzero((logged.X != start.X).any(axis=0))
+    assert set(differs) <= set(states) and len(differs) >= 8
+    np.testing.assert_array_equal(logged.y, start.y)
+    pub, fixed = res["as-published"], res["without-leak"]
+    assert pub.fit_id != fixed.fit_id and pub.target_changed == fixed.target_changed == 0
+    assert (pub.names, pub.dropped, pub.model) == (fixed.names, fixed.dropped, fixed.model)
+    # one selection (on the table as published) serves both
+    assert len([k for k in cache if k[0] == "select"]) == 1
+
+
+def test_twins_named_once_changes_only_the_target_and_only_between_twins(tables):
+    data = tables["authors/vector/exp2"]
+    res, cache = _readings(data, ("as-published", "twins-once"))
+    table = cache[("source", data.label)].table("logged")
+    pub, twins = res["as-published"], res["twins-once"]
+    moved = table.lowest_twin != table.y
+    assert twins.target_changed == int(moved.sum()) > 0 and pub.target_changed == 0
+    assert twins.fit_id != pub.fit_id and twins.names == pub.names
+    fits = {k[1]: v for k, v in cache.items() if k[0] == "fit"}
+    assert len(fits) == 2
+    # the scalar planner takes the lowest index itself: the same fit serves both
+    scalar = tables["authors/scalar/exp2"]
+    res, cache = _readings(scalar, ("as-published", "twins-once"))
+    assert res["twins-once"].target_changed == 0
+    assert res["twins-once"].fit_id == res["as-published"].fit_id
+    np.testing.assert_array_equal(res["twins-once"].importance, res["as-published"].importance)
+    assert len([k for k in cache if k[0] == "fit"]) == 1
+
+
+def test_all_corrections_is_the_leak_free_twins_once_fit_read_on_its_training_rows(tables):
+    data = tables["authors/vector/exp2"]
+    res, cache = _readings(data, ("without-leak", "twins-once", "all-corrections"))
+    every = res["all-corrections"]
+    assert every.dropped is None and every.names[-1] == "P2 Vector Cost"
+    assert every.target_changed == res["twins-once"].target_changed > 0
+    assert every.fit_id not in (res["without-leak"].fit_id, res["twins-once"].fit_id)
+    assert every.explained_r2 > 0.9  # SHAP read the rows the model was trained on
+
+
+def test_a_fit_is_made_once_per_training_data(tables, monkeypatch):
+    """Every reading of one table: one selection, one refit per distinct (inputs,
+    target), one SHAP pass per distinct (fit, rows)."""
+    from analysis.surrogates import as_published as ap
+
+    made: list[str] = []
+    real = ap.make_regressor
+
+    def counting(kind, seed):
+        made.append(kind)
+        return real(kind, seed)
+
+    monkeypatch.setattr(ap, "make_regressor", counting)
+    data = tables["authors/vector/exp1"]
+    names = [n for n in PIPELINES if n not in ("racebound", "authors-twins")]
+    ticks: list[str] = []
+    cache: dict = {}
+    results = [PIPELINES[n].explain(data, protocol=TREES, cache=cache, tick=ticks.append)
+               for n in names]
+    distinct = {r.fit_id for r in results}
+    # as published, SHAP on the training rows, last column kept share a fit; twins named
+    # once moves targets here, so: as published, without the leak, twins, all corrections
+    assert len(distinct) == 4
+    # one selection (3 folds, whose first fold scores as published) and one refit, then
+    # per other distinct fit one validation fold and one refit
+    assert len(made) == 3 + 1 + (len(distinct) - 1) * 2
+    # the progress bar's count is exact, shared steps included
+    assert len(ticks) == sum(PIPELINES[n].steps(TREES) for n in names)
+    shap_passes = [k for k in cache if k[0] == "shap"]
+    assert len(shap_passes) == 5  # as published raw, its training rows, three other fits
 
 
 def test_the_exact_protocol_compares_all_four_models_by_ten_fold_rmse():
@@ -217,12 +362,23 @@ def test_the_exact_protocol_compares_all_four_models_by_ten_fold_rmse():
     fit = select_and_fit(table, seed=791, protocol=EXACT, tick=folds.append)
     assert (EXACT.folds, EXACT.max_selection_rows, EXACT.max_explain_rows) == (10, None, None)
     assert set(fit.selection_rmse) == {"dt", "rf", "gbr", "xgb"}
-    assert len([f for f in folds if " fold " in f]) == 4 * 10  # then one refit tick
+    assert len([f for f in folds if " fold " in f]) == 4 * 10
+    assert folds[-1].endswith("refitted on 300 rows")
     best = min(fit.selection_rmse, key=lambda k: (fit.selection_rmse[k],
                                                   EXACT.candidates.index(k)))
     assert fit.model_kind == best
     again = select_and_fit(table, seed=791, protocol=EXACT)
     assert again.selection_rmse == fit.selection_rmse  # deterministic for the seed
     result = PIPELINES["as-published"].explain_table(  # type: ignore[attr-defined]
-        table, protocol=EXACT, cache={}, cache_key="exact")
+        table, protocol=EXACT, cache={})
     assert result.names == ("x0", "x1") and math.isfinite(result.entropy)
+    assert result.n_explained == 300 and "10-fold CV" in result.validation
+
+
+def test_protocols_refuse_what_they_cannot_run():
+    with pytest.raises(AnalysisError, match="at least 2 folds"):
+        SelectionProtocol("one", 1, None, None)
+    with pytest.raises(AnalysisError, match="validation_folds"):
+        SelectionProtocol("v", 3, None, None, ("dt",), validation_folds=4)
+    with pytest.raises(AnalysisError, match="no candidate"):
+        SelectionProtocol("none", 3, None, None, ())

@@ -101,24 +101,30 @@ def test_report_from_a_small_run(tmp_path):
     html_path, md_path, rep = build_report([tmp_path], tmp_path, settings=FAST,
                                            protocol=small)
     page = parse(html_path)
-    # action: one top-feature chart per pipeline and rule set (experiment 2) and one
-    # by-round chart; race targets: top features and heatmap per explanation, by round
-    # per target
+    # action: one top-feature chart of as published and of racebound's surrogate per rule
+    # set (experiment 2) and one by-round chart; race targets: top features and heatmap
+    # per explanation, by round per target
     action = [c for c in rep.figures if "target action" in c or "experiment 2" in c
               and any(p in c for p in ("as-published", "racebound,"))]
-    assert len(action) == 3 * 2 + 1
+    assert len(action) == 2 * 2 + 1
     assert_figures_embedded(page, len(rep.figures))
     text = html_path.read_text()
     for needle in ("Table I", "318", "entropy", "1.233", "1.409", "State1_v", "transposed",
-                   "as-published-fixed", "R^2 on the inputs SHAP explained",
+                   "without the leak", "SHAP on the training rows", "twins named once",
+                   "R^2 on the rows SHAP explained", "Where each published SHAP entropy",
                    "(defender)", "(attacker)", "protocol &#x27;small&#x27;"):
         assert needle in text, needle
     md = md_path.read_text()
-    assert "| passes |" in md and "Table I" in md and "Top features, as-published:" in md
+    assert "| passes |" in md and "Table I" in md and "Top features, as published:" in md
     entropy_rows = [line for line in md.splitlines()
-                    if line.startswith("| authors | scalar |") and "as-published |" in line
-                    and "| R^2 " in line]
+                    if line.startswith("| racebound, authors rules | scalar |")
+                    and "| as published |" in line and "| R^2 " in line]
     assert len(entropy_rows) == 2 and "1.233" in entropy_rows[0] + entropy_rows[1]
+    readings = [line for line in md.splitlines() if line.startswith("| racebound, ")
+                and "| R^2 " in line]
+    assert len(readings) == 2 * 2 * 6  # rule sets x experiments x readings
+    sources = [line for line in md.splitlines() if line.startswith("| scalar | ")]
+    assert len(sources) == 2 and all("racebound's races" in r for r in sources)
     assert md.count("*Figure") == len(rep.figures)
     assert (tmp_path / "explain" / "explanations.json").exists()
     assert (tmp_path / "explain" / "surrogates.json").exists()

@@ -10,8 +10,15 @@ from pathlib import Path
 def configure(p: argparse.ArgumentParser) -> None:
     p.description = ("Write report.html (self-contained, figures embedded) and report.md "
                      "from a run directory and/or imported files: the authors' sample-log "
-                     "JSON, SEMBAS result JSON, or racebound exploration records.")
-    p.add_argument("inputs", nargs="+", metavar="RUN_DIR_OR_JSON", type=Path)
+                     "JSON, SEMBAS result JSON, or racebound exploration records; and/or "
+                     "explain a per-round table the authors published (--authors-table).")
+    p.add_argument("inputs", nargs="*", metavar="RUN_DIR_OR_JSON", type=Path)
+    p.add_argument("--authors-table", type=Path, default=None, metavar="FEATHER",
+                   help="also explain this per-round table the authors published (their "
+                        "repository toazbenj/scenario_visualization, "
+                        "data/grid_search/vector/cost_stats_vec_cleaned.feather): its "
+                        "entropies as published and one correction at a time, beside a "
+                        "run directory's; alone, the report holds only that")
     p.add_argument("--out", type=Path, default=None,
                    help="output directory (default: the first input directory, or the "
                         "current directory for files)")
@@ -25,10 +32,10 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "(repeatable; a run directory's campaign log is found by itself)")
     p.add_argument("--selection", choices=("fast", "exact"), default="fast",
                    help="model selection of the authors' surrogate pipeline: fast (default: "
-                        "decision tree vs XGBoost, 3-fold CV on a 600-row sample, SHAP on "
-                        "1,500 rows; fits the report's 3-minute budget) or exact (the "
-                        "authors' four models, 10-fold CV and SHAP on every row; hours on 2 "
-                        "cores)")
+                        "decision tree vs XGBoost by 3-fold CV on a 600-row sample, each "
+                        "reading scored in one fold, refitted on all rows, SHAP on 1,500 "
+                        "rows; fits the report's 5-minute budget) or exact (the authors' "
+                        "four models, 10-fold CV and SHAP on every row; hours on 2 cores)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=run)
 
@@ -37,11 +44,25 @@ def run(args: argparse.Namespace) -> int:
     from ..report import build_report
     from ..surrogates import get_protocol
 
-    out = args.out or (args.inputs[0] if args.inputs[0].is_dir() else Path("."))
+    from ..authors_table import read_authors_table
+    from ..errors import AnalysisError
+    from . import UsageError
+
+    if not args.inputs and args.authors_table is None:
+        raise UsageError("give a run directory or file to report, or --authors-table FILE")
+    authors = None
+    if args.authors_table is not None:
+        try:
+            authors = read_authors_table(args.authors_table)
+        except AnalysisError as exc:
+            raise UsageError(f"--authors-table: {exc}") from None
+    first = args.inputs[0] if args.inputs else None
+    out = args.out or (first if first is not None and first.is_dir() else Path("."))
     log = (lambda m: None) if args.quiet else (lambda m: print(m, file=sys.stderr))
     html_path, md_path, rep = build_report(args.inputs, out, title=args.title,
                                            explain=not args.no_explain,
                                            edge_cases=args.edge_cases, stores=args.store,
-                                           log=log, protocol=get_protocol(args.selection))
+                                           log=log, protocol=get_protocol(args.selection),
+                                           authors_table=authors)
     print(f"report: {html_path} ({len(rep.figures)} figures), {md_path}")
     return 0

@@ -15,7 +15,8 @@ from ..errors import AnalysisError
 from ..explain import SurrogateSettings
 from ..progress import Progress
 from ..rundir import RunDir
-from ..surrogates import SelectionProtocol
+from ..authors_table import AuthorsTable
+from ..surrogates import PipelineResult, SelectionProtocol
 from ..tables import Table, fmt, table_one
 from .document import Report
 from .explaining import action_explanations, race_explanations
@@ -23,9 +24,12 @@ from .volumes import table_two
 
 
 def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
-                   protocol: SelectionProtocol, log: Callable[[str], None]
-                   ) -> pd.DataFrame | None:
-    """The grid's sections; returns its races table (None without a grid)."""
+                  protocol: SelectionProtocol, log: Callable[[str], None],
+                  authors: AuthorsTable | None = None,
+                  published: Sequence[PipelineResult] = ()) -> pd.DataFrame | None:
+    """The grid's sections; returns its races table (None without a grid). ``authors``
+    and ``published``: a table the authors published and its readings, shown beside the
+    grid's (:func:`action_sections`)."""
     from .. import figures
 
     if not run.has("races"):
@@ -33,7 +37,8 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
     races = run.read("races")
     rep.heading(f"Grid search: {run.path}")
     rep.table(table_one(races))
-    action_sections(rep, run, races, explain=explain, protocol=protocol, log=log)
+    action_sections(rep, run, races, explain=explain, protocol=protocol, log=log,
+                    authors=authors, published=published)
     exps = race_explanations(run, races, explain=explain, settings=settings, log=log)
     if not exps:
         return races
@@ -73,72 +78,22 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
 
 
 def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: bool,
-                     protocol: SelectionProtocol, log: Callable[[str], None]) -> None:
-    """The attacker's action explained by every surrogate pipeline, per rule set, planner
-    and experiment: entropy beside each surrogate's validated accuracy."""
-    from .. import figures
-    from ..surrogates import PIPELINES, as_explanation
+                    protocol: SelectionProtocol, log: Callable[[str], None],
+                    authors: AuthorsTable | None = None,
+                    published: Sequence[PipelineResult] = ()) -> bool:
+    """The attacker's action explained by every reading of the authors' pipeline and by
+    racebound's surrogate, per rule set, planner and experiment, beside the paper's
+    figures and the readings of the authors' own table (``published``). Returns whether
+    a section was written."""
+    from .entropies import write_action_sections
 
-    results = action_explanations(run, races, explain=explain, protocol=protocol, log=log)
-    if not results:
-        return
-    rep.heading("Explanations of the attacker's action: three surrogate pipelines")
-    rep.text("Each pipeline explains the attacker's chosen action per round. as-published "
-             "is the authors' pipeline (AUTHORS_RULES.md section 5): the authors' feature "
-             "table (their 1 = defender, 2 = attacker; states in screen pixels), regression "
-             "on the action index, z-scored inputs, model selection by cross-validated "
-             "RMSE, then tree SHAP evaluated on the raw, unscaled rows the model never saw "
-             "and the last column dropped. as-published-fixed explains the same model on "
-             "the z-scored inputs it was trained on, every column kept. racebound is "
-             "racebound's own surrogate: a classifier on racebound's features, scored on "
-             "held-out races. Selection: " + protocol.describe() + ".")
-    rows = []
-    for r in results:
-        paper_value = (paper.ENTROPY.get((r.planner, r.experiment))
-                       if r.pipeline == "as-published" and r.rules == "authors" else None)
-        rows.append((r.rules, r.planner, str(r.experiment), r.pipeline,
-                     r.skipped and "skipped" or r.model,
-                     "–" if r.skipped else f"{r.score_name} {r.cv_score:.3f}",
-                     fmt(r.explained_r2, 3), fmt(r.entropy, 3), fmt(paper_value, 3)))
-    rep.table(Table("SHAP feature-importance entropy, target: the attacker's action (nats)",
-                    ("rule set", "planner", "experiment", "pipeline", "model",
-                     "validated score", "R^2 on the inputs SHAP explained", "entropy (nats)",
-                     "paper (nats)"), tuple(rows),
-                    ("Experiment 1: centerline spawns (close_tail, far_tail); experiment 2: "
-                     "all four spawns.",
-                     "Validated score: for the authors' model the cross-validated R^2 of the "
-                     "selected regressor (rows of a race may fall in different folds, as in "
-                     "the authors' shuffled folds); for racebound the accuracy on held-out "
-                     "races. R^2 on the inputs SHAP explained: the fitted model scored on the "
-                     "very rows SHAP was given (raw rows for as-published).",
-                     "The paper's figure stands beside the as-published rows of the authors "
-                     "rule set only: that is the one comparable reading.")))
-    top_rows = tuple((r.rules, r.planner, str(r.experiment), r.pipeline,
-                      r.skipped or ", ".join(n for n, _ in r.top(5)),
-                      r.dropped or "–") for r in results)
-    rep.table(Table("Top 5 features per pipeline (by mean |SHAP|; each named by its car)",
-                    ("rule set", "planner", "experiment", "pipeline", "top 5 features",
-                     "column dropped"), top_rows))
-    for name in PIPELINES:
-        mine = [r for r in results if r.pipeline == name and not r.skipped]
-        if mine:
-            rep.text(f"Top features, {name}: " + "; ".join(
-                f"{r.rules}/{r.planner}/exp{r.experiment}: "
-                + ", ".join(n for n, _ in r.top(3)) for r in mine) + ".")
-    drawn = [r for r in results if not r.skipped and r.experiment == 2]
-    bar = Progress(len(drawn) + 1, "action figures")
-    for r in drawn:
-        rep.figure(f"top features, {r.pipeline}, {r.rules} / {r.planner}, experiment 2",
-                   figures.top_features(as_explanation(r), title=(
-                       f"{r.pipeline}: {r.rules} / {r.planner} (experiment 2)")))
-        bar.update()
-    group = [as_explanation(r) for r in results
-             if r.pipeline == "racebound" and not r.skipped and r.by_round]
-    if group:
-        rep.figure("importance by round, target action (racebound pipeline)",
-                   figures.by_round(group))
-    bar.update()
-    bar.close()
+    results = action_explanations(run, races, explain=explain, protocol=protocol, log=log,
+                                  authors=authors)
+    if not results and not published:
+        return False
+    write_action_sections(rep, results, published, protocol=protocol,
+                          published_source=authors.source if authors is not None else None)
+    return True
 
 
 def _overlay(view: ExplorationView, races: pd.DataFrame | None

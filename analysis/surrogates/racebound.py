@@ -26,7 +26,7 @@ class RaceboundDefault(SurrogatePipeline):
     def __init__(self, settings: SurrogateSettings = SurrogateSettings()) -> None:
         self.settings = settings
 
-    def steps(self, protocol: SelectionProtocol, fitted: bool = False) -> int:
+    def steps(self, protocol: SelectionProtocol) -> int:
         return 1
 
     def explain(self, data: RoundData, *, seed: int = 0,

@@ -1,0 +1,293 @@
+"""A per-round table the authors published: read back and checked, its states at the
+round's start and its twins derived, its own twin choices read against racebound's, bad
+files refused with one clear error; and the authors' vector table itself (the fixture):
+racebound's table of the paper grid equals it column for column, and the authors'
+pipeline on it gives the paper's 3.924.
+
+The fixture is the authors' data/grid_search/vector/cost_stats_vec_cleaned.feather (their
+repository toazbenj/scenario_visualization), looked for at ../shared/ref beside the
+clone or at $RACEBOUND_AUTHORS_TABLE.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from analysis.authors_table import (PLANNER_COLUMN, SCENARIO_COLUMN, TARGET_COLUMN,
+                                    authors_frame, authors_round_table,
+                                    authors_table_from_frame, published_rows,
+                                    read_authors_table)
+from analysis.errors import AnalysisError, ImportFormatError
+from analysis.surrogates import PIPELINES, PUBLISHED, SelectionProtocol
+from cli_support import racebound
+
+
+def _fixture_path() -> Path | None:
+    if os.environ.get("RACEBOUND_AUTHORS_TABLE"):
+        return Path(os.environ["RACEBOUND_AUTHORS_TABLE"])
+    beside = (Path(__file__).resolve().parents[2] / "shared" / "ref"
+              / "authors_grid_vector.feather")
+    return beside if beside.exists() else None
+
+
+FIXTURE = _fixture_path()
+needs_fixture = pytest.mark.skipif(
+    FIXTURE is None or not FIXTURE.exists(),
+    reason="the authors' vector table is not at ../shared/ref/authors_grid_vector.feather: "
+           "download data/grid_search/vector/cost_stats_vec_cleaned.feather from the "
+           "authors' repository toazbenj/scenario_visualization and set "
+           "RACEBOUND_AUTHORS_TABLE to its path")
+
+TWINS = {3: 6, 6: 3, 4: 7, 7: 4, 5: 8, 8: 5}
+TREES = SelectionProtocol("trees", 3, None, 300, ("dt",), validation_folds=1)
+F32 = {"rtol": 4.8e-7, "atol": 1e-6}
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory):
+    """A small vector grid under the authors' rules and its exp-2 table in the authors'
+    published layout (written as Feather)."""
+    from analysis.grid import GridSpec, run_grid
+    from analysis.surrogates.run import round_data
+
+    folder = tmp_path_factory.mktemp("published")
+    spec = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("vector",),
+                          rules=("authors",))
+    run_grid(folder / "run", spec, workers=1, progress=False)
+    data = round_data(folder / "run")[1]
+    assert data.label == "authors/vector/exp2"
+    table = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2)
+    frame = authors_frame(table)
+    frame.to_feather(folder / "table.feather")
+    return folder, data, table, frame
+
+
+def test_a_published_table_reads_back_with_its_start_states_and_twins(small):
+    folder, data, table, frame = small
+    authors = read_authors_table(folder / "table.feather")
+    assert authors.planner == "vector" and len(np.unique(authors.race)) == 16
+    assert (np.bincount(authors.race) == 30).all()
+    theirs = authors.round_table(2)
+    assert theirs.names == table.names
+    np.testing.assert_array_equal(theirs.X, table.X)
+    np.testing.assert_array_equal(theirs.y, table.y)
+    # states at the round's start: derived from the logged ones (the previous row's,
+    # rolled to the end of its round; the spawn in round 1), equal to racebound's
+    start = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2, states="start")
+    np.testing.assert_allclose(authors.round_table(2, "start").X, start.X, **F32)
+    np.testing.assert_array_equal(theirs.lowest_twin, table.lowest_twin)
+    # experiment 1: the centerline spawn's rows, without the scenario and planner flag
+    one = authors.round_table(1)
+    assert one.names == table.names[:-2] and len(one.y) == len(table.y) // 2
+
+
+def test_the_authors_twin_choices_change_only_the_target(small):
+    """A published table whose attacker took the other twin in some rounds: the
+    reading of the authors' own choices moves exactly those targets."""
+    from dataclasses import replace
+
+    from analysis.surrogates.run import _published_actions
+
+    folder, data, table, frame = small
+    twinned = np.flatnonzero(table.lowest_twin != table.y)
+    assert len(twinned) > 0
+    flipped = frame.copy()
+    flipped.loc[twinned, TARGET_COLUMN] = [TWINS[int(a)] for a in table.y[twinned]]
+    authors = authors_table_from_frame(flipped, "flipped")
+    published = _published_actions(data.features, data.races, authors)
+    assert isinstance(published, pd.DataFrame)
+    with_choices = replace(data, published_actions=published)
+    cache: dict = {}
+    pub = PIPELINES["as-published"].explain(with_choices, protocol=TREES, cache=cache)
+    theirs = PIPELINES["authors-twins"].explain(with_choices, protocol=TREES, cache=cache)
+    assert theirs.target_changed == len(twinned) and theirs.fit_id != pub.fit_id
+    assert theirs.names == pub.names and theirs.model == pub.model
+    assert PIPELINES["authors-twins"].applies(with_choices)
+    assert not PIPELINES["authors-twins"].applies(data)
+    # on the published table itself, its choices are the target as published
+    positions = published_rows(table.keys, table.rounds, data.races, authors)
+    np.testing.assert_array_equal(authors.frame[TARGET_COLUMN].to_numpy()[positions],
+                                  [TWINS[int(a)] if i in set(twinned) else a
+                                   for i, a in enumerate(table.y)])
+
+
+def test_every_reading_of_a_published_table(small):
+    """explain_published: every reading of the authors' pipeline (not their own twin
+    choices, which the table's target already is), both experiments, SHAP on all rows."""
+    from analysis.surrogates.run import explain_published
+
+    folder, _, table, _ = small
+    authors = read_authors_table(folder / "table.feather")
+    results = explain_published(authors, list(PIPELINES.values()), protocol=TREES,
+                                progress=False, workers=1)
+    names = [n for n in PIPELINES if n not in ("authors-twins", "racebound")]
+    assert [(r.experiment, r.pipeline) for r in results] == [
+        (e, n) for e in (1, 2) for n in names]
+    assert {r.rules for r in results} == {PUBLISHED} and not any(r.skipped for r in results)
+    assert all(r.n_explained == r.n_rows for r in results)  # SHAP on every row
+    by = {(r.experiment, r.pipeline): r for r in results}
+    assert by[(2, "twins-once")].target_changed == int((table.lowest_twin != table.y).sum())
+    assert by[(2, "as-published")].dropped == PLANNER_COLUMN
+    assert by[(1, "as-published")].dropped == "State2_b"
+
+
+def _broken(frame: pd.DataFrame, tmp_path: Path, name: str) -> Path:
+    path = tmp_path / name
+    frame.reset_index(drop=True).to_feather(path)
+    return path
+
+
+@pytest.mark.parametrize("change,message", [
+    (lambda f: f.drop(columns=["C2_9_9"]), "no column 'C2_9_9'"),
+    (lambda f: f.assign(action2=f[TARGET_COLUMN].where(f.index > 0, 9)), "'action2' holds 9"),
+    (lambda f: f.assign(Scenario=f[SCENARIO_COLUMN].where(f.index > 0, 4)),
+     "'Scenario' holds 4"),
+    (lambda f: f.assign(A1_1_1=f["A1_1_1"].where(f.index > 0, np.nan)), "'A1_1_1' holds a missing"),
+    (lambda f: f.assign(**{PLANNER_COLUMN: f.index % 2 == 0}), "rows of both planners"),
+    (lambda f: f.assign(State1_x="left"), "must be numeric"),
+    (lambda f: f.iloc[:0], "has no rows"),
+])
+def test_a_bad_published_table_gets_one_clear_error(small, tmp_path, change, message):
+    frame = small[3]
+    with pytest.raises(ImportFormatError, match=message):
+        read_authors_table(_broken(change(frame), tmp_path, "bad.feather"))
+
+
+def test_files_that_are_not_a_table(tmp_path):
+    with pytest.raises(ImportFormatError, match="does not exist"):
+        read_authors_table(tmp_path / "missing.feather")
+    (tmp_path / "table.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(ImportFormatError, match="not a readable Feather table"):
+        read_authors_table(tmp_path / "table.csv")
+    with pytest.raises(ImportFormatError, match="not a readable Feather table"):
+        read_authors_table(tmp_path)
+
+
+def test_a_table_of_another_race_model_reads_but_cannot_give_start_states(small, tmp_path):
+    """Round-1 states that are not one step from the spawn: the logged readings work,
+    the states at the round's start cannot be derived and the reading says why."""
+    folder, _, _, frame = small
+    moved = frame.assign(State2_x=frame["State2_x"] + 5.0)
+    authors = read_authors_table(_broken(moved, tmp_path, "moved.feather"))
+    assert authors.round_table(2).lowest_twin is None
+    with pytest.raises(AnalysisError, match="not made with racebound's race model"):
+        authors.round_table(2, "start")
+    from analysis.surrogates.run import explain_unit
+
+    results = explain_unit((authors, 2), [PIPELINES["as-published"],
+                                          PIPELINES["without-leak"], PIPELINES["twins-once"]],
+                           protocol=TREES)
+    assert results[0].skipped is None
+    assert "race model" in (results[1].skipped or "")
+    assert "twins cannot be named" in (results[2].skipped or "")
+
+
+def test_report_of_a_published_table_alone(small, tmp_path):
+    from analysis.report import build_report
+
+    folder = small[0]
+    html_path, md_path, rep = build_report([], tmp_path / "out",
+                                           authors_table=folder / "table.feather",
+                                           protocol=TREES)
+    md = md_path.read_text()
+    assert "Where each published SHAP entropy comes from" in md
+    rows = [line for line in md.splitlines()
+            if line.startswith("| the authors' table |") and "| R^2 " in line]
+    assert len(rows) == 2 * 6  # six readings of each experiment
+    assert any("| as published |" in r and "| 3.924 |" in r for r in rows)
+    assert any("| twins named once |" in r and "targets moved" in r for r in rows)
+
+
+def test_report_cli_refuses_a_missing_or_bad_authors_table(tmp_path):
+    done = racebound("report")
+    assert done.returncode == 2 and "--authors-table" in done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "Traceback" not in done.stderr
+    done = racebound("report", "--authors-table", str(tmp_path / "nope.feather"))
+    assert done.returncode == 2 and "--authors-table" in done.stderr
+    assert "does not exist" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    (tmp_path / "x.feather").write_text("not arrow")
+    done = racebound("report", "--authors-table", str(tmp_path / "x.feather"))
+    assert done.returncode == 2 and "not a readable Feather table" in done.stderr
+
+
+# ------------------------------------------------------------------ the authors' own table
+
+@pytest.fixture(scope="module")
+def fixture_table():
+    assert FIXTURE is not None
+    return read_authors_table(FIXTURE)
+
+
+@pytest.fixture(scope="module")
+def paper_vector(tmp_path_factory):
+    """racebound's paper grid of the vector planner under the authors' rules."""
+    from analysis.grid import GridSpec, run_grid
+    from analysis.surrogates.run import round_data
+
+    folder = tmp_path_factory.mktemp("paper") / "run"
+    run_grid(folder, GridSpec.paper(planners=("vector",), rules=("authors",)), workers=2,
+             progress=False)
+    return [t for t in round_data(folder) if t.experiment == 2][0]
+
+
+def _within_float32(ours: np.ndarray, theirs: np.ndarray) -> np.ndarray:
+    """Per column, whether every row agrees to float32 precision: four float32 epsilons
+    of the larger of |value| and 1 (the authors store matrices as float32 and states to
+    six decimals)."""
+    scale = np.maximum(np.abs(theirs), 1.0)
+    return (np.abs(ours - theirs) <= 4 * np.finfo(np.float32).eps * scale).all(axis=0)
+
+
+@needs_fixture
+def test_racebound_builds_the_authors_table_of_the_paper_grid(paper_vector, fixture_table):
+    """Every column of racebound's vector table (paper grid, authors' rules) equals the
+    authors' within float32 precision, but action2 on twin rows; every difference there
+    is a twin pair, and both name the same motion once."""
+    data = paper_vector
+    ours = authors_round_table(data.features, data.races, objectives=data.objectives,
+                               experiment=2)
+    rows = published_rows(ours.keys, ours.rounds, data.races, fixture_table)
+    assert len(np.unique(rows)) == len(fixture_table.frame) == 15_000
+    theirs = fixture_table.round_table(2)
+    assert theirs.names == ours.names
+    ok = _within_float32(ours.X, theirs.X[rows])
+    assert ok.all(), [n for n, good in zip(ours.names, ok) if not good][:5]
+    differ = np.flatnonzero(ours.y != theirs.y[rows])
+    assert 0 < len(differ) < 0.2 * len(rows)
+    assert all(TWINS.get(int(a)) == int(b) for a, b in zip(ours.y[differ],
+                                                           theirs.y[rows][differ]))
+    np.testing.assert_array_equal(ours.lowest_twin, theirs.lowest_twin[rows])
+    # and the states at the round's start derived from their table are racebound's (49
+    # steps on from states stored to six decimals: within 2e-4 px, px/s, rad)
+    start = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2, states="start")
+    np.testing.assert_allclose(fixture_table.round_table(2, "start").X[rows], start.X,
+                               rtol=0, atol=2e-4)
+
+
+@needs_fixture
+def test_the_authors_pipeline_on_their_table_gives_the_published_vector_figure(
+        fixture_table):
+    """XGBoost (the model the authors' selection picked), refitted on every row, SHAP on
+    every raw row, the last column dropped: 3.924 nats (paper: 3.924), and the explained
+    model scores R^2 of about -0.6 on the raw rows."""
+    xgb = SelectionProtocol("xgb", 2, 300, None, ("xgb",), validation_folds=1)
+    res = PIPELINES["as-published"].explain_source(  # type: ignore[attr-defined]
+        _published(fixture_table, 2), protocol=xgb)
+    assert res.model == "XGBoost" and res.n_explained == res.n_rows == 15_000
+    assert res.dropped == PLANNER_COLUMN
+    assert res.entropy == pytest.approx(3.924, abs=0.005)
+    assert -0.7 < res.explained_r2 < -0.5
+
+
+def _published(table, experiment):
+    from analysis.surrogates import PublishedSource
+
+    return PublishedSource(table, experiment)
