@@ -4,16 +4,18 @@ feature table with peak memory, and the full 24-exploration campaign.
 Usage: python bench/analysis.py [--workers 2] [--keep DIR | --grid DIR] [--no-campaign]
        [--repeat 3] [--selection fast|exact]
 
-Targets (issues 6 and 12, on the 2-core machine): grid <= 1 min per rule set, the
-report's explanation steps (both rule sets) <= 3 min and <= 4 GB, campaign <= 10 min.
+Targets (issues 6, 12 and 27, on the 2-core machine): grid <= 1 min per rule set, the
+report's explanation steps (both rule sets) <= 5 min and <= 4 GB, campaign <= 10 min.
 The authors' code needs roughly 20 minutes of compute for the grid.
 
 The grid is timed end to end (pool start, worker warm-up, races, Parquet writes). Each
 explanation step of the report runs in a fresh child process so its peak resident
-memory (ru_maxrss) is its own: the authors' surrogate pipeline with its fixed reading
-(model selection, refit and both SHAP passes, per stage), racebound's pipeline, and the
-race-level surrogates; with ``--tracemalloc`` the peak of traced Python and numpy
-allocations is printed too.
+memory (ru_maxrss) and its CPU time (its own and its worker processes') are its own:
+every reading of the authors' pipeline (they share one selection per table and one fit
+per distinct training data; per stage), racebound's pipeline, and the race-level
+surrogates; with ``--tracemalloc`` the peak of traced Python and numpy allocations is
+printed too. Wall time on a shared machine depends on the other jobs: read it beside the
+CPU time and the speed reading (one XGBoost fit, wall and CPU, before and after).
 """
 
 from __future__ import annotations
@@ -57,25 +59,43 @@ else:
                          progress=False)
     out["fits"] = len(res)
     stages = {}
-    for r in res:
+    for r in res:  # a shared selection, fit or SHAP pass is counted once (0 elsewhere)
         for k, v in r.seconds.items():
-            if r.pipeline == "as-published-fixed" and k in ("select", "fit") and len(names) > 1:
-                continue  # the shared fit is counted once, under as-published
             stages[f"{r.pipeline}:{k}"] = stages.get(f"{r.pipeline}:{k}", 0.0) + v
     out["stages"] = stages
     out["entropy"] = {f"{r.pipeline} {r.rules}/{r.planner}/exp{r.experiment}": r.entropy
                       for r in res}
 out["seconds"] = time.perf_counter() - start
+usage = [resource.getrusage(w) for w in (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)]
+out["cpu_seconds"] = sum(u.ru_utime + u.ru_stime for u in usage)
 _, peak = tracemalloc.get_traced_memory()
 out["tracemalloc_peak_mb"] = peak / 2**20
 out["max_rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 print(json.dumps(out))
 """
 
-#: The report's explanation steps, each timed in its own child process: the authors'
-#: pipeline with its fixed reading (they share one fitted model per table), racebound's
-#: pipeline, and the race-level surrogates.
-SHAP_STEPS = ("as-published+as-published-fixed", "racebound", "race-level")
+#: The report's explanation steps, each timed in its own child process: every reading of
+#: the authors' pipeline (the authors' own twin choices need their table, which the
+#: report on a grid alone does not have), racebound's pipeline, the race-level surrogates.
+SHAP_STEPS = ("+".join(("as-published", "without-leak", "shap-on-training-rows",
+                        "last-column-kept", "twins-once", "all-corrections")),
+              "racebound", "race-level")
+#: The budget of the report's explanation steps on the paper grid (s, 2 cores).
+BUDGET_S = 300
+
+
+def xgboost_reading() -> tuple[float, float]:
+    """(wall s, CPU s) of one XGBoost fit with library defaults (one thread) on a fixed
+    400 x 500 table: the unit of the authors' pipeline's cost."""
+    import numpy as np
+    from xgboost import XGBRegressor
+
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(400, 500))
+    y = np.round(4 + 2 * np.tanh(X[:, 0] + X[:, 1] * X[:, 2]))
+    wall, cpu = time.perf_counter(), time.process_time()
+    XGBRegressor(random_state=791, n_jobs=1).fit(X, y)
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def main() -> int:
@@ -102,6 +122,9 @@ def main() -> int:
         raise SystemExit(f"{folder} is not empty")
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} CPUs, "
           f"python {platform.python_version()}, load average {os.getloadavg()[0]:.1f}")
+    wall, cpu = xgboost_reading()
+    print(f"speed reading: one XGBoost fit {wall:.2f} s wall, {cpu:.2f} s CPU "
+          "(wall > CPU: other jobs share the cores)")
     try:
         if args.grid is None:
             start = time.perf_counter()
@@ -110,7 +133,7 @@ def main() -> int:
             print(f"grid: {done.ran} races ({done.skipped} already there) in {grid_s:.1f} s "
                   f"with {done.workers} workers = {done.ran / grid_s:.1f} races/s "
                   f"(target <= 60 s per rule set) {'OK' if grid_s <= 120 else 'OVER'}")
-        total = 0.0
+        total = total_cpu = 0.0
         for step in SHAP_STEPS:
             runs = []
             for _ in range(args.repeat):
@@ -119,20 +142,26 @@ def main() -> int:
                                      capture_output=True, text=True, check=True)
                 runs.append(json.loads(out.stdout.strip().splitlines()[-1]))
             secs = statistics.median(r["seconds"] for r in runs)
+            cpu = statistics.median(r["cpu_seconds"] for r in runs)
             rss = max(r["max_rss_mb"] for r in runs)
             total += secs
+            total_cpu += cpu
             traced = (f", tracemalloc peak {runs[0]['tracemalloc_peak_mb']:.0f} MB"
                       if args.tracemalloc else "")
-            print(f"SHAP step {step}: {runs[0]['fits']} surrogates in {secs:.1f} s (median of "
-                  f"{len(runs)}); peak RSS {rss:.0f} MB{traced} "
+            print(f"SHAP step {step}: {runs[0]['fits']} surrogates in {secs:.1f} s wall, "
+                  f"{cpu:.1f} s CPU (medians of {len(runs)}); peak RSS {rss:.0f} MB{traced} "
                   f"{'OK' if rss <= 4096 else 'OVER 4 GB'}")
             for stage, value in sorted(runs[0].get("stages", {}).items()):
                 print(f"    {stage}: {value:.1f} s")
             for key, value in runs[0].get("entropy", {}).items():
                 print(f"    entropy {key}: {value:.3f} nats" if value is not None
                       else f"    entropy {key}: skipped")
-        print(f"explanation steps of the report in all: {total:.1f} s (target <= 180 s) "
-              f"{'OK' if total <= 180 else 'OVER'}")
+        print(f"explanation steps of the report in all: {total:.1f} s wall, {total_cpu:.1f} s "
+              f"CPU = {total_cpu / (os.cpu_count() or 1):.1f} s on {os.cpu_count()} idle "
+              f"cores (target <= {BUDGET_S} s) {'OK' if total <= BUDGET_S else 'OVER'}; "
+              f"load average now {os.getloadavg()[0]:.1f}")
+        wall, cpu = xgboost_reading()
+        print(f"speed reading after: one XGBoost fit {wall:.2f} s wall, {cpu:.2f} s CPU")
         if not args.no_campaign:
             from analysis.campaign import campaign_specs, run_campaign
             from analysis.explore import ExplorationSpec

@@ -1,7 +1,9 @@
 """Evidence for racebound's own action surrogate: candidate models compared on the
 accuracy of their action predictions on held-out races and on how stable their SHAP
 entropy is over seeds (a seed moves the train/test split, the forest's bootstrap and
-the rows explained). Also prints the authors' pipeline's entropy over seeds.
+the rows explained). Also prints the authors' pipeline's entropy over seeds, as
+published and with every correction, and with ``--tree-only`` with the decision tree as
+its only candidate (the model the authors' selection picked for scalar experiment 1).
 
 Usage: python bench/surrogates.py RUN_DIR [--seeds 0,1,2] [--rules authors]
 
@@ -37,7 +39,7 @@ def main() -> int:
                              "experiment 1)")
     args = parser.parse_args()
     from analysis.explain import SurrogateSettings
-    from analysis.surrogates import FAST, AsPublishedFixed, RaceboundDefault
+    from analysis.surrogates import FAST, PIPELINES, RaceboundDefault
     from analysis.surrogates.run import round_data
 
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -64,29 +66,30 @@ def main() -> int:
             print(f"{name:40s} {data.label:24s} accuracy {statistics.mean(acc):.3f} "
                   f"(range {min(acc):.3f}-{max(acc):.3f}), entropy {statistics.mean(ent):.3f}"
                   f" +- {statistics.pstdev(ent):.3f} nats, {statistics.median(secs):.1f} s")
-    fixed = AsPublishedFixed()
-    for data in ([] if args.no_authors else tables):
-        ent, r2 = [], []
-        for seed in seeds:
-            res = fixed.explain(data, seed=791 + seed, protocol=FAST)
-            ent.append(res.entropy or float("nan"))
-            r2.append(res.cv_score)
-        print(f"{'authors model (fixed reading), fast':40s} {data.label:24s} CV R^2 "
-              f"{statistics.mean(r2):.3f}, entropy {statistics.mean(ent):.3f} +- "
-              f"{statistics.pstdev(ent):.3f} nats")
+    for name in ("as-published", "all-corrections"):
+        for data in ([] if args.no_authors else tables):
+            ent, r2 = [], []
+            for seed in seeds:
+                res = PIPELINES[name].explain(data, seed=791 + seed, protocol=FAST)
+                ent.append(res.entropy or float("nan"))
+                r2.append(res.cv_score)
+            print(f"{'authors model, ' + name + ', fast':40s} {data.label:24s} R^2 "
+                  f"{statistics.mean(r2):.3f}, entropy {statistics.mean(ent):.3f} +- "
+                  f"{statistics.pstdev(ent):.3f} nats")
     if args.tree_only:
-        from analysis.surrogates import AsPublished, SelectionProtocol
+        from analysis.surrogates import SelectionProtocol
 
-        tree = SelectionProtocol("tree only", 3, 600, 1_500, ("dt",))
+        tree = SelectionProtocol("tree only", 3, 600, 1_500, ("dt",), validation_folds=1)
         for data in round_data(args.run_dir):
             if args.rules is not None and data.rules != args.rules:
                 continue
             cache: dict = {}
-            pub = AsPublished().explain(data, protocol=tree, cache=cache)
-            fix = AsPublishedFixed().explain(data, protocol=tree, cache=cache)
-            print(f"{'authors pipeline, decision tree':40s} {data.label:24s} CV R^2 "
+            pub = PIPELINES["as-published"].explain(data, protocol=tree, cache=cache)
+            fix = PIPELINES["all-corrections"].explain(data, protocol=tree, cache=cache)
+            print(f"{'authors pipeline, decision tree':40s} {data.label:24s} R^2 "
                   f"{pub.cv_score:.3f}, entropy as published {pub.entropy:.3f} "
-                  f"(R^2 on raw rows {pub.explained_r2:.3f}), fixed {fix.entropy:.3f} nats")
+                  f"(R^2 on raw rows {pub.explained_r2:.3f}), all corrections "
+                  f"{fix.entropy:.3f} nats")
     return 0
 
 
