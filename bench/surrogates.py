@@ -5,7 +5,14 @@ the rows explained). Also prints the authors' pipeline's entropy over seeds, as
 published and with every correction, and with ``--tree-only`` with the decision tree as
 its only candidate (the model the authors' selection picked for scalar experiment 1).
 
+``--ten-fold`` runs the authors' pipeline as published with the selection of the exact
+protocol restricted to the two models the authors' selection ended with (10-fold CV RMSE
+on every row, decision tree against XGBoost; the random forest and gradient boosting
+with library defaults cost hours), the winner refitted on every row and SHAP on every
+row: which model the authors' own selection would pick on racebound's tables.
+
 Usage: python bench/surrogates.py RUN_DIR [--seeds 0,1,2] [--rules authors]
+       [--no-candidates] [--no-authors] [--tree-only] [--ten-fold]
 
 RUN_DIR is a grid run with features (``racebound grid RUN_DIR``). Prints, per candidate
 and table, the median seconds, the accuracy (mean and spread over seeds) and the entropy
@@ -33,6 +40,11 @@ def main() -> int:
     parser.add_argument("--experiments", default="2")
     parser.add_argument("--no-authors", action="store_true",
                         help="skip the authors' model over seeds")
+    parser.add_argument("--no-candidates", action="store_true",
+                        help="skip the comparison of racebound's candidate surrogates")
+    parser.add_argument("--ten-fold", action="store_true",
+                        help="the authors' pipeline as published with 10-fold CV on every "
+                             "row between a decision tree and XGBoost, SHAP on every row")
     parser.add_argument("--tree-only", action="store_true",
                         help="also run the authors' pipeline with the decision tree as the "
                              "only candidate (the model their selection picked for scalar "
@@ -53,7 +65,7 @@ def main() -> int:
     tables = [t for t in round_data(args.run_dir) if t.experiment in experiments
               and (args.rules is None or t.rules == args.rules)]
     print(f"{len(tables)} tables, seeds {seeds}")
-    for name, settings in candidates.items():
+    for name, settings in ({} if args.no_candidates else candidates).items():
         pipe = RaceboundDefault(settings)
         for data in tables:
             acc, ent, secs = [], [], []
@@ -90,6 +102,19 @@ def main() -> int:
                   f"{pub.cv_score:.3f}, entropy as published {pub.entropy:.3f} "
                   f"(R^2 on raw rows {pub.explained_r2:.3f}), all corrections "
                   f"{fix.entropy:.3f} nats")
+    if args.ten_fold:
+        from analysis.surrogates import SelectionProtocol
+
+        ten = SelectionProtocol("10-fold, tree vs XGBoost", 10, None, None, ("dt", "xgb"))
+        for data in round_data(args.run_dir):
+            if args.rules is not None and data.rules != args.rules:
+                continue
+            start = time.perf_counter()
+            pub = PIPELINES["as-published"].explain(data, protocol=ten)
+            rmse = ", ".join(f"{k} {v:.3f}" for k, v in pub.selection.items())
+            print(f"{'authors pipeline, 10-fold selection':40s} {data.label:24s} CV RMSE "
+                  f"{rmse}: {pub.model}, CV R^2 {pub.cv_score:.3f}, entropy as published "
+                  f"{pub.entropy:.3f} nats, {time.perf_counter() - start:.0f} s")
     return 0
 
 

@@ -105,7 +105,7 @@ def test_report_from_a_small_run(tmp_path):
     # set (experiment 2) and one by-round chart; race targets: top features and heatmap
     # per explanation, by round per target
     action = [c for c in rep.figures if "target action" in c or "experiment 2" in c
-              and any(p in c for p in ("as-published", "racebound,"))]
+              and any(p in c for p in ("as published:", "racebound's surrogate:"))]
     assert len(action) == 2 * 2 + 1
     assert_figures_embedded(page, len(rep.figures))
     text = html_path.read_text()

@@ -186,10 +186,11 @@ def write_action_sections(rep: Report, run_results: Sequence[PipelineResult],
              and r.pipeline in ("as-published", "racebound")]
     bar = Progress(len(drawn) + 1, "action figures")
     for r in drawn:
-        rep.figure(f"top features, {r.pipeline}, {_source(r.rules)} / {r.planner}, "
+        rep.figure(f"top features, {_title(r.pipeline)}: {_source(r.rules)} / {r.planner}, "
                    "experiment 2",
                    figures.top_features(as_explanation(r), title=(
-                       f"{r.pipeline}: {_source(r.rules)} / {r.planner} (experiment 2)")))
+                       f"{_title(r.pipeline)}: {_source(r.rules)} / {r.planner} "
+                       "(experiment 2)")))
         bar.update()
     group = [as_explanation(r) for r in results
              if r.pipeline == "racebound" and not r.skipped and r.by_round]

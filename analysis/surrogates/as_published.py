@@ -80,12 +80,11 @@ def zscore(X: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 @dataclass
 class Selection:
     """The authors' model selection on one table: the winning kind, every candidate's
-    cross-validated RMSE and its R^2 in each fold (on ``rows`` rows)."""
+    cross-validated RMSE and its R^2 in each fold."""
 
     kind: str
     rmse: dict[str, float]
     fold_r2: dict[str, list[float]]
-    rows: int
     seconds: float
 
 
@@ -102,11 +101,19 @@ class AuthorsFit:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def _check_target(y: np.ndarray, protocol: SelectionProtocol) -> None:
+def _prepared(X: np.ndarray, y: np.ndarray, protocol: SelectionProtocol, tick: Tick | None
+              ) -> tuple[Tick, np.ndarray, np.ndarray]:
+    """(tick, float target, z-scored inputs) of a table the protocol can fit.
+
+    Raises:
+        AnalysisError: too few rows, or a constant target.
+    """
+    y = np.asarray(y, dtype=np.float64)
     if len(y) < max(2 * protocol.folds, 8):
         raise AnalysisError(f"need at least {max(2 * protocol.folds, 8)} rounds, got {len(y)}")
     if np.ptp(y) == 0:
         raise AnalysisError(f"the attacker chose action {int(y[0])} in every round")
+    return tick or (lambda _m: None), y, zscore(X)[0]
 
 
 def _cv(Z: np.ndarray, y: np.ndarray, kind: str, *, seed: int,
@@ -134,12 +141,9 @@ def select_model(X: np.ndarray, y: np.ndarray, *, seed: int, protocol: Selection
     RMSE wins (ties: the earlier candidate).
 
     Raises:
-        AnalysisError: too few rows, or a constant target.
+        AnalysisError: as :func:`_prepared`.
     """
-    step = tick or (lambda _m: None)
-    y = np.asarray(y, dtype=np.float64)
-    _check_target(y, protocol)
-    Z, _, _ = zscore(X)
+    step, y, Z = _prepared(X, y, protocol, tick)
     start = time.perf_counter()
     rmse: dict[str, float] = {}
     fold_r2: dict[str, list[float]] = {}
@@ -147,8 +151,7 @@ def select_model(X: np.ndarray, y: np.ndarray, *, seed: int, protocol: Selection
         errs, fold_r2[kind] = _cv(Z, y, kind, seed=seed, protocol=protocol, step=step)
         rmse[kind] = float(np.mean(errs))
     best = min(protocol.candidates, key=lambda k: (rmse[k], protocol.candidates.index(k)))
-    rows = len(seeded_rows(len(y), protocol.max_selection_rows, seed))
-    return Selection(best, rmse, fold_r2, rows, time.perf_counter() - start)
+    return Selection(best, rmse, fold_r2, time.perf_counter() - start)
 
 
 def fit_selected(X: np.ndarray, y: np.ndarray, selection: Selection, *, seed: int,
@@ -160,12 +163,9 @@ def fit_selected(X: np.ndarray, y: np.ndarray, selection: Selection, *, seed: in
     them.
 
     Raises:
-        AnalysisError: too few rows, or a constant target.
+        AnalysisError: as :func:`_prepared`.
     """
-    step = tick or (lambda _m: None)
-    y = np.asarray(y, dtype=np.float64)
-    _check_target(y, protocol)
-    Z, _, _ = zscore(X)
+    step, y, Z = _prepared(X, y, protocol, tick)
     kind, scored = selection.kind, protocol.scored_folds
     start = time.perf_counter()
     if selected_here:
