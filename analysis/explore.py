@@ -20,14 +20,13 @@ from typing import Any
 
 from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 from sembas_client.domain import Domain
-from sembas_client.explorer import Explorer
-from sembas_client.errors import DriverError
+from sembas_client.explorer import Explorer, check_state_arithmetic
+from sembas_client.errors import DriverError, StateError
 from sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
                               save_state)
 from sembas_client.record import ExplorationRecord
 from sembas_client.pipeline import Connector, describe
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
-from sembas_client.volume import load_index
 from sim.wire import DescribeReply
 
 from .errors import AnalysisError, RunDirError
@@ -35,6 +34,14 @@ from .progress import Progress as ProgressLine
 from .progress import ticking
 
 METRIC_LABELS = {"pass": "pass_test", "bounds": "bounds_test", "collision": "collision_test"}
+
+
+def exploration_name(scenario: str, planner: str, metric: str, rules: str,
+                     solver: str | None = None) -> str:
+    """The one name of an exploration, ``inside_edge-vector-pass-authors`` (a solver
+    other than the default after the planner): its files', the sample log's, the
+    reports' and the viewer's."""
+    return f"{scenario}-{planner}{f'-{solver}' if solver else ''}-{metric}-{rules}"
 
 
 @dataclass(frozen=True)
@@ -60,8 +67,8 @@ class ExplorationSpec:
     def name(self) -> str:
         """File and log name; the rule set is part of it, so explorations of one case
         under both rule sets live side by side and never resume each other."""
-        solver = f"-{self.solver}" if self.solver else ""
-        return f"{self.scenario}-{self.planner}{solver}-{self.metric}-{self.rules}"
+        return exploration_name(self.scenario, self.planner, self.metric, self.rules,
+                                self.solver)
 
     def request_fields(self) -> dict[str, Any]:
         fields: dict[str, Any] = {"scenario": self.scenario, "planner": self.planner,
@@ -132,11 +139,26 @@ def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationR
                             paths["meta"])
 
 
+def saved_progress(out_dir: Path, name: str) -> tuple[int, int] | None:
+    """(samples, boundary points) of the unfinished exploration saved in ``out_dir``, as
+    its record counts them (what a resume starts from); None if there is none."""
+    from sembas_client.io import load_record
+
+    paths = exploration_files(out_dir, name)
+    if not paths["state"].exists() or not paths["record"].exists():
+        return None
+    record = load_record(paths["record"])
+    return record.sample_count, len(record.boundary)
+
+
 def load_or_new_explorer(out_dir: Path, spec: ExplorationSpec) -> Explorer:
     """Resume from the saved state when there is one; otherwise a fresh explorer."""
     state_path = exploration_files(out_dir, spec.name)["state"]
     if state_path.exists():
-        return Explorer.from_state(load_state(state_path))
+        try:
+            return Explorer.from_state(load_state(state_path))
+        except StateError as exc:  # say which file: the user removes or keeps it
+            raise StateError(f"{state_path}: {exc}") from None
     return Explorer(spec.config, spec.domain)
 
 
@@ -214,21 +236,14 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
             last = time.monotonic()
             save_all()
 
-    # Every record's volume needs the KD-tree: import it in a thread while the servers
-    # start and the first races run, not with the races stalled at the end of the first
-    # exploration (a volume estimate that comes first waits on the import's lock).
-    index = asyncio.create_task(asyncio.to_thread(load_index))
-    try:
-        async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
-            live.extend(found.urls)
-            try:
-                result = await explore_remote(remote, live, token=token, window=window,
-                                              samples_budget=samples_budget,
-                                              on_progress=progress, connect=found.connect)
-            finally:  # whatever happened, keep what was learned
-                save_all()
-    finally:
-        await index  # never left running or unretrieved (a failure raises here)
+    async with servers(urls, out_dir / "samples.sqlite", workers, token) as found:
+        live.extend(found.urls)
+        try:
+            result = await explore_remote(remote, live, token=token, window=window,
+                                          samples_budget=samples_budget,
+                                          on_progress=progress, connect=found.connect)
+        finally:  # whatever happened, keep what was learned
+            save_all()
     return result, {s.name: files_of(out_dir, s.name) for s in specs}
 
 
@@ -248,7 +263,9 @@ class ExploreProgress(ProgressLine):
         self._first: float | None = None
 
     def __call__(self, p: Progress) -> None:
-        self.phase, self.samples = p.status.phase.label, p.total_samples
+        # The record's count (a resumed run counts on from what it resumed), not the
+        # answers of this run.
+        self.phase, self.samples = p.status.phase.label, p.status.used
         self.done = p.status.boundary_points
         if self._first is None:
             self._first = time.perf_counter()
@@ -281,6 +298,18 @@ DONE_REASONS = {
 }
 
 
+def volume_text(record: ExplorationRecord) -> str:
+    """The volume as a figure when it is the method's estimate; else why there is none
+    (a part of the boundary bounds a region of any size)."""
+    if record.volume_estimated:
+        return f"{record.volume:.3f}"
+    target = record.config.boundary_points
+    why = ("--max-samples stopped the exploration" if record.done_reason == "sample_budget"
+           else "the exploration is unfinished")
+    return (f"not estimated: {why} at {len(record.boundary)} of {target} boundary points, "
+            "too few to bound the success region")
+
+
 def summary(spec: ExplorationSpec, record: ExplorationRecord, files: ExplorationFiles,
             elapsed: float | None, result: RemoteResult | None) -> str:
     if record.state is not None:
@@ -289,7 +318,7 @@ def summary(spec: ExplorationSpec, record: ExplorationRecord, files: Exploration
         reason = DONE_REASONS.get(record.done_reason or "",
                                   record.done_reason or record.phase)
     lines = [f"exploration {spec.name}: {reason}",
-             f"  success volume  {record.volume:.3f}",
+             f"  success volume  {volume_text(record)}",
              f"  boundary points {len(record.boundary)}",
              f"  samples         {record.sample_count} "
              f"({', '.join(f'{k} {v}' for k, v in record.samples_per_stage.items() if v)}"
@@ -340,6 +369,25 @@ def run_explore(spec: ExplorationSpec, out_dir: Path, urls: Sequence[str], worke
     return result.records[spec.name], files[spec.name], result, time.perf_counter() - start
 
 
+def probe_servers(urls: Sequence[str], token: str | None = None,
+                  timeout_s: float = 10.0) -> None:
+    """Connect to every server once and have it describe itself, so an unreachable or
+    wrong ``--server`` is one line before any file is written (AnalysisError)."""
+    from sembas_client.pipeline import check_urls, open_server
+
+    async def one(url: str) -> None:
+        ws, _ = await open_server(url, token=token, timeout_s=timeout_s)
+        await ws.close()
+
+    async def every() -> None:
+        await asyncio.gather(*(one(u) for u in check_urls(urls)))
+
+    try:
+        asyncio.run(every())
+    except DriverError as exc:
+        raise AnalysisError(f"--server: {exc}") from None
+
+
 def check_spec(spec: ExplorationSpec) -> None:
     """Reject unknown names before any server starts (one clear line)."""
     import planners
@@ -353,33 +401,64 @@ def check_spec(spec: ExplorationSpec) -> None:
             ("rule set", spec.rules, tuple(sim.RULE_SETS)),
             ("cost structure", spec.cost_structure, tuple(planners.COST_STRUCTURES))):
         if name not in known and not (kind == "solver" and name is None):
-            raise AnalysisError(unknown_name(kind, name, known))
+            option = {"solver": "--solver ", "cost structure": "--cost-structure "}.get(kind, "")
+            raise AnalysisError(f"{option and f'argument {option.strip()}: '}"
+                                + unknown_name(kind, name, known, of=f"planner {spec.planner!r}"
+                                               if kind == "solver" else None))
     if planners.COST_STRUCTURES[spec.cost_structure].g != spec.domain.dims:
         raise AnalysisError(f"cost structure {spec.cost_structure!r} has "
                             f"{planners.COST_STRUCTURES[spec.cost_structure].g} objectives; the "
                             f"weight domain has {spec.domain.dims}")
 
 
-def _differences(a: ExplorerConfig, b: ExplorerConfig) -> str:
-    ja, jb = a.to_json(), b.to_json()
-    return ", ".join(f"{k} {ja[k]!r} there, {jb[k]!r} asked" for k in ja if ja[k] != jb.get(k))
+#: The option that sets each method parameter (messages name what the user typed).
+CONFIG_OPTIONS = {"max_global_samples": "--max-gs", "boundary_points": "--boundary-points",
+                  "jump_distance": "--jump-distance", "max_samples": "--max-samples",
+                  "seed": "--seed", "global_sampler": "--sampler", "global_batch": "--lookahead",
+                  "parallel_paths": "--lookahead"}
 
 
-def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRecord | None:
+def parameter_differences(there: ExplorerConfig, asked: ExplorerConfig) -> str:
+    """``--max-samples 30 there, 40 asked, ...``: how two configurations differ, by the
+    options that set them (``none`` for an unset cap)."""
+    ja, jb = there.to_json(), asked.to_json()
+    said: dict[str, str] = {}
+    for key in ja:
+        if ja[key] != jb.get(key):
+            option = CONFIG_OPTIONS.get(key, key)
+            said.setdefault(option, f"{option} {_shown(ja[key])} there, "
+                                    f"{_shown(jb.get(key))} asked")
+    return ", ".join(said.values())
+
+
+def _shown(value: Any) -> str:
+    return "none" if value is None else str(value)
+
+
+def existing_exploration(spec: ExplorationSpec, out_dir: Path, what: str = "--out"
+                         ) -> ExplorationRecord | None:
     """The finished record already in ``out_dir`` for this exploration (None if there is
     none or it is unfinished). Raises RunDirError when ``out_dir`` holds this exploration
-    with other method parameters (resuming it would silently ignore the options)."""
+    with other method parameters (resuming it would silently ignore the options);
+    ``what`` is the option that named the directory."""
     from sembas_client.errors import SembasError
     from sembas_client.io import load_record
 
     paths = exploration_files(out_dir, spec.name)
     try:
         if paths["state"].exists():
-            saved = ExplorerConfig.from_json(load_state(paths["state"])["config"])
+            state = load_state(paths["state"])
+            try:
+                if isinstance(state, dict):  # (anything else is reported below)
+                    check_state_arithmetic(state)
+            except StateError as exc:  # before any server starts: say which file
+                raise StateError(f"{paths['state']}: {exc}") from None
+            saved = ExplorerConfig.from_json(state["config"])
             if saved != spec.config:
                 raise RunDirError(f"{out_dir} holds an unfinished exploration {spec.name} with "
-                                  f"other parameters ({_differences(saved, spec.config)}): "
-                                  "resume it with the same options, or choose another --out")
+                                  f"other parameters ({parameter_differences(saved, spec.config)})"
+                                  f": resume it with the same options, or choose another "
+                                  f"{what}")
             return None
         if not paths["record"].exists():
             return None
@@ -391,8 +470,8 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path) -> ExplorationRec
         return None
     if record.config != spec.config:
         raise RunDirError(f"{out_dir} holds a finished exploration {spec.name} with other "
-                          f"parameters ({_differences(record.config, spec.config)}); choose "
-                          "another --out")
+                          f"parameters ({parameter_differences(record.config, spec.config)});"
+                          f" choose another {what}")
     return record
 
 

@@ -12,7 +12,7 @@ from .adjust_fast import FastAdjuster
 from .adjustment import Adjustment
 from .base import Decision, FloatArray
 from .errors import InvalidGameError, UnknownNameError
-from .game import check_costs, security_policy, validate_weights
+from .game import check_costs, security_policy, validate_weights, weighted_sum
 from .vector_sets import moderate_rows, opponent_security_policy
 
 VECTOR_SOLVERS = ("fast", "cvxpy")
@@ -93,7 +93,7 @@ class VectorCostPlanner:
                  tie_tolerance: float = 1e-7) -> None:
         self.weights = validate_weights(weights)
         if solver not in VECTOR_SOLVERS:
-            raise UnknownNameError("solver for planner 'vector'", solver, VECTOR_SOLVERS)
+            raise UnknownNameError("solver", solver, VECTOR_SOLVERS, of="planner 'vector'")
         if not (math.isfinite(eps) and eps > 0.0):
             raise InvalidGameError(f"eps must be positive and finite, got {eps}")
         if not (math.isfinite(tie_tolerance) and tie_tolerance >= 0.0):
@@ -127,7 +127,7 @@ class VectorCostPlanner:
         """Decide one round; see the class docstring. ``costs`` is (g, n, m), the
         opponent composite (n, m) is D2 already in this player's orientation."""
         c = check_costs(costs, self._w.size)
-        scalar = np.tensordot(self._w, c, axes=1)  # exactly the scalar planner's composite
+        scalar = weighted_sum(c, self.weights)  # exactly the scalar planner's composite
         info: dict[str, Any] = {"sigma_s": None, "candidates": [], "tried": [], "feasible": [],
                                 "norms": [], "accepted": []}
         if opponent_composite is None:

@@ -1,5 +1,7 @@
 """Dependencies point one way (the design card): planners <- sim <- server <- analysis,
-and sembas_client knows only the wire format. Checked on the source, import by import."""
+and sembas_client knows only the wire format and the one module of elementary functions
+(planners.fixedmath: racebound's exp, sin, cos, tan, atan2, the same double on every CPU,
+which the explorer's rotations need too). Checked on the source, import by import."""
 
 from __future__ import annotations
 
@@ -15,7 +17,7 @@ ALLOWED: dict[str, tuple[str, ...]] = {
     "planners": (),
     "sim": ("planners",),
     "server": ("planners", "sim"),
-    "sembas_client": ("sim.wire",),
+    "sembas_client": ("planners.fixedmath", "sim.wire"),
     "analysis": ("planners", "sim", "server", "sembas_client"),
 }
 

@@ -17,7 +17,7 @@ import argparse
 import importlib
 import os
 import sys
-from typing import NoReturn, Sequence
+from typing import Any, NoReturn, Sequence
 
 #: Command name (also its module's name) -> its one-line help; in help order.
 COMMANDS = {
@@ -53,8 +53,50 @@ class UsageError(Exception):
     """A bad argument value found after parsing; printed as one line, exit code 2."""
 
 
+class HelpFormatter(argparse.HelpFormatter):
+    """Every option's help says its range (a type from :mod:`.args` that knows it) and
+    its default, unless the help text says it already."""
+
+    def _get_help_string(self, action: argparse.Action) -> str | None:
+        text = action.help or ""
+        if text == argparse.SUPPRESS or not action.option_strings:
+            return action.help
+        parts = []
+        bounds = getattr(action.type, "bounds", None)
+        if bounds:
+            parts.append(bounds)
+        default = action.default
+        if action.required:
+            parts.append("required")
+        elif ("default" not in text.lower() and action.nargs != 0
+                and default not in (None, argparse.SUPPRESS, [], ())):
+            parts.append("default %(default)s")
+        return f"{text} ({'; '.join(parts)})".lstrip() if parts else text
+
+
+class VersionAction(argparse.Action):
+    """``racebound --version``: the version and the kernels races run on here (loading
+    them: ``RACEBOUND_KERNELS`` and what the install built decide)."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> None:
+        from sim import __version__
+        from sim.kernels import summary
+
+        print(f"racebound {__version__}\nkernels: {summary()}")
+        parser.exit(0)
+
+
 class Parser(argparse.ArgumentParser):
     """An argument parser whose errors are one line (and a pointer to ``--help``)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("formatter_class", HelpFormatter)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
@@ -64,6 +106,8 @@ def build_parser(command: str | None = None) -> argparse.ArgumentParser:
     """The parser; only ``command``'s module is imported (none for ``--help``)."""
     parser = Parser(prog="racebound",
                     description="Validation service for game-theoretic motion planners.")
+    parser.add_argument("--version", action=VersionAction,
+                        help="show the version and which kernels races run on, and exit")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
     for name, help_text in COMMANDS.items():
@@ -115,16 +159,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         code = 130
     except ImportError as exc:
-        if "_kernels" not in str(exc):
+        from planners.kernels import KernelError
+
+        if not isinstance(exc, KernelError):
             raise
-        # A source tree on the path that was never installed, or built for another Python.
+        # RACEBOUND_KERNELS asks for kernels this install cannot load (e.g. "c" where the
+        # C was not built): the message names the variable and what to do.
         command = _command_of(list(sys.argv[1:] if argv is None else argv))
-        # (Python's own message blames a circular import.)
-        print(f"racebound{' ' + command if command else ''}: error: the compiled kernels "
-              f"(sim/_kernels.c, planners/_kernels.c) are not built for this Python: install "
-              f"racebound with `pip install -e .` in its source tree (it needs a C compiler "
-              f"and Python's headers)", file=sys.stderr)
-        code = 1
+        print(f"racebound{' ' + command if command else ''}: error: {exc}", file=sys.stderr)
+        code = 2
     settle_interrupt()
     return code
 
@@ -162,6 +205,14 @@ def _main(argv: Sequence[str] | None) -> int:
     except BrokenPipeError:  # e.g. `racebound serve --schema | head`: the reader left
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141
+    except OSError as exc:
+        if exc.filename is None:
+            raise  # a bug: its traceback is what a report needs
+        # A file the command could not read or write although its option was checked
+        # when parsed (a full disk, a permission changed meanwhile): the machine's
+        # trouble, not the user's argument, so exit 1.
+        parser.exit(1, f"racebound {args.command}: error: {exc.filename}: "
+                       f"{exc.strerror or exc}\n")
     except Exception as exc:
         # Looked up now, once the command has loaded every package it can raise from.
         if not isinstance(exc, (UsageError, *library_errors())):
