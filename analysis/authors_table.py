@@ -1,4 +1,4 @@
-"""The authors' per-round table (spec AUTHORS_RULES.md section 5): built from racebound's
+"""The authors' per-round table (docs/authors.md §5): built from racebound's
 races exactly as the authors' code logs it, or read from a table they published, with
 the variants the corrections of their pipeline need.
 
@@ -60,14 +60,14 @@ PUBLISHED_TABLES = {"vector": "the authors' repository toazbenj/scenario_visuali
                               "data/grid_search/vector/cost_stats_vec_cleaned.feather"}
 #: The ``rules`` of results read from a table the authors published.
 PUBLISHED = "published"
-#: Experiment -> scenario codes of its rows (MODEL.md section 6: experiment 1 uses the
+#: Experiment -> scenario codes of its rows (docs/model.md §6.3: experiment 1 uses the
 #: centerline spawns).
 EXPERIMENT_CODES = {1: (0, 1), 2: (0, 1, 2, 3)}
 
 
 def authors_feature_names(objectives: Sequence[str], *, experiment: int, n: int = 9
                           ) -> tuple[tuple[str, ...], tuple[str | None, ...]]:
-    """The authors' column order (AUTHORS_RULES.md section 5) without the target
+    """The authors' column order (docs/authors.md §5.3) without the target
     ``action2``, and the car of each column (their 1 = defender, 2 = attacker)."""
     if len(objectives) != 3:
         raise AnalysisError(f"the authors' table has three objectives (A, B, C); this run "
@@ -403,7 +403,7 @@ def authors_table_from_frame(frame: pd.DataFrame, source: str = "the authors' ta
     missing = [c for c in wanted if c not in frame.columns]
     if missing:
         raise ImportFormatError(f"{source}: no column {missing[0]!r} (the authors' table has "
-                            f"{len(wanted)} columns, spec AUTHORS_RULES.md section 5)")
+                            f"{len(wanted)} columns, docs/authors.md §5.3)")
     frame = frame[list(wanted)].reset_index(drop=True)
     if frame.empty:
         raise ImportFormatError(f"{source}: the table has no rows")

@@ -39,7 +39,7 @@ TARGETS: dict[str, tuple[str, str, str]] = {
     "min_distance": ("race", "regression", "smallest distance between the cars (m)"),
 }
 
-#: Experiment number -> scenarios (None: all in the run). MODEL.md section 6.
+#: Experiment number -> scenarios (None: all in the run). docs/model.md §6.3.
 EXPERIMENTS: dict[int, tuple[str, ...] | None] = {1: tuple(sim.CENTERLINE_SCENARIOS), 2: None}
 
 EXPLAIN_DIR = "explain"

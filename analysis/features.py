@@ -2,7 +2,7 @@
 
 Per-round rows (action target) come straight from the long table; race-level rows
 (pass, out of bounds, minimum distance) are the same numbers reshaped to one row per
-race, with the paper's full names ``{column}_{round}`` (MODEL.md section 5). The authors' own
+race, with the paper's full names ``{column}_{round}`` (docs/model.md §5). The authors' own
 per-round table is built in :mod:`analysis.authors_table`.
 """
 

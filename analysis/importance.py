@@ -113,7 +113,7 @@ def importance_by_row_round(row_importance: np.ndarray, rounds: np.ndarray) -> d
 
 def authors_aggregation(names: Sequence[str], mean_abs: np.ndarray, *, drop_last: bool
                         ) -> tuple[tuple[str, ...], np.ndarray]:
-    """The authors' aggregation of mean |SHAP| (AUTHORS_RULES.md section 5): with
+    """The authors' aggregation of mean |SHAP| (docs/authors.md §5.8): with
     ``drop_last`` the last feature column is left out (their slip), the rest kept in
     order. Entropy then comes from :func:`shannon_entropy` of what is returned."""
     values = np.asarray(mean_abs, dtype=float)

@@ -1,7 +1,7 @@
 """The published figures (Toaz et al., 2025), kept as data for "paper" columns in reports.
 
 These numbers are comparison targets only: nothing in racebound computes with them and
-no test expects them. Source: /work/shared/spec/PAPER_RESULTS.md.
+no test expects them. Source: docs/paper.md.
 """
 
 from __future__ import annotations

@@ -239,6 +239,22 @@ def test_logged_states_are_one_step_into_the_round_and_the_leak_free_ones_its_st
     np.testing.assert_array_equal(logged.X[:, other], start.X[:, other])
 
 
+def twin_rows(table: RoundTable) -> np.ndarray:
+    """Rows of a round-start table where the attacker holds at the speed limit (actions
+    3-5): accelerating (the index + 3) would drive the same motion."""
+    import sim
+
+    speed = _state(table, 2)[:, 2] / 10
+    return np.flatnonzero(np.isin(table.y, (3, 4, 5))
+                          & (speed == sim.DEFAULT_CONFIG.attacker_v_max))
+
+
+def _si(table: RoundTable, rows: np.ndarray) -> np.ndarray:
+    px = _state(table, 2)[rows]
+    return np.column_stack([(px[:, 0] - AUTHORS_CENTRE_PX[0]) / 10,
+                            (px[:, 1] - AUTHORS_CENTRE_PX[1]) / 10, px[:, 2] / 10, px[:, 3:]])
+
+
 def test_twins_are_the_actions_whose_roll_outs_coincide(tables):
     """At the speed limit hold and accelerate drive one motion: the lowest twin of a
     chosen action is the lowest index whose roll-out is the same."""
@@ -249,24 +265,36 @@ def test_twins_are_the_actions_whose_roll_outs_coincide(tables):
     data = tables["authors/vector/exp2"]
     table = authors_round_table(data.features, data.races, objectives=data.objectives,
                                 experiment=2, states="start")
-    moved = np.flatnonzero(table.lowest_twin != table.y)
-    assert len(moved) > 0
-    pairs = {(int(a), int(b)) for a, b in zip(table.y[moved], table.lowest_twin[moved])}
-    assert pairs <= {(6, 3), (7, 4), (8, 5)}
-    speed = _state(table, 2)[:, 2] / 10
-    np.testing.assert_allclose(speed[moved], config.attacker_v_max, rtol=0, atol=1e-12)
+    # racebound's planners take the lowest index of twins themselves
+    np.testing.assert_array_equal(table.lowest_twin, table.y)
+    rows = twin_rows(table)
+    assert len(rows) > 10
+    states = _si(table, rows)
+    np.testing.assert_array_equal(lowest_twins(states, table.y[rows] + 3, config.attacker_v_max),
+                                  table.y[rows])
     accel, steer = action_table(config)
-    for row in moved[:3]:
-        state = np.array([(_state(table, 2)[row, 0] - AUTHORS_CENTRE_PX[0]) / 10,
-                          (_state(table, 2)[row, 1] - AUTHORS_CENTRE_PX[1]) / 10,
-                          speed[row], *_state(table, 2)[row, 3:]])
-        roll = rollout(state, accel, steer, config.attacker_v_max, config.steps_per_round,
-                       config.dt, config.vehicle)
-        a, b = table.y[row], table.lowest_twin[row]
-        np.testing.assert_array_equal(roll.points[a], roll.points[b])
+    roll = rollout(states[0], accel, steer, config.attacker_v_max, config.steps_per_round,
+                   config.dt, config.vehicle)
+    a = table.y[rows[0]]
+    np.testing.assert_array_equal(roll.points[a], roll.points[a + 3])
     # below the limit nothing is twinned; a standstill twins slowing down with holding
     states = np.array([[0.0, 30.0, 1.0, 0.0, 0.0], [0.0, 30.0, 0.0, 0.0, 0.0]])
     assert lowest_twins(states, np.array([7, 4]), config.attacker_v_max).tolist() == [7, 1]
+
+
+@pytest.fixture(scope="module")
+def flipped(tables):
+    """The vector table as a solver that breaks twin ties upwards would have it (the
+    authors' SCS does so in some rounds): at the speed limit, hold becomes accelerate."""
+    from dataclasses import replace
+
+    data = tables["authors/vector/exp2"]
+    start = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2, states="start")
+    rows = twin_rows(start)
+    frame = data.features.sort_values(["key", "round"], ignore_index=True)
+    frame.loc[rows, "attacker_action"] += 3
+    return replace(data, features=frame), rows
 
 
 def _readings(data, names, protocol=TREES):
@@ -290,36 +318,41 @@ def test_without_the_leak_changes_only_the_states(tables):
     assert len([k for k in cache if k[0] == "select"]) == 1
 
 
-def test_twins_named_once_changes_only_the_target_and_only_between_twins(tables):
-    data = tables["authors/vector/exp2"]
+def test_twins_named_once_changes_only_the_target_and_only_between_twins(tables, flipped):
+    data, rows = flipped
     res, cache = _readings(data, ("as-published", "twins-once"))
     table = cache[("source", data.label)].table("logged")
     pub, twins = res["as-published"], res["twins-once"]
-    moved = table.lowest_twin != table.y
-    assert twins.target_changed == int(moved.sum()) > 0 and pub.target_changed == 0
+    # the one-step states of twins are one state: the inputs are racebound's own
+    original = tables["authors/vector/exp2"]
+    np.testing.assert_array_equal(
+        table.X, authors_round_table(original.features, original.races,
+                                     objectives=original.objectives, experiment=2).X)
+    moved = np.flatnonzero(table.lowest_twin != table.y)
+    np.testing.assert_array_equal(moved, rows)
+    np.testing.assert_array_equal(table.lowest_twin[moved], table.y[moved] - 3)
+    assert twins.target_changed == len(rows) > 0 and pub.target_changed == 0
     assert twins.fit_id != pub.fit_id and twins.names == pub.names
-    fits = {k[1]: v for k, v in cache.items() if k[0] == "fit"}
-    assert len(fits) == 2
-    # the scalar planner takes the lowest index itself: the same fit serves both
-    scalar = tables["authors/scalar/exp2"]
-    res, cache = _readings(scalar, ("as-published", "twins-once"))
+    assert len([k for k in cache if k[0] == "fit"]) == 2
+    # where the planner took the lowest index itself, one fit serves both
+    res, cache = _readings(original, ("as-published", "twins-once"))
     assert res["twins-once"].target_changed == 0
     assert res["twins-once"].fit_id == res["as-published"].fit_id
     np.testing.assert_array_equal(res["twins-once"].importance, res["as-published"].importance)
     assert len([k for k in cache if k[0] == "fit"]) == 1
 
 
-def test_all_corrections_is_the_leak_free_twins_once_fit_read_on_its_training_rows(tables):
-    data = tables["authors/vector/exp2"]
+def test_all_corrections_is_the_leak_free_twins_once_fit_read_on_its_training_rows(flipped):
+    data, rows = flipped
     res, cache = _readings(data, ("without-leak", "twins-once", "all-corrections"))
     every = res["all-corrections"]
     assert every.dropped is None and every.names[-1] == "P2 Vector Cost"
-    assert every.target_changed == res["twins-once"].target_changed > 0
+    assert every.target_changed == res["twins-once"].target_changed == len(rows)
     assert every.fit_id not in (res["without-leak"].fit_id, res["twins-once"].fit_id)
     assert every.explained_r2 > 0.9  # SHAP read the rows the model was trained on
 
 
-def test_a_fit_is_made_once_per_training_data(tables, monkeypatch):
+def test_a_fit_is_made_once_per_training_data(flipped, monkeypatch):
     """Every reading of one table: one selection, one refit per distinct (inputs,
     target), one SHAP pass per distinct (fit, rows)."""
     from analysis.surrogates import as_published as ap
@@ -332,7 +365,7 @@ def test_a_fit_is_made_once_per_training_data(tables, monkeypatch):
         return real(kind, seed)
 
     monkeypatch.setattr(ap, "make_regressor", counting)
-    data = tables["authors/vector/exp1"]
+    data = flipped[0]
     names = [n for n in PIPELINES if n not in ("racebound", "authors-twins")]
     ticks: list[str] = []
     cache: dict = {}

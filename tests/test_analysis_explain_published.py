@@ -5,8 +5,10 @@ racebound's table of the paper grid equals it column for column, and the authors
 pipeline on it gives the paper's 3.924.
 
 The fixture is the authors' data/grid_search/vector/cost_stats_vec_cleaned.feather (their
-repository toazbenj/scenario_visualization), looked for at ../shared/ref beside the
-clone or at $RACEBOUND_AUTHORS_TABLE.
+repository toazbenj/scenario_visualization; docs/authors.md §6.2), 2.8 MB, so not held in
+the repository: the tests that need it read $RACEBOUND_AUTHORS_TABLE, else
+tests/data/authors_grid_vector.feather (ignored by git), and skip saying how to get it.
+Everything else here runs on racebound's own small grid, written in the authors' layout.
 """
 
 from __future__ import annotations
@@ -27,21 +29,14 @@ from analysis.surrogates import PIPELINES, PUBLISHED, SelectionProtocol
 from cli_support import racebound
 
 
-def _fixture_path() -> Path | None:
-    if os.environ.get("RACEBOUND_AUTHORS_TABLE"):
-        return Path(os.environ["RACEBOUND_AUTHORS_TABLE"])
-    beside = (Path(__file__).resolve().parents[2] / "shared" / "ref"
-              / "authors_grid_vector.feather")
-    return beside if beside.exists() else None
-
-
-FIXTURE = _fixture_path()
+FIXTURE = Path(os.environ.get("RACEBOUND_AUTHORS_TABLE")
+               or Path(__file__).parent / "data" / "authors_grid_vector.feather")
 needs_fixture = pytest.mark.skipif(
-    FIXTURE is None or not FIXTURE.exists(),
-    reason="the authors' vector table is not at ../shared/ref/authors_grid_vector.feather: "
-           "download data/grid_search/vector/cost_stats_vec_cleaned.feather from the "
-           "authors' repository toazbenj/scenario_visualization and set "
-           "RACEBOUND_AUTHORS_TABLE to its path")
+    not FIXTURE.is_file(),
+    reason=f"the authors' vector table is not at {FIXTURE}: download "
+           "data/grid_search/vector/cost_stats_vec_cleaned.feather from the authors' "
+           "repository toazbenj/scenario_visualization (GitHub) and copy it to "
+           "tests/data/authors_grid_vector.feather or set RACEBOUND_AUTHORS_TABLE to its path")
 
 TWINS = {3: 6, 6: 3, 4: 7, 7: 4, 5: 8, 8: 5}
 TREES = SelectionProtocol("trees", 3, None, 300, ("dt",), validation_folds=1)
@@ -50,8 +45,11 @@ F32 = {"rtol": 4.8e-7, "atol": 1e-6}
 
 @pytest.fixture(scope="module")
 def small(tmp_path_factory):
-    """A small vector grid under the authors' rules and its exp-2 table in the authors'
-    published layout (written as Feather)."""
+    """A small vector grid under the authors' rules, its exp-2 table, and that table in
+    the authors' published layout (written as Feather) as a solver that breaks twin ties
+    upwards would have it (the authors' SCS does in some rounds): at the speed limit,
+    hold becomes accelerate, the same motion."""
+    import sim
     from analysis.grid import GridSpec, run_grid
     from analysis.surrogates.run import round_data
 
@@ -63,26 +61,35 @@ def small(tmp_path_factory):
     assert data.label == "authors/vector/exp2"
     table = authors_round_table(data.features, data.races, objectives=data.objectives,
                                 experiment=2)
+    start = authors_round_table(data.features, data.races, objectives=data.objectives,
+                                experiment=2, states="start")
+    speed = start.X[:, start.names.index("State2_v")] / 10
+    twinned = np.flatnonzero(np.isin(table.y, (3, 4, 5))
+                             & (speed == sim.DEFAULT_CONFIG.attacker_v_max))
+    assert len(twinned) > 10
     frame = authors_frame(table)
+    frame.loc[twinned, TARGET_COLUMN] += 3
     frame.to_feather(folder / "table.feather")
-    return folder, data, table, frame
+    return folder, data, table, frame, twinned
 
 
 def test_a_published_table_reads_back_with_its_start_states_and_twins(small):
-    folder, data, table, frame = small
+    folder, data, table, frame, twinned = small
     authors = read_authors_table(folder / "table.feather")
     assert authors.planner == "vector" and len(np.unique(authors.race)) == 16
     assert (np.bincount(authors.race) == 30).all()
     theirs = authors.round_table(2)
     assert theirs.names == table.names
     np.testing.assert_array_equal(theirs.X, table.X)
-    np.testing.assert_array_equal(theirs.y, table.y)
+    np.testing.assert_array_equal(theirs.y, frame[TARGET_COLUMN].to_numpy())
     # states at the round's start: derived from the logged ones (the previous row's,
     # rolled to the end of its round; the spawn in round 1), equal to racebound's
     start = authors_round_table(data.features, data.races, objectives=data.objectives,
                                 experiment=2, states="start")
     np.testing.assert_allclose(authors.round_table(2, "start").X, start.X, **F32)
-    np.testing.assert_array_equal(theirs.lowest_twin, table.lowest_twin)
+    # their twins named once are racebound's own choices (the lowest index)
+    np.testing.assert_array_equal(theirs.lowest_twin, table.y)
+    assert (theirs.lowest_twin != theirs.y).sum() == len(twinned)
     # experiment 1: the centerline spawn's rows, without the scenario and planner flag
     one = authors.round_table(1)
     assert one.names == table.names[:-2] and len(one.y) == len(table.y) // 2
@@ -95,12 +102,8 @@ def test_the_authors_twin_choices_change_only_the_target(small):
 
     from analysis.surrogates.run import _published_actions
 
-    folder, data, table, frame = small
-    twinned = np.flatnonzero(table.lowest_twin != table.y)
-    assert len(twinned) > 0
-    flipped = frame.copy()
-    flipped.loc[twinned, TARGET_COLUMN] = [TWINS[int(a)] for a in table.y[twinned]]
-    authors = authors_table_from_frame(flipped, "flipped")
+    folder, data, table, frame, twinned = small
+    authors = authors_table_from_frame(frame, "twins upwards")
     published = _published_actions(data.features, data.races, authors)
     assert isinstance(published, pd.DataFrame)
     with_choices = replace(data, published_actions=published)
@@ -111,11 +114,12 @@ def test_the_authors_twin_choices_change_only_the_target(small):
     assert theirs.names == pub.names and theirs.model == pub.model
     assert PIPELINES["authors-twins"].applies(with_choices)
     assert not PIPELINES["authors-twins"].applies(data)
-    # on the published table itself, its choices are the target as published
     positions = published_rows(table.keys, table.rounds, data.races, authors)
     np.testing.assert_array_equal(authors.frame[TARGET_COLUMN].to_numpy()[positions],
-                                  [TWINS[int(a)] if i in set(twinned) else a
-                                   for i, a in enumerate(table.y)])
+                                  frame[TARGET_COLUMN].to_numpy())
+    # a table of other races cannot give the authors' choices for these
+    others = authors_table_from_frame(frame.assign(Theta_c2=frame["Theta_c2"] + 0.1))
+    assert "has no row" in str(_published_actions(data.features, data.races, others))
 
 
 def test_every_reading_of_a_published_table(small):
@@ -123,7 +127,7 @@ def test_every_reading_of_a_published_table(small):
     choices, which the table's target already is), both experiments, SHAP on all rows."""
     from analysis.surrogates.run import explain_published
 
-    folder, _, table, _ = small
+    folder, _, table, _, twinned = small
     authors = read_authors_table(folder / "table.feather")
     results = explain_published(authors, list(PIPELINES.values()), protocol=TREES,
                                 progress=False, workers=1)
@@ -133,7 +137,7 @@ def test_every_reading_of_a_published_table(small):
     assert {r.rules for r in results} == {PUBLISHED} and not any(r.skipped for r in results)
     assert all(r.n_explained == r.n_rows for r in results)  # SHAP on every row
     by = {(r.experiment, r.pipeline): r for r in results}
-    assert by[(2, "twins-once")].target_changed == int((table.lowest_twin != table.y).sum())
+    assert by[(2, "twins-once")].target_changed == len(twinned)
     assert by[(2, "as-published")].dropped == PLANNER_COLUMN
     assert by[(1, "as-published")].dropped == "State2_b"
 
@@ -173,7 +177,7 @@ def test_files_that_are_not_a_table(tmp_path):
 def test_a_table_of_another_race_model_reads_but_cannot_give_start_states(small, tmp_path):
     """Round-1 states that are not one step from the spawn: the logged readings work,
     the states at the round's start cannot be derived and the reading says why."""
-    folder, _, _, frame = small
+    frame = small[3]
     moved = frame.assign(State2_x=frame["State2_x"] + 5.0)
     authors = read_authors_table(_broken(moved, tmp_path, "moved.feather"))
     assert authors.round_table(2).lowest_twin is None
@@ -215,13 +219,15 @@ def test_report_cli_refuses_a_missing_or_bad_authors_table(tmp_path):
     (tmp_path / "x.feather").write_text("not arrow")
     done = racebound("report", "--authors-table", str(tmp_path / "x.feather"))
     assert done.returncode == 2 and "not a readable Feather table" in done.stderr
+    assert "--authors-table" in done.stderr and "Traceback" not in done.stderr
+    done = racebound("report", str(tmp_path / "x.feather"))
+    assert done.returncode == 2 and "--authors-table" in done.stderr
 
 
 # ------------------------------------------------------------------ the authors' own table
 
 @pytest.fixture(scope="module")
 def fixture_table():
-    assert FIXTURE is not None
     return read_authors_table(FIXTURE)
 
 

@@ -51,14 +51,7 @@ LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 #: on those files lands), then removes each from this list. Strict: a swept file that is
 #: still listed fails, so the list cannot outlive the sweep.
 PENDING_SWEEP = (
-    "analysis/explain.py",
-    "analysis/features.py",
     "analysis/grid.py",
-    "analysis/importance.py",
-    "analysis/paper.py",
-    "analysis/report/sections.py",
-    "analysis/surrogates/__init__.py",
-    "analysis/surrogates/as_published.py",
     "planners/adjust_cvxpy.py",
     "planners/adjustment.py",
     "planners/vector.py",

@@ -162,8 +162,8 @@ def write_action_sections(rep: Report, run_results: Sequence[PipelineResult],
         return
     rep.heading("The attacker's action: the published SHAP entropies taken apart")
     rep.text(
-        "The paper's entropies come from the authors' pipeline (AUTHORS_RULES.md section "
-        "5): their per-round table (their 1 = defender, 2 = attacker; both cars' states "
+        "The paper's entropies come from the authors' pipeline (docs/authors.md "
+        "§5): their per-round table (their 1 = defender, 2 = attacker; both cars' states "
         "logged one simulation step into the round, after the chosen action has started, "
         "in screen pixels), regression on the action index, z-scored inputs, model "
         "selection by cross-validated RMSE, SHAP on the raw rows the model never saw, the "

@@ -3,7 +3,7 @@
 Each pipeline turns one table of rounds (a rule set, a planner, an experiment) into
 SHAP importances, their entropy and the surrogate's validated accuracy:
 
-* the authors' pipeline (AUTHORS_RULES.md section 5) in each of its readings
+* the authors' pipeline (docs/authors.md §5) in each of its readings
   (:mod:`.readings`): ``as-published`` exactly, mistakes included (states logged one
   step into the round, SHAP on unscaled rows of a model trained on z-scored ones, the
   last column dropped), then one correction at a time (``without-leak``,

@@ -1,4 +1,4 @@
-"""The authors' surrogate pipeline (AUTHORS_RULES.md section 5) in each of its readings
+"""The authors' surrogate pipeline (docs/authors.md §5) in each of its readings
 (:mod:`.readings`): as published, and with one correction at a time.
 
 As published: per-round rows of the authors' table (states one step into the round),

@@ -8,7 +8,7 @@ trained on), whether the last feature column is dropped from the aggregation (th
 authors' other slip), and the target (the chosen action index; twins named once; or the
 authors' own choices read from their published table). Everything else (the table's
 columns, z-scoring, model selection, refit, the entropy) is the authors' pipeline
-(spec AUTHORS_RULES.md section 5).
+(docs/authors.md §5).
 """
 
 from __future__ import annotations
