@@ -20,7 +20,8 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "repository toazbenj/scenario_visualization, "
                         "data/grid_search/vector/cost_stats_vec_cleaned.feather): its "
                         "entropies as published and one correction at a time, beside a "
-                        "run directory's; alone, the report holds only that")
+                        "run directory's; alone, the report holds only that (default: "
+                        "none)")
     p.add_argument("--out", type=out_dir, default=None,
                    help="output directory (default: the first input directory, or the "
                         "current directory for files)")
