@@ -172,12 +172,33 @@ def _state_columns(frame: pd.DataFrame, player: int) -> np.ndarray:
     return frame[[f"State{player}_{f}" for f in STATE_FIELDS]].to_numpy(np.float64)
 
 
+def in_authors_order(features: pd.DataFrame, races: pd.DataFrame) -> pd.DataFrame:
+    """Per-round rows in the order of the authors' table, which is their grid's (and
+    racebound's grid's) order: scenarios as ``sim`` lists them (close_tail, far_tail,
+    outside_edge, inside_edge), then the attacker's weights ascending (the last fastest),
+    then the round; the race key breaks ties. Unlike the key (a hash that includes the
+    model's fingerprint) this order stays when the model changes, so a seeded sample of
+    rows reads the same rounds, and on the paper grid the rows line up with theirs."""
+    order = {name: i for i, name in enumerate(sim.SCENARIOS)}
+    sub = races.set_index("key")
+    theta = sorted(c for c in races.columns if c.startswith("theta"))
+    frame = features.reset_index(drop=True)
+    keys = frame["key"].to_numpy()
+    ranks = pd.DataFrame({
+        "_scenario": sub["scenario"].astype(str).map(order).fillna(len(order)).loc[keys]
+        .to_numpy(),
+        **{f"_{c}": sub[c].to_numpy(np.float64)[sub.index.get_indexer(keys)] for c in theta},
+        "_round": frame["round"].to_numpy(), "_key": keys})
+    position = ranks.sort_values(list(ranks.columns), kind="stable").index.to_numpy()
+    return frame.iloc[position].reset_index(drop=True)
+
+
 def authors_round_table(features: pd.DataFrame, races: pd.DataFrame, *,
                         objectives: Sequence[str], experiment: int, states: str = "logged",
                         defender_weights: Sequence[float] = (1.0, 1.0, 1.0),
                         config: RaceConfig = sim.DEFAULT_CONFIG) -> RoundTable:
     """The authors' per-round table of these races from racebound's long features table,
-    rows sorted by race key then round.
+    rows in the authors' order (:func:`in_authors_order`).
 
     Args:
         features: the run directory's features table (racebound's 1 = attacker, SI
@@ -194,9 +215,9 @@ def authors_round_table(features: pd.DataFrame, races: pd.DataFrame, *,
     if states not in STATE_TIMES:
         raise AnalysisError(f"states {states!r}: one of {', '.join(STATE_TIMES)}")
     names, cars = authors_feature_names(objectives, experiment=experiment)
-    frame = features.sort_values(["key", "round"], kind="stable", ignore_index=True)
-    if frame.empty:
+    if features.empty:
         raise AnalysisError("no per-round rows for this table")
+    frame = in_authors_order(features, races)
     rows = len(frame)
     sub = races.set_index("key").loc[frame["key"]]
     theta = sub[[f"theta{i}" for i in (1, 2, 3)]].to_numpy(np.float64)

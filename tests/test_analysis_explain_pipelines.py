@@ -14,7 +14,8 @@ import pytest
 from analysis import importance as imp
 from analysis.errors import AnalysisError, InvalidInputError
 from analysis.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
-                                    authors_feature_names, authors_round_table, lowest_twins)
+                                    authors_feature_names, authors_round_table,
+                                    in_authors_order, lowest_twins)
 from analysis.features import RoundTable
 from analysis.surrogates import PIPELINES, SelectionProtocol
 from analysis.surrogates.as_published import select_and_fit, tree_shap, zscore
@@ -166,8 +167,14 @@ def test_authors_table_columns_in_the_authors_order_named_by_car(tables):
     assert len(names) == len(authors_feature_names(data.objectives, experiment=1)[0]) + 2
     # the defender's matrices are racebound's player 2, in the defender's own orientation
     i = names.index("A1_2_7")
-    frame = data.features.sort_values(["key", "round"], ignore_index=True)
+    frame = in_authors_order(data.features, data.races)
     np.testing.assert_array_equal(table.X[:, i], frame["Prog2_2_7"].to_numpy(np.float64))
+    # rows in the authors' order: their grid's (spawn, weights ascending, round)
+    order = data.races.set_index("key").loc[table.keys]
+    spawn = order["scenario"].map({"close_tail": 0, "inside_edge": 1}).to_numpy()
+    ranks = np.column_stack([spawn, order[["theta1", "theta2", "theta3"]].to_numpy(),
+                             table.rounds])
+    assert (np.lexsort(ranks.T[::-1]) == np.arange(len(ranks))).all()
     # the authors' scenario codes: 0 close_tail, 1 far_tail, 2 inside_edge, 3 outside_edge
     assert AUTHORS_SCENARIO_CODES == ("close_tail", "far_tail", "inside_edge", "outside_edge")
     codes = table.X[:, names.index("Scenario")]
@@ -292,8 +299,10 @@ def flipped(tables):
     start = authors_round_table(data.features, data.races, objectives=data.objectives,
                                 experiment=2, states="start")
     rows = twin_rows(start)
-    frame = data.features.sort_values(["key", "round"], ignore_index=True)
-    frame.loc[rows, "attacker_action"] += 3
+    frame = data.features.reset_index(drop=True)
+    twins = set(zip(start.keys[rows], start.rounds[rows].tolist()))
+    frame.loc[[(k, r) in twins for k, r in zip(frame["key"], frame["round"])],
+              "attacker_action"] += 3
     return replace(data, features=frame), rows
 
 

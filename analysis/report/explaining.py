@@ -57,7 +57,7 @@ def action_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
     meta = {"races": len(races), "protocol": asdict(protocol),
             "pipelines": [p.name for p in base],
             "racebound": asdict(PIPELINES["racebound"].settings),  # type: ignore[attr-defined]
-            "version": 2}
+            "version": 3}
     results = load_results(run.path, meta)
     extra: list[PipelineResult] | None = []
     if authors is not None:
