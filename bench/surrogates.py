@@ -11,8 +11,12 @@ on every row, decision tree against XGBoost; the random forest and gradient boos
 with library defaults cost hours), the winner refitted on every row and SHAP on every
 row: which model the authors' own selection would pick on racebound's tables.
 
+``--authors-table FILE`` prints the fast protocol's spread over seeds on a table the
+authors published (as published, SHAP on the protocol's 1,500-row sample): the noise
+against which the report calls a published figure reproduced.
+
 Usage: python bench/surrogates.py RUN_DIR [--seeds 0,1,2] [--rules authors]
-       [--no-candidates] [--no-authors] [--tree-only] [--ten-fold]
+       [--no-candidates] [--no-authors] [--tree-only] [--ten-fold] [--authors-table FILE]
 
 RUN_DIR is a grid run with features (``racebound grid RUN_DIR``). Prints, per candidate
 and table, the median seconds, the accuracy (mean and spread over seeds) and the entropy
@@ -40,6 +44,8 @@ def main() -> int:
     parser.add_argument("--experiments", default="2")
     parser.add_argument("--no-authors", action="store_true",
                         help="skip the authors' model over seeds")
+    parser.add_argument("--authors-table", type=Path, default=None,
+                        help="also the fast protocol over seeds on this published table")
     parser.add_argument("--no-candidates", action="store_true",
                         help="skip the comparison of racebound's candidate surrogates")
     parser.add_argument("--ten-fold", action="store_true",
@@ -51,7 +57,7 @@ def main() -> int:
                              "experiment 1)")
     args = parser.parse_args()
     from analysis.explain import SurrogateSettings
-    from analysis.surrogates import FAST, PIPELINES, RaceboundDefault
+    from analysis.surrogates import FAST, PIPELINES, RaceboundDefault, SelectionProtocol
     from analysis.surrogates.run import round_data
 
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -89,8 +95,6 @@ def main() -> int:
                   f"{statistics.mean(r2):.3f}, entropy {statistics.mean(ent):.3f} +- "
                   f"{statistics.pstdev(ent):.3f} nats")
     if args.tree_only:
-        from analysis.surrogates import SelectionProtocol
-
         tree = SelectionProtocol("tree only", 3, 600, 1_500, ("dt",), validation_folds=1)
         for data in round_data(args.run_dir):
             if args.rules is not None and data.rules != args.rules:
@@ -102,10 +106,31 @@ def main() -> int:
                   f"{pub.cv_score:.3f}, entropy as published {pub.entropy:.3f} "
                   f"(R^2 on raw rows {pub.explained_r2:.3f}), all corrections "
                   f"{fix.entropy:.3f} nats")
-    if args.ten_fold:
-        from analysis.surrogates import SelectionProtocol
+    ten = SelectionProtocol("10-fold, tree vs XGBoost", 10, None, None, ("dt", "xgb"))
+    if args.authors_table is not None:
+        from analysis.authors_table import read_authors_table
+        from analysis.surrogates import PublishedSource
 
-        ten = SelectionProtocol("10-fold, tree vs XGBoost", 10, None, None, ("dt", "xgb"))
+        authors = read_authors_table(args.authors_table)
+        for experiment in sorted(experiments):
+            ent = []
+            for seed in seeds:
+                res = PIPELINES["as-published"].explain_source(  # type: ignore[attr-defined]
+                    PublishedSource(authors, experiment), seed=791 + seed, protocol=FAST)
+                ent.append(res.entropy or float("nan"))
+            print(f"{'authors table, as published, fast':40s} exp{experiment:<21d} entropy "
+                  f"{statistics.mean(ent):.3f} (range {min(ent):.3f}-{max(ent):.3f}) nats "
+                  f"over seeds {seeds}")
+    if args.authors_table is not None and args.ten_fold:
+        for experiment in (1, 2):
+            start = time.perf_counter()
+            pub = PIPELINES["as-published"].explain_source(  # type: ignore[attr-defined]
+                PublishedSource(authors, experiment), protocol=ten)
+            rmse = ", ".join(f"{k} {v:.3f}" for k, v in pub.selection.items())
+            print(f"{'authors table, 10-fold selection':40s} exp{experiment:<21d} CV RMSE "
+                  f"{rmse}: {pub.model}, entropy as published {pub.entropy:.3f} nats, "
+                  f"{time.perf_counter() - start:.0f} s")
+    if args.ten_fold:
         for data in round_data(args.run_dir):
             if args.rules is not None and data.rules != args.rules:
                 continue
