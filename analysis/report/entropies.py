@@ -14,8 +14,9 @@ from ..tables import Table, fmt
 from .document import Report
 
 #: A published figure counts as given by a table when the table, read as published,
-#: comes within this many nats of it: three times the spread that the fast protocol's
-#: SHAP sample alone gives between seeds on the authors' own table (about 0.03 nats).
+#: comes within this many nats of it: about 2.5 times the range (0.04 nats) that the fast
+#: protocol's SHAP sample alone gives over five seeds on the authors' own table
+#: (``bench/surrogates.py --authors-table``).
 REPRODUCED_WITHIN = 0.1
 
 _READINGS: dict[str, Reading] = {r.name: r for r in (*READINGS, AUTHORS_TWINS)}
@@ -83,9 +84,9 @@ def sources_table(run_results: Sequence[PipelineResult],
                  ("planner", "experiment", "paper", "racebound's races (authors rules)",
                   "difference", "the authors' table", "difference", "what the evidence says"),
                  tuple(rows),
-                 (f"A figure counts as reproduced within {REPRODUCED_WITHIN} nats: three "
-                  "times the spread the fast protocol's SHAP sample gives between seeds on "
-                  "the authors' table.",
+                 (f"A figure counts as reproduced within {REPRODUCED_WITHIN} nats: about 2.5 "
+                  "times the range (0.04 nats) the fast protocol's SHAP sample alone gives "
+                  "over five seeds on the authors' table.",
                   "The authors published their vector table only: "
                   f"{PUBLISHED_TABLES['vector']}.",
                   "The readings below take each figure apart."))
