@@ -85,12 +85,6 @@ def _published_actions(rows: pd.DataFrame, races: pd.DataFrame, authors: Authors
     return frame.assign(attacker_action=actions)
 
 
-def _label(unit: Unit) -> str:
-    if isinstance(unit, RoundData):
-        return unit.label
-    return PublishedSource(unit[0], unit[1]).label
-
-
 def explain_unit(unit: Unit, pipelines: Sequence[SurrogatePipeline], *,
                  protocol: SelectionProtocol, seed: int | None = None,
                  tick: Callable[[str], None] | None = None,
@@ -100,32 +94,37 @@ def explain_unit(unit: Unit, pipelines: Sequence[SurrogatePipeline], *,
     say = log or (lambda _m: None)
     cache: FitCache = {}
     out: list[PipelineResult] = []
-    source = None if isinstance(unit, RoundData) else PublishedSource(*unit)
+    data: RoundData | None = None
+    source: PublishedSource | None = None
+    where: RoundData | PublishedSource
+    if isinstance(unit, RoundData):
+        data = where = unit
+    else:
+        source = where = PublishedSource(*unit)
     for pipe in pipelines:
-        if isinstance(unit, RoundData) and not pipe.applies(unit):
+        if data is not None and not pipe.applies(data):
             continue
         start = time.perf_counter()
         kwargs: dict[str, Any] = {"protocol": protocol, "cache": cache, "tick": tick}
         if seed is not None:
             kwargs["seed"] = seed
         try:
-            if source is None:
-                res = pipe.explain(unit, **kwargs)  # type: ignore[arg-type]
-            elif isinstance(pipe, AuthorsPipeline):
+            if data is not None:
+                res = pipe.explain(data, **kwargs)
+            elif isinstance(pipe, AuthorsPipeline) and source is not None:
                 res = pipe.explain_source(source, **kwargs)
             else:
                 raise AnalysisError(f"{pipe.name} reads racebound's races only")
         except AnalysisError as exc:
-            where = source or unit
-            out.append(PipelineResult(pipe.name, where.rules, where.planner,  # type: ignore[union-attr]
-                                      where.experiment, "", float("nan"), "",  # type: ignore[union-attr]
-                                      None, "", (), (), np.zeros(0), skipped=str(exc)))
-            say(f"{pipe.name} {_label(unit)}: skipped ({exc})")
+            out.append(PipelineResult(pipe.name, where.rules, where.planner, where.experiment,
+                                      "", float("nan"), "", None, "", (), (), np.zeros(0),
+                                      skipped=str(exc)))
+            say(f"{pipe.name} {where.label}: skipped ({exc})")
             continue
         out.append(res)
         extra = (f", R^2 on the explained inputs {res.explained_r2:.3f}"
                  if res.explained_r2 is not None else "")
-        say(f"{pipe.name} {_label(unit)}: {res.model}, {res.score_name} {res.cv_score:.3f}"
+        say(f"{pipe.name} {where.label}: {res.model}, {res.score_name} {res.cv_score:.3f}"
             f"{extra}, entropy {res.entropy:.3f} nats, {time.perf_counter() - start:.1f} s")
     return out
 
