@@ -207,6 +207,8 @@ def test_report_of_a_published_table_alone(small, tmp_path):
     assert len(rows) == 2 * 6  # six readings of each experiment
     assert any("| as published |" in r and "| 3.924 |" in r for r in rows)
     assert any("| twins named once |" in r and "targets moved" in r for r in rows)
+    sources = [line for line in md.splitlines() if line.startswith("| vector | ")]
+    assert len(sources) == 2 and all("no racebound races given" in r for r in sources)
 
 
 def test_report_cli_refuses_a_missing_or_bad_authors_table(tmp_path):
@@ -297,3 +299,18 @@ def _published(table, experiment):
     from analysis.surrogates import PublishedSource
 
     return PublishedSource(table, experiment)
+
+
+def test_what_the_report_says_of_each_published_figure():
+    """A figure is reproduced by a table within 0.1 nats; one that neither racebound's
+    races nor the authors' table gives comes out of no data available."""
+    from analysis.report.entropies import REPRODUCED_WITHIN, verdict
+
+    assert REPRODUCED_WITHIN == 0.1
+    assert verdict("scalar", 2, 1.409 + 0.09, None, False) == "racebound's races reproduce it"
+    assert "published no table" in verdict("scalar", 1, 1.233 + 0.11, None, False)
+    assert "only the authors' data" in verdict("vector", 2, 2.0, 3.924, True)
+    assert "no data available" in verdict("vector", 1, 1.7, 2.57, True)
+    assert "was not given" in verdict("vector", 1, 1.7, None, False)
+    assert verdict("vector", 2, None, 3.95, True) == (
+        "the authors' table reproduces it (no racebound races given)")

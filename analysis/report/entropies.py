@@ -47,6 +47,9 @@ def verdict(planner: str, experiment: int, ours: float | None, theirs: float | N
     """What the evidence says about one published figure (see :data:`REPRODUCED_WITHIN`)."""
     figure = paper.ENTROPY[(planner, experiment)]
     near = lambda v: v is not None and abs(v - figure) <= REPRODUCED_WITHIN  # noqa: E731
+    if ours is None:  # the authors' table alone
+        return ("the authors' table reproduces it" if near(theirs) else
+                "the authors' own table does not give it") + " (no racebound races given)"
     if near(ours):
         return ("racebound's races reproduce it" + (
             " (and so does the authors' table)" if near(theirs) else ""))
