@@ -207,6 +207,8 @@ def test_report_of_a_published_table_alone(small, tmp_path):
     assert len(rows) == 2 * 6  # six readings of each experiment
     assert any("| as published |" in r and "| 3.924 |" in r for r in rows)
     assert any("| twins named once |" in r and "targets moved" in r for r in rows)
+    published = [r for r in rows if "| as published |" in r]
+    assert len(published) == 2 and all("no racebound races given) |" in r for r in published)
     sources = [line for line in md.splitlines() if line.startswith("| vector | ")]
     assert len(sources) == 2 and all("no racebound races given" in r for r in sources)
 
@@ -314,3 +316,41 @@ def test_what_the_report_says_of_each_published_figure():
     assert "was not given" in verdict("vector", 1, 1.7, None, False)
     assert verdict("vector", 2, None, 3.95, True) == (
         "the authors' table reproduces it (no racebound races given)")
+
+
+def _reading(pipeline: str, rules: str, experiment: int, importance) -> object:
+    from analysis.surrogates import PipelineResult
+
+    weights = np.asarray(importance, dtype=float)
+    return PipelineResult(pipeline, rules, "vector", experiment, "R^2", 0.5, "5-fold CV",
+                          0.4, "XGBoost", tuple(f"f{i}" for i in range(len(weights))),
+                          (None,) * len(weights), weights)
+
+
+def test_the_readings_table_shows_each_published_figures_verdict():
+    """Beside the paper's figure (the as-published rows of the authors' rules and of the
+    authors' table) the note says what the evidence says of it, as the sources table
+    does; the other readings carry no verdict."""
+    from analysis.report.entropies import readings_table, sources_table
+
+    uniform = lambda n: np.ones(n)  # noqa: E731  (entropy ln n)
+    ours = [_reading("as-published", "authors", 2, uniform(7)),       # 1.946: far
+            _reading("without-leak", "authors", 2, uniform(50)),
+            _reading("as-published", "authors", 1, uniform(5))]       # 1.609: far
+    theirs = [_reading("as-published", PUBLISHED, 2, uniform(51)),    # 3.932: 3.924
+              _reading("as-published", PUBLISHED, 1, uniform(13))]    # 2.565: far
+    table = readings_table([*theirs, *ours], published_given=True)
+    notes = {(r[0], r[2], r[3]): r[-1] for r in table.rows}
+    only = "only the authors' data reproduces it; racebound's races do not"
+    assert notes[("the authors' table", "2", "as published")] == only
+    assert notes[("racebound, authors rules", "2", "as published")] == only
+    assert notes[("racebound, authors rules", "2", "without the leak")] == ""
+    assert "no data available" in notes[("the authors' table", "1", "as published")]
+    assert "no data available" in notes[("racebound, authors rules", "1", "as published")]
+    # the same verdict as the sources table's
+    sources = {(r[0], r[1]): r[-1] for r in sources_table(ours, theirs, True).rows}
+    assert sources[("vector", "2")] == only
+    assert sources[("vector", "1")] == notes[("the authors' table", "1", "as published")]
+    # without the authors' table: racebound's races against the figure alone
+    alone = {(r[2], r[3]): r[-1] for r in readings_table(ours).rows}
+    assert "was not given" in alone[("1", "as published")]

@@ -64,6 +64,18 @@ def verdict(planner: str, experiment: int, ours: float | None, theirs: float | N
         "given" if where else "the authors published no table of this planner"))
 
 
+def _verdict_of(results: Sequence[PipelineResult], planner: str, experiment: int,
+                published_given: bool) -> str:
+    """:func:`verdict` on the as-published readings of racebound's races (authors' rules)
+    and of the authors' table among ``results``; the authors' table counts as given only
+    where it has this figure's experiment and planner."""
+    ours = _find(results, "authors", planner, experiment, "as-published")
+    theirs = _find(results, PUBLISHED, planner, experiment, "as-published")
+    return verdict(planner, experiment, ours.entropy if ours is not None else None,
+                   theirs.entropy if theirs is not None else None,
+                   published_given and theirs is not None)
+
+
 def sources_table(run_results: Sequence[PipelineResult],
                   published: Sequence[PipelineResult], published_given: bool) -> Table:
     """One row per published entropy: the paper's figure, racebound's races (authors'
@@ -80,8 +92,8 @@ def sources_table(run_results: Sequence[PipelineResult],
                      fmt(e_ours, 3), _delta(e_ours, figure),
                      "not given" if theirs is None else fmt(e_theirs, 3),
                      _delta(e_theirs, figure),
-                     verdict(planner, experiment, e_ours, e_theirs, published_given
-                             and theirs is not None)))
+                     _verdict_of([*published, *run_results], planner, experiment,
+                                 published_given)))
     return Table("Where each published SHAP entropy comes from (nats; the authors' pipeline "
                  "as published)",
                  ("planner", "experiment", "paper", "racebound's races (authors rules)",
@@ -95,9 +107,11 @@ def sources_table(run_results: Sequence[PipelineResult],
                   "The readings below take each figure apart."))
 
 
-def readings_table(results: Sequence[PipelineResult]) -> Table:
+def readings_table(results: Sequence[PipelineResult], published_given: bool = False
+                   ) -> Table:
     """Every reading of every table, one correction at a time, each entropy beside its
-    surrogate's accuracy and its change against the table read as published."""
+    surrogate's accuracy and its change against the table read as published; beside
+    the paper's figure, what the evidence says of it (:func:`verdict`)."""
     rows = []
     for r in results:
         base = _find(results, r.rules, r.planner, r.experiment, "as-published")
@@ -105,13 +119,16 @@ def readings_table(results: Sequence[PipelineResult]) -> Table:
         figure = (paper.ENTROPY.get((r.planner, r.experiment))
                   if r.pipeline == "as-published" and r.rules in ("authors", PUBLISHED)
                   else None)
+        note = r.skipped or ""
+        if figure is not None and not r.skipped:
+            note = _verdict_of(results, r.planner, r.experiment, published_given)
         moved = f"; {r.target_changed:,} targets moved" if r.target_changed else ""
         rows.append((_source(r.rules), r.planner, str(r.experiment), _title(r.pipeline),
                      r.skipped and "skipped" or r.model + moved,
                      "–" if r.skipped else f"{r.score_name} {r.cv_score:.3f}",
                      fmt(r.explained_r2, 3), fmt(r.entropy, 3),
                      "–" if r.pipeline == "as-published" else _delta(r.entropy, base_e),
-                     fmt(figure, 3), r.skipped or ""))
+                     fmt(figure, 3), note))
     return Table("SHAP feature-importance entropy of the attacker's action, one correction "
                  "at a time (nats)",
                  ("data", "planner", "experiment", "reading", "model", "validated score",
@@ -178,7 +195,7 @@ def write_action_sections(rep: Report, run_results: Sequence[PipelineResult],
            "all rows and SHAP on every row, as the authors did)." if published_source
            else ""))
     rep.table(sources_table(run_results, published, published_source is not None))
-    rep.table(readings_table(results))
+    rep.table(readings_table(results, published_source is not None))
     rep.table(top_features_table(results))
     for name in ("as-published", "all-corrections", "racebound"):
         mine = [r for r in results if r.pipeline == name and not r.skipped]
