@@ -213,6 +213,29 @@ def test_report_of_a_published_table_alone(small, tmp_path):
     assert len(sources) == 2 and all("no racebound races given" in r for r in sources)
 
 
+def test_report_cli_explains_a_published_table_with_one_command(small, tmp_path):
+    """`racebound report --authors-table FILE`, the default (fast) protocol, on the
+    first two races of each spawn of a table in the authors' layout: exit 0, and the
+    report holds the table's readings and what the evidence says of its figures (the
+    one command that reproduces the published vector figure from the authors' file)."""
+    frame = small[3]
+    path = tmp_path / "part.feather"
+    frame.groupby(SCENARIO_COLUMN, sort=False).head(60).reset_index(drop=True).to_feather(path)
+    done = racebound("report", "--authors-table", str(path), "--out", str(tmp_path / "out"),
+                     "--quiet", timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "report.md" in done.stdout and "Traceback" not in done.stderr
+    md = (tmp_path / "out" / "report.md").read_text()
+    rows = [line for line in md.splitlines()
+            if line.startswith("| the authors' table |") and "| R^2 " in line]
+    assert len(rows) == 2 * 6 and all("| XGBoost" in r or "| decision tree" in r
+                                      for r in rows)
+    assert sum("no racebound races given) |" in r for r in rows) == 2
+    # on these rows experiment 1's tree splits on the dropped column alone: as published
+    # has no SHAP importance, so no entropy, and says so rather than failing
+    assert any("| 1 | as published |" in r and "| – | – | 4.516 |" in r for r in rows)
+
+
 def test_report_cli_refuses_a_missing_or_bad_authors_table(tmp_path):
     done = racebound("report")
     assert done.returncode == 2 and "--authors-table" in done.stderr

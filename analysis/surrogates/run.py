@@ -124,8 +124,11 @@ def explain_unit(unit: Unit, pipelines: Sequence[SurrogatePipeline], *,
         out.append(res)
         extra = (f", R^2 on the explained inputs {res.explained_r2:.3f}"
                  if res.explained_r2 is not None else "")
+        # a model that predicts one value has no SHAP importance, so no entropy
+        entropy = (f"entropy {res.entropy:.3f} nats" if res.entropy is not None
+                   else "no SHAP importance (no entropy)")
         say(f"{pipe.name} {where.label}: {res.model}, {res.score_name} {res.cv_score:.3f}"
-            f"{extra}, entropy {res.entropy:.3f} nats, {time.perf_counter() - start:.1f} s")
+            f"{extra}, {entropy}, {time.perf_counter() - start:.1f} s")
     return out
 
 
