@@ -1,4 +1,4 @@
-"""Analysis benchmarks: the full paper grid (1,000 races), the SHAP step on its full
+"""Analysis benchmarks: the full paper grid (2,000 races: both rule sets), the SHAP step on its full
 feature table with peak memory, and the full 24-exploration campaign.
 
 Usage: python bench/analysis.py [--workers 2] [--keep DIR | --grid DIR] [--no-campaign]
