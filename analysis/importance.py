@@ -57,7 +57,8 @@ def shannon_entropy(importance: np.ndarray) -> float:
     carries everything, ln(F) when F features share it equally."""
     p = normalise(importance)
     p = p[p > 0]
-    return float(-(p * np.log(p)).sum())
+    # + 0.0: one feature gives -(1 ln 1) = -0.0, which tables would print as "-0.000"
+    return float(-(p * np.log(p)).sum()) + 0.0
 
 
 def top_features(names: Sequence[str], importance: np.ndarray, k: int = 10

@@ -19,6 +19,7 @@ FAST = SurrogateSettings(n_estimators=20, max_depth=6, max_explain_rows=200, n_j
 
 def test_entropy_of_known_distributions():
     assert imp.shannon_entropy(np.array([0.0, 3.0, 0.0])) == 0.0
+    assert f"{imp.shannon_entropy(np.array([0.0, 3.0, 0.0])):.3f}" == "0.000"  # not -0.000
     assert imp.shannon_entropy(np.ones(7)) == pytest.approx(math.log(7))
     assert imp.shannon_entropy(np.array([2.0, 2.0, 0.0])) == pytest.approx(math.log(2))
     p = np.array([0.5, 0.25, 0.25])
