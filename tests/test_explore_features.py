@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import asyncio
 import sqlite3
-from dataclasses import replace
+from functools import partial
 
 import numpy as np
 import pandas as pd
@@ -18,11 +18,13 @@ from sembas_client.config import ExplorerConfig
 from server import open_store
 from server.errors import StoreError
 from server.export import samples_frame
+from server.runners.pool import ProcessRunner
 from server.store import sample_features
+from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)
 
-SPEC = ExplorationSpec("inside_edge", "scalar", "pass",
+SPEC = ExplorationSpec.of("inside_edge", "scalar", "pass",
                        config=ExplorerConfig.with_lookahead(4, boundary_points=25,
                                                             max_global_samples=100))
 
@@ -34,7 +36,7 @@ def _store_bytes(path) -> int:
 def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     light, blobs = tmp_path / "light", tmp_path / "blobs"
     result, _ = asyncio.run(explore_many([SPEC], light, workers=2))
-    asyncio.run(explore_many([replace(SPEC, features=True)], blobs, workers=2))
+    asyncio.run(explore_many([SPEC.with_case(features=True)], blobs, workers=2))
     with open_store(light / "samples.sqlite") as store:
         rows = list(store.samples())
     assert rows and all(s.features is None for s in rows)
@@ -46,8 +48,8 @@ def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     # Same races either way: the recomputed features equal the stored ones exactly. The
     # record's samples are in both logs (the record depends on the seed and K only);
     # a request the explorer abandoned in flight may have raced in one run only.
-    light_rows = {tuple(s.weights): s for s in rows}
-    stored = {tuple(s.weights): s for s in with_blobs}
+    light_rows = {s.case.weights: s for s in rows}
+    stored = {s.case.weights: s for s in with_blobs}
     record = result.records[SPEC.name]
     for point in [s.point for s in record.samples][:40]:
         weights = tuple(float(w) for w in SPEC.domain.to_weights(point))
@@ -58,7 +60,7 @@ def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
 
 
 def test_explain_a_store_after_its_feature_blobs_are_gone(tmp_path):
-    asyncio.run(explore_many([replace(SPEC, features=True)], tmp_path, workers=2))
+    asyncio.run(explore_many([SPEC.with_case(features=True)], tmp_path, workers=2))
     path = tmp_path / "samples.sqlite"
     with open_store(path) as store:
         before = samples_frame(store, features=True)
@@ -73,10 +75,21 @@ def test_explain_a_store_after_its_feature_blobs_are_gone(tmp_path):
                             ).fetchone()[0] == 0
     with open_store(path) as store:
         after = samples_frame(store, features=True)
+        pooled = samples_frame(store, features=True, runner=partial(ProcessRunner, 2))
     assert after.attrs["features_unavailable"] == 0
     feature_cols = [c for c in before.columns if c.startswith("Prog")]
     assert feature_cols
     pd.testing.assert_frame_equal(before[feature_cols], after[feature_cols])
+    pd.testing.assert_frame_equal(pooled, after)  # recomputed on 2 worker processes
+    exported = tmp_path / "export.parquet"
+    done = racebound("samples", "export", "--store", str(path), "--features", "--workers", "2",
+                     "--out", str(exported))
+    assert done.returncode == 0, done.stderr
+    table = pd.read_parquet(exported)
+    np.testing.assert_array_equal(table[feature_cols].to_numpy(), after[feature_cols].to_numpy())
+    bad = racebound("samples", "export", "--store", str(path), "--features", "--workers", "0",
+                    "--out", str(exported))
+    assert bad.returncode == 2 and "--workers" in bad.stderr and "Traceback" not in bad.stderr
     explained_after = explain_store(path)
     assert [e.exploration for e in explained_after] == [e.exploration
                                                         for e in explained_before]

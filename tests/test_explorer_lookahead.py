@@ -26,7 +26,7 @@ pytestmark = pytest.mark.timeout(300)
 #: since then they are the same on any CPU and BLAS build (tests/test_fixed_arithmetic.py).
 GOLDEN = json.loads((Path(__file__).parent / "data" / "sequential_records.json").read_text())
 
-CASE = ExplorationSpec("inside_edge", "scalar", "pass",
+CASE = ExplorationSpec.of("inside_edge", "scalar", "pass",
                        config=ExplorerConfig(boundary_points=40), features=False)
 
 
