@@ -5,9 +5,10 @@ racebound's table of the paper grid equals it column for column, and the authors
 pipeline on it gives the paper's 3.924.
 
 The fixture is the authors' data/grid_search/vector/cost_stats_vec_cleaned.feather (their
-repository toazbenj/scenario_visualization; docs/authors.md §6.2), 2.8 MB, so not held in
-the repository: the tests that need it read $RACEBOUND_AUTHORS_TABLE, else
-tests/data/authors_grid_vector.feather (ignored by git), and skip saying how to get it.
+repository toazbenj/scenario_visualization; docs/authors.md §6.2), copied unchanged to
+tests/data/authors_grid_vector.feather (2.8 MB): held in the repository so that these
+checks run on every machine and in CI, never skipped. $RACEBOUND_AUTHORS_TABLE points
+them at another copy.
 Everything else here runs on racebound's own small grid, written in the authors' layout.
 """
 
@@ -31,12 +32,7 @@ from cli_support import racebound
 
 FIXTURE = Path(os.environ.get("RACEBOUND_AUTHORS_TABLE")
                or Path(__file__).parent / "data" / "authors_grid_vector.feather")
-needs_fixture = pytest.mark.skipif(
-    not FIXTURE.is_file(),
-    reason=f"the authors' vector table is not at {FIXTURE}: download "
-           "data/grid_search/vector/cost_stats_vec_cleaned.feather from the authors' "
-           "repository toazbenj/scenario_visualization (GitHub) and copy it to "
-           "tests/data/authors_grid_vector.feather or set RACEBOUND_AUTHORS_TABLE to its path")
+
 
 TWINS = {3: 6, 6: 3, 4: 7, 7: 4, 5: 8, 8: 5}
 TREES = SelectionProtocol("trees", 3, None, 300, ("dt",), validation_folds=1)
@@ -278,7 +274,6 @@ def _within_float32(ours: np.ndarray, theirs: np.ndarray) -> np.ndarray:
     return (np.abs(ours - theirs) <= 4 * np.finfo(np.float32).eps * scale).all(axis=0)
 
 
-@needs_fixture
 def test_racebound_builds_the_authors_table_of_the_paper_grid(paper_vector, fixture_table):
     """Every column of racebound's vector table (paper grid, authors' rules) equals the
     authors' within float32 precision, but action2 on twin rows; every difference there
@@ -305,7 +300,6 @@ def test_racebound_builds_the_authors_table_of_the_paper_grid(paper_vector, fixt
                                rtol=0, atol=2e-4)
 
 
-@needs_fixture
 def test_the_authors_pipeline_on_their_table_gives_the_published_vector_figure(
         fixture_table):
     """XGBoost (the model the authors' selection picked), refitted on every row, SHAP on
