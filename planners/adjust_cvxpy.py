@@ -3,7 +3,11 @@
 This is the direct formulation of MODEL.md section 3, step 3 (2nm unknowns E and phi),
 kept as the oracle the fast solver of :mod:`planners.adjust_fast` is tested against.
 One parameterised (DPP) problem is built per shape (n, m) and cached; every solve only
-assigns parameters, so cvxpy compiles once and OSQP re-uses its setup.
+assigns parameters, so cvxpy compiles once. Every solve starts cold (``warm_start=False``):
+a solve warm-started from the previous one in the process ends at another point within
+the tolerances, which can turn a tie in the race's decision, so a race's answer depended
+on the races its process had run before (measured: 2 of 16 races of a small grid changed
+with the order they ran in).
 
 The exact-potential families are imposed between consecutive rows (resp. columns); the
 difference between any two rows is a sum of consecutive differences, so this is the same
@@ -143,12 +147,13 @@ def solve_adjustment_cvxpy(progress: FloatArray, opponent_composite: FloatArray,
         return constraint_violation(c1, d2, row, column, eps, E, phi) <= VERIFY_TOLERANCE * scale
 
     solver = "osqp"
-    status = _run(prog, prog.osqp, cp.OSQP, dict(OSQP_OPTIONS, warm_start=True), verify)
+    status = _run(prog, prog.osqp, cp.OSQP, dict(OSQP_OPTIONS, warm_start=False), verify)
     for options in CLARABEL_ATTEMPTS:
         if status in (cp.OPTIMAL, cp.INFEASIBLE):
             break
         solver = "clarabel"
-        status = _run(prog, prog.clarabel, cp.CLARABEL, options, verify)
+        status = _run(prog, prog.clarabel, cp.CLARABEL, dict(options, warm_start=False),
+                      verify)
     if status == cp.INFEASIBLE:
         return Adjustment(False, INFEASIBLE, solver=solver)
     if status != cp.OPTIMAL or prog.E.value is None:

@@ -328,3 +328,22 @@ def test_identical_opponent_actions_are_one_outcome() -> None:
             if plain.adjusted:
                 np.testing.assert_allclose(dup.composite[:, :4], plain.composite, atol=1e-7)
                 np.testing.assert_allclose(dup.composite[:, 4], dup.composite[:, twin])
+
+
+def test_cvxpy_solve_does_not_depend_on_the_solves_before_it() -> None:
+    """The reference solver answers a program the same, bit for bit, whatever its process
+    solved before (each solve starts cold): a race's answer must not depend on the races
+    its worker ran before it."""
+    rng = np.random.default_rng(7)
+    games = [(rng.normal(size=(3, 3)), rng.normal(size=(3, 3))) for _ in range(4)]
+
+    def solve(g: int) -> tuple[bool, str, bytes]:
+        c1, d2 = games[g]
+        adj = solve_adjustment_cvxpy(c1, d2, 1, 1, EPS)
+        return adj.feasible, adj.status, b"" if adj.E is None else adj.E.tobytes()
+
+    first = solve(0)
+    assert first[1] in ("optimal", "infeasible")
+    for other in (1, 2, 3):
+        solve(other)
+        assert solve(0) == first
