@@ -30,11 +30,14 @@ from sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(300)
 
-#: A race far over 0.3 s on any machine: a full race of the vector planner on the cvxpy
-#: solver under the corrected rules, with features (~0.7 s; tests/test_server_workers.py);
-#: the short races of the suite stay far under 0.3 s even on a loaded machine.
+#: A race far over 0.1 s on any machine: a full race of the vector planner on the cvxpy
+#: solver under the corrected rules, with features (0.35-0.8 s here, warm or not;
+#: tests/test_server_workers.py); the short races of the suite take 1-2 ms, far under
+#: 0.1 s even on a loaded machine.
 SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "corrected",
                              "metrics": [], "features": True, "no_cache": True}
+#: The serve test's --race-timeout (s): a tenth of the slow race, fifty scalar races.
+RACE_TIMEOUT_S = 0.1
 SLOW = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy", rules="corrected")
 
 
@@ -155,7 +158,7 @@ def test_campaign_on_the_cluster_gives_the_local_records(cluster: Cluster,
 def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
         cluster: Cluster, tmp_path: Path) -> None:
     proc, listening, log = start_subprocess(
-        tmp_path / "s.sqlite", "--cluster", cluster.address, "--race-timeout", "0.3",
+        tmp_path / "s.sqlite", "--cluster", cluster.address, "--race-timeout", str(RACE_TIMEOUT_S),
         "--max-in-flight-per-connection", "200")
     try:
         url = listening["url"]

@@ -201,3 +201,30 @@ def test_batches_go_to_a_worker_in_one_message_and_a_lost_worker_fails_its_own()
     assert all(isinstance(x, WorkerCrashed) for x in lost)
     for case, answer in zip(CASES[2:5], rest):
         same_race(answer, case)
+
+
+def test_a_race_that_swallows_its_alarm_is_still_a_timeout(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A planner whose code catches every exception (as a solver wrapper may) swallows the
+    alarm's RaceTimeout and races on past its limit: the worker still answers timeout,
+    never the answer of a race that was interrupted."""
+    from planners import registry
+    from planners.scalar import ScalarPlanner
+    from server.runners.worker import race
+
+    class Swallower(ScalarPlanner):
+        def decide(self, costs: Any, opponent_composite: Any = None) -> Any:
+            try:
+                time.sleep(0.01)  # the alarm lands here, and is caught below
+            except Exception:  # deliberate: the behaviour under test
+                pass
+            return super().decide(costs, opponent_composite)
+
+    # registered for this test only: other tests list the planners
+    monkeypatch.setitem(registry._FACTORIES, "test_swallower",
+                        lambda weights, **_: Swallower(weights))
+    monkeypatch.setitem(registry.SOLVERS, "test_swallower", ())
+    case = RaceCase(planner="test_swallower")
+    assert race(case).rounds == 30  # ~0.3 s
+    with pytest.raises(RaceTimeout):
+        race(case, timeout_s=0.05)

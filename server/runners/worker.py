@@ -87,6 +87,9 @@ def race(case: RaceCase, timeout_s: float | None = None,
         if use_alarm:
             signal.setitimer(signal.ITIMER_REAL, 0.0)
             signal.signal(signal.SIGALRM, previous)
+    if _alarm_fired:  # the race caught the alarm's exception itself (a solver wrapper's
+        # broad except) and went on: past its limit, and its answer is not to be trusted
+        raise RaceTimeout(timeout_s)
     duration_ms = (time.perf_counter() - start) * 1e3
     recorded: Any = result.features
     if recorded is not None and features == "blob":
