@@ -145,6 +145,9 @@ def gather(paths: Sequence[str | os.PathLike[str]]) -> Inputs:
                 inputs.skipped.append(f"skipping {path}: an exploration's {what}, read "
                                       f"with its record (*{RECORD_SUFFIX})")
                 continue
+            if path.suffix == ".feather":  # the authors' per-round table is no view
+                raise ImportFormatError(f"{path} is a Feather table: give a per-round "
+                                        f"table of the authors as --authors-table {path}")
             inputs.views.extend(load_json_views(
                 path, explore_meta(path) if path.name.endswith(RECORD_SUFFIX) else None))
         else:
