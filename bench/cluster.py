@@ -1,25 +1,28 @@
 """Cluster benchmark (issue 26): the cost of racing on a Dask cluster against the local
 process pool on the same cores, and what that projects to on many workers.
 
-Printed, medians of ``--repeats`` runs (cluster start-up measured apart, not counted):
+Printed, medians of ``--repeats`` runs (each cluster run's own start-up subtracted):
 
 1. start-up of ``local:N`` (scheduler, N workers with their warm race processes, client);
 2. bulk races (the grid's shape, features off): races/s on the local pool and on the
    cluster with 1 race per task and ``BATCH`` races per task; the ratio is the cost per
-   race of the cluster path, and the driver's CPU per task (client + the local cluster's
-   scheduler, which runs in this process) is the scheduler cost the projection uses;
+   race of the cluster path; CPU per task of the driver (the client) and of the
+   scheduler's process (``local:N`` runs it in a process of its own), the latter the
+   scheduler cost the projection uses;
 3. throughput with 1 and 2 workers (``local:1``, ``local:2``);
-4. grid: ``run_grid`` of a small grid, local pool vs ``local:N``;
+4. grid: ``run_grid`` of a 1000-race grid, local pool vs ``local:N``;
 5. campaign: ``run_campaign`` (``--scenarios``: one scenario by default, all four for
-   the paper campaign) embedded server on the pool vs on ``local:N``; goal <= 1.15x;
+   the paper campaign), the embedded server on the pool vs each exploration one task on
+   ``local:N`` (``campaign --cluster``); goal <= 1.15x;
 6. serve: the main job (one inside_edge vector pass exploration, paper parameters)
    through the embedded server on the pool vs on ``local:N``; goal <= 1.5x; the
-   gateway's CPU per sample;
+   gateway's CPU per sample (and its scheduler process's);
 7. a projection to 64 and 512 workers: races/s the workers could do, what the scheduler
-   (1 / its CPU per task x races per task) and one gateway (1 / its CPU per sample) can
-   feed, and which binds.
+   (1 / its CPU per task x races per task) and one gateway on the cluster (1 / its CPU
+   per sample) can feed, and which binds.
 
     python bench/cluster.py [--repeats 3] [--workers 2] [--scenarios close_tail]
+        [--parts bulk,grid,campaign,serve]
 
 On a shared machine the figures are noisy: the load average is printed with them.
 """
@@ -40,6 +43,39 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
+#: start-up seconds of every TimedRunner started, in order
+STARTS: list[float] = []
+#: CPU seconds of each TimedRunner's scheduler process over its life (at its close)
+SCHEDULER_CPU: list[float] = []
+
+
+def timed_runner(address: str, **kwargs: Any) -> Any:
+    """A DaskRunner that records its start-up in :data:`STARTS` (subtracted from the
+    runs that include it: grid, campaign, serve) and can say its scheduler's CPU."""
+    from server.runners.cluster import DaskRunner
+
+    class TimedRunner(DaskRunner):
+        async def start(self) -> None:
+            t0 = time.perf_counter()
+            await super().start()
+            STARTS.append(time.perf_counter() - t0)
+
+        async def close(self, grace_s: float | None = None) -> None:
+            if self._cluster is not None:
+                SCHEDULER_CPU.append(scheduler_cpu(self))
+            await super().close(grace_s)
+
+    return TimedRunner(address, **kwargs)
+
+
+def scheduler_cpu(runner: Any) -> float:
+    """CPU seconds the local cluster's scheduler process has used so far."""
+    import psutil
+
+    times = psutil.Process(runner._cluster.scheduler.process.pid).cpu_times()
+    return float(times.user + times.system)
+
+
 def median(xs: list[float]) -> float:
     return statistics.median(xs)
 
@@ -55,11 +91,11 @@ def bulk_cases(n: int) -> list[Any]:
             for i in range(n)]
 
 
-async def race_all(runner: Any, cases: list[Any]) -> tuple[float, float]:
-    """Wall and this process's CPU seconds to race ``cases`` fed up to capacity."""
-    from server.runners.batch import BACKLOG  # noqa: F401 -- same feeding rule as run_cases
-
+async def race_all(runner: Any, cases: list[Any]) -> tuple[float, float, float]:
+    """Wall, this process's and the scheduler's CPU seconds (0 for the pool) to race
+    ``cases`` fed up to capacity."""
     t0, c0 = time.perf_counter(), time.process_time()
+    s0 = scheduler_cpu(runner) if hasattr(runner, "scheduler") else 0.0
     todo = list(cases)
     pending: set[asyncio.Future[Any]] = set()
     while todo or pending:
@@ -70,12 +106,15 @@ async def race_all(runner: Any, cases: list[Any]) -> tuple[float, float]:
         done, pending = await asyncio.wait(pending, return_when=asyncio.FIRST_COMPLETED)
         for f in done:
             f.result()
-    return time.perf_counter() - t0, time.process_time() - c0
+    s1 = scheduler_cpu(runner) if hasattr(runner, "scheduler") else 0.0
+    return time.perf_counter() - t0, time.process_time() - c0, s1 - s0
 
 
-def bulk(make: Callable[[], Any], cases: list[Any], repeats: int) -> tuple[float, float, float]:
-    """(start-up s, median wall s, median driver CPU s) of racing ``cases``."""
-    async def main() -> tuple[float, list[tuple[float, float]]]:
+def bulk(make: Callable[[], Any], cases: list[Any], repeats: int
+         ) -> tuple[float, float, float, float]:
+    """(start-up s, median wall s, median driver CPU s, median scheduler CPU s) of
+    racing ``cases``."""
+    async def main() -> tuple[float, list[tuple[float, float, float]]]:
         t0 = time.perf_counter()
         runner = make()
         await runner.start()
@@ -88,7 +127,8 @@ def bulk(make: Callable[[], Any], cases: list[Any], repeats: int) -> tuple[float
         return started, runs
 
     started, runs = asyncio.run(main())
-    return started, median([w for w, _ in runs]), median([c for _, c in runs])
+    return (started, median([r[0] for r in runs]), median([r[1] for r in runs]),
+            median([r[2] for r in runs]))
 
 
 def main() -> None:
@@ -99,7 +139,13 @@ def main() -> None:
     parser.add_argument("--scenarios", default="close_tail",
                         help="campaign scenarios (all four: the paper campaign)")
     parser.add_argument("--skip-campaign", action="store_true")
+    parser.add_argument("--parts", default="bulk,grid,campaign,serve",
+                        help="what to measure, comma-separated (default: all; the "
+                             "projection needs bulk and serve)")
     args = parser.parse_args()
+    parts = set(args.parts.split(","))
+    if args.skip_campaign:
+        parts.discard("campaign")
     from server.runners.cluster import BATCH, DaskRunner
     from server.runners.pool import ProcessRunner
 
@@ -108,79 +154,109 @@ def main() -> None:
     print(f"cluster bench: {w} workers, {n} races per bulk run, {args.repeats} repeats; "
           f"{load()}")
 
-    # 1-2: bulk races
-    _, pool_s, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
-    start1, one_s, one_cpu = bulk(lambda: DaskRunner(f"local:{w}", batch=1), cases,
-                                  args.repeats)
-    startb, many_s, many_cpu = bulk(lambda: DaskRunner(f"local:{w}"), cases, args.repeats)
-    tasks_one, tasks_many = n, -(-n // BATCH)
-    print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
-          f"{median([start1, startb]):.2f} s")
-    print("bulk races                      races/s   x pool   driver CPU/task")
-    print(f"  local pool (batch 8)          {n / pool_s:8.0f}    1.00")
-    print(f"  cluster, 1 race per task      {n / one_s:8.0f}    {one_s / pool_s:4.2f}   "
-          f"{one_cpu / tasks_one * 1e3:6.2f} ms")
-    print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
-          f"{many_cpu / tasks_many * 1e3:6.2f} ms")
-    sched_cpu_task = one_cpu / tasks_one
+    if "bulk" not in parts:
+        async def startup() -> float:
+            t0 = time.perf_counter()
+            runner = DaskRunner(f"local:{w}")
+            await runner.start()
+            took = time.perf_counter() - t0
+            await runner.close()
+            return took
 
-    # 3: 1 and 2 workers
-    rates = {}
-    for k in (1, 2):
-        _, s, _ = bulk(lambda: DaskRunner(f"local:{k}"), cases, args.repeats)
-        rates[k] = n / s
-    print(f"throughput: local:1 {rates[1]:.0f} races/s, local:2 {rates[2]:.0f} races/s "
-          f"({rates[2] / rates[1]:.2f}x)")
+        startb = median([asyncio.run(startup()) for _ in range(args.repeats)])
+        print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
+              f"{startb:.2f} s")
+    else:
+        # 1-2: bulk races
+        _, pool_s, _, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
+        start1, one_s, one_cpu, one_sched = bulk(lambda: DaskRunner(f"local:{w}", batch=1),
+                                                 cases, args.repeats)
+        startb, many_s, many_cpu, many_sched = bulk(lambda: DaskRunner(f"local:{w}"), cases,
+                                                    args.repeats)
+        tasks_one, tasks_many = n, -(-n // BATCH)
+        print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
+              f"{median([start1, startb]):.2f} s")
+        print("bulk races                      races/s   x pool   CPU/task: driver  scheduler")
+        print(f"  local pool (batch 8)          {n / pool_s:8.0f}    1.00")
+        print(f"  cluster, 1 race per task      {n / one_s:8.0f}    {one_s / pool_s:4.2f}   "
+              f"{one_cpu / tasks_one * 1e3:13.2f} ms {one_sched / tasks_one * 1e3:7.2f} ms")
+        print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
+              f"{many_cpu / tasks_many * 1e3:13.2f} ms {many_sched / tasks_many * 1e3:7.2f} ms")
+        sched_cpu_task = one_sched / tasks_one
+
+        # 3: 1 and 2 workers
+        rates = {}
+        for k in (1, 2):
+            _, s, _, _ = bulk(lambda: DaskRunner(f"local:{k}"), cases, args.repeats)
+            rates[k] = n / s
+        print(f"throughput: local:1 {rates[1]:.0f} races/s, local:2 {rates[2]:.0f} races/s "
+              f"({rates[2] / rates[1]:.2f}x)")
 
     # 4: grid
+    if "grid" in parts:
+        grid_part(args, w, startb)
+    campaign_part(args, w, startb, parts)
+    if "bulk" in parts and "serve" in parts:
+        projection(pool_s / n * w, sched_cpu_task, gw_cpu)
+    print(f"done; {load()}")
+
+
+def grid_part(args: Any, w: int, startb: float) -> None:
     from analysis.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
 
-    grid = GridSpec(thetas=paper_axes(3), rules=("authors",))
+    grid = GridSpec(thetas=paper_axes(5), rules=("authors",))
     grid_times: dict[str, list[float]] = {"pool": [], "cluster": []}
     for _ in range(args.repeats):
         for mode in ("pool", "cluster"):
             with tempfile.TemporaryDirectory() as tmp:
                 runner = (local_runner(w)[0] if mode == "pool"
-                          else runner_rows(lambda: DaskRunner(f"local:{w}")))
+                          else runner_rows(lambda: timed_runner(f"local:{w}")))
                 done = run_grid(tmp, grid, features=False, runner=runner, progress=False)
-                # the cluster's start-up is inside run_grid: subtracted as measured above
-                grid_times[mode].append(done.elapsed_s - (startb if mode == "cluster" else 0))
+                # the cluster's start-up is inside run_grid: subtracted, as it was
+                grid_times[mode].append(done.elapsed_s - (STARTS[-1] if mode == "cluster"
+                                                          else 0))
     races_n = done.ran
     g_pool, g_cl = median(grid_times["pool"]), median(grid_times["cluster"])
     print(f"grid ({races_n} races, no features): pool {g_pool:.2f} s, cluster {g_cl:.2f} s "
           f"(start-up subtracted) = {g_cl / g_pool:.2f}x; per race "
           f"{g_pool / races_n * 1e3:.2f} / {g_cl / races_n * 1e3:.2f} ms")
 
-    # 5-6: campaign and serve (the embedded server, on the pool or the cluster)
+
+def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
+    """5-6: campaign and serve (the pool's embedded server against the cluster)."""
     from analysis.campaign import campaign_specs, run_campaign
     from analysis.explore import ExplorationSpec, run_explore
 
-    def timed_campaign(runner: Any) -> tuple[float, int]:
+    def timed_campaign(cluster: Any) -> tuple[float, int]:
         specs = campaign_specs(args.scenarios.split(","), ("scalar", "vector"),
                                ("pass", "bounds", "collision"), ExplorationSpec(),
                                ("authors",))
         with tempfile.TemporaryDirectory() as tmp:
-            summary = run_campaign(Path(tmp), specs, workers=None if runner else w,
-                                   quiet=True, runner=runner)
+            summary = run_campaign(Path(tmp), specs, workers=None if cluster else w,
+                                   quiet=True, cluster=cluster)
             import sqlite3
 
             db = Path(tmp) / "campaign" / "explorations" / "samples.sqlite"
             count = sqlite3.connect(db).execute("select count(*) from samples").fetchone()[0]
         return summary["elapsed_s"], count
 
-    if not args.skip_campaign:
+    if "campaign" in parts:
         times: dict[str, list[float]] = {"pool": [], "cluster": []}
         for _ in range(args.repeats):
             times["pool"].append(timed_campaign(None)[0])
-            t, samples = timed_campaign(lambda: DaskRunner(f"local:{w}"))
-            times["cluster"].append(t - startb)
+            t, samples = timed_campaign(lambda: timed_runner(f"local:{w}"))
+            times["cluster"].append(t - STARTS[-1])
         c_pool, c_cl = median(times["pool"]), median(times["cluster"])
-        print(f"campaign ({args.scenarios}: {samples} samples): pool {c_pool:.1f} s, cluster "
-              f"{c_cl:.1f} s (start-up subtracted) = {c_cl / c_pool:.2f}x (goal <= 1.15x)")
+        print(f"campaign ({args.scenarios}: {samples} samples; each exploration one task): "
+              f"pool {c_pool:.1f} s, cluster {c_cl:.1f} s (start-up subtracted) = "
+              f"{c_cl / c_pool:.2f}x (goal <= 1.15x); {load()}")
 
+    if "serve" not in parts:
+        return
     spec1 = ExplorationSpec()
     serve: dict[str, list[float]] = {"pool": [], "cluster": []}
     cpu: dict[str, list[float]] = {"pool": [], "cluster": []}
+    sched: list[float] = []
     samples1 = 1
     for _ in range(args.repeats):
         for mode in ("pool", "cluster"):
@@ -188,31 +264,44 @@ def main() -> None:
                 c0 = time.process_time()
                 record, _, _, elapsed = run_explore(
                     spec1, Path(tmp), (), None if mode == "cluster" else w, quiet=True,
-                    runner=(lambda: DaskRunner(f"local:{w}")) if mode == "cluster" else None)
+                    runner=(lambda: timed_runner(f"local:{w}")) if mode == "cluster"
+                    else None)
                 samples1 = record.sample_count + record.unused
-                serve[mode].append(elapsed - (startb if mode == "cluster" else 0))
+                serve[mode].append(elapsed - (STARTS[-1] if mode == "cluster" else 0))
                 cpu[mode].append(time.process_time() - c0)
+                if mode == "cluster":
+                    sched.append(SCHEDULER_CPU[-1])
     s_pool, s_cl = median(serve["pool"]), median(serve["cluster"])
-    gw_cpu = median(cpu["pool"]) / samples1
+    global gw_cpu
+    # the projection's gateway is one on a cluster: its own CPU per sample there
+    gw_cpu = median(cpu["cluster"]) / samples1
     print(f"serve, the main job ({samples1} samples): embedded server {s_pool:.1f} s, on "
           f"local:{w} {s_cl:.1f} s (start-up subtracted) = {s_cl / s_pool:.2f}x (goal <= 1.5x);"
-          f" gateway CPU per sample {gw_cpu * 1e3:.2f} ms (pool), "
-          f"{(median(cpu['cluster']) / samples1) * 1e3:.2f} ms (cluster: with the scheduler)")
+          f" gateway CPU per sample {median(cpu['pool']) / samples1 * 1e3:.2f} ms (pool), "
+          f"{gw_cpu * 1e3:.2f} ms (cluster; its scheduler "
+          f"process {median(sched) / samples1 * 1e3:.2f} ms, start-up included); {load()}")
 
-    # 7: projection
-    race_s = pool_s / n * w  # one race on one core, as measured in the pool
+
+#: a gateway's CPU per sample on the cluster (s), set by campaign_part's serve runs
+gw_cpu = 0.0
+
+
+def projection(race_s: float, sched_cpu_task: float, gw: float) -> None:
+    """7: races/s that 64 and 512 workers could do against what the scheduler and one
+    gateway can feed (``race_s``: one race on one core, as measured in the pool)."""
+    from server.runners.cluster import BATCH
+
     print(f"projection (a race {race_s * 1e3:.2f} ms; scheduler {sched_cpu_task * 1e3:.2f} ms "
-          f"CPU per task; gateway {gw_cpu * 1e3:.2f} ms CPU per sample):")
+          f"CPU per task; gateway {gw * 1e3:.2f} ms CPU per sample):")
     for workers in (64, 512):
         want = workers / race_s
         sched = BATCH / sched_cpu_task
-        gate = 1 / gw_cpu
+        gate = 1 / gw
         bind = min(("workers", want), ("scheduler", sched), ("one gateway", gate),
                    key=lambda kv: kv[1])
         print(f"  {workers:4d} workers could race {want:9.0f}/s; the scheduler feeds "
               f"{sched:9.0f}/s at {BATCH} races per task; one gateway {gate:7.0f}/s -> "
               f"{bind[0]} binds ({bind[1]:.0f}/s)")
-    print(f"done; {load()}")
 
 
 if __name__ == "__main__":
