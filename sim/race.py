@@ -79,7 +79,9 @@ class RaceResult:
             "weights": list(case.weights), "cost_structure": case.cost_structure,
             "rules": case.rules, "metrics": list(case.metrics),
             "fingerprint": self.fingerprint,
-            "classifications": self.classifications,
+            # a classification the race stopped before deciding is null, never a guess
+            "classifications": {m: (c if m in self.decided else None)
+                                for m, c in self.classifications.items()},
             "outcome": self.outcome.to_wire(),
             "rounds": [{**r.__dict__, "attacker_state": list(r.attacker_state),
                         "defender_state": list(r.defender_state),

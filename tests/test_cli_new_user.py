@@ -228,6 +228,14 @@ def test_race_stopped_early_says_not_decided() -> None:
     assert "not decided" in lines["on"] and "not decided" in lines["collision"]
     full = racebound("race")
     assert "not decided" not in full.stdout
+    # and in the JSON record: what was not decided is null, what was is a boolean
+    record = json.loads(racebound("race", "--stop-when", "pass", "--json").stdout)
+    assert record["decided"] == ["pass"]
+    assert record["classifications"]["bounds"] is None
+    assert record["classifications"]["collision"] is None
+    assert isinstance(record["classifications"]["pass"], bool)
+    whole = json.loads(racebound("race", "--json").stdout)["classifications"]
+    assert all(isinstance(v, bool) for v in whole.values())
 
 
 # ---------------------------------------------------------- paths, ports, URLs, counts
