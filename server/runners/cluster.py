@@ -296,33 +296,24 @@ class DaskRunner(RaceRunner):
         dask.config.set({"distributed.comm.timeouts.connect": f"{self.connect_timeout_s}s"})
         if address.local:
             env = {"RACEBOUND_EXTENSIONS": ",".join(self.extensions)}
-            try:
-                self._cluster = await asyncio.wait_for(
-                    _local_cluster(address.workers, env), self.ready_timeout_s)
-            except asyncio.TimeoutError:
-                raise ClusterError(f"--cluster {address.text}: the local cluster did not "
-                                   f"start within {self.ready_timeout_s:g} s") from None
-            except Exception as exc:  # deliberate: whatever stops it, one line
-                raise ClusterError(f"--cluster {address.text}: the local cluster did not "
-                                   f"start: {_reason(exc)}") from None
+            self._cluster = await _bounded(
+                _local_cluster(address.workers, env), self.ready_timeout_s,
+                f"--cluster {address.text}: the local cluster did not start within "
+                f"{self.ready_timeout_s:g} s",
+                f"--cluster {address.text}: the local cluster did not start: {{reason}}")
             target: Any = self._cluster
             self.scheduler = self._cluster.scheduler_address
         else:
             target = address.text
             self.scheduler = address.text
         security = dask_security(address)
-        try:
-            self._client = await asyncio.wait_for(
-                Client(target, asynchronous=True, timeout=self.connect_timeout_s,
-                       security=security, set_as_default=False,
-                       direct_to_workers=False),
-                self.connect_timeout_s + 2.0)
-        except asyncio.TimeoutError:
-            raise ClusterError(f"--cluster {address.text}: no Dask scheduler answered within "
-                               f"{self.connect_timeout_s:g} s") from None
-        except Exception as exc:  # deliberate: whatever stops it, one line
-            raise ClusterError(f"--cluster {address.text}: cannot reach the Dask scheduler "
-                               f"({_reason(exc)})") from None
+        self._client = await _bounded(
+            Client(target, asynchronous=True, timeout=self.connect_timeout_s,
+                   security=security, set_as_default=False, direct_to_workers=False),
+            self.connect_timeout_s + 2.0,
+            f"--cluster {address.text}: no Dask scheduler answered within "
+            f"{self.connect_timeout_s:g} s",
+            f"--cluster {address.text}: cannot reach the Dask scheduler ({{reason}})")
 
     async def _scheduler_identity(self) -> dict[str, Any]:
         return await asyncio.wait_for(  # type: ignore[no-any-return]
@@ -772,6 +763,17 @@ def _serves(url: str) -> bool:
             return bool(resp.status == 200)
     except Exception:  # deliberate: any failure means no page to point to
         return False
+
+
+async def _bounded(step: Any, timeout_s: float, late: str, failed: str) -> Any:
+    """Await ``step`` for at most ``timeout_s``: its result, or ClusterError with one line,
+    ``late`` past the bound, ``failed`` (its ``{reason}`` filled in) whatever it raised."""
+    try:
+        return await asyncio.wait_for(step, timeout_s)
+    except asyncio.TimeoutError:
+        raise ClusterError(late) from None
+    except Exception as exc:  # deliberate: whatever stops it, one line
+        raise ClusterError(failed.replace("{reason}", _reason(exc))) from None
 
 
 def _reason(exc: BaseException) -> str:
