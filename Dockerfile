@@ -44,7 +44,7 @@ RUN pip install --no-deps /tmp/wheels/*.whl \
 WORKDIR /
 # Smoke check of the INSTALLED package, from outside any source tree: every package
 # comes from site-packages, a race runs on the compiled kernels, the CLI starts.
-RUN python -c "import planners, sembas_client, server, sim, analysis; from planners import COST_STRUCTURES; from analysis.farm import Farm; bad = [m.__name__ for m in (planners, sembas_client, server, sim, analysis) if '/site-packages/' not in (m.__file__ or '')]; assert not bad, f'not installed: {bad}'; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial'); import sim.kernels; assert sim.kernels.in_use() == {'planners': 'c', 'sim': 'c'}, sim.kernels.in_use()" \
+RUN python -c "import planners, sembas_client, server, sim, analysis; from planners import COST_STRUCTURES; from analysis.farm.topology import Farm; bad = [m.__name__ for m in (planners, sembas_client, server, sim, analysis) if '/site-packages/' not in (m.__file__ or '')]; assert not bad, f'not installed: {bad}'; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial'); import sim.kernels; assert sim.kernels.in_use() == {'planners': 'c', 'sim': 'c'}, sim.kernels.in_use()" \
  && racebound --version \
  && racebound serve --schema > /dev/null \
  && racebound farm check --help > /dev/null

@@ -3,7 +3,7 @@
 import sys
 
 try:
-    from .cli import main
+    from analysis.cli import main
 except KeyboardInterrupt:  # Ctrl-C while the command is still loading
     print("interrupted", file=sys.stderr)
     exec("")  # noqa: S102 -- exit 130, not by SIGINT: see analysis.cli.settle_interrupt

@@ -8,7 +8,7 @@ class AnalysisError(Exception):
     """Base of every error raised by ``analysis``."""
 
 
-class InvalidInputError(AnalysisError, ValueError):
+class OutOfDomainError(AnalysisError, ValueError):
     """An argument outside its domain: an importance vector that is all zero, a sample
     count below its successes, an exploration that cannot be replayed."""
 
@@ -38,7 +38,7 @@ class ViewError(AnalysisError):
         return {"error": self.code, "message": str(self)}
 
 
-class StoreUnavailable(ViewError):
+class BadStore(ViewError):
     """The sample store does not exist, cannot be opened, or is not a racebound store."""
 
     code = "bad_store"

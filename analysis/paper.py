@@ -58,8 +58,3 @@ FINDINGS: tuple[str, ...] = (
     "scalar planner's roughly bisects the weight space (inside_edge).",
 )
 
-
-def paper_value(table: Mapping[object, object], *key: object) -> object | None:
-    """The published value under ``key`` or ``None`` when the paper has none."""
-    k: object = key[0] if len(key) == 1 else key
-    return table.get(k)  # type: ignore[call-overload, no-any-return]

@@ -25,11 +25,14 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from .errors import RunDirError
+from analysis.errors import RunDirError
 
 _PART = re.compile(r"^part-(\d{5,})\.parquet$")
 MANIFEST = "run.json"
 TABLES = ("races", "features")
+#: Integer columns of the features table that are not features.
+FEATURE_ID_COLUMNS = ("key", "scenario", "planner", "rules", "round", "attacker_action",
+                      "defender_action")
 #: The folder of a run directory that ``racebound campaign`` fills (its explorations).
 CAMPAIGN_DIR = "campaign"
 

@@ -9,7 +9,7 @@ from typing import Any, Iterable, Sequence
 
 import pandas as pd
 
-from . import paper
+from analysis import paper
 
 #: Readable labels of the paper's objective prefixes.
 OBJECTIVE_LABELS = {"Prog": "progress", "Bound": "bounds", "Prox": "proximity"}

@@ -202,7 +202,7 @@ def main() -> None:
 
 
 def grid_part(args: Any, w: int, startb: float) -> None:
-    from analysis.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
+    from analysis.campaigns.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
 
     grid = GridSpec(thetas=paper_axes(5), rules=("authors",))
     grid_times: dict[str, list[float]] = {"pool": [], "cluster": []}
@@ -224,8 +224,8 @@ def grid_part(args: Any, w: int, startb: float) -> None:
 
 def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
     """5-6: campaign and serve (the pool's embedded server against the cluster)."""
-    from analysis.campaign import campaign_specs, run_campaign
-    from analysis.explore import ExplorationSpec, run_explore
+    from analysis.campaigns.campaign import campaign_specs, run_campaign
+    from analysis.campaigns.explore import ExplorationSpec, run_explore
 
     def timed_campaign(cluster: Any) -> tuple[float, int]:
         specs = campaign_specs(args.scenarios.split(","), ("scalar", "vector"),

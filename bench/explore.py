@@ -353,7 +353,7 @@ def timed_exploration(specs: Sequence[Any], workers: int
     request to the last answer (server start-up and shutdown excluded), the CPU seconds
     of every process over that span, the records, store bytes per sample, and the CPU
     seconds of this process alone (driver, explorers and embedded server's event loop)."""
-    from analysis.explore import explore_many
+    from analysis.campaigns.explore import explore_many
 
     first: list[float] = []
     last = [0.0, 0.0]
@@ -475,9 +475,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
 
-    from analysis.campaign import PLANNERS, campaign_specs
+    from analysis.campaigns.campaign import PLANNERS, campaign_specs
     from sim.wire import METRICS
-    from analysis.explore import ExplorationSpec
+    from analysis.campaigns.explore import ExplorationSpec
 
     if args.campaign_only:
         args.campaign = args.skip_startup = True

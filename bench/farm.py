@@ -11,7 +11,7 @@ explorations runs ``--repeat`` times through :func:`sembas_client.remote.explore
 store; the median samples/s is printed, with the ratio to one server of the same mode.
 Start-up is not timed.
 
-- ``local``: ``analysis.farm.Farm``, N ``racebound serve`` subprocesses on loopback on
+- ``local``: ``analysis.farm.topology.Farm``, N ``racebound serve`` subprocesses on loopback on
   one store (``--store postgres``: a throwaway local PostgreSQL; ``sqlite``: one file).
 - ``containers``: the farm's images under podman (build them first: ``.ci/farm
   images``): one ``postgres:15`` container and N ``racebound:latest`` server containers
@@ -38,8 +38,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from analysis.explore import ExplorationSpec
-from analysis.farm import Farm, wait_healthy
+from analysis.campaigns.explore import ExplorationSpec
+from analysis.farm.topology import Farm, wait_healthy
 from sembas_client.config import ExplorerConfig
 from sembas_client.explorer import Explorer
 from sembas_client.remote import RemoteExploration, explore_remote

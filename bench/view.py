@@ -31,7 +31,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from analysis.view.synthetic import synthetic_samples  # noqa: E402
+from analysis.present.view.synthetic import synthetic_samples  # noqa: E402
 from server.store import SQLiteStore  # noqa: E402
 
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -1,7 +1,7 @@
 """The one driver of racebound servers: any work queue, pipelined over every given server.
 
 A :class:`WorkQueue` (no I/O) says what to run and hears how it went: explorations
-(:mod:`sembas_client.remote`), the grid (:mod:`analysis.grid_server`) and the bridge are
+(:mod:`sembas_client.remote`), the grid (:mod:`analysis.campaigns.grid_server`) and the bridge are
 queues. :class:`Dispatch` does the bookkeeping without I/O (which request goes where, what
 each answer means: the retry rule of :data:`sim.wire.RETRY_RULES`, see docs/protocol.md);
 :func:`drive` is the asyncio glue. Each connection keeps up to ``window`` requests in

@@ -9,10 +9,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.boundary_explain import (boundary_rows, common_feature_columns,
+from analysis.explain.boundary_explain import (boundary_rows, common_feature_columns,
                                        explain_exploration, explain_store)
-from analysis.explore import ExplorationSpec, explore_many
-from analysis.report import build_report
+from analysis.campaigns.explore import ExplorationSpec, explore_many
+from analysis.present.report import build_report
 from sembas_client.config import ExplorerConfig
 
 pytestmark = pytest.mark.timeout(300)

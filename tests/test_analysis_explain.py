@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from analysis import importance as imp
-from analysis.errors import AnalysisError, InvalidInputError
-from analysis.explain import (Explanation, SurrogateSettings, explain_run,
+from analysis.explain import importance as imp
+from analysis.errors import AnalysisError, OutOfDomainError
+from analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
                               fit_and_explain, load_explanations, save_explanations)
-from analysis.grid import GridSpec, run_grid
+from analysis.campaigns.grid import GridSpec, run_grid
 
 FAST = SurrogateSettings(n_estimators=20, max_depth=6, max_explain_rows=200, n_jobs=1)
 
@@ -24,9 +24,9 @@ def test_entropy_of_known_distributions():
     assert imp.shannon_entropy(np.array([2.0, 2.0, 0.0])) == pytest.approx(math.log(2))
     p = np.array([0.5, 0.25, 0.25])
     assert imp.shannon_entropy(p * 10) == pytest.approx(1.5 * math.log(2))
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(OutOfDomainError):
         imp.shannon_entropy(np.zeros(3))
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(OutOfDomainError):
         imp.shannon_entropy(np.array([1.0, -1.0]))
 
 
@@ -61,11 +61,10 @@ def test_importance_by_round_and_by_row_round():
     assert imp.importance_by_row_round(rows, np.array([2, 2, 5])) == {2: 3.0, 5: 1.0}
 
 
-def test_top_features():
+def test_top_indices_rank_largest_first_ties_by_name():
     names = ["a", "State1_v_2", "Prog1_1_1_1", "Prog1_2_2_1"]
     values = np.array([0.1, 0.5, 0.2, 0.2])
-    assert imp.top_features(names, values, 3) == [("State1_v_2", 0.5), ("Prog1_1_1_1", 0.2),
-                                                  ("Prog1_2_2_1", 0.2)]
+    assert imp.top_indices(names, values, 3) == [1, 2, 3]
 
 
 def test_surrogate_finds_a_planted_classification_feature():
@@ -110,23 +109,17 @@ def explained(tmp_path_factory):
     return path, explain_run(path, settings=FAST)
 
 
-def test_explaining_a_small_grid_covers_every_target_and_experiment(explained):
+def test_explaining_a_small_grid_covers_every_race_level_target(explained):
     path, exps = explained
     got = {(e.planner, e.target, e.experiment) for e in exps}
-    assert got == {("scalar", "action", 1), ("scalar", "action", 2), ("scalar", "pass", 2),
-                   ("scalar", "out_of_bounds", 2), ("scalar", "min_distance", 2)}
-    action2 = next(e for e in exps if e.target == "action" and e.experiment == 2)
-    assert action2.names[0] == "Prog1_1_1" and len(action2.names) == 496
-    assert action2.n_train + action2.n_test == 16 * 30
-    assert set(action2.by_round) == set(range(1, 31))
-    assert 0 < action2.entropy <= math.log(496)
+    assert got == {("scalar", "pass", 2), ("scalar", "out_of_bounds", 2),
+                   ("scalar", "min_distance", 2)}
     dist = next(e for e in exps if e.target == "min_distance")
     assert dist.names[:3] == ("theta1", "theta2", "theta3") and len(dist.names) == 14883
     assert dist.skipped is None  # 16 races vary enough to be explained
     assert set(dist.by_round) == set(range(1, 31))
     assert dist.heatmaps()["Prog"].shape == (9, 9)
-    assert {(e.planner, e.experiment) for e in exps if e.target == "action"} == {
-        ("scalar", 1), ("scalar", 2)}
+    assert 0 < dist.entropy <= math.log(14883)
 
 
 def test_explanations_round_trip_through_the_run_dir(explained):

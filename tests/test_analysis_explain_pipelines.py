@@ -11,14 +11,28 @@ import math
 import numpy as np
 import pytest
 
-from analysis import importance as imp
-from analysis.errors import AnalysisError, InvalidInputError
-from analysis.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
+from analysis.explain import importance as imp
+from analysis.errors import AnalysisError, OutOfDomainError
+from analysis.explain.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
                                     authors_feature_names, authors_round_table,
                                     in_authors_order, lowest_twins)
-from analysis.features import RoundTable
-from analysis.surrogates import PIPELINES, SelectionProtocol
-from analysis.surrogates.as_published import select_and_fit, tree_shap, zscore
+from analysis.explain.features import RoundTable
+from analysis.explain.surrogates import PIPELINES, SelectionProtocol
+from analysis.explain.surrogates.as_published import (AuthorsFit, fit_selected, select_model,
+                                                      tree_shap, zscore)
+from analysis.explain.surrogates.base import Tick
+
+def select_and_fit(table: RoundTable, *, seed: int, protocol: SelectionProtocol,
+                   tick: Tick | None = None, y: np.ndarray | None = None) -> AuthorsFit:
+    """:func:`select_model` and :func:`fit_selected` on one table (``y`` replaces its
+    target)."""
+    y = table.y if y is None else y
+    selection = select_model(table.X, y, seed=seed, protocol=protocol, tick=tick)
+    fit = fit_selected(table.X, y, selection, seed=seed, protocol=protocol, tick=tick,
+                       selected_here=True)
+    fit.seconds["select"] = selection.seconds
+    return fit
+
 
 QUICK = SelectionProtocol("quick", 3, None, None, ("dt",))
 
@@ -39,7 +53,7 @@ def test_entropy_normalisation_and_dropped_column_against_hand_computed_values()
                                       drop_last=True)
     assert imp.shannon_entropy(rest) == pytest.approx(-(0.25 * math.log(0.25)
                                                         + 0.75 * math.log(0.75)))
-    with pytest.raises(InvalidInputError):
+    with pytest.raises(OutOfDomainError):
         imp.authors_aggregation(("a",), np.array([1.0]), drop_last=True)
 
 
@@ -115,7 +129,7 @@ def test_as_published_and_shap_on_training_rows_read_one_model_differently():
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    from analysis.grid import GridSpec, run_grid
+    from analysis.campaigns.grid import GridSpec, run_grid
 
     path = tmp_path_factory.mktemp("pipelines") / "run"
     spec = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), rules=("authors",))
@@ -125,7 +139,7 @@ def small_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def tables(small_run):
-    from analysis.surrogates.run import round_data
+    from analysis.explain.surrogates.run import round_data
 
     return {t.label: t for t in round_data(small_run)}
 
@@ -364,7 +378,7 @@ def test_all_corrections_is_the_leak_free_twins_once_fit_read_on_its_training_ro
 def test_a_fit_is_made_once_per_training_data(flipped, monkeypatch):
     """Every reading of one table: one selection, one refit per distinct (inputs,
     target), one SHAP pass per distinct (fit, rows)."""
-    from analysis.surrogates import as_published as ap
+    from analysis.explain.surrogates import as_published as ap
 
     made: list[str] = []
     real = ap.make_regressor
@@ -397,7 +411,7 @@ def test_the_exact_protocol_compares_all_four_models_by_ten_fold_rmse():
     """`--selection exact`: the authors' own protocol (four regressors with library
     defaults, 10-fold cross-validated RMSE on every row, SHAP on every row), run end to
     end on a table small enough for a test."""
-    from analysis.surrogates import EXACT
+    from analysis.explain.surrogates import EXACT
 
     table = offset_table(rows=300)
     folds: list[str] = []

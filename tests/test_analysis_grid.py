@@ -15,8 +15,9 @@ import pytest
 
 import sim
 from analysis.errors import AnalysisError, RunDirError
-from analysis.features import parse_feature_name, round_features, wide_features
-from analysis.grid import GridSpec, load_races, race_key, run_grid
+from analysis.explain.features import round_features, wide_features
+from analysis.explain.importance import parse_feature_name
+from analysis.campaigns.grid import GridSpec, load_races, race_key, run_grid
 from analysis.rundir import RunDir
 from analysis.tables import table_one, table_one_values
 from cli_support import racebound

@@ -11,11 +11,12 @@ import numpy as np
 import pytest
 
 import sim
-from analysis.boundary import (edge_pairs, executed_paths, knn_volume, parse_description,
-                               view_from_sample_log)
-from analysis.explain import SurrogateSettings
-from analysis.grid import GridSpec, run_grid
-from analysis.report import build_report
+from analysis.present.exploration import (edge_pairs, knn_volume, parse_description,
+                                          view_from_sample_log)
+from analysis.present.replay import executed_paths
+from analysis.explain.explanations import SurrogateSettings
+from analysis.campaigns.grid import GridSpec, run_grid
+from analysis.present.report import build_report
 from sembas_client.config import ExplorerConfig
 from sembas_client.domain import Domain
 from sembas_client.driver import run as explore
@@ -93,7 +94,7 @@ def exploration(tmp_path_factory):
 
 
 def test_report_from_a_small_run(tmp_path):
-    from analysis.surrogates import SelectionProtocol
+    from analysis.explain.surrogates import SelectionProtocol
 
     small = SelectionProtocol("small", 2, 200, 150, ("dt", "xgb"))
     spec = GridSpec.paper(2, scenarios=("close_tail", "far_tail"), planners=("scalar",))

@@ -6,9 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from analysis.campaign import campaign_specs, campaign_tables_text, run_campaign
+from analysis.campaigns.campaign import campaign_specs, run_campaign
+from analysis.present.report.volumes import campaign_tables_text
 from analysis.rundir import CAMPAIGN_DIR
-from analysis.explore import ExplorationSpec
+from analysis.campaigns.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.io import load_record
 from server import open_store

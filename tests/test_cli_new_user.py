@@ -318,7 +318,6 @@ def test_every_path_port_and_count_option_is_checked_by_the_shared_types() -> No
                 assert action.type is shared.server_url, command
             # every whole-number option has a stated range (no bare int)
             assert action.type is not int, (command, action.dest)
-            assert action.type is not shared.positive_int, (command, action.dest)
             if action.type is float:
                 raise AssertionError((command, action.dest, "float without a range"))
     assert seen == {"path", "port"}
@@ -437,7 +436,7 @@ def test_get_v1_answers_json(tmp_path: Path) -> None:
 
 
 def test_campaign_eta_comes_from_samples_to_come() -> None:
-    from analysis.campaign import CampaignProgress
+    from analysis.campaigns.campaign import CampaignProgress
 
     bar = CampaignProgress(3, boundary_points=100, enabled=False)
     assert bar.remaining_samples() is None  # nothing to project from yet
@@ -475,7 +474,7 @@ def test_one_name_per_exploration_and_old_campaign_directories_stay_readable(
 
 
 def test_the_viewer_names_the_axes_and_counts_as_the_explore_summary(explored: Path) -> None:
-    from analysis.view.app import Viewer
+    from analysis.present.view.app import Viewer
 
     viewer = Viewer(str(explored / "samples.sqlite"), explored)
     try:
@@ -506,7 +505,7 @@ def test_the_viewer_names_the_axes_and_counts_as_the_explore_summary(explored: P
 
 
 def test_the_viewer_shows_no_volume_for_a_capped_exploration(tmp_path: Path) -> None:
-    from analysis.view.app import Viewer
+    from analysis.present.view.app import Viewer
 
     out = tmp_path / "out"
     assert racebound("explore", *SMALL, "--max-samples", "20", "--quiet", "--out",
@@ -523,8 +522,8 @@ def test_the_viewer_shows_no_volume_for_a_capped_exploration(tmp_path: Path) -> 
 
 
 def test_every_legend_names_the_rule_set_where_more_than_one_is_drawn() -> None:
-    from analysis.explain import Explanation
-    from analysis.figures import by_round, series_labels
+    from analysis.explain.explanations import Explanation
+    from analysis.present.figures import by_round, series_labels
 
     def explanation(planner: str, rules: str) -> Explanation:
         return Explanation(planner, "pass", 2, "classification", "accuracy", 0.9, 0.5, 10,

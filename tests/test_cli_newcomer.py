@@ -136,7 +136,7 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     assert state.exists() and json.loads(state.read_text())["samples"]
     # A summary of the unfinished exploration lists its state file (library level: the
     # command itself resumes instead).
-    from analysis.explore import ExplorationSpec, files_of, summary
+    from analysis.campaigns.explore import ExplorationSpec, files_of, summary
     from sembas_client.io import load_record
 
     record = load_record(out_dir / "inside_edge-scalar-pass-authors.exploration.json")
@@ -192,7 +192,7 @@ def test_a_ctrl_c_while_the_race_processes_start_is_not_lost():
     # SIGINT is ignored while the fork server is spawned (it must inherit that); one
     # arriving meanwhile is held back and interrupts the command right after.
     code = ("import os, signal, multiprocessing.forkserver as fs\n"
-            "from analysis.warmup import start_race_processes\n"
+            "from analysis.farm.warmup import start_race_processes\n"
             "fs.ensure_running = lambda: os.kill(os.getpid(), signal.SIGINT)\n"
             "try:\n    start_race_processes()\nexcept KeyboardInterrupt:\n"
             "    print('interrupted after the spawn')\nelse:\n    print('lost')\n")
@@ -283,7 +283,7 @@ def test_explore_refuses_to_resume_a_state_of_the_older_arithmetic(tmp_path):
     the file and what to do, exit 2, and the file is kept."""
     from analysis.cli import build_parser
     from analysis.cli.explore import spec_of
-    from analysis.explore import exploration_files
+    from analysis.campaigns.explore import exploration_files
     from sembas_client import Explorer
 
     args = build_parser("explore").parse_args(["explore", *SMALL, "--out", "out"])

@@ -51,7 +51,7 @@ LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 #: on those files lands), then removes each from this list. Strict: a swept file that is
 #: still listed fails, so the list cannot outlive the sweep.
 PENDING_SWEEP = (
-    "analysis/grid.py",
+    "analysis/campaigns/grid.py",
     "planners/adjust_cvxpy.py",
     "planners/adjustment.py",
     "planners/vector.py",

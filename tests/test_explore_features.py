@@ -12,8 +12,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.boundary_explain import explain_store
-from analysis.explore import ExplorationSpec, explore_many
+from analysis.explain.boundary_explain import explain_store
+from analysis.campaigns.explore import ExplorationSpec, explore_many
 from sembas_client.config import ExplorerConfig
 from server import open_store
 from server.errors import StoreError

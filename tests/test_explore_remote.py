@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.explore import ExplorationSpec, explore_many, in_process_classifier
+from analysis.campaigns.explore import ExplorationSpec, explore_many, in_process_classifier
 from sembas_client.config import ExplorerConfig
 from sembas_client.driver import run
 from sembas_client.io import load_record
@@ -218,7 +218,7 @@ def test_an_internal_error_is_retried_once_then_that_sample_fails(tmp_path, refe
         assert len(failures) == record.sample_count
         assert all(f.startswith(f"{url}: internal_error: ") for f in failures)
         assert result.servers[0].retried == record.sample_count  # each retried once
-        from analysis.explore import files_of, summary
+        from analysis.campaigns.explore import files_of, summary
 
         text = summary(SPEC, record, files_of(tmp_path, SPEC.name), None, result)
         assert f"failed races    {record.sample_count} (" in text

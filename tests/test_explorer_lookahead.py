@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from analysis.explore import ExplorationSpec, explore_many, in_process_classifier
+from analysis.campaigns.explore import ExplorationSpec, explore_many, in_process_classifier
 from sembas_client import ExplorerConfig, run
 from sembas_client.explorer import Explorer
 from sembas_client.shapes import Sphere

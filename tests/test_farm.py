@@ -20,7 +20,7 @@ import psycopg
 import pytest
 import yaml
 
-from analysis.explore import ExplorationSpec
+from analysis.campaigns.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.explorer import Explorer
 from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
@@ -149,7 +149,7 @@ def test_campaign_spreads_over_three_servers_and_survives_one_killed(
 FARM_CAMPAIGN = ("farm", "campaign")
 #: What the compose ``campaign`` service runs, minus discovery, with tiny budgets.
 TINY_CAMPAIGN = ("--scenarios inside_edge --planners scalar --metrics pass,bounds "
-                 "--boundary-points 6 --max-gs 30 --max-samples 60 --no-features --quiet")
+                 "--boundary-points 6 --max-gs 30 --max-samples 60 --quiet")
 
 
 def test_farm_campaign_over_a_farm_with_its_own_postgres_writes_the_report(
@@ -246,7 +246,7 @@ def health_check(port: str, *, compose: bool) -> int:
 
 
 def test_server_dns_gives_one_url_per_address() -> None:
-    from analysis.farm import resolve_servers
+    from analysis.farm.topology import resolve_servers
 
     assert "ws://127.0.0.1:8765/v1" in resolve_servers("localhost:8765")
     assert resolve_servers("127.0.0.1:9") == ["ws://127.0.0.1:9/v1"]

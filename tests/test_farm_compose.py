@@ -17,7 +17,7 @@ import pytest
 import yaml
 
 from analysis.cli import build_parser
-from analysis.farm import Farm
+from analysis.farm.topology import Farm
 from test_farm import FARM_CAMPAIGN
 
 pytestmark = pytest.mark.timeout(60)

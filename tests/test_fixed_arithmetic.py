@@ -287,7 +287,7 @@ import hashlib, json, math, sys
 import numpy as np
 from numpy.lib.introspect import opt_func_info
 import sim
-from analysis.explore import ExplorationSpec, in_process_classifier
+from analysis.campaigns.explore import ExplorationSpec, in_process_classifier
 from sembas_client import ExplorerConfig, run
 from sembas_client.shapes import Sphere
 

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from analysis.grid_server import GridQueue
+from analysis.campaigns.grid_server import GridQueue
 from sembas_client import ExplorerConfig, run
 from sembas_client.errors import DriverError, InvalidClassError
 from sembas_client.explorer import Explorer

@@ -163,7 +163,7 @@ def test_a_race_record_from_before_rule_sets_and_metrics_reads_back():
 
 
 def _legacy_grid_key(case: RaceCase, fingerprint: str) -> str:
-    """How the grid keyed a race before the one key (analysis.grid.RaceTask.key, commit
+    """How the grid keyed a race before the one key (analysis.campaigns.grid.RaceTask.key, commit
     26ee88d), kept here only to write run directories of that format."""
     import hashlib
 
@@ -184,7 +184,7 @@ def test_a_grid_run_directory_older_code_wrote_resumes_without_running_its_races
     import pyarrow as pa
 
     from analysis.errors import RunDirError
-    from analysis.grid import GridSpec, completed_keys, load_races, race_key, run_grid
+    from analysis.campaigns.grid import GridSpec, completed_keys, load_races, race_key, run_grid
     from analysis.rundir import RunDir
 
     meta = json.loads((FIXTURE / "fixture.json").read_text())

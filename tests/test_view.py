@@ -17,16 +17,16 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.view.app import Viewer
-from analysis.errors import StoreUnavailable
-from analysis.view.model import MAX_DRAWN
-from analysis.view.source import open_source
-from analysis.view.synthetic import synthetic_samples
-from analysis.view.transport import ViewServer
+from analysis.present.view.app import Viewer
+from analysis.errors import BadStore
+from analysis.present.view.model import MAX_DRAWN
+from analysis.present.view.source import open_source
+from analysis.present.view.synthetic import synthetic_samples
+from analysis.present.view.transport import ViewServer
 from sembas_client.domain import Domain
 from server import SQLiteStore, open_store
 from server.access import is_loopback
-from cli_support import racebound
+from cli_support import racebound, serve_in_background
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -124,9 +124,9 @@ def test_bad_stores_are_refused_with_a_clear_reason(tmp_path: Path) -> None:
              junk: "is not a SQLite database", other: "not a racebound sample store",
              partial: "lacks created_at", tmp_path: "is not a file"}
     for target, message in cases.items():
-        with pytest.raises(StoreUnavailable, match=message):
+        with pytest.raises(BadStore, match=message):
             Viewer(str(target))
-    with pytest.raises(StoreUnavailable, match="unsupported store URL"):
+    with pytest.raises(BadStore, match="unsupported store URL"):
         open_source("mysql://somewhere/db")
     assert not (tmp_path / "missing.sqlite").exists()
     assert junk.read_text() == "not a database " * 100
@@ -378,7 +378,7 @@ def test_http_transport_token_rule_and_offline_assets(explored: Path) -> None:
     assert is_loopback("127.0.0.1") and is_loopback("::1") and is_loopback("localhost")
     assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.4")
     viewer = Viewer(str(explored / "samples.sqlite"), explored, token="s3cret")
-    server = ViewServer(viewer, "127.0.0.1", 0).start_background()
+    server = serve_in_background(ViewServer(viewer, "127.0.0.1", 0))
     base = server.url
     try:
         with pytest.raises(urllib.error.HTTPError) as denied:
@@ -413,7 +413,7 @@ def test_http_transport_token_rule_and_offline_assets(explored: Path) -> None:
 
 def test_the_report_embeds_the_interactive_3d_view_self_contained(explored: Path,
                                                                    tmp_path: Path) -> None:
-    from analysis.report import build_report
+    from analysis.present.report import build_report
 
     record = next(explored.glob("*.exploration.json"))
     html_path, _, rep = build_report([record], tmp_path, edge_cases=0, explain=False)

@@ -20,9 +20,10 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
-from analysis.view.app import Viewer
-from analysis.view.synthetic import synthetic_samples
-from analysis.view.transport import ViewServer
+from cli_support import serve_in_background
+from analysis.present.view.app import Viewer
+from analysis.present.view.synthetic import synthetic_samples
+from analysis.present.view.transport import ViewServer
 from server.store import SQLiteStore
 
 REPO = Path(__file__).resolve().parents[1]
@@ -189,7 +190,7 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
         check_not_blank(browser, "rules-0", shots, "compare-rules")
         browser.save_screenshot(str(shots / "compare.png"))
         # The static report's interactive 3D view, opened from the file (no server).
-        from analysis.report import build_report
+        from analysis.present.report import build_report
 
         html_path, _, _ = build_report(list(run.glob("*.exploration.json")), tmp_path / "rep",
                                        edge_cases=0, explain=False)
@@ -220,7 +221,7 @@ def test_page_shows_bad_input_and_compares_planners(browser: Any, tmp_path: Path
         store.record(list(synthetic_samples(3000, "s-scalar", planner="scalar", seed=1)))
         store.record(list(synthetic_samples(3000, "s-vector", planner="vector", seed=2)))
     before = path.read_bytes()
-    server = ViewServer(Viewer(str(path)), "127.0.0.1", 0).start_background()
+    server = serve_in_background(ViewServer(Viewer(str(path)), "127.0.0.1", 0))
     try:
         browser.get(server.url + "?exploration=nope")
         message = wait_for("the unknown-exploration message",

@@ -10,9 +10,9 @@ import sys
 import pytest
 
 import sim
-from analysis.errors import InvalidInputError
-from analysis.explore import ExplorationSpec
-from analysis.volume_check import (binomial_check, check_key, check_volumes, load_checks,
+from analysis.errors import OutOfDomainError
+from analysis.campaigns.explore import ExplorationSpec
+from analysis.campaigns.volume_check import (binomial_check, check_key, check_volumes, load_checks,
                                    save_checks, uniform_points)
 
 
@@ -29,7 +29,7 @@ def test_wilson_interval_against_hand_computed_values():
     assert binomial_check(0, 10).low == 0.0 and binomial_check(0, 10).high > 0.2
     assert c.label() == "0.925 (0.80-0.97)"
     for bad in ((1, 0), (5, 4), (-1, 3)):
-        with pytest.raises(InvalidInputError):
+        with pytest.raises(OutOfDomainError):
             binomial_check(*bad)
 
 

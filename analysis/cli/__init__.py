@@ -192,7 +192,7 @@ def _main(argv: Sequence[str] | None) -> int:
     if command in RACE_PROCESS_COMMANDS and "--server" not in args_list \
             and not any(a == "--cluster" or a.startswith("--cluster=") for a in args_list) \
             and not any(a in ("-h", "--help") for a in args_list):
-        from ..warmup import start_race_processes
+        from analysis.farm.warmup import start_race_processes
 
         start_race_processes()
     parser = build_parser(command)

@@ -15,7 +15,7 @@ from typing import Any
 
 import sim
 
-from . import UsageError
+from analysis.cli import UsageError
 
 # ----------------------------------------------------------------------- counts
 
@@ -70,11 +70,6 @@ def count(lo: int, hi: int | Callable[[], int], why: str | Callable[[], str] = "
 
     top, because = limit()
     return _Typed(parse, f"{lo} to {top}{because}", "whole number")
-
-
-def positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1 (argparse turns the error into exit code 2)."""
-    return int(count(1, 2**31 - 1)(text))
 
 
 def workers() -> _Typed:
@@ -347,6 +342,44 @@ def check_case(args: argparse.Namespace) -> None:
         if value not in choices:
             kind = {"rules": "rule set", "cost_structure": "cost structure"}.get(attr, attr)
             raise UsageError(f"argument {option}: {unknown_name(kind, value, choices, of)}")
+
+
+# ------------------------------------------------------------------ case options
+# Each command says in its own words what the option means to it (its help); the
+# option's name, type and metavar are defined here only.
+
+
+def add_scenario(p: argparse.ArgumentParser, default: str, help: str) -> None:
+    """``--scenario NAME``: one spawn scenario (checked by :func:`check_case`)."""
+    p.add_argument("--scenario", default=default, help=help)
+
+
+def add_planner(p: argparse.ArgumentParser, default: str, help: str) -> None:
+    """``--planner NAME``: one attacker planner (checked by :func:`check_case`)."""
+    p.add_argument("--planner", default=default, help=help)
+
+
+def add_cost_structure(p: argparse.ArgumentParser, default: str, help: str) -> None:
+    """``--cost-structure NAME``: one cost structure (checked by :func:`check_case`)."""
+    p.add_argument("--cost-structure", default=default, help=help)
+
+
+def add_rules(p: argparse.ArgumentParser, help: str, *, default: str | None = None,
+              many: bool = False, dest: str = "rules") -> None:
+    """``--rules``: one rule set (checked by :func:`check_case`) or, with ``many``, a
+    comma-separated list of them (checked when parsed; default None: the command's
+    own)."""
+    if many:
+        p.add_argument("--rules", dest=dest, type=names("rule set"), default=None,
+                       metavar="LIST", help=help)
+    else:
+        p.add_argument("--rules", dest=dest, default=default, help=help)
+
+
+def add_server(p: argparse.ArgumentParser, help: str) -> None:
+    """``--server URL``, repeatable, each a ws:// or wss:// URL (see :func:`server_url`)."""
+    p.add_argument("--server", action="append", default=[], metavar="URL", type=server_url,
+                   help=help)
 
 
 def add_store(p: argparse.ArgumentParser, what: str, *, write: bool = False,

@@ -7,9 +7,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from . import UsageError
-from .args import out_dir, remote_port, seconds, token
-from .explore import add_case_arguments, add_server_arguments, spec_of
+from analysis.cli import UsageError
+from analysis.cli.args import out_dir, remote_port, seconds, token
+from analysis.cli.explore import add_case_arguments, add_server_arguments, spec_of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -39,14 +39,14 @@ def run(args: argparse.Namespace) -> int:
     from sembas_client.bridge import BridgeLimits, PhaseChanged, run_bridge
     from sembas_client.remote import RemoteClassifier
 
-    from ..explore import in_process_classifier
+    from analysis.campaigns.explore import in_process_classifier
 
     spec = spec_of(args)
     if len(args.server) > 1:
         raise UsageError("bridge evaluates through one --server (the Rust SEMBAS sends one "
                          "request at a time)")
     if args.server:
-        from ..explore import probe_servers
+        from analysis.campaigns.explore import probe_servers
 
         probe_servers(args.server, token(args))  # before anything is written
     out_dir = Path(args.out) if args.out else Path("runs") / (

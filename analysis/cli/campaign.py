@@ -7,15 +7,15 @@ import sys
 import time
 from pathlib import Path
 
-from . import UsageError
-from .args import cluster_runner, count, names, out_dir, token
-from .explore import add_spec_arguments, spec_of
+from analysis.cli import UsageError
+from analysis.cli.args import add_rules, cluster_runner, count, names, out_dir, token
+from analysis.cli.explore import add_spec_arguments, spec_of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
     from sim.wire import METRICS
 
-    from ..campaign import PLANNERS
+    from analysis.campaigns.campaign import PLANNERS
 
     p.description = ("Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
                      "outcomes, under both rule sets by default: 48) concurrently through an "
@@ -30,9 +30,9 @@ def configure(p: argparse.ArgumentParser) -> None:
                    metavar="LIST", help="default: %s" % ",".join(PLANNERS))
     p.add_argument("--metrics", type=names("metric", METRICS), default=METRICS,
                    metavar="LIST", help="default: %s" % ",".join(METRICS))
-    p.add_argument("--rules", dest="rule_sets", type=names("rule set"), default=None,
-                   metavar="LIST", help="rule sets, comma-separated (default: all; --rules "
-                                        "authors for the authors' code only)")
+    add_rules(p, many=True, dest="rule_sets",
+              help="rule sets, comma-separated (default: all; --rules authors for the "
+                   "authors' code only)")
     p.add_argument("--check-volume", type=count(1, 100_000), default=None, metavar="N",
                    help="also race N seeded uniform weight vectors per exploration and show "
                         "their success share beside SEMBAS's volume estimate (e.g. 300; "
@@ -47,9 +47,10 @@ def run(args: argparse.Namespace) -> int:
     import sim
     from sembas_client.errors import DriverError
 
-    from ..campaign import campaign_specs, campaign_tables_text, run_campaign, run_checks
-    from ..explore import check_spec
-    from ..rundir import CAMPAIGN_DIR, RunDir
+    from analysis.campaigns.campaign import campaign_specs, run_campaign, run_checks
+    from analysis.campaigns.explore import check_spec
+    from analysis.present.report.volumes import campaign_tables_text
+    from analysis.rundir import CAMPAIGN_DIR, RunDir
 
     template = spec_of(args)
     specs = campaign_specs(args.scenarios or tuple(sim.SCENARIOS), args.planners,
@@ -58,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         check_spec(s)
     run_dir = Path(args.run_dir)
     if args.server:
-        from ..explore import probe_servers
+        from analysis.campaigns.explore import probe_servers
 
         probe_servers(args.server, token(args))  # before anything is written
     cluster = cluster_runner(args)
@@ -87,6 +88,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {name}: {len(failures)} failed race(s), counted as outside the success "
               f"mode; first: {failures[0]}")
     print()
-    print(campaign_tables_text(run_dir, specs))
+    print(campaign_tables_text(run_dir))
     print(f"\nrecords in {run_dir / CAMPAIGN_DIR}; report with: racebound report {run_dir}")
     return 1 if summary["failures"] else 0

@@ -9,8 +9,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from . import UsageError
-from .args import add_cluster, cluster_runner, count, number, out_dir, server_url, token, workers
+from analysis.cli import UsageError
+from analysis.cli.args import (add_cluster, add_cost_structure, add_planner, add_rules,
+                                add_scenario, add_server, cluster_runner, count, number,
+                                out_dir, token, workers)
 
 #: Upper bounds of the method's counts: a hundred times the paper's (250 boundary
 #: points, 500 global samples), a few hours of races on a small machine.
@@ -35,12 +37,11 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
     if choose_case:
         from sim.wire import METRICS
 
-        p.add_argument("--scenario", default=D.scenario,
-                       help=f"spawn scenario (default {D.scenario})")
-        p.add_argument("--planner", default=D.planner,
-                       help=f"attacker planner: scalar or vector (default {D.planner}: the "
-                            "method the paper explores; racebound race defaults to scalar, "
-                            "the reference planner)")
+        add_scenario(p, D.scenario, f"spawn scenario (default {D.scenario})")
+        add_planner(p, D.planner,
+                    f"attacker planner: scalar or vector (default {D.planner}: the "
+                    "method the paper explores; racebound race defaults to scalar, "
+                    "the reference planner)")
         p.add_argument("--metric", default=D.metrics[0], choices=METRICS,
                        help=f"the outcome whose success mode is explored (default "
                             f"{D.metrics[0]})")
@@ -48,19 +49,15 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
                    help="vector planner solver: fast or cvxpy (default fast; the scalar "
                         "planner has none)")
     if choose_case:
-        p.add_argument("--rules", default=D.rules,
-                       help="rule set: authors (the authors' code, the paper's figures) or "
-                            f"corrected (the paper's mathematics) (default {D.rules})")
-    p.add_argument("--cost-structure", default=D.cost_structure,
-                   help=f"radial or linear (default {D.cost_structure})")
+        add_rules(p, default=D.rules,
+                  help="rule set: authors (the authors' code, the paper's figures) or "
+                       f"corrected (the paper's mathematics) (default {D.rules})")
+    add_cost_structure(p, D.cost_structure, f"radial or linear (default {D.cost_structure})")
     p.add_argument("--feature-blobs", action="store_true",
                    help="also keep every sample's per-round features in the sample log "
                         "(~15-20 kB per sample); without it the log keeps ~0.6 kB per "
                         "sample and the features are recomputed from the logged sample "
                         "when a report or an export needs them")
-    # What --no-features asked for before the blobs became optional is the default now;
-    # accepted so existing scripts keep working.
-    p.add_argument("--no-features", action="store_true", help=argparse.SUPPRESS)
 
 
 def add_method_arguments(p: argparse.ArgumentParser) -> None:
@@ -96,19 +93,15 @@ def add_method_arguments(p: argparse.ArgumentParser) -> None:
 def add_server_arguments(p: argparse.ArgumentParser, many: bool = True) -> None:
     """Where the races run: an embedded server, or running ones; and the output."""
     if many:
-        p.add_argument("--server", action="append", default=[], metavar="URL",
-                       type=server_url,
-                       help="use running servers (repeatable: the work is spread over all "
-                            "of them) instead of an embedded one (default: an embedded "
-                            "server); token: $RACEBOUND_TOKEN")
+        add_server(p, "use running servers (repeatable: the work is spread over all of "
+                      "them) instead of an embedded one (default: an embedded server); "
+                      "token: $RACEBOUND_TOKEN")
         p.add_argument("--workers", type=workers(), default=None,
                        help="race processes of the embedded server (default: the cores)")
         add_cluster(p)
     else:
-        p.add_argument("--server", action="append", default=[], metavar="URL",
-                       type=server_url,
-                       help="evaluate through this running server instead of in-process "
-                            "(default: in-process; token: $RACEBOUND_TOKEN)")
+        add_server(p, "evaluate through this running server instead of in-process "
+                      "(default: in-process; token: $RACEBOUND_TOKEN)")
     p.add_argument("--quiet", action="store_true", help="no progress line")
 
 
@@ -120,14 +113,14 @@ def add_spec_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
 
 
 def spec_of(args: argparse.Namespace) -> Any:
-    """The :class:`analysis.explore.ExplorationSpec` the options describe, its names
+    """The :class:`analysis.campaigns.explore.ExplorationSpec` the options describe, its names
     checked (one clear line before any server starts)."""
     from sembas_client.config import ExplorerConfig
     from sembas_client.errors import ConfigError
     from sim.case import DEFAULT_EXPLORATION_CASE as D
 
-    from ..explore import CONFIG_OPTIONS, ExplorationSpec, check_spec
-    from .args import check_case
+    from analysis.campaigns.explore import CONFIG_OPTIONS, ExplorationSpec, check_spec
+    from analysis.cli.args import check_case
 
     check_case(args)
     d = ExplorerConfig()
@@ -168,7 +161,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..explore import (default_out_dir, existing_exploration, files_of, probe_servers,
+    from analysis.campaigns.explore import (default_out_dir, existing_exploration, files_of, probe_servers,
                            run_explore, saved_progress, summary)
 
     spec = spec_of(args)

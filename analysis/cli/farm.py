@@ -1,6 +1,6 @@
 """``racebound farm up | campaign | check``: the test farm's topology as local processes,
 the compose campaign's entry point, and the check of what a campaign left
-(:mod:`analysis.farm` holds the library behind them)."""
+(:mod:`analysis.farm.topology` holds the library behind them)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,9 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from . import UsageError
-from .args import add_store, count, in_dir, out_dir, port, seconds, server_url, token, workers
+from analysis.cli import UsageError
+from analysis.cli.args import (add_server, add_store, count, in_dir, out_dir, port, seconds,
+                                token, workers)
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -51,8 +52,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                                        "run `racebound campaign RUN_DIR --server ...` over "
                                        "all of them, then `racebound report RUN_DIR`.")
     c.add_argument("run_dir", metavar="RUN_DIR", type=out_dir)
-    c.add_argument("--server", action="append", default=[], metavar="URL", type=server_url,
-                   help="a server to use (repeatable; default: those of --server-dns)")
+    add_server(c, "a server to use (repeatable; default: those of --server-dns)")
     c.add_argument("--server-dns", default=env("RACEBOUND_SERVER_DNS") or None,
                    metavar="HOST:PORT", help="resolve HOST to all its addresses "
                                              "(default $RACEBOUND_SERVER_DNS)")
@@ -89,7 +89,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 def up_command(args: argparse.Namespace) -> int:
     from server.store_pg import redact
 
-    from ..farm import Farm
+    from analysis.farm.topology import Farm
 
     farm = Farm(args.servers, store=args.store, postgres=args.postgres,
                 base_port=args.base_port, workers_per_server=args.workers_per_server,
@@ -133,7 +133,7 @@ def up_command(args: argparse.Namespace) -> int:
 
 
 def campaign_command(args: argparse.Namespace) -> int:
-    from ..farm import RACEBOUND, campaign_commands, discover
+    from analysis.farm.topology import RACEBOUND, campaign_commands, discover
 
     extra = shlex.split(args.campaign_args)
     if any(a == "--server" or a.startswith("--server=") for a in extra):
@@ -154,7 +154,7 @@ def campaign_command(args: argparse.Namespace) -> int:
 
 def check_command(args: argparse.Namespace) -> int:
     """Check a farm campaign's run directory (what ``.ci/farm`` asserts)."""
-    from ..farm import differences, load_run, missing_from_store
+    from analysis.farm.topology import differences, load_run, missing_from_store
 
     run = load_run(Path(args.run_dir))
     problems: list[str] = []

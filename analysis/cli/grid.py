@@ -6,8 +6,10 @@ import argparse
 import sys
 from typing import Any
 
-from . import UsageError
-from .args import add_cluster, add_store, check_case, cluster_runner, count, names, out_dir, server_url, token, weight_values, workers
+from analysis.cli import UsageError
+from analysis.cli.args import (add_cluster, add_cost_structure, add_rules, add_server,
+                                add_store, check_case, cluster_runner, count, names,
+                                out_dir, token, weight_values, workers)
 
 
 #: Upper bound of --size: 40 values per axis are 64,000 weights, 512,000 races for the
@@ -33,21 +35,20 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="attacker planners (default: scalar,vector)")
     from sim.case import DEFAULT_CASE
 
-    p.add_argument("--cost-structure", default=DEFAULT_CASE.cost_structure,
-                   help=f"radial or linear (default {DEFAULT_CASE.cost_structure})")
+    add_cost_structure(p, DEFAULT_CASE.cost_structure,
+                       f"radial or linear (default {DEFAULT_CASE.cost_structure})")
     p.add_argument("--solver", default=None,
                    help="vector planner solver: fast or cvxpy (default fast)")
-    p.add_argument("--rules", type=names("rule set"), default=None, metavar="LIST",
-                   help="rule sets, comma-separated (default: authors,corrected, so Table I "
-                        "shows both beside the paper; --rules authors for the authors' "
-                        "code only)")
+    add_rules(p, many=True,
+              help="rule sets, comma-separated (default: authors,corrected, so Table I "
+                   "shows both beside the paper; --rules authors for the authors' code "
+                   "only)")
     p.add_argument("--workers", type=workers(), default=None,
                    help="local worker processes (default: the cores)")
-    p.add_argument("--server", action="append", default=[], metavar="URL", type=server_url,
-                   help="run the races through this running validation server instead of "
-                        "the local pool (repeatable: work is spread over all of them, and a "
-                        "dropped server's races are retried on the others; default: the "
-                        "local pool; token: $RACEBOUND_TOKEN)")
+    add_server(p, "run the races through this running validation server instead of the "
+                  "local pool (repeatable: work is spread over all of them, and a dropped "
+                  "server's races are retried on the others; default: the local pool; "
+                  "token: $RACEBOUND_TOKEN)")
     add_cluster(p)
     add_store(p, "with --server: the sample store those servers log to; the features table "
                  "is read from it (default: none, no features table)")
@@ -64,8 +65,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def spec_of(args: argparse.Namespace) -> Any:
-    """The :class:`analysis.grid.GridSpec` the options describe."""
-    from ..grid import ALL_RULES, PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
+    """The :class:`analysis.campaigns.grid.GridSpec` the options describe."""
+    from analysis.campaigns.grid import ALL_RULES, PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
 
     base = GridSpec.paper(args.size, scenarios=args.scenarios or PAPER_SCENARIOS,
                           planners=args.planners or PAPER_PLANNERS,
@@ -110,8 +111,8 @@ def check_planners(spec: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..grid import load_races, run_grid
-    from ..tables import table_one
+    from analysis.campaigns.grid import load_races, run_grid
+    from analysis.tables import table_one
 
     runner: Any = None
     features = not args.no_features
@@ -120,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     check_planners(spec)
     cluster = cluster_runner(args)
     if cluster is not None:
-        from ..grid import runner_rows
+        from analysis.campaigns.grid import runner_rows
 
         runner = runner_rows(cluster)
     elif args.server:
@@ -168,8 +169,8 @@ def run(args: argparse.Namespace) -> int:
 def server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple[Any, bool]:
     """The runner for ``--server``, checked against every server before anything is
     written; and whether the features table can be written (it needs ``--store``)."""
-    from ..grid import model_fingerprints
-    from ..grid_server import ServerRunner
+    from analysis.campaigns.grid import model_fingerprints
+    from analysis.campaigns.grid_server import ServerRunner
 
     if args.workers is not None:
         raise UsageError("--workers is for the local pool; the servers have their own")

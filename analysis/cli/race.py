@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from .args import check_case, weights
+from analysis.cli.args import (add_cost_structure, add_planner, add_rules, add_scenario,
+                                check_case, weights)
 
 #: What the outcome lines mean (shown with every race; also in the README).
 OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of the race; in "
@@ -17,23 +18,22 @@ def configure(p: argparse.ArgumentParser) -> None:
     from sim.case import DEFAULT_CASE as D
 
     p.description = "Run one race headlessly and print its outcomes."
-    p.add_argument("--scenario", default=D.scenario,
-                   help=f"spawn scenario (see --list; default {D.scenario})")
-    p.add_argument("--planner", default=D.planner,
-                   help=f"attacker planner (see --list; default {D.planner}: the reference "
-                        "planner, the cheapest race; racebound explore defaults to vector, "
-                        "the method the paper explores)")
+    add_scenario(p, D.scenario, f"spawn scenario (see --list; default {D.scenario})")
+    add_planner(p, D.planner,
+                f"attacker planner (see --list; default {D.planner}: the reference "
+                "planner, the cheapest race; racebound explore defaults to vector, "
+                "the method the paper explores)")
     p.add_argument("--weights", type=weights, default=D.weights,
                    help="attacker weights theta, comma-separated (default "
                         f"{','.join(f'{w:g}' for w in D.weights)})")
-    p.add_argument("--cost-structure", default=D.cost_structure,
-                   help=f"cost structure (see --list; default {D.cost_structure})")
+    add_cost_structure(p, D.cost_structure,
+                       f"cost structure (see --list; default {D.cost_structure})")
     p.add_argument("--solver", default=D.solver,
                    help="vector planner solver: fast or cvxpy (default fast; the scalar "
                         "planner has none)")
-    p.add_argument("--rules", default=D.rules,
-                   help=f"rule set: authors (the authors' code) or corrected (the paper's "
-                        f"mathematics); see --list (default {D.rules})")
+    add_rules(p, default=D.rules,
+              help=f"rule set: authors (the authors' code) or corrected (the paper's "
+                   f"mathematics); see --list (default {D.rules})")
     p.add_argument("--stop-when", default="", metavar="METRICS",
                    help="stop once these classifications are decided, e.g. pass,bounds "
                         "(default: run every round); the others are then not decided")
@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
     from sim.outcome import metric_order
     from sim.race import run_case
 
-    from . import UsageError
+    from analysis.cli import UsageError
 
     if args.list:
         print_catalogs()

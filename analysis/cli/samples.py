@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from . import UsageError
-from .args import add_cluster, add_store, cluster_runner, out_file, workers
+from analysis.cli import UsageError
+from analysis.cli.args import add_cluster, add_store, cluster_runner, out_file, workers
 
 EXPORT_FORMATS = ("parquet", "csv", "jsonl")
 

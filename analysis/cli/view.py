@@ -9,8 +9,8 @@ import sys
 from typing import Any
 from urllib.parse import quote
 
-from . import UsageError
-from .args import add_store, add_token, in_dir, port, store_url, token
+from analysis.cli import UsageError
+from analysis.cli.args import add_store, add_token, in_dir, port, store_url, token
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -47,9 +47,9 @@ def configure(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from server.access import exposure_refusal
 
-    from ..view.app import Viewer
-    from ..view.source import default_store
-    from ..view.transport import ViewServer
+    from analysis.present.view.app import Viewer
+    from analysis.present.view.source import default_store
+    from analysis.present.view.transport import ViewServer
 
     secret = token(args)
     refused = exposure_refusal(args.host, args.port, secret, args.insecure,

@@ -5,7 +5,7 @@ records' last bits had depended on the CPU's BLAS kernel)."""
 import hashlib, json
 from sembas_client import ExplorerConfig, run
 from sembas_client.shapes import Sphere
-from analysis.explore import ExplorationSpec, in_process_classifier
+from analysis.campaigns.explore import ExplorationSpec, in_process_classifier
 
 def digest(record):
     h = hashlib.sha256()
