@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from analysis.explain.boundary_explain import (boundary_rows, common_feature_columns,
-                                       explain_exploration, explain_store)
+                                               explain_exploration, explain_store)
 from analysis.campaigns.explore import ExplorationSpec, explore_many
 from analysis.present.report import build_report
 from sembas_client.config import ExplorerConfig

@@ -11,7 +11,7 @@ import pytest
 from analysis.explain import importance as imp
 from analysis.errors import AnalysisError, OutOfDomainError
 from analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
-                              fit_and_explain, load_explanations, save_explanations)
+                                           fit_and_explain, load_explanations, save_explanations)
 from analysis.campaigns.grid import GridSpec, run_grid
 
 FAST = SurrogateSettings(n_estimators=20, max_depth=6, max_explain_rows=200, n_jobs=1)

@@ -14,8 +14,8 @@ import pytest
 from analysis.explain import importance as imp
 from analysis.errors import AnalysisError, OutOfDomainError
 from analysis.explain.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
-                                    authors_feature_names, authors_round_table,
-                                    in_authors_order, lowest_twins)
+                                            authors_feature_names, authors_round_table,
+                                            in_authors_order, lowest_twins)
 from analysis.explain.features import RoundTable
 from analysis.explain.surrogates import PIPELINES, SelectionProtocol
 from analysis.explain.surrogates.as_published import (AuthorsFit, fit_selected, select_model,

@@ -31,7 +31,7 @@ from cli_support import racebound
 
 
 def authors_frame(table: RoundTable) -> pd.DataFrame:
-    """(The test's writer of the authors' layout.) An experiment-2 table in the authors' published layout (section 5: ``action2``
+    """An experiment-2 table in the authors' published layout (section 5: ``action2``
     after ``Action_space1``, the planner flag as booleans), e.g. racebound's own table
     to be read back with :func:`authors_table_from_frame` or compared with theirs."""
     if not table.names or table.names[-1] != PLANNER_COLUMN:

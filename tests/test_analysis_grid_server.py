@@ -22,7 +22,7 @@ import sim
 from analysis.cli import main
 from analysis.campaigns.grid import GridSpec, answer_row, race_key, run_grid
 from analysis.campaigns.grid_server import (GridServerError, ServerInfo, ServerRunner, check_server,
-                                  reply_row, run_message)
+                                            reply_row, run_message)
 from analysis.rundir import RunDir
 from server.runners.worker import race
 from sim.case import RaceCase

@@ -13,7 +13,7 @@ import sim
 from analysis.errors import OutOfDomainError
 from analysis.campaigns.explore import ExplorationSpec
 from analysis.campaigns.volume_check import (binomial_check, check_key, check_volumes, load_checks,
-                                   save_checks, uniform_points)
+                                             save_checks, uniform_points)
 
 
 def test_wilson_interval_against_hand_computed_values():

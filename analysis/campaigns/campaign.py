@@ -30,7 +30,8 @@ from sembas_client.io import load_record, write_json_atomic
 from sembas_client.remote import Progress as RemoteProgress
 
 from analysis.errors import RunDirError
-from analysis.campaigns.explore import ExplorationSpec, existing_exploration, exploration_files, explore_many
+from analysis.campaigns.explore import (ExplorationSpec, existing_exploration, exploration_files,
+                                        explore_many)
 from analysis.progress import Progress, ticking
 from analysis.rundir import CAMPAIGN_DIR
 

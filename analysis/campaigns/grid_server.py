@@ -1,7 +1,7 @@
 """Grid races through running validation servers (``racebound grid --server URL ...``).
 
-:class:`ServerRunner` is a :data:`analysis.campaigns.grid.Runner`: :func:`analysis.campaigns.grid.run_grid`
-drives it exactly as it drives the local process pool, so the run directory, its
+:class:`ServerRunner` is a :data:`analysis.campaigns.grid.Runner`:
+:func:`analysis.campaigns.grid.run_grid` drives it exactly as it drives the local process pool, so the run directory, its
 chunks, resumption and the progress line are the same code. The races are a work queue
 (:class:`GridQueue`) on the one driver of servers, :func:`sembas_client.pipeline.drive`
 (pipelined over every server; a dropped server's races go to the others, and a race

@@ -11,8 +11,8 @@ from typing import Any
 
 from analysis.cli import UsageError
 from analysis.cli.args import (add_cluster, add_cost_structure, add_planner, add_rules,
-                                add_scenario, add_server, cluster_runner, count, number,
-                                out_dir, token, workers)
+                               add_scenario, add_server, cluster_runner, count, number, out_dir,
+                               token, workers)
 
 #: Upper bounds of the method's counts: a hundred times the paper's (250 boundary
 #: points, 500 global samples), a few hours of races on a small machine.
@@ -161,8 +161,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis.campaigns.explore import (default_out_dir, existing_exploration, files_of, probe_servers,
-                           run_explore, saved_progress, summary)
+    from analysis.campaigns.explore import (default_out_dir, existing_exploration, files_of,
+                                            probe_servers, run_explore, saved_progress, summary)
 
     spec = spec_of(args)
     out_dir = Path(args.out) if args.out else default_out_dir(spec)

@@ -15,8 +15,8 @@ from pathlib import Path
 from typing import Any
 
 from analysis.cli import UsageError
-from analysis.cli.args import (add_server, add_store, count, in_dir, out_dir, port, seconds,
-                                token, workers)
+from analysis.cli.args import (add_server, add_store, count, in_dir, out_dir, port, seconds, token,
+                               workers)
 
 
 def configure(p: argparse.ArgumentParser) -> None:

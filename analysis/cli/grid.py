@@ -7,9 +7,9 @@ import sys
 from typing import Any
 
 from analysis.cli import UsageError
-from analysis.cli.args import (add_cluster, add_cost_structure, add_rules, add_server,
-                                add_store, check_case, cluster_runner, count, names,
-                                out_dir, token, weight_values, workers)
+from analysis.cli.args import (add_cluster, add_cost_structure, add_rules, add_server, add_store,
+                               check_case, cluster_runner, count, names, out_dir, token,
+                               weight_values, workers)
 
 
 #: Upper bound of --size: 40 values per axis are 64,000 weights, 512,000 races for the

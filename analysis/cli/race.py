@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 import time
 
-from analysis.cli.args import (add_cost_structure, add_planner, add_rules, add_scenario,
-                                check_case, weights)
+from analysis.cli.args import (add_cost_structure, add_planner, add_rules, add_scenario, check_case,
+                               weights)
 
 #: What the outcome lines mean (shown with every race; also in the README).
 OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of the race; in "

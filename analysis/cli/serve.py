@@ -10,7 +10,8 @@ from pathlib import Path
 from typing import Any
 
 from analysis.cli import UsageError
-from analysis.cli.args import add_cluster, add_store, cluster_runner, add_token, count, port, seconds, token, workers
+from analysis.cli.args import (add_cluster, add_store, cluster_runner, add_token, count, port,
+                               seconds, token, workers)
 
 
 def configure(p: argparse.ArgumentParser) -> None:

@@ -16,12 +16,15 @@ SHAP importances, their entropy and the surrogate's validated accuracy:
 
 from __future__ import annotations
 
-from analysis.explain.surrogates.as_published import PUBLISHED, AuthorsPipeline, PublishedSource, RunSource, TableSource
-from analysis.explain.surrogates.base import (EXACT, FAST, PROTOCOLS, FitCache, PipelineResult, RoundData, as_explanation,
-                   SelectionProtocol, SurrogatePipeline, get_protocol)
+from analysis.explain.surrogates.as_published import (PUBLISHED, AuthorsPipeline, PublishedSource,
+                                                      RunSource, TableSource)
+from analysis.explain.surrogates.base import (EXACT, FAST, PROTOCOLS, FitCache, PipelineResult,
+                                              RoundData, as_explanation, SelectionProtocol,
+                                              SurrogatePipeline, get_protocol)
 from analysis.explain.surrogates.racebound import RaceboundDefault
-from analysis.explain.surrogates.readings import (ALL_CORRECTIONS, AS_PUBLISHED, AUTHORS_TWINS, LAST_COLUMN_KEPT,
-                       READINGS, SHAP_ON_TRAINING_ROWS, TWINS_ONCE, WITHOUT_LEAK, Reading)
+from analysis.explain.surrogates.readings import (ALL_CORRECTIONS, AS_PUBLISHED, AUTHORS_TWINS,
+                                                  LAST_COLUMN_KEPT, READINGS, SHAP_ON_TRAINING_ROWS,
+                                                  TWINS_ONCE, WITHOUT_LEAK, Reading)
 
 #: name -> pipeline, in report order: every reading of the authors' pipeline (the
 #: authors' twin choices only apply when their table is given), then racebound's.

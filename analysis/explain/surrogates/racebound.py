@@ -15,7 +15,8 @@ from dataclasses import replace
 from analysis.explain import importance as imp
 from analysis.explain.explanations import SurrogateSettings, fit_and_explain
 from analysis.explain.features import racebound_round_table
-from analysis.explain.surrogates.base import FitCache, PipelineResult, RoundData, SelectionProtocol, SurrogatePipeline, Tick
+from analysis.explain.surrogates.base import (FitCache, PipelineResult, RoundData,
+                                              SelectionProtocol, SurrogatePipeline, Tick)
 
 
 class RaceboundDefault(SurrogatePipeline):

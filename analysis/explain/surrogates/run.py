@@ -25,7 +25,8 @@ from analysis.progress import Progress
 from analysis.rundir import RunDir, write_atomic
 from analysis.tables import race_rules, rule_set_order
 from analysis.explain.surrogates.as_published import AuthorsPipeline, PublishedSource
-from analysis.explain.surrogates.base import FitCache, PipelineResult, RoundData, SelectionProtocol, SurrogatePipeline
+from analysis.explain.surrogates.base import (FitCache, PipelineResult, RoundData,
+                                              SelectionProtocol, SurrogatePipeline)
 
 RESULTS_FILE = "surrogates.json"
 

@@ -21,7 +21,8 @@ from analysis.rundir import write_atomic
 from analysis.explain.surrogates import FAST, SelectionProtocol
 from analysis.present.report.document import Report
 from analysis.present.report.inputs import gather
-from analysis.present.report.sections import boundary_sample_sections, exploration_sections, grid_sections
+from analysis.present.report.sections import (boundary_sample_sections, exploration_sections,
+                                              grid_sections)
 
 DEVIATIONS = (
     "Two rule sets stand side by side: authors reproduces the authors' code decision for "

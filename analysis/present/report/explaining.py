@@ -11,13 +11,14 @@ from typing import Callable
 import pandas as pd
 
 from analysis.explain.authors_table import AuthorsTable
-from analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run, load_explanations,
-                       save_explanations)
+from analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
+                                           load_explanations, save_explanations)
 from analysis.rundir import RunDir
 from analysis.explain.surrogates import PipelineResult, SelectionProtocol
 
-#: Race-level targets explained by :func:`analysis.explain.explanations.explain_run` in the report (the
-#: action target is the surrogate pipelines' job).
+#: Race-level targets explained by :func:`analysis.explain.explanations.explain_run` in
+#: the report (the action target is the surrogate pipelines' job; explanations stored
+#: by older versions may hold it too).
 RACE_TARGETS = ("pass", "out_of_bounds", "min_distance")
 
 
@@ -49,7 +50,8 @@ def action_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
     twin choices; those results are stored apart, under the table's digest, so giving
     the table later fits only them."""
     from analysis.explain.surrogates import AUTHORS_TWINS, PIPELINES
-    from analysis.explain.surrogates.run import explain_tables, load_results, round_data, save_results
+    from analysis.explain.surrogates.run import (explain_tables, load_results, round_data,
+                                                 save_results)
 
     if not run.has("features"):
         return []

@@ -12,7 +12,7 @@ from typing import Sequence
 from sim.case import recorded_rules
 
 from analysis.present.exploration import (ExplorationView, view_from_record, view_from_sample_log,
-                        view_from_sembas_result)
+                                          view_from_sembas_result)
 from analysis.errors import AnalysisError, ImportFormatError
 from analysis.rundir import CAMPAIGN_DIR, RunDir
 

@@ -24,7 +24,8 @@ from sim.wire import METRICS
 from analysis.present import plotly as figures
 from analysis.errors import BadRequest, BadStore, Unauthorized, UnknownSample, ViewError
 from analysis.present.view.model import FILTERS, ViewModel
-from analysis.present.replay import (feature_differences, first_divergence, run_logged_race, trace_race)
+from analysis.present.replay import (feature_differences, first_divergence, run_logged_race,
+                                     trace_race)
 from analysis.present.view.source import RunDirRecords, StoreSource, open_source
 
 #: Shortest time between two reads of the store (s): several tabs share one read.
