@@ -500,7 +500,7 @@ def test_the_viewer_names_the_axes_and_counts_as_the_explore_summary(explored: P
     # a short title, clear of the toolbar; the dashed SEMBAS line is named in the legend
     assert volume["layout"]["title"]["text"] == "running volume estimate"
     assert any(t["name"].startswith("SEMBAS estimate") for t in volume["data"])
-    page = (ROOT / "analysis" / "view" / "static" / "view.js").read_text()
+    page = (ROOT / "analysis" / "present" / "view" / "static" / "view.js").read_text()
     assert "the exploration record counts" in page
 
 

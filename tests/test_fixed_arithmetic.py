@@ -46,9 +46,11 @@ DECISION_MODULES = sorted(
     [p for p in (ROOT / "planners").glob("*.py") if p.name != "adjust_cvxpy.py"]
     + list((ROOT / "sim").glob("*.py"))
     + [p for p in (ROOT / "sembas_client").glob("*.py")]
-    + [ROOT / "analysis" / name for name in ("tables.py", "grid.py", "campaign.py",
-                                             "volume_check.py", "paper.py", "explore.py")]
-    + [ROOT / "analysis" / "report" / "volumes.py", ROOT / "planners" / "fixedmath.py"])
+    + [ROOT / "analysis" / name for name in ("tables.py", "paper.py")]
+    + [ROOT / "analysis" / "campaigns" / name for name in ("grid.py", "campaign.py",
+                                                           "volume_check.py", "explore.py")]
+    + [ROOT / "analysis" / "present" / "report" / "volumes.py",
+       ROOT / "planners" / "fixedmath.py"])
 
 #: numpy functions that call BLAS or LAPACK, or sum in an order of their choosing.
 BLAS = {"dot", "vdot", "inner", "matmul", "tensordot", "einsum", "einsum_path", "kron",
