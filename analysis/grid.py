@@ -1,5 +1,5 @@
 """The paper's grid search: every weight combination x scenario x planner, run in
-parallel into a resumable run directory (MODEL.md section 6).
+parallel into a resumable run directory (docs/model.md §6.1).
 
 Tables written (see :mod:`analysis.rundir`):
 
@@ -50,7 +50,7 @@ from .rundir import RunDir
 
 
 def paper_axes(size: int = 5) -> tuple[tuple[float, ...], ...]:
-    """The paper's weight axes (MODEL.md section 6): ``size`` evenly spaced values over
+    """The paper's weight axes (docs/model.md §6.1): ``size`` evenly spaced values over
     each side of its weight box (``Domain.paper``; 5: 125 combinations)."""
     box = Domain.paper()
     return tuple(tuple(float(v) for v in np.linspace(lo, hi, size))

@@ -1,7 +1,8 @@
 """Reference solver: the cost-adjustment program exactly as written, in cvxpy with OSQP.
 
-This is the direct formulation of MODEL.md section 3, step 3 (2nm unknowns E and phi),
-kept as the oracle the fast solver of :mod:`planners.adjust_fast` is tested against.
+This is the direct formulation of docs/model.md §3.3, step 3 (2nm unknowns E and phi),
+kept as the oracle the fast solver of :mod:`planners.adjust_fast` is tested against
+(docs/model.md §3.4).
 One parameterised (DPP) problem is built per shape (n, m) and cached; every solve only
 assigns parameters, so cvxpy compiles once. Every solve starts cold (``warm_start=False``):
 a solve warm-started from the previous one in the process ends at another point within

@@ -1,6 +1,6 @@
 """The cost-adjustment program shared by its solvers: result type and constraint check.
 
-For a target ``(r, sigma)`` the program (MODEL.md section 3, step 3) is
+For a target ``(r, sigma)`` the program (docs/model.md §3.3, step 3) is
 
     minimise ||E||_F^2 over E, phi in R^{n x m}
     subject to  phi(r, sigma) = 0,  phi(i, j) >= eps for (i, j) != (r, sigma),

@@ -47,7 +47,7 @@ def distinct_columns(costs: FloatArray, opponent: FloatArray
 
 
 class VectorCostPlanner:
-    """Algorithm 1 of the paper (MODEL.md section 3) for the ego (row) player.
+    """Algorithm 1 of the paper (docs/model.md §3.3) for the ego (row) player.
 
     Each round: the opponent's security column ``sigma_s`` of D2; the moderate set on
     that column; for each moderate row ``r`` passing Theorem 2, the minimum-norm
@@ -55,7 +55,7 @@ class VectorCostPlanner:
     the smallest ``||E||_F`` among those whose security policy of ``theta^1 C^1 + E`` is
     ``r`` and act on it. Otherwise fall back to the scalar weighted-sum security policy.
 
-    Design decisions:
+    Design decisions (docs/model.md §3.5):
 
     * Weights act on the objectives: the method works on ``theta^h C^h``. Positive
       weights do not change the Pareto or worst-case sets, so their effect there is that

@@ -66,7 +66,7 @@ def authors_candidates(costs: FloatArray, column: int) -> list[int]:
 
 
 class AuthorsVectorPlanner:
-    """The vector-cost planner exactly as the authors' code decides (AUTHORS_RULES.md §3).
+    """The vector-cost planner exactly as the authors' code decides (docs/authors.md §3).
 
     ``decide`` follows the :class:`planners.Planner` protocol: the opponent composite
     arrives in the ego's orientation (rows = ego actions) and is transposed back here,

@@ -1,4 +1,4 @@
-"""Foreign result formats (SEMBAS.md, "Result formats"): pure JSON <-> value conversion.
+"""Foreign result formats (docs/sembas.md §4): pure JSON <-> value conversion.
 
 - SEMBAS result JSON: ``{"volume": v, "boundary": {"boundary_points": [[...]],
   "boundary_surface": [[...]]}}``, points in normalised units.

@@ -32,7 +32,7 @@ def metric_order(metrics: Iterable[str]) -> tuple[str, ...]:
 
 @dataclass(frozen=True)
 class Outcome:
-    """Outcomes of one race (MODEL.md section 4); its fields are its wire form.
+    """Outcomes of one race (docs/model.md §4.1); its fields are its wire form.
 
     Attributes:
         passed: the attacker was ahead at some step (rule set's accounting).

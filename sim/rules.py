@@ -10,8 +10,9 @@ A rule set decides three things the race loop consults and never hard-codes:
   integration step or at the decision points only, as the authors' race table does.
 
 Two are defined: ``authors`` (the default: the authors' code, decision for decision,
-AUTHORS_RULES.md) and ``corrected`` (the paper's mathematics as MODEL.md states it). A
-third is one more :class:`RuleSet` in :data:`RULE_SETS`.
+docs/authors.md) and ``corrected`` (the paper's mathematics as docs/model.md §7.3 states
+it); docs/model.md §7.1 sets them side by side. A third is one more :class:`RuleSet` in
+:data:`RULE_SETS`.
 """
 
 from __future__ import annotations
@@ -34,9 +35,9 @@ class CostNumerics:
             progress and proximity (``None``: use them as integrated). Bounds always use
             the unrounded points.
         progress: ``"total_angle"``: a candidate's progress is the total angle at its last
-            point (MODEL.md); ``"angle_span"``: the polar angle at the round's start plus
-            the wrapped angle from the candidate's first to its last point plus 2 pi per
-            completed lap (the authors' code).
+            point (docs/model.md §2.2); ``"angle_span"``: the polar angle at the round's
+            start plus the wrapped angle from the candidate's first to its last point plus
+            2 pi per completed lap (the authors' code, docs/authors.md §1.2).
         objective_decimals: objectives (by feature prefix) rounded to decimals after they
             are computed, e.g. ``(("Prog", 5), ("Prox", 5))``.
 
@@ -59,8 +60,8 @@ class RuleSet:
         costs: cost numerics.
         vector_method: which vector-cost variant the planner name ``vector`` builds
             (``planners.VECTOR_METHODS``).
-        accounting: ``"every_step"`` (MODEL.md section 4) or ``"decision_points"``
-            (AUTHORS_RULES.md section 4: pass and lead checked at the start of each round,
+        accounting: ``"every_step"`` (docs/model.md §4.1) or ``"decision_points"``
+            (docs/authors.md §4: pass and lead checked at the start of each round,
             out of bounds and realised costs from rounds 1..R-1 only).
         departures: one line per way this rule set departs from the other, for the notes
             of tables and reports.

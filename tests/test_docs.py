@@ -51,15 +51,6 @@ LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 #: on those files lands), then removes each from this list. Strict: a swept file that is
 #: still listed fails, so the list cannot outlive the sweep.
 PENDING_SWEEP = (
-    "analysis/grid.py",
-    "planners/adjust_cvxpy.py",
-    "planners/adjustment.py",
-    "planners/vector.py",
-    "planners/vector_authors.py",
-    "sembas_client/bridge/protocol.py",
-    "sembas_client/formats.py",
-    "sim/outcome.py",
-    "sim/rules.py",
     "tests/test_bridge.py",
     "tests/test_dynamics.py",
     "tests/test_explorer_shapes.py",

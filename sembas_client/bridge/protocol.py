@@ -1,6 +1,6 @@
 """Sans-I/O client side of the Rust SEMBAS remote-classifier wire protocol.
 
-Byte-exact per SEMBAS.md "Wire protocol". Feed received bytes to
+Byte-exact per docs/sembas.md §5. Feed received bytes to
 ``receive_data`` (and ``receive_eof`` at end of stream), act on the returned
 events, answer each :class:`RequestReceived` with ``send_class``, and write out
 ``data_to_send()`` after every call. No sockets, no clocks.
