@@ -1,4 +1,4 @@
-"""The SEMBAS bridge against an emulator of the Rust side written from SEMBAS.md."""
+"""The SEMBAS bridge against an emulator of the Rust side written from docs/sembas.md §5."""
 
 from __future__ import annotations
 

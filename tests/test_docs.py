@@ -46,18 +46,6 @@ QUOTED = re.compile(r"\b((?:docs/)?[\w-]+\.md)\)?,?\s+\(?\\?\"([^\"\\]{3,})\\?\"
 HEADING = re.compile(r"^#{2,4} (\d+(?:\.\d+)*)\.? +\S", re.M)
 LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
 
-#: Files whose citations still name the old specification files or paths outside the
-#: repository: the citation sweep of issue #28 rewrites them (after the work in flight
-#: on those files lands), then removes each from this list. Strict: a swept file that is
-#: still listed fails, so the list cannot outlive the sweep.
-PENDING_SWEEP = (
-    "tests/test_bridge.py",
-    "tests/test_dynamics.py",
-    "tests/test_explorer_shapes.py",
-    "tests/test_rules_reference.py",
-    "tests/test_vector_authors.py",
-)
-
 _SKIP_DIRS = {".git", "build", "dist", "runs", "results", "__pycache__", ".venv", "venv",
               "node_modules", ".mypy_cache", ".ruff_cache", ".pytest_cache"}
 _BINARY = {".so", ".pyc", ".png", ".jpg", ".sqlite", ".parquet", ".feather", ".npz", ".gz"}
@@ -183,10 +171,6 @@ def _report(found: list[Problem]) -> str:
     return "\n".join(str(p) for p in found)
 
 
-class UnsweptCitations(AssertionError):
-    """A file on the pending-sweep list still cites outside the repository."""
-
-
 # ------------------------------------------------------------------ the docs themselves
 @pytest.mark.parametrize("page", SPECS)
 def test_specification_sections_are_numbered_in_order(page: str) -> None:
@@ -220,24 +204,11 @@ def test_readme_lists_every_docs_page() -> None:
 
 # ------------------------------------------------------------------ everything else
 def test_code_cites_only_what_the_repository_holds() -> None:
-    skip = {"README.md", "tests/test_docs.py", *PENDING_SWEEP}
+    skip = {"README.md", "tests/test_docs.py"}
     names = [n for n in repository_files() if n not in skip and not n.startswith("docs/")]
     assert len(names) > 50 and "sim/race.py" in names  # the listing found the tree
     found = [p for name in names for p in problems(name)]
     assert not found, _report(found)
-
-
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(
-        strict=True, raises=UnsweptCitations,
-        reason="its citations are swept to docs/ later (issue #28)"))
-    for name in PENDING_SWEEP])
-def test_pending_file_cites_only_what_the_repository_holds(name: str) -> None:
-    if not (ROOT / name).is_file():
-        pytest.fail(f"{name} is on PENDING_SWEEP but no longer exists: update the list")
-    found = problems(name)
-    if found:
-        raise UnsweptCitations(_report(found))
 
 
 # ------------------------------------------------------------------ the checker itself

@@ -1,4 +1,5 @@
-"""Dynamics: the compiled roll-out equals MODEL.md's step equations; limits and signs."""
+"""Dynamics: the compiled roll-out equals the step equations (docs/model.md §1.3); limits
+and signs."""
 
 import math
 

@@ -1,4 +1,4 @@
-"""The explorer recovers known synthetic boundaries (SEMBAS.md sanity anchor)."""
+"""The explorer recovers known synthetic boundaries (docs/sembas.md §3.2, the sanity anchor)."""
 
 from __future__ import annotations
 

@@ -1,10 +1,10 @@
 """The `authors` rule set against 32 races recorded from the authors' code.
 
-Acceptance data: ../shared/ref/authors_races.json (both planners x 4 spawns x 4 weight
-vectors, round by round). States must agree to 1e-9 in every component, actions up to
-the twins that drive the same motion at the speed limit, adjusted flags, per-round
-counters and final classes exactly; the recorded matrices to their rounding, and the
-adjustment E to the authors' solver tolerance.
+Acceptance data: tests/data/authors_races.json (docs/authors.md §6.1: both planners x 4
+spawns x 4 weight vectors, round by round). States must agree to 1e-9 in every
+component, actions up to the twins that drive the same motion at the speed limit,
+adjusted flags, per-round counters and final classes exactly; the recorded matrices to
+their rounding, and the adjustment E to the authors' solver tolerance.
 """
 
 from __future__ import annotations
@@ -18,18 +18,13 @@ import pytest
 import sim
 from planners import AuthorsVectorPlanner, weighted_sum
 
-REF = Path(__file__).resolve().parents[2] / "shared" / "ref" / "authors_races.json"
-if not REF.exists():  # CI lays shared/ beside the clone; a checkout elsewhere may not
-    REF = Path("/work/shared/ref/authors_races.json")
-pytestmark = pytest.mark.skipif(not REF.exists(), reason=f"reference data not found at {REF}")
+REF = Path(__file__).parent / "data" / "authors_races.json"
 
 #: Hold and accelerate at the speed limit drive the same motion.
 TWINS = {3: 6, 6: 3, 4: 7, 7: 4, 5: 8, 8: 5}
 
 
 def _cases() -> list[dict]:
-    if not REF.exists():
-        return []
     return json.loads(REF.read_text())["cases"]
 
 

@@ -1,4 +1,4 @@
-"""The authors' vector method (AUTHORS_RULES.md section 3) against a direct transcription,
+"""The authors' vector method (docs/authors.md §3) against a direct transcription,
 against the cvxpy reference path, and where it must differ from the corrected method."""
 
 from __future__ import annotations
