@@ -9,7 +9,7 @@ from .costs import (COST_STRUCTURES, CostStructure, get_cost_structure,
                     register_cost_structure, round_objectives)
 from .errors import InvalidGameError, PlannerError, SolverError, UnknownNameError
 from .game import (column_security_policy, security_policy, validate_weights, weighted_sum)
-from .geometry import brute_force_min_pair_distances, min_pair_distances
+from .geometry import min_pair_distances
 from .registry import (SOLVERS, VECTOR_METHODS, make_planner, make_vector_planner, planner_names,
                        register_planner)
 from .scalar import ScalarPlanner
@@ -17,7 +17,7 @@ from .scalar import ScalarPlanner
 __all__ = [
     "COST_STRUCTURES", "CostParams", "CostStructure", "Decision", "InvalidGameError", "Planner",
     "PlannerError", "SOLVERS", "VECTOR_METHODS", "ScalarPlanner", "SolverError", "UnknownNameError",
-    "brute_force_min_pair_distances", "column_security_policy", "get_cost_structure",
+    "column_security_policy", "get_cost_structure",
     "make_planner", "make_vector_planner", "min_pair_distances", "planner_names",
     "register_cost_structure", "register_planner", "round_objectives", "security_policy",
     "validate_weights",

@@ -58,23 +58,6 @@ class CostStructure:
             return params.r_inner, params.r_outer, params.tau, params.q, False
         raise InvalidGameError(f"cost structure {self.name!r} has no compiled form")
 
-    def evaluate(self, own: FloatArray, opp: FloatArray, own_progress: FloatArray,
-                 opp_progress: FloatArray, params: CostParams | None = None,
-                 distances: FloatArray | None = None) -> FloatArray:
-        """Objective tensor of the player owning ``own`` (rows) against ``opp`` (columns).
-
-        ``own_progress``/``opp_progress`` are the total angles (rad) at the end of each
-        candidate; ``distances`` may pass precomputed :func:`min_pair_distances` (exact
-        below ``params.proximity_range``).
-        """
-        params = params or CostParams()
-        own, opp = _check_points(own, "own"), _check_points(opp, "opp")
-        own_progress = _check_vector(own_progress, own.shape[0], "own_progress")
-        opp_progress = _check_vector(opp_progress, opp.shape[0], "opp_progress")
-        if distances is not None and distances.shape != (own.shape[0], opp.shape[0]):
-            raise InvalidGameError(f"distances must have shape {(own.shape[0], opp.shape[0])}")
-        return self.function(own, opp, own_progress, opp_progress, params, distances)
-
     def evaluate_both(self, a: FloatArray, b: FloatArray, a_progress: FloatArray,
                       b_progress: FloatArray, params: CostParams | None = None,
                       distances: FloatArray | None = None) -> tuple[FloatArray, FloatArray]:

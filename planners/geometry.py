@@ -45,10 +45,3 @@ def min_pair_distances(own: FloatArray, opp: FloatArray, cutoff: float = np.inf,
     out = np.empty((own.shape[0], opp.shape[0]))
     KERNELS.impl.min_pair_distances(own, opp, float(cutoff), int(chunk), out)
     return out
-
-
-def brute_force_min_pair_distances(own: FloatArray, opp: FloatArray) -> FloatArray:
-    """Reference: every point pair measured (O(n m T^2)), ``sqrt(dx*dx + dy*dy)`` as the
-    kernel computes it; for tests and benchmarks."""
-    d = own[:, None, :, None, :] - opp[None, :, None, :, :]
-    return np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]).min(axis=(2, 3)))

@@ -11,7 +11,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners import brute_force_min_pair_distances, kernels, min_pair_distances
+from oracles import brute_force_min_pair_distances
+from planners import kernels, min_pair_distances
 from sim import DEFAULT_CONFIG, ConfigError
 from sim.collision import footprints_touch, rectangles_intersect
 from sim.config import VehicleParams

@@ -1,0 +1,22 @@
+"""Slow, literal re-derivations of what production code computes fast, for tests only.
+
+Each function here follows its specification operation by operation (no pruning, no
+closed form, no compiled kernel), so a test comparing it with the production function
+checks the shortcut, not a copy of it. None is used outside ``tests/``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def brute_force_min_pair_distances(own: FloatArray, opp: FloatArray) -> FloatArray:
+    """d_kl with every point pair measured (O(n m T^2)): ``[k, l]`` is the smallest
+    distance (m) between a point of own candidate k (n, T, 2) and one of opponent
+    candidate l (m, T, 2), ``sqrt(dx*dx + dy*dy)`` as the kernel computes it (docs/model.md
+    §2.5 prunes what this measures)."""
+    d = own[:, None, :, None, :] - opp[None, :, None, :, :]
+    return np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]).min(axis=(2, 3)))
