@@ -24,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from planners import (FastAdjuster, VectorCostPlanner, moderate_set, opponent_security_policy,
+from planners import (FastAdjuster, VectorCostPlanner, moderate_rows, opponent_security_policy,
                       solve_adjustment_cvxpy)
 
 N = M = 9
@@ -40,7 +40,7 @@ def games(rng: np.random.Generator, count: int, all_feasible: bool
         d2 = rng.normal(size=(N, M))
         if all_feasible:
             s = opponent_security_policy(d2)
-            for r in moderate_set(costs, s):
+            for r in moderate_rows(costs[:, :, s]):
                 d2[r, s] = np.delete(d2[r], s).min() - rng.uniform(0.01, 1.0)
             s2 = opponent_security_policy(d2)
             if s2 != s:  # lowering entries can move sigma_s; keep games where it stays

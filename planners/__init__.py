@@ -31,12 +31,12 @@ from .adjustment import Adjustment, constraint_violation  # noqa: E402
 from .vector import VECTOR_SOLVERS, VectorCostPlanner  # noqa: E402
 from .vector_authors import (AuthorsVectorPlanner, authors_candidates,  # noqa: E402
                              whole_matrix_worst_rows)
-from .vector_sets import (moderate_set, opponent_security_policy, pareto_set,  # noqa: E402
-                          theorem2_feasible, worst_case_set)
+from .vector_sets import (moderate_rows, opponent_security_policy, pareto_rows,  # noqa: E402
+                          worst_case_rows)
 
 __all__ += [
     "Adjustment", "AuthorsVectorPlanner", "FastAdjuster", "authors_candidates",
     "whole_matrix_worst_rows", "VECTOR_SOLVERS", "VectorCostPlanner", "constraint_violation",
-    "moderate_set", "opponent_security_policy", "pareto_set", "solve_adjustment_cvxpy",
-    "solve_adjustment_fast", "theorem2_feasible", "worst_case_set",
+    "moderate_rows", "opponent_security_policy", "pareto_rows", "solve_adjustment_cvxpy",
+    "solve_adjustment_fast", "worst_case_rows",
 ]

@@ -84,7 +84,9 @@ class FastAdjuster:
         self._lb_sum = float(self._lb.sum())
 
     def feasible(self, row: int, column: int) -> bool:
-        """Theorem 2 for target ``(row, column)`` (see :func:`planners.theorem2_feasible`)."""
+        """Whether the adjustment for target ``(row, column)`` exists (the paper's Theorem 2):
+        ``D2(row, j) - D2(row, column) >= eps`` for every ``j != column`` (docs/model.md
+        §3.3 step 3; the module docstring derives it)."""
         d2_row = self.opponent_composite[row]
         gaps = d2_row - d2_row[column]
         gaps[column] = math.inf

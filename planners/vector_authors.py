@@ -36,6 +36,7 @@ from .base import Decision, FloatArray
 from .errors import InvalidGameError, UnknownNameError
 from .game import KERNELS, _costs_tensor, check_costs, security_policy, validate_weights, \
     weighted_sum
+from .vector_sets import pareto_rows
 
 #: Solvers of the adjustment program, as for the corrected planner.
 AUTHORS_SOLVERS = ("fast", "cvxpy")
@@ -48,15 +49,6 @@ def whole_matrix_worst_rows(costs: FloatArray) -> NDArray[np.bool_]:
     top = flat.max(axis=1)
     worst: NDArray[np.bool_] = (costs == top[:, None, None]).any(axis=(0, 2))
     return worst
-
-
-def pareto_rows(outcomes: FloatArray) -> NDArray[np.bool_]:
-    """Rows of a (g, n) outcome array that no other row dominates (no worse in every
-    objective, better in one), (n,)."""
-    no_worse = (outcomes[:, :, None] <= outcomes[:, None, :]).all(axis=0)
-    better = (outcomes[:, :, None] < outcomes[:, None, :]).any(axis=0)
-    undominated: NDArray[np.bool_] = np.logical_not((no_worse & better).any(axis=0))
-    return undominated
 
 
 def authors_candidates(costs: FloatArray, column: int) -> list[int]:

@@ -20,3 +20,13 @@ def brute_force_min_pair_distances(own: FloatArray, opp: FloatArray) -> FloatArr
     §2.5 prunes what this measures)."""
     d = own[:, None, :, None, :] - opp[None, :, None, :, :]
     return np.sqrt((d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]).min(axis=(2, 3)))
+
+
+def theorem2_holds(opponent_composite: FloatArray, row: int, column: int,
+                   eps: float = 1e-6) -> bool:
+    """The paper's Theorem 2 as docs/model.md §3.3 step 3 states it: the adjustment for
+    target ``(row, column)`` exists exactly when ``D2(row, j) - D2(row, column) >= eps``
+    for every ``j != column``, checked entry by entry."""
+    d2 = np.asarray(opponent_composite, dtype=np.float64)
+    return all(float(d2[row, j]) - float(d2[row, column]) >= eps
+               for j in range(d2.shape[1]) if j != column)

@@ -11,10 +11,11 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from planners.vector import distinct_columns
+from oracles import theorem2_holds
 from planners import (Decision, FastAdjuster, InvalidGameError, Planner, ScalarPlanner,
                       UnknownNameError, VectorCostPlanner, constraint_violation, make_planner,
-                      moderate_set, opponent_security_policy, solve_adjustment_cvxpy,
-                      solve_adjustment_fast, theorem2_feasible)
+                      moderate_rows, opponent_security_policy, solve_adjustment_cvxpy,
+                      solve_adjustment_fast)
 
 EPS = 1e-6
 
@@ -46,7 +47,7 @@ def make_feasible(d2: np.ndarray, r: int, s: int, rng: np.random.Generator) -> N
 
 def check_agreement(c1: np.ndarray, d2: np.ndarray, r: int, s: int) -> tuple[bool, str]:
     """Both solvers on target (r, s): verdicts equal to Theorem 2, norms and constraints."""
-    expected = theorem2_feasible(d2, r, s, EPS)
+    expected = theorem2_holds(d2, r, s, EPS)
     fast = solve_adjustment_fast(c1, d2, r, s, EPS)
     ref = solve_adjustment_cvxpy(c1, d2, r, s, EPS)
     assert fast.feasible == expected, (fast.status, expected)
@@ -119,7 +120,7 @@ def test_feasible_adjustment_makes_target_the_unique_potential_minimum_and_equil
     c1 = np.roll(d2, 1, axis=0) * 0.5 + shift
     r, s = data.draw(st.integers(0, n - 1)), data.draw(st.integers(0, m - 1))
     sol = FastAdjuster(c1, d2, EPS).solve(r, s)
-    assert sol.feasible == theorem2_feasible(d2, r, s, EPS)
+    assert sol.feasible == theorem2_holds(d2, r, s, EPS)
     if not sol.feasible:
         assert sol.E is None and sol.norm is None
         return
@@ -179,7 +180,7 @@ def test_planner_picks_the_same_action_with_either_solver() -> None:
         weights = tuple(float(w) for w in rng.choice([0.0, 0.001, 0.5, 1.0], size=g))
         if game % 3 == 0:  # bias towards games where some candidate is feasible
             s = opponent_security_policy(d2)
-            for r in moderate_set(costs, s):
+            for r in moderate_rows(costs[:, :, s]):
                 make_feasible(d2, r, s, rng)
         fast, ref = decide_both(weights, costs, d2)
         assert fast.action == ref.action
@@ -219,7 +220,7 @@ def test_accepted_adjustments_satisfy_theorems_1_and_2(
     sigma = opponent_security_policy(d2)
     assert info["sigma_s"] == keep[sigma] and info["merged_columns"] == len(position) - len(keep)
     assert set(info["tried"]) == {r for r in info["candidates"]
-                                  if theorem2_feasible(d2, r, sigma, planner.eps)}
+                                  if theorem2_holds(d2, r, sigma, planner.eps)}
     assert set(info["accepted"]) <= set(info["feasible"]) <= set(info["tried"])
     assert decision.adjusted == (not info["fell_back"]) == bool(info["accepted"])
     if not decision.adjusted:

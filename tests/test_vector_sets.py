@@ -1,17 +1,17 @@
-"""Pareto, worst-case and moderate sets on one column; sigma_s; the Theorem-2 test."""
+"""Pareto, worst-case and moderate rows on one column; sigma_s; the Theorem-2 test."""
 
 from __future__ import annotations
 
 import itertools
 
 import numpy as np
-import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from planners import (InvalidGameError, moderate_set, opponent_security_policy, pareto_set,
-                      theorem2_feasible, worst_case_set)
+from oracles import theorem2_holds
+from planners import (FastAdjuster, moderate_rows, opponent_security_policy, pareto_rows,
+                      worst_case_rows)
 
 
 def tensor_with_column(outcomes: list[list[float]], column: int = 1, m: int = 3) -> np.ndarray:
@@ -23,6 +23,23 @@ def tensor_with_column(outcomes: list[list[float]], column: int = 1, m: int = 3)
     costs[:] = np.arange(n)[None, ::-1, None] * 100.0  # reversed order elsewhere
     costs[:, :, column] = out
     return costs
+
+
+def pareto_set(costs: np.ndarray, column: int) -> tuple[int, ...]:
+    return tuple(int(k) for k in np.flatnonzero(pareto_rows(costs[:, :, column])))
+
+
+def worst_case_set(costs: np.ndarray, column: int) -> tuple[int, ...]:
+    return tuple(int(k) for k in np.flatnonzero(worst_case_rows(costs[:, :, column])))
+
+
+def moderate_set(costs: np.ndarray, column: int) -> tuple[int, ...]:
+    return tuple(moderate_rows(costs[:, :, column]))
+
+
+def theorem2_feasible(d2: np.ndarray, row: int, column: int, eps: float = 1e-6) -> bool:
+    """The planner's Theorem-2 test (progress plays no part in it)."""
+    return FastAdjuster(np.zeros_like(d2), d2, eps).feasible(row, column)
 
 
 def test_sets_with_duplicate_and_dominated_rows() -> None:
@@ -58,11 +75,6 @@ def test_a_row_can_be_pareto_and_worst_at_once() -> None:
     assert pareto_set(costs, 1) == (0, 1, 2)
     assert worst_case_set(costs, 1) == (0, 3)
     assert moderate_set(costs, 1) == (1, 2)
-
-
-def test_set_functions_reject_a_bad_column() -> None:
-    with pytest.raises(InvalidGameError):
-        pareto_set(np.zeros((2, 3, 4)), 4)
 
 
 def naive_pareto(out: np.ndarray) -> tuple[int, ...]:
@@ -119,5 +131,4 @@ def test_theorem2_needs_a_strict_margin_of_eps_in_the_target_row() -> None:
                   elements=st.integers(-3, 3).map(float)))
 def test_theorem2_matches_its_statement(d2: np.ndarray) -> None:
     for r, s in itertools.product(range(d2.shape[0]), range(d2.shape[1])):
-        expected = all(d2[r, j] - d2[r, s] >= 1e-6 for j in range(d2.shape[1]) if j != s)
-        assert theorem2_feasible(d2, r, s) == expected
+        assert theorem2_feasible(d2, r, s) == theorem2_holds(d2, r, s)
