@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from planners import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 
@@ -42,28 +41,6 @@ def action_table(config: RaceConfig) -> tuple[FloatArray, FloatArray]:
     acc = np.repeat(np.asarray(config.accelerations, dtype=np.float64), 3)
     steer = np.tile(np.radians(np.asarray(config.steering_deg, dtype=np.float64)), 3)
     return acc, steer
-
-
-def slip_angle(delta: FloatArray | float, vehicle: VehicleParams) -> FloatArray:
-    """Slip angle beta (rad) produced by steering angle ``delta`` (rad), each element as
-    the roll-out computes it (:mod:`fixedmath`'s ``atan2`` and ``tan``)."""
-    d = np.asarray(delta, dtype=np.float64)
-    slips = [fixedmath.atan2(vehicle.l_r * fixedmath.tan(x), vehicle.l_r + vehicle.l_f)
-             for x in d.reshape(-1).tolist()]
-    return np.asarray(slips, dtype=np.float64).reshape(d.shape)
-
-
-def step(state: FloatArray, accel: float, delta: float, v_max: float, dt: float,
-         vehicle: VehicleParams) -> FloatArray:
-    """One integration step (the reference the closed form is tested against)."""
-    x, y, v, phi, beta = (float(s) for s in state)
-    return np.array([
-        x + v * fixedmath.cos(phi + beta) * dt,
-        y + v * fixedmath.sin(phi + beta) * dt,
-        min(max(v + accel * dt, 0.0), v_max),
-        phi + (v / vehicle.l_r) * fixedmath.sin(beta) * dt,
-        fixedmath.atan2(vehicle.l_r * fixedmath.tan(delta), vehicle.l_r + vehicle.l_f),
-    ])
 
 
 @dataclass(frozen=True)
@@ -93,14 +70,3 @@ def rollout(state: FloatArray, accel: FloatArray, delta: FloatArray, v_max: floa
                          int(steps), float(dt), vehicle.l_r, vehicle.l_f, points, headings,
                          final)
     return Rollout(points, headings, final)
-
-
-def integrate(state: FloatArray, accel: float, delta: float, v_max: float, steps: int,
-              dt: float, vehicle: VehicleParams) -> FloatArray:
-    """Step-by-step integration: states after steps 1..T, shape (T, 5)."""
-    out = np.empty((steps, 5))
-    s = np.asarray(state, dtype=np.float64)
-    for t in range(steps):
-        s = step(s, accel, delta, v_max, dt, vehicle)
-        out[t] = s
-    return out

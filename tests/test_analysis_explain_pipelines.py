@@ -202,7 +202,8 @@ def test_logged_states_are_one_step_into_the_round_and_the_leak_free_ones_its_st
     reading without the leak holds the states the decision was made from. (The features
     table stores float32, so states agree with the race's to float32 precision.)"""
     import sim
-    from sim.dynamics import action_table, step
+    from oracles import slip_angle, step
+    from sim.dynamics import action_table
 
     config = sim.DEFAULT_CONFIG
     accel, steer = action_table(config)
@@ -238,7 +239,7 @@ def test_logged_states_are_one_step_into_the_round_and_the_leak_free_ones_its_st
     # the leak: one step in, the attacker's slip is its chosen steering's, and its speed
     # moved by the chosen acceleration (unless at a limit)
     slip = _state(logged, 2)[:, 4]
-    expected = sim.dynamics.slip_angle(steer[logged.y], config.vehicle)
+    expected = slip_angle(steer[logged.y], config.vehicle)
     np.testing.assert_allclose(slip, expected, atol=1e-7)
     assert not np.allclose(_state(start, 2)[:, 4], expected)
     # only the ten state columns differ between the two

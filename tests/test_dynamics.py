@@ -9,7 +9,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sim import DEFAULT_CONFIG
-from sim.dynamics import action_table, integrate, rollout, slip_angle, step
+from oracles import integrate, slip_angle, step
+from sim.dynamics import action_table, rollout
 
 CFG = DEFAULT_CONFIG
 ACC, STEER = action_table(CFG)
