@@ -169,11 +169,6 @@ class RaceServer:
         return self.core.stage
 
     @property
-    def worker_pids(self) -> list[int]:
-        """The pids of the race worker processes (none before the runner started)."""
-        return [] if self._runner is None else self._runner.pids
-
-    @property
     def ready(self) -> bool:
         return self.core.ready
 

@@ -69,10 +69,6 @@ class Connections(Generic[H]):
     def __len__(self) -> int:
         return len(self.open)
 
-    def live_by_address(self) -> dict[str, int]:
-        """Open connections not being evicted, per address."""
-        return dict(collections.Counter(c.address for c in self.open if not c.evicted))
-
     # --- connections -----------------------------------------------------------------
 
     def handshake(self, handle: H, address: str, now: float) -> Handshake[H]:
@@ -250,13 +246,6 @@ class FairQueue(Generic[T]):
             if owner not in self._running:
                 self._turn.pop(owner, None)
         return True
-
-    def requeue(self, owner: Hashable, item: T) -> None:
-        """Put back an item :meth:`pop` returned that never ran: it is no longer
-        running and goes first in its owner's line again."""
-        self.finished(owner)
-        self._line(owner).appendleft(item)
-        self._size += 1
 
     def drain(self) -> list[T]:
         """Remove and return every waiting item (oldest owner first)."""

@@ -4,7 +4,7 @@
 up a cached answer, count, read back, export). :class:`SQLStore` holds all SQL, written
 to run unchanged on SQLite and PostgreSQL (only ``?``-placeholders are rewritten and
 column types mapped); :class:`SQLiteStore` holds every SQLite specific (WAL, pragmas,
-integrity check); :mod:`server.store_pg` the PostgreSQL ones, and
+checkpoints); :mod:`server.store_pg` the PostgreSQL ones, and
 :func:`server.store_url.open_store` picks the backend from a path or URL.
 
 Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arrays())``
@@ -373,10 +373,6 @@ class SQLiteStore(SQLStore):
         """Copy the WAL into the database file as far as readers allow, without waiting
         (SQLite's own automatic checkpoint, for connections that turned it off)."""
         self._query("PRAGMA wal_checkpoint(PASSIVE)")
-
-    def integrity_check(self) -> str:
-        """``"ok"`` or SQLite's description of the damage."""
-        return "; ".join(str(r[0]) for r in self._query("PRAGMA integrity_check"))
 
     def close(self) -> None:
         with self._lock:

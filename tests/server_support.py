@@ -5,6 +5,7 @@ and a ``racebound serve`` subprocess whose URL is read from its JSON log."""
 from __future__ import annotations
 
 import asyncio
+import collections
 import json
 import logging
 import os
@@ -23,6 +24,7 @@ from websockets.asyncio.client import connect
 
 from server import Limits, running_server
 from server.app import RaceServer
+from server.connections import Connections
 
 #: The short per-race workload of the suite: scalar planner, stop once "pass" is decided.
 FAST = {"scenario": "inside_edge", "planner": "scalar", "metrics": ["pass"]}
@@ -38,6 +40,20 @@ SLOW_RACE: dict[str, Any] = {"planner": "vector", "solver": "cvxpy", "rules": "c
 
 def run_msg(rid: str, weights: list[float] | None = None, **fields: Any) -> dict[str, Any]:
     return {"type": "run", "id": rid, **FAST, "weights": [1.0, 0.25, 0.25] if weights is None else weights, **fields}
+
+
+def live_by_address(conns: Connections[Any]) -> dict[str, int]:
+    """A server's open connections not being evicted, per address (what its limits
+    bound)."""
+    return dict(collections.Counter(c.address for c in conns.open if not c.evicted))
+
+
+def worker_pids(srv: RaceServer) -> list[int]:
+    """The pids of a server's race worker processes (none before its runner started, or
+    for an in-process runner). The server tells its users no pids, so the tests that
+    kill a worker read them from its runner."""
+    runner = srv._runner
+    return [] if runner is None else runner.pids
 
 
 def alive(pid: int) -> bool:

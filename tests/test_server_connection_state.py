@@ -16,6 +16,7 @@ from hypothesis.stateful import (Bundle, RuleBasedStateMachine, consumes, invari
 
 from server import Limits, ProtocolError
 from server.connections import Connection, Connections, FairQueue
+from server_support import live_by_address
 
 SMALL = Limits(max_connections=6, max_connections_per_address=3, reserved_connections=2,
                evict_idle_after_s=10.0, max_in_flight_per_connection=2, max_in_flight_total=3,
@@ -108,7 +109,7 @@ def test_an_address_gets_its_share_and_evicts_its_own_longest_idle() -> None:
     # m0 is the longest idle but has a run in flight: m1 goes
     assert decision.accept and decision.evict is mine[1] and mine[1].evicted
     assert decision.reason == "max_connections_per_address"
-    assert conns.live_by_address() == {"10.0.0.1": 2}
+    assert live_by_address(conns) == {"10.0.0.1": 2}
 
 
 def test_the_last_slots_are_kept_for_new_addresses() -> None:
@@ -211,7 +212,7 @@ class AdmissionMachine(RuleBasedStateMachine):
         assert all(len(c.in_flight) <= SMALL.max_in_flight_per_connection for c in everyone)
         assert self.conns.in_flight == sum(len(c.in_flight) for c in everyone)
         assert self.conns.in_flight <= SMALL.max_in_flight_total
-        by_address = self.conns.live_by_address()
+        by_address = live_by_address(self.conns)
         assert all(n <= SMALL.max_connections_per_address for n in by_address.values())
         assert sum(by_address.values()) <= SMALL.max_connections
 
@@ -265,21 +266,6 @@ def test_fair_queue_round_robin_between_equal_owners() -> None:
         q.finished(popped[0])  # one worker: each finishes before the next pop
     assert order == list("ABCABCABC")
     assert q.drain() == [] and q.pop() is None
-
-
-def test_fair_queue_requeue_puts_an_item_back_first_and_not_running() -> None:
-    q: FairQueue[str] = FairQueue()
-    for item in ("a0", "a1", "a2"):
-        q.push("A", item)
-    q.push("B", "b0")
-    assert q.pop() == ("A", "a0") and q.pop() == ("B", "b0") and q.pop() == ("A", "a1")
-    q.requeue("A", "a1")  # sent to a worker that died before starting it
-    q.requeue("A", "a0")  # the one before it, too: the order is kept
-    assert len(q) == 2 + 1
-    q.finished("B")
-    # A has nothing running again: its line is a0, a1, a2
-    assert [q.pop(), q.pop(), q.pop()] == [("A", "a0"), ("A", "a1"), ("A", "a2")]
-    assert q.pop() is None
 
 
 def test_fair_queue_drain_returns_every_waiting_item() -> None:

@@ -17,6 +17,7 @@ from websockets.asyncio.client import ClientConnection, connect
 
 from server import DEFAULT_LIMITS, Limits
 from server_support import LogCapture, ServerThread, run_msg
+from server_support import live_by_address as connections_by_address
 
 pytestmark = pytest.mark.timeout(240)
 
@@ -56,7 +57,7 @@ async def good_client(url: str, rid: str, attempts: int = 20) -> dict[str, Any]:
 def live_by_address(st: ServerThread) -> dict[str, int]:
     async def count() -> dict[str, int]:
         assert st.srv is not None
-        return st.srv.connections.live_by_address()
+        return connections_by_address(st.srv.connections)
     return st.call(count)  # type: ignore[no-any-return]
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import resource
+import sqlite3
 from typing import Any
 
 import pytest
@@ -68,8 +69,8 @@ def test_32_clients_x_50_requests(tmp_path: Any) -> None:
     assert rss_after - rss_before < 200_000
     with open_store(path) as store:
         rows = list(store.samples())
-        integrity = store.integrity_check()  # type: ignore[attr-defined]
-    assert integrity == "ok"
+    with sqlite3.connect(path) as db:
+        assert db.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     by_id = {}
     for s in rows:
         assert (s.exploration, s.request_id) not in by_id, "logged twice"

@@ -23,7 +23,7 @@ from server.runners.base import RaceAnswer, RaceRunner
 from server.runners.batch import run_cases
 from server.runners.inline import InlineRunner
 from server.runners.pool import DEPTH, ProcessRunner
-from server_support import alive, go, run_msg
+from server_support import alive, go, run_msg, worker_pids
 from sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(180)
@@ -153,7 +153,7 @@ def test_the_server_runs_on_any_runner_with_its_core_unchanged(tmp_path: Path) -
 
     async def main() -> list[dict[str, Any]]:
         async with running_server(tmp_path / "s.sqlite", runner=InlineRunner) as srv:
-            assert srv.worker_pids == [] and srv.stats().workers == 1
+            assert worker_pids(srv) == [] and srv.stats().workers == 1
             async with connect(srv.url) as ws:
                 out = []
                 for msg in (run_msg("a", metrics=[]), run_msg("b", metrics=[]),

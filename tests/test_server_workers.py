@@ -17,7 +17,7 @@ import pytest
 from websockets.asyncio.client import connect
 
 from server import Limits
-from server_support import SLOW_RACE, ServerThread, alive, run_msg
+from server_support import SLOW_RACE, ServerThread, alive, run_msg, worker_pids
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -45,7 +45,7 @@ def _cpu_ticks(pid: int) -> int:
 def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
     with ServerThread(tmp_path / "w.sqlite", workers=1) as st:
         assert st.srv is not None
-        [victim] = st.srv.worker_pids
+        [victim] = worker_pids(st.srv)
 
         async def main() -> list[dict[str, Any]]:
             async with connect(st.url) as ws:
@@ -76,7 +76,7 @@ def test_killed_worker_fails_its_race_and_is_replaced(tmp_path: Path) -> None:
         # the one the killed worker held in its socket (pool.DEPTH = 2) included
         assert len(failed) == 1 and all(r["code"] == "race_failed" for r in failed)
         assert by_id["after"]["type"] == "result"
-        pids = st.srv.worker_pids
+        pids = worker_pids(st.srv)
         assert len(pids) == 1 and pids != [victim]
     assert not alive(victim)
     deadline = time.monotonic() + 10
