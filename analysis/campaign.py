@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from sembas_client.io import load_record, write_json_atomic
-from sembas_client.remote import Progress as RemoteProgress
+from sembas_client.remote import ExplorationProgress
 
 from .errors import RunDirError
 from .explore import ExplorationSpec, existing_exploration, exploration_files, explore_many
@@ -179,7 +179,7 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
     counted: set[str] = set()
     started = time.perf_counter()
 
-    def on_progress(p: RemoteProgress) -> None:
+    def on_progress(p: ExplorationProgress) -> None:
         if bar.samples == 0:
             bar.due()  # show at once that samples are coming in
         bar.samples = p.total_samples

@@ -26,7 +26,8 @@ from sembas_client.io import (export_sample_log, export_sembas_result, load_stat
                               save_state)
 from sembas_client.record import ExplorationRecord
 from sembas_client.pipeline import Connector, describe
-from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
+from sembas_client.remote import (ExplorationProgress, RemoteExploration, RemoteResult,
+                                  explore_remote)
 from sim.case import DEFAULT_EXPLORATION_CASE, RaceCase
 from sim.wire import DescribeReply
 
@@ -267,7 +268,7 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
                        urls: Sequence[str] = (), workers: int | None = None,
                        token: str | None = None, window: int = 8,
                        samples_budget: int | None = None,
-                       on_progress: Callable[[Progress], None] | None = None,
+                       on_progress: Callable[[ExplorationProgress], None] | None = None,
                        checkpoint_s: float | None = None,
                        runner: RunnerFactory | None = None,
                        ) -> tuple[RemoteResult, dict[str, ExplorationFiles]]:
@@ -289,7 +290,7 @@ async def explore_many(specs: Sequence[ExplorationSpec], out_dir: Path, *,
 
     last = time.monotonic()
 
-    def progress(p: Progress) -> None:
+    def progress(p: ExplorationProgress) -> None:
         nonlocal last
         if on_progress is not None:
             on_progress(p)
@@ -323,7 +324,7 @@ class ExploreProgress(ProgressLine):
         self.phase, self.samples = "GS", 0
         self._first: float | None = None
 
-    def __call__(self, p: Progress) -> None:
+    def __call__(self, p: ExplorationProgress) -> None:
         # The record's count (a resumed run counts on from what it resumed), not the
         # answers of this run.
         self.phase, self.samples = p.status.phase.label, p.status.used

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from .errors import ConfigError
+from .errors import CostParamsError
 
 
 @dataclass(frozen=True)
@@ -35,10 +35,10 @@ class CostParams:
 
     def __post_init__(self) -> None:
         if not (0.0 < self.r_inner < self.r_center < self.r_outer):
-            raise ConfigError("need 0 < r_inner < r_center < r_outer")
+            raise CostParamsError("need 0 < r_inner < r_center < r_outer")
         for name in ("s_b", "s_c", "tau", "q"):
             if not getattr(self, name) > 0.0:
-                raise ConfigError(f"{name} must be positive")
+                raise CostParamsError(f"{name} must be positive")
 
     @property
     def proximity_range(self) -> float:

@@ -7,8 +7,9 @@ class PlannerError(Exception):
     """Base class of every error raised by :mod:`planners`."""
 
 
-class ConfigError(PlannerError, ValueError):
-    """A planner's or track's configuration is invalid (the message says which)."""
+class CostParamsError(PlannerError, ValueError):
+    """The cost constants (:class:`planners.CostParams`: track radii, cost scales) are
+    invalid (the message says which)."""
 
 
 class InvalidGameError(PlannerError, ValueError):

@@ -6,7 +6,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
 
-from .errors import ConfigError
+from .errors import ExplorerConfigError
 
 AdhererKind = Literal["binary", "constant"]
 
@@ -62,7 +62,7 @@ class ExplorerConfig:
     def __post_init__(self) -> None:
         def need(ok: bool, name: str, reason: str) -> None:
             if not ok:
-                raise ConfigError(name, getattr(self, name), reason)
+                raise ExplorerConfigError(name, getattr(self, name), reason)
 
         def is_int(name: str) -> bool:
             v = getattr(self, name)
@@ -108,8 +108,8 @@ class ExplorerConfig:
         try:
             points = tuple(tuple(float(c) for c in p) for p in self.global_initial_points)
         except (TypeError, ValueError):
-            raise ConfigError("global_initial_points", self.global_initial_points,
-                              "must be a sequence of points") from None
+            raise ExplorerConfigError("global_initial_points", self.global_initial_points,
+                                      "must be a sequence of points") from None
         for p in points:
             need(len(p) == self.dims and all(0.0 <= c <= 1.0 for c in p),
                  "global_initial_points", f"every point must have {self.dims} coordinates "
@@ -126,7 +126,7 @@ class ExplorerConfig:
         ``k`` whatever the number of workers or servers. ``k = 1`` is the paper's
         sequential exploration, sample for sample."""
         if isinstance(k, bool) or not isinstance(k, int) or k < 1:
-            raise ConfigError("lookahead", k, "must be an integer >= 1")
+            raise ExplorerConfigError("lookahead", k, "must be an integer >= 1")
         return cls(parallel_paths=k, global_batch=k, **params)
 
     @property
@@ -149,11 +149,11 @@ class ExplorerConfig:
         """Build from `to_json()` output; unknown keys are an error (they would be
         silently ignored parameters)."""
         if not isinstance(data, dict):
-            raise ConfigError("config", data, "must be a JSON object")
+            raise ExplorerConfigError("config", data, "must be a JSON object")
         known = {f.name for f in fields(cls)} | {"binary_iterations"}
         unknown = sorted(set(data) - known)
         if unknown:
-            raise ConfigError("config", unknown, "unknown configuration keys")
+            raise ExplorerConfigError("config", unknown, "unknown configuration keys")
         kwargs = dict(data)
         if "binary_iterations" in kwargs and "binary_samples" not in kwargs:
             # records written before the Rust count was adopted: rotations after the first

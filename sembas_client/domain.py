@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ConfigError, InvalidInputError
+from .errors import ExplorerConfigError, InvalidInputError
 from .structs import FloatArray
 
 
@@ -25,14 +25,14 @@ class Domain:
         lower = tuple(float(v) for v in self.lower)
         upper = tuple(float(v) for v in self.upper)
         if len(lower) != len(upper) or not lower:
-            raise ConfigError("domain", (lower, upper), "lower and upper need the same, "
-                              "non-zero length")
+            raise ExplorerConfigError("domain", (lower, upper), "lower and upper need the same, "
+                                      "non-zero length")
         for i, (lo, hi) in enumerate(zip(lower, upper)):
             if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-                raise ConfigError(f"domain[{i}]", (lo, hi), "needs finite lower < upper")
+                raise ExplorerConfigError(f"domain[{i}]", (lo, hi), "needs finite lower < upper")
         names = tuple(str(n) for n in self.names) or tuple(f"x{i + 1}" for i in range(len(lower)))
         if len(names) != len(lower):
-            raise ConfigError("domain.names", names, f"needs {len(lower)} names")
+            raise ExplorerConfigError("domain.names", names, f"needs {len(lower)} names")
         object.__setattr__(self, "lower", lower)
         object.__setattr__(self, "upper", upper)
         object.__setattr__(self, "names", names)
@@ -85,5 +85,5 @@ class Domain:
     @classmethod
     def from_json(cls, data: Any) -> Domain:
         if not isinstance(data, dict) or "lower" not in data or "upper" not in data:
-            raise ConfigError("domain", data, "must be an object with 'lower' and 'upper'")
+            raise ExplorerConfigError("domain", data, "must be an object with 'lower' and 'upper'")
         return cls(tuple(data["lower"]), tuple(data["upper"]), tuple(data.get("names", ())))

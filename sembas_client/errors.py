@@ -16,7 +16,7 @@ class SembasError(Exception):
     """Base class of every error this package raises on purpose."""
 
 
-class ConfigError(SembasError, ValueError):
+class ExplorerConfigError(SembasError, ValueError):
     """An explorer configuration or domain is invalid (field, value, reason)."""
 
     def __init__(self, field: str, value: Any, reason: str) -> None:

@@ -47,7 +47,8 @@ from .errors import (
 from .global_search import GlobalSearch
 from .mesh import MeshExplorer, Path
 from .refinement import SurfaceRefinement
-from .structs import FloatArray, FoundBoundary, Halfspace, Phase, Request, Sample, Stage, as_point
+from .structs import (ClassifiedSample, FloatArray, FoundBoundary, Halfspace, Phase, Request,
+                      Stage, as_point)
 from .surface_search import BisectionSurfaceSearch
 from .volume import Envelope, estimate_volume
 
@@ -139,7 +140,7 @@ class Explorer:
         self._entries: dict[int, _Entry] = {}
         self._order: deque[int] = deque()
         self._unasked: deque[int] = deque()
-        self._history: dict[int, Sample] = {}
+        self._history: dict[int, ClassifiedSample] = {}
         self._unused = 0
         self._issued_live = 0
         self._stage_counts = {s.value: 0 for s in Stage}
@@ -213,7 +214,7 @@ class Explorer:
         req = entry.request
         self._stage_counts[req.stage.value] += 1
         used = entry.owner is not None
-        self._history[req.id] = Sample(req.id, req.point, value, req.stage, used, failed)
+        self._history[req.id] = ClassifiedSample(req.id, req.point, value, req.stage, used, failed)
         if not used:
             self._unused += 1
             del self._entries[request_id]
@@ -226,7 +227,7 @@ class Explorer:
         return list(self._mesh.boundary)
 
     @property
-    def samples(self) -> list[Sample]:
+    def samples(self) -> list[ClassifiedSample]:
         """Every told sample, in id order."""
         return [self._history[i] for i in sorted(self._history)]
 
@@ -370,7 +371,7 @@ class Explorer:
                 # Told but not applied yet (buffered): it no longer influences anything.
                 old = self._history[rid]
                 self._unused += 1
-                self._history[rid] = Sample(old.id, old.point, old.cls, old.stage, False,
+                self._history[rid] = ClassifiedSample(old.id, old.point, old.cls, old.stage, False,
                                             old.failed)
                 del self._entries[rid]
             elif not entry.asked:

@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 from .config import ExplorerConfig
 from .domain import Domain
 from .errors import FormatError
-from .structs import Halfspace, Sample, Stage, as_point
+from .structs import Halfspace, ClassifiedSample, Stage, as_point
 
 if TYPE_CHECKING:
     from .explorer import Explorer
@@ -27,7 +27,7 @@ class ExplorationRecord:
     domain: Domain
     phase: str
     done_reason: str | None
-    samples: tuple[Sample, ...]
+    samples: tuple[ClassifiedSample, ...]
     boundary: tuple[Halfspace, ...]
     samples_per_boundary_point: tuple[int, ...]
     samples_per_stage: Mapping[str, int]
@@ -122,7 +122,7 @@ class ExplorationRecord:
             raise fail("config/domain", str(exc)) from None
         try:
             boundary = tuple(Halfspace(h["b"], h["n"]) for h in data["boundary"])
-            samples = tuple(Sample(int(s["id"]), as_point(s["point"], config.dims),
+            samples = tuple(ClassifiedSample(int(s["id"]), as_point(s["point"], config.dims),
                                    bool(s["cls"]), Stage(s["stage"]), bool(s.get("used", True)),
                                    bool(s.get("failed", False)))
                             for s in data["samples"])

@@ -57,7 +57,7 @@ class RemoteExploration:
 
 
 @dataclass(frozen=True)
-class Progress:
+class ExplorationProgress:
     """Snapshot handed to ``on_progress`` after every classification."""
 
     name: str
@@ -81,7 +81,7 @@ class ExplorationQueue:
 
     def __init__(self, explorations: Sequence[RemoteExploration],
                  samples_budget: int | None = None,
-                 on_progress: Callable[[Progress], None] | None = None) -> None:
+                 on_progress: Callable[[ExplorationProgress], None] | None = None) -> None:
         names = [e.name for e in explorations]
         if len(set(names)) != len(names):
             raise InvalidInputError("exploration names must be unique")
@@ -138,14 +138,14 @@ class ExplorationQueue:
             ex.explorer.tell(req.id, cls)
         self.told += 1
         if self.on_progress is not None:
-            self.on_progress(Progress(ex.name, ex.explorer.status(), self.told,
-                                      time.monotonic() - self._started))
+            self.on_progress(ExplorationProgress(ex.name, ex.explorer.status(), self.told,
+                                                 time.monotonic() - self._started))
 
 
 async def explore_remote(explorations: Sequence[RemoteExploration], urls: Sequence[str], *,
                          token: str | None = None, window: int = 8,
                          samples_budget: int | None = None,
-                         on_progress: Callable[[Progress], None] | None = None,
+                         on_progress: Callable[[ExplorationProgress], None] | None = None,
                          **limits: Any) -> RemoteResult:
     """Drive ``explorations`` to completion (or ``samples_budget``) through ``urls``
     (``limits``: :func:`~sembas_client.pipeline.drive`'s). Every record (an unfinished

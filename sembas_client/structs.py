@@ -134,7 +134,7 @@ class Request:
 
 
 @dataclass(frozen=True, eq=False)
-class Sample:
+class ClassifiedSample:
     """A classified request, as recorded in the exploration history.
 
     `used` is False for a request that was already outstanding when its stage

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from sembas_client import (
-    ConfigError,
+    ExplorerConfigError,
     Domain,
     DuplicateTellError,
     ExplorationRecord,
@@ -22,7 +22,6 @@ from sembas_client import (
     UnknownRequestError,
     run,
 )
-from sembas_client.errors import ConfigError as SembasConfigError
 from sembas_client.io import load_record, load_state, save_record, save_state
 from sembas_client.shapes import Sphere
 
@@ -219,7 +218,7 @@ def test_binary_adherer_takes_n_iter_samples_in_all_and_reads_old_records():
         assert taken == samples
     legacy = {k: v for k, v in ExplorerConfig().to_json().items() if k != "binary_samples"}
     assert ExplorerConfig.from_json({**legacy, "binary_iterations": 3}).binary_samples == 4
-    with pytest.raises(SembasConfigError, match="binary_samples"):
+    with pytest.raises(ExplorerConfigError, match="binary_samples"):
         ExplorerConfig(binary_samples=1)
 
 
@@ -231,13 +230,13 @@ def test_binary_adherer_takes_n_iter_samples_in_all_and_reads_old_records():
     ({"max_samples": -1}, "max_samples"), ({"global_sampler": "grid"}, "global_sampler"),
 ])
 def test_config_validation_names_the_field(kwargs, field):
-    with pytest.raises(ConfigError, match=field) as info:
+    with pytest.raises(ExplorerConfigError, match=field) as info:
         ExplorerConfig(**kwargs)
     assert info.value.field == field
 
 
 def test_config_from_json_rejects_unknown_keys():
-    with pytest.raises(ConfigError, match="unknown"):
+    with pytest.raises(ExplorerConfigError, match="unknown"):
         ExplorerConfig.from_json({"jump_distanse": 0.1})
 
 
@@ -249,7 +248,7 @@ def test_domain_maps_to_the_papers_weight_bounds():
     assert np.allclose(domain.from_weights(domain.to_weights(p)), p)
     assert Explorer().domain == domain
     assert Domain.from_json(domain.to_json()) == domain
-    with pytest.raises(ConfigError):
+    with pytest.raises(ExplorerConfigError):
         Domain((0.0, 1.0), (1.0, 0.5))
     with pytest.raises(StateError):
         Explorer(ExplorerConfig(dims=4), Domain.paper())

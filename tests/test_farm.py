@@ -23,7 +23,8 @@ import yaml
 from analysis.explore import ExplorationSpec
 from sembas_client.config import ExplorerConfig
 from sembas_client.explorer import Explorer
-from sembas_client.remote import Progress, RemoteExploration, RemoteResult, explore_remote
+from sembas_client.remote import (ExplorationProgress, RemoteExploration, RemoteResult,
+                                  explore_remote)
 from server.pg_local import free_port
 from cli_support import racebound
 
@@ -92,7 +93,7 @@ def campaign(urls: list[str], kill: tuple[int, int] | None = None) -> RemoteResu
                                       {**s.request_fields(), "no_cache": True}, s.metric)
                     for s in CAMPAIGN]
 
-    def on_progress(p: Progress) -> None:
+    def on_progress(p: ExplorationProgress) -> None:
         if kill is not None and p.total_samples == kill[1]:
             os.kill(kill[0], signal.SIGKILL)
 

@@ -123,7 +123,7 @@ def spec_of(args: argparse.Namespace) -> Any:
     """The :class:`analysis.explore.ExplorationSpec` the options describe, its names
     checked (one clear line before any server starts)."""
     from sembas_client.config import ExplorerConfig
-    from sembas_client.errors import ConfigError
+    from sembas_client.errors import ExplorerConfigError
     from sim.case import DEFAULT_EXPLORATION_CASE as D
 
     from ..explore import CONFIG_OPTIONS, ExplorationSpec, check_spec
@@ -140,7 +140,7 @@ def spec_of(args: argparse.Namespace) -> Any:
             seed=getattr(args, "seed", d.seed),
             global_sampler=getattr(args, "sampler", d.global_sampler),
             max_samples=getattr(args, "max_samples", None))
-    except ConfigError as exc:  # the types checked each value; say it by its option
+    except ExplorerConfigError as exc:  # the types checked each value; say it by its option
         raise UsageError(f"argument {CONFIG_OPTIONS.get(exc.field, exc.field)}: {exc.reason} "
                          f"(got {exc.value!r})") from None
     spec = ExplorationSpec.of(getattr(args, "scenario", D.scenario),
