@@ -56,8 +56,6 @@ from .volume import (
                        EnvelopeComparison,
                        compare_envelopes,
                        estimate_volume,
-                       intersection_volume,
-                       union_volume,
 )
 
 __all__ = [
@@ -103,11 +101,9 @@ __all__ = [
                        "classify_function",
                        "compare_envelopes",
                        "estimate_volume",
-                       "intersection_volume",
                        "parse_sample_log",
                        "parse_sembas_result",
                        "run",
                        "to_sample_log",
                        "to_sembas_result",
-                       "union_volume",
 ]

@@ -9,14 +9,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import FormatError
-from .formats import (
-    SampleLogBlock,
-    SembasResult,
-    parse_sample_log,
-    parse_sembas_result,
-    to_sample_log,
-    to_sembas_result,
-)
+from .formats import SembasResult, to_sample_log, to_sembas_result
 from .record import ExplorationRecord
 
 PathLike = str | os.PathLike[str]
@@ -85,14 +78,6 @@ def export_sembas_result(path: PathLike, record: ExplorationRecord | SembasResul
     return write_json_atomic(path, to_sembas_result(record))
 
 
-def import_sembas_result(path: PathLike) -> SembasResult:
-    return parse_sembas_result(read_json(path), str(path))
-
-
 def export_sample_log(path: PathLike, records: list[ExplorationRecord],
                       descriptions: list[str] | None = None) -> Path:
     return write_json_atomic(path, to_sample_log(records, descriptions))
-
-
-def import_sample_log(path: PathLike) -> list[SampleLogBlock]:
-    return parse_sample_log(read_json(path), str(path))

@@ -97,21 +97,6 @@ def estimate_volume(envelope: Envelope, samples: int = 1000, seed: int = 42) -> 
     return float(np.mean(envelope.predict(pts)))
 
 
-def union_volume(envelopes: Sequence[Envelope], samples: int = 1000, seed: int = 42) -> float:
-    """Volume predicted target by at least one envelope."""
-    pts = _shared_points(envelopes, samples, seed)
-    hit = np.any([e.predict(pts) for e in envelopes], axis=0)
-    return float(np.mean(hit))
-
-
-def intersection_volume(envelopes: Sequence[Envelope], samples: int = 1000, seed: int = 42
-                        ) -> float:
-    """Volume predicted target by every envelope."""
-    pts = _shared_points(envelopes, samples, seed)
-    hit = np.all([e.predict(pts) for e in envelopes], axis=0)
-    return float(np.mean(hit))
-
-
 @dataclass(frozen=True)
 class EnvelopeComparison:
     """Volumes of the target regions of two envelopes A and B."""

@@ -18,13 +18,18 @@ from sembas_client.bridge import (
     PhaseChanged,
     RequestReceived,
     SembasProtocol,
-    encode_request,
     run_bridge,
 )
 
 DIMS = 3
 POINTS = [np.array(p) for p in ([0.1, 0.2, 0.3], [0.9, 0.5, 0.5], [0.25, 1.0, 0.0],
                                 [0.0, 0.0, 0.0], [0.75, 0.3, 0.6])]
+
+
+def encode_request(point) -> bytes:
+    """The 8N request bytes SEMBAS sends for ``point``: N little-endian IEEE-754 doubles
+    (docs/sembas.md §5.3)."""
+    return struct.pack(f"<{len(point)}d", *(float(x) for x in point))
 
 
 def below_half(p):

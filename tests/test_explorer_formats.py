@@ -20,9 +20,8 @@ from sembas_client import (
 from sembas_client.io import (
     export_sample_log,
     export_sembas_result,
-    import_sample_log,
-    import_sembas_result,
     load_record,
+    read_json,
     write_json_atomic,
 )
 from sembas_client.shapes import Sphere
@@ -38,7 +37,7 @@ def test_sembas_result_round_trip(tmp_path, record):
     data = json.loads(path.read_text())
     assert set(data) == {"volume", "boundary"}
     assert set(data["boundary"]) == {"boundary_points", "boundary_surface"}
-    back = import_sembas_result(path)
+    back = parse_sembas_result(read_json(path), str(path))
     assert back.volume == record.volume and back.dims == 3
     assert np.allclose([h.b for h in back.boundary], [h.b for h in record.boundary])
     assert np.allclose([h.n for h in back.boundary], [h.n for h in record.boundary])
@@ -46,7 +45,7 @@ def test_sembas_result_round_trip(tmp_path, record):
 
 def test_sample_log_round_trip_is_in_weight_units_with_phase_labels(tmp_path, record):
     path = export_sample_log(tmp_path / "log.json", [record], ["Is Vector Cost: 1"])
-    blocks = import_sample_log(path)
+    blocks = parse_sample_log(read_json(path), str(path))
     assert len(blocks) == 1 and blocks[0].description == "Is Vector Cost: 1"
     block = blocks[0]
     assert set(block.phase) == {"GS", "SS", "BE"}
@@ -112,10 +111,10 @@ def test_invalid_json_files_raise_format_errors_with_position(tmp_path):
     bad = tmp_path / "bad.json"
     bad.write_text('{"volume": 0.5,,}')
     with pytest.raises(FormatError, match="line 1"):
-        import_sembas_result(bad)
+        read_json(bad)
     bad.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.raises(FormatError, match="UTF-8"):
-        import_sample_log(bad)
+        read_json(bad)
     bad.write_text('{"format": "something"}')
     with pytest.raises(FormatError, match="not an exploration record"):
         load_record(bad)

@@ -20,8 +20,6 @@ from sembas_client import (
     Searching,
     compare_envelopes,
     estimate_volume,
-    intersection_volume,
-    union_volume,
 )
 from sembas_client.adherers import BinarySearchAdhererFactory
 from sembas_client.geometry import Span, basis_aligned_with, cardinal_directions, rotation_matrix
@@ -216,9 +214,8 @@ def test_volume_of_half_spaces_and_their_combinations():
     above_04 = plane_envelope(0.4, keep_below=False)
     m, seed = 20000, 1
     assert estimate_volume(below_06, m, seed) == pytest.approx(0.6, abs=0.02)
-    assert union_volume([below_06, above_04], m, seed) == pytest.approx(1.0, abs=1e-9)
-    assert intersection_volume([below_06, above_04], m, seed) == pytest.approx(0.2, abs=0.02)
     cmp = compare_envelopes(below_06, above_04, m, seed)
+    assert cmp.neither == 0.0  # together they cover the whole cube
     assert cmp.both == pytest.approx(0.2, abs=0.02)
     assert cmp.only_a == pytest.approx(0.4, abs=0.02)
     assert cmp.only_b == pytest.approx(0.4, abs=0.02)

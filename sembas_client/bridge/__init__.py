@@ -10,7 +10,6 @@ from .protocol import (
                        PhaseChanged,
                        RequestReceived,
                        SembasProtocol,
-                       encode_request,
 )
 from .record import BridgeExploration, BridgeRecord, BridgeRecorder, BridgeSample
 
@@ -29,6 +28,5 @@ __all__ = [
                        "PhaseChanged",
                        "RequestReceived",
                        "SembasProtocol",
-                       "encode_request",
                        "run_bridge",
 ]

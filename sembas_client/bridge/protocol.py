@@ -266,8 +266,3 @@ def _decode(raw: bytes, dims: int) -> FloatArray:
 
 def _valid(point: FloatArray) -> bool:
     return bool(np.all(np.isfinite(point)) and np.all(point >= 0.0) and np.all(point <= 1.0))
-
-
-def encode_request(point: FloatArray) -> bytes:
-    """The 8N request bytes SEMBAS sends for `point` (used by emulators and tests)."""
-    return np.asarray(point, dtype="<f8").tobytes()
