@@ -57,7 +57,7 @@ class ExplorationSpec:
     ``case.features``: ask the server to keep every sample's per-round features in its
     log (a cache of ~15-20 kB per sample). Without it the log keeps ~0.6 kB per sample
     and the features are recomputed from the logged sample when they are needed (the
-    race is deterministic), see ``server.store.sample_features``. ``case.weights`` is
+    race is deterministic), see ``server.export.samples_frame``. ``case.weights`` is
     only a placeholder: each sample's race takes the weights of its point.
     """
 

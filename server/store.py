@@ -11,8 +11,8 @@ Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arr
 (float64, lossless, ~15-20 kB per race) when a request asks for them
 (``features: true``); :func:`decode_features` reverses it and the export turns them into
 columns with the paper's names. The blob is a cache, not the only copy: races are
-deterministic, so :func:`sample_features` recomputes the features of any logged sample
-whose fingerprint matches the running code (one race, a few ms).
+deterministic, so the export (:func:`server.export.samples_frame`) recomputes the features
+of any logged sample whose fingerprint matches the running code (one race, a few ms).
 """
 
 from __future__ import annotations
@@ -89,25 +89,6 @@ def decode_features(blob: bytes) -> Any:
 
     with np.load(io.BytesIO(blob), allow_pickle=False) as arrays:
         return FeatureRecord.from_arrays({k: arrays[k] for k in arrays.files})
-
-
-def sample_features(sample: Sample) -> Any:
-    """The per-round features of a logged sample (a ``sim.FeatureRecord``): decoded from
-    its blob when the log kept one, else recomputed by running the same race again
-    (same inputs, same stop rule; a few ms). Raises :class:`StoreError` when there is no
-    blob and the race cannot be reproduced: the running code's fingerprint differs from
-    the logged one (another model or code version), or the inputs are refused."""
-    if sample.features is not None:
-        return decode_features(sample.features)
-    import sim
-
-    try:
-        race = sim.run_case(replay_case(sample))
-    except sim.ConfigError as exc:
-        raise StoreError(f"sample {sample.id} cannot be replayed: {exc}") from None
-    check_replay(sample, race.fingerprint)
-    assert race.features is not None
-    return race.features
 
 
 def replay_case(sample: Sample) -> RaceCase:
@@ -384,4 +365,4 @@ class SQLiteStore(SQLStore):
 
 
 __all__ = ["SQLStore", "SQLiteStore", "Sample", "SampleStore", "check_replay",
-           "decode_features", "encode_features", "replay_case", "sample_features"]
+           "decode_features", "encode_features", "replay_case"]

@@ -19,7 +19,8 @@ from server import open_store
 from server.errors import StoreError
 from server.export import samples_frame
 from server.runners.pool import ProcessRunner
-from server.store import sample_features
+from server.store import check_replay
+from sim import DEFAULT_CONFIG
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)
@@ -45,18 +46,26 @@ def test_default_log_is_small_and_blobs_are_only_a_cache(tmp_path):
     with open_store(blobs / "samples.sqlite") as store:
         with_blobs = list(store.samples())
     assert all(s.features is not None for s in with_blobs)
-    # Same races either way: the recomputed features equal the stored ones exactly. The
-    # record's samples are in both logs (the record depends on the seed and K only);
-    # a request the explorer abandoned in flight may have raced in one run only.
-    light_rows = {s.case.weights: s for s in rows}
-    stored = {s.case.weights: s for s in with_blobs}
+    # Same races either way: the features the export recomputes equal the stored ones
+    # exactly. The record's samples are in both logs (the record depends on the seed and
+    # K only); a request the explorer abandoned in flight may have raced in one run only.
+    with open_store(light / "samples.sqlite") as store:
+        recomputed = samples_frame(store, features=True)
+    with open_store(blobs / "samples.sqlite") as store:
+        decoded = samples_frame(store, features=True)
+    assert recomputed.attrs["features_unavailable"] == 0
     record = result.records[SPEC.name]
-    for point in [s.point for s in record.samples][:40]:
-        weights = tuple(float(w) for w in SPEC.domain.to_weights(point))
-        a = sample_features(light_rows[weights])
-        b = sample_features(stored[weights])
-        assert a.names() == b.names()
-        np.testing.assert_array_equal(a.flat(), b.flat())
+    points = [tuple(float(w) for w in SPEC.domain.to_weights(s.point))
+              for s in record.samples][:40]
+
+    def at_points(frame: pd.DataFrame) -> pd.DataFrame:
+        keyed = frame.assign(point=[tuple(w) for w in frame["weights"]])
+        return keyed.drop_duplicates("point", keep="last").set_index("point").loc[points]
+
+    feature_cols = [c for c in decoded.columns if c.startswith(("Prog", "Bound", "Prox"))]
+    assert feature_cols
+    pd.testing.assert_frame_equal(at_points(recomputed)[feature_cols],
+                                  at_points(decoded)[feature_cols])
 
 
 def test_explain_a_store_after_its_feature_blobs_are_gone(tmp_path):
@@ -110,6 +119,6 @@ def test_a_sample_of_another_model_version_is_reported_not_guessed(tmp_path):
         rows = list(store.samples())
         odd = next(s for s in rows if s.fingerprint == "0000000000000000")
         with pytest.raises(StoreError, match="another model version"):
-            sample_features(odd)
+            check_replay(odd, DEFAULT_CONFIG.fingerprint(odd.case.rules))
         frame = samples_frame(store, features=True)
     assert frame.attrs["features_unavailable"] == 1
