@@ -26,7 +26,7 @@ __all__ = [
 
 # Vector-cost planner (issue 3). cvxpy is imported only when the reference solver runs.
 from .adjust_cvxpy import solve_adjustment_cvxpy  # noqa: E402
-from .adjust_fast import FastAdjuster, solve_adjustment_fast  # noqa: E402
+from .adjust_fast import FastAdjuster  # noqa: E402
 from .adjustment import Adjustment, constraint_violation  # noqa: E402
 from .vector import VECTOR_SOLVERS, VectorCostPlanner  # noqa: E402
 from .vector_authors import (AuthorsVectorPlanner, authors_candidates,  # noqa: E402
@@ -38,5 +38,5 @@ __all__ += [
     "Adjustment", "AuthorsVectorPlanner", "FastAdjuster", "authors_candidates",
     "whole_matrix_worst_rows", "VECTOR_SOLVERS", "VectorCostPlanner", "constraint_violation",
     "moderate_rows", "opponent_security_policy", "pareto_rows", "solve_adjustment_cvxpy",
-    "solve_adjustment_fast", "worst_case_rows",
+    "worst_case_rows",
 ]

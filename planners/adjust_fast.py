@@ -131,9 +131,3 @@ class FastAdjuster:
         norm = math.sqrt(math.fsum((E * E).ravel().tolist()))
         phi = self.opponent_composite + k[:, None]
         return Adjustment(True, OPTIMAL, E, phi, k, a, norm, "fast")
-
-
-def solve_adjustment_fast(progress: FloatArray, opponent_composite: FloatArray, row: int,
-                          column: int, eps: float = 1e-6) -> Adjustment:
-    """One-off exact solve; use :class:`FastAdjuster` to share work across targets."""
-    return FastAdjuster(progress, opponent_composite, eps).solve(row, column)

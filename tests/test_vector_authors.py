@@ -11,8 +11,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from planners import (AuthorsVectorPlanner, VectorCostPlanner, authors_candidates,
-                      make_planner, solve_adjustment_fast, whole_matrix_worst_rows)
+from planners import (AuthorsVectorPlanner, FastAdjuster, VectorCostPlanner, authors_candidates,
+                      make_planner, whole_matrix_worst_rows)
 
 
 def transcription(costs: np.ndarray, defender_matrix: np.ndarray, weights) -> tuple[int, bool]:
@@ -41,7 +41,7 @@ def transcription(costs: np.ndarray, defender_matrix: np.ndarray, weights) -> tu
     for r in sorted(pareto - worst):
         if any(d2[r, j] - d2[r, s] < 1e-6 for j in range(n) if j != s):
             continue
-        adjustment = solve_adjustment_fast(a, d2, r, s, 1e-6)
+        adjustment = FastAdjuster(a, d2, 1e-6).solve(r, s)
         assert adjustment.feasible and adjustment.E is not None and adjustment.norm is not None
         adjusted = a + adjustment.E
         row_worst = [max(adjusted[k, l] for l in range(n)) for k in range(n)]

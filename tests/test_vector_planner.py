@@ -14,8 +14,7 @@ from planners.vector import distinct_columns
 from oracles import theorem2_holds
 from planners import (Decision, FastAdjuster, InvalidGameError, Planner, ScalarPlanner,
                       UnknownNameError, VectorCostPlanner, constraint_violation, make_planner,
-                      moderate_rows, opponent_security_policy, solve_adjustment_cvxpy,
-                      solve_adjustment_fast)
+                      moderate_rows, opponent_security_policy, solve_adjustment_cvxpy)
 
 EPS = 1e-6
 
@@ -48,7 +47,7 @@ def make_feasible(d2: np.ndarray, r: int, s: int, rng: np.random.Generator) -> N
 def check_agreement(c1: np.ndarray, d2: np.ndarray, r: int, s: int) -> tuple[bool, str]:
     """Both solvers on target (r, s): verdicts equal to Theorem 2, norms and constraints."""
     expected = theorem2_holds(d2, r, s, EPS)
-    fast = solve_adjustment_fast(c1, d2, r, s, EPS)
+    fast = FastAdjuster(c1, d2, EPS).solve(r, s)
     ref = solve_adjustment_cvxpy(c1, d2, r, s, EPS)
     assert fast.feasible == expected, (fast.status, expected)
     assert ref.feasible == expected, (ref.status, ref.solver, expected)
@@ -156,8 +155,8 @@ def test_fast_solver_is_optimal_against_feasible_perturbations() -> None:
 def test_infeasible_targets_return_a_status_not_an_exception() -> None:
     d2 = np.array([[0.0, 0.0], [1.0, 2.0]])
     c1 = np.zeros((2, 2))
-    for solve in (solve_adjustment_fast, solve_adjustment_cvxpy):
-        sol = solve(c1, d2, 0, 0, EPS)
+    for sol in (FastAdjuster(c1, d2, EPS).solve(0, 0),
+                solve_adjustment_cvxpy(c1, d2, 0, 0, EPS)):
         assert not sol.feasible and sol.status == "infeasible" and sol.E is None
 
 
