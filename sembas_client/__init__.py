@@ -17,10 +17,10 @@ from .domain import Domain
 from .driver import Classifier, classify_function, run
 from .errors import (
                        BoundaryLost,
-                       ConfigError,
                        DriverError,
                        DuplicateTellError,
                        ExplorationError,
+                       ExplorerConfigError,
                        FormatError,
                        InvalidClassError,
                        OutOfDomain,
@@ -41,12 +41,12 @@ from .formats import (
 from .record import ExplorationRecord
 from .structs import (
                        BoundaryPair,
+                       ClassifiedSample,
                        FoundBoundary,
                        Halfspace,
                        OutOfMode,
                        Phase,
                        Request,
-                       Sample,
                        Searching,
                        Stage,
                        WithinMode,
@@ -56,8 +56,6 @@ from .volume import (
                        EnvelopeComparison,
                        compare_envelopes,
                        estimate_volume,
-                       intersection_volume,
-                       union_volume,
 )
 
 __all__ = [
@@ -67,8 +65,8 @@ __all__ = [
                        "BinarySearchAdhererFactory",
                        "BoundaryLost",
                        "BoundaryPair",
+                       "ClassifiedSample",
                        "Classifier",
-                       "ConfigError",
                        "ConstantAdherer",
                        "ConstantAdhererFactory",
                        "Domain",
@@ -81,6 +79,7 @@ __all__ = [
                        "ExplorationRecord",
                        "Explorer",
                        "ExplorerConfig",
+                       "ExplorerConfigError",
                        "ExplorerStatus",
                        "FormatError",
                        "FoundBoundary",
@@ -91,7 +90,6 @@ __all__ = [
                        "Phase",
                        "Request",
                        "RequestError",
-                       "Sample",
                        "SampleLogBlock",
                        "Searching",
                        "SembasError",
@@ -103,11 +101,9 @@ __all__ = [
                        "classify_function",
                        "compare_envelopes",
                        "estimate_volume",
-                       "intersection_volume",
                        "parse_sample_log",
                        "parse_sembas_result",
                        "run",
                        "to_sample_log",
                        "to_sembas_result",
-                       "union_volume",
 ]

@@ -1,6 +1,6 @@
 """Sans-I/O client side of the Rust SEMBAS remote-classifier wire protocol.
 
-Byte-exact per SEMBAS.md "Wire protocol". Feed received bytes to
+Byte-exact per docs/sembas.md §5. Feed received bytes to
 ``receive_data`` (and ``receive_eof`` at end of stream), act on the returned
 events, answer each :class:`RequestReceived` with ``send_class``, and write out
 ``data_to_send()`` after every call. No sockets, no clocks.
@@ -266,8 +266,3 @@ def _decode(raw: bytes, dims: int) -> FloatArray:
 
 def _valid(point: FloatArray) -> bool:
     return bool(np.all(np.isfinite(point)) and np.all(point >= 0.0) and np.all(point <= 1.0))
-
-
-def encode_request(point: FloatArray) -> bytes:
-    """The 8N request bytes SEMBAS sends for `point` (used by emulators and tests)."""
-    return np.asarray(point, dtype="<f8").tobytes()
