@@ -12,12 +12,6 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 OURS = ("planners", "sim", "server", "sembas_client", "analysis")
 
-#: Clashes whose renames land on another branch of issue #28 (the analysis side renames
-#: its own StoreUnavailable and InvalidInputError). Delete this allowance when they land:
-#: the test fails as soon as a name listed here no longer clashes.
-_PENDING = {"StoreUnavailable", "InvalidInputError"}
-
-
 def public_classes(root: Path, packages: tuple[str, ...] = OURS) -> dict[str, list[str]]:
     """Module-level public classes (no leading underscore) of the packages under ``root``:
     name -> the files defining it (relative, sorted)."""
@@ -37,10 +31,7 @@ def clashes(root: Path, packages: tuple[str, ...] = OURS) -> dict[str, list[str]
 
 
 def test_no_public_class_name_is_defined_twice() -> None:
-    found = clashes(ROOT)
-    assert {name: files for name, files in found.items() if name not in _PENDING} == {}
-    gone = sorted(_PENDING - set(found))
-    assert not gone, f"{gone} no longer clash: delete them from _PENDING"
+    assert clashes(ROOT) == {}
 
 
 def test_the_check_finds_a_clash_across_packages(tmp_path: Path) -> None:
