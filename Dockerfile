@@ -18,6 +18,7 @@ COPY sim sim
 COPY server server
 COPY sembas_client sembas_client
 COPY analysis analysis
+COPY racebound racebound
 RUN pip wheel -q --no-deps --wheel-dir /wheels .
 
 FROM python:3.11-slim
@@ -44,7 +45,7 @@ RUN pip install --no-deps /tmp/wheels/*.whl \
 WORKDIR /
 # Smoke check of the INSTALLED package, from outside any source tree: every package
 # comes from site-packages, a race runs on the compiled kernels, the CLI starts.
-RUN python -c "import planners, sembas_client, server, sim, analysis; from planners import COST_STRUCTURES; from analysis.farm.topology import Farm; bad = [m.__name__ for m in (planners, sembas_client, server, sim, analysis) if '/site-packages/' not in (m.__file__ or '')]; assert not bad, f'not installed: {bad}'; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial'); import sim.kernels; assert sim.kernels.in_use() == {'planners': 'c', 'sim': 'c'}, sim.kernels.in_use()" \
+RUN python -c "import importlib.util, racebound; from racebound import planners, sembas_client, server, sim, analysis; import racebound.sim.kernels; from racebound.planners import COST_STRUCTURES; from racebound.analysis.farm.topology import Farm; bad = [m.__name__ for m in (racebound, planners, sembas_client, server, sim, analysis) if '/site-packages/' not in (m.__file__ or '')]; assert not bad, f'not installed: {bad}'; old = [n for n in ('planners', 'sim', 'server', 'sembas_client', 'analysis') if importlib.util.find_spec(n)]; assert not old, f'old top-level names: {old}'; sim.run_race('inside_edge', 'scalar', (1.0, 0.25, 0.25), 'radial'); assert sim.kernels.in_use() == {'planners': 'c', 'sim': 'c'}, sim.kernels.in_use()" \
  && racebound --version \
  && racebound serve --schema > /dev/null \
  && racebound farm check --help > /dev/null

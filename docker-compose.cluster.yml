@@ -40,7 +40,7 @@ services:
     # gateway's lost races run again on the other workers. --death-timeout: a worker
     # that cannot reach its scheduler for that long exits (and is restarted).
     command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
-              "--preload", "server.runners.dask_preload", "--no-dashboard",
+              "--preload", "racebound.server.runners.dask_preload", "--no-dashboard",
               "--death-timeout", "120"]
     depends_on:
       scheduler:

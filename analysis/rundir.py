@@ -25,7 +25,7 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from analysis.errors import RunDirError
+from racebound.analysis.errors import RunDirError
 
 _PART = re.compile(r"^part-(\d{5,})\.parquet$")
 MANIFEST = "run.json"

@@ -9,7 +9,7 @@ from typing import Any, Iterable, Sequence
 
 import pandas as pd
 
-from analysis import paper
+from racebound.analysis import paper
 
 #: Readable labels of the paper's objective prefixes.
 OBJECTIVE_LABELS = {"Prog": "progress", "Bound": "bounds", "Prox": "proximity"}
@@ -67,8 +67,8 @@ def fmt(value: Any, digits: int = 2) -> str:
 
 def race_rules(races: pd.DataFrame) -> pd.Series:
     """The rule set of every row (a table written before rule sets has none: each row
-    reads as :func:`sim.case.recorded_rules` says)."""
-    from sim.case import recorded_rules
+    reads as :func:`racebound.sim.case.recorded_rules` says)."""
+    from racebound.sim.case import recorded_rules
 
     if "rules" in races.columns:
         return races["rules"].astype(str)
@@ -78,7 +78,7 @@ def race_rules(races: pd.DataFrame) -> pd.Series:
 def rule_set_order(names: Iterable[str]) -> list[str]:
     """The distinct rule sets among ``names``, in catalogue order (authors first), then
     any others."""
-    import sim
+    from racebound import sim
 
     present = set(names)
     return [r for r in sim.RULE_SETS if r in present] + sorted(present - set(sim.RULE_SETS))
@@ -86,7 +86,7 @@ def rule_set_order(names: Iterable[str]) -> list[str]:
 
 def departure_notes(rule_sets: Sequence[str]) -> list[str]:
     """One note per way ``corrected`` departs from ``authors``, when both are shown."""
-    import sim
+    from racebound import sim
 
     if not {"authors", "corrected"} <= set(rule_sets):
         return []

@@ -45,13 +45,13 @@ which = sys.argv[2]
 start = time.perf_counter()
 out = {}
 if which == "race-level":
-    from analysis.explain.explanations import explain_run
-    from analysis.present.report.explaining import RACE_TARGETS
+    from racebound.analysis.explain.explanations import explain_run
+    from racebound.analysis.present.report.explaining import RACE_TARGETS
     exps = explain_run(sys.argv[1], targets=RACE_TARGETS)
     out["fits"] = len(exps)
 else:
-    from analysis.explain.surrogates import FAST, PIPELINES, get_protocol
-    from analysis.explain.surrogates.run import explain_tables, round_data
+    from racebound.analysis.explain.surrogates import FAST, PIPELINES, get_protocol
+    from racebound.analysis.explain.surrogates.run import explain_tables, round_data
     protocol = get_protocol(sys.argv[4])
     tables = round_data(sys.argv[1])
     names = which.split("+")
@@ -115,7 +115,7 @@ def main() -> int:
     parser.add_argument("--selection", choices=("fast", "exact"), default="fast",
                         help="the authors' pipeline's selection protocol (default fast)")
     args = parser.parse_args()
-    from analysis.campaigns.grid import GridSpec, run_grid
+    from racebound.analysis.campaigns.grid import GridSpec, run_grid
 
     folder = args.grid or args.keep or Path(tempfile.mkdtemp(prefix="racebound-bench-"))
     if folder.exists() and any(folder.iterdir()) and args.keep is None and args.grid is None:
@@ -163,9 +163,9 @@ def main() -> int:
         wall, cpu = xgboost_reading()
         print(f"speed reading after: one XGBoost fit {wall:.2f} s wall, {cpu:.2f} s CPU")
         if not args.no_campaign:
-            from analysis.campaigns.campaign import campaign_specs, run_campaign
-            from analysis.campaigns.explore import ExplorationSpec
-            from sim.wire import METRICS
+            from racebound.analysis.campaigns.campaign import campaign_specs, run_campaign
+            from racebound.analysis.campaigns.explore import ExplorationSpec
+            from racebound.sim.wire import METRICS
 
             specs = campaign_specs(["close_tail", "far_tail", "outside_edge", "inside_edge"],
                                    ["scalar", "vector"], list(METRICS),

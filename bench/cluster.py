@@ -52,7 +52,7 @@ SCHEDULER_CPU: list[float] = []
 def timed_runner(address: str, **kwargs: Any) -> Any:
     """A DaskRunner that records its start-up in :data:`STARTS` (subtracted from the
     runs that include it: grid, campaign, serve) and can say its scheduler's CPU."""
-    from server.runners.cluster import DaskRunner
+    from racebound.server.runners.cluster import DaskRunner
 
     class TimedRunner(DaskRunner):
         async def start(self) -> None:
@@ -85,7 +85,7 @@ def load() -> str:
 
 
 def bulk_cases(n: int) -> list[Any]:
-    from sim.case import DEFAULT_CASE
+    from racebound.sim.case import DEFAULT_CASE
 
     return [DEFAULT_CASE.with_(weights=(1.0, (i % 97) / 97, (i % 89) / 89), metrics=())
             for i in range(n)]
@@ -146,8 +146,8 @@ def main() -> None:
     parts = set(args.parts.split(","))
     if args.skip_campaign:
         parts.discard("campaign")
-    from server.runners.cluster import BATCH, DaskRunner
-    from server.runners.pool import ProcessRunner
+    from racebound.server.runners.cluster import BATCH, DaskRunner
+    from racebound.server.runners.pool import ProcessRunner
 
     n, w = args.races, args.workers
     cases = bulk_cases(n)
@@ -202,7 +202,7 @@ def main() -> None:
 
 
 def grid_part(args: Any, w: int, startb: float) -> None:
-    from analysis.campaigns.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
+    from racebound.analysis.campaigns.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
 
     grid = GridSpec(thetas=paper_axes(5), rules=("authors",))
     grid_times: dict[str, list[float]] = {"pool": [], "cluster": []}
@@ -224,8 +224,8 @@ def grid_part(args: Any, w: int, startb: float) -> None:
 
 def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
     """5-6: campaign and serve (the pool's embedded server against the cluster)."""
-    from analysis.campaigns.campaign import campaign_specs, run_campaign
-    from analysis.campaigns.explore import ExplorationSpec, run_explore
+    from racebound.analysis.campaigns.campaign import campaign_specs, run_campaign
+    from racebound.analysis.campaigns.explore import ExplorationSpec, run_explore
 
     def timed_campaign(cluster: Any) -> tuple[float, int]:
         specs = campaign_specs(args.scenarios.split(","), ("scalar", "vector"),
@@ -289,7 +289,7 @@ gw_cpu = 0.0
 def projection(race_s: float, sched_cpu_task: float, gw: float) -> None:
     """7: races/s that 64 and 512 workers could do against what the scheduler and one
     gateway can feed (``race_s``: one race on one core, as measured in the pool)."""
-    from server.runners.cluster import BATCH
+    from racebound.server.runners.cluster import BATCH
 
     print(f"projection (a race {race_s * 1e3:.2f} ms; scheduler {sched_cpu_task * 1e3:.2f} ms "
           f"CPU per task; gateway {gw * 1e3:.2f} ms CPU per sample):")

@@ -42,8 +42,8 @@ sys.path.insert(0, str(ROOT))
 
 import numpy as np
 
-from sembas_client import ExplorerConfig, run
-from sembas_client.shapes import Sphere
+from racebound.sembas_client import ExplorerConfig, run
+from racebound.sembas_client.shapes import Sphere
 
 
 class TimedClassifier:
@@ -86,7 +86,7 @@ def machine_speed() -> tuple[float, float]:
     speed drifts): CPU seconds of a pure-Python loop of 10 M additions, and the median
     CPU milliseconds of a scalar inside_edge race stopped when its pass class is
     decided (the bare race of the main job), over 5 batches of 20."""
-    import sim
+    from racebound import sim
 
     t0 = time.process_time()
     total = 0
@@ -112,14 +112,14 @@ def per_sample_costs_us() -> dict[str, float]:
     import json
     import logging
 
-    from server import logs
-    from server import protocol as P
-    from server.connections import Connection
-    from server.core import Run, new_sample, result_message
-    from server.limits import DEFAULT_LIMITS
-    from server.runners.worker import race
-    from server.store import Sample
-    from sim import wire
+    from racebound.server import logs
+    from racebound.server import protocol as P
+    from racebound.server.connections import Connection
+    from racebound.server.core import Run, new_sample, result_message
+    from racebound.server.limits import DEFAULT_LIMITS
+    from racebound.server.runners.worker import race
+    from racebound.server.store import Sample
+    from racebound.sim import wire
 
     def cost(fn: Callable[[], Any], n: int = 2000) -> float:
         fn()
@@ -175,8 +175,8 @@ async def _async_costs(tmp: Path, sample: Any, key: str) -> dict[str, float]:
     from websockets.asyncio.client import connect
     from websockets.asyncio.server import serve
 
-    from server.async_store import AsyncStore
-    from server.store import Sample, SQLiteStore
+    from racebound.server.async_store import AsyncStore
+    from racebound.server.store import Sample, SQLiteStore
 
     async def timed(step: Callable[[], Any], n: int) -> float:
         await step()
@@ -215,7 +215,7 @@ async def _async_costs(tmp: Path, sample: Any, key: str) -> dict[str, float]:
                 await ws.recv()
             costs["(a loopback websocket round trip instead, for scale)"] = await timed(
                 round_trip, 2000)
-    from server.local import pair
+    from racebound.server.local import pair
 
     client, end = pair()
 
@@ -300,13 +300,13 @@ class TreeCPU:
 
 
 def _warm() -> None:
-    import sim
+    from racebound import sim
 
     sim.run_race("inside_edge", "scalar", (1.0, 0.25, 0.25), stop_when_decided=["pass"])
 
 
 def _race(job: tuple[str, str, tuple[float, ...], str]) -> bool:
-    import sim
+    from racebound import sim
 
     scenario, planner, weights, metric = job
     return sim.run_race(scenario, planner, weights,
@@ -353,7 +353,7 @@ def timed_exploration(specs: Sequence[Any], workers: int
     request to the last answer (server start-up and shutdown excluded), the CPU seconds
     of every process over that span, the records, store bytes per sample, and the CPU
     seconds of this process alone (driver, explorers and embedded server's event loop)."""
-    from analysis.campaigns.explore import explore_many
+    from racebound.analysis.campaigns.explore import explore_many
 
     first: list[float] = []
     last = [0.0, 0.0]
@@ -433,7 +433,7 @@ def start_up(repeats: int, workers: int) -> tuple[float, float]:
         with tempfile.TemporaryDirectory() as tmp:
             t0 = time.time()
             proc = subprocess.Popen(
-                [sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
+                [sys.executable, "-m", "racebound", "explore", "--planner", "scalar",
                  "--boundary-points", "5", "--workers", str(workers), "--out", tmp],
                 stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env, text=True)
             proc.communicate(timeout=300)
@@ -475,9 +475,9 @@ def main(argv: Sequence[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
 
-    from analysis.campaigns.campaign import PLANNERS, campaign_specs
-    from sim.wire import METRICS
-    from analysis.campaigns.explore import ExplorationSpec
+    from racebound.analysis.campaigns.campaign import PLANNERS, campaign_specs
+    from racebound.sim.wire import METRICS
+    from racebound.analysis.campaigns.explore import ExplorationSpec
 
     if args.campaign_only:
         args.campaign = args.skip_startup = True
@@ -508,7 +508,7 @@ def main(argv: Sequence[str] | None = None) -> None:
             print_case(bench_case("  same, --feature-blobs", [spec.with_case(features=True)],
                                   args.workers, args.repeats), 1.5)
     if args.campaign:
-        import sim
+        from racebound import sim
 
         specs = campaign_specs(tuple(sim.SCENARIOS), PLANNERS, METRICS, ExplorationSpec())
         print_case(bench_case(f"campaign, {len(specs)} explorations", specs, args.workers,

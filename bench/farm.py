@@ -6,12 +6,12 @@ processes and as containers.
                          [--explorations 8] [--boundary-points 30] [--window 4]
 
 For each server count N a fresh farm is started and the same campaign of short
-explorations runs ``--repeat`` times through :func:`sembas_client.remote.explore_remote`
+explorations runs ``--repeat`` times through :func:`racebound.sembas_client.remote.explore_remote`
 (the campaign client) with caching off, so every sample is a real race logged in the
 store; the median samples/s is printed, with the ratio to one server of the same mode.
 Start-up is not timed.
 
-- ``local``: ``analysis.farm.topology.Farm``, N ``racebound serve`` subprocesses on loopback on
+- ``local``: ``racebound.analysis.farm.topology.Farm``, N ``racebound serve`` subprocesses on loopback on
   one store (``--store postgres``: a throwaway local PostgreSQL; ``sqlite``: one file).
 - ``containers``: the farm's images under podman (build them first: ``.ci/farm
   images``): one ``postgres:15`` container and N ``racebound:latest`` server containers
@@ -38,13 +38,13 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from analysis.campaigns.explore import ExplorationSpec
-from analysis.farm.topology import Farm, wait_healthy
-from sembas_client.config import ExplorerConfig
-from sembas_client.explorer import Explorer
-from sembas_client.remote import RemoteExploration, explore_remote
-from server.pg_local import free_port
-from sim.wire import METRICS
+from racebound.analysis.campaigns.explore import ExplorationSpec
+from racebound.analysis.farm.topology import Farm, wait_healthy
+from racebound.sembas_client.config import ExplorerConfig
+from racebound.sembas_client.explorer import Explorer
+from racebound.sembas_client.remote import RemoteExploration, explore_remote
+from racebound.server.pg_local import free_port
+from racebound.sim.wire import METRICS
 
 SCENARIOS = ("inside_edge", "outside_edge", "close_tail", "far_tail")
 APP_IMAGE = "localhost/racebound:latest"

@@ -16,7 +16,7 @@ Both give the same race bit for bit (checked here on every case). The load avera
 the start and the end.
 
 ``--baseline PYTHON`` pairs every C case with another build: PYTHON is an interpreter whose
-``import sim`` is that build (e.g. main's checkout installed in its own virtualenv). Its races run
+``racebound.sim`` (or, for a build older than that name, ``sim``) is that build (e.g. main's checkout installed in its own virtualenv). Its races run
 in one worker process, alternating with this process in batches of ``--batch`` races, one process
 racing at a time, so both see the same load; it prints the baseline's wall and CPU medians and
 the ratios baseline / this build, and checks that both builds give the same race record.
@@ -38,9 +38,9 @@ from typing import Any
 
 import numpy as np
 
-import sim
-import sim.kernels
-from planners import kernels
+from racebound import sim
+import racebound.sim.kernels  # noqa: F401 -- sim.kernels below
+from racebound.planners import kernels
 
 AUTHORS_MS = {"scalar": 550.0, "vector": 1900.0}
 #: Issue 29's goals for a full race of the default rule set on the C kernels (ms, median).
@@ -51,7 +51,11 @@ WEIGHTS = [(1.0, 0.25, 0.25), (0.5, 1.0, 0.75)]
 #: seconds and the digest of its first race's record. Only sim.run_race's public signature.
 WORKER = r"""
 import hashlib, json, sys, time
-import sim, sim.kernels
+try:  # a build from before the racebound.* names (issue 28) is a baseline too
+    from racebound import sim
+    import racebound.sim.kernels
+except ImportError:
+    import sim, sim.kernels
 print(json.dumps({"sim": sim.__file__, "kernels": sim.kernels.summary()}), flush=True)
 for line in sys.stdin:
     case = json.loads(line)
@@ -73,7 +77,7 @@ class Baseline:
     def __init__(self, python: str) -> None:
         env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
         env["RACEBOUND_KERNELS"] = "c"
-        # a directory of its own, so `import sim` is the interpreter's build, not this tree
+        # a directory of its own, so racebound is the interpreter's build, not this tree
         self.cwd = tempfile.mkdtemp(prefix="race-baseline-")
         self.proc = subprocess.Popen([python, "-c", WORKER], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, cwd=self.cwd, env=env, text=True)

@@ -33,8 +33,8 @@ WORKLOADS = {"full": [], "short": ["pass"]}
 
 
 def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
-    from server.runners.worker import race
-    from sim.case import RaceCase
+    from racebound.server.runners.worker import race
+    from racebound.sim.case import RaceCase
 
     race(RaceCase(metrics=tuple(metrics)))
     times = []
@@ -47,10 +47,10 @@ def in_process_race_ms(metrics: list[str], n: int) -> np.ndarray:
 
 
 def store_commit_ms(n: int = 200) -> float:
-    from server import open_store
-    from server.store import Sample
-    from sim.case import DEFAULT_CASE
-    from sim.wire import Outcome
+    from racebound.server import open_store
+    from racebound.server.store import Sample
+    from racebound.sim.case import DEFAULT_CASE
+    from racebound.sim.wire import Outcome
 
     with tempfile.TemporaryDirectory() as d, open_store(Path(d) / "w.sqlite") as store:
         t0 = time.perf_counter()
@@ -71,16 +71,16 @@ def own_work_us(n: int = 300) -> dict[str, float]:
     import io
     import logging
 
-    from server import open_store
-    from server import protocol as P
-    from server.connections import Connection
-    from server.core import Run, new_sample, result_message
-    from server.limits import DEFAULT_LIMITS
-    from server.logs import JsonFormatter
-    from server.runners.worker import race
-    from server.store import Sample
-    from sim import wire
-    from sim.case import DEFAULT_CASE
+    from racebound.server import open_store
+    from racebound.server import protocol as P
+    from racebound.server.connections import Connection
+    from racebound.server.core import Run, new_sample, result_message
+    from racebound.server.limits import DEFAULT_LIMITS
+    from racebound.server.logs import JsonFormatter
+    from racebound.server.runners.worker import race
+    from racebound.server.store import Sample
+    from racebound.sim import wire
+    from racebound.sim.case import DEFAULT_CASE
 
     catalog = P.Catalog.from_registries()
     out = race(DEFAULT_CASE)
@@ -139,7 +139,7 @@ def server_cpu_per_run(repeats: int = 3) -> dict[str, float]:
     store and the transport, with the client's few microseconds; the races run in 2
     worker processes and are not counted) through the in-process transport: a race
     (``no_cache``) and a cache hit. Medians of ``repeats`` batches, microseconds."""
-    from server import running_server
+    from racebound.server import running_server
 
     async def main() -> dict[str, float]:
         out: dict[str, list[float]] = {"race": [], "cache hit": []}
@@ -159,7 +159,7 @@ def server_cpu_per_run(repeats: int = 3) -> dict[str, float]:
 def start_server(workers: int, store: Path) -> tuple[subprocess.Popen[bytes], str]:
     log = store.with_suffix(".log")
     with open(log, "wb") as fh:
-        proc = subprocess.Popen([sys.executable, "-m", "analysis", "serve", "--port", "0",
+        proc = subprocess.Popen([sys.executable, "-m", "racebound", "serve", "--port", "0",
                                  "--workers", str(workers), "--store", str(store),
                                  "--log-level", "WARNING"],
                                 stderr=fh, stdout=subprocess.DEVNULL, cwd=ROOT)

@@ -304,7 +304,7 @@ def main() -> None:
         store, log = Path(tmp) / "soak.sqlite", Path(tmp) / "soak.log"
         with open(log, "wb") as fh:
             proc = subprocess.Popen(
-                [sys.executable, "-m", "analysis", "serve", "--port", "0", "--workers",
+                [sys.executable, "-m", "racebound", "serve", "--port", "0", "--workers",
                  str(args.workers), "--store", str(store), "--token", TOKEN],
                 stdout=subprocess.DEVNULL, stderr=fh, cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT)})
         try:
@@ -333,7 +333,7 @@ def main() -> None:
             proc.send_signal(signal.SIGTERM)
             code = proc.wait(120)
         sys.path.insert(0, str(ROOT))
-        from server import open_store
+        from racebound.server import open_store
 
         with open_store(store) as s:
             stored = {x.id for x in s.samples()}

@@ -56,9 +56,9 @@ def main() -> int:
                              "only candidate (the model their selection picked for scalar "
                              "experiment 1)")
     args = parser.parse_args()
-    from analysis.explain.explanations import SurrogateSettings
-    from analysis.explain.surrogates import FAST, PIPELINES, RaceboundDefault, SelectionProtocol
-    from analysis.explain.surrogates.run import round_data
+    from racebound.analysis.explain.explanations import SurrogateSettings
+    from racebound.analysis.explain.surrogates import FAST, PIPELINES, RaceboundDefault, SelectionProtocol
+    from racebound.analysis.explain.surrogates.run import round_data
 
     seeds = [int(s) for s in args.seeds.split(",")]
     base = SurrogateSettings()
@@ -108,8 +108,8 @@ def main() -> int:
                   f"{fix.entropy:.3f} nats")
     ten = SelectionProtocol("10-fold, tree vs XGBoost", 10, None, None, ("dt", "xgb"))
     if args.authors_table is not None:
-        from analysis.explain.authors_table import read_authors_table
-        from analysis.explain.surrogates import PublishedSource
+        from racebound.analysis.explain.authors_table import read_authors_table
+        from racebound.analysis.explain.surrogates import PublishedSource
 
         authors = read_authors_table(args.authors_table)
         for experiment in sorted(experiments):

@@ -24,7 +24,7 @@ from typing import Callable
 
 import numpy as np
 
-from planners import (FastAdjuster, VectorCostPlanner, moderate_rows, opponent_security_policy,
+from racebound.planners import (FastAdjuster, VectorCostPlanner, moderate_rows, opponent_security_policy,
                       solve_adjustment_cvxpy)
 
 N = M = 9

@@ -31,8 +31,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from analysis.present.view.synthetic import synthetic_samples  # noqa: E402
-from server.store import SQLiteStore  # noqa: E402
+from racebound.analysis.present.view.synthetic import synthetic_samples  # noqa: E402
+from racebound.server.store import SQLiteStore  # noqa: E402
 
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
          "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -83,7 +83,7 @@ def main() -> int:
     starts = []
     for _ in range(max(1, args.runs // 2)):
         t = time.perf_counter()
-        proc = subprocess.Popen([sys.executable, "-m", "analysis", "view", "--store",
+        proc = subprocess.Popen([sys.executable, "-m", "racebound", "view", "--store",
                                  str(path), "--port", "0"], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True, cwd=REPO)
         assert proc.stdout is not None

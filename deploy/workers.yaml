@@ -32,7 +32,7 @@ spec:
           image: racebound:latest
           imagePullPolicy: IfNotPresent
           command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
-                    "--preload", "server.runners.dask_preload", "--no-dashboard",
+                    "--preload", "racebound.server.runners.dask_preload", "--no-dashboard",
                     "--death-timeout", "120", "--memory-limit", "2GiB"]
           resources:
             requests:

@@ -377,7 +377,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     .m_base = PyModuleDef_HEAD_INIT,
-    .m_name = "planners._kernels",
+    .m_name = "racebound.planners._kernels",
     .m_doc = "The planners' compiled inner loops; planners.geometry and planners.costs wrap them.",
     .m_size = -1,
     .m_methods = methods,

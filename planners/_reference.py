@@ -3,7 +3,7 @@
 The same functions, arguments and outputs as the C, bit for bit: Python floats and the
 math functions of :mod:`fixedmath` (``math.sqrt``, correctly rounded), element by element, each operation in the C's order (see
 ``planners/_arrays.py``). They are the C's oracle and what runs where the C was not
-built (``planners.kernels``); they are much slower.
+built (``racebound.planners.kernels``); they are much slower.
 """
 
 from __future__ import annotations
@@ -355,7 +355,7 @@ def scalar_decide(costs: Any, weights: Any, composite: Any, /) -> int:
 
 
 class _Adjuster:
-    """planners.adjust_fast.FastAdjuster in numpy's order of operations, on lists."""
+    """racebound.planners.adjust_fast.FastAdjuster in numpy's order of operations, on lists."""
 
     def __init__(self, c1: list[list[float]], d2: list[list[float]], eps: float) -> None:
         self.d2, self.eps = d2, eps

@@ -1,7 +1,7 @@
 """Reference solver: the cost-adjustment program exactly as written, in cvxpy with OSQP.
 
 This is the direct formulation of docs/model.md §3.3, step 3 (2nm unknowns E and phi),
-kept as the oracle the fast solver of :mod:`planners.adjust_fast` is tested against
+kept as the oracle the fast solver of :mod:`racebound.planners.adjust_fast` is tested against
 (docs/model.md §3.4).
 One parameterised (DPP) problem is built per shape (n, m) and cached; every solve only
 assigns parameters, so cvxpy compiles once. Every solve starts cold (``warm_start=False``):

@@ -1,6 +1,6 @@
 """Exact closed-form solver of the cost-adjustment program in O(n log n + nm).
 
-Derivation (the program is stated in :mod:`planners.adjustment`).
+Derivation (the program is stated in :mod:`racebound.planners.adjustment`).
 
 1. The row-difference family says ``(C1 + E) - phi`` is constant down every column, and
    the column-difference family says ``phi - D2`` is constant along every row, so every

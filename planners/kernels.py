@@ -71,6 +71,8 @@ class Kernels:
 
 
 _LOADED: dict[str, Kernels] = {}
+#: The package the kernels' packages stand in (``racebound``), from this module's own name.
+_TOP = __name__.split(".")[0]
 
 
 def requested() -> str:
@@ -88,11 +90,12 @@ def load(package: str) -> Kernels:
     if package in _LOADED:
         return _LOADED[package]
     choice = requested()
-    reference = importlib.import_module(f"{package}._reference")
+    base = f"{_TOP}.{package}"
+    reference = importlib.import_module(f"{base}._reference")
     compiled: ModuleType | None = None
     why: str | None = None
     try:
-        compiled = importlib.import_module(f"{package}._kernels")
+        compiled = importlib.import_module(f"{base}._kernels")
     except ImportError as exc:  # not built, or built for another Python
         why = f"{package}._kernels: {exc}"
     kernels = Kernels(package, reference, compiled, why)

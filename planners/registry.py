@@ -13,8 +13,8 @@ PlannerFactory = Callable[..., Planner]
 # name -> "module:attribute"; modules are imported on first use so that choosing the
 # scalar planner never pays for importing cvxpy.
 _FACTORIES: dict[str, str | PlannerFactory] = {
-    "scalar": "planners.scalar:ScalarPlanner",
-    "vector": "planners.registry:make_vector_planner",
+    "scalar": "racebound.planners.scalar:ScalarPlanner",
+    "vector": "racebound.planners.registry:make_vector_planner",
 }
 
 #: Variants of the vector-cost method: ``corrected`` (the paper's mathematics) and

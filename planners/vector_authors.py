@@ -1,7 +1,7 @@
 """The vector-cost method as the authors' code runs it (rule set ``authors``).
 
 The paper's published figures came from code that departs from the typeset Algorithm 1
-(the ``corrected`` reading in :mod:`planners.vector`) in five ways, reproduced here on
+(the ``corrected`` reading in :mod:`racebound.planners.vector`) in five ways, reproduced here on
 purpose so that racebound tests the planner the paper measured:
 
 1. The opponent's matrix is used in the opponent's own orientation (rows = opponent
@@ -17,7 +17,7 @@ purpose so that racebound tests the planner the paper measured:
    ``C^1 + E`` is exactly its row (lowest index on ties) and its ``||E||_F`` is strictly
    below the best accepted so far.
 
-The adjustment program itself is the paper's (:mod:`planners.adjustment`), solved by the
+The adjustment program itself is the paper's (:mod:`racebound.planners.adjustment`), solved by the
 exact fast solver or by the cvxpy reference; the authors solved it with SCS and then
 re-checked the solution, a check an exact solver always passes.
 """

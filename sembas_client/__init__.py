@@ -1,7 +1,7 @@
 """racebound's boundary explorer (the SEMBAS method) and its bridge to the Rust SEMBAS.
 
 Knows only the wire protocols and an abstract classifier; the core does no I/O
-(file writing lives in :mod:`sembas_client.io`, sockets in :mod:`sembas_client.bridge`).
+(file writing lives in :mod:`racebound.sembas_client.io`, sockets in :mod:`racebound.sembas_client.bridge`).
 """
 
 from .adherers import (

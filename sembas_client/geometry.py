@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import math
 
-from planners import fixedmath
+from racebound.planners import fixedmath
 import numpy as np
 
 from .errors import InvalidInputError

@@ -3,7 +3,7 @@
 Brute force over a contiguous, doubling array: for the few hundred boundary
 points of an exploration one vectorised distance pass (~2 us at 250 points) is
 faster than rebuilding a KD-tree after every insertion. Squared distances are summed in
-coordinate order (:func:`sembas_client.geometry.squared_distances`): the same on any CPU.
+coordinate order (:func:`racebound.sembas_client.geometry.squared_distances`): the same on any CPU.
 """
 
 from __future__ import annotations

@@ -1,9 +1,9 @@
 """The one driver of racebound servers: any work queue, pipelined over every given server.
 
 A :class:`WorkQueue` (no I/O) says what to run and hears how it went: explorations
-(:mod:`sembas_client.remote`), the grid (:mod:`analysis.campaigns.grid_server`) and the bridge are
+(:mod:`racebound.sembas_client.remote`), the grid (:mod:`racebound.analysis.campaigns.grid_server`) and the bridge are
 queues. :class:`Dispatch` does the bookkeeping without I/O (which request goes where, what
-each answer means: the retry rule of :data:`sim.wire.RETRY_RULES`, see docs/protocol.md);
+each answer means: the retry rule of :data:`racebound.sim.wire.RETRY_RULES`, see docs/protocol.md);
 :func:`drive` is the asyncio glue. Each connection keeps up to ``window`` requests in
 flight and takes more only when no other live connection with room has fewer, so work
 spreads over every server. The queue hears exactly one ``answered`` or ``failed`` per
@@ -23,7 +23,7 @@ from urllib.parse import urlsplit
 from websockets import exceptions as ws_errors
 from websockets.asyncio.client import connect as ws_connect
 
-from sim.wire import (RETRY_RULES, TOKEN_ENV, DescribeReply, ErrorMessage, ResultMessage,
+from racebound.sim.wire import (RETRY_RULES, TOKEN_ENV, DescribeReply, ErrorMessage, ResultMessage,
                       parse_reply)
 
 from .errors import DriverError

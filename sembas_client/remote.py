@@ -16,7 +16,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from sim.wire import METRICS, ResultMessage
+from racebound.sim.wire import METRICS, ResultMessage
 
 from .errors import DriverError, InvalidInputError
 from .explorer import Explorer, ExplorerStatus

@@ -1,6 +1,6 @@
 """Synthetic target shapes for demos, tests and benchmarks (normalised units).
 
-Distances are :func:`sembas_client.geometry.norm` (a sum in coordinate order), so a
+Distances are :func:`racebound.sembas_client.geometry.norm` (a sum in coordinate order), so a
 shape classifies a point alike on every CPU."""
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
 Public API: :func:`running_server` / :class:`RaceServer` (start a server), :class:`Limits`
 (every bound), :func:`open_store` / :class:`SampleStore` (the sample log), the protocol
-models in :mod:`server.protocol`. Clients: :mod:`sembas_client.pipeline` (racebound's
+models in :mod:`racebound.server.protocol`. Clients: :mod:`racebound.sembas_client.pipeline` (racebound's
 driver); the tests speak the raw protocol through ``tests/server_support.ask``.
 
 Names load on first use, so a race worker (which imports only :mod:`server.worker`) and

@@ -8,7 +8,7 @@ import ipaddress
 import os
 from typing import TYPE_CHECKING
 
-from sim.wire import TOKEN_ENV
+from racebound.sim.wire import TOKEN_ENV
 
 if TYPE_CHECKING:
     from websockets.datastructures import Headers

@@ -29,7 +29,7 @@ from websockets.asyncio.server import Server, ServerConnection, serve
 from websockets.exceptions import ConnectionClosed
 from websockets.http11 import Request, Response
 
-from sim import wire
+from racebound.sim import wire
 
 from . import protocol as P
 from .access import is_loopback, reachability, token_ok
@@ -77,7 +77,7 @@ class RaceServer:
         mp_context: the default runner's ``"forkserver"`` (default on Linux), ``"spawn"``.
         extensions: importable modules that register scenarios, planners or cost
             structures; imported here before the catalogue is built and in every worker
-            (see :func:`server.runners.worker.load_extensions`).
+            (see :func:`racebound.server.runners.worker.load_extensions`).
         runner: where races run: a function building the
             :class:`~server.runners.base.RaceRunner` (called in the server's event loop
             at start); default: a :class:`~server.runners.pool.ProcessRunner` of
@@ -104,8 +104,8 @@ class RaceServer:
             self._store, self._opener = None, store
         self._make_runner = runner or partial(
             _process_runner, self.workers, mp_context, limits, self.extensions)
-        from sim import DEFAULT_CONFIG, __version__
-        from sim.kernels import in_use as kernels_in_use
+        from racebound.sim import DEFAULT_CONFIG, __version__
+        from racebound.sim.kernels import in_use as kernels_in_use
 
         #: model fingerprint per offered rule set (races are cached under their own)
         self.fingerprints = {name: DEFAULT_CONFIG.fingerprint(name) for name in self.catalog.rules}
@@ -540,7 +540,7 @@ class RaceServer:
         return None
 
     def connect_local(self) -> LocalEnd:
-        """A connection from this process without a socket (:mod:`server.local`): the
+        """A connection from this process without a socket (:mod:`racebound.server.local`): the
         client's end. Its frames are handled as a websocket's, under the same admission
         and limits; no token is asked (the caller is this process). ServerError if the
         server is not ready or has no room."""

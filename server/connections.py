@@ -5,7 +5,7 @@ server's per-connection and server-wide policy as plain objects, no I/O.
 a frame arrives or a reply is sent, a run is admitted or done), each with the clock
 value ``now`` (monotonic seconds) passed in, and returns decisions (admit or refuse,
 which idle connection to evict, whether a silent connection is closed). The service core
-(:mod:`server.core`) owns one and the asyncio transport (:mod:`server.app`) carries
+(:mod:`racebound.server.core`) owns one and the asyncio transport (:mod:`racebound.server.app`) carries
 its decisions out. :class:`FairQueue` orders the races waiting for a runner slot. Every bound comes from :class:`~server.limits.Limits`.
 """
 

@@ -5,7 +5,7 @@ frame arrived, a cache look-up ended, a race ended, a commit ended, a reply left
 connection opened or closed, the runner's capacity changed, shutdown began.
 Decisions come out as :data:`Action` values the transport drains with
 :meth:`ServiceCore.actions` and carries out: send this frame, look this key up, race
-these runs, commit this sample, write this log line. :mod:`server.app` is that
+these runs, commit this sample, write this log line. :mod:`racebound.server.app` is that
 transport (asyncio, websockets, the runner, the store); ``tests/test_server_core.py``
 drives the core with plain calls.
 
@@ -33,8 +33,8 @@ from dataclasses import dataclass, field, replace
 from http import HTTPStatus
 from typing import Any, Generic, TypeVar, Union
 
-from sim import wire
-from sim.case import RaceCase
+from racebound.sim import wire
+from racebound.sim.case import RaceCase
 
 from . import protocol as P
 from .connections import Connection, Connections, FairQueue, Handshake
@@ -624,7 +624,7 @@ def cached_sample(run: Run[Any], hit: Sample, sample_id: str, created_at: float)
 def result_message(rid: str, sample: Sample) -> wire.ResultMessage:
     """The ``result`` answering request ``rid`` with ``sample`` (a race that ran, or a
     cached answer when ``sample.cached_from`` is set): the one schema,
-    :class:`sim.wire.ResultMessage`, validated."""
+    :class:`racebound.sim.wire.ResultMessage`, validated."""
     return wire.ResultMessage(
         id=rid, classifications=wire.Classifications(**sample.outcome.classifications()),
         decided=list(sample.decided),  # type: ignore[arg-type]  # metric names, checked

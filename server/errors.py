@@ -4,7 +4,7 @@
 (configuration), :class:`StoreError` (the sample log), :class:`RaceError` (a race a
 runner could not answer: rejected, timed out, crashed, failed; each kind knows the
 error code a client gets) and :class:`ProtocolError`, what a client
-sees: it carries a stable ``code`` (see :data:`sim.wire.ERROR_CODES`), a human
+sees: it carries a stable ``code`` (see :data:`racebound.sim.wire.ERROR_CODES`), a human
 message and the request id when known, and becomes one ``{"type": "error", ...}`` frame.
 Internal details (tracebacks, paths, worker state) are logged, never put into a
 ProtocolError.
@@ -18,7 +18,7 @@ class ServerError(Exception):
 
 
 class LimitsError(ServerError, ValueError):
-    """A :class:`server.limits.Limits` value is out of range (message says which)."""
+    """A :class:`racebound.server.limits.Limits` value is out of range (message says which)."""
 
 
 class StoreError(ServerError):
@@ -32,7 +32,7 @@ class StoreUnavailable(StoreError):
 
 class RaceError(ServerError):
     """A race a runner could not answer with an outcome. Each kind names the protocol
-    error ``code`` a client gets for it (``sim.wire.ERROR_CODES``) and the line it
+    error ``code`` a client gets for it (``racebound.sim.wire.ERROR_CODES``) and the line it
     reads, :meth:`public_message` (never internals: those go to the log)."""
 
     code = "race_failed"
@@ -86,7 +86,7 @@ class ProtocolError(ServerError):
     """A request the server refuses; sent to the client as an ``error`` message.
 
     Attributes:
-        code: stable machine-readable code (one of ``sim.wire.ERROR_CODES``).
+        code: stable machine-readable code (one of ``racebound.sim.wire.ERROR_CODES``).
         message: one human-readable line, safe to send (no internals).
         request_id: the client's ``id`` when it could be read, else None.
     """

@@ -10,7 +10,7 @@ from typing import IO, Any
 import numpy as np
 import pandas as pd
 
-from sim.wire import Outcome
+from racebound.sim.wire import Outcome
 
 from .errors import RaceError, ServerError, StoreError
 from .runners.base import RaceRunner
@@ -115,7 +115,7 @@ def _recompute(replays: list[tuple[int, Sample]], runner: Callable[[], RaceRunne
                ) -> tuple[list[tuple[int, tuple[str, ...], np.ndarray]], int]:
     """Race the samples of ``replays`` (row index, sample) again for their features:
     the feature blocks of those that reproduce, and how many do not."""
-    from sim import ConfigError, DEFAULT_CONFIG
+    from racebound.sim import ConfigError, DEFAULT_CONFIG
 
     from .runners.batch import run_cases
     from .runners.cluster import ClusterLost

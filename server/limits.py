@@ -6,7 +6,7 @@ import math
 from dataclasses import asdict, dataclass, fields
 from typing import Any
 
-from sim.case import WEIGHT_BOUNDS
+from racebound.sim.case import WEIGHT_BOUNDS
 
 from .errors import LimitsError
 

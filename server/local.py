@@ -7,7 +7,7 @@ would cost two TCP sends and receives, websocket framing and masking, and two mo
 trips round the loop. A :func:`pair` of :class:`LocalEnd` objects carries the same
 JSON text frames instead: the server handles them exactly as a websocket's (the same
 parsing, admission, limits, store and log, see ``RaceServer.connect_local``), and the
-driver reads them exactly as a websocket's (``sembas_client.pipeline.drive``'s
+driver reads them exactly as a websocket's (``racebound.sembas_client.pipeline.drive``'s
 ``connect``). Each end has the small part of the websockets connection API both sides
 use (``send``, ``recv``, ``close``, ``remote_address``, ``async with``) and ends with
 the same :class:`~websockets.exceptions.ConnectionClosed` exceptions.

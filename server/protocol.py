@@ -18,9 +18,9 @@ from typing import Any, Mapping
 
 from pydantic import ValidationError
 
-import sim.rules
-from sim.case import DEFAULT_CASE, RaceCase
-from sim.wire import (CLIENT_TYPES, CLOSE_CODES, DEFAULT_RULES, ERROR_CODES, MAX_ID_CHARS,
+from racebound.sim import rules as sim_rules
+from racebound.sim.case import DEFAULT_CASE, RaceCase
+from racebound.sim.wire import (CLIENT_TYPES, CLOSE_CODES, DEFAULT_RULES, ERROR_CODES, MAX_ID_CHARS,
                       METRICS, PATH, PROTOCOL_VERSION, SERVER_TYPES, ClientMessage,
                       CostStructureInfo, DescribeReply, ErrorMessage, PlannerInfo, RunRequest,
                       encode, unknown_name)
@@ -160,12 +160,12 @@ class Catalog:
     solvers: Mapping[str, tuple[str, ...]]
     cost_structures: Mapping[str, tuple[tuple[str, ...], str]]
     default_cost_structure: str = DEFAULT_CASE.cost_structure
-    rules: Mapping[str, str] = dataclass_field(default_factory=sim.rules.rule_descriptions)
+    rules: Mapping[str, str] = dataclass_field(default_factory=sim_rules.rule_descriptions)
 
     @classmethod
     def from_registries(cls) -> "Catalog":
-        from planners import COST_STRUCTURES, SOLVERS, planner_names
-        from sim import SCENARIOS, rule_descriptions
+        from racebound.planners import COST_STRUCTURES, SOLVERS, planner_names
+        from racebound.sim import SCENARIOS, rule_descriptions
 
         return cls({s.name: s.description for s in SCENARIOS.values()},
                    {p: tuple(SOLVERS.get(p, ())) for p in planner_names()},
@@ -173,7 +173,7 @@ class Catalog:
                     for c in COST_STRUCTURES.values()}, rules=rule_descriptions())
 
     def defaults(self) -> dict[str, Any]:
-        """What ``describe`` declares as defaults: :data:`sim.case.DEFAULT_CASE` as this
+        """What ``describe`` declares as defaults: :data:`racebound.sim.case.DEFAULT_CASE` as this
         catalogue offers it (its weights trimmed or padded to the default cost
         structure's objective count)."""
         d = DEFAULT_CASE
@@ -267,7 +267,7 @@ def json_schemas() -> dict[str, Any]:
             "server": {name: m.model_json_schema(by_alias=True)  # type: ignore[attr-defined]
                        for name, m in SERVER_TYPES.items()},
             "error_codes": ERROR_CODES,
-            "rules": sim.rules.rule_descriptions(), "default_rules": DEFAULT_RULES,
+            "rules": sim_rules.rule_descriptions(), "default_rules": DEFAULT_RULES,
             "close_codes": {str(k): v for k, v in CLOSE_CODES.items()}}
 
 

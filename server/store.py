@@ -4,14 +4,14 @@
 up a cached answer, count, read back, export). :class:`SQLStore` holds all SQL, written
 to run unchanged on SQLite and PostgreSQL (only ``?``-placeholders are rewritten and
 column types mapped); :class:`SQLiteStore` holds every SQLite specific (WAL, pragmas,
-checkpoints); :mod:`server.store_pg` the PostgreSQL ones, and
-:func:`server.store_url.open_store` picks the backend from a path or URL.
+checkpoints); :mod:`racebound.server.store_pg` the PostgreSQL ones, and
+:func:`racebound.server.store_url.open_store` picks the backend from a path or URL.
 
 Features are stored as the bytes of ``np.savez_compressed(**FeatureRecord.to_arrays())``
 (float64, lossless, ~15-20 kB per race) when a request asks for them
 (``features: true``); :func:`decode_features` reverses it and the export turns them into
 columns with the paper's names. The blob is a cache, not the only copy: races are
-deterministic, so the export (:func:`server.export.samples_frame`) recomputes the features
+deterministic, so the export (:func:`racebound.server.export.samples_frame`) recomputes the features
 of any logged sample whose fingerprint matches the running code (one race, a few ms).
 """
 
@@ -31,9 +31,9 @@ from typing import Any, Iterator, Sequence
 
 import numpy as np
 
-from sim.case import CASE_FIELDS, LEGACY_RULES, RaceCase
-from sim.outcome import FIELDS as OUTCOME_FIELDS
-from sim.outcome import Outcome
+from racebound.sim.case import CASE_FIELDS, LEGACY_RULES, RaceCase
+from racebound.sim.outcome import FIELDS as OUTCOME_FIELDS
+from racebound.sim.outcome import Outcome
 
 from .errors import StoreError
 
@@ -44,7 +44,7 @@ class Sample:
 
     ``case`` is the race asked for (solver resolved): its fields are the row's columns
     of their names, ``features_requested`` for its features flag; a row written before
-    rule sets existed reads as :data:`sim.case.LEGACY_RULES` (``RaceCase.from_row``).
+    rule sets existed reads as :data:`racebound.sim.case.LEGACY_RULES` (``RaceCase.from_row``).
     ``cached_from`` is the id of the row whose race answered this request from the log
     (then ``features`` is None here and read from that row); None for a race that ran.
     The row holds the outcome's fields as columns of their names, and its
@@ -85,7 +85,7 @@ def encode_features(arrays: dict[str, np.ndarray]) -> bytes:
 
 def decode_features(blob: bytes) -> Any:
     """Bytes from :func:`encode_features` -> a ``sim.FeatureRecord``."""
-    from sim import FeatureRecord
+    from racebound.sim import FeatureRecord
 
     with np.load(io.BytesIO(blob), allow_pickle=False) as arrays:
         return FeatureRecord.from_arrays({k: arrays[k] for k in arrays.files})
@@ -256,7 +256,7 @@ class SQLStore(SampleStore):
     def _create_schema(self, cur: Any) -> None:
         """Run :meth:`schema_statements` in the open transaction (committed by the
         caller), then migrate an older table (adds the ``rules`` column; its rows read
-        as ``sim.case.LEGACY_RULES``). Backends where concurrent ``IF NOT EXISTS`` can still
+        as ``racebound.sim.case.LEGACY_RULES``). Backends where concurrent ``IF NOT EXISTS`` can still
         collide serialise this with a lock first."""
         for statement in self.schema_statements():
             cur.execute(statement)

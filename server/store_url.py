@@ -1,7 +1,7 @@
 """Where a sample log lives: the one parser of a store argument (a file path,
 ``sqlite:///path[?synchronous=full]`` or ``postgresql://...``), the default location,
 and :func:`open_store`, which opens the backend it names. It sits above both backends
-(:mod:`server.store`, :mod:`server.store_pg`), so neither imports the other."""
+(:mod:`racebound.server.store`, :mod:`racebound.server.store_pg`), so neither imports the other."""
 
 from __future__ import annotations
 

@@ -3,7 +3,7 @@
 The main entry point is :func:`run_race` (or :func:`run_case`, for a race given as one
 :class:`RaceCase`, the inputs every layer passes around); everything it uses (dynamics, track, spawn
 scenarios, collision tests, feature records) is importable for reuse. Names load on
-first use, so ``import sim.wire`` (the wire format, for clients) costs no numpy.
+first use, so ``import racebound.sim.wire`` (the wire format, for clients) costs no numpy.
 """
 
 from __future__ import annotations

@@ -548,7 +548,7 @@ static PyMethodDef methods[] = {
 
 static struct PyModuleDef module = {
     .m_base = PyModuleDef_HEAD_INIT,
-    .m_name = "sim._kernels",
+    .m_name = "racebound.sim._kernels",
     .m_doc = "The simulator's compiled inner loops; the modules of sim wrap and document them.",
     .m_size = -1,
     .m_methods = methods,

@@ -3,7 +3,7 @@
 The same functions, arguments and outputs as the C, bit for bit: Python floats and the
 math functions of :mod:`fixedmath`, element by element, each operation in the C's order (see
 ``planners/_arrays.py``). They are the C's oracle and what runs where the C was not
-built (``planners.kernels``); they are much slower.
+built (``racebound.planners.kernels``); they are much slower.
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from typing import Any
 
 import numpy as np
 
-from planners import fixedmath as fm
+from racebound.planners import fixedmath as fm
 
-from planners import _reference as costs_reference
-from planners._arrays import fill, take
+from racebound.planners import _reference as costs_reference
+from racebound.planners._arrays import fill, take
 
 PI = math.pi
 TWO_PI = 2.0 * PI

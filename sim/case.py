@@ -167,7 +167,7 @@ class RaceCase:
         return hashlib.sha256(payload.encode()).hexdigest()
 
     def to_wire(self) -> dict[str, Any]:
-        """The case as the fields of a ``run`` message (``sim.wire.RunRequest``): a solver
+        """The case as the fields of a ``run`` message (``racebound.sim.wire.RunRequest``): a solver
         left to the planner's default is left out."""
         data: dict[str, Any] = {"scenario": self.scenario, "planner": self.planner,
                                 "weights": list(self.weights),

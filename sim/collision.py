@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from planners.kernels import load
+from racebound.planners.kernels import load
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]

@@ -9,7 +9,7 @@ import math
 from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
-from planners import CostParams
+from racebound.planners import CostParams
 
 from .errors import ConfigError
 from .rules import DEFAULT_RULES, RuleSet, rule_set

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from planners.kernels import load
+from racebound.planners.kernels import load
 
 from .config import RaceConfig, VehicleParams
 

@@ -1,6 +1,6 @@
 """The kernels this process's races run on: C or reference, per package.
 
-Loading this module loads both packages' kernels (:mod:`planners.kernels` chooses, by
+Loading this module loads both packages' kernels (:mod:`racebound.planners.kernels` chooses, by
 ``RACEBOUND_KERNELS``), so the answer is what a race here would use. ``racebound
 --version``, the server's ``describe`` reply and its ``server_listening`` log line
 report it.
@@ -8,9 +8,9 @@ report it.
 
 from __future__ import annotations
 
-from planners import kernels as _kernels
-from planners.costs import KERNELS as PLANNERS_KERNELS
-from planners.geometry import KERNELS as _GEOMETRY_KERNELS
+from racebound.planners import kernels as _kernels
+from racebound.planners.costs import KERNELS as PLANNERS_KERNELS
+from racebound.planners.geometry import KERNELS as _GEOMETRY_KERNELS
 
 from .track import KERNELS as SIM_KERNELS
 

@@ -1,7 +1,7 @@
 """The outcome of a race and the metrics that classify it: the part of the wire format
 a race builds. Plain dataclasses and the standard library only (pydantic loads when an
 outcome is first parsed from its wire form), so a race worker never imports pydantic;
-:mod:`sim.wire` re-exports every name here."""
+:mod:`racebound.sim.wire` re-exports every name here."""
 
 from __future__ import annotations
 

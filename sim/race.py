@@ -11,9 +11,9 @@ from typing import Any, Iterable, Mapping, NamedTuple, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
+from racebound.planners import (CostStructure, InvalidGameError, Planner, PlannerError, ScalarPlanner,
                       get_cost_structure, make_planner, min_pair_distances, round_objectives)
-from planners.geometry import CHUNK
+from racebound.planners.geometry import CHUNK
 
 from .collision import rectangles_intersect
 from .case import DEFAULT_CASE, RaceCase
@@ -156,7 +156,7 @@ def run_race(scenario: str | Scenario = DEFAULT_CASE.scenario,
              features: bool = DEFAULT_CASE.features,
              profile: dict[str, float] | None = None) -> RaceResult:
     """Run one race headlessly and deterministically; the defaults are
-    :data:`sim.case.DEFAULT_CASE`'s.
+    :data:`racebound.sim.case.DEFAULT_CASE`'s.
 
     Args:
         scenario: spawn scenario name (see ``sim.SCENARIOS``) or a Scenario.

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from planners import fixedmath
+from racebound.planners import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 

@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import math
 
-from planners import fixedmath
+from racebound.planners import fixedmath
 import numpy as np
 from numpy.typing import NDArray
 
-from planners.kernels import load
+from racebound.planners.kernels import load
 
 FloatArray = NDArray[np.float64]
 TWO_PI = 2.0 * math.pi

@@ -1,11 +1,11 @@
 """The wire format, defined once: what a race's request and answer look like in transit.
 
 Every layer that speaks or stores a race imports its vocabulary from here: the race
-(``sim.race`` builds :class:`Outcome`), the server (parses requests, encodes results,
+(``racebound.sim.race`` builds :class:`Outcome`), the server (parses requests, encodes results,
 logs rows), the explorers and the grid (send requests, read results). The module loads
 pydantic and the standard library only (never numpy), so an explorer that imports it
 pulls in nothing of the race's numeric stack. The metrics and the outcome type are
-defined in :mod:`sim.outcome`, without pydantic, so that a race worker never loads it;
+defined in :mod:`racebound.sim.outcome`, without pydantic, so that a race worker never loads it;
 they are re-exported here.
 
 Contents: the metric list and the outcome type with its wire and row forms; the
@@ -56,7 +56,7 @@ class DescribeRequest(Message):
 
 class RunRequest(Message):
     """Run one race (or answer it from the sample log) and classify it. Its case fields
-    are :class:`sim.case.RaceCase`'s, with its defaults (a server fills in the cost
+    are :class:`racebound.sim.case.RaceCase`'s, with its defaults (a server fills in the cost
     structure and the solver from its catalogue)."""
 
     type: Literal["run"] = "run"

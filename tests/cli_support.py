@@ -1,4 +1,4 @@
-"""Run the ``racebound`` CLI (``python -m analysis``) as a real subprocess."""
+"""Run the ``racebound`` CLI (``python -m racebound``) as a real subprocess."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ def racebound(*args: str, cwd: Path | str | None = None, env: dict[str, str] | N
               timeout: float = 240) -> subprocess.CompletedProcess[str]:
     """``racebound ARGS`` run to completion, its output captured as text; ``env`` (when
     given) is the whole environment; ``timeout`` (s) only bounds a hang."""
-    return subprocess.run([sys.executable, "-m", "analysis", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "racebound", *args], capture_output=True,
                           text=True, timeout=timeout, cwd=cwd, env=env)
 
 

@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-PRELOAD = "server.runners.dask_preload"
+PRELOAD = "racebound.server.runners.dask_preload"
 
 
 class Cluster:

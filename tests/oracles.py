@@ -10,8 +10,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from planners import fixedmath
-from sim.config import VehicleParams
+from racebound.planners import fixedmath
+from racebound.sim.config import VehicleParams
 
 FloatArray = NDArray[np.float64]
 

@@ -15,7 +15,7 @@ from pathlib import Path
 
 import pytest
 
-from server.pg_local import LocalPostgres, start_local_postgres
+from racebound.server.pg_local import LocalPostgres, start_local_postgres
 
 BACKENDS = ("sqlite", "postgresql")
 _db_names = itertools.count()

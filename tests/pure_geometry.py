@@ -1,6 +1,6 @@
 """The explorer's geometry in pure Python: lists of floats and the ``math`` module.
 
-An independent evaluation of what ``sembas_client.geometry``, ``shapes``, ``nn_index``
+An independent evaluation of what ``racebound.sembas_client.geometry``, ``shapes``, ``nn_index``
 and ``volume`` compute with numpy, written the way the method states it, operation by
 operation in the order the project fixes (sums in index order). ``tests/
 test_fixed_arithmetic.py`` compares the two bit for bit, function by function and over a
@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 
-from planners import fixedmath
+from racebound.planners import fixedmath
 from typing import Sequence
 
 Vec = list[float]

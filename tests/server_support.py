@@ -22,9 +22,9 @@ import pytest
 
 from websockets.asyncio.client import connect
 
-from server import Limits, running_server
-from server.app import RaceServer
-from server.connections import Connections
+from racebound.server import Limits, running_server
+from racebound.server.app import RaceServer
+from racebound.server.connections import Connections
 
 #: The short per-race workload of the suite: scalar planner, stop once "pass" is decided.
 FAST = {"scenario": "inside_edge", "planner": "scalar", "metrics": ["pass"]}
@@ -150,7 +150,7 @@ class ServerThread:
 
 def server_fixture(**options: Any) -> Any:
     """A module-scoped ``server`` fixture: one :class:`ServerThread` with ``options`` on a
-    fresh SQLite store (``server.store``), shared by the module's tests."""
+    fresh SQLite store (``racebound.server.store``), shared by the module's tests."""
 
     @pytest.fixture(scope="module")
     def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
@@ -163,7 +163,7 @@ def start_subprocess(store: Path | str, *extra: str, env: dict[str, str] | None 
                      timeout: float = 120, log: Path | None = None, until: str = "server_listening",
                      new_session: bool = False
                      ) -> tuple[subprocess.Popen[bytes], dict[str, Any], Path]:
-    """Start ``racebound serve`` (``python -m analysis serve``) on a free port; returns (process, the ``until`` log
+    """Start ``racebound serve`` (``python -m racebound serve``) on a free port; returns (process, the ``until`` log
     line, log path). Waits (bounded) for that line (default: ``server_listening``, i.e.
     ready; ``server_starting`` = listening, not ready yet). ``store`` may be a SQLite
     path or a URL (then give ``log``). ``new_session`` puts the server in its own
@@ -172,7 +172,7 @@ def start_subprocess(store: Path | str, *extra: str, env: dict[str, str] | None 
         assert isinstance(store, Path)
         log = store.with_suffix(".log")
     fh = open(log, "wb")
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "serve", "--port", "0", "--store",
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "serve", "--port", "0", "--store",
                              str(store), *extra], stdout=subprocess.DEVNULL, stderr=fh,
                             env={**os.environ, **(env or {})}, cwd=str(log.parent),
                             start_new_session=new_session)
@@ -195,7 +195,7 @@ class LogCapture(logging.Handler):
 
     def __init__(self) -> None:
         super().__init__(logging.DEBUG)
-        from server.logs import JsonFormatter
+        from racebound.server.logs import JsonFormatter
 
         self.setFormatter(JsonFormatter())
         self.lines: list[str] = []
@@ -211,7 +211,7 @@ class LogCapture(logging.Handler):
             return [json.loads(line) for line in self.lines]
 
     def __enter__(self) -> "LogCapture":
-        from server.logs import logger
+        from racebound.server.logs import logger
 
         self._level = logger.level
         logger.setLevel(logging.INFO)
@@ -219,7 +219,7 @@ class LogCapture(logging.Handler):
         return self
 
     def __exit__(self, *exc: object) -> None:
-        from server.logs import logger
+        from racebound.server.logs import logger
 
         logger.removeHandler(self)
         logger.setLevel(self._level)

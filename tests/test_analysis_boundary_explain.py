@@ -9,11 +9,11 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.explain.boundary_explain import (boundary_rows, common_feature_columns,
+from racebound.analysis.explain.boundary_explain import (boundary_rows, common_feature_columns,
                                                explain_exploration, explain_store)
-from analysis.campaigns.explore import ExplorationSpec, explore_many
-from analysis.present.report import build_report
-from sembas_client.config import ExplorerConfig
+from racebound.analysis.campaigns.explore import ExplorationSpec, explore_many
+from racebound.analysis.present.report import build_report
+from racebound.sembas_client.config import ExplorerConfig
 
 pytestmark = pytest.mark.timeout(300)
 

@@ -8,11 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from analysis.explain import importance as imp
-from analysis.errors import AnalysisError, OutOfDomainError
-from analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
+from racebound.analysis.explain import importance as imp
+from racebound.analysis.errors import AnalysisError, OutOfDomainError
+from racebound.analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
                                            fit_and_explain, load_explanations, save_explanations)
-from analysis.campaigns.grid import GridSpec, run_grid
+from racebound.analysis.campaigns.grid import GridSpec, run_grid
 
 FAST = SurrogateSettings(n_estimators=20, max_depth=6, max_explain_rows=200, n_jobs=1)
 
@@ -137,7 +137,7 @@ def test_explanations_round_trip_through_the_run_dir(explained):
 
 def test_explanations_do_not_depend_on_worker_completion_order(explained, tmp_path):
     """The same races committed in another order explain identically."""
-    from analysis.rundir import RunDir
+    from racebound.analysis.rundir import RunDir
 
     path, exps = explained
     src = RunDir(path)

@@ -11,16 +11,16 @@ import math
 import numpy as np
 import pytest
 
-from analysis.explain import importance as imp
-from analysis.errors import AnalysisError, OutOfDomainError
-from analysis.explain.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
+from racebound.analysis.explain import importance as imp
+from racebound.analysis.errors import AnalysisError, OutOfDomainError
+from racebound.analysis.explain.authors_table import (AUTHORS_CENTRE_PX, AUTHORS_SCENARIO_CODES,
                                             authors_feature_names, authors_round_table,
                                             in_authors_order, lowest_twins)
-from analysis.explain.features import RoundTable
-from analysis.explain.surrogates import PIPELINES, SelectionProtocol
-from analysis.explain.surrogates.as_published import (AuthorsFit, fit_selected, select_model,
+from racebound.analysis.explain.features import RoundTable
+from racebound.analysis.explain.surrogates import PIPELINES, SelectionProtocol
+from racebound.analysis.explain.surrogates.as_published import (AuthorsFit, fit_selected, select_model,
                                                       tree_shap, zscore)
-from analysis.explain.surrogates.base import Tick
+from racebound.analysis.explain.surrogates.base import Tick
 
 def select_and_fit(table: RoundTable, *, seed: int, protocol: SelectionProtocol,
                    tick: Tick | None = None, y: np.ndarray | None = None) -> AuthorsFit:
@@ -129,7 +129,7 @@ def test_as_published_and_shap_on_training_rows_read_one_model_differently():
 
 @pytest.fixture(scope="module")
 def small_run(tmp_path_factory):
-    from analysis.campaigns.grid import GridSpec, run_grid
+    from racebound.analysis.campaigns.grid import GridSpec, run_grid
 
     path = tmp_path_factory.mktemp("pipelines") / "run"
     spec = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), rules=("authors",))
@@ -139,7 +139,7 @@ def small_run(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def tables(small_run):
-    from analysis.explain.surrogates.run import round_data
+    from racebound.analysis.explain.surrogates.run import round_data
 
     return {t.label: t for t in round_data(small_run)}
 
@@ -215,9 +215,9 @@ def test_logged_states_are_one_step_into_the_round_and_the_leak_free_ones_its_st
     their chosen actions (the attacker's speed and slip there reveal its action); the
     reading without the leak holds the states the decision was made from. (The features
     table stores float32, so states agree with the race's to float32 precision.)"""
-    import sim
+    from racebound import sim
     from oracles import slip_angle, step
-    from sim.dynamics import action_table
+    from racebound.sim.dynamics import action_table
 
     config = sim.DEFAULT_CONFIG
     accel, steer = action_table(config)
@@ -264,7 +264,7 @@ def test_logged_states_are_one_step_into_the_round_and_the_leak_free_ones_its_st
 def twin_rows(table: RoundTable) -> np.ndarray:
     """Rows of a round-start table where the attacker holds at the speed limit (actions
     3-5): accelerating (the index + 3) would drive the same motion."""
-    import sim
+    from racebound import sim
 
     speed = _state(table, 2)[:, 2] / 10
     return np.flatnonzero(np.isin(table.y, (3, 4, 5))
@@ -280,8 +280,8 @@ def _si(table: RoundTable, rows: np.ndarray) -> np.ndarray:
 def test_twins_are_the_actions_whose_roll_outs_coincide(tables):
     """At the speed limit hold and accelerate drive one motion: the lowest twin of a
     chosen action is the lowest index whose roll-out is the same."""
-    import sim
-    from sim.dynamics import action_table, rollout
+    from racebound import sim
+    from racebound.sim.dynamics import action_table, rollout
 
     config = sim.DEFAULT_CONFIG
     data = tables["authors/vector/exp2"]
@@ -379,7 +379,7 @@ def test_all_corrections_is_the_leak_free_twins_once_fit_read_on_its_training_ro
 def test_a_fit_is_made_once_per_training_data(flipped, monkeypatch):
     """Every reading of one table: one selection, one refit per distinct (inputs,
     target), one SHAP pass per distinct (fit, rows)."""
-    from analysis.explain.surrogates import as_published as ap
+    from racebound.analysis.explain.surrogates import as_published as ap
 
     made: list[str] = []
     real = ap.make_regressor
@@ -412,7 +412,7 @@ def test_the_exact_protocol_compares_all_four_models_by_ten_fold_rmse():
     """`--selection exact`: the authors' own protocol (four regressors with library
     defaults, 10-fold cross-validated RMSE on every row, SHAP on every row), run end to
     end on a table small enough for a test."""
-    from analysis.explain.surrogates import EXACT
+    from racebound.analysis.explain.surrogates import EXACT
 
     table = offset_table(rows=300)
     folds: list[str] = []

@@ -21,12 +21,12 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.errors import AnalysisError, ImportFormatError
-from analysis.explain.authors_table import (PLANNER_COLUMN, SCENARIO_COLUMN, TARGET_COLUMN,
+from racebound.analysis.errors import AnalysisError, ImportFormatError
+from racebound.analysis.explain.authors_table import (PLANNER_COLUMN, SCENARIO_COLUMN, TARGET_COLUMN,
                                             authors_round_table, authors_table_from_frame,
                                             published_rows, read_authors_table)
-from analysis.explain.features import RoundTable
-from analysis.explain.surrogates import PIPELINES, PUBLISHED, SelectionProtocol
+from racebound.analysis.explain.features import RoundTable
+from racebound.analysis.explain.surrogates import PIPELINES, PUBLISHED, SelectionProtocol
 from cli_support import racebound
 
 
@@ -60,9 +60,9 @@ def small(tmp_path_factory):
     the authors' published layout (written as Feather) as a solver that breaks twin ties
     upwards would have it (the authors' SCS does in some rounds): at the speed limit,
     hold becomes accelerate, the same motion."""
-    import sim
-    from analysis.campaigns.grid import GridSpec, run_grid
-    from analysis.explain.surrogates.run import round_data
+    from racebound import sim
+    from racebound.analysis.campaigns.grid import GridSpec, run_grid
+    from racebound.analysis.explain.surrogates.run import round_data
 
     folder = tmp_path_factory.mktemp("published")
     spec = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("vector",),
@@ -111,7 +111,7 @@ def test_the_authors_twin_choices_change_only_the_target(small):
     reading of the authors' own choices moves exactly those targets."""
     from dataclasses import replace
 
-    from analysis.explain.surrogates.run import _published_actions
+    from racebound.analysis.explain.surrogates.run import _published_actions
 
     folder, data, table, frame, twinned = small
     authors = authors_table_from_frame(frame, "twins upwards")
@@ -136,7 +136,7 @@ def test_the_authors_twin_choices_change_only_the_target(small):
 def test_every_reading_of_a_published_table(small):
     """explain_published: every reading of the authors' pipeline (not their own twin
     choices, which the table's target already is), both experiments, SHAP on all rows."""
-    from analysis.explain.surrogates.run import explain_published
+    from racebound.analysis.explain.surrogates.run import explain_published
 
     folder, _, table, _, twinned = small
     authors = read_authors_table(folder / "table.feather")
@@ -194,7 +194,7 @@ def test_a_table_of_another_race_model_reads_but_cannot_give_start_states(small,
     assert authors.round_table(2).lowest_twin is None
     with pytest.raises(AnalysisError, match="not made with racebound's race model"):
         authors.round_table(2, "start")
-    from analysis.explain.surrogates.run import explain_unit
+    from racebound.analysis.explain.surrogates.run import explain_unit
 
     results = explain_unit((authors, 2), [PIPELINES["as-published"],
                                           PIPELINES["without-leak"], PIPELINES["twins-once"]],
@@ -205,7 +205,7 @@ def test_a_table_of_another_race_model_reads_but_cannot_give_start_states(small,
 
 
 def test_report_of_a_published_table_alone(small, tmp_path):
-    from analysis.present.report import build_report
+    from racebound.analysis.present.report import build_report
 
     folder = small[0]
     html_path, md_path, rep = build_report([], tmp_path / "out",
@@ -272,8 +272,8 @@ def fixture_table():
 @pytest.fixture(scope="module")
 def paper_vector(tmp_path_factory):
     """racebound's paper grid of the vector planner under the authors' rules."""
-    from analysis.campaigns.grid import GridSpec, run_grid
-    from analysis.explain.surrogates.run import round_data
+    from racebound.analysis.campaigns.grid import GridSpec, run_grid
+    from racebound.analysis.explain.surrogates.run import round_data
 
     folder = tmp_path_factory.mktemp("paper") / "run"
     run_grid(folder, GridSpec.paper(planners=("vector",), rules=("authors",)), workers=2,
@@ -330,7 +330,7 @@ def test_the_authors_pipeline_on_their_table_gives_the_published_vector_figure(
 
 
 def _published(table, experiment):
-    from analysis.explain.surrogates import PublishedSource
+    from racebound.analysis.explain.surrogates import PublishedSource
 
     return PublishedSource(table, experiment)
 
@@ -338,7 +338,7 @@ def _published(table, experiment):
 def test_what_the_report_says_of_each_published_figure():
     """A figure is reproduced by a table within 0.1 nats; one that neither racebound's
     races nor the authors' table gives comes out of no data available."""
-    from analysis.present.report.entropies import REPRODUCED_WITHIN, verdict
+    from racebound.analysis.present.report.entropies import REPRODUCED_WITHIN, verdict
 
     assert REPRODUCED_WITHIN == 0.1
     assert verdict("scalar", 2, 1.409 + 0.09, None, False) == "racebound's races reproduce it"
@@ -351,7 +351,7 @@ def test_what_the_report_says_of_each_published_figure():
 
 
 def _reading(pipeline: str, rules: str, experiment: int, importance) -> object:
-    from analysis.explain.surrogates import PipelineResult
+    from racebound.analysis.explain.surrogates import PipelineResult
 
     weights = np.asarray(importance, dtype=float)
     return PipelineResult(pipeline, rules, "vector", experiment, "R^2", 0.5, "5-fold CV",
@@ -363,7 +363,7 @@ def test_the_readings_table_shows_each_published_figures_verdict():
     """Beside the paper's figure (the as-published rows of the authors' rules and of the
     authors' table) the note says what the evidence says of it, as the sources table
     does; the other readings carry no verdict."""
-    from analysis.present.report.entropies import readings_table, sources_table
+    from racebound.analysis.present.report.entropies import readings_table, sources_table
 
     uniform = lambda n: np.ones(n)  # noqa: E731  (entropy ln n)
     ours = [_reading("as-published", "authors", 2, uniform(7)),       # 1.946: far

@@ -13,15 +13,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-import sim
-from analysis.errors import AnalysisError, RunDirError
-from analysis.explain.features import round_features, wide_features
-from analysis.explain.importance import parse_feature_name
-from analysis.campaigns.grid import GridSpec, load_races, race_key, run_grid
-from analysis.rundir import RunDir
-from analysis.tables import table_one, table_one_values
+from racebound import sim
+from racebound.analysis.errors import AnalysisError, RunDirError
+from racebound.analysis.explain.features import round_features, wide_features
+from racebound.analysis.explain.importance import parse_feature_name
+from racebound.analysis.campaigns.grid import GridSpec, load_races, race_key, run_grid
+from racebound.analysis.rundir import RunDir
+from racebound.analysis.tables import table_one, table_one_values
 from cli_support import racebound
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 FP = {r: sim.DEFAULT_CONFIG.fingerprint(r) for r in sim.RULE_SETS}
 SMALL = GridSpec.paper(2, scenarios=("close_tail", "inside_edge"), planners=("scalar",),
@@ -163,7 +163,7 @@ def test_resume_after_a_limit_adds_nothing_twice(tmp_path):
 
 
 def test_a_killed_run_resumes_without_duplicates(tmp_path):
-    args = [sys.executable, "-m", "analysis", "grid", str(tmp_path), "--size", "2",
+    args = [sys.executable, "-m", "racebound", "grid", str(tmp_path), "--size", "2",
             "--planners", "scalar", "--rules", "authors", "--chunk", "2", "--workers", "2",
             "--no-progress"]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,

@@ -18,15 +18,15 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-import sim
-from analysis.cli import main
-from analysis.campaigns.grid import GridSpec, answer_row, race_key, run_grid
-from analysis.campaigns.grid_server import (GridServerError, ServerInfo, ServerRunner, check_server,
+from racebound import sim
+from racebound.analysis.cli import main
+from racebound.analysis.campaigns.grid import GridSpec, answer_row, race_key, run_grid
+from racebound.analysis.campaigns.grid_server import (GridServerError, ServerInfo, ServerRunner, check_server,
                                             reply_row, run_message)
-from analysis.rundir import RunDir
-from server.runners.worker import race
-from sim.case import RaceCase
-from sim.wire import parse_reply
+from racebound.analysis.rundir import RunDir
+from racebound.server.runners.worker import race
+from racebound.sim.case import RaceCase
+from racebound.sim.wire import parse_reply
 from server_support import start_subprocess
 from cli_support import racebound
 

@@ -10,17 +10,17 @@ from html.parser import HTMLParser
 import numpy as np
 import pytest
 
-import sim
-from analysis.present.exploration import (edge_pairs, knn_volume, parse_description,
+from racebound import sim
+from racebound.analysis.present.exploration import (edge_pairs, knn_volume, parse_description,
                                           view_from_sample_log)
-from analysis.present.replay import executed_paths
-from analysis.explain.explanations import SurrogateSettings
-from analysis.campaigns.grid import GridSpec, run_grid
-from analysis.present.report import build_report
-from sembas_client.config import ExplorerConfig
-from sembas_client.domain import Domain
-from sembas_client.driver import run as explore
-from sembas_client.formats import parse_sample_log, to_sample_log, to_sembas_result
+from racebound.analysis.present.replay import executed_paths
+from racebound.analysis.explain.explanations import SurrogateSettings
+from racebound.analysis.campaigns.grid import GridSpec, run_grid
+from racebound.analysis.present.report import build_report
+from racebound.sembas_client.config import ExplorerConfig
+from racebound.sembas_client.domain import Domain
+from racebound.sembas_client.driver import run as explore
+from racebound.sembas_client.formats import parse_sample_log, to_sample_log, to_sembas_result
 from cli_support import racebound
 
 FAST = SurrogateSettings(n_estimators=15, max_depth=5, max_explain_rows=150, n_jobs=1)
@@ -94,7 +94,7 @@ def exploration(tmp_path_factory):
 
 
 def test_report_from_a_small_run(tmp_path):
-    from analysis.explain.surrogates import SelectionProtocol
+    from racebound.analysis.explain.surrogates import SelectionProtocol
 
     small = SelectionProtocol("small", 2, 200, 150, ("dt", "xgb"))
     spec = GridSpec.paper(2, scenarios=("close_tail", "far_tail"), planners=("scalar",))

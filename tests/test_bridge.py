@@ -9,7 +9,7 @@ import struct
 import numpy as np
 import pytest
 
-from sembas_client.bridge import (
+from racebound.sembas_client.bridge import (
     Accepted,
     BridgeLimits,
     BridgeMode,

@@ -6,13 +6,13 @@ from pathlib import Path
 
 import pytest
 
-from analysis.campaigns.campaign import campaign_specs, run_campaign
-from analysis.present.report.volumes import campaign_tables_text
-from analysis.rundir import CAMPAIGN_DIR
-from analysis.campaigns.explore import ExplorationSpec
-from sembas_client.config import ExplorerConfig
-from sembas_client.io import load_record
-from server import open_store
+from racebound.analysis.campaigns.campaign import campaign_specs, run_campaign
+from racebound.analysis.present.report.volumes import campaign_tables_text
+from racebound.analysis.rundir import CAMPAIGN_DIR
+from racebound.analysis.campaigns.explore import ExplorationSpec
+from racebound.sembas_client.config import ExplorerConfig
+from racebound.sembas_client.io import load_record
+from racebound.server import open_store
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)

@@ -12,13 +12,14 @@ from cli_support import racebound
 
 LOADED = """
 import json, sys
-from analysis.cli import main
+from racebound.analysis.cli import main
 try:
     main(sys.argv[1:])
 except SystemExit:
     pass
-print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] in
-                        ("analysis", "planners", "server", "sembas_client", "numpy"))))
+print(json.dumps(sorted(m for m in sys.modules if m.split(".")[0] == "numpy"
+                        or m.split(".")[:2][-1] in ("analysis", "planners", "server",
+                                                    "sembas_client"))))
 """
 
 
@@ -29,11 +30,11 @@ def loaded_by(*args: str) -> list[str]:
 
 
 def test_help_loads_no_command_and_a_command_only_its_own():
-    assert loaded_by("--help") == ["analysis", "analysis.cli"]
+    assert loaded_by("--help") == ["racebound.analysis", "racebound.analysis.cli"]
     race = loaded_by("race", "--help")
-    commands = {m for m in race if m.startswith("analysis.cli.")}
-    assert commands == {"analysis.cli.race", "analysis.cli.args"}
-    assert not any(m.split(".")[0] in ("server", "sembas_client") for m in race)
+    commands = {m for m in race if m.startswith("racebound.analysis.cli.")}
+    assert commands == {"racebound.analysis.cli.race", "racebound.analysis.cli.args"}
+    assert not any(m.split(".")[1] in ("server", "sembas_client") for m in race)
 
 
 @pytest.mark.parametrize("args,message", [

@@ -134,7 +134,7 @@ def test_a_capped_exploration_is_a_function_of_seed_k_and_cap_resumed_or_not(tmp
     assert _counted(_record(a)) == _counted(_record(b))
     assert _record(a)["boundary"] == _record(b)["boundary"]
     # interrupted (Ctrl-C to its process group) as soon as samples come in, then resumed
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", *cap, "--out",
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "explore", *cap, "--out",
                              str(c)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, start_new_session=True)
     assert proc.stderr is not None
@@ -185,7 +185,7 @@ def test_grid_limit_on_a_new_directory_says_what_it_did_and_what_is_left(tmp_pat
 
 def test_samples_export_nulls_undecided_outcomes_and_keeps_lists_and_floats_exact(
         explored: Path, tmp_path: Path) -> None:
-    from server import open_store
+    from racebound.server import open_store
 
     store = str(explored / "samples.sqlite")
     with open_store(store) as opened:
@@ -281,7 +281,7 @@ def test_bad_paths_ports_and_urls_are_one_line_naming_the_option(tmp_path: Path,
 
 
 def _parsers() -> list[tuple[str, argparse.ArgumentParser]]:
-    from analysis.cli import COMMANDS, build_parser
+    from racebound.analysis.cli import COMMANDS, build_parser
 
     found = []
     for command in COMMANDS:
@@ -301,7 +301,7 @@ PORT_DESTS = {"port", "base_port"}
 
 
 def test_every_path_port_and_count_option_is_checked_by_the_shared_types() -> None:
-    from analysis.cli import args as shared
+    from racebound.analysis.cli import args as shared
 
     path_types = {shared.out_dir, shared.out_file, shared.in_path, shared.in_dir,
                   shared.store_to_read, shared.store_to_write, shared.store_url}
@@ -343,7 +343,7 @@ def _option_helps(text: str) -> dict[str, str]:
 def test_every_option_help_shows_its_default_and_every_count_its_bounds(command) -> None:
     out = racebound(*command.split(), "--help")
     assert out.returncode == 0, out.stderr
-    from analysis.cli.args import _Typed
+    from racebound.analysis.cli.args import _Typed
 
     parser = dict(_parsers())[command]
     flags = {o for a in parser._actions if a.nargs == 0 or a.required for o in a.option_strings}
@@ -399,8 +399,8 @@ def test_messages_name_the_options_the_user_typed(explored: Path) -> None:
 
 
 def test_a_frame_without_a_type_says_it_needs_one() -> None:
-    from server.limits import DEFAULT_LIMITS
-    from server.protocol import ProtocolError, parse_message
+    from racebound.server.limits import DEFAULT_LIMITS
+    from racebound.server.protocol import ProtocolError, parse_message
 
     with pytest.raises(ProtocolError) as info:
         parse_message('{"id": "x"}', DEFAULT_LIMITS)
@@ -436,7 +436,7 @@ def test_get_v1_answers_json(tmp_path: Path) -> None:
 
 
 def test_campaign_eta_comes_from_samples_to_come() -> None:
-    from analysis.campaigns.campaign import CampaignProgress
+    from racebound.analysis.campaigns.campaign import CampaignProgress
 
     bar = CampaignProgress(3, boundary_points=100, enabled=False)
     assert bar.remaining_samples() is None  # nothing to project from yet
@@ -474,7 +474,7 @@ def test_one_name_per_exploration_and_old_campaign_directories_stay_readable(
 
 
 def test_the_viewer_names_the_axes_and_counts_as_the_explore_summary(explored: Path) -> None:
-    from analysis.present.view.app import Viewer
+    from racebound.analysis.present.view.app import Viewer
 
     viewer = Viewer(str(explored / "samples.sqlite"), explored)
     try:
@@ -505,7 +505,7 @@ def test_the_viewer_names_the_axes_and_counts_as_the_explore_summary(explored: P
 
 
 def test_the_viewer_shows_no_volume_for_a_capped_exploration(tmp_path: Path) -> None:
-    from analysis.present.view.app import Viewer
+    from racebound.analysis.present.view.app import Viewer
 
     out = tmp_path / "out"
     assert racebound("explore", *SMALL, "--max-samples", "20", "--quiet", "--out",
@@ -522,8 +522,8 @@ def test_the_viewer_shows_no_volume_for_a_capped_exploration(tmp_path: Path) -> 
 
 
 def test_every_legend_names_the_rule_set_where_more_than_one_is_drawn() -> None:
-    from analysis.explain.explanations import Explanation
-    from analysis.present.figures import by_round, series_labels
+    from racebound.analysis.explain.explanations import Explanation
+    from racebound.analysis.present.figures import by_round, series_labels
 
     def explanation(planner: str, rules: str) -> Explanation:
         return Explanation(planner, "pass", 2, "classification", "accuracy", 0.9, 0.5, 10,

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-import sim
+from racebound import sim
 
 from server_support import ServerThread
 from cli_support import racebound
@@ -116,7 +116,7 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     # Its own process group, signalled as a whole: what Ctrl-C in a terminal does.
     # far more boundary points than the default, so the run is still going when the
     # signal lands however fast the machine is
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "explore", "--planner", "scalar",
                              "--boundary-points", "5000", "--out", str(out_dir)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             start_new_session=True)
@@ -136,8 +136,8 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
     assert state.exists() and json.loads(state.read_text())["samples"]
     # A summary of the unfinished exploration lists its state file (library level: the
     # command itself resumes instead).
-    from analysis.campaigns.explore import ExplorationSpec, files_of, summary
-    from sembas_client.io import load_record
+    from racebound.analysis.campaigns.explore import ExplorationSpec, files_of, summary
+    from racebound.sembas_client.io import load_record
 
     record = load_record(out_dir / "inside_edge-scalar-pass-authors.exploration.json")
     files = files_of(out_dir, "inside_edge-scalar-pass-authors")
@@ -151,7 +151,7 @@ def test_ctrl_c_says_how_to_resume_and_the_state_is_listed(tmp_path):
 
 @pytest.mark.parametrize("delay", [0.5, 1.0])
 def test_ctrl_c_while_starting_is_one_line(tmp_path, delay):
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "explore", "--planner", "scalar",
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "explore", "--planner", "scalar",
                              "--out", str(tmp_path / "out")], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     time.sleep(delay)
@@ -163,7 +163,7 @@ def test_ctrl_c_while_starting_is_one_line(tmp_path, delay):
 
 INTERRUPTED_IN_EXEC = """
 import sys
-import analysis.cli as cli
+import racebound.analysis.cli as cli
 def interrupted(argv):  # a Ctrl-C that lands in code run by exec() of a string, as an
     exec("raise KeyboardInterrupt")  # import that builds a dataclass does
 def handled(argv):  # the same, handled by the command itself
@@ -179,7 +179,7 @@ sys.exit(cli.main([]))
 
 @pytest.mark.parametrize("where", ["interrupted", "handled"])
 def test_a_ctrl_c_inside_exec_still_exits_130(where, tmp_path):
-    # Run as a module, as `python -m analysis` is: CPython 3.11 would otherwise end the
+    # Run as a module, as `python -m racebound` is: CPython 3.11 would otherwise end the
     # process by SIGINT (-2), see settle_interrupt.
     (tmp_path / "interrupted_in_exec.py").write_text(INTERRUPTED_IN_EXEC)
     out = subprocess.run([sys.executable, "-m", "interrupted_in_exec", where], cwd=tmp_path,
@@ -192,7 +192,7 @@ def test_a_ctrl_c_while_the_race_processes_start_is_not_lost():
     # SIGINT is ignored while the fork server is spawned (it must inherit that); one
     # arriving meanwhile is held back and interrupts the command right after.
     code = ("import os, signal, multiprocessing.forkserver as fs\n"
-            "from analysis.farm.warmup import start_race_processes\n"
+            "from racebound.analysis.farm.warmup import start_race_processes\n"
             "fs.ensure_running = lambda: os.kill(os.getpid(), signal.SIGINT)\n"
             "try:\n    start_race_processes()\nexcept KeyboardInterrupt:\n"
             "    print('interrupted after the spawn')\nelse:\n    print('lost')\n")
@@ -260,7 +260,7 @@ def test_campaign_progress_counts_samples_and_table_two_notes_a_budget_cut(tmp_p
 
 
 def test_farm_up_says_how_to_stop_it(tmp_path):
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "farm", "up", "--servers", "1",
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "farm", "up", "--servers", "1",
                              "--workers-per-server", "1", "--dir", str(tmp_path)],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env={**os.environ})
@@ -281,10 +281,10 @@ def test_farm_up_says_how_to_stop_it(tmp_path):
 def test_explore_refuses_to_resume_a_state_of_the_older_arithmetic(tmp_path):
     """An unfinished exploration saved by the arithmetic before issue 23: one line naming
     the file and what to do, exit 2, and the file is kept."""
-    from analysis.cli import build_parser
-    from analysis.cli.explore import spec_of
-    from analysis.campaigns.explore import exploration_files
-    from sembas_client import Explorer
+    from racebound.analysis.cli import build_parser
+    from racebound.analysis.cli.explore import spec_of
+    from racebound.analysis.campaigns.explore import exploration_files
+    from racebound.sembas_client import Explorer
 
     args = build_parser("explore").parse_args(["explore", *SMALL, "--out", "out"])
     spec = spec_of(args)
@@ -313,13 +313,13 @@ def _never_installed(tmp_path, *command, kernels=None):
     editable install, which would find them."""
     import shutil
 
-    for package in ("planners", "sim", "server", "sembas_client", "analysis"):
+    for package in ("planners", "sim", "server", "sembas_client", "analysis", "racebound"):
         if not (tmp_path / package).exists():
-            shutil.copytree(ROOT / package, tmp_path / package,
+            shutil.copytree(ROOT / package, tmp_path / package, symlinks=True,
                             ignore=shutil.ignore_patterns("*.so", "__pycache__"))
     code = ("import sys; sys.meta_path[:] = [f for f in sys.meta_path "
             "if '__editable__' not in getattr(f, '__module__', '')]; "
-            "from analysis.cli import main; sys.exit(main(sys.argv[1:]))")
+            "from racebound.analysis.cli import main; sys.exit(main(sys.argv[1:]))")
     env = dict(os.environ, PYTHONPATH=str(tmp_path))
     env.pop("RACEBOUND_KERNELS", None)
     if kernels is not None:

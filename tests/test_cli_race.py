@@ -81,7 +81,7 @@ def test_vector_planner_with_reference_solver_from_the_cli():
 
 def test_output_cut_short_by_the_reader_is_not_a_traceback():
     # a race record with features is ~1 MB, far more than a pipe buffers
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "race", "--json", "--features"],
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "race", "--json", "--features"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     assert proc.stdout is not None and proc.stdout.read(10)
     proc.stdout.close()  # like `| head`

@@ -26,7 +26,7 @@ from websockets.asyncio.client import connect
 from cli_support import racebound
 from cluster_support import Cluster
 from server_support import run_msg, start_subprocess
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(300)
 
@@ -82,7 +82,7 @@ def test_tcp_beyond_loopback_needs_insecure(tmp_path: Path) -> None:
 
 
 def test_an_unreachable_scheduler_fails_within_the_stated_bound(tmp_path: Path) -> None:
-    from server.runners.cluster import CONNECT_TIMEOUT_S
+    from racebound.server.runners.cluster import CONNECT_TIMEOUT_S
 
     t0 = time.monotonic()
     line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
@@ -242,7 +242,7 @@ def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
         # b was not starved behind a's queue: its answers come before a's last ones
         assert max(order.index(f"b{i}") for i in range(4)) < order.index(big[-1]["id"])
         assert slow["type"] == "error" and slow["code"] == "timeout"
-        from server import open_store
+        from racebound.server import open_store
 
         with open_store(str(tmp_path / "s.sqlite")) as store:
             assert store.count() == 104  # each answered run stored once; the timeout not
@@ -254,9 +254,9 @@ def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
 
 
 def test_a_race_past_its_limit_frees_its_slot(cluster: Cluster) -> None:
-    from server.errors import RaceTimeout
-    from server.runners.cluster import DaskRunner
-    from sim.case import DEFAULT_CASE
+    from racebound.server.errors import RaceTimeout
+    from racebound.server.runners.cluster import DaskRunner
+    from racebound.sim.case import DEFAULT_CASE
 
     async def main() -> Any:
         runner = DaskRunner(cluster.address)
@@ -283,7 +283,7 @@ SLOW_GRID = ("--size", "2", "--scenarios", "close_tail,far_tail", "--planners", 
 
 def test_a_worker_killed_mid_grid_changes_nothing(cluster: Cluster, tmp_path: Path) -> None:
     remote = tmp_path / "remote"
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "grid", str(remote), *SLOW_GRID,
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "grid", str(remote), *SLOW_GRID,
                              "--cluster", cluster.address, "--no-progress"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victims = cluster.worker_pids()
@@ -310,7 +310,7 @@ SLOW_CAMPAIGN = ("--scenarios", "close_tail", "--planners", "vector", "--solver"
 def test_a_worker_killed_mid_campaign_changes_nothing_and_stores_nothing_twice(
         cluster: Cluster, tmp_path: Path) -> None:
     remote = tmp_path / "remote"
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "campaign", str(remote),
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "campaign", str(remote),
                              *SLOW_CAMPAIGN, "--cluster", cluster.address],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     victims = cluster.worker_pids()
@@ -333,10 +333,10 @@ def test_a_worker_killed_mid_campaign_changes_nothing_and_stores_nothing_twice(
 
 
 def test_a_worker_of_another_version_is_refused_naming_both(tmp_path: Path) -> None:
-    import sim
+    from racebound import sim
 
     with Cluster(tmp_path / "c", workers=0) as other:
-        other.add_workers(1, ("other_version_preload", "server.runners.dask_preload"),
+        other.add_workers(1, ("other_version_preload", "racebound.server.runners.dask_preload"),
                           env={"PYTHONPATH": str(Path(__file__).parent / "data")})
         other.wait_for_workers(1)
         line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
@@ -349,7 +349,7 @@ def test_the_scheduler_lost_mid_run_ends_it_in_one_line_and_it_resumes(tmp_path:
                                                                       ) -> None:
     run = tmp_path / "g"
     with Cluster(tmp_path / "c", workers=1) as doomed:
-        proc = subprocess.Popen([sys.executable, "-m", "analysis", "grid", str(run),
+        proc = subprocess.Popen([sys.executable, "-m", "racebound", "grid", str(run),
                                  *SLOW_GRID, "--cluster", doomed.address, "--no-progress"],
                                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         deadline = time.monotonic() + 120

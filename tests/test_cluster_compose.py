@@ -17,13 +17,13 @@ import pytest
 import yaml
 from distributed.cli import dask_scheduler, dask_worker
 
-from analysis.cli import build_parser
+from racebound.analysis.cli import build_parser
 from test_farm_compose import _has_compose, _podman_compose
 
 pytestmark = pytest.mark.timeout(120)
 ROOT = Path(__file__).resolve().parents[1]
 FILES = (ROOT / "docker-compose.yml", ROOT / "docker-compose.cluster.yml")
-PRELOAD = "server.runners.dask_preload"
+PRELOAD = "racebound.server.runners.dask_preload"
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from oracles import brute_force_min_pair_distances
-from planners import (CostParams, CostStructure, InvalidGameError, ScalarPlanner,
+from racebound.planners import (CostParams, CostStructure, InvalidGameError, ScalarPlanner,
                       get_cost_structure, min_pair_distances, register_cost_structure,
                       security_policy, weighted_sum)
 

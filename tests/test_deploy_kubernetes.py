@@ -124,8 +124,8 @@ def test_every_secret_and_claim_a_pod_names_exists() -> None:
 
 
 def test_the_gateway_serves_on_the_cluster_with_the_store_service() -> None:
-    from analysis.cli import build_parser
-    from server.store_url import parse_store_url
+    from racebound.analysis.cli import build_parser
+    from racebound.server.store_url import parse_store_url
 
     gateway = _container("racebound-gateway")
     assert gateway["command"][0] == "racebound"

@@ -21,7 +21,7 @@ import pytest
 from dask_jobqueue import SLURMCluster
 from distributed import Client
 
-from server.runners.dask_preload import identity
+from racebound.server.runners.dask_preload import identity
 
 pytestmark = pytest.mark.timeout(180)
 ROOT = Path(__file__).resolve().parents[1]
@@ -67,7 +67,7 @@ def test_the_job_script_starts_racebound_workers_with_sane_resources(
     # one race slot per worker process, a slot per core, memory split over them
     assert option["--nthreads"] == "1" and option["--nworkers"] == "8"
     assert option["--memory-limit"] == "2.00GiB"
-    assert option["--preload"] == "server.runners.dask_preload"
+    assert option["--preload"] == "racebound.server.runners.dask_preload"
     assert option["--death-timeout"] == "120" and "--nanny" in argv
 
 
@@ -78,7 +78,7 @@ def test_arguments_override_the_file(racebound_jobqueue: None) -> None:
     argv = _worker_line(script)
     assert "#SBATCH --cpus-per-task=32" in script and "#SBATCH -t 12:00:00" in script
     assert argv[argv.index("--nworkers") + 1] == "32"
-    assert argv[argv.index("--preload") + 1] == "server.runners.dask_preload"
+    assert argv[argv.index("--preload") + 1] == "racebound.server.runners.dask_preload"
 
 
 def _stop(job: subprocess.Popen[str]) -> None:
@@ -126,7 +126,7 @@ def test_the_job_script_runs_a_preloaded_worker_that_joins(racebound_jobqueue: N
         finally:
             _stop(job)
     assert seen is not None, "the worker runs without racebound's preload"
-    import sim
+    from racebound import sim
 
     assert seen["version"] == sim.__version__ and len(seen["race_pids"]) == 1
 

@@ -8,9 +8,9 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sim import DEFAULT_CONFIG
+from racebound.sim import DEFAULT_CONFIG
 from oracles import integrate, slip_angle, step
-from sim.dynamics import action_table, rollout
+from racebound.sim.dynamics import action_table, rollout
 
 CFG = DEFAULT_CONFIG
 ACC, STEER = action_table(CFG)

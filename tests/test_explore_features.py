@@ -12,15 +12,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from analysis.explain.boundary_explain import explain_store
-from analysis.campaigns.explore import ExplorationSpec, explore_many
-from sembas_client.config import ExplorerConfig
-from server import open_store
-from server.errors import StoreError
-from server.export import samples_frame
-from server.runners.pool import ProcessRunner
-from server.store import check_replay
-from sim import DEFAULT_CONFIG
+from racebound.analysis.explain.boundary_explain import explain_store
+from racebound.analysis.campaigns.explore import ExplorationSpec, explore_many
+from racebound.sembas_client.config import ExplorerConfig
+from racebound.server import open_store
+from racebound.server.errors import StoreError
+from racebound.server.export import samples_frame
+from racebound.server.runners.pool import ProcessRunner
+from racebound.server.store import check_replay
+from racebound.sim import DEFAULT_CONFIG
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(300)

@@ -11,12 +11,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.campaigns.explore import ExplorationSpec, explore_many, in_process_classifier
-from sembas_client.config import ExplorerConfig
-from sembas_client.driver import run
-from sembas_client.io import load_record
-from sembas_client.errors import DriverError
-from server import open_store
+from racebound.analysis.campaigns.explore import ExplorationSpec, explore_many, in_process_classifier
+from racebound.sembas_client.config import ExplorerConfig
+from racebound.sembas_client.driver import run
+from racebound.sembas_client.io import load_record
+from racebound.sembas_client.errors import DriverError
+from racebound.server import open_store
 from server_support import start_subprocess
 from cli_support import racebound
 from test_bridge import POINTS, Emulator
@@ -176,7 +176,7 @@ class _FlakyStore:
 
     @staticmethod
     def make(path: Path, failures: int):
-        from server.store import SQLiteStore
+        from racebound.server.store import SQLiteStore
 
         class Store(SQLiteStore):
             failed = 0
@@ -196,8 +196,8 @@ def test_an_internal_error_is_retried_once_then_that_sample_fails(tmp_path, refe
     nothing (same boundary as in-process); a persistent one fails each sample, which
     counts as outside the target mode, so the exploration ends (no success region
     found) with every failure visible instead of hanging or retrying forever."""
-    from sembas_client.explorer import Explorer
-    from sembas_client.remote import RemoteExploration, explore_remote
+    from racebound.sembas_client.explorer import Explorer
+    from racebound.sembas_client.remote import RemoteExploration, explore_remote
     from server_support import ServerThread
 
     store = _FlakyStore.make(tmp_path / "flaky.sqlite", failures)
@@ -218,7 +218,7 @@ def test_an_internal_error_is_retried_once_then_that_sample_fails(tmp_path, refe
         assert len(failures) == record.sample_count
         assert all(f.startswith(f"{url}: internal_error: ") for f in failures)
         assert result.servers[0].retried == record.sample_count  # each retried once
-        from analysis.campaigns.explore import files_of, summary
+        from racebound.analysis.campaigns.explore import files_of, summary
 
         text = summary(SPEC, record, files_of(tmp_path, SPEC.name), None, result)
         assert f"failed races    {record.sample_count} (" in text

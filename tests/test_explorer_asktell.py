@@ -9,7 +9,7 @@ import random
 import numpy as np
 import pytest
 
-from sembas_client import (
+from racebound.sembas_client import (
     ExplorerConfigError,
     Domain,
     DuplicateTellError,
@@ -22,8 +22,8 @@ from sembas_client import (
     UnknownRequestError,
     run,
 )
-from sembas_client.io import load_record, load_state, save_record, save_state
-from sembas_client.shapes import Sphere
+from racebound.sembas_client.io import load_record, load_state, save_record, save_state
+from racebound.sembas_client.shapes import Sphere
 
 SPHERE = Sphere(3, 0.25)
 SMALL = ExplorerConfig(boundary_points=60)
@@ -204,8 +204,8 @@ def test_config_defaults_are_the_papers():
 def test_binary_adherer_takes_n_iter_samples_in_all_and_reads_old_records():
     """The Rust crate's n_iter = 3 counts the first sample; records written with the
     earlier count (rotations after the first sample) resume with their own count."""
-    from sembas_client.adherers import BinarySearchAdherer
-    from sembas_client.structs import Halfspace
+    from racebound.sembas_client.adherers import BinarySearchAdherer
+    from racebound.sembas_client.structs import Halfspace
 
     pivot = Halfspace(np.array([0.5, 0.5, 0.5]), np.array([1.0, 0.0, 0.0]))
     for samples in (2, 3, 5):

@@ -8,7 +8,7 @@ import os
 import numpy as np
 import pytest
 
-from sembas_client import (
+from racebound.sembas_client import (
     ExplorerConfig,
     FormatError,
     parse_sample_log,
@@ -17,14 +17,14 @@ from sembas_client import (
     to_sample_log,
     to_sembas_result,
 )
-from sembas_client.io import (
+from racebound.sembas_client.io import (
     export_sample_log,
     export_sembas_result,
     load_record,
     read_json,
     write_json_atomic,
 )
-from sembas_client.shapes import Sphere
+from racebound.sembas_client.shapes import Sphere
 
 
 @pytest.fixture(scope="module")

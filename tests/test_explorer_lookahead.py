@@ -12,10 +12,10 @@ from pathlib import Path
 
 import pytest
 
-from analysis.campaigns.explore import ExplorationSpec, explore_many, in_process_classifier
-from sembas_client import ExplorerConfig, run
-from sembas_client.explorer import Explorer
-from sembas_client.shapes import Sphere
+from racebound.analysis.campaigns.explore import ExplorationSpec, explore_many, in_process_classifier
+from racebound.sembas_client import ExplorerConfig, run
+from racebound.sembas_client.explorer import Explorer
+from racebound.sembas_client.shapes import Sphere
 from server_support import ServerThread
 
 pytestmark = pytest.mark.timeout(300)
@@ -110,7 +110,7 @@ def _shuffled_record(seed: int):
     what a driver over many servers may do."""
     import random
 
-    from sembas_client.record import ExplorationRecord
+    from racebound.sembas_client.record import ExplorationRecord
 
     rng = random.Random(seed)
     explorer = Explorer(ExplorerConfig.with_lookahead(8))

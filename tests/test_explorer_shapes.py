@@ -7,8 +7,8 @@ import math
 import numpy as np
 import pytest
 
-from sembas_client import DoneReason, ExplorerConfig, Phase, run
-from sembas_client.shapes import Box, Sphere, Union
+from racebound.sembas_client import DoneReason, ExplorerConfig, Phase, run
+from racebound.sembas_client.shapes import Box, Sphere, Union
 
 D = 0.07
 

@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sembas_client import (
+from racebound.sembas_client import (
     BinarySearchAdherer,
     BoundaryLost,
     ConstantAdherer,
@@ -21,12 +21,12 @@ from sembas_client import (
     compare_envelopes,
     estimate_volume,
 )
-from sembas_client.adherers import BinarySearchAdhererFactory
-from sembas_client.geometry import Span, basis_aligned_with, cardinal_directions, rotation_matrix
-from sembas_client.global_search import GlobalSearch, global_sample_points
-from sembas_client.mesh import MeshExplorer
-from sembas_client.structs import BoundaryPair, OutOfMode, WithinMode
-from sembas_client.surface_search import BisectionSurfaceSearch
+from racebound.sembas_client.adherers import BinarySearchAdhererFactory
+from racebound.sembas_client.geometry import Span, basis_aligned_with, cardinal_directions, rotation_matrix
+from racebound.sembas_client.global_search import GlobalSearch, global_sample_points
+from racebound.sembas_client.mesh import MeshExplorer
+from racebound.sembas_client.structs import BoundaryPair, OutOfMode, WithinMode
+from racebound.sembas_client.surface_search import BisectionSurfaceSearch
 
 finite = st.floats(-1.0, 1.0, allow_nan=False)
 

@@ -20,12 +20,12 @@ import psycopg
 import pytest
 import yaml
 
-from analysis.campaigns.explore import ExplorationSpec
-from sembas_client.config import ExplorerConfig
-from sembas_client.explorer import Explorer
-from sembas_client.remote import (ExplorationProgress, RemoteExploration, RemoteResult,
+from racebound.analysis.campaigns.explore import ExplorationSpec
+from racebound.sembas_client.config import ExplorerConfig
+from racebound.sembas_client.explorer import Explorer
+from racebound.sembas_client.remote import (ExplorationProgress, RemoteExploration, RemoteResult,
                                   explore_remote)
-from server.pg_local import free_port
+from racebound.server.pg_local import free_port
 from cli_support import racebound
 
 pytestmark = pytest.mark.timeout(180)
@@ -55,7 +55,7 @@ class RunningFarm:
 def farm_up(*args: str, cwd: Path) -> RunningFarm:
     """Start ``racebound farm up`` and read its output up to the ``ready`` line (a
     blocking read: the farm prints it once every server answers /healthz)."""
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "farm", "up", *args],
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "farm", "up", *args],
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             cwd=cwd)
     assert proc.stdout is not None
@@ -247,7 +247,7 @@ def health_check(port: str, *, compose: bool) -> int:
 
 
 def test_server_dns_gives_one_url_per_address() -> None:
-    from analysis.farm.topology import resolve_servers
+    from racebound.analysis.farm.topology import resolve_servers
 
     assert "ws://127.0.0.1:8765/v1" in resolve_servers("localhost:8765")
     assert resolve_servers("127.0.0.1:9") == ["ws://127.0.0.1:9/v1"]

@@ -16,8 +16,8 @@ from typing import Any
 import pytest
 import yaml
 
-from analysis.cli import build_parser
-from analysis.farm.topology import Farm
+from racebound.analysis.cli import build_parser
+from racebound.analysis.farm.topology import Farm
 from test_farm import FARM_CAMPAIGN
 
 pytestmark = pytest.mark.timeout(60)

@@ -30,10 +30,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import pure_geometry as pure
-from sembas_client import ExplorerConfig, geometry, run
-from sembas_client.nn_index import PointIndex
-from sembas_client.shapes import Sphere
-from sembas_client.volume import Envelope
+from racebound.sembas_client import ExplorerConfig, geometry, run
+from racebound.sembas_client.nn_index import PointIndex
+from racebound.sembas_client.shapes import Sphere
+from racebound.sembas_client.volume import Envelope
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -252,11 +252,11 @@ def _record_digest(record) -> str:
 def test_a_whole_exploration_is_its_pure_python_evaluation(monkeypatch) -> None:
     """The sphere golden explored with every geometric operation done by pure_geometry:
     the same record, point for point and bit for bit, and the same volume."""
-    import sembas_client.adherers as adherers
-    import sembas_client.mesh as mesh
-    import sembas_client.refinement as refinement
-    import sembas_client.surface_search as surface_search
-    import sembas_client.volume as volume
+    import racebound.sembas_client.adherers as adherers
+    import racebound.sembas_client.mesh as mesh
+    import racebound.sembas_client.refinement as refinement
+    import racebound.sembas_client.surface_search as surface_search
+    import racebound.sembas_client.volume as volume
 
     config = ExplorerConfig.with_lookahead(1, boundary_points=60)
     with_numpy = run(Sphere(3, 0.25).classify, config)
@@ -288,10 +288,10 @@ PROBE = r'''
 import hashlib, json, math, sys
 import numpy as np
 from numpy.lib.introspect import opt_func_info
-import sim
-from analysis.campaigns.explore import ExplorationSpec, in_process_classifier
-from sembas_client import ExplorerConfig, run
-from sembas_client.shapes import Sphere
+from racebound import sim
+from racebound.analysis.campaigns.explore import ExplorationSpec, in_process_classifier
+from racebound.sembas_client import ExplorerConfig, run
+from racebound.sembas_client.shapes import Sphere
 
 def record_digest(record):
     h = hashlib.sha256()

@@ -12,11 +12,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners import fixedmath as fm
-from planners import _reference
+from racebound.planners import fixedmath as fm
+from racebound.planners import _reference
 
 try:
-    from planners import _kernels as compiled
+    from racebound.planners import _kernels as compiled
 except ImportError:
     compiled = None  # type: ignore[assignment]
 

@@ -12,14 +12,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from oracles import brute_force_min_pair_distances
-from planners import kernels, min_pair_distances
-from sim import DEFAULT_CONFIG, ConfigError
-from sim.collision import footprints_touch, rectangles_intersect
-from sim.config import VehicleParams
-from sim.dynamics import action_table, rollout
-from sim.kernels import PLANNERS_KERNELS, SIM_KERNELS
-from sim.race import ExecutedRound, execute
-from sim.track import point_angle, radius, reference_total_angles, total_angles
+from racebound.planners import kernels, min_pair_distances
+from racebound.sim import DEFAULT_CONFIG, ConfigError
+from racebound.sim.collision import footprints_touch, rectangles_intersect
+from racebound.sim.config import VehicleParams
+from racebound.sim.dynamics import action_table, rollout
+from racebound.sim.kernels import PLANNERS_KERNELS, SIM_KERNELS
+from racebound.sim.race import ExecutedRound, execute
+from racebound.sim.track import point_angle, radius, reference_total_angles, total_angles
 
 LAP_FROM, LAP_TO = DEFAULT_CONFIG.lap_from, DEFAULT_CONFIG.lap_to
 NOT_BUILT = ("the C kernels are not built here (an install without a C compiler); install "

@@ -1,7 +1,7 @@
 """Every C kernel equals its reference implementation bit for bit (planners.kernels).
 
 For each function of ``planners._kernels`` and ``sim._kernels``: random valid inputs
-(hypothesis), the C and the reference (``planners._reference``, ``sim._reference``)
+(hypothesis), the C and the reference (``racebound.planners._reference``, ``racebound.sim._reference``)
 filling fresh outputs, compared as bytes (so -0.0, NaN payloads and the last bit count).
 Then whole races on both kernel sets, which must be equal records. A kernel added to one
 module and not the other, or without a strategy here, fails the first test.
@@ -18,16 +18,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from planners import _reference as planners_reference
-from planners import kernels
-from sim import _reference as sim_reference
-from sim import DEFAULT_CONFIG
-from sim import kernels as sim_kernels  # noqa: F401 -- loads both packages' kernels
+from racebound import sim
+from racebound.planners import _reference as planners_reference
+from racebound.planners import kernels
+from racebound.sim import _reference as sim_reference
+from racebound.sim import DEFAULT_CONFIG
+from racebound.sim import kernels as sim_kernels  # noqa: F401 -- loads both packages' kernels
 
 try:
-    from planners import _kernels as planners_c
-    from sim import _kernels as sim_c
+    from racebound.planners import _kernels as planners_c
+    from racebound.sim import _kernels as sim_c
 except ImportError:  # an install without a C compiler: the references run alone
     planners_c = sim_c = None  # type: ignore[assignment]
 

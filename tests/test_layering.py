@@ -4,7 +4,10 @@ and sembas_client knows only the wire format and the one module of elementary fu
 which the explorer's rotations need too). Inside ``analysis`` the rooms point one way too
 (:data:`ROOMS`), and no module of the five packages imports itself back through others.
 Checked on the source, import by import: module-level and function-local imports alike
-(only a ``typing.TYPE_CHECKING`` block, which never runs, is left out)."""
+(only a ``typing.TYPE_CHECKING`` block, which never runs, is left out). The packages are
+imported as ``racebound.NAME`` (issue 28) and named here by their folders: ``sim.wire``
+is ``racebound.sim.wire``; an import of an old top-level name (``import sim``) is an
+error everywhere, tests and benches included."""
 
 from __future__ import annotations
 
@@ -63,19 +66,41 @@ def _import_nodes(tree: ast.AST) -> list[ast.Import | ast.ImportFrom]:
     return found
 
 
+def _short(name: str) -> str | None:
+    """``racebound.sim.wire`` -> ``sim.wire``; an old top-level name ``sim.wire`` ->
+    ``OLD:sim.wire``; anything not ours -> None."""
+    head, _, rest = name.partition(".")
+    if head == "racebound":
+        return rest if rest.split(".")[0] in OURS else None
+    return f"OLD:{name}" if head in OURS else None
+
+
+def _imported(node: ast.Import | ast.ImportFrom) -> list[str]:
+    """The absolute names one import statement names (``from racebound import sim`` ->
+    ``racebound.sim``); a relative import names none."""
+    if isinstance(node, ast.Import):
+        return [alias.name for alias in node.names]
+    if node.level or not node.module:
+        return []
+    if node.module == "racebound":
+        return [f"racebound.{alias.name}" for alias in node.names]
+    return [node.module]
+
+
 def imports_of(path: Path) -> set[str]:
-    """Absolute modules of ours that one file imports (relative imports stay inside)."""
+    """Modules of ours that one file imports, by folder names (relative imports stay
+    inside); ``from racebound.sim import wire`` imports ``sim.wire``."""
     found: set[str] = set()
     for node in _import_nodes(ast.parse(path.read_text(), str(path))):
-        if isinstance(node, ast.Import):
-            names = [alias.name for alias in node.names]
-        elif node.level == 0 and node.module:
-            names = [node.module]
-            if node.module in OURS:  # "from sim import wire" imports sim.wire
-                names = [f"{node.module}.{alias.name}" for alias in node.names]
-        else:
-            continue
-        found.update(n for n in names if n.split(".")[0] in OURS)
+        for name in _imported(node):
+            short = _short(name)
+            if short is None:
+                continue
+            if isinstance(node, ast.ImportFrom) and node.module != "racebound" \
+                    and short in OURS:  # from racebound.sim
+                found.update(f"{short}.{alias.name}" for alias in node.names)  # import wire
+            else:
+                found.add(short)
     return found
 
 
@@ -95,13 +120,27 @@ def test_a_package_imports_only_the_layers_below_it(package: str) -> None:
 
 def test_the_check_sees_a_wrong_import(tmp_path: Path) -> None:
     bad = tmp_path / "bad.py"
-    bad.write_text("from sim import wire, run_race\nimport server.app\nfrom .x import y\n"
-                   "from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n    import server.x\n"
-                   "def f():\n    import server.store\n")
+    bad.write_text("from racebound.sim import wire, run_race\nimport racebound.server.app\n"
+                   "from .x import y\nfrom typing import TYPE_CHECKING\n"
+                   "if TYPE_CHECKING:\n    import racebound.server.x\n"
+                   "def f():\n    from racebound import server\n")
     found = imports_of(bad)
-    assert found == {"sim.wire", "sim.run_race", "server.app", "server.store"}
+    assert found == {"sim.wire", "sim.run_race", "server.app", "server"}
     assert [m for m in sorted(found) if not allowed("sembas_client", m)] == [
-        "server.app", "server.store", "sim.run_race"]
+        "server", "server.app", "sim.run_race"]
+
+
+def test_nothing_imports_an_old_top_level_name(tmp_path: Path) -> None:
+    old = tmp_path / "old.py"
+    old.write_text("import sim\nfrom server.app import x\nimport numpy\n")
+    assert imports_of(old) == {"OLD:sim", "OLD:server.app"}
+    places = [ROOT / p for p in (*OURS, "racebound", "tests", "bench")]
+    found = sorted(f"{path.relative_to(ROOT)}: {module[4:]}"
+                   for place in places for path in place.glob("**/*.py")
+                   if not path.relative_to(ROOT).parts[0] == "racebound"
+                   or path.parent == ROOT / "racebound"
+                   for module in imports_of(path) if module.startswith("OLD:"))
+    assert found == []
 
 
 # ------------------------------------------------------------------ the module graph
@@ -130,13 +169,15 @@ def import_graph(files: dict[str, Path]) -> dict[str, set[str]]:
         targets: set[str] = set()
         for node in _import_nodes(ast.parse(path.read_text(), str(path))):
             if isinstance(node, ast.Import):
+                wanted = [alias.name.removeprefix("racebound.") for alias in node.names]
+            elif node.module == "racebound" and not node.level:
                 wanted = [alias.name for alias in node.names]
             else:
                 if node.level:
                     base = package.split(".")[:len(package.split(".")) - node.level + 1]
                     module = ".".join(base + ([node.module] if node.module else []))
                 else:
-                    module = node.module or ""
+                    module = (node.module or "").removeprefix("racebound.")
                 wanted = [f"{module}.{a.name}" if f"{module}.{a.name}" in files else module
                           for a in node.names]
             for target in wanted:
@@ -194,7 +235,9 @@ def cycles(graph: dict[str, set[str]]) -> list[list[str]]:
 
 
 def test_no_module_imports_itself_back() -> None:
-    assert cycles(import_graph(module_files(ROOT))) == []
+    graph = import_graph(module_files(ROOT))
+    assert {"sim.wire", "sim.case"} <= graph["server.protocol"]  # racebound.* imports read
+    assert cycles(graph) == []
 
 
 def test_the_check_finds_a_planted_circle(tmp_path: Path) -> None:
@@ -202,12 +245,12 @@ def test_the_check_finds_a_planted_circle(tmp_path: Path) -> None:
     (pkg / "report").mkdir(parents=True)
     (pkg / "__init__.py").write_text("")
     (pkg / "campaign.py").write_text("def tables():\n    from .report.volumes import t\n")
-    (pkg / "report" / "__init__.py").write_text("from analysis.campaign import tables\n")
+    (pkg / "report" / "__init__.py").write_text("from racebound.analysis.campaign import tables\n")
     (pkg / "report" / "volumes.py").write_text("t = 1\n")
     (pkg / "a.py").write_text("from typing import TYPE_CHECKING\nfrom . import b\n"
                               "if TYPE_CHECKING:\n    from . import c\n")
-    (pkg / "b.py").write_text("import analysis.a\n")
-    (pkg / "c.py").write_text("from analysis import a\n")
+    (pkg / "b.py").write_text("import racebound.analysis.a\n")
+    (pkg / "c.py").write_text("from racebound.analysis import a\n")
     graph = import_graph(module_files(tmp_path, ("analysis",)))
     # campaign -> report.volumes runs report/__init__, which imports campaign;
     # a <-> b at module level; c -> a only (a's import of c never runs)
@@ -245,9 +288,10 @@ def test_the_room_check_sees_a_wrong_import(tmp_path: Path) -> None:
     (tmp_path / "analysis" / "__init__.py").write_text("")
     (tmp_path / "analysis" / "errors.py").write_text("")
     (tmp_path / "analysis" / "explain" / "fit.py").write_text(
-        "from analysis.errors import E\ndef f():\n    from analysis.present import view\n")
+        "from racebound.analysis.errors import E\ndef f():\n"
+        "    from racebound.analysis.present import view\n")
     (tmp_path / "analysis" / "present" / "view.py").write_text(
-        "from analysis.explain.fit import f\n")
+        "from racebound.analysis.explain.fit import f\n")
     assert room_errors(module_files(tmp_path, ("analysis",))) == [
         "analysis.explain.fit (explain) imports analysis.present (present)",
         "analysis.explain.fit (explain) imports analysis.present.view (present)"]

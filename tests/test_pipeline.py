@@ -11,13 +11,13 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from analysis.campaigns.grid_server import GridQueue
-from sembas_client import ExplorerConfig, run
-from sembas_client.errors import DriverError, InvalidClassError
-from sembas_client.explorer import Explorer
-from sembas_client.pipeline import Dispatch, Verdict
-from sembas_client.remote import ExplorationQueue, RemoteExploration
-from sembas_client.shapes import Sphere
+from racebound.analysis.campaigns.grid_server import GridQueue
+from racebound.sembas_client import ExplorerConfig, run
+from racebound.sembas_client.errors import DriverError, InvalidClassError
+from racebound.sembas_client.explorer import Explorer
+from racebound.sembas_client.pipeline import Dispatch, Verdict
+from racebound.sembas_client.remote import ExplorationQueue, RemoteExploration
+from racebound.sembas_client.shapes import Sphere
 
 URLS = ["ws://a/v1", "ws://b/v1", "ws://c/v1"]
 
@@ -191,7 +191,7 @@ def test_failed_samples_count_outside_the_target_mode_and_are_recorded():
     """A failed race is a non-target sample (no evidence of success), marked failed in
     the record and its state; the exploration goes on exactly as if those samples had
     been classified False."""
-    from sembas_client.record import ExplorationRecord
+    from racebound.sembas_client.record import ExplorationRecord
 
     failing = frozenset({0, 2, 5, 40})
     ex = exploration(3, 1)
@@ -217,8 +217,8 @@ def test_failed_samples_count_outside_the_target_mode_and_are_recorded():
 
 
 def test_bad_exploration_arguments_are_the_explorers_input_errors() -> None:
-    from sembas_client.errors import InvalidInputError
-    from sembas_client.remote import RemoteClassifier
+    from racebound.sembas_client.errors import InvalidInputError
+    from racebound.sembas_client.remote import RemoteClassifier
 
     ex = exploration(1, 3)
     with pytest.raises(InvalidInputError, match="metric must be one of pass, bounds, "
@@ -239,9 +239,9 @@ def test_a_connection_that_stops_answering_is_dropped_after_the_reply_timeout():
     import asyncio
     import time
 
-    from sembas_client.pipeline import describe, drive
-    from server.local import pair
-    from sim.wire import DescribeReply
+    from racebound.sembas_client.pipeline import describe, drive
+    from racebound.server.local import pair
+    from racebound.sim.wire import DescribeReply
 
     describe_frame = DescribeReply(
         id="describe", protocol=1, server_version="x", fingerprint="f", fingerprints={},

@@ -6,9 +6,9 @@ import math
 import numpy as np
 import pytest
 
-import sim
-from planners import Decision
-from sim import DEFAULT_CONFIG, ConfigError, RaceResult, Scenario, run_race
+from racebound import sim
+from racebound.planners import Decision
+from racebound.sim import DEFAULT_CONFIG, ConfigError, RaceResult, Scenario, run_race
 
 
 class Fixed:

@@ -20,10 +20,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-import sim
-from sim.case import (DEFAULT_CASE, DEFAULT_EXPLORATION_CASE, LEGACY_RULES, RaceCase,
+from racebound import sim
+from racebound.sim.case import (DEFAULT_CASE, DEFAULT_EXPLORATION_CASE, LEGACY_RULES, RaceCase,
                       recorded_rules)
-from sim.errors import ConfigError
+from racebound.sim.errors import ConfigError
 
 FIXTURE = Path(__file__).parent / "data" / "case_keys_v0"
 
@@ -52,7 +52,7 @@ def test_the_default_race_is_run_races_default_and_explorations_differ_in_the_pl
 
 def test_race_and_explore_say_why_their_default_planners_differ():
     for command, planner in (("race", "scalar"), ("explore", "vector")):
-        out = subprocess.run([sys.executable, "-m", "analysis", command, "--help"],
+        out = subprocess.run([sys.executable, "-m", "racebound", command, "--help"],
                              capture_output=True, text=True, check=True).stdout
         text = " ".join(out.split())
         assert f"default {planner}" in text
@@ -183,9 +183,9 @@ def test_a_grid_run_directory_older_code_wrote_resumes_without_running_its_races
 
     import pyarrow as pa
 
-    from analysis.errors import RunDirError
-    from analysis.campaigns.grid import GridSpec, completed_keys, load_races, race_key, run_grid
-    from analysis.rundir import RunDir
+    from racebound.analysis.errors import RunDirError
+    from racebound.analysis.campaigns.grid import GridSpec, completed_keys, load_races, race_key, run_grid
+    from racebound.analysis.rundir import RunDir
 
     meta = json.loads((FIXTURE / "fixture.json").read_text())
     spec = GridSpec.from_dict(meta["grid_spec"])

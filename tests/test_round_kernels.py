@@ -31,16 +31,16 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-import sim
-from planners import (COST_STRUCTURES, AuthorsVectorPlanner, CostParams, ScalarPlanner,
+from racebound import sim
+from racebound.planners import (COST_STRUCTURES, AuthorsVectorPlanner, CostParams, ScalarPlanner,
                       kernels, min_pair_distances, round_objectives, security_policy,
                       weighted_sum)
-from planners import _reference as planners_reference
-from planners.geometry import CHUNK
-from sim import DEFAULT_CONFIG
-from sim.dynamics import action_table, rollout
-from sim.kernels import PLANNERS_KERNELS, SIM_KERNELS
-from sim.track import angle_span_progress, point_angle, total_angles
+from racebound.planners import _reference as planners_reference
+from racebound.planners.geometry import CHUNK
+from racebound.sim import DEFAULT_CONFIG
+from racebound.sim.dynamics import action_table, rollout
+from racebound.sim.kernels import PLANNERS_KERNELS, SIM_KERNELS
+from racebound.sim.track import angle_span_progress, point_angle, total_angles
 
 LAP_FROM, LAP_TO = DEFAULT_CONFIG.lap_from, DEFAULT_CONFIG.lap_to
 NOT_BUILT = ("the C kernels are not built here (an install without a C compiler); install "
@@ -205,7 +205,7 @@ def test_validated_costs_keep_their_memory_layout() -> None:
     """numpy sums the corrected vector planner's matrices in an order that follows their
     layout, so check_costs must not copy a Fortran-ordered tensor into C order (its last
     bits would move: measured on 4,275 decisions against main)."""
-    from planners.game import check_costs
+    from racebound.planners.game import check_costs
 
     costs = np.asfortranarray(np.random.default_rng(3).uniform(0, 1, (3, 5, 4)))
     checked = check_costs(costs, 3)
@@ -216,7 +216,7 @@ def test_validated_costs_keep_their_memory_layout() -> None:
 @pytest.mark.parametrize("planner", [ScalarPlanner((1.0, 1.0, 1.0)),
                                      AuthorsVectorPlanner((1.0, 1.0, 1.0))])
 def test_bad_costs_are_refused_as_before(planner: Any) -> None:
-    from planners import InvalidGameError
+    from racebound.planners import InvalidGameError
 
     costs = np.zeros((3, 4, 4))
     costs[1, 2, 3] = math.nan
@@ -329,7 +329,7 @@ def test_a_race_with_the_round_kernel_is_the_race_without_it(
 
 
 def test_a_structure_without_a_compiled_form_says_so() -> None:
-    from planners import InvalidGameError
+    from racebound.planners import InvalidGameError
 
     bare = dataclasses.replace(COST_STRUCTURES["radial"], name="mine", kernel=None)
     with pytest.raises(InvalidGameError, match="cost structure 'mine' has no compiled form"):
@@ -389,7 +389,7 @@ def test_the_round_kernel_reports_a_car_whose_candidates_leave_the_numbers(
         kernel_set: Any) -> None:
     args = _round_args(v_max_d=math.inf, state_d=np.array([1.0, 32.5, math.inf, 3.2, 0.0]))
     assert kernel_set.sim.race_round(*args)[2] == "b"
-    from planners import InvalidGameError
+    from racebound.planners import InvalidGameError
 
     wild = DEFAULT_CONFIG.with_(defender_v_max=math.inf, initial_speed=1e308,
                                 attacker_v_max=math.inf)

@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import sim
-from planners import AuthorsVectorPlanner, weighted_sum
+from racebound import sim
+from racebound.planners import AuthorsVectorPlanner, weighted_sum
 
 REF = Path(__file__).parent / "data" / "authors_races.json"
 

@@ -16,9 +16,9 @@ from server_support import ServerThread, run_msg
 from test_server_store import make_sample
 from websockets.asyncio.client import connect
 
-from server.async_store import AsyncStore
-from server.errors import StoreError
-from server.store import Sample, SQLiteStore
+from racebound.server.async_store import AsyncStore
+from racebound.server.errors import StoreError
+from racebound.server.store import Sample, SQLiteStore
 
 pytestmark = pytest.mark.timeout(60)
 

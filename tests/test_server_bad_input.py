@@ -12,8 +12,8 @@ import pytest
 import websockets
 from websockets.asyncio.client import connect
 
-from server import Limits, open_store
-from sim.wire import ERROR_CODES, ErrorMessage
+from racebound.server import Limits, open_store
+from racebound.sim.wire import ERROR_CODES, ErrorMessage
 from server_support import SLOW_RACE, ServerThread, run_msg, server_fixture
 
 pytestmark = pytest.mark.timeout(120)

@@ -1,4 +1,4 @@
-"""The server's admission policy without sockets: :class:`server.connections.Connections`
+"""The server's admission policy without sockets: :class:`racebound.server.connections.Connections`
 (connection slots per address, eviction of idle connections, in-flight limits,
 duplicate ids, idle closing) and :class:`FairQueue` (the dispatch order), driven by
 events and clock values."""
@@ -14,8 +14,8 @@ from hypothesis import strategies as st
 from hypothesis.stateful import (Bundle, RuleBasedStateMachine, consumes, invariant, precondition,
                                  rule)
 
-from server import Limits, ProtocolError
-from server.connections import Connection, Connections, FairQueue
+from racebound.server import Limits, ProtocolError
+from racebound.server.connections import Connection, Connections, FairQueue
 from server_support import live_by_address
 
 SMALL = Limits(max_connections=6, max_connections_per_address=3, reserved_connections=2,

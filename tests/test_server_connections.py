@@ -15,7 +15,7 @@ import pytest
 import websockets
 from websockets.asyncio.client import ClientConnection, connect
 
-from server import DEFAULT_LIMITS, Limits
+from racebound.server import DEFAULT_LIMITS, Limits
 from server_support import LogCapture, ServerThread, run_msg
 from server_support import live_by_address as connections_by_address
 

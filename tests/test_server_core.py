@@ -19,16 +19,16 @@ from hypothesis import settings
 from hypothesis import strategies as st
 from hypothesis.stateful import RuleBasedStateMachine, invariant, precondition, rule
 
-from server import protocol as P
-from server.connections import Connection
-from server.core import (Commit, Log, Lookup, Run, Send, ServiceCore, StartRaces, StoreRetry,
+from racebound.server import protocol as P
+from racebound.server.connections import Connection
+from racebound.server.core import (Commit, Log, Lookup, Run, Send, ServiceCore, StartRaces, StoreRetry,
                          result_message)
-from server.errors import (RaceRejected, RaceTimeout, StoreError, WorkerCrashed, WorkerError)
-from server.limits import Limits
-from server.runners.base import RaceAnswer
-from server.store import Sample
-from sim import wire
-from sim.outcome import Outcome
+from racebound.server.errors import (RaceRejected, RaceTimeout, StoreError, WorkerCrashed, WorkerError)
+from racebound.server.limits import Limits
+from racebound.server.runners.base import RaceAnswer
+from racebound.server.store import Sample
+from racebound.sim import wire
+from racebound.sim.outcome import Outcome
 
 CATALOG = P.Catalog({"inside_edge": "", "close_tail": ""},
                     {"scalar": (), "vector": ("fast", "cvxpy")},
@@ -155,7 +155,7 @@ class CoreMachine(RuleBasedStateMachine):
         assert len(self.races) <= self.capacity, "more races than the runner's capacity"
 
     def all_waiting(self) -> list[Run[str]]:
-        from server.core import RunState
+        from racebound.server.core import RunState
 
         return [a.run for a in self.admissions if a.run.state is RunState.WAITING]
 

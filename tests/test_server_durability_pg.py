@@ -30,7 +30,7 @@ def _drain(src: IO[bytes], dst: IO[bytes]) -> None:
 def start_server(dsn: str, log: Path) -> tuple[subprocess.Popen[bytes], str]:
     """``racebound serve`` on a free port with the PostgreSQL store; its URL is read from
     its structured log on stderr (a blocking read, no polling)."""
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "serve", "--port", "0",
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "serve", "--port", "0",
                              "--workers", "2", "--store", dsn], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE)
     assert proc.stderr is not None

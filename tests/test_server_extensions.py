@@ -23,9 +23,9 @@ EXTENSION = '''
 import os
 from pathlib import Path
 
-import planners
-import sim
-from planners.scalar import ScalarPlanner
+from racebound import planners
+from racebound import sim
+from racebound.planners.scalar import ScalarPlanner
 
 sim.register_scenario(sim.Scenario.from_offsets(
     "ext_close_behind", 6.0, -0.5, description="registered by an extension"))

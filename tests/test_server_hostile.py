@@ -18,7 +18,7 @@ from typing import Any, Iterator
 import pytest
 from websockets.asyncio.client import connect
 
-from server import Limits
+from racebound.server import Limits
 from server_support import LogCapture, ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(180)
@@ -357,7 +357,7 @@ class FaultyStore:
 
     @staticmethod
     def make(path: Path, fault: str) -> Any:
-        from server.store import SQLiteStore
+        from racebound.server.store import SQLiteStore
 
         class Store(SQLiteStore):
             def lookup(self, key: str) -> Any:
@@ -417,7 +417,7 @@ from hypothesis import given, strategies as st_  # noqa: E402
        st_.randoms(use_true_random=False))
 def test_cache_key_is_canonical_for_values_that_compare_equal(
         ws: list[float], metrics: list[str], rnd: Any) -> None:
-    from sim.case import RaceCase
+    from racebound.sim.case import RaceCase
 
     def variant(w: float) -> float | int:
         if w == 0:

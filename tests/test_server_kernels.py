@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-import sim
-import sim.kernels  # noqa: F401 -- both packages' kernels loaded
-from sim.kernels import in_use
-from sim.wire import DescribeReply
+from racebound import sim
+import racebound.sim.kernels  # noqa: F401 -- both packages' kernels loaded
+from racebound.sim.kernels import in_use
+from racebound.sim.wire import DescribeReply
 from server_support import ask, go, run_msg, start_subprocess
 
 pytestmark = pytest.mark.timeout(180)

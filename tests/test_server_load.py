@@ -12,7 +12,7 @@ from typing import Any
 import pytest
 from websockets.asyncio.client import connect
 
-from server import Limits, open_store
+from racebound.server import Limits, open_store
 from server_support import ServerThread, run_msg
 
 pytestmark = pytest.mark.timeout(180)

@@ -10,13 +10,13 @@ import pytest
 from websockets.asyncio.client import connect
 from websockets.exceptions import ConnectionClosed, ConnectionClosedError, ConnectionClosedOK
 
-from sembas_client.pipeline import Job, describe, drive
-from server import Limits, running_server
-from server.errors import ServerError
-from server.local import pair
-from server.store import SQLiteStore
+from racebound.sembas_client.pipeline import Job, describe, drive
+from racebound.server import Limits, running_server
+from racebound.server.errors import ServerError
+from racebound.server.local import pair
+from racebound.server.store import SQLiteStore
 from server_support import go, run_msg
-from sim.wire import DescribeReply, ResultMessage
+from racebound.sim.wire import DescribeReply, ResultMessage
 
 pytestmark = pytest.mark.timeout(120)
 

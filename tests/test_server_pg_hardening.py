@@ -17,9 +17,9 @@ import psycopg
 import pytest
 from websockets.asyncio.client import connect
 
-from server import StoreError, open_store
-from server.errors import StoreUnavailable
-from server.pg_local import LocalPostgres, free_port, start_local_postgres
+from racebound.server import StoreError, open_store
+from racebound.server.errors import StoreUnavailable
+from racebound.server.pg_local import LocalPostgres, free_port, start_local_postgres
 from server_support import health, log_events, run_msg, start_subprocess
 from cli_support import racebound
 

@@ -19,8 +19,8 @@ from typing import Any
 import pytest
 from websockets.asyncio.client import connect
 
-from server import Limits, open_store
-from server.runners.pool import DEPTH
+from racebound.server import Limits, open_store
+from racebound.server.runners.pool import DEPTH
 from server_support import ServerThread, log_events, run_msg, start_subprocess
 from cli_support import racebound
 
@@ -100,7 +100,7 @@ def _group_members(pgid: int) -> list[str]:
 # --- /healthz before the pool is warm -------------------------------------------------
 
 def test_health_listens_first_and_says_starting_until_ready(tmp_path: Path) -> None:
-    from server.app import RaceServer
+    from racebound.server.app import RaceServer
 
     gate = threading.Event()
 

@@ -8,9 +8,9 @@ import json
 import pytest
 from pydantic import ValidationError
 
-from server import Limits, LimitsError, ProtocolError
-from server.protocol import Catalog, check_run, json_schemas, parse_message
-from sim.wire import CLIENT_TYPES, ERROR_CODES, ResultMessage, RunRequest
+from racebound.server import Limits, LimitsError, ProtocolError
+from racebound.server.protocol import Catalog, check_run, json_schemas, parse_message
+from racebound.sim.wire import CLIENT_TYPES, ERROR_CODES, ResultMessage, RunRequest
 
 pytestmark = pytest.mark.timeout(30)
 LIMITS = Limits()
@@ -153,7 +153,7 @@ def test_limits_are_frozen() -> None:
 # --- rule sets ---------------------------------------------------------------------
 
 def test_rules_default_to_the_simulators_default_and_are_validated() -> None:
-    import sim
+    from racebound import sim
 
     assert set(CATALOG.rules) == set(sim.RULE_SETS)
     spec = check_run(parse_message(run(), LIMITS), CATALOG, LIMITS)  # type: ignore[arg-type]
@@ -174,7 +174,7 @@ def test_bad_rules_are_clear_errors(value: object, code: str) -> None:
     if code == "unknown_rules":
         msg = info.value.message
         assert "authors" in msg and "corrected" in msg and repr(value) in msg
-        import sim
+        from racebound import sim
         assert all(r.description in msg for r in sim.RULE_SETS.values())
 
 
@@ -187,7 +187,7 @@ def test_rules_are_part_of_the_cache_key() -> None:
 
 
 def test_schema_lists_rule_sets_with_descriptions() -> None:
-    import sim
+    from racebound import sim
 
     schemas = json_schemas()
     assert schemas["rules"] == {n: r.description for n, r in sim.RULE_SETS.items()}
@@ -214,8 +214,8 @@ def test_docs_list_every_limit_with_its_default() -> None:
 
 
 def test_an_error_frame_can_always_be_sent() -> None:
-    from server.protocol import error_frame
-    from sim.wire import ErrorMessage, parse_reply
+    from racebound.server.protocol import error_frame
+    from racebound.sim.wire import ErrorMessage, parse_reply
 
     ok = parse_reply(error_frame(ProtocolError("busy", "later", "r1")))
     assert ok == ErrorMessage(id="r1", code="busy", message="later")

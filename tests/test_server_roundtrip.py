@@ -10,9 +10,9 @@ import pytest
 import websockets
 from websockets.asyncio.client import connect
 
-from server import open_store
-from sim.wire import DescribeReply, ResultMessage, StatsReply
-from server.store import decode_features
+from racebound.server import open_store
+from racebound.sim.wire import DescribeReply, ResultMessage, StatsReply
+from racebound.server.store import decode_features
 from pg_support import BACKENDS, store_target
 from server_support import SMALL, ServerThread, ask, go, health, run_msg
 

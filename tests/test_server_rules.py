@@ -8,10 +8,10 @@ from pathlib import Path
 
 import pytest
 
-import sim
-from server import open_store
-from server.export import samples_frame
-from server.protocol import json_schemas
+from racebound import sim
+from racebound.server import open_store
+from racebound.server.export import samples_frame
+from racebound.server.protocol import json_schemas
 from server_support import SMALL, ServerThread, ask, go, run_msg, server_fixture
 
 pytestmark = pytest.mark.timeout(120)

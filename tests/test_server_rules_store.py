@@ -17,9 +17,9 @@ from typing import Any
 import pandas as pd
 import pytest
 
-import sim
-from server import open_store
-from server.store import _COLUMNS, Sample
+from racebound import sim
+from racebound.server import open_store
+from racebound.server.store import _COLUMNS, Sample
 from server_support import ServerThread, ask, run_msg, server_fixture
 from cli_support import racebound
 
@@ -155,13 +155,13 @@ def test_samples_export_carries_the_rule_set(tmp_path: Path) -> None:
     _old_store(str(path), tmp_path)
 
     async def main() -> None:
-        from server import running_server
+        from racebound.server import running_server
 
         async with running_server(path, workers=1) as srv:
             await ask(srv.url, run_msg("fresh", [1.0, 0.3, 0.3], rules="corrected"),
                       run_msg("fresh2", [1.0, 0.3, 0.3]))
     asyncio.run(asyncio.wait_for(main(), 120))
-    out = subprocess.run([sys.executable, "-m", "analysis", "samples", "export", "--store",
+    out = subprocess.run([sys.executable, "-m", "racebound", "samples", "export", "--store",
                           str(path), "--format", "csv"], capture_output=True, text=True,
                          timeout=120, check=True)
     frame = pd.read_csv(io.StringIO(out.stdout))

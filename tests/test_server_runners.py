@@ -16,15 +16,15 @@ from typing import Any
 import numpy as np
 import pytest
 
-import sim
-from server import running_server
-from server.errors import RaceRejected, RaceTimeout, WorkerCrashed
-from server.runners.base import RaceAnswer, RaceRunner
-from server.runners.batch import run_cases
-from server.runners.inline import InlineRunner
-from server.runners.pool import DEPTH, ProcessRunner
+from racebound import sim
+from racebound.server import running_server
+from racebound.server.errors import RaceRejected, RaceTimeout, WorkerCrashed
+from racebound.server.runners.base import RaceAnswer, RaceRunner
+from racebound.server.runners.batch import run_cases
+from racebound.server.runners.inline import InlineRunner
+from racebound.server.runners.pool import DEPTH, ProcessRunner
 from server_support import alive, go, run_msg, worker_pids
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(180)
 
@@ -208,9 +208,9 @@ def test_a_race_that_swallows_its_alarm_is_still_a_timeout(
     """A planner whose code catches every exception (as a solver wrapper may) swallows the
     alarm's RaceTimeout and races on past its limit: the worker still answers timeout,
     never the answer of a race that was interrupted."""
-    from planners import registry
-    from planners.scalar import ScalarPlanner
-    from server.runners.worker import race
+    from racebound.planners import registry
+    from racebound.planners.scalar import ScalarPlanner
+    from racebound.server.runners.worker import race
 
     class Swallower(ScalarPlanner):
         def decide(self, costs: Any, opponent_composite: Any = None) -> Any:

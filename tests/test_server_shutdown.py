@@ -14,7 +14,7 @@ import pytest
 import websockets
 from websockets.asyncio.client import connect
 
-from server import Limits, running_server
+from racebound.server import Limits, running_server
 from server_support import health, log_events, run_msg, start_subprocess
 
 pytestmark = pytest.mark.timeout(120)

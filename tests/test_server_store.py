@@ -21,13 +21,13 @@ import pytest
 from server_support import SMALL, ServerThread, run_msg
 from websockets.asyncio.client import connect
 
-from server import open_store
-from server.errors import StoreError
-from server.export import BASE_COLUMNS, samples_frame
-from server.store import Sample, encode_features
-from sim import FeatureRecord
-from sim.case import RaceCase
-from sim.wire import Outcome
+from racebound.server import open_store
+from racebound.server.errors import StoreError
+from racebound.server.export import BASE_COLUMNS, samples_frame
+from racebound.server.store import Sample, encode_features
+from racebound.sim import FeatureRecord
+from racebound.sim.case import RaceCase
+from racebound.sim.wire import Outcome
 
 pytestmark = pytest.mark.timeout(120)
 
@@ -124,7 +124,7 @@ def test_export_frame_is_the_same_on_every_backend(store_url: str, tmp_path: Pat
     assert frame.loc[1, "Prog1_1_1_1"] == feature_record(1).attacker_costs[0, 0, 0, 0]
     assert frame.loc[1, "w2"] == make_sample(1).case.weights[1]
     out = tmp_path / "samples.parquet"
-    done = subprocess.run([sys.executable, "-m", "analysis", "samples", "export", "--store",
+    done = subprocess.run([sys.executable, "-m", "racebound", "samples", "export", "--store",
                            store_url, "--format", "parquet", "--out", str(out), "--features"],
                           check=False, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr

@@ -16,7 +16,7 @@ from typing import Any
 import pytest
 from websockets.asyncio.client import connect
 
-from server import Limits
+from racebound.server import Limits
 from server_support import SLOW_RACE, ServerThread, alive, run_msg, worker_pids
 
 pytestmark = pytest.mark.timeout(120)
@@ -27,9 +27,9 @@ def test_the_race_processes_load_only_what_a_race_needs() -> None:
     server becoming ready) runs a race without the websocket server, the protocol
     models or pydantic, and on compiled kernels: no JIT compiler (numba and the scipy it
     loads took 0.7-0.9 s of a 1.2-1.5 s start-up) and no cvxpy."""
-    code = ("import json, sys, server.runners.warm; print(json.dumps(sorted(m for m in sys.modules "
+    code = ("import json, sys, racebound.server.runners.warm; print(json.dumps(sorted(m for m in sys.modules "
             "if m.split('.')[0] in ('pydantic', 'websockets', 'numba', 'llvmlite', 'scipy', "
-            "'cvxpy') or m in ('server.app', 'server.protocol', 'sim.wire'))))")
+            "'cvxpy') or m in ('racebound.server.app', 'racebound.server.protocol', 'racebound.sim.wire'))))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True, timeout=120).stdout
     assert json.loads(out) == []

@@ -11,7 +11,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from planners import (AuthorsVectorPlanner, FastAdjuster, VectorCostPlanner, authors_candidates,
+from racebound.planners import (AuthorsVectorPlanner, FastAdjuster, VectorCostPlanner, authors_candidates,
                       make_planner, whole_matrix_worst_rows)
 
 

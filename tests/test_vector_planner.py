@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
-from planners.vector import distinct_columns
+from racebound.planners.vector import distinct_columns
 from oracles import theorem2_holds
-from planners import (Decision, FastAdjuster, InvalidGameError, Planner, ScalarPlanner,
+from racebound.planners import (Decision, FastAdjuster, InvalidGameError, Planner, ScalarPlanner,
                       UnknownNameError, VectorCostPlanner, constraint_violation, make_planner,
                       moderate_rows, opponent_security_policy, solve_adjustment_cvxpy)
 

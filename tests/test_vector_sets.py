@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra import numpy as hnp
 
 from oracles import theorem2_holds
-from planners import (FastAdjuster, moderate_rows, opponent_security_policy, pareto_rows,
+from racebound.planners import (FastAdjuster, moderate_rows, opponent_security_policy, pareto_rows,
                       worst_case_rows)
 
 

@@ -17,15 +17,15 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from analysis.present.view.app import Viewer
-from analysis.errors import BadStore
-from analysis.present.view.model import MAX_DRAWN
-from analysis.present.view.source import open_source
-from analysis.present.view.synthetic import synthetic_samples
-from analysis.present.view.transport import ViewServer
-from sembas_client.domain import Domain
-from server import SQLiteStore, open_store
-from server.access import is_loopback
+from racebound.analysis.present.view.app import Viewer
+from racebound.analysis.errors import BadStore
+from racebound.analysis.present.view.model import MAX_DRAWN
+from racebound.analysis.present.view.source import open_source
+from racebound.analysis.present.view.synthetic import synthetic_samples
+from racebound.analysis.present.view.transport import ViewServer
+from racebound.sembas_client.domain import Domain
+from racebound.server import SQLiteStore, open_store
+from racebound.server.access import is_loopback
 from cli_support import racebound, serve_in_background
 
 REPO = Path(__file__).resolve().parents[1]
@@ -104,7 +104,7 @@ def test_large_explorations_are_downsampled_for_drawing_only(tmp_path: Path) -> 
     assert drawn == view["drawn"] and 0.8 * MAX_DRAWN < drawn < 1.2 * MAX_DRAWN
     assert view["successes"] == sum(s for s, _ in view["phases"].values())
     # The estimate uses every sample: the synthetic boundary is a known plane.
-    from sembas_client.volume import volume_points
+    from racebound.sembas_client.volume import volume_points
 
     probe = np.array([0.001, 0, 0]) + volume_points(3, 20000, 1) * np.array([0.999, 1, 1])
     truth = float(np.mean(probe[:, 0] + 0.5 * probe[:, 1] - probe[:, 2] > 0.2))
@@ -206,12 +206,12 @@ def _off_box_exploration(tmp_path: Path) -> tuple[Path, Path, Domain]:
     """An exploration of a 3-D weight domain that is not the paper's box (a sphere in
     normalised units, explored without races), its record in a run directory and its
     samples in a store, as ``racebound explore`` leaves them."""
-    from sembas_client import ExplorerConfig, run
-    from sembas_client.io import save_record
-    from sembas_client.shapes import Sphere
-    from server.store import Sample
-    from sim.case import RaceCase
-    from sim.wire import Outcome
+    from racebound.sembas_client import ExplorerConfig, run
+    from racebound.sembas_client.io import save_record
+    from racebound.sembas_client.shapes import Sphere
+    from racebound.server.store import Sample
+    from racebound.sim.case import RaceCase
+    from racebound.sim.wire import Outcome
 
     domain = Domain((0.0, 0.0, 0.0), (2.0, 4.0, 2.0), ("theta1", "theta2", "theta3"))
     sphere = Sphere(3, 0.3, (0.6, 0.55, 0.5))
@@ -250,7 +250,7 @@ def test_a_3d_exploration_off_the_paper_box_is_shown_in_its_own_domain(tmp_path:
 
     def knn_volume(lower: np.ndarray, upper: np.ndarray) -> float:  # 1-NN over fixed probes
         from scipy.spatial import cKDTree
-        from sembas_client.volume import volume_points
+        from racebound.sembas_client.volume import volume_points
 
         _, j = cKDTree((pts - lower) / (upper - lower)).query(volume_points(3, 1000, 42))
         return float(cls[j].mean())
@@ -357,7 +357,7 @@ def test_view_command_reports_bad_input_in_one_line(explored: Path, tmp_path: Pa
 
 
 def test_view_command_serves_the_page_until_terminated(explored: Path) -> None:
-    proc = subprocess.Popen([sys.executable, "-m", "analysis", "view", str(explored),
+    proc = subprocess.Popen([sys.executable, "-m", "racebound", "view", str(explored),
                              "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True, cwd=REPO)
     try:
@@ -413,7 +413,7 @@ def test_http_transport_token_rule_and_offline_assets(explored: Path) -> None:
 
 def test_the_report_embeds_the_interactive_3d_view_self_contained(explored: Path,
                                                                    tmp_path: Path) -> None:
-    from analysis.present.report import build_report
+    from racebound.analysis.present.report import build_report
 
     record = next(explored.glob("*.exploration.json"))
     html_path, _, rep = build_report([record], tmp_path, edge_cases=0, explain=False)

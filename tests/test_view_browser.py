@@ -21,10 +21,10 @@ import numpy as np
 import pytest
 
 from cli_support import serve_in_background
-from analysis.present.view.app import Viewer
-from analysis.present.view.synthetic import synthetic_samples
-from analysis.present.view.transport import ViewServer
-from server.store import SQLiteStore
+from racebound.analysis.present.view.app import Viewer
+from racebound.analysis.present.view.synthetic import synthetic_samples
+from racebound.analysis.present.view.transport import ViewServer
+from racebound.server.store import SQLiteStore
 
 REPO = Path(__file__).resolve().parents[1]
 CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
@@ -131,7 +131,7 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
         browser: Any, tmp_path: Path, shots: Path) -> None:
     run = tmp_path / "run"
     run.mkdir()
-    view = subprocess.Popen([sys.executable, "-m", "analysis", "view", str(run), "--port", "0"],
+    view = subprocess.Popen([sys.executable, "-m", "racebound", "view", str(run), "--port", "0"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
     explore = None
     try:
@@ -143,7 +143,7 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
                                                                                   "error"))
         browser.execute_script("window.notReloaded = 42")
         explore = subprocess.Popen(
-            [sys.executable, "-m", "analysis", "explore", "--planner", "scalar", "--out",
+            [sys.executable, "-m", "racebound", "explore", "--planner", "scalar", "--out",
              str(run), "--max-gs", "60", "--boundary-points", "400", "--workers", "1",
              # sequential and on one worker: slow enough for the page to see it grow
              # however fast the machine is
@@ -190,7 +190,7 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
         check_not_blank(browser, "rules-0", shots, "compare-rules")
         browser.save_screenshot(str(shots / "compare.png"))
         # The static report's interactive 3D view, opened from the file (no server).
-        from analysis.present.report import build_report
+        from racebound.analysis.present.report import build_report
 
         html_path, _, _ = build_report(list(run.glob("*.exploration.json")), tmp_path / "rep",
                                        edge_cases=0, explain=False)

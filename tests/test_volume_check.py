@@ -9,10 +9,10 @@ import sys
 
 import pytest
 
-import sim
-from analysis.errors import OutOfDomainError
-from analysis.campaigns.explore import ExplorationSpec
-from analysis.campaigns.volume_check import (binomial_check, check_key, check_volumes, load_checks,
+from racebound import sim
+from racebound.analysis.errors import OutOfDomainError
+from racebound.analysis.campaigns.explore import ExplorationSpec
+from racebound.analysis.campaigns.volume_check import (binomial_check, check_key, check_volumes, load_checks,
                                              save_checks, uniform_points)
 
 
@@ -50,7 +50,7 @@ def test_check_counts_the_races_it_claims(tmp_path):
 
 
 def test_campaign_adds_a_uniform_check_column_to_table_two(tmp_path):
-    args = [sys.executable, "-m", "analysis", "campaign", str(tmp_path), "--scenarios",
+    args = [sys.executable, "-m", "racebound", "campaign", str(tmp_path), "--scenarios",
             "inside_edge", "--planners", "vector", "--metrics", "pass", "--rules", "authors",
             "--boundary-points", "8", "--max-gs", "60", "--check-volume", "10", "--quiet",
             "--workers", "2"]

@@ -11,8 +11,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from sim import wire
-from sim.wire import METRICS, Outcome
+from racebound.sim import wire
+from racebound.sim.wire import METRICS, Outcome
 
 outcomes = st.builds(
     Outcome, passed=st.booleans(), out_of_bounds=st.booleans(), collision=st.booleans(),

@@ -26,14 +26,14 @@ import time
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from sembas_client.io import load_record, write_json_atomic
-from sembas_client.remote import ExplorationProgress
+from racebound.sembas_client.io import load_record, write_json_atomic
+from racebound.sembas_client.remote import ExplorationProgress
 
-from analysis.errors import RunDirError
-from analysis.campaigns.explore import (ExplorationSpec, existing_exploration, exploration_files,
+from racebound.analysis.errors import RunDirError
+from racebound.analysis.campaigns.explore import (ExplorationSpec, existing_exploration, exploration_files,
                                         explore_many)
-from analysis.progress import Progress, ticking
-from analysis.rundir import CAMPAIGN_DIR
+from racebound.analysis.progress import Progress, ticking
+from racebound.analysis.rundir import CAMPAIGN_DIR
 
 PLANNERS = ("scalar", "vector")
 
@@ -43,7 +43,7 @@ def campaign_specs(scenarios: Sequence[str], planners: Sequence[str], metrics: S
                    ) -> list[ExplorationSpec]:
     """Every exploration, rule-set-major so a partial campaign holds whole tables; the
     template's solver goes to the planners that have solvers (not the scalar one)."""
-    import planners as catalog
+    from racebound import planners as catalog
 
     return [template.with_case(scenario=s, planner=p, metric=m, rules=r,
                                solver=template.solver if catalog.SOLVERS.get(p) else None)
@@ -67,7 +67,7 @@ def finished(run_dir: Path, spec: ExplorationSpec) -> bool:
     """Whether the exploration is published finished, with the parameters of ``spec``;
     RunDirError if it is there with others (a re-run would silently keep the old
     record), as ``racebound explore`` refuses a finished ``--out``."""
-    from analysis.campaigns.explore import parameter_differences
+    from racebound.analysis.campaigns.explore import parameter_differences
 
     path = result_path(run_dir, spec)
     if not path.exists():
@@ -164,9 +164,9 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
                  cluster: Callable[[], Any] | None = None) -> dict[str, Any]:
     """Run the explorations that are not finished yet; returns a summary dict. The
     embedded server races on ``runner`` (a function building a
-    ``server.runners.base.RaceRunner``; default: its local processes). With ``cluster``
-    (a function building a ``server.runners.cluster.DaskRunner``) each exploration runs
-    as one task on the cluster instead (:mod:`analysis.campaigns.cluster_campaign`), unless a
+    ``racebound.server.runners.base.RaceRunner``; default: its local processes). With ``cluster``
+    (a function building a ``racebound.server.runners.cluster.DaskRunner``) each exploration runs
+    as one task on the cluster instead (:mod:`racebound.analysis.campaigns.cluster_campaign`), unless a
     ``samples_budget`` shared by all needs them driven from here: then the embedded
     server races on the cluster."""
     if cluster is not None and samples_budget is not None:
@@ -210,7 +210,7 @@ def run_campaign(run_dir: Path, specs: Sequence[ExplorationSpec], *, urls: Seque
         bar.update(1)
 
     async def on_cluster() -> Any:
-        from analysis.campaigns.cluster_campaign import explore_on_cluster
+        from racebound.analysis.campaigns.cluster_campaign import explore_on_cluster
 
         assert cluster is not None
         bar.due()
@@ -242,11 +242,11 @@ def checks_path(run_dir: Path) -> Path:
 
 def run_checks(run_dir: Path, specs: Sequence[ExplorationSpec], samples: int,
                workers: int | None = None, runner: Callable[[], Any] | None = None) -> int:
-    """Add uniform volume checks (:mod:`analysis.campaigns.volume_check`) for the specs that have
+    """Add uniform volume checks (:mod:`racebound.analysis.campaigns.volume_check`) for the specs that have
     none of this size yet, raced on ``runner`` (a function building a
-    ``server.runners.base.RaceRunner``; default: ``workers`` local processes); returns
+    ``racebound.server.runners.base.RaceRunner``; default: ``workers`` local processes); returns
     how many were run."""
-    from analysis.campaigns.volume_check import check_key, check_volumes, load_checks, save_checks
+    from racebound.analysis.campaigns.volume_check import check_key, check_volumes, load_checks, save_checks
 
     known = load_checks(checks_path(run_dir))
     todo = [s for s in specs if check_key(s) not in known

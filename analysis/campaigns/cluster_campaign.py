@@ -1,10 +1,10 @@
 """A campaign's explorations on a Dask cluster, one task each (``campaign --cluster``).
 
 An exploration is deterministic given its seed and look-ahead K (its record depends on
-the classes told, never on their order or timing: ``sembas_client.remote``), so it need
+the classes told, never on their order or timing: ``racebound.sembas_client.remote``), so it need
 not be driven race by race from here: :func:`explore_task` runs a whole exploration as
 one Dask task, on a worker, with its races in that worker's race process
-(``server.runners.dask_preload.race_slot``: each race under its time limit, as on the
+(``racebound.server.runners.dask_preload.race_slot``: each race under its time limit, as on the
 gateway path), K at a time, exactly the requests the explorer asks for. The driver
 (:func:`explore_on_cluster`) only stores the task's samples in the run's sample log, as
 the embedded server would have stored them (one row per race run, the same case, key
@@ -27,12 +27,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from sembas_client.errors import DriverError
-from sembas_client.explorer import Explorer
-from sembas_client.record import ExplorationRecord
-from sim.wire import RunRequest
+from racebound.sembas_client.errors import DriverError
+from racebound.sembas_client.explorer import Explorer
+from racebound.sembas_client.record import ExplorationRecord
+from racebound.sim.wire import RunRequest
 
-from analysis.campaigns.explore import ExplorationSpec, load_or_new_explorer, write_exploration
+from racebound.analysis.campaigns.explore import ExplorationSpec, load_or_new_explorer, write_exploration
 
 #: A race process that died is raced on again this many times (a client of a server
 #: retries a crashed worker's race once) before the sample counts as failed.
@@ -67,16 +67,16 @@ def explore_task(spec: ExplorationSpec, explorer: Explorer, catalog: Any, limits
                  fingerprints: Mapping[str, str], where: str) -> ExplorationDone:
     """A Dask task: run ``explorer`` (``spec``'s, fresh or resumed) to its end with its
     races in this worker's race process, K (the look-ahead) at a time. ``catalog`` and
-    ``limits`` are the driver's (``server.protocol.Catalog``, ``server.limits.Limits``):
+    ``limits`` are the driver's (``racebound.server.protocol.Catalog``, ``racebound.server.limits.Limits``):
     each request is checked and resolved as the embedded server would check it, and
     raced under ``limits.race_timeout_s``; a key raced before in this task (its
     ``fingerprints``: the driver's, per rule set) is answered by that race, as the
     server's log would answer it; ``where`` labels failures (the scheduler)."""
     from distributed import get_worker
 
-    from server import protocol as P
-    from server.errors import ProtocolError
-    from server.runners.dask_preload import race_slot
+    from racebound.server import protocol as P
+    from racebound.server.errors import ProtocolError
+    from racebound.server.runners.dask_preload import race_slot
 
     fields = spec.request_fields()
     answered: dict[str, tuple[str, Any]] = {}  # cache key -> its race's "ok" reply
@@ -141,14 +141,14 @@ def explore_task(spec: ExplorationSpec, explorer: Explorer, catalog: Any, limits
 
 def samples_of(done: ExplorationDone, fingerprints: Mapping[str, str], client: str,
                lookup: Callable[[str], Any]) -> list[Any]:
-    """The sample-log rows of ``done``'s answered races (``server.store.Sample``), as
-    the embedded server writes them (``server.core.new_sample``, ``cached_sample``): a
+    """The sample-log rows of ``done``'s answered races (``racebound.server.store.Sample``), as
+    the embedded server writes them (``racebound.server.core.new_sample``, ``cached_sample``): a
     key the log already has (``lookup(key)``: its row whose race ran, or None) or that
     an earlier row here has is a cached answer pointing at that row; a race that failed
     is no row there either. ValueError if a race answered under another model."""
     from dataclasses import replace
 
-    from server.store import Sample
+    from racebound.server.store import Sample
 
     rows = []
     ran: dict[str, Any] = {}
@@ -186,15 +186,15 @@ async def explore_on_cluster(specs: Sequence[ExplorationSpec], out_dir: Path,
                              ) -> dict[str, list[str]]:
     """Run ``specs`` (resumed from their saved states in ``out_dir`` where there are
     some) as one Dask task each on the runner ``make_runner()`` builds (a
-    ``server.runners.cluster.DaskRunner``), storing each one's samples in
+    ``racebound.server.runners.cluster.DaskRunner``), storing each one's samples in
     ``out_dir/samples.sqlite`` and writing its files as each task comes back;
     ``on_done(result, rows stored)`` after each. Returns the failed samples' reasons
     by exploration (those with some). The first task error (or ClusterLost) is raised
     once every other task has ended and been written."""
-    from server import protocol as P
-    from server.errors import RaceError
-    from server.limits import Limits
-    from server.store_url import open_store
+    from racebound.server import protocol as P
+    from racebound.server.errors import RaceError
+    from racebound.server.limits import Limits
+    from racebound.server.store_url import open_store
 
     out_dir.mkdir(parents=True, exist_ok=True)
     explorers = {s.name: load_or_new_explorer(out_dir, s) for s in specs}

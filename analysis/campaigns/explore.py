@@ -2,10 +2,10 @@
 
 ``sembas_client`` knows the wire protocol and an abstract classifier; ``server`` runs races.
 This module composes them: it starts an embedded validation server when no server URL
-is given, runs explorations through :func:`sembas_client.remote.explore_remote` (on the
-one driver of servers, :mod:`sembas_client.pipeline`), and writes each exploration's
+is given, runs explorations through :func:`racebound.sembas_client.remote.explore_remote` (on the
+one driver of servers, :mod:`racebound.sembas_client.pipeline`), and writes each exploration's
 files (``racebound explore``, ``campaign`` and ``bridge`` are its commands, in
-:mod:`analysis.cli`).
+:mod:`racebound.analysis.cli`).
 """
 
 from __future__ import annotations
@@ -18,25 +18,25 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
-from sembas_client.domain import Domain
-from sembas_client.explorer import Explorer, check_state_arithmetic
-from sembas_client.errors import DriverError, StateError
-from sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
+from racebound.sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
+from racebound.sembas_client.domain import Domain
+from racebound.sembas_client.explorer import Explorer, check_state_arithmetic
+from racebound.sembas_client.errors import DriverError, StateError
+from racebound.sembas_client.io import (export_sample_log, export_sembas_result, load_state, save_record,
                               save_state)
-from sembas_client.record import ExplorationRecord
-from sembas_client.pipeline import Connector, describe
-from sembas_client.remote import (ExplorationProgress, RemoteExploration, RemoteResult,
+from racebound.sembas_client.record import ExplorationRecord
+from racebound.sembas_client.pipeline import Connector, describe
+from racebound.sembas_client.remote import (ExplorationProgress, RemoteExploration, RemoteResult,
                                   explore_remote)
-from sim.case import DEFAULT_EXPLORATION_CASE, RaceCase
-from sim.wire import DescribeReply
+from racebound.sim.case import DEFAULT_EXPLORATION_CASE, RaceCase
+from racebound.sim.wire import DescribeReply
 
 if TYPE_CHECKING:
-    from server.app import RunnerFactory
+    from racebound.server.app import RunnerFactory
 
-from analysis.errors import AnalysisError, RunDirError
-from analysis.progress import Progress as ProgressLine
-from analysis.progress import ticking
+from racebound.analysis.errors import AnalysisError, RunDirError
+from racebound.analysis.progress import Progress as ProgressLine
+from racebound.analysis.progress import ticking
 
 METRIC_LABELS = {"pass": "pass_test", "bounds": "bounds_test", "collision": "collision_test"}
 
@@ -57,7 +57,7 @@ class ExplorationSpec:
     ``case.features``: ask the server to keep every sample's per-round features in its
     log (a cache of ~15-20 kB per sample). Without it the log keeps ~0.6 kB per sample
     and the features are recomputed from the logged sample when they are needed (the
-    race is deterministic), see ``server.export.samples_frame``. ``case.weights`` is
+    race is deterministic), see ``racebound.server.export.samples_frame``. ``case.weights`` is
     only a placeholder: each sample's race takes the weights of its point.
     """
 
@@ -77,7 +77,7 @@ class ExplorationSpec:
            metric: str = DEFAULT_EXPLORATION_CASE.metrics[0], **changes: Any
            ) -> "ExplorationSpec":
         """A spec from the case's fields by name (``metric`` for its one metric) and
-        ``config`` / ``domain``; the rest are :data:`sim.case.DEFAULT_EXPLORATION_CASE`'s.
+        ``config`` / ``domain``; the rest are :data:`racebound.sim.case.DEFAULT_EXPLORATION_CASE`'s.
         ConfigError (a ValueError) names a bad field."""
         own = {k: changes.pop(k) for k in ("config", "domain") if k in changes}
         case = DEFAULT_EXPLORATION_CASE.with_(scenario=scenario, planner=planner,
@@ -185,7 +185,7 @@ def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationR
                      "solver": spec.solver, "cost_structure": spec.cost_structure,
                      "rules": spec.rules, "name": spec.name,
                      "lookahead": record.config.lookahead}, **(extra or {})}
-    from sembas_client.io import write_json_atomic
+    from racebound.sembas_client.io import write_json_atomic
 
     write_json_atomic(paths["meta"], meta)
     state = None
@@ -200,7 +200,7 @@ def write_exploration(out_dir: Path, spec: ExplorationSpec, record: ExplorationR
 def saved_progress(out_dir: Path, name: str) -> tuple[int, int] | None:
     """(samples, boundary points) of the unfinished exploration saved in ``out_dir``, as
     its record counts them (what a resume starts from); None if there is none."""
-    from sembas_client.io import load_record
+    from racebound.sembas_client.io import load_record
 
     paths = exploration_files(out_dir, name)
     if not paths["state"].exists() or not paths["record"].exists():
@@ -234,7 +234,7 @@ async def servers(urls: Sequence[str], store: Path, workers: int | None,
                   token: str | None = None, runner: RunnerFactory | None = None
                   ) -> AsyncIterator[Servers]:
     """The given server URLs, or one embedded server (racing on ``runner``, default its
-    own local processes: see ``server.app.RaceServer``). The embedded server listens on
+    own local processes: see ``racebound.server.app.RaceServer``). The embedded server listens on
     loopback like any server, and its explorers reach it in-process
     (``RaceServer.connect_local``): the same frames, admission, store and log without
     the socket, whose TCP sends, framing and extra trips round the event loop cost
@@ -242,9 +242,9 @@ async def servers(urls: Sequence[str], store: Path, workers: int | None,
     if urls:
         yield Servers(list(urls))
         return
-    from server import logs
-    from server.app import running_server
-    from server.errors import ServerError
+    from racebound.server import logs
+    from racebound.server.app import running_server
+    from racebound.server.errors import ServerError
 
     # The embedded server's structured log goes beside its store, not onto the terminal.
     with open(store.with_name("server.log"), "a", encoding="utf-8") as log_file:
@@ -436,7 +436,7 @@ def probe_servers(urls: Sequence[str], token: str | None = None,
                   timeout_s: float = 10.0) -> None:
     """Connect to every server once and have it describe itself, so an unreachable or
     wrong ``--server`` is one line before any file is written (AnalysisError)."""
-    from sembas_client.pipeline import check_urls, open_server
+    from racebound.sembas_client.pipeline import check_urls, open_server
 
     async def one(url: str) -> None:
         ws, _ = await open_server(url, token=token, timeout_s=timeout_s)
@@ -453,9 +453,9 @@ def probe_servers(urls: Sequence[str], token: str | None = None,
 
 def check_spec(spec: ExplorationSpec) -> None:
     """Reject unknown names before any server starts (one clear line)."""
-    import planners
-    import sim
-    from sim.errors import unknown_name
+    from racebound import planners
+    from racebound import sim
+    from racebound.sim.errors import unknown_name
 
     for kind, name, known in (
             ("scenario", spec.scenario, tuple(sim.SCENARIOS)),
@@ -504,8 +504,8 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path, what: str = "--ou
     none or it is unfinished). Raises RunDirError when ``out_dir`` holds this exploration
     with other method parameters (resuming it would silently ignore the options);
     ``what`` is the option that named the directory."""
-    from sembas_client.errors import SembasError
-    from sembas_client.io import load_record
+    from racebound.sembas_client.errors import SembasError
+    from racebound.sembas_client.io import load_record
 
     paths = exploration_files(out_dir, spec.name)
     try:
@@ -540,7 +540,7 @@ def existing_exploration(spec: ExplorationSpec, out_dir: Path, what: str = "--ou
 
 def in_process_classifier(spec: ExplorationSpec) -> Callable[[Any], bool]:
     """Classify normalised points by running races here (no server)."""
-    import sim
+    from racebound import sim
 
     def classify(point: Any) -> bool:
         race = sim.run_case(spec.case_at(spec.domain.to_weights(point)).with_(features=False))

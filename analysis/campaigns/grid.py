@@ -1,7 +1,7 @@
 """The paper's grid search: every weight combination x scenario x planner, run in
 parallel into a resumable run directory (docs/model.md §6.1).
 
-Tables written (see :mod:`analysis.rundir`):
+Tables written (see :mod:`racebound.analysis.rundir`):
 
 * ``races``: one row per race: ``key``, inputs (scenario, planner, solver,
   cost_structure, ``theta1..theta{g}``), classifications (``success_pass``,
@@ -14,7 +14,7 @@ Tables written (see :mod:`analysis.rundir`):
   ``planner``, ``rules``, ``round`` (1-based), ``attacker_action`` and ``defender_action``
   (0-based), then one float32 column per per-round feature named as the paper names it
   without the round suffix (``Prog1_3_4``, ``State1_v``, ...). The paper's full name is
-  column + ``_{round}``; :func:`analysis.explain.features.wide_features` builds the
+  column + ``_{round}``; :func:`racebound.analysis.explain.features.wide_features` builds the
   one-row-per-race matrix with those names.
 
 Why long: 30 x 496 columns is what the action surrogate learns from directly, Parquet
@@ -35,18 +35,18 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 import numpy as np
 import pyarrow as pa
 
-import sim
-from planners import SOLVERS, PlannerError, get_cost_structure, planner_names
-from sembas_client.domain import Domain
-from server.errors import RaceError
-from server.runners.base import RaceAnswer, RaceRunner
-from sim import DEFAULT_CONFIG
-from sim.case import DEFAULT_CASE, LEGACY_RULES, RaceCase
-from sim.errors import unknown_name
+from racebound import sim
+from racebound.planners import SOLVERS, PlannerError, get_cost_structure, planner_names
+from racebound.sembas_client.domain import Domain
+from racebound.server.errors import RaceError
+from racebound.server.runners.base import RaceAnswer, RaceRunner
+from racebound.sim import DEFAULT_CONFIG
+from racebound.sim.case import DEFAULT_CASE, LEGACY_RULES, RaceCase
+from racebound.sim.errors import unknown_name
 
-from analysis.errors import AnalysisError, RunDirError
-from analysis.progress import Progress
-from analysis.rundir import FEATURE_ID_COLUMNS, RunDir
+from racebound.analysis.errors import AnalysisError, RunDirError
+from racebound.analysis.progress import Progress
+from racebound.analysis.rundir import FEATURE_ID_COLUMNS, RunDir
 
 
 def paper_axes(size: int = 5) -> tuple[tuple[float, ...], ...]:
@@ -278,7 +278,7 @@ def runner_rows(make_runner: Callable[[], RaceRunner]) -> Runner:
     """A grid :data:`Runner` racing on any :class:`~server.runners.base.RaceRunner`
     (``make_runner`` builds it for each run: the local processes, a cluster's...). A race
     that fails stops the grid (the rows already committed stay; a re-run resumes)."""
-    from server.runners.batch import run_cases
+    from racebound.server.runners.batch import run_cases
 
     def run(tasks: Sequence[RaceCase], fingerprints: Fingerprints, features: bool
             ) -> Iterator[RaceRow]:
@@ -301,8 +301,8 @@ def local_runner(workers: int | None = None, planners: Sequence[str] = PAPER_PLA
                  cost_structure: str = DEFAULT_CASE.cost_structure) -> tuple[Runner, int]:
     """A runner over ``workers`` local race processes (default: the CPU count; 1 races
     in this process), each warmed before it takes races (:func:`warm_up_cases`)."""
-    from server.runners.inline import InlineRunner
-    from server.runners.pool import ProcessRunner
+    from racebound.server.runners.inline import InlineRunner
+    from racebound.server.runners.pool import ProcessRunner
 
     count = workers or os.cpu_count() or 1
     warm = warm_up_cases(planners, cost_structure)

@@ -1,17 +1,17 @@
 """Grid races through running validation servers (``racebound grid --server URL ...``).
 
-:class:`ServerRunner` is a :data:`analysis.campaigns.grid.Runner`:
-:func:`analysis.campaigns.grid.run_grid` drives it exactly as it drives the local process pool, so the run directory, its
+:class:`ServerRunner` is a :data:`racebound.analysis.campaigns.grid.Runner`:
+:func:`racebound.analysis.campaigns.grid.run_grid` drives it exactly as it drives the local process pool, so the run directory, its
 chunks, resumption and the progress line are the same code. The races are a work queue
-(:class:`GridQueue`) on the one driver of servers, :func:`sembas_client.pipeline.drive`
+(:class:`GridQueue`) on the one driver of servers, :func:`racebound.sembas_client.pipeline.drive`
 (pipelined over every server; a dropped server's races go to the others, and a race
 that failed or timed out is not written, a later run retries it). The driver runs on an
 event loop in a thread of its own and hands answers to the caller's thread
-(:func:`server.runners.batch.thread_stream`, as a local grid's runner does).
+(:func:`racebound.server.runners.batch.thread_stream`, as a local grid's runner does).
 
 Each race is a :class:`~sim.case.RaceCase`: its ``run`` message is the case's wire form
 (:meth:`~sim.case.RaceCase.to_wire`), and its row is built by
-:func:`analysis.campaigns.grid.race_row` from the case and the answer, as a local race's is. What
+:func:`racebound.analysis.campaigns.grid.race_row` from the case and the answer, as a local race's is. What
 a ``result`` message does not carry: the solver (the sample store's row when
 ``--store`` is given, else the planner's ``default_solver`` from the server's
 ``describe``, to which the server resolves an omitted solver) and the rounds (every grid
@@ -21,7 +21,7 @@ race is a full race of the model whose fingerprint we checked, so it is that mod
 The features table comes from the servers' shared sample store: requests carry
 ``features: true`` (so the servers log the per-round features) and each answer's
 ``sample_id`` is looked up there (a cached answer's row points at the row that ran the
-race; :meth:`server.store.SampleStore.get` joins it).
+race; :meth:`racebound.server.store.SampleStore.get` joins it).
 """
 
 from __future__ import annotations
@@ -33,15 +33,15 @@ from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-import sim
-from sembas_client.errors import DriverError
-from sembas_client.pipeline import Job, check_urls, drive, open_server
-from server.runners.batch import thread_stream
-from sim.case import RaceCase
-from sim.wire import DescribeReply, ResultMessage
+from racebound import sim
+from racebound.sembas_client.errors import DriverError
+from racebound.sembas_client.pipeline import Job, check_urls, drive, open_server
+from racebound.server.runners.batch import thread_stream
+from racebound.sim.case import RaceCase
+from racebound.sim.wire import DescribeReply, ResultMessage
 
-from analysis.errors import AnalysisError
-from analysis.campaigns.grid import Fingerprints, RaceRow, race_features, race_key, race_row
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.campaigns.grid import Fingerprints, RaceRow, race_features, race_key, race_row
 
 #: Label stored with every grid sample in the servers' log (``phase``). No
 #: ``exploration`` label: the log's explorations are what the report explains.
@@ -163,7 +163,7 @@ class GridQueue:
 
 
 class ServerRunner:
-    """Run grid races through the servers at ``urls`` (a :data:`analysis.campaigns.grid.Runner`).
+    """Run grid races through the servers at ``urls`` (a :data:`racebound.analysis.campaigns.grid.Runner`).
 
     ``store``: the sample store the servers log to (path or DSN), needed for the
     features table; ``log_features``: ask the servers to log features (so a later run
@@ -205,8 +205,8 @@ class ServerRunner:
     def check_store(self) -> None:
         """Refuse a store path that does not exist (the servers create theirs at start,
         so a missing file is a typo, and opening it would create an empty log)."""
-        from server.errors import StoreError
-        from server.store_url import parse_store_url
+        from racebound.server.errors import StoreError
+        from racebound.server.store_url import parse_store_url
 
         if self.store is None:
             return
@@ -227,9 +227,9 @@ class ServerRunner:
                                   "store; give --store")
         if not tasks:
             return
-        from server import open_store
-        from server.errors import StoreError
-        from server.store import decode_features
+        from racebound.server import open_store
+        from racebound.server.errors import StoreError
+        from racebound.server.store import decode_features
 
         self.check_store()
         store = None

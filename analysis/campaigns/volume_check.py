@@ -21,9 +21,9 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from sembas_client.domain import Domain
+from racebound.sembas_client.domain import Domain
 
-from analysis.errors import AnalysisError, OutOfDomainError
+from racebound.analysis.errors import AnalysisError, OutOfDomainError
 
 
 @dataclass(frozen=True)
@@ -70,13 +70,13 @@ def check_key(spec: Any) -> CheckKey:
 
 def check_volumes(specs: Sequence[Any], samples: int, seed: int = 7, workers: int | None = None,
                   runner: Callable[[], Any] | None = None) -> dict[CheckKey, VolumeCheck]:
-    """Direct success shares of ``specs`` (:class:`analysis.campaigns.explore.ExplorationSpec`),
+    """Direct success shares of ``specs`` (:class:`racebound.analysis.campaigns.explore.ExplorationSpec`),
     by :func:`check_key`: each spec's race at each of the shared uniform points, run on
     ``runner`` (a function building a :class:`~server.runners.base.RaceRunner`; default:
     ``workers`` local processes, the CPU count, or this process for 1). A race that
     cannot be run is an error (a check with a hole in it would be no check)."""
-    from server.errors import RaceError
-    from server.runners.batch import run_cases
+    from racebound.server.errors import RaceError
+    from racebound.server.runners.batch import run_cases
 
     cases, owner = [], []
     for n, spec in enumerate(specs):
@@ -97,15 +97,15 @@ def check_volumes(specs: Sequence[Any], samples: int, seed: int = 7, workers: in
 
 
 def _local_runner(workers: int | None) -> Callable[[], Any]:
-    from server.runners.inline import InlineRunner
-    from server.runners.pool import ProcessRunner
+    from racebound.server.runners.inline import InlineRunner
+    from racebound.server.runners.pool import ProcessRunner
 
     count = workers or os.cpu_count() or 1
     return InlineRunner if count <= 1 else lambda: ProcessRunner(count)
 
 
 def save_checks(path: Path, checks: Mapping[CheckKey, VolumeCheck]) -> Path:
-    from sembas_client.io import write_json_atomic
+    from racebound.sembas_client.io import write_json_atomic
 
     rows = [{"scenario": k[0], "metric": k[1], "planner": k[2], "rules": k[3], **c.to_json()}
             for k, c in sorted(checks.items())]

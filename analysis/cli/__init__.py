@@ -1,4 +1,4 @@
-"""The ``racebound`` command (also ``python -m analysis``): parsing and dispatch.
+"""The ``racebound`` command (also ``python -m racebound``): parsing and dispatch.
 
 Each command is one module of this package, named as the command, with
 ``configure(parser)``: it adds the command's arguments and sets ``func`` (``args -> exit
@@ -36,9 +36,9 @@ COMMANDS = {
 #: The base error of each package's tree (module, class): the errors a command may let
 #: through to be printed as one line. Only trees whose module the command loaded are
 #: looked up, so catching them costs no import.
-LIBRARY_ERRORS = (("sim.errors", "SimError"), ("planners.errors", "PlannerError"),
-                  ("server.errors", "ServerError"), ("sembas_client.errors", "SembasError"),
-                  ("analysis.errors", "AnalysisError"))
+LIBRARY_ERRORS = (("racebound.sim.errors", "SimError"), ("racebound.planners.errors", "PlannerError"),
+                  ("racebound.server.errors", "ServerError"), ("racebound.sembas_client.errors", "SembasError"),
+                  ("racebound.analysis.errors", "AnalysisError"))
 
 #: Commands that race on local worker processes unless given ``--server`` (an embedded
 #: server's, or the grid's), unless given ``--cluster``: their process runner's fork
@@ -86,8 +86,8 @@ class VersionAction(argparse.Action):
 
     def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
                  values: object, option_string: str | None = None) -> None:
-        from sim import __version__
-        from sim.kernels import summary
+        from racebound.sim import __version__
+        from racebound.sim.kernels import summary
 
         print(f"racebound {__version__}\nkernels: {summary()}")
         parser.exit(0)
@@ -161,7 +161,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         print("interrupted", file=sys.stderr)
         code = 130
     except ImportError as exc:
-        from planners.kernels import KernelError
+        from racebound.planners.kernels import KernelError
 
         if not isinstance(exc, KernelError):
             raise
@@ -178,7 +178,7 @@ def settle_interrupt() -> None:
     """Let a handled Ctrl-C end the process with its exit code (130), not a signal.
 
     CPython 3.11 marks a KeyboardInterrupt that escapes code run by ``exec()`` of a
-    string as unhandled, even once it is caught, and then ends a ``python -m analysis``
+    string as unhandled, even once it is caught, and then ends a ``python -m racebound``
     run by raising SIGINT again (a parent sees -2, not 130). Imports do such ``exec()``
     calls (each dataclass builds its methods so): about a third of the Ctrl-Cs 0.3 s
     into a command landed in one. Evaluating a string resets that mark (CPython's
@@ -192,7 +192,7 @@ def _main(argv: Sequence[str] | None) -> int:
     if command in RACE_PROCESS_COMMANDS and "--server" not in args_list \
             and not any(a == "--cluster" or a.startswith("--cluster=") for a in args_list) \
             and not any(a in ("-h", "--help") for a in args_list):
-        from analysis.farm.warmup import start_race_processes
+        from racebound.analysis.farm.warmup import start_race_processes
 
         start_race_processes()
     parser = build_parser(command)

@@ -13,16 +13,16 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-import sim
+from racebound import sim
 
-from analysis.cli import UsageError
+from racebound.analysis.cli import UsageError
 
 # ----------------------------------------------------------------------- counts
 
 
 class _Typed:
     """An argparse type with the range it accepts, said in every option's ``--help``
-    (the help formatter of :mod:`analysis.cli` appends :attr:`bounds`)."""
+    (the help formatter of :mod:`racebound.analysis.cli` appends :attr:`bounds`)."""
 
     __name__ = "value"
 
@@ -129,9 +129,9 @@ remote_port = _port_type(1, "a port to connect to")
 
 def server_url(text: str) -> str:
     """argparse type: a validation server's websocket URL, ws[s]://HOST:PORT/v1 (the
-    rule of the driver of servers, :func:`sembas_client.pipeline.check_urls`)."""
-    from sembas_client.errors import DriverError
-    from sembas_client.pipeline import check_urls
+    rule of the driver of servers, :func:`racebound.sembas_client.pipeline.check_urls`)."""
+    from racebound.sembas_client.errors import DriverError
+    from racebound.sembas_client.pipeline import check_urls
 
     try:
         check_urls([text])
@@ -211,8 +211,8 @@ def in_dir(text: str) -> Path:
 
 
 def _store_path(text: str) -> str | None:
-    from server.errors import StoreError
-    from server.store_url import parse_store_url
+    from racebound.server.errors import StoreError
+    from racebound.server.store_url import parse_store_url
 
     try:
         return parse_store_url(text).path
@@ -285,7 +285,7 @@ def weight_values(text: str) -> tuple[float, ...]:
 
 
 def _planners() -> Sequence[str]:
-    import planners  # numpy: only once a planner name is parsed
+    from racebound import planners  # numpy: only once a planner name is parsed
 
     return planners.planner_names()
 
@@ -302,7 +302,7 @@ def names(kind: str, known: Sequence[str] | None = None
     one of ``known`` (default: the catalog's)."""
 
     def parse(text: str) -> tuple[str, ...]:
-        from sim.errors import unknown_name
+        from racebound.sim.errors import unknown_name
 
         chosen = tuple(dict.fromkeys(x.strip() for x in text.split(",") if x.strip()))
         allowed = tuple(known if known is not None else CATALOGS[kind]())
@@ -321,8 +321,8 @@ def check_case(args: argparse.Namespace) -> None:
     """The catalog names a command was given (``--scenario``, ``--planner``,
     ``--solver``, ``--rules``, ``--cost-structure``, whichever it has): an unknown one is
     one line naming its option (a UsageError), before anything runs."""
-    import planners
-    from sim.errors import unknown_name
+    from racebound import planners
+    from racebound.sim.errors import unknown_name
 
     planner = getattr(args, "planner", None)
     for option, attr, known, of in (
@@ -399,7 +399,7 @@ def add_token(p: argparse.ArgumentParser, what: str) -> None:
 
 def token(args: argparse.Namespace) -> str | None:
     """The token of ``--token`` when the command has it, else the environment's."""
-    from server.access import env_token
+    from racebound.server.access import env_token
 
     return getattr(args, "token", None) or env_token()
 
@@ -408,7 +408,7 @@ def token(args: argparse.Namespace) -> str | None:
 
 
 def _cluster_address(text: str) -> Any:
-    from server.runners.cluster import parse_address
+    from racebound.server.runners.cluster import parse_address
 
     try:
         return parse_address(text, WORKERS_PER_CORE * cores())
@@ -422,14 +422,14 @@ cluster_address = _Typed(_cluster_address, "", "cluster address")
 
 def add_cluster(p: argparse.ArgumentParser, insecure: bool = True) -> None:
     """``--cluster ADDRESS`` (and ``--insecure``, unless the command has one already)."""
-    from server.runners.cluster import CONNECT_TIMEOUT_S, READY_TIMEOUT_S
+    from racebound.server.runners.cluster import CONNECT_TIMEOUT_S, READY_TIMEOUT_S
 
     p.add_argument("--cluster", type=cluster_address, default=None, metavar="ADDRESS",
                    help="run the races on a Dask cluster: a scheduler, tcp://HOST:PORT or "
                         "tls://HOST:PORT (certificates from Dask's TLS settings, see "
                         "docs/cluster.md), or local:N for N local worker processes (N up to "
                         f"{WORKERS_PER_CORE} x the cores); workers run 'dask worker ADDRESS "
-                        "--nthreads 1 --preload server.runners.dask_preload'. A scheduler "
+                        "--nthreads 1 --preload racebound.server.runners.dask_preload'. A scheduler "
                         f"that does not answer fails within {CONNECT_TIMEOUT_S:g} s, one "
                         f"without a usable worker within {READY_TIMEOUT_S:g} s (default: "
                         "local race processes)")
@@ -451,7 +451,7 @@ def cluster_runner(args: argparse.Namespace, *, batch: int | None = None,
         return None
     import sys
 
-    from server.runners.cluster import BATCH, DaskRunner, exposure_refusal
+    from racebound.server.runners.cluster import BATCH, DaskRunner, exposure_refusal
 
     refused = exposure_refusal(address, bool(getattr(args, "insecure", False)))
     if refused:

@@ -7,9 +7,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from analysis.cli import UsageError
-from analysis.cli.args import out_dir, remote_port, seconds, token
-from analysis.cli.explore import add_case_arguments, add_server_arguments, spec_of
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import out_dir, remote_port, seconds, token
+from racebound.analysis.cli.explore import add_case_arguments, add_server_arguments, spec_of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -36,17 +36,17 @@ def configure(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     import asyncio
 
-    from sembas_client.bridge import BridgeLimits, PhaseChanged, run_bridge
-    from sembas_client.remote import RemoteClassifier
+    from racebound.sembas_client.bridge import BridgeLimits, PhaseChanged, run_bridge
+    from racebound.sembas_client.remote import RemoteClassifier
 
-    from analysis.campaigns.explore import in_process_classifier
+    from racebound.analysis.campaigns.explore import in_process_classifier
 
     spec = spec_of(args)
     if len(args.server) > 1:
         raise UsageError("bridge evaluates through one --server (the Rust SEMBAS sends one "
                          "request at a time)")
     if args.server:
-        from analysis.campaigns.explore import probe_servers
+        from racebound.analysis.campaigns.explore import probe_servers
 
         probe_servers(args.server, token(args))  # before anything is written
     out_dir = Path(args.out) if args.out else Path("runs") / (

@@ -7,15 +7,15 @@ import sys
 import time
 from pathlib import Path
 
-from analysis.cli import UsageError
-from analysis.cli.args import add_rules, cluster_runner, count, names, out_dir, token
-from analysis.cli.explore import add_spec_arguments, spec_of
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import add_rules, cluster_runner, count, names, out_dir, token
+from racebound.analysis.cli.explore import add_spec_arguments, spec_of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from sim.wire import METRICS
+    from racebound.sim.wire import METRICS
 
-    from analysis.campaigns.campaign import PLANNERS
+    from racebound.analysis.campaigns.campaign import PLANNERS
 
     p.description = ("Run the paper's boundary explorations (4 scenarios x 2 planners x 3 "
                      "outcomes, under both rule sets by default: 48) concurrently through an "
@@ -44,13 +44,13 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import sim
-    from sembas_client.errors import DriverError
+    from racebound import sim
+    from racebound.sembas_client.errors import DriverError
 
-    from analysis.campaigns.campaign import campaign_specs, run_campaign, run_checks
-    from analysis.campaigns.explore import check_spec
-    from analysis.present.report.volumes import campaign_tables_text
-    from analysis.rundir import CAMPAIGN_DIR, RunDir
+    from racebound.analysis.campaigns.campaign import campaign_specs, run_campaign, run_checks
+    from racebound.analysis.campaigns.explore import check_spec
+    from racebound.analysis.present.report.volumes import campaign_tables_text
+    from racebound.analysis.rundir import CAMPAIGN_DIR, RunDir
 
     template = spec_of(args)
     specs = campaign_specs(args.scenarios or tuple(sim.SCENARIOS), args.planners,
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         check_spec(s)
     run_dir = Path(args.run_dir)
     if args.server:
-        from analysis.campaigns.explore import probe_servers
+        from racebound.analysis.campaigns.explore import probe_servers
 
         probe_servers(args.server, token(args))  # before anything is written
     cluster = cluster_runner(args)

@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from analysis.cli import UsageError
-from analysis.cli.args import (add_cluster, add_cost_structure, add_planner, add_rules,
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import (add_cluster, add_cost_structure, add_planner, add_rules,
                                add_scenario, add_server, cluster_runner, count, number, out_dir,
                                token, workers)
 
@@ -32,10 +32,10 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
     """What is explored: the race case (scenario, planner, outcome) and its model
     options. Without ``choose_case`` the scenario, planner and metric are left to the
     caller (a campaign runs every one)."""
-    from sim.case import DEFAULT_EXPLORATION_CASE as D
+    from racebound.sim.case import DEFAULT_EXPLORATION_CASE as D
 
     if choose_case:
-        from sim.wire import METRICS
+        from racebound.sim.wire import METRICS
 
         add_scenario(p, D.scenario, f"spawn scenario (default {D.scenario})")
         add_planner(p, D.planner,
@@ -63,7 +63,7 @@ def add_case_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
 def add_method_arguments(p: argparse.ArgumentParser) -> None:
     """The SEMBAS method's budgets and parameters (the paper's defaults) and the
     look-ahead K; the record is a function of these and the seed."""
-    from sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
+    from racebound.sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
 
     d = ExplorerConfig()
     p.add_argument("--max-gs", type=count(1, MAX_BUDGET), default=d.max_global_samples,
@@ -113,14 +113,14 @@ def add_spec_arguments(p: argparse.ArgumentParser, choose_case: bool = True) -> 
 
 
 def spec_of(args: argparse.Namespace) -> Any:
-    """The :class:`analysis.campaigns.explore.ExplorationSpec` the options describe, its names
+    """The :class:`racebound.analysis.campaigns.explore.ExplorationSpec` the options describe, its names
     checked (one clear line before any server starts)."""
-    from sembas_client.config import ExplorerConfig
-    from sembas_client.errors import ExplorerConfigError
-    from sim.case import DEFAULT_EXPLORATION_CASE as D
+    from racebound.sembas_client.config import ExplorerConfig
+    from racebound.sembas_client.errors import ExplorerConfigError
+    from racebound.sim.case import DEFAULT_EXPLORATION_CASE as D
 
-    from analysis.campaigns.explore import CONFIG_OPTIONS, ExplorationSpec, check_spec
-    from analysis.cli.args import check_case
+    from racebound.analysis.campaigns.explore import CONFIG_OPTIONS, ExplorationSpec, check_spec
+    from racebound.analysis.cli.args import check_case
 
     check_case(args)
     d = ExplorerConfig()
@@ -161,7 +161,7 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis.campaigns.explore import (default_out_dir, existing_exploration, files_of,
+    from racebound.analysis.campaigns.explore import (default_out_dir, existing_exploration, files_of,
                                             probe_servers, run_explore, saved_progress, summary)
 
     spec = spec_of(args)

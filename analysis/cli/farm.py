@@ -1,6 +1,6 @@
 """``racebound farm up | campaign | check``: the test farm's topology as local processes,
 the compose campaign's entry point, and the check of what a campaign left
-(:mod:`analysis.farm.topology` holds the library behind them)."""
+(:mod:`racebound.analysis.farm.topology` holds the library behind them)."""
 
 from __future__ import annotations
 
@@ -14,8 +14,8 @@ import threading
 from pathlib import Path
 from typing import Any
 
-from analysis.cli import UsageError
-from analysis.cli.args import (add_server, add_store, count, in_dir, out_dir, port, seconds, token,
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import (add_server, add_store, count, in_dir, out_dir, port, seconds, token,
                                workers)
 
 
@@ -87,9 +87,9 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def up_command(args: argparse.Namespace) -> int:
-    from server.store_pg import redact
+    from racebound.server.store_pg import redact
 
-    from analysis.farm.topology import Farm
+    from racebound.analysis.farm.topology import Farm
 
     farm = Farm(args.servers, store=args.store, postgres=args.postgres,
                 base_port=args.base_port, workers_per_server=args.workers_per_server,
@@ -133,7 +133,7 @@ def up_command(args: argparse.Namespace) -> int:
 
 
 def campaign_command(args: argparse.Namespace) -> int:
-    from analysis.farm.topology import RACEBOUND, campaign_commands, discover
+    from racebound.analysis.farm.topology import RACEBOUND, campaign_commands, discover
 
     extra = shlex.split(args.campaign_args)
     if any(a == "--server" or a.startswith("--server=") for a in extra):
@@ -154,7 +154,7 @@ def campaign_command(args: argparse.Namespace) -> int:
 
 def check_command(args: argparse.Namespace) -> int:
     """Check a farm campaign's run directory (what ``.ci/farm`` asserts)."""
-    from analysis.farm.topology import differences, load_run, missing_from_store
+    from racebound.analysis.farm.topology import differences, load_run, missing_from_store
 
     run = load_run(Path(args.run_dir))
     problems: list[str] = []
@@ -178,9 +178,9 @@ def check_command(args: argparse.Namespace) -> int:
     if len(run.servers) < args.expect_servers:
         problems.append(f"{len(run.servers)} server(s) used, expected {args.expect_servers}")
     if args.store:
-        from server.errors import ServerError
-        from server import open_store
-        from server.store_pg import redact
+        from racebound.server.errors import ServerError
+        from racebound.server import open_store
+        from racebound.server.store_pg import redact
 
         try:
             with open_store(args.store) as store:

@@ -6,8 +6,8 @@ import argparse
 import sys
 from typing import Any
 
-from analysis.cli import UsageError
-from analysis.cli.args import (add_cluster, add_cost_structure, add_rules, add_server, add_store,
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import (add_cluster, add_cost_structure, add_rules, add_server, add_store,
                                check_case, cluster_runner, count, names, out_dir, token,
                                weight_values, workers)
 
@@ -33,7 +33,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                    help="spawn scenarios (default: all four)")
     p.add_argument("--planners", type=names("planner"), default=None, metavar="LIST",
                    help="attacker planners (default: scalar,vector)")
-    from sim.case import DEFAULT_CASE
+    from racebound.sim.case import DEFAULT_CASE
 
     add_cost_structure(p, DEFAULT_CASE.cost_structure,
                        f"radial or linear (default {DEFAULT_CASE.cost_structure})")
@@ -65,8 +65,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def spec_of(args: argparse.Namespace) -> Any:
-    """The :class:`analysis.campaigns.grid.GridSpec` the options describe."""
-    from analysis.campaigns.grid import ALL_RULES, PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
+    """The :class:`racebound.analysis.campaigns.grid.GridSpec` the options describe."""
+    from racebound.analysis.campaigns.grid import ALL_RULES, PAPER_PLANNERS, PAPER_SCENARIOS, GridSpec
 
     base = GridSpec.paper(args.size, scenarios=args.scenarios or PAPER_SCENARIOS,
                           planners=args.planners or PAPER_PLANNERS,
@@ -97,7 +97,7 @@ def describe(spec: Any) -> str:
 def check_planners(spec: Any) -> None:
     """Make each planner once, so a bad solver or a missing dependency is one line
     before any race runs."""
-    from planners import UnknownNameError, make_planner
+    from racebound.planners import UnknownNameError, make_planner
 
     for name in spec.planners:
         try:
@@ -111,8 +111,8 @@ def check_planners(spec: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis.campaigns.grid import load_races, run_grid
-    from analysis.tables import table_one
+    from racebound.analysis.campaigns.grid import load_races, run_grid
+    from racebound.analysis.tables import table_one
 
     runner: Any = None
     features = not args.no_features
@@ -121,7 +121,7 @@ def run(args: argparse.Namespace) -> int:
     check_planners(spec)
     cluster = cluster_runner(args)
     if cluster is not None:
-        from analysis.campaigns.grid import runner_rows
+        from racebound.analysis.campaigns.grid import runner_rows
 
         runner = runner_rows(cluster)
     elif args.server:
@@ -169,8 +169,8 @@ def run(args: argparse.Namespace) -> int:
 def server_runner(args: argparse.Namespace, spec: Any, features: bool) -> tuple[Any, bool]:
     """The runner for ``--server``, checked against every server before anything is
     written; and whether the features table can be written (it needs ``--store``)."""
-    from analysis.campaigns.grid import model_fingerprints
-    from analysis.campaigns.grid_server import ServerRunner
+    from racebound.analysis.campaigns.grid import model_fingerprints
+    from racebound.analysis.campaigns.grid_server import ServerRunner
 
     if args.workers is not None:
         raise UsageError("--workers is for the local pool; the servers have their own")

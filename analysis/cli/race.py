@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import time
 
-from analysis.cli.args import (add_cost_structure, add_planner, add_rules, add_scenario, check_case,
+from racebound.analysis.cli.args import (add_cost_structure, add_planner, add_rules, add_scenario, check_case,
                                weights)
 
 #: What the outcome lines mean (shown with every race; also in the README).
@@ -15,7 +15,7 @@ OUTCOME_NOTE = ("  (pass: the attacker was ahead of the defender at some step of
 
 
 def configure(p: argparse.ArgumentParser) -> None:
-    from sim.case import DEFAULT_CASE as D
+    from racebound.sim.case import DEFAULT_CASE as D
 
     p.description = "Run one race headlessly and print its outcomes."
     add_scenario(p, D.scenario, f"spawn scenario (see --list; default {D.scenario})")
@@ -45,10 +45,10 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def print_catalogs() -> None:
-    from planners import COST_STRUCTURES, SOLVERS, planner_names
-    from sim.wire import METRICS
-    from sim.rules import RULE_SETS
-    from sim.scenarios import SCENARIOS
+    from racebound.planners import COST_STRUCTURES, SOLVERS, planner_names
+    from racebound.sim.wire import METRICS
+    from racebound.sim.rules import RULE_SETS
+    from racebound.sim.scenarios import SCENARIOS
 
     print("scenarios:")
     for s in SCENARIOS.values():
@@ -66,12 +66,12 @@ def print_catalogs() -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from planners import COST_STRUCTURES
-    from sim.case import RaceCase
-    from sim.outcome import metric_order
-    from sim.race import run_case
+    from racebound.planners import COST_STRUCTURES
+    from racebound.sim.case import RaceCase
+    from racebound.sim.outcome import metric_order
+    from racebound.sim.race import run_case
 
-    from analysis.cli import UsageError
+    from racebound.analysis.cli import UsageError
 
     if args.list:
         print_catalogs()

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from analysis.cli.args import count, in_path, out_dir, store_to_read
+from racebound.analysis.cli.args import count, in_path, out_dir, store_to_read
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -46,12 +46,12 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from analysis.present.report import build_report
-    from analysis.explain.surrogates import get_protocol
+    from racebound.analysis.present.report import build_report
+    from racebound.analysis.explain.surrogates import get_protocol
 
-    from analysis.explain.authors_table import read_authors_table
-    from analysis.errors import AnalysisError
-    from analysis.cli import UsageError
+    from racebound.analysis.explain.authors_table import read_authors_table
+    from racebound.analysis.errors import AnalysisError
+    from racebound.analysis.cli import UsageError
 
     if not args.inputs and args.authors_table is None:
         raise UsageError("give a run directory or file to report, or --authors-table FILE")

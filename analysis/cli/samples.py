@@ -6,8 +6,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from analysis.cli import UsageError
-from analysis.cli.args import add_cluster, add_store, cluster_runner, out_file, workers
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import add_cluster, add_store, cluster_runner, out_file, workers
 
 EXPORT_FORMATS = ("parquet", "csv", "jsonl")
 
@@ -38,8 +38,8 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def export(args: argparse.Namespace) -> int:
-    from server.export import export_table, samples_frame
-    from server import open_store
+    from racebound.server.export import export_table, samples_frame
+    from racebound.server import open_store
 
     if args.format == "parquet" and args.out is None:
         raise UsageError("--out FILE is required for parquet")
@@ -51,7 +51,7 @@ def export(args: argparse.Namespace) -> int:
     if runner is None and args.workers > 1:
         from functools import partial
 
-        from server.runners.pool import ProcessRunner
+        from racebound.server.runners.pool import ProcessRunner
 
         runner = partial(ProcessRunner, args.workers)
     with open_store(args.store) as store:

@@ -9,8 +9,8 @@ import os
 from pathlib import Path
 from typing import Any
 
-from analysis.cli import UsageError
-from analysis.cli.args import (add_cluster, add_store, cluster_runner, add_token, count, port,
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import (add_cluster, add_store, cluster_runner, add_token, count, port,
                                seconds, token, workers)
 
 
@@ -35,7 +35,7 @@ def configure(p: argparse.ArgumentParser) -> None:
                         "reach the port can run races), and a tcp:// --cluster scheduler "
                         "beyond loopback; default $RACEBOUND_INSECURE")
     add_cluster(p, insecure=False)
-    from server.limits import DEFAULT_LIMITS as d
+    from racebound.server.limits import DEFAULT_LIMITS as d
 
     p.add_argument("--max-in-flight", type=count(1, 100_000), default=None,
                    help=f"run requests in flight server-wide (default "
@@ -79,12 +79,12 @@ LIMIT_OPTIONS = {"max_in_flight_total": "--max-in-flight",
 
 
 def limits_of(args: argparse.Namespace) -> Any:
-    """The server's :class:`server.limits.Limits`: the defaults and the options given;
+    """The server's :class:`racebound.server.limits.Limits`: the defaults and the options given;
     options that do not fit together are a UsageError naming them."""
     import re
 
-    from server.errors import LimitsError
-    from server.limits import DEFAULT_LIMITS, Limits
+    from racebound.server.errors import LimitsError
+    from racebound.server.limits import DEFAULT_LIMITS, Limits
 
     changes = {name: value for name, value in (
         ("max_in_flight_total", args.max_in_flight),
@@ -114,10 +114,10 @@ def limits_of(args: argparse.Namespace) -> Any:
 def run(args: argparse.Namespace) -> int:
     import asyncio
 
-    from server import logs, protocol
-    from server import open_store
-    from server.access import exposure_refusal
-    from server.app import RaceServer
+    from racebound.server import logs, protocol
+    from racebound.server import open_store
+    from racebound.server.access import exposure_refusal
+    from racebound.server.app import RaceServer
 
     if args.schema:
         print(json.dumps(protocol.json_schemas(), indent=2, sort_keys=True))

@@ -9,8 +9,8 @@ import sys
 from typing import Any
 from urllib.parse import quote
 
-from analysis.cli import UsageError
-from analysis.cli.args import add_store, add_token, in_dir, port, store_url, token
+from racebound.analysis.cli import UsageError
+from racebound.analysis.cli.args import add_store, add_token, in_dir, port, store_url, token
 
 
 def configure(p: argparse.ArgumentParser) -> None:
@@ -45,11 +45,11 @@ def configure(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from server.access import exposure_refusal
+    from racebound.server.access import exposure_refusal
 
-    from analysis.present.view.app import Viewer
-    from analysis.present.view.source import default_store
-    from analysis.present.view.transport import ViewServer
+    from racebound.analysis.present.view.app import Viewer
+    from racebound.analysis.present.view.source import default_store
+    from racebound.analysis.present.view.transport import ViewServer
 
     secret = token(args)
     refused = exposure_refusal(args.host, args.port, secret, args.insecure,
@@ -66,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
     elif run_dir is not None:
         store, wait = str(default_store(run_dir)), True
     else:
-        from server.store_url import default_store_path
+        from racebound.server.store_url import default_store_path
 
         store = os.environ.get("RACEBOUND_STORE") or str(default_store_path())
     viewer = Viewer(store, run_dir, token=secret, wait_for_store=wait)

@@ -32,12 +32,12 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-import sim
-from sim.config import RaceConfig
-from sim.dynamics import STATE_FIELDS, action_table, rollout
+from racebound import sim
+from racebound.sim.config import RaceConfig
+from racebound.sim.dynamics import STATE_FIELDS, action_table, rollout
 
-from analysis.errors import AnalysisError, ImportFormatError
-from analysis.explain.features import ATTACKER, DEFENDER, RoundTable
+from racebound.analysis.errors import AnalysisError, ImportFormatError
+from racebound.analysis.explain.features import ATTACKER, DEFENDER, RoundTable
 
 #: The authors' screen: 10 px = 1 m, track centre at (700, 425) px (their 1400 x 850
 #: window's centre), same axes as ours. Their cost table stores states in these units.

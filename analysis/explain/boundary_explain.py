@@ -18,9 +18,9 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from analysis.explain import importance as imp
-from analysis.errors import AnalysisError
-from analysis.explain.explanations import Explanation, Fit, SurrogateSettings, fit_and_explain
+from racebound.analysis.explain import importance as imp
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.explanations import Explanation, Fit, SurrogateSettings, fit_and_explain
 
 #: Phase labels of the samples placed across a boundary.
 BOUNDARY_PHASES = ("SS", "BE")
@@ -120,8 +120,8 @@ def explain_exploration(name: str, frame: pd.DataFrame,
 def explain_store(store: str | os.PathLike[str], explorations: Sequence[str] | None = None,
                   settings: SurrogateSettings = SETTINGS) -> list[BoundaryExplanation]:
     """Explanations for every exploration logged in ``store`` (or the named ones)."""
-    from server.export import samples_frame
-    from server import open_store
+    from racebound.server.export import samples_frame
+    from racebound.server import open_store
 
     with open_store(store) as opened:
         names = explorations

@@ -4,7 +4,7 @@ For each attacker planner and race-level target (pass, out of bounds and minimum
 distance per race), a scikit-learn random forest is fitted on
 the recorded features, scored on held-out races, and explained with SHAP's
 TreeExplainer. The importance maths (entropy, heatmaps, by round) is in
-:mod:`analysis.explain.importance`; this module only fits, explains and stores.
+:mod:`racebound.analysis.explain.importance`; this module only fits, explains and stores.
 
 Compute is bounded by :class:`SurrogateSettings` (trees, depth, rows): on the paper's
 grid the whole step takes well under the 3-minute budget.
@@ -22,16 +22,16 @@ from typing import Any, Callable, Sequence
 import numpy as np
 import pandas as pd
 
-import sim
-from sim.case import LEGACY_RULES
+from racebound import sim
+from racebound.sim.case import LEGACY_RULES
 
-from analysis.explain import importance as imp
-from analysis.errors import AnalysisError
-from analysis.explain.result import ShapResult
-from analysis.explain.features import FeatureMatrix, wide_features
-from analysis.progress import Progress
-from analysis.rundir import RunDir, write_atomic
-from analysis.tables import race_rules, rule_set_order
+from racebound.analysis.explain import importance as imp
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.result import ShapResult
+from racebound.analysis.explain.features import FeatureMatrix, wide_features
+from racebound.analysis.progress import Progress
+from racebound.analysis.rundir import RunDir, write_atomic
+from racebound.analysis.tables import race_rules, rule_set_order
 
 #: target -> (kind, description); each learns from one row per race. (The attacker's
 #: chosen action per round is the surrogate pipelines' target: :mod:`.surrogates`.)

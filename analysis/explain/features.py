@@ -3,7 +3,7 @@
 Per-round rows (action target) come straight from the long table; race-level rows
 (pass, out of bounds, minimum distance) are the same numbers reshaped to one row per
 race, with the paper's full names ``{column}_{round}`` (docs/model.md §5). The authors' own
-per-round table is built in :mod:`analysis.explain.authors_table`.
+per-round table is built in :mod:`racebound.analysis.explain.authors_table`.
 """
 
 from __future__ import annotations
@@ -14,9 +14,9 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from analysis.errors import AnalysisError
-from analysis.explain.importance import parse_feature_name
-from analysis.rundir import FEATURE_ID_COLUMNS, RunDir
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.importance import parse_feature_name
+from racebound.analysis.rundir import FEATURE_ID_COLUMNS, RunDir
 
 @dataclass(frozen=True)
 class FeatureMatrix:
@@ -89,7 +89,7 @@ class RoundTable:
         keys: race key per row (rows of one race share it).
         rounds: 1-based round per row.
         lowest_twin: per row, the lowest action index that drives the same motion as
-            ``y`` in that round (:func:`analysis.explain.authors_table.lowest_twins`), or None
+            ``y`` in that round (:func:`racebound.analysis.explain.authors_table.lowest_twins`), or None
             when the table cannot tell.
     """
 

@@ -11,7 +11,7 @@ from typing import Sequence
 
 import numpy as np
 
-from analysis.errors import OutOfDomainError
+from racebound.analysis.errors import OutOfDomainError
 
 #: Paper feature name: objective or state, player, indices, round.
 FEATURE_NAME = re.compile(

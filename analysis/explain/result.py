@@ -1,8 +1,8 @@
 """What every explanation result shares, written once: mean |SHAP| per named feature,
 its entropy, the top features and the JSON form the run directory stores.
 
-:class:`analysis.explain.explanations.Explanation` (a forest on the grid's features) and
-:class:`analysis.explain.surrogates.base.PipelineResult` (a surrogate pipeline on one
+:class:`racebound.analysis.explain.explanations.Explanation` (a forest on the grid's features) and
+:class:`racebound.analysis.explain.surrogates.base.PipelineResult` (a surrogate pipeline on one
 table of rounds) are dataclasses on this base; each adds only what it alone records.
 """
 
@@ -13,7 +13,7 @@ from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 
-from analysis.explain import importance as imp
+from racebound.analysis.explain import importance as imp
 
 R = TypeVar("R", bound="ShapResult")
 

@@ -34,13 +34,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Self
 
-from sim.wire import PATH, TOKEN_ENV
+from racebound.sim.wire import PATH, TOKEN_ENV
 
-from analysis.errors import FarmError
+from racebound.analysis.errors import FarmError
 
 #: The command that runs a racebound subcommand with this interpreter (the same code
 #: as the ``racebound`` script, without depending on the script being on PATH).
-RACEBOUND = (sys.executable, "-m", "analysis")
+RACEBOUND = (sys.executable, "-m", "racebound")
 
 
 @dataclass
@@ -136,7 +136,7 @@ class Farm:
     def start(self) -> list[str]:
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if self.postgres:
-            from server.pg_local import start_local_postgres
+            from racebound.server.pg_local import start_local_postgres
 
             self._pg = start_local_postgres()
             self.store = self._pg.create_database("racebound")
@@ -144,8 +144,8 @@ class Farm:
             self.store = str(self.run_dir / "samples.sqlite")
         # Open the store once before the servers do: a bad DSN fails here in one line,
         # and the schema exists before N processes race to create it.
-        from server.errors import ServerError
-        from server import open_store
+        from racebound.server.errors import ServerError
+        from racebound.server import open_store
 
         try:
             open_store(self.store).close()
@@ -268,8 +268,8 @@ class RunView:
 
 def load_run(run_dir: Path) -> RunView:
     """Read ``RUN_DIR/campaign/explorations/*.meta.json`` and their records."""
-    from sembas_client.errors import SembasError
-    from sembas_client.io import load_record, read_json
+    from racebound.sembas_client.errors import SembasError
+    from racebound.sembas_client.io import load_record, read_json
 
     folder = run_dir / "campaign" / "explorations"
     metas = sorted(folder.glob("*.meta.json")) if folder.is_dir() else []

@@ -1,7 +1,7 @@
 """Start the race processes' fork server before anything else is imported.
 
 An embedded server's race workers are forked from a multiprocessing fork server that
-preloads :mod:`server.runners.warm` (the simulator imported, its compiled kernels loaded and a
+preloads :mod:`racebound.server.runners.warm` (the simulator imported, its compiled kernels loaded and a
 short race run). Starting that process first thing lets it warm up while the
 command imports its own modules and reads its files; the worker pool then finds it
 ready. Light on purpose: only the standard library is imported here.
@@ -13,7 +13,7 @@ import sys
 
 #: The process runner's preload (server.runners.pool.PRELOAD): the runner finds the fork
 #: server running and uses it.
-PRELOAD = ["server.runners.warm"]
+PRELOAD = ["racebound.server.runners.warm"]
 
 
 def start_race_processes() -> bool:

@@ -13,11 +13,11 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-import sim
-from sembas_client.domain import Domain
-from sembas_client.formats import SampleLogBlock, SembasResult
-from sembas_client.record import ExplorationRecord
-from sembas_client.volume import Envelope, estimate_volume, volume_points
+from racebound import sim
+from racebound.sembas_client.domain import Domain
+from racebound.sembas_client.formats import SampleLogBlock, SembasResult
+from racebound.sembas_client.record import ExplorationRecord
+from racebound.sembas_client.volume import Envelope, estimate_volume, volume_points
 
 
 _DESCRIPTION = re.compile(r"Is Vector Cost:\s*(?P<vec>[01]).*?Metric:\s*(?P<metric>.*?)"
@@ -33,7 +33,7 @@ class ExplorationView:
         source: where it came from ("record", "sembas-result", "sample-log").
         scenario, planner, metric: the race it explored, when known (needed to replay).
         rules: the rule set its races followed, when known (replays use it; ``None``:
-            data from elsewhere, replayed under :data:`sim.case.LEGACY_RULES`, the model
+            data from elsewhere, replayed under :data:`racebound.sim.case.LEGACY_RULES`, the model
             before rule sets existed).
         domain: normalised space -> weights.
         points: (S, N) classified samples (empty for a bare SEMBAS result).
@@ -75,7 +75,7 @@ class ExplorationView:
         """The SEMBAS estimate re-computed from the halfspaces (None without any)."""
         if not len(self.boundary_points) or len(self.surface) != len(self.boundary_points):
             return None
-        from sembas_client.structs import Halfspace
+        from racebound.sembas_client.structs import Halfspace
 
         hs = [Halfspace(b, n) for b, n in zip(self.boundary_points, self.surface)]
         return float(estimate_volume(Envelope.from_halfspaces(hs, self.dims), samples, seed))

@@ -12,12 +12,12 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.colors import LogNorm  # noqa: E402
 
-import sim  # noqa: E402
+from racebound import sim  # noqa: E402
 
-from analysis.present.exploration import ExplorationView  # noqa: E402
-from analysis.present.replay import Replay  # noqa: E402
-from analysis.explain.explanations import Explanation  # noqa: E402
-from analysis.tables import OBJECTIVE_LABELS  # noqa: E402
+from racebound.analysis.present.exploration import ExplorationView  # noqa: E402
+from racebound.analysis.present.replay import Replay  # noqa: E402
+from racebound.analysis.explain.explanations import Explanation  # noqa: E402
+from racebound.analysis.tables import OBJECTIVE_LABELS  # noqa: E402
 
 
 def png(fig: plt.Figure) -> bytes:
@@ -164,7 +164,7 @@ def boundary_view_3d(view: ExplorationView, max_drawn: int = 6000) -> dict[str, 
     """The viewer's rotatable 3D view of one exploration (plotly figure dict), in weight
     units: samples by class, boundary points and surface normals. At most ``max_drawn``
     samples are drawn (an even subset), so a report of a huge log stays small."""
-    from analysis.present.plotly import BoundarySet, PointSet, weight_space_3d
+    from racebound.analysis.present.plotly import BoundarySet, PointSet, weight_space_3d
 
     dom = view.domain
     pts = dom.to_weights(view.points) if len(view.points) else np.empty((0, view.dims))

@@ -10,12 +10,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-import sim
+from racebound import sim
 
-from analysis.errors import OutOfDomainError
-from analysis.present.exploration import ExplorationView
-from analysis.present.plotly import FAILURE, SUCCESS
-from sim.case import recorded_rules
+from racebound.analysis.errors import OutOfDomainError
+from racebound.analysis.present.exploration import ExplorationView
+from racebound.analysis.present.plotly import FAILURE, SUCCESS
+from racebound.sim.case import recorded_rules
 
 
 @dataclass(frozen=True)
@@ -77,7 +77,7 @@ def rolled_out(result: sim.RaceResult, config: sim.RaceConfig = sim.DEFAULT_CONF
     shape (steps, 2)) and headings (rad): each round's executed action rolled out from
     the recorded round-start state, exactly as the race did; a round is its start and
     ``config.steps_per_round`` steps."""
-    from sim.dynamics import action_table, rollout
+    from racebound.sim.dynamics import action_table, rollout
 
     accel, steer = action_table(config)
     pos: list[list[np.ndarray]] = [[], []]
@@ -104,8 +104,8 @@ def executed_paths(result: sim.RaceResult, config: sim.RaceConfig = sim.DEFAULT_
 
 def trace_race(result: sim.RaceResult, config: sim.RaceConfig = sim.DEFAULT_CONFIG
                ) -> RaceTrace:
-    from sim.collision import footprints_touch
-    from sim.track import polar_angle, reference_total_angles
+    from racebound.sim.collision import footprints_touch
+    from racebound.sim.track import polar_angle, reference_total_angles
 
     labels = action_labels(config)
     starts = [i * (config.steps_per_round + 1) for i in range(len(result.rounds))]

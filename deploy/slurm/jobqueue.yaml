@@ -6,7 +6,7 @@ jobqueue:
   slurm:
     name: racebound-worker
     # One job: 8 cores, 8 single-threaded worker processes, one race slot each
-    # (a worker thread hands its races to one race process, server.runners.dask_preload).
+    # (a worker thread hands its races to one race process, racebound.server.runners.dask_preload).
     cores: 8
     processes: 8
     memory: 16GiB               # for the whole job: 2 GiB per worker process
@@ -15,7 +15,7 @@ jobqueue:
     death-timeout: 120
     # racebound preloaded: race processes warmed (kernels loaded), version and model
     # fingerprint published for the driver's check.
-    worker-extra-args: ["--preload", "server.runners.dask_preload"]
+    worker-extra-args: ["--preload", "racebound.server.runners.dask_preload"]
     # Site settings (uncomment and adapt):
     # queue: compute
     # account: my-project

@@ -2,10 +2,10 @@
 
 A :class:`RaceRunner` takes batches of :class:`~sim.case.RaceCase` and gives back one
 future per case, resolved with a :class:`RaceAnswer` or failed with one of the
-:class:`~server.errors.RaceError` kinds. The service core (:mod:`server.core`) keeps
+:class:`~server.errors.RaceError` kinds. The service core (:mod:`racebound.server.core`) keeps
 fairness between clients and hands a runner no more races than its :attr:`capacity`;
 the grid, the volume check and the feature recomputation of ``samples export`` drive
-one through :func:`server.runners.batch.run_cases`. Implementations:
+one through :func:`racebound.server.runners.batch.run_cases`. Implementations:
 :class:`~server.runners.pool.ProcessRunner` (warmed-up worker processes on this
 machine), :class:`~server.runners.inline.InlineRunner` (this process, one race at a
 time) and :class:`~server.runners.cluster.DaskRunner` (a Dask cluster).
@@ -21,13 +21,13 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any, Literal
 
-from sim.case import RaceCase
-from sim.outcome import Outcome
+from racebound.sim.case import RaceCase
+from racebound.sim.outcome import Outcome
 
 if TYPE_CHECKING:
     import asyncio
 
-    from sim.features import FeatureRecord
+    from racebound.sim.features import FeatureRecord
 
 #: How a race's per-round features travel back from its worker, when its case asks for
 #: them: ``"blob"``, compressed as the sample store keeps them (``np.savez_compressed``,

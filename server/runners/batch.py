@@ -13,7 +13,7 @@ from collections import deque
 from collections.abc import Callable, Coroutine, Iterator, Sequence
 from typing import Any
 
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 from ..errors import RaceError
 from .base import FeatureForm, RaceAnswer, RaceRunner

@@ -3,8 +3,8 @@
 :class:`DaskRunner` is a :class:`~server.runners.base.RaceRunner` over distributed's
 asyncio ``Client``. ``ADDRESS`` is a scheduler, ``tcp://host:port`` or ``tls://host:port``,
 or ``local:N``, a local cluster of N single-threaded worker processes started here (for
-trying it on one machine). Workers run :mod:`server.runners.dask_preload` (``dask worker
-ADDRESS --nthreads 1 --preload server.runners.dask_preload``), which gives every worker
+trying it on one machine). Workers run :mod:`racebound.server.runners.dask_preload` (``dask worker
+ADDRESS --nthreads 1 --preload racebound.server.runners.dask_preload``), which gives every worker
 thread a warmed-up race process: what makes a race's time limit hold on a cluster,
 whose tasks run in threads and cannot be cancelled.
 
@@ -47,7 +47,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 from ..access import is_loopback
 from ..errors import (RaceError, RaceRejected, RaceTimeout, ServerError, WorkerCrashed,
@@ -56,7 +56,7 @@ from ..logs import log_event
 from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
 
 #: The worker preload every worker must run (``dask worker --preload``).
-PRELOAD = "server.runners.dask_preload"
+PRELOAD = "racebound.server.runners.dask_preload"
 #: Tasks per worker slot with the cluster: the one it runs and the next.
 DEPTH = 2
 #: Races per task at most, by default (see the module's docstring).
@@ -570,7 +570,7 @@ class DaskRunner(RaceRunner):
     async def run_task(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run ``fn(*args)`` as one Dask task on a verified worker (a lost worker's task
         runs again elsewhere, as a batch of races does) and return its result; it may
-        take a race process with :func:`~server.runners.dask_preload.race_slot`.
+        take a race process with :func:`~racebound.server.runners.dask_preload.race_slot`.
         Raises :class:`ClusterLost` once the scheduler is gone (waiting meanwhile while
         it does not answer), WorkerCrashed if the task was lost with workers more often
         than Dask allows, and whatever ``fn`` raised."""

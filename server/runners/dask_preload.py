@@ -1,11 +1,11 @@
 """The Dask worker preload of racebound: ``dask worker ADDRESS --nthreads 1 --preload
-server.runners.dask_preload``.
+racebound.server.runners.dask_preload``.
 
 A Dask task runs in a thread of its worker and cannot be cancelled, and SIGALRM reaches
 only a process's main thread: a race past its limit could hold a worker slot for ever.
 So races do not run in the Dask worker itself. At start-up (:func:`dask_setup`, Dask's
 preload convention) this module starts one **race process** per worker thread: a child
-process running :func:`server.runners.worker.serve` (the local pool's worker loop, on a
+process running :func:`racebound.server.runners.worker.serve` (the local pool's worker loop, on a
 socketpair) with the simulator's kernels loaded and a warm-up race run, so the first
 real race pays no start-up. A task (:func:`run_races`) takes a free race process, sends
 it its batch of races and waits: inside the race process each race has its SIGALRM
@@ -17,11 +17,11 @@ itself when its Dask worker goes (EOF on its socket, even after ``kill -9``).
 It also publishes what the worker runs (:func:`identity`: racebound's version, the model
 fingerprint of every rule set, the kernels, the extension modules), so that a driver
 refuses a worker of another version or model instead of mixing its races in
-(``server.runners.cluster``). Extension modules (scenarios, planners) come from
+(``racebound.server.runners.cluster``). Extension modules (scenarios, planners) come from
 ``$RACEBOUND_EXTENSIONS`` (comma-separated), as for ``racebound serve``.
 
 Imports nothing of Dask at module level: the race process runs this file too
-(``python -m server.runners.dask_preload FD``).
+(``python -m racebound.server.runners.dask_preload FD``).
 """
 
 from __future__ import annotations
@@ -57,9 +57,9 @@ def local_identity() -> dict[str, Any]:
     """What this process would race with: racebound's version, the model fingerprint of
     every rule set (default configuration), the kernels and the extension modules.
     A driver and its workers must agree on the version and the fingerprints."""
-    import sim
-    from sim import DEFAULT_CONFIG
-    from sim.kernels import in_use
+    from racebound import sim
+    from racebound.sim import DEFAULT_CONFIG
+    from racebound.sim.kernels import in_use
 
     return {"version": sim.__version__,
             "fingerprints": {name: DEFAULT_CONFIG.fingerprint(name) for name in sim.RULE_SETS},
@@ -107,7 +107,7 @@ class RaceProcess:
 
     def run(self, cases: tuple[Any, ...], timeout_s: float | None, features: str
             ) -> list[tuple[str, Any]]:
-        """Race ``cases`` here; the replies of :func:`server.runners.worker.serve`.
+        """Race ``cases`` here; the replies of :func:`racebound.server.runners.worker.serve`.
         Raises TimeoutError (silent past the backstop) or EOFError/OSError (died)."""
         data = pickle.dumps((cases, timeout_s, features), protocol=pickle.HIGHEST_PROTOCOL)
         self.sock.settimeout(None if timeout_s is None
@@ -196,7 +196,7 @@ def identity(dask_worker: Any) -> dict[str, Any] | None:
 
 def run_races(cases: tuple[Any, ...], timeout_s: float | None, features: str
               ) -> list[tuple[str, Any]]:
-    """A Dask task: race ``cases`` (``sim.case.RaceCase``) on a free race process of this
+    """A Dask task: race ``cases`` (``racebound.sim.case.RaceCase``) on a free race process of this
     worker; one reply per case, in order: ``("ok", RaceAnswer)``, ``("rejected",
     message)``, ``("timeout", None)``, ``("error", traceback)`` or ``("crashed",
     message)`` (the race process died; it is replaced)."""
@@ -248,7 +248,7 @@ def race_slot() -> Iterator[_Slot]:
     slots: Slots | None = getattr(get_worker(), ATTRIBUTE, None)
     if slots is None:
         raise RuntimeError("this Dask worker was started without --preload "
-                           "server.runners.dask_preload")
+                           "racebound.server.runners.dask_preload")
     slot = _Slot(slots)
     try:
         yield slot
@@ -257,7 +257,7 @@ def race_slot() -> Iterator[_Slot]:
 
 
 def _child(argv: list[str]) -> None:
-    """Main of a race process: ``python -m server.runners.dask_preload FD [EXTENSION...]``."""
+    """Main of a race process: ``python -m racebound.server.runners.dask_preload FD [EXTENSION...]``."""
     sock = socket.socket(fileno=int(argv[0]))
     parent = os.getppid()
 

@@ -17,7 +17,7 @@ from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from functools import partial
 
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 from ..errors import RaceError, RaceTimeout, WorkerCrashed, WorkerError
 from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form

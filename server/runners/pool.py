@@ -34,7 +34,7 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
-from sim.case import RaceCase
+from racebound.sim.case import RaceCase
 
 from . import worker
 from ..errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
@@ -111,7 +111,7 @@ class _Worker(asyncio.Protocol):
 
 
 #: The forkserver's preload: every worker is forked with the kernels loaded.
-PRELOAD = "server.runners.warm"
+PRELOAD = "racebound.server.runners.warm"
 
 
 class ProcessRunner(RaceRunner):

@@ -19,7 +19,7 @@ import time
 import traceback
 from typing import Any
 
-from sim.case import DEFAULT_CASE, RaceCase
+from racebound.sim.case import DEFAULT_CASE, RaceCase
 
 from ..errors import RaceRejected, RaceTimeout, ServerError
 from .base import FeatureForm, RaceAnswer, check_feature_form
@@ -65,7 +65,7 @@ def race(case: RaceCase, timeout_s: float | None = None,
         RaceTimeout: the race ran past ``timeout_s``.
         Exception: anything else the race raised is a bug; the caller logs it.
     """
-    from sim import ConfigError, run_case
+    from racebound.sim import ConfigError, run_case
 
     check_feature_form(features)
     global _alarm_fired

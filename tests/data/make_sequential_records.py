@@ -3,9 +3,9 @@ sequential (K = 1) records the look-ahead must keep reproducing. First run on ma
 the look-ahead landed; run again once on the fixed-order arithmetic of issue 23 (the
 records' last bits had depended on the CPU's BLAS kernel)."""
 import hashlib, json
-from sembas_client import ExplorerConfig, run
-from sembas_client.shapes import Sphere
-from analysis.campaigns.explore import ExplorationSpec, in_process_classifier
+from racebound.sembas_client import ExplorerConfig, run
+from racebound.sembas_client.shapes import Sphere
+from racebound.analysis.campaigns.explore import ExplorationSpec, in_process_classifier
 
 def digest(record):
     h = hashlib.sha256()

@@ -16,13 +16,13 @@ SHAP importances, their entropy and the surrogate's validated accuracy:
 
 from __future__ import annotations
 
-from analysis.explain.surrogates.as_published import (PUBLISHED, AuthorsPipeline, PublishedSource,
+from racebound.analysis.explain.surrogates.as_published import (PUBLISHED, AuthorsPipeline, PublishedSource,
                                                       RunSource, TableSource)
-from analysis.explain.surrogates.base import (EXACT, FAST, PROTOCOLS, FitCache, PipelineResult,
+from racebound.analysis.explain.surrogates.base import (EXACT, FAST, PROTOCOLS, FitCache, PipelineResult,
                                               RoundData, as_explanation, SelectionProtocol,
                                               SurrogatePipeline, get_protocol)
-from analysis.explain.surrogates.racebound import RaceboundDefault
-from analysis.explain.surrogates.readings import (ALL_CORRECTIONS, AS_PUBLISHED, AUTHORS_TWINS,
+from racebound.analysis.explain.surrogates.racebound import RaceboundDefault
+from racebound.analysis.explain.surrogates.readings import (ALL_CORRECTIONS, AS_PUBLISHED, AUTHORS_TWINS,
                                                   LAST_COLUMN_KEPT, READINGS, SHAP_ON_TRAINING_ROWS,
                                                   TWINS_ONCE, WITHOUT_LEAK, Reading)
 

@@ -26,16 +26,16 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from analysis.explain import importance as imp
-from sim.errors import unknown_name
+from racebound.analysis.explain import importance as imp
+from racebound.sim.errors import unknown_name
 
-from analysis.explain.authors_table import PUBLISHED, AuthorsTable, authors_round_table
-from analysis.errors import AnalysisError
-from analysis.explain.features import RoundTable
-from analysis.explain.surrogates.base import (CANDIDATES, FitCache, PipelineResult, RoundData,
+from racebound.analysis.explain.authors_table import PUBLISHED, AuthorsTable, authors_round_table
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.features import RoundTable
+from racebound.analysis.explain.surrogates.base import (CANDIDATES, FitCache, PipelineResult, RoundData,
                                               SelectionProtocol, SurrogatePipeline, Tick,
                                               r2_score, seeded_rows)
-from analysis.explain.surrogates.readings import AS_PUBLISHED, Reading
+from racebound.analysis.explain.surrogates.readings import AS_PUBLISHED, Reading
 
 #: The authors' seed (their PyCaret session id).
 AUTHORS_SEED = 791
@@ -346,7 +346,7 @@ class AuthorsPipeline(SurrogatePipeline):
         Raises:
             AnalysisError: too few rows, or a constant target.
         """
-        from analysis.explain.surrogates.base import FAST
+        from racebound.analysis.explain.surrogates.base import FAST
 
         protocol = protocol or FAST
         cache = {} if cache is None else cache

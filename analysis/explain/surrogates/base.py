@@ -9,11 +9,11 @@ from typing import Any, Callable, ClassVar
 import numpy as np
 import pandas as pd
 
-from sim.errors import unknown_name
+from racebound.sim.errors import unknown_name
 
-from analysis.errors import AnalysisError
-from analysis.explain.explanations import Explanation
-from analysis.explain.result import ShapResult
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.explanations import Explanation
+from racebound.analysis.explain.result import ShapResult
 
 #: The candidate models of the authors' model selection: kind -> name in words.
 CANDIDATES: dict[str, str] = {"dt": "decision tree", "rf": "random forest",
@@ -229,7 +229,7 @@ def r2_score(y: np.ndarray, pred: np.ndarray) -> float:
 
 
 def as_explanation(res: PipelineResult) -> Explanation:
-    """The result as an :class:`analysis.explain.explanations.Explanation` of the action target (for
+    """The result as an :class:`racebound.analysis.explain.explanations.Explanation` of the action target (for
     the report's figures); features are named with their car."""
     labels = tuple(res.label(i) for i in range(len(res.names)))
     return Explanation(res.planner, "action", res.experiment,

@@ -3,7 +3,7 @@ is a label, not a quantity: 3 is not "between" 2 and 4), on racebound's features
 attacker's weights and every per-round cost entry and state, SI units, 1 = attacker),
 validated on held-out races (rows of one race never straddle training and test), and
 explained by tree SHAP on the inputs it was trained on. The model is a bounded random
-forest (:class:`analysis.explain.explanations.SurrogateSettings`); why this one is in
+forest (:class:`racebound.analysis.explain.explanations.SurrogateSettings`); why this one is in
 docs/results.md ("Choosing racebound's surrogate") and ``bench/surrogates.py``.
 """
 
@@ -12,10 +12,10 @@ from __future__ import annotations
 import time
 from dataclasses import replace
 
-from analysis.explain import importance as imp
-from analysis.explain.explanations import SurrogateSettings, fit_and_explain
-from analysis.explain.features import racebound_round_table
-from analysis.explain.surrogates.base import (FitCache, PipelineResult, RoundData,
+from racebound.analysis.explain import importance as imp
+from racebound.analysis.explain.explanations import SurrogateSettings, fit_and_explain
+from racebound.analysis.explain.features import racebound_round_table
+from racebound.analysis.explain.surrogates.base import (FitCache, PipelineResult, RoundData,
                                               SelectionProtocol, SurrogatePipeline, Tick)
 
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from analysis.errors import AnalysisError
+from racebound.analysis.errors import AnalysisError
 
 #: Target kinds: the action the attacker chose (racebound's in racebound's races, the
 #: authors' in their table); the lowest index driving the same motion in that round; the

@@ -18,14 +18,14 @@ from typing import Any, Callable, Sequence, Union
 import numpy as np
 import pandas as pd
 
-from analysis.explain.authors_table import AuthorsTable, authors_actions_for
-from analysis.errors import AnalysisError
-from analysis.explain.explanations import EXPERIMENTS, EXPLAIN_DIR
-from analysis.progress import Progress
-from analysis.rundir import RunDir, write_atomic
-from analysis.tables import race_rules, rule_set_order
-from analysis.explain.surrogates.as_published import AuthorsPipeline, PublishedSource
-from analysis.explain.surrogates.base import (FitCache, PipelineResult, RoundData,
+from racebound.analysis.explain.authors_table import AuthorsTable, authors_actions_for
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.explanations import EXPERIMENTS, EXPLAIN_DIR
+from racebound.analysis.progress import Progress
+from racebound.analysis.rundir import RunDir, write_atomic
+from racebound.analysis.tables import race_rules, rule_set_order
+from racebound.analysis.explain.surrogates.as_published import AuthorsPipeline, PublishedSource
+from racebound.analysis.explain.surrogates.base import (FitCache, PipelineResult, RoundData,
                                               SelectionProtocol, SurrogatePipeline)
 
 RESULTS_FILE = "surrogates.json"
@@ -135,7 +135,7 @@ def explain_unit(unit: Unit, pipelines: Sequence[SurrogatePipeline], *,
 
 def _worker_unit(unit: Unit, names: Sequence[str], protocol: SelectionProtocol,
                  seed: int | None, ticks: Any) -> tuple[list[PipelineResult], list[str]]:
-    from analysis.explain.surrogates import PIPELINES
+    from racebound.analysis.explain.surrogates import PIPELINES
 
     lines: list[str] = []
     res = explain_unit(unit, [PIPELINES[n] for n in names], protocol=protocol, seed=seed,
@@ -169,7 +169,7 @@ def explain_tables(tables: Sequence[Unit], pipelines: Sequence[SurrogatePipeline
     pipelines not registered in ``PIPELINES`` always run here."""
     from concurrent.futures import ProcessPoolExecutor
 
-    from analysis.explain.surrogates import PIPELINES
+    from racebound.analysis.explain.surrogates import PIPELINES
 
     say = log or (lambda _m: None)
     total = sum(unit_steps(t, pipelines, protocol) for t in tables)

@@ -14,14 +14,14 @@ import os
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from analysis.explain.authors_table import AuthorsTable, read_authors_table
-from analysis.errors import AnalysisError
-from analysis.explain.explanations import SurrogateSettings
-from analysis.rundir import write_atomic
-from analysis.explain.surrogates import FAST, SelectionProtocol
-from analysis.present.report.document import Report
-from analysis.present.report.inputs import gather
-from analysis.present.report.sections import (boundary_sample_sections, exploration_sections,
+from racebound.analysis.explain.authors_table import AuthorsTable, read_authors_table
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.explanations import SurrogateSettings
+from racebound.analysis.rundir import write_atomic
+from racebound.analysis.explain.surrogates import FAST, SelectionProtocol
+from racebound.analysis.present.report.document import Report
+from racebound.analysis.present.report.inputs import gather
+from racebound.analysis.present.report.sections import (boundary_sample_sections, exploration_sections,
                                               grid_sections)
 
 DEVIATIONS = (
@@ -53,14 +53,14 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
     PostgreSQL DSNs) whose exploration samples are explained; a run directory's campaign
     store is found by itself. ``protocol`` is the authors' pipeline's model selection
     (``FAST`` by default, ``EXACT`` for the authors' own). ``authors_table``: a per-round
-    table the authors published (Feather; :mod:`analysis.explain.authors_table`): its readings
+    table the authors published (Feather; :mod:`racebound.analysis.explain.authors_table`): its readings
     stand beside the grid's, and the grid's tables of its planner are also read with the
     authors' own twin choices; ``paths`` may then be empty.
 
     Raises:
         AnalysisError: nothing to report, an input that cannot be read.
     """
-    from analysis.present.report.explaining import published_explanations
+    from racebound.analysis.present.report.explaining import published_explanations
 
     say = log or (lambda _m: None)
     authors = (read_authors_table(authors_table)
@@ -82,12 +82,12 @@ def build_report(paths: Sequence[str | os.PathLike[str]], out_dir: str | os.Path
         shown = shown or got is not None
         races = got if got is not None else races
     if authors is not None and not shown:
-        from analysis.present.report.entropies import write_action_sections
+        from racebound.analysis.present.report.entropies import write_action_sections
 
         write_action_sections(rep, [], published, protocol=protocol,
                               published_source=authors.source)
-    from analysis.campaigns.campaign import checks_path
-    from analysis.campaigns.volume_check import load_checks
+    from racebound.analysis.campaigns.campaign import checks_path
+    from racebound.analysis.campaigns.volume_check import load_checks
 
     checks: dict[tuple[str, str, str, str], Any] = {}
     for run in inputs.run_dirs:

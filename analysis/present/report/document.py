@@ -7,7 +7,7 @@ import html
 import json
 from dataclasses import dataclass, field
 
-from analysis.tables import Table
+from racebound.analysis.tables import Table
 
 
 @dataclass

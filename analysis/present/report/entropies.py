@@ -6,12 +6,12 @@ from __future__ import annotations
 
 from typing import Sequence
 
-from analysis import paper
-from analysis.explain.authors_table import PUBLISHED_TABLES
-from analysis.explain.surrogates import PUBLISHED, READINGS, PipelineResult, SelectionProtocol
-from analysis.explain.surrogates.readings import AUTHORS_TWINS, Reading
-from analysis.tables import Table, fmt
-from analysis.present.report.document import Report
+from racebound.analysis import paper
+from racebound.analysis.explain.authors_table import PUBLISHED_TABLES
+from racebound.analysis.explain.surrogates import PUBLISHED, READINGS, PipelineResult, SelectionProtocol
+from racebound.analysis.explain.surrogates.readings import AUTHORS_TWINS, Reading
+from racebound.analysis.tables import Table, fmt
+from racebound.analysis.present.report.document import Report
 
 #: A published figure counts as given by a table when the table, read as published,
 #: comes within this many nats of it: about 2.5 times the range (0.04 nats) that the fast
@@ -174,9 +174,9 @@ def write_action_sections(rep: Report, run_results: Sequence[PipelineResult],
                           protocol: SelectionProtocol, published_source: str | None) -> None:
     """The sections on the attacker's action: where each published figure comes from,
     every reading with its accuracy, and the top features."""
-    from analysis.present import figures
-    from analysis.progress import Progress
-    from analysis.explain.surrogates import as_explanation
+    from racebound.analysis.present import figures
+    from racebound.analysis.progress import Progress
+    from racebound.analysis.explain.surrogates import as_explanation
 
     results = [*published, *run_results]
     if not results:

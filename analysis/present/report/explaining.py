@@ -10,13 +10,13 @@ from typing import Callable
 
 import pandas as pd
 
-from analysis.explain.authors_table import AuthorsTable
-from analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
+from racebound.analysis.explain.authors_table import AuthorsTable
+from racebound.analysis.explain.explanations import (Explanation, SurrogateSettings, explain_run,
                                            load_explanations, save_explanations)
-from analysis.rundir import RunDir
-from analysis.explain.surrogates import PipelineResult, SelectionProtocol
+from racebound.analysis.rundir import RunDir
+from racebound.analysis.explain.surrogates import PipelineResult, SelectionProtocol
 
-#: Race-level targets explained by :func:`analysis.explain.explanations.explain_run` in
+#: Race-level targets explained by :func:`racebound.analysis.explain.explanations.explain_run` in
 #: the report (the action target is the surrogate pipelines' job; explanations stored
 #: by older versions may hold it too).
 RACE_TARGETS = ("pass", "out_of_bounds", "min_distance")
@@ -49,8 +49,8 @@ def action_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
     tables of its planner under the authors' rules are also read with the authors' own
     twin choices; those results are stored apart, under the table's digest, so giving
     the table later fits only them."""
-    from analysis.explain.surrogates import AUTHORS_TWINS, PIPELINES
-    from analysis.explain.surrogates.run import (explain_tables, load_results, round_data,
+    from racebound.analysis.explain.surrogates import AUTHORS_TWINS, PIPELINES
+    from racebound.analysis.explain.surrogates.run import (explain_tables, load_results, round_data,
                                                  save_results)
 
     if not run.has("features"):
@@ -89,7 +89,7 @@ def action_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
 def _in_table_order(results: list[PipelineResult]) -> list[PipelineResult]:
     """Results grouped by table (rule set, planner, experiment) in their first order,
     the pipelines of each in registry order."""
-    from analysis.explain.surrogates import PIPELINES
+    from racebound.analysis.explain.surrogates import PIPELINES
 
     tables = list(dict.fromkeys((r.rules, r.planner, r.experiment) for r in results))
     order = list(PIPELINES)
@@ -102,8 +102,8 @@ def published_explanations(authors: AuthorsTable, *, protocol: SelectionProtocol
                            log: Callable[[str], None]) -> list[PipelineResult]:
     """Every reading of the authors' pipeline on a table they published (experiments 1
     and 2, SHAP on every row)."""
-    from analysis.explain.surrogates import PIPELINES
-    from analysis.explain.surrogates.run import explain_published
+    from racebound.analysis.explain.surrogates import PIPELINES
+    from racebound.analysis.explain.surrogates.run import explain_published
 
     start = time.perf_counter()
     results = explain_published(authors, list(PIPELINES.values()), protocol=protocol,

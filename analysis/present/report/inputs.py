@@ -9,12 +9,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Sequence
 
-from sim.case import recorded_rules
+from racebound.sim.case import recorded_rules
 
-from analysis.present.exploration import (ExplorationView, view_from_record, view_from_sample_log,
+from racebound.analysis.present.exploration import (ExplorationView, view_from_record, view_from_sample_log,
                                           view_from_sembas_result)
-from analysis.errors import AnalysisError, ImportFormatError
-from analysis.rundir import CAMPAIGN_DIR, RunDir
+from racebound.analysis.errors import AnalysisError, ImportFormatError
+from racebound.analysis.rundir import CAMPAIGN_DIR, RunDir
 
 
 @dataclass
@@ -36,7 +36,7 @@ RECORD_SUFFIX = ".exploration.json"
 def _name_of(meta: dict[str, object], stem: str) -> str:
     """The exploration's one name from what it explored (older campaign files were named
     ``scenario__planner__metric__rules``); the file's stem without that."""
-    from analysis.campaigns.explore import exploration_name
+    from racebound.analysis.campaigns.explore import exploration_name
 
     scenario, planner, metric, rules, solver = (meta.get(k) for k in (
         "scenario", "planner", "metric", "rules", "solver"))
@@ -51,9 +51,9 @@ def load_json_views(path: Path, meta: dict[str, object] | None = None
     """Views from one JSON file in any format we import (detected from its shape);
     ``meta``: what the exploration explored, for a record that does not say it (an
     ``explore --out`` record, whose ``.meta.json`` does)."""
-    from sembas_client.errors import FormatError
-    from sembas_client.formats import parse_sample_log, parse_sembas_result
-    from sembas_client.record import RECORD_FORMAT, ExplorationRecord
+    from racebound.sembas_client.errors import FormatError
+    from racebound.sembas_client.formats import parse_sample_log, parse_sembas_result
+    from racebound.sembas_client.record import RECORD_FORMAT, ExplorationRecord
 
     try:
         data = json.loads(path.read_text())

@@ -9,19 +9,19 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from analysis import paper
-from analysis.present.exploration import ExplorationView, edge_pairs
-from analysis.present.replay import replay
-from analysis.errors import AnalysisError
-from analysis.explain.explanations import SurrogateSettings
-from analysis.progress import Progress
-from analysis.rundir import RunDir
-from analysis.explain.authors_table import AuthorsTable
-from analysis.explain.surrogates import PipelineResult, SelectionProtocol
-from analysis.tables import Table, fmt, table_one
-from analysis.present.report.document import Report
-from analysis.present.report.explaining import action_explanations, race_explanations
-from analysis.present.report.volumes import table_two
+from racebound.analysis import paper
+from racebound.analysis.present.exploration import ExplorationView, edge_pairs
+from racebound.analysis.present.replay import replay
+from racebound.analysis.errors import AnalysisError
+from racebound.analysis.explain.explanations import SurrogateSettings
+from racebound.analysis.progress import Progress
+from racebound.analysis.rundir import RunDir
+from racebound.analysis.explain.authors_table import AuthorsTable
+from racebound.analysis.explain.surrogates import PipelineResult, SelectionProtocol
+from racebound.analysis.tables import Table, fmt, table_one
+from racebound.analysis.present.report.document import Report
+from racebound.analysis.present.report.explaining import action_explanations, race_explanations
+from racebound.analysis.present.report.volumes import table_two
 
 
 def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
@@ -31,7 +31,7 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
     """The grid's sections; returns its races table (None without a grid). ``authors``
     and ``published``: a table the authors published and its readings, shown beside the
     grid's (:func:`action_sections`)."""
-    from analysis.present import figures
+    from racebound.analysis.present import figures
 
     if not run.has("races"):
         return None
@@ -86,7 +86,7 @@ def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: b
     racebound's surrogate, per rule set, planner and experiment, beside the paper's
     figures and the readings of the authors' own table (``published``). Returns whether
     a section was written."""
-    from analysis.present.report.entropies import write_action_sections
+    from racebound.analysis.present.report.entropies import write_action_sections
 
     results = action_explanations(run, races, explain=explain, protocol=protocol, log=log,
                                   authors=authors)
@@ -117,7 +117,7 @@ def exploration_sections(rep: Report, views: Sequence[ExplorationView],
                           log: Callable[[str], None],
                           checks: Mapping[tuple[str, str, str, str], Any] | None = None
                           ) -> None:
-    from analysis.present import figures
+    from racebound.analysis.present import figures
 
     if not views:
         return
@@ -164,10 +164,10 @@ def exploration_sections(rep: Report, views: Sequence[ExplorationView],
 
 
 def boundary_sample_sections(rep: Report, store: str, log: Callable[[str], None]) -> None:
-    from analysis.present import figures
-    from analysis.explain.boundary_explain import explain_store
+    from racebound.analysis.present import figures
+    from racebound.analysis.explain.boundary_explain import explain_store
 
-    from server.errors import ServerError
+    from racebound.server.errors import ServerError
 
     try:
         found = explain_store(store)

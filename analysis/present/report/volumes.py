@@ -6,12 +6,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-import sim
+from racebound import sim
 
-from analysis import paper
-from analysis.present.exploration import ExplorationView
-from analysis.rundir import RunDir
-from analysis.tables import Table, fmt, rule_set_order
+from racebound.analysis import paper
+from racebound.analysis.present.exploration import ExplorationView
+from racebound.analysis.rundir import RunDir
+from racebound.analysis.tables import Table, fmt, rule_set_order
 
 
 #: Column label of explorations whose rule set is unknown (imported from elsewhere).
@@ -39,9 +39,9 @@ def table_two(views: Sequence[ExplorationView],
               checks: Mapping[tuple[str, str, str, str], Any] | None = None) -> list[Table]:
     """Table II (the paper's figure beside each rule set's) and the planners' envelope
     comparison per rule set; a note names explorations a sample cap cut short.
-    ``checks`` (:mod:`analysis.campaigns.volume_check`, by (scenario, metric, planner, rules)) add
+    ``checks`` (:mod:`racebound.analysis.campaigns.volume_check`, by (scenario, metric, planner, rules)) add
     a column per rule set with the directly measured success share."""
-    from analysis.tables import departure_notes
+    from racebound.analysis.tables import departure_notes
 
     checks = checks or {}
     known = [v for v in views if v.scenario and v.planner and v.metric]
@@ -110,8 +110,8 @@ def envelope_comparison(views: Sequence[ExplorationView]
     """(scenario, metric, rules) -> (both, only scalar, only vector) success volumes, for
     pairs of scalar and vector explorations of one rule set with halfspaces (or a
     no-boundary verdict)."""
-    from sembas_client.structs import Halfspace
-    from sembas_client.volume import Envelope, compare_envelopes
+    from racebound.sembas_client.structs import Halfspace
+    from racebound.sembas_client.volume import Envelope, compare_envelopes
 
     def envelope(v: ExplorationView) -> Envelope | None:
         if not volume_estimated(v):
@@ -140,9 +140,9 @@ def envelope_comparison(views: Sequence[ExplorationView]
 def campaign_tables_text(run_dir: Path) -> str:
     """Table II of a campaign's run directory as text (``racebound campaign`` prints it
     when done)."""
-    from analysis.campaigns.campaign import checks_path
-    from analysis.campaigns.volume_check import load_checks
-    from analysis.present.report.inputs import campaign_views
+    from racebound.analysis.campaigns.campaign import checks_path
+    from racebound.analysis.campaigns.volume_check import load_checks
+    from racebound.analysis.present.report.inputs import campaign_views
 
     views = campaign_views(RunDir(run_dir))
     # (Table II itself names the explorations a --max-samples cap cut short.)

@@ -18,15 +18,15 @@ from importlib import resources
 from pathlib import Path
 from typing import Any, Mapping
 
-from sim.case import LEGACY_RULES, recorded_rules
-from sim.wire import METRICS
+from racebound.sim.case import LEGACY_RULES, recorded_rules
+from racebound.sim.wire import METRICS
 
-from analysis.present import plotly as figures
-from analysis.errors import BadRequest, BadStore, Unauthorized, UnknownSample, ViewError
-from analysis.present.view.model import FILTERS, ViewModel
-from analysis.present.replay import (feature_differences, first_divergence, run_logged_race,
+from racebound.analysis.present import plotly as figures
+from racebound.analysis.errors import BadRequest, BadStore, Unauthorized, UnknownSample, ViewError
+from racebound.analysis.present.view.model import FILTERS, ViewModel
+from racebound.analysis.present.replay import (feature_differences, first_divergence, run_logged_race,
                                      trace_race)
-from analysis.present.view.source import RunDirRecords, StoreSource, open_source
+from racebound.analysis.present.view.source import RunDirRecords, StoreSource, open_source
 
 #: Shortest time between two reads of the store (s): several tabs share one read.
 MIN_REFRESH_S = 0.2

@@ -17,13 +17,13 @@ from typing import Any, Mapping, NamedTuple, Sequence
 import numpy as np
 from scipy.spatial import cKDTree
 
-from sembas_client.domain import Domain
+from racebound.sembas_client.domain import Domain
 
-from analysis.present import plotly as figures
-from analysis.errors import BadRequest, UnknownExploration
-from sim.case import recorded_rules
+from racebound.analysis.present import plotly as figures
+from racebound.analysis.errors import BadRequest, UnknownExploration
+from racebound.sim.case import recorded_rules
 
-from analysis.present.view.source import RecordFile, Rows
+from racebound.analysis.present.view.source import RecordFile, Rows
 
 #: Most samples drawn per exploration view (3D and 2D); the rest are counted, not drawn.
 MAX_DRAWN = 6000
@@ -397,7 +397,7 @@ class ViewModel:
         """Planners' envelopes (scalar vs vector per scenario, metric, rule set), rule
         sets side by side (per scenario, planner, metric), and every exploration's
         volume beside the paper's Table II."""
-        from analysis import paper
+        from racebound.analysis import paper
 
         wanted = _filters(filters)
         groups = [g for g in self.table.groups.values()
@@ -457,10 +457,10 @@ class ViewModel:
 
     def _envelope_membership(self, groups: Sequence[Group], probes: int = 2000
                              ) -> tuple[np.ndarray, list[np.ndarray], str]:
-        from sembas_client.structs import Halfspace
-        from sembas_client.volume import Envelope, volume_points
+        from racebound.sembas_client.structs import Halfspace
+        from racebound.sembas_client.volume import Envelope, volume_points
 
-        from analysis.present.exploration import knn_predict
+        from racebound.analysis.present.exploration import knn_predict
 
         boxes = [self.domain_box(g, self.arrays(g)) for g in groups]
         box_lo = np.min([lo for lo, _ in boxes], axis=0)  # the box every group ran in
@@ -494,7 +494,7 @@ class RunningKnn:
     CHUNK = 64
 
     def __init__(self, lo: np.ndarray, hi: np.ndarray, probes: int = 1000) -> None:
-        from sembas_client.volume import volume_points
+        from racebound.sembas_client.volume import volume_points
 
         self.lo, self.scale = lo, hi - lo
         self.probes = volume_points(len(lo), probes, 42)  # normalised

@@ -18,7 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from analysis.errors import BadStore
+from racebound.analysis.errors import BadStore
 
 #: The columns the viewer reads (never the feature blobs in bulk).
 LIGHT_COLUMNS = ("id", "created_at", "exploration", "phase", "scenario", "planner", "solver",
@@ -66,8 +66,8 @@ class StoreSource:
 
 def open_source(target: str | os.PathLike[str]) -> StoreSource:
     """A path or ``sqlite:///path`` -> SQLite; ``postgresql://`` -> PostgreSQL."""
-    from server import StoreError
-    from server.store_url import parse_store_url
+    from racebound.server import StoreError
+    from racebound.server.store_url import parse_store_url
 
     try:
         url = parse_store_url(target)
@@ -173,7 +173,7 @@ class PostgresSource(StoreSource):
     def __init__(self, dsn: str) -> None:
         import psycopg
 
-        from server.store_pg import redact
+        from racebound.server.store_pg import redact
 
         self._psycopg = psycopg
         self.dsn, self.url = dsn, redact(dsn)
@@ -286,8 +286,8 @@ class RunDirRecords:
         return found
 
     def scan(self) -> dict[str, RecordFile]:
-        from sembas_client.errors import SembasError
-        from sembas_client.record import ExplorationRecord
+        from racebound.sembas_client.errors import SembasError
+        from racebound.sembas_client.record import ExplorationRecord
 
         out: dict[str, RecordFile] = {}
         for path in self.files():

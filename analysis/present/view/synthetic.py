@@ -9,10 +9,10 @@ from typing import Iterator
 
 import numpy as np
 
-from sembas_client.domain import Domain
-from server.store import Sample
-from sim.case import DEFAULT_CASE, RaceCase
-from sim.wire import Outcome
+from racebound.sembas_client.domain import Domain
+from racebound.server.store import Sample
+from racebound.sim.case import DEFAULT_CASE, RaceCase
+from racebound.sim.wire import Outcome
 
 #: Success iff θ1 + 0.5 θ2 - θ3 > SPLIT: a plane through the paper's weight box.
 SPLIT = 0.2

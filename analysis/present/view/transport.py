@@ -9,7 +9,7 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from typing import Any
 from urllib.parse import parse_qsl, urlsplit
 
-from analysis.present.view.app import Response, Viewer
+from racebound.analysis.present.view.app import Response, Viewer
 
 __all__ = ["ViewServer"]
 
