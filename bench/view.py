@@ -30,8 +30,9 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "tests"))  # synthetic.py: the tests' sample rows
 
-from racebound.analysis.present.view.synthetic import synthetic_samples  # noqa: E402
+from synthetic import synthetic_samples  # noqa: E402
 from racebound.server.store import SQLiteStore  # noqa: E402
 
 FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -21,7 +21,7 @@ from racebound.analysis.present.view.app import Viewer
 from racebound.analysis.errors import BadStore
 from racebound.analysis.present.view.model import MAX_DRAWN
 from racebound.analysis.present.view.source import open_source
-from racebound.analysis.present.view.synthetic import synthetic_samples
+from synthetic import synthetic_samples
 from racebound.analysis.present.view.transport import ViewServer
 from racebound.sembas_client.domain import Domain
 from racebound.server import SQLiteStore, open_store

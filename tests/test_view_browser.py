@@ -22,7 +22,7 @@ import pytest
 
 from cli_support import serve_in_background
 from racebound.analysis.present.view.app import Viewer
-from racebound.analysis.present.view.synthetic import synthetic_samples
+from synthetic import synthetic_samples
 from racebound.analysis.present.view.transport import ViewServer
 from racebound.server.store import SQLiteStore
 

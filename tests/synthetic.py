@@ -1,6 +1,7 @@
-"""Synthetic sample-store rows (not raced) for the viewer's benchmark and tests: the shape
-of an exploration (uniform global search, then samples near a planar boundary), written
-through the store API like a server would."""
+"""Synthetic sample-store rows (not raced) for the viewer's tests and its benchmark
+(bench/view.py imports them from here): the shape of an exploration (uniform global
+search, then samples near a planar boundary), written through the store API like a
+server would."""
 
 from __future__ import annotations
 
