@@ -1,6 +1,6 @@
 """One public class name, one class: no two modules of racebound's five packages define
-a public class of the same name (``from server.store import Sample`` and ``from
-sembas_client import Sample`` once named two different things, and so did three
+a public class of the same name (``racebound.server.store.Sample`` and
+``racebound.sembas_client.Sample`` once named two different things, and so did three
 ``ConfigError``s). Checked on the source, class by class."""
 
 from __future__ import annotations
