@@ -8,19 +8,29 @@ ADDRESS --nthreads 1 --preload server.runners.dask_preload``), which gives every
 thread a warmed-up race process: what makes a race's time limit hold on a cluster,
 whose tasks run in threads and cannot be cancelled.
 
-How races go out. The runner keeps at most :data:`DEPTH` tasks per worker slot (a
-worker thread of a verified worker) with the cluster, so the scheduler never holds more
-than the cluster can start at once plus the next of each slot, and races beyond wait
-here in the order submitted (fairness is the caller's: the service core hands the runner
-no more than :attr:`~DaskRunner.capacity`). Waiting races go out as tasks of up to
-``batch`` races (a Dask task costs about a millisecond of scheduler and worker time on
-this kind of machine, as much as a race: one race per task cost ~1.8x the local pool on
-2 cores, ten ~0.97x): a slot without a task gets one at once, of its share of what
-waits; a second one per slot only when a full batch waits (so a trickle of races
-gathers into bigger tasks). :meth:`~DaskRunner.run_task` runs a whole unit of work
-(a campaign's exploration) as one task.
+How races go out. The runner keeps at most :data:`DEPTH` batches per worker slot (a
+worker thread of a verified worker) out on the cluster, so no more races are out than
+the cluster can start at once plus the next of each slot, and races beyond wait here in
+the order submitted (fairness is the caller's: the service core hands the runner no
+more than :attr:`~DaskRunner.capacity`). Waiting races go out in batches of up to
+``batch`` races: a slot without a batch gets one at once, of its share of what waits; a
+second one per slot only when a full batch waits (so a trickle of races gathers into
+bigger batches). A batch is a **direct call** to the worker: the preload's handler
+(``dask_preload.HANDLER``) on the worker's own server, over the client's connection
+pool (so with the same TLS settings), to the least busy verified worker with room. One
+hop, no scheduler: a call's round trip costs ~1 ms on 2 cores against 15-30 ms for a
+Dask task (client -> scheduler -> worker -> scheduler -> client, each process waking
+for its time slice), and an exploration, which keeps only its look-ahead K races in
+flight, is bound by that round trip. A call that fails (its worker died, or cannot be
+reached from here) or whose worker leaves the scheduler meanwhile goes again as a
+**Dask task** (``dask_preload.run_races``), which the scheduler places on a live worker
+and runs again if that one dies too; a worker a call failed on gets tasks only from
+then on. While the scheduler does not answer, no new call goes out (as no task could):
+a scheduler gone ends the run as below. :meth:`~DaskRunner.run_task` runs a whole unit
+of work (a campaign's exploration) as one Dask task.
 
-Faults. A worker lost with tasks is Dask's to handle: it runs them again on another
+Faults. A worker lost with a call in flight: its batch goes again as a task (above).
+A worker lost with tasks is Dask's to handle: it runs them again on another
 worker (``distributed.scheduler.allowed-failures`` times), so each race is answered once,
 from one run. A task lost more often than that fails its races ``WorkerCrashed``. A
 scheduler that stops answering for :data:`LOST_AFTER_S` ends the runner: every race it
@@ -202,6 +212,8 @@ class DaskRunner(RaceRunner):
         ready_timeout_s: bound on starting ``local:N`` and on a first usable worker.
         extensions: modules this process loaded (workers must have loaded them too).
         announce: told one line once connected (scheduler, workers, dashboard).
+        direct: races go to workers as direct calls (see the module's docstring);
+            False: every batch is a Dask task (the fallback path; for measuring it).
 
     Must be constructed inside the running event loop that drives it.
     """
@@ -210,7 +222,8 @@ class DaskRunner(RaceRunner):
                  batch: int = BATCH, connect_timeout_s: float = CONNECT_TIMEOUT_S,
                  ready_timeout_s: float = READY_TIMEOUT_S,
                  extensions: Sequence[str] = (),
-                 announce: Callable[[str], None] | None = None) -> None:
+                 announce: Callable[[str], None] | None = None,
+                 direct: bool = True) -> None:
         if batch < 1:
             raise ValueError(f"a task takes at least 1 race, got {batch}")
         self.address = address if isinstance(address, ClusterAddress) else parse_address(address)
@@ -233,6 +246,11 @@ class DaskRunner(RaceRunner):
         self._gone = asyncio.Event()  # set with _lost
         self._watch: asyncio.Task[None] | None = None
         self._due = False
+        self.direct = direct
+        self._calls: dict[str, int] = {}  # worker address -> direct calls in flight
+        self._left: dict[str, asyncio.Future[None]] = {}  # set when that worker leaves
+        self._indirect: set[str] = set()  # workers a direct call failed on: tasks only
+        self._silent = False  # the scheduler did not answer the last look
         self._identity: dict[str, Any] = {}
         self.dashboard: str | None = None
         #: the scheduler's address (``local:N``: the local cluster's)
@@ -360,6 +378,12 @@ class DaskRunner(RaceRunner):
         gone = [a for a in self._slots if a not in workers]
         for a in gone:
             del self._slots[a]
+        for a in [a for a in self._indirect if a not in workers]:
+            self._indirect.discard(a)
+        for a in [a for a in self._left if a not in workers]:
+            left = self._left.pop(a)
+            if not left.done():
+                left.set_result(None)  # its calls in flight go again as tasks
         for a in [a for a in self._refused if a not in workers]:
             del self._refused[a]
         new = [a for a in workers if a not in self._slots and a not in self._refused]
@@ -399,11 +423,17 @@ class DaskRunner(RaceRunner):
             except Exception:  # deliberate: a scheduler that does not answer, by any way
                 now = time.monotonic()
                 silent_since = silent_since or now
+                # no new direct calls while it is silent, as no task could go out: a
+                # scheduler gone ends the run, whether or not the workers still answer
+                self._silent = True
                 if now - silent_since >= LOST_AFTER_S:
                     self._declare_lost()
                     return
                 continue
             silent_since = None
+            if self._silent:
+                self._silent = False
+                self._pump()
             if changed:
                 log_event("cluster_workers", workers=len(self._slots), slots=self.workers,
                           refused=len(self._refused))
@@ -454,6 +484,8 @@ class DaskRunner(RaceRunner):
         queue = self._queue
         while queue and queue[0].future.done():
             queue.popleft()  # cancelled while waiting
+        if self._silent:
+            return  # held until the scheduler answers again, or fails them as lost
         # A slot without a task gets one at once, of a share of what waits; a second,
         # queued behind it (DEPTH), only when a full batch waits. So bulk work keeps
         # every slot fed across the round trips, while a trickle (an exploration's
@@ -477,7 +509,11 @@ class DaskRunner(RaceRunner):
                 r = queue.popleft()
                 if not r.future.done():
                     chunk.append(r)
-            task = asyncio.ensure_future(self._run_task(chunk))
+            target = self._target()
+            if target is not None:  # counted now: the call starts on the loop's next turn
+                self._calls[target] = self._calls.get(target, 0) + 1
+            task = asyncio.ensure_future(self._run_task(chunk) if target is None
+                                         else self._call(target, chunk))
             self._tasks.add(task)
             task.add_done_callback(self._task_done)
             room -= 1
@@ -501,6 +537,69 @@ class DaskRunner(RaceRunner):
             log_event("background_failed", level=logging.ERROR,
                       exc_info=task.exception())
         self._pump()
+
+    def _target(self) -> str | None:
+        """The worker a batch goes to as a direct call: the least busy verified one
+        with room (fewer than DEPTH calls per slot), or None (the batch goes as a task:
+        direct calls are off, or failed on every worker with room)."""
+        if not self.direct:
+            return None
+        best, least = None, math.inf
+        for addr, slots in self._slots.items():
+            calls = self._calls.get(addr, 0)
+            if addr in self._indirect or calls >= slots * DEPTH:
+                continue
+            if calls / slots < least:
+                best, least = addr, calls / slots
+        return best
+
+    async def _call(self, addr: str, chunk: list[_Race]) -> None:
+        """Race ``chunk`` on worker ``addr`` by calling its preload's handler directly
+        (one hop: no scheduler; ~1 ms against a task's ~15-30 ms here). If the call
+        fails (the worker died, or cannot be reached from here) or the worker leaves
+        the scheduler meanwhile (a machine lost without closing its connections), the
+        batch goes again as a Dask task, which Dask places on a live worker; a worker a
+        call failed on gets tasks only from then on."""
+        from distributed.protocol import to_serialize
+
+        from .dask_preload import HANDLER
+
+        first = chunk[0]
+        cases = tuple(r.case for r in chunk)
+        left = self._left.get(addr)
+        if left is None:
+            left = self._left[addr] = self._loop.create_future()
+        call = asyncio.ensure_future(getattr(self._client.rpc(addr), HANDLER)(
+            cases=to_serialize(cases), timeout_s=first.timeout_s, features=first.features))
+        try:
+            await asyncio.wait({call, left}, return_when=asyncio.FIRST_COMPLETED)
+        except asyncio.CancelledError:
+            # the runner closed or lost its scheduler: the races are failed here
+            call.cancel()
+            error: RaceError = (self._lost if self._lost is not None
+                                else WorkerCrashed("the runner closed"))
+            for r in chunk:
+                if not r.future.done():
+                    r.future.set_exception(_copy(error))
+            raise
+        finally:
+            self._calls[addr] -= 1  # counted up by _pump
+        if call.done() and not call.cancelled() and call.exception() is None:
+            self._settle(chunk, call.result()["replies"])
+            return
+        if not call.done():
+            call.cancel()
+            why = "it left the scheduler"
+        else:
+            exc = call.exception() if not call.cancelled() else None
+            why = _reason(exc) if exc is not None else "cancelled"
+            if addr in self._slots:
+                self._indirect.add(addr)
+        with contextlib.suppress(BaseException):
+            await call
+        log_event("cluster_call_lost", level=logging.WARNING, worker=addr,
+                  races=len(chunk), reason=why)
+        await self._run_task(chunk)
 
     def _restriction(self) -> dict[str, Any]:
         """Tasks go to verified workers only when some worker is refused (restricting
@@ -553,6 +652,11 @@ class DaskRunner(RaceRunner):
                 if not r.future.done():
                     r.future.set_exception(_copy(failure))
             return
+        self._settle(chunk, replies)
+
+    @staticmethod
+    def _settle(chunk: list[_Race], replies: list[tuple[str, Any]]) -> None:
+        """Answer each race of ``chunk`` from its reply (see ``dask_preload.run_races``)."""
         for r, (outcome, value) in zip(chunk, replies):
             if r.future.done():
                 continue
@@ -641,7 +745,9 @@ class DaskRunner(RaceRunner):
 
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "scheduler": self.scheduler,
-                "dashboard": self.dashboard, "refused": dict(self._refused)}
+                "dashboard": self.dashboard, "refused": dict(self._refused),
+                "calls": {a: n for a, n in self._calls.items() if n > 0},
+                "tasks_only": sorted(self._indirect)}
 
 
 def _local_cluster(workers: int, env: dict[str, str]) -> Any:

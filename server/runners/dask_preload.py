@@ -7,8 +7,12 @@ So races do not run in the Dask worker itself. At start-up (:func:`dask_setup`, 
 preload convention) this module starts one **race process** per worker thread: a child
 process running :func:`server.runners.worker.serve` (the local pool's worker loop, on a
 socketpair) with the simulator's kernels loaded and a warm-up race run, so the first
-real race pays no start-up. A task (:func:`run_races`) takes a free race process, sends
-it its batch of races and waits: inside the race process each race has its SIGALRM
+real race pays no start-up. A batch of races reaches a race process in one of two ways:
+as a call straight from the driver (:data:`HANDLER`, a handler of the worker's own
+server: one hop, no scheduler, what the driver uses for races) or as a Dask task
+(:func:`run_races`, through the scheduler: the driver's fallback, and
+:func:`race_slot` for a whole unit of work). Either takes a free race process, sends it
+the batch and waits: inside the race process each race has its SIGALRM
 limit (``timeout``), and a race process silent past ``limit x races + backstop`` (stuck
 in compiled code, say) is killed and replaced, its batch answered ``timeout``. A race
 process that dies answers its batch ``crashed`` and is replaced. A race process exits by
@@ -36,6 +40,7 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
 from . import worker
@@ -46,6 +51,8 @@ ATTRIBUTE = "racebound"
 BACKSTOP_S = 5.0
 #: A race process must be warm (kernels loaded, warm-up race run) within this.
 READY_TIMEOUT_S = 120.0
+#: The worker's handler (``op``) that races a batch sent straight from a driver.
+HANDLER = "racebound_races"
 
 
 def extensions() -> tuple[str, ...]:
@@ -144,9 +151,24 @@ class Slots:
         self.free: queue.Queue[RaceProcess] = queue.Queue()
         self.all: list[RaceProcess] = []
         self.lock = threading.Lock()
+        self.closed = False
         self.identity = local_identity()
+        # the threads that wait on a race process for a driver's call (HANDLER), off
+        # the worker's event loop; as many as race processes (more calls wait here)
+        self.callers = ThreadPoolExecutor(max(1, count), thread_name_prefix="racebound-call")
         for _ in range(count):
             self._add(RaceProcess())
+
+    def take(self) -> RaceProcess:
+        """A free race process, waiting for one; RuntimeError once closed (the worker is
+        going: a call or task waiting here must not hold its thread for ever)."""
+        while True:
+            if self.closed:
+                raise RuntimeError("the worker is closing")
+            try:
+                return self.free.get(timeout=0.5)
+            except queue.Empty:
+                continue
 
     def _add(self, rp: RaceProcess) -> None:
         with self.lock:
@@ -161,10 +183,12 @@ class Slots:
         self._add(RaceProcess())
 
     def close(self) -> None:
+        self.closed = True
         with self.lock:
             procs, self.all = self.all, []
         for rp in procs:
             rp.close()
+        self.callers.shutdown(wait=False, cancel_futures=True)
 
     @property
     def pids(self) -> list[int]:
@@ -174,8 +198,30 @@ class Slots:
 
 def dask_setup(worker: Any) -> None:
     """Dask's preload hook: start and warm this worker's race processes (one per
-    thread) before the worker joins its scheduler."""
-    setattr(worker, ATTRIBUTE, Slots(max(1, int(worker.state.nthreads))))
+    thread) before the worker joins its scheduler, and add :data:`HANDLER` to the
+    worker's server."""
+    slots = Slots(max(1, int(worker.state.nthreads)))
+    setattr(worker, ATTRIBUTE, slots)
+
+    async def races(cases: tuple[Any, ...], timeout_s: float | None, features: str
+                    ) -> dict[str, Any]:
+        """``HANDLER``: race ``cases`` on a free race process (waiting for one); the
+        replies of :func:`run_races`, as ``{"replies": ...}``."""
+        import asyncio
+
+        from distributed.protocol import to_serialize
+
+        def run() -> list[tuple[str, Any]]:
+            slot = _Slot(slots)
+            try:
+                return slot(cases, timeout_s, features)
+            finally:
+                slot.release()
+
+        replies = await asyncio.get_running_loop().run_in_executor(slots.callers, run)
+        return {"replies": to_serialize(replies)}
+
+    worker.handlers[HANDLER] = races
 
 
 def dask_teardown(worker: Any) -> None:
@@ -210,7 +256,7 @@ class _Slot:
 
     def __init__(self, slots: Slots) -> None:
         self.slots = slots
-        self.rp: RaceProcess | None = slots.free.get()
+        self.rp: RaceProcess | None = slots.take()
 
     def __call__(self, cases: tuple[Any, ...], timeout_s: float | None, features: str
                  ) -> list[tuple[str, Any]]:
@@ -230,7 +276,7 @@ class _Slot:
     def _replace(self, rp: RaceProcess) -> None:
         self.rp = None
         self.slots.replace(rp)  # the new one goes to the free queue: take it back
-        self.rp = self.slots.free.get()
+        self.rp = self.slots.take()
 
     def release(self) -> None:
         if self.rp is not None:
