@@ -20,9 +20,15 @@ class Cluster:
     worker processes (each under its nanny, which restarts it if it dies)."""
 
     def __init__(self, folder: Path, workers: int = 2, preloads: tuple[str, ...] = (PRELOAD,),
-                 env: dict[str, str] | None = None) -> None:
+                 env: dict[str, str] | None = None, tls: tuple[str, str, str] | None = None
+                 ) -> None:
+        """``tls``: (CA file, certificate, key) the scheduler, the workers and the
+        tests' own client use (``tls://``); None: ``tcp://``."""
         self.folder, self.count, self.preloads = folder, workers, preloads
         self.env = {**os.environ, **(env or {})}
+        self.tls = tls
+        self.tls_args = [] if tls is None else [
+            "--tls-ca-file", tls[0], "--tls-cert", tls[1], "--tls-key", tls[2]]
         self.scheduler: subprocess.Popen[bytes] | None = None
         self.workers: list[subprocess.Popen[bytes]] = []
         self.address = ""
@@ -34,7 +40,8 @@ class Cluster:
         log = open(self.folder / "scheduler.log", "wb")
         self.scheduler = subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1",
-             "--port", "0", "--no-dashboard", "--scheduler-file", str(info)],
+             "--port", "0", "--no-dashboard", "--scheduler-file", str(info),
+             *([] if self.tls is None else ["--protocol", "tls", *self.tls_args])],
             stdout=log, stderr=subprocess.STDOUT, env=self.env, start_new_session=True)
         log.close()
         deadline = time.monotonic() + 60
@@ -55,7 +62,7 @@ class Cluster:
         args = [a for p in preloads for a in ("--preload", p)]
         proc = subprocess.Popen(
             [sys.executable, "-m", "distributed.cli.dask_worker", self.address, "--nthreads",
-             "1", "--nworkers", str(n), "--no-dashboard", *args],
+             "1", "--nworkers", str(n), "--no-dashboard", *self.tls_args, *args],
             stdout=log, stderr=subprocess.STDOUT, env={**self.env, **(env or {})},
             start_new_session=True)
         log.close()
@@ -64,8 +71,11 @@ class Cluster:
 
     def client(self) -> Any:
         from distributed import Client
+        from distributed.security import Security
 
-        return Client(self.address, timeout=30, set_as_default=False)
+        security = None if self.tls is None else Security(
+            tls_ca_file=self.tls[0], tls_client_cert=self.tls[1], tls_client_key=self.tls[2])
+        return Client(self.address, timeout=30, set_as_default=False, security=security)
 
     def wait_for_workers(self, n: int, timeout: float = 120) -> None:
         with self.client() as c:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import logging
 import os
 import signal
 import subprocess
@@ -99,6 +100,88 @@ def test_tls_without_certificates_says_which_settings(tmp_path: Path) -> None:
     line = one_line_error(racebound("grid", str(tmp_path / "g"), "--size", "2",
                                     "--cluster", "tls://127.0.0.1:8786", env=env))
     assert "DASK_DISTRIBUTED__COMM__TLS__CA_FILE" in line
+
+
+def certificates(folder: Path, name: str) -> tuple[str, str, str]:
+    """A throwaway CA and one certificate it signs (for 127.0.0.1 and localhost, as
+    server and client: the scheduler, the workers and the client may share it, as
+    docs/cluster.md's example does): the (CA, certificate, key) PEM files, named
+    ``NAME-ca.pem``, ``NAME.pem``, ``NAME-key.pem``."""
+    import datetime
+    import ipaddress
+
+    from cryptography import x509
+    from cryptography.hazmat.primitives import hashes, serialization
+    from cryptography.hazmat.primitives.asymmetric import ec
+    from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
+
+    now = datetime.datetime.now(datetime.timezone.utc)
+
+    def cert(subject: str, key: Any, issuer: str, signer: Any, ca: bool) -> Any:
+        b = (x509.CertificateBuilder()
+             .subject_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, subject)]))
+             .issuer_name(x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, issuer)]))
+             .public_key(key.public_key()).serial_number(x509.random_serial_number())
+             .not_valid_before(now - datetime.timedelta(minutes=5))
+             .not_valid_after(now + datetime.timedelta(days=1))
+             .add_extension(x509.BasicConstraints(ca=ca, path_length=None), critical=True))
+        if not ca:
+            b = (b.add_extension(x509.SubjectAlternativeName(
+                    [x509.DNSName("localhost"), x509.IPAddress(ipaddress.ip_address("127.0.0.1"))]),
+                    critical=False)
+                 .add_extension(x509.ExtendedKeyUsage(
+                    [ExtendedKeyUsageOID.SERVER_AUTH, ExtendedKeyUsageOID.CLIENT_AUTH]),
+                    critical=False))
+        return b.sign(signer, hashes.SHA256())
+
+    ca_key, key = ec.generate_private_key(ec.SECP256R1()), ec.generate_private_key(ec.SECP256R1())
+    ca = cert(f"{name} CA", ca_key, f"{name} CA", ca_key, True)
+    leaf = cert("racebound", key, f"{name} CA", ca_key, False)
+    paths = (folder / f"{name}-ca.pem", folder / f"{name}.pem", folder / f"{name}-key.pem")
+    paths[0].write_bytes(ca.public_bytes(serialization.Encoding.PEM))
+    paths[1].write_bytes(leaf.public_bytes(serialization.Encoding.PEM))
+    paths[2].write_bytes(key.private_bytes(serialization.Encoding.PEM,
+                                           serialization.PrivateFormat.PKCS8,
+                                           serialization.NoEncryption()))
+    paths[2].chmod(0o600)
+    return str(paths[0]), str(paths[1]), str(paths[2])
+
+
+def tls_env(ca: str, cert: str, key: str) -> dict[str, str]:
+    """The environment docs/cluster.md names for the client side of ``tls://``."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("DASK_")}
+    return {**env, "DASK_DISTRIBUTED__COMM__TLS__CA_FILE": ca,
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": cert,
+            "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": key}
+
+
+def test_tls_with_real_certificates_races_and_a_wrong_one_is_one_line(tmp_path: Path
+                                                                      ) -> None:
+    from server.runners.cluster import CONNECT_TIMEOUT_S
+
+    good = certificates(tmp_path, "good")
+    other = certificates(tmp_path, "other")  # a CA the cluster does not know
+    local, remote = tmp_path / "local", tmp_path / "remote"
+    assert racebound("grid", str(local), *GRID, "--workers", "1").returncode == 0
+    with Cluster(tmp_path / "c", workers=1, tls=good) as secure:
+        assert secure.address.startswith("tls://127.0.0.1:")
+        with secure.client() as c:  # the worker speaks TLS too (the races' direct calls)
+            assert all(a.startswith("tls://") for a in c.scheduler_info()["workers"])
+        done = racebound("grid", str(remote), *GRID, "--cluster", secure.address,
+                         env=tls_env(*good))
+        assert done.returncode == 0, done.stderr
+        assert f"cluster {secure.address}: 1 worker" in done.stderr
+        pd.testing.assert_frame_equal(races(local), races(remote))
+        # a client certificate of another CA: the scheduler refuses the handshake
+        for env, said in [(tls_env(other[0], other[1], other[2]), "Dask scheduler"),
+                          (tls_env(good[0], other[1], other[2]), "Dask scheduler"),
+                          (tls_env(good[0], str(tmp_path / "none.pem"), good[2]),
+                           "none.pem")]:
+            t0 = time.monotonic()
+            line = one_line_error(racebound("grid", str(tmp_path / "g"), *GRID,
+                                            "--cluster", secure.address, env=env))
+            assert "--cluster" in line and said in line, line
+            assert time.monotonic() - t0 < CONNECT_TIMEOUT_S + 30
 
 
 # --- the same results ----------------------------------------------------------------
@@ -276,6 +359,69 @@ def test_a_race_past_its_limit_frees_its_slot(cluster: Cluster) -> None:
 
 
 # --- faults --------------------------------------------------------------------------
+
+class Events(logging.Handler):
+    """The runner's structured log lines (``log_event``), kept."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seen: list[tuple[str, dict[str, Any]]] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.seen.append((record.getMessage(), getattr(record, "fields", {})))
+
+
+def run_races_tasks(cluster: Cluster) -> int:
+    """How many ``run_races`` tasks (batches sent through the scheduler) it has seen
+    done (counted on reaching memory: its cumulative transition counts)."""
+    def count(dask_scheduler: Any) -> int:
+        prefix = dask_scheduler.task_prefixes.get("run_races")
+        return 0 if prefix is None else prefix.state_counts["memory"]
+
+    with cluster.client() as c:
+        return int(c.run_on_scheduler(count))
+
+
+def test_races_go_straight_to_the_workers_and_a_killed_worker_s_run_again(
+        cluster: Cluster) -> None:
+    from server.logs import LOGGER_NAME
+    from server.runners.cluster import DaskRunner
+
+    cases = [RaceCase("close_tail", "vector", (1.0, 0.1 * i, 0.25), solver="cvxpy",
+                      rules="corrected", features=True) for i in range(6)]
+    events = Events()
+    logger = logging.getLogger(LOGGER_NAME)
+    logger.addHandler(events)
+    before = run_races_tasks(cluster)
+
+    async def main(kill: int | None, after_s: float = 0.0) -> tuple[list[Any], float]:
+        runner = DaskRunner(cluster.address)
+        await runner.start()
+        try:
+            t0 = time.perf_counter()
+            futures = runner.submit(cases, timeout_s=60)  # two calls, one per worker
+            if kill is not None:
+                await asyncio.sleep(after_s)  # a third into its 3 races (0.35-0.8 s each)
+                os.kill(kill, signal.SIGKILL)
+            return await asyncio.gather(*futures), time.perf_counter() - t0
+        finally:
+            await runner.close()
+
+    try:
+        calm, took = asyncio.run(asyncio.wait_for(main(None), 120))
+        # no batch went through the scheduler: each was a call to its worker
+        assert run_races_tasks(cluster) == before
+        killed, _ = asyncio.run(asyncio.wait_for(main(cluster.worker_pids()[0], took / 3),
+                                                 120))
+    finally:
+        logger.removeHandler(events)
+    assert [a.outcome for a in killed] == [a.outcome for a in calm]
+    lost = [fields for name, fields in events.seen if name == "cluster_call_lost"]
+    assert len(lost) == 1 and lost[0]["races"] == 3, events.seen
+    # the lost call's races went again as a task, which the scheduler placed
+    assert run_races_tasks(cluster) == before + 1
+    cluster.wait_for_workers(2)  # the nanny restarted it: the next tests have two
+
 
 SLOW_GRID = ("--size", "2", "--scenarios", "close_tail,far_tail", "--planners", "vector",
              "--solver", "cvxpy", "--rules", "corrected", "--no-features", "--chunk", "2")
