@@ -5,10 +5,11 @@ Printed, medians of ``--repeats`` runs (each cluster run's own start-up subtract
 
 1. start-up of ``local:N`` (scheduler, N workers with their warm race processes, client);
 2. bulk races (the grid's shape, features off): races/s on the local pool and on the
-   cluster with 1 race per task and ``BATCH`` races per task; the ratio is the cost per
-   race of the cluster path; CPU per task of the driver (the client) and of the
-   scheduler's process (``local:N`` runs it in a process of its own), the latter the
-   scheduler cost the projection uses;
+   cluster with 1 race per Dask task, ``BATCH`` races per task (the runner's fallback
+   path, ``direct=False``) and ``BATCH`` races per direct call to a worker (the
+   runner's own path); the ratio is the cost per race of the cluster path; CPU per task
+   (or call) of the driver (the client) and of the scheduler's process (``local:N`` runs
+   it in a process of its own), the task rows' the scheduler cost the projection uses;
 3. throughput with 1 and 2 workers (``local:1``, ``local:2``);
 4. grid: ``run_grid`` of a 1000-race grid, local pool vs ``local:N``;
 5. campaign: ``run_campaign`` (``--scenarios``: one scenario by default, all four for
@@ -169,10 +170,12 @@ def main() -> None:
     else:
         # 1-2: bulk races
         _, pool_s, _, _ = bulk(lambda: ProcessRunner(w, batch=8), cases, args.repeats)
-        start1, one_s, one_cpu, one_sched = bulk(lambda: DaskRunner(f"local:{w}", batch=1),
-                                                 cases, args.repeats)
-        startb, many_s, many_cpu, many_sched = bulk(lambda: DaskRunner(f"local:{w}"), cases,
-                                                    args.repeats)
+        start1, one_s, one_cpu, one_sched = bulk(
+            lambda: DaskRunner(f"local:{w}", batch=1, direct=False), cases, args.repeats)
+        startb, many_s, many_cpu, many_sched = bulk(
+            lambda: DaskRunner(f"local:{w}", direct=False), cases, args.repeats)
+        _, call_s, call_cpu, call_sched = bulk(lambda: DaskRunner(f"local:{w}"), cases,
+                                               args.repeats)
         tasks_one, tasks_many = n, -(-n // BATCH)
         print(f"start-up of local:{w} (scheduler, workers, warm race processes): "
               f"{median([start1, startb]):.2f} s")
@@ -182,6 +185,8 @@ def main() -> None:
               f"{one_cpu / tasks_one * 1e3:13.2f} ms {one_sched / tasks_one * 1e3:7.2f} ms")
         print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
               f"{many_cpu / tasks_many * 1e3:13.2f} ms {many_sched / tasks_many * 1e3:7.2f} ms")
+        print(f"  cluster, {BATCH} races per call    {n / call_s:8.0f}    {call_s / pool_s:4.2f}   "
+              f"{call_cpu / tasks_many * 1e3:13.2f} ms {call_sched / tasks_many * 1e3:7.2f} ms")
         sched_cpu_task = one_sched / tasks_one
 
         # 3: 1 and 2 workers
@@ -272,6 +277,7 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
                 if mode == "cluster":
                     sched.append(SCHEDULER_CPU[-1])
     s_pool, s_cl = median(serve["pool"]), median(serve["cluster"])
+    pairs = sorted(c / p for p, c in zip(serve["pool"], serve["cluster"]))
     global gw_cpu
     # the projection's gateway is one on a cluster: its own CPU per sample there
     gw_cpu = median(cpu["cluster"]) / samples1
@@ -280,6 +286,8 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
           f" gateway CPU per sample {median(cpu['pool']) / samples1 * 1e3:.2f} ms (pool), "
           f"{gw_cpu * 1e3:.2f} ms (cluster; its scheduler "
           f"process {median(sched) / samples1 * 1e3:.2f} ms, start-up included); {load()}")
+    print(f"  serve, each run on local:{w} against the embedded run just before it: "
+          + ", ".join(f"{x:.2f}x" for x in pairs) + f" (median {median(pairs):.2f}x)")
 
 
 #: a gateway's CPU per sample on the cluster (s), set by campaign_part's serve runs
