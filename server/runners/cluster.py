@@ -574,13 +574,8 @@ class DaskRunner(RaceRunner):
         try:
             await asyncio.wait({call, left}, return_when=asyncio.FIRST_COMPLETED)
         except asyncio.CancelledError:
-            # the runner closed or lost its scheduler: the races are failed here
             call.cancel()
-            error: RaceError = (self._lost if self._lost is not None
-                                else WorkerCrashed("the runner closed"))
-            for r in chunk:
-                if not r.future.done():
-                    r.future.set_exception(_copy(error))
+            self._fail_cancelled(chunk)
             raise
         finally:
             self._calls[addr] -= 1  # counted up by _pump
@@ -601,6 +596,15 @@ class DaskRunner(RaceRunner):
                   races=len(chunk), reason=why)
         await self._run_task(chunk)
 
+    def _fail_cancelled(self, chunk: list[_Race]) -> None:
+        """A batch's call or task was cancelled: the runner closed or lost its
+        scheduler, so its races fail here, with that."""
+        error: RaceError = (self._lost if self._lost is not None
+                            else WorkerCrashed("the runner closed"))
+        for r in chunk:
+            if not r.future.done():
+                r.future.set_exception(_copy(error))
+
     def _restriction(self) -> dict[str, Any]:
         """Tasks go to verified workers only when some worker is refused (restricting
         them always would strand a task whose worker was replaced under a new address)."""
@@ -618,12 +622,7 @@ class DaskRunner(RaceRunner):
                                        pure=False, **self._restriction())
             replies = await dfut
         except asyncio.CancelledError:
-            # the runner closed or lost its scheduler: the races are failed here
-            error: RaceError = (self._lost if self._lost is not None
-                                else WorkerCrashed("the runner closed"))
-            for r in chunk:
-                if not r.future.done():
-                    r.future.set_exception(_copy(error))
+            self._fail_cancelled(chunk)
             raise
         except Exception as exc:  # deliberate: how a task fails decides its races' error
             from concurrent.futures import CancelledError
