@@ -1,4 +1,5 @@
-"""Dynamics: the compiled roll-out equals MODEL.md's step equations; limits and signs."""
+"""Dynamics: the compiled roll-out equals the step equations (docs/model.md §1.3); limits
+and signs."""
 
 import math
 
@@ -8,7 +9,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from sim import DEFAULT_CONFIG
-from sim.dynamics import action_table, integrate, rollout, slip_angle, step
+from oracles import integrate, slip_angle, step
+from sim.dynamics import action_table, rollout
 
 CFG = DEFAULT_CONFIG
 ACC, STEER = action_table(CFG)
