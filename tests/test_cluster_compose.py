@@ -153,11 +153,12 @@ def test_docker_compose_config_accepts_both_files() -> None:
 
 def test_ci_farm_runs_the_cluster_topology_and_kills_a_worker() -> None:
     """``.ci/farm`` run C: both compose files, N worker replicas, a kill -9, the same
-    checks as the other runs plus the scheduler's record of the kill."""
+    checks as the other runs plus the gateway's record of the races the kill lost."""
     text = (ROOT / ".ci" / "farm").read_text()
     assert 'compose -f "$ROOT/docker-compose.cluster.yml" up' in text
     assert '--scale "worker=$WORKERS"' in text and "kill -9" in text
     run_c = text[text.index("cluster_run() {"):]
     run_c = run_c[:run_c.index("\n}\n")]
-    assert "check_run" in run_c and "remove-worker" in text and "HAVING count(*) > 1" in run_c
+    assert "check_run" in run_c and "HAVING count(*) > 1" in run_c
+    assert "kill -STOP" in run_c and '"cluster_call_lost"' in run_c
     assert "cluster_run farm-c" in text
