@@ -15,6 +15,7 @@ Everything else here runs on racebound's own small grid, written in the authors'
 from __future__ import annotations
 
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -236,6 +237,8 @@ def test_report_cli_explains_a_published_table_with_one_command(small, tmp_path)
                      "--quiet", timeout=600)
     assert done.returncode == 0, done.stderr
     assert "report.md" in done.stdout and "Traceback" not in done.stderr
+    # --quiet: no progress line ("surrogates 3/12 25% | ..."), no timing line
+    assert not re.search(r"\d+/\d+ +[\d.]+%|: \d+\.\d s$", done.stderr, re.M), done.stderr
     md = (tmp_path / "out" / "report.md").read_text()
     rows = [line for line in md.splitlines()
             if line.startswith("| the authors' table |") and "| R^2 " in line]

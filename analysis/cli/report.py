@@ -68,6 +68,6 @@ def run(args: argparse.Namespace) -> int:
                                            explain=not args.no_explain,
                                            edge_cases=args.edge_cases, stores=args.store,
                                            log=log, protocol=get_protocol(args.selection),
-                                           authors_table=authors)
+                                           authors_table=authors, progress=not args.quiet)
     print(f"report: {html_path} ({len(rep.figures)} figures), {md_path}")
     return 0

@@ -171,7 +171,8 @@ def top_features_table(results: Sequence[PipelineResult],
 
 def write_action_sections(rep: Report, run_results: Sequence[PipelineResult],
                           published: Sequence[PipelineResult], *,
-                          protocol: SelectionProtocol, published_source: str | None) -> None:
+                          protocol: SelectionProtocol, published_source: str | None,
+                          progress: bool = True) -> None:
     """The sections on the attacker's action: where each published figure comes from,
     every reading with its accuracy, and the top features."""
     from racebound.analysis.present import figures
@@ -205,7 +206,7 @@ def write_action_sections(rep: Report, run_results: Sequence[PipelineResult],
                 + ", ".join(n for n, _ in r.top(3)) for r in mine) + ".")
     drawn = [r for r in results if not r.skipped and r.experiment == 2
              and r.pipeline in ("as-published", "racebound")]
-    bar = Progress(len(drawn) + 1, "action figures")
+    bar = Progress(len(drawn) + 1, "action figures", enabled=progress)
     for r in drawn:
         rep.figure(f"top features, {_title(r.pipeline)}: {_source(r.rules)} / {r.planner}, "
                    "experiment 2",

@@ -23,8 +23,8 @@ RACE_TARGETS = ("pass", "out_of_bounds", "min_distance")
 
 
 def race_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
-                      settings: SurrogateSettings, log: Callable[[str], None]
-                      ) -> list[Explanation]:
+                      settings: SurrogateSettings, log: Callable[[str], None],
+                      progress: bool = True) -> list[Explanation]:
     """The race-level explanations of ``run`` (empty when there are none and ``explain``
     is off, or the run has no features table)."""
     stored = load_explanations(run.path)
@@ -34,7 +34,7 @@ def race_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
         return []
     start = time.perf_counter()
     exps = explain_run(run.path, targets=RACE_TARGETS, settings=settings, log=log,
-                       progress=True)
+                       progress=progress)
     save_explanations(run.path, exps, settings, len(races))
     log(f"race-level explanations: {time.perf_counter() - start:.1f} s")
     return exps
@@ -42,7 +42,8 @@ def race_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
 
 def action_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
                         protocol: SelectionProtocol, log: Callable[[str], None],
-                        authors: AuthorsTable | None = None) -> list[PipelineResult]:
+                        authors: AuthorsTable | None = None,
+                        progress: bool = True) -> list[PipelineResult]:
     """Every surrogate pipeline's explanation of the attacker's action, per rule set,
     planner and experiment (empty when there are none and ``explain`` is off, or the run
     has no features table). With ``authors`` (a table the authors published) the
@@ -73,8 +74,9 @@ def action_explanations(run: RunDir, races: pd.DataFrame, *, explain: bool,
     start = time.perf_counter()
     pipelines = ([] if results is not None else base) + (
         [PIPELINES[AUTHORS_TWINS.name]] if extra is None else [])
-    tables = round_data(run.path, progress=True, authors=authors if extra is None else None)
-    fresh = explain_tables(tables, pipelines, protocol=protocol, log=log)
+    tables = round_data(run.path, progress=progress,
+                        authors=authors if extra is None else None)
+    fresh = explain_tables(tables, pipelines, protocol=protocol, log=log, progress=progress)
     if results is None:
         results = [r for r in fresh if r.pipeline != AUTHORS_TWINS.name]
         save_results(run.path, results, meta)
@@ -99,7 +101,8 @@ def _in_table_order(results: list[PipelineResult]) -> list[PipelineResult]:
 
 
 def published_explanations(authors: AuthorsTable, *, protocol: SelectionProtocol,
-                           log: Callable[[str], None]) -> list[PipelineResult]:
+                           log: Callable[[str], None], progress: bool = True
+                           ) -> list[PipelineResult]:
     """Every reading of the authors' pipeline on a table they published (experiments 1
     and 2, SHAP on every row)."""
     from racebound.analysis.explain.surrogates import PIPELINES
@@ -107,6 +110,6 @@ def published_explanations(authors: AuthorsTable, *, protocol: SelectionProtocol
 
     start = time.perf_counter()
     results = explain_published(authors, list(PIPELINES.values()), protocol=protocol,
-                                log=log)
+                                log=log, progress=progress)
     log(f"the authors' published table: {time.perf_counter() - start:.1f} s")
     return results

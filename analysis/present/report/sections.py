@@ -27,7 +27,8 @@ from racebound.analysis.present.report.volumes import table_two
 def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: SurrogateSettings,
                   protocol: SelectionProtocol, log: Callable[[str], None],
                   authors: AuthorsTable | None = None,
-                  published: Sequence[PipelineResult] = ()) -> pd.DataFrame | None:
+                  published: Sequence[PipelineResult] = (),
+                  progress: bool = True) -> pd.DataFrame | None:
     """The grid's sections; returns its races table (None without a grid). ``authors``
     and ``published``: a table the authors published and its readings, shown beside the
     grid's (:func:`action_sections`)."""
@@ -39,8 +40,9 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
     rep.heading(f"Grid search: {run.path}")
     rep.table(table_one(races))
     action_sections(rep, run, races, explain=explain, protocol=protocol, log=log,
-                    authors=authors, published=published)
-    exps = race_explanations(run, races, explain=explain, settings=settings, log=log)
+                    authors=authors, published=published, progress=progress)
+    exps = race_explanations(run, races, explain=explain, settings=settings, log=log,
+                             progress=progress)
     if not exps:
         return races
     rep.heading("Explanations of race outcomes (SHAP on surrogate models)")
@@ -61,7 +63,7 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
                      "(1 = attacker).",
                      "Paper: " + " ".join(paper.FINDINGS))))
     drawn = [e for e in exps if not e.skipped]
-    bar = Progress(2 * len(drawn) + 1, "race-level figures")
+    bar = Progress(2 * len(drawn) + 1, "race-level figures", enabled=progress)
     for e in drawn:
         rep.figure(f"top features, {e.rules} / {e.planner} / {e.target}, experiment "
                    f"{e.experiment}", figures.top_features_png(e))
@@ -81,7 +83,7 @@ def grid_sections(rep: Report, run: RunDir, *, explain: bool, settings: Surrogat
 def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: bool,
                     protocol: SelectionProtocol, log: Callable[[str], None],
                     authors: AuthorsTable | None = None,
-                    published: Sequence[PipelineResult] = ()) -> bool:
+                    published: Sequence[PipelineResult] = (), progress: bool = True) -> bool:
     """The attacker's action explained by every reading of the authors' pipeline and by
     racebound's surrogate, per rule set, planner and experiment, beside the paper's
     figures and the readings of the authors' own table (``published``). Returns whether
@@ -89,11 +91,12 @@ def action_sections(rep: Report, run: RunDir, races: pd.DataFrame, *, explain: b
     from racebound.analysis.present.report.entropies import write_action_sections
 
     results = action_explanations(run, races, explain=explain, protocol=protocol, log=log,
-                                  authors=authors)
+                                  authors=authors, progress=progress)
     if not results and not published:
         return False
     write_action_sections(rep, results, published, protocol=protocol,
-                          published_source=authors.source if authors is not None else None)
+                          published_source=authors.source if authors is not None else None,
+                          progress=progress)
     return True
 
 
