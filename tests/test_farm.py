@@ -28,7 +28,9 @@ from racebound.sembas_client.remote import (ExplorationProgress, RemoteExplorati
 from racebound.server.pg_local import free_port
 from cli_support import racebound
 
-pytestmark = pytest.mark.timeout(180)
+# A guard against a hang, not a time limit: farms of real server processes and a report
+# ran past 180 s on 2 cores at load ~10 with nothing hung.
+pytestmark = pytest.mark.timeout(600)
 
 #: A small campaign: 8 short explorations (every scenario, two outcomes, scalar planner).
 CAMPAIGN = [ExplorationSpec.of(scenario=sc, planner="scalar", metric=m, features=False,
