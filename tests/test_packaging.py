@@ -36,9 +36,22 @@ def _editable_checkout() -> Path | None:
     return None
 
 
+def _isolation() -> list[str]:
+    """pip's build isolation off when this interpreter's setuptools can build racebound
+    (pyproject.toml's ext-modules need 74.1; quicker, and no download), else on: a new
+    virtualenv's bundled setuptools (65.x) cannot, and pip then fetches the backend
+    pyproject.toml names, as ``pip install`` did."""
+    try:
+        version = metadata.version("setuptools")
+    except metadata.PackageNotFoundError:
+        return []
+    parts = [int(p) if p.isdigit() else 0 for p in version.split(".")[:2]]
+    return ["--no-build-isolation"] if tuple(parts) >= (74, 1) else []
+
+
 def test_the_wheel_holds_racebound_and_nothing_else(tmp_path: Path) -> None:
     out = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps",
-                          "--no-build-isolation", "--wheel-dir", str(tmp_path), str(ROOT)],
+                          *_isolation(), "--wheel-dir", str(tmp_path), str(ROOT)],
                          capture_output=True, text=True, timeout=600,
                          env={**os.environ, "PIP_DISABLE_PIP_VERSION_CHECK": "1"})
     assert out.returncode == 0, out.stderr
