@@ -394,33 +394,39 @@ def test_races_go_straight_to_the_workers_and_a_killed_worker_s_run_again(
     logger.addHandler(events)
     before = run_races_tasks(cluster)
 
-    async def main(kill: int | None, after_s: float = 0.0) -> tuple[list[Any], float]:
+    async def main(victim: tuple[str, int] | None = None) -> list[Any]:
         runner = DaskRunner(cluster.address)
         await runner.start()
         try:
-            t0 = time.perf_counter()
+            if victim is not None:  # frozen before its call arrives: it cannot finish it
+                os.kill(victim[1], signal.SIGSTOP)
             futures = runner.submit(cases, timeout_s=60)  # two calls, one per worker
-            if kill is not None:
-                await asyncio.sleep(after_s)  # a third into its 3 races (0.35-0.8 s each)
-                os.kill(kill, signal.SIGKILL)
-            return await asyncio.gather(*futures), time.perf_counter() - t0
+            if victim is not None:
+                deadline = time.monotonic() + 30
+                while victim[0] not in runner.describe()["calls"] \
+                        and time.monotonic() < deadline:
+                    await asyncio.sleep(0.01)  # until its call is out, bounded
+                os.kill(victim[1], signal.SIGKILL)
+            return await asyncio.gather(*futures)
         finally:
             await runner.close()
 
     try:
-        calm, took = asyncio.run(asyncio.wait_for(main(None), 120))
+        calm = asyncio.run(asyncio.wait_for(main(), 120))
         # no batch went through the scheduler: each was a call to its worker
         assert run_races_tasks(cluster) == before
-        killed, _ = asyncio.run(asyncio.wait_for(main(cluster.worker_pids()[0], took / 3),
-                                                 120))
+        with cluster.client() as c:
+            victim = sorted(c.run(os.getpid).items())[0]  # (address, pid)
+        killed = asyncio.run(asyncio.wait_for(main(victim), 120))
+        assert [a.outcome for a in killed] == [a.outcome for a in calm]
+        lost = [fields for name, fields in events.seen if name == "cluster_call_lost"]
+        assert len(lost) == 1 and lost[0]["races"] == 3, events.seen
+        assert lost[0]["worker"] == victim[0]
+        # the lost call's races went again as a task, which the scheduler placed
+        assert run_races_tasks(cluster) == before + 1
     finally:
         logger.removeHandler(events)
-    assert [a.outcome for a in killed] == [a.outcome for a in calm]
-    lost = [fields for name, fields in events.seen if name == "cluster_call_lost"]
-    assert len(lost) == 1 and lost[0]["races"] == 3, events.seen
-    # the lost call's races went again as a task, which the scheduler placed
-    assert run_races_tasks(cluster) == before + 1
-    cluster.wait_for_workers(2)  # the nanny restarted it: the next tests have two
+        cluster.wait_for_workers(2)  # the nanny restarts it: the next tests have two
 
 
 SLOW_GRID = ("--size", "2", "--scenarios", "close_tail,far_tail", "--planners", "vector",
@@ -438,14 +444,16 @@ def test_a_worker_killed_mid_grid_changes_nothing(cluster: Cluster, tmp_path: Pa
     while not list((remote / "races").glob("*.parquet")) and time.monotonic() < deadline:
         time.sleep(0.05)  # polling the run directory, bounded
     os.kill(victims[0], signal.SIGKILL)
-    out, err = proc.communicate(timeout=240)
-    assert proc.returncode == 0, err
-    local = tmp_path / "local"
-    assert racebound("grid", str(local), *SLOW_GRID, "--workers", "2").returncode == 0
-    a, b = races(local), races(remote)
-    assert b["key"].is_unique and len(b) == 16
-    pd.testing.assert_frame_equal(a, b)
-    cluster.wait_for_workers(2)  # the nanny restarted it: the next tests have two
+    try:
+        out, err = proc.communicate(timeout=240)
+        assert proc.returncode == 0, err
+        local = tmp_path / "local"
+        assert racebound("grid", str(local), *SLOW_GRID, "--workers", "2").returncode == 0
+        a, b = races(local), races(remote)
+        assert b["key"].is_unique and len(b) == 16
+        pd.testing.assert_frame_equal(a, b)
+    finally:
+        cluster.wait_for_workers(2)  # the nanny restarts it: the next tests have two
 
 
 SLOW_CAMPAIGN = ("--scenarios", "close_tail", "--planners", "vector", "--solver", "cvxpy",

@@ -228,3 +228,35 @@ def test_a_race_that_swallows_its_alarm_is_still_a_timeout(
     assert race(case).rounds == 30  # ~0.3 s
     with pytest.raises(RaceTimeout):
         race(case, timeout_s=0.05)
+
+
+def test_an_alarm_never_lands_in_the_first_import_of_a_race_s_solver() -> None:
+    """A race's limit starts after the modules it imports on first use: an alarm 1 ms
+    into the first cvxpy race of a process used to land inside ``import cvxpy`` (0.6 s),
+    and could leave numpy's lazy submodules half built, so that the process's later
+    cvxpy races failed with RecursionError. In a fresh interpreter: the first race times
+    out, cvxpy is fully imported all the same, and the next race runs."""
+    import subprocess
+    import sys
+
+    code = """
+import sys
+from racebound.server.errors import RaceTimeout
+from racebound.server.runners.worker import race
+from racebound.sim.case import RaceCase
+case = RaceCase("close_tail", "vector", (1.0, 0.25, 0.25), solver="cvxpy")
+assert "cvxpy" not in sys.modules
+try:
+    race(case, timeout_s=0.001)
+except RaceTimeout:
+    pass
+else:
+    raise SystemExit("the race did not time out")
+assert "cvxpy" in sys.modules, "the alarm landed before (or in) the import of cvxpy"
+assert hasattr(sys.modules["cvxpy"], "Variable")
+print("next race:", race(case, timeout_s=60).outcome.min_distance > 0)
+"""
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=180)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "next race: True"

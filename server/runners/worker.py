@@ -45,6 +45,21 @@ def load_extensions(modules: tuple[str, ...]) -> None:
 _alarm_fired = False
 
 
+def _import_for(case: RaceCase) -> None:
+    """Import what ``case``'s race imports on first use (its planner's modules, cvxpy for
+    the cvxpy solver), before its alarm is armed: an alarm landing inside an import can
+    leave the interpreter's module table half built (a submodule in ``sys.modules``,
+    its parent's attribute never set), and then every later race of this process that
+    needs it fails (numpy's lazy ``testing`` recursed until RecursionError). A one-time
+    import is the process's start-up, not the race's time."""
+    if case.planner == "vector":
+        from racebound.planners import vector, vector_authors  # noqa: F401
+        if case.solver == "cvxpy":
+            import cvxpy  # noqa: F401
+
+            from racebound.planners import adjust_cvxpy  # noqa: F401
+
+
 def _on_alarm(signum: int, frame: Any) -> None:
     global _alarm_fired
     _alarm_fired = True
@@ -72,6 +87,7 @@ def race(case: RaceCase, timeout_s: float | None = None,
     use_alarm = timeout_s is not None and threading.current_thread() is threading.main_thread()
     _alarm_fired = False
     if use_alarm:
+        _import_for(case)
         previous = signal.signal(signal.SIGALRM, _on_alarm)
         signal.setitimer(signal.ITIMER_REAL, float(timeout_s))  # type: ignore[arg-type]
     start = time.perf_counter()
