@@ -86,6 +86,17 @@ class Cluster:
         with self.client() as c:
             return sorted(c.run(os.getpid).values())
 
+    def identities(self) -> dict[str, Any]:
+        """Each worker's racebound identity (``dask_preload.identity``), by address."""
+        from racebound.server.runners.dask_preload import identity
+
+        with self.client() as c:
+            return dict(c.run(identity))
+
+    def race_pids(self) -> dict[str, list[int]]:
+        """The pids of each worker's race processes, by worker address."""
+        return {a: i["race_pids"] for a, i in self.identities().items()}
+
     def stop_scheduler(self) -> None:
         assert self.scheduler is not None
         os.killpg(self.scheduler.pid, signal.SIGKILL)

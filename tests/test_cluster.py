@@ -10,6 +10,7 @@ both; bad, unreachable and unencrypted-beyond-loopback addresses are one line, e
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 import logging
 import os
@@ -18,7 +19,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any, Iterator
+from typing import Any, Callable, Iterator
 
 import pandas as pd
 import pytest
@@ -27,6 +28,7 @@ from websockets.asyncio.client import connect
 from cli_support import racebound
 from cluster_support import Cluster
 from server_support import run_msg, start_subprocess
+from racebound import sim
 from racebound.sim.case import RaceCase
 
 pytestmark = pytest.mark.timeout(300)
@@ -172,6 +174,11 @@ def test_tls_with_real_certificates_races_and_a_wrong_one_is_one_line(tmp_path: 
         assert done.returncode == 0, done.stderr
         assert f"cluster {secure.address}: 1 worker" in done.stderr
         pd.testing.assert_frame_equal(races(local), races(remote))
+        # the races were streamed to the worker (none went through the scheduler), and
+        # its race stream speaks TLS only: a plain connection gets no answer
+        assert run_races_tasks(secure) == 0
+        (port,) = [i["stream_port"] for i in secure.identities().values()]
+        assert not plain_stream_answers(port)
         # a client certificate of another CA: the scheduler refuses the handshake
         for env, said in [(tls_env(other[0], other[1], other[2]), "Dask scheduler"),
                           (tls_env(good[0], other[1], other[2]), "Dask scheduler"),
@@ -182,6 +189,23 @@ def test_tls_with_real_certificates_races_and_a_wrong_one_is_one_line(tmp_path: 
                                             "--cluster", secure.address, env=env))
             assert "--cluster" in line and said in line, line
             assert time.monotonic() - t0 < CONNECT_TIMEOUT_S + 30
+
+
+def plain_stream_answers(port: int) -> bool:
+    """Whether a worker's race stream on ``port`` answers a race sent in the clear."""
+    import pickle
+    import socket
+
+    from racebound.server.runners.worker import FRAME
+    from racebound.sim.case import DEFAULT_CASE
+
+    data = pickle.dumps([(0, DEFAULT_CASE, 30.0, "blob")])
+    with socket.create_connection(("127.0.0.1", port), timeout=10) as sock:
+        try:
+            sock.sendall(FRAME.pack(len(data)) + data)
+            return len(sock.recv(FRAME.size)) > 0  # b"": the worker closed it
+        except OSError:  # reset by the TLS listener
+            return False
 
 
 # --- the same results ----------------------------------------------------------------
@@ -403,7 +427,7 @@ def test_races_go_straight_to_the_workers_and_a_killed_worker_s_run_again(
             futures = runner.submit(cases, timeout_s=60)  # two calls, one per worker
             if victim is not None:
                 deadline = time.monotonic() + 30
-                while victim[0] not in runner.describe()["calls"] \
+                while not runner.describe()["streams"].get(victim[0]) \
                         and time.monotonic() < deadline:
                     await asyncio.sleep(0.01)  # until its call is out, bounded
                 os.kill(victim[1], signal.SIGKILL)
@@ -427,6 +451,100 @@ def test_races_go_straight_to_the_workers_and_a_killed_worker_s_run_again(
     finally:
         logger.removeHandler(events)
         cluster.wait_for_workers(2)  # the nanny restarts it: the next tests have two
+
+
+def test_a_race_process_hung_past_the_backstop_or_killed_is_replaced(cluster: Cluster
+                                                                     ) -> None:
+    """On a worker, a race process silent past its race's limit plus the backstop is
+    killed and replaced, the race answered RaceTimeout; one killed in a race fails that
+    race WorkerCrashed and is replaced; one killed while idle is replaced before its next
+    race, which runs as if nothing happened."""
+    from racebound.server.errors import RaceTimeout, WorkerCrashed
+    from racebound.server.runners.cluster import DaskRunner
+    from racebound.server.runners.dask_preload import BACKSTOP_S
+    from racebound.sim.case import DEFAULT_CASE
+
+    def signal_all(pids: list[int], sig: signal.Signals) -> None:
+        for pid in pids:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, sig)
+
+    async def one(runner: DaskRunner, timeout_s: float,
+                  then: Callable[[], None] | None = None) -> Any:
+        (fut,) = runner.submit([DEFAULT_CASE], timeout_s=timeout_s)
+        if then is not None:
+            deadline = time.monotonic() + 30
+            while not any(runner.describe()["streams"].values()) \
+                    and time.monotonic() < deadline:
+                await asyncio.sleep(0.01)  # until it is out, bounded
+            await asyncio.sleep(1.0)  # and in its (stopped) race process's socket
+            then()
+        try:
+            return await fut
+        except Exception as exc:  # the failure is the answer here
+            return exc
+
+    async def main() -> None:
+        runner = DaskRunner(cluster.address)
+        await runner.start()
+        try:
+            # hung: every race process stopped, so the race's process never answers
+            before = [p for ps in cluster.race_pids().values() for p in ps]
+            signal_all(before, signal.SIGSTOP)
+            t0 = time.monotonic()
+            try:
+                hung = await one(runner, 0.2)
+            finally:
+                signal_all(before, signal.SIGCONT)
+            assert isinstance(hung, RaceTimeout), hung
+            assert 0.2 + BACKSTOP_S <= time.monotonic() - t0 < 0.2 + BACKSTOP_S + 30
+            after = [p for ps in cluster.race_pids().values() for p in ps]
+            assert len(set(before) - set(after)) == 1 and len(after) == 2
+            # killed: mid-race (stopped with the race in its socket), and idle
+            signal_all(after, signal.SIGSTOP)
+            died = await one(runner, 30.0, then=lambda: signal_all(after, signal.SIGKILL))
+            assert isinstance(died, WorkerCrashed) and "died" in str(died), died
+            answers = await asyncio.gather(*runner.submit([DEFAULT_CASE] * 4, timeout_s=30))
+            assert len({a.outcome for a in answers}) == 1
+            assert not set(after) & {p for ps in cluster.race_pids().values() for p in ps}
+            assert runner.describe()["tasks_only"] == []  # the workers themselves lived
+        finally:
+            await runner.close()
+
+    asyncio.run(asyncio.wait_for(main(), 240))
+
+
+def test_a_worker_without_its_race_stream_gets_tasks(tmp_path: Path) -> None:
+    """A worker whose stream port cannot be opened (taken) races what it is sent as
+    Dask tasks, with the same answers."""
+    import socket
+
+    from racebound.server.runners.cluster import DaskRunner
+    from racebound.sim.case import DEFAULT_CASE
+
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        with Cluster(tmp_path / "c", workers=0) as c:
+            c.add_workers(1, env={"RACEBOUND_STREAM_PORT": str(taken.getsockname()[1])})
+            c.wait_for_workers(1)
+            assert [i.get("stream_port") for i in c.identities().values()] == [None]
+
+            async def main() -> tuple[list[Any], dict[str, Any]]:
+                runner = DaskRunner(c.address)
+                await runner.start()
+                try:
+                    cases = [DEFAULT_CASE.with_(weights=(1.0, 0.1 * i, 0.25))
+                             for i in range(4)]
+                    return await asyncio.gather(*runner.submit(cases)), runner.describe()
+                finally:
+                    await runner.close()
+
+            answers, described = asyncio.run(asyncio.wait_for(main(), 120))
+            assert described["tasks_only"] == sorted(c.identities()) and not described["streams"]
+            assert run_races_tasks(c) >= 1
+    for i, a in enumerate(answers):
+        assert a.outcome == sim.run_case(DEFAULT_CASE.with_(weights=(1.0, 0.1 * i, 0.25))).outcome
 
 
 SLOW_GRID = ("--size", "2", "--scenarios", "close_tail,far_tail", "--planners", "vector",

@@ -8,28 +8,34 @@ ADDRESS --nthreads 1 --preload racebound.server.runners.dask_preload``), which g
 thread a warmed-up race process: what makes a race's time limit hold on a cluster,
 whose tasks run in threads and cannot be cancelled.
 
-How races go out. The runner keeps at most :data:`DEPTH` batches per worker slot (a
-worker thread of a verified worker) out on the cluster, so no more races are out than
-the cluster can start at once plus the next of each slot, and races beyond wait here in
-the order submitted (fairness is the caller's: the service core hands the runner no
-more than :attr:`~DaskRunner.capacity`). Waiting races go out in batches of up to
-``batch`` races: a slot without a batch gets one at once, of its share of what waits; a
-second one per slot only when a full batch waits (so a trickle of races gathers into
-bigger batches). A batch is a **direct call** to the worker: the preload's handler
-(``dask_preload.HANDLER``) on the worker's own server, over the client's connection
-pool (so with the same TLS settings), to the least busy verified worker with room. One
-hop, no scheduler: a call's round trip costs ~1 ms on 2 cores against 15-30 ms for a
-Dask task (client -> scheduler -> worker -> scheduler -> client, each process waking
-for its time slice), and an exploration, which keeps only its look-ahead K races in
-flight, is bound by that round trip. A call that fails (its worker died, or cannot be
-reached from here) or whose worker leaves the scheduler meanwhile goes again as a
-**Dask task** (``dask_preload.run_races``), which the scheduler places on a live worker
-and runs again if that one dies too; a worker a call failed on gets tasks only from
-then on. While the scheduler does not answer, no new call goes out (as no task could):
-a scheduler gone ends the run as below. :meth:`~DaskRunner.run_task` runs a whole unit
+How races go out. Each verified worker (one that runs the preload, with this process's
+version and model) gets a **race stream**: one connection from here, kept open, to a
+port its preload opens on its own host (``dask_preload.open_stream``; with the
+worker's TLS settings and this client's certificate on a ``tls://`` cluster). A race
+goes to the stream of the least busy worker with room (at most :data:`DEPTH` x
+``batch`` races in flight per worker slot, a slot being a worker thread, each with its
+race process); the worker runs the races it holds one after the other on its race
+processes and sends each answer back as soon as it ends. One hop, no scheduler, no
+batching: an exploration keeps only its look-ahead K races in flight and waits for
+each answer before it asks the next, so what it pays per race is one round trip
+(~0.1 ms of transport on 2 cores; a Dask message, even straight to the worker, costs
+~0.45 ms, and a Dask task 15-30 ms: client -> scheduler -> worker -> scheduler ->
+client, each process waking for its time slice). Races beyond what the workers have
+room for wait here in the order submitted (fairness is the caller's: the service
+core hands the runner no more than :attr:`~DaskRunner.capacity`).
+
+The fallback is **Dask tasks** (``dask_preload.run_races``), in batches of up to
+``batch`` races, which the scheduler places on a live worker and runs again if that
+one dies too: for the races a stream held when it failed (its worker died, or its
+port cannot be reached from here) or when its worker left the scheduler (a machine
+lost without closing its connections); and for every race sent to a worker without a
+stream (its port could not be opened, or its stream failed: it gets tasks only from
+then on). Each of those is logged ``cluster_call_lost`` with the worker and the races
+it held. While the scheduler does not answer, no race goes out (as no task could): a
+scheduler gone ends the run as below. :meth:`~DaskRunner.run_task` runs a whole unit
 of work (a campaign's exploration) as one Dask task.
 
-Faults. A worker lost with a call in flight: its batch goes again as a task (above).
+Faults. A worker lost with races in its stream: they go again as tasks (above).
 A worker lost with tasks is Dask's to handle: it runs them again on another
 worker (``distributed.scheduler.allowed-failures`` times), so each race is answered once,
 from one run. A task lost more often than that fails its races ``WorkerCrashed``. A
@@ -46,6 +52,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import itertools
 import math
 import os
 import re
@@ -201,18 +208,51 @@ class _Race:
         self.case, self.future, self.timeout_s, self.features = case, future, timeout_s, features
 
 
+class _Stream:
+    """The race stream to one verified worker: its races in flight by id, the ones not
+    written yet, and the task that keeps it (:meth:`DaskRunner._streaming`)."""
+
+    def __init__(self, runner: DaskRunner, addr: str, port: int) -> None:
+        from distributed.comm import get_address_host
+
+        self.addr, self.host, self.port = addr, get_address_host(addr), port
+        self.inflight: dict[int, _Race] = {}
+        self.outbox: list[tuple[int, RaceCase, float | None, str]] = []
+        self.wake = asyncio.Event()
+        self.left: asyncio.Future[None] = runner._loop.create_future()
+        self.task = asyncio.ensure_future(runner._streaming(self))
+
+    def send(self, rid: int, r: _Race) -> None:
+        self.inflight[rid] = r
+        self.outbox.append((rid, r.case, r.timeout_s, r.features))
+        self.wake.set()
+
+    def leave(self) -> None:
+        """Its worker left the scheduler: the stream ends (see ``_streaming``)."""
+        if not self.left.done():
+            self.left.set_result(None)
+
+    def take(self) -> list[_Race]:
+        """Its races in flight not answered yet, in the order sent; none left here."""
+        races = [r for r in self.inflight.values() if not r.future.done()]
+        self.inflight.clear()
+        self.outbox.clear()
+        return races
+
+
 class DaskRunner(RaceRunner):
     """Races on a Dask cluster (see the module's docstring).
 
     Args:
         address: the ``--cluster`` value (parsed by :func:`parse_address`).
         insecure: allow a ``tcp://`` scheduler beyond loopback.
-        batch: races per Dask task at most.
+        batch: races per Dask task at most (the fallback); the capacity is
+            :data:`DEPTH` x ``batch`` races per worker slot.
         connect_timeout_s: bound on reaching the scheduler.
         ready_timeout_s: bound on starting ``local:N`` and on a first usable worker.
         extensions: modules this process loaded (workers must have loaded them too).
         announce: told one line once connected (scheduler, workers, dashboard).
-        direct: races go to workers as direct calls (see the module's docstring);
+        direct: races are streamed to the workers (see the module's docstring);
             False: every batch is a Dask task (the fallback path; for measuring it).
 
     Must be constructed inside the running event loop that drives it.
@@ -247,9 +287,9 @@ class DaskRunner(RaceRunner):
         self._watch: asyncio.Task[None] | None = None
         self._due = False
         self.direct = direct
-        self._calls: dict[str, int] = {}  # worker address -> direct calls in flight
-        self._left: dict[str, asyncio.Future[None]] = {}  # set when that worker leaves
-        self._indirect: set[str] = set()  # workers a direct call failed on: tasks only
+        self._streams: dict[str, _Stream] = {}  # verified worker address -> its stream
+        self._ids = itertools.count()  # a streamed race's id
+        self._indirect: set[str] = set()  # workers a stream failed on: tasks only
         self._silent = False  # the scheduler did not answer the last look
         self._identity: dict[str, Any] = {}
         self.dashboard: str | None = None
@@ -380,10 +420,8 @@ class DaskRunner(RaceRunner):
             del self._slots[a]
         for a in [a for a in self._indirect if a not in workers]:
             self._indirect.discard(a)
-        for a in [a for a in self._left if a not in workers]:
-            left = self._left.pop(a)
-            if not left.done():
-                left.set_result(None)  # its calls in flight go again as tasks
+        for a in [a for a in self._streams if a not in workers]:
+            self._streams[a].leave()  # its races in flight go again as tasks
         for a in [a for a in self._refused if a not in workers]:
             del self._refused[a]
         new = [a for a in workers if a not in self._slots and a not in self._refused]
@@ -402,6 +440,11 @@ class DaskRunner(RaceRunner):
                     why = identity_mismatch(self._identity, theirs)
                 if why is None:
                     self._slots[a] = int(workers[a].get("nthreads", 1)) or 1
+                    port = theirs.get("stream_port")
+                    if self.direct and port and a not in self._streams:
+                        self._streams[a] = _Stream(self, a, int(port))
+                    elif self.direct and not port:
+                        self._indirect.add(a)  # no stream there: tasks only
                 else:
                     self._refused[a] = why
                     log_event("cluster_worker_refused", level=logging.ERROR, worker=a,
@@ -423,7 +466,7 @@ class DaskRunner(RaceRunner):
             except Exception:  # deliberate: a scheduler that does not answer, by any way
                 now = time.monotonic()
                 silent_since = silent_since or now
-                # no new direct calls while it is silent, as no task could go out: a
+                # no new races go out while it is silent, as no task could: a
                 # scheduler gone ends the run, whether or not the workers still answer
                 self._silent = True
                 if now - silent_since >= LOST_AFTER_S:
@@ -461,6 +504,8 @@ class DaskRunner(RaceRunner):
                 r.future.set_exception(_copy(error))
         for task in list(self._tasks):
             task.cancel()  # its races fail with ``error`` (see _run_task)
+        for stream in list(self._streams.values()):
+            stream.task.cancel()  # its races in flight fail with ``error`` (_streaming)
 
     def submit(self, cases: Sequence[RaceCase], *, timeout_s: float | None = None,
                features: FeatureForm = "blob") -> list[asyncio.Future[RaceAnswer]]:
@@ -473,28 +518,37 @@ class DaskRunner(RaceRunner):
                                   else WorkerCrashed("the runner is closed"))
             return futures
         self._queue.extend(_Race(c, f, timeout_s, features) for c, f in zip(cases, futures))
-        if not self._due:  # once the races submitted together are all in
-            self._due = True
-            self._loop.call_soon(self._pump)
+        self._soon()  # once the races submitted together are all in
         return futures
 
     def _pump(self) -> None:
-        """Send waiting races out as tasks while slots have room."""
+        """Send waiting races out while workers have room: each to the stream of the
+        least busy worker, or (direct streams off, or failed on every worker with room)
+        in batches as Dask tasks."""
         self._due = False
         queue = self._queue
         while queue and queue[0].future.done():
             queue.popleft()  # cancelled while waiting
-        if self._silent:
+        if self._silent or self._closing:
             return  # held until the scheduler answers again, or fails them as lost
-        # A slot without a task gets one at once, of a share of what waits; a second,
-        # queued behind it (DEPTH), only when a full batch waits. So bulk work keeps
-        # every slot fed across the round trips, while a trickle (an exploration's
-        # look-ahead K, answered and asked again one by one) gathers into fewer and
-        # bigger tasks instead of one task per race: on 2 shared cores the per-task
-        # CPU of the client, the scheduler and the worker was what the serve path cost.
-        free = self.workers - len(self._tasks)
-        room = self.workers * DEPTH - len(self._tasks)
-        while queue and room > 0 and not self._closing:
+        while queue:
+            stream = self._stream_target()
+            if stream is None:
+                break
+            r = queue.popleft()
+            if not r.future.done():
+                stream.send(next(self._ids), r)
+        # The task path. A slot without a task gets one at once, of a share of what
+        # waits; a second, queued behind it (DEPTH), only when a full batch waits. So
+        # bulk work keeps every slot fed across the round trips, while a trickle (an
+        # exploration's look-ahead K, answered and asked again one by one) gathers into
+        # fewer and bigger tasks instead of one task per race: on 2 shared cores the
+        # per-task CPU of the client, the scheduler and the worker is what it costs.
+        slots = (self.workers if not self.direct
+                 else sum(n for a, n in self._slots.items() if a in self._indirect))
+        free = slots - len(self._tasks)
+        room = slots * DEPTH - len(self._tasks)
+        while queue and room > 0:
             if free > 0:
                 size = min(self.batch, math.ceil(len(queue) / free))
                 free -= 1
@@ -509,14 +563,20 @@ class DaskRunner(RaceRunner):
                 r = queue.popleft()
                 if not r.future.done():
                     chunk.append(r)
-            target = self._target()
-            if target is not None:  # counted now: the call starts on the loop's next turn
-                self._calls[target] = self._calls.get(target, 0) + 1
-            task = asyncio.ensure_future(self._run_task(chunk) if target is None
-                                         else self._call(target, chunk))
-            self._tasks.add(task)
-            task.add_done_callback(self._task_done)
+            self._start_task(chunk)
             room -= 1
+
+    def _start_task(self, chunk: list[_Race]) -> None:
+        task = asyncio.ensure_future(self._run_task(chunk))
+        self._tasks.add(task)
+        task.add_done_callback(self._task_done)
+
+    def _soon(self) -> None:
+        """Pump once this turn of the loop is over (the answers arriving together all
+        counted first, so the room they free goes out together)."""
+        if not self._due:
+            self._due = True
+            self._loop.call_soon(self._pump)
 
     def _requeue(self, chunk: list[_Race]) -> None:
         def back() -> None:
@@ -538,66 +598,104 @@ class DaskRunner(RaceRunner):
                       exc_info=task.exception())
         self._pump()
 
-    def _target(self) -> str | None:
-        """The worker a batch goes to as a direct call: the least busy verified one
-        with room (fewer than DEPTH calls per slot), or None (the batch goes as a task:
-        direct calls are off, or failed on every worker with room)."""
-        if not self.direct:
-            return None
+    def _stream_target(self) -> _Stream | None:
+        """The stream the next race goes to: the least busy verified worker's, among
+        those with room (fewer than DEPTH x batch races in flight per slot); None if
+        none has room (or streams are off)."""
         best, least = None, math.inf
-        for addr, slots in self._slots.items():
-            calls = self._calls.get(addr, 0)
-            if addr in self._indirect or calls >= slots * DEPTH:
+        for addr, stream in self._streams.items():
+            slots = self._slots.get(addr)
+            if slots is None or addr in self._indirect:
                 continue
-            if calls / slots < least:
-                best, least = addr, calls / slots
+            busy = len(stream.inflight) / slots
+            if busy < DEPTH * self.batch and busy < least:
+                best, least = stream, busy
         return best
 
-    async def _call(self, addr: str, chunk: list[_Race]) -> None:
-        """Race ``chunk`` on worker ``addr`` by calling its preload's handler directly
-        (one hop: no scheduler; ~1 ms against a task's ~15-30 ms here). If the call
-        fails (the worker died, or cannot be reached from here) or the worker leaves
-        the scheduler meanwhile (a machine lost without closing its connections), the
-        batch goes again as a Dask task, which Dask places on a live worker; a worker a
-        call failed on gets tasks only from then on."""
-        from distributed.protocol import to_serialize
-
-        from .dask_preload import HANDLER
-
-        first = chunk[0]
-        cases = tuple(r.case for r in chunk)
-        left = self._left.get(addr)
-        if left is None:
-            left = self._left[addr] = self._loop.create_future()
-        call = asyncio.ensure_future(getattr(self._client.rpc(addr), HANDLER)(
-            cases=to_serialize(cases), timeout_s=first.timeout_s, features=first.features))
+    async def _streaming(self, stream: _Stream) -> None:
+        """Keep ``stream`` open: connect to its worker's race stream (``dask_preload.
+        open_stream``; over TLS with the client's certificate when the scheduler is
+        ``tls://``), write its races, settle their replies as they come. It ends when
+        the connection fails or the worker leaves the scheduler (:meth:`_Stream.leave`;
+        a machine lost without closing its connections): its races in flight go
+        again as Dask tasks, which the scheduler places on live workers, and a worker
+        whose connection failed gets tasks only from then on."""
+        writer: Any = None
+        parts: list[asyncio.Future[Any]] = []
         try:
-            await asyncio.wait({call, left}, return_when=asyncio.FIRST_COMPLETED)
-        except asyncio.CancelledError:
-            call.cancel()
-            self._fail_cancelled(chunk)
+            ssl = None
+            if stream.addr.startswith("tls://"):
+                ssl = self._client.security.get_connection_args("client")["ssl_context"]
+            reader, writer = await asyncio.wait_for(asyncio.open_connection(
+                stream.host, stream.port, ssl=ssl,
+                server_hostname=stream.host if ssl is not None else None),
+                self.connect_timeout_s)
+            parts = [asyncio.ensure_future(self._writing(stream, writer)),
+                     asyncio.ensure_future(self._reading(stream, reader)), stream.left]
+            await asyncio.wait(parts, return_when=asyncio.FIRST_COMPLETED)
+            if stream.left.done():
+                why, failed = "it left the scheduler", False
+            else:
+                exc = next(p.exception() for p in parts if p.done())
+                why, failed = (_reason(exc) if exc else "the worker closed it"), True
+        except asyncio.CancelledError:  # the runner closed, or lost its scheduler
+            self._fail_cancelled(stream.take())
             raise
+        except Exception as exc:  # deliberate: any way of not reaching the worker
+            why, failed = _reason(exc), True
         finally:
-            self._calls[addr] -= 1  # counted up by _pump
-        if call.done() and not call.cancelled() and call.exception() is None:
-            self._settle(chunk, call.result()["replies"])
+            for part in parts[:2]:
+                part.cancel()
+            if writer is not None:
+                writer.transport.abort()
+        if self._streams.get(stream.addr) is stream:
+            del self._streams[stream.addr]
+        if failed and stream.addr in self._slots:
+            self._indirect.add(stream.addr)
+        races = stream.take()
+        log_event("cluster_call_lost", level=logging.WARNING, worker=stream.addr,
+                  races=len(races), reason=why)
+        if self._lost is not None or self._closing:
+            self._fail_cancelled(races)
             return
-        if not call.done():
-            call.cancel()
-            why = "it left the scheduler"
-        else:
-            exc = call.exception() if not call.cancelled() else None
-            why = _reason(exc) if exc is not None else "cancelled"
-            if addr in self._slots:
-                self._indirect.add(addr)
-        with contextlib.suppress(BaseException):
-            await call
-        log_event("cluster_call_lost", level=logging.WARNING, worker=addr,
-                  races=len(chunk), reason=why)
-        await self._run_task(chunk)
+        alike: dict[tuple[float | None, str], list[_Race]] = {}
+        for r in races:  # a task's races share their limit and feature form
+            alike.setdefault((r.timeout_s, r.features), []).append(r)
+        for group in alike.values():
+            for i in range(0, len(group), self.batch):
+                self._start_task(group[i:i + self.batch])
+        self._pump()
+
+    @staticmethod
+    async def _writing(stream: _Stream, writer: asyncio.StreamWriter) -> None:
+        import pickle
+
+        from .worker import FRAME
+
+        while True:
+            await stream.wake.wait()
+            stream.wake.clear()
+            races, stream.outbox = stream.outbox, []
+            data = pickle.dumps(races, protocol=pickle.HIGHEST_PROTOCOL)
+            writer.write(FRAME.pack(len(data)) + data)
+            await writer.drain()
+
+    async def _reading(self, stream: _Stream, reader: asyncio.StreamReader) -> None:
+        import pickle
+
+        from .worker import FRAME
+
+        while True:
+            header = await reader.readexactly(FRAME.size)
+            replies = pickle.loads(await reader.readexactly(FRAME.unpack(header)[0]))
+            for rid, outcome, value in replies:
+                r = stream.inflight.pop(rid, None)
+                if r is not None:
+                    self._settle([r], [(outcome, value)])
+            self._soon()
 
     def _fail_cancelled(self, chunk: list[_Race]) -> None:
-        """A batch's call or task was cancelled: the runner closed or lost its
+        """A stream or task was cancelled: the runner closed or lost its
         scheduler, so its races fail here, with that."""
         error: RaceError = (self._lost if self._lost is not None
                             else WorkerCrashed("the runner closed"))
@@ -730,8 +828,11 @@ class DaskRunner(RaceRunner):
             if not r.future.done():
                 r.future.set_exception(WorkerCrashed("the runner is closed"))
         tasks = list(self._tasks)
-        if tasks and grace_s:  # races already out get the grace to end
-            await asyncio.wait(tasks, timeout=grace_s)
+        out: list[asyncio.Future[Any]] = [*tasks, *(
+            r.future for st in self._streams.values() for r in st.inflight.values())]
+        if out and grace_s:  # races already out get the grace to end
+            await asyncio.wait(out, timeout=grace_s)
+        tasks += [st.task for st in self._streams.values()]
         for task in tasks:
             task.cancel()
         await asyncio.gather(*tasks, return_exceptions=True)
@@ -745,7 +846,7 @@ class DaskRunner(RaceRunner):
     def describe(self) -> dict[str, Any]:
         return {**super().describe(), "scheduler": self.scheduler,
                 "dashboard": self.dashboard, "refused": dict(self._refused),
-                "calls": {a: n for a, n in self._calls.items() if n > 0},
+                "streams": {a: len(st.inflight) for a, st in self._streams.items()},
                 "tasks_only": sorted(self._indirect)}
 
 

@@ -7,12 +7,13 @@ So races do not run in the Dask worker itself. At start-up (:func:`dask_setup`, 
 preload convention) this module starts one **race process** per worker thread: a child
 process running :func:`racebound.server.runners.worker.serve` (the local pool's worker loop, on a
 socketpair) with the simulator's kernels loaded and a warm-up race run, so the first
-real race pays no start-up. A batch of races reaches a race process in one of two ways:
-as a call straight from the driver (:data:`HANDLER`, a handler of the worker's own
-server: one hop, no scheduler, what the driver uses for races) or as a Dask task
+real race pays no start-up. Races reach a race process in one of two ways: streamed
+straight from the driver (:func:`open_stream`: a port of the worker's own, on its host
+and with its TLS settings, where each race is answered as it ends: one hop, no
+scheduler, what the driver uses for races) or in a batch as a Dask task
 (:func:`run_races`, through the scheduler: the driver's fallback, and
 :func:`race_slot` for a whole unit of work). Either takes a free race process, sends it
-the batch and waits: inside the race process each race has its SIGALRM
+the race or batch and waits: inside the race process each race has its SIGALRM
 limit (``timeout``), and a race process silent past ``limit x races + backstop`` (stuck
 in compiled code, say) is killed and replaced, its batch answered ``timeout``. A race
 process that dies answers its batch ``crashed`` and is replaced. A race process exits by
@@ -39,6 +40,7 @@ import subprocess
 import sys
 import threading
 import time
+import traceback
 from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
@@ -51,8 +53,6 @@ ATTRIBUTE = "racebound"
 BACKSTOP_S = 5.0
 #: A race process must be warm (kernels loaded, warm-up race run) within this.
 READY_TIMEOUT_S = 120.0
-#: The worker's handler (``op``) that races a batch sent straight from a driver.
-HANDLER = "racebound_races"
 
 
 def extensions() -> tuple[str, ...]:
@@ -71,6 +71,10 @@ def local_identity() -> dict[str, Any]:
     return {"version": sim.__version__,
             "fingerprints": {name: DEFAULT_CONFIG.fingerprint(name) for name in sim.RULE_SETS},
             "kernels": in_use(), "extensions": list(extensions()), "pid": os.getpid()}
+
+
+class NotStarted(OSError):
+    """A race process was gone before a batch reached it: none of it ran."""
 
 
 class RaceProcess:
@@ -115,11 +119,17 @@ class RaceProcess:
     def run(self, cases: tuple[Any, ...], timeout_s: float | None, features: str
             ) -> list[tuple[str, Any]]:
         """Race ``cases`` here; the replies of :func:`racebound.server.runners.worker.serve`.
-        Raises TimeoutError (silent past the backstop) or EOFError/OSError (died)."""
+        Raises NotStarted (it had died before: the batch never reached it),
+        TimeoutError (silent past the backstop) or EOFError/OSError (died in it)."""
         data = pickle.dumps((cases, timeout_s, features), protocol=pickle.HIGHEST_PROTOCOL)
         self.sock.settimeout(None if timeout_s is None
                              else timeout_s * len(cases) + BACKSTOP_S)
-        self.sock.sendall(worker.FRAME.pack(len(data)) + data)
+        if self.proc.poll() is not None:  # died idle (killed, say): nothing started
+            raise NotStarted(f"race process {self.pid} had exited")
+        try:
+            self.sock.sendall(worker.FRAME.pack(len(data)) + data)
+        except OSError as exc:
+            raise NotStarted(f"race process {self.pid} is gone ({exc})") from None
         kind, replies = self._receive()
         assert kind == "done"
         return replies  # type: ignore[no-any-return]
@@ -153,8 +163,10 @@ class Slots:
         self.lock = threading.Lock()
         self.closed = False
         self.identity = local_identity()
-        # the threads that wait on a race process for a driver's call (HANDLER), off
-        # the worker's event loop; as many as race processes (more calls wait here)
+        self.stream_server: Any = None  # the race stream's listener (open_stream)
+        # the threads that wait on a race process for a driver's streamed race,
+        # off the worker's event loop; as many as race processes (more races wait here,
+        # in the order they came)
         self.callers = ThreadPoolExecutor(max(1, count), thread_name_prefix="racebound-call")
         for _ in range(count):
             self._add(RaceProcess())
@@ -176,10 +188,14 @@ class Slots:
         self.free.put(rp)
 
     def replace(self, rp: RaceProcess) -> None:
-        """Kill ``rp`` and start a warm one in its place."""
+        """Kill ``rp`` and start a warm one in its place (none once closed: RuntimeError,
+        as :meth:`take`)."""
         rp.kill()
         with self.lock:
-            self.all.remove(rp)
+            if rp in self.all:
+                self.all.remove(rp)
+        if self.closed:
+            raise RuntimeError("the worker is closing")
         self._add(RaceProcess())
 
     def close(self) -> None:
@@ -196,37 +212,98 @@ class Slots:
             return [rp.pid for rp in self.all]
 
 
-def dask_setup(worker: Any) -> None:
+async def dask_setup(worker: Any) -> None:
     """Dask's preload hook: start and warm this worker's race processes (one per
-    thread) before the worker joins its scheduler, and add :data:`HANDLER` to the
-    worker's server."""
+    thread) and open its race stream's port (:func:`open_stream`), before the worker
+    joins its scheduler."""
     slots = Slots(max(1, int(worker.state.nthreads)))
     setattr(worker, ATTRIBUTE, slots)
+    await open_stream(worker, slots)
 
-    async def races(cases: tuple[Any, ...], timeout_s: float | None, features: str
-                    ) -> dict[str, Any]:
-        """``HANDLER``: race ``cases`` on a free race process (waiting for one); the
-        replies of :func:`run_races`, as ``{"replies": ...}``."""
-        import asyncio
 
-        from distributed.protocol import to_serialize
+async def open_stream(worker: Any, slots: Slots) -> None:
+    """Listen for drivers' race streams on the worker's own host, port
+    ``$RACEBOUND_STREAM_PORT`` (0, the default: any free one), with the worker's own
+    TLS settings when it speaks ``tls://`` (so a driver needs the certificate Dask asks
+    of it); the port goes into the worker's :func:`identity`. A port that cannot be
+    opened leaves the worker without a stream (logged): drivers then send it Dask
+    tasks. The framing is the race processes' own (:data:`worker.FRAME`, pickled).
 
-        def run() -> list[tuple[str, Any]]:
+    A driver sends ``[(id, case, timeout_s, features), ...]`` messages; each race runs
+    on the next free race process, in the order received, and its reply ``(id,
+    outcome, value)`` (as :func:`run_races` answers) goes back as soon as it ends, the
+    replies that end together in one message. Races not started when the driver
+    closes its stream are dropped; a worker closing answers no more (the driver runs
+    what it held elsewhere)."""
+    import asyncio
+    import logging
+
+    host = str(worker.ip)
+    ssl = None
+    if str(worker.address).startswith("tls://"):
+        ssl = worker.security.get_listen_args("worker").get("ssl_context")
+    try:
+        port = int(os.environ.get("RACEBOUND_STREAM_PORT", "0") or 0)
+        server = await asyncio.start_server(lambda r, w: _stream(slots, r, w), host, port,
+                                            ssl=ssl)
+    except (OSError, ValueError) as exc:
+        logging.getLogger("racebound").error(
+            "racebound: no race stream on %s (%s); drivers will send Dask tasks", host, exc)
+        return
+    slots.stream_server = server
+    slots.identity["stream_port"] = server.sockets[0].getsockname()[1]
+
+
+async def _stream(slots: Slots, reader: Any, writer: Any) -> None:
+    """One driver's race stream (see :func:`open_stream`)."""
+    import asyncio
+
+    loop = asyncio.get_running_loop()
+    gone = threading.Event()
+
+    def post(reply: tuple[Any, ...]) -> None:  # on the loop
+        if not writer.is_closing():
+            data = pickle.dumps([reply], protocol=pickle.HIGHEST_PROTOCOL)
+            writer.write(worker.FRAME.pack(len(data)) + data)
+
+    def race(rid: int, case: Any, timeout_s: float | None, features: str) -> None:
+        if gone.is_set():  # the driver closed the stream: not started, dropped
+            return
+        try:
             slot = _Slot(slots)
             try:
-                return slot(cases, timeout_s, features)
+                (reply,) = slot((case,), timeout_s, features)
             finally:
                 slot.release()
+        except Exception:  # deliberate: a bug here is the race's answer, not lost
+            reply = ("error", traceback.format_exc())
+        if slots.closed:  # the worker is closing: its race processes were ended,
+            return  # so no answer; the driver runs what this stream held elsewhere
+        with contextlib.suppress(RuntimeError):  # the worker's loop is gone
+            loop.call_soon_threadsafe(post, (rid, *reply))
 
-        replies = await asyncio.get_running_loop().run_in_executor(slots.callers, run)
-        return {"replies": to_serialize(replies)}
-
-    worker.handlers[HANDLER] = races
+    try:
+        while True:
+            try:
+                header = await reader.readexactly(worker.FRAME.size)
+                races = pickle.loads(await reader.readexactly(worker.FRAME.unpack(header)[0]))
+            except (OSError, EOFError, asyncio.IncompleteReadError):  # the driver left
+                break
+            try:
+                for rid, case, timeout_s, features in races:
+                    slots.callers.submit(race, rid, case, timeout_s, features)
+            except RuntimeError:  # the worker is closing (its callers shut down)
+                break
+    finally:
+        gone.set()
+        writer.close()
 
 
 def dask_teardown(worker: Any) -> None:
     slots = getattr(worker, ATTRIBUTE, None)
     if slots is not None:
+        if slots.stream_server is not None:
+            slots.stream_server.close()
         slots.close()
 
 
@@ -264,7 +341,14 @@ class _Slot:
         if rp is None:  # the last replacement failed to start
             return [("crashed", "no race process")] * len(cases)
         try:
-            return rp.run(cases, timeout_s, features)
+            try:
+                return rp.run(cases, timeout_s, features)
+            except NotStarted:  # died idle: its replacement runs the batch
+                self._replace(rp)
+                if self.rp is None:
+                    return [("crashed", "no race process")] * len(cases)
+                rp = self.rp
+                return rp.run(cases, timeout_s, features)
         except TimeoutError:  # silent past the backstop: killed, its batch over its limit
             self._replace(rp)
             return [("timeout", None)] * len(cases)
