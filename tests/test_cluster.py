@@ -461,7 +461,7 @@ def test_a_race_process_hung_past_the_backstop_or_killed_is_replaced(cluster: Cl
     race, which runs as if nothing happened."""
     from racebound.server.errors import RaceTimeout, WorkerCrashed
     from racebound.server.runners.cluster import DaskRunner
-    from racebound.server.runners.dask_preload import BACKSTOP_S
+    from racebound.server.runners.pool import BACKSTOP_S
     from racebound.sim.case import DEFAULT_CASE
 
     def signal_all(pids: list[int], sig: signal.Signals) -> None:
@@ -498,6 +498,8 @@ def test_a_race_process_hung_past_the_backstop_or_killed_is_replaced(cluster: Cl
                 signal_all(before, signal.SIGCONT)
             assert isinstance(hung, RaceTimeout), hung
             assert 0.2 + BACKSTOP_S <= time.monotonic() - t0 < 0.2 + BACKSTOP_S + 30
+            # its replacement serves (the races of both workers answered)
+            await asyncio.gather(*runner.submit([DEFAULT_CASE] * 4, timeout_s=30))
             after = [p for ps in cluster.race_pids().values() for p in ps]
             assert len(set(before) - set(after)) == 1 and len(after) == 2
             # killed: mid-race (stopped with the race in its socket), and idle

@@ -26,8 +26,10 @@ import asyncio
 import contextlib
 import logging
 import multiprocessing
+import os
 import pickle
 import socket
+import subprocess
 import sys
 import time
 from collections import deque
@@ -119,7 +121,10 @@ class ProcessRunner(RaceRunner):
 
     Args:
         size: worker processes (>= 1).
-        mp_context: ``"forkserver"`` (default on Linux) or ``"spawn"``.
+        mp_context: ``"forkserver"`` (default on Linux), ``"spawn"``, or
+            ``"subprocess"``: each worker a ``python -m racebound.server.runners.worker``
+            child (:class:`_Child`), for a process that may not start multiprocessing
+            children (a Dask worker, daemonic); it runs the default warm-up only.
         ready_timeout_s: a worker must warm up within this.
         backstop_s: a worker silent for ``race limit + backstop_s`` is killed.
         exit_grace_s: at :meth:`close`, a worker still in a race after this is killed.
@@ -143,11 +148,15 @@ class ProcessRunner(RaceRunner):
                              f"least 1, got {size} and {batch}")
         self.batch = batch
         mp_context = mp_context or ("forkserver" if sys.platform == "linux" else "spawn")
+        if mp_context == "subprocess" and tuple(warm_up) != (worker.WARM_UP,):
+            raise ValueError("a subprocess worker runs the default warm-up only")
         self.size, self.context_name = size, mp_context
         self.ready_timeout_s, self.backstop_s = ready_timeout_s, backstop_s
         self.exit_grace_s, self.extensions = exit_grace_s, tuple(extensions)
         self.warm_up = tuple(warm_up)
-        self._ctx = multiprocessing.get_context(mp_context)
+        self._ctx: Any = None  # "subprocess": no multiprocessing context
+        if mp_context != "subprocess":
+            self._ctx = multiprocessing.get_context(mp_context)
         if mp_context == "forkserver":
             self._ctx.set_forkserver_preload([PRELOAD])
         self._loop = asyncio.get_running_loop()
@@ -168,14 +177,20 @@ class ProcessRunner(RaceRunner):
     def workers(self) -> int:
         return self.size
 
+    @property
+    def closing(self) -> bool:
+        """:meth:`close` has begun (races failing WorkerCrashed now are its doing)."""
+        return self._closing
+
     # --- lifecycle -----------------------------------------------------------------
 
     async def _spawn(self) -> _Worker:
         parent, child = socket.socketpair()
         try:
-            proc = self._ctx.Process(  # type: ignore[attr-defined]
-                target=worker.serve, args=(child, self.extensions, self.warm_up),
-                daemon=True, name="racebound-worker")
+            proc: Any = (_Child(child, self.extensions) if self._ctx is None
+                         else self._ctx.Process(target=worker.serve, daemon=True,
+                                                args=(child, self.extensions, self.warm_up),
+                                                name="racebound-worker"))
             # start() talks to the forkserver (or forks+execs): keep it off the loop.
             await self._loop.run_in_executor(None, proc.start)
         except BaseException:
@@ -193,7 +208,8 @@ class ProcessRunner(RaceRunner):
             proc.kill()
             raise
         # The sentinel turns readable when the process exits, however it exits.
-        self._loop.add_reader(proc.sentinel, self._on_exit, w)
+        if proc.sentinel is not None:
+            self._loop.add_reader(proc.sentinel, self._on_exit, w)
         return w
 
     async def start(self) -> None:
@@ -272,6 +288,11 @@ class ProcessRunner(RaceRunner):
             w = min(self._serving, key=lambda x: len(x.jobs), default=None)
             if w is None or len(w.jobs) >= DEPTH:
                 return
+            if not w.jobs and not w.proc.is_alive():
+                # died idle (killed, say) before its EOF reached the loop: its next race
+                # would fail as a crash it never ran; replace it and send the race on
+                self._on_lost(w)
+                continue
             job = queue.popleft()
             if not job.wanted:  # cancelled while queued
                 continue
@@ -371,7 +392,10 @@ class ProcessRunner(RaceRunner):
     def _forget(self, w: _Worker) -> None:
         self._workers.discard(w)
         with contextlib.suppress(ValueError):  # the process object is already closed
-            self._loop.remove_reader(w.proc.sentinel)
+            if w.proc.sentinel is not None:
+                self._loop.remove_reader(w.proc.sentinel)
+        if isinstance(w.proc, _Child):
+            w.proc.release()
         if w.transport is not None:
             w.transport.close()
 
@@ -416,6 +440,54 @@ class ProcessRunner(RaceRunner):
     @property
     def pids(self) -> list[int]:
         return sorted(w.pid for w in self._workers if w.pid is not None)
+
+
+class _Child:
+    """A worker started as ``python -m racebound.server.runners.worker FD [EXTENSION...]``
+    on the child's end of its socketpair (``mp_context="subprocess"``), with what
+    :class:`ProcessRunner` uses of ``multiprocessing.Process``. Its sentinel is a pidfd
+    (Linux; elsewhere None: its death is seen as EOF on its socket alone). It exits by
+    itself once this process is gone, even mid-race (``worker.main``)."""
+
+    def __init__(self, sock: socket.socket, extensions: tuple[str, ...]) -> None:
+        self._sock, self._extensions = sock, extensions
+        self._popen: subprocess.Popen[bytes] | None = None
+        self.sentinel: int | None = None
+
+    def start(self) -> None:
+        fd = self._sock.fileno()
+        self._popen = subprocess.Popen(
+            [sys.executable, "-m", worker.__name__, str(fd), *self._extensions],
+            pass_fds=(fd,), stdin=subprocess.DEVNULL)
+        if hasattr(os, "pidfd_open"):
+            self.sentinel = os.pidfd_open(self._popen.pid)
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._popen is None else self._popen.pid
+
+    @property
+    def exitcode(self) -> int | None:
+        return None if self._popen is None else self._popen.poll()
+
+    def is_alive(self) -> bool:
+        return self._popen is not None and self._popen.poll() is None
+
+    def join(self, timeout: float | None = None) -> None:
+        if self._popen is not None:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                self._popen.wait(timeout)
+
+    def kill(self) -> None:
+        if self.is_alive():
+            assert self._popen is not None
+            self._popen.kill()
+
+    def release(self) -> None:
+        """Close the pidfd (once it is no longer watched)."""
+        if self.sentinel is not None:
+            os.close(self.sentinel)
+            self.sentinel = None
 
 
 def _retrieve(fut: "asyncio.Future[Any]") -> None:

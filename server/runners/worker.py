@@ -189,4 +189,34 @@ def serve(sock: socket.socket, extensions: tuple[str, ...] = (),
             return
 
 
-__all__ = ["FRAME", "WARM_UP", "load_extensions", "race", "serve"]
+def main(argv: list[str]) -> None:
+    """``python -m racebound.server.runners.worker FD [EXTENSION...]``: :func:`serve` on
+    the inherited socket FD (a :class:`~server.runners.pool.ProcessRunner` of the
+    ``"subprocess"`` context starts it so). It exits as soon as its parent is gone
+    (a ``kill -9`` included), even mid-race: it is the parent's, and nothing waits for
+    its answer then."""
+    import sys
+
+    sock = socket.socket(fileno=int(argv[0]))
+    parent = os.getppid()
+
+    def orphaned() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(0)
+
+    threading.Thread(target=orphaned, daemon=True, name="racebound-orphan-watch").start()
+    serve(sock, tuple(argv[1:]))
+    sys.exit(0)
+
+
+__all__ = ["FRAME", "WARM_UP", "load_extensions", "main", "race", "serve"]
+
+
+if __name__ == "__main__":  # the module's own copy, not this __main__ one, serves
+    import sys
+
+    from racebound.server.runners.worker import main as _main
+
+    _main(sys.argv[1:])
