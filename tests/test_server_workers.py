@@ -100,3 +100,41 @@ def test_race_over_its_limit_is_answered_timeout(tmp_path: Path) -> None:
                 await ws.send(json.dumps(run_msg("again", **SLOW_RACE)))
                 return json.loads(await asyncio.wait_for(ws.recv(), 30))
         assert asyncio.run(after())["code"] == "timeout"
+
+
+@pytest.mark.parametrize("context", ["forkserver", "subprocess"])
+def test_a_worker_that_died_idle_is_replaced_before_a_race_is_sent_it(context: str) -> None:
+    """A worker killed while idle, its death not yet seen by the loop (no EOF read yet):
+    the next race is not written to its dead socket (where it would fail as a crash it
+    never ran) but waits for its replacement and is answered."""
+    from racebound.server.runners.pool import ProcessRunner
+    from racebound.sim.case import DEFAULT_CASE
+
+    async def main() -> tuple[Any, int, list[int]]:
+        runner = ProcessRunner(1, mp_context=context)
+        await runner.start()
+        try:
+            (victim,) = runner.pids
+            os.kill(victim, signal.SIGKILL)
+            deadline = time.monotonic() + 10
+            while _state(victim) not in ("Z", "") and time.monotonic() < deadline:
+                time.sleep(0.01)  # dead; the loop does not run meanwhile
+            assert _state(victim) in ("Z", "")  # a zombie, or reaped by the fork server
+            time.sleep(0.5)  # and its other threads gone (its exit then reported)
+            (fut,) = runner.submit([DEFAULT_CASE])
+            return await asyncio.wait_for(fut, 60), victim, runner.pids
+        finally:
+            await runner.close()
+
+    answer, victim, pids = asyncio.run(main())
+    assert answer.outcome.passed is not None and victim not in pids and len(pids) == 1
+
+
+def _state(pid: int) -> str:
+    """A process's state letter (/proc/PID/stat; Z: its main thread has exited), "" once
+    it is reaped."""
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0]
+    except FileNotFoundError:
+        return ""
