@@ -6,10 +6,10 @@ Printed, medians of ``--repeats`` runs (each cluster run's own start-up subtract
 1. start-up of ``local:N`` (scheduler, N workers with their warm race processes, client);
 2. bulk races (the grid's shape, features off): races/s on the local pool and on the
    cluster with 1 race per Dask task, ``BATCH`` races per task (the runner's fallback
-   path, ``direct=False``) and ``BATCH`` races per direct call to a worker (the
-   runner's own path); the ratio is the cost per race of the cluster path; CPU per task
-   (or call) of the driver (the client) and of the scheduler's process (``local:N`` runs
-   it in a process of its own), the task rows' the scheduler cost the projection uses;
+   path, ``direct=False``) and streamed to the workers (the runner's own path); the
+   ratio is the cost per race of the cluster path; CPU per task (per race, streamed)
+   of the driver (the client) and of the scheduler's process (``local:N`` runs it in a
+   process of its own), the task rows' the scheduler cost the projection uses;
 3. throughput with 1 and 2 workers (``local:1``, ``local:2``);
 4. grid: ``run_grid`` of a 1000-race grid, local pool vs ``local:N``;
 5. campaign: ``run_campaign`` (``--scenarios``: one scenario by default, all four for
@@ -20,10 +20,13 @@ Printed, medians of ``--repeats`` runs (each cluster run's own start-up subtract
    gateway's CPU per sample (and its scheduler process's);
 7. a projection to 64 and 512 workers: races/s the workers could do, what the scheduler
    (1 / its CPU per task x races per task) and one gateway on the cluster (1 / its CPU
-   per sample) can feed, and which binds.
+   per sample) can feed, and which binds;
+8. cvxpy: a race of the cvxpy solver (``r`` of tens of ms) and the main job's
+   exploration on it (``--cvxpy-points`` boundary points), pool vs ``local:N``, with
+   the gateway's CPU per sample ``g`` and the workers one gateway feeds, ``r / g``.
 
     python bench/cluster.py [--repeats 3] [--workers 2] [--scenarios close_tail]
-        [--parts bulk,grid,campaign,serve]
+        [--parts bulk,grid,campaign,serve,cvxpy] [--cvxpy-points 60]
 
 On a shared machine the figures are noisy: the load average is printed with them.
 """
@@ -44,29 +47,52 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-#: start-up seconds of every TimedRunner started, in order
+#: start-up seconds of every timed cluster runner started, in order
 STARTS: list[float] = []
-#: CPU seconds of each TimedRunner's scheduler process over its life (at its close)
+#: seconds each timed cluster runner's close took (its processes stopped), in order
+CLOSES: list[float] = []
+#: the same of every timed pool (the embedded server's race processes)
+POOL_STARTS: list[float] = []
+POOL_CLOSES: list[float] = []
+#: CPU seconds of each timed cluster runner's scheduler process over its life
 SCHEDULER_CPU: list[float] = []
 
 
+def timed(runner: Any, starts: list[float], closes: list[float]) -> Any:
+    """``runner``, its start-up recorded in ``starts`` and its close in ``closes`` (the
+    runs that include them subtract them), and a local cluster's scheduler CPU in
+    :data:`SCHEDULER_CPU` at its close."""
+    start, close = runner.start, runner.close
+
+    async def timed_start() -> None:
+        t0 = time.perf_counter()
+        await start()
+        starts.append(time.perf_counter() - t0)
+
+    async def timed_close(grace_s: float | None = None) -> None:
+        if getattr(runner, "_cluster", None) is not None:
+            SCHEDULER_CPU.append(scheduler_cpu(runner))
+        t0 = time.perf_counter()
+        await close(grace_s)
+        closes.append(time.perf_counter() - t0)
+
+    runner.start, runner.close = timed_start, timed_close
+    return runner
+
+
 def timed_runner(address: str, **kwargs: Any) -> Any:
-    """A DaskRunner that records its start-up in :data:`STARTS` (subtracted from the
-    runs that include it: grid, campaign, serve) and can say its scheduler's CPU."""
+    """A DaskRunner on ``address``, timed into :data:`STARTS` and :data:`CLOSES`."""
     from racebound.server.runners.cluster import DaskRunner
 
-    class TimedRunner(DaskRunner):
-        async def start(self) -> None:
-            t0 = time.perf_counter()
-            await super().start()
-            STARTS.append(time.perf_counter() - t0)
+    return timed(DaskRunner(address, **kwargs), STARTS, CLOSES)
 
-        async def close(self, grace_s: float | None = None) -> None:
-            if self._cluster is not None:
-                SCHEDULER_CPU.append(scheduler_cpu(self))
-            await super().close(grace_s)
 
-    return TimedRunner(address, **kwargs)
+def timed_pool(workers: int, **kwargs: Any) -> Any:
+    """A ProcessRunner of ``workers``, timed into :data:`POOL_STARTS` and
+    :data:`POOL_CLOSES`."""
+    from racebound.server.runners.pool import ProcessRunner
+
+    return timed(ProcessRunner(workers, **kwargs), POOL_STARTS, POOL_CLOSES)
 
 
 def scheduler_cpu(runner: Any) -> float:
@@ -140,9 +166,11 @@ def main() -> None:
     parser.add_argument("--scenarios", default="close_tail",
                         help="campaign scenarios (all four: the paper campaign)")
     parser.add_argument("--skip-campaign", action="store_true")
-    parser.add_argument("--parts", default="bulk,grid,campaign,serve",
+    parser.add_argument("--parts", default="bulk,grid,campaign,serve,cvxpy",
                         help="what to measure, comma-separated (default: all; the "
                              "projection needs bulk and serve)")
+    parser.add_argument("--cvxpy-points", type=int, default=60,
+                        help="boundary points of the cvxpy part's exploration")
     args = parser.parse_args()
     parts = set(args.parts.split(","))
     if args.skip_campaign:
@@ -185,8 +213,8 @@ def main() -> None:
               f"{one_cpu / tasks_one * 1e3:13.2f} ms {one_sched / tasks_one * 1e3:7.2f} ms")
         print(f"  cluster, {BATCH} races per task    {n / many_s:8.0f}    {many_s / pool_s:4.2f}   "
               f"{many_cpu / tasks_many * 1e3:13.2f} ms {many_sched / tasks_many * 1e3:7.2f} ms")
-        print(f"  cluster, {BATCH} races per call    {n / call_s:8.0f}    {call_s / pool_s:4.2f}   "
-              f"{call_cpu / tasks_many * 1e3:13.2f} ms {call_sched / tasks_many * 1e3:7.2f} ms")
+        print(f"  cluster, streamed              {n / call_s:8.0f}    {call_s / pool_s:4.2f}   "
+              f"{call_cpu / n * 1e3:13.2f} ms {call_sched / n * 1e3:7.2f} ms  (per race)")
         sched_cpu_task = one_sched / tasks_one
 
         # 3: 1 and 2 workers
@@ -203,34 +231,49 @@ def main() -> None:
     campaign_part(args, w, startb, parts)
     if "bulk" in parts and "serve" in parts:
         projection(pool_s / n * w, sched_cpu_task, gw_cpu)
+    if "cvxpy" in parts:
+        cvxpy_part(args, w)
     print(f"done; {load()}")
 
 
 def grid_part(args: Any, w: int, startb: float) -> None:
-    from racebound.analysis.campaigns.grid import GridSpec, local_runner, paper_axes, run_grid, runner_rows
+    from racebound.analysis.campaigns.grid import (GRID_BATCH, PAPER_PLANNERS, GridSpec,
+                                                   paper_axes, run_grid, runner_rows,
+                                                   warm_up_cases)
+    from racebound.sim.case import DEFAULT_CASE
+
+    warm = warm_up_cases(PAPER_PLANNERS, DEFAULT_CASE.cost_structure)  # as local_runner
 
     grid = GridSpec(thetas=paper_axes(5), rules=("authors",))
     grid_times: dict[str, list[float]] = {"pool": [], "cluster": []}
+    strict_pool: list[float] = []
     for _ in range(args.repeats):
         for mode in ("pool", "cluster"):
             with tempfile.TemporaryDirectory() as tmp:
-                runner = (local_runner(w)[0] if mode == "pool"
-                          else runner_rows(lambda: timed_runner(f"local:{w}")))
+                runner = runner_rows(
+                    (lambda: timed_pool(w, warm_up=warm, batch=GRID_BATCH))
+                    if mode == "pool" else lambda: timed_runner(f"local:{w}"))
                 done = run_grid(tmp, grid, features=False, runner=runner, progress=False)
-                # the cluster's start-up is inside run_grid: subtracted, as it was
-                grid_times[mode].append(done.elapsed_s - (STARTS[-1] if mode == "cluster"
-                                                          else 0))
+                # start-up and close are inside run_grid: the cluster's subtracted (the
+                # issue's figure), and the pool's too for the strict one
+                grid_times[mode].append(done.elapsed_s - (STARTS[-1] + CLOSES[-1]
+                                                          if mode == "cluster" else 0))
+                if mode == "pool":
+                    strict_pool.append(grid_times["pool"][-1] - POOL_STARTS[-1]
+                                       - POOL_CLOSES[-1])
     races_n = done.ran
     g_pool, g_cl = median(grid_times["pool"]), median(grid_times["cluster"])
     print(f"grid ({races_n} races, no features): pool {g_pool:.2f} s, cluster {g_cl:.2f} s "
-          f"(start-up subtracted) = {g_cl / g_pool:.2f}x; per race "
-          f"{g_pool / races_n * 1e3:.2f} / {g_cl / races_n * 1e3:.2f} ms")
+          f"(its start-up {median(STARTS[-args.repeats:]):.2f} s and close "
+          f"{median(CLOSES[-args.repeats:]):.2f} s subtracted) = {g_cl / g_pool:.2f}x; "
+          f"the pool's start-up and close subtracted too: "
+          f"{g_cl / median(strict_pool):.2f}x")
 
 
 def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
     """5-6: campaign and serve (the pool's embedded server against the cluster)."""
     from racebound.analysis.campaigns.campaign import campaign_specs, run_campaign
-    from racebound.analysis.campaigns.explore import ExplorationSpec, run_explore
+    from racebound.analysis.campaigns.explore import ExplorationSpec
 
     def timed_campaign(cluster: Any) -> tuple[float, int]:
         specs = campaign_specs(args.scenarios.split(","), ("scalar", "vector"),
@@ -250,44 +293,97 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
         for _ in range(args.repeats):
             times["pool"].append(timed_campaign(None)[0])
             t, samples = timed_campaign(lambda: timed_runner(f"local:{w}"))
-            times["cluster"].append(t - STARTS[-1])
+            times["cluster"].append(t - STARTS[-1] - CLOSES[-1])
         c_pool, c_cl = median(times["pool"]), median(times["cluster"])
         print(f"campaign ({args.scenarios}: {samples} samples; each exploration one task): "
-              f"pool {c_pool:.1f} s, cluster {c_cl:.1f} s (start-up subtracted) = "
+              f"pool {c_pool:.1f} s, cluster {c_cl:.1f} s (start-up and close subtracted) = "
               f"{c_cl / c_pool:.2f}x (goal <= 1.15x); {load()}")
 
     if "serve" not in parts:
         return
-    spec1 = ExplorationSpec()
+    res = serve_runs(ExplorationSpec(), w, args.repeats)
+    global gw_cpu
+    # the projection's gateway is one on a cluster: its own CPU per sample there
+    gw_cpu = res["gw_cluster"]
+    print(f"serve, the main job ({res['samples']} samples): embedded server "
+          f"{res['pool']:.1f} s, on local:{w} {res['cluster']:.1f} s (start-up subtracted) = "
+          f"{res['cluster'] / res['pool']:.2f}x (goal <= 1.5x); gateway CPU per sample "
+          f"{res['gw_pool'] * 1e3:.2f} ms (pool), {gw_cpu * 1e3:.2f} ms (cluster; its "
+          f"scheduler process {res['sched'] * 1e3:.2f} ms, start-up included); {load()}")
+    print(f"  serve, each run on local:{w} against the embedded run just before it: "
+          + ", ".join(f"{x:.2f}x" for x in res["pairs"]) + f" (median {median(res['pairs']):.2f}x)")
+    print(f"  serve, start-up and close: local:{w} {res['cluster_startup']:.2f} s and "
+          f"{res['cluster_close']:.2f} s (subtracted), the pool's start-up "
+          f"{res['pool_startup']:.2f} s; with the pool's subtracted too: "
+          f"{res['strict']:.2f}x")
+
+
+def serve_runs(spec: Any, w: int, repeats: int) -> dict[str, Any]:
+    """The exploration ``spec`` through the embedded server on the pool and on
+    ``local:w``, ``repeats`` times each, in turns: median wall times (the cluster's
+    start-up subtracted), the pairs' ratios, the gateway's CPU per sample on each and
+    the scheduler process's."""
+    from racebound.analysis.campaigns.explore import run_explore
+
     serve: dict[str, list[float]] = {"pool": [], "cluster": []}
     cpu: dict[str, list[float]] = {"pool": [], "cluster": []}
     sched: list[float] = []
-    samples1 = 1
-    for _ in range(args.repeats):
+    strict: list[float] = []
+    samples = 1
+    for _ in range(repeats):
         for mode in ("pool", "cluster"):
             with tempfile.TemporaryDirectory() as tmp:
                 c0 = time.process_time()
                 record, _, _, elapsed = run_explore(
-                    spec1, Path(tmp), (), None if mode == "cluster" else w, quiet=True,
+                    spec, Path(tmp), (), None, quiet=True,
                     runner=(lambda: timed_runner(f"local:{w}")) if mode == "cluster"
-                    else None)
-                samples1 = record.sample_count + record.unused
-                serve[mode].append(elapsed - (STARTS[-1] if mode == "cluster" else 0))
+                    else lambda: timed_pool(w))
+                samples = record.sample_count + record.unused
+                # the cluster's start-up and close subtracted (the issue's figure), and
+                # the pool's too for the strict one
+                serve[mode].append(elapsed - (STARTS[-1] + CLOSES[-1] if mode == "cluster"
+                                              else 0))
+                if mode == "pool":
+                    strict.append(serve["pool"][-1] - POOL_STARTS[-1] - POOL_CLOSES[-1])
                 cpu[mode].append(time.process_time() - c0)
                 if mode == "cluster":
                     sched.append(SCHEDULER_CPU[-1])
-    s_pool, s_cl = median(serve["pool"]), median(serve["cluster"])
-    pairs = sorted(c / p for p, c in zip(serve["pool"], serve["cluster"]))
-    global gw_cpu
-    # the projection's gateway is one on a cluster: its own CPU per sample there
-    gw_cpu = median(cpu["cluster"]) / samples1
-    print(f"serve, the main job ({samples1} samples): embedded server {s_pool:.1f} s, on "
-          f"local:{w} {s_cl:.1f} s (start-up subtracted) = {s_cl / s_pool:.2f}x (goal <= 1.5x);"
-          f" gateway CPU per sample {median(cpu['pool']) / samples1 * 1e3:.2f} ms (pool), "
-          f"{gw_cpu * 1e3:.2f} ms (cluster; its scheduler "
-          f"process {median(sched) / samples1 * 1e3:.2f} ms, start-up included); {load()}")
-    print(f"  serve, each run on local:{w} against the embedded run just before it: "
-          + ", ".join(f"{x:.2f}x" for x in pairs) + f" (median {median(pairs):.2f}x)")
+    return {"samples": samples, "pool": median(serve["pool"]),
+            "cluster": median(serve["cluster"]),
+            "pairs": sorted(c / p for p, c in zip(serve["pool"], serve["cluster"])),
+            "strict": median(serve["cluster"]) / median(strict),
+            "pool_startup": median(POOL_STARTS[-repeats:]),
+            "cluster_startup": median(STARTS[-repeats:]),
+            "cluster_close": median(CLOSES[-repeats:]),
+            "gw_pool": median(cpu["pool"]) / samples,
+            "gw_cluster": median(cpu["cluster"]) / samples,
+            "sched": median(sched) / samples}
+
+
+def cvxpy_part(args: Any, w: int) -> None:
+    """8: the cvxpy solver (``r`` of tens of ms): one race's time, and the main job's
+    exploration on it (fewer boundary points: ``--cvxpy-points``) through the embedded
+    server on the pool and on ``local:w``, with the gateway's CPU per sample, and the
+    workers one gateway can feed, ``W_max = r / g``."""
+    from racebound.analysis.campaigns.explore import ExplorationSpec
+    from racebound.sembas_client.config import DEFAULT_LOOKAHEAD, ExplorerConfig
+    from racebound.server.runners.pool import ProcessRunner
+
+    cases = [c.with_(planner="vector", solver="cvxpy") for c in bulk_cases(8 * w)]
+    _, wall, _, _ = bulk(lambda: ProcessRunner(w), cases, args.repeats)
+    race_s = wall / len(cases) * w
+    spec = ExplorationSpec.of(solver="cvxpy", config=ExplorerConfig.with_lookahead(
+        DEFAULT_LOOKAHEAD, boundary_points=args.cvxpy_points))
+    res = serve_runs(spec, w, args.repeats)
+    g = res["gw_cluster"]
+    print(f"cvxpy: a race {race_s * 1e3:.1f} ms on one core; the main job on it "
+          f"({args.cvxpy_points} boundary points, {res['samples']} samples): embedded server "
+          f"{res['pool']:.1f} s, on local:{w} {res['cluster']:.1f} s = "
+          f"{res['cluster'] / res['pool']:.2f}x (pairs "
+          + ", ".join(f"{x:.2f}x" for x in res["pairs"])
+          + f"); gateway CPU per sample {res['gw_pool'] * 1e3:.2f} ms (pool), "
+          f"{g * 1e3:.2f} ms (cluster) -> one gateway feeds W_max = r / g = "
+          f"{race_s / g:.0f} workers; {load()}")
 
 
 #: a gateway's CPU per sample on the cluster (s), set by campaign_part's serve runs
