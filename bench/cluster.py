@@ -1,7 +1,8 @@
 """Cluster benchmark (issue 26): the cost of racing on a Dask cluster against the local
 process pool on the same cores, and what that projects to on many workers.
 
-Printed, medians of ``--repeats`` runs (each cluster run's own start-up subtracted):
+Printed, medians of ``--repeats`` runs (each cluster run's own start-up and close
+subtracted; the strict ratios subtract the pool's too):
 
 1. start-up of ``local:N`` (scheduler, N workers with their warm race processes, client);
 2. bulk races (the grid's shape, features off): races/s on the local pool and on the
@@ -306,7 +307,7 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
     # the projection's gateway is one on a cluster: its own CPU per sample there
     gw_cpu = res["gw_cluster"]
     print(f"serve, the main job ({res['samples']} samples): embedded server "
-          f"{res['pool']:.1f} s, on local:{w} {res['cluster']:.1f} s (start-up subtracted) = "
+          f"{res['pool']:.1f} s, on local:{w} {res['cluster']:.1f} s (start-up and close subtracted) = "
           f"{res['cluster'] / res['pool']:.2f}x (goal <= 1.5x); gateway CPU per sample "
           f"{res['gw_pool'] * 1e3:.2f} ms (pool), {gw_cpu * 1e3:.2f} ms (cluster; its "
           f"scheduler process {res['sched'] * 1e3:.2f} ms, start-up included); {load()}")
@@ -321,8 +322,8 @@ def campaign_part(args: Any, w: int, startb: float, parts: set[str]) -> None:
 def serve_runs(spec: Any, w: int, repeats: int) -> dict[str, Any]:
     """The exploration ``spec`` through the embedded server on the pool and on
     ``local:w``, ``repeats`` times each, in turns: median wall times (the cluster's
-    start-up subtracted), the pairs' ratios, the gateway's CPU per sample on each and
-    the scheduler process's."""
+    start-up and close subtracted), the pairs' ratios, the strict ratio, the gateway's
+    CPU per sample on each and the scheduler process's."""
     from racebound.analysis.campaigns.explore import run_explore
 
     serve: dict[str, list[float]] = {"pool": [], "cluster": []}
