@@ -40,7 +40,7 @@ spec:
       app.kubernetes.io/component: worker
   policyTypes: ["Ingress"]
   # the scheduler, the other workers and the gateway's Dask client (any worker port:
-  # a worker listens on a random one)
+  # a worker listens on a random one), and the gateway's race streams (port 8788)
   ingress:
     - from:
         - podSelector:

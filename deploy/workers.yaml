@@ -34,6 +34,14 @@ spec:
           command: ["dask", "worker", "tcp://scheduler:8786", "--nthreads", "1", "--nworkers", "1",
                     "--preload", "racebound.server.runners.dask_preload", "--no-dashboard",
                     "--death-timeout", "120", "--memory-limit", "2GiB"]
+          env:
+            # the port of the worker's race stream, which the gateway connects to (one
+            # worker per pod, so a fixed port cannot collide; 0 would pick any)
+            - name: RACEBOUND_STREAM_PORT
+              value: "8788"
+          ports:
+            - name: race-stream
+              containerPort: 8788
           resources:
             requests:
               cpu: "1"

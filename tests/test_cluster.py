@@ -167,7 +167,7 @@ def test_tls_with_real_certificates_races_and_a_wrong_one_is_one_line(tmp_path: 
     assert racebound("grid", str(local), *GRID, "--workers", "1").returncode == 0
     with Cluster(tmp_path / "c", workers=1, tls=good) as secure:
         assert secure.address.startswith("tls://127.0.0.1:")
-        with secure.client() as c:  # the worker speaks TLS too (the races' direct calls)
+        with secure.client() as c:  # the worker speaks TLS too (and so does its race stream)
             assert all(a.startswith("tls://") for a in c.scheduler_info()["workers"])
         done = racebound("grid", str(remote), *GRID, "--cluster", secure.address,
                          env=tls_env(*good))
