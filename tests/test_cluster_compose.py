@@ -161,4 +161,5 @@ def test_ci_farm_runs_the_cluster_topology_and_kills_a_worker() -> None:
     run_c = run_c[:run_c.index("\n}\n")]
     assert "check_run" in run_c and "HAVING count(*) > 1" in run_c
     assert "kill -STOP" in run_c and '"cluster_call_lost"' in run_c
+    assert '"cluster_stream_open"' in run_c
     assert "cluster_run farm-c" in text

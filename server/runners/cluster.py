@@ -51,8 +51,8 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import logging
 import itertools
+import logging
 import math
 import os
 import re
@@ -74,7 +74,8 @@ from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
 
 #: The worker preload every worker must run (``dask worker --preload``).
 PRELOAD = "racebound.server.runners.dask_preload"
-#: Tasks per worker slot with the cluster: the one it runs and the next.
+#: Per worker slot: Dask tasks out at most (the one it runs and the next), and, times
+#: ``batch``, streamed races in flight at most.
 DEPTH = 2
 #: Races per task at most, by default (see the module's docstring).
 BATCH = 10
@@ -630,6 +631,7 @@ class DaskRunner(RaceRunner):
                 stream.host, stream.port, ssl=ssl,
                 server_hostname=stream.host if ssl is not None else None),
                 self.connect_timeout_s)
+            log_event("cluster_stream_open", worker=stream.addr, port=stream.port)
             parts = [asyncio.ensure_future(self._writing(stream, writer)),
                      asyncio.ensure_future(self._reading(stream, reader)), stream.left]
             await asyncio.wait(parts, return_when=asyncio.FIRST_COMPLETED)
