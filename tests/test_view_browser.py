@@ -143,10 +143,13 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
                                                                                   "error"))
         browser.execute_script("window.notReloaded = 42")
         explore = subprocess.Popen(
-            [sys.executable, "-m", "racebound", "explore", "--planner", "scalar", "--out",
-             str(run), "--max-gs", "60", "--boundary-points", "400", "--workers", "1",
-             # sequential and on one worker: slow enough for the page to see it grow
-             # however fast the machine is
+            [sys.executable, "-m", "racebound", "explore", "--planner", "vector",
+             "--solver", "cvxpy", "--out", str(run), "--max-gs", "60",
+             "--boundary-points", "60", "--workers", "1",
+             # sequential, on one worker, and each race a convex program per round (tens
+             # of ms): slow enough for the page (polling every 0.5 s) to see it grow
+             # however fast the machine is; the compiled planner's races (1 ms) ran a
+             # 1000-sample exploration past two of the page's looks on a quiet machine
              "--lookahead", "1", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=REPO)
         first = wait_for("the first samples", lambda: int(text(browser, "total-samples")),
                          timeout=120)
@@ -185,7 +188,7 @@ def test_page_follows_a_running_exploration_and_replays_a_clicked_sample(
             check_not_blank(browser, element, shots, element)
         browser.save_screenshot(str(shots / "page.png"))
         browser.get(url.rstrip("/") + "/compare")
-        wait_for("the comparison tables", lambda: "scalar" in text(browser, "volumes"))
+        wait_for("the comparison tables", lambda: "vector" in text(browser, "volumes"))
         wait_for("the rule-set chart", lambda: painted(browser, "rules-0"))
         check_not_blank(browser, "rules-0", shots, "compare-rules")
         browser.save_screenshot(str(shots / "compare.png"))
