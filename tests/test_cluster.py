@@ -320,7 +320,8 @@ def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
     try:
         url = listening["url"]
 
-        async def client(name: str, n: int, order: list[str]) -> list[dict[str, Any]]:
+        async def client(name: str, n: int, order: list[str],
+                         answered: asyncio.Event | None = None) -> list[dict[str, Any]]:
             async with connect(url) as ws:
                 for i in range(n):
                     await ws.send(json.dumps(run_msg(f"{name}{i}", [1.0, 0.01 * i, 0.3],
@@ -330,14 +331,18 @@ def test_serve_on_the_cluster_two_clients_fairly_and_a_race_past_its_limit(
                     reply = json.loads(await asyncio.wait_for(ws.recv(), 120))
                     order.append(reply["id"])
                     out.append(reply)
+                    if answered is not None:
+                        answered.set()
                 return out
 
         async def main() -> tuple[list[Any], list[Any], list[str], dict[str, Any]]:
             order: list[str] = []
-            # more than the runner takes at once (2 slots x 2 tasks x 10 races): the rest
-            # of a's wait in the server's fair queue when b's arrive
-            big = asyncio.ensure_future(client("a", 100, order))
-            await asyncio.sleep(0.05)  # a's requests are in first
+            # far more than the runner takes at once (2 slots x 8 streamed races): once a
+            # is answered its first, the rest of a's wait in the server's fair queue, and
+            # b's arrive then
+            first = asyncio.Event()
+            big = asyncio.ensure_future(client("a", 100, order, first))
+            await asyncio.wait_for(first.wait(), 120)
             small = await client("b", 4, order)
             async with connect(url) as ws:
                 await ws.send(json.dumps(run_msg("slow", **SLOW_RACE)))
@@ -457,8 +462,9 @@ def test_a_race_process_hung_past_the_backstop_or_killed_is_replaced(cluster: Cl
                                                                      ) -> None:
     """On a worker, a race process silent past its race's limit plus the backstop is
     killed and replaced, the race answered RaceTimeout; one killed in a race fails that
-    race WorkerCrashed and is replaced; one killed while idle is replaced before its next
-    race, which runs as if nothing happened."""
+    race WorkerCrashed and is replaced; one killed while idle is replaced, and the races
+    after run as if nothing happened (tests/test_server_workers.py: the pool sends no
+    race to one it finds dead)."""
     from racebound.server.errors import RaceTimeout, WorkerCrashed
     from racebound.server.runners.cluster import DaskRunner
     from racebound.server.runners.pool import BACKSTOP_S
@@ -506,6 +512,12 @@ def test_a_race_process_hung_past_the_backstop_or_killed_is_replaced(cluster: Cl
             signal_all(after, signal.SIGSTOP)
             died = await one(runner, 30.0, then=lambda: signal_all(after, signal.SIGKILL))
             assert isinstance(died, WorkerCrashed) and "died" in str(died), died
+            # the idle one's death seen (its process reaped: a race written to it while
+            # it was dying, not yet dead, fails as its crash, as in the local pool)
+            deadline = time.monotonic() + 60
+            while set(after) & {p for ps in cluster.race_pids().values() for p in ps} \
+                    and time.monotonic() < deadline:
+                await asyncio.sleep(0.05)  # bounded
             answers = await asyncio.gather(*runner.submit([DEFAULT_CASE] * 4, timeout_s=30))
             assert len({a.outcome for a in answers}) == 1
             assert not set(after) & {p for ps in cluster.race_pids().values() for p in ps}

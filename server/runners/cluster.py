@@ -12,9 +12,9 @@ How races go out. Each verified worker (one that runs the preload, with this pro
 version and model) gets a **race stream**: one connection from here, kept open, to a
 port its preload opens on its own host (``dask_preload.open_stream``; with the
 worker's TLS settings and this client's certificate on a ``tls://`` cluster). A race
-goes to the stream of the least busy worker with room (at most :data:`DEPTH` x
-``batch`` races in flight per worker slot, a slot being a worker thread, each with its
-race process); the worker runs the races it holds one after the other on its race
+goes to the stream of the least busy worker with room (at most :data:`STREAM_DEPTH`
+races in flight per worker slot, a slot being a worker thread, each with its race
+process); the worker runs the races it holds one after the other on its race
 processes and sends each answer back as soon as it ends. One hop, no scheduler, no
 batching: an exploration keeps only its look-ahead K races in flight and waits for
 each answer before it asks the next, so what it pays per race is one round trip
@@ -74,9 +74,15 @@ from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
 
 #: The worker preload every worker must run (``dask worker --preload``).
 PRELOAD = "racebound.server.runners.dask_preload"
-#: Per worker slot: Dask tasks out at most (the one it runs and the next), and, times
-#: ``batch``, streamed races in flight at most.
+#: Dask tasks out per worker slot at most: the one it runs and the next.
 DEPTH = 2
+#: Streamed races in flight per worker slot at most: the one its race process runs, the
+#: next in its socket, and a round trip's worth on their way, with room for one
+#: exploration's look-ahead (K global-search samples and K adherence paths, K = 8) on
+#: two slots. More would only make a new client's races wait behind others' on the
+#: worker, past the service core's fair queue (measured on local:2: serve 1.09x the
+#: pool at 8, 1.16-1.20x at 20, 1.36x at 4; bulk the same at 8 and 20 within the noise).
+STREAM_DEPTH = 8
 #: Races per task at most, by default (see the module's docstring).
 BATCH = 10
 #: Bound on reaching the scheduler (s): an unreachable address fails within it.
@@ -247,8 +253,8 @@ class DaskRunner(RaceRunner):
     Args:
         address: the ``--cluster`` value (parsed by :func:`parse_address`).
         insecure: allow a ``tcp://`` scheduler beyond loopback.
-        batch: races per Dask task at most (the fallback); the capacity is
-            :data:`DEPTH` x ``batch`` races per worker slot.
+        batch: races per Dask task at most (the fallback; with :data:`DEPTH`, a
+            task-only worker's share of the :attr:`capacity`).
         connect_timeout_s: bound on reaching the scheduler.
         ready_timeout_s: bound on starting ``local:N`` and on a first usable worker.
         extensions: modules this process loaded (workers must have loaded them too).
@@ -301,7 +307,15 @@ class DaskRunner(RaceRunner):
 
     @property
     def capacity(self) -> int:
-        return 0 if self._lost is not None else self.workers * DEPTH * self.batch
+        """Races out at most: :data:`STREAM_DEPTH` per slot of a worker with a stream,
+        :data:`DEPTH` tasks of ``batch`` races per slot of one without."""
+        if self._lost is not None:
+            return 0
+        return sum(n * (STREAM_DEPTH if self._streamed(a) else DEPTH * self.batch)
+                   for a, n in self._slots.items())
+
+    def _streamed(self, addr: str) -> bool:
+        return addr in self._streams and addr not in self._indirect
 
     @property
     def workers(self) -> int:
@@ -601,7 +615,7 @@ class DaskRunner(RaceRunner):
 
     def _stream_target(self) -> _Stream | None:
         """The stream the next race goes to: the least busy verified worker's, among
-        those with room (fewer than DEPTH x batch races in flight per slot); None if
+        those with room (fewer than STREAM_DEPTH races in flight per slot); None if
         none has room (or streams are off)."""
         best, least = None, math.inf
         for addr, stream in self._streams.items():
@@ -609,7 +623,7 @@ class DaskRunner(RaceRunner):
             if slots is None or addr in self._indirect:
                 continue
             busy = len(stream.inflight) / slots
-            if busy < DEPTH * self.batch and busy < least:
+            if busy < STREAM_DEPTH and busy < least:
                 best, least = stream, busy
         return best
 
@@ -654,6 +668,8 @@ class DaskRunner(RaceRunner):
             del self._streams[stream.addr]
         if failed and stream.addr in self._slots:
             self._indirect.add(stream.addr)
+            if self.on_capacity is not None:
+                self.on_capacity()  # tasks only there now: its share changed
         races = stream.take()
         log_event("cluster_call_lost", level=logging.WARNING, worker=stream.addr,
                   races=len(races), reason=why)
