@@ -80,8 +80,9 @@ DEPTH = 2
 #: next in its socket, and a round trip's worth on their way, with room for one
 #: exploration's look-ahead (K global-search samples and K adherence paths, K = 8) on
 #: two slots. More would only make a new client's races wait behind others' on the
-#: worker, past the service core's fair queue (measured on local:2: serve 1.09x the
-#: pool at 8, 1.16-1.20x at 20, 1.36x at 4; bulk the same at 8 and 20 within the noise).
+#: worker, past the service core's fair queue; one exploration runs the same at 8 as at
+#: 20 (on local:2, serve 1.08-1.33x the pool at either, the noise of a shared machine;
+#: at 4 its look-ahead no longer fits: 1.36x), and bulk races too, within the noise.
 STREAM_DEPTH = 8
 #: Races per task at most, by default (see the module's docstring).
 BATCH = 10
