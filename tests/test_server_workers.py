@@ -6,6 +6,7 @@ from __future__ import annotations
 import asyncio
 import json
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -115,12 +116,16 @@ def test_a_worker_that_died_idle_is_replaced_before_a_race_is_sent_it(context: s
         await runner.start()
         try:
             (victim,) = runner.pids
+            watch = os.pidfd_open(victim)
             os.kill(victim, signal.SIGKILL)
-            deadline = time.monotonic() + 10
-            while _state(victim) not in ("Z", "") and time.monotonic() < deadline:
-                time.sleep(0.01)  # dead; the loop does not run meanwhile
-            assert _state(victim) in ("Z", "")  # a zombie, or reaped by the fork server
-            time.sleep(0.5)  # and its other threads gone (its exit then reported)
+            # dead (every thread gone: a pidfd is readable then), waiting here: the
+            # loop does not run meanwhile, so it has read no EOF
+            assert select.select([watch], [], [], 10)[0], "the killed worker did not exit"
+            os.close(watch)
+            if context == "forkserver":  # not our child: dead once its fork server has
+                deadline = time.monotonic() + 10  # reaped it (and said so at once)
+                while _state(victim) != "" and time.monotonic() < deadline:
+                    time.sleep(0.01)  # bounded
             (fut,) = runner.submit([DEFAULT_CASE])
             return await asyncio.wait_for(fut, 60), victim, runner.pids
         finally:
@@ -131,10 +136,9 @@ def test_a_worker_that_died_idle_is_replaced_before_a_race_is_sent_it(context: s
 
 
 def _state(pid: int) -> str:
-    """A process's state letter (/proc/PID/stat; Z: its main thread has exited), "" once
-    it is reaped."""
+    """A process's state letter (/proc/PID/stat), "" once it is reaped."""
     try:
         with open(f"/proc/{pid}/stat") as fh:
             return fh.read().rsplit(")", 1)[1].split()[0]
-    except FileNotFoundError:
+    except (FileNotFoundError, ProcessLookupError):  # reaped before, or while reading
         return ""
