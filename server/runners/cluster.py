@@ -55,6 +55,7 @@ import itertools
 import logging
 import math
 import os
+import pickle
 import re
 import sys
 import time
@@ -67,10 +68,10 @@ from typing import Any
 from racebound.sim.case import RaceCase
 
 from ..access import is_loopback
-from ..errors import (RaceError, RaceRejected, RaceTimeout, ServerError, WorkerCrashed,
-                      WorkerError)
+from ..errors import RaceError, ServerError, WorkerCrashed, WorkerError
 from ..logs import log_event
 from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
+from .worker import FRAME, Reply, settle
 
 #: The worker preload every worker must run (``dask worker --preload``).
 PRELOAD = "racebound.server.runners.dask_preload"
@@ -687,10 +688,6 @@ class DaskRunner(RaceRunner):
 
     @staticmethod
     async def _writing(stream: _Stream, writer: asyncio.StreamWriter) -> None:
-        import pickle
-
-        from .worker import FRAME
-
         while True:
             await stream.wake.wait()
             stream.wake.clear()
@@ -700,17 +697,13 @@ class DaskRunner(RaceRunner):
             await writer.drain()
 
     async def _reading(self, stream: _Stream, reader: asyncio.StreamReader) -> None:
-        import pickle
-
-        from .worker import FRAME
-
         while True:
             header = await reader.readexactly(FRAME.size)
             replies = pickle.loads(await reader.readexactly(FRAME.unpack(header)[0]))
             for rid, outcome, value in replies:
                 r = stream.inflight.pop(rid, None)
                 if r is not None:
-                    self._settle([r], [(outcome, value)])
+                    settle(r.future, (outcome, value), r.timeout_s)
             self._soon()
 
     def _fail_cancelled(self, chunk: list[_Race]) -> None:
@@ -771,21 +764,10 @@ class DaskRunner(RaceRunner):
         self._settle(chunk, replies)
 
     @staticmethod
-    def _settle(chunk: list[_Race], replies: list[tuple[str, Any]]) -> None:
+    def _settle(chunk: list[_Race], replies: list[Reply]) -> None:
         """Answer each race of ``chunk`` from its reply (see ``dask_preload.run_races``)."""
-        for r, (outcome, value) in zip(chunk, replies):
-            if r.future.done():
-                continue
-            if outcome == "ok":
-                r.future.set_result(value)
-            elif outcome == "rejected":
-                r.future.set_exception(RaceRejected(value))
-            elif outcome == "timeout":
-                r.future.set_exception(RaceTimeout(r.timeout_s))
-            elif outcome == "crashed":
-                r.future.set_exception(WorkerCrashed(value))
-            else:
-                r.future.set_exception(WorkerError(value))
+        for r, reply in zip(chunk, replies):
+            settle(r.future, reply, r.timeout_s)
 
     async def run_task(self, fn: Callable[..., Any], *args: Any) -> Any:
         """Run ``fn(*args)`` as one Dask task on a verified worker (a lost worker's task

@@ -40,6 +40,7 @@ from collections.abc import Callable, Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
 from . import worker
+from .worker import Reply, reply_of
 
 if TYPE_CHECKING:
     import asyncio
@@ -51,8 +52,6 @@ ATTRIBUTE = "racebound"
 #: A race process must be warm (kernels loaded, warm-up race run) within this.
 READY_TIMEOUT_S = 120.0
 
-#: What a race answers, as a reply: ``(outcome, value)`` (see :func:`run_races`).
-Reply = tuple[str, Any]
 
 
 def extensions() -> tuple[str, ...]:
@@ -71,24 +70,6 @@ def local_identity() -> dict[str, Any]:
     return {"version": sim.__version__,
             "fingerprints": {name: DEFAULT_CONFIG.fingerprint(name) for name in sim.RULE_SETS},
             "kernels": in_use(), "extensions": list(extensions()), "pid": os.getpid()}
-
-
-def reply_of(fut: asyncio.Future[Any]) -> Reply:
-    """A race's future (of :meth:`ProcessRunner.submit`) as a reply: ``("ok",
-    RaceAnswer)``, ``("rejected", message)``, ``("timeout", None)``, ``("crashed",
-    message)`` (its race process died; it is replaced) or ``("error", traceback)``."""
-    from ..errors import RaceRejected, RaceTimeout, WorkerCrashed
-
-    exc = fut.exception()
-    if exc is None:
-        return ("ok", fut.result())
-    if isinstance(exc, RaceRejected):
-        return ("rejected", str(exc))
-    if isinstance(exc, RaceTimeout):
-        return ("timeout", None)
-    if isinstance(exc, WorkerCrashed):
-        return ("crashed", str(exc))
-    return ("error", str(exc))
 
 
 class Races:
@@ -152,7 +133,7 @@ async def open_stream(worker: Any, races: Races) -> None:
 
     A driver sends ``[(id, case, timeout_s, features), ...]`` messages; each race goes
     to the worker's race processes in the order received, and its reply ``(id,
-    outcome, value)`` (:func:`reply_of`) goes back as soon as it ends, the replies that
+    outcome, value)`` (``worker.reply_of``) goes back as soon as it ends, the replies that
     end together in one message. Races not started when the driver closes its stream
     are dropped; a worker closing answers no more (the driver runs what it held
     elsewhere)."""
@@ -235,7 +216,7 @@ def identity(dask_worker: Any) -> dict[str, Any] | None:
 def run_races(cases: tuple[Any, ...], timeout_s: float | None, features: str
               ) -> list[Reply]:
     """A Dask task: race ``cases`` (``racebound.sim.case.RaceCase``) on this worker's race
-    processes; one reply per case, in order (see :func:`reply_of`)."""
+    processes; one reply per case, in order (see ``worker.Reply``)."""
     with race_slot() as race:
         return race(cases, timeout_s, features)
 

@@ -39,7 +39,7 @@ from typing import Any
 from racebound.sim.case import RaceCase
 
 from . import worker
-from ..errors import RaceRejected, RaceTimeout, WorkerCrashed, WorkerError
+from ..errors import RaceTimeout, WorkerCrashed
 from ..logs import log_event
 from .base import FeatureForm, RaceAnswer, RaceRunner, check_feature_form
 
@@ -330,17 +330,8 @@ class ProcessRunner(RaceRunner):
             if w.jobs:
                 self._arm(w, w.jobs[0])
             self._finish(job)
-            for fut, (outcome, result) in zip(job.futures, value):
-                if fut.done():
-                    continue
-                if outcome == "ok":
-                    fut.set_result(result)
-                elif outcome == "rejected":
-                    fut.set_exception(RaceRejected(result))
-                elif outcome == "timeout":
-                    fut.set_exception(RaceTimeout(job.timeout_s))
-                else:
-                    fut.set_exception(WorkerError(result))
+            for fut, reply in zip(job.futures, value):
+                worker.settle(fut, reply, job.timeout_s)
         if w.alive:
             self._pump()
 

@@ -17,12 +17,20 @@ import struct
 import threading
 import time
 import traceback
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from racebound.sim.case import DEFAULT_CASE, RaceCase
 
-from ..errors import RaceRejected, RaceTimeout, ServerError
+from ..errors import RaceRejected, RaceTimeout, ServerError, WorkerCrashed, WorkerError
 from .base import FeatureForm, RaceAnswer, check_feature_form
+
+if TYPE_CHECKING:
+    import asyncio
+
+#: What a worker answers for one race: ``("ok", RaceAnswer)``, ``("rejected",
+#: message)``, ``("timeout", None)``, ``("error", traceback text)``, or, from a runner
+#: whose race process died under it, ``("crashed", message)``.
+Reply = tuple[str, Any]
 
 #: Short race run in each worker before serving: the simulator, its compiled kernels and
 #: the default planner loaded, the features path taken, and every first-call cost paid.
@@ -115,6 +123,38 @@ def race(case: RaceCase, timeout_s: float | None = None,
     return RaceAnswer(result.outcome, result.decided, result.stopped_early,
                       len(result.rounds), result.fingerprint, result.case.solver,
                       duration_ms, recorded)
+
+
+def settle(fut: asyncio.Future[RaceAnswer], reply: Reply, timeout_s: float | None) -> None:
+    """Resolve a race's future from its :data:`Reply` (a future already done, cancelled
+    by its submitter, is left as it is); ``timeout_s`` is the race's limit."""
+    if fut.done():
+        return
+    outcome, value = reply
+    if outcome == "ok":
+        fut.set_result(value)
+    elif outcome == "rejected":
+        fut.set_exception(RaceRejected(value))
+    elif outcome == "timeout":
+        fut.set_exception(RaceTimeout(timeout_s))
+    elif outcome == "crashed":
+        fut.set_exception(WorkerCrashed(value))
+    else:
+        fut.set_exception(WorkerError(value))
+
+
+def reply_of(fut: asyncio.Future[RaceAnswer]) -> Reply:
+    """A race's resolved future as its :data:`Reply` (:func:`settle`'s inverse)."""
+    exc = fut.exception()
+    if exc is None:
+        return ("ok", fut.result())
+    if isinstance(exc, RaceRejected):
+        return ("rejected", str(exc))
+    if isinstance(exc, RaceTimeout):
+        return ("timeout", None)
+    if isinstance(exc, WorkerCrashed):
+        return ("crashed", str(exc))
+    return ("error", str(exc))
 
 
 #: Frame header on a worker socket: payload length, then the pickled payload.
@@ -211,7 +251,8 @@ def main(argv: list[str]) -> None:
     sys.exit(0)
 
 
-__all__ = ["FRAME", "WARM_UP", "load_extensions", "main", "race", "serve"]
+__all__ = ["FRAME", "Reply", "WARM_UP", "load_extensions", "main", "race", "reply_of", "serve",
+           "settle"]
 
 
 if __name__ == "__main__":  # the module's own copy, not this __main__ one, serves
